@@ -1,0 +1,5 @@
+import sys
+
+from trackenv.cli import main
+
+sys.exit(main())

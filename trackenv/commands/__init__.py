@@ -1,0 +1,1 @@
+"""Sub-commands of the ``trackenv`` CLI (see :mod:`trackenv.cli`)."""
