@@ -1,0 +1,18 @@
+"""Shared fixtures: the V2V4Real folder beside the repository (``../shared/data/v2v4real``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+V2V4REAL = REPO.parent / "shared" / "data" / "v2v4real"
+
+
+@pytest.fixture(scope="session")
+def v2v4real() -> Path:
+    """Root of the V2V4Real files; tests that need them skip on a machine without them."""
+    if not (V2V4REAL / "labels" / "test" / "seqmap.txt").is_file():
+        pytest.skip(f"V2V4Real data not found at {V2V4REAL}")
+    return V2V4REAL
