@@ -1,0 +1,35 @@
+"""``trackenv eval``: evaluate a folder of tracking results against a folder of labels."""
+
+from __future__ import annotations
+
+import argparse
+
+from trackenv.metrics import PROTOCOLS, evaluate_folders, format_table, write_json
+from trackenv.metrics.clear import CATEGORIES
+
+HELP = "evaluate tracking results (AMOTA, AMOTP, sAMOTA, MOTA, MT, ML, IDS, FRAG, ...)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--tracks", required=True, help="folder of result files NNNN.txt")
+    parser.add_argument("--labels", required=True, help="folder of label files NNNN.txt")
+    parser.add_argument("--seqmap", default=None,
+                        help="sequence map (default: seqmap.txt in the labels folder)")
+    parser.add_argument("--protocol", choices=sorted(PROTOCOLS), default="reference",
+                        help="reference: the published protocol; strict: no 2D-height rule")
+    parser.add_argument("--category", choices=sorted(CATEGORIES), default="car")
+    parser.add_argument("--iou-threshold", type=float, default=0.25,
+                        help="3D IoU needed for a match (default 0.25)")
+    parser.add_argument("--json", default=None,
+                        help="also write the metrics here (fractions, integer counts)")
+
+
+def run(args: argparse.Namespace) -> int:
+    result = evaluate_folders(
+        args.tracks, args.labels, seqmap=args.seqmap, protocol=args.protocol,
+        iou_threshold=args.iou_threshold, category=args.category,
+    )
+    print(format_table(result))
+    if args.json is not None:
+        write_json(args.json, result)
+    return 0

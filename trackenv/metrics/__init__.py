@@ -1,0 +1,33 @@
+"""The AB3DMOT / KITTI 3D MOT evaluation (``docs/evaluation-spec.md``), numpy only.
+
+``evaluate`` / ``evaluate_folders`` return the metrics (fractions, integer counts) under the keys
+of the reference ``metrics.json``; ``format_table`` prints them as the papers do (percentages).
+Protocols: ``reference`` (the published one) and ``strict`` (no 2D-height rule).
+"""
+
+from trackenv.metrics.clear import CATEGORIES, PROTOCOLS, EvalParams
+from trackenv.metrics.iou import iou_3d, iou_3d_matrix
+from trackenv.metrics.report import format_table, to_json, write_json
+from trackenv.metrics.sweep import (
+    METRIC_KEYS,
+    evaluate,
+    evaluate_folders,
+    load_track_folder,
+    recall_thresholds,
+)
+
+__all__ = [
+    "CATEGORIES",
+    "PROTOCOLS",
+    "EvalParams",
+    "METRIC_KEYS",
+    "evaluate",
+    "evaluate_folders",
+    "load_track_folder",
+    "recall_thresholds",
+    "format_table",
+    "to_json",
+    "write_json",
+    "iou_3d",
+    "iou_3d_matrix",
+]

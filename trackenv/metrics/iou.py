@@ -1,0 +1,156 @@
+"""Vectorized 3D IoU of KITTI camera-style boxes, as the AB3DMOT evaluation computes it (numpy).
+
+Box layout: the files' order ``(h, w, l, x, y, z, ry)``. ``(x, y, z)`` is the bottom centre, ``y``
+points down, ``(x, z)`` is the ground plane and ``ry`` the yaw about ``y``:
+``R(ry) = [[c, 0, s], [0, 1, 0], [-s, 0, c]]``, local corners ``x = +-l/2``, ``z = +-w/2``.
+
+The ground-plane footprints are intersected by Sutherland-Hodgman clipping (strict inside test,
+both polygons counter-clockwise), the reference ``polygon_clip``'s algorithm and inside test,
+batched over box pairs: no Python loop over pairs. A convex quadrilateral clipped by four
+half-planes has at most ``4 + 4 = 8`` vertices, so every polygon lives in a padded
+``(P, 8, 2)`` array with a vertex count ``(P,)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "footprint_xz",
+    "clip_convex",
+    "polygon_area",
+    "iou_3d",
+    "iou_3d_matrix",
+]
+
+MAX_VERTICES = 8  # 4 subject vertices + at most one new vertex per clip edge (4 edges)
+CHUNK_PAIRS = 1 << 16  # pairs processed at once (bounds the temporary arrays to a few MB)
+
+# Footprint corners in the reference's order (its corners 3, 2, 1, 0, counter-clockwise in (x, z)),
+# as multiples of (l, w): x_local = sign_l * l / 2, z_local = sign_w * w / 2.
+_SIGN_L = np.array([-1.0, -1.0, 1.0, 1.0])
+_SIGN_W = np.array([1.0, -1.0, -1.0, 1.0])
+
+
+def footprint_xz(boxes: np.ndarray) -> np.ndarray:
+    """Ground-plane corners ``(..., 4, 2)`` in ``(x, z)`` of boxes ``(..., 7)``, counter-clockwise.
+
+    ``x = c x_l + s z_l + x0``, ``z = -s x_l + c z_l + z0`` (the first and third rows of ``R(ry)``).
+    """
+    boxes = np.asarray(boxes, dtype=np.float64)
+    w, length = boxes[..., 1:2], boxes[..., 2:3]
+    x0, z0, ry = boxes[..., 3:4], boxes[..., 5:6], boxes[..., 6:7]
+    x_l = _SIGN_L * (length / 2)
+    z_l = _SIGN_W * (w / 2)
+    c, s = np.cos(ry), np.sin(ry)
+    x = c * x_l + s * z_l + x0
+    z = -s * x_l + c * z_l + z0
+    return np.stack([x, z], axis=-1)
+
+
+def _cross(cp1: np.ndarray, cp2: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Both sides of the strict inside test ``(cp2 - cp1) x (p - cp1) > 0`` (left of the edge).
+
+    ``cp1, cp2 (P, 1, 2)``, ``p (P, V, 2)`` -> ``(lhs, rhs)``, each ``(P, V)``; inside is
+    ``lhs > rhs`` exactly as the reference writes it.
+    """
+    lhs = (cp2[..., 0] - cp1[..., 0]) * (p[..., 1] - cp1[..., 1])
+    rhs = (cp2[..., 1] - cp1[..., 1]) * (p[..., 0] - cp1[..., 0])
+    return lhs, rhs
+
+
+def _crossing(s: np.ndarray, e: np.ndarray, cross_s: np.ndarray, cross_e: np.ndarray) -> np.ndarray:
+    """Point where the segment ``s -> e`` crosses the clip line: ``s + t (e - s)``.
+
+    ``t = cross_s / (cross_s - cross_e)`` with ``cross_p = (cp2 - cp1) x (p - cp1)``. Where it is
+    used exactly one of ``cross_s, cross_e`` is positive and the other is not, so the denominator
+    is non-zero and the point lies on the segment. (The reference's line-line formula divides by
+    ``(cp1 - cp2) x (s - e)``, which vanishes for collinear edges: on two identical boxes it
+    returns IoUs such as -2.6 or 1.39; this form agrees with it to rounding elsewhere.)
+    """
+    den = cross_s - cross_e
+    t = cross_s / np.where(den == 0.0, 1.0, den)
+    return s + t[..., None] * (e - s)
+
+
+def clip_convex(subject: np.ndarray, clip: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sutherland-Hodgman clipping of quadrilaterals by convex quadrilaterals, batched.
+
+    ``subject (P, 4, 2)``, ``clip (P, 4, 2)``, both counter-clockwise. Returns the intersection
+    polygons ``(P, 8, 2)`` (vertices past the count are padding) and their vertex counts ``(P,)``.
+    For each clip edge, walking the subject's edges ``s -> e``: emit the crossing point when
+    exactly one of ``s, e`` is inside, then ``e`` when ``e`` is inside.
+    """
+    n_pairs = subject.shape[0]
+    poly = np.asarray(subject, dtype=np.float64)
+    count = np.full(n_pairs, 4, dtype=np.int64)
+    rows = np.arange(n_pairs)[:, None]
+    for k in range(4):
+        width = poly.shape[1]  # 4 + k: each clip adds at most one vertex
+        slot = np.arange(width)
+        cp1 = clip[:, k - 1][:, None, :]  # the reference starts with cp1 = clip[-1]
+        cp2 = clip[:, k][:, None, :]
+        in_use = slot[None, :] < count[:, None]
+        prev = (slot[None, :] - 1) % np.maximum(count, 1)[:, None]
+        s = poly[rows, prev]
+        lhs_e, rhs_e = _cross(cp1, cp2, poly)
+        lhs_s, rhs_s = _cross(cp1, cp2, s)
+        in_e = (lhs_e > rhs_e) & in_use
+        in_s = (lhs_s > rhs_s) & in_use
+        emit_cross = in_e != in_s
+        cross = _crossing(s, poly, lhs_s - rhs_s, lhs_e - rhs_e)
+        candidates = np.stack([cross, poly], axis=2).reshape(n_pairs, 2 * width, 2)
+        keep = np.stack([emit_cross, in_e], axis=2).reshape(n_pairs, 2 * width)
+        # compact the kept candidates to the front; dropped ones go to a scratch slot
+        dest = np.where(keep, np.cumsum(keep, axis=1) - 1, width + 1)
+        out = np.zeros((n_pairs, width + 2, 2))
+        out[rows, dest] = candidates
+        poly = out[:, : width + 1]
+        count = keep.sum(axis=1)
+    return poly, count
+
+
+def polygon_area(poly: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """Shoelace area of padded polygons ``(P, V, 2)`` with ``count (P,)`` vertices -> ``(P,)``.
+
+    ``A = |sum_i (x_i y_{i+1} - y_i x_{i+1})| / 2`` over the first ``count`` vertices (0 below 3).
+    """
+    slot = np.arange(poly.shape[1])
+    nxt = (slot[None, :] + 1) % np.maximum(count, 1)[:, None]
+    q = np.take_along_axis(poly, nxt[..., None], axis=1)
+    terms = poly[..., 0] * q[..., 1] - poly[..., 1] * q[..., 0]
+    terms = np.where(slot[None, :] < count[:, None], terms, 0.0)
+    return np.where(count >= 3, np.abs(terms.sum(axis=1)) * 0.5, 0.0)
+
+
+def _iou_3d_chunk(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    poly, count = clip_convex(footprint_xz(a), footprint_xz(b))
+    area = polygon_area(poly, count)
+    # height overlap: max(0, min(ya, yb) - max(ya - ha, yb - hb))  (y down, y is the bottom)
+    top = np.maximum(a[:, 4] - a[:, 0], b[:, 4] - b[:, 0])
+    height = np.maximum(0.0, np.minimum(a[:, 4], b[:, 4]) - top)
+    inter = area * height
+    # IoU = I / (wa la ha + wb lb hb - I)
+    union = a[:, 1] * a[:, 2] * a[:, 0] + b[:, 1] * b[:, 2] * b[:, 0] - inter
+    return inter / union
+
+
+def iou_3d(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
+    """3D IoU of paired boxes ``(P, 7)``, ``(P, 7)`` (file order ``h w l x y z ry``) -> ``(P,)``."""
+    a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 7)
+    b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 7)
+    if a.shape != b.shape:
+        raise ValueError(f"paired boxes need equal shapes ({a.shape} vs {b.shape})")
+    out = np.empty(a.shape[0])
+    for start in range(0, a.shape[0], CHUNK_PAIRS):
+        stop = start + CHUNK_PAIRS
+        out[start:stop] = _iou_3d_chunk(a[start:stop], b[start:stop])
+    return out
+
+
+def iou_3d_matrix(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
+    """3D IoU of every pair of ``(N, 7)`` and ``(M, 7)`` boxes -> ``(N, M)``."""
+    a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 7)
+    b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 7)
+    ia, ib = np.meshgrid(np.arange(a.shape[0]), np.arange(b.shape[0]), indexing="ij")
+    return iou_3d(a[ia.ravel()], b[ib.ravel()]).reshape(a.shape[0], b.shape[0])

@@ -1,0 +1,71 @@
+"""Presentation of evaluation results: the papers' table (percentages) and JSON (fractions)."""
+
+from __future__ import annotations
+
+import json
+import math
+import numbers
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+__all__ = ["TABLE_COLUMNS", "format_table", "to_json", "write_json"]
+
+# (metric key, is a fraction shown as a percentage)
+TABLE_COLUMNS = (
+    ("AMOTA", True), ("AMOTP", True), ("sAMOTA", True), ("MOTA", True), ("MOTP", True),
+    ("IDS", False), ("FRAG", False), ("MT", True), ("ML", True), ("FP", False), ("FN", False),
+)
+PERCENT = 100.0
+
+
+def _cell(value, percent: bool) -> str:
+    if percent:
+        return f"{PERCENT * value:.2f}" if math.isfinite(value) else "n/a"
+    return f"{int(value)}"
+
+
+def format_table(result: Mapping) -> str:
+    """A text table like the papers' (fractions as percentages, 2 decimals).
+
+    ``result``: one result of :func:`~trackenv.metrics.evaluate` (one row, labelled by its
+    protocol), or a mapping ``{row label: result}`` (one row each).
+    """
+    rows = {str(result.get("protocol", "")): result} if "AMOTA" in result else dict(result)
+    labels = list(rows)
+    header = [""] + [key for key, _ in TABLE_COLUMNS]
+    body = [[label] + [_cell(rows[label][key], pct) for key, pct in TABLE_COLUMNS]
+            for label in labels]
+    widths = [max(len(r[i]) for r in [header] + body) for i in range(len(header))]
+    lines = []
+    for r in [header] + body:
+        cells = [r[0].ljust(widths[0])] + [c.rjust(w) for c, w in zip(r[1:], widths[1:],
+                                                                     strict=True)]
+        lines.append("  ".join(cells).rstrip())
+    return "\n".join(lines)
+
+
+def _plain(value):
+    """JSON-ready copy: numpy scalars to Python, non-finite floats to ``None``."""
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if value is None or isinstance(value, str | bool):
+        return value
+    if isinstance(value, numbers.Integral):
+        return int(value)
+    number = float(value)
+    return number if math.isfinite(number) else None
+
+
+def to_json(result: Mapping) -> dict:
+    """The result as plain JSON types (fractions, integer counts; ``-inf`` MOTA becomes null)."""
+    return _plain(result)
+
+
+def write_json(path: str | os.PathLike, result: Mapping) -> None:
+    """Write :func:`to_json` of ``result`` to ``path`` (indented, keys in result order)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(to_json(result), indent=2) + "\n", encoding="utf-8")

@@ -1,0 +1,236 @@
+"""The recall sweep (AMOTA, AMOTP, sAMOTA) and the public entry points ``evaluate``,
+``evaluate_folders``.
+
+The calls run in the reference's order, the sticky ``valid`` flags carried from one to the next:
+call 0 without score filter, one call per recorded recall level, then the final call at the best
+single threshold. Matches depend only on the threshold, so they are computed once per threshold.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from trackenv.data.v2v4real import (
+    DataFormatError,
+    SeqMapEntry,
+    TrackTable,
+    check_frames_in_range,
+    load_label_folder,
+    read_seqmap,
+    read_tracking,
+)
+from trackenv.metrics.clear import (
+    CATEGORIES,
+    NO_THRESHOLD,
+    PROTOCOLS,
+    EvalParams,
+    PreparedRun,
+    Protocol,
+    clear_metrics,
+    evaluate_call,
+    kept_types,
+    lower_types,
+    match_run,
+    prepare_run,
+)
+
+__all__ = [
+    "METRIC_KEYS",
+    "recall_thresholds",
+    "sweep",
+    "evaluate",
+    "evaluate_folders",
+    "load_track_folder",
+]
+
+FRACTION_KEYS = (
+    "sAMOTA", "AMOTA", "AMOTP", "MOTA", "MOTP", "MOTAL", "MODA", "MODP", "Recall", "Precision",
+    "F1", "FAR", "MT", "PT", "ML",
+)
+COUNT_KEYS = (
+    "TP", "iTP", "FP", "FN", "iFN", "IDS", "FRAG", "GT", "iGT", "GT_trajectories", "TR", "iTR",
+    "TR_trajectories",
+)
+METRIC_KEYS = FRACTION_KEYS + COUNT_KEYS + (
+    "best_threshold", "best_recall_level", "num_recall_points", "per_threshold",
+)
+
+
+def recall_thresholds(
+    scores: np.ndarray, num_gt: int, *, num_sample_points: int = 41
+) -> tuple[list[float], list[float]]:
+    """Score thresholds and their recall levels, the reference's ``getThresholds``.
+
+    Scores sorted descending; for ``i``: ``l = (i + 1) / num_gt``, ``r = (i + 2) / num_gt``
+    (``r = l`` for the last); skip ``i`` when ``(r - cur) < (cur - l)`` and ``i`` is not the last,
+    else record ``(score_i, cur)`` and ``cur += 1 / (num_sample_points - 1)``. The first record
+    (recall 0) is dropped.
+    """
+    ordered = np.sort(np.asarray(scores, dtype=np.float64))[::-1]
+    step = 1 / (num_sample_points - 1.0)
+    last = ordered.size - 1
+    current = 0.0
+    thresholds, recalls = [], []
+    for i, score in enumerate(ordered.tolist()):
+        l_recall = (i + 1) / num_gt
+        r_recall = (i + 2) / num_gt if i < last else l_recall
+        if (r_recall - current) < (current - l_recall) and i < last:
+            continue
+        thresholds.append(score)
+        recalls.append(current)
+        current += step
+    return thresholds[1:], recalls[1:]
+
+
+def _protocol(name: str) -> Protocol:
+    if name not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {sorted(PROTOCOLS)} ({name!r})")
+    return PROTOCOLS[name]
+
+
+def sweep(
+    run: PreparedRun,
+    protocol: Protocol,
+    params: EvalParams,
+    *,
+    match_cache: dict[float, np.ndarray] | None = None,
+) -> dict:
+    """All calls of one evaluation of ``run``; the result dict of :func:`evaluate`.
+
+    ``match_cache`` (threshold -> ``match_run`` result) may be shared between protocols of the
+    same run: the matching does not depend on the protocol.
+    """
+    cache = {} if match_cache is None else match_cache
+    solved: dict[bytes, tuple] = {}
+
+    def call(threshold, valid):
+        if threshold not in cache:
+            cache[threshold] = match_run(run, ~(run.trk_score < threshold), solved=solved)
+        return evaluate_call(run, threshold, valid, protocol, match=cache[threshold])
+
+    valid = np.zeros(run.trk_frame.size, dtype=bool)
+    first, valid = call(NO_THRESHOLD, valid)
+    thresholds, recalls = recall_thresholds(
+        first.tp_scores, first.tp + first.fn, num_sample_points=params.num_sample_points
+    )
+    divisor = params.num_sample_points - 1  # the same whatever the number of recorded points
+    sum_smota = sum_mota = sum_motp = 0.0
+    best_mota, best_threshold, best_recall = 0.0, NO_THRESHOLD, 0.0
+    per_threshold = []
+    for threshold, recall_level in zip(thresholds, recalls, strict=True):
+        counts, valid = call(threshold, valid)
+        m = clear_metrics(counts, run.n_frames, recall_level)
+        sum_smota += m["sMOTA"]
+        sum_mota += m["MOTA"]
+        sum_motp += m["MOTP"]
+        per_threshold.append({
+            "threshold": threshold, "recall_level": recall_level, "sMOTA": m["sMOTA"],
+            "MOTA": m["MOTA"], "MOTP": m["MOTP"], "MT": m["MT"], "ML": m["ML"],
+            "IDS": counts.ids, "FRAG": counts.frag, "F1": m["F1"], "Prec": m["Precision"],
+            "Recall": m["Recall"], "FAR": m["FAR"], "TP": counts.tp, "FP": counts.fp,
+            "FN": counts.fn,
+        })
+        if m["MOTA"] > best_mota:  # the first threshold that beats the best so far
+            best_mota, best_threshold, best_recall = m["MOTA"], threshold, recall_level
+    final, valid = call(best_threshold, valid)
+    m = clear_metrics(final, run.n_frames)
+    result = {
+        "sAMOTA": sum_smota / divisor,
+        "AMOTA": sum_mota / divisor,
+        "AMOTP": sum_motp / divisor,
+    }
+    result.update({k: m[k] for k in FRACTION_KEYS[3:]})
+    result.update({
+        "TP": final.tp, "iTP": final.itp, "FP": final.fp, "FN": final.fn, "iFN": final.ifn,
+        "IDS": final.ids, "FRAG": final.frag, "GT": final.n_gt + final.n_igt, "iGT": final.n_igt,
+        "GT_trajectories": final.n_gt_traj, "TR": final.n_tr, "iTR": final.n_itr,
+        "TR_trajectories": final.n_trk_traj,
+        "best_threshold": best_threshold, "best_recall_level": best_recall,
+        "num_recall_points": len(thresholds), "per_threshold": per_threshold,
+        "protocol": protocol.name,
+    })
+    return result
+
+
+def evaluate(
+    tracks: dict[str, TrackTable],
+    labels: dict[str, TrackTable],
+    seqmap: list[SeqMapEntry],
+    *,
+    protocol: str = "reference",
+    iou_threshold: float = 0.25,
+    category: str = "car",
+) -> dict:
+    """Evaluate tracking results against ground truth (``docs/evaluation-spec.md``).
+
+    ``tracks``, ``labels``: ``{sequence name: table}`` for every sequence of ``seqmap``.
+    Returns fractions (not percentages) and integer counts under the keys of
+    ``reference/metrics.json`` (:data:`METRIC_KEYS`), plus ``"protocol"``.
+    """
+    proto = _protocol(protocol)
+    params = EvalParams(iou_threshold=iou_threshold, category=category)
+    if not seqmap:
+        raise ValueError("the sequence map is empty")
+    return sweep(prepare_run(tracks, labels, seqmap, params), proto, params)
+
+
+def _line_of_row(path: Path, row: int) -> int:
+    """1-based line number of table row ``row`` (the readers skip blank lines)."""
+    with open(path, encoding="utf-8") as fh:
+        nonblank = (n for n, line in enumerate(fh, start=1) if line.strip())
+        for i, lineno in enumerate(nonblank):
+            if i == row:
+                return lineno
+    raise ValueError(f"{path}: row {row} not found")
+
+
+def load_track_folder(
+    folder: str | os.PathLike, seqmap: list[SeqMapEntry], *, category: str = "car"
+) -> dict[str, TrackTable]:
+    """Tracking results of every sequence of ``seqmap``; a missing file, a frame outside the map
+    or a ``category`` box without a track id (-1) is a :class:`DataFormatError`."""
+    if category not in CATEGORIES:
+        raise ValueError(f"category must be one of {sorted(CATEGORIES)} ({category!r})")
+    out: dict[str, TrackTable] = {}
+    for entry in seqmap:
+        path = Path(folder) / f"{entry.name}.txt"
+        if not path.is_file():
+            raise DataFormatError(
+                path, None, f"sequence {entry.name} of the sequence map has no file"
+            )
+        table = read_tracking(path)
+        check_frames_in_range(path, table.frame, entry)
+        bad = np.flatnonzero(kept_types(lower_types(table.type), CATEGORIES[category])
+                             & (table.track_id < 0))
+        if bad.size:
+            raise DataFormatError(path, _line_of_row(path, int(bad[0])),
+                                  f"field 2: a tracked box needs a track id >= 0"
+                                  f" ({int(table.track_id[bad[0]])})")
+        out[entry.name] = table
+    return out
+
+
+def evaluate_folders(
+    tracks_dir: str | os.PathLike,
+    labels_dir: str | os.PathLike,
+    *,
+    seqmap: str | os.PathLike | list[SeqMapEntry] | None = None,
+    protocol: str = "reference",
+    iou_threshold: float = 0.25,
+    category: str = "car",
+) -> dict:
+    """:func:`evaluate` on a folder of result files and a folder of label files.
+
+    ``seqmap``: a sequence-map file or its entries; by default ``seqmap.txt`` in ``labels_dir``.
+    """
+    _protocol(protocol)
+    if seqmap is None:
+        seqmap = Path(labels_dir) / "seqmap.txt"
+    entries = seqmap if isinstance(seqmap, list) else read_seqmap(seqmap)
+    labels = load_label_folder(labels_dir, entries)
+    tracks = load_track_folder(tracks_dir, entries, category=category)
+    return evaluate(tracks, labels, entries, protocol=protocol, iou_threshold=iou_threshold,
+                    category=category)
