@@ -210,7 +210,10 @@ def read_tracking(path, *, allow_score: bool = True, check_duplicates: bool = Tr
         score.append(_parse_float(tokens[17], path, lineno, 17) if len(tokens) == 18 else -1.0)
         linenos.append(lineno)
     values = np.asarray(floats, dtype=np.float64).reshape(-1, 14)
-    _check_positive_dims(path, values[:, 7:10], linenos)
+    # KITTI's DontCare regions carry no 3D box (sizes -1 or -1000): only 2D boxes are checked
+    sized = np.array([t.lower() != "dontcare" for t in types], dtype=bool)
+    sized_lines = [n for n, k in zip(linenos, sized, strict=True) if k]
+    _check_positive_dims(path, values[sized, 7:10], sized_lines)
     return TrackTable(
         frame=np.asarray(frame, dtype=np.int64),
         track_id=np.asarray(track_id, dtype=np.int64),
