@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from trackenv.metrics import PROTOCOLS, evaluate_folders, format_table, write_json
-from trackenv.metrics.clear import CATEGORIES
+from trackenv.metrics import CATEGORIES, PROTOCOLS, evaluate_folders, format_table, write_json
 
 HELP = "evaluate tracking results (AMOTA, AMOTP, sAMOTA, MOTA, MT, ML, IDS, FRAG, ...)"
 
