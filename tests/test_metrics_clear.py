@@ -214,3 +214,11 @@ def test_validation_errors():
     with pytest.raises(ValueError, match="0001 of the sequence map has no labels"):
         evaluate({"0000": table(gt)}, {"0000": table(gt)},
                  [SeqMapEntry("0000", 0, 1), SeqMapEntry("0001", 0, 1)])
+
+
+def test_empty_tracker_and_empty_ground_truth():
+    r = run(gt_track(1, range(3)), [], 3)
+    assert (r["TP"], r["FN"], r["MOTA"], r["ML"], r["AMOTA"]) == (0, 3, 0.0, 1.0, 0.0)
+    assert (r["best_threshold"], r["num_recall_points"]) == (-10000.0, 0)  # nothing beat 0
+    r = run([], gt_track(1, range(3)), 3, protocol="strict")
+    assert r["FP"] == 3 and r["MOTA"] == -np.inf  # no ground truth: MOTA undefined

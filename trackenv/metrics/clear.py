@@ -28,6 +28,8 @@ __all__ = [
     "EvalParams",
     "PreparedRun",
     "CallCounts",
+    "lower_types",
+    "kept_types",
     "prepare_run",
     "match_run",
     "evaluate_call",
@@ -150,6 +152,7 @@ class CallCounts:
 
 
 def lower_types(types: np.ndarray) -> np.ndarray:
+    """Lower-cased type names ``(N,)`` (computed once per distinct name)."""
     uniq, inverse = np.unique(np.asarray(types, dtype=str), return_inverse=True)
     return np.char.lower(uniq)[inverse]
 
@@ -483,7 +486,8 @@ def evaluate_call(
     s = np.bincount(frame, weights=overlap[counted], minlength=run.n_frames)
     modp_sum = float(np.where(n_match > 0, s / np.maximum(n_match, 1), 1.0).sum())
 
-    g = np.where(has, run.trk_id[run.pair_trk[np.maximum(match, 0)]], -1)
+    g = np.full(match.size, -1, dtype=np.int64)  # matched tracker id per GT box, -1 if none
+    g[has] = run.trk_id[run.pair_trk[pairs]]
     ids, frag, mt, pt, ml, n_traj = _trajectory_counts(
         run, g[run.traj_order], gi[run.traj_order]
     )
