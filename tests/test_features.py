@@ -1,4 +1,4 @@
-"""Positional feature, its encoding, the extra inputs and BEV crops."""
+"""Positional feature, its encoding and the extra inputs."""
 
 from __future__ import annotations
 
@@ -11,7 +11,6 @@ from trackenv.features import (
     POS_DIM,
     BevConfig,
     PositionalConfig,
-    bev_crops,
     extra_features,
     positional_feature,
     sinusoidal_encoding,
@@ -29,10 +28,10 @@ def _boxes(gen: torch.Generator, shape) -> torch.Tensor:
 
 
 def _rot(a: torch.Tensor) -> torch.Tensor:
-    """R(a) = [[c, 0, s], [0, 1, 0], [-s, 0, c]] of the evaluation spec, (..., 3, 3)."""
+    """The data's pose rotation (x, y, z) -> (c x - s z, y, s x + c z), (..., 3, 3)."""
     c, s = torch.cos(a), torch.sin(a)
     o, z = torch.ones_like(a), torch.zeros_like(a)
-    return torch.stack([c, z, s, z, o, z, -s, z, c], -1).reshape(a.shape + (3, 3))
+    return torch.stack([c, z, -s, z, o, z, s, z, c], -1).reshape(a.shape + (3, 3))
 
 
 def test_wrap_angle_range_and_identity():
@@ -48,7 +47,7 @@ def test_to_local_inverts_the_pose_transform():
     local = _boxes(gen, (50,))
     pose = torch.cat([(torch.rand(50, 3, generator=gen, dtype=torch.float64) - 0.5) * 40,
                       (torch.rand(50, 1, generator=gen, dtype=torch.float64) - 0.5) * 6], -1)
-    # p_receiver = R(yaw) p_local + t, a_receiver = a_local + yaw
+    # p_receiver = Rot(yaw) p_local + t, a_receiver = a_local + yaw
     p = (_rot(pose[:, 3]) @ local[:, :3, None])[..., 0] + pose[:, :3]
     glob = torch.cat([p, (local[:, 3] + pose[:, 3])[:, None], local[:, 4:]], -1)
     back = to_local(glob, pose)
@@ -124,26 +123,6 @@ def test_extra_features_columns():
     torch.testing.assert_close(x[0, 1], torch.tensor([0.9, 0.0, 1.0, 0.0, 0.0]))
 
 
-def test_bev_crops_of_a_linear_map_are_centred_on_the_detection():
-    cfg = BevConfig(channels=2, x_range=(-50.0, 50.0), z_range=(-20.0, 20.0), crop_m=4.0,
-                    crop_px=4)
-    h, w = 200, 80
-    xs = -50.0 + (torch.arange(h, dtype=torch.float64) + 0.5) * 100.0 / h
-    zs = -20.0 + (torch.arange(w, dtype=torch.float64) + 0.5) * 40.0 / w
-    maps = torch.stack([xs[:, None].expand(h, w), zs[None, :].expand(h, w)])[None]
-    maps = maps.expand(3, 2, h, w).clone().requires_grad_(True)
-    centres = torch.tensor([[10.0, 5.0], [-30.0, -7.5]], dtype=torch.float64).expand(3, 2, 2)
-    crops = bev_crops(maps, centres, config=cfg)
-    assert crops.shape == (3, 2, 2, 4, 4)
-    torch.testing.assert_close(crops[..., 0, :, :].mean((-1, -2)), centres[..., 0])
-    torch.testing.assert_close(crops[..., 1, :, :].mean((-1, -2)), centres[..., 1])
-    # rows run along x, columns along z, 1 m apart
-    torch.testing.assert_close(crops[0, 0, 0, 1:, 0] - crops[0, 0, 0, :-1, 0],
-                               torch.ones(3, dtype=torch.float64))
-    crops.sum().backward()
-    assert maps.grad.abs().sum() > 0
-
-
 @pytest.mark.parametrize("kwargs", [
     {"ranges": ((0.0, 1.0),) * 17},
     {"ranges": ((1.0, 1.0),) * 18},
@@ -155,9 +134,7 @@ def test_positional_config_rejects_bad_values(kwargs):
         PositionalConfig(**kwargs)
 
 
-@pytest.mark.parametrize("kwargs", [
-    {"channels": 0}, {"x_range": (1.0, -1.0)}, {"crop_m": 0.0}, {"crop_px": 0},
-])
+@pytest.mark.parametrize("kwargs", [{"channels": 0}, {"size": 0}])
 def test_bev_config_rejects_bad_values(kwargs):
     with pytest.raises(ValueError):
         BevConfig(**kwargs)

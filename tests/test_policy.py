@@ -37,7 +37,7 @@ def _obs(seed: int = 0, *, bev: BevConfig | None = None) -> TensorDict:
                     cav=torch.arange(C).view(1, C, 1).expand(B, C, D).clone(), det_mask=mask,
                     batch_size=[B])
     if bev is not None:
-        td["bev"] = torch.randn(B, C, D, bev.channels, bev.crop_px, bev.crop_px, generator=gen)
+        td["bev"] = torch.randn(B, C, D, bev.channels, bev.size, bev.size, generator=gen)
     return td
 
 
@@ -97,7 +97,7 @@ def test_per_cav_networks_are_separate():
 
 
 def test_bev_branch_runs_and_changes_output():
-    bev = BevConfig(channels=4, crop_px=6)
+    bev = BevConfig(channels=4, size=6)
     net = CovarianceNet(CovarianceNetConfig(use_bev=True, bev=bev, hidden=(16,), bev_channels=8))
     _randomise_head(net)
     obs = _obs(bev=bev)

@@ -14,9 +14,10 @@ Positional feature (DMSTrack paper, 18 values, index table):
 | 13..17 | ``f_l2g = (tx, ty, tz, yaw, r_t)`` | the CAV-to-receiver transform |
 
 ``r = sqrt(x^2 + z^2)`` is the ground-plane range (the paper's ``sqrt(x^2 + y^2)`` in LiDAR axes,
-where ``y`` is not vertical). A CAV pose is ``(tx, ty, tz, yaw)``: a point ``p`` of the CAV's
-frame is ``R(yaw) p + t`` in the receiver's frame, ``R(a) = [[c, 0, s], [0, 1, 0], [-s, 0, c]]``
-(the evaluation spec's box rotation), so a box in the CAV's frame has yaw ``a - yaw``.
+where ``y`` is not vertical). A CAV pose is ``(tx, ty, tz, yaw)`` as in the data
+(``trackenv.data.synthetic``; heading ``(cos ry, sin ry)`` in the ``(x, z)`` plane): a point
+``(x, y, z)`` of the CAV's frame is ``(c x - s z + tx, y + ty, s x + c z + tz)`` in the
+receiver's frame and a yaw ``a`` is ``a + yaw``.
 
 Each value is clamped to its configured range ``[lo, hi]`` and mapped linearly to
 ``[-pi, pi]``; angles are wrapped to ``[-pi, pi)`` first. Values that cannot be known are marked
@@ -48,7 +49,6 @@ __all__ = [
     "sinusoidal_encoding",
     "extra_features",
     "extra_dim",
-    "bev_crops",
 ]
 
 POS_DIM = 18
@@ -98,31 +98,21 @@ class PositionalConfig:
 
 @dataclass(frozen=True)
 class BevConfig:
-    """Geometry of BEV feature maps and of the per-detection crops taken from them.
+    """Shape of the per-detection BEV maps ``(channels, size, size)``.
 
-    A map ``(ch, H, W)`` covers ``x in x_range`` along its rows (``H``) and ``z in z_range`` along
-    its columns (``W``), in the frame of the CAV that made it. A crop is the axis-aligned square of
-    ``crop_m`` metres centred on the detection, resampled bilinearly to ``crop_px x crop_px``
-    (zeros outside the map).
+    The synthetic data carries one map per detection (``trackenv.data.synthetic``: 2 channels,
+    ``8 x 8`` cells over ``bev_extent`` metres centred on the detection, rows along ``x``); the
+    V2V4Real files carry none.
     """
 
-    channels: int = 8
-    x_range: tuple[float, ...] = (-100.0, 100.0)
-    z_range: tuple[float, ...] = (-100.0, 100.0)
-    crop_m: float = 8.0
-    crop_px: int = 8
+    channels: int = 2
+    size: int = 8
 
     def __post_init__(self):
         if self.channels < 1:
             raise ValueError(f"channels must be >= 1, got {self.channels}")
-        for name in ("x_range", "z_range"):
-            pair = getattr(self, name)
-            if not (len(pair) == 2 and pair[1] > pair[0]):
-                raise ValueError(f"{name} must be (lo, hi) with hi > lo, got {pair}")
-        if not self.crop_m > 0:
-            raise ValueError(f"crop_m must be > 0, got {self.crop_m}")
-        if self.crop_px < 1:
-            raise ValueError(f"crop_px must be >= 1, got {self.crop_px}")
+        if self.size < 1:
+            raise ValueError(f"size must be >= 1, got {self.size}")
 
 
 def wrap_angle(a: torch.Tensor) -> torch.Tensor:
@@ -134,16 +124,17 @@ def to_local(boxes: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
     """Box centres and yaws in a CAV's frame.
 
     ``boxes (..., 7)`` internal order in the receiver's frame; ``pose (..., 4)`` ``(tx, ty, tz,
-    yaw)`` broadcastable to ``boxes[..., :4]``. Returns ``(..., 4)``: ``(x, y, z, a)`` with
-    ``p_local = R(yaw)^T (p - t)`` and ``a_local = wrap(a - yaw)``.
+    yaw)`` broadcastable to ``boxes[..., :4]``. Returns ``(..., 4)``: ``(x, y, z, a)``, the
+    inverse of the pose map: ``x_l = c dx + s dz``, ``z_l = -s dx + c dz`` with ``d = p - t``,
+    ``a_l = wrap(a - yaw)``.
     """
     dx = boxes[..., 0] - pose[..., 0]
     dy = boxes[..., 1] - pose[..., 1]
     dz = boxes[..., 2] - pose[..., 2]
     c, s = torch.cos(pose[..., 3]), torch.sin(pose[..., 3])
-    # R(yaw)^T = [[c, 0, -s], [0, 1, 0], [s, 0, c]]
-    x_l = c * dx - s * dz
-    z_l = s * dx + c * dz
+    # (x_l, z_l) = Rot(-yaw) (dx, dz), Rot(a) = [[c, -s], [s, c]] in the (x, z) plane
+    x_l = c * dx + s * dz
+    z_l = -s * dx + c * dz
     a_l = wrap_angle(boxes[..., 3] - pose[..., 3])
     return torch.stack(torch.broadcast_tensors(x_l, dy, z_l, a_l), dim=-1)
 
@@ -248,37 +239,3 @@ def extra_features(
     sender = valid[..., SENDER_RANGE_INDEX].to(score.dtype)
     rng = pos[..., SENDER_RANGE_INDEX].to(score.dtype) / math.pi * sender
     return torch.cat([score.unsqueeze(-1), one_hot, rng.unsqueeze(-1), sender.unsqueeze(-1)], -1)
-
-
-def bev_crops(
-    maps: torch.Tensor,
-    centres: torch.Tensor,
-    *,
-    config: BevConfig = BevConfig(),
-) -> torch.Tensor:
-    """Crops of BEV maps around detections, differentiable in ``maps``.
-
-    Args:
-        maps: ``(N, ch, H, W)``: one map per sender (flatten ``(B, C)`` into ``N``).
-        centres: ``(N, D, 2)`` ground-plane centres ``(x, z)`` in the map's frame.
-        config: map extent and crop size.
-
-    Returns:
-        ``(N, D, ch, crop_px, crop_px)``.
-    """
-    n, ch = maps.shape[:2]
-    d = centres.shape[1]
-    px = config.crop_px
-    offsets = (torch.arange(px, dtype=centres.dtype, device=centres.device) + 0.5) / px - 0.5
-    offsets = offsets * config.crop_m
-    # sample point (row u along x, column v along z) of each crop cell
-    u = centres[..., 0, None, None] + offsets[:, None]
-    v = centres[..., 1, None, None] + offsets[None, :]
-    (x0, x1), (z0, z1) = config.x_range, config.z_range
-    # grid_sample's normalised coordinates: gx indexes width (z), gy indexes height (x)
-    gx = 2.0 * (v - z0) / (z1 - z0) - 1.0
-    gy = 2.0 * (u - x0) / (x1 - x0) - 1.0
-    grid = torch.stack(torch.broadcast_tensors(gx, gy), dim=-1).reshape(n, d * px, px, 2)
-    out = F.grid_sample(maps, grid.to(maps.dtype), mode="bilinear", padding_mode="zeros",
-                        align_corners=False)
-    return out.reshape(n, ch, d, px, px).permute(0, 2, 1, 3, 4)
