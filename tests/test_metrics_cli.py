@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import subprocess
@@ -45,13 +44,7 @@ def folders(tmp_path):
     return tracks, labels
 
 
-@pytest.fixture
-def eval_only(monkeypatch):
-    """``cli.main`` with only the eval sub-command (the others belong to other modules)."""
-    monkeypatch.setattr(cli, "COMMANDS", ("eval",))
-
-
-def test_eval_prints_table_and_writes_json(folders, tmp_path, capsys, eval_only):
+def test_eval_prints_table_and_writes_json(folders, tmp_path, capsys):
     tracks, labels = folders
     out = tmp_path / "out" / "m.json"
     assert cli.main(["eval", "--tracks", str(tracks), "--labels", str(labels),
@@ -70,7 +63,7 @@ def test_eval_prints_table_and_writes_json(folders, tmp_path, capsys, eval_only)
     assert printed[1].split()[4] == f"{100 * result['MOTA']:.2f}"
 
 
-def test_eval_strict_and_explicit_seqmap(folders, tmp_path, capsys, eval_only):
+def test_eval_strict_and_explicit_seqmap(folders, tmp_path, capsys):
     tracks, labels = folders
     seqmap = tmp_path / "one.txt"
     write_seqmap(seqmap, [SeqMapEntry("0001", 0, 1)])
@@ -82,7 +75,7 @@ def test_eval_strict_and_explicit_seqmap(folders, tmp_path, capsys, eval_only):
     assert capsys.readouterr().out.splitlines()[1].startswith("strict")
 
 
-def test_bad_value_is_a_one_line_error(folders, capsys, eval_only):
+def test_bad_value_is_a_one_line_error(folders, capsys):
     tracks, labels = folders
     path = tracks / "0001.txt"
     lines = path.read_text().splitlines()
@@ -95,7 +88,7 @@ def test_bad_value_is_a_one_line_error(folders, capsys, eval_only):
     assert f"{path}:2" in err and "'north'" in err
 
 
-def test_missing_sequence_is_a_one_line_error(folders, capsys, eval_only):
+def test_missing_sequence_is_a_one_line_error(folders, capsys):
     tracks, labels = folders
     (tracks / "0001.txt").unlink()
     assert cli.main(["eval", "--tracks", str(tracks), "--labels", str(labels)]) == 2
@@ -103,12 +96,6 @@ def test_missing_sequence_is_a_one_line_error(folders, capsys, eval_only):
     assert err.count("\n") == 1 and str(tracks / "0001.txt") in err
 
 
-def _all_commands_present() -> bool:
-    return all(importlib.util.find_spec(f"trackenv.commands.{c}") for c in cli.COMMANDS)
-
-
-@pytest.mark.skipif(not _all_commands_present(),
-                    reason="the console script loads every sub-command; some are not written yet")
 def test_console_script(folders, tmp_path):
     tracks, labels = folders
     script = Path(sys.executable).parent / "trackenv"

@@ -5,11 +5,12 @@ Three formats (see ``../shared/data/v2v4real/README.md`` and the evaluation spec
 | file | separator | fields |
 |---|---|---|
 | detection | ``,`` | ``frame, type, x1, y1, x2, y2, score, h, w, l, x, y, z, ry, alpha`` (15) |
-| label / tracking result | space | ``frame id type trunc occ alpha x1 y1 x2 y2 h w l x y z ry [score]`` (17 or 18) |
+| label / result | space | ``frame id type trunc occ alpha x1 y1 x2 y2 h w l x y z ry [score]`` |
 | sequence map | space | ``seq empty first_frame last_frame`` (4) |
 
-Every reader validates each line and raises :class:`DataFormatError` naming the file, the line
-number (1-based) and the offending value. Nothing is silently dropped. Empty files are valid (a
+Label lines have 17 fields, result lines 17 or 18 (the last is the score). Every reader
+validates each line and raises :class:`DataFormatError` naming the file, the line number
+(1-based) and the offending value. Nothing is silently dropped. Empty files are valid (a
 sequence without detections). Boxes keep the file order ``(h, w, l, x, y, z, ry)``; the tracker
 converts to its internal ``(x, y, z, ry, l, w, h)``.
 """
@@ -119,7 +120,9 @@ def _parse_float(token: str, path, lineno: int, column: int) -> float:
     try:
         value = float(token)
     except ValueError:
-        raise DataFormatError(path, lineno, f"field {column + 1} is not a number ({token!r})") from None
+        raise DataFormatError(
+            path, lineno, f"field {column + 1} is not a number ({token!r})"
+        ) from None
     if not math.isfinite(value):
         raise DataFormatError(path, lineno, f"field {column + 1} is not finite ({token!r})")
     return value
@@ -148,6 +151,44 @@ def _lines(path):
 
 def read_detections(path) -> DetectionTable:
     """Read one AB3DMOT detection file (comma separated, 15 fields a line)."""
+    fast = _fast_numeric(path, ",", N_DET_FIELDS, int_columns=(0, 1))
+    values, linenos = fast if fast is not None else _slow_detections(path)
+    _check_positive_dims(path, values[:, 7:10], linenos)
+    return DetectionTable(
+        frame=values[:, 0].astype(np.int64),
+        type=values[:, 1].astype(np.int64),
+        box2d=values[:, 2:6].copy(),
+        score=values[:, 6].copy(),
+        box3d=values[:, 7:14].copy(),
+        alpha=values[:, 14].copy(),
+    )
+
+
+def _fast_numeric(path, sep: str | None, n_fields: int, *, int_columns=()):
+    """All-numeric file parsed in bulk, or None if any line is off (the slow path then says where).
+
+    Returns ``(values (N, n_fields) float64, line numbers)``.
+    """
+    linenos, tokens = [], []
+    for lineno, line in _lines(path):
+        linenos.append(lineno)
+        tokens.append(line.split(sep))
+    if any(len(t) != n_fields for t in tokens):
+        return None
+    try:
+        values = np.array(tokens, dtype=np.float64).reshape(-1, n_fields)
+    except ValueError:
+        return None
+    if not np.isfinite(values).all():
+        return None
+    ints = values[:, list(int_columns)]
+    if (ints != np.round(ints)).any() or (values[:, 0] < 0).any():
+        return None
+    return values, linenos
+
+
+def _slow_detections(path):
+    """Line-by-line parse of a detection file that raises on the first bad line."""
     rows, linenos = [], []
     for lineno, line in _lines(path):
         linenos.append(lineno)
@@ -160,16 +201,7 @@ def read_detections(path) -> DetectionTable:
         dtype = _parse_int(tokens[1], path, lineno, 1)
         rows.append([frame, dtype] + [_parse_float(t, path, lineno, i + 2) for i, t in
                                       enumerate(tokens[2:])])
-    values = np.asarray(rows, dtype=np.float64).reshape(-1, N_DET_FIELDS)
-    _check_positive_dims(path, values[:, 7:10], linenos)
-    return DetectionTable(
-        frame=values[:, 0].astype(np.int64),
-        type=values[:, 1].astype(np.int64),
-        box2d=values[:, 2:6].copy(),
-        score=values[:, 6].copy(),
-        box3d=values[:, 7:14].copy(),
-        alpha=values[:, 14].copy(),
-    )
+    return np.asarray(rows, dtype=np.float64).reshape(-1, N_DET_FIELDS), linenos
 
 
 def _check_positive_dims(path, hwl: np.ndarray, linenos: list[int]) -> None:
