@@ -176,3 +176,19 @@ def test_real_labels(v2v4real):
     assert len(seqmap) == 9 and sum(e.num_frames for e in seqmap) == 1993
     assert sum(len(t) for t in labels.values()) == 31419
     assert all(set(t.type) == {"Car"} for t in labels.values())
+
+
+def test_bulk_and_line_by_line_parsers_agree(v2v4real, monkeypatch):
+    """The bulk fast path and the validating line-by-line parser read the same tables."""
+    import trackenv.data.v2v4real as io
+
+    tracks = sorted((v2v4real / "reference" / "tracks" / "cobevt_ab3dmot").glob("0*.txt"))[:2]
+    dets = sorted((v2v4real / "detections" / "pointpillars" / "test" / "1").glob("0*.txt"))[:2]
+    fast = [read_tracking(p) for p in tracks] + [read_detections(p) for p in dets]
+    monkeypatch.setattr(io, "_fast_tracking", lambda *a, **k: None)
+    monkeypatch.setattr(io, "_fast_numeric", lambda *a, **k: None)
+    slow = [read_tracking(p) for p in tracks] + [read_detections(p) for p in dets]
+    for a, b in zip(fast, slow, strict=True):
+        for name in a.__dataclass_fields__:
+            x, y = getattr(a, name), getattr(b, name)
+            assert x.dtype == y.dtype and np.array_equal(x, y), name

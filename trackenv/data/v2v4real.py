@@ -218,9 +218,12 @@ def read_tracking(path, *, allow_score: bool = True, check_duplicates: bool = Tr
     ``check_duplicates`` a repeated ``(frame, track_id)`` with ``track_id >= 0`` is an error
     (KITTI's DontCare rows use id -1 and may repeat).
     """
+    allowed = (N_TRK_FIELDS, N_TRK_FIELDS + 1) if allow_score else (N_TRK_FIELDS,)
+    fast = _fast_tracking(path, allowed, check_duplicates=check_duplicates)
+    if fast is not None:
+        return fast
     frame, track_id, types, floats, score, linenos = [], [], [], [], [], []
     seen: dict[tuple[int, int], int] = {}
-    allowed = (N_TRK_FIELDS, N_TRK_FIELDS + 1) if allow_score else (N_TRK_FIELDS,)
     for lineno, line in _lines(path):
         tokens = line.split()
         if len(tokens) not in allowed:
@@ -256,6 +259,42 @@ def read_tracking(path, *, allow_score: bool = True, check_duplicates: bool = Tr
         box2d=values[:, 3:7].copy(),
         box3d=values[:, 7:14].copy(),
         score=np.asarray(score, dtype=np.float64),
+    )
+
+
+def _fast_tracking(path, allowed: tuple[int, ...], *, check_duplicates: bool):
+    """A well-formed tracking file parsed in bulk, or None (the slow path then says where)."""
+    tokens = [line.split() for _, line in _lines(path)]
+    if not tokens:
+        return None
+    n = len(tokens[0])
+    if n not in allowed or any(len(t) != n for t in tokens):
+        return None
+    try:
+        numeric = np.array([t[:2] + t[3:] for t in tokens], dtype=np.float64)
+    except ValueError:
+        return None
+    if not np.isfinite(numeric).all():
+        return None
+    ids = numeric[:, :2]
+    if (ids != np.round(ids)).any() or (ids[:, 0] < 0).any() or (ids[:, 1] < -1).any():
+        return None
+    types = np.array([t[2] for t in tokens], dtype=object)
+    sized = np.array([t.lower() != "dontcare" for t in types], dtype=bool)
+    if (numeric[sized][:, 9:12] <= 0).any():
+        return None
+    frame, track_id = ids[:, 0].astype(np.int64), ids[:, 1].astype(np.int64)
+    if check_duplicates:
+        keyed = track_id >= 0
+        keys = frame[keyed] * (int(track_id.max()) + 1) + track_id[keyed]
+        if np.unique(keys).size != keys.size:
+            return None
+    values = numeric[:, 2:16]
+    return TrackTable(
+        frame=frame, track_id=track_id, type=types,
+        truncation=values[:, 0].copy(), occlusion=values[:, 1].copy(), alpha=values[:, 2].copy(),
+        box2d=values[:, 3:7].copy(), box3d=values[:, 7:14].copy(),
+        score=numeric[:, 16].copy() if n == N_TRK_FIELDS + 1 else np.full(len(tokens), -1.0),
     )
 
 
