@@ -1,0 +1,224 @@
+"""Data association of AB3DMOT: affinity matrices, gating, Hungarian and greedy matching.
+
+Affinities are similarities (larger is better): the geometric measures of
+:mod:`trackenv.geometry` (``giou_3d``, ``iou_3d``, ``giou_bev``, ``iou_bev``) or minus a distance
+(``dist_3d``, ``dist_bev``, ``mahalanobis``). A metric's ``threshold`` is its own unit: an overlap
+for the overlap metrics (a match needs ``affinity >= threshold``), a distance for the distance
+metrics (a match needs ``distance <= threshold``); :func:`min_affinity` converts it.
+
+Matching follows AB3DMOT exactly: assign on the whole matrix (Hungarian on ``-affinity`` or
+greedy), then reject the assigned pairs below the threshold. Unmatched detections come out in
+the order that decides new track ids: the never-assigned ones in index order, then the rejected
+ones in match order.
+
+Nothing here needs gradients: indices are computed in numpy (torch inputs are detached).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.optimize import linear_sum_assignment
+
+from trackenv import geometry
+
+__all__ = [
+    "METRICS",
+    "DISTANCE_METRICS",
+    "ALGORITHMS",
+    "Matching",
+    "BatchMatching",
+    "affinity",
+    "pairwise_affinity",
+    "min_affinity",
+    "gate",
+    "hungarian_match",
+    "greedy_match",
+    "match",
+    "associate",
+]
+
+OVERLAP_METRICS = ("giou_3d", "iou_3d", "giou_bev", "iou_bev")
+DISTANCE_METRICS = ("dist_3d", "dist_bev", "mahalanobis")
+METRICS = OVERLAP_METRICS + DISTANCE_METRICS
+ALGORITHMS = ("hungarian", "greedy")
+
+
+def affinity(det, trk, metric: str, *, innovation=None):
+    """Affinity of broadcastable boxes ``det (..., 7)`` and ``trk (..., 7)`` -> ``(...)``.
+
+    ``mahalanobis`` needs ``innovation (..., 7)``, the diagonal of ``S = H P H^T + R``; its
+    distance is ``sqrt(sum(d^2 / S))`` with ``d = det - trk`` and the yaw difference folded into
+    ``[-pi/2, pi/2]`` as AB3DMOT does. Numpy or torch, like :mod:`trackenv.geometry`.
+    """
+    if metric in OVERLAP_METRICS or metric in ("dist_3d", "dist_bev"):
+        value = geometry.MEASURES[metric](det, trk)
+        return value if metric in OVERLAP_METRICS else -value
+    if metric != "mahalanobis":
+        raise ValueError(f"unknown affinity metric {metric!r}; expected one of {METRICS}")
+    if innovation is None:
+        raise ValueError("metric 'mahalanobis' needs the innovation variances (innovation=...)")
+    diff = det - trk
+    yaw = geometry.yaw_difference_correction(diff[..., 3])
+    sq = diff * diff
+    sq_yaw = yaw * yaw
+    terms = sq / innovation
+    total = terms[..., :3].sum(-1) + sq_yaw / innovation[..., 3] + terms[..., 4:].sum(-1)
+    return -(total ** 0.5)
+
+
+def pairwise_affinity(det, trk, metric: str, *, innovation=None):
+    """All pairs ``det (..., D, 7)`` x ``trk (..., K, 7)`` -> ``(..., D, K)``.
+
+    ``innovation`` (mahalanobis only) broadcasts to ``(..., D, K, 7)``.
+    """
+    return affinity(det[..., :, None, :], trk[..., None, :, :], metric, innovation=innovation)
+
+
+def min_affinity(metric: str, threshold: float) -> float:
+    """The smallest affinity a match may have: ``threshold``, or ``-threshold`` for distances."""
+    if metric not in METRICS:
+        raise ValueError(f"unknown affinity metric {metric!r}; expected one of {METRICS}")
+    return -float(threshold) if metric in DISTANCE_METRICS else float(threshold)
+
+
+def gate(aff, min_aff: float):
+    """Pairs allowed to match: ``aff >= min_aff`` (compared in float64, as numpy 1.x does)."""
+    return np.asarray(aff, dtype=np.float64) >= min_aff
+
+
+@dataclass(frozen=True)
+class Matching:
+    """One association: ``matches (M, 2)`` rows ``(det, trk)`` in match order (int64),
+    ``unmatched_dets (U,)`` in birth order, ``unmatched_trks (V,)`` ascending."""
+
+    matches: np.ndarray
+    unmatched_dets: np.ndarray
+    unmatched_trks: np.ndarray
+
+
+def _finish(pairs: np.ndarray, aff: np.ndarray, min_aff: float) -> Matching:
+    """AB3DMOT's bookkeeping after an assignment ``pairs (M, 2)`` in match order."""
+    n_det, n_trk = aff.shape
+    assigned_det = np.zeros(n_det, dtype=bool)
+    assigned_det[pairs[:, 0]] = True
+    ok = gate(aff[pairs[:, 0], pairs[:, 1]], min_aff)
+    unmatched_dets = np.concatenate([np.flatnonzero(~assigned_det), pairs[~ok, 0]])
+    matched_trk = np.zeros(n_trk, dtype=bool)
+    matched_trk[pairs[ok, 1]] = True
+    return Matching(pairs[ok], unmatched_dets.astype(np.int64), np.flatnonzero(~matched_trk))
+
+
+def hungarian_match(aff: np.ndarray, min_aff: float) -> Matching:
+    """Hungarian assignment maximising the total affinity (``linear_sum_assignment(-aff)``)."""
+    aff = np.asarray(aff)
+    if aff.size == 0:
+        return _finish(np.zeros((0, 2), dtype=np.int64), aff, min_aff)
+    rows, cols = linear_sum_assignment(-aff)
+    return _finish(np.stack([rows, cols], 1).astype(np.int64), aff, min_aff)
+
+
+def greedy_match(aff: np.ndarray, min_aff: float) -> Matching:
+    """Greedy assignment: pairs by increasing cost ``-aff`` (stable sort of the flattened
+    matrix), first come first served."""
+    aff = np.asarray(aff)
+    n_det, n_trk = aff.shape
+    order = np.argsort(-aff.reshape(-1), kind="stable")
+    det_used = np.zeros(n_det, dtype=bool)
+    trk_used = np.zeros(n_trk, dtype=bool)
+    pairs = []
+    for flat in order.tolist():
+        d, t = divmod(flat, n_trk)
+        if det_used[d] or trk_used[t]:
+            continue
+        det_used[d] = trk_used[t] = True
+        pairs.append((d, t))
+        if len(pairs) == min(n_det, n_trk):
+            break
+    return _finish(np.asarray(pairs, dtype=np.int64).reshape(-1, 2), aff, min_aff)
+
+
+def match(aff: np.ndarray, min_aff: float, algorithm: str) -> Matching:
+    """:func:`hungarian_match` or :func:`greedy_match` by name."""
+    if algorithm == "hungarian":
+        return hungarian_match(aff, min_aff)
+    if algorithm == "greedy":
+        return greedy_match(aff, min_aff)
+    raise ValueError(f"unknown matching algorithm {algorithm!r}; expected one of {ALGORITHMS}")
+
+
+@dataclass(frozen=True)
+class BatchMatching:
+    """Association of ``B`` environments (index arrays, ``-1`` = none).
+
+    ``trk_to_det (B, K)``: the detection matched to each track slot; ``det_to_trk (B, D)``: the
+    track slot matched to each detection; ``births (B, D)``: unmatched valid detections in birth
+    order, padded with -1; ``num_births (B,)``.
+    """
+
+    trk_to_det: np.ndarray
+    det_to_trk: np.ndarray
+    births: np.ndarray
+    num_births: np.ndarray
+
+
+def _numpy(x, dtype=None):
+    if isinstance(x, torch.Tensor):
+        x = x.detach().cpu().numpy()
+    return np.asarray(x, dtype=dtype)
+
+
+def associate(
+    det, det_valid, trk, trk_valid, *, metric: str, threshold: float, algorithm: str,
+    det_var=None, trk_var=None, affinity_dtype=np.float32,
+) -> BatchMatching:
+    """Associate detections ``det (B, D, 7)`` with tracks ``trk (B, K, 7)`` per environment.
+
+    Only valid detections (``det_valid (B, D)``) and tracks (``trk_valid (B, K)``) take part,
+    tracks in slot order. The affinities of all valid pairs of all environments are computed in
+    one vectorized float64 call and stored as ``affinity_dtype`` (float32, as AB3DMOT does).
+    ``mahalanobis`` needs ``det_var (B, D, 7)`` (diag R) and ``trk_var (B, K, 7)`` (diag of
+    ``H P H^T``). Inputs may be numpy or torch; the result is numpy.
+    """
+    det = _numpy(det, np.float64)
+    trk = _numpy(trk, np.float64)
+    det_valid = _numpy(det_valid, bool)
+    trk_valid = _numpy(trk_valid, bool)
+    n_env, n_det = det_valid.shape
+    n_trk = trk_valid.shape[1]
+    min_aff = min_affinity(metric, threshold)
+    det_idx = [np.flatnonzero(det_valid[b]) for b in range(n_env)]
+    trk_idx = [np.flatnonzero(trk_valid[b]) for b in range(n_env)]
+    env = np.concatenate([np.full(len(d) * len(t), b) for b, (d, t) in
+                          enumerate(zip(det_idx, trk_idx, strict=True))]).astype(np.int64)
+    pd = np.concatenate([np.repeat(d, len(t)) for d, t in zip(det_idx, trk_idx, strict=True)])
+    pk = np.concatenate([np.tile(t, len(d)) for d, t in zip(det_idx, trk_idx, strict=True)])
+    pd, pk = pd.astype(np.int64), pk.astype(np.int64)
+    innovation = None
+    if metric == "mahalanobis":
+        if det_var is None or trk_var is None:
+            raise ValueError("metric 'mahalanobis' needs det_var and trk_var")
+        innovation = _numpy(trk_var, np.float64)[env, pk] + _numpy(det_var, np.float64)[env, pd]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        values = affinity(det[env, pd], trk[env, pk], metric, innovation=innovation)
+    values = values.astype(affinity_dtype)
+    trk_to_det = np.full((n_env, n_trk), -1, dtype=np.int64)
+    det_to_trk = np.full((n_env, n_det), -1, dtype=np.int64)
+    births = np.full((n_env, n_det), -1, dtype=np.int64)
+    num_births = np.zeros(n_env, dtype=np.int64)
+    offset = 0
+    for b in range(n_env):
+        d, t = det_idx[b], trk_idx[b]
+        size = len(d) * len(t)
+        block = values[offset:offset + size].reshape(len(d), len(t))
+        offset += size
+        result = match(block, min_aff, algorithm)
+        md, mt = d[result.matches[:, 0]], t[result.matches[:, 1]]
+        trk_to_det[b, mt] = md
+        det_to_trk[b, md] = mt
+        new = d[result.unmatched_dets]
+        births[b, :len(new)] = new
+        num_births[b] = len(new)
+    return BatchMatching(trk_to_det, det_to_trk, births, num_births)
