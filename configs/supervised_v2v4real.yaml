@@ -1,0 +1,36 @@
+# Supervised covariance network on V2V4Real (train split only; 5 train sequences held out
+# for choosing the epoch; the test split is only reported).
+data:
+  source: v2v4real
+  detections:
+    - /work/shared/data/v2v4real/detections/pointpillars/train/ego
+    - /work/shared/data/v2v4real/detections/pointpillars/train/1
+  labels: /work/shared/data/v2v4real/labels/train
+  val_sequences: ["0001", "0009", "0016", "0022", "0028"]
+  test_detections:
+    - /work/shared/data/v2v4real/detections/pointpillars/test/ego
+    - /work/shared/data/v2v4real/detections/pointpillars/test/1
+  test_labels: /work/shared/data/v2v4real/labels/test
+net:
+  num_cavs: 2
+  use_positional: true
+  use_extra: true
+  use_bev: false
+  hidden: [256, 128]
+  shared: true
+  positional:
+    num_frequencies: 16
+action_scale: 1.0
+window: 10
+segment_frames: 100
+batch_segments: 8
+epochs: 20
+lr: 0.001
+weight_decay: 0.00001
+grad_clip: 1.0
+gate: 2.0
+seed: 0
+select: amota
+protocol: reference
+out_dir: runs/supervised_v2v4real
+checkpoint: checkpoints/v2v4real_supervised.pt
