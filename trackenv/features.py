@@ -192,6 +192,7 @@ def positional_feature(
     hi = raw.new_tensor([r[1] for r in config.ranges])
     # v_n = -pi + 2 pi (clamp(v, lo, hi) - lo) / (hi - lo)
     pos = -math.pi + 2.0 * math.pi * (torch.minimum(torch.maximum(raw, lo), hi) - lo) / (hi - lo)
+    pos = pos.clamp(-math.pi, math.pi)  # rounding stays inside [-pi, pi] in the tensor's dtype
     valid = pose_validity(pose_valid)
     return torch.where(valid, pos, 0.0), valid
 

@@ -1,0 +1,532 @@
+"""The functional environment: batched ``reset`` / ``step`` on TensorDicts around the tracker.
+
+One environment step is one frame of one (sub-)sequence. ``B`` environments run side by side,
+each on its own episode (a sequence of :class:`TrackData`, from a start frame, for a number of
+frames), all through one call of :func:`trackenv.tracker.step`.
+
+Observation of a frame (TensorDict, batch ``[B]``; ``C`` CAVs, ``D`` padded detections per CAV,
+``M`` output slots; the data's float dtype unless noted):
+
+| key | shape | meaning |
+|---|---|---|
+| ``boxes`` | ``(B, C, D, 7)`` | detections in the receiver's frame, ``(x, y, z, ry, l, w, h)`` |
+| ``score`` | ``(B, C, D)`` | detection scores |
+| ``det_mask`` | ``(B, C, D)`` bool | real detections (the rest is padding) |
+| ``cav`` | ``(B, C, D)`` int64 | sending CAV of each entry (0 = receiver) |
+| ``pos`` | ``(B, C, D, 18)`` | positional feature, normalised (:mod:`trackenv.features`) |
+| ``pos_valid`` | ``(B, C, D, 18)`` bool | which positional values are known |
+| ``bev`` | ``(B, C, D, ch, S, S)`` | BEV map per detection (only where the data has maps) |
+| ``t`` | ``(B,)`` int64 | index of this frame in the episode |
+| ``tracks`` | TensorDict ``(B, M)`` | the previous frame's output (empty after a reset) |
+
+``tracks`` holds ``box (B, M, 7)``, ``track_id (B, M)`` int64, ``score (B, M)``, ``valid (B, M)``
+bool and ``row (B, M)`` int64 (data row of each track's last matched detection): the emitted
+tracks in output order (reverse creation), padded to ``M`` (:func:`num_output_slots`).
+
+Action: ``(B, C, D, 10)`` in ``[-1, 1]`` (clamped), one 10-vector per detection; masked entries
+are ignored. The tracker gets the residual ``s = action_scale * action`` of DMSTrack's learned
+covariance ``d = (sqrt(diag(P0_def)) + s)^2`` (clamped at ``min_variance``), ``P0 = diag(d)`` for a
+track born from the detection and ``R = diag(d[:7])`` for an update with it. Zero actions give the
+constant-covariance ``dmstrack`` tracker.
+
+Reward ``(B, 1)``: minus the mean DMSTrack regression error of this frame,
+``-sum / max(pairs, 1)`` of :func:`trackenv.tracker.tracking_loss` (ground truth greedily paired
+with the live tracks within ``gate`` metres, BEV centre distance; L2 norm of the 7-vector
+difference). Frames without a pair give 0. Differentiable in the actions.
+
+Episodes end by truncation only: after ``length`` frames (``window`` frames, or the whole
+sequence when ``window`` is None); ``done = truncated``, nothing terminates. A fresh tracker
+(``frame_count = 0``, no tracks) starts each episode, so a window is tracked as if its first
+frame began the sequence.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from trackenv import geometry, tracker
+from trackenv.data import synthetic
+from trackenv.data.v2v4real import (
+    DetectionTable,
+    SeqMapEntry,
+    TrackTable,
+    load_detection_folders,
+    load_label_folder,
+    read_seqmap,
+)
+from trackenv.features import positional_feature
+from trackenv.sequence import TYPE_NAMES, pad_detections
+
+__all__ = [
+    "ACTION_DIM",
+    "EnvConfig",
+    "TrackData",
+    "load_v2v4real",
+    "from_scenario",
+    "default_data",
+    "sample_episodes",
+    "whole_sequences",
+    "reset",
+    "observe",
+    "step",
+    "where_reset",
+    "rollout_tracks",
+    "num_output_slots",
+]
+
+ACTION_DIM = 10
+_DTYPES = {"float32": torch.float32, "float64": torch.float64}
+_POSE_DIM = 4
+_DONTCARE = "dontcare"
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Parameters of the environment.
+
+    ``preset``: tracker preset (:meth:`trackenv.tracker.TrackerConfig.preset`). ``window``:
+    episode length in frames (None: whole sequences; sequences shorter than a window are not
+    used). ``action_scale``: ``s = action_scale * action``. ``gate``: reward gating distance (m).
+    ``dtype``: float dtype of the tracker and the observations (None: the preset's).
+    ``use_bev``: put the data's BEV maps into the observation (ignored when it has none).
+    """
+
+    preset: str = "dmstrack"
+    window: int | None = 10
+    action_scale: float = 2.0
+    gate: float = 4.0
+    dtype: str | None = None
+    use_bev: bool = True
+
+    def __post_init__(self):
+        tracker.TrackerConfig.preset(self.preset)
+        if self.window is not None and (isinstance(self.window, bool) or self.window < 1):
+            raise ValueError(f"window must be None or >= 1, got {self.window!r}")
+        if not (math.isfinite(self.action_scale) and self.action_scale > 0):
+            raise ValueError(f"action_scale must be > 0, got {self.action_scale}")
+        if not (math.isfinite(self.gate) and self.gate > 0):
+            raise ValueError(f"gate must be > 0, got {self.gate}")
+        if self.dtype is not None and self.dtype not in _DTYPES:
+            raise ValueError(f"dtype must be None or one of {sorted(_DTYPES)}, got {self.dtype!r}")
+
+    def tracker_config(self) -> tracker.TrackerConfig:
+        """The tracker's configuration (the preset, with ``dtype`` when given)."""
+        if self.dtype is None:
+            return tracker.TrackerConfig.preset(self.preset)
+        return tracker.TrackerConfig.preset(self.preset, dtype=self.dtype)
+
+    @property
+    def torch_dtype(self) -> torch.dtype:
+        return self.tracker_config().torch_dtype
+
+
+@dataclass(frozen=True)
+class TrackData:
+    """``N`` sequences as padded tensors (``T`` frames, ``C`` CAVs, ``D`` detections, ``G`` labels).
+
+    | field | shape | meaning |
+    |---|---|---|
+    | ``boxes`` | ``(N, T, C, D, 7)`` | detections, internal order, receiver's frame |
+    | ``score``, ``det_mask`` | ``(N, T, C, D)`` | scores; real detections |
+    | ``row`` | ``(N, T, C, D)`` int64 | row in the CAV tables concatenated (-1: padding) |
+    | ``pose`` | ``(N, T, C, 4)`` | CAV pose ``(tx, ty, tz, yaw)`` as the receiver knows it |
+    | ``pose_valid`` | ``(N, T, C)`` bool | whether the pose is known |
+    | ``bev`` | ``(N, T, C, D, ch, S, S)`` or None | BEV map per detection |
+    | ``gt_boxes`` | ``(N, T, G, 7)`` | ground truth, internal order |
+    | ``gt_mask`` | ``(N, T, G)`` bool | real labels (DontCare rows left out) |
+    | ``length`` | ``(N,)`` int64 | frames of each sequence |
+
+    ``entries`` are the sequence-map entries, ``tables`` each sequence's detection tables (CAV
+    order), ``cav_names`` the CAVs' folder names.
+    """
+
+    entries: tuple[SeqMapEntry, ...]
+    cav_names: tuple[str, ...]
+    tables: tuple[tuple[DetectionTable, ...], ...]
+    length: torch.Tensor
+    boxes: torch.Tensor
+    score: torch.Tensor
+    det_mask: torch.Tensor
+    row: torch.Tensor
+    pose: torch.Tensor
+    pose_valid: torch.Tensor
+    gt_boxes: torch.Tensor
+    gt_mask: torch.Tensor
+    bev: torch.Tensor | None = None
+
+    @property
+    def num_sequences(self) -> int:
+        return len(self.entries)
+
+    @property
+    def num_cavs(self) -> int:
+        return self.det_mask.shape[2]
+
+    @property
+    def max_detections(self) -> int:
+        return self.det_mask.shape[3]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(e.name for e in self.entries)
+
+    def to(self, dtype: torch.dtype) -> TrackData:
+        """The same data with float tensors in ``dtype``."""
+        fields = {f: getattr(self, f).to(dtype) for f in ("boxes", "score", "pose", "gt_boxes")}
+        if self.bev is not None:
+            fields["bev"] = self.bev.to(dtype)
+        return _replace(self, **fields)
+
+
+def _replace(data: TrackData, **changes) -> TrackData:
+    return dataclasses.replace(data, **changes)
+
+
+def _pad_labels(entries: Sequence[SeqMapEntry], labels: Sequence[TrackTable]):
+    """Labels as one CAV's detections, padded like them: ``(N, T, G, 7)`` and ``(N, T, G)``."""
+    rows = []
+    for entry, lab in zip(entries, labels, strict=True):
+        keep = (lab.track_id >= 0) & np.array([_DONTCARE not in str(t).lower() for t in lab.type],
+                                               dtype=bool).reshape(-1)
+        n = int(keep.sum())
+        table = DetectionTable(frame=lab.frame[keep], type=np.zeros(n, dtype=np.int64),
+                               box2d=lab.box2d[keep].reshape(-1, 4), score=np.zeros(n),
+                               box3d=lab.box3d[keep].reshape(-1, 7), alpha=lab.alpha[keep])
+        rows.append((entry, [table]))
+    padded = pad_detections(rows)
+    return padded.boxes[:, :, 0].transpose(0, 1), padded.mask[:, :, 0].transpose(0, 1)
+
+
+def _build(entries, cav_names, tables, labels, *, pose=None, pose_valid=None, bev=None
+           ) -> TrackData:
+    """Pad per-sequence tables into a :class:`TrackData` (float64)."""
+    batch = pad_detections(list(zip(entries, tables, strict=True)))
+    n, t_max, c = len(entries), batch.boxes.shape[0], batch.num_cavs
+    gt_boxes, gt_mask = _pad_labels(entries, labels)
+    if pose is None:
+        pose = torch.zeros(n, t_max, c, _POSE_DIM, dtype=torch.float64)
+        pose_valid = torch.zeros(n, t_max, c, dtype=torch.bool)
+        pose_valid[:, :, 0] = True  # the receiver's own pose is the identity
+    return TrackData(
+        entries=tuple(entries), cav_names=tuple(cav_names),
+        tables=tuple(tuple(t) for t in tables),
+        length=torch.as_tensor(batch.num_frames, dtype=torch.int64),
+        boxes=batch.boxes.transpose(0, 1).contiguous(),
+        score=batch.score.transpose(0, 1).contiguous(),
+        det_mask=batch.mask.transpose(0, 1).contiguous(),
+        row=batch.row.transpose(0, 1).contiguous(),
+        pose=pose, pose_valid=pose_valid, gt_boxes=gt_boxes.contiguous(),
+        gt_mask=gt_mask.contiguous(),
+        bev=None if bev is None else bev(batch.row.transpose(0, 1)),
+    )
+
+
+def load_v2v4real(data_root, *, split: str = "test", cavs: Sequence[str] = ("ego", "1"),
+                  detector: str = "pointpillars") -> TrackData:
+    """The V2V4Real files: ``data_root/detections/<detector>/<split>/<cav>/NNNN.txt`` per CAV
+    (receiver first) and ``data_root/labels/<split>/``. No CAV poses and no BEV maps: only the
+    receiver's pose (the identity) is known."""
+    root = Path(data_root)
+    if not cavs:
+        raise ValueError("cavs must name at least one CAV folder")
+    seqmap = read_seqmap(root / "labels" / split / "seqmap.txt")
+    folders = [root / "detections" / detector / split / c for c in cavs]
+    dets = load_detection_folders(folders, seqmap)
+    labels = load_label_folder(root / "labels" / split, seqmap)
+    return _build(seqmap, cavs, [dets[e.name] for e in seqmap], [labels[e.name] for e in seqmap])
+
+
+def from_scenario(scenario) -> TrackData:
+    """A synthetic :class:`trackenv.data.synthetic.Scenario`: detections, labels, the poses as
+    the receiver estimates them (all known) and one BEV map per detection."""
+    seqs = scenario.sequences
+    entries = scenario.seqmap
+    n, t_max, c = len(seqs), max(s.num_frames for s in seqs), seqs[0].num_cavs
+    pose = torch.zeros(n, t_max, c, _POSE_DIM, dtype=torch.float64)
+    pose_valid = torch.zeros(n, t_max, c, dtype=torch.bool)
+    for i, s in enumerate(seqs):
+        cav_pose = torch.from_numpy(np.asarray(s.cav_pose, dtype=np.float64))  # (C, T, 4)
+        pose[i, :s.num_frames] = cav_pose.transpose(0, 1)
+        pose_valid[i, :s.num_frames] = True
+    maps = [np.concatenate([d.bev for d in s.cav]) for s in seqs]
+
+    def bev(row: torch.Tensor) -> torch.Tensor:
+        shape = maps[0].shape[1:]
+        out = torch.zeros(row.shape + shape, dtype=torch.float64)
+        for i, m in enumerate(maps):
+            r = row[i]
+            valid = r >= 0
+            out[i][valid] = torch.from_numpy(m.astype(np.float64))[r[valid]]
+        return out
+
+    return _build(entries, scenario.cav_names, [list(s.detections) for s in seqs],
+                  [s.labels for s in seqs], pose=pose, pose_valid=pose_valid, bev=bev)
+
+
+@functools.lru_cache(maxsize=4)
+def default_data(*, seed: int = 0, split: str = "train") -> TrackData:
+    """The embedded synthetic scenario (:func:`trackenv.data.synthetic.generate`, defaults);
+    cached (the data is never modified)."""
+    return from_scenario(synthetic.generate(synthetic.SynthConfig(), seed=seed, split=split))
+
+
+def num_output_slots(data: TrackData, config: EnvConfig) -> int:
+    """``M = max_age * C * D``: a bound on the tracks output in one frame (each has been updated
+    or born from a distinct detection in the last ``max_age`` frames)."""
+    return config.tracker_config().max_age * data.num_cavs * data.max_detections
+
+
+# ----------------------------------------------------------------------------- episodes
+
+
+def sample_episodes(data: TrackData, batch_size: int, *, window: int | None,
+                    generator: torch.Generator) -> TensorDict:
+    """Draw ``batch_size`` episodes: ``seq``, ``start``, ``length`` ``(B,)`` int64.
+
+    With a ``window`` every window of every sequence at least that long is equally likely; without
+    one each sequence is equally likely and runs from its first frame to its last.
+    """
+    lengths = data.length
+    if window is None:
+        seq = torch.randint(len(lengths), (batch_size,), generator=generator)
+        return TensorDict(seq=seq, start=torch.zeros_like(seq), length=lengths[seq],
+                          batch_size=[batch_size])
+    count = (lengths - window + 1).clamp_min(0)  # windows per sequence
+    total = int(count.sum())
+    if total == 0:
+        raise ValueError(f"no sequence has {window} frames (window); longest has "
+                         f"{int(lengths.max())}")
+    k = torch.randint(total, (batch_size,), generator=generator)
+    ends = torch.cumsum(count, 0)
+    seq = torch.searchsorted(ends, k, right=True)
+    start = k - (ends[seq] - count[seq])
+    return TensorDict(seq=seq, start=start, length=torch.full_like(seq, window),
+                      batch_size=[batch_size])
+
+
+def whole_sequences(data: TrackData, sequences: Sequence[int]) -> TensorDict:
+    """Episodes running the given sequences (indices into ``data``) from start to end."""
+    seq = torch.as_tensor(list(sequences), dtype=torch.int64)
+    if seq.numel() == 0 or (seq < 0).any() or (seq >= data.num_sequences).any():
+        raise ValueError(f"sequence indices must lie in 0..{data.num_sequences - 1}, got "
+                         f"{list(sequences)}")
+    return TensorDict(seq=seq, start=torch.zeros_like(seq), length=data.length[seq],
+                      batch_size=[len(seq)])
+
+
+# ----------------------------------------------------------------------------- reset / step
+
+
+def _frame_index(state: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(seq, frame)`` of each environment's current frame (the last one once done)."""
+    t = torch.minimum(state["t"], state["length"] - 1)
+    return state["seq"], state["start"] + t
+
+
+def _empty_tracks(batch: int, slots: int, dtype: torch.dtype) -> TensorDict:
+    none = torch.full((batch, slots), -1, dtype=torch.int64)
+    return TensorDict(
+        box=torch.zeros(batch, slots, 7, dtype=dtype), track_id=none,
+        score=torch.zeros(batch, slots, dtype=dtype),
+        valid=torch.zeros(batch, slots, dtype=torch.bool), row=none.clone(),
+        batch_size=[batch],
+    )
+
+
+def _output_tracks(out: TensorDict, slots: int) -> TensorDict:
+    """The emitted tracks of a tracker step in output order (decreasing creation index), padded
+    to ``slots``: ``box``, ``track_id``, ``score``, ``valid`` and ``row`` (the data row of the
+    track's last matched detection). ``box`` keeps its gradient."""
+    emit = out["emit"]
+    batch, k = emit.shape
+    n_emit = int(emit.sum(1).max())
+    if n_emit > slots:
+        raise RuntimeError(f"{n_emit} tracks emitted in one frame, more than the {slots} slots")
+    key = torch.where(emit, out["order"], -1)
+    if k < slots:
+        key = torch.cat([key, key.new_full((batch, slots - k), -1)], 1)
+    index = torch.sort(key, dim=1, descending=True, stable=True).indices[:, :slots]
+    valid = key.gather(1, index) >= 0
+    safe = index.clamp_max(k - 1)
+    box = out["box"].gather(1, safe.unsqueeze(-1).expand(batch, slots, out["box"].shape[-1]))
+    return TensorDict(
+        box=torch.where(valid.unsqueeze(-1), box, 0.0),
+        track_id=torch.where(valid, out["track_id"].gather(1, safe), -1),
+        score=torch.where(valid, out["score"].gather(1, safe), 0.0),
+        valid=valid,
+        row=torch.where(valid, out["extra", "row"].gather(1, safe), -1),
+        batch_size=[batch],
+    )
+
+
+def observe(data: TrackData, state: TensorDict, *, config: EnvConfig) -> TensorDict:
+    """The observation of each environment's current frame (without ``tracks``)."""
+    seq, frame = _frame_index(state)
+    boxes = data.boxes[seq, frame]
+    mask = data.det_mask[seq, frame] & (state["t"] < state["length"])[:, None, None]
+    pos, pos_valid = positional_feature(boxes, data.pose[seq, frame].unsqueeze(-2),
+                                        data.pose_valid[seq, frame].unsqueeze(-1))
+    batch, c, d = mask.shape
+    obs = {
+        "boxes": boxes,
+        "score": data.score[seq, frame],
+        "det_mask": mask,
+        "cav": torch.arange(c).view(1, c, 1).expand(batch, c, d),
+        "pos": pos.to(boxes.dtype),
+        "pos_valid": pos_valid,
+        "t": state["t"],
+    }
+    if config.use_bev and data.bev is not None:
+        obs["bev"] = data.bev[seq, frame]
+    return TensorDict(obs, batch_size=[batch])
+
+
+def reset(data: TrackData, episodes: TensorDict, *, config: EnvConfig
+          ) -> tuple[TensorDict, TensorDict]:
+    """Start the episodes ``episodes`` (``seq``, ``start``, ``length``, batch ``[B]``).
+
+    Returns ``(state, obs)``: ``state`` holds the episodes, ``t = 0`` and a fresh tracker under
+    ``"tracker"``; ``obs`` is the first frame's observation.
+    """
+    batch = episodes.batch_size[0]
+    cfg = config.tracker_config()
+    state = TensorDict(
+        seq=episodes["seq"], start=episodes["start"], length=episodes["length"],
+        t=torch.zeros(batch, dtype=torch.int64),
+        tracker=tracker.init_state(batch, cfg, capacity=num_output_slots(data, config)),
+        batch_size=[batch],
+    )
+    obs = observe(data, state, config=config)
+    obs["tracks"] = _empty_tracks(batch, num_output_slots(data, config), data.boxes.dtype)
+    return state, obs
+
+
+def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: EnvConfig
+         ) -> tuple[TensorDict, TensorDict, torch.Tensor, torch.Tensor]:
+    """Track the current frame with ``action (B, C, D, 10)``; returns ``(state, obs, reward,
+    done)``: the advanced state, the next frame's observation (with this frame's output
+    ``tracks``), ``reward (B, 1)`` and ``done (B, 1)`` bool (the episode's last frame was
+    tracked). Environments already done track nothing and get reward 0. Out of place throughout.
+    """
+    cfg = config.tracker_config()
+    seq, frame = _frame_index(state)
+    active = state["t"] < state["length"]
+    mask = data.det_mask[seq, frame] & active[:, None, None]
+    # s = action_scale * clamp(action, -1, 1), ignored at padded detections
+    s = config.action_scale * action.clamp(-1.0, 1.0)
+    s = torch.where(mask.unsqueeze(-1), s, 0.0)
+    trk, out = tracker.step(state["tracker"], data.boxes[seq, frame], data.score[seq, frame],
+                            mask, cfg, residuals=s, extra={"row": data.row[seq, frame]})
+    gt_mask = data.gt_mask[seq, frame] & active[:, None]
+    total, pairs = tracker.tracking_loss(out, data.gt_boxes[seq, frame], gt_mask, gate=config.gate)
+    reward = torch.where(active, -total / pairs.clamp_min(1).to(total.dtype), 0.0).unsqueeze(-1)
+    t = state["t"] + active.to(torch.int64)
+    new_state = TensorDict(seq=state["seq"], start=state["start"], length=state["length"], t=t,
+                           tracker=trk, batch_size=state.batch_size)
+    obs = observe(data, new_state, config=config)
+    out["emit"] = out["emit"] & active.unsqueeze(-1)
+    obs["tracks"] = _output_tracks(out, num_output_slots(data, config))
+    done = (t >= state["length"]).unsqueeze(-1)
+    return new_state, obs, reward, done
+
+
+def where_reset(mask: torch.Tensor, fresh: TensorDict, old: TensorDict) -> TensorDict:
+    """Element-wise ``fresh if mask else old`` over batch ``[B]`` (``mask (B,)`` bool); tensors of
+    different sizes along dim 1 (tracker slots) are padded first with ``fresh``'s empty rows."""
+    def pick(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        if a.dim() > 1 and a.shape[1] != b.shape[1]:
+            a, b = _pad_slots(a, b)
+        return torch.where(mask.reshape((-1,) + (1,) * (a.dim() - 1)), a, b)
+
+    return fresh.apply(pick, old)
+
+
+def _pad_slots(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pad the smaller of two slot-major tensors along dim 1 with copies of ``a``'s last slot
+    (an empty slot of a fresh tracker)."""
+    k = max(a.shape[1], b.shape[1])
+    if a.shape[1] < k:
+        a = torch.cat([a, a[:, -1:].expand((a.shape[0], k - a.shape[1]) + a.shape[2:])], 1)
+    if b.shape[1] < k:
+        b = torch.cat([b, a[:, -1:].expand((b.shape[0], k - b.shape[1]) + b.shape[2:])], 1)
+    return a, b
+
+
+Policy = Callable[[TensorDict], TensorDict]
+
+
+def rollout_tracks(data: TrackData, *, config: EnvConfig = EnvConfig(),
+                   policy: Policy | None = None, sequences: Sequence[int] | None = None,
+                   batch_size: int | None = None) -> dict[str, TrackTable]:
+    """Track whole sequences through :func:`step`; returns ``{name: TrackTable}``.
+
+    ``policy`` maps an observation TensorDict to one with ``"action" (B, C, D, 10)`` (e.g.
+    :func:`trackenv.policy.covariance_module`); None gives zero actions (constant covariance).
+    ``sequences`` (indices, default all) run ``batch_size`` at a time (default: all as one batch);
+    the results do not depend on the batching. Ids run on across the sequences in the given
+    order, as AB3DMOT's global counter (and :func:`trackenv.sequence.run_batch`) numbers them.
+    Runs without gradients; the episode length is each sequence's (``config.window`` unused).
+    """
+    order = list(range(data.num_sequences)) if sequences is None else list(sequences)
+    size = len(order) if batch_size is None else batch_size
+    if size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    first_id = config.tracker_config().first_id
+    tables: dict[str, TrackTable] = {}
+    ids_used = 0
+    with torch.no_grad():
+        for lo in range(0, len(order), size):
+            group = order[lo:lo + size]
+            state, obs = reset(data, whole_sequences(data, group), config=config)
+            chunks = []
+            while bool((state["t"] < state["length"]).any()):
+                t_now = state["t"]
+                action = (torch.zeros(obs["boxes"].shape[:-1] + (ACTION_DIM,),
+                                      dtype=obs["boxes"].dtype)
+                          if policy is None else policy(obs)["action"])
+                state, obs, _, _ = step(data, state, action, config=config)
+                chunks.append((t_now, obs["tracks"]))
+            created = state["tracker", "next_id"] - first_id
+            offsets = ids_used + torch.cumsum(created, 0) - created
+            ids_used += int(created.sum())
+            for b, seq in enumerate(group):
+                tables[data.entries[seq].name] = _track_table(data, seq, b, chunks,
+                                                              int(offsets[b]))
+    return tables
+
+
+def _track_table(data: TrackData, seq: int, b: int, chunks, id_offset: int) -> TrackTable:
+    """Rows of environment ``b`` (running sequence ``seq``) from the collected frames."""
+    frames, boxes, ids, scores, rows = [], [], [], [], []
+    for t_now, tracks in chunks:
+        valid = tracks["valid"][b]
+        n = int(valid.sum())
+        frames.append(np.full(n, int(t_now[b]), dtype=np.int64))
+        boxes.append(tracks["box"][b][valid].to(torch.float64).numpy())
+        ids.append(tracks["track_id"][b][valid].numpy())
+        scores.append(tracks["score"][b][valid].to(torch.float64).numpy())
+        rows.append(tracks["row"][b][valid].numpy())
+    t, box, tid, score, row = (np.concatenate(v) for v in (frames, boxes, ids, scores, rows))
+    cat = data.tables[seq]
+    types = np.concatenate([tab.type for tab in cat])
+    alpha = np.concatenate([tab.alpha for tab in cat])
+    box2d = np.concatenate([tab.box2d for tab in cat]).reshape(-1, 4)
+    n = len(t)
+    return TrackTable(
+        frame=(data.entries[seq].first + t).astype(np.int64),
+        track_id=(tid + id_offset).astype(np.int64),
+        type=np.array([TYPE_NAMES.get(int(v), str(int(v))) for v in types[row]], dtype=object),
+        truncation=np.zeros(n), occlusion=np.zeros(n),
+        alpha=alpha[row].astype(np.float64), box2d=box2d[row].astype(np.float64),
+        box3d=geometry.internal_to_file(box.reshape(-1, 7)),
+        score=score,
+    )
