@@ -73,6 +73,7 @@ __all__ = [
     "load_v2v4real",
     "from_scenario",
     "default_data",
+    "load_data",
     "sample_episodes",
     "whole_sequences",
     "reset",
@@ -277,6 +278,16 @@ def default_data(*, seed: int = 0, split: str = "train") -> TrackData:
     """The embedded synthetic scenario (:func:`trackenv.data.synthetic.generate`, defaults);
     cached (the data is never modified)."""
     return from_scenario(synthetic.generate(synthetic.SynthConfig(), seed=seed, split=split))
+
+
+def load_data(*, data_root=None, split: str | None = None, cavs: Sequence[str] = ("ego", "1"),
+              detector: str = "pointpillars", data_seed: int = 0) -> TrackData:
+    """The envs' data: the V2V4Real files under ``data_root`` (split ``test`` by default), else
+    the embedded synthetic scenario drawn with ``data_seed`` (split ``train`` by default)."""
+    if data_root is not None:
+        return load_v2v4real(data_root, split=split or "test", cavs=tuple(cavs),
+                             detector=detector)
+    return default_data(seed=data_seed, split=split or "train")
 
 
 def num_output_slots(data: TrackData, config: EnvConfig) -> int:

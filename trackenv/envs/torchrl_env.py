@@ -70,11 +70,8 @@ class TrackEnv(EnvBase):
         if torch.device(device).type != "cpu":
             raise ValueError(f"device must be cpu, got {device}")
         if data is None:
-            if data_root is not None:
-                data = core.load_v2v4real(data_root, split=split or "test", cavs=tuple(cavs),
-                                          detector=detector)
-            else:
-                data = core.default_data(seed=data_seed, split=split or "train")
+            data = core.load_data(data_root=data_root, split=split, cavs=cavs, detector=detector,
+                                  data_seed=data_seed)
         super().__init__(batch_size=batch_size, device=device)
         self.config = core.EnvConfig() if config is None else config
         self.data = data.to(self.config.torch_dtype)
