@@ -18,6 +18,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -39,6 +40,7 @@ __all__ = [
     "run_batch",
     "track_sequences",
     "communication_cost",
+    "find_seqmap",
     "BYTES_PER_FLOAT",
     "BOX_FLOATS",
     "COVARIANCE_FLOATS",
@@ -126,6 +128,26 @@ def pad_detections(sequences: Sequence[tuple[SeqMapEntry, Sequence[DetectionTabl
         mask=torch.from_numpy(mask),
         row=torch.from_numpy(row),
         tables=tuple(tuple(tables) for _, tables in sequences),
+    )
+
+
+def find_seqmap(folder) -> Path:
+    """The sequence map of a detection folder: ``FOLDER/seqmap.txt`` if present, else the labels'
+    map of the same split, ``ROOT/labels/SPLIT/seqmap.txt`` for a folder
+    ``ROOT/detections/DETECTOR/SPLIT[/CAV]`` (e.g. ``.../detections/pointpillars/test/ego`` ->
+    ``.../labels/test/seqmap.txt``). Raises ``FileNotFoundError`` naming the places looked at."""
+    folder = Path(folder)
+    tried = [folder / "seqmap.txt"]
+    parts = folder.resolve().parts
+    if "detections" in parts:
+        i = len(parts) - 1 - parts[::-1].index("detections")
+        if len(parts) > i + 2:
+            tried.append(Path(*parts[:i]) / "labels" / parts[i + 2] / "seqmap.txt")
+    for path in tried:
+        if path.is_file():
+            return path
+    raise FileNotFoundError(
+        "no sequence map given (--seqmap) and none found at " + " or ".join(map(str, tried))
     )
 
 

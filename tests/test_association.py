@@ -1,0 +1,139 @@
+"""Association: affinities, threshold semantics, Hungarian / greedy matching, birth order."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from trackenv import association as A
+from trackenv import geometry as G
+
+
+def _boxes(rng, n):
+    b = np.zeros((n, 7))
+    b[:, [0, 2]] = rng.uniform(-6, 6, (n, 2))
+    b[:, 1] = rng.uniform(-1, 1, n)
+    b[:, 3] = rng.uniform(-math.pi, math.pi, n)
+    b[:, 4:] = rng.uniform(1, 4, (n, 3))
+    return b
+
+
+def _best_assignment(aff):
+    """Brute force: the assignment of min(D, K) pairs with the largest total affinity."""
+    n_det, n_trk = aff.shape
+    best, best_pairs = -np.inf, None
+    if n_det <= n_trk:
+        for cols in itertools.permutations(range(n_trk), n_det):
+            total = aff[np.arange(n_det), cols].sum()
+            if total > best:
+                best, best_pairs = total, list(zip(range(n_det), cols, strict=True))
+    else:
+        for rows in itertools.permutations(range(n_det), n_trk):
+            total = aff[rows, np.arange(n_trk)].sum()
+            if total > best:
+                best, best_pairs = total, list(zip(rows, range(n_trk), strict=True))
+    return best, best_pairs
+
+
+def test_metrics_and_threshold_semantics():
+    rng = np.random.default_rng(0)
+    det, trk = _boxes(rng, 4), _boxes(rng, 5)
+    for metric in ("giou_3d", "iou_3d", "giou_bev", "iou_bev"):
+        np.testing.assert_allclose(A.pairwise_affinity(det, trk, metric),
+                                   G.pairwise(metric, det, trk))
+    np.testing.assert_allclose(A.pairwise_affinity(det, trk, "dist_3d"),
+                               -G.pairwise("dist_3d", det, trk))
+    np.testing.assert_allclose(A.pairwise_affinity(det, trk, "dist_bev"),
+                               -G.pairwise("dist_bev", det, trk))
+    assert A.min_affinity("giou_3d", -0.2) == -0.2
+    assert A.min_affinity("dist_3d", 2.0) == -2.0  # a distance threshold is a distance
+    with pytest.raises(ValueError, match="unknown affinity metric"):
+        A.min_affinity("cosine", 0.1)
+
+
+def test_mahalanobis_matches_ab3dmot_formula():
+    rng = np.random.default_rng(1)
+    det, trk = _boxes(rng, 3), _boxes(rng, 4)
+    S = rng.uniform(0.5, 3, (3, 4, 7))
+    got = A.pairwise_affinity(det, trk, "mahalanobis", innovation=S)
+    for d in range(3):
+        for t in range(4):
+            diff = det[d] - trk[t]
+            diff[3] = float(G.yaw_difference_correction(np.float64(diff[3])))
+            want = math.sqrt(diff @ np.linalg.inv(np.diag(S[d, t])) @ diff)
+            assert got[d, t] == pytest.approx(-want)
+    with pytest.raises(ValueError, match="innovation"):
+        A.pairwise_affinity(det, trk, "mahalanobis")
+
+
+def test_hungarian_is_optimal_and_rejects_below_threshold():
+    rng = np.random.default_rng(2)
+    for shape in [(3, 5), (5, 3), (4, 4)]:
+        aff = rng.uniform(-1, 1, shape).astype(np.float32)
+        result = A.hungarian_match(aff, -0.2)
+        _, pairs = _best_assignment(aff.astype(np.float64))
+        accepted = sorted((d, t) for d, t in pairs if aff[d, t] >= -0.2)
+        assert sorted(map(tuple, result.matches.tolist())) == accepted
+        rejected = [d for d, t in pairs if aff[d, t] < -0.2]
+        never = sorted(set(range(shape[0])) - {d for d, _ in pairs})
+        assert result.unmatched_dets.tolist() == never + sorted(rejected)
+
+
+def test_unmatched_order_never_assigned_then_rejected():
+    # three detections, one track: det 0 wins the assignment but is rejected
+    aff = np.array([[-0.5], [-0.9], [-0.95]], dtype=np.float32)
+    result = A.hungarian_match(aff, -0.2)
+    assert result.matches.shape == (0, 2)
+    assert result.unmatched_dets.tolist() == [1, 2, 0]
+    assert result.unmatched_trks.tolist() == [0]
+    # accepted matches leave the others in index order
+    aff = np.array([[0.1, -0.9], [0.5, 0.6], [-0.99, -0.3]], dtype=np.float32)
+    result = A.hungarian_match(aff, -0.2)
+    assert sorted(map(tuple, result.matches.tolist())) == [(0, 0), (1, 1)]
+    assert result.unmatched_dets.tolist() == [2]
+    empty = A.hungarian_match(np.zeros((2, 0), dtype=np.float32), -0.2)
+    assert empty.unmatched_dets.tolist() == [0, 1] and empty.matches.shape == (0, 2)
+
+
+def test_greedy_first_come_first_served_in_stable_cost_order():
+    aff = np.array([[0.9, 0.8], [0.85, 0.1]], dtype=np.float32)
+    greedy = A.greedy_match(aff, -0.2)
+    assert greedy.matches.tolist() == [[0, 0], [1, 1]]  # greedy takes 0.9 first
+    hungarian = A.hungarian_match(aff, -0.2)
+    assert sorted(map(tuple, hungarian.matches.tolist())) == [(0, 1), (1, 0)]  # 1.65 > 1.0
+    tie = np.array([[0.5, 0.5], [0.5, 0.5]], dtype=np.float32)
+    assert A.greedy_match(tie, -0.2).matches.tolist() == [[0, 0], [1, 1]]  # stable
+    rejected = np.array([[-0.5], [0.4], [-0.3]], dtype=np.float32)
+    result = A.greedy_match(rejected, -0.2)
+    assert result.matches.tolist() == [[1, 0]]
+    assert result.unmatched_dets.tolist() == [0, 2]
+    with pytest.raises(ValueError, match="unknown matching algorithm"):
+        A.match(aff, -0.2, "auction")
+
+
+def test_associate_batch_equals_per_environment_matching():
+    rng = np.random.default_rng(3)
+    det = _boxes(rng, 2 * 6).reshape(2, 6, 7)
+    trk = det[:, [1, 0, 3, 2, 5, 4]] + rng.normal(0, 0.3, (2, 6, 7)) * [1, 0, 1, 0, 0, 0, 0]
+    det_valid = np.array([[1, 1, 1, 1, 0, 1], [1, 0, 1, 1, 1, 1]], dtype=bool)
+    trk_valid = np.array([[1, 1, 0, 1, 1, 1], [1, 1, 1, 1, 1, 0]], dtype=bool)
+    for algorithm in A.ALGORITHMS:
+        batch = A.associate(torch.tensor(det), torch.tensor(det_valid), trk, trk_valid,
+                            metric="giou_3d", threshold=-0.2, algorithm=algorithm)
+        for b in range(2):
+            d, t = np.flatnonzero(det_valid[b]), np.flatnonzero(trk_valid[b])
+            aff = A.pairwise_affinity(det[b, d], trk[b, t], "giou_3d").astype(np.float32)
+            ref = A.match(aff, -0.2, algorithm)
+            assert sorted(zip(batch.trk_to_det[b][batch.trk_to_det[b] >= 0].tolist(),
+                              np.flatnonzero(batch.trk_to_det[b] >= 0).tolist(), strict=True)) \
+                == sorted(zip(d[ref.matches[:, 0]].tolist(), t[ref.matches[:, 1]].tolist(),
+                              strict=True))
+            n = batch.num_births[b]
+            assert batch.births[b, :n].tolist() == d[ref.unmatched_dets].tolist()
+            assert (batch.births[b, n:] == -1).all()
+            assert (batch.det_to_trk[b][~det_valid[b]] == -1).all()
+    assert (batch.trk_to_det >= 0).sum() > 4  # the perturbed copies do match

@@ -1,0 +1,204 @@
+"""Box geometry: conventions, angles, footprints, intersection / hull areas, IoU and GIoU."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial import ConvexHull
+
+from trackenv import geometry as G
+
+
+def _boxes(rng, n, *, spread=4.0):
+    """Random internal-order boxes ``(x, y, z, ry, l, w, h)``."""
+    b = np.zeros((n, 7))
+    b[:, 0] = rng.uniform(-spread, spread, n)
+    b[:, 1] = rng.uniform(-1, 1, n)
+    b[:, 2] = rng.uniform(-spread, spread, n)
+    b[:, 3] = rng.uniform(-math.pi, math.pi, n)
+    b[:, 4] = rng.uniform(0.5, 5, n)
+    b[:, 5] = rng.uniform(0.5, 3, n)
+    b[:, 6] = rng.uniform(0.5, 2, n)
+    return b
+
+
+def _clip_reference(subject, clip):
+    """Sutherland-Hodgman clipping of CCW polygons (lists of points), loop by loop."""
+    def inside(p, c1, c2):
+        return (c2[0] - c1[0]) * (p[1] - c1[1]) > (c2[1] - c1[1]) * (p[0] - c1[0])
+
+    def crossing(c1, c2, s, e):
+        dc = (c1[0] - c2[0], c1[1] - c2[1])
+        dp = (s[0] - e[0], s[1] - e[1])
+        n1 = c1[0] * c2[1] - c1[1] * c2[0]
+        n2 = s[0] * e[1] - s[1] * e[0]
+        n3 = 1.0 / (dc[0] * dp[1] - dc[1] * dp[0])
+        return ((n1 * dp[0] - n2 * dc[0]) * n3, (n1 * dp[1] - n2 * dc[1]) * n3)
+
+    out = list(subject)
+    c1 = clip[-1]
+    for c2 in clip:
+        if not out:
+            return []
+        inp, out, s = out, [], out[-1]
+        for e in inp:
+            if inside(e, c1, c2):
+                if not inside(s, c1, c2):
+                    out.append(crossing(c1, c2, s, e))
+                out.append(e)
+            elif inside(s, c1, c2):
+                out.append(crossing(c1, c2, s, e))
+            s = e
+        c1 = c2
+    return out
+
+
+def _shoelace(poly):
+    if len(poly) < 3:
+        return 0.0
+    p = np.asarray(poly)
+    q = np.roll(p, -1, 0)
+    return abs(float((p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]).sum())) / 2
+
+
+def test_file_internal_round_trip():
+    file_box = np.array([[1.5, 1.8, 4.2, 10.0, -1.0, 20.0, 0.3]])  # h w l x y z ry
+    internal = G.file_to_internal(file_box)
+    np.testing.assert_array_equal(internal, [[10.0, -1.0, 20.0, 0.3, 4.2, 1.8, 1.5]])
+    np.testing.assert_array_equal(G.internal_to_file(internal), file_box)
+    t = torch.tensor(file_box)
+    assert torch.equal(G.internal_to_file(G.file_to_internal(t)), t)
+
+
+@given(st.floats(-3 * math.pi + 1e-9, 3 * math.pi - 1e-9))
+def test_wrap_angle_one_step(a):
+    w = float(G.wrap_angle(np.float64(a)))
+    assert -math.pi <= w < math.pi
+    assert math.isclose(math.cos(w), math.cos(a), abs_tol=1e-9)
+    assert math.isclose(math.sin(w), math.sin(a), abs_tol=1e-9)
+
+
+@given(st.floats(-3 * math.pi + 1e-6, 3 * math.pi - 1e-6),
+       st.floats(-3 * math.pi + 1e-6, 3 * math.pi - 1e-6))
+def test_orientation_correction_makes_angles_acute(pre, obs):
+    new_pre, new_obs = G.orientation_correction(np.float64(pre), np.float64(obs))
+    assert float(new_obs) == float(G.wrap_angle(np.float64(obs)))
+    assert abs(float(new_obs) - float(new_pre)) <= math.pi / 2 + 1e-9
+    turns = (float(new_pre) - float(G.wrap_angle(np.float64(pre)))) / math.pi
+    assert abs(turns - round(turns)) < 1e-9  # only flips by multiples of pi
+
+
+def test_orientation_correction_cases():
+    pre, obs = G.orientation_correction(np.array([0.1, 3.0, -3.0]), np.array([0.2, 0.1, 3.0]))
+    np.testing.assert_allclose(pre, [0.1, 3.0 - math.pi, -3.0 + 2 * math.pi])
+    np.testing.assert_allclose(obs, [0.2, 0.1, 3.0])
+
+
+def test_yaw_difference_correction():
+    d = G.yaw_difference_correction(np.array([0.3, 2.0, -2.0]))
+    np.testing.assert_allclose(d, [0.3, 2.0 - math.pi, -2.0 + math.pi])
+
+
+def test_footprint_matches_kitti_rotation_and_is_ccw():
+    rng = np.random.default_rng(0)
+    boxes = _boxes(rng, 20)
+    corners = G.footprint(boxes)
+    for box, c in zip(boxes, corners, strict=True):
+        x, y, z, ry, length, w, _ = box
+        c, s = math.cos(ry), math.sin(ry)
+        rot = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+        hl = length / 2
+        local = np.array([[-hl, 0, w / 2], [-hl, 0, -w / 2], [hl, 0, -w / 2], [hl, 0, w / 2]])
+        world = local @ rot.T + [x, y, z]
+        np.testing.assert_allclose(c, world[:, [0, 2]], atol=1e-12)
+    np.testing.assert_allclose(G.polygon_area(corners), boxes[:, 4] * boxes[:, 5], rtol=1e-12)
+
+
+def test_intersection_and_hull_against_references():
+    rng = np.random.default_rng(1)
+    a, b = _boxes(rng, 20), _boxes(rng, 25)
+    inter = G.pairwise(G.footprint_intersection, a, b)
+    hull = G.pairwise(G.footprint_hull_area, a, b)
+    ca, cb = G.footprint(a), G.footprint(b)
+    for i in range(len(a)):
+        for j in range(len(b)):
+            ref = _shoelace(_clip_reference([tuple(p) for p in ca[i]], [tuple(p) for p in cb[j]]))
+            assert inter[i, j] == pytest.approx(ref, abs=1e-10)
+            ref_hull = ConvexHull(np.vstack([ca[i], cb[j]])).volume
+            assert hull[i, j] == pytest.approx(ref_hull, abs=1e-10)
+    assert (inter > 0).sum() > 50  # the sample really exercises overlaps
+
+
+def test_hull_degenerate_point_sets():
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    duplicated = np.concatenate([square, square])  # identical boxes
+    assert float(G.convex_hull_area(duplicated)) == pytest.approx(1.0, abs=1e-12)
+    collinear = np.concatenate([square, [[0.5, 0.0], [1.0, 0.5], [0.0, 0.5], [0.5, 1.0]]])
+    assert float(G.convex_hull_area(collinear)) == pytest.approx(1.0, abs=1e-12)
+    inner = np.concatenate([square * 4, square + 1])
+    assert float(G.convex_hull_area(inner)) == pytest.approx(16.0, abs=1e-12)
+
+
+def test_iou_known_values():
+    unit = np.array([0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
+    shifted = unit + [0.5, 0, 0, 0, 0, 0, 0]
+    assert float(G.iou_3d(unit, shifted)) == pytest.approx(1 / 3)
+    assert float(G.iou_bev(unit, shifted)) == pytest.approx(1 / 3)
+    gap = unit + [2.0, 0, 0, 0, 0, 0, 0]  # 1 m gap: I = 0, U = 2, C = 3 x 1
+    assert float(G.iou_3d(unit, gap)) == 0.0
+    assert float(G.giou_3d(unit, gap)) == pytest.approx(-1 / 3)
+    assert float(G.giou_bev(unit, gap)) == pytest.approx(-1 / 3)
+    above = unit + [0, -2.0, 0, 0, 0, 0, 0]  # y down: 1 m above, same footprint
+    assert float(G.iou_bev(unit, above)) == pytest.approx(1.0)
+    assert float(G.giou_3d(unit, above)) == pytest.approx(-1 / 3)  # union height 3
+    assert float(G.center_distance_3d(unit, above)) == pytest.approx(2.0)
+    assert float(G.center_distance_bev(unit, above)) == 0.0
+    tall = np.array([0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 4.0])  # centroid at y - h/2
+    assert float(G.center_distance_3d(unit, tall)) == pytest.approx(1.5)
+
+
+@settings(deadline=None, max_examples=30)
+@given(st.integers(0, 2**31 - 1))
+def test_iou_giou_properties(seed):
+    rng = np.random.default_rng(seed)
+    a, b = _boxes(rng, 6), _boxes(rng, 7)
+    for name in ("iou_3d", "iou_bev", "giou_3d", "giou_bev"):
+        ab, ba = G.pairwise(name, a, b), G.pairwise(name, b, a)
+        np.testing.assert_allclose(ab, ba.T, atol=1e-12)  # symmetric
+        np.testing.assert_allclose(np.diag(G.pairwise(name, a, a)), 1.0, atol=1e-9)
+        assert (ab <= 1 + 1e-12).all()
+        low = 0.0 if name.startswith("iou") else -1.0
+        assert (ab >= low - 1e-12).all()
+    iou, giou = G.pairwise("iou_3d", a, b), G.pairwise("giou_3d", a, b)
+    assert (giou <= iou + 1e-12).all()
+    moved = a + [13.0, 0.7, -5.0, 0, 0, 0, 0]  # translation invariance
+    np.testing.assert_allclose(
+        G.pairwise("giou_3d", moved, b + [13.0, 0.7, -5.0, 0, 0, 0, 0]), giou, atol=1e-9)
+
+
+def test_numpy_and_torch_agree_and_torch_is_differentiable():
+    rng = np.random.default_rng(2)
+    a, b = _boxes(rng, 8), _boxes(rng, 9)
+    ta = torch.tensor(a, requires_grad=True)
+    tb = torch.tensor(b)
+    for name in G.MEASURES:
+        np.testing.assert_allclose(G.pairwise(name, ta, tb).detach().numpy(),
+                                   G.pairwise(name, a, b), atol=1e-12)
+    G.pairwise("giou_3d", ta, tb).sum().backward()
+    assert torch.isfinite(ta.grad).all() and (ta.grad != 0).any()
+
+
+def test_batched_pairwise_shapes():
+    rng = np.random.default_rng(3)
+    a = torch.tensor(_boxes(rng, 2 * 3).reshape(2, 3, 7))
+    b = torch.tensor(_boxes(rng, 2 * 5).reshape(2, 5, 7))
+    out = G.pairwise("giou_3d", a, b)
+    assert out.shape == (2, 3, 5)
+    torch.testing.assert_close(out[1], G.pairwise("giou_3d", a[1], b[1]))
+    with pytest.raises(ValueError, match="unknown box measure"):
+        G.pairwise("nope", a, b)

@@ -1,0 +1,90 @@
+"""``trackenv track``: track detection folders and write one result file per sequence.
+
+One ``--detections`` folder is single-sensor AB3DMOT (default preset ``ab3dmot``); several are the
+multi-sensor KF, receiver first (default preset ``dmstrack``). The sequence map is ``--seqmap``,
+else :func:`trackenv.sequence.find_seqmap` of the first folder (``FOLDER/seqmap.txt``, or
+``ROOT/labels/SPLIT/seqmap.txt`` for ``ROOT/detections/DETECTOR/SPLIT[/CAV]``). Printed: frames,
+tracking frames/s (data loaded beforehand), total time, and the communication cost (mean MB per
+frame sent by the non-receiver CAVs: 7 float32 per box, 17 with covariance).
+
+The work is done by :func:`track_to_folder`; :func:`run` only parses (options are added in
+:func:`add_arguments` and turned into arguments of the functions below).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from tqdm import tqdm
+
+from trackenv.data.v2v4real import read_seqmap, write_tracking
+from trackenv.sequence import TrackingRun, find_seqmap, track_sequences
+from trackenv.tracker import TrackerConfig
+
+HELP = "track detections and write one result file per sequence (evaluation format)"
+PRESETS = ("ab3dmot", "dmstrack")
+PROGRESS_DELAY_S = 1.0  # the progress bar appears only on runs longer than this
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--detections", nargs="+", metavar="DIR", default=None,
+                        help="detection folders (NNNN.txt), one per CAV, the receiver first")
+    parser.add_argument("--out", metavar="DIR", default=None, help="folder for the result files")
+    parser.add_argument("--preset", choices=PRESETS, default=None,
+                        help="tracker preset (default: ab3dmot for one folder, dmstrack for more)")
+    parser.add_argument("--seqmap", metavar="FILE", default=None,
+                        help="sequence map (default: seqmap.txt of the folder, or of the labels"
+                             " of the same split)")
+    parser.add_argument("--batch", action="store_true",
+                        help="track all sequences as one batch (same results, faster)")
+
+
+def default_preset(num_folders: int) -> str:
+    return "ab3dmot" if num_folders == 1 else "dmstrack"
+
+
+def tracker_config(preset: str | None, num_folders: int) -> TrackerConfig:
+    return TrackerConfig.preset(preset or default_preset(num_folders))
+
+
+def load_seqmap(seqmap, first_folder):
+    return read_seqmap(seqmap if seqmap is not None else find_seqmap(first_folder))
+
+
+def track_to_folder(folders, out, config: TrackerConfig, seqmap, *, batch: bool = False,
+                    residual_fn=None, progress: bool = True) -> TrackingRun:
+    """Track ``folders`` over ``seqmap`` (entries) and write ``out/NNNN.txt`` for every sequence."""
+    total = sum(entry.num_frames for entry in seqmap)
+    with tqdm(total=total, unit="frame", file=sys.stderr, delay=PROGRESS_DELAY_S,
+              disable=not progress) as bar:
+        result = track_sequences(folders, seqmap, config, batch=batch, residual_fn=residual_fn,
+                                 progress=bar.update)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for entry in seqmap:
+        write_tracking(out / f"{entry.name}.txt", result.tables[entry.name])
+    return result
+
+
+def summary(result: TrackingRun) -> str:
+    return (
+        f"frames: {result.frames}\n"
+        f"tracking: {result.frames_per_second:.1f} frames/s ({result.seconds:.2f} s,"
+        f" data loaded beforehand in {result.load_seconds:.2f} s)\n"
+        f"communication: {result.comm_mb:.6f} MB/frame (boxes),"
+        f" {result.comm_mb_covariance:.6f} MB/frame (boxes + covariance)"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    if not args.detections:
+        raise ValueError("--detections DIR [DIR ...] is required")
+    if args.out is None:
+        raise ValueError("--out DIR is required")
+    config = tracker_config(args.preset, len(args.detections))
+    seqmap = load_seqmap(args.seqmap, args.detections[0])
+    result = track_to_folder(args.detections, args.out, config, seqmap, batch=args.batch)
+    print(summary(result))
+    return 0
