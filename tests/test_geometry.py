@@ -110,8 +110,8 @@ def test_footprint_matches_kitti_rotation_and_is_ccw():
     corners = G.footprint(boxes)
     for box, c in zip(boxes, corners, strict=True):
         x, y, z, ry, length, w, _ = box
-        c, s = math.cos(ry), math.sin(ry)
-        rot = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+        cs, sn = math.cos(ry), math.sin(ry)
+        rot = np.array([[cs, 0, sn], [0, 1, 0], [-sn, 0, cs]])
         hl = length / 2
         local = np.array([[-hl, 0, w / 2], [-hl, 0, -w / 2], [hl, 0, -w / 2], [hl, 0, w / 2]])
         world = local @ rot.T + [x, y, z]
