@@ -413,7 +413,7 @@ def reset(data: TrackData, episodes: TensorDict, *, config: EnvConfig
     state = TensorDict(
         seq=episodes["seq"], start=episodes["start"], length=episodes["length"],
         t=torch.zeros(batch, dtype=torch.int64),
-        tracker=tracker.init_state(batch, cfg, capacity=num_output_slots(data, config)),
+        tracker=tracker.init_state(batch, cfg),
         batch_size=[batch],
     )
     obs = observe(data, state, config=config)

@@ -1,0 +1,230 @@
+"""The functional env: data, episodes, reset/step, gradients, batched rollouts."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+import torch
+
+from trackenv import core, tracker
+from trackenv.data import synthetic
+from trackenv.data.v2v4real import write_tracking
+from trackenv.policy import CovarianceNet, covariance_module
+from trackenv.sequence import pad_detections, run_batch
+
+REFERENCE = "multisensor_constant_cov"  # the dmstrack preset, constant covariance (AMOTA 0.418)
+
+
+@functools.lru_cache(maxsize=1)
+def _scenario():
+    return synthetic.generate(synthetic.SynthConfig.default(sequences=3, frames=30), seed=1)
+
+
+@functools.lru_cache(maxsize=2)
+def _data(dtype=torch.float32) -> core.TrackData:
+    return core.from_scenario(_scenario()).to(dtype)
+
+
+@functools.lru_cache(maxsize=1)
+def _together() -> dict:
+    """Zero-action tracks of the three synthetic sequences, run as one batch."""
+    return core.rollout_tracks(_data(), config=core.EnvConfig())
+
+
+def _zeros(obs):
+    return torch.zeros(obs["boxes"].shape[:-1] + (core.ACTION_DIM,), dtype=obs["boxes"].dtype)
+
+
+def _tables_equal(a, b) -> None:
+    assert len(a) == len(b)
+    for f in ("frame", "track_id", "box3d", "score", "alpha", "box2d", "truncation", "occlusion"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+    assert list(a.type) == list(b.type)
+
+
+def test_synthetic_data_layout():
+    sc, data = _scenario(), _data()
+    n, t, c, d = data.det_mask.shape
+    assert (n, c) == (3, 2) and t == 30
+    assert data.bev is not None and data.bev.shape[:4] == (n, t, c, d)
+    seq = sc.sequences[1]
+    det = seq.cav[1]
+    frame = int(det.frame[5])
+    rows = np.flatnonzero(det.frame == frame)
+    k = len(rows)
+    # CAV 1's detections of that frame, in file order, then padding
+    np.testing.assert_allclose(data.boxes[1, frame, 1, :k].numpy(),
+                               det.box[rows].astype(np.float32))
+    assert data.det_mask[1, frame, 1].sum() == k
+    np.testing.assert_array_equal(data.bev[1, frame, 1, :k].numpy(), det.bev[rows])
+    np.testing.assert_allclose(data.pose[1, frame].numpy(),
+                               seq.cav_pose[:, frame].astype(np.float32))
+    assert data.pose_valid.all()
+    n_labels = int((seq.labels.frame == frame).sum())
+    assert data.gt_mask[1, frame].sum() == n_labels
+
+
+def test_env_config_validation():
+    for kwargs in ({"preset": "nope"}, {"window": 0}, {"action_scale": 0.0}, {"gate": -1.0},
+                   {"dtype": "float16"}):
+        with pytest.raises(ValueError):
+            core.EnvConfig(**kwargs)
+    assert core.EnvConfig(dtype="float64").torch_dtype == torch.float64
+    assert core.EnvConfig().torch_dtype == torch.float32  # the dmstrack preset
+
+
+def test_sample_episodes_cover_windows_and_are_seeded():
+    data = _data()
+    gen = lambda s: torch.Generator().manual_seed(s)  # noqa: E731
+    a = core.sample_episodes(data, 200, window=10, generator=gen(0))
+    b = core.sample_episodes(data, 200, window=10, generator=gen(0))
+    assert (a == b).all()
+    assert ((a["start"] >= 0) & (a["start"] + a["length"] <= data.length[a["seq"]])).all()
+    assert (a["length"] == 10).all() and set(a["seq"].tolist()) == {0, 1, 2}
+    whole = core.sample_episodes(data, 20, window=None, generator=gen(1))
+    assert (whole["start"] == 0).all() and (whole["length"] == data.length[whole["seq"]]).all()
+    with pytest.raises(ValueError, match="window"):
+        core.sample_episodes(data, 2, window=31, generator=gen(0))
+    with pytest.raises(ValueError):
+        core.whole_sequences(data, [3])
+
+
+def test_reset_step_shapes_truncation_and_reward():
+    data, cfg = _data(), core.EnvConfig(window=4)
+    episodes = core.sample_episodes(data, 3, window=4, generator=torch.Generator().manual_seed(2))
+    state, obs = core.reset(data, episodes, config=cfg)
+    seq, start = episodes["seq"], episodes["start"]
+    torch.testing.assert_close(obs["boxes"], data.boxes[seq, start])
+    assert not obs["tracks", "valid"].any() and (obs["t"] == 0).all()
+    assert obs["pos"].shape == obs["boxes"].shape[:-1] + (18,) and "bev" in obs.keys()
+    for k in range(4):
+        state, obs, reward, done = core.step(data, state, _zeros(obs), config=cfg)
+        assert reward.shape == (3, 1) and (reward <= 0).all()
+        assert done.shape == (3, 1) and bool(done.all()) == (k == 3)
+    assert (state["t"] == 4).all()
+    # a done environment tracks nothing more
+    state2, _, reward, done = core.step(data, state, _zeros(obs), config=cfg)
+    assert (reward == 0).all() and done.all() and (state2["t"] == 4).all()
+
+
+def test_reward_is_minus_mean_tracking_error():
+    data, cfg = _data(), core.EnvConfig(window=3)
+    episodes = core.whole_sequences(data, [0, 2])
+    state, obs = core.reset(data, episodes, config=cfg)
+    trk_cfg = cfg.tracker_config()
+    trk = tracker.init_state(2, trk_cfg)
+    for t in range(3):
+        state, obs, reward, _ = core.step(data, state, _zeros(obs), config=cfg)
+        trk, out = tracker.step(trk, data.boxes[[0, 2], t], data.score[[0, 2], t],
+                                data.det_mask[[0, 2], t], trk_cfg)
+        total, pairs = tracker.tracking_loss(out, data.gt_boxes[[0, 2], t],
+                                             data.gt_mask[[0, 2], t], gate=cfg.gate)
+        assert (pairs > 0).all()
+        torch.testing.assert_close(reward[:, 0], -total / pairs)
+        emitted = out["emit"].sum(1)
+        assert torch.equal(obs["tracks", "valid"].sum(1), emitted)
+
+
+def test_where_reset_merges_per_environment():
+    data, cfg = _data(), core.EnvConfig(window=5)
+    old, obs = core.reset(data, core.whole_sequences(data, [0, 1]), config=cfg)
+    for _ in range(3):
+        old, obs, _, _ = core.step(data, old, _zeros(obs), config=cfg)
+    fresh, _ = core.reset(data, core.whole_sequences(data, [2, 2]), config=cfg)
+    merged = core.where_reset(torch.tensor([True, False]), fresh, old)
+    assert merged["seq"].tolist() == [2, 1] and merged["t"].tolist() == [0, 3]
+    assert not merged["tracker", "alive"][0].any()
+    k = old["tracker", "alive"].shape[1]
+    assert torch.equal(merged["tracker", "alive"][1, :k], old["tracker", "alive"][1])
+
+
+def test_rollout_tracks_do_not_depend_on_batching_and_untrained_policy_is_zero():
+    data, cfg = _data(), core.EnvConfig()
+    together = _together()
+    alone = core.rollout_tracks(data, config=cfg, batch_size=1)
+    assert together.keys() == alone.keys() == {"0000", "0001", "0002"}
+    for name in together:
+        _tables_equal(together[name], alone[name])
+    policy = covariance_module(CovarianceNet())
+    with_net = core.rollout_tracks(data, config=cfg, sequences=[0], policy=policy)
+    _tables_equal(with_net["0000"], together["0000"])  # ids start afresh with the first one
+
+
+def test_rollout_tracks_equal_the_sequence_runner_on_synthetic_data():
+    cfg = core.EnvConfig()
+    sc = _scenario()
+    batch = pad_detections([(e, list(s.detections)) for e, s in zip(sc.seqmap, sc.sequences,
+                                                                   strict=True)])
+    tables, _ = run_batch(batch, cfg.tracker_config())
+    ours = _together()
+    for entry, table in zip(sc.seqmap, tables, strict=True):
+        _tables_equal(ours[entry.name], table)
+
+
+def _rebased_lines(path) -> list[list[str]]:
+    """A result file's fields per line, the id made relative to the file's smallest id."""
+    rows = [line.split() for line in path.read_text().splitlines()]
+    first = min((int(r[1]) for r in rows), default=0)
+    return [[r[0], str(int(r[1]) - first)] + r[2:] for r in rows]
+
+
+def test_zero_actions_reproduce_the_constant_covariance_tracks_on_v2v4real(v2v4real, tmp_path):
+    """The whole test split through the env with zero actions, as one batch: line for line the
+    reference multi-sensor KF (the ``dmstrack`` preset; ids there restart at 0 per sequence,
+    ours run on across sequences, so ids are compared relative to each file's first)."""
+    data = core.load_v2v4real(v2v4real, split="test").to(torch.float32)
+    assert not data.pose_valid[:, :, 1].any() and data.bev is None
+    ours = core.rollout_tracks(data, config=core.EnvConfig(window=None))
+    assert list(ours) == [e.name for e in data.entries]
+    ref_dir = v2v4real / "reference" / "tracks" / REFERENCE
+    for name, table in ours.items():
+        write_tracking(tmp_path / f"{name}.txt", table)
+        assert _rebased_lines(tmp_path / f"{name}.txt") == _rebased_lines(ref_dir / f"{name}.txt")
+
+
+def _window_loss(data, cfg, episodes, actions):
+    """Summed reward of one episode driven by ``actions (T, B, C, D, 10)``, and its tracks."""
+    state, obs = core.reset(data, episodes, config=cfg)
+    total, ids = 0.0, []
+    for a in actions:
+        state, obs, reward, _ = core.step(data, state, a, config=cfg)
+        total = total + reward.sum()
+        ids.append(obs["tracks", "track_id"].clone())
+    return total, torch.stack(ids)
+
+
+def test_summed_reward_gradient_matches_finite_differences():
+    data = _data(torch.float64)
+    cfg = core.EnvConfig(window=10, dtype="float64")
+    episodes = core.sample_episodes(data, 1, window=10, generator=torch.Generator().manual_seed(5))
+    c, d = data.num_cavs, data.max_detections
+    gen = torch.Generator().manual_seed(0)
+    base = 0.3 * (2 * torch.rand(10, 1, c, d, core.ACTION_DIM, generator=gen,
+                                 dtype=torch.float64) - 1)
+    actions = base.clone().requires_grad_(True)
+    total, ids = _window_loss(data, cfg, episodes, actions)
+    (grad,) = torch.autograd.grad(total, actions)
+    assert grad.abs().sum() > 0
+    seq, start = int(episodes["seq"][0]), int(episodes["start"][0])
+    mask = data.det_mask[seq, start:start + 10].unsqueeze(1).unsqueeze(-1)
+    assert (grad[~mask.expand_as(grad)] == 0).all()  # padded entries are ignored
+    eps = 1e-6
+    for k in range(3):
+        direction = torch.randn(base.shape, generator=gen, dtype=torch.float64) * mask
+        with torch.no_grad():
+            plus, ids_p = _window_loss(data, cfg, episodes, base + eps * direction)
+            minus, ids_m = _window_loss(data, cfg, episodes, base - eps * direction)
+        assert torch.equal(ids_p, ids) and torch.equal(ids_m, ids), k  # same associations
+        fd = (plus - minus) / (2 * eps)
+        analytic = (grad * direction).sum()
+        assert float(analytic) == pytest.approx(float(fd), rel=1e-5, abs=1e-8)
+
+
+def test_track_data_to_keeps_masks_and_changes_floats():
+    data = _data()
+    d64 = data.to(torch.float64)
+    assert d64.boxes.dtype == torch.float64 and d64.bev.dtype == torch.float64
+    assert d64.det_mask is data.det_mask
+    torch.testing.assert_close(d64.boxes, data.boxes.to(torch.float64), rtol=0, atol=0)
