@@ -1,0 +1,104 @@
+"""TorchRL shell: specs, seeding, partial resets, gradients, policies, ParallelEnv."""
+
+from __future__ import annotations
+
+import functools
+
+import pytest
+import torch
+from tensordict.nn import InteractionType, set_interaction_type
+from torchrl.envs import ParallelEnv
+from torchrl.envs.utils import check_env_specs
+
+from trackenv import core
+from trackenv.envs.torchrl_env import TrackEnv
+from trackenv.policy import CovarianceNet, CovarianceNetConfig, gaussian_policy
+
+
+def _rollout(env: TrackEnv, seed: int, steps: int = 12):
+    torch.manual_seed(seed)
+    env.set_seed(seed)
+    return env.rollout(steps, break_when_any_done=False)
+
+
+@pytest.mark.parametrize("batch", [1, 4])
+def test_specs_on_default_synthetic_data(batch):
+    env = TrackEnv(batch_size=[batch])
+    check_env_specs(env)
+    assert env.action_spec.shape == (batch, 2, env.data.max_detections, 10)
+    assert "bev" in env.observation_spec.keys()
+
+
+def test_seeded_rollouts_are_identical_and_episodes_restart():
+    env = TrackEnv(batch_size=[3])
+    first, second, other = _rollout(env, 7), _rollout(env, 7), _rollout(env, 8)
+    assert (first == second).all()
+    assert not (first["action"] == other["action"]).all()
+    done = first["next", "done"][..., 0]
+    assert done[:, 9].all() and not done[:, :9].any()  # window of 10 frames
+    # after the truncation each environment starts a new episode with a fresh tracker
+    assert (first["t"][:, 10] == 0).all() and not first["tracks", "valid"][:, 10].any()
+    assert (first["next", "reward"] <= 0).all()
+
+
+def test_partial_reset_keeps_the_other_environments():
+    env = TrackEnv(batch_size=[2], config=core.EnvConfig(window=5))
+    td = env.reset()
+    for _ in range(2):
+        td["action"] = torch.zeros(env.action_spec.shape)
+        td = env.step(td)["next"]
+    t_before = td["t"].clone()
+    td["_reset"] = torch.tensor([[True], [False]])
+    td = env.reset(td)
+    assert td["t"].tolist() == [0, int(t_before[1])]
+    assert not td["tracks", "valid"][0].any()
+
+
+def test_step_is_differentiable_in_the_actions():
+    env = TrackEnv(batch_size=[2], config=core.EnvConfig(window=4))
+    td = env.reset()
+    action = torch.zeros(env.action_spec.shape, requires_grad=True)
+    total = 0.0
+    for _ in range(4):
+        td["action"] = action * 1.0
+        out = env.step(td)
+        total = total + out["next", "reward"].sum()
+        td = out["next"]
+    (grad,) = torch.autograd.grad(total, action)
+    assert grad.abs().sum() > 0
+
+
+def test_gaussian_policy_drives_the_env():
+    env = TrackEnv(batch_size=[2])
+    net = CovarianceNet(CovarianceNetConfig(hidden=(16,), use_bev=True))
+    policy = gaussian_policy(net)
+    with set_interaction_type(InteractionType.RANDOM):
+        td = env.rollout(3, policy)
+    assert td["action_log_prob"].shape == (2, 3)
+    assert (td["action"].abs() <= 1).all()
+    padded = ~td["det_mask"]
+    assert (td["action"][padded] == 0).all()
+
+
+def test_parallel_env_with_fork():
+    env = ParallelEnv(2, functools.partial(TrackEnv, batch_size=[2]), mp_start_method="fork")
+    try:
+        td = env.rollout(2)
+        assert td["next", "reward"].shape == (2, 2, 2, 1)
+    finally:
+        env.close()
+
+
+def test_v2v4real_env(v2v4real):
+    env = TrackEnv(batch_size=[2], data_root=v2v4real, split="test")
+    check_env_specs(env)
+    assert "bev" not in env.observation_spec.keys()
+    td = env.reset()
+    assert not td["pos_valid"][:, 1, :, 8:].any() and td["pos_valid"][:, 0].all()
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="batch_size"):
+        TrackEnv(batch_size=[2, 2])
+    with pytest.raises(ValueError, match="device"):
+        TrackEnv(batch_size=[1], device="meta")
