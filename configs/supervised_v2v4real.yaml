@@ -30,7 +30,7 @@ weight_decay: 0.00001
 grad_clip: 1.0
 gate: 2.0
 seed: 0
-select: amota
+select: recall
 protocol: reference
 out_dir: runs/supervised_v2v4real
 checkpoint: checkpoints/v2v4real_supervised.pt

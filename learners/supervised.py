@@ -61,6 +61,7 @@ __all__ = [
     "DataConfig",
     "SupervisedConfig",
     "SequenceTensors",
+    "sequence_tensors",
     "Lanes",
     "load_v2v4real",
     "load_synthetic",
@@ -73,6 +74,7 @@ __all__ = [
     "end_frame",
     "loss_pairs",
     "run_tracker",
+    "evaluate_sequences",
     "train_epoch",
     "save_shipped_policy",
     "train",
@@ -80,6 +82,10 @@ __all__ = [
 ]
 
 INPUTS = ("score", "cav")  # observation entries an ablation may blank out
+# Validation metric that picks the epoch: AMOTA, or the recall of all output boxes (AMOTA is a
+# sum over the recall levels 1/40, 2/40, ... that the tracks reach, so the highest reachable
+# level, set by this recall, dominates it), ties broken by AMOTA.
+SELECT = ("amota", "recall")
 
 
 # ----------------------------------------------------------------------------------- configs
@@ -123,7 +129,7 @@ class DataConfig:
     ``test_detections``/``test_labels``: the split that is only reported (V2V4Real test).
     """
 
-    source: str = "v2v4real"
+    source: str = "synthetic"
     detections: tuple[str, ...] = ()
     labels: str = ""
     val_sequences: tuple[str, ...] = ()
@@ -173,11 +179,11 @@ class SupervisedConfig:
     seed: int = 0
     blank_inputs: tuple[str, ...] = ()
     constant: bool = False
-    select: str = "amota"
+    select: str = "recall"
     protocol: str = "reference"
     out_dir: str = "runs/supervised"
     checkpoint: str = ""
-    threads: int = 2
+    threads: int = 1
     progress: bool = True
 
     def __post_init__(self):
@@ -193,8 +199,8 @@ class SupervisedConfig:
         bad = sorted(set(self.blank_inputs) - set(INPUTS))
         if bad:
             raise ValueError(f"blank_inputs may name {INPUTS}, got {bad[0]!r}")
-        if self.select not in ("amota", "motp_amota"):
-            raise ValueError(f"select must be 'amota' or 'motp_amota', got {self.select!r}")
+        if self.select not in SELECT:
+            raise ValueError(f"select must be one of {SELECT}, got {self.select!r}")
 
 
 # ----------------------------------------------------------------------------------- data
@@ -247,9 +253,11 @@ def _scatter(frame, rank, values, shape, dtype):
     return out
 
 
-def _sequence(name, n_frames, tables: list[DetectionTable], labels: TrackTable, *, pose=None,
-              bev=None, oracle=None) -> SequenceTensors:
-    """Pad one sequence; ``pose (C, T, 4)``, ``bev``/``oracle`` per CAV aligned with the rows."""
+def sequence_tensors(name: str, n_frames: int, tables: list[DetectionTable], labels: TrackTable,
+                     *, pose=None, bev=None, oracle=None) -> SequenceTensors:
+    """Pad one sequence of ``n_frames`` frames: ``tables`` one per CAV (receiver first);
+    ``pose (C, T, 4)`` or None (only the receiver's identity pose known), ``bev``/``oracle`` a
+    list per CAV aligned with the rows of its table."""
     c = len(tables)
     ranks = [_rank_in_frame(t.frame) for t in tables]
     d = max([int(r.max()) + 1 for r in ranks if len(r)] + [1])
@@ -298,7 +306,7 @@ def load_v2v4real(detections, labels, *, names=None) -> list[SequenceTensors]:
         seqmap = [e for e in seqmap if e.name in set(names)]
     dets = load_detection_folders(list(detections), seqmap)
     labs = load_label_folder(labels, seqmap)
-    return [_sequence(e.name, e.num_frames, dets[e.name], labs[e.name]) for e in seqmap]
+    return [sequence_tensors(e.name, e.num_frames, dets[e.name], labs[e.name]) for e in seqmap]
 
 
 def load_synthetic(*, seed: int, sequences: int, frames: int, split: str,
@@ -310,7 +318,7 @@ def load_synthetic(*, seed: int, sequences: int, frames: int, split: str,
                     split=split)
     out = []
     for s in scen.sequences:
-        out.append(_sequence(
+        out.append(sequence_tensors(
             f"{s.name}", s.num_frames, list(s.detections), s.labels,
             pose=s.cav_pose if use_poses else None, bev=[c.bev for c in s.cav],
             oracle=[oracle_residuals(c.noise_std) for c in s.cav]))
@@ -638,11 +646,18 @@ def _segments(sequences: list[SequenceTensors], length: int, rng: np.random.Gene
     return [pieces[i] for i in rng.permutation(len(pieces))]
 
 
-def train_epoch(net: CovarianceNet, optimizer: torch.optim.Optimizer,
+def train_epoch(net: CovarianceNet | None, optimizer: torch.optim.Optimizer | None,
                 sequences: list[SequenceTensors], config: SupervisedConfig, *, epoch: int
                 ) -> dict:
     """One pass over the training sequences; returns ``{"train_loss", "pairs", "steps",
-    "seconds"}`` (the loss averaged over windows). Deterministic given ``(config.seed, epoch)``."""
+    "seconds"}`` (the loss averaged over windows). Deterministic given ``(config.seed, epoch)``.
+    Without ``optimizer`` nothing is updated (the loss of ``net``, or of the constant covariance
+    when ``net`` is None, on the same windows)."""
+    with torch.set_grad_enabled(optimizer is not None):
+        return _epoch(net, optimizer, sequences, config, epoch=epoch)
+
+
+def _epoch(net, optimizer, sequences, config: SupervisedConfig, *, epoch: int) -> dict:
     params, t_w = config.filter, config.window
     rng = np.random.default_rng([config.seed, epoch])
     pieces = _segments(sequences, config.segment_frames, rng)
@@ -652,7 +667,8 @@ def train_epoch(net: CovarianceNet, optimizer: torch.optim.Optimizer,
     bar = progress(range(n_windows), desc=f"epoch {epoch}", enabled=config.progress)
     it = iter(bar)
     losses, pairs, start = [], 0, time.perf_counter()
-    net.train()
+    if net is not None:
+        net.train(optimizer is not None)
     for batch in batches:
         lanes = make_lanes(batch)
         n_b, n_l, n_c = lanes.boxes.shape[:3]
@@ -673,10 +689,11 @@ def train_epoch(net: CovarianceNet, optimizer: torch.optim.Optimizer,
                 total, count = total + s, count + n
             if count > 0:
                 loss = total / count
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(net.parameters(), config.grad_clip)
-                optimizer.step()
+                if optimizer is not None:
+                    optimizer.zero_grad(set_to_none=True)
+                    loss.backward()
+                    torch.nn.utils.clip_grad_norm_(net.parameters(), config.grad_clip)
+                    optimizer.step()
                 losses.append(float(loss.detach()))
                 pairs += count
             bank = detach_bank(bank)
@@ -716,10 +733,16 @@ def _load_data(config: SupervisedConfig):
     return train, val, test
 
 
-def _score(metrics: dict, select: str) -> float:
+def _score(metrics: dict, select: str) -> tuple[float, float]:
     if select == "amota":
-        return float(metrics["AMOTA"])
-    return float(metrics["AMOTA"]) + 1e-3 * float(metrics["AMOTP"])
+        return float(metrics["AMOTA"]), float(metrics["Recall"])
+    return float(metrics["Recall"]), float(metrics["AMOTA"])
+
+
+def _val_record(metrics: dict) -> dict:
+    keys = ("AMOTA", "AMOTP", "sAMOTA", "MOTA", "MOTP", "Recall", "TP", "FP", "FN", "IDS",
+            "num_recall_points")
+    return {f"val_{k.lower()}": (metrics[k] if k in metrics else float("nan")) for k in keys}
 
 
 def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None = None,
@@ -737,7 +760,7 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr,
                                  weight_decay=config.weight_decay)
     runlog = RunLog(out / "log")
-    best = {"epoch": 0, "score": -math.inf, "metrics": {}}
+    best = {"epoch": 0, "score": (-math.inf, -math.inf), "metrics": {}}
     first = 1
     if resume and (out / "last.pt").is_file():
         payload = load_checkpoint(out / "last.pt", modules={"net": net},
@@ -751,14 +774,13 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
         metrics = evaluate_sequences(val_seqs, run_tracker(
             val_seqs, net=None, params=config.filter, action_scale=config.action_scale),
             protocol=config.protocol) if val_seqs else {}
-        rec = {"epoch": 0, "train_loss": float("nan"),
-               "val_amota": float(metrics.get("AMOTA", float("nan"))),
-               "val_amotp": float(metrics.get("AMOTP", float("nan"))), "seconds": 0.0}
+        rec = {"epoch": 0, "train_loss": float("nan"), **_val_record(metrics), "seconds": 0.0}
         runlog.append(rec)
         if metrics:
             best = {"epoch": 0, "score": _score(metrics, config.select), "metrics": metrics}
             save_shipped_policy(out / "best_policy.pt", net, action_scale=config.action_scale)
-        log(f"epoch 0 (constant covariance): val AMOTA {rec['val_amota']:.4f}")
+        log(f"epoch 0 (constant covariance): val AMOTA {rec['val_amota']:.4f}, recall "
+            f"{rec['val_recall']:.4f}")
     for epoch in range(first, n_epochs + 1):
         stats = train_epoch(net, optimizer, train_seqs, config, epoch=epoch)
         net.eval()
@@ -768,9 +790,9 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
             metrics = evaluate_sequences(val_seqs, run_tracker(
                 val_seqs, net=net, params=config.filter, action_scale=config.action_scale,
                 blank=config.blank_inputs), protocol=config.protocol)
-            rec.update(val_amota=float(metrics["AMOTA"]), val_amotp=float(metrics["AMOTP"]),
-                       val_motp=float(metrics["MOTP"]), val_mota=float(metrics["MOTA"]),
-                       val_seconds=time.perf_counter() - t0)
+            rec.update(_val_record(metrics), val_seconds=time.perf_counter() - t0)
+            save_shipped_policy(out / "policies" / f"epoch{epoch:03d}.pt", net,
+                                action_scale=config.action_scale, extra={"epoch": epoch})
             score = _score(metrics, config.select)
             if score > best["score"]:
                 best = {"epoch": epoch, "score": score, "metrics": metrics}
@@ -783,10 +805,11 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
                         optimizers={"adam": optimizer}, history=runlog.records,
                         extra={"best": best, "config": to_dict(config)})
         plot_learning_curve(runlog.records, out / "curve.png",
-                            panels=(("train_loss",), ("val_amota",)),
+                            panels=(("train_loss",), ("val_amota",), ("val_recall",)),
                             title=f"supervised covariance ({config.data.source})")
         log(f"epoch {epoch}: loss {stats['train_loss']:.4f} ({stats['seconds']:.0f} s, "
-            f"{stats['steps']} steps), val AMOTA {rec.get('val_amota', float('nan')):.4f}"
+            f"{stats['steps']} steps), val AMOTA {rec.get('val_amota', float('nan')):.4f}, "
+            f"recall {rec.get('val_recall', float('nan')):.4f}"
             f" (best epoch {best['epoch']})")
     if config.checkpoint and (out / "best_policy.pt").is_file():
         payload = torch.load(out / "best_policy.pt", weights_only=True)
