@@ -1,11 +1,11 @@
 # Supervised covariance network on helper-3's synthetic scenarios (poses and BEV maps known).
-# Train: 8 sequences of seed 0; validation (epoch choice): 2 sequences of seed 1;
+# Train: 16 sequences of seed 0; validation (epoch choice): 4 sequences of seed 1;
 # reported: 4 held-out test sequences of seed 1000.
 data:
   source: synthetic
   synth_seed: 0
-  synth_sequences: 8
-  synth_val_sequences: 2
+  synth_sequences: 16
+  synth_val_sequences: 4
   synth_test_seed: 1000
   synth_test_sequences: 4
   synth_frames: 150
@@ -23,7 +23,7 @@ net:
 action_scale: 2.0
 window: 10
 segment_frames: 50
-batch_segments: 8
+batch_segments: 4
 epochs: 20
 lr: 0.001
 weight_decay: 0.00001

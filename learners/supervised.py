@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import math
 import sys
 import time
@@ -36,6 +37,7 @@ import torch
 from learners.common import (
     RunLog,
     atomic_torch_save,
+    atomic_write_text,
     load_checkpoint,
     plot_learning_curve,
     progress,
@@ -54,7 +56,7 @@ from trackenv.data.v2v4real import (
 )
 from trackenv.features import positional_feature
 from trackenv.metrics import evaluate
-from trackenv.policy import CHECKPOINT_FORMAT, CovarianceNet, CovarianceNetConfig
+from trackenv.policy import CHECKPOINT_FORMAT, CovarianceNet, CovarianceNetConfig, load_policy
 
 __all__ = [
     "FilterParams",
@@ -66,6 +68,7 @@ __all__ = [
     "load_v2v4real",
     "load_synthetic",
     "make_lanes",
+    "load_data",
     "observation",
     "variances",
     "init_bank",
@@ -77,6 +80,7 @@ __all__ = [
     "evaluate_sequences",
     "train_epoch",
     "save_shipped_policy",
+    "report",
     "train",
     "main",
 ]
@@ -713,7 +717,7 @@ def save_shipped_policy(path, net: CovarianceNet, *, action_scale: float, extra=
     atomic_torch_save(payload, path)
 
 
-def _load_data(config: SupervisedConfig):
+def load_data(config: SupervisedConfig):
     """``(train, val, test)`` sequence lists (test may be empty)."""
     d = config.data
     if d.source == "synthetic":
@@ -754,7 +758,7 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
     torch.set_num_threads(config.threads)
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    train_seqs, val_seqs, _ = data if data is not None else _load_data(config)
+    train_seqs, val_seqs, _ = data if data is not None else load_data(config)
     torch.manual_seed(config.seed)
     net = CovarianceNet(config.net)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr,
@@ -792,7 +796,9 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
                 blank=config.blank_inputs), protocol=config.protocol)
             rec.update(_val_record(metrics), val_seconds=time.perf_counter() - t0)
             save_shipped_policy(out / "policies" / f"epoch{epoch:03d}.pt", net,
-                                action_scale=config.action_scale, extra={"epoch": epoch})
+                                action_scale=config.action_scale,
+                                extra={"epoch": epoch,
+                                       "blank_inputs": list(config.blank_inputs)})
             score = _score(metrics, config.select)
             if score > best["score"]:
                 best = {"epoch": epoch, "score": score, "metrics": metrics}
@@ -818,6 +824,35 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
             "history": runlog.records}
 
 
+REPORT_KEYS = ("AMOTA", "AMOTP", "sAMOTA", "MOTA", "MOTP", "MT", "ML", "IDS", "FRAG", "FP", "FN",
+               "Recall", "num_recall_points")
+
+
+def report(config: SupervisedConfig, policy_path=None, *, data=None) -> dict:
+    """Metrics on the reported split (V2V4Real test / synthetic test seeds) under ``reference``
+    and ``strict``: ``{"constant": ..., "learned": ..., "oracle": ...}`` (``learned`` when
+    ``policy_path`` is given, ``oracle`` when the data carries the true noise)."""
+    test = data if data is not None else load_data(config)[2]
+    if not test:
+        raise ValueError("the config names no test split (data.test_detections)")
+    rows: dict[str, dict] = {}
+    runs = {"constant": {"net": None}}
+    if test[0].oracle is not None:
+        runs["oracle"] = {"net": None, "oracle": True}
+    if policy_path is not None:
+        payload = torch.load(Path(policy_path), map_location="cpu", weights_only=True)
+        runs["learned"] = {"net": load_policy(policy_path).eval(),
+                           "action_scale": float(payload["action_scale"]),
+                           "blank": tuple(payload.get("blank_inputs", ()))}
+    for name, kw in runs.items():
+        kw = {"action_scale": config.action_scale, **kw}
+        tables = run_tracker(test, params=config.filter, **kw)
+        rows[name] = {proto: {k: evaluate_sequences(test, tables, protocol=proto)[k]
+                              for k in REPORT_KEYS}
+                      for proto in ("reference", "strict")}
+    return rows
+
+
 def _override(config: SupervisedConfig, args) -> SupervisedConfig:
     changes = {}
     if args.out_dir:
@@ -835,16 +870,30 @@ def main(argv=None) -> int:
     parser.add_argument("--epochs", type=int, default=None, help="override config.epochs")
     parser.add_argument("--out-dir", default="", help="override config.out_dir")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--report", metavar="POLICY", default=None,
+                        help="no training: evaluate POLICY (and the constant/oracle covariance) "
+                             "on the reported test split, write out_dir/report.json")
     args = parser.parse_args(argv)
     try:
         config = _override(load_config(args.config, SupervisedConfig), args)
+        torch.set_num_threads(config.threads)
+        if args.report is not None:
+            rows = report(config, args.report)
+            atomic_write_text(Path(config.out_dir) / "report.json",
+                              json.dumps(rows, indent=1, default=float) + "\n")
+            for name, row in rows.items():
+                print(f"{name:9s} " + "  ".join(
+                    f"{proto} AMOTA {m['AMOTA']:.4f} MOTA {m['MOTA']:.4f} recall "
+                    f"{m['Recall']:.4f}" for proto, m in row.items()))
+            return 0
         summary = train(config, resume=args.resume, epochs=args.epochs)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     val = summary["best_val"]
     print(f"best epoch {summary['best_epoch']}: val AMOTA "
-          f"{val.get('AMOTA', float('nan')):.4f}; outputs in {summary['out_dir']}")
+          f"{val.get('AMOTA', float('nan')):.4f}, recall {val.get('Recall', float('nan')):.4f};"
+          f" outputs in {summary['out_dir']}")
     return 0
 
 
