@@ -134,6 +134,22 @@ def test_intersection_and_hull_against_references():
     assert (inter > 0).sum() > 50  # the sample really exercises overlaps
 
 
+def test_two_bridge_hull_of_separated_boxes():
+    """Large calls take the two-bridge hull for pairs with disjoint bounding circles."""
+    rng = np.random.default_rng(4)
+    a, b = _boxes(rng, 40, spread=30.0), _boxes(rng, 40, spread=30.0)
+    b[:10, 3] = a[:10, 3]  # some parallel, lane-aligned pairs: collinear edges
+    b[:10, 2], b[:10, 5] = a[:10, 2], a[:10, 5]
+    assert 40 * 40 >= G._SPLIT_HULL_PAIRS
+    hull = G.pairwise(G.footprint_hull_area, a, b)
+    small = G.pairwise(G.footprint_hull_area, a[:20], b[:20])  # below the split: fan only
+    np.testing.assert_allclose(hull[:20, :20], small, rtol=1e-12, atol=1e-9)
+    ca, cb = G.footprint(a), G.footprint(b)
+    for i, j in [(i, i) for i in range(10)] + [tuple(p) for p in rng.integers(0, 40, (150, 2))]:
+        ref = ConvexHull(np.vstack([ca[i], cb[j]])).volume
+        assert hull[i, j] == pytest.approx(ref, rel=1e-12, abs=1e-9)
+
+
 def test_hull_degenerate_point_sets():
     square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
     duplicated = np.concatenate([square, square])  # identical boxes

@@ -46,15 +46,16 @@ METRICS = OVERLAP_METRICS + DISTANCE_METRICS
 ALGORITHMS = ("hungarian", "greedy")
 
 
-def affinity(det, trk, metric: str, *, innovation=None):
+def affinity(det, trk, metric: str, *, innovation=None, corners=None):
     """Affinity of broadcastable boxes ``det (..., 7)`` and ``trk (..., 7)`` -> ``(...)``.
 
     ``mahalanobis`` needs ``innovation (..., 7)``, the diagonal of ``S = H P H^T + R``; its
     distance is ``sqrt(sum(d^2 / S))`` with ``d = det - trk`` and the yaw difference folded into
-    ``[-pi/2, pi/2]`` as AB3DMOT does. Numpy or torch, like :mod:`trackenv.geometry`.
+    ``[-pi/2, pi/2]`` as AB3DMOT does. ``corners``: optional precomputed footprints
+    (:func:`trackenv.geometry.footprint_intersection`). Numpy or torch.
     """
     if metric in OVERLAP_METRICS or metric in ("dist_3d", "dist_bev"):
-        value = geometry.MEASURES[metric](det, trk)
+        value = geometry.MEASURES[metric](det, trk, corners=corners)
         return value if metric in OVERLAP_METRICS else -value
     if metric != "mahalanobis":
         raise ValueError(f"unknown affinity metric {metric!r}; expected one of {METRICS}")
@@ -102,13 +103,13 @@ class Matching:
 def _finish(pairs: np.ndarray, aff: np.ndarray, min_aff: float) -> Matching:
     """AB3DMOT's bookkeeping after an assignment ``pairs (M, 2)`` in match order."""
     n_det, n_trk = aff.shape
-    assigned_det = np.zeros(n_det, dtype=bool)
-    assigned_det[pairs[:, 0]] = True
     ok = gate(aff[pairs[:, 0], pairs[:, 1]], min_aff)
-    unmatched_dets = np.concatenate([np.flatnonzero(~assigned_det), pairs[~ok, 0]])
-    matched_trk = np.zeros(n_trk, dtype=bool)
-    matched_trk[pairs[ok, 1]] = True
-    return Matching(pairs[ok], unmatched_dets.astype(np.int64), np.flatnonzero(~matched_trk))
+    unassigned = np.ones(n_det, dtype=bool)
+    unassigned[pairs[:, 0]] = False
+    unmatched_dets = np.concatenate([np.flatnonzero(unassigned), pairs[~ok, 0]])
+    free_trk = np.ones(n_trk, dtype=bool)
+    free_trk[pairs[ok, 1]] = False
+    return Matching(pairs[ok], unmatched_dets.astype(np.int64), np.flatnonzero(free_trk))
 
 
 def hungarian_match(aff: np.ndarray, min_aff: float) -> Matching:
@@ -117,7 +118,7 @@ def hungarian_match(aff: np.ndarray, min_aff: float) -> Matching:
     if aff.size == 0:
         return _finish(np.zeros((0, 2), dtype=np.int64), aff, min_aff)
     rows, cols = linear_sum_assignment(-aff)
-    return _finish(np.stack([rows, cols], 1).astype(np.int64), aff, min_aff)
+    return _finish(np.stack([rows, cols], 1), aff, min_aff)
 
 
 def greedy_match(aff: np.ndarray, min_aff: float) -> Matching:
@@ -189,32 +190,39 @@ def associate(
     n_env, n_det = det_valid.shape
     n_trk = trk_valid.shape[1]
     min_aff = min_affinity(metric, threshold)
-    det_idx = [np.flatnonzero(det_valid[b]) for b in range(n_env)]
-    trk_idx = [np.flatnonzero(trk_valid[b]) for b in range(n_env)]
-    env = np.concatenate([np.full(len(d) * len(t), b) for b, (d, t) in
-                          enumerate(zip(det_idx, trk_idx, strict=True))]).astype(np.int64)
-    pd = np.concatenate([np.repeat(d, len(t)) for d, t in zip(det_idx, trk_idx, strict=True)])
-    pk = np.concatenate([np.tile(t, len(d)) for d, t in zip(det_idx, trk_idx, strict=True)])
-    pd, pk = pd.astype(np.int64), pk.astype(np.int64)
+    # all valid pairs, environment by environment, detection-major (row order of each block)
+    env, pd, pk = np.nonzero(det_valid[:, :, None] & trk_valid[:, None, :])
     innovation = None
     if metric == "mahalanobis":
         if det_var is None or trk_var is None:
             raise ValueError("metric 'mahalanobis' needs det_var and trk_var")
         innovation = _numpy(trk_var, np.float64)[env, pk] + _numpy(det_var, np.float64)[env, pd]
+    corners = None
+    if metric in OVERLAP_METRICS and len(env):  # footprints once per box, gathered per pair
+        corners = (geometry.footprint_complex(det)[env, pd],
+                   geometry.footprint_complex(trk)[env, pk])
     with np.errstate(divide="ignore", invalid="ignore"):
-        values = affinity(det[env, pd], trk[env, pk], metric, innovation=innovation)
+        values = affinity(det[env, pd], trk[env, pk], metric, innovation=innovation,
+                          corners=corners)
     values = values.astype(affinity_dtype)
     trk_to_det = np.full((n_env, n_trk), -1, dtype=np.int64)
     det_to_trk = np.full((n_env, n_det), -1, dtype=np.int64)
     births = np.full((n_env, n_det), -1, dtype=np.int64)
     num_births = np.zeros(n_env, dtype=np.int64)
+    n_d, n_k = det_valid.sum(1), trk_valid.sum(1)
     offset = 0
     for b in range(n_env):
-        d, t = det_idx[b], trk_idx[b]
-        size = len(d) * len(t)
-        block = values[offset:offset + size].reshape(len(d), len(t))
+        if n_d[b] == 0:
+            continue
+        d = np.flatnonzero(det_valid[b])
+        size = n_d[b] * n_k[b]
+        if size == 0:
+            births[b, :n_d[b]] = d
+            num_births[b] = n_d[b]
+            continue
+        t = np.flatnonzero(trk_valid[b])
+        result = match(values[offset:offset + size].reshape(n_d[b], n_k[b]), min_aff, algorithm)
         offset += size
-        result = match(block, min_aff, algorithm)
         md, mt = d[result.matches[:, 0]], t[result.matches[:, 1]]
         trk_to_det[b, mt] = md
         det_to_trk[b, md] = mt

@@ -35,6 +35,7 @@ __all__ = [
     "orientation_correction",
     "yaw_difference_correction",
     "footprint",
+    "footprint_complex",
     "polygon_area",
     "convex_intersection_area",
     "convex_hull_area",
@@ -58,6 +59,7 @@ PI = math.pi
 TWO_PI = 2.0 * math.pi
 HALF_PI = math.pi / 2.0
 THREE_HALF_PI = math.pi * 3.0 / 2.0
+_SPLIT_HULL_PAIRS = 1024  # from this many pairs the two-bridge hull of far pairs pays off
 _SORT_LAST = 10.0  # an angle above pi: masked-out points sort after every real one
 _SORT_FIRST = -10.0  # below -pi: duplicates of the hull pivot sort first
 
@@ -112,6 +114,10 @@ class _TorchOps:
         """``zeros_like(like)`` with ``values`` at ``mask`` (out of place, differentiable)."""
         return torch.zeros_like(like).masked_scatter(mask, values)
 
+    @staticmethod
+    def cumsum(x, axis):
+        return torch.cumsum(x, dim=axis)
+
 
 class _NumpyOps:
     arctan2 = staticmethod(np.arctan2)
@@ -155,6 +161,8 @@ class _NumpyOps:
         out = np.zeros_like(like)
         out[mask] = values
         return out
+
+    cumsum = staticmethod(np.cumsum)
 
 
 def _ops(x):
@@ -211,19 +219,57 @@ def _cross(ax, ay, bx, by):
     return ax * by - ay * bx
 
 
-def footprint(boxes):
-    """Ground-plane corners ``(..., 4, 2)`` in ``(x, z)``, counter-clockwise, of ``(..., 7)`` boxes.
+_SIGN_L = np.array([-1.0, -1.0, 1.0, 1.0])  # local corner x = sign * l / 2
+_SIGN_W = np.array([1.0, -1.0, -1.0, 1.0])  # local corner z = sign * w / 2
+
+
+def footprint_complex(boxes):
+    """Ground-plane corners ``(..., 4)`` as complex numbers ``X + iZ``, counter-clockwise.
 
     Local corners ``(x, z) = (-l/2, w/2), (-l/2, -w/2), (l/2, -w/2), (l/2, w/2)`` rotated by
-    ``R(ry)``: ``X = c x + s z + x0``, ``Z = -s x + c z + z0``.
+    ``R(ry)``: ``X = c x + s z + x0``, ``Z = -s x + c z + z0``, i.e. ``(x0 + i z0) +
+    (c - i s)(x + i z)``.
     """
-    xp = _ops(boxes)
-    x0, z0, ry = boxes[..., 0:1], boxes[..., 2:3], boxes[..., 3:4]
-    hl, hw = boxes[..., 4:5] / 2.0, boxes[..., 5:6] / 2.0
-    c, s = xp.cos(ry), xp.sin(ry)
-    lx = xp.concatenate([-hl, -hl, hl, hl], -1)
-    lz = xp.concatenate([hw, -hw, -hw, hw], -1)
-    return xp.stack([c * lx + s * lz + x0, -s * lx + c * lz + z0], -1)
+    if isinstance(boxes, torch.Tensor):
+        sign_l = torch.as_tensor(_SIGN_L, dtype=boxes.dtype, device=boxes.device)
+        sign_w = torch.as_tensor(_SIGN_W, dtype=boxes.dtype, device=boxes.device)
+        ry = boxes[..., 3:4]
+        rot = torch.complex(torch.cos(ry), -torch.sin(ry))
+        local = torch.complex(boxes[..., 4:5] / 2.0 * sign_l, boxes[..., 5:6] / 2.0 * sign_w)
+        return torch.complex(boxes[..., 0:1], boxes[..., 2:3]) + rot * local
+    rot = np.exp(-1j * boxes[..., 3:4])
+    local = (boxes[..., 4:5] / 2.0) * _SIGN_L + (boxes[..., 5:6] * 0.5j) * _SIGN_W
+    return (boxes[..., 0:1] + 1j * boxes[..., 2:3]) + rot * local
+
+
+def footprint(boxes):
+    """Ground-plane corners ``(..., 4, 2)`` in ``(x, z)``, counter-clockwise, of ``(..., 7)``
+    boxes (:func:`footprint_complex` as real pairs)."""
+    c = footprint_complex(boxes)
+    return _ops(boxes).stack([c.real, c.imag], -1)
+
+
+def _complex(points):
+    """``(..., N, 2)`` real points -> ``(..., N)`` complex."""
+    if isinstance(points, torch.Tensor):
+        return torch.complex(points[..., 0], points[..., 1])
+    return points[..., 0] + 1j * points[..., 1]
+
+
+_NEXT: dict[int, np.ndarray] = {}
+
+
+def _next(n: int) -> np.ndarray:
+    """Cyclic successor indices ``1, 2, ..., n-1, 0`` (cached: building them is not free)."""
+    if n not in _NEXT:
+        _NEXT[n] = np.r_[1:n, 0]
+    return _NEXT[n]
+
+
+def _cross_c(a, b):
+    """``cross(a, b) = ax bz - az bx`` of complex points, as two separate products (the complex
+    product ``Im(conj(a) b)`` may be fused and is then not exactly antisymmetric)."""
+    return a.real * b.imag - a.imag * b.real
 
 
 def polygon_area(points):
@@ -238,112 +284,149 @@ def polygon_area(points):
 
 
 def convex_intersection_area(pa, pb):
-    """Area of the intersection of convex CCW polygons ``pa (..., N, 2)`` and ``pb (..., M, 2)``.
-
-    Candidates: vertices of ``pa`` inside ``pb`` (closed test), vertices of ``pb`` inside ``pa``,
-    and proper crossings of an edge of each (``N * M``); they are sorted by angle about their
-    centroid and the shoelace formula gives the area (0 with fewer than 3 candidates).
-    """
+    """Area of the intersection of convex CCW polygons ``pa (..., N, 2)`` and ``pb (..., M, 2)``
+    (real points; :func:`_intersection_area_t` does the work)."""
     xp = _ops(pa)
     shape = np.broadcast_shapes(tuple(pa.shape[:-2]), tuple(pb.shape[:-2]))
-    pa = xp.broadcast_to(pa, shape + tuple(pa.shape[-2:]))
-    pb = xp.broadcast_to(pb, shape + tuple(pb.shape[-2:]))
-    ea = xp.roll(pa, -1, -2) - pa  # edge i: pa_i -> pa_{i+1}
-    eb = xp.roll(pb, -1, -2) - pb
-    # f[i, j] = cross(eb_j, pa_i - pb_j): > 0 where pa_i is left of (inside) edge j of pb
-    f = _cross(
-        eb[..., None, :, 0], eb[..., None, :, 1],
-        pa[..., :, None, 0] - pb[..., None, :, 0], pa[..., :, None, 1] - pb[..., None, :, 1],
-    )
-    # g[j, i] = cross(ea_i, pb_j - pa_i)
-    g = _cross(
-        ea[..., None, :, 0], ea[..., None, :, 1],
-        pb[..., :, None, 0] - pa[..., None, :, 0], pb[..., :, None, 1] - pa[..., None, :, 1],
-    )
-    a_in = (f >= 0).all(-1)  # (..., N)
-    b_in = (g >= 0).all(-1)  # (..., M)
-    f0, f1 = f, xp.roll(f, -1, -2)  # ends of edge i of pa against edge j of pb: (..., N, M)
-    g0, g1 = g.swapaxes(-1, -2), xp.roll(g, -1, -2).swapaxes(-1, -2)
-    crossing = (f0 * f1 < 0) & (g0 * g1 < 0)
-    denom = xp.where(crossing, f0 - f1, 1.0)
-    t = f0 / denom  # point = pa_i + t * ea_i
-    px = pa[..., :, None, 0] + t * ea[..., :, None, 0]
-    pz = pa[..., :, None, 1] + t * ea[..., :, None, 1]
-    n, m = pa.shape[-2], pb.shape[-2]
-    cx = xp.concatenate([pa[..., 0], pb[..., 0], px.reshape(shape + (n * m,))], -1)
-    cz = xp.concatenate([pa[..., 1], pb[..., 1], pz.reshape(shape + (n * m,))], -1)
-    valid = xp.concatenate([a_in, b_in, crossing.reshape(shape + (n * m,))], -1)
-    count = valid.sum(-1)
-    w = valid * 1.0
-    denom_c = xp.clamp_min(count * 1.0, 1.0)
-    mx = (cx * w).sum(-1) / denom_c
-    mz = (cz * w).sum(-1) / denom_c
-    rx, rz = cx - mx[..., None], cz - mz[..., None]
-    ang = xp.where(valid, xp.arctan2(rz, rx), _SORT_LAST)
-    order = xp.argsort(ang, -1)
-    rx = xp.take_along_axis(rx, order, -1)
-    rz = xp.take_along_axis(rz, order, -1)
-    valid = xp.take_along_axis(valid, order, -1)
-    rx = xp.where(valid, rx, rx[..., :1])  # padding repeats the first point: adds no area
-    rz = xp.where(valid, rz, rz[..., :1])
-    area = polygon_area(xp.stack([rx, rz], -1))
-    return xp.where(count >= 3, xp.clamp_min(area, 0.0), 0.0)
+    za = xp.broadcast_to(_complex(pa), shape + (pa.shape[-2],)).reshape(-1, pa.shape[-2])
+    zb = xp.broadcast_to(_complex(pb), shape + (pb.shape[-2],)).reshape(-1, pb.shape[-2])
+    return _intersection_area_t(za.T, zb.T).reshape(shape)
+
+
+def _arange_like(z, n: int):
+    if isinstance(z, torch.Tensor):
+        return torch.arange(n, device=z.device)
+    return np.arange(n)
+
+
+def _columns(z):
+    """Column indices ``(P,)`` of a points-major array ``z (N, P)``."""
+    if isinstance(z, torch.Tensor):
+        return torch.arange(z.shape[-1], device=z.device)
+    return np.arange(z.shape[-1])
+
+
+def _intersection_area_t(za, zb):
+    """Intersection areas ``(P,)`` of convex CCW polygons given points-major, ``za (N, P)`` and
+    ``zb (M, P)`` complex (reductions over the leading axis are fast).
+
+    Candidates: vertices of ``za`` inside ``zb`` (closed test), vertices of ``zb`` inside
+    ``za``, and proper crossings of an edge of each (``N * M``); they are sorted by angle about
+    their centroid and the shoelace formula gives the area (0 with fewer than 3 candidates).
+    """
+    xp = _ops(za)
+    n, m = za.shape[0], zb.shape[0]
+    ea = za[_next(n)] - za  # edge i: a_i -> a_{i+1}
+    eb = zb[_next(m)] - zb
+    d = za[:, None] - zb[None]  # (N, M, P): a_i - b_j
+    f = _cross_c(eb[None], d)  # > 0: a_i left of (inside) edge j of b
+    g = -_cross_c(ea[:, None], d)  # > 0: b_j left of edge i of a
+    f1 = f[_next(n)]  # a_{i+1} against edge j
+    g1 = g[:, _next(m)]  # b_{j+1} against edge i
+    crossing = (f * f1 < 0) & (g * g1 < 0)
+    t = f / xp.where(crossing, f - f1, 1.0)  # crossing point a_i + t * ea_i
+    points = xp.concatenate([za, zb, (za[:, None] + t * ea[:, None]).reshape(n * m, -1)], 0)
+    valid = xp.concatenate([(f >= 0).all(1), (g >= 0).all(0), crossing.reshape(n * m, -1)], 0)
+    rel = points - (points * valid).sum(0) / xp.clamp_min(valid.sum(0), 1)
+    order = xp.argsort(xp.where(valid, xp.arctan2(rel.imag, rel.real), _SORT_LAST), 0)
+    cols = _columns(rel)
+    rel, valid = rel[order, cols], valid[order, cols]
+    rel = xp.where(valid, rel, rel[:1])  # padding repeats the first point: adds no area
+    # fewer than 3 distinct candidates (no overlap) enclose no area
+    return xp.clamp_min(_cross_c(rel, rel[_next(rel.shape[0])]).sum(0) / 2.0, 0.0)
 
 
 def _fan_triples(n: int):
-    """Index arrays ``(i, k, j)``, ``1 <= i < k < j < n``, of the fan triangles about point 0."""
-    triples = np.array(
-        [(i, k, j) for i in range(1, n) for k in range(i + 1, n) for j in range(k + 1, n)],
-        dtype=np.int64,
-    ).reshape(-1, 3)
-    middle = np.zeros((len(triples), n))
-    middle[np.arange(len(triples)), triples[:, 1]] = 1.0
-    return triples, middle
+    """Fan triangles ``(i, k, j)``, ``1 <= i < k < j < n``, laid out ``(slot, group)`` with one
+    group per middle point ``k = 2 .. n-2`` (padded with the empty triangle ``(k, k, k)``);
+    returns ``(i, k, j)`` flat ``(slots * groups,)`` and the number of groups."""
+    groups = [[(i, k, j) for i in range(1, k) for j in range(k + 1, n)] for k in range(2, n - 1)]
+    width = max(len(g) for g in groups)
+    padded = [g + [(g[0][1],) * 3] * (width - len(g)) for g in groups]
+    grid = np.array(padded, dtype=np.int64).transpose(1, 0, 2).reshape(-1, 3)  # slot-major
+    return grid[:, 0], grid[:, 1], grid[:, 2], len(groups)
 
 
-_FAN_TRIPLES = {8: _fan_triples(8)}
+_FAN_TRIPLES: dict[int, tuple] = {}
 
 
 def convex_hull_area(points):
-    """Area of the convex hull of ``points (..., N, 2)``.
+    """Area of the convex hull of ``points (..., N, 2)`` (real; see :func:`_hull_area_t`)."""
+    lead, n = tuple(points.shape[:-2]), points.shape[-2]
+    return _hull_area_t(_complex(points).reshape(-1, n).T).reshape(lead)
+
+
+def _hull_area_t(z):
+    """Convex hull areas ``(P,)`` of point sets given points-major, ``z (N, P)`` complex.
 
     The leftmost point (a hull vertex) is the pivot; the others are sorted by angle about it
     (a monotone pseudo-angle ``dz / (dx + |dz|)``, ``dx >= 0``), which makes a fan. Point ``k``
     of the fan is inside the hull of the others iff it lies strictly inside a fan triangle
-    ``(pivot, v_i, v_j)`` with ``i < k < j``: ``cross(v_j - v_i, v_k - v_i) > 0``, written with
-    ``C[a, b] = cross(v_a, v_b)`` as ``C[j, k] - C[j, i] - C[i, k]``. Each non-hull point is
-    replaced by the last hull point before it (repeats add no area) and the shoelace formula
-    gives the area. Collinear and duplicate points may be kept as vertices: they add 0.
+    ``(pivot, v_i, v_j)`` with ``i < k < j``: ``cross(v_j - v_i, v_k - v_i) > 0`` (the first and
+    last points of the fan are always on the hull). Each non-hull point is replaced by the last
+    hull point before it (repeats add no area) and the shoelace formula gives the area.
+    Collinear and duplicate points may be kept as vertices: they add 0.
     """
-    xp = _ops(points)
-    n = points.shape[-2]
+    xp = _ops(z)
+    n = z.shape[0]
+    if n < 4:
+        return xp.abs(_cross_c(z, z[_next(n)]).sum(0)) / 2.0
     if n not in _FAN_TRIPLES:
         _FAN_TRIPLES[n] = _fan_triples(n)
-    triples, middle = _FAN_TRIPLES[n]
-    px, pz = points[..., 0], points[..., 1]
-    first = px.argmin(-1)[..., None]
-    rx = px - xp.take_along_axis(px, first, -1)
-    rz = pz - xp.take_along_axis(pz, first, -1)
-    span = rx + xp.abs(rz)
-    key = xp.where(span > 0, rz / xp.where(span > 0, span, 1.0), _SORT_FIRST)
-    order = xp.argsort(key, -1, stable=True)
-    rx = xp.take_along_axis(rx, order, -1)
-    rz = xp.take_along_axis(rz, order, -1)
-    cm = rx[..., :, None] * rz[..., None, :] - rz[..., :, None] * rx[..., None, :]
-    cm = cm.reshape(cm.shape[:-2] + (n * n,))
-    i, k, j = triples[:, 0], triples[:, 1], triples[:, 2]
-    if xp is _TorchOps:
-        i, k, j = (torch.as_tensor(v, device=points.device) for v in (i, k, j))
-        middle = torch.as_tensor(middle, dtype=points.dtype, device=points.device)
-    inside = (cm[..., j * n + k] - cm[..., j * n + i] - cm[..., i * n + k]) > 0
-    inside = inside.astype(middle.dtype) if xp is _NumpyOps else inside.to(middle.dtype)
-    hull = inside @ middle == 0  # (..., N): not strictly inside any fan triangle
-    index = np.arange(n) if xp is _NumpyOps else torch.arange(n, device=points.device)
-    last = xp.where(hull, index, 0)
-    last = np.maximum.accumulate(last, -1) if xp is _NumpyOps else torch.cummax(last, -1)[0]
-    rx = xp.take_along_axis(rx, last, -1)
-    rz = xp.take_along_axis(rz, last, -1)
-    return polygon_area(xp.stack([rx, rz], -1))
+    i, k, j, groups = _FAN_TRIPLES[n]
+    cols = _columns(z)
+    rel = z - z[z.real.argmin(0), cols]
+    span = rel.real + xp.abs(rel.imag)
+    positive = span > 0
+    key = xp.where(positive, rel.imag / xp.where(positive, span, 1.0), _SORT_FIRST)
+    rel = rel[xp.argsort(key, 0), cols]
+    vi = rel[i]
+    t = _cross_c(rel[j] - vi, rel[k] - vi)  # (slots * groups, P)
+    interior = xp.amax(t.reshape(t.shape[0] // groups, groups, t.shape[-1]), 0) > 0  # (groups, P)
+    if xp is _NumpyOps:
+        hull = np.ones(rel.shape, dtype=bool)
+        hull[2:n - 1] = ~interior
+        last = np.maximum.accumulate(np.where(hull, np.arange(n)[:, None], 0), 0)
+    else:
+        hull = torch.cat([torch.ones_like(interior[:2]), ~interior, torch.ones_like(interior[:1])])
+        index = torch.arange(n, device=z.device)[:, None]
+        last = torch.cummax(torch.where(hull, index, 0), 0)[0]
+    rel = rel[last, cols]
+    return _cross_c(rel, rel[_next(n)]).sum(0) / 2.0
+
+
+def _hull_area_disjoint_t(za, zb, u):
+    """Hull areas ``(P,)`` of two convex CCW polygons ``za (N, P)``, ``zb (M, P)`` (complex,
+    points-major) that a line perpendicular to ``u (P,)`` separates, ``u`` pointing from
+    ``za``'s side to ``zb``'s (e.g. the centre difference of disjoint bounding circles).
+
+    In the frame where ``u`` is the x axis, every ``b_j - a_i`` points right and has slope
+    ``s_ij = Im(w) / Re(w)``, ``w = (b_j - a_i) conj(u)``. The upper bridge has slope
+    ``min_i max_j s_ij`` (``a_up`` the minimising ``i``, ``b_up`` its maximising ``j``: every
+    ``a_i`` lies below it, so its tangent to ``zb`` is at least as steep), the lower bridge
+    ``max_i min_j s_ij``. The hull is ``a_lo -> b_lo``, ``zb``'s chain to ``b_up``,
+    ``b_up -> a_up``, ``za``'s chain back to ``a_lo``. Ties mean collinear points: every
+    choice then gives the same area.
+    """
+    xp = _ops(za)
+    cols = _columns(za)
+    w = (zb[:, None] - za[None]) * u.conj()  # (M, N, P): b_j - a_i in the frame of u
+    slope = w.imag / w.real
+    i_up = xp.amax(slope, 0).argmin(0)
+    i_lo = xp.amin(slope, 0).argmax(0)
+    j_up = slope[:, i_up, cols].argmax(0)
+    j_lo = slope[:, i_lo, cols].argmin(0)
+
+    def chain(z, start, stop):
+        """Sum of ``cross(z_k, z_{k+1})`` over the edges of the CCW chain ``start -> stop``."""
+        prefix = xp.cumsum(_cross_c(z, z[_next(z.shape[0])]), 0)  # prefix[k] = edges 0..k
+        total = prefix[-1]
+        before = xp.concatenate([prefix[-1:] * 0, prefix[:-1]], 0)  # edges 0..k-1
+        return before[stop, cols] - before[start, cols] + xp.where(stop < start, total, 0.0)
+
+    twice = (_cross_c(za[i_lo, cols], zb[j_lo, cols]) + chain(zb, j_lo, j_up)
+             + _cross_c(zb[j_up, cols], za[i_up, cols]) + chain(za, i_up, i_lo))
+    return twice / 2.0
 
 
 # ----------------------------------------------------------------------------- box measures
@@ -357,31 +440,61 @@ def _shape(a, b):
     return np.broadcast_shapes(tuple(a.shape[:-1]), tuple(b.shape[:-1]))
 
 
-def footprint_intersection(a, b):
-    """Ground-plane intersection area ``(...)`` of the footprints of boxes ``a`` and ``b``.
+def _footprint_terms(a, b, corners, *, hull: bool):
+    """Footprint intersection area and (if ``hull``) hull area ``(...)`` of boxes ``a``, ``b``.
 
-    Only pairs whose bounding circles meet are clipped; the others are exactly 0.
+    Pairs whose bounding circles are disjoint (almost all) have no intersection and a
+    two-bridge hull (:func:`_hull_area_disjoint_t`); the others are clipped
+    (:func:`_intersection_area_t`) and their hull found by the fan test (:func:`_hull_area_t`).
     """
     xp = _ops(a)
     shape = _shape(a, b)
+    fa, fb = corners if corners is not None else (footprint_complex(a), footprint_complex(b))
+    fa = _points_major(xp.broadcast_to(fa, shape + (4,)))  # (4, P) contiguous
+    fb = _points_major(xp.broadcast_to(fb, shape + (4,)))
     dx, dz = a[..., 0] - b[..., 0], a[..., 2] - b[..., 2]
     ra = xp.sqrt(a[..., 4] ** 2 + a[..., 5] ** 2) / 2.0  # circumradius of the footprint
     rb = xp.sqrt(b[..., 4] ** 2 + b[..., 5] ** 2) / 2.0
     reach = ra + rb
     near = xp.broadcast_to(dx * dx + dz * dz <= reach * reach * (1.0 + 1e-9) + 1e-12, shape)
-    ca = xp.broadcast_to(footprint(a), shape + (4, 2))[near]
-    cb = xp.broadcast_to(footprint(b), shape + (4, 2))[near]
-    zeros = xp.broadcast_to(dx * 0.0, shape)
-    return xp.scatter_mask(zeros, near, convex_intersection_area(ca, cb))
+    near = near.reshape(-1)
+    zeros = xp.broadcast_to(dx * 0.0, shape).reshape(-1)
+    na, nb = fa[:, near], fb[:, near]
+    inter = xp.scatter_mask(zeros, near, _intersection_area_t(na, nb)).reshape(shape)
+    if not hull:
+        return inter, None
+    if near.shape[0] < _SPLIT_HULL_PAIRS:  # small calls: one fan call costs less
+        return inter, _hull_area_t(xp.concatenate([fa, fb], 0)).reshape(shape)
+    far = ~near
+    fa_far, fb_far = fa[:, far], fb[:, far]
+    u = (fb_far.sum(0) - fa_far.sum(0)) / 4.0  # centre difference, a -> b
+    area = (xp.scatter_mask(zeros, near, _hull_area_t(xp.concatenate([na, nb], 0)))
+            + xp.scatter_mask(zeros, far, _hull_area_disjoint_t(fa_far, fb_far, u)))
+    return inter, area.reshape(shape)
 
 
-def footprint_hull_area(a, b):
-    """Area ``(...)`` of the convex hull of both footprints (8 corners)."""
-    xp = _ops(a)
-    shape = _shape(a, b)
-    ca = xp.broadcast_to(footprint(a), shape + (4, 2))
-    cb = xp.broadcast_to(footprint(b), shape + (4, 2))
-    return convex_hull_area(xp.concatenate([ca, cb], -2))
+def _points_major(z):
+    """``(..., N)`` complex points -> contiguous ``(N, P)`` (points-major, pairs flattened)."""
+    flat = z.reshape(-1, z.shape[-1]).T
+    if isinstance(flat, torch.Tensor):
+        return flat.contiguous()
+    return np.ascontiguousarray(flat)
+
+
+def footprint_intersection(a, b, *, corners=None):
+    """Ground-plane intersection area ``(...)`` of the footprints of boxes ``a`` and ``b``.
+
+    Only pairs whose bounding circles meet are clipped; the others are exactly 0. ``corners``:
+    optional precomputed ``(footprint_complex(a), footprint_complex(b))``, broadcastable like
+    ``a`` and ``b``.
+    """
+    return _footprint_terms(a, b, corners, hull=False)[0]
+
+
+def footprint_hull_area(a, b, *, corners=None):
+    """Area ``(...)`` of the convex hull of both footprints (8 corners); ``corners`` as in
+    :func:`footprint_intersection`."""
+    return _footprint_terms(a, b, corners, hull=True)[1]
 
 
 def vertical_extents(a, b):
@@ -394,43 +507,43 @@ def vertical_extents(a, b):
     return overlap, union
 
 
-def iou_bev(a, b):
+def iou_bev(a, b, *, corners=None):
     """Bird's-eye-view IoU of the footprints: ``I / (la wa + lb wb - I)``."""
-    inter = footprint_intersection(a, b)
+    inter = footprint_intersection(a, b, corners=corners)
     return inter / (a[..., 4] * a[..., 5] + b[..., 4] * b[..., 5] - inter)
 
 
-def giou_bev(a, b):
+def giou_bev(a, b, *, corners=None):
     """BEV GIoU: ``I / U - (C - U) / C`` with ``C`` the hull area of both footprints."""
-    inter = footprint_intersection(a, b)
+    inter, hull = _footprint_terms(a, b, corners, hull=True)
     union = a[..., 4] * a[..., 5] + b[..., 4] * b[..., 5] - inter
-    hull = footprint_hull_area(a, b)
     return inter / union - (hull - union) / hull
 
 
-def iou_3d(a, b):
+def iou_3d(a, b, *, corners=None):
     """3D IoU: ``I = area * height_overlap``, ``IoU = I / (Va + Vb - I)``."""
     overlap, _ = vertical_extents(a, b)
-    inter = footprint_intersection(a, b) * overlap
+    inter = footprint_intersection(a, b, corners=corners) * overlap
     va = a[..., 4] * a[..., 5] * a[..., 6]
     vb = b[..., 4] * b[..., 5] * b[..., 6]
     return inter / (va + vb - inter)
 
 
-def giou_3d(a, b):
+def giou_3d(a, b, *, corners=None):
     """3D GIoU: ``IoU3D - (C - U) / C``, ``U = Va + Vb - I``,
     ``C = hull area of both footprints * (max bottom - min top)``."""
     overlap, union_h = vertical_extents(a, b)
-    inter = footprint_intersection(a, b) * overlap
+    area, hull = _footprint_terms(a, b, corners, hull=True)
+    inter = area * overlap
     va = a[..., 4] * a[..., 5] * a[..., 6]
     vb = b[..., 4] * b[..., 5] * b[..., 6]
     union = va + vb - inter
-    hull = footprint_hull_area(a, b) * union_h
+    hull = hull * union_h
     return inter / union - (hull - union) / hull
 
 
-def center_distance_3d(a, b):
-    """Distance of the geometric centres ``(x, y - h/2, z)``."""
+def center_distance_3d(a, b, *, corners=None):
+    """Distance of the geometric centres ``(x, y - h/2, z)`` (``corners`` is ignored)."""
     xp = _ops(a)
     dx = a[..., 0] - b[..., 0]
     dy = (a[..., 1] - a[..., 6] / 2.0) - (b[..., 1] - b[..., 6] / 2.0)
@@ -438,8 +551,8 @@ def center_distance_3d(a, b):
     return xp.sqrt(dx * dx + dy * dy + dz * dz)
 
 
-def center_distance_bev(a, b):
-    """Ground-plane distance of the centres ``(x, z)``."""
+def center_distance_bev(a, b, *, corners=None):
+    """Ground-plane distance of the centres ``(x, z)`` (``corners`` is ignored)."""
     xp = _ops(a)
     dx = a[..., 0] - b[..., 0]
     dz = a[..., 2] - b[..., 2]

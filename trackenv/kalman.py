@@ -7,9 +7,10 @@ Two equivalent forms:
 
 - general: :func:`predict` / :func:`update` on ``x (..., 10)``, ``P (..., 10, 10)`` with any
   ``F``, ``Q``, ``H``, ``R`` (out of place, differentiable);
-- compact: with diagonal ``Q``, ``R`` and ``P0`` the constant-velocity structure keeps ``P``
-  zero except its diagonal and the position/velocity entries ``P[i, i+7]``, ``P[i+7, i]``
-  (``i < 3``). :func:`pack_covariance` keeps those 16 numbers ``(..., 16)`` =
+- compact (torch or numpy): with diagonal ``Q``, ``R`` and ``P0`` the constant-velocity
+  structure keeps ``P`` zero except its diagonal and the position/velocity entries
+  ``P[i, i+7]``, ``P[i+7, i]`` (``i < 3``). :func:`pack_covariance` keeps those 16 numbers
+  ``(..., 16)`` =
   ``(diag (10), upper (3), lower (3))`` and :func:`predict_cv` / :func:`update_cv` do the same
   arithmetic elementwise, in the same order as the matrix products (each product entry has at
   most two non-zero terms), so they round like the matrix form. The tracker uses these.
@@ -20,6 +21,7 @@ Two equivalent forms:
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 __all__ = [
@@ -94,10 +96,13 @@ def update(x, P, z, R, H, *, joseph: bool):
 
 
 def diagonal_from_residuals(s, p0_diag, *, min_variance: float):
-    """``d = (sqrt(p0_diag) + s)^2`` clamped to ``>= min_variance``; ``s (..., n)`` -> ``(..., n)``.
-    """
-    base = torch.sqrt(torch.as_tensor(p0_diag, dtype=s.dtype, device=s.device))
-    return torch.clamp((base + s) ** 2, min=min_variance)
+    """``d = (sqrt(p0_diag) + s)^2`` clamped to ``>= min_variance``; ``s (..., n)`` -> ``(..., n)``
+    (numpy or torch)."""
+    if isinstance(s, torch.Tensor):
+        base = torch.sqrt(torch.as_tensor(p0_diag, dtype=s.dtype, device=s.device))
+        return torch.clamp((base + s) ** 2, min=min_variance)
+    base = np.sqrt(np.asarray(p0_diag, dtype=s.dtype))
+    return np.maximum((base + s) ** 2, np.asarray(min_variance, dtype=s.dtype))
 
 
 def covariance_from_residuals(s, P0_def, R_def, *, min_variance: float = 0.01):
@@ -119,16 +124,30 @@ def covariance_from_residuals(s, P0_def, R_def, *, min_variance: float = 0.01):
 
 def pack_covariance(P):
     """``P (..., 10, 10)`` -> ``(..., 16)``: diagonal, ``P[i, i+7]``, ``P[i+7, i]`` (``i < 3``)."""
-    index = torch.tensor(_FLAT, device=P.device)
-    return P.reshape(P.shape[:-2] + (DIM_X * DIM_X,))[..., index]
+    flat = P.reshape(tuple(P.shape[:-2]) + (DIM_X * DIM_X,))
+    if isinstance(P, torch.Tensor):
+        return flat[..., torch.tensor(_FLAT, device=P.device)]
+    return flat[..., _FLAT]
 
 
 def unpack_covariance(packed):
     """Inverse of :func:`pack_covariance`: ``(..., 16)`` -> ``(..., 10, 10)`` (zeros elsewhere)."""
-    shape = packed.shape[:-1]
-    index = torch.tensor(_FLAT, device=packed.device).expand(shape + (N_PACKED,))
-    flat = packed.new_zeros(shape + (DIM_X * DIM_X,)).scatter(-1, index, packed)
+    shape = tuple(packed.shape[:-1])
+    if isinstance(packed, torch.Tensor):
+        index = torch.tensor(_FLAT, device=packed.device).expand(shape + (N_PACKED,))
+        flat = packed.new_zeros(shape + (DIM_X * DIM_X,)).scatter(-1, index, packed)
+    else:
+        flat = np.zeros(shape + (DIM_X * DIM_X,), dtype=packed.dtype)
+        flat[..., _FLAT] = packed
     return flat.reshape(shape + (DIM_X, DIM_X))
+
+
+def _cat(parts):
+    """Concatenate on the last axis; numpy arrays or torch tensors (the compact form runs on
+    both: numpy is the tracker's fast path without gradients)."""
+    if isinstance(parts[0], torch.Tensor):
+        return torch.cat(parts, -1)
+    return np.concatenate(parts, -1)
 
 
 def predict_cv(x, Pc, q):
@@ -139,12 +158,12 @@ def predict_cv(x, Pc, q):
     ``[i+7,i+7] = v``; then ``+ Q`` on the diagonal.
     """
     pos, vel = x[..., :N_VEL], x[..., DIM_Z:]
-    x = torch.cat([pos + vel, x[..., N_VEL:]], -1)  # x = F x
+    x = _cat([pos + vel, x[..., N_VEL:]])  # x = F x
     p, rest, v = Pc[..., :N_VEL], Pc[..., N_VEL:DIM_Z], Pc[..., DIM_Z:DIM_X]
     u, lo = Pc[..., DIM_X:DIM_X + N_VEL], Pc[..., DIM_X + N_VEL:]
     uv = u + v
-    diag = torch.cat([(p + lo) + uv, rest, v], -1) + q
-    Pc = torch.cat([diag, uv, lo + v], -1)
+    diag = _cat([(p + lo) + uv, rest, v]) + q
+    Pc = _cat([diag, uv, lo + v])
     return x, Pc
 
 
@@ -162,7 +181,7 @@ def update_cv(x, Pc, z, r, *, joseph: bool):
     k = pz * s_inv  # K[j, j]
     kv = lo * s_inv[..., :N_VEL]  # K[i+7, i]
     y = z - x[..., :DIM_Z]  # z - H x
-    x = x + torch.cat([k * y, kv * y[..., :N_VEL]], -1)
+    x = x + _cat([k * y, kv * y[..., :N_VEL]])
     a = 1.0 - k  # (I - K H)[j, j]
     b = -kv  # (I - K H)[i+7, i]
     p3 = pz[..., :N_VEL]
@@ -181,7 +200,7 @@ def update_cv(x, Pc, z, r, *, joseph: bool):
         up = a[..., :N_VEL] * u
         low = b * p3 + lo
         vel = b * u + v
-    Pc = torch.cat([diag7, vel, up, low], -1)
+    Pc = _cat([diag7, vel, up, low])
     return x, Pc
 
 

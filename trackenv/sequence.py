@@ -166,41 +166,44 @@ def _frame_inputs(batch: DetectionBatch, t: int) -> TensorDict:
 def run_batch(batch: DetectionBatch, config: tracker.TrackerConfig, *,
               residual_fn: ResidualFn | None = None, id_offset: int = 0,
               progress: Callable[[int], None] | None = None) -> tuple[list[TrackTable], int]:
-    """Track every sequence of ``batch``; returns ``(tables, ids_used)``.
+    """Track every sequence of ``batch`` (inference, no gradients); returns
+    ``(tables, ids_used)``.
 
     ``residual_fn(frame)`` (optional) maps a TensorDict with ``boxes (B, C, D, 7)``, ``score``,
     ``mask``, ``row`` and ``frame (B,)`` to residuals ``(B, C, D, 10)``. Sequence ``b``'s ids
     start at ``config.first_id + id_offset +`` the ids of sequences ``0..b-1``. ``progress(n)``
-    is called after each frame with the number of sequence frames it processed.
+    is called after each frame with the number of sequence frames it processed. The step runs
+    on numpy arrays (:func:`trackenv.tracker.step` without gradients does the same).
     """
     n_env = batch.batch_size
-    state = tracker.init_state(n_env, config)
-    chunks = []
+    xp = tracker._NumpyBackend
+    fdt = xp.float_dtype(config)
+    s = tracker._initial_arrays(n_env, config, config.capacity, xp)
+    boxes = batch.boxes.numpy().astype(fdt)
+    score = batch.score.numpy().astype(fdt)
+    mask = batch.mask.numpy()
+    row = batch.row.numpy()
     num_frames = batch.num_frames
-    context = torch.enable_grad() if residual_fn is not None else torch.inference_mode()
-    with context:
-        for t in range(batch.boxes.shape[0]):
+    chunks = []
+    with torch.no_grad():
+        for t in range(boxes.shape[0]):
             residuals = None
             if residual_fn is not None:
-                residuals = residual_fn(_frame_inputs(batch, t))
-            state, out = tracker.step(
-                state, batch.boxes[t], batch.score[t], batch.mask[t], config,
-                residuals=residuals, extra={"row": batch.row[t]},
-            )
-            emit = out["emit"].numpy() & (t < num_frames)[:, None]
+                residuals = residual_fn(_frame_inputs(batch, t)).detach().cpu().numpy()
+                residuals = residuals.astype(fdt)
+            s, out = tracker._step_arrays(s, boxes[t], score[t], mask[t], config, xp,
+                                          residuals=residuals, extra={"row": row[t]})
+            emit = out["emit"] & (t < num_frames)[:, None]
             env, slot = np.nonzero(emit)
             if len(env):
                 chunks.append((
-                    np.full(len(env), t), env,
-                    out["box"].detach().numpy()[env, slot],
-                    out["track_id"].numpy()[env, slot],
-                    out["order"].numpy()[env, slot],
-                    out["score"].detach().numpy()[env, slot],
-                    out["extra", "row"].numpy()[env, slot],
+                    np.full(len(env), t), env, out["box"][env, slot], out["track_id"][env, slot],
+                    out["order"][env, slot], out["score"][env, slot],
+                    out["extra"]["row"][env, slot],
                 ))
             if progress is not None:
                 progress(int((t < num_frames).sum()))
-    created = state["next_id"].numpy() - config.first_id
+    created = s["next_id"] - config.first_id
     offsets = id_offset + np.concatenate([[0], np.cumsum(created)[:-1]])
     if chunks:
         t, env, box, tid, order, score, row = (np.concatenate(v) for v in zip(*chunks, strict=True))

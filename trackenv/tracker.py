@@ -182,18 +182,167 @@ class TrackerConfig:
         return _DTYPES[self.dtype]
 
 
+# ----------------------------------------------------------------------------- backends
+#
+# One implementation of the frame step runs on numpy arrays (inference: single-threaded, low
+# per-operation overhead) or on torch tensors (when gradients are needed). Both do the same
+# IEEE operations in the same order, so they give identical numbers.
+
+
+class _NumpyBackend:
+    is_torch = False
+
+    @staticmethod
+    def float_dtype(config):
+        return np.float32 if config.dtype == "float32" else np.float64
+
+    @staticmethod
+    def cat(parts):
+        return np.concatenate(parts, -1)
+
+    @staticmethod
+    def stack(parts):
+        return np.stack(parts, -1)
+
+    where = staticmethod(np.where)
+
+    @staticmethod
+    def index_put(a, index, values):
+        out = a.copy()
+        out[index] = values
+        return out
+
+    @staticmethod
+    def broadcast_rows(v, m):
+        return np.broadcast_to(v, (m,) + v.shape)
+
+    @staticmethod
+    def asarray(x, dtype=None):
+        return np.asarray(x, dtype=dtype)
+
+    @staticmethod
+    def numpy(x):
+        return x
+
+    @staticmethod
+    def arange(n):
+        return np.arange(n)
+
+    @staticmethod
+    def zeros(shape, dtype):
+        return np.zeros(shape, dtype=dtype)
+
+    @staticmethod
+    def gather_slots(x, perm):
+        """``x (B, K, ...)`` reordered per environment by ``perm (B, K)``."""
+        return x[np.arange(x.shape[0])[:, None], perm]
+
+    @staticmethod
+    def stable_argsort_rows(x):
+        return np.argsort(x, axis=1, kind="stable")
+
+
+class _TorchBackend:
+    is_torch = True
+
+    @staticmethod
+    def float_dtype(config):
+        return config.torch_dtype
+
+    @staticmethod
+    def cat(parts):
+        return torch.cat(parts, -1)
+
+    @staticmethod
+    def stack(parts):
+        return torch.stack(parts, -1)
+
+    where = staticmethod(torch.where)
+
+    @staticmethod
+    def index_put(a, index, values):
+        return a.index_put(tuple(torch.as_tensor(i) for i in index),
+                           torch.as_tensor(values, dtype=a.dtype))
+
+    @staticmethod
+    def broadcast_rows(v, m):
+        return v.expand((m,) + tuple(v.shape))
+
+    @staticmethod
+    def asarray(x, dtype=None):
+        return torch.as_tensor(x, dtype=dtype)
+
+    @staticmethod
+    def numpy(x):
+        return x.detach().cpu().numpy()
+
+    @staticmethod
+    def arange(n):
+        return torch.arange(n)
+
+    @staticmethod
+    def zeros(shape, dtype):
+        return torch.zeros(shape, dtype=dtype)
+
+    @staticmethod
+    def gather_slots(x, perm):
+        return x[torch.arange(x.shape[0])[:, None], torch.as_tensor(perm)]
+
+    @staticmethod
+    def stable_argsort_rows(x):
+        return torch.argsort(torch.as_tensor(x), dim=1, stable=True)
+
+
+def _backend(torch_needed: bool):
+    return _TorchBackend if torch_needed else _NumpyBackend
+
+
+@dataclass(frozen=True)
+class _Constants:
+    q: object
+    p0: object
+    r: object
+    hit_mul: object
+    hit_add: object
+    predict_add: object
+
+
+_CONSTANTS: dict = {}
+
+
+def _constants(config: TrackerConfig, xp) -> _Constants:
+    key = (config.dtype, config.q_diag, config.p0_diag, config.r_diag, xp.is_torch)
+    if key not in _CONSTANTS:
+        fdt = xp.float_dtype(config)
+        _CONSTANTS[key] = _Constants(
+            q=xp.asarray(config.q_diag, fdt), p0=xp.asarray(config.p0_diag, fdt),
+            r=xp.asarray(config.r_diag, fdt), hit_mul=xp.asarray(_HIT_MUL.numpy()),
+            hit_add=xp.asarray(_HIT_ADD.numpy()), predict_add=xp.asarray(_PREDICT_ADD.numpy()),
+        )
+    return _CONSTANTS[key]
+
+
 # ----------------------------------------------------------------------------- state
 
 
-def _empty_rows(config: TrackerConfig, batch: int, slots: int):
+def _empty_rows(config: TrackerConfig, batch: int, slots: int, xp=_NumpyBackend):
     """Float, int and alive rows of empty slots: ``x = 0``, ``P = P0``, ids -1."""
-    dtype = config.torch_dtype
-    fl = torch.zeros(batch, slots, _N_FLOAT, dtype=dtype)
-    fl[..., kalman.DIM_X:kalman.DIM_X * 2] = torch.tensor(config.p0_diag, dtype=dtype)
-    it = torch.zeros(batch, slots, len(_INT_KEYS), dtype=torch.int64)
+    fl = np.zeros((batch, slots, _N_FLOAT), dtype=_NumpyBackend.float_dtype(config))
+    fl[..., kalman.DIM_X:kalman.DIM_X * 2] = config.p0_diag
+    it = np.zeros((batch, slots, len(_INT_KEYS)), dtype=np.int64)
     it[..., _ID] = -1
     it[..., _ORDER] = -1
-    return fl, it, torch.zeros(batch, slots, dtype=torch.bool)
+    alive = np.zeros((batch, slots), dtype=bool)
+    if xp.is_torch:
+        return torch.from_numpy(fl), torch.from_numpy(it), torch.from_numpy(alive)
+    return fl, it, alive
+
+
+def _initial_arrays(batch_size: int, config: TrackerConfig, slots: int, xp) -> dict:
+    fl, it, alive = _empty_rows(config, batch_size, slots, xp)
+    counters = xp.zeros((batch_size,), np.int64 if not xp.is_torch else torch.int64)
+    return {"fl": fl, "it": it, "alive": alive, "extra": {}, "frame_count": counters,
+            "next_id": counters + config.first_id, "slot_end": counters + 0}
 
 
 def init_state(batch_size: int, config: TrackerConfig, *,
@@ -204,63 +353,57 @@ def init_state(batch_size: int, config: TrackerConfig, *,
     slots = config.capacity if capacity is None else capacity
     if isinstance(slots, bool) or not isinstance(slots, int) or slots < 1:
         raise ValueError(f"capacity must be a positive integer ({capacity!r})")
-    fl, it, alive = _empty_rows(config, batch_size, slots)
-    counters = torch.zeros(batch_size, dtype=torch.int64)
-    return _pack_state(
-        {"fl": fl, "it": it, "alive": alive, "extra": {}, "frame_count": counters,
-         "next_id": counters + config.first_id, "slot_end": counters.clone()},
-        batch_size,
-    )
+    return _to_state(_initial_arrays(batch_size, config, slots, _NumpyBackend), batch_size)
 
 
-def _pack_state(s: dict, batch: int) -> TensorDict:
+def _tensor(x):
+    return x if isinstance(x, torch.Tensor) else torch.from_numpy(np.ascontiguousarray(x))
+
+
+def _to_state(s: dict, batch: int) -> TensorDict:
     fl, it = s["fl"], s["it"]
     source = {
-        "x": fl[..., _X],
-        "P": kalman.unpack_covariance(fl[..., _PC]),
-        "score": fl[..., _SCORE],
-        "alive": s["alive"],
-        "frame_count": s["frame_count"],
-        "next_id": s["next_id"],
-        "slot_end": s["slot_end"],
+        "x": _tensor(fl[..., _X]),
+        "P": _tensor(kalman.unpack_covariance(fl[..., _PC])),
+        "score": _tensor(fl[..., _SCORE]),
+        "alive": _tensor(s["alive"]),
+        "frame_count": _tensor(s["frame_count"]),
+        "next_id": _tensor(s["next_id"]),
+        "slot_end": _tensor(s["slot_end"]),
     }
     for i, key in enumerate(_INT_KEYS):
-        source[key] = it[..., i]
+        source[key] = _tensor(it[..., i])
     if s["extra"]:
-        source["extra"] = TensorDict(s["extra"], batch_size=[batch, fl.shape[1]])
+        source["extra"] = TensorDict({k: _tensor(v) for k, v in s["extra"].items()},
+                                     batch_size=[batch, fl.shape[1]])
     return TensorDict(source, batch_size=[batch])
 
 
-def _unpack_state(state: TensorDict) -> dict:
-    fl = torch.cat(
-        [state["x"], kalman.pack_covariance(state["P"]), state["score"].unsqueeze(-1)], -1
-    )
-    it = torch.stack([state[key] for key in _INT_KEYS], -1)
-    extra = dict(state["extra"].items()) if "extra" in state.keys() else {}
-    return {
-        "fl": fl, "it": it, "alive": state["alive"], "extra": extra,
-        "frame_count": state["frame_count"], "next_id": state["next_id"],
-        "slot_end": state["slot_end"],
-    }
+def _from_state(state: TensorDict, xp) -> dict:
+    get = (lambda key: state[key]) if xp.is_torch else (lambda key: state[key].detach().numpy())
+    fl = xp.cat([get("x"), kalman.pack_covariance(get("P")), get("score")[..., None]])
+    it = xp.stack([get(key) for key in _INT_KEYS])
+    extra = {}
+    if "extra" in state.keys():
+        extra = {k: (v if xp.is_torch else v.detach().numpy()) for k, v in state["extra"].items()}
+    return {"fl": fl, "it": it, "alive": get("alive"), "extra": extra,
+            "frame_count": get("frame_count"), "next_id": get("next_id"),
+            "slot_end": get("slot_end")}
 
 
-def _compact_and_grow(s: dict, need: np.ndarray, config: TrackerConfig) -> dict:
+def _compact_and_grow(s: dict, need: np.ndarray, config: TrackerConfig, xp) -> dict:
     """Make room for ``need (B,)`` births per environment: compact (creation order kept), then
     grow the slots (``on_full = "grow"``) or raise."""
     slots = s["fl"].shape[1]
-    alive = s["alive"]
-    perm = torch.argsort((~alive).to(torch.int8), dim=1, stable=True)  # live slots first, in order
+    alive_np = xp.numpy(s["alive"])
+    perm = np.argsort(~alive_np, axis=1, kind="stable")  # live slots first, in slot order
     s = dict(s)
-    s["fl"] = s["fl"].gather(1, perm[..., None].expand_as(s["fl"]))
-    s["it"] = s["it"].gather(1, perm[..., None].expand_as(s["it"]))
-    s["alive"] = alive.gather(1, perm)
-    s["extra"] = {
-        k: v.gather(1, perm.reshape(perm.shape + (1,) * (v.dim() - 2)).expand_as(v))
-        for k, v in s["extra"].items()
-    }
-    n_alive = s["alive"].sum(1)
-    s["slot_end"] = n_alive
-    required = int((n_alive.numpy() + need).max())
+    for key in ("fl", "it", "alive"):
+        s[key] = xp.gather_slots(s[key], perm)
+    s["extra"] = {k: xp.gather_slots(v, perm) for k, v in s["extra"].items()}
+    n_alive = alive_np.sum(1)
+    s["slot_end"] = xp.asarray(n_alive.astype(np.int64))
+    required = int((n_alive + need).max())
     if required > slots:
         if config.on_full == "raise":
             raise RuntimeError(
@@ -268,63 +411,60 @@ def _compact_and_grow(s: dict, need: np.ndarray, config: TrackerConfig) -> dict:
                 " (TrackerConfig.on_full='raise')"
             )
         grown = max(2 * slots, required)
-        batch = alive.shape[0]
-        fl, it, empty = _empty_rows(config, batch, grown - slots)
-        s["fl"] = torch.cat([s["fl"], fl.to(s["fl"].dtype)], 1)
-        s["it"] = torch.cat([s["it"], it], 1)
-        s["alive"] = torch.cat([s["alive"], empty], 1)
+        batch = alive_np.shape[0]
+        fl, it, empty = _empty_rows(config, batch, grown - slots, xp)
+        s["fl"] = _cat_slots(xp, s["fl"], fl)
+        s["it"] = _cat_slots(xp, s["it"], it)
+        s["alive"] = _cat_slots(xp, s["alive"], empty)
         s["extra"] = {
-            k: torch.cat([v, v.new_zeros((batch, grown - slots) + v.shape[2:])], 1)
+            k: _cat_slots(xp, v, xp.zeros((batch, grown - slots) + tuple(v.shape[2:]), v.dtype))
             for k, v in s["extra"].items()
         }
     return s
+
+
+def _cat_slots(xp, a, b):
+    return torch.cat([a, b], 1) if xp.is_torch else np.concatenate([a, b], 1)
 
 
 # ----------------------------------------------------------------------------- step
 
 
-def _with_yaw(v, yaw):
+def _with_yaw(xp, v, yaw):
     """``v (..., n)`` with column 3 replaced by ``yaw (...)`` (out of place)."""
-    return torch.cat([v[..., :_YAW], yaw.unsqueeze(-1), v[..., _YAW + 1:]], -1)
+    return xp.cat([v[..., :_YAW], yaw[..., None], v[..., _YAW + 1:]])
 
 
-def _gather_rows(values, index):
-    """``values (B, D, ...)`` at ``index (B, K)`` -> ``(B, K, ...)``."""
-    shape = index.shape + values.shape[2:]
-    return values.gather(1, index.reshape(index.shape + (1,) * (values.dim() - 2)).expand(shape))
-
-
-def _cav_update(s, c, matching, boxes, score, r_det, r_const, extra, config):
+def _cav_update(s, c, matching, boxes, score, r_det, consts, extra, config, xp):
     """Update the tracks matched to CAV ``c``'s detections (out of place)."""
     matched_np = matching.trk_to_det >= 0
     if not matched_np.any():
         return s
-    matched = torch.from_numpy(matched_np)
-    index = torch.from_numpy(np.maximum(matching.trk_to_det, 0))
+    matched = xp.asarray(matched_np)
+    rows = xp.arange(matched_np.shape[0])[:, None]
+    index = xp.asarray(np.maximum(matching.trk_to_det, 0))
     fl = s["fl"]
-    z = _gather_rows(boxes[:, c], index)  # (B, K, 7)
-    r = r_const if r_det is None else _gather_rows(r_det[:, c], index)
+    z = boxes[:, c][rows, index]  # (B, K, 7)
+    r = consts.r if r_det is None else r_det[:, c][rows, index]
     pre, obs = geometry.orientation_correction(fl[..., _YAW], z[..., _YAW])
-    x, pc = kalman.update_cv(_with_yaw(fl[..., _X], pre), fl[..., _PC], _with_yaw(z, obs), r,
-                             joseph=config.joseph)
-    x = _with_yaw(x, geometry.wrap_angle(x[..., _YAW]))
-    new = torch.cat([x, pc, _gather_rows(score[:, c], index).unsqueeze(-1)], -1)
+    x, pc = kalman.update_cv(_with_yaw(xp, fl[..., _X], pre), fl[..., _PC],
+                             _with_yaw(xp, z, obs), r, joseph=config.joseph)
+    x = _with_yaw(xp, x, geometry.wrap_angle(x[..., _YAW]))
+    new = xp.cat([x, pc, score[:, c][rows, index][..., None]])
     s = dict(s)
-    s["fl"] = torch.where(matched.unsqueeze(-1), new, fl)
+    s["fl"] = xp.where(matched[..., None], new, fl)
     it = s["it"]
-    s["it"] = torch.where(matched.unsqueeze(-1), it * _HIT_MUL + _HIT_ADD, it)
+    s["it"] = xp.where(matched[..., None], it * consts.hit_mul + consts.hit_add, it)
     if extra:
         s["extra"] = {
-            k: torch.where(
-                matched.reshape(matched.shape + (1,) * (v.dim() - 2)),
-                _gather_rows(extra[k][:, c], index).to(v.dtype), v,
-            )
+            k: xp.where(matched.reshape(tuple(matched.shape) + (1,) * (v.ndim - 2)),
+                        extra[k][:, c][rows, index], v)
             for k, v in s["extra"].items()
         }
     return s
 
 
-def _cav_births(s, c, matching, boxes, score, p0_det, p0_const, extra, config, det_track):
+def _cav_births(s, c, matching, boxes, score, p0_det, consts, extra, config, xp, det_track):
     """One new track per unmatched detection of CAV ``c``, appended in birth order."""
     n_new = matching.num_births
     if not n_new.any():
@@ -332,36 +472,36 @@ def _cav_births(s, c, matching, boxes, score, p0_det, p0_const, extra, config, d
     env = np.repeat(np.arange(len(n_new)), n_new)
     rank = np.concatenate([np.arange(n) for n in n_new])
     det = matching.births[env, rank]
-    slot_end = s["slot_end"].numpy()
-    slot = slot_end[env] + rank
+    slot = xp.numpy(s["slot_end"])[env] + rank
     det_track[env, c, det] = slot
-    env_t, det_t, slot_t = (torch.from_numpy(v) for v in (env, det, slot))
+    env_x, det_x = xp.asarray(env), xp.asarray(det)
     fl = s["fl"]
-    z = boxes[env_t, c, det_t]  # (M, 7)
-    p0 = p0_const.expand(len(env), -1) if p0_det is None else p0_det[env_t, c, det_t]
-    x0 = torch.cat([z, z.new_zeros(len(env), kalman.DIM_X - kalman.DIM_Z)], -1)
-    pc0 = torch.cat([p0, p0.new_zeros(len(env), kalman.N_PACKED - kalman.DIM_X)], -1)
-    row = torch.cat([x0, pc0, score[env_t, c, det_t].unsqueeze(-1)], -1).to(fl.dtype)
-    new_id = s["next_id"][env_t] + torch.from_numpy(rank)
-    order = new_id - config.first_id
-    ones = torch.ones_like(new_id)
-    it_row = torch.stack([new_id, order, ones, 0 * ones, 0 * ones], -1)
+    m = len(env)
+    p0 = xp.broadcast_rows(consts.p0, m) if p0_det is None else p0_det[env_x, c, det_x]
+    row = xp.cat([
+        boxes[env_x, c, det_x], xp.zeros((m, kalman.DIM_X - kalman.DIM_Z), fl.dtype),  # x0
+        p0, xp.zeros((m, kalman.N_PACKED - kalman.DIM_X), fl.dtype),  # P0 = diag(p0)
+        score[env_x, c, det_x][:, None],
+    ])
+    new_id = xp.numpy(s["next_id"])[env] + rank
+    it_row = np.zeros((m, len(_INT_KEYS)), dtype=np.int64)
+    it_row[:, _ID] = new_id
+    it_row[:, _ORDER] = new_id - config.first_id
+    it_row[:, _HITS] = 1
     s = dict(s)
-    s["fl"] = fl.index_put((env_t, slot_t), row)
-    s["it"] = s["it"].index_put((env_t, slot_t), it_row)
-    s["alive"] = s["alive"].index_put((env_t, slot_t), torch.ones_like(env_t, dtype=torch.bool))
+    s["fl"] = xp.index_put(fl, (env, slot), row)
+    s["it"] = xp.index_put(s["it"], (env, slot), xp.asarray(it_row))
+    s["alive"] = xp.index_put(s["alive"], (env, slot), True)
     if extra:
-        s["extra"] = {
-            k: v.index_put((env_t, slot_t), extra[k][env_t, c, det_t].to(v.dtype))
-            for k, v in s["extra"].items()
-        }
-    added = torch.from_numpy(n_new)
+        s["extra"] = {k: xp.index_put(v, (env, slot), extra[k][env_x, c, det_x])
+                      for k, v in s["extra"].items()}
+    added = xp.asarray(n_new.astype(np.int64))
     s["next_id"] = s["next_id"] + added
     s["slot_end"] = s["slot_end"] + added
     return s
 
 
-def _ensure_extra(s: dict, extra, batch: int) -> dict:
+def _ensure_extra(s: dict, extra, batch: int, xp) -> dict:
     if not extra:
         return s
     missing = [k for k in extra if k not in s["extra"]]
@@ -372,8 +512,91 @@ def _ensure_extra(s: dict, extra, batch: int) -> dict:
     s["extra"] = dict(s["extra"])
     for k in missing:
         v = extra[k]
-        s["extra"][k] = v.new_zeros((batch, slots) + tuple(v.shape[3:]))
+        s["extra"][k] = xp.zeros((batch, slots) + tuple(v.shape[3:]), v.dtype)
     return s
+
+
+def _step_arrays(s: dict, boxes, score, mask_np: np.ndarray, config: TrackerConfig, xp, *,
+                 residuals=None, extra=None):
+    """The frame step on a dict of backend arrays (see :func:`step`); returns ``(s, out)``."""
+    batch, n_cav, n_det = mask_np.shape
+    consts = _constants(config, xp)
+    s = _ensure_extra(s, extra, batch, xp)
+    need = mask_np.sum((1, 2))
+    if (xp.numpy(s["slot_end"]) + need > s["fl"].shape[1]).any():
+        s = _compact_and_grow(s, need, config, xp)
+    if residuals is None:
+        p0_det = r_det = None
+    else:
+        p0_det = kalman.diagonal_from_residuals(residuals, config.p0_diag,
+                                                min_variance=config.min_variance)
+        r_det = kalman.diagonal_from_residuals(residuals[..., :kalman.DIM_Z], config.r_diag,
+                                               min_variance=config.min_variance)
+
+    # frame_count += 1; predict every track (since_update += 1, age += 1)
+    s = dict(s)
+    s["frame_count"] = s["frame_count"] + 1
+    fl = s["fl"]
+    x, pc = kalman.predict_cv(fl[..., _X], fl[..., _PC], consts.q)
+    x = _with_yaw(xp, x, geometry.wrap_angle(x[..., _YAW]))
+    s["fl"] = xp.cat([x, pc, fl[..., _SCORE:]])
+    s["it"] = s["it"] + consts.predict_add * s["alive"][..., None]
+
+    det_track = np.full((batch, n_cav, n_det), -1, dtype=np.int64)
+    det_born = np.zeros((batch, n_cav, n_det), dtype=bool)
+    affinity_dtype = np.float32 if config.affinity_dtype == "float32" else np.float64
+    for c in range(n_cav):
+        if not mask_np[:, c].any():
+            continue
+        fl_np = xp.numpy(s["fl"])
+        trk_var = det_var = None
+        if config.metric == "mahalanobis":
+            trk_var = fl_np[..., kalman.DIM_X:kalman.DIM_X + kalman.DIM_Z]
+            det_var = (np.broadcast_to(xp.numpy(consts.r), (batch, n_det, kalman.DIM_Z))
+                       if r_det is None else xp.numpy(r_det[:, c]))
+        matching = association.associate(
+            xp.numpy(boxes[:, c]), mask_np[:, c], fl_np[..., :kalman.DIM_Z],
+            xp.numpy(s["alive"]), metric=config.metric, threshold=config.threshold,
+            algorithm=config.algorithm, det_var=det_var, trk_var=trk_var,
+            affinity_dtype=affinity_dtype,
+        )
+        det_track[:, c] = matching.det_to_trk
+        s = _cav_update(s, c, matching, boxes, score, r_det, consts, extra, config, xp)
+        s = _cav_births(s, c, matching, boxes, score, p0_det, consts, extra, config, xp,
+                        det_track)
+        det_born[:, c] = (det_track[:, c] >= 0) & (matching.det_to_trk < 0)
+
+    # output rule, then deaths
+    it, alive, fl = s["it"], s["alive"], s["fl"]
+    young = (s["frame_count"] <= config.min_hits)[:, None]
+    recent = it[..., _SINCE] < config.max_age
+    emit = alive & recent & ((it[..., _HITS] >= config.min_hits) | young)
+    out = {
+        "emit": emit, "box": fl[..., :kalman.DIM_Z], "track_id": it[..., _ID],
+        "score": fl[..., _SCORE], "order": it[..., _ORDER], "alive": alive,
+        "det_track": det_track, "det_born": det_born, "extra": dict(s["extra"]),
+    }
+    s["alive"] = alive & recent
+    return s, out
+
+
+def _out_tensordict(out: dict, batch: int) -> TensorDict:
+    source = {k: _tensor(v) for k, v in out.items() if k != "extra"}
+    if out["extra"]:
+        slots = out["emit"].shape[1]
+        source["extra"] = TensorDict({k: _tensor(v) for k, v in out["extra"].items()},
+                                     batch_size=[batch, slots])
+    return TensorDict(source, batch_size=[batch])
+
+
+def _needs_torch(state: TensorDict, *tensors) -> bool:
+    """Gradients are wanted when grad mode is on and an input requires grad."""
+    if not torch.is_grad_enabled():
+        return False
+    candidates = [state["x"], state["P"], state["score"], *tensors]
+    if "extra" in state.keys():
+        candidates += list(state["extra"].values())
+    return any(isinstance(t, torch.Tensor) and t.requires_grad for t in candidates)
 
 
 def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residuals=None,
@@ -394,76 +617,28 @@ def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residu
     the live tracks before this frame's deaths (what the training loss sees);
     ``det_track (B, C, D)`` the slot each detection updated or created (-1: padding);
     ``det_born (B, C, D)`` whether it created a track; ``extra`` the carried values.
+
+    Without gradients (grad mode off, or no input requiring grad) the step runs in numpy and
+    returns tensors sharing its arrays; with gradients it runs the same code in torch.
     """
-    s = _unpack_state(state)
-    batch, n_cav, n_det = mask.shape
-    dtype = config.torch_dtype
-    boxes = boxes.to(dtype)
-    score = score.to(dtype)
-    mask_np = mask.detach().cpu().numpy().astype(bool)
-    s = _ensure_extra(s, extra, batch)
-    need = mask_np.sum((1, 2))
-    if (s["slot_end"].numpy() + need > s["fl"].shape[1]).any():
-        s = _compact_and_grow(s, need, config)
-    if residuals is None:
-        p0_det = r_det = None
+    extra = dict(extra) if extra else {}
+    use_torch = _needs_torch(state, boxes, score, residuals, *extra.values())
+    xp = _backend(use_torch)
+    fdt = xp.float_dtype(config)
+    if use_torch:
+        boxes, score = boxes.to(fdt), score.to(fdt)
+        residuals = None if residuals is None else residuals.to(fdt)
     else:
-        residuals = residuals.to(dtype)
-        p0_det = kalman.diagonal_from_residuals(residuals, config.p0_diag,
-                                                min_variance=config.min_variance)
-        r_det = kalman.diagonal_from_residuals(residuals[..., :kalman.DIM_Z], config.r_diag,
-                                               min_variance=config.min_variance)
-    p0_const = torch.tensor(config.p0_diag, dtype=dtype)
-    r_const = torch.tensor(config.r_diag, dtype=dtype)
-    q = torch.tensor(config.q_diag, dtype=dtype)
-
-    # frame_count += 1; predict every track (since_update += 1, age += 1)
-    s["frame_count"] = s["frame_count"] + 1
-    fl = s["fl"]
-    x, pc = kalman.predict_cv(fl[..., _X], fl[..., _PC], q)
-    x = _with_yaw(x, geometry.wrap_angle(x[..., _YAW]))
-    s["fl"] = torch.cat([x, pc, fl[..., _SCORE:]], -1)
-    s["it"] = s["it"] + _PREDICT_ADD * s["alive"].unsqueeze(-1)
-
-    det_track = np.full((batch, n_cav, n_det), -1, dtype=np.int64)
-    det_born = np.zeros((batch, n_cav, n_det), dtype=bool)
-    affinity_dtype = np.float32 if config.affinity_dtype == "float32" else np.float64
-    for c in range(n_cav):
-        if not mask_np[:, c].any():
-            continue
-        fl_np = s["fl"].detach().numpy()
-        trk_var = det_var = None
-        if config.metric == "mahalanobis":
-            trk_var = fl_np[..., kalman.DIM_X:kalman.DIM_X + kalman.DIM_Z]
-            det_var = (r_const.expand(batch, n_det, -1) if r_det is None else r_det[:, c])
-        matching = association.associate(
-            boxes[:, c], mask_np[:, c], fl_np[..., :kalman.DIM_Z], s["alive"].numpy(),
-            metric=config.metric, threshold=config.threshold, algorithm=config.algorithm,
-            det_var=det_var, trk_var=trk_var, affinity_dtype=affinity_dtype,
-        )
-        det_track[:, c] = matching.det_to_trk
-        s = _cav_update(s, c, matching, boxes, score, r_det, r_const, extra, config)
-        s = _cav_births(s, c, matching, boxes, score, p0_det, p0_const, extra, config, det_track)
-        det_born[:, c] = det_track[:, c] >= 0
-        det_born[:, c] &= matching.det_to_trk < 0
-
-    # output rule, then deaths
-    it = s["it"]
-    alive = s["alive"]
-    since = it[..., _SINCE]
-    young = (s["frame_count"] <= config.min_hits).unsqueeze(-1)
-    recent = since < config.max_age
-    emit = alive & recent & ((it[..., _HITS] >= config.min_hits) | young)
-    fl = s["fl"]
-    out = {
-        "emit": emit, "box": fl[..., :kalman.DIM_Z], "track_id": it[..., _ID],
-        "score": fl[..., _SCORE], "order": it[..., _ORDER], "alive": alive,
-        "det_track": torch.from_numpy(det_track), "det_born": torch.from_numpy(det_born),
-    }
-    if s["extra"]:
-        out["extra"] = TensorDict(dict(s["extra"]), batch_size=list(alive.shape))
-    s["alive"] = alive & recent
-    return _pack_state(s, batch), TensorDict(out, batch_size=[batch])
+        boxes = boxes.detach().cpu().numpy().astype(fdt, copy=False)
+        score = score.detach().cpu().numpy().astype(fdt, copy=False)
+        if residuals is not None:
+            residuals = residuals.detach().cpu().numpy().astype(fdt, copy=False)
+        extra = {k: v.detach().cpu().numpy() for k, v in extra.items()}
+    mask_np = mask.detach().cpu().numpy().astype(bool)
+    batch = mask_np.shape[0]
+    s, out = _step_arrays(_from_state(state, xp), boxes, score, mask_np, config, xp,
+                          residuals=residuals, extra=extra)
+    return _to_state(s, batch), _out_tensordict(out, batch)
 
 
 # ----------------------------------------------------------------------------- training loss
@@ -526,7 +701,7 @@ def tracking_loss(state_or_out: TensorDict, gt_boxes, gt_mask, *, gate: float = 
     gt, trk = gt_boxes[env, gi], box[env, ti]
     obs = geometry.wrap_angle(trk[..., _YAW])
     pre, _ = geometry.orientation_correction(gt[..., _YAW], obs)
-    diff = _with_yaw(gt, pre) - _with_yaw(trk, obs)
+    diff = _with_yaw(_TorchBackend, gt, pre) - _with_yaw(_TorchBackend, trk, obs)
     per_pair = torch.linalg.vector_norm(diff, dim=-1)
     total = box.new_zeros(batch).index_add(0, env, per_pair)
     count = torch.zeros(batch, dtype=torch.int64).index_add(0, env, torch.ones_like(env))
