@@ -1,0 +1,111 @@
+"""``trackenv track``: result files, printed summary, sequence-map discovery, one-line errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from trackenv import cli, sequence
+from trackenv.commands import track
+from trackenv.data.v2v4real import (
+    DetectionTable,
+    SeqMapEntry,
+    read_detections,
+    read_seqmap,
+    read_tracking,
+    write_detections,
+    write_seqmap,
+)
+from trackenv.tracker import TrackerConfig
+
+
+def _table(rng, n_frames, *, offset=0.0):
+    rows = []
+    for f in range(n_frames):
+        for o in range(3):
+            if rng.random() < 0.2:
+                continue
+            x, z = 15.0 * o + 0.5 * f + offset + rng.normal(0, 0.1), 10.0 + rng.normal(0, 0.1)
+            rows.append([f, 2, 0, 0, 0, 0, 0.6, 1.6, 1.9, 4.3, x, -1.0, z, 0.05, 0.0])
+    v = np.asarray(rows, dtype=np.float64).reshape(-1, 15)
+    return DetectionTable(v[:, 0].astype(np.int64), v[:, 1].astype(np.int64), v[:, 2:6],
+                          v[:, 6], v[:, 7:14], v[:, 14])
+
+
+@pytest.fixture()
+def layout(tmp_path):
+    """``ROOT/detections/det/test/{ego,1}/NNNN.txt`` and ``ROOT/labels/test/seqmap.txt``."""
+    rng = np.random.default_rng(0)
+    entries = [SeqMapEntry("0000", 0, 19), SeqMapEntry("0001", 0, 11)]
+    cavs = {}
+    for cav in ("ego", "1"):
+        folder = tmp_path / "detections" / "det" / "test" / cav
+        for e in entries:
+            write_detections(folder / f"{e.name}.txt", _table(rng, e.num_frames,
+                                                               offset=0.2 * (cav == "1")))
+        cavs[cav] = folder
+    write_seqmap(tmp_path / "labels" / "test" / "seqmap.txt", entries)
+    return tmp_path, cavs, entries
+
+
+def test_track_writes_results_and_summary(layout, capsys):
+    root, cavs, entries = layout
+    out = root / "out"
+    code = cli.main(["track", "--detections", str(cavs["ego"]), str(cavs["1"]), "--out", str(out)])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "frames: 32" in printed and "frames/s" in printed and "MB/frame" in printed
+    run = sequence.track_sequences([cavs["ego"], cavs["1"]], entries,
+                                   TrackerConfig.preset("dmstrack"))
+    for e in entries:
+        written = read_tracking(out / f"{e.name}.txt")
+        assert len(written) == len(run.tables[e.name]) > 10
+        np.testing.assert_array_equal(written.track_id, run.tables[e.name].track_id)
+        np.testing.assert_allclose(written.box3d, run.tables[e.name].box3d, atol=1e-6)
+        assert set(written.type.tolist()) == {"Car"}
+    # communication: CAV 1's boxes, 7 float32 each (17 with covariance), per frame, in MB
+    sent = sum(len(read_detections(cavs["1"] / f"{e.name}.txt")) for e in entries)
+    assert run.comm_mb == pytest.approx(sent * 7 * 4 / 32 / 1e6)
+    assert run.comm_mb_covariance == pytest.approx(sent * 17 * 4 / 32 / 1e6)
+
+
+def test_batch_option_gives_the_same_files(layout):
+    root, cavs, _ = layout
+    assert cli.main(["track", "--detections", str(cavs["ego"]), "--out", str(root / "a")]) == 0
+    assert cli.main(["track", "--detections", str(cavs["ego"]), "--out", str(root / "b"),
+                     "--batch"]) == 0
+    for name in ("0000.txt", "0001.txt"):
+        assert (root / "a" / name).read_text() == (root / "b" / name).read_text()
+
+
+def test_seqmap_discovery_and_override(layout, tmp_path):
+    root, cavs, entries = layout
+    assert track.find_seqmap(cavs["ego"]) == root / "labels" / "test" / "seqmap.txt"
+    own = cavs["ego"] / "seqmap.txt"
+    write_seqmap(own, entries[:1])
+    assert track.find_seqmap(cavs["ego"]) == own  # the folder's own map comes first
+    out = root / "one"
+    seqmap = root / "labels" / "test" / "seqmap.txt"
+    assert cli.main(["track", "--detections", str(cavs["ego"]), "--out", str(out),
+                     "--seqmap", str(seqmap)]) == 0
+    assert sorted(p.name for p in out.glob("*.txt")) == ["0000.txt", "0001.txt"]
+    assert read_seqmap(seqmap) == entries
+
+
+def test_errors_are_one_line(layout, tmp_path, capsys):
+    _, cavs, _ = layout
+    lonely = tmp_path / "elsewhere"
+    lonely.mkdir()
+    assert cli.main(["track", "--detections", str(lonely), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("trackenv track: error:") and "seqmap" in err and "\n" not in err
+    assert cli.main(["track", "--out", str(tmp_path / "o")]) == 2
+    assert "--detections" in capsys.readouterr().err
+    assert cli.main(["track", "--detections", str(cavs["ego"])]) == 2
+    assert "--out" in capsys.readouterr().err
+
+
+def test_default_presets():
+    assert track.tracker_config(None, 1) == TrackerConfig.preset("ab3dmot")
+    assert track.tracker_config(None, 2) == TrackerConfig.preset("dmstrack")
+    assert track.tracker_config("ab3dmot", 2) == TrackerConfig.preset("ab3dmot")
