@@ -183,50 +183,67 @@ def associate(
     ``mahalanobis`` needs ``det_var (B, D, 7)`` (diag R) and ``trk_var (B, K, 7)`` (diag of
     ``H P H^T``). Inputs may be numpy or torch; the result is numpy.
     """
-    det = _numpy(det, np.float64)
-    trk = _numpy(trk, np.float64)
     det_valid = _numpy(det_valid, bool)
     trk_valid = _numpy(trk_valid, bool)
     n_env, n_det = det_valid.shape
     n_trk = trk_valid.shape[1]
     min_aff = min_affinity(metric, threshold)
-    # all valid pairs, environment by environment, detection-major (row order of each block)
-    env, pd, pk = np.nonzero(det_valid[:, :, None] & trk_valid[:, None, :])
+    # compact the valid boxes (environment-major); pairs index into them
+    dv, tv = det_valid.reshape(-1), trk_valid.reshape(-1)
+    det_slots, trk_slots = np.flatnonzero(dv), np.flatnonzero(tv)
+    det_c = _numpy(det, np.float64).reshape(-1, 7)[det_slots]
+    trk_c = _numpy(trk, np.float64).reshape(-1, 7)[trk_slots]
+    n_d, n_k = det_valid.sum(1), trk_valid.sum(1)
+    off_d = np.concatenate([[0], np.cumsum(n_d)])
+    off_k = np.concatenate([[0], np.cumsum(n_k)])
+    # all pairs of each environment, detection-major (the row order of its block)
+    env = np.repeat(np.arange(n_env), n_d * n_k)
+    first = np.repeat(off_d[:-1], n_d * n_k)
+    within = np.arange(len(env)) - np.repeat(np.concatenate([[0], np.cumsum(n_d * n_k)])[:-1],
+                                              n_d * n_k)
+    width = np.maximum(n_k, 1)[env]
+    dc = first + within // width
+    tc = off_k[env] + within % width
     innovation = None
     if metric == "mahalanobis":
         if det_var is None or trk_var is None:
             raise ValueError("metric 'mahalanobis' needs det_var and trk_var")
-        innovation = _numpy(trk_var, np.float64)[env, pk] + _numpy(det_var, np.float64)[env, pd]
+        innovation = (_numpy(trk_var, np.float64).reshape(-1, 7)[trk_slots][tc]
+                      + _numpy(det_var, np.float64).reshape(-1, 7)[det_slots][dc])
     corners = None
     if metric in OVERLAP_METRICS and len(env):  # footprints once per box, gathered per pair
-        corners = (geometry.footprint_complex(det)[env, pd],
-                   geometry.footprint_complex(trk)[env, pk])
+        corners = (geometry.footprint_complex(det_c)[dc], geometry.footprint_complex(trk_c)[tc])
     with np.errstate(divide="ignore", invalid="ignore"):
-        values = affinity(det[env, pd], trk[env, pk], metric, innovation=innovation,
-                          corners=corners)
+        values = affinity(det_c[dc], trk_c[tc], metric, innovation=innovation, corners=corners)
     values = values.astype(affinity_dtype)
+    det_local = det_slots - np.repeat(np.arange(n_env) * n_det, n_d)
+    trk_local = trk_slots - np.repeat(np.arange(n_env) * n_trk, n_k)
     trk_to_det = np.full((n_env, n_trk), -1, dtype=np.int64)
     det_to_trk = np.full((n_env, n_det), -1, dtype=np.int64)
     births = np.full((n_env, n_det), -1, dtype=np.int64)
     num_births = np.zeros(n_env, dtype=np.int64)
-    n_d, n_k = det_valid.sum(1), trk_valid.sum(1)
+    m_env, m_det, m_trk = [], [], []
     offset = 0
     for b in range(n_env):
-        if n_d[b] == 0:
+        nd, nk = int(n_d[b]), int(n_k[b])
+        if nd == 0:
             continue
-        d = np.flatnonzero(det_valid[b])
-        size = n_d[b] * n_k[b]
-        if size == 0:
-            births[b, :n_d[b]] = d
-            num_births[b] = n_d[b]
+        d = det_local[off_d[b]:off_d[b] + nd]
+        if nk == 0:
+            births[b, :nd] = d
+            num_births[b] = nd
             continue
-        t = np.flatnonzero(trk_valid[b])
-        result = match(values[offset:offset + size].reshape(n_d[b], n_k[b]), min_aff, algorithm)
+        size = nd * nk
+        result = match(values[offset:offset + size].reshape(nd, nk), min_aff, algorithm)
         offset += size
-        md, mt = d[result.matches[:, 0]], t[result.matches[:, 1]]
-        trk_to_det[b, mt] = md
-        det_to_trk[b, md] = mt
+        m_env.append(np.full(len(result.matches), b))
+        m_det.append(d[result.matches[:, 0]])
+        m_trk.append(trk_local[off_k[b]:off_k[b] + nk][result.matches[:, 1]])
         new = d[result.unmatched_dets]
         births[b, :len(new)] = new
         num_births[b] = len(new)
+    if m_env:
+        me, md, mt = np.concatenate(m_env), np.concatenate(m_det), np.concatenate(m_trk)
+        trk_to_det[me, mt] = md
+        det_to_trk[me, md] = mt
     return BatchMatching(trk_to_det, det_to_trk, births, num_births)

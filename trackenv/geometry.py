@@ -459,26 +459,29 @@ def _footprint_terms(a, b, corners, *, hull: bool):
     near = xp.broadcast_to(dx * dx + dz * dz <= reach * reach * (1.0 + 1e-9) + 1e-12, shape)
     near = near.reshape(-1)
     zeros = xp.broadcast_to(dx * 0.0, shape).reshape(-1)
-    na, nb = fa[:, near], fb[:, near]
+    na, nb = _contiguous(fa[:, near]), _contiguous(fb[:, near])
     inter = xp.scatter_mask(zeros, near, _intersection_area_t(na, nb)).reshape(shape)
     if not hull:
         return inter, None
     if near.shape[0] < _SPLIT_HULL_PAIRS:  # small calls: one fan call costs less
         return inter, _hull_area_t(xp.concatenate([fa, fb], 0)).reshape(shape)
     far = ~near
-    fa_far, fb_far = fa[:, far], fb[:, far]
+    fa_far, fb_far = _contiguous(fa[:, far]), _contiguous(fb[:, far])
     u = (fb_far.sum(0) - fa_far.sum(0)) / 4.0  # centre difference, a -> b
     area = (xp.scatter_mask(zeros, near, _hull_area_t(xp.concatenate([na, nb], 0)))
             + xp.scatter_mask(zeros, far, _hull_area_disjoint_t(fa_far, fb_far, u)))
     return inter, area.reshape(shape)
 
 
+def _contiguous(x):
+    """C-contiguous copy if needed (column selections come out F-ordered, and reductions over
+    the leading axis of F-ordered arrays are slow)."""
+    return x.contiguous() if isinstance(x, torch.Tensor) else np.ascontiguousarray(x)
+
+
 def _points_major(z):
     """``(..., N)`` complex points -> contiguous ``(N, P)`` (points-major, pairs flattened)."""
-    flat = z.reshape(-1, z.shape[-1]).T
-    if isinstance(flat, torch.Tensor):
-        return flat.contiguous()
-    return np.ascontiguousarray(flat)
+    return _contiguous(z.reshape(-1, z.shape[-1]).T)
 
 
 def footprint_intersection(a, b, *, corners=None):

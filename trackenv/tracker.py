@@ -436,31 +436,28 @@ def _with_yaw(xp, v, yaw):
 
 
 def _cav_update(s, c, matching, boxes, score, r_det, consts, extra, config, xp):
-    """Update the tracks matched to CAV ``c``'s detections (out of place)."""
-    matched_np = matching.trk_to_det >= 0
-    if not matched_np.any():
+    """Update the tracks matched to CAV ``c``'s detections: the matched rows are gathered,
+    updated and written back out of place (``index_put``)."""
+    env, slot = np.nonzero(matching.trk_to_det >= 0)
+    if not len(env):
         return s
-    matched = xp.asarray(matched_np)
-    rows = xp.arange(matched_np.shape[0])[:, None]
-    index = xp.asarray(np.maximum(matching.trk_to_det, 0))
-    fl = s["fl"]
-    z = boxes[:, c][rows, index]  # (B, K, 7)
-    r = consts.r if r_det is None else r_det[:, c][rows, index]
-    pre, obs = geometry.orientation_correction(fl[..., _YAW], z[..., _YAW])
-    x, pc = kalman.update_cv(_with_yaw(xp, fl[..., _X], pre), fl[..., _PC],
+    det = matching.trk_to_det[env, slot]
+    env_x, slot_x, det_x = xp.asarray(env), xp.asarray(slot), xp.asarray(det)
+    rows = s["fl"][env_x, slot_x]  # (M, 27)
+    z = boxes[env_x, c, det_x]  # (M, 7)
+    r = consts.r if r_det is None else r_det[env_x, c, det_x]
+    pre, obs = geometry.orientation_correction(rows[:, _YAW], z[:, _YAW])
+    x, pc = kalman.update_cv(_with_yaw(xp, rows[:, _X], pre), rows[:, _PC],
                              _with_yaw(xp, z, obs), r, joseph=config.joseph)
-    x = _with_yaw(xp, x, geometry.wrap_angle(x[..., _YAW]))
-    new = xp.cat([x, pc, score[:, c][rows, index][..., None]])
+    x = _with_yaw(xp, x, geometry.wrap_angle(x[:, _YAW]))
     s = dict(s)
-    s["fl"] = xp.where(matched[..., None], new, fl)
+    s["fl"] = xp.index_put(s["fl"], (env, slot),
+                           xp.cat([x, pc, score[env_x, c, det_x][:, None]]))
     it = s["it"]
-    s["it"] = xp.where(matched[..., None], it * consts.hit_mul + consts.hit_add, it)
+    s["it"] = xp.index_put(it, (env, slot), it[env_x, slot_x] * consts.hit_mul + consts.hit_add)
     if extra:
-        s["extra"] = {
-            k: xp.where(matched.reshape(tuple(matched.shape) + (1,) * (v.ndim - 2)),
-                        extra[k][:, c][rows, index], v)
-            for k, v in s["extra"].items()
-        }
+        s["extra"] = {k: xp.index_put(v, (env, slot), extra[k][env_x, c, det_x])
+                      for k, v in s["extra"].items()}
     return s
 
 
