@@ -71,6 +71,7 @@ __all__ = [
     "ValueNet",
     "value_module",
     "build_agent",
+    "track_policy",
     "evaluate_policy",
     "save_pg_policy",
     "run",
@@ -347,11 +348,10 @@ def _oracle_policy(es: EvalSet, action_scale: float):
     return policy
 
 
-def evaluate_policy(es: EvalSet, net: CovarianceNet | None, *, config: core.EnvConfig,
-                    protocol: str = "reference", oracle: bool = False) -> dict:
-    """Metrics of whole-sequence tracking of ``es`` with the network's deterministic action
-    ``tanh(z)`` (``net``), the constant covariance (``net`` None) or the true residuals
-    (``oracle``)."""
+def track_policy(es: EvalSet, net: CovarianceNet | None, *, config: core.EnvConfig,
+                 oracle: bool = False) -> dict[str, TrackTable]:
+    """Whole-sequence tracking of ``es`` with the network's deterministic action ``tanh(z)``
+    (``net``), the constant covariance (``net`` None) or the true residuals (``oracle``)."""
     cfg = dataclasses.replace(config, window=None)
     if oracle:
         if es.oracle is None:
@@ -359,7 +359,13 @@ def evaluate_policy(es: EvalSet, net: CovarianceNet | None, *, config: core.EnvC
         policy = _oracle_policy(es, cfg.action_scale)
     else:
         policy = None if net is None else covariance_module(net.eval())
-    tables = core.rollout_tracks(es.data.to(cfg.torch_dtype), config=cfg, policy=policy)
+    return core.rollout_tracks(es.data.to(cfg.torch_dtype), config=cfg, policy=policy)
+
+
+def evaluate_policy(es: EvalSet, net: CovarianceNet | None, *, config: core.EnvConfig,
+                    protocol: str = "reference", oracle: bool = False) -> dict:
+    """The metrics of :func:`track_policy`'s tables under ``protocol``."""
+    tables = track_policy(es, net, config=config, oracle=oracle)
     return evaluate(tables, es.labels, list(es.seqmap), protocol=protocol)
 
 

@@ -1,0 +1,50 @@
+# REINFORCE (value baseline, one step per batch) on helper-3's synthetic scenarios, fresh network.
+# Train: 4 sequences of seed 0; held-out (iteration choice): 4 sequences of seed 1;
+# reported: 4 test sequences of seed 1000 (constant / oracle / learned in bench/pg_compare.py).
+algorithm: reinforce
+data:
+  source: synthetic
+  synth_seed: 0
+  synth_sequences: 4
+  synth_val_sequences: 4
+  synth_test_seed: 1000
+  synth_test_sequences: 4
+  synth_frames: 150
+net:
+  num_cavs: 2
+  use_positional: true
+  use_extra: true
+  use_bev: true
+  hidden: [64, 64]
+  shared: false
+  bev_channels: 8
+  positional:
+    num_frequencies: 8
+init_policy: ""
+preset: dmstrack
+action_scale: 2.0
+window: 10
+gate: 2.0
+num_envs: 16
+frames_per_env: 10
+iterations: 60
+init_std: 0.2
+distribution: tanh_normal
+value_hidden: [64, 64]
+time_scale: 10.0
+gamma: 0.95
+lmbda: 0.95
+lr: 0.001
+value_lr: 0.001
+epochs: 4
+minibatch: 40
+clip_epsilon: 0.2
+entropy_coef: 0.0
+critic_coef: 1.0
+grad_clip: 1.0
+eval_every: 10
+protocol: reference
+seed: 0
+out_dir: runs/reinforce_synthetic
+checkpoint: ""
+threads: 1
