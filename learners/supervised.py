@@ -79,6 +79,8 @@ __all__ = [
     "run_tracker",
     "evaluate_sequences",
     "train_epoch",
+    "detection_errors",
+    "nll_epoch",
     "save_shipped_policy",
     "report",
     "train",
@@ -90,6 +92,10 @@ INPUTS = ("score", "cav")  # observation entries an ablation may blank out
 # sum over the recall levels 1/40, 2/40, ... that the tracks reach, so the highest reachable
 # level, set by this recall, dominates it), ties broken by AMOTA.
 SELECT = ("amota", "recall")
+# "tracking": DMSTrack's loss through the filter; "nll": per-detection Gaussian negative
+# log-likelihood of the detection's error against its ground-truth box (and of the zero initial
+# velocity against the true one), which makes d the expected squared error given the features.
+LOSSES = ("tracking", "nll")
 
 
 # ----------------------------------------------------------------------------------- configs
@@ -184,6 +190,8 @@ class SupervisedConfig:
     blank_inputs: tuple[str, ...] = ()
     constant: bool = False
     select: str = "recall"
+    loss: str = "tracking"
+    nll_batch: int = 4096
     protocol: str = "reference"
     out_dir: str = "runs/supervised"
     checkpoint: str = ""
@@ -203,6 +211,10 @@ class SupervisedConfig:
         bad = sorted(set(self.blank_inputs) - set(INPUTS))
         if bad:
             raise ValueError(f"blank_inputs may name {INPUTS}, got {bad[0]!r}")
+        if self.loss not in LOSSES:
+            raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
+        if self.nll_batch < 1:
+            raise ValueError(f"nll_batch must be >= 1, got {self.nll_batch}")
         if self.select not in SELECT:
             raise ValueError(f"select must be one of {SELECT}, got {self.select!r}")
 
@@ -650,6 +662,109 @@ def _segments(sequences: list[SequenceTensors], length: int, rng: np.random.Gene
     return [pieces[i] for i in rng.permutation(len(pieces))]
 
 
+def detection_errors(seq: SequenceTensors, gate: float) -> tuple[np.ndarray, np.ndarray]:
+    """Each detection's error against its ground-truth box: ``err (T, C, D, 10)`` and
+    ``ok (T, C, D)``.
+
+    Per frame and CAV, detections and ground truth are matched greedily by BEV centre distance
+    (pairs below ``gate``); ``err[:7] = det - gt`` (yaw after the orientation correction) and
+    ``err[7:]`` the object's true displacement to the next frame (the error of a new track's zero
+    velocity; not ok where the object is absent in the next frame).
+    """
+    n_t, n_c, n_d, _ = seq.boxes.shape
+    err = np.zeros((n_t, n_c, n_d, kalman.DIM_X), np.float32)
+    ok = np.zeros((n_t, n_c, n_d), bool)
+    lab = seq.labels
+    box = geometry.file_to_internal(lab.box3d)
+    key = {(int(f), int(i)): box[r] for r, (f, i) in enumerate(zip(lab.frame, lab.track_id,
+                                                                  strict=True))}
+    rank = _rank_in_frame(lab.frame)
+    gt_id = np.full(seq.gt_mask.shape, -1, np.int64)
+    gt_id[lab.frame, rank] = lab.track_id
+    for t in range(n_t):
+        g_ok = seq.gt_mask[t]
+        if not g_ok.any():
+            continue
+        for c in range(n_c):
+            d_ok = seq.mask[t, c]
+            dist = geometry.center_distance_bev(seq.boxes[t, c][:, None], seq.gt[t][None])
+            cand = np.argwhere(d_ok[:, None] & g_ok[None] & (dist < gate))
+            order = np.argsort(dist[cand[:, 0], cand[:, 1]], kind="stable")
+            used_d, used_g = set(), set()
+            for di, gi in cand[order].tolist():
+                if di in used_d or gi in used_g:
+                    continue
+                used_d.add(di)
+                used_g.add(gi)
+                det, ref = seq.boxes[t, c, di], seq.gt[t, gi]
+                pre, obs = geometry.orientation_correction(np.float64(det[3]), np.float64(ref[3]))
+                e = det[:7] - ref[:7]
+                e[3] = pre - obs
+                nxt = key.get((t + 1, int(gt_id[t, gi])))
+                if nxt is None:
+                    continue
+                err[t, c, di, :7] = e
+                err[t, c, di, 7:] = nxt[:3] - ref[:3]
+                ok[t, c, di] = True
+    return err, ok
+
+
+def _detection_pool(sequences: list[SequenceTensors], gate: float) -> dict:
+    """All matched detections of ``sequences`` per CAV: ``{key: [tensor (N_c, ...)] per CAV}``
+    with the observation keys, ``err (N_c, 10)``."""
+    n_c = sequences[0].boxes.shape[1]
+    parts: dict[str, list[list[np.ndarray]]] = {}
+    for seq in sequences:
+        err, ok = detection_errors(seq, gate)
+        fields = {"pos": seq.pos, "pos_valid": seq.pos_valid, "score": seq.score, "err": err}
+        if seq.bev is not None:
+            fields["bev"] = seq.bev
+        for k, v in fields.items():
+            per_cav = parts.setdefault(k, [[] for _ in range(n_c)])
+            for c in range(n_c):
+                per_cav[c].append(v[:, c][ok[:, c]])
+    return {k: [torch.from_numpy(np.concatenate(v[c])) for c in range(n_c)]
+            for k, v in parts.items()}
+
+
+def nll_epoch(net: CovarianceNet, optimizer: torch.optim.Optimizer | None, pool: dict,
+              config: SupervisedConfig, *, epoch: int) -> dict:
+    """One pass of the Gaussian NLL ``0.5 sum_i (log d_i + e_i^2 / d_i)`` (mean over detections)
+    over the detection pool, minibatches of ``nll_batch`` detections per CAV."""
+    rng = np.random.default_rng([config.seed, epoch])
+    n_c = len(pool["err"])
+    sizes = [len(e) for e in pool["err"]]
+    perms = [torch.from_numpy(rng.permutation(n)) for n in sizes]
+    n_steps = max(math.ceil(n / config.nll_batch) for n in sizes)
+    losses, start = [], time.perf_counter()
+    net.train(optimizer is not None)
+    for step in range(n_steps):
+        idx = [p[(step * config.nll_batch) % max(len(p), 1):][:config.nll_batch] for p in perms]
+        width = min(len(i) for i in idx)
+        if width == 0:
+            continue
+        obs = {k: torch.stack([pool[k][c][idx[c][:width]] for c in range(n_c)]).unsqueeze(0)
+               for k in pool}
+        obs["cav"] = torch.arange(n_c).view(1, n_c, 1).expand(1, n_c, width)
+        obs["det_mask"] = torch.ones((1, n_c, width), dtype=torch.bool)
+        for key in config.blank_inputs:
+            obs[key] = torch.zeros_like(obs[key])
+        with torch.set_grad_enabled(optimizer is not None):
+            z = net(*(obs[k] for k in net.config.in_keys))
+            d = variances(None, obs, config.filter, action_scale=config.action_scale,
+                          residuals=config.action_scale * torch.tanh(z))
+            e = obs["err"]
+            loss = 0.5 * (torch.log(d) + e * e / d).sum(-1).mean()  # Gaussian NLL
+            if optimizer is not None:
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(net.parameters(), config.grad_clip)
+                optimizer.step()
+        losses.append(float(loss.detach()))
+    return {"train_loss": float(np.mean(losses)), "pairs": int(sum(sizes)), "steps": n_steps,
+            "seconds": time.perf_counter() - start}
+
+
 def train_epoch(net: CovarianceNet | None, optimizer: torch.optim.Optimizer | None,
                 sequences: list[SequenceTensors], config: SupervisedConfig, *, epoch: int
                 ) -> dict:
@@ -785,8 +900,12 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
             save_shipped_policy(out / "best_policy.pt", net, action_scale=config.action_scale)
         log(f"epoch 0 (constant covariance): val AMOTA {rec['val_amota']:.4f}, recall "
             f"{rec['val_recall']:.4f}")
+    pool = _detection_pool(train_seqs, config.gate) if config.loss == "nll" else None
     for epoch in range(first, n_epochs + 1):
-        stats = train_epoch(net, optimizer, train_seqs, config, epoch=epoch)
+        if pool is not None:
+            stats = nll_epoch(net, optimizer, pool, config, epoch=epoch)
+        else:
+            stats = train_epoch(net, optimizer, train_seqs, config, epoch=epoch)
         net.eval()
         rec = {"epoch": epoch, **stats}
         if val_seqs:
