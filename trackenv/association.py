@@ -194,16 +194,13 @@ def associate(
     det_c = _numpy(det, np.float64).reshape(-1, 7)[det_slots]
     trk_c = _numpy(trk, np.float64).reshape(-1, 7)[trk_slots]
     n_d, n_k = det_valid.sum(1), trk_valid.sum(1)
-    off_d = np.concatenate([[0], np.cumsum(n_d)])
-    off_k = np.concatenate([[0], np.cumsum(n_k)])
-    # all pairs of each environment, detection-major (the row order of its block)
-    env = np.repeat(np.arange(n_env), n_d * n_k)
-    first = np.repeat(off_d[:-1], n_d * n_k)
-    within = np.arange(len(env)) - np.repeat(np.concatenate([[0], np.cumsum(n_d * n_k)])[:-1],
-                                              n_d * n_k)
-    width = np.maximum(n_k, 1)[env]
-    dc = first + within // width
-    tc = off_k[env] + within % width
+    off_d = np.concatenate([[0], n_d.cumsum()])
+    off_k = np.concatenate([[0], n_k.cumsum()])
+    # all pairs of each environment, detection-major (the row order of its block), as indices
+    # into the compact arrays
+    env, pd, pk = np.nonzero(det_valid[:, :, None] & trk_valid[:, None, :])
+    dc = (dv.cumsum() - 1)[env * n_det + pd]
+    tc = (tv.cumsum() - 1)[env * n_trk + pk]
     innovation = None
     if metric == "mahalanobis":
         if det_var is None or trk_var is None:

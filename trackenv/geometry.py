@@ -120,6 +120,8 @@ class _TorchOps:
 
 
 class _NumpyOps:
+    """Array methods rather than ``np.`` functions where these go through Python wrappers."""
+
     arctan2 = staticmethod(np.arctan2)
     cos = staticmethod(np.cos)
     sin = staticmethod(np.sin)
@@ -128,9 +130,12 @@ class _NumpyOps:
     where = staticmethod(np.where)
     maximum = staticmethod(np.maximum)
     minimum = staticmethod(np.minimum)
-    broadcast_to = staticmethod(np.broadcast_to)
     take_along_axis = staticmethod(np.take_along_axis)
     roll = staticmethod(np.roll)
+
+    @staticmethod
+    def broadcast_to(x, shape):
+        return x if x.shape == tuple(shape) else np.broadcast_to(x, shape)
 
     @staticmethod
     def stack(arrays, axis):
@@ -142,7 +147,7 @@ class _NumpyOps:
 
     @staticmethod
     def argsort(x, axis, stable=False):
-        return np.argsort(x, axis=axis, kind="stable" if stable else None)
+        return x.argsort(axis=axis, kind="stable" if stable else None)
 
     @staticmethod
     def clamp_min(x, low):
@@ -150,11 +155,11 @@ class _NumpyOps:
 
     @staticmethod
     def amax(x, axis):
-        return np.amax(x, axis=axis)
+        return x.max(axis=axis)
 
     @staticmethod
     def amin(x, axis):
-        return np.amin(x, axis=axis)
+        return x.min(axis=axis)
 
     @staticmethod
     def scatter_mask(like, mask, values):
@@ -162,7 +167,9 @@ class _NumpyOps:
         out[mask] = values
         return out
 
-    cumsum = staticmethod(np.cumsum)
+    @staticmethod
+    def cumsum(x, axis):
+        return x.cumsum(axis=axis)
 
 
 def _ops(x):
