@@ -137,3 +137,10 @@ def test_associate_batch_equals_per_environment_matching():
             assert (batch.births[b, n:] == -1).all()
             assert (batch.det_to_trk[b][~det_valid[b]] == -1).all()
     assert (batch.trk_to_det >= 0).sum() > 4  # the perturbed copies do match
+    for b in range(2):  # one environment alone (its own code path) gives the same
+        alone = A.associate(det[b:b + 1], det_valid[b:b + 1], trk[b:b + 1], trk_valid[b:b + 1],
+                            metric="giou_3d", threshold=-0.2, algorithm="hungarian")
+        batch = A.associate(det, det_valid, trk, trk_valid, metric="giou_3d", threshold=-0.2,
+                            algorithm="hungarian")
+        for field in ("trk_to_det", "det_to_trk", "births", "num_births"):
+            np.testing.assert_array_equal(getattr(alone, field)[0], getattr(batch, field)[b])

@@ -93,11 +93,18 @@ def gate(aff, min_aff: float):
 @dataclass(frozen=True)
 class Matching:
     """One association: ``matches (M, 2)`` rows ``(det, trk)`` in match order (int64),
-    ``unmatched_dets (U,)`` in birth order, ``unmatched_trks (V,)`` ascending."""
+    ``unmatched_dets (U,)`` in birth order, ``num_trks`` tracks (``unmatched_trks``, ascending,
+    on demand)."""
 
     matches: np.ndarray
     unmatched_dets: np.ndarray
-    unmatched_trks: np.ndarray
+    num_trks: int
+
+    @property
+    def unmatched_trks(self) -> np.ndarray:
+        free = np.ones(self.num_trks, dtype=bool)
+        free[self.matches[:, 1]] = False
+        return np.flatnonzero(free)
 
 
 def _finish(pairs: np.ndarray, aff: np.ndarray, min_aff: float) -> Matching:
@@ -107,9 +114,7 @@ def _finish(pairs: np.ndarray, aff: np.ndarray, min_aff: float) -> Matching:
     unassigned = np.ones(n_det, dtype=bool)
     unassigned[pairs[:, 0]] = False
     unmatched_dets = np.concatenate([np.flatnonzero(unassigned), pairs[~ok, 0]])
-    free_trk = np.ones(n_trk, dtype=bool)
-    free_trk[pairs[ok, 1]] = False
-    return Matching(pairs[ok], unmatched_dets.astype(np.int64), np.flatnonzero(free_trk))
+    return Matching(pairs[ok].astype(np.int64), unmatched_dets.astype(np.int64), n_trk)
 
 
 def hungarian_match(aff: np.ndarray, min_aff: float) -> Matching:
@@ -171,6 +176,31 @@ def _numpy(x, dtype=None):
     return np.asarray(x, dtype=dtype)
 
 
+def _associate_one(det, det_valid, trk, trk_valid, metric, min_aff, algorithm,
+                   affinity_dtype) -> BatchMatching:
+    """:func:`associate` for one environment: the valid boxes broadcast against each other."""
+    d, t = np.flatnonzero(det_valid), np.flatnonzero(trk_valid)
+    trk_to_det = np.full((1, len(trk_valid)), -1, dtype=np.int64)
+    det_to_trk = np.full((1, len(det_valid)), -1, dtype=np.int64)
+    births = np.full((1, len(det_valid)), -1, dtype=np.int64)
+    if len(d) and len(t):
+        a, b = det[d], trk[t]
+        corners = None
+        if metric in OVERLAP_METRICS:
+            corners = (geometry.footprint_complex(a)[:, None], geometry.footprint_complex(b)[None])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            values = affinity(a[:, None], b[None], metric, corners=corners)
+        result = match(values.astype(affinity_dtype), min_aff, algorithm)
+        md, mt = d[result.matches[:, 0]], t[result.matches[:, 1]]
+        trk_to_det[0, mt] = md
+        det_to_trk[0, md] = mt
+        new = d[result.unmatched_dets]
+    else:
+        new = d
+    births[0, :len(new)] = new
+    return BatchMatching(trk_to_det, det_to_trk, births, np.array([len(new)], dtype=np.int64))
+
+
 def associate(
     det, det_valid, trk, trk_valid, *, metric: str, threshold: float, algorithm: str,
     det_var=None, trk_var=None, affinity_dtype=np.float32,
@@ -188,6 +218,9 @@ def associate(
     n_env, n_det = det_valid.shape
     n_trk = trk_valid.shape[1]
     min_aff = min_affinity(metric, threshold)
+    if n_env == 1 and metric != "mahalanobis":
+        return _associate_one(_numpy(det, np.float64)[0], det_valid[0], _numpy(trk, np.float64)[0],
+                              trk_valid[0], metric, min_aff, algorithm, affinity_dtype)
     # compact the valid boxes (environment-major); pairs index into them
     dv, tv = det_valid.reshape(-1), trk_valid.reshape(-1)
     det_slots, trk_slots = np.flatnonzero(dv), np.flatnonzero(tv)
