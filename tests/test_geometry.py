@@ -99,6 +99,13 @@ def test_orientation_correction_cases():
     np.testing.assert_allclose(obs, [0.2, 0.1, 3.0])
 
 
+def test_angle_functions_keep_float32():
+    for fn in (G.wrap_angle, lambda a: G.orientation_correction(a, a * 0.5 + 3.0)[0]):
+        a = np.array([-4.0, -1.0, 0.5, 3.5], dtype=np.float32)
+        assert fn(a).dtype == np.float32
+        assert fn(torch.tensor(a)).dtype == torch.float32
+
+
 def test_yaw_difference_correction():
     d = G.yaw_difference_correction(np.array([0.3, 2.0, -2.0]))
     np.testing.assert_allclose(d, [0.3, 2.0 - math.pi, -2.0 + math.pi])

@@ -115,6 +115,7 @@ def test_multi_sensor_two_hits_in_one_frame_and_births_per_cav():
     assert state["since_update"][0][:2].tolist() == [0, 1]
     state, out = tracker.step(state, *_frame([[], []]), cfg)
     assert _emitted(out) == [1]  # D: since_update = 2, not emitted and removed
+    assert state["x"].dtype == state["P"].dtype == out["box"].dtype == torch.float32
     assert state["alive"][0].tolist()[:2] == [True, False]
 
 

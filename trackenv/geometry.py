@@ -199,15 +199,18 @@ def orientation_correction(pre, obs):
     """AB3DMOT's yaw correction before an update; returns ``(pre, obs)``, both ``(...)``.
 
     Wrap both; if ``pi/2 < |obs - pre| < 3pi/2`` then ``pre = wrap(pre + pi)``; then if
-    ``|obs - pre| >= 3pi/2``, ``pre += 2pi`` when ``obs > 0`` else ``pre -= 2pi``.
+    ``|obs - pre| >= 3pi/2``, ``pre += 2pi`` when ``obs > 0`` else ``pre -= 2pi``. (After the
+    first wrap ``pre + pi`` lies in ``[0, 2pi)``, so only the upper branch of that wrap applies.)
     """
     xp = _ops(pre)
     pre = wrap_angle(pre)
     obs = wrap_angle(obs)
     gap = xp.abs(obs - pre)
-    pre = xp.where((gap > HALF_PI) & (gap < THREE_HALF_PI), wrap_angle(pre + PI), pre)
-    gap = xp.abs(obs - pre)
-    pre = xp.where(gap >= THREE_HALF_PI, xp.where(obs > 0, pre + TWO_PI, pre - TWO_PI), pre)
+    turned = pre + PI
+    turned = xp.where(turned >= PI, turned - TWO_PI, turned)
+    pre = xp.where((gap > HALF_PI) & (gap < THREE_HALF_PI), turned, pre)
+    big = xp.abs(obs - pre) >= THREE_HALF_PI
+    pre = xp.where(big, xp.where(obs > 0, pre + TWO_PI, pre - TWO_PI), pre)
     return pre, obs
 
 
