@@ -90,10 +90,6 @@ class _TorchOps:
         return torch.argsort(x, dim=axis, stable=stable)
 
     @staticmethod
-    def take_along_axis(x, idx, axis):
-        return torch.take_along_dim(x, idx, dim=axis)
-
-    @staticmethod
     def roll(x, shift, axis):
         return torch.roll(x, shift, axis)
 
@@ -130,7 +126,6 @@ class _NumpyOps:
     where = staticmethod(np.where)
     maximum = staticmethod(np.maximum)
     minimum = staticmethod(np.minimum)
-    take_along_axis = staticmethod(np.take_along_axis)
     roll = staticmethod(np.roll)
 
     @staticmethod

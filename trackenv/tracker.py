@@ -1,4 +1,4 @@
-"""The batched track bank of AB3DMOT / DMSTrack and its frame step, in torch.
+"""The batched track bank of AB3DMOT / DMSTrack and its frame step (torch in, torch out).
 
 One call of :func:`step` processes one frame of ``B`` independent environments (sequences) with
 ``C`` CAVs each (CAV 0 is the receiver; ``C = 1`` is single-sensor AB3DMOT) exactly as
@@ -31,7 +31,9 @@ AB3DMOT's list. The covariance keeps the constant-velocity structure (diagonal `
 
 Differentiable with respect to ``residuals`` (DMSTrack's learned covariances) and the boxes:
 association indices are computed without gradients, every tensor in the graph is written out
-of place (``torch.where``, ``index_put``, ``scatter``, ``gather``).
+of place (``torch.where``, ``index_put``, ``scatter``, gathers). Without gradients the same
+step code runs on numpy arrays (faster; identical numbers) and returns tensors over them;
+:func:`trackenv.sequence.run_batch` drives that path directly, without a TensorDict per frame.
 """
 
 from __future__ import annotations
@@ -225,10 +227,6 @@ class _NumpyBackend:
         return x
 
     @staticmethod
-    def arange(n):
-        return np.arange(n)
-
-    @staticmethod
     def zeros(shape, dtype):
         return np.zeros(shape, dtype=dtype)
 
@@ -236,10 +234,6 @@ class _NumpyBackend:
     def gather_slots(x, perm):
         """``x (B, K, ...)`` reordered per environment by ``perm (B, K)``."""
         return x[np.arange(x.shape[0])[:, None], perm]
-
-    @staticmethod
-    def stable_argsort_rows(x):
-        return np.argsort(x, axis=1, kind="stable")
 
 
 class _TorchBackend:
@@ -277,20 +271,12 @@ class _TorchBackend:
         return x.detach().cpu().numpy()
 
     @staticmethod
-    def arange(n):
-        return torch.arange(n)
-
-    @staticmethod
     def zeros(shape, dtype):
         return torch.zeros(shape, dtype=dtype)
 
     @staticmethod
     def gather_slots(x, perm):
         return x[torch.arange(x.shape[0])[:, None], torch.as_tensor(perm)]
-
-    @staticmethod
-    def stable_argsort_rows(x):
-        return torch.argsort(torch.as_tensor(x), dim=1, stable=True)
 
 
 def _backend(torch_needed: bool):
