@@ -26,6 +26,7 @@ from trackenv.tracker import TrackerConfig
 HELP = "track detections and write one result file per sequence (evaluation format)"
 PRESETS = ("ab3dmot", "dmstrack")
 PROGRESS_DELAY_S = 1.0  # the progress bar appears only on runs longer than this
+PROGRESS_REFRESH_S = 0.5  # and refreshes at most this often (log files stay short)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -58,7 +59,7 @@ def track_to_folder(folders, out, config: TrackerConfig, seqmap, *, batch: bool 
     """Track ``folders`` over ``seqmap`` (entries) and write ``out/NNNN.txt`` for every sequence."""
     total = sum(entry.num_frames for entry in seqmap)
     with tqdm(total=total, unit="frame", file=sys.stderr, delay=PROGRESS_DELAY_S,
-              disable=not progress) as bar:
+              mininterval=PROGRESS_REFRESH_S, disable=not progress) as bar:
         result = track_sequences(folders, seqmap, config, batch=batch, residual_fn=residual_fn,
                                  progress=bar.update)
     out = Path(out)
