@@ -13,6 +13,8 @@ config, which pick the epoch by recall), then tracks the test split once and eva
 | per-cav nets | as above, one network per CAV |
 | gate 4 m | as above, loss gate 4 m (the released code) instead of 2 m |
 | scale 3 | as above, residual scale 3 instead of 1 (variances up to 16 instead of 4) |
+| NLL loss | per-detection Gaussian NLL of the detection error (scale 2), not DMSTrack's loss |
+| NLL + P0 velocity fixed | as above, velocity part of ``P0`` kept at the default |
 
 On V2V4Real the positional feature of CAV 1 has its local and pose parts marked unknown, so
 even ``positional`` can tell the two CAVs apart; ``cav`` adds only the explicit one-hot.
@@ -53,6 +55,9 @@ ROWS = {
     "per-cav nets": lambda c: _net(c, shared=False),
     "gate 4 m": lambda c: dataclasses.replace(c, gate=4.0),
     "scale 3": lambda c: dataclasses.replace(c, action_scale=3.0),
+    "NLL loss": lambda c: dataclasses.replace(c, loss="nll", nll_batch=1024, action_scale=2.0),
+    "NLL + P0 velocity fixed": lambda c: dataclasses.replace(
+        c, loss="nll", nll_batch=1024, action_scale=2.0, learn_velocity=False),
 }
 
 
@@ -79,26 +84,27 @@ def main() -> None:
     if unknown:
         raise SystemExit(f"unknown row {unknown[0]!r}; rows: {', '.join(ROWS)}")
     data = load_data(base)
-    results_path = Path(args.runs) / "results.json"
-    results = json.loads(results_path.read_text()) if results_path.is_file() else {}
+    runs = Path(args.runs)
+    runs.mkdir(parents=True, exist_ok=True)
+
+    def row_file(name: str) -> Path:
+        return runs / f"{name.replace(' ', '_').replace(',', '')}.json"
+
     for name in names:
         t0 = time.perf_counter()
         if ROWS[name] is None:
             rows = report(base, None, data=data[2])
-            results[name] = {"test": rows["constant"], "epoch": 0}
+            result = {"test": rows["constant"], "epoch": 0}
         else:
             config = ROWS[name](base)
             run_dir = Path(links.get(name, Path(args.runs) / name.replace(" ", "_")))
             config = dataclasses.replace(config, out_dir=str(run_dir))
-            summary = {"best_epoch": None}
             if name not in links:
-                summary = train(config, resume=True, data=data, log=print)
+                train(config, resume=True, data=data, log=print)
             rows = report(config, run_dir / "best_policy.pt", data=data[2])
             best = torch.load(run_dir / "best_policy.pt", weights_only=True).get("epoch", 0)
-            results[name] = {"test": rows["learned"], "epoch": best,
-                             "best_epoch": summary["best_epoch"], "run": str(run_dir)}
-        results_path.parent.mkdir(parents=True, exist_ok=True)
-        results_path.write_text(json.dumps(results, indent=1, default=float) + "\n")
+            result = {"test": rows["learned"], "epoch": best, "run": str(run_dir)}
+        row_file(name).write_text(json.dumps(result, indent=1, default=float) + "\n")
         print(f"{name}: done in {time.perf_counter() - t0:.0f} s")
     lines = [
         "| row | epoch | AMOTA ref | AMOTP ref | sAMOTA ref | MOTA ref | MT ref | ML ref "
@@ -106,10 +112,11 @@ def main() -> None:
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name in ROWS:
-        if name not in results:
+        if not row_file(name).is_file():
             continue
-        ref, strict = results[name]["test"]["reference"], results[name]["test"]["strict"]
-        lines.append(f"| {name} | {results[name]['epoch']} | "
+        result = json.loads(row_file(name).read_text())
+        ref, strict = result["test"]["reference"], result["test"]["strict"]
+        lines.append(f"| {name} | {result['epoch']} | "
                      + " | ".join(_cell(ref, k) for k in KEYS)
                      + f" | {_cell(strict, 'AMOTA')} | {_cell(strict, 'MOTA')} |")
     table = "\n".join(lines)

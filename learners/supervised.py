@@ -82,6 +82,7 @@ __all__ = [
     "detection_errors",
     "nll_epoch",
     "save_shipped_policy",
+    "freeze_velocity",
     "report",
     "train",
     "main",
@@ -191,6 +192,7 @@ class SupervisedConfig:
     constant: bool = False
     select: str = "recall"
     loss: str = "tracking"
+    learn_velocity: bool = True
     nll_batch: int = 4096
     protocol: str = "reference"
     out_dir: str = "runs/supervised"
@@ -864,6 +866,18 @@ def _val_record(metrics: dict) -> dict:
     return {f"val_{k.lower()}": (metrics[k] if k in metrics else float("nan")) for k in keys}
 
 
+def freeze_velocity(net: CovarianceNet) -> None:
+    """Keep the velocity outputs (7..9) of every head at their initial 0 (``P0``'s velocity part
+    stays the default): their rows of the last layer get no gradient (Adam then never moves them,
+    weight decay of 0 is 0)."""
+    for head in net.heads:
+        last = head.mlp[-1]
+        keep = torch.ones_like(last.bias)
+        keep[kalman.DIM_Z:] = 0.0
+        last.weight.register_hook(lambda g, k=keep: g * k.unsqueeze(-1))
+        last.bias.register_hook(lambda g, k=keep: g * k)
+
+
 def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None = None,
           data=None, log=print) -> dict:
     """Train (or resume) and write ``out_dir/{last.pt, best_policy.pt, log.json, log.csv,
@@ -876,6 +890,8 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
     train_seqs, val_seqs, _ = data if data is not None else load_data(config)
     torch.manual_seed(config.seed)
     net = CovarianceNet(config.net)
+    if not config.learn_velocity:
+        freeze_velocity(net)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr,
                                  weight_decay=config.weight_decay)
     runlog = RunLog(out / "log")

@@ -122,3 +122,27 @@ def test_config_rejects_bad_values():
         SupervisedConfig(window=10, segment_frames=5)
     with pytest.raises(ValueError, match="v2v4real"):
         DataConfig(source="v2v4real")
+
+
+def test_nll_loss_learns_that_cav1_is_noisier_and_velocity_can_stay_fixed(tiny, tmp_path):
+    from learners.supervised import _detection_pool, freeze_velocity, nll_epoch, variances
+
+    train_seqs, _ = tiny
+    config = _config(tmp_path, loss="nll", nll_batch=32, action_scale=2.0)
+    torch.manual_seed(0)
+    net = CovarianceNet(config.net)
+    freeze_velocity(net)
+    pool = _detection_pool(train_seqs, config.gate)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+    before = nll_epoch(net, None, pool, config, epoch=0)["train_loss"]
+    for epoch in range(1, 15):
+        nll_epoch(net, opt, pool, config, epoch=epoch)
+    assert nll_epoch(net, None, pool, config, epoch=0)["train_loss"] < before
+    obs = {k: torch.stack([pool[k][c][:8] for c in range(2)]).unsqueeze(0) for k in pool}
+    obs["cav"] = torch.arange(2).view(1, 2, 1).expand(1, 2, 8)
+    obs["det_mask"] = torch.ones((1, 2, 8), dtype=torch.bool)
+    with torch.no_grad():
+        z = net(*(obs[k] for k in net.config.in_keys))
+        d = variances(net, obs, config.filter, action_scale=2.0)
+    assert torch.all(z[..., 7:] == 0)  # velocity residuals frozen at 0: P0 velocity default
+    assert d[0, 1, :, 0].mean() > 2 * d[0, 0, :, 0].mean()  # x variance: CAV 1 is noisier
