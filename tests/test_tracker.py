@@ -207,6 +207,33 @@ def test_gradients_flow_to_residuals():
     assert torch.autograd.gradcheck(lambda r: final_state(r)[0].sum(0), (res,), fast_mode=True)
 
 
+@pytest.mark.parametrize("preset", ["ab3dmot", "dmstrack"])
+def test_gradient_path_and_numpy_path_are_bitwise_identical(preset):
+    cfg = TrackerConfig.preset(preset, capacity=2)  # growth and compaction on both paths
+    gen = torch.Generator().manual_seed(1)
+    n_env, n_cav, n_det = 2, 2, 4
+    residuals = (0.1 * torch.randn(6, n_env, n_cav, n_det, 10, generator=gen)).requires_grad_()
+    base = torch.zeros(n_env, n_cav, n_det, 7, dtype=torch.float64)
+    base[..., [0, 2]] = 15 * torch.randn(n_env, n_cav, n_det, 2, generator=gen,
+                                         dtype=torch.float64)
+    base[..., 3] = torch.randn(n_env, n_cav, n_det, generator=gen, dtype=torch.float64)
+    base[..., 4:] = torch.tensor(BOX, dtype=torch.float64)
+    with_grad, without = tracker.init_state(n_env, cfg), tracker.init_state(n_env, cfg)
+    for t in range(6):
+        noise = 0.05 * torch.randn(n_env, n_cav, n_det, 7, generator=gen, dtype=torch.float64)
+        boxes = base + 0.3 * t + noise
+        score = torch.rand(n_env, n_cav, n_det, generator=gen)
+        mask = torch.rand(n_env, n_cav, n_det, generator=gen) > 0.2
+        with_grad, out = tracker.step(with_grad, boxes, score, mask, cfg, residuals=residuals[t])
+        with torch.no_grad():
+            without, out_np = tracker.step(without, boxes, score, mask, cfg,
+                                           residuals=residuals[t])
+    assert with_grad["x"].requires_grad and not without["x"].requires_grad
+    for key in ("x", "P", "score", "alive", "track_id", "hits", "since_update"):
+        assert torch.equal(with_grad[key].detach(), without[key]), key
+    assert torch.equal(out["emit"], out_np["emit"])
+
+
 def test_tracking_loss_pairs_and_orientation():
     cfg = TrackerConfig.preset("ab3dmot")
     state = tracker.init_state(1, cfg)
