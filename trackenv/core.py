@@ -38,6 +38,11 @@ Episodes end by truncation only: after ``length`` frames (``window`` frames, or 
 sequence when ``window`` is None); ``done = truncated``, nothing terminates. A fresh tracker
 (``frame_count = 0``, no tracks) starts each episode, so a window is tracked as if its first
 frame began the sequence.
+
+Process note: importing this module registers ``os.register_at_fork(after_in_child=...)`` that
+makes a forked child run torch single-threaded (as PyTorch's DataLoader workers do): libgomp's
+thread pool does not survive ``fork``, and a child's first multi-threaded op would hang
+(gymnasium ``AsyncVectorEnv`` and TorchRL ``ParallelEnv`` fork by default on Linux).
 """
 
 from __future__ import annotations
@@ -45,6 +50,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -85,6 +91,7 @@ __all__ = [
 ]
 
 ACTION_DIM = 10
+os.register_at_fork(after_in_child=functools.partial(torch.set_num_threads, 1))
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 _POSE_DIM = 4
 _DONTCARE = "dontcare"
