@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import yaml
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
@@ -49,7 +50,7 @@ from learners.common import (
     save_checkpoint,
 )
 from trackenv import core
-from trackenv.config import load_config, to_dict
+from trackenv.config import from_dict, load_config, to_dict
 from trackenv.data.v2v4real import SeqMapEntry, TrackTable, load_label_folder
 from trackenv.envs.torchrl_env import TrackEnv
 from trackenv.metrics import evaluate
@@ -265,10 +266,11 @@ def load_sets(d: PGDataConfig, *, test: bool = False):
     full = core.load_v2v4real(d.root, split=d.split, cavs=d.cavs, detector=d.detector)
     held = set(d.val_sequences)
     train = subset(full, [n for n in full.names if n not in held])
-    val = (EvalSet(subset(full, sorted(held)),
-                   load_label_folder(Path(d.root) / "labels" / d.split,
-                                     list(subset(full, sorted(held)).entries)),
-                   subset(full, sorted(held)).entries) if held else None)
+    val = None
+    if held:
+        data = subset(full, sorted(held))
+        val = EvalSet(data, load_label_folder(Path(d.root) / "labels" / d.split,
+                                              list(data.entries)), data.entries)
     tst = _v2v4real_set(d, d.test_split) if test else None
     return train, val, tst
 
@@ -484,9 +486,19 @@ def main(argv, update: UpdateFn, algorithm: str) -> int:
     parser.add_argument("--init-policy", default=None, help="override init_policy")
     parser.add_argument("--out-dir", default="", help="override out_dir")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--set", nargs="*", default=(), metavar="KEY=VALUE",
+                        help="override top-level config fields (VALUE read as YAML)")
     args = parser.parse_args(argv)
     try:
         config = load_config(args.config, PGConfig)
+        if args.set:
+            fields = to_dict(config)
+            for item in args.set:
+                key, sep, value = item.partition("=")
+                if not sep or key not in fields:
+                    raise ValueError(f"--set needs KEY=VALUE with a config field, got {item!r}")
+                fields[key] = yaml.safe_load(value) if value else ""
+            config = from_dict(PGConfig, fields, where="--set")
         changes = {"algorithm": algorithm}
         if args.out_dir:
             changes["out_dir"] = args.out_dir

@@ -32,7 +32,7 @@ def tiny_config(tmp_path, **changes) -> PGConfig:
                           synth_frames=24),
         net=CovarianceNetConfig(use_bev=False, hidden=(16,),
                                 positional=PositionalConfig(num_frequencies=2)),
-        num_envs=16, frames_per_env=10, window=10, iterations=4, init_std=1.0, lr=3e-2,
+        num_envs=16, frames_per_env=10, window=10, iterations=3, init_std=1.0, lr=3e-2,
         epochs=2, minibatch=80, eval_every=100, out_dir=str(tmp_path / "run"), progress=False,
     )
     return dataclasses.replace(base, **changes)
@@ -119,3 +119,14 @@ def test_subset_and_config_validation(sets):
         PGConfig(clip_epsilon=1.5)
     with pytest.raises(ValueError, match="algorithm"):
         PGConfig(algorithm="sac")
+
+
+def test_cli_rejects_unknown_override(tmp_path, capsys):
+    from learners.pg_common import main
+
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("iterations: 1\n")
+    assert main(["--config", str(cfg), "--set", "nope=1"], PPOUpdate(), "ppo") == 2
+    assert "nope=1" in capsys.readouterr().err
+    assert main(["--config", str(cfg), "--set", "clip_epsilon=3"], PPOUpdate(), "ppo") == 2
+    assert "clip_epsilon" in capsys.readouterr().err
