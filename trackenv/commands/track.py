@@ -40,6 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              " of the same split)")
     parser.add_argument("--batch", action="store_true",
                         help="track all sequences as one batch (same results, faster)")
+    parser.add_argument("--policy", metavar="CKPT", default=None,
+                        help="covariance network (trackenv.policy checkpoint) giving each"
+                             " detection's covariance residuals (preset dmstrack)")
 
 
 def default_preset(num_folders: int) -> str:
@@ -52,6 +55,41 @@ def tracker_config(preset: str | None, num_folders: int) -> TrackerConfig:
 
 def load_seqmap(seqmap, first_folder):
     return read_seqmap(seqmap if seqmap is not None else find_seqmap(first_folder))
+
+
+def policy_residual_fn(path, *, num_cavs: int):
+    """``residual_fn`` of a covariance-network checkpoint: per frame, the observation of
+    :func:`trackenv.core.observe` without poses (only the receiver's identity pose is known),
+    then ``s = action_scale * tanh(net(obs))`` (``action_scale`` stored in the checkpoint, else
+    the env's default)."""
+    import torch
+
+    from trackenv.core import EnvConfig
+    from trackenv.features import positional_feature
+    from trackenv.policy import load_policy
+
+    net = load_policy(path).eval()
+    if net.config.use_bev:
+        raise ValueError(f"{path}: the network needs BEV maps, which detection files do not have")
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    scale = float(payload.get("action_scale", EnvConfig().action_scale))
+
+    def residuals(frame):
+        boxes, mask = frame["boxes"].float(), frame["mask"]
+        batch, c, d = mask.shape
+        if c != num_cavs:
+            raise ValueError(f"{path}: got {c} CAVs, expected {num_cavs}")
+        pose = boxes.new_zeros((batch, c, 1, 4))
+        pose_valid = torch.zeros((batch, c, 1), dtype=torch.bool)
+        pose_valid[:, 0] = True  # the receiver's own pose is the identity
+        pos, pos_valid = positional_feature(boxes, pose, pose_valid)
+        obs = {"pos": pos, "pos_valid": pos_valid, "score": frame["score"].float(),
+               "cav": torch.arange(c).view(1, c, 1).expand(batch, c, d), "det_mask": mask}
+        with torch.no_grad():
+            z = net(*(obs[k] for k in net.config.in_keys))
+        return scale * torch.tanh(z)
+
+    return residuals
 
 
 def track_to_folder(folders, out, config: TrackerConfig, seqmap, *, batch: bool = False,
@@ -86,6 +124,12 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--out DIR is required")
     config = tracker_config(args.preset, len(args.detections))
     seqmap = load_seqmap(args.seqmap, args.detections[0])
-    result = track_to_folder(args.detections, args.out, config, seqmap, batch=args.batch)
+    residual_fn = None
+    if args.policy is not None:
+        if (args.preset or default_preset(len(args.detections))) != "dmstrack":
+            raise ValueError("--policy needs the dmstrack preset")
+        residual_fn = policy_residual_fn(args.policy, num_cavs=len(args.detections))
+    result = track_to_folder(args.detections, args.out, config, seqmap, batch=args.batch,
+                             residual_fn=residual_fn)
     print(summary(result))
     return 0
