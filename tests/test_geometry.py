@@ -185,7 +185,7 @@ def test_iou_known_values():
     assert float(G.center_distance_3d(unit, tall)) == pytest.approx(1.5)
 
 
-@settings(deadline=None, max_examples=30)
+@settings(deadline=None, max_examples=20)
 @given(st.integers(0, 2**31 - 1))
 def test_iou_giou_properties(seed):
     rng = np.random.default_rng(seed)

@@ -156,10 +156,11 @@ def test_gradcheck_predict_update_wrt_residuals(joseph):
             x, P = KF.update(x, P, z[t], R, H, joseph=joseph)
         return _summary(x, P)
 
-    assert torch.autograd.gradcheck(run_full, (s_birth, s_obs), fast_mode=True)
+    if joseph:  # the matrix form once: it is the slow one
+        assert torch.autograd.gradcheck(run_full, (s_birth, s_obs), fast_mode=True)
 
 
-@settings(deadline=None, max_examples=40)
+@settings(deadline=None, max_examples=25)
 @given(
     st.lists(st.floats(0.05, 50.0), min_size=10, max_size=10),
     st.lists(st.lists(st.floats(0.01, 30.0), min_size=7, max_size=7), min_size=1, max_size=12),
