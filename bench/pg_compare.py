@@ -33,12 +33,16 @@ PROTOCOLS = ("reference", "strict")
 
 
 def _cost(run_dir: Path, train_frames: int) -> tuple[float, int]:
-    """``(wall seconds, env steps)`` of a run folder (PG ``last.pt`` or supervised log)."""
+    """``(wall seconds, env steps)`` of a run folder (PG ``last.pt`` or supervised log;
+    ``train_frames``: frames of one supervised epoch unless its config says otherwise)."""
     last = run_dir / "last.pt"
     payload = torch.load(last, map_location="cpu", weights_only=False) if last.is_file() else None
     extra = payload["extra"] if payload else {}
     if "env_steps" in extra:
         return float(extra["wall"]), int(extra["env_steps"])
+    data = extra.get("config", {}).get("data", {})
+    if data.get("source") == "synthetic":
+        train_frames = int(data["synth_sequences"]) * int(data["synth_frames"])
     log = json.loads((run_dir / "log.json").read_text())
     epochs = max(r["epoch"] for r in log)
     wall = sum(float(r.get("seconds", 0.0)) + float(r.get("val_seconds", 0.0)) for r in log)
