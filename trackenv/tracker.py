@@ -18,7 +18,9 @@ track slots (``K`` grows when needed, see :class:`TrackerConfig`):
 | ``track_id`` | ``(B, K)`` int64 | id (``first_id`` + creation index); -1 in empty slots |
 | ``order`` | ``(B, K)`` int64 | creation index within the environment; -1 in empty slots |
 | ``hits``, ``age``, ``since_update`` | ``(B, K)`` int64 | AB3DMOT's counters |
-| ``score`` | ``(B, K)`` | score of the last matched detection |
+| ``cavs`` | ``(B, K)`` int64 | bit ``c`` set once CAV ``c`` has matched the track |
+| ``score`` | ``(B, K)`` | confidence: the last / mean / max matched detection score
+(``score_mode``) |
 | ``frame_count`` | ``(B,)`` int64 | frames seen |
 | ``next_id`` | ``(B,)`` int64 | id of the next new track |
 | ``slot_end`` | ``(B,)`` int64 | first never-used slot (births append here) |
@@ -53,12 +55,14 @@ __all__ = ["TrackerConfig", "init_state", "step", "tracking_loss", "live_boxes"]
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 _ON_FULL = ("grow", "raise")
 
-# integer fields packed side by side inside a step: (track_id, order, hits, age, since_update)
-_INT_KEYS = ("track_id", "order", "hits", "age", "since_update")
-_ID, _ORDER, _HITS, _AGE, _SINCE = range(len(_INT_KEYS))
-_HIT_MUL = torch.tensor([1, 1, 1, 1, 0])  # an update keeps id/order/age, zeroes since_update
-_HIT_ADD = torch.tensor([0, 0, 1, 0, 0])  # ... and adds a hit
-_PREDICT_ADD = torch.tensor([0, 0, 0, 1, 1])  # a prediction ages the track
+# integer fields packed side by side inside a step:
+# (track_id, order, hits, age, since_update, cavs)
+_INT_KEYS = ("track_id", "order", "hits", "age", "since_update", "cavs")
+_ID, _ORDER, _HITS, _AGE, _SINCE, _CAVS = range(len(_INT_KEYS))
+_HIT_MUL = torch.tensor([1, 1, 1, 1, 0, 1])  # an update keeps id/order/age/cavs, zeroes since
+_HIT_ADD = torch.tensor([0, 0, 1, 0, 0, 0])  # ... and adds a hit
+_PREDICT_ADD = torch.tensor([0, 0, 0, 1, 1, 0])  # a prediction ages the track
+SCORE_MODES = ("last", "mean", "max")
 _N_FLOAT = kalman.DIM_X + kalman.N_PACKED + 1  # x (10), packed P (16), score (1)
 _X, _PC, _SCORE = slice(0, 10), slice(10, 26), 26
 _YAW = 3
@@ -85,6 +89,14 @@ class TrackerConfig:
     ``on_full``: ``"grow"`` (double the slots) or ``"raise"`` when a frame's births do not fit.
     ``first_id``: id of an environment's first track. ``min_variance``: clamp of learned
     variances. ``affinity_dtype``: precision the affinity matrix is stored in before matching.
+
+    False-positive controls (the defaults reproduce the published trackers): ``score_mode``, a
+    track's confidence from its matched detection scores: ``"last"`` (AB3DMOT), ``"mean"``
+    (running mean over its hits) or ``"max"``. ``birth_score``: an unmatched detection whose
+    score is below it creates no track (low-score detections only extend tracks).
+    ``single_cav_factor``: the output score is the confidence times this factor until a second
+    CAV has matched the track (cross-CAV support). ``emit_coasting``: whether tracks not updated
+    in this frame are output (with their prediction).
     """
 
     q_diag: tuple[float, ...] = (1.0,) * 7 + (0.01,) * 3
@@ -102,6 +114,10 @@ class TrackerConfig:
     first_id: int = 1
     min_variance: float = 0.01
     affinity_dtype: str = "float32"
+    score_mode: str = "last"
+    birth_score: float = 0.0
+    single_cav_factor: float = 1.0
+    emit_coasting: bool = True
 
     def __post_init__(self):
         object.__setattr__(self, "q_diag", _positive_tuple("q_diag", self.q_diag, kalman.DIM_X))
@@ -149,6 +165,21 @@ class TrackerConfig:
             raise ValueError(f"TrackerConfig.min_variance must be > 0 ({self.min_variance})")
         if not isinstance(self.joseph, bool):
             raise ValueError(f"TrackerConfig.joseph must be a bool ({self.joseph!r})")
+        if self.score_mode not in SCORE_MODES:
+            raise ValueError(
+                f"TrackerConfig.score_mode must be one of {SCORE_MODES} ({self.score_mode!r})"
+            )
+        if not math.isfinite(self.birth_score):
+            raise ValueError(f"TrackerConfig.birth_score must be finite ({self.birth_score})")
+        if not (math.isfinite(self.single_cav_factor) and self.single_cav_factor >= 0):
+            raise ValueError(
+                f"TrackerConfig.single_cav_factor must be finite and >= 0"
+                f" ({self.single_cav_factor})"
+            )
+        if not isinstance(self.emit_coasting, bool):
+            raise ValueError(
+                f"TrackerConfig.emit_coasting must be a bool ({self.emit_coasting!r})"
+            )
 
     @classmethod
     def preset(cls, name: str, **overrides) -> TrackerConfig:
@@ -436,25 +467,48 @@ def _cav_update(s, c, matching, boxes, score, r_det, consts, extra, config, xp):
     x, pc = kalman.update_cv(_with_yaw(xp, rows[:, _X], pre), rows[:, _PC],
                              _with_yaw(xp, z, obs), r, joseph=config.joseph)
     x = _with_yaw(xp, x, geometry.wrap_angle(x[:, _YAW]))
+    it_rows = s["it"][env_x, slot_x]
+    conf = _confidence(rows[:, _SCORE], score[env_x, c, det_x], it_rows[:, _HITS], config, xp)
     s = dict(s)
-    s["fl"] = xp.index_put(s["fl"], (env, slot),
-                           xp.cat([x, pc, score[env_x, c, det_x][:, None]]))
-    it = s["it"]
-    s["it"] = xp.index_put(it, (env, slot), it[env_x, slot_x] * consts.hit_mul + consts.hit_add)
+    s["fl"] = xp.index_put(s["fl"], (env, slot), xp.cat([x, pc, conf[:, None]]))
+    cav_bit = np.zeros(len(_INT_KEYS), dtype=np.int64)
+    cav_bit[_CAVS] = 1 << c
+    # hits += 1, since_update = 0, cavs |= 2^c
+    s["it"] = xp.index_put(s["it"], (env, slot),
+                           (it_rows * consts.hit_mul + consts.hit_add) | xp.asarray(cav_bit))
     if extra:
         s["extra"] = {k: xp.index_put(v, (env, slot), extra[k][env_x, c, det_x])
                       for k, v in s["extra"].items()}
     return s
 
 
+def _confidence(old, det_score, hits, config: TrackerConfig, xp):
+    """A matched track's new confidence ``(M,)`` from its old one, the detection's score and
+    its hits before this update (``score_mode``)."""
+    if config.score_mode == "max":
+        return xp.where(det_score > old, det_score, old)
+    if config.score_mode == "mean":
+        n = xp.asarray(xp.numpy(hits) + 1, old.dtype)
+        return old + (det_score - old) / n  # running mean over the n matched detections
+    return det_score
+
+
 def _cav_births(s, c, matching, boxes, score, p0_det, consts, extra, config, xp, det_track):
-    """One new track per unmatched detection of CAV ``c``, appended in birth order."""
+    """One new track per unmatched detection of CAV ``c`` whose score reaches
+    ``birth_score``, appended in birth order."""
     n_new = matching.num_births
     if not n_new.any():
         return s
     env = np.repeat(np.arange(len(n_new)), n_new)
     rank = np.concatenate([np.arange(n) for n in n_new])
     det = matching.births[env, rank]
+    if config.birth_score > 0:
+        keep = xp.numpy(score)[env, c, det] >= config.birth_score
+        env, det = env[keep], det[keep]
+        n_new = np.bincount(env, minlength=len(n_new))
+        if not n_new.any():
+            return s
+        rank = np.concatenate([np.arange(n) for n in n_new])
     slot = xp.numpy(s["slot_end"])[env] + rank
     det_track[env, c, det] = slot
     env_x, det_x = xp.asarray(env), xp.asarray(det)
@@ -471,6 +525,7 @@ def _cav_births(s, c, matching, boxes, score, p0_det, consts, extra, config, xp,
     it_row[:, _ID] = new_id
     it_row[:, _ORDER] = new_id - config.first_id
     it_row[:, _HITS] = 1
+    it_row[:, _CAVS] = 1 << c
     s = dict(s)
     s["fl"] = xp.index_put(fl, (env, slot), row)
     s["it"] = xp.index_put(s["it"], (env, slot), xp.asarray(it_row))
@@ -554,9 +609,16 @@ def _step_arrays(s: dict, boxes, score, mask_np: np.ndarray, config: TrackerConf
     young = (s["frame_count"] <= config.min_hits)[:, None]
     recent = it[..., _SINCE] < config.max_age
     emit = alive & recent & ((it[..., _HITS] >= config.min_hits) | young)
+    if not config.emit_coasting:
+        emit = emit & (it[..., _SINCE] == 0)
+    out_score = fl[..., _SCORE]
+    if config.single_cav_factor != 1.0:
+        cavs = it[..., _CAVS]
+        supported = (cavs & (cavs - 1)) != 0  # at least two bits: matched by two CAVs
+        out_score = xp.where(supported, out_score, out_score * config.single_cav_factor)
     out = {
         "emit": emit, "box": fl[..., :kalman.DIM_Z], "track_id": it[..., _ID],
-        "score": fl[..., _SCORE], "order": it[..., _ORDER], "alive": alive,
+        "score": out_score, "order": it[..., _ORDER], "alive": alive,
         "det_track": det_track, "det_born": det_born, "extra": dict(s["extra"]),
     }
     s["alive"] = alive & recent
@@ -596,9 +658,11 @@ def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residu
 
     ``out`` (batch ``[B]``): ``emit (B, K)`` the output rule (write emitted tracks in decreasing
     ``order``); ``box (B, K, 7)`` every slot's current box (posterior if updated this frame,
-    prior if coasting; differentiable); ``track_id``, ``score``, ``order (B, K)``; ``alive (B, K)``
-    the live tracks before this frame's deaths (what the training loss sees);
-    ``det_track (B, C, D)`` the slot each detection updated or created (-1: padding);
+    prior if coasting; differentiable); ``track_id``, ``score`` (the confidence, times
+    ``single_cav_factor`` for tracks matched by one CAV only), ``order (B, K)``;
+    ``alive (B, K)`` the live tracks before this frame's deaths (what the training loss sees);
+    ``det_track (B, C, D)`` the slot each detection updated or created (-1: padding, or a
+    detection below ``birth_score`` that matched no track);
     ``det_born (B, C, D)`` whether it created a track; ``extra`` the carried values.
 
     Without gradients (grad mode off, or no input requiring grad) the step runs in numpy and
