@@ -15,10 +15,13 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from tqdm import tqdm
 
+from trackenv.config import load_config
 from trackenv.data.v2v4real import read_seqmap, write_tracking
 from trackenv.sequence import TrackingRun, find_seqmap, track_sequences
 from trackenv.tracker import TrackerConfig
@@ -27,6 +30,37 @@ HELP = "track detections and write one result file per sequence (evaluation form
 PRESETS = ("ab3dmot", "dmstrack")
 PROGRESS_DELAY_S = 1.0  # the progress bar appears only on runs longer than this
 PROGRESS_REFRESH_S = 0.5  # and refreshes at most this often (log files stay short)
+
+
+@dataclass(frozen=True)
+class TrackRunConfig:
+    """A ``--config`` YAML file: tracker ``preset``, ``overrides`` of its
+    :class:`~trackenv.tracker.TrackerConfig` fields, optional ``policy`` checkpoint path
+    (relative paths are relative to the working directory)."""
+
+    preset: str = "dmstrack"
+    overrides: dict[str, Any] = field(default_factory=dict)
+    policy: str | None = None
+
+    def __post_init__(self):
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset must be one of {PRESETS} ({self.preset!r})")
+        if not isinstance(self.overrides, dict):
+            raise ValueError(f"overrides must be a mapping ({self.overrides!r})")
+
+    def tracker_config(self) -> TrackerConfig:
+        fields = {**TrackerConfig.preset(self.preset).to_dict(), **self.overrides}
+        return TrackerConfig.from_dict(fields)
+
+
+def load_run_config(path) -> TrackRunConfig:
+    """Read a ``--config`` file; errors name the file and the key."""
+    run_config = load_config(path, TrackRunConfig)
+    try:
+        run_config.tracker_config()
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: overrides: {exc}") from None
+    return run_config
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -40,6 +74,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              " of the same split)")
     parser.add_argument("--batch", action="store_true",
                         help="track all sequences as one batch (same results, faster)")
+    parser.add_argument("--config", metavar="FILE", default=None,
+                        help="YAML: tracker preset, overrides of its fields, optional policy"
+                             " checkpoint (replaces --preset; --policy overrides its policy)")
     parser.add_argument("--policy", metavar="CKPT", default=None,
                         help="covariance network (trackenv.policy checkpoint) giving each"
                              " detection's covariance residuals (preset dmstrack)")
@@ -122,13 +159,21 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--detections DIR [DIR ...] is required")
     if args.out is None:
         raise ValueError("--out DIR is required")
-    config = tracker_config(args.preset, len(args.detections))
+    preset, policy = args.preset, args.policy
+    if args.config is not None:
+        if preset is not None:
+            raise ValueError("--config and --preset are exclusive (the config names its preset)")
+        run_config = load_run_config(args.config)
+        config, preset = run_config.tracker_config(), run_config.preset
+        policy = policy if policy is not None else run_config.policy
+    else:
+        config = tracker_config(preset, len(args.detections))
     seqmap = load_seqmap(args.seqmap, args.detections[0])
     residual_fn = None
-    if args.policy is not None:
-        if (args.preset or default_preset(len(args.detections))) != "dmstrack":
+    if policy is not None:
+        if (preset or default_preset(len(args.detections))) != "dmstrack":
             raise ValueError("--policy needs the dmstrack preset")
-        residual_fn = policy_residual_fn(args.policy, num_cavs=len(args.detections))
+        residual_fn = policy_residual_fn(policy, num_cavs=len(args.detections))
     result = track_to_folder(args.detections, args.out, config, seqmap, batch=args.batch,
                              residual_fn=residual_fn)
     print(summary(result))
