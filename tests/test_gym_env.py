@@ -77,9 +77,10 @@ def test_vector_entry_point_matches_single_envs_and_autoresets_next_step():
         np.testing.assert_array_equal(np.array(own, dtype=np.float64), rewards[:4, i])
 
 
-@pytest.mark.parametrize("mode", ["sync", "async"])
-def test_sync_and_async_vector_envs(mode):
-    venv = gym.make_vec(COOP, num_envs=2, vectorization_mode=mode)
+@pytest.mark.parametrize("mode, vector_kwargs", [("sync", {}), ("async", {"context": "fork"})])
+def test_sync_and_async_vector_envs(mode, vector_kwargs):
+    # fork explicitly: once torchrl's ParallelEnv ran, the default start method is spawn
+    venv = gym.make_vec(COOP, num_envs=2, vectorization_mode=mode, vector_kwargs=vector_kwargs)
     try:
         obs, _ = venv.reset(seed=1)
         obs, rewards, term, trunc, _ = venv.step(venv.action_space.sample())
