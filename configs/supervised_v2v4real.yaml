@@ -1,5 +1,7 @@
 # Supervised covariance network on V2V4Real (train split only; 5 train sequences held out
-# for choosing the epoch; the test split is only reported).
+# for choosing the epoch by recall; the test split is only reported).
+# checkpoints/v2v4real_supervised.pt: this config (epochs 12, stopped after 6 for time),
+# epoch 6 chosen by validation recall (0.8583; constant covariance 0.8543).
 data:
   source: v2v4real
   detections:
