@@ -2,6 +2,9 @@
 # sequences held out for choosing the iteration; the test split is only reported).
 # init_policy: helper-5's supervised policy file (its network and action_scale are used; `net`
 # below is only the fallback when init_policy is empty). Small lr and exploration noise.
+# The shipped checkpoints/v2v4real_ppo.pt came from `--init-policy runs/s3/best_policy.pt`
+# (helper-5's action_scale 3.0 run, epoch 2 by validation recall; not committed): held-out AMOTA
+# 0.3958 at iteration 30, vs 0.3955 (iteration 0) when fine-tuning checkpoints/v2v4real_supervised.pt.
 algorithm: ppo
 data:
   source: v2v4real
