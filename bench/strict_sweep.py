@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+from trackenv.commands.track import policy_residual_fn
 from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
 from trackenv.metrics import evaluate
 from trackenv.sequence import pad_detections, run_batch
@@ -31,8 +32,10 @@ def load_split(data: Path, split: str):
     return seqmap, batch, labels
 
 
-def score_setting(seqmap, batch, labels, config: TrackerConfig) -> tuple[float, float]:
-    tables, _ = run_batch(batch, config)
+def score_setting(seqmap, batch, labels, config: TrackerConfig, *,
+                  policy: str | None = None) -> tuple[float, float]:
+    residual_fn = None if policy is None else policy_residual_fn(policy, num_cavs=2)
+    tables, _ = run_batch(batch, config, residual_fn=residual_fn)
     tracks = {e.name: t for e, t in zip(seqmap, tables, strict=True)}
     strict = evaluate(tracks, labels, seqmap, protocol="strict")["AMOTA"]
     ref = evaluate(tracks, labels, seqmap, protocol="reference")["AMOTA"]
@@ -40,6 +43,13 @@ def score_setting(seqmap, batch, labels, config: TrackerConfig) -> tuple[float, 
 
 
 NC = {"emit_coasting": False}
+FP3 = {"score_mode": "mean", "single_cav_factor": 0.6, **NC}
+FP4 = {"score_mode": "max", "single_cav_factor": 0.7, "birth_score": 0.3, **NC}
+POLICY = "checkpoints/v2v4real_supervised.pt"
+VEL_Q = (0.01,) * 3
+Q_SIZE = (1.0,) * 4 + (0.01,) * 3 + VEL_Q
+Q_SMOOTH = (0.3,) * 4 + (0.01,) * 3 + VEL_Q
+Q_YAW = (1.0,) * 3 + (0.1,) + (0.01,) * 3 + VEL_Q
 SETTINGS: list[tuple[str, dict]] = [
     ("dmstrack (constant covariance)", {}),
     ("max, no coasting", {"score_mode": "max", **NC}),
@@ -58,6 +68,11 @@ SETTINGS: list[tuple[str, dict]] = [
      {"score_mode": "mean", "single_cav_factor": 0.6, "birth_score": 0.3, **NC}),
     ("max, coasting, single-CAV x0.7, birth >= 0.3",
      {"score_mode": "max", "single_cav_factor": 0.7, "birth_score": 0.3}),
+    ("#3 + Q size 0.01", {**FP3, "q_diag": Q_SIZE}),
+    ("#3 + Q position/yaw 0.3, size 0.01", {**FP3, "q_diag": Q_SMOOTH}),
+    ("#3 + Q yaw 0.1, size 0.01", {**FP3, "q_diag": Q_YAW}),
+    ("#4 + learned covariance (supervised checkpoint)", {**FP4, "policy": POLICY}),
+    ("dmstrack + learned covariance (supervised checkpoint)", {"policy": POLICY}),
 ]
 
 
@@ -74,7 +89,10 @@ def main(argv=None) -> int:
         if args.only is not None and i not in args.only:
             continue
         start = time.perf_counter()
-        strict, ref = score_setting(seqmap, batch, labels, dataclasses.replace(base, **overrides))
+        overrides = dict(overrides)
+        policy = overrides.pop("policy", None)
+        strict, ref = score_setting(seqmap, batch, labels, dataclasses.replace(base, **overrides),
+                                    policy=policy)
         print(f"| {i} | {name} | {100 * strict:.2f} | {100 * ref:.2f} |"
               f" {time.perf_counter() - start:.0f} |", flush=True)
     return 0
