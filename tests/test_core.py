@@ -137,7 +137,11 @@ def test_where_reset_merges_per_environment():
     assert merged["seq"].tolist() == [2, 1] and merged["t"].tolist() == [0, 3]
     assert not merged["tracker", "alive"][0].any()
     k = old["tracker", "alive"].shape[1]
-    assert torch.equal(merged["tracker", "alive"][1, :k], old["tracker", "alive"][1])
+    for key in (("tracker", "alive"), ("tracker", "x"), ("tracker", "extra", "row")):
+        assert torch.equal(merged[key][1, :k], old[key][1]), key
+    assert (old["tracker", "extra", "row"][1][old["tracker", "alive"][1]] >= 0).all()
+    with pytest.raises(ValueError, match="same keys"):
+        core.where_reset(torch.tensor([True, False]), fresh.exclude(("tracker", "extra")), old)
 
 
 def test_rollout_tracks_do_not_depend_on_batching_and_untrained_policy_is_zero():

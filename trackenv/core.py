@@ -416,12 +416,15 @@ def reset(data: TrackData, episodes: TensorDict, *, config: EnvConfig
     ``"tracker"``; ``obs`` is the first frame's observation.
     """
     batch = episodes.batch_size[0]
-    cfg = config.tracker_config()
+    trk = tracker.init_state(batch, config.tracker_config())
+    slots = trk["alive"].shape[1]
+    # the carried data row of each track's last matched detection, present from the start so
+    # that fresh and running states have the same keys (where_reset)
+    trk["extra"] = TensorDict(row=torch.full((batch, slots), -1, dtype=torch.int64),
+                              batch_size=[batch, slots])
     state = TensorDict(
         seq=episodes["seq"], start=episodes["start"], length=episodes["length"],
-        t=torch.zeros(batch, dtype=torch.int64),
-        tracker=tracker.init_state(batch, cfg),
-        batch_size=[batch],
+        t=torch.zeros(batch, dtype=torch.int64), tracker=trk, batch_size=[batch],
     )
     obs = observe(data, state, config=config)
     obs["tracks"] = _empty_tracks(batch, num_output_slots(data, config), data.boxes.dtype)
@@ -459,13 +462,29 @@ def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: En
 
 def where_reset(mask: torch.Tensor, fresh: TensorDict, old: TensorDict) -> TensorDict:
     """Element-wise ``fresh if mask else old`` over batch ``[B]`` (``mask (B,)`` bool); tensors of
-    different sizes along dim 1 (tracker slots) are padded first with ``fresh``'s empty rows."""
-    def pick(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    different sizes along dim 1 (tracker slots) are padded first with ``fresh``'s empty rows.
+    Both must hold the same keys."""
+    keys_fresh = set(fresh.keys(include_nested=True, leaves_only=True))
+    keys_old = set(old.keys(include_nested=True, leaves_only=True))
+    if keys_fresh != keys_old:
+        raise ValueError(f"where_reset needs the same keys; differing: "
+                         f"{sorted(map(str, keys_fresh ^ keys_old))}")
+
+    return _merge(mask, fresh, old)
+
+
+def _merge(mask: torch.Tensor, fresh: TensorDict, old: TensorDict) -> TensorDict:
+    """:func:`where_reset` recursively; nested TensorDicts come back with batch ``[B]``."""
+    out = {}
+    for key in fresh.keys():
+        a, b = fresh.get(key), old.get(key)
+        if isinstance(a, TensorDict):
+            out[key] = _merge(mask, a, b)
+            continue
         if a.dim() > 1 and a.shape[1] != b.shape[1]:
             a, b = _pad_slots(a, b)
-        return torch.where(mask.reshape((-1,) + (1,) * (a.dim() - 1)), a, b)
-
-    return fresh.apply(pick, old)
+        out[key] = torch.where(mask.reshape((-1,) + (1,) * (a.dim() - 1)), a, b)
+    return TensorDict(out, batch_size=fresh.batch_size[:1])
 
 
 def _pad_slots(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
