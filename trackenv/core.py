@@ -344,10 +344,17 @@ def whole_sequences(data: TrackData, sequences: Sequence[int]) -> TensorDict:
 # ----------------------------------------------------------------------------- reset / step
 
 
-def _frame_index(state: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(seq, frame)`` of each environment's current frame (the last one once done)."""
+def _frame_index(data: TrackData, state: TensorDict) -> torch.Tensor:
+    """``(B,)`` index ``seq * T + frame`` of each environment's current frame (the last one once
+    done) into the data's ``(N * T, ...)`` views."""
     t = torch.minimum(state["t"], state["length"] - 1)
-    return state["seq"], state["start"] + t
+    return state["seq"] * data.det_mask.shape[1] + state["start"] + t
+
+
+def _at(field: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``field (N, T, ...)`` at the flat frame indices ``index (B,)`` -> ``(B, ...)`` (one
+    ``index_select`` of rows: cheaper than advanced indexing of two dimensions)."""
+    return field.flatten(0, 1).index_select(0, index)
 
 
 def _empty_tracks(batch: int, slots: int, dtype: torch.dtype) -> TensorDict:
@@ -388,15 +395,15 @@ def _output_tracks(out: TensorDict, slots: int) -> TensorDict:
 
 def observe(data: TrackData, state: TensorDict, *, config: EnvConfig) -> TensorDict:
     """The observation of each environment's current frame (without ``tracks``)."""
-    seq, frame = _frame_index(state)
-    boxes = data.boxes[seq, frame]
-    mask = data.det_mask[seq, frame] & (state["t"] < state["length"])[:, None, None]
-    pos, pos_valid = positional_feature(boxes, data.pose[seq, frame].unsqueeze(-2),
-                                        data.pose_valid[seq, frame].unsqueeze(-1))
+    frame = _frame_index(data, state)
+    boxes = _at(data.boxes, frame)
+    mask = _at(data.det_mask, frame) & (state["t"] < state["length"])[:, None, None]
+    pos, pos_valid = positional_feature(boxes, _at(data.pose, frame).unsqueeze(-2),
+                                        _at(data.pose_valid, frame).unsqueeze(-1))
     batch, c, d = mask.shape
     obs = {
         "boxes": boxes,
-        "score": data.score[seq, frame],
+        "score": _at(data.score, frame),
         "det_mask": mask,
         "cav": torch.arange(c).view(1, c, 1).expand(batch, c, d),
         "pos": pos.to(boxes.dtype),
@@ -404,7 +411,7 @@ def observe(data: TrackData, state: TensorDict, *, config: EnvConfig) -> TensorD
         "t": state["t"],
     }
     if config.use_bev and data.bev is not None:
-        obs["bev"] = data.bev[seq, frame]
+        obs["bev"] = _at(data.bev, frame)
     return TensorDict(obs, batch_size=[batch])
 
 
@@ -439,16 +446,16 @@ def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: En
     tracked). Environments already done track nothing and get reward 0. Out of place throughout.
     """
     cfg = config.tracker_config()
-    seq, frame = _frame_index(state)
+    frame = _frame_index(data, state)
     active = state["t"] < state["length"]
-    mask = data.det_mask[seq, frame] & active[:, None, None]
+    mask = _at(data.det_mask, frame) & active[:, None, None]
     # s = action_scale * clamp(action, -1, 1), ignored at padded detections
     s = config.action_scale * action.clamp(-1.0, 1.0)
     s = torch.where(mask.unsqueeze(-1), s, 0.0)
-    trk, out = tracker.step(state["tracker"], data.boxes[seq, frame], data.score[seq, frame],
-                            mask, cfg, residuals=s, extra={"row": data.row[seq, frame]})
-    gt_mask = data.gt_mask[seq, frame] & active[:, None]
-    total, pairs = tracker.tracking_loss(out, data.gt_boxes[seq, frame], gt_mask, gate=config.gate)
+    trk, out = tracker.step(state["tracker"], _at(data.boxes, frame), _at(data.score, frame),
+                            mask, cfg, residuals=s, extra={"row": _at(data.row, frame)})
+    gt_mask = _at(data.gt_mask, frame) & active[:, None]
+    total, pairs = tracker.tracking_loss(out, _at(data.gt_boxes, frame), gt_mask, gate=config.gate)
     reward = torch.where(active, -total / pairs.clamp_min(1).to(total.dtype), 0.0).unsqueeze(-1)
     t = state["t"] + active.to(torch.int64)
     new_state = TensorDict(seq=state["seq"], start=state["start"], length=state["length"], t=t,
