@@ -121,8 +121,9 @@ def main() -> None:
                      + f" | {_cell(strict, 'AMOTA')} | {_cell(strict, 'MOTA')} |")
     table = "\n".join(lines)
     Path(args.out).write_text(
-        "V2V4Real test split, PointPillars ego + CAV 1, dmstrack preset; trained on train only, "
-        f"epoch (up to {args.epochs}) chosen by recall on 5 held-out train sequences.\n\n"
+        "V2V4Real test split, PointPillars ego + CAV 1, dmstrack preset; trained on train only; "
+        "epoch = the one chosen by recall on 5 held-out train sequences (rows resumed or linked "
+        "from runs of different lengths keep their own).\n\n"
         + table + "\n")
     print(table)
 
