@@ -99,8 +99,6 @@ def test_errors_are_one_line(layout, tmp_path, capsys):
     assert cli.main(["track", "--detections", str(lonely), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("trackenv track: error:") and "seqmap" in err and "\n" not in err
-    assert cli.main(["track", "--out", str(tmp_path / "o")]) == 2
-    assert "--detections" in capsys.readouterr().err
     assert cli.main(["track", "--detections", str(cavs["ego"])]) == 2
     assert "--out" in capsys.readouterr().err
 

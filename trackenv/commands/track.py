@@ -7,6 +7,11 @@ else :func:`trackenv.sequence.find_seqmap` of the first folder (``FOLDER/seqmap.
 tracking frames/s (data loaded beforehand), total time, and the communication cost (mean MB per
 frame sent by the non-receiver CAVs: 7 float32 per box, 17 with covariance).
 
+With no ``--detections`` the command tracks a synthetic data set: ``--data DIR`` (written by
+``trackenv synth``), or, with no data argument at all, the default synthetic scenario generated on
+the fly (the package's embedded default, no files needed); it then also evaluates the tracks
+against the scenario's labels and prints the metrics table (``reference`` and ``strict``).
+
 The work is done by :func:`track_to_folder`; :func:`run` only parses (options are added in
 :func:`add_arguments` and turned into arguments of the functions below).
 """
@@ -15,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -66,6 +72,11 @@ def load_run_config(path) -> TrackRunConfig:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--detections", nargs="+", metavar="DIR", default=None,
                         help="detection folders (NNNN.txt), one per CAV, the receiver first")
+    parser.add_argument("--data", metavar="DIR", default=None,
+                        help="synthetic data set (trackenv synth); tracked and evaluated")
+    parser.add_argument("--split", default="test", help="split of --data (default: test)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the default synthetic scenario (no data argument)")
     parser.add_argument("--out", metavar="DIR", default=None, help="folder for the result files")
     parser.add_argument("--preset", choices=PRESETS, default=None,
                         help="tracker preset (default: ab3dmot for one folder, dmstrack for more)")
@@ -154,9 +165,50 @@ def summary(result: TrackingRun) -> str:
     )
 
 
+def synthetic_folders(data, split: str) -> tuple[list[Path], Path]:
+    """Detection folders (receiver first) and labels folder of a ``trackenv synth`` data set."""
+    from trackenv.data.synthetic import load_scenario
+
+    scenario = load_scenario(data, split=split)
+    det = Path(data) / "detections" / split
+    return [det / name for name in scenario.cav_names], Path(data) / "labels" / split
+
+
+def write_default_scenario(out, *, seed: int) -> Path:
+    """Generate the default synthetic scenario (test split) under ``out``."""
+    from trackenv.data.synthetic import SynthConfig, generate, write_scenario
+
+    return write_scenario(generate(SynthConfig.default(), seed=seed, split="test"), out)
+
+
+def evaluate_and_print(out, labels) -> None:
+    from trackenv.metrics import evaluate_folders, format_table
+
+    for protocol in ("reference", "strict"):
+        table = format_table(evaluate_folders(out, labels, protocol=protocol)).splitlines()
+        print("\n".join(table if protocol == "reference" else table[1:]))
+
+
 def run(args: argparse.Namespace) -> int:
-    if not args.detections:
-        raise ValueError("--detections DIR [DIR ...] is required")
+    if args.detections is None:
+        with tempfile.TemporaryDirectory(prefix="trackenv-") as tmp:
+            data = args.data
+            if data is None:
+                data = write_default_scenario(Path(tmp) / "data", seed=args.seed)
+                print(f"default synthetic scenario (seed {args.seed}) in {data}")
+            folders, labels = synthetic_folders(data, args.split)
+            args.detections = [str(f) for f in folders]
+            args.seqmap = args.seqmap or str(labels / "seqmap.txt")
+            args.out = args.out or str(Path(tmp) / "tracks")
+            status = track_folders(args)
+            evaluate_and_print(args.out, labels)
+            return status
+    if args.data is not None:
+        raise ValueError("--data and --detections are exclusive")
+    return track_folders(args)
+
+
+def track_folders(args: argparse.Namespace) -> int:
     if args.out is None:
         raise ValueError("--out DIR is required")
     preset, policy = args.preset, args.policy
