@@ -29,6 +29,7 @@ all zeros (a valid value never encodes to all zeros, since ``sin^2 + cos^2 = 1``
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -62,7 +63,6 @@ _ANGLE = ((-math.pi, math.pi),)
 _LWH = ((0.0, 10.0), (0.0, 5.0), (0.0, 5.0))
 _RANGE = ((0.0, 150.0),)
 _DEFAULT_RANGES = _XYZ + _ANGLE + _LWH + _RANGE + _XYZ + _ANGLE + _RANGE + _XYZ + _ANGLE + _RANGE
-_ANGLE_INDICES = (3, 11, 16)
 
 
 @dataclass(frozen=True)
@@ -139,10 +139,6 @@ def to_local(boxes: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
     return torch.stack(torch.broadcast_tensors(x_l, dy, z_l, a_l), dim=-1)
 
 
-def _ground_range(x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-    return torch.sqrt(x * x + z * z)  # r = sqrt(x^2 + z^2)
-
-
 def pose_validity(pose_valid: torch.Tensor) -> torch.Tensor:
     """The 18-value validity mask from a per-detection pose flag ``(...) -> (..., 18)``.
 
@@ -173,28 +169,35 @@ def positional_feature(
     Returns:
         ``pos (..., 18)`` in ``[-pi, pi]`` (0 where invalid) and ``valid (..., 18)`` bool.
     """
-    pose = pose.to(boxes.dtype)
     shape = boxes.shape[:-1]
     pose_valid = torch.broadcast_to(pose_valid.to(torch.bool), shape)
-    pose = torch.where(pose_valid.unsqueeze(-1), torch.broadcast_to(pose, shape + (4,)), 0.0)
-    x, y, z, a = boxes[..., 0], boxes[..., 1], boxes[..., 2], boxes[..., 3]
-    f_global = [x, y, z, a, boxes[..., 4], boxes[..., 5], boxes[..., 6], _ground_range(x, z)]
-    loc = to_local(boxes, pose)
-    f_local = [loc[..., 0], loc[..., 1], loc[..., 2], loc[..., 3],
-               _ground_range(loc[..., 0], loc[..., 2])]
-    tx, ty, tz, yaw = pose[..., 0], pose[..., 1], pose[..., 2], pose[..., 3]
-    f_l2g = [tx, ty, tz, yaw, _ground_range(tx, tz)]
-    raw = torch.stack(torch.broadcast_tensors(*f_global, *f_local, *f_l2g), dim=-1)
-    angle = torch.zeros(POS_DIM, dtype=torch.bool, device=raw.device)
-    angle[list(_ANGLE_INDICES)] = True
-    raw = torch.where(angle, wrap_angle(raw), raw)
-    lo = raw.new_tensor([r[0] for r in config.ranges])
-    hi = raw.new_tensor([r[1] for r in config.ranges])
+    pose = torch.where(pose_valid.unsqueeze(-1), pose.to(boxes.dtype), 0.0)  # (..., 4)
+    tx, ty, tz, yaw = pose.unbind(-1)
+    x, y, z, a, length, width, height = boxes.unbind(-1)
+    x_l, y_l, z_l, a_l = to_local(boxes, pose).unbind(-1)
+    angles = wrap_angle(torch.stack(torch.broadcast_tensors(a, yaw), dim=-1))
+    # r = sqrt(x^2 + z^2) in the receiver's frame, the CAV's frame, and of the transform
+    sq = torch.stack(torch.broadcast_tensors(x * x + z * z, x_l * x_l + z_l * z_l,
+                                             tx * tx + tz * tz), dim=-1)
+    ranges = torch.sqrt(sq)
+    columns = (x, y, z, angles[..., 0], length, width, height, ranges[..., 0],
+               x_l, y_l, z_l, a_l, ranges[..., 1],
+               tx, ty, tz, angles[..., 1], ranges[..., 2])
+    raw = torch.stack(torch.broadcast_tensors(*columns), dim=-1)
+    lo, span = _bounds(config, raw.dtype, raw.device)
     # v_n = -pi + 2 pi (clamp(v, lo, hi) - lo) / (hi - lo)
-    pos = -math.pi + 2.0 * math.pi * (torch.minimum(torch.maximum(raw, lo), hi) - lo) / (hi - lo)
+    pos = -math.pi + 2.0 * math.pi * ((raw - lo) / span).clamp(0.0, 1.0)
     pos = pos.clamp(-math.pi, math.pi)  # rounding stays inside [-pi, pi] in the tensor's dtype
     valid = pose_validity(pose_valid)
     return torch.where(valid, pos, 0.0), valid
+
+
+@functools.lru_cache(maxsize=16)
+def _bounds(config: PositionalConfig, dtype: torch.dtype, device: torch.device):
+    """``lo (18,)`` and ``hi - lo (18,)`` of the configured ranges."""
+    lo = torch.tensor([r[0] for r in config.ranges], dtype=dtype, device=device)
+    hi = torch.tensor([r[1] for r in config.ranges], dtype=dtype, device=device)
+    return lo, hi - lo
 
 
 def sinusoidal_encoding(
