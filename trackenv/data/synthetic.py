@@ -13,8 +13,8 @@ the receiver (the ego) and every box is in its frame, file ``x`` forward, ``y`` 
 box's geometric centre above the ego's LiDAR (up), ``z`` to the left, heading
 ``(cos ry, sin ry)`` in the ``(x, z)`` plane; the evaluator and tracker read them as KITTI boxes,
 exactly as they read the real files. Labels are the vehicles (not the ego) inside
-``area`` that at least one CAV sees (visibility ``>= label_min_visibility`` within
-``range_max``); track ids are vehicle indices.
+``area`` that at least one CAV sees well enough to annotate (visibility
+``>= label_min_visibility`` within ``label_range`` of that CAV); track ids are vehicle indices.
 
 On disk (the V2V4Real layout, so the same readers serve both)::
 
@@ -108,12 +108,16 @@ class SynthConfig:
     scene: SceneConfig = field(default_factory=SceneConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
     localisation: LocalisationConfig = field(default_factory=LocalisationConfig)
-    label_min_visibility: float = 0.1
+    label_min_visibility: float = 0.3
+    label_range: float = 80.0  # from the CAV that sees it (m)
 
     def __post_init__(self):
         if self.sequences < 1:
             raise ValueError(f"sequences must be >= 1, got {self.sequences}")
         _check_unit("label_min_visibility", self.label_min_visibility)
+        if not (0 < self.label_range <= self.sensor.range_max):
+            raise ValueError(f"label_range must be in (0, sensor.range_max = "
+                             f"{self.sensor.range_max}], got {self.label_range}")
 
     @staticmethod
     def default(*, sequences: int | None = None, frames: int | None = None,
@@ -237,17 +241,19 @@ def generate_sequence(config: SynthConfig, *, seed: int, split: str = "test", in
                                       scene.num_cavs, t_count)
     boxes = ego_frame_boxes(world, scene)
     velocity = ego_frame_velocity(boxes)
-    cav_out, vis = [], []
+    cav_out, seen = [], np.zeros((t_count, world.num_vehicles), dtype=bool)
     for c in range(scene.num_cavs):
-        det, v = observe(np.random.default_rng(cav_seqs[c]), world, c, scene, sensor,
-                         pose_error=errors[c], pose_error_std=error_std[c],
-                         true_pose=pose_true[c], velocity=velocity)
+        det, vis = observe(np.random.default_rng(cav_seqs[c]), world, c, scene, sensor,
+                           pose_error=errors[c], pose_error_std=error_std[c],
+                           true_pose=pose_true[c], velocity=velocity)
         cav_out.append(det)
-        vis.append(v)
+        origin = world.xy[:, world.cav[c]]
+        dist = np.hypot(*(world.xy - origin[:, None, :]).transpose(2, 0, 1))
+        seen |= (vis >= config.label_min_visibility) & (dist <= config.label_range)
     pose_est = pose_true.copy()
     pose_est[..., :3] += errors[..., :3]
     pose_est[..., 3] += errors[..., 3]
-    labels = _labels(config, world, boxes, np.max(np.stack(vis), axis=0))
+    labels = _labels(config, world, boxes, seen)
     return SequenceData(
         name=f"{index:04d}", num_frames=t_count, labels=labels,
         detections=tuple(_detection_table(d) for d in cav_out), cav=tuple(cav_out),
@@ -276,7 +282,9 @@ def _localisation(rng: np.random.Generator, loc: LocalisationConfig, num_cavs: i
     for c in range(1, num_cavs):
         t_std = rng.uniform(*loc.translation_std)
         yaw_std = math.radians(rng.uniform(*loc.yaw_std_deg))
-        std[c] = (t_std, loc.height_std, t_std, yaw_std, math.radians(loc.pitch_std_deg))
+        h_std = rng.uniform(*loc.height_std)
+        pitch_std = math.radians(rng.uniform(*loc.pitch_std_deg))
+        std[c] = (t_std, h_std, t_std, yaw_std, pitch_std)
         e = rng.standard_normal((frames, 5))
         for t in range(1, frames):
             e[t] = loc.corr * e[t - 1] + innovation * e[t]
@@ -284,10 +292,11 @@ def _localisation(rng: np.random.Generator, loc: LocalisationConfig, num_cavs: i
     return err, std
 
 
-def _labels(config: SynthConfig, world, boxes: np.ndarray, vis: np.ndarray) -> TrackTable:
-    """Vehicles (not the ego) inside the area that some CAV sees, sorted by frame then id."""
+def _labels(config: SynthConfig, world, boxes: np.ndarray, seen: np.ndarray) -> TrackTable:
+    """Vehicles (not the ego) inside the area that some CAV sees (``seen (T, V)``), sorted by
+    frame then id."""
     x_max, z_max = config.scene.area
-    keep = world.active & (vis >= max(config.label_min_visibility, 1e-9))
+    keep = world.active & seen
     keep &= (np.abs(boxes[..., 0]) <= x_max) & (np.abs(boxes[..., 2]) <= z_max)
     keep[:, int(world.cav[0])] = False
     frame, vehicle = np.nonzero(keep)

@@ -98,19 +98,29 @@ class SensorConfig:
     length_std: float = 0.15
     width_std: float = 0.06
     dim_height_std: float = 0.05
-    range_scale: float = 30.0  # g = (1 + r / range_scale) (1 + occlusion_gain (1 - vis))
+    range_scale: float = 30.0  # g = (1 + (r / range_scale)^range_power) (1 + occlusion_gain
+    range_power: float = 1.0  # (1 - vis))
     occlusion_gain: float = 2.0
     view_gain: float = 1.0
     noise_corr: float = 0.3  # AR(1) correlation of each object's box noise per frame
+    quality_spread: float = 0.0  # std of log kappa, the per-detection std multiplier
+    quality_corr: float = 0.5  # AR(1) correlation of log kappa per frame
     flip_prob: float = 0.03
     flip_occlusion_gain: float = 0.1
     min_dim: float = 0.3  # noisy dimensions are clipped here (m)
+    confusion_prob: float = 0.0  # a box turned by +-U(confusion_angle), e.g. 90 degrees off
+    confusion_occlusion_gain: float = 0.0
+    confusion_angle: tuple[float, ...] = (0.6, 1.3)
     detect_receiver: bool = True  # CAV c >= 1 may detect the ego, which is never labelled
     fp_rate: float = 2.0  # random false positives per frame and CAV
     fp_range: tuple[float, ...] = (5.0, 80.0)
     clutter_prob: float = 0.3
     clutter_corr: float = 0.9
     clutter_noise: float = 0.15  # position std of clutter boxes (m)
+    ghost_prob: float = 0.1  # a true detection has a displaced low-score duplicate
+    ghost_offset: tuple[float, ...] = (1.0, 3.5)  # its displacement (m)
+    ghost_yaw_std: float = 0.3
+    ghost_score_shift: float = -1.5  # logit of the duplicate relative to its parent's
     fp_std: tuple[float, ...] = (2.0, 0.5, 2.0, 1.0, 1.0, 0.5, 0.5, 1.0, 0.1, 1.0)
     velocity_floor: float = 0.1  # velocity std floor of true objects (m / frame)
     score_bias: float = 0.9
@@ -129,17 +139,18 @@ class SensorConfig:
     def __post_init__(self):
         for name in ("range_max", "range_half", "range_width", "pos_std", "radial_ratio",
                      "height_std", "yaw_std", "length_std", "width_std", "dim_height_std",
-                     "range_scale", "min_dim", "score_noise", "points_at_10m", "bev_extent",
+                     "range_scale", "range_power", "min_dim", "score_noise", "points_at_10m", "bev_extent",
                      "bev_height_scale", "clutter_noise", "velocity_floor"):
             _check_positive(name, getattr(self, name))
         for name in ("occlusion_gain", "view_gain", "fp_rate", "fp_points_at_10m",
-                     "point_noise", "vis_gamma"):
+                     "point_noise", "vis_gamma", "quality_spread"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be >= 0, got {value}")
-        for name in ("p_max", "vis_min", "flip_prob", "clutter_prob"):
+        for name in ("p_max", "vis_min", "flip_prob", "clutter_prob", "ghost_prob",
+                     "confusion_prob"):
             _check_unit(name, getattr(self, name))
-        for name in ("miss_corr", "noise_corr", "clutter_corr"):
+        for name in ("miss_corr", "noise_corr", "clutter_corr", "quality_corr"):
             _check_unit(name, getattr(self, name), open_right=True)
         if self.vis_min >= 1.0:
             raise ValueError(f"vis_min must be < 1, got {self.vis_min}")
@@ -152,6 +163,16 @@ class SensorConfig:
         if not self.height_fractions or not all(0 < f <= 1 for f in self.height_fractions):
             raise ValueError(f"height_fractions must be in (0, 1], got {self.height_fractions}")
         _check_range("fp_range", self.fp_range, strict=True)
+        _check_range("ghost_offset", self.ghost_offset)
+        _check_range("confusion_angle", self.confusion_angle)
+        if not (0.0 <= self.confusion_prob + self.confusion_occlusion_gain <= 1.0
+                and self.confusion_occlusion_gain >= 0):
+            raise ValueError("confusion_prob + confusion_occlusion_gain must be in [0, 1], got "
+                             f"{self.confusion_prob} + {self.confusion_occlusion_gain}")
+        if not (math.isfinite(self.ghost_yaw_std) and self.ghost_yaw_std >= 0):
+            raise ValueError(f"ghost_yaw_std must be >= 0, got {self.ghost_yaw_std}")
+        if not math.isfinite(self.ghost_score_shift):
+            raise ValueError(f"ghost_score_shift must be finite, got {self.ghost_score_shift}")
         if len(self.fp_std) != NOISE_DIM or min(self.fp_std) <= 0:
             raise ValueError(f"fp_std must be {NOISE_DIM} values > 0, got {self.fp_std}")
         if self.points_max < 1:
@@ -166,17 +187,13 @@ class LocalisationConfig:
 
     translation_std: tuple[float, ...] = (0.05, 0.5)  # m, each ground axis
     yaw_std_deg: tuple[float, ...] = (0.1, 1.0)
-    height_std: float = 0.05  # m
-    pitch_std_deg: float = 0.2
+    height_std: tuple[float, ...] = (0.05, 0.05)  # m
+    pitch_std_deg: tuple[float, ...] = (0.2, 0.2)
     corr: float = 0.98  # AR(1) correlation per frame
 
     def __post_init__(self):
-        _check_range("translation_std", self.translation_std)
-        _check_range("yaw_std_deg", self.yaw_std_deg)
-        for name in ("height_std", "pitch_std_deg"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be >= 0, got {value}")
+        for name in ("translation_std", "yaw_std_deg", "height_std", "pitch_std_deg"):
+            _check_range(name, getattr(self, name))
         _check_unit("corr", self.corr, open_right=True)
 
 
@@ -320,6 +337,12 @@ def detection_probability(sensor: SensorConfig, rng_m: np.ndarray, vis: np.ndarr
     return np.where(rng_m <= sensor.range_max, sensor.p_max * f_range * f_vis, 0.0)
 
 
+def _noise_gain(sensor: SensorConfig, rng_m: np.ndarray, vis: np.ndarray) -> np.ndarray:
+    """``g = (1 + (r / range_scale)^range_power) (1 + occlusion_gain (1 - vis))``."""
+    return ((1.0 + (rng_m / sensor.range_scale) ** sensor.range_power)
+            * (1.0 + sensor.occlusion_gain * (1.0 - vis)))
+
+
 def sensor_noise_std(sensor: SensorConfig, rng_m: np.ndarray, vis: np.ndarray,
                      cos_view: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sensor noise of true detections in the sending CAV's frame.
@@ -329,7 +352,7 @@ def sensor_noise_std(sensor: SensorConfig, rng_m: np.ndarray, vis: np.ndarray,
     ``sigma_rest (..., 5)`` for ``(y, ry, l, w, h)``; ``g = (1 + r / range_scale)
     (1 + occlusion_gain (1 - vis))``.
     """
-    g = (1.0 + rng_m / sensor.range_scale) * (1.0 + sensor.occlusion_gain * (1.0 - vis))
+    g = _noise_gain(sensor, rng_m, vis)
     sin_view = np.sqrt(np.maximum(0.0, 1.0 - cos_view ** 2))
     tangential = sensor.pos_std * g
     rest = np.stack([
@@ -551,6 +574,11 @@ def observe(
     u = rel / np.maximum(t_dist, 1e-6)[:, None]
     cos_view = u[:, 0] * np.cos(t_yaw) + u[:, 1] * np.sin(t_yaw)
     sig_r, sig_t, sig_rest = sensor_noise_std(sensor, t_dist, t_vis, cos_view)
+    # per-detection box quality: std x kappa, log kappa ~ N(0, quality_spread^2), AR(1) in time
+    log_kappa = sensor.quality_spread * _ar1(rng, (t_count, len(seen)),
+                                             sensor.quality_corr)[tf, col[hit]]
+    kappa = np.exp(log_kappa)
+    sig_r, sig_t, sig_rest = sig_r * kappa, sig_t * kappa, sig_rest * kappa[:, None]
     noise = _ar1(rng, (t_count, len(seen), 7), sensor.noise_corr)[tf, col[hit]]
     perp = np.stack([-u[:, 1], u[:, 0]], axis=1)
     d_xz = sig_r[:, None] * noise[:, :1] * u + sig_t[:, None] * noise[:, 1:2] * perp
@@ -558,10 +586,16 @@ def observe(
     det_local[:, [0, 2]] += d_xz
     det_local[:, [1, 3, 4, 5, 6]] += sig_rest * noise[:, 2:]
     flip = rng.random(len(tf)) < sensor.flip_prob + sensor.flip_occlusion_gain * (1 - t_vis)
-    det_local[:, 3] = wrap_angle(det_local[:, 3] + np.pi * flip)
+    # yaw confusion: a box turned by +-U(confusion_angle); its std is the mode's RMS angle
+    confused = rng.random(len(tf)) < (sensor.confusion_prob
+                                      + sensor.confusion_occlusion_gain * (1 - t_vis))
+    lo, hi = sensor.confusion_angle
+    turn = rng.uniform(lo, hi, len(tf)) * rng.choice([-1.0, 1.0], len(tf))
+    det_local[:, 3] = wrap_angle(det_local[:, 3] + np.pi * flip + np.where(confused, turn, 0.0))
+    confusion_rms = math.sqrt((lo * lo + lo * hi + hi * hi) / 3.0)  # E[U(lo, hi)^2]
+    sig_rest[:, 1] = np.where(confused, np.hypot(sig_rest[:, 1], confusion_rms), sig_rest[:, 1])
     det_local[:, 4:] = np.maximum(det_local[:, 4:], sensor.min_dim)
-    quality = np.log((1.0 + t_dist / sensor.range_scale)
-                     * (1.0 + sensor.occlusion_gain * (1.0 - t_vis)))
+    quality = np.log(_noise_gain(sensor, t_dist, t_vis)) + log_kappa
     t_logit = (sensor.score_bias + sensor.score_visibility_gain * (t_vis - 0.5)
                - sensor.score_quality_gain * quality)
     # sensor std in the ego frame: the line of sight rotated by the CAV's yaw
@@ -599,23 +633,38 @@ def observe(
     c_dims = world.clutter_dims[ck]
     c_local = np.column_stack([c_rel[:, 0], c_bottom + 0.5 * c_dims[:, 2], c_rel[:, 1],
                                wrap_angle(world.clutter_yaw[ck] - origin_yaw[cf]), c_dims])
-    false_local = np.concatenate([fp_local, c_local])
-    false_frame = np.concatenate([ff, cf])
-    false_bottom = np.concatenate([bottom_fp, c_bottom])
-    false_dist = np.hypot(false_local[:, 0], false_local[:, 2])
-    f_counts = _range_points(sensor, rng, np.full(len(false_frame), sensor.fp_points_at_10m),
-                             false_dist)
-    f_points = _blob_points(rng, false_local, f_counts, false_bottom)
+    blob_local = np.concatenate([fp_local, c_local])
+    blob_dist = np.hypot(blob_local[:, 0], blob_local[:, 2])
+    b_counts = _range_points(sensor, rng, np.full(len(blob_local), sensor.fp_points_at_10m),
+                             blob_dist)
+    b_points = _blob_points(rng, blob_local, b_counts, np.concatenate([bottom_fp, c_bottom]))
 
-    # all rows: scores, BEV maps, the ego frame
+    # ghosts: displaced duplicates of true detections, drawn on the same returns
+    parent = np.flatnonzero(rng.random(len(tf)) < sensor.ghost_prob)
+    angle = rng.uniform(-np.pi, np.pi, len(parent))
+    shift = rng.uniform(*sensor.ghost_offset, len(parent))
+    g_local = det_local[parent].copy()
+    g_local[:, 0] += shift * np.cos(angle)
+    g_local[:, 2] += shift * np.sin(angle)
+    g_local[:, 3] = wrap_angle(g_local[:, 3] + rng.normal(0.0, sensor.ghost_yaw_std, len(parent)))
+    g_local[:, 4:] *= rng.uniform(0.8, 1.2, (len(parent), 3))
+    g_rows = np.flatnonzero(np.isin(t_points[0], parent))
+    g_index = np.searchsorted(parent, t_points[0][g_rows])
+
+    # all rows (true, blobs, ghosts): scores, BEV maps, the ego frame
     n_true = len(tf)
+    false_frame = np.concatenate([ff, cf, tf[parent]])
+    false_local = np.concatenate([blob_local, g_local])
     frame = np.concatenate([tf, false_frame])
     local = np.concatenate([det_local, false_local])
-    logit = np.concatenate([t_logit, np.full(len(false_frame), sensor.fp_score_bias)])
+    logit = np.concatenate([t_logit, np.full(len(blob_local), sensor.fp_score_bias),
+                            t_logit[parent] + sensor.ghost_score_shift])
     score = expit(logit + sensor.score_noise * rng.standard_normal(len(frame)))
-    rows = np.concatenate([t_points[0], f_points[0] + n_true])
-    bev = _rasterise(sensor, len(frame), rows, np.concatenate([t_points[1], f_points[1]]),
-                     np.concatenate([t_points[2], f_points[2]]), local)
+    rows = np.concatenate([t_points[0], b_points[0] + n_true,
+                           g_index + n_true + len(blob_local)])
+    bev = _rasterise(sensor, len(frame), rows,
+                     np.concatenate([t_points[1], b_points[1], t_points[1][g_rows]]),
+                     np.concatenate([t_points[2], b_points[2], t_points[2][g_rows]]), local)
     box, loc_std = _send(local, true_pose[frame], pose_error[frame], pose_error_std)
     sensor_std = np.concatenate([np.column_stack([t_std, t_vel]),
                                  np.broadcast_to(np.asarray(sensor.fp_std),

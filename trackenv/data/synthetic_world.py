@@ -188,6 +188,7 @@ class SceneConfig:
     cav_gap: tuple[float, ...] = (12.0, 60.0)  # distance of CAV c >= 1 from the ego (m)
     cav_same_lane_prob: float = 0.5  # else an adjacent lane of the same direction
     cav_crossing_prob: float = 0.3  # intersections: CAV c >= 1 approaches on the crossing road
+    ego_turn_prob: float = 0.5  # intersections: the ego turns (CAVs in its lane follow it)
     sensor_height: float = 1.9  # LiDAR above the ground (m); the frame origin
     area: tuple[float, ...] = (100.0, 40.0)  # labelled: |x| <= area[0], |z| <= area[1] (ego)
     road: RoadConfig = field(default_factory=RoadConfig)
@@ -204,6 +205,7 @@ class SceneConfig:
         _check_range("cav_gap", self.cav_gap, lo=self.cav_size[0], strict=True)
         _check_unit("cav_same_lane_prob", self.cav_same_lane_prob)
         _check_unit("cav_crossing_prob", self.cav_crossing_prob)
+        _check_unit("ego_turn_prob", self.ego_turn_prob)
         _check_positive("sensor_height", self.sensor_height)
         if len(self.area) != 2 or min(self.area) <= 0:
             raise ValueError(f"area must be (x_max, z_max) > 0, got {self.area}")
@@ -470,7 +472,7 @@ def _make_layout(rng: np.random.Generator, scene: SceneConfig, sensor_range: flo
         arm = travel + 2 * sensor_range + 100.0
         box = lanes * road.lane_width + road.intersection_margin
         stop = arm - box
-        ego_s = (max(stop - 120.0, 0.0), max(stop - 20.0, 0.0))
+        ego_s = (max(stop - 80.0, 0.0), max(stop - 10.0, 0.0))
         return layout, _intersection_layout(rng, scene, arm, lanes, ego_s, speed)
     speed = rng.uniform(*traffic.speed_limit)
     travel = speed * (1 + 3 * traffic.speed_spread) * duration
@@ -529,12 +531,17 @@ def _choose_cavs(rng: np.random.Generator, scene: SceneConfig, lay: _Layout, rou
                  s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Insert the CAVs: returns the new ``route``, ``s`` and the CAV indices ``(C,)``.
 
-    The ego starts in ``lay.ego_s`` on a random straight route; every other CAV drives ``cav_gap``
+    The ego starts in ``lay.ego_s`` on a random route (a turning one with ``ego_turn_prob``);
+    every other CAV drives ``cav_gap``
     metres ahead or behind, in the ego's lane or an adjacent one (at intersections possibly on the
     crossing road). Traffic within ``min_gap + length`` of a CAV is removed.
     """
     straight = np.flatnonzero(~lay.turning)
-    ego_route = int(rng.choice(straight))
+    turns = np.flatnonzero(lay.turning)
+    if len(turns) and rng.random() < scene.ego_turn_prob:
+        ego_route = int(rng.choice(turns))
+    else:
+        ego_route = int(rng.choice(straight))
     cav_route = [ego_route]
     cav_s = [rng.uniform(*lay.ego_s)]
     for _ in range(1, scene.num_cavs):

@@ -1,0 +1,174 @@
+"""``trackenv plot``: a bird's-eye PNG of one frame (ground truth, each CAV's detections, tracks).
+
+The ego frame is drawn with ``x`` (forward) to the right and ``z`` (left) up; boxes use the files'
+heading ``(cos ry, sin ry)`` in the ``(x, z)`` plane. Works on synthetic data (``trackenv synth``,
+which adds the CAV poses) and on the V2V4Real files (``--detector pointpillars``). Tracks are
+result files ``NNNN.txt``; if ``NNNN.npz`` with ``frame (N,)``, ``track_id (N,)`` and
+``P (N, 10, 10)`` (or ``P_xz (N, 2, 2)``) lies beside one, each track gets its 2-sigma
+position-covariance ellipse.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from trackenv.data.v2v4real import (
+    DataFormatError,
+    read_detections,
+    read_seqmap,
+    read_tracking,
+)
+
+HELP = "draw one frame (ground truth, detections per CAV, tracks) as a bird's-eye PNG"
+
+_CAV_COLOURS = ("tab:blue", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
+_ELLIPSE_SIGMA = 2.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", required=True, help="data folder (labels/, detections/)")
+    parser.add_argument("--split", default="test", help="split (default test)")
+    parser.add_argument("--detector", default=None,
+                        help="detector folder under detections/ (V2V4Real: pointpillars); "
+                             "synthetic data has none")
+    parser.add_argument("--sequence", default=None, help="sequence name (default: the first)")
+    parser.add_argument("--frame", type=int, default=None,
+                        help="frame (default: the middle of the sequence)")
+    parser.add_argument("--tracks", default=None, help="folder of tracking results NNNN.txt")
+    parser.add_argument("--range", type=float, nargs=2, default=(100.0, 50.0),
+                        metavar=("X", "Z"), help="half extents drawn (default 100 50 m)")
+    parser.add_argument("--out", required=True, help="PNG to write")
+
+
+def box_corners(boxes: np.ndarray) -> np.ndarray:
+    """Footprint corners ``(N, 4, 2)`` in ``(x, z)`` of file-order boxes ``(N, 7)``
+    ``(h, w, l, x, y, z, ry)``, heading ``(cos ry, sin ry)``."""
+    w, length, x, z, ry = boxes[:, 1], boxes[:, 2], boxes[:, 3], boxes[:, 5], boxes[:, 6]
+    c, s = np.cos(ry), np.sin(ry)
+    local = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])  # (along, across)
+    along = local[None, :, 0] * length[:, None]
+    across = local[None, :, 1] * w[:, None]
+    cx = x[:, None] + along * c[:, None] - across * s[:, None]
+    cz = z[:, None] + along * s[:, None] + across * c[:, None]
+    return np.stack([cx, cz], axis=-1)
+
+
+def ellipse_points(mean: np.ndarray, cov: np.ndarray, *, sigma: float = _ELLIPSE_SIGMA,
+                   n: int = 48) -> np.ndarray:
+    """``(M, n, 2)`` points of the ``sigma`` ellipses of ``cov (M, 2, 2)`` around ``mean (M, 2)``."""
+    vals, vecs = np.linalg.eigh(cov)
+    t = np.linspace(0.0, 2.0 * np.pi, n)
+    circle = np.stack([np.cos(t), np.sin(t)], axis=-1)  # (n, 2)
+    axes = vecs * (sigma * np.sqrt(np.maximum(vals, 0.0)))[:, None, :]
+    return mean[:, None, :] + np.einsum("mij,nj->mni", axes, circle)
+
+
+def _cav_folders(det_root: Path) -> list[Path]:
+    folders = [p for p in det_root.iterdir() if p.is_dir()] if det_root.is_dir() else []
+    ego = [p for p in folders if p.name == "ego"]
+    others = sorted((p for p in folders if p.name.isdigit()), key=lambda p: int(p.name))
+    return ego + others
+
+
+def _track_covariances(tracks_dir: Path, name: str, frame: int):
+    path = tracks_dir / f"{name}.npz"
+    if not path.is_file():
+        return None
+    with np.load(path, allow_pickle=False) as z:
+        keep = z["frame"] == frame
+        if "P_xz" in z.files:
+            cov = z["P_xz"][keep]
+        else:
+            cov = z["P"][keep][:, [0, 2]][:, :, [0, 2]]
+        return z["track_id"][keep], cov
+
+
+def run(args: argparse.Namespace) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Polygon
+
+    data = Path(args.data)
+    labels_dir = data / "labels" / args.split
+    seqmap = read_seqmap(labels_dir / "seqmap.txt")
+    entries = {e.name: e for e in seqmap}
+    name = args.sequence if args.sequence is not None else seqmap[0].name
+    if name not in entries:
+        raise ValueError(f"sequence {name!r} is not in {labels_dir / 'seqmap.txt'}")
+    entry = entries[name]
+    frame = args.frame if args.frame is not None else (entry.first + entry.last) // 2
+    if not entry.first <= frame <= entry.last:
+        raise ValueError(f"frame {frame} outside {entry.first}..{entry.last} of sequence {name}")
+    det_root = data / "detections" / (args.detector or "") / args.split
+    cav_dirs = _cav_folders(det_root)
+    if not cav_dirs:
+        raise DataFormatError(det_root, None, "no CAV detection folders (ego, 1, ...)")
+
+    fig, ax = plt.subplots(figsize=(12, 6.5))
+    labels = read_tracking(labels_dir / f"{name}.txt", allow_score=False)
+    gt = labels.box3d[labels.frame == frame]
+    for k, corners in enumerate(box_corners(gt)):
+        ax.add_patch(Polygon(corners, closed=True, facecolor="tab:green", alpha=0.35,
+                             edgecolor="darkgreen", lw=1.0,
+                             label="ground truth" if k == 0 else None))
+    for c, folder in enumerate(cav_dirs):
+        table = read_detections(folder / f"{name}.txt")
+        rows = table.frame == frame
+        colour = _CAV_COLOURS[c % len(_CAV_COLOURS)]
+        for k, (corners, score) in enumerate(zip(box_corners(table.box3d[rows]),
+                                                 table.score[rows], strict=True)):
+            ax.add_patch(Polygon(corners, closed=True, fill=False, edgecolor=colour,
+                                 alpha=0.3 + 0.7 * float(np.clip(score, 0, 1)), lw=1.2,
+                                 label=f"detections {folder.name}" if k == 0 else None))
+    npz = det_root / f"{name}.npz"
+    if npz.is_file():
+        with np.load(npz, allow_pickle=False) as z:
+            pose = z["cav_pose"][:, frame - entry.first]
+        for c, (tx, _, tz, yaw) in enumerate(pose):
+            colour = _CAV_COLOURS[c % len(_CAV_COLOURS)]
+            ax.plot([tx], [tz], marker="o", ms=8, color=colour)
+            ax.arrow(tx, tz, 4 * np.cos(yaw), 4 * np.sin(yaw), width=0.3, color=colour)
+            ax.annotate(cav_dirs[c].name if c < len(cav_dirs) else str(c), (tx, tz),
+                        textcoords="offset points", xytext=(6, 6), color=colour)
+    else:
+        ax.plot([0.0], [0.0], marker="o", ms=8, color=_CAV_COLOURS[0])
+    if args.tracks is not None:
+        tracks_dir = Path(args.tracks)
+        tracks = read_tracking(tracks_dir / f"{name}.txt")
+        rows = tracks.frame == frame
+        for k, (corners, tid) in enumerate(zip(box_corners(tracks.box3d[rows]),
+                                               tracks.track_id[rows], strict=True)):
+            ax.add_patch(Polygon(corners, closed=True, fill=False, edgecolor="tab:red", ls="--",
+                                 lw=1.4, label="tracks" if k == 0 else None))
+            ax.annotate(str(int(tid)), corners.mean(axis=0), color="tab:red", fontsize=7)
+        cov = _track_covariances(tracks_dir, name, frame)
+        if cov is not None:
+            ids, p_xz = cov
+            centre = {int(t): b[[3, 5]] for t, b in zip(tracks.track_id[rows],
+                                                         tracks.box3d[rows], strict=True)}
+            have = [i for i, t in enumerate(ids) if int(t) in centre]
+            if have:
+                mean = np.stack([centre[int(ids[i])] for i in have])
+                for k, pts in enumerate(ellipse_points(mean, p_xz[have])):
+                    ax.plot(pts[:, 0], pts[:, 1], color="tab:red", lw=0.8,
+                            label=f"{_ELLIPSE_SIGMA:g}-sigma P" if k == 0 else None)
+    x_half, z_half = args.range
+    ax.set_xlim(-x_half, x_half)
+    ax.set_ylim(-z_half, z_half)
+    ax.set_aspect("equal")
+    ax.grid(True, lw=0.3)
+    ax.set_xlabel("x forward (m)")
+    ax.set_ylabel("z left (m)")
+    ax.set_title(f"{data.name} {args.split} sequence {name} frame {frame}")
+    ax.legend(loc="upper right", fontsize=8)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    print(f"wrote {out}")
+    return 0

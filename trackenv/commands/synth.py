@@ -1,0 +1,42 @@
+"""``trackenv synth``: write a seeded synthetic cooperative-driving data set (V2V4Real layout)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from trackenv.data.synthetic import SPLITS, SynthConfig, generate, write_scenario
+
+HELP = "generate a seeded synthetic cooperative-tracking data set in the V2V4Real layout"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, help="output folder (labels/, detections/)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--sequences", type=int, default=None,
+                        help="sequences per split (default 4)")
+    parser.add_argument("--frames", type=int, default=None,
+                        help="frames per sequence at 10 Hz (default 150)")
+    parser.add_argument("--cavs", type=int, default=None,
+                        help="connected vehicles, the ego included (default 2)")
+    parser.add_argument("--splits", default=",".join(SPLITS),
+                        help=f"comma-separated splits to write (default {','.join(SPLITS)})")
+
+
+def run(args: argparse.Namespace) -> int:
+    splits = [s.strip() for s in args.splits.split(",") if s.strip()]
+    if not splits:
+        raise ValueError(f"--splits names no split ({args.splits!r})")
+    config = SynthConfig.default(sequences=args.sequences, frames=args.frames, cavs=args.cavs)
+    for split in splits:
+        start = time.perf_counter()
+        scenario = generate(config, seed=args.seed, split=split)
+        write_scenario(scenario, args.out)
+        frames = sum(s.num_frames for s in scenario.sequences)
+        labels = sum(len(s.labels) for s in scenario.sequences)
+        dets = [sum(len(s.detections[c]) for s in scenario.sequences)
+                for c in range(config.scene.num_cavs)]
+        per_cav = ", ".join(f"{n} {k}" for n, k in zip(dets, scenario.cav_names, strict=True))
+        print(f"{split}: {len(scenario.sequences)} sequences, {frames} frames, {labels} labels, "
+              f"detections {per_cav} ({time.perf_counter() - start:.1f} s) -> {args.out}")
+    return 0
