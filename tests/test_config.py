@@ -13,6 +13,7 @@ from trackenv.config import from_dict, load_config, save_config
 class Inner:
     gate: float = 2.0
     sizes: tuple[int, ...] = (64, 64)
+    span: tuple[float, int] = (1.0, 2)
 
     def __post_init__(self):
         if self.gate <= 0:
@@ -61,6 +62,15 @@ def test_errors_name_file_and_key(tmp_path, text, needle):
     assert needle in str(info.value)
     assert str(path) in str(info.value)
     assert "\n" not in str(info.value)
+
+
+def test_fixed_length_tuple_types_apply_per_position():
+    cfg = from_dict(Outer, {"inner": {"span": [3, 4]}})
+    assert cfg.inner.span == (3.0, 4) and isinstance(cfg.inner.span[0], float)
+    with pytest.raises(ValueError, match=r"inner.span\[1\]"):
+        from_dict(Outer, {"inner": {"span": [3, 4.5]}})
+    with pytest.raises(ValueError, match="expected 2 values"):
+        from_dict(Outer, {"inner": {"span": [3]}})
 
 
 def test_missing_file(tmp_path):
