@@ -58,7 +58,8 @@ def box_corners(boxes: np.ndarray) -> np.ndarray:
 
 def ellipse_points(mean: np.ndarray, cov: np.ndarray, *, sigma: float = _ELLIPSE_SIGMA,
                    n: int = 48) -> np.ndarray:
-    """``(M, n, 2)`` points of the ``sigma`` ellipses of ``cov (M, 2, 2)`` around ``mean (M, 2)``."""
+    """``(M, n, 2)`` points of the ``sigma`` ellipses of ``cov (M, 2, 2)`` around ``mean``
+    ``(M, 2)``."""
     vals, vecs = np.linalg.eigh(cov)
     t = np.linspace(0.0, 2.0 * np.pi, n)
     circle = np.stack([np.cos(t), np.sin(t)], axis=-1)  # (n, 2)

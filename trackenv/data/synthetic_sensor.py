@@ -139,8 +139,8 @@ class SensorConfig:
     def __post_init__(self):
         for name in ("range_max", "range_half", "range_width", "pos_std", "radial_ratio",
                      "height_std", "yaw_std", "length_std", "width_std", "dim_height_std",
-                     "range_scale", "range_power", "min_dim", "score_noise", "points_at_10m", "bev_extent",
-                     "bev_height_scale", "clutter_noise", "velocity_floor"):
+                     "range_scale", "range_power", "min_dim", "score_noise", "points_at_10m",
+                     "bev_extent", "bev_height_scale", "clutter_noise", "velocity_floor"):
             _check_positive(name, getattr(self, name))
         for name in ("occlusion_gain", "view_gain", "fp_rate", "fp_points_at_10m",
                      "point_noise", "vis_gamma", "quality_spread"):
