@@ -109,7 +109,7 @@ class SynthConfig:
     sensor: SensorConfig = field(default_factory=SensorConfig)
     localisation: LocalisationConfig = field(default_factory=LocalisationConfig)
     label_min_visibility: float = 0.3
-    label_range: float = 80.0  # from the CAV that sees it (m)
+    label_range: float = 70.0  # from the CAV that sees it (m)
 
     def __post_init__(self):
         if self.sequences < 1:

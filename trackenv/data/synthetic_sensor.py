@@ -83,33 +83,33 @@ class SensorConfig:
     """One LiDAR + detector per CAV (the same model for every CAV)."""
 
     range_max: float = 100.0
-    range_half: float = 60.0  # detection probability halves here
-    range_width: float = 7.0  # logistic width of the range fall-off (m)
-    p_max: float = 0.95
+    range_half: float = 85.0  # detection probability halves here
+    range_width: float = 5.0  # logistic width of the range fall-off (m)
+    p_max: float = 0.995
     vis_min: float = 0.1
-    vis_gamma: float = 0.7
-    miss_corr: float = 0.6  # AR(1) correlation of the latent miss variable per frame
+    vis_gamma: float = 0.3
+    miss_corr: float = 0.3  # AR(1) correlation of the latent miss variable per frame
     lateral_samples: int = 5
     height_fractions: tuple[float, ...] = (0.5, 0.9)
-    pos_std: float = 0.10  # tangential centre std at range 0, fully visible (m)
+    pos_std: float = 0.06  # tangential centre std at range 0, fully visible (m)
     radial_ratio: float = 1.5
     height_std: float = 0.06
     yaw_std: float = 0.04  # rad
     length_std: float = 0.15
     width_std: float = 0.06
     dim_height_std: float = 0.05
-    range_scale: float = 30.0  # g = (1 + (r / range_scale)^range_power) (1 + occlusion_gain
+    range_scale: float = 60.0  # g = (1 + (r / range_scale)^range_power) (1 + occlusion_gain
     range_power: float = 1.0  # (1 - vis))
-    occlusion_gain: float = 2.0
+    occlusion_gain: float = 1.0
     view_gain: float = 1.0
     noise_corr: float = 0.3  # AR(1) correlation of each object's box noise per frame
-    quality_spread: float = 0.0  # std of log kappa, the per-detection std multiplier
+    quality_spread: float = 0.3  # std of log kappa, the per-detection std multiplier
     quality_corr: float = 0.5  # AR(1) correlation of log kappa per frame
     flip_prob: float = 0.03
     flip_occlusion_gain: float = 0.1
     min_dim: float = 0.3  # noisy dimensions are clipped here (m)
-    confusion_prob: float = 0.0  # a box turned by +-U(confusion_angle), e.g. 90 degrees off
-    confusion_occlusion_gain: float = 0.0
+    confusion_prob: float = 0.03  # a box turned by +-U(confusion_angle), e.g. 90 degrees off
+    confusion_occlusion_gain: float = 0.1
     confusion_angle: tuple[float, ...] = (0.6, 1.3)
     detect_receiver: bool = True  # CAV c >= 1 may detect the ego, which is never labelled
     fp_rate: float = 2.0  # random false positives per frame and CAV
@@ -117,7 +117,7 @@ class SensorConfig:
     clutter_prob: float = 0.3
     clutter_corr: float = 0.9
     clutter_noise: float = 0.15  # position std of clutter boxes (m)
-    ghost_prob: float = 0.1  # a true detection has a displaced low-score duplicate
+    ghost_prob: float = 0.05  # a true detection has a displaced low-score duplicate
     ghost_offset: tuple[float, ...] = (1.0, 3.5)  # its displacement (m)
     ghost_yaw_std: float = 0.3
     ghost_score_shift: float = -1.5  # logit of the duplicate relative to its parent's
@@ -185,11 +185,11 @@ class SensorConfig:
 class LocalisationConfig:
     """Pose error of every CAV but the ego; stds drawn once per sequence and CAV."""
 
-    translation_std: tuple[float, ...] = (0.05, 0.5)  # m, each ground axis
-    yaw_std_deg: tuple[float, ...] = (0.1, 1.0)
-    height_std: tuple[float, ...] = (0.05, 0.05)  # m
-    pitch_std_deg: tuple[float, ...] = (0.2, 0.2)
-    corr: float = 0.98  # AR(1) correlation per frame
+    translation_std: tuple[float, ...] = (0.3, 0.8)  # m, each ground axis
+    yaw_std_deg: tuple[float, ...] = (0.5, 1.5)
+    height_std: tuple[float, ...] = (0.8, 1.5)  # m
+    pitch_std_deg: tuple[float, ...] = (1.0, 2.0)
+    corr: float = 0.5  # AR(1) correlation per frame
 
     def __post_init__(self):
         for name in ("translation_std", "yaw_std_deg", "height_std", "pitch_std_deg"):
