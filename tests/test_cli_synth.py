@@ -1,0 +1,68 @@
+"""``trackenv synth`` and ``trackenv plot`` through the command-line entry point."""
+
+from __future__ import annotations
+
+import pytest
+
+from trackenv.cli import main
+from trackenv.data.synthetic import load_scenario
+from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("synth")
+    assert main(["synth", "--out", str(out), "--seed", "3", "--sequences", "2", "--frames",
+                 "30", "--cavs", "2"]) == 0
+    return out
+
+
+def test_synth_writes_both_splits_in_the_v2v4real_layout(data_dir, capsys):
+    for split in ("train", "test"):
+        seqmap = read_seqmap(data_dir / "labels" / split / "seqmap.txt")
+        assert [(e.name, e.num_frames) for e in seqmap] == [("0000", 30), ("0001", 30)]
+        labels = load_label_folder(data_dir / "labels" / split, seqmap)
+        dets = load_detection_folders(
+            [data_dir / "detections" / split / c for c in ("ego", "1")], seqmap)
+        assert all(len(labels[e.name]) > 0 and len(dets[e.name][1]) > 0 for e in seqmap)
+        assert (data_dir / "detections" / split / "0001.npz").is_file()
+    scenario = load_scenario(data_dir, split="train")
+    assert scenario.seed == 3 and scenario.config.scene.frames == 30
+
+
+def test_synth_is_deterministic_and_prints_a_summary(data_dir, tmp_path, capsys):
+    assert main(["synth", "--out", str(tmp_path), "--seed", "3", "--sequences", "2",
+                 "--frames", "30", "--splits", "test"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("test: 2 sequences, 60 frames")
+    for rel in ("labels/test/0000.txt", "detections/test/1/0001.txt", "detections/test/0000.npz"):
+        assert (tmp_path / rel).read_bytes() == (data_dir / rel).read_bytes()
+    assert not (tmp_path / "labels" / "train").exists()
+
+
+@pytest.mark.parametrize("argv", [
+    ["--frames", "0"],
+    ["--cavs", "0"],
+    ["--splits", ","],
+])
+def test_synth_bad_arguments_are_one_line_errors(tmp_path, capsys, argv):
+    assert main(["synth", "--out", str(tmp_path), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("trackenv synth: error:") and "\n" not in err
+
+
+def test_plot_writes_a_png_with_detections_and_tracks(data_dir, tmp_path):
+    png = tmp_path / "frame.png"
+    tracks = data_dir / "labels" / "test"  # the ground truth as a (perfect) tracking result
+    assert main(["plot", "--data", str(data_dir), "--sequence", "0001", "--frame", "12",
+                 "--tracks", str(tracks), "--out", str(png)]) == 0
+    assert png.read_bytes()[:8] == PNG_SIGNATURE
+    assert png.stat().st_size > 10_000
+
+
+def test_plot_rejects_a_frame_outside_the_sequence(data_dir, tmp_path, capsys):
+    assert main(["plot", "--data", str(data_dir), "--frame", "30",
+                 "--out", str(tmp_path / "x.png")]) == 2
+    assert "outside 0..29" in capsys.readouterr().err
