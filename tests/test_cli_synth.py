@@ -66,3 +66,23 @@ def test_plot_rejects_a_frame_outside_the_sequence(data_dir, tmp_path, capsys):
     assert main(["plot", "--data", str(data_dir), "--frame", "30",
                  "--out", str(tmp_path / "x.png")]) == 2
     assert "outside 0..29" in capsys.readouterr().err
+
+
+def test_track_oracle_covariance_on_synthetic_data(data_dir, tmp_path, capsys):
+    out = {}
+    for covariance in ("constant", "oracle"):
+        folder = tmp_path / covariance
+        assert main(["track", "--data", str(data_dir), "--covariance", covariance,
+                     "--out", str(folder)]) == 0
+        lines = capsys.readouterr().out.splitlines()
+        out[covariance] = next(line for line in lines if line.startswith("reference"))
+        assert (folder / "0001.txt").is_file()
+    assert (tmp_path / "constant" / "0000.txt").read_bytes() != \
+        (tmp_path / "oracle" / "0000.txt").read_bytes()
+
+
+def test_track_oracle_covariance_needs_synthetic_data(data_dir, tmp_path, capsys):
+    folders = [str(data_dir / "detections" / "test" / c) for c in ("ego", "1")]
+    assert main(["track", "--detections", *folders, "--covariance", "oracle",
+                 "--out", str(tmp_path)]) == 2
+    assert "needs synthetic data" in capsys.readouterr().err

@@ -284,3 +284,25 @@ def test_bad_seed_and_split_are_rejected():
         generate(_small(), seed=-1)
     with pytest.raises(ValueError, match="split"):
         generate(_small(), seed=0, split="no such/split")
+
+
+def test_oracle_residual_fn_gives_each_padded_detection_its_row():
+    torch = pytest.importorskip("torch")
+    from trackenv.data.synthetic import oracle_residual_fn, oracle_rows
+    from trackenv.sequence import pad_detections
+
+    scenario = generate(_small(), seed=4)
+    batch = pad_detections([(e, list(s.detections)) for e, s in
+                            zip(scenario.seqmap, scenario.sequences, strict=True)])
+    fn = oracle_residual_fn(scenario)
+    t = 7
+    got = fn({"row": batch.row[t]})
+    for b, seq in enumerate(scenario.sequences):
+        rows = oracle_rows(seq)
+        for c in range(seq.num_cavs):
+            valid = batch.mask[t, b, c]
+            expect = rows[batch.row[t, b, c][valid].numpy()]
+            np.testing.assert_array_equal(got[b, c][valid].numpy(), expect)
+            assert torch.all(got[b, c][~valid] == 0)
+    with pytest.raises(ValueError, match="one batch"):
+        fn({"row": batch.row[t][:1]})

@@ -11,6 +11,8 @@ With no ``--detections`` the command tracks a synthetic data set: ``--data DIR``
 ``trackenv synth``), or, with no data argument at all, the default synthetic scenario generated on
 the fly (the package's embedded default, no files needed); it then also evaluates the tracks
 against the scenario's labels and prints the metrics table (``reference`` and ``strict``).
+``--covariance oracle`` (synthetic data only) gives each detection its true noise std as ``R``
+and ``P0`` (:func:`trackenv.data.synthetic.oracle_residuals`) instead of the preset's constants.
 
 The work is done by :func:`track_to_folder`; :func:`run` only parses (options are added in
 :func:`add_arguments` and turned into arguments of the functions below).
@@ -34,6 +36,7 @@ from trackenv.tracker import TrackerConfig
 
 HELP = "track detections and write one result file per sequence (evaluation format)"
 PRESETS = ("ab3dmot", "dmstrack")
+COVARIANCES = ("constant", "oracle")
 PROGRESS_DELAY_S = 1.0  # the progress bar appears only on runs longer than this
 PROGRESS_REFRESH_S = 0.5  # and refreshes at most this often (log files stay short)
 
@@ -91,6 +94,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", metavar="CKPT", default=None,
                         help="covariance network (trackenv.policy checkpoint) giving each"
                              " detection's covariance residuals (preset dmstrack)")
+    parser.add_argument("--covariance", choices=COVARIANCES, default="constant",
+                        help="constant (the preset's R and P0) or oracle: each detection's true"
+                             " noise std as R and P0 (synthetic data only; preset dmstrack)")
 
 
 def default_preset(num_folders: int) -> str:
@@ -200,15 +206,30 @@ def run(args: argparse.Namespace) -> int:
             args.detections = [str(f) for f in folders]
             args.seqmap = args.seqmap or str(labels / "seqmap.txt")
             args.out = args.out or str(Path(tmp) / "tracks")
-            status = track_folders(args)
+            oracle = oracle_fn(data, args) if args.covariance == "oracle" else None
+            status = track_folders(args, oracle=oracle)
             evaluate_and_print(args.out, labels)
             return status
     if args.data is not None:
         raise ValueError("--data and --detections are exclusive")
+    if args.covariance == "oracle":
+        raise ValueError("--covariance oracle needs synthetic data (--data DIR or no data"
+                         " argument): detection files carry no true noise")
     return track_folders(args)
 
 
-def track_folders(args: argparse.Namespace) -> int:
+def oracle_fn(data, args: argparse.Namespace):
+    """The oracle residuals of a synthetic data set, for the sequences of ``args.seqmap`` tracked
+    as one batch (:func:`trackenv.data.synthetic.oracle_residual_fn`)."""
+    from trackenv.data.synthetic import load_scenario, oracle_residual_fn
+
+    scenario = load_scenario(data, split=args.split)
+    if [e.name for e in read_seqmap(args.seqmap)] != [e.name for e in scenario.seqmap]:
+        raise ValueError("--covariance oracle needs the data set's own sequence map")
+    return oracle_residual_fn(scenario)
+
+
+def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     if args.out is None:
         raise ValueError("--out DIR is required")
     preset, policy = args.preset, args.policy
@@ -221,12 +242,17 @@ def track_folders(args: argparse.Namespace) -> int:
     else:
         config = tracker_config(preset, len(args.detections))
     seqmap = load_seqmap(args.seqmap, args.detections[0])
-    residual_fn = None
+    residual_fn = oracle
     if policy is not None:
+        if oracle is not None:
+            raise ValueError("--covariance oracle and --policy are exclusive")
         if (preset or default_preset(len(args.detections))) != "dmstrack":
             raise ValueError("--policy needs the dmstrack preset")
         residual_fn = policy_residual_fn(policy, num_cavs=len(args.detections))
-    result = track_to_folder(args.detections, args.out, config, seqmap, batch=args.batch,
-                             residual_fn=residual_fn)
+    if oracle is not None and (preset or default_preset(len(args.detections))) != "dmstrack":
+        raise ValueError("--covariance oracle needs the dmstrack preset")
+    # the oracle indexes the sequences of one batch
+    result = track_to_folder(args.detections, args.out, config, seqmap,
+                             batch=args.batch or oracle is not None, residual_fn=residual_fn)
     print(summary(result))
     return 0

@@ -89,6 +89,8 @@ __all__ = [
     "write_scenario",
     "load_scenario",
     "oracle_residuals",
+    "oracle_rows",
+    "oracle_residual_fn",
     "to_internal",
 ]
 
@@ -211,6 +213,39 @@ def oracle_residuals(noise_std: np.ndarray, *, p0_default=1.0, velocity: bool = 
     if not velocity:
         s[..., 7:] = 0.0
     return s
+
+
+def oracle_rows(sequence: SequenceData, *, p0_default=1.0, velocity: bool = True
+                ) -> np.ndarray:
+    """Oracle residuals ``(N, 10)`` of one sequence, rows of its CAV tables concatenated in CAV
+    order (the ``row`` numbering of :func:`trackenv.sequence.pad_detections`)."""
+    return np.concatenate([oracle_residuals(c.noise_std, p0_default=p0_default,
+                                            velocity=velocity) for c in sequence.cav])
+
+
+def oracle_residual_fn(scenario: Scenario, *, velocity: bool = True):
+    """``residual_fn`` for :func:`trackenv.sequence.run_batch` giving every detection its oracle
+    residuals, for all sequences of ``scenario`` tracked as ONE batch in sequence-map order.
+
+    It maps a frame's ``row (B, C, D)`` (-1: padding) to ``(B, C, D, 10)`` float64 residuals
+    (zeros on padding).
+    """
+    import torch
+
+    tables = [torch.from_numpy(oracle_rows(s, velocity=velocity)) for s in scenario.sequences]
+
+    def residuals(frame) -> torch.Tensor:
+        row = frame["row"]
+        if row.shape[0] != len(tables):
+            raise ValueError(f"the oracle covers a batch of {len(tables)} sequences, got "
+                             f"{row.shape[0]} (track all sequences as one batch)")
+        out = torch.zeros(tuple(row.shape) + (NOISE_DIM,), dtype=torch.float64)
+        for b, table in enumerate(tables):
+            valid = row[b] >= 0
+            out[b][valid] = table[row[b][valid]]
+        return out
+
+    return residuals
 
 
 # ----------------------------------------------------------------------------------------------
