@@ -165,9 +165,11 @@ def _frame_inputs(batch: DetectionBatch, t: int) -> TensorDict:
 
 def run_batch(batch: DetectionBatch, config: tracker.TrackerConfig, *,
               residual_fn: ResidualFn | None = None, id_offset: int = 0,
-              progress: Callable[[int], None] | None = None) -> tuple[list[TrackTable], int]:
+              progress: Callable[[int], None] | None = None, features: bool = False):
     """Track every sequence of ``batch`` (inference, no gradients); returns
-    ``(tables, ids_used)``.
+    ``(tables, ids_used)``, and with ``features=True`` also one array ``(N, F)`` per table: the
+    :func:`trackenv.tracker.existence_features` of each output row (what an existence model
+    sees).
 
     ``residual_fn(frame)`` (optional) maps a TensorDict with ``boxes (B, C, D, 7)``, ``score``,
     ``mask``, ``row`` and ``frame (B,)`` to residuals ``(B, C, D, 10)``. Sequence ``b``'s ids
@@ -196,26 +198,33 @@ def run_batch(batch: DetectionBatch, config: tracker.TrackerConfig, *,
             emit = out["emit"] & (t < num_frames)[:, None]
             env, slot = np.nonzero(emit)
             if len(env):
+                phi = (tracker.existence_features(s["fl"], s["it"], out["alive"])[env, slot]
+                       if features else np.zeros((len(env), 0)))
                 chunks.append((
                     np.full(len(env), t), env, out["box"][env, slot], out["track_id"][env, slot],
                     out["order"][env, slot], out["score"][env, slot],
-                    out["extra"]["row"][env, slot],
+                    out["extra"]["row"][env, slot], phi,
                 ))
             if progress is not None:
                 progress(int((t < num_frames).sum()))
     created = s["next_id"] - config.first_id
     offsets = id_offset + np.concatenate([[0], np.cumsum(created)[:-1]])
     if chunks:
-        t, env, box, tid, order, score, row = (np.concatenate(v) for v in zip(*chunks, strict=True))
+        t, env, box, tid, order, score, row, phi = (np.concatenate(v)
+                                                    for v in zip(*chunks, strict=True))
     else:
         t = env = tid = order = row = np.zeros(0, dtype=np.int64)
         box, score = np.zeros((0, 7)), np.zeros(0)
-    tables = []
+        phi = np.zeros((0, len(tracker.EXISTENCE_FEATURES) if features else 0))
+    tables, phis = [], []
     for b in range(n_env):
         sel = np.flatnonzero(env == b)
         sel = sel[np.lexsort((-order[sel], t[sel]))]
         tables.append(_track_table(batch, b, t[sel], box[sel], tid[sel] + offsets[b],
                                    score[sel], row[sel]))
+        phis.append(phi[sel])
+    if features:
+        return tables, int(created.sum()), phis
     return tables, int(created.sum())
 
 

@@ -50,7 +50,10 @@ from tensordict import TensorDict
 
 from trackenv import association, geometry, kalman
 
-__all__ = ["TrackerConfig", "init_state", "step", "tracking_loss", "live_boxes"]
+__all__ = [
+    "TrackerConfig", "init_state", "step", "tracking_loss", "live_boxes", "EXISTENCE_FEATURES",
+    "existence_features", "existence_probability", "existence_param_count",
+]
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 _ON_FULL = ("grow", "raise")
@@ -66,6 +69,12 @@ SCORE_MODES = ("last", "mean", "max")
 _N_FLOAT = kalman.DIM_X + kalman.N_PACKED + 1  # x (10), packed P (16), score (1)
 _X, _PC, _SCORE = slice(0, 10), slice(10, 26), 26
 _YAW = 3
+EXISTENCE_FEATURES = (
+    "confidence", "log_hits", "log_age", "match_rate", "coasting", "multi_cav", "receiver",
+    "range", "near_older", "bottom_y", "length", "width", "height", "speed",
+)
+_RANGE_SCALE = 100.0  # m: range feature in units of the labelled area's size
+_NEAR_SCALE = 1.0  # m: near_older = max exp(-d^2 / (2 s^2)) over older live tracks
 
 
 def _positive_tuple(name: str, values, length: int) -> tuple[float, ...]:
@@ -96,7 +105,14 @@ class TrackerConfig:
     score is below it creates no track (low-score detections only extend tracks).
     ``single_cav_factor``: the output score is the confidence times this factor until a second
     CAV has matched the track (cross-CAV support). ``emit_coasting``: whether tracks not updated
-    in this frame are output (with their prediction).
+    in this frame are output (with their prediction). ``birth_gap``: an unmatched detection whose
+    ground-plane centre lies within this distance (m) of a live track creates no track
+    (duplicate suppression: e.g. a second CAV's box of an object that failed the 3D association
+    because of that CAV's pose error); 0 disables it. ``existence``: empty (off), or the
+    flattened parameters of a learned existence model (:func:`existence_probability`, fitted by
+    ``learners/existence.py``) with hidden layer widths ``existence_hidden`` (none: logistic
+    regression): the output score becomes the probability that the track's box is a true
+    positive given its :func:`existence_features`, before ``single_cav_factor``.
     """
 
     q_diag: tuple[float, ...] = (1.0,) * 7 + (0.01,) * 3
@@ -118,6 +134,9 @@ class TrackerConfig:
     birth_score: float = 0.0
     single_cav_factor: float = 1.0
     emit_coasting: bool = True
+    birth_gap: float = 0.0
+    existence: tuple[float, ...] = ()
+    existence_hidden: tuple[int, ...] = ()
 
     def __post_init__(self):
         object.__setattr__(self, "q_diag", _positive_tuple("q_diag", self.q_diag, kalman.DIM_X))
@@ -176,6 +195,21 @@ class TrackerConfig:
                 f"TrackerConfig.single_cav_factor must be finite and >= 0"
                 f" ({self.single_cav_factor})"
             )
+        existence = tuple(float(w) for w in self.existence)
+        hidden = tuple(self.existence_hidden)
+        object.__setattr__(self, "existence", existence)
+        object.__setattr__(self, "existence_hidden", hidden)
+        if not all(isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in hidden):
+            raise ValueError(f"TrackerConfig.existence_hidden must be positive ints ({hidden})")
+        if existence and len(existence) != existence_param_count(hidden):
+            raise ValueError(
+                f"TrackerConfig.existence needs {existence_param_count(hidden)} parameters for"
+                f" hidden layers {hidden}, got {len(existence)}"
+            )
+        if not all(math.isfinite(w) for w in existence):
+            raise ValueError("TrackerConfig.existence parameters must be finite")
+        if not (math.isfinite(self.birth_gap) and self.birth_gap >= 0):
+            raise ValueError(f"TrackerConfig.birth_gap must be finite and >= 0 ({self.birth_gap})")
         if not isinstance(self.emit_coasting, bool):
             raise ValueError(
                 f"TrackerConfig.emit_coasting must be a bool ({self.emit_coasting!r})"
@@ -493,17 +527,29 @@ def _confidence(old, det_score, hits, config: TrackerConfig, xp):
     return det_score
 
 
+def _far_from_tracks(s, env, det_xz, gap: float, xp) -> np.ndarray:
+    """``(M,)`` whether each candidate's ground-plane centre ``det_xz (M, 2)`` is at least
+    ``gap`` from every live track of its environment ``env (M,)``."""
+    fl, alive = xp.numpy(s["fl"]), xp.numpy(s["alive"])
+    d2 = ((fl[env][..., [0, 2]] - det_xz[:, None]) ** 2).sum(-1)  # (M, K)
+    return ~(alive[env] & (d2 < gap * gap)).any(1)
+
+
 def _cav_births(s, c, matching, boxes, score, p0_det, consts, extra, config, xp, det_track):
     """One new track per unmatched detection of CAV ``c`` whose score reaches
-    ``birth_score``, appended in birth order."""
+    ``birth_score`` and that is ``birth_gap`` away from every live track, appended in birth
+    order."""
     n_new = matching.num_births
     if not n_new.any():
         return s
     env = np.repeat(np.arange(len(n_new)), n_new)
     rank = np.concatenate([np.arange(n) for n in n_new])
     det = matching.births[env, rank]
-    if config.birth_score > 0:
+    if config.birth_score > 0 or config.birth_gap > 0:
         keep = xp.numpy(score)[env, c, det] >= config.birth_score
+        if config.birth_gap > 0:
+            det_xz = xp.numpy(boxes)[env, c, det][:, [0, 2]]
+            keep &= _far_from_tracks(s, env, det_xz, config.birth_gap, xp)
         env, det = env[keep], det[keep]
         n_new = np.bincount(env, minlength=len(n_new))
         if not n_new.any():
@@ -611,7 +657,7 @@ def _step_arrays(s: dict, boxes, score, mask_np: np.ndarray, config: TrackerConf
     emit = alive & recent & ((it[..., _HITS] >= config.min_hits) | young)
     if not config.emit_coasting:
         emit = emit & (it[..., _SINCE] == 0)
-    out_score = fl[..., _SCORE]
+    out_score = _existence_score(s, config, xp) if config.existence else fl[..., _SCORE]
     if config.single_cav_factor != 1.0:
         cavs = it[..., _CAVS]
         supported = (cavs & (cavs - 1)) != 0  # at least two bits: matched by two CAVs
@@ -623,6 +669,63 @@ def _step_arrays(s: dict, boxes, score, mask_np: np.ndarray, config: TrackerConf
     }
     s["alive"] = alive & recent
     return s, out
+
+
+def existence_features(fl: np.ndarray, it: np.ndarray, alive: np.ndarray) -> np.ndarray:
+    """Per-slot features ``(B, K, F)`` of :data:`EXISTENCE_FEATURES` (numpy, no gradients)
+    from the packed state (floats ``fl (B, K, 27)``, counters ``it (B, K, 6)``, ``alive``):
+    confidence, ``log(1 + hits)``, ``log(1 + age)``, ``hits / (age + 1)``, coasting (not
+    updated this frame), matched by two CAVs, matched by the receiver, range / 100 m, closeness
+    to an older live track ``max exp(-d^2 / 2)`` (``d`` the ground-plane centre distance in m:
+    duplicates), the box's bottom ``y``, ``l``, ``w``, ``h`` and the ground-plane speed (m per
+    frame)."""
+    hits, age, cavs = it[..., _HITS], it[..., _AGE], it[..., _CAVS]
+    xz = fl[..., [0, 2]].astype(np.float64)
+    d2 = ((xz[:, :, None] - xz[:, None]) ** 2).sum(-1)  # (B, K, K)
+    order = it[..., _ORDER]
+    older = alive[:, None, :] & (order[:, None, :] < order[:, :, None])
+    near = np.where(older, np.exp(-d2 / (2.0 * _NEAR_SCALE ** 2)), 0.0).max(-1)
+    phi = [
+        fl[..., _SCORE], np.log1p(hits), np.log1p(age), hits / (age + 1.0),
+        it[..., _SINCE] > 0, (cavs & (cavs - 1)) != 0, (cavs & 1) != 0,
+        np.hypot(xz[..., 0], xz[..., 1]) / _RANGE_SCALE, near,
+        fl[..., 1], fl[..., 4], fl[..., 5], fl[..., 6], np.hypot(fl[..., 7], fl[..., 9]),
+    ]
+    return np.stack([np.asarray(f, dtype=np.float64) for f in phi], -1)
+
+
+def _existence_layers(hidden: tuple[int, ...]) -> list[tuple[int, int]]:
+    widths = (len(EXISTENCE_FEATURES), *hidden, 1)
+    return list(zip(widths[:-1], widths[1:], strict=True))
+
+
+def existence_param_count(hidden: tuple[int, ...] = ()) -> int:
+    """Parameters of an existence model with hidden widths ``hidden``: the feature mean and
+    standard deviation ``(F,)`` each, then per layer ``W (in, out)`` row-major and ``b (out,)``."""
+    return 2 * len(EXISTENCE_FEATURES) + sum(i * o + o for i, o in _existence_layers(hidden))
+
+
+def existence_probability(phi: np.ndarray, params, hidden: tuple[int, ...] = ()) -> np.ndarray:
+    """``(...)`` probabilities from features ``phi (..., F)``: standardise ``u = (phi - mu) /
+    sd``, then ``u <- tanh(u W + b)`` per hidden layer and ``sigmoid(u W + b)`` at the end."""
+    params = np.asarray(params, dtype=np.float64)
+    n = len(EXISTENCE_FEATURES)
+    u = (phi - params[:n]) / params[n:2 * n]
+    at = 2 * n
+    for k, (i, o) in enumerate(_existence_layers(hidden)):
+        w, b = params[at:at + i * o].reshape(i, o), params[at + i * o:at + i * o + o]
+        at += i * o + o
+        u = u @ w + b
+        if k < len(hidden):
+            u = np.tanh(u)
+    return 1.0 / (1.0 + np.exp(-u[..., 0]))
+
+
+def _existence_score(s: dict, config: TrackerConfig, xp):
+    """Existence probability ``(B, K)`` of the state's tracks (``config.existence``)."""
+    phi = existence_features(xp.numpy(s["fl"]), xp.numpy(s["it"]), xp.numpy(s["alive"]))
+    p = existence_probability(phi, config.existence, config.existence_hidden)
+    return xp.asarray(p.astype(xp.numpy(s["fl"]).dtype))
 
 
 def _out_tensordict(out: dict, batch: int) -> TensorDict:

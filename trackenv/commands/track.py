@@ -31,6 +31,7 @@ from tqdm import tqdm
 
 from trackenv.config import load_config
 from trackenv.data.v2v4real import read_seqmap, write_tracking
+from trackenv.existence import load_existence
 from trackenv.sequence import TrackingRun, find_seqmap, track_sequences
 from trackenv.tracker import TrackerConfig
 
@@ -44,12 +45,14 @@ PROGRESS_REFRESH_S = 0.5  # and refreshes at most this often (log files stay sho
 @dataclass(frozen=True)
 class TrackRunConfig:
     """A ``--config`` YAML file: tracker ``preset``, ``overrides`` of its
-    :class:`~trackenv.tracker.TrackerConfig` fields, optional ``policy`` checkpoint path
-    (relative paths are relative to the working directory)."""
+    :class:`~trackenv.tracker.TrackerConfig` fields, optional ``policy`` checkpoint path and
+    optional ``existence`` checkpoint path (a learned existence score,
+    :mod:`trackenv.existence`; relative paths are relative to the working directory)."""
 
     preset: str = "dmstrack"
     overrides: dict[str, Any] = field(default_factory=dict)
     policy: str | None = None
+    existence: str | None = None
 
     def __post_init__(self):
         if self.preset not in PRESETS:
@@ -59,6 +62,8 @@ class TrackRunConfig:
 
     def tracker_config(self) -> TrackerConfig:
         fields = {**TrackerConfig.preset(self.preset).to_dict(), **self.overrides}
+        if self.existence is not None:
+            fields["existence"], fields["existence_hidden"] = load_existence(self.existence)
         return TrackerConfig.from_dict(fields)
 
 

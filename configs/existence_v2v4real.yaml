@@ -1,0 +1,22 @@
+# Learned track existence score on V2V4Real (train split only; the test split is only reported).
+#   python -m learners.existence --config configs/existence_v2v4real.yaml
+# writes checkpoints/v2v4real_existence.json, which configs/strict_v2v4real.yaml names.
+# The tracker behind it: the multi-sensor KF (constant covariance) that outputs every live
+# track (min_hits 0) and keeps a track through two missed frames (max_age 3); the existence
+# score decides how each box ranks.
+detections:
+  - ../shared/data/v2v4real/detections/pointpillars/train/ego
+  - ../shared/data/v2v4real/detections/pointpillars/train/1
+labels: ../shared/data/v2v4real/labels/train
+preset: dmstrack
+overrides:
+  min_hits: 0
+  max_age: 3
+hidden: [32, 32]
+steps: 400
+batch_size: 8192
+lr: 0.01
+weight_decay: 0.00001
+seed: 0
+folds: 2
+out: checkpoints/v2v4real_existence.json

@@ -1,0 +1,206 @@
+"""Learned track existence score: fit ``P(box is a true positive | track features)``.
+
+The tracker (a ``preset`` plus ``overrides``) runs over the training split; every output box is
+labelled a true positive when the per-frame Hungarian matching of output boxes to ground truth
+(3D IoU, every label counted, as the ``strict`` protocol counts them) gives it a label with
+IoU >= ``iou_threshold``. A small tanh MLP (``hidden`` widths; none: logistic regression) is
+fitted on the :func:`trackenv.tracker.existence_features` of the boxes by Adam on the binary
+cross-entropy. With ``folds`` > 1 it first reports the ``strict`` / ``reference`` AMOTA of
+sequence-wise held-out folds (sequence ``i`` in fold ``i % folds``), then fits on every sequence
+and writes the JSON checkpoint that ``trackenv track --config`` loads (``existence:`` key)::
+
+    python -m learners.existence --config configs/existence_v2v4real.yaml
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from scipy.optimize import linear_sum_assignment
+
+from learners.common import atomic_write_text, seed_everything
+from trackenv.config import load_config
+from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
+from trackenv.existence import FORMAT
+from trackenv.metrics import evaluate
+from trackenv.metrics.iou import iou_3d_matrix
+from trackenv.sequence import pad_detections, run_batch
+from trackenv.tracker import EXISTENCE_FEATURES, TrackerConfig, existence_probability
+
+__all__ = ["ExistenceConfig", "tp_labels", "fit_existence", "main"]
+
+@dataclass(frozen=True)
+class ExistenceConfig:
+    """``detections``: one folder per CAV (receiver first), ``labels``: the label folder (its
+    ``seqmap.txt`` lists the sequences); the tracker: ``preset`` and ``overrides``; the model:
+    ``hidden`` widths, ``steps`` of Adam (``lr``, ``weight_decay``) on minibatches of
+    ``batch_size`` boxes, ``seed``; ``folds`` for the held-out report (1: none); ``out``: the
+    checkpoint written."""
+
+    detections: tuple[str, ...] = ()
+    labels: str = ""
+    preset: str = "dmstrack"
+    overrides: dict[str, Any] = field(default_factory=dict)
+    hidden: tuple[int, ...] = (32, 32)
+    steps: int = 400
+    batch_size: int = 8192
+    lr: float = 1e-2
+    weight_decay: float = 1e-5
+    seed: int = 0
+    folds: int = 2
+    iou_threshold: float = 0.25
+    out: str = "checkpoints/v2v4real_existence.json"
+
+    def __post_init__(self):
+        if not self.detections:
+            raise ValueError("ExistenceConfig.detections needs at least one folder")
+        for name in ("steps", "batch_size", "folds"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"ExistenceConfig.{name} must be an integer >= 1 ({value!r})")
+        for name in ("lr", "iou_threshold"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"ExistenceConfig.{name} must be finite and > 0 ({value})")
+        if not (math.isfinite(self.weight_decay) and self.weight_decay >= 0):
+            raise ValueError(f"ExistenceConfig.weight_decay must be >= 0 ({self.weight_decay})")
+        if any(h < 1 for h in self.hidden):
+            raise ValueError(f"ExistenceConfig.hidden widths must be >= 1 ({self.hidden})")
+        self.tracker_config()
+
+    def tracker_config(self) -> TrackerConfig:
+        return TrackerConfig.preset(self.preset, **self.overrides)
+
+
+def tp_labels(frame: np.ndarray, box3d: np.ndarray, gt_frame: np.ndarray, gt_box3d: np.ndarray,
+              *, iou_threshold: float) -> np.ndarray:
+    """``(N,)`` bool: output row ``i`` (``frame (N,)``, file-order ``box3d (N, 7)``) is matched
+    to a label of its frame with 3D IoU >= ``iou_threshold`` by the per-frame Hungarian
+    assignment that maximises the summed IoU."""
+    tp = np.zeros(len(frame), dtype=bool)
+    for f in np.unique(frame):
+        rows = np.flatnonzero(frame == f)
+        gt = gt_box3d[gt_frame == f]
+        if not len(gt):
+            continue
+        iou = iou_3d_matrix(box3d[rows], gt)
+        r, k = linear_sum_assignment(-iou)
+        tp[rows[r[iou[r, k] >= iou_threshold]]] = True
+    return tp
+
+
+def _flat_params(net: torch.nn.Sequential, mu: np.ndarray, sd: np.ndarray) -> list[float]:
+    """Parameters in :func:`trackenv.tracker.existence_probability`'s layout."""
+    parts = [mu, sd]
+    for layer in net:
+        if isinstance(layer, torch.nn.Linear):
+            parts += [layer.weight.detach().double().T.numpy().ravel(),
+                      layer.bias.detach().double().numpy()]
+    return [float(v) for v in np.concatenate(parts)]
+
+
+def fit_existence(phi: np.ndarray, label: np.ndarray, config: ExistenceConfig) -> list[float]:
+    """Fit the MLP on features ``phi (N, F)`` and labels ``(N,)``; returns the flat params."""
+    seed_everything(config.seed)
+    generator = torch.Generator().manual_seed(config.seed)
+    mu, sd = phi.mean(0), phi.std(0)
+    sd = np.where(sd > 0, sd, 1.0)
+    u = torch.as_tensor((phi - mu) / sd, dtype=torch.float32)
+    y = torch.as_tensor(label, dtype=torch.float32)
+    widths = (phi.shape[1], *config.hidden)
+    layers: list[torch.nn.Module] = []
+    for i, o in zip(widths[:-1], widths[1:], strict=True):
+        layers += [torch.nn.Linear(i, o), torch.nn.Tanh()]
+    net = torch.nn.Sequential(*layers, torch.nn.Linear(widths[-1], 1))
+    opt = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    for _ in range(config.steps):
+        idx = torch.randint(0, len(y), (min(config.batch_size, len(y)),), generator=generator)
+        loss = torch.nn.functional.binary_cross_entropy_with_logits(net(u[idx])[:, 0], y[idx])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return _flat_params(net, mu, sd)
+
+
+def _amota(names, tables, labels, seqmap) -> dict[str, float]:
+    entries = [e for e in seqmap if e.name in names]
+    chosen = {n: tables[n] for n in names}
+    return {p: float(evaluate(chosen, labels, entries, protocol=p)["AMOTA"])
+            for p in ("strict", "reference")}
+
+
+def _rescored(tables, phis, names, params, hidden):
+    return {n: dataclasses.replace(tables[n], score=existence_probability(phis[n], params, hidden))
+            for n in names}
+
+
+def run(config: ExistenceConfig, *, log=print) -> dict:
+    """Track, label, report held-out folds, fit on everything; returns the checkpoint dict."""
+    start = time.perf_counter()
+    seqmap = read_seqmap(Path(config.labels) / "seqmap.txt")
+    loaded = load_detection_folders([Path(d) for d in config.detections], seqmap)
+    labels = load_label_folder(Path(config.labels), seqmap)
+    batch = pad_detections([(e, loaded[e.name]) for e in seqmap])
+    tracker_config = config.tracker_config()
+    results, _, features = run_batch(batch, tracker_config, features=True)
+    names = [e.name for e in seqmap]
+    tables, phis = dict(zip(names, results, strict=True)), dict(zip(names, features, strict=True))
+    tp = {n: tp_labels(t.frame, t.box3d, labels[n].frame, labels[n].box3d,
+                       iou_threshold=config.iou_threshold) for n, t in tables.items()}
+    boxes, positives = sum(len(t.frame) for t in tables.values()), sum(v.sum() for v in tp.values())
+    log(f"tracked {len(names)} sequences: {boxes} boxes, {positives} true positives"
+        f" ({time.perf_counter() - start:.0f} s)")
+    folds = []
+    for k in range(config.folds if config.folds > 1 else 0):
+        held = [n for i, n in enumerate(names) if i % config.folds == k]
+        fit_on = [n for n in names if n not in held]
+        params = fit_existence(np.concatenate([phis[n] for n in fit_on]),
+                               np.concatenate([tp[n] for n in fit_on]), config)
+        before = _amota(held, tables, labels, seqmap)
+        after = _amota(held, _rescored(tables, phis, held, params, config.hidden), labels, seqmap)
+        folds.append({"held_out": held, "before": before, "after": after})
+        log(f"fold {k}: held-out strict AMOTA {100 * before['strict']:.2f} ->"
+            f" {100 * after['strict']:.2f}, reference {100 * before['reference']:.2f} ->"
+            f" {100 * after['reference']:.2f}")
+    params = fit_existence(np.concatenate([phis[n] for n in names]),
+                           np.concatenate([tp[n] for n in names]), config)
+    fitted = _amota(names, _rescored(tables, phis, names, params, config.hidden), labels, seqmap)
+    log(f"fitted on all {len(names)} sequences (in-sample): strict AMOTA"
+        f" {100 * fitted['strict']:.2f}, reference {100 * fitted['reference']:.2f}"
+        f" ({time.perf_counter() - start:.0f} s)")
+    return {
+        "format": FORMAT, "features": list(EXISTENCE_FEATURES), "hidden": list(config.hidden),
+        "params": params, "tracker": {"preset": config.preset, "overrides": config.overrides},
+        "fit": {"sequences": names, "folds": folds, "in_sample": fitted,
+                "config": {k: v for k, v in dataclasses.asdict(config).items()
+                           if k not in ("overrides",)}},
+    }
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", required=True, help="YAML file of ExistenceConfig fields")
+    parser.add_argument("--out", default=None, help="checkpoint path (overrides the config)")
+    args = parser.parse_args(argv)
+    config = load_config(args.config, ExistenceConfig)
+    if args.out is not None:
+        config = dataclasses.replace(config, out=args.out)
+    checkpoint = run(config)
+    Path(config.out).parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(config.out, json.dumps(checkpoint) + "\n")
+    print(f"wrote {config.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

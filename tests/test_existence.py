@@ -1,0 +1,229 @@
+"""Duplicate suppression at birth (``birth_gap``), the learned existence score (features,
+probability, checkpoint, learner) and its use through ``trackenv track --config``."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from learners.existence import ExistenceConfig, fit_existence, tp_labels
+from trackenv import cli, tracker
+from trackenv.commands.track import load_run_config
+from trackenv.data.v2v4real import DetectionTable, SeqMapEntry, write_detections, write_seqmap
+from trackenv.existence import FORMAT, load_existence
+from trackenv.tracker import (
+    EXISTENCE_FEATURES,
+    TrackerConfig,
+    existence_features,
+    existence_param_count,
+    existence_probability,
+)
+
+F = len(EXISTENCE_FEATURES)
+BOX = (4.0, 2.0, 1.5)  # l, w, h
+
+
+def _frame(dets_per_cav, n_det=3):
+    """``[[(x, z, score), ...] per CAV]`` -> boxes (1, C, D, 7), score (1, C, D), mask."""
+    boxes = torch.ones(1, len(dets_per_cav), n_det, 7, dtype=torch.float64)
+    score = torch.zeros(1, len(dets_per_cav), n_det, dtype=torch.float64)
+    mask = torch.zeros(1, len(dets_per_cav), n_det, dtype=torch.bool)
+    for c, dets in enumerate(dets_per_cav):
+        for d, (x, z, s) in enumerate(dets):
+            boxes[0, c, d] = torch.tensor([x, -1.0, z, 0.0, *BOX], dtype=torch.float64)
+            score[0, c, d], mask[0, c, d] = s, True
+    return boxes, score, mask
+
+
+def _run(config, frames):
+    state, outs = tracker.init_state(1, config), []
+    for dets in frames:
+        state, out = tracker.step(state, *_frame(dets), config)
+        outs.append(out)
+    return state, outs
+
+
+def _emitted_scores(out):
+    emit = out["emit"][0]
+    return dict(zip(out["track_id"][0][emit].tolist(), out["score"][0][emit].tolist(),
+                    strict=True))
+
+
+def _write_layout(tmp_path):
+    """Two CAVs, one sequence of 6 frames: a car at x = 10 (score 0.9) and one at 30 (0.2)."""
+    rng = np.random.default_rng(0)
+    n_frames, entry = 6, SeqMapEntry("0000", 0, 5)
+    folders = []
+    for cav in ("ego", "1"):
+        n = 2 * n_frames
+        xyz = np.stack([np.tile([10.0, 30.0], n_frames) + rng.normal(0, 0.1, n),
+                        np.full(n, -1.0), np.full(n, 5.0)], 1)
+        table = DetectionTable(
+            frame=np.repeat(np.arange(n_frames), 2), type=np.full(n, 2), box2d=np.zeros((n, 4)),
+            score=np.tile([0.9, 0.2], n_frames), alpha=np.zeros(n),
+            box3d=np.concatenate([np.tile([1.5, 2.0, 4.0], (n, 1)), xyz, np.zeros((n, 1))], 1))
+        (tmp_path / cav).mkdir()
+        write_detections(tmp_path / cav / "0000.txt", table)
+        folders.append(str(tmp_path / cav))
+    write_seqmap(tmp_path / "seqmap.txt", [entry])
+    return folders
+
+
+def test_birth_gap_suppresses_a_second_cavs_duplicate():
+    # CAV 1's box of the ego's object, 3.5 m sideways: GIoU 3D -0.27 fails the -0.2 gate
+    frames = [[[(10.0, 5.0, 0.9)], [(10.0, 8.5, 0.8), (40.0, 5.0, 0.7)]]]
+    state, outs = _run(TrackerConfig.preset("dmstrack"), frames)
+    assert int(state["alive"][0].sum()) == 3  # default: every unmatched detection is born
+    state, outs = _run(TrackerConfig.preset("dmstrack", birth_gap=4.0), frames)
+    assert int(state["alive"][0].sum()) == 2  # not the one 3.5 m from the ego's track
+    assert outs[0]["det_track"][0, 1].tolist() == [-1, 1, -1]
+    assert outs[0]["det_born"][0, 1].tolist() == [False, True, False]
+    state, _ = _run(TrackerConfig.preset("dmstrack", birth_gap=3.0), frames)
+    assert int(state["alive"][0].sum()) == 3  # 3.5 m is outside a 3 m gap
+
+
+def test_existence_features_of_a_known_track():
+    config = TrackerConfig.preset("dmstrack", min_hits=0)
+    frames = [[[(10.0, 5.0, 0.6)], [(10.1, 5.0, 0.8)]],  # born by ego, matched by CAV 1
+              [[(10.0, 5.0, 0.7)], []],
+              [[], []]]  # coasting
+    state = tracker.init_state(1, config)
+    for dets in frames:
+        state, _ = tracker.step(state, *_frame(dets), config)
+    phi = _features_of(state)
+    names = dict(zip(EXISTENCE_FEATURES, phi[0, 0], strict=True))
+    assert names["log_hits"] == pytest.approx(np.log1p(3))  # three updates
+    assert names["log_age"] == pytest.approx(np.log1p(2))  # two predictions since birth
+    assert names["match_rate"] == pytest.approx(3 / 3)
+    assert names["coasting"] == 1.0 and names["multi_cav"] == 1.0 and names["receiver"] == 1.0
+    assert names["confidence"] == pytest.approx(0.7)  # last matched score
+    assert names["near_older"] == 0.0  # no other track
+    assert names["length"] == pytest.approx(4.0) and names["height"] == pytest.approx(1.5)
+
+
+def _features_of(state):
+    """Features of a TensorDict state through the packed arrays the tracker uses."""
+    s = tracker._from_state(state, tracker._NumpyBackend)
+    return existence_features(s["fl"], s["it"], s["alive"])
+
+
+def test_near_older_marks_the_younger_of_two_close_tracks():
+    config = TrackerConfig.preset("ab3dmot", min_hits=0)
+    state, _ = _run(config, [[[(10.0, 5.0, 0.9), (25.0, 5.0, 0.9)]],
+                             [[(10.0, 5.0, 0.9), (25.0, 5.0, 0.9), (11.0, 5.0, 0.5)]]])
+    phi = _features_of(state)
+    near = phi[0, :3, EXISTENCE_FEATURES.index("near_older")]
+    assert near[0] == 0.0 and near[1] == pytest.approx(np.exp(-15.0 ** 2 / 2))
+    assert near[2] == pytest.approx(np.exp(-0.5))  # 1 m from the older track 1
+
+
+def _random_params(hidden, seed=0):
+    rng = np.random.default_rng(seed)
+    params = rng.normal(size=existence_param_count(hidden))
+    params[F:2 * F] = np.abs(params[F:2 * F]) + 0.5  # standard deviations
+    return params
+
+
+@pytest.mark.parametrize("hidden", [(), (5,), (4, 3)])
+def test_existence_probability_is_the_torch_mlp(hidden):
+    params = _random_params(hidden)
+    phi = np.random.default_rng(1).normal(size=(7, F))
+    mu, sd = params[:F], params[F:2 * F]
+    u, at = torch.as_tensor((phi - mu) / sd), 2 * F
+    widths = (F, *hidden, 1)
+    for k, (i, o) in enumerate(zip(widths[:-1], widths[1:], strict=True)):
+        w = torch.as_tensor(params[at:at + i * o].reshape(i, o))
+        b = torch.as_tensor(params[at + i * o:at + i * o + o])
+        at += i * o + o
+        u = u @ w + b
+        u = torch.tanh(u) if k < len(hidden) else torch.sigmoid(u)
+    np.testing.assert_allclose(existence_probability(phi, params, hidden), u[:, 0].numpy(),
+                               rtol=1e-12)
+
+
+def test_existence_score_replaces_the_output_score():
+    hidden = (3,)
+    params = _random_params(hidden)
+    config = TrackerConfig.preset("dmstrack", existence=tuple(params), existence_hidden=hidden)
+    frames = [[[(10.0, 5.0, 0.6), (30.0, 5.0, 0.2)], [(10.1, 5.0, 0.8)]]] * 4
+    state = tracker.init_state(1, config)
+    for dets in frames:
+        state, out = tracker.step(state, *_frame(dets), config)
+    s = tracker._from_state(state, tracker._NumpyBackend)
+    phi = existence_features(s["fl"], s["it"], np.asarray(out["alive"]))
+    expected = existence_probability(phi, params, hidden)[0]
+    emitted = _emitted_scores(out)
+    assert len(emitted) == 2
+    for slot, tid in enumerate(out["track_id"][0][:2].tolist()):
+        assert emitted[tid] == pytest.approx(float(expected[slot]), rel=1e-6)
+    # the default (no existence model) outputs the last matched detection score
+    assert sorted(_emitted_scores(_run(TrackerConfig.preset("dmstrack"), frames)[1][-1])
+                  .values()) == pytest.approx([0.2, 0.8])
+
+
+def test_existence_config_validation():
+    with pytest.raises(ValueError, match="existence needs"):
+        TrackerConfig(existence=(1.0, 2.0))
+    with pytest.raises(ValueError, match="existence_hidden"):
+        TrackerConfig(existence_hidden=(0,))
+    with pytest.raises(ValueError, match="birth_gap"):
+        TrackerConfig(birth_gap=-1.0)
+    bad = list(_random_params(()))
+    bad[0] = float("nan")
+    with pytest.raises(ValueError, match="finite"):
+        TrackerConfig(existence=tuple(bad))
+
+
+def test_tp_labels_one_to_one_at_the_iou_threshold():
+    box = np.array([1.5, 2.0, 4.0, 10.0, -1.0, 5.0, 0.0])
+    shifted = box + np.array([0, 0, 0, 3.5, 0, 0, 0])  # IoU 0.07 with box
+    frame = np.array([0, 0, 1, 2])
+    boxes = np.stack([box, box, shifted, box])
+    gt_frame, gt = np.array([0, 1]), np.stack([box, box])
+    assert tp_labels(frame, boxes, gt_frame, gt, iou_threshold=0.25).tolist() == [
+        True, False, False, False]
+
+
+def test_fit_existence_separates_and_round_trips(tmp_path):
+    rng = np.random.default_rng(0)
+    phi = rng.normal(size=(4000, F))
+    label = (phi[:, 0] - 0.5 * phi[:, 4] + 0.2 * rng.normal(size=4000)) > 0
+    config = ExistenceConfig(detections=("unused",), labels="unused", hidden=(8,), steps=150,
+                             batch_size=1024, seed=0)
+    params = fit_existence(phi, label, config)
+    assert params == fit_existence(phi, label, config)  # the seed fixes the fit
+    p = existence_probability(phi, params, (8,))
+    accuracy = np.mean((p > 0.5) == label)
+    assert accuracy > 0.9
+    path = tmp_path / "existence.json"
+    path.write_text(json.dumps({"format": FORMAT, "features": list(EXISTENCE_FEATURES),
+                                "hidden": [8], "params": params}))
+    assert load_existence(path) == (tuple(params), (8,))
+    path.write_text(json.dumps({"format": FORMAT, "features": ["confidence"], "hidden": [],
+                                "params": []}))
+    with pytest.raises(ValueError, match="features"):
+        load_existence(path)
+    path.write_text("{not json")
+    with pytest.raises(ValueError, match="existence.json"):
+        load_existence(path)
+
+
+def test_track_config_with_existence_checkpoint(tmp_path):
+    folders = _write_layout(tmp_path)
+    params = list(_random_params(()))
+    ckpt = tmp_path / "existence.json"
+    ckpt.write_text(json.dumps({"format": FORMAT, "features": list(EXISTENCE_FEATURES),
+                                "hidden": [], "params": params}))
+    cfg = tmp_path / "strict.yaml"
+    cfg.write_text(f"preset: dmstrack\noverrides:\n  min_hits: 0\nexistence: {ckpt}\n")
+    config = load_run_config(cfg).tracker_config()
+    assert config.existence == tuple(params) and config.min_hits == 0
+    out = tmp_path / "out"
+    assert cli.main(["track", "--config", str(cfg), "--detections", *folders, "--out", str(out),
+                     "--seqmap", str(tmp_path / "seqmap.txt")]) == 0
+    scores = [float(line.split()[-1]) for line in (out / "0000.txt").read_text().splitlines()]
+    assert scores and all(0.0 < s < 1.0 for s in scores)
+    assert not set(scores) <= {0.9, 0.2}  # the existence probabilities, not detection scores
