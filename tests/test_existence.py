@@ -4,6 +4,7 @@ probability, checkpoint, learner) and its use through ``trackenv track --config`
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,6 +24,7 @@ from trackenv.tracker import (
 )
 
 F = len(EXISTENCE_FEATURES)
+REPO = Path(__file__).resolve().parents[1]
 BOX = (4.0, 2.0, 1.5)  # l, w, h
 
 
@@ -227,3 +229,18 @@ def test_track_config_with_existence_checkpoint(tmp_path):
     scores = [float(line.split()[-1]) for line in (out / "0000.txt").read_text().splitlines()]
     assert scores and all(0.0 < s < 1.0 for s in scores)
     assert not set(scores) <= {0.9, 0.2}  # the existence probabilities, not detection scores
+
+
+def test_shipped_strict_config_on_the_v2v4real_test_split(v2v4real, tmp_path, monkeypatch):
+    """Issue 8's bar: ``strict`` AMOTA >= 0.38 and ``reference`` >= 0.439 on the test split."""
+    from trackenv.metrics import evaluate_folders
+
+    monkeypatch.chdir(REPO)
+    out = tmp_path / "out"
+    det = v2v4real / "detections" / "pointpillars" / "test"
+    assert cli.main(["track", "--config", "configs/strict_v2v4real.yaml", "--detections",
+                     str(det / "ego"), str(det / "1"), "--out", str(out)]) == 0
+    labels = v2v4real / "labels" / "test"
+    strict = evaluate_folders(out, labels, protocol="strict")
+    reference = evaluate_folders(out, labels, protocol="reference")
+    assert strict["AMOTA"] >= 0.38 and reference["AMOTA"] >= 0.439
