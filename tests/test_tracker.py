@@ -207,6 +207,19 @@ def test_gradients_flow_to_residuals():
     assert torch.autograd.gradcheck(lambda r: final_state(r)[0].sum(0), (res,), fast_mode=True)
 
 
+def test_non_finite_residuals_are_an_error_naming_the_detection():
+    cfg = TrackerConfig.preset("dmstrack")
+    boxes, score, mask = _frame([[_box(0.0, 2.0), _box(9.0, 2.0)], [_box(0.1, 2.0)]], n_det=2)
+    res = torch.zeros(1, 2, 2, 10)
+    res[0, 1, 1, 4] = float("nan")  # padding: ignored
+    tracker.step(tracker.init_state(1, cfg), boxes, score, mask, cfg, residuals=res)
+    res[0, 0, 1, 2] = float("inf")
+    for grad in (False, True):
+        with pytest.raises(ValueError, match="CAV 0, detection 1, component 2 is inf"):
+            tracker.step(tracker.init_state(1, cfg), boxes, score, mask, cfg,
+                         residuals=res.clone().requires_grad_(grad))
+
+
 @pytest.mark.parametrize("preset", ["ab3dmot", "dmstrack"])
 def test_gradient_path_and_numpy_path_are_bitwise_identical(preset):
     cfg = TrackerConfig.preset(preset, capacity=2)  # growth and compaction on both paths

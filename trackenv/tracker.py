@@ -612,6 +612,13 @@ def _step_arrays(s: dict, boxes, score, mask_np: np.ndarray, config: TrackerConf
     if residuals is None:
         p0_det = r_det = None
     else:
+        bad = ~np.isfinite(xp.numpy(residuals)) & mask_np[..., None]
+        if bad.any():
+            b, c, d, k = np.argwhere(bad)[0]
+            raise ValueError(
+                f"covariance residuals must be finite: environment {b}, CAV {c}, detection {d},"
+                f" component {k} is {xp.numpy(residuals)[b, c, d, k]}"
+            )
         p0_det = kalman.diagonal_from_residuals(residuals, config.p0_diag,
                                                 min_variance=config.min_variance)
         r_det = kalman.diagonal_from_residuals(residuals[..., :kalman.DIM_Z], config.r_diag,
