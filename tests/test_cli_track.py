@@ -78,6 +78,23 @@ def test_batch_option_gives_the_same_files(layout):
         assert (root / "a" / name).read_text() == (root / "b" / name).read_text()
 
 
+@pytest.mark.parametrize("num_envs", ["1", "2", "5"])
+def test_num_envs_gives_the_same_files(layout, num_envs):
+    root, cavs, _ = layout
+    dets = ["--detections", str(cavs["ego"]), str(cavs["1"])]
+    assert cli.main(["track", *dets, "--out", str(root / "a")]) == 0
+    assert cli.main(["track", *dets, "--out", str(root / "b"), "--num-envs", num_envs]) == 0
+    for name in ("0000.txt", "0001.txt"):
+        assert (root / "a" / name).read_text() == (root / "b" / name).read_text()
+
+
+def test_num_envs_must_be_positive(layout, capsys):
+    root, cavs, _ = layout
+    assert cli.main(["track", "--detections", str(cavs["ego"]), "--out", str(root / "a"),
+                     "--num-envs", "0"]) == 2
+    assert "num_envs must be an integer >= 1 (0)" in capsys.readouterr().err
+
+
 def test_seqmap_discovery_and_override(layout, tmp_path):
     root, cavs, entries = layout
     assert track.find_seqmap(cavs["ego"]) == root / "labels" / "test" / "seqmap.txt"

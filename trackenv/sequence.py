@@ -276,14 +276,20 @@ class TrackingRun:
 
 def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
                     config: tracker.TrackerConfig, *, batch: bool = True,
-                    residual_fn: ResidualFn | None = None,
+                    num_envs: int | None = None, residual_fn: ResidualFn | None = None,
                     progress: Callable[[int], None] | None = None) -> TrackingRun:
     """Track every sequence of ``seqmap`` from the detection ``folders`` (one per CAV, the
-    receiver first): all sequences as one batch (``batch=True``) or one at a time."""
+    receiver first): all sequences as one batch (``batch=True``), one at a time, or (``num_envs``
+    given, overriding ``batch``) ``num_envs`` sequences at a time, each batch one call of
+    :func:`run_batch` with ``num_envs`` environments. The results do not depend on the grouping."""
+    if num_envs is not None and (isinstance(num_envs, bool) or not isinstance(num_envs, int)
+                                 or num_envs < 1):
+        raise ValueError(f"num_envs must be an integer >= 1 ({num_envs!r})")
     start = time.perf_counter()
     loaded = load_detection_folders(list(folders), list(seqmap))
     sequences = [(entry, loaded[entry.name]) for entry in seqmap]
-    groups = [sequences] if batch else [[s] for s in sequences]
+    size = num_envs if num_envs is not None else (len(sequences) if batch else 1)
+    groups = [sequences[i:i + size] for i in range(0, len(sequences), size)]
     padded = [pad_detections(g) for g in groups]
     load_seconds = time.perf_counter() - start
     start = time.perf_counter()

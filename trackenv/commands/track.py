@@ -93,6 +93,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              " of the same split)")
     parser.add_argument("--batch", action="store_true",
                         help="track all sequences as one batch (same results, faster)")
+    parser.add_argument("--num-envs", type=int, default=None, metavar="N",
+                        help="track N sequences at a time as one batch of N environments"
+                             " (vectorized evaluation; same results)")
     parser.add_argument("--config", metavar="FILE", default=None,
                         help="YAML: tracker preset, overrides of its fields, optional policy"
                              " checkpoint (replaces --preset; --policy overrides its policy)")
@@ -152,13 +155,14 @@ def policy_residual_fn(path, *, num_cavs: int):
 
 
 def track_to_folder(folders, out, config: TrackerConfig, seqmap, *, batch: bool = False,
-                    residual_fn=None, progress: bool = True) -> TrackingRun:
+                    num_envs: int | None = None, residual_fn=None,
+                    progress: bool = True) -> TrackingRun:
     """Track ``folders`` over ``seqmap`` (entries) and write ``out/NNNN.txt`` for every sequence."""
     total = sum(entry.num_frames for entry in seqmap)
     with tqdm(total=total, unit="frame", file=sys.stderr, delay=PROGRESS_DELAY_S,
               mininterval=PROGRESS_REFRESH_S, disable=not progress) as bar:
-        result = track_sequences(folders, seqmap, config, batch=batch, residual_fn=residual_fn,
-                                 progress=bar.update)
+        result = track_sequences(folders, seqmap, config, batch=batch, num_envs=num_envs,
+                                 residual_fn=residual_fn, progress=bar.update)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     for entry in seqmap:
@@ -256,8 +260,11 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
         residual_fn = policy_residual_fn(policy, num_cavs=len(args.detections))
     if oracle is not None and (preset or default_preset(len(args.detections))) != "dmstrack":
         raise ValueError("--covariance oracle needs the dmstrack preset")
+    if args.num_envs is not None and (args.batch or oracle is not None):
+        raise ValueError("--num-envs excludes --batch and --covariance oracle (one batch)")
     # the oracle indexes the sequences of one batch
     result = track_to_folder(args.detections, args.out, config, seqmap,
-                             batch=args.batch or oracle is not None, residual_fn=residual_fn)
+                             batch=args.batch or oracle is not None, num_envs=args.num_envs,
+                             residual_fn=residual_fn)
     print(summary(result))
     return 0
