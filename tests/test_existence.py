@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from test_tracker_strict import _emitted_scores, _frame, _run, _write_layout
 
 from learners.existence import ExistenceConfig, fit_existence, tp_labels
 from trackenv import cli, tracker
 from trackenv.commands.track import load_run_config
-from trackenv.data.v2v4real import DetectionTable, SeqMapEntry, write_detections, write_seqmap
 from trackenv.existence import FORMAT, load_existence
 from trackenv.tracker import (
     EXISTENCE_FEATURES,
@@ -25,53 +25,6 @@ from trackenv.tracker import (
 
 F = len(EXISTENCE_FEATURES)
 REPO = Path(__file__).resolve().parents[1]
-BOX = (4.0, 2.0, 1.5)  # l, w, h
-
-
-def _frame(dets_per_cav, n_det=3):
-    """``[[(x, z, score), ...] per CAV]`` -> boxes (1, C, D, 7), score (1, C, D), mask."""
-    boxes = torch.ones(1, len(dets_per_cav), n_det, 7, dtype=torch.float64)
-    score = torch.zeros(1, len(dets_per_cav), n_det, dtype=torch.float64)
-    mask = torch.zeros(1, len(dets_per_cav), n_det, dtype=torch.bool)
-    for c, dets in enumerate(dets_per_cav):
-        for d, (x, z, s) in enumerate(dets):
-            boxes[0, c, d] = torch.tensor([x, -1.0, z, 0.0, *BOX], dtype=torch.float64)
-            score[0, c, d], mask[0, c, d] = s, True
-    return boxes, score, mask
-
-
-def _run(config, frames):
-    state, outs = tracker.init_state(1, config), []
-    for dets in frames:
-        state, out = tracker.step(state, *_frame(dets), config)
-        outs.append(out)
-    return state, outs
-
-
-def _emitted_scores(out):
-    emit = out["emit"][0]
-    return dict(zip(out["track_id"][0][emit].tolist(), out["score"][0][emit].tolist(),
-                    strict=True))
-
-
-def _write_layout(tmp_path):
-    """Two CAVs, one sequence of 6 frames: a car at x = 10 (score 0.9) and one at 30 (0.2)."""
-    rng = np.random.default_rng(0)
-    n_frames, entry = 6, SeqMapEntry("0000", 0, 5)
-    folders = []
-    for cav in ("ego", "1"):
-        n = 2 * n_frames
-        xyz = np.stack([np.tile([10.0, 30.0], n_frames) + rng.normal(0, 0.1, n),
-                        np.full(n, -1.0), np.full(n, 5.0)], 1)
-        table = DetectionTable(
-            frame=np.repeat(np.arange(n_frames), 2), type=np.full(n, 2), box2d=np.zeros((n, 4)),
-            score=np.tile([0.9, 0.2], n_frames), alpha=np.zeros(n),
-            box3d=np.concatenate([np.tile([1.5, 2.0, 4.0], (n, 1)), xyz, np.zeros((n, 1))], 1))
-        (tmp_path / cav).mkdir()
-        write_detections(tmp_path / cav / "0000.txt", table)
-        folders.append(str(tmp_path / cav))
-    write_seqmap(tmp_path / "seqmap.txt", [entry])
-    return folders
 
 
 def test_birth_gap_suppresses_a_second_cavs_duplicate():
