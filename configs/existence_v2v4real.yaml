@@ -2,8 +2,8 @@
 #   python -m learners.existence --config configs/existence_v2v4real.yaml
 # writes checkpoints/v2v4real_existence.json, which configs/strict_v2v4real.yaml names.
 # The tracker behind it: the multi-sensor KF (constant covariance) that outputs every live
-# track (min_hits 0) and keeps a track through two missed frames (max_age 3); the existence
-# score decides how each box ranks.
+# track (min_hits 0; the life cycle otherwise the preset's, max_age 2); the existence score
+# decides how each box ranks. Life cycle chosen by bench/existence_sweep.py (train, held out).
 detections:
   - ../shared/data/v2v4real/detections/pointpillars/train/ego
   - ../shared/data/v2v4real/detections/pointpillars/train/1
@@ -11,7 +11,6 @@ labels: ../shared/data/v2v4real/labels/train
 preset: dmstrack
 overrides:
   min_hits: 0
-  max_age: 3
 hidden: [32, 32]
 steps: 400
 batch_size: 8192
