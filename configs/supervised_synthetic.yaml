@@ -30,6 +30,8 @@ weight_decay: 0.00001
 grad_clip: 1.0
 gate: 2.0
 seed: 0
+filter:
+  capacity: 384  # track slots per lane: the calibrated generator needs > 192
 select: amota
 protocol: reference
 out_dir: runs/supervised_synthetic

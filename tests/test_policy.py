@@ -132,6 +132,20 @@ def test_tanh_normal_log_prob_matches_change_of_variables():
                                torch.where(mask.unsqueeze(-1), torch.tanh(loc), 0.0))
 
 
+def test_tanh_normal_stored_log_prob_is_recomputable_when_saturated():
+    """A saturated mean (float32 tanh(12) is exactly 1): samples stay inside (-1, 1), the
+    log-probability written at sampling is the one ``log_prob`` recomputes (PPO's ratio is 1 at
+    unchanged parameters), and the mode is still the network's ``tanh(loc)``."""
+    gen = torch.Generator().manual_seed(5)
+    loc = 12.0 * torch.sign(torch.randn(B, C, D, 10, generator=gen))
+    mask = torch.ones(B, C, D, dtype=torch.bool)
+    dist = MaskedTanhNormal(loc, torch.full_like(loc, 0.05), mask)
+    a, lp = dist.rsample_and_log_prob()
+    assert (a.abs() < 1).all() and torch.isfinite(lp).all()
+    torch.testing.assert_close(torch.exp(dist.log_prob(a) - lp), torch.ones(B))
+    assert (dist.mode.abs() == 1).all()
+
+
 def test_masked_normal_log_prob_and_entropy():
     gen = torch.Generator().manual_seed(4)
     loc = torch.randn(B, C, D, 10, generator=gen, dtype=torch.float64)

@@ -280,15 +280,27 @@ class MaskedTanhNormal(_MaskedBase):
     """
 
     EPS = 1e-6
+    LOC_MAX = 4.0  # tanh(4) = 0.99933: the pre-tanh mean is clamped here when sampling
+
+    def __init__(self, loc: torch.Tensor, scale: torch.Tensor, mask: torch.Tensor):
+        """The Normal's mean is ``clamp(loc, -LOC_MAX, LOC_MAX)``: beyond it ``tanh`` rounds
+        to +-1 within a few standard deviations, ``atanh`` of the action no longer recovers the
+        draw and log-probability ratios blow up. The mode stays ``tanh(loc)`` (the network's
+        deterministic action)."""
+        super().__init__(loc.clamp(-self.LOC_MAX, self.LOC_MAX), scale, mask)
+        self.loc = loc
 
     @staticmethod
     def _log_det(u: torch.Tensor) -> torch.Tensor:
         return 2.0 * (_LOG2 - u - F.softplus(-2.0 * u))
 
     def rsample_and_log_prob(self, sample_shape=_SCALAR):
-        u = self.base.rsample(sample_shape)
-        a = torch.where(self.mask, torch.tanh(u), 0.0)
-        return a, self._sum(self.base.log_prob(u) - self._log_det(u))
+        """The log-probability is :meth:`log_prob` of the returned action, not of the draw
+        ``u``: where ``tanh(u)`` rounds to +-1 (a saturated mean) the clamped ``atanh`` differs
+        from ``u``, and a stored log-probability the loss cannot recompute would make every
+        PPO ratio ``exp(log p_new(a) - log p_old(a))`` explode at unchanged parameters."""
+        a = torch.where(self.mask, torch.tanh(self.base.rsample(sample_shape)), 0.0)
+        return a, self.log_prob(a)
 
     def rsample(self, sample_shape=_SCALAR) -> torch.Tensor:
         return self.rsample_and_log_prob(sample_shape)[0]
@@ -299,7 +311,7 @@ class MaskedTanhNormal(_MaskedBase):
 
     @property
     def mode(self) -> torch.Tensor:
-        return torch.where(self.mask, torch.tanh(self.base.loc), 0.0)
+        return torch.where(self.mask, torch.tanh(self.loc), 0.0)
 
     @property
     def deterministic_sample(self) -> torch.Tensor:
