@@ -666,8 +666,7 @@ def _step_arrays(s: dict, boxes, score, mask_np: np.ndarray, config: TrackerConf
         emit = emit & (it[..., _SINCE] == 0)
     out_score = _existence_score(s, config, xp) if config.existence else fl[..., _SCORE]
     if config.single_cav_factor != 1.0:
-        cavs = it[..., _CAVS]
-        supported = (cavs & (cavs - 1)) != 0  # at least two bits: matched by two CAVs
+        supported = _seen_by_two_cavs(it[..., _CAVS])
         out_score = xp.where(supported, out_score, out_score * config.single_cav_factor)
     out = {
         "emit": emit, "box": fl[..., :kalman.DIM_Z], "track_id": it[..., _ID],
@@ -676,6 +675,11 @@ def _step_arrays(s: dict, boxes, score, mask_np: np.ndarray, config: TrackerConf
     }
     s["alive"] = alive & recent
     return s, out
+
+
+def _seen_by_two_cavs(cavs):
+    """``cavs (B, K)`` CAV bit sets -> whether at least two bits are set (two CAVs matched)."""
+    return (cavs & (cavs - 1)) != 0
 
 
 def existence_features(fl: np.ndarray, it: np.ndarray, alive: np.ndarray) -> np.ndarray:
@@ -694,7 +698,7 @@ def existence_features(fl: np.ndarray, it: np.ndarray, alive: np.ndarray) -> np.
     near = np.where(older, np.exp(-d2 / (2.0 * _NEAR_SCALE ** 2)), 0.0).max(-1)
     phi = [
         fl[..., _SCORE], np.log1p(hits), np.log1p(age), hits / (age + 1.0),
-        it[..., _SINCE] > 0, (cavs & (cavs - 1)) != 0, (cavs & 1) != 0,
+        it[..., _SINCE] > 0, _seen_by_two_cavs(cavs), (cavs & 1) != 0,
         np.hypot(xz[..., 0], xz[..., 1]) / _RANGE_SCALE, near,
         fl[..., 1], fl[..., 4], fl[..., 5], fl[..., 6], np.hypot(fl[..., 7], fl[..., 9]),
     ]
