@@ -729,6 +729,15 @@ def _detection_pool(sequences: list[SequenceTensors], gate: float) -> dict:
             for k, v in parts.items()}
 
 
+def _descend(loss: torch.Tensor, net: CovarianceNet, optimizer: torch.optim.Optimizer,
+             grad_clip: float) -> None:
+    """One optimiser step on ``loss``: gradients clipped to norm ``grad_clip``."""
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(net.parameters(), grad_clip)
+    optimizer.step()
+
+
 def nll_epoch(net: CovarianceNet, optimizer: torch.optim.Optimizer | None, pool: dict,
               config: SupervisedConfig, *, epoch: int) -> dict:
     """One pass of the Gaussian NLL ``0.5 sum_i (log d_i + e_i^2 / d_i)`` (mean over detections)
@@ -758,10 +767,7 @@ def nll_epoch(net: CovarianceNet, optimizer: torch.optim.Optimizer | None, pool:
             e = obs["err"]
             loss = 0.5 * (torch.log(d) + e * e / d).sum(-1).mean()  # Gaussian NLL
             if optimizer is not None:
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(net.parameters(), config.grad_clip)
-                optimizer.step()
+                _descend(loss, net, optimizer, config.grad_clip)
         losses.append(float(loss.detach()))
     return {"train_loss": float(np.mean(losses)), "pairs": int(sum(sizes)), "steps": n_steps,
             "seconds": time.perf_counter() - start}
@@ -811,10 +817,7 @@ def _epoch(net, optimizer, sequences, config: SupervisedConfig, *, epoch: int) -
             if count > 0:
                 loss = total / count
                 if optimizer is not None:
-                    optimizer.zero_grad(set_to_none=True)
-                    loss.backward()
-                    torch.nn.utils.clip_grad_norm_(net.parameters(), config.grad_clip)
-                    optimizer.step()
+                    _descend(loss, net, optimizer, config.grad_clip)
                 losses.append(float(loss.detach()))
                 pairs += count
             bank = detach_bank(bank)
