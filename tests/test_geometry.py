@@ -142,19 +142,74 @@ def test_intersection_and_hull_against_references():
 
 
 def test_two_bridge_hull_of_separated_boxes():
-    """Large calls take the two-bridge hull for pairs with disjoint bounding circles."""
+    """Pairs with disjoint bounding circles take the two-bridge hull: in the compiled numpy loop
+    always, on torch from ``_SPLIT_HULL_PAIRS`` pairs (smaller torch calls: the triangle test)."""
     rng = np.random.default_rng(4)
     a, b = _boxes(rng, 40, spread=30.0), _boxes(rng, 40, spread=30.0)
     b[:10, 3] = a[:10, 3]  # some parallel, lane-aligned pairs: collinear edges
     b[:10, 2], b[:10, 5] = a[:10, 2], a[:10, 5]
     assert 40 * 40 >= G._SPLIT_HULL_PAIRS
     hull = G.pairwise(G.footprint_hull_area, a, b)
-    small = G.pairwise(G.footprint_hull_area, a[:20], b[:20])  # below the split: fan only
-    np.testing.assert_allclose(hull[:20, :20], small, rtol=1e-12, atol=1e-9)
+    split = G.pairwise(G.footprint_hull_area, torch.tensor(a), torch.tensor(b)).numpy()
+    small = G.pairwise(G.footprint_hull_area, torch.tensor(a[:20]), torch.tensor(b[:20])).numpy()
+    np.testing.assert_allclose(split[:20, :20], small, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(hull, split, rtol=1e-12, atol=1e-9)
     ca, cb = G.footprint(a), G.footprint(b)
     for i, j in [(i, i) for i in range(10)] + [tuple(p) for p in rng.integers(0, 40, (150, 2))]:
         ref = ConvexHull(np.vstack([ca[i], cb[j]])).volume
         assert hull[i, j] == pytest.approx(ref, rel=1e-12, abs=1e-9)
+
+
+def _awkward_pairs(rng, n):
+    """Boxes ``a, b (n, 7)`` pairwise: identical, rotated by 90 degrees, nested, sharing an
+    edge, touching at a corner, far apart and random."""
+    a = _boxes(rng, n)
+    b = _boxes(rng, n)
+    kind = np.arange(n) % 7
+    b[kind == 0] = a[kind == 0]
+    rot = kind == 1
+    b[rot] = a[rot]
+    b[rot, 3] += math.pi / 2
+    nest = kind == 2
+    b[nest] = a[nest]
+    b[nest, 4:7] *= 0.5
+    edge = kind == 3  # same yaw and width, shifted by exactly one length along the box axis
+    b[edge] = a[edge]
+    b[edge, 0] += a[edge, 4] * np.cos(a[edge, 3])
+    b[edge, 2] -= a[edge, 4] * np.sin(a[edge, 3])
+    corner = kind == 4  # axis-aligned unit squares meeting at one corner
+    a[corner, 3] = b[corner, 3] = 0.0
+    a[corner, 4:6] = b[corner, 4:6] = 1.0
+    b[corner, 0], b[corner, 2] = a[corner, 0] + 1.0, a[corner, 2] + 1.0
+    far = kind == 5
+    b[far, 0] += 40.0
+    return a, b
+
+
+def test_compiled_numpy_loop_matches_the_torch_path():
+    """The numpy measures (compiled loop) equal the vectorized torch code in float64, elementwise
+    on awkward pairs and for all pairs of a crowded scene; ``gathered`` equals gather-then-call."""
+    rng = np.random.default_rng(7)
+    a, b = _awkward_pairs(rng, 700)
+    crowd_a, crowd_b = _boxes(rng, 30, spread=6.0), _boxes(rng, 35, spread=6.0)
+    for name, fn in [*G.MEASURES.items(), ("intersection", G.footprint_intersection),
+                     ("hull", G.footprint_hull_area)]:
+        ref = fn(torch.tensor(a), torch.tensor(b)).numpy()
+        np.testing.assert_allclose(fn(a, b), ref, rtol=1e-12, atol=1e-12, err_msg=name)
+        ref = G.pairwise(fn, torch.tensor(crowd_a), torch.tensor(crowd_b)).numpy()
+        np.testing.assert_allclose(G.pairwise(fn, crowd_a, crowd_b), ref, rtol=1e-12,
+                                   atol=1e-12, err_msg=name)
+    ia, ib = rng.integers(0, 30, 500), rng.integers(0, 35, 500)
+    np.testing.assert_allclose(G.gathered("giou_3d", crowd_a, crowd_b, ia, ib),
+                               G.giou_3d(crowd_a[ia], crowd_b[ib]), rtol=0, atol=0)
+    assert G.gathered("giou_3d", crowd_a, crowd_b, ia[:0], ib[:0]).shape == (0,)
+
+
+def test_compiled_loop_keeps_the_float_dtype():
+    rng = np.random.default_rng(8)
+    a, b = _boxes(rng, 4).astype(np.float32), _boxes(rng, 5).astype(np.float32)
+    assert G.pairwise("giou_3d", a, b).dtype == np.float32
+    assert G.pairwise("iou_bev", a.astype(np.float64), b).dtype == np.float64
 
 
 def test_hull_degenerate_point_sets():

@@ -40,22 +40,22 @@ __all__ = [
     "associate",
 ]
 
+_EMPTY = np.zeros(0, dtype=np.int64)
 OVERLAP_METRICS = ("giou_3d", "iou_3d", "giou_bev", "iou_bev")
 DISTANCE_METRICS = ("dist_3d", "dist_bev", "mahalanobis")
 METRICS = OVERLAP_METRICS + DISTANCE_METRICS
 ALGORITHMS = ("hungarian", "greedy")
 
 
-def affinity(det, trk, metric: str, *, innovation=None, corners=None):
+def affinity(det, trk, metric: str, *, innovation=None):
     """Affinity of broadcastable boxes ``det (..., 7)`` and ``trk (..., 7)`` -> ``(...)``.
 
     ``mahalanobis`` needs ``innovation (..., 7)``, the diagonal of ``S = H P H^T + R``; its
     distance is ``sqrt(sum(d^2 / S))`` with ``d = det - trk`` and the yaw difference folded into
-    ``[-pi/2, pi/2]`` as AB3DMOT does. ``corners``: optional precomputed footprints
-    (:func:`trackenv.geometry.footprint_intersection`). Numpy or torch.
+    ``[-pi/2, pi/2]`` as AB3DMOT does. Numpy or torch.
     """
     if metric in OVERLAP_METRICS or metric in ("dist_3d", "dist_bev"):
-        value = geometry.MEASURES[metric](det, trk, corners=corners)
+        value = geometry.MEASURES[metric](det, trk)
         return value if metric in OVERLAP_METRICS else -value
     if metric != "mahalanobis":
         raise ValueError(f"unknown affinity metric {metric!r}; expected one of {METRICS}")
@@ -117,19 +117,18 @@ def _finish(pairs: np.ndarray, aff: np.ndarray, min_aff: float) -> Matching:
     return Matching(pairs[ok].astype(np.int64), unmatched_dets.astype(np.int64), n_trk)
 
 
-def hungarian_match(aff: np.ndarray, min_aff: float) -> Matching:
-    """Hungarian assignment maximising the total affinity (``linear_sum_assignment(-aff)``)."""
-    aff = np.asarray(aff)
+def _hungarian_pairs(aff: np.ndarray) -> np.ndarray:
+    """Hungarian assignment ``(M, 2)`` maximising the total affinity
+    (``linear_sum_assignment(-aff)``), in row order."""
     if aff.size == 0:
-        return _finish(np.zeros((0, 2), dtype=np.int64), aff, min_aff)
+        return np.zeros((0, 2), dtype=np.int64)
     rows, cols = linear_sum_assignment(-aff)
-    return _finish(np.stack([rows, cols], 1), aff, min_aff)
+    return np.stack([rows, cols], 1)
 
 
-def greedy_match(aff: np.ndarray, min_aff: float) -> Matching:
-    """Greedy assignment: pairs by increasing cost ``-aff`` (stable sort of the flattened
-    matrix), first come first served."""
-    aff = np.asarray(aff)
+def _greedy_pairs(aff: np.ndarray) -> np.ndarray:
+    """Greedy assignment ``(M, 2)``: pairs by increasing cost ``-aff`` (stable sort of the
+    flattened matrix), first come first served, in match order."""
     n_det, n_trk = aff.shape
     order = np.argsort(-aff.reshape(-1), kind="stable")
     det_used = np.zeros(n_det, dtype=bool)
@@ -143,16 +142,35 @@ def greedy_match(aff: np.ndarray, min_aff: float) -> Matching:
         pairs.append((d, t))
         if len(pairs) == min(n_det, n_trk):
             break
-    return _finish(np.asarray(pairs, dtype=np.int64).reshape(-1, 2), aff, min_aff)
+    return np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+
+
+_ASSIGN = {"hungarian": _hungarian_pairs, "greedy": _greedy_pairs}
+
+
+def _assigner(algorithm: str):
+    if algorithm not in _ASSIGN:
+        raise ValueError(f"unknown matching algorithm {algorithm!r}; expected one of {ALGORITHMS}")
+    return _ASSIGN[algorithm]
+
+
+def hungarian_match(aff: np.ndarray, min_aff: float) -> Matching:
+    """Hungarian assignment maximising the total affinity (``linear_sum_assignment(-aff)``)."""
+    aff = np.asarray(aff)
+    return _finish(_hungarian_pairs(aff), aff, min_aff)
+
+
+def greedy_match(aff: np.ndarray, min_aff: float) -> Matching:
+    """Greedy assignment: pairs by increasing cost ``-aff`` (stable sort of the flattened
+    matrix), first come first served."""
+    aff = np.asarray(aff)
+    return _finish(_greedy_pairs(aff), aff, min_aff)
 
 
 def match(aff: np.ndarray, min_aff: float, algorithm: str) -> Matching:
     """:func:`hungarian_match` or :func:`greedy_match` by name."""
-    if algorithm == "hungarian":
-        return hungarian_match(aff, min_aff)
-    if algorithm == "greedy":
-        return greedy_match(aff, min_aff)
-    raise ValueError(f"unknown matching algorithm {algorithm!r}; expected one of {ALGORITHMS}")
+    aff = np.asarray(aff)
+    return _finish(_assigner(algorithm)(aff), aff, min_aff)
 
 
 @dataclass(frozen=True)
@@ -176,31 +194,6 @@ def _numpy(x, dtype=None):
     return np.asarray(x, dtype=dtype)
 
 
-def _associate_one(det, det_valid, trk, trk_valid, metric, min_aff, algorithm,
-                   affinity_dtype) -> BatchMatching:
-    """:func:`associate` for one environment: the valid boxes broadcast against each other."""
-    d, t = np.flatnonzero(det_valid), np.flatnonzero(trk_valid)
-    trk_to_det = np.full((1, len(trk_valid)), -1, dtype=np.int64)
-    det_to_trk = np.full((1, len(det_valid)), -1, dtype=np.int64)
-    births = np.full((1, len(det_valid)), -1, dtype=np.int64)
-    if len(d) and len(t):
-        a, b = det[d], trk[t]
-        corners = None
-        if metric in OVERLAP_METRICS:
-            corners = (geometry.footprint_complex(a)[:, None], geometry.footprint_complex(b)[None])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            values = affinity(a[:, None], b[None], metric, corners=corners)
-        result = match(values.astype(affinity_dtype), min_aff, algorithm)
-        md, mt = d[result.matches[:, 0]], t[result.matches[:, 1]]
-        trk_to_det[0, mt] = md
-        det_to_trk[0, md] = mt
-        new = d[result.unmatched_dets]
-    else:
-        new = d
-    births[0, :len(new)] = new
-    return BatchMatching(trk_to_det, det_to_trk, births, np.array([len(new)], dtype=np.int64))
-
-
 def associate(
     det, det_valid, trk, trk_valid, *, metric: str, threshold: float, algorithm: str,
     det_var=None, trk_var=None, affinity_dtype=np.float32,
@@ -215,65 +208,65 @@ def associate(
     """
     det_valid = _numpy(det_valid, bool)
     trk_valid = _numpy(trk_valid, bool)
+    assign = _assigner(algorithm)
     n_env, n_det = det_valid.shape
     n_trk = trk_valid.shape[1]
     min_aff = min_affinity(metric, threshold)
-    if n_env == 1 and metric != "mahalanobis":
-        return _associate_one(_numpy(det, np.float64)[0], det_valid[0], _numpy(trk, np.float64)[0],
-                              trk_valid[0], metric, min_aff, algorithm, affinity_dtype)
     # compact the valid boxes (environment-major); pairs index into them
-    dv, tv = det_valid.reshape(-1), trk_valid.reshape(-1)
-    det_slots, trk_slots = np.flatnonzero(dv), np.flatnonzero(tv)
+    det_slots = np.flatnonzero(det_valid.reshape(-1))
+    trk_slots = np.flatnonzero(trk_valid.reshape(-1))
     det_c = _numpy(det, np.float64).reshape(-1, 7)[det_slots]
     trk_c = _numpy(trk, np.float64).reshape(-1, 7)[trk_slots]
     n_d, n_k = det_valid.sum(1), trk_valid.sum(1)
     off_d = np.concatenate([[0], n_d.cumsum()])
     off_k = np.concatenate([[0], n_k.cumsum()])
     # all pairs of each environment, detection-major (the row order of its block), as indices
-    # into the compact arrays
-    env, pd, pk = np.nonzero(det_valid[:, :, None] & trk_valid[:, None, :])
-    dc = (dv.cumsum() - 1)[env * n_det + pd]
-    tc = (tv.cumsum() - 1)[env * n_trk + pk]
-    innovation = None
-    if metric == "mahalanobis":
-        if det_var is None or trk_var is None:
-            raise ValueError("metric 'mahalanobis' needs det_var and trk_var")
-        innovation = (_numpy(trk_var, np.float64).reshape(-1, 7)[trk_slots][tc]
-                      + _numpy(det_var, np.float64).reshape(-1, 7)[det_slots][dc])
-    corners = None
-    if metric in OVERLAP_METRICS and len(env):  # footprints once per box, gathered per pair
-        corners = (geometry.footprint_complex(det_c)[dc], geometry.footprint_complex(trk_c)[tc])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        values = affinity(det_c[dc], trk_c[tc], metric, innovation=innovation, corners=corners)
+    # into the compact arrays: pair q of block b is (q // n_k[b], q % n_k[b])
+    sizes = n_d * n_k
+    env = np.repeat(np.arange(n_env), sizes)
+    q = np.arange(int(sizes.sum())) - np.repeat(sizes.cumsum() - sizes, sizes)
+    dc = off_d[env] + q // n_k[env]
+    tc = off_k[env] + q % n_k[env]
+    if metric in OVERLAP_METRICS:  # one compiled loop, each box's footprint computed once
+        values = geometry.gathered(metric, det_c, trk_c, dc, tc)
+    else:
+        innovation = None
+        if metric == "mahalanobis":
+            if det_var is None or trk_var is None:
+                raise ValueError("metric 'mahalanobis' needs det_var and trk_var")
+            innovation = (_numpy(trk_var, np.float64).reshape(-1, 7)[trk_slots][tc]
+                          + _numpy(det_var, np.float64).reshape(-1, 7)[det_slots][dc])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            values = affinity(det_c[dc], trk_c[tc], metric, innovation=innovation)
     values = values.astype(affinity_dtype)
-    det_local = det_slots - np.repeat(np.arange(n_env) * n_det, n_d)
-    trk_local = trk_slots - np.repeat(np.arange(n_env) * n_trk, n_k)
-    trk_to_det = np.full((n_env, n_trk), -1, dtype=np.int64)
-    det_to_trk = np.full((n_env, n_det), -1, dtype=np.int64)
+    # assign block by block (rows and columns as compact indices), then gate and collect the
+    # births of all environments at once
+    starts = sizes.cumsum() - sizes
+    rows, cols, assigned = [_EMPTY], [_EMPTY], [np.zeros(0, dtype=values.dtype)]
+    for b in np.flatnonzero(sizes).tolist():
+        block = values[starts[b]:starts[b] + sizes[b]].reshape(n_d[b], n_k[b])
+        pairs = assign(block)
+        rows.append(pairs[:, 0] + off_d[b])
+        cols.append(pairs[:, 1] + off_k[b])
+        assigned.append(block[pairs[:, 0], pairs[:, 1]])
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    ok = gate(np.concatenate(assigned), min_aff)
+    det_local = det_slots % n_det  # compact -> slot within its environment
+    trk_local = trk_slots % n_trk
+    trk_to_det = np.full(n_env * n_trk, -1, dtype=np.int64)
+    det_to_trk = np.full(n_env * n_det, -1, dtype=np.int64)
+    trk_to_det[trk_slots[cols[ok]]] = det_local[rows[ok]]
+    det_to_trk[det_slots[rows[ok]]] = trk_local[cols[ok]]
+    # births per environment: never-assigned detections in index order, then rejected ones in
+    # match order (a stable sort by environment keeps both orders)
+    never = np.ones(len(det_slots), dtype=bool)
+    never[rows] = False
+    born = np.concatenate([np.flatnonzero(never), rows[~ok]])
+    det_env = det_slots // n_det
+    born = born[np.argsort(det_env[born], kind="stable")]
+    num_births = np.bincount(det_env[born], minlength=n_env)
     births = np.full((n_env, n_det), -1, dtype=np.int64)
-    num_births = np.zeros(n_env, dtype=np.int64)
-    m_env, m_det, m_trk = [], [], []
-    offset = 0
-    for b in range(n_env):
-        nd, nk = int(n_d[b]), int(n_k[b])
-        if nd == 0:
-            continue
-        d = det_local[off_d[b]:off_d[b] + nd]
-        if nk == 0:
-            births[b, :nd] = d
-            num_births[b] = nd
-            continue
-        size = nd * nk
-        result = match(values[offset:offset + size].reshape(nd, nk), min_aff, algorithm)
-        offset += size
-        m_env.append(np.full(len(result.matches), b))
-        m_det.append(d[result.matches[:, 0]])
-        m_trk.append(trk_local[off_k[b]:off_k[b] + nk][result.matches[:, 1]])
-        new = d[result.unmatched_dets]
-        births[b, :len(new)] = new
-        num_births[b] = len(new)
-    if m_env:
-        me, md, mt = np.concatenate(m_env), np.concatenate(m_det), np.concatenate(m_trk)
-        trk_to_det[me, mt] = md
-        det_to_trk[me, md] = mt
-    return BatchMatching(trk_to_det, det_to_trk, births, num_births)
+    rank = np.arange(len(born)) - np.repeat(num_births.cumsum() - num_births, num_births)
+    births[det_env[born], rank] = det_local[born]
+    return BatchMatching(trk_to_det.reshape(n_env, n_trk), det_to_trk.reshape(n_env, n_det),
+                         births, num_births)

@@ -5,24 +5,30 @@ pointing down, ``(x, z)`` the ground plane, ``ry`` the yaw about ``y`` with rota
 ``R(ry) = [[c, 0, s], [0, 1, 0], [-s, 0, c]]``. Files store ``(h, w, l, x, y, z, ry)``; the
 tracker works in the internal order ``(x, y, z, ry, l, w, h)`` (:func:`file_to_internal`).
 
-Every function accepts numpy arrays or torch tensors (the same code runs on both: numpy is the
-fast path for association without gradients, torch the differentiable one) and broadcasts over
-leading dimensions. The measures (IoU, GIoU, distances) are elementwise over broadcastable boxes
-in internal order; :func:`pairwise` evaluates ``a (..., D, 7)`` against ``b (..., K, 7)`` ->
-``(..., D, K)``. No Python loop runs over pairs:
+Every function accepts numpy arrays or torch tensors and broadcasts over leading dimensions.
+The measures (IoU, GIoU, distances) are elementwise over broadcastable boxes in internal order;
+:func:`pairwise` evaluates ``a (..., D, 7)`` against ``b (..., K, 7)`` -> ``(..., D, K)`` and
+:func:`gathered` the pairs ``(a[ia], b[ib])`` of index arrays.
 
-- footprint intersection of two convex polygons: the vertices of each inside the other plus the
-  proper edge crossings (fixed 24 candidates with a mask), sorted by angle about their centroid,
-  shoelace area;
-- convex hull of the 8 footprint corners (GIoU): fan about the leftmost point sorted by angle;
-  a point strictly inside a fan triangle is not a hull vertex (one vectorized test over the
-  35 triangles of 8 points).
+Two implementations of the overlap measures, tested against each other:
+
+- numpy (association, no gradients): one compiled loop over pairs (numba,
+  :func:`_overlap_kernel`), each box's corners computed once; pairs whose bounding circles meet
+  are clipped (Sutherland-Hodgman) and their hull found by Andrew's monotone chain, the others
+  (most) have no intersection and a two-bridge hull;
+- torch (differentiable), vectorized with no Python loop over pairs: footprint intersection as
+  the vertices of each polygon inside the other plus the proper edge crossings (fixed 24
+  candidates with a mask), sorted by angle about their centroid, shoelace area; hull of the 8
+  corners: a point strictly inside a triangle of the others is no hull vertex (one test over
+  280 triangles), the rest sorted by angle about their centroid.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 
+import numba
 import numpy as np
 import torch
 
@@ -50,6 +56,7 @@ __all__ = [
     "center_distance_bev",
     "MEASURES",
     "pairwise",
+    "gathered",
 ]
 
 FILE_TO_INTERNAL = (3, 4, 5, 6, 2, 1, 0)  # (h, w, l, x, y, z, ry) -> (x, y, z, ry, l, w, h)
@@ -61,7 +68,9 @@ HALF_PI = math.pi / 2.0
 THREE_HALF_PI = math.pi * 3.0 / 2.0
 _SPLIT_HULL_PAIRS = 1024  # from this many pairs the two-bridge hull of far pairs pays off
 _SORT_LAST = 10.0  # an angle above pi: masked-out points sort after every real one
-_SORT_FIRST = -10.0  # below -pi: duplicates of the hull pivot sort first
+_HULL_TOL = 1e-12  # relative cross-product tolerance of the hull's inside-a-triangle test
+_NEAR_SLACK = 1e-9  # bounding circles "meet" up to this relative ...
+_NEAR_FLOOR = 1e-12  # ... and absolute slack (squared distances): clipping never misses overlap
 
 
 class _TorchOps:
@@ -341,18 +350,15 @@ def _intersection_area_t(za, zb):
     return xp.clamp_min(_cross_c(rel, rel[_next(rel.shape[0])]).sum(0) / 2.0, 0.0)
 
 
-def _fan_triples(n: int):
-    """Fan triangles ``(i, k, j)``, ``1 <= i < k < j < n``, laid out ``(slot, group)`` with one
-    group per middle point ``k = 2 .. n-2`` (padded with the empty triangle ``(k, k, k)``);
-    returns ``(i, k, j)`` flat ``(slots * groups,)`` and the number of groups."""
-    groups = [[(i, k, j) for i in range(1, k) for j in range(k + 1, n)] for k in range(2, n - 1)]
-    width = max(len(g) for g in groups)
-    padded = [g + [(g[0][1],) * 3] * (width - len(g)) for g in groups]
-    grid = np.array(padded, dtype=np.int64).transpose(1, 0, 2).reshape(-1, 3)  # slot-major
-    return grid[:, 0], grid[:, 1], grid[:, 2], len(groups)
+def _other_triangles(n: int):
+    """For each point ``k`` of ``n``, every triangle ``(a, b, c)`` of the other points:
+    index arrays ``k, a, b, c`` flat ``(n * T,)``, point-major, ``T = C(n - 1, 3)``."""
+    rows = [(k, *t) for k in range(n)
+            for t in itertools.combinations([m for m in range(n) if m != k], 3)]
+    return tuple(np.array(col, dtype=np.int64) for col in zip(*rows, strict=True))
 
 
-_FAN_TRIPLES: dict[int, tuple] = {}
+_TRIANGLES: dict[int, tuple] = {}
 
 
 def convex_hull_area(points):
@@ -364,39 +370,34 @@ def convex_hull_area(points):
 def _hull_area_t(z):
     """Convex hull areas ``(P,)`` of point sets given points-major, ``z (N, P)`` complex.
 
-    The leftmost point (a hull vertex) is the pivot; the others are sorted by angle about it
-    (a monotone pseudo-angle ``dz / (dx + |dz|)``, ``dx >= 0``), which makes a fan. Point ``k``
-    of the fan is inside the hull of the others iff it lies strictly inside a fan triangle
-    ``(pivot, v_i, v_j)`` with ``i < k < j``: ``cross(v_j - v_i, v_k - v_i) > 0`` (the first and
-    last points of the fan are always on the hull). Each non-hull point is replaced by the last
-    hull point before it (repeats add no area) and the shoelace formula gives the area.
-    Collinear and duplicate points may be kept as vertices: they add 0.
+    A point is no hull vertex iff it lies strictly inside a triangle of the others
+    (Caratheodory; one vectorized test over the ``N * C(N - 1, 3)`` triangles, 280 for 8
+    points); "strictly" means every edge cross product beyond ``_HULL_TOL`` times the squared
+    size of the set, so rounding never removes a vertex through a degenerate triangle of
+    collinear points (a kept near-boundary point adds an area of that order). The hull
+    vertices, sorted by angle about their centroid (interior), give the area by the shoelace
+    formula; the others are replaced by the first vertex (repeats add no area).
+    Collinear and duplicate points stay as vertices: they add 0.
     """
     xp = _ops(z)
     n = z.shape[0]
     if n < 4:
         return xp.abs(_cross_c(z, z[_next(n)]).sum(0)) / 2.0
-    if n not in _FAN_TRIPLES:
-        _FAN_TRIPLES[n] = _fan_triples(n)
-    i, k, j, groups = _FAN_TRIPLES[n]
+    if n not in _TRIANGLES:
+        _TRIANGLES[n] = _other_triangles(n)
+    k, a, b, c = _TRIANGLES[n]
+    pk, pa, pb, pc = z[k], z[a], z[b], z[c]  # (n * T, P)
+    c1, c2, c3 = _cross_c(pb - pa, pk - pa), _cross_c(pc - pb, pk - pb), _cross_c(pa - pc, pk - pc)
+    rel = z - z.mean(0)
+    tol = _HULL_TOL * xp.amax(rel.real * rel.real + rel.imag * rel.imag, 0)  # (P,)
+    inside = (((c1 > tol) & (c2 > tol) & (c3 > tol))
+              | ((c1 < -tol) & (c2 < -tol) & (c3 < -tol)))
+    hull = ~inside.reshape(n, len(k) // n, -1).any(1)  # (N, P)
+    rel = z - (z * hull).sum(0) / hull.sum(0)
+    order = xp.argsort(xp.where(hull, xp.arctan2(rel.imag, rel.real), _SORT_LAST), 0)
     cols = _columns(z)
-    rel = z - z[z.real.argmin(0), cols]
-    span = rel.real + xp.abs(rel.imag)
-    positive = span > 0
-    key = xp.where(positive, rel.imag / xp.where(positive, span, 1.0), _SORT_FIRST)
-    rel = rel[xp.argsort(key, 0), cols]
-    vi = rel[i]
-    t = _cross_c(rel[j] - vi, rel[k] - vi)  # (slots * groups, P)
-    interior = xp.amax(t.reshape(t.shape[0] // groups, groups, t.shape[-1]), 0) > 0  # (groups, P)
-    if xp is _NumpyOps:
-        hull = np.ones(rel.shape, dtype=bool)
-        hull[2:n - 1] = ~interior
-        last = np.maximum.accumulate(np.where(hull, np.arange(n)[:, None], 0), 0)
-    else:
-        hull = torch.cat([torch.ones_like(interior[:2]), ~interior, torch.ones_like(interior[:1])])
-        index = torch.arange(n, device=z.device)[:, None]
-        last = torch.cummax(torch.where(hull, index, 0), 0)[0]
-    rel = rel[last, cols]
+    rel, hull = rel[order, cols], hull[order, cols]
+    rel = xp.where(hull, rel, rel[:1])
     return _cross_c(rel, rel[_next(n)]).sum(0) / 2.0
 
 
@@ -434,41 +435,264 @@ def _hull_area_disjoint_t(za, zb, u):
     return twice / 2.0
 
 
+# ----------------------------------------------------------------------------- compiled numpy path
+#
+# Scalar loops over pairs, compiled by numba (``error_model="numpy"``: x / 0 gives inf or nan as
+# numpy does). Corners are real ``(N, 4)`` arrays ``X``, ``Z``, counter-clockwise.
+
+_INTERSECTION, _HULL, _IOU_BEV, _GIOU_BEV, _IOU_3D, _GIOU_3D = range(6)
+_KERNEL = {"footprint_intersection": _INTERSECTION, "footprint_hull_area": _HULL,
+           "iou_bev": _IOU_BEV, "giou_bev": _GIOU_BEV, "iou_3d": _IOU_3D, "giou_3d": _GIOU_3D}
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+
+@_jit
+def _corners_kernel(boxes, cx, cz):
+    """Footprint corners of ``boxes (N, 7)`` into ``cx, cz (N, 4)`` (as :func:`footprint`)."""
+    for n in range(boxes.shape[0]):
+        x0, z0, ry = boxes[n, 0], boxes[n, 2], boxes[n, 3]
+        c, s = np.cos(ry), np.sin(ry)
+        hl, hw = boxes[n, 4] / 2.0, boxes[n, 5] / 2.0
+        for k in range(4):
+            lx = hl if k >= 2 else -hl  # local corners (-l, w), (-l, -w), (l, -w), (l, w) / 2
+            lz = hw if (k == 0 or k == 3) else -hw
+            cx[n, k] = x0 + (c * lx + s * lz)  # (x0 + i z0) + (c - i s)(lx + i lz)
+            cz[n, k] = z0 + (c * lz - s * lx)
+
+
+@_jit
+def _clip_area(ax, az, bx, bz, sx, sz, tx, tz):
+    """Area of the CCW quadrilateral ``(ax, az) (4,)`` clipped by each edge of the CCW
+    quadrilateral ``(bx, bz)`` (Sutherland-Hodgman). ``sx, sz, tx, tz (>= 8,)``: scratch."""
+    n = 4
+    for k in range(4):
+        sx[k], sz[k] = ax[k], az[k]
+    for j in range(4):
+        j1 = (j + 1) % 4
+        ex, ez = bx[j1] - bx[j], bz[j1] - bz[j]
+        m = 0
+        px, pz = sx[n - 1], sz[n - 1]
+        fp = ex * (pz - bz[j]) - ez * (px - bx[j])  # >= 0: p left of (inside) edge j
+        for k in range(n):
+            qx, qz = sx[k], sz[k]
+            fq = ex * (qz - bz[j]) - ez * (qx - bx[j])
+            if (fq >= 0.0) != (fp >= 0.0):  # p -> q crosses the edge's line: keep the crossing
+                t = fp / (fp - fq)
+                tx[m], tz[m] = px + t * (qx - px), pz + t * (qz - pz)
+                m += 1
+            if fq >= 0.0:
+                tx[m], tz[m] = qx, qz
+                m += 1
+            px, pz, fp = qx, qz, fq
+        n = m
+        if n < 3:
+            return 0.0
+        for k in range(n):
+            sx[k], sz[k] = tx[k], tz[k]
+    twice = 0.0  # shoelace
+    for k in range(n):
+        k1 = k + 1 if k + 1 < n else 0
+        twice += sx[k] * sz[k1] - sz[k] * sx[k1]
+    return max(twice / 2.0, 0.0)
+
+
+@_jit
+def _hull_area_chain(ax, az, bx, bz, px, pz, hx, hz):
+    """Area of the convex hull of the 8 corners of two quadrilaterals: Andrew's monotone chain
+    over the points sorted by ``(x, z)``; collinear points are dropped (``cross <= 0`` pops).
+    ``px, pz, hx, hz (>= 9,)``: scratch."""
+    for k in range(4):
+        px[k], pz[k] = ax[k], az[k]
+        px[k + 4], pz[k + 4] = bx[k], bz[k]
+    for k in range(1, 8):  # insertion sort by (x, z)
+        x, z = px[k], pz[k]
+        m = k - 1
+        while m >= 0 and (px[m] > x or (px[m] == x and pz[m] > z)):
+            px[m + 1], pz[m + 1] = px[m], pz[m]
+            m -= 1
+        px[m + 1], pz[m + 1] = x, z
+    h, low = 0, 0
+    for k in range(15):  # the lower chain over points 0..7, then the upper one back over 6..0
+        i = k if k < 8 else 14 - k
+        floor = 2 if k < 8 else low
+        # pop while the last turn is not strictly counter-clockwise: cross(h1 - h0, p - h0) <= 0
+        while h >= floor and ((hx[h - 1] - hx[h - 2]) * (pz[i] - hz[h - 2])
+                              - (hz[h - 1] - hz[h - 2]) * (px[i] - hx[h - 2])) <= 0.0:
+            h -= 1
+        hx[h], hz[h] = px[i], pz[i]
+        h += 1
+        if k == 7:
+            low = h + 1
+    twice = 0.0  # the chain ends where it started: shoelace over consecutive points
+    for k in range(h - 1):
+        twice += hx[k] * hz[k + 1] - hz[k] * hx[k + 1]
+    return twice / 2.0
+
+
+@_jit
+def _argmax4(v, offset):
+    """Index ``k`` in ``0..3`` of the largest ``v[offset + k]`` (the first one on ties)."""
+    best = 0
+    for k in range(1, 4):
+        if v[offset + k] > v[offset + best]:
+            best = k
+    return best
+
+
+@_jit
+def _hull_area_apart(ax, az, bx, bz, ux, uz, slope, top, bottom):
+    """Area of the convex hull of two CCW quadrilaterals that a line perpendicular to
+    ``u = (ux, uz)`` separates, ``u`` pointing from ``a`` to ``b``: the two bridges of
+    :func:`_hull_area_disjoint_t` (in the frame of ``u`` every ``w_ij = b_j - a_i`` points
+    right; the upper bridge has the slope ``min_i max_j s_ij`` of ``s_ij = w_z / w_x``, the
+    lower one ``max_i min_j s_ij``) and the chains between them. ``slope (16,)``,
+    ``top, bottom (4,)``: scratch."""
+    for i in range(4):
+        for j in range(4):
+            dx, dz = bx[j] - ax[i], bz[j] - az[i]
+            slope[4 * i + j] = (dz * ux - dx * uz) / (dx * ux + dz * uz)  # (b_j - a_i) conj(u)
+    for i in range(4):
+        t, b = slope[4 * i], slope[4 * i]
+        for j in range(1, 4):
+            t, b = max(t, slope[4 * i + j]), min(b, slope[4 * i + j])
+        top[i], bottom[i] = -t, b
+    i_up, i_lo = _argmax4(top, 0), _argmax4(bottom, 0)
+    j_up = _argmax4(slope, 4 * i_up)
+    for j in range(4):
+        top[j] = -slope[4 * i_lo + j]
+    j_lo = _argmax4(top, 0)
+    twice = (ax[i_lo] * bz[j_lo] - az[i_lo] * bx[j_lo]
+             + bx[j_up] * az[i_up] - bz[j_up] * ax[i_up])
+    k = j_lo
+    while k != j_up:  # b's chain j_lo -> j_up, then a's chain i_up -> i_lo (CCW)
+        k1 = (k + 1) % 4
+        twice += bx[k] * bz[k1] - bz[k] * bx[k1]
+        k = k1
+    k = i_up
+    while k != i_lo:
+        k1 = (k + 1) % 4
+        twice += ax[k] * az[k1] - az[k] * ax[k1]
+        k = k1
+    return twice / 2.0
+
+
+@_jit
+def _overlap_kernel(a, b, ia, ib, kind, out):
+    """``out[p]`` = measure ``kind`` of boxes ``a[ia[p]]`` and ``b[ib[p]]`` (internal order).
+
+    Pairs whose bounding circles are apart have no intersection and a two-bridge hull; the
+    others are clipped and their hull found by the monotone chain.
+    """
+    ax, az = np.empty((a.shape[0], 4)), np.empty((a.shape[0], 4))
+    bx, bz = np.empty((b.shape[0], 4)), np.empty((b.shape[0], 4))
+    _corners_kernel(a, ax, az)
+    _corners_kernel(b, bx, bz)
+    sx, sz, tx, tz = np.empty(16), np.empty(16), np.empty(16), np.empty(16)
+    top, bottom = np.empty(4), np.empty(4)
+    for p in range(ia.shape[0]):
+        i, j = ia[p], ib[p]
+        dx, dz = b[j, 0] - a[i, 0], b[j, 2] - a[i, 2]
+        reach = (np.sqrt(a[i, 4] ** 2 + a[i, 5] ** 2) + np.sqrt(b[j, 4] ** 2 + b[j, 5] ** 2)) / 2.0
+        near = dx * dx + dz * dz <= reach * reach * (1.0 + _NEAR_SLACK) + _NEAR_FLOOR
+        inter = _clip_area(ax[i], az[i], bx[j], bz[j], sx, sz, tx, tz) if near else 0.0
+        if kind == _INTERSECTION:
+            out[p] = inter
+            continue
+        hull = 0.0
+        if kind == _HULL or kind == _GIOU_BEV or kind == _GIOU_3D:
+            if near:
+                hull = _hull_area_chain(ax[i], az[i], bx[j], bz[j], sx, sz, tx, tz)
+            else:
+                hull = _hull_area_apart(ax[i], az[i], bx[j], bz[j], dx, dz, sx, top, bottom)
+        if kind == _HULL:
+            out[p] = hull
+            continue
+        if kind == _IOU_BEV or kind == _GIOU_BEV:
+            union = a[i, 4] * a[i, 5] + b[j, 4] * b[j, 5] - inter
+            out[p] = inter / union - ((hull - union) / hull if kind == _GIOU_BEV else 0.0)
+            continue
+        # 3D: a box spans y - h (top) to y (bottom)
+        ya, yb, ta, tb = a[i, 1], b[j, 1], a[i, 1] - a[i, 6], b[j, 1] - b[j, 6]
+        inter = inter * max(min(ya, yb) - max(ta, tb), 0.0)
+        union = a[i, 4] * a[i, 5] * a[i, 6] + b[j, 4] * b[j, 5] * b[j, 6] - inter
+        if kind == _IOU_3D:
+            out[p] = inter / union
+        else:
+            hull = hull * max(max(ya, yb) - min(ta, tb), 0.0)
+            out[p] = inter / union - (hull - union) / hull
+
+
+def _box_index(boxes, shape):
+    """Indices ``(P,)`` of the boxes ``(..., 7)`` broadcast to ``shape`` (flattened)."""
+    index = np.arange(math.prod(boxes.shape[:-1])).reshape(boxes.shape[:-1])
+    return np.broadcast_to(index, shape).reshape(-1)
+
+
+def _run_kernel(kind: int, a, b, ia, ib):
+    out = np.empty(len(ia))
+    _overlap_kernel(np.ascontiguousarray(a, dtype=np.float64),
+                    np.ascontiguousarray(b, dtype=np.float64),
+                    np.ascontiguousarray(ia, dtype=np.int64),
+                    np.ascontiguousarray(ib, dtype=np.int64), kind, out)
+    return out
+
+
+def gathered(measure, a, b, ia, ib):
+    """``measure(a[ia], b[ib]) (P,)`` for boxes ``a (Na, 7)``, ``b (Nb, 7)`` and pair indices
+    ``ia, ib (P,)`` (``measure`` as in :func:`pairwise`). On numpy the overlap measures run in
+    one compiled loop that computes each box's corners once; the rest gathers and calls."""
+    fn = _measure(measure)
+    if isinstance(a, torch.Tensor) or fn.__name__ not in _KERNEL:
+        return fn(a[ia], b[ib])
+    return _run_kernel(_KERNEL[fn.__name__], a, b, ia, ib)
+
+
+def _overlap_numpy(name: str, a, b):
+    """Elementwise overlap measure ``name`` (a key of ``_KERNEL``) of broadcastable numpy
+    boxes -> ``(...)``, in the boxes' floating dtype (float64 otherwise)."""
+    shape = _shape(a, b)
+    out = _run_kernel(_KERNEL[name], a.reshape(-1, 7), b.reshape(-1, 7),
+                      _box_index(a, shape), _box_index(b, shape)).reshape(shape)
+    real = np.result_type(a.dtype, b.dtype)
+    return out.astype(real, copy=False) if np.issubdtype(real, np.floating) else out
+
+
 # ----------------------------------------------------------------------------- box measures
 #
 # Every measure below is elementwise over broadcastable boxes ``a (..., 7)``, ``b (..., 7)``
 # -> ``(...)``; for all pairs pass ``a[..., :, None, :]`` and ``b[..., None, :, :]`` (or use
-# :func:`pairwise`). Footprints are computed per box before broadcasting.
+# :func:`pairwise`). Numpy inputs of the overlap measures run in the compiled loop
+# (:func:`_overlap_kernel`); torch inputs in the vectorized, differentiable code.
 
 
 def _shape(a, b):
     return np.broadcast_shapes(tuple(a.shape[:-1]), tuple(b.shape[:-1]))
 
 
-def _footprint_terms(a, b, corners, *, hull: bool):
-    """Footprint intersection area and (if ``hull``) hull area ``(...)`` of boxes ``a``, ``b``.
+def _footprint_terms(a, b, *, hull: bool):
+    """Footprint intersection area and (if ``hull``) hull area ``(...)`` of torch boxes.
 
-    Pairs whose bounding circles are disjoint (almost all) have no intersection and a
-    two-bridge hull (:func:`_hull_area_disjoint_t`); the others are clipped
-    (:func:`_intersection_area_t`) and their hull found by the fan test (:func:`_hull_area_t`).
+    Pairs whose bounding circles are disjoint (almost all) have no intersection and, in large
+    calls, a two-bridge hull (:func:`_hull_area_disjoint_t`); the others are clipped
+    (:func:`_intersection_area_t`) and their hull found by the triangle test (:func:`_hull_area_t`).
     """
     xp = _ops(a)
     shape = _shape(a, b)
-    fa, fb = corners if corners is not None else (footprint_complex(a), footprint_complex(b))
-    fa = _points_major(xp.broadcast_to(fa, shape + (4,)))  # (4, P) contiguous
-    fb = _points_major(xp.broadcast_to(fb, shape + (4,)))
+    fa = _points_major(xp.broadcast_to(footprint_complex(a), shape + (4,)))  # (4, P) contiguous
+    fb = _points_major(xp.broadcast_to(footprint_complex(b), shape + (4,)))
     dx, dz = a[..., 0] - b[..., 0], a[..., 2] - b[..., 2]
     ra = xp.sqrt(a[..., 4] ** 2 + a[..., 5] ** 2) / 2.0  # circumradius of the footprint
     rb = xp.sqrt(b[..., 4] ** 2 + b[..., 5] ** 2) / 2.0
     reach = ra + rb
-    near = xp.broadcast_to(dx * dx + dz * dz <= reach * reach * (1.0 + 1e-9) + 1e-12, shape)
+    near = xp.broadcast_to(dx * dx + dz * dz <= reach * reach * (1.0 + _NEAR_SLACK) + _NEAR_FLOOR,
+                           shape)
     near = near.reshape(-1)
     zeros = xp.broadcast_to(dx * 0.0, shape).reshape(-1)
     na, nb = _contiguous(fa[:, near]), _contiguous(fb[:, near])
     inter = xp.scatter_mask(zeros, near, _intersection_area_t(na, nb)).reshape(shape)
     if not hull:
         return inter, None
-    if near.shape[0] < _SPLIT_HULL_PAIRS:  # small calls: one fan call costs less
+    if near.shape[0] < _SPLIT_HULL_PAIRS:  # small calls: one triangle-test call costs less
         return inter, _hull_area_t(xp.concatenate([fa, fb], 0)).reshape(shape)
     far = ~near
     fa_far, fb_far = _contiguous(fa[:, far]), _contiguous(fb[:, far])
@@ -489,20 +713,21 @@ def _points_major(z):
     return _contiguous(z.reshape(-1, z.shape[-1]).T)
 
 
-def footprint_intersection(a, b, *, corners=None):
+def footprint_intersection(a, b):
     """Ground-plane intersection area ``(...)`` of the footprints of boxes ``a`` and ``b``.
 
-    Only pairs whose bounding circles meet are clipped; the others are exactly 0. ``corners``:
-    optional precomputed ``(footprint_complex(a), footprint_complex(b))``, broadcastable like
-    ``a`` and ``b``.
+    Only pairs whose bounding circles meet are clipped; the others are exactly 0.
     """
-    return _footprint_terms(a, b, corners, hull=False)[0]
+    if not isinstance(a, torch.Tensor):
+        return _overlap_numpy("footprint_intersection", a, b)
+    return _footprint_terms(a, b, hull=False)[0]
 
 
-def footprint_hull_area(a, b, *, corners=None):
-    """Area ``(...)`` of the convex hull of both footprints (8 corners); ``corners`` as in
-    :func:`footprint_intersection`."""
-    return _footprint_terms(a, b, corners, hull=True)[1]
+def footprint_hull_area(a, b):
+    """Area ``(...)`` of the convex hull of both footprints (8 corners)."""
+    if not isinstance(a, torch.Tensor):
+        return _overlap_numpy("footprint_hull_area", a, b)
+    return _footprint_terms(a, b, hull=True)[1]
 
 
 def vertical_extents(a, b):
@@ -515,33 +740,41 @@ def vertical_extents(a, b):
     return overlap, union
 
 
-def iou_bev(a, b, *, corners=None):
+def iou_bev(a, b):
     """Bird's-eye-view IoU of the footprints: ``I / (la wa + lb wb - I)``."""
-    inter = footprint_intersection(a, b, corners=corners)
+    if not isinstance(a, torch.Tensor):
+        return _overlap_numpy("iou_bev", a, b)
+    inter = footprint_intersection(a, b)
     return inter / (a[..., 4] * a[..., 5] + b[..., 4] * b[..., 5] - inter)
 
 
-def giou_bev(a, b, *, corners=None):
+def giou_bev(a, b):
     """BEV GIoU: ``I / U - (C - U) / C`` with ``C`` the hull area of both footprints."""
-    inter, hull = _footprint_terms(a, b, corners, hull=True)
+    if not isinstance(a, torch.Tensor):
+        return _overlap_numpy("giou_bev", a, b)
+    inter, hull = _footprint_terms(a, b, hull=True)
     union = a[..., 4] * a[..., 5] + b[..., 4] * b[..., 5] - inter
     return inter / union - (hull - union) / hull
 
 
-def iou_3d(a, b, *, corners=None):
+def iou_3d(a, b):
     """3D IoU: ``I = area * height_overlap``, ``IoU = I / (Va + Vb - I)``."""
+    if not isinstance(a, torch.Tensor):
+        return _overlap_numpy("iou_3d", a, b)
     overlap, _ = vertical_extents(a, b)
-    inter = footprint_intersection(a, b, corners=corners) * overlap
+    inter = footprint_intersection(a, b) * overlap
     va = a[..., 4] * a[..., 5] * a[..., 6]
     vb = b[..., 4] * b[..., 5] * b[..., 6]
     return inter / (va + vb - inter)
 
 
-def giou_3d(a, b, *, corners=None):
+def giou_3d(a, b):
     """3D GIoU: ``IoU3D - (C - U) / C``, ``U = Va + Vb - I``,
     ``C = hull area of both footprints * (max bottom - min top)``."""
+    if not isinstance(a, torch.Tensor):
+        return _overlap_numpy("giou_3d", a, b)
     overlap, union_h = vertical_extents(a, b)
-    area, hull = _footprint_terms(a, b, corners, hull=True)
+    area, hull = _footprint_terms(a, b, hull=True)
     inter = area * overlap
     va = a[..., 4] * a[..., 5] * a[..., 6]
     vb = b[..., 4] * b[..., 5] * b[..., 6]
@@ -550,8 +783,8 @@ def giou_3d(a, b, *, corners=None):
     return inter / union - (hull - union) / hull
 
 
-def center_distance_3d(a, b, *, corners=None):
-    """Distance of the geometric centres ``(x, y - h/2, z)`` (``corners`` is ignored)."""
+def center_distance_3d(a, b):
+    """Distance of the geometric centres ``(x, y - h/2, z)``."""
     xp = _ops(a)
     dx = a[..., 0] - b[..., 0]
     dy = (a[..., 1] - a[..., 6] / 2.0) - (b[..., 1] - b[..., 6] / 2.0)
@@ -559,8 +792,8 @@ def center_distance_3d(a, b, *, corners=None):
     return xp.sqrt(dx * dx + dy * dy + dz * dz)
 
 
-def center_distance_bev(a, b, *, corners=None):
-    """Ground-plane distance of the centres ``(x, z)`` (``corners`` is ignored)."""
+def center_distance_bev(a, b):
+    """Ground-plane distance of the centres ``(x, z)``."""
     xp = _ops(a)
     dx = a[..., 0] - b[..., 0]
     dz = a[..., 2] - b[..., 2]
@@ -577,11 +810,16 @@ MEASURES = {
 }
 
 
-def pairwise(measure, a, b):
-    """``measure`` (a function above or a key of :data:`MEASURES`) for all pairs of
-    ``a (..., D, 7)`` and ``b (..., K, 7)`` -> ``(..., D, K)``."""
+def _measure(measure):
+    """A measure function, given as itself or as a key of :data:`MEASURES`."""
     if isinstance(measure, str):
         if measure not in MEASURES:
             raise ValueError(f"unknown box measure {measure!r}; expected one of {sorted(MEASURES)}")
-        measure = MEASURES[measure]
-    return measure(a[..., :, None, :], b[..., None, :, :])
+        return MEASURES[measure]
+    return measure
+
+
+def pairwise(measure, a, b):
+    """``measure`` (a function above or a key of :data:`MEASURES`) for all pairs of
+    ``a (..., D, 7)`` and ``b (..., K, 7)`` -> ``(..., D, K)``."""
+    return _measure(measure)(a[..., :, None, :], b[..., None, :, :])
