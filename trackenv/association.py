@@ -40,7 +40,6 @@ __all__ = [
     "associate",
 ]
 
-_EMPTY = np.zeros(0, dtype=np.int64)
 OVERLAP_METRICS = ("giou_3d", "iou_3d", "giou_bev", "iou_bev")
 DISTANCE_METRICS = ("dist_3d", "dist_bev", "mahalanobis")
 METRICS = OVERLAP_METRICS + DISTANCE_METRICS
@@ -239,18 +238,17 @@ def associate(
         with np.errstate(divide="ignore", invalid="ignore"):
             values = affinity(det_c[dc], trk_c[tc], metric, innovation=innovation)
     values = values.astype(affinity_dtype)
-    # assign block by block (rows and columns as compact indices), then gate and collect the
-    # births of all environments at once
+    # assign block by block, then gate and collect the births of all environments at once
     starts = sizes.cumsum() - sizes
-    rows, cols, assigned = [_EMPTY], [_EMPTY], [np.zeros(0, dtype=values.dtype)]
-    for b in np.flatnonzero(sizes).tolist():
-        block = values[starts[b]:starts[b] + sizes[b]].reshape(n_d[b], n_k[b])
-        pairs = assign(block)
-        rows.append(pairs[:, 0] + off_d[b])
-        cols.append(pairs[:, 1] + off_k[b])
-        assigned.append(block[pairs[:, 0], pairs[:, 1]])
-    rows, cols = np.concatenate(rows), np.concatenate(cols)
-    ok = gate(np.concatenate(assigned), min_aff)
+    blocks = np.flatnonzero(sizes)
+    found = [assign(values[s:s + z].reshape(d, k)) for s, z, d, k in zip(
+        starts[blocks].tolist(), sizes[blocks].tolist(), n_d[blocks].tolist(),
+        n_k[blocks].tolist(), strict=True)]
+    pairs = np.concatenate([np.zeros((0, 2), dtype=np.int64), *found])  # (M, 2) block-local
+    block_of = np.repeat(blocks, [len(f) for f in found])
+    rows = pairs[:, 0] + off_d[block_of]  # compact indices
+    cols = pairs[:, 1] + off_k[block_of]
+    ok = gate(values[starts[block_of] + pairs[:, 0] * n_k[block_of] + pairs[:, 1]], min_aff)
     det_local = det_slots % n_det  # compact -> slot within its environment
     trk_local = trk_slots % n_trk
     trk_to_det = np.full(n_env * n_trk, -1, dtype=np.int64)
