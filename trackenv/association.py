@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
@@ -36,6 +37,7 @@ __all__ = [
     "gate",
     "hungarian_match",
     "greedy_match",
+    "greedy_assign",
     "match",
     "associate",
 ]
@@ -125,23 +127,50 @@ def _hungarian_pairs(aff: np.ndarray) -> np.ndarray:
     return np.stack([rows, cols], 1)
 
 
+@numba.njit(cache=True, nogil=True)
+def _greedy_kernel(cost, valid, env, row, col):
+    """Greedy pairs of every ``cost[b] (R, C)`` over its ``valid`` entries into ``env, row,
+    col``; returns how many. See :func:`greedy_assign`."""
+    n_env, n_row, n_col = cost.shape
+    flat, value = np.empty(n_row * n_col, np.int64), np.empty(n_row * n_col)
+    row_used, col_used = np.zeros(n_row, np.bool_), np.zeros(n_col, np.bool_)
+    n = 0
+    for b in range(n_env):
+        m = 0
+        for r in range(n_row):
+            for c in range(n_col):
+                if valid[b, r, c]:
+                    flat[m], value[m] = r * n_col + c, cost[b, r, c]
+                    m += 1
+        row_used[:] = False
+        col_used[:] = False
+        for q in np.argsort(value[:m], kind="mergesort"):
+            r, c = flat[q] // n_col, flat[q] % n_col
+            if row_used[r] or col_used[c]:
+                continue
+            row_used[r] = col_used[c] = True
+            env[n], row[n], col[n] = b, r, c
+            n += 1
+    return n
+
+
+def greedy_assign(cost, valid):
+    """Greedy one-to-one pairs per environment: the ``valid (B, R, C)`` entries of ``cost
+    (B, R, C)`` by increasing cost (stable: ties in row-major order), first come first served.
+    Returns ``(env, row, col)`` ``(M,)`` each, environment by environment in match order."""
+    cost = np.ascontiguousarray(cost, dtype=np.float64)
+    valid = np.ascontiguousarray(np.broadcast_to(valid, cost.shape))
+    size = cost.shape[0] * min(cost.shape[1], cost.shape[2])
+    env, row, col = (np.empty(size, dtype=np.int64) for _ in range(3))
+    n = _greedy_kernel(cost, valid, env, row, col)
+    return env[:n], row[:n], col[:n]
+
+
 def _greedy_pairs(aff: np.ndarray) -> np.ndarray:
     """Greedy assignment ``(M, 2)``: pairs by increasing cost ``-aff`` (stable sort of the
     flattened matrix), first come first served, in match order."""
-    n_det, n_trk = aff.shape
-    order = np.argsort(-aff.reshape(-1), kind="stable")
-    det_used = np.zeros(n_det, dtype=bool)
-    trk_used = np.zeros(n_trk, dtype=bool)
-    pairs = []
-    for flat in order.tolist():
-        d, t = divmod(flat, n_trk)
-        if det_used[d] or trk_used[t]:
-            continue
-        det_used[d] = trk_used[t] = True
-        pairs.append((d, t))
-        if len(pairs) == min(n_det, n_trk):
-            break
-    return np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    _, rows, cols = greedy_assign(-aff[None], True)
+    return np.stack([rows, cols], 1)
 
 
 _ASSIGN = {"hungarian": _hungarian_pairs, "greedy": _greedy_pairs}

@@ -813,23 +813,6 @@ def live_boxes(state_or_out: TensorDict):
     return state_or_out["x"][..., :kalman.DIM_Z], state_or_out["alive"]
 
 
-def _greedy_pairs(dist: np.ndarray, gate: float) -> np.ndarray:
-    """Greedy one-to-one pairs of a ``(G, N)`` distance matrix closer than ``gate``."""
-    n_trk = dist.shape[1]
-    flat = dist.reshape(-1)
-    order = np.argsort(flat, kind="stable")
-    order = order[flat[order] < gate]
-    used_g, used_t, pairs = set(), set(), []
-    for f in order.tolist():
-        g, t = divmod(f, n_trk)
-        if g in used_g or t in used_t:
-            continue
-        used_g.add(g)
-        used_t.add(t)
-        pairs.append((g, t))
-    return np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-
-
 def tracking_loss(state_or_out: TensorDict, gt_boxes, gt_mask, *, gate: float = 4.0):
     """DMSTrack's regression loss of one frame; returns ``(sum (B,), pairs (B,) int64)``.
 
@@ -849,16 +832,8 @@ def tracking_loss(state_or_out: TensorDict, gt_boxes, gt_mask, *, gate: float = 
         dist = geometry.pairwise(geometry.center_distance_bev, gt_boxes.detach(),
                                  box.detach()).numpy()
     live_np, gt_np = live.numpy(), gt_mask.detach().numpy().astype(bool)
-    envs, gts, trks = [], [], []
-    for b in range(batch):
-        g_idx, t_idx = np.flatnonzero(gt_np[b]), np.flatnonzero(live_np[b])
-        pairs = _greedy_pairs(dist[b][np.ix_(g_idx, t_idx)], gate)
-        envs.append(np.full(len(pairs), b))
-        gts.append(g_idx[pairs[:, 0]])
-        trks.append(t_idx[pairs[:, 1]])
-    env = torch.from_numpy(np.concatenate(envs).astype(np.int64))
-    gi = torch.from_numpy(np.concatenate(gts).astype(np.int64))
-    ti = torch.from_numpy(np.concatenate(trks).astype(np.int64))
+    env, gi, ti = map(torch.from_numpy, association.greedy_assign(
+        dist, gt_np[:, :, None] & live_np[:, None, :] & (dist < gate)))
     gt, trk = gt_boxes[env, gi], box[env, ti]
     obs = geometry.wrap_angle(trk[..., _YAW])
     pre, _ = geometry.orientation_correction(gt[..., _YAW], obs)
