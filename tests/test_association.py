@@ -115,6 +115,32 @@ def test_greedy_first_come_first_served_in_stable_cost_order():
         A.match(aff, -0.2, "auction")
 
 
+def _greedy_reference(cost, valid):
+    """Plain-Python greedy matching of one ``(R, C)`` matrix over its ``valid`` entries."""
+    cand = sorted((cost[r, c], r * cost.shape[1] + c) for r, c in np.argwhere(valid))
+    rows, cols, pairs = set(), set(), []
+    for _, flat in cand:  # ties by flat index, as a stable sort of the row-major entries
+        r, c = divmod(flat, cost.shape[1])
+        if r not in rows and c not in cols:
+            rows.add(r)
+            cols.add(c)
+            pairs.append((r, c))
+    return pairs
+
+
+def test_greedy_assign_equals_a_python_reference_per_environment():
+    rng = np.random.default_rng(11)
+    cost = rng.integers(0, 6, (5, 7, 9)).astype(np.float64)  # many exact ties
+    valid = rng.random((5, 7, 9)) < 0.6
+    valid[2] = False  # an environment with nothing to match
+    env, row, col = A.greedy_assign(cost, valid)
+    assert (np.diff(env) >= 0).all()
+    for b in range(5):
+        got = list(zip(row[env == b].tolist(), col[env == b].tolist(), strict=True))
+        assert got == _greedy_reference(cost[b], valid[b])
+    assert (env == 2).sum() == 0 and len(env) > 10
+
+
 def test_associate_batch_equals_per_environment_matching():
     rng = np.random.default_rng(3)
     det = _boxes(rng, 2 * 6).reshape(2, 6, 7)
