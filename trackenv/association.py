@@ -222,6 +222,50 @@ def _numpy(x, dtype=None):
     return np.asarray(x, dtype=dtype)
 
 
+@numba.njit(cache=True, nogil=True)
+def _pairs_kernel(det_valid, trk_valid, det_slot, trk_slot):
+    """All valid pairs of every environment, detection-major, as flat slot indices into
+    ``(B * D)`` and ``(B * K)`` (written to ``det_slot, trk_slot``)."""
+    n_env, n_det = det_valid.shape
+    n_trk = trk_valid.shape[1]
+    q = 0
+    for b in range(n_env):
+        for d in range(n_det):
+            if det_valid[b, d]:
+                for k in range(n_trk):
+                    if trk_valid[b, k]:
+                        det_slot[q], trk_slot[q] = b * n_det + d, b * n_trk + k
+                        q += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _matching_kernel(det_valid, n_trk, det_slot, trk_slot, ok, trk_to_det, det_to_trk, births,
+                     num_births):
+    """AB3DMOT's bookkeeping of all environments: the assigned pairs ``det_slot, trk_slot``
+    (flat slots, environment by environment in match order) that pass the gate (``ok``) are
+    matches; the births of each environment are its never-assigned valid detections in index
+    order, then its rejected ones in match order."""
+    n_env, n_det = det_valid.shape
+    assigned = np.zeros(n_env * n_det, np.bool_)
+    for m in range(len(det_slot)):
+        assigned[det_slot[m]] = True
+        if ok[m]:
+            trk_to_det[trk_slot[m]] = det_slot[m] % n_det
+            det_to_trk[det_slot[m]] = trk_slot[m] % n_trk
+    for b in range(n_env):
+        n = 0
+        for d in range(n_det):
+            if det_valid[b, d] and not assigned[b * n_det + d]:
+                births[b, n] = d
+                n += 1
+        num_births[b] = n
+    for m in range(len(det_slot)):
+        if not ok[m]:
+            b = det_slot[m] // n_det
+            births[b, num_births[b]] = det_slot[m] % n_det
+            num_births[b] += 1
+
+
 def associate(
     det, det_valid, trk, trk_valid, *, metric: str, threshold: float, algorithm: str,
     det_var=None, trk_var=None, affinity_dtype=np.float32,
@@ -230,70 +274,49 @@ def associate(
 
     Only valid detections (``det_valid (B, D)``) and tracks (``trk_valid (B, K)``) take part,
     tracks in slot order. The affinities of all valid pairs of all environments are computed in
-    one vectorized float64 call and stored as ``affinity_dtype`` (float32, as AB3DMOT does).
+    one float64 call (compiled for the overlap metrics) and stored as ``affinity_dtype``
+    (float32, as AB3DMOT does); each environment's block is then assigned on its own.
     ``mahalanobis`` needs ``det_var (B, D, 7)`` (diag R) and ``trk_var (B, K, 7)`` (diag of
     ``H P H^T``). Inputs may be numpy or torch; the result is numpy.
     """
-    det_valid = _numpy(det_valid, bool)
-    trk_valid = _numpy(trk_valid, bool)
+    det_valid = np.ascontiguousarray(_numpy(det_valid, bool))
+    trk_valid = np.ascontiguousarray(_numpy(trk_valid, bool))
     assign = _assigner(algorithm)
     n_env, n_det = det_valid.shape
     n_trk = trk_valid.shape[1]
     min_aff = min_affinity(metric, threshold)
-    # compact the valid boxes (environment-major); pairs index into them
-    det_slots = np.flatnonzero(det_valid.reshape(-1))
-    trk_slots = np.flatnonzero(trk_valid.reshape(-1))
-    det_c = _numpy(det, np.float64).reshape(-1, 7)[det_slots]
-    trk_c = _numpy(trk, np.float64).reshape(-1, 7)[trk_slots]
+    # every valid pair, block by block (environment-major, detection-major within a block)
     n_d, n_k = det_valid.sum(1), trk_valid.sum(1)
-    off_d = np.concatenate([[0], n_d.cumsum()])
-    off_k = np.concatenate([[0], n_k.cumsum()])
-    # all pairs of each environment, detection-major (the row order of its block), as indices
-    # into the compact arrays: pair q of block b is (q // n_k[b], q % n_k[b])
     sizes = n_d * n_k
-    env = np.repeat(np.arange(n_env), sizes)
-    q = np.arange(int(sizes.sum())) - np.repeat(sizes.cumsum() - sizes, sizes)
-    dc = off_d[env] + q // n_k[env]
-    tc = off_k[env] + q % n_k[env]
+    starts = sizes.cumsum() - sizes
+    det_slot, trk_slot = np.empty(int(sizes.sum()), np.int64), np.empty(int(sizes.sum()), np.int64)
+    _pairs_kernel(det_valid, trk_valid, det_slot, trk_slot)
+    det_flat = _numpy(det, np.float64).reshape(-1, 7)
+    trk_flat = _numpy(trk, np.float64).reshape(-1, 7)
     if metric in OVERLAP_METRICS:  # one compiled loop, each box's footprint computed once
-        values = geometry.gathered(metric, det_c, trk_c, dc, tc)
+        values = geometry.gathered(metric, det_flat, trk_flat, det_slot, trk_slot)
     else:
         innovation = None
         if metric == "mahalanobis":
             if det_var is None or trk_var is None:
                 raise ValueError("metric 'mahalanobis' needs det_var and trk_var")
-            innovation = (_numpy(trk_var, np.float64).reshape(-1, 7)[trk_slots][tc]
-                          + _numpy(det_var, np.float64).reshape(-1, 7)[det_slots][dc])
+            innovation = (_numpy(trk_var, np.float64).reshape(-1, 7)[trk_slot]
+                          + _numpy(det_var, np.float64).reshape(-1, 7)[det_slot])
         with np.errstate(divide="ignore", invalid="ignore"):
-            values = affinity(det_c[dc], trk_c[tc], metric, innovation=innovation)
+            values = affinity(det_flat[det_slot], trk_flat[trk_slot], metric,
+                              innovation=innovation)
     values = values.astype(affinity_dtype)
-    # assign block by block, then gate and collect the births of all environments at once
-    starts = sizes.cumsum() - sizes
     blocks = np.flatnonzero(sizes)
     found = [assign(values[s:s + z].reshape(d, k)) for s, z, d, k in zip(
         starts[blocks].tolist(), sizes[blocks].tolist(), n_d[blocks].tolist(),
         n_k[blocks].tolist(), strict=True)]
     pairs = np.concatenate([np.zeros((0, 2), dtype=np.int64), *found])  # (M, 2) block-local
     block_of = np.repeat(blocks, [len(f) for f in found])
-    rows = pairs[:, 0] + off_d[block_of]  # compact indices
-    cols = pairs[:, 1] + off_k[block_of]
-    ok = gate(values[starts[block_of] + pairs[:, 0] * n_k[block_of] + pairs[:, 1]], min_aff)
-    det_local = det_slots % n_det  # compact -> slot within its environment
-    trk_local = trk_slots % n_trk
-    trk_to_det = np.full(n_env * n_trk, -1, dtype=np.int64)
-    det_to_trk = np.full(n_env * n_det, -1, dtype=np.int64)
-    trk_to_det[trk_slots[cols[ok]]] = det_local[rows[ok]]
-    det_to_trk[det_slots[rows[ok]]] = trk_local[cols[ok]]
-    # births per environment: never-assigned detections in index order, then rejected ones in
-    # match order (a stable sort by environment keeps both orders)
-    never = np.ones(len(det_slots), dtype=bool)
-    never[rows] = False
-    born = np.concatenate([np.flatnonzero(never), rows[~ok]])
-    det_env = det_slots // n_det
-    born = born[np.argsort(det_env[born], kind="stable")]
-    num_births = np.bincount(det_env[born], minlength=n_env)
+    q = starts[block_of] + pairs[:, 0] * n_k[block_of] + pairs[:, 1]  # pair index
+    trk_to_det = np.full((n_env, n_trk), -1, dtype=np.int64)
+    det_to_trk = np.full((n_env, n_det), -1, dtype=np.int64)
     births = np.full((n_env, n_det), -1, dtype=np.int64)
-    rank = np.arange(len(born)) - np.repeat(num_births.cumsum() - num_births, num_births)
-    births[det_env[born], rank] = det_local[born]
-    return BatchMatching(trk_to_det.reshape(n_env, n_trk), det_to_trk.reshape(n_env, n_det),
-                         births, num_births)
+    num_births = np.zeros(n_env, dtype=np.int64)
+    _matching_kernel(det_valid, n_trk, det_slot[q], trk_slot[q], gate(values[q], min_aff),
+                     trk_to_det.reshape(-1), det_to_trk.reshape(-1), births, num_births)
+    return BatchMatching(trk_to_det, det_to_trk, births, num_births)
