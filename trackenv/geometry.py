@@ -447,9 +447,12 @@ _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 
 @_jit
-def _corners_kernel(boxes, cx, cz):
-    """Footprint corners of ``boxes (N, 7)`` into ``cx, cz (N, 4)`` (as :func:`footprint`)."""
+def _corners_kernel(boxes, used, cx, cz):
+    """Footprint corners of the ``used (N,)`` rows of ``boxes (N, 7)`` into ``cx, cz (N, 4)``
+    (as :func:`footprint`)."""
     for n in range(boxes.shape[0]):
+        if not used[n]:
+            continue
         x0, z0, ry = boxes[n, 0], boxes[n, 2], boxes[n, 3]
         c, s = np.cos(ry), np.sin(ry)
         hl, hw = boxes[n, 4] / 2.0, boxes[n, 5] / 2.0
@@ -583,10 +586,14 @@ def _overlap_kernel(a, b, ia, ib, kind, out):
     Pairs whose bounding circles are apart have no intersection and a two-bridge hull; the
     others are clipped and their hull found by the monotone chain.
     """
+    used_a, used_b = np.zeros(a.shape[0], np.bool_), np.zeros(b.shape[0], np.bool_)
+    for p in range(ia.shape[0]):  # corners of the boxes that take part only (padding may be nan)
+        used_a[ia[p]] = True
+        used_b[ib[p]] = True
     ax, az = np.empty((a.shape[0], 4)), np.empty((a.shape[0], 4))
     bx, bz = np.empty((b.shape[0], 4)), np.empty((b.shape[0], 4))
-    _corners_kernel(a, ax, az)
-    _corners_kernel(b, bx, bz)
+    _corners_kernel(a, used_a, ax, az)
+    _corners_kernel(b, used_b, bx, bz)
     sx, sz, tx, tz = np.empty(16), np.empty(16), np.empty(16), np.empty(16)
     top, bottom = np.empty(4), np.empty(4)
     for p in range(ia.shape[0]):
