@@ -19,10 +19,10 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
-from tensordict import TensorDict
 
 from trackenv import geometry, tracker
 from trackenv.data.v2v4real import (
@@ -151,10 +151,15 @@ def find_seqmap(folder) -> Path:
     )
 
 
-ResidualFn = Callable[[TensorDict], torch.Tensor]
+if TYPE_CHECKING:
+    from tensordict import TensorDict
+
+ResidualFn = Callable[["TensorDict"], torch.Tensor]
 
 
 def _frame_inputs(batch: DetectionBatch, t: int) -> TensorDict:
+    from tensordict import TensorDict  # only with a policy: it imports torch._dynamo (~2 s)
+
     frame = torch.as_tensor([e.first + t for e in batch.entries], dtype=torch.int64)
     return TensorDict(
         {"boxes": batch.boxes[t], "score": batch.score[t], "mask": batch.mask[t],

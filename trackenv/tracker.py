@@ -43,12 +43,15 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
-from tensordict import TensorDict
 
 from trackenv import association, geometry, kalman
+
+if TYPE_CHECKING:
+    from tensordict import TensorDict
 
 __all__ = [
     "TrackerConfig", "init_state", "step", "tracking_loss", "live_boxes", "EXISTENCE_FEATURES",
@@ -412,6 +415,8 @@ def _tensor(x):
 
 
 def _to_state(s: dict, batch: int) -> TensorDict:
+    from tensordict import TensorDict  # here: it imports torch._dynamo, ~2 s the NumPy path skips
+
     fl, it = s["fl"], s["it"]
     source = {
         "x": _tensor(fl[..., _X]),
@@ -740,6 +745,8 @@ def _existence_score(s: dict, config: TrackerConfig, xp):
 
 
 def _out_tensordict(out: dict, batch: int) -> TensorDict:
+    from tensordict import TensorDict  # see _to_state
+
     source = {k: _tensor(v) for k, v in out.items() if k != "extra"}
     if out["extra"]:
         slots = out["emit"].shape[1]
