@@ -125,7 +125,8 @@ class _TorchOps:
 
 
 class _NumpyOps:
-    """Array methods rather than ``np.`` functions where these go through Python wrappers."""
+    """Array methods rather than ``np.`` functions where these go through Python wrappers (the
+    public polygon functions on numpy; the box measures take the compiled loop instead)."""
 
     arctan2 = staticmethod(np.arctan2)
     cos = staticmethod(np.cos)
@@ -160,20 +161,6 @@ class _NumpyOps:
     @staticmethod
     def amax(x, axis):
         return x.max(axis=axis)
-
-    @staticmethod
-    def amin(x, axis):
-        return x.min(axis=axis)
-
-    @staticmethod
-    def scatter_mask(like, mask, values):
-        out = np.zeros_like(like)
-        out[mask] = values
-        return out
-
-    @staticmethod
-    def cumsum(x, axis):
-        return x.cumsum(axis=axis)
 
 
 def _ops(x):
