@@ -700,7 +700,9 @@ def existence_features(fl: np.ndarray, it: np.ndarray, alive: np.ndarray) -> np.
     d2 = ((xz[:, :, None] - xz[:, None]) ** 2).sum(-1)  # (B, K, K)
     order = it[..., _ORDER]
     older = alive[:, None, :] & (order[:, None, :] < order[:, :, None])
-    near = np.where(older, np.exp(-d2 / (2.0 * _NEAR_SCALE ** 2)), 0.0).max(-1)
+    near = np.zeros(d2.shape)
+    near[older] = np.exp(-d2[older] / (2.0 * _NEAR_SCALE ** 2))  # only pairs with a live track
+    near = near.max(-1)
     phi = [
         fl[..., _SCORE], np.log1p(hits), np.log1p(age), hits / (age + 1.0),
         it[..., _SINCE] > 0, _seen_by_two_cavs(cavs), (cavs & 1) != 0,
@@ -738,10 +740,13 @@ def existence_probability(phi: np.ndarray, params, hidden: tuple[int, ...] = ())
 
 
 def _existence_score(s: dict, config: TrackerConfig, xp):
-    """Existence probability ``(B, K)`` of the state's tracks (``config.existence``)."""
-    phi = existence_features(xp.numpy(s["fl"]), xp.numpy(s["it"]), xp.numpy(s["alive"]))
-    p = existence_probability(phi, config.existence, config.existence_hidden)
-    return xp.asarray(p.astype(xp.numpy(s["fl"]).dtype))
+    """Existence probability ``(B, K)`` of the state's live tracks (``config.existence``; 0 in
+    free slots)."""
+    fl, alive = xp.numpy(s["fl"]), xp.numpy(s["alive"])
+    phi = existence_features(fl, xp.numpy(s["it"]), alive)
+    p = np.zeros(alive.shape)
+    p[alive] = existence_probability(phi[alive], config.existence, config.existence_hidden)
+    return xp.asarray(p.astype(fl.dtype))
 
 
 def _out_tensordict(out: dict, batch: int) -> TensorDict:
