@@ -431,6 +431,8 @@ _INTERSECTION, _HULL, _IOU_BEV, _GIOU_BEV, _IOU_3D, _GIOU_3D = range(6)
 _KERNEL = {"footprint_intersection": _INTERSECTION, "footprint_hull_area": _HULL,
            "iou_bev": _IOU_BEV, "giou_bev": _GIOU_BEV, "iou_3d": _IOU_3D, "giou_3d": _GIOU_3D}
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+# per-pair helpers inlined at numba IR level: half the cost of a call per pair (measured)
+_jit_inline = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 
 
 @_jit
@@ -450,7 +452,7 @@ def _corners_kernel(boxes, used, cx, cz):
             cz[n, k] = z0 + (c * lz - s * lx)
 
 
-@_jit
+@_jit_inline
 def _clip_area(ax, az, bx, bz, sx, sz, tx, tz):
     """Area of the CCW quadrilateral ``(ax, az) (4,)`` clipped by each edge of the CCW
     quadrilateral ``(bx, bz)`` (Sutherland-Hodgman). ``sx, sz, tx, tz (>= 8,)``: scratch."""
@@ -486,7 +488,7 @@ def _clip_area(ax, az, bx, bz, sx, sz, tx, tz):
     return max(twice / 2.0, 0.0)
 
 
-@_jit
+@_jit_inline
 def _hull_area_chain(ax, az, bx, bz, px, pz, hx, hz):
     """Area of the convex hull of the 8 corners of two quadrilaterals: Andrew's monotone chain
     over the points sorted by ``(x, z)``; collinear points are dropped (``cross <= 0`` pops).
@@ -519,7 +521,7 @@ def _hull_area_chain(ax, az, bx, bz, px, pz, hx, hz):
     return twice / 2.0
 
 
-@_jit
+@_jit_inline
 def _argmax4(v, offset):
     """Index ``k`` in ``0..3`` of the largest ``v[offset + k]`` (the first one on ties)."""
     best = 0
@@ -529,7 +531,7 @@ def _argmax4(v, offset):
     return best
 
 
-@_jit
+@_jit_inline
 def _hull_area_apart(ax, az, bx, bz, ux, uz, slope, top, bottom):
     """Area of the convex hull of two CCW quadrilaterals that a line perpendicular to
     ``u = (ux, uz)`` separates, ``u`` pointing from ``a`` to ``b``: the two bridges of
