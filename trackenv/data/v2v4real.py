@@ -372,17 +372,17 @@ def write_tracking(path, table: TrackTable, *, with_score: bool = True) -> None:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    lines = []
-    for i in range(len(table)):
-        fields = [
-            f"{int(table.frame[i])}", f"{int(table.track_id[i])}", str(table.type[i]),
-            f"{int(table.truncation[i])}", f"{int(table.occlusion[i])}", f"{table.alpha[i]:f}",
-        ]
-        fields += [f"{v:f}" for v in table.box2d[i]]
-        fields += [f"{v:f}" for v in table.box3d[i]]
-        if with_score:
-            fields.append(f"{table.score[i]:f}")
-        lines.append(" ".join(fields))
+    # columns as Python lists first: formatting Python numbers is several times faster than
+    # formatting numpy scalars, with the same text
+    ints = [np.asarray(c).astype(np.int64).tolist()
+            for c in (table.frame, table.track_id, table.truncation, table.occlusion)]
+    floats = [table.alpha.tolist(), *np.asarray(table.box2d).T.tolist(),
+              *np.asarray(table.box3d).T.tolist()]
+    if with_score:
+        floats.append(table.score.tolist())
+    line = "{} {} {} {} {} " + " ".join(["{:f}"] * len(floats))
+    lines = [line.format(f, t, str(k), tr, oc, *v) for f, t, k, tr, oc, *v in zip(
+        ints[0], ints[1], table.type.tolist(), ints[2], ints[3], *floats, strict=True)]
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text("".join(line + "\n" for line in lines), encoding="utf-8")
     os.replace(tmp, path)
