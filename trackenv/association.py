@@ -108,8 +108,9 @@ class Matching:
         return np.flatnonzero(free)
 
 
-def _finish(pairs: np.ndarray, aff: np.ndarray, min_aff: float) -> Matching:
-    """AB3DMOT's bookkeeping after an assignment ``pairs (M, 2)`` in match order."""
+def _finish(assignment, aff: np.ndarray, min_aff: float) -> Matching:
+    """AB3DMOT's bookkeeping after an assignment ``(rows, cols)`` ``(M,)`` in match order."""
+    pairs = np.stack(assignment, 1).astype(np.int64)
     n_det, n_trk = aff.shape
     ok = gate(aff[pairs[:, 0], pairs[:, 1]], min_aff)
     unassigned = np.ones(n_det, dtype=bool)
@@ -118,13 +119,12 @@ def _finish(pairs: np.ndarray, aff: np.ndarray, min_aff: float) -> Matching:
     return Matching(pairs[ok].astype(np.int64), unmatched_dets.astype(np.int64), n_trk)
 
 
-def _hungarian_pairs(aff: np.ndarray) -> np.ndarray:
-    """Hungarian assignment ``(M, 2)`` maximising the total affinity
+def _hungarian_pairs(aff: np.ndarray):
+    """Hungarian assignment ``(rows, cols)`` ``(M,)`` maximising the total affinity
     (``linear_sum_assignment(-aff)``), in row order."""
     if aff.size == 0:
-        return np.zeros((0, 2), dtype=np.int64)
-    rows, cols = linear_sum_assignment(-aff)
-    return np.stack([rows, cols], 1)
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    return linear_sum_assignment(-aff)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -166,11 +166,11 @@ def greedy_assign(cost, valid):
     return env[:n], row[:n], col[:n]
 
 
-def _greedy_pairs(aff: np.ndarray) -> np.ndarray:
-    """Greedy assignment ``(M, 2)``: pairs by increasing cost ``-aff`` (stable sort of the
-    flattened matrix), first come first served, in match order."""
+def _greedy_pairs(aff: np.ndarray):
+    """Greedy assignment ``(rows, cols)`` ``(M,)``: pairs by increasing cost ``-aff`` (stable
+    sort of the flattened matrix), first come first served, in match order."""
     _, rows, cols = greedy_assign(-aff[None], True)
-    return np.stack([rows, cols], 1)
+    return rows, cols
 
 
 _ASSIGN = {"hungarian": _hungarian_pairs, "greedy": _greedy_pairs}
@@ -310,9 +310,11 @@ def associate(
     found = [assign(values[s:s + z].reshape(d, k)) for s, z, d, k in zip(
         starts[blocks].tolist(), sizes[blocks].tolist(), n_d[blocks].tolist(),
         n_k[blocks].tolist(), strict=True)]
-    pairs = np.concatenate([np.zeros((0, 2), dtype=np.int64), *found])  # (M, 2) block-local
-    block_of = np.repeat(blocks, [len(f) for f in found])
-    q = starts[block_of] + pairs[:, 0] * n_k[block_of] + pairs[:, 1]  # pair index
+    empty = np.zeros(0, dtype=np.int64)
+    rows = np.concatenate([empty, *(r for r, _ in found)])  # block-local
+    cols = np.concatenate([empty, *(c for _, c in found)])
+    block_of = np.repeat(blocks, [len(r) for r, _ in found])
+    q = starts[block_of] + rows * n_k[block_of] + cols  # pair index
     trk_to_det = np.full((n_env, n_trk), -1, dtype=np.int64)
     det_to_trk = np.full((n_env, n_det), -1, dtype=np.int64)
     births = np.full((n_env, n_det), -1, dtype=np.int64)
