@@ -108,15 +108,62 @@ class Matching:
         return np.flatnonzero(free)
 
 
+@numba.njit(cache=True, nogil=True)
+def _pairs_kernel(det_valid, trk_valid, det_slot, trk_slot):
+    """All valid pairs of every environment, detection-major, as flat slot indices into
+    ``(B * D)`` and ``(B * K)`` (written to ``det_slot, trk_slot``)."""
+    n_env, n_det = det_valid.shape
+    n_trk = trk_valid.shape[1]
+    q = 0
+    for b in range(n_env):
+        for d in range(n_det):
+            if det_valid[b, d]:
+                for k in range(n_trk):
+                    if trk_valid[b, k]:
+                        det_slot[q], trk_slot[q] = b * n_det + d, b * n_trk + k
+                        q += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _matching_kernel(det_valid, n_trk, det_slot, trk_slot, ok, trk_to_det, det_to_trk, births,
+                     num_births):
+    """AB3DMOT's bookkeeping of all environments: the assigned pairs ``det_slot, trk_slot``
+    (flat slots, environment by environment in match order) that pass the gate (``ok``) are
+    matches; the births of each environment are its never-assigned valid detections in index
+    order, then its rejected ones in match order."""
+    n_env, n_det = det_valid.shape
+    assigned = np.zeros(n_env * n_det, np.bool_)
+    for m in range(len(det_slot)):
+        assigned[det_slot[m]] = True
+        if ok[m]:
+            trk_to_det[trk_slot[m]] = det_slot[m] % n_det
+            det_to_trk[det_slot[m]] = trk_slot[m] % n_trk
+    for b in range(n_env):
+        n = 0
+        for d in range(n_det):
+            if det_valid[b, d] and not assigned[b * n_det + d]:
+                births[b, n] = d
+                n += 1
+        num_births[b] = n
+    for m in range(len(det_slot)):
+        if not ok[m]:
+            b = det_slot[m] // n_det
+            births[b, num_births[b]] = det_slot[m] % n_det
+            num_births[b] += 1
+
+
 def _finish(assignment, aff: np.ndarray, min_aff: float) -> Matching:
-    """AB3DMOT's bookkeeping after an assignment ``(rows, cols)`` ``(M,)`` in match order."""
-    pairs = np.stack(assignment, 1).astype(np.int64)
+    """AB3DMOT's bookkeeping after an assignment ``(rows, cols)`` ``(M,)`` in match order: the
+    rule of :func:`_matching_kernel` for one environment."""
+    rows, cols = (np.asarray(a, dtype=np.int64) for a in assignment)
     n_det, n_trk = aff.shape
-    ok = gate(aff[pairs[:, 0], pairs[:, 1]], min_aff)
-    unassigned = np.ones(n_det, dtype=bool)
-    unassigned[pairs[:, 0]] = False
-    unmatched_dets = np.concatenate([np.flatnonzero(unassigned), pairs[~ok, 0]])
-    return Matching(pairs[ok].astype(np.int64), unmatched_dets.astype(np.int64), n_trk)
+    ok = gate(aff[rows, cols], min_aff)
+    births = np.full((1, n_det), -1, dtype=np.int64)
+    num_births = np.zeros(1, dtype=np.int64)
+    _matching_kernel(np.ones((1, n_det), dtype=bool), n_trk, rows, cols, ok,
+                     np.full(n_trk, -1, dtype=np.int64), np.full(n_det, -1, dtype=np.int64),
+                     births, num_births)
+    return Matching(np.stack([rows[ok], cols[ok]], 1), births[0, :num_births[0]], n_trk)
 
 
 def _hungarian_pairs(aff: np.ndarray):
@@ -220,50 +267,6 @@ def _numpy(x, dtype=None):
     if isinstance(x, torch.Tensor):
         x = x.detach().cpu().numpy()
     return np.asarray(x, dtype=dtype)
-
-
-@numba.njit(cache=True, nogil=True)
-def _pairs_kernel(det_valid, trk_valid, det_slot, trk_slot):
-    """All valid pairs of every environment, detection-major, as flat slot indices into
-    ``(B * D)`` and ``(B * K)`` (written to ``det_slot, trk_slot``)."""
-    n_env, n_det = det_valid.shape
-    n_trk = trk_valid.shape[1]
-    q = 0
-    for b in range(n_env):
-        for d in range(n_det):
-            if det_valid[b, d]:
-                for k in range(n_trk):
-                    if trk_valid[b, k]:
-                        det_slot[q], trk_slot[q] = b * n_det + d, b * n_trk + k
-                        q += 1
-
-
-@numba.njit(cache=True, nogil=True)
-def _matching_kernel(det_valid, n_trk, det_slot, trk_slot, ok, trk_to_det, det_to_trk, births,
-                     num_births):
-    """AB3DMOT's bookkeeping of all environments: the assigned pairs ``det_slot, trk_slot``
-    (flat slots, environment by environment in match order) that pass the gate (``ok``) are
-    matches; the births of each environment are its never-assigned valid detections in index
-    order, then its rejected ones in match order."""
-    n_env, n_det = det_valid.shape
-    assigned = np.zeros(n_env * n_det, np.bool_)
-    for m in range(len(det_slot)):
-        assigned[det_slot[m]] = True
-        if ok[m]:
-            trk_to_det[trk_slot[m]] = det_slot[m] % n_det
-            det_to_trk[det_slot[m]] = trk_slot[m] % n_trk
-    for b in range(n_env):
-        n = 0
-        for d in range(n_det):
-            if det_valid[b, d] and not assigned[b * n_det + d]:
-                births[b, n] = d
-                n += 1
-        num_births[b] = n
-    for m in range(len(det_slot)):
-        if not ok[m]:
-            b = det_slot[m] // n_det
-            births[b, num_births[b]] = det_slot[m] % n_det
-            num_births[b] += 1
 
 
 def associate(
