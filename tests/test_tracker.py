@@ -220,9 +220,12 @@ def test_non_finite_residuals_are_an_error_naming_the_detection():
                          residuals=res.clone().requires_grad_(grad))
 
 
-@pytest.mark.parametrize("preset", ["ab3dmot", "dmstrack"])
-def test_gradient_path_and_numpy_path_are_bitwise_identical(preset):
-    cfg = TrackerConfig.preset(preset, capacity=2)  # growth and compaction on both paths
+@pytest.mark.parametrize(("preset", "score_mode"),
+                         [("ab3dmot", "last"), ("dmstrack", "last"), ("ab3dmot", "max"),
+                          ("dmstrack", "mean")])
+def test_gradient_path_and_numpy_path_are_bitwise_identical(preset, score_mode):
+    # growth and compaction on both paths; float64 + Joseph (ab3dmot), float32 + simple form
+    cfg = TrackerConfig.preset(preset, capacity=2, score_mode=score_mode)
     gen = torch.Generator().manual_seed(1)
     n_env, n_cav, n_det = 2, 2, 4
     residuals = (0.1 * torch.randn(6, n_env, n_cav, n_det, 10, generator=gen)).requires_grad_()

@@ -33,9 +33,10 @@ AB3DMOT's list. The covariance keeps the constant-velocity structure (diagonal `
 
 Differentiable with respect to ``residuals`` (DMSTrack's learned covariances) and the boxes:
 association indices are computed without gradients, every tensor in the graph is written out
-of place (``torch.where``, ``index_put``, ``scatter``, gathers). Without gradients the same
-step code runs on numpy arrays (faster; identical numbers) and returns tensors over them;
-:func:`trackenv.sequence.run_batch` drives that path directly, without a TensorDict per frame.
+of place (``torch.where``, ``index_put``, ``scatter``, gathers). Without gradients the step
+runs on numpy arrays, its predict / update / birth as compiled loops (faster; bitwise-identical
+numbers) and returns tensors over them; :func:`trackenv.sequence.run_batch` drives that path
+directly, without a TensorDict per frame.
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import numba
 import numpy as np
 import torch
 
@@ -256,7 +258,8 @@ class TrackerConfig:
 #
 # One implementation of the frame step runs on numpy arrays (inference: single-threaded, low
 # per-operation overhead) or on torch tensors (when gradients are needed). Both do the same
-# IEEE operations in the same order, so they give identical numbers.
+# IEEE operations in the same order, so they give identical numbers; on numpy, predict, update
+# and birth are compiled loops (section "compiled NumPy path").
 
 
 class _NumpyBackend:
@@ -359,6 +362,7 @@ class _Constants:
     hit_mul: object
     hit_add: object
     predict_add: object
+    angles: np.ndarray  # (pi, 2 pi, pi / 2, 3 pi / 2, 1) in the filter's dtype (compiled path)
 
 
 _CONSTANTS: dict = {}
@@ -372,6 +376,8 @@ def _constants(config: TrackerConfig, xp) -> _Constants:
             q=xp.asarray(config.q_diag, fdt), p0=xp.asarray(config.p0_diag, fdt),
             r=xp.asarray(config.r_diag, fdt), hit_mul=xp.asarray(_HIT_MUL.numpy()),
             hit_add=xp.asarray(_HIT_ADD.numpy()), predict_add=xp.asarray(_PREDICT_ADD.numpy()),
+            angles=np.array([geometry.PI, geometry.TWO_PI, geometry.HALF_PI,
+                             geometry.THREE_HALF_PI, 1.0], dtype=_NumpyBackend.float_dtype(config)),
         )
     return _CONSTANTS[key]
 
@@ -483,6 +489,152 @@ def _cat_slots(xp, a, b):
     return torch.cat([a, b], 1) if xp.is_torch else np.concatenate([a, b], 1)
 
 
+# ----------------------------------------------------------------------------- compiled NumPy path
+#
+# Without gradients, predict, update and birth run as compiled loops over the slots. Each does
+# the IEEE operations of kalman.predict_cv / update_cv, geometry.wrap_angle /
+# orientation_correction and _confidence in the same order and in the filter's dtype (every
+# constant comes in that dtype: a Python float would promote float32 to float64), so both paths
+# give bitwise-identical states (tests/test_tracker.py). They write in place into arrays the
+# step has made itself, never into the caller's state.
+
+_jit = numba.njit(cache=True, nogil=True)
+_SCORE_MODE_CODE = {mode: i for i, mode in enumerate(SCORE_MODES)}  # last 0, mean 1, max 2
+_P, _V, _U, _L = 10, 17, 20, 23  # fl columns of P's diagonal, its velocity part, P[i,i+7], P[i+7,i]
+
+
+@_jit
+def _wrap_scalar(a, pi, two_pi):
+    """:func:`trackenv.geometry.wrap_angle` of one value."""
+    if a >= pi:
+        return a - two_pi
+    if a < -pi:
+        return a + two_pi
+    return a
+
+
+@_jit
+def _predict_kernel(fl, q, angles):
+    """``fl (B, K, 27)`` -> a new array: ``x = F x`` (yaw wrapped), ``P = F P F^T + Q`` on the
+    compact covariance (:func:`trackenv.kalman.predict_cv`), scores kept."""
+    pi, two_pi = angles[0], angles[1]
+    out = np.empty_like(fl)
+    for b in range(fl.shape[0]):
+        for k in range(fl.shape[1]):
+            f, o = fl[b, k], out[b, k]
+            for i in range(kalman.DIM_X):
+                o[i] = f[i]
+            for i in range(kalman.N_VEL):
+                o[i] = f[i] + f[kalman.DIM_Z + i]  # x = F x
+                uv = f[_U + i] + f[_V + i]
+                o[_P + i] = ((f[_P + i] + f[_L + i]) + uv) + q[i]
+                o[_U + i] = uv
+                o[_L + i] = f[_L + i] + f[_V + i]
+            o[_YAW] = _wrap_scalar(o[_YAW], pi, two_pi)
+            for i in range(kalman.N_VEL, kalman.DIM_X):
+                o[_P + i] = f[_P + i] + q[i]
+            o[_SCORE] = f[_SCORE]
+    return out
+
+
+@_jit
+def _update_kernel(fl, it, trk_to_det, z_c, score_c, r_c, joseph, score_mode, cav_bit, angles):
+    """In place: each slot ``(b, k)`` with ``d = trk_to_det[b, k] >= 0`` takes the update with
+    detection ``z_c[b, d]`` (``R = diag(r_c[b, d])``): orientation correction, Kalman update on
+    the compact covariance (:func:`trackenv.kalman.update_cv`), yaw wrap, confidence, counters
+    (``hits += 1``, ``since_update = 0``, ``cavs |= cav_bit``)."""
+    pi, two_pi, half_pi = angles[0], angles[1], angles[2]
+    three_half_pi, one = angles[3], angles[4]
+    nz, nv = kalman.DIM_Z, kalman.N_VEL
+    x, y = np.empty(kalman.DIM_X, fl.dtype), np.empty(nz, fl.dtype)
+    k_, a, s_inv = np.empty(nz, fl.dtype), np.empty(nz, fl.dtype), np.empty(nz, fl.dtype)
+    kv, hits_f = np.empty(nv, fl.dtype), np.empty(1, fl.dtype)
+    for b in range(trk_to_det.shape[0]):
+        for k in range(trk_to_det.shape[1]):
+            d = trk_to_det[b, k]
+            if d < 0:
+                continue
+            f, z, r = fl[b, k], z_c[b, d], r_c[b, d]
+            # orientation correction (geometry.orientation_correction)
+            pre, obs = _wrap_scalar(f[_YAW], pi, two_pi), _wrap_scalar(z[_YAW], pi, two_pi)
+            gap = abs(obs - pre)
+            turned = pre + pi
+            if turned >= pi:
+                turned = turned - two_pi
+            if gap > half_pi and gap < three_half_pi:
+                pre = turned
+            if abs(obs - pre) >= three_half_pi:
+                pre = pre + two_pi if obs > 0 else pre - two_pi
+            for i in range(kalman.DIM_X):
+                x[i] = f[i]
+            x[_YAW] = pre
+            for j in range(nz):
+                s_inv[j] = one / (f[_P + j] + r[j])  # S^-1 = 1 / (P_jj + R_jj)
+                k_[j] = f[_P + j] * s_inv[j]  # K[j, j]
+                y[j] = (obs if j == _YAW else z[j]) - x[j]  # z - H x
+                a[j] = one - k_[j]  # (I - K H)[j, j]
+            for i in range(nv):
+                kv[i] = f[_L + i] * s_inv[i]  # K[i+7, i]
+            for j in range(nz):
+                x[j] = x[j] + k_[j] * y[j]
+            for i in range(nv):
+                x[nz + i] = x[nz + i] + kv[i] * y[i]
+            for i in range(nv):  # the velocity blocks read the old P: before the diagonal
+                p3, u, lo, v, bi = f[_P + i], f[_U + i], f[_L + i], f[_V + i], -kv[i]
+                if joseph:
+                    ap, kr, kvr = a[i] * p3, k_[i] * r[i], kv[i] * r[i]
+                    lo_ap = bi * p3 + lo  # (A P)[i+7, i]
+                    f[_U + i] = (ap * bi + a[i] * u) + kr * kv[i]
+                    f[_L + i] = lo_ap * a[i] + kvr * k_[i]
+                    f[_V + i] = (lo_ap * bi + (bi * u + v)) + kvr * kv[i]
+                else:
+                    f[_U + i] = a[i] * u
+                    f[_L + i] = bi * p3 + lo
+                    f[_V + i] = bi * u + v
+            for j in range(nz):
+                pz = f[_P + j]
+                if joseph:
+                    f[_P + j] = (a[j] * pz) * a[j] + (k_[j] * r[j]) * k_[j]
+                else:
+                    f[_P + j] = a[j] * pz
+            for i in range(kalman.DIM_X):
+                f[i] = x[i]
+            f[_YAW] = _wrap_scalar(x[_YAW], pi, two_pi)
+            old, det_score = f[_SCORE], score_c[b, d]
+            if score_mode == 2:  # max
+                f[_SCORE] = det_score if det_score > old else old
+            elif score_mode == 1:  # running mean over the matched detections
+                hits_f[0] = it[b, k, _HITS] + 1
+                f[_SCORE] = old + (det_score - old) / hits_f[0]
+            else:
+                f[_SCORE] = det_score
+            it[b, k, _HITS] += 1
+            it[b, k, _SINCE] = 0
+            it[b, k, _CAVS] |= cav_bit
+
+
+@_jit
+def _birth_kernel(fl, it, alive, env, det, slot, new_id, z_c, score_c, p0_c, first_id, cav_bit):
+    """In place: slot ``slot[m]`` of environment ``env[m]`` becomes a new track from detection
+    ``det[m]``: ``x0 = (z, 0, 0, 0)``, ``P0 = diag(p0_c[env, det])``, one hit."""
+    for m in range(env.shape[0]):
+        b, d, k = env[m], det[m], slot[m]
+        f = fl[b, k]
+        f[:] = 0
+        for j in range(kalman.DIM_Z):
+            f[j] = z_c[b, d, j]
+        for j in range(kalman.DIM_X):
+            f[_P + j] = p0_c[b, d, j]
+        f[_SCORE] = score_c[b, d]
+        it[b, k, _ID] = new_id[m]
+        it[b, k, _ORDER] = new_id[m] - first_id
+        it[b, k, _HITS] = 1
+        it[b, k, _AGE] = 0
+        it[b, k, _SINCE] = 0
+        it[b, k, _CAVS] = cav_bit
+        alive[b, k] = True
+
+
 # ----------------------------------------------------------------------------- step
 
 
@@ -493,10 +645,18 @@ def _with_yaw(xp, v, yaw):
 
 def _cav_update(s, c, matching, boxes, score, r_det, consts, extra, config, xp):
     """Update the tracks matched to CAV ``c``'s detections: the matched rows are gathered,
-    updated and written back out of place (``index_put``)."""
+    updated and written back out of place (``index_put``); on the NumPy path one compiled loop
+    updates them in place."""
     env, slot = np.nonzero(matching.trk_to_det >= 0)
     if not len(env):
         return s
+    if not xp.is_torch:
+        batch, n_det = matching.det_to_trk.shape
+        r_c = (np.broadcast_to(consts.r, (batch, n_det, kalman.DIM_Z)) if r_det is None
+               else r_det[:, c])
+        _update_kernel(s["fl"], s["it"], matching.trk_to_det, boxes[:, c], score[:, c], r_c,
+                       config.joseph, _SCORE_MODE_CODE[config.score_mode], 1 << c, consts.angles)
+        return _put_extra(s, (env, slot), c, matching.trk_to_det[env, slot], extra, xp)
     det = matching.trk_to_det[env, slot]
     env_x, slot_x, det_x = xp.asarray(env), xp.asarray(slot), xp.asarray(det)
     rows = s["fl"][env_x, slot_x]  # (M, 27)
@@ -515,9 +675,18 @@ def _cav_update(s, c, matching, boxes, score, r_det, consts, extra, config, xp):
     # hits += 1, since_update = 0, cavs |= 2^c
     s["it"] = xp.index_put(s["it"], (env, slot),
                            (it_rows * consts.hit_mul + consts.hit_add) | xp.asarray(cav_bit))
-    if extra:
-        s["extra"] = {k: xp.index_put(v, (env, slot), extra[k][env_x, c, det_x])
-                      for k, v in s["extra"].items()}
+    return _put_extra(s, (env, slot), c, det, extra, xp)
+
+
+def _put_extra(s, index, c, det, extra, xp):
+    """Slots ``index = (env, slot)`` take the ``extra`` values of CAV ``c``'s detections ``det``
+    (out of place)."""
+    if not extra:
+        return s
+    env_x, det_x = xp.asarray(index[0]), xp.asarray(det)
+    s = dict(s)
+    s["extra"] = {k: xp.index_put(v, index, extra[k][env_x, c, det_x])
+                  for k, v in s["extra"].items()}
     return s
 
 
@@ -540,28 +709,14 @@ def _far_from_tracks(s, env, det_xz, gap: float, xp) -> np.ndarray:
     return ~(alive[env] & (d2 < gap * gap)).any(1)
 
 
-def _cav_births(s, c, matching, boxes, score, p0_det, consts, extra, config, xp, det_track):
-    """One new track per unmatched detection of CAV ``c`` whose score reaches
-    ``birth_score`` and that is ``birth_gap`` away from every live track, appended in birth
-    order."""
-    n_new = matching.num_births
-    if not n_new.any():
-        return s
-    env = np.repeat(np.arange(len(n_new)), n_new)
-    rank = np.concatenate([np.arange(n) for n in n_new])
-    det = matching.births[env, rank]
-    if config.birth_score > 0 or config.birth_gap > 0:
-        keep = xp.numpy(score)[env, c, det] >= config.birth_score
-        if config.birth_gap > 0:
-            det_xz = xp.numpy(boxes)[env, c, det][:, [0, 2]]
-            keep &= _far_from_tracks(s, env, det_xz, config.birth_gap, xp)
-        env, det = env[keep], det[keep]
-        n_new = np.bincount(env, minlength=len(n_new))
-        if not n_new.any():
-            return s
-        rank = np.concatenate([np.arange(n) for n in n_new])
-    slot = xp.numpy(s["slot_end"])[env] + rank
-    det_track[env, c, det] = slot
+def _rank_within(counts: np.ndarray) -> np.ndarray:
+    """``0 .. n - 1`` for each ``n`` of ``counts``, concatenated."""
+    return np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+
+
+def _write_births(s, c, env, det, slot, new_id, boxes, score, p0_det, consts, config, xp):
+    """The torch path's births: new rows ``x0 = (z, 0)``, ``P0 = diag(p0)``, one hit, written
+    out of place."""
     env_x, det_x = xp.asarray(env), xp.asarray(det)
     fl = s["fl"]
     m = len(env)
@@ -571,19 +726,49 @@ def _cav_births(s, c, matching, boxes, score, p0_det, consts, extra, config, xp,
         p0, xp.zeros((m, kalman.N_PACKED - kalman.DIM_X), fl.dtype),  # P0 = diag(p0)
         score[env_x, c, det_x][:, None],
     ])
-    new_id = xp.numpy(s["next_id"])[env] + rank
     it_row = np.zeros((m, len(_INT_KEYS)), dtype=np.int64)
     it_row[:, _ID] = new_id
     it_row[:, _ORDER] = new_id - config.first_id
     it_row[:, _HITS] = 1
     it_row[:, _CAVS] = 1 << c
-    s = dict(s)
     s["fl"] = xp.index_put(fl, (env, slot), row)
     s["it"] = xp.index_put(s["it"], (env, slot), xp.asarray(it_row))
     s["alive"] = xp.index_put(s["alive"], (env, slot), True)
-    if extra:
-        s["extra"] = {k: xp.index_put(v, (env, slot), extra[k][env_x, c, det_x])
-                      for k, v in s["extra"].items()}
+    return s
+
+
+def _cav_births(s, c, matching, boxes, score, p0_det, consts, extra, config, xp, det_track):
+    """One new track per unmatched detection of CAV ``c`` whose score reaches
+    ``birth_score`` and that is ``birth_gap`` away from every live track, appended in birth
+    order."""
+    n_new = matching.num_births
+    if not n_new.any():
+        return s
+    env = np.repeat(np.arange(len(n_new)), n_new)
+    det = matching.births[env, _rank_within(n_new)]
+    if config.birth_score > 0 or config.birth_gap > 0:
+        keep = xp.numpy(score)[env, c, det] >= config.birth_score
+        if config.birth_gap > 0:
+            det_xz = xp.numpy(boxes)[env, c, det][:, [0, 2]]
+            keep &= _far_from_tracks(s, env, det_xz, config.birth_gap, xp)
+        env, det = env[keep], det[keep]
+        n_new = np.bincount(env, minlength=len(n_new))
+        if not n_new.any():
+            return s
+    rank = _rank_within(n_new)
+    slot = xp.numpy(s["slot_end"])[env] + rank
+    det_track[env, c, det] = slot
+    new_id = xp.numpy(s["next_id"])[env] + rank
+    s = dict(s)
+    if xp.is_torch:
+        s = _write_births(s, c, env, det, slot, new_id, boxes, score, p0_det, consts, config, xp)
+    else:
+        batch, n_det = matching.det_to_trk.shape
+        p0_c = (np.broadcast_to(consts.p0, (batch, n_det, kalman.DIM_X)) if p0_det is None
+                else p0_det[:, c])
+        _birth_kernel(s["fl"], s["it"], s["alive"], env, det, slot, new_id, boxes[:, c],
+                      score[:, c], p0_c, config.first_id, 1 << c)
+    s = _put_extra(s, (env, slot), c, det, extra, xp)
     added = xp.asarray(n_new.astype(np.int64))
     s["next_id"] = s["next_id"] + added
     s["slot_end"] = s["slot_end"] + added
@@ -633,9 +818,13 @@ def _step_arrays(s: dict, boxes, score, mask_np: np.ndarray, config: TrackerConf
     s = dict(s)
     s["frame_count"] = s["frame_count"] + 1
     fl = s["fl"]
-    x, pc = kalman.predict_cv(fl[..., _X], fl[..., _PC], consts.q)
-    x = _with_yaw(xp, x, geometry.wrap_angle(x[..., _YAW]))
-    s["fl"] = xp.cat([x, pc, fl[..., _SCORE:]])
+    if xp.is_torch:
+        x, pc = kalman.predict_cv(fl[..., _X], fl[..., _PC], consts.q)
+        x = _with_yaw(xp, x, geometry.wrap_angle(x[..., _YAW]))
+        s["fl"] = xp.cat([x, pc, fl[..., _SCORE:]])
+    else:  # new arrays: the compiled updates and births below write into them
+        s["fl"] = _predict_kernel(fl, consts.q, consts.angles)
+        s["alive"] = s["alive"].copy()
     s["it"] = s["it"] + consts.predict_add * s["alive"][..., None]
 
     det_track = np.full((batch, n_cav, n_det), -1, dtype=np.int64)
