@@ -500,7 +500,10 @@ def _cat_slots(xp, a, b):
 
 _jit = numba.njit(cache=True, nogil=True)
 _SCORE_MODE_CODE = {mode: i for i, mode in enumerate(SCORE_MODES)}  # last 0, mean 1, max 2
-_P, _V, _U, _L = 10, 17, 20, 23  # fl columns of P's diagonal, its velocity part, P[i,i+7], P[i+7,i]
+# fl columns of the packed covariance: diagonal, its velocity part, P[i, i+7], P[i+7, i]
+_P = _PC.start
+_V, _U = _P + kalman.DIM_Z, _P + kalman.DIM_X
+_L = _U + kalman.N_VEL
 
 
 @_jit
