@@ -7,13 +7,18 @@ or the V2V4Real files (``--data-root``). Three entry points: the functional core
     .venv/bin/python bench/env_speed.py --batch 1 64 --steps 30 --repeats 3
 
 Prints one line per (interface, B): median steps/s over the repeats, and the range.
+``--profile`` then profiles the core at the largest ``B`` and prints where the time goes (the
+exact GIoU loop, ``geometry._overlap_kernel``, bounds what the rest can gain).
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
+import pstats
 import statistics
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -72,6 +77,8 @@ def main(argv=None) -> int:
     parser.add_argument("--interfaces", nargs="+", default=list(RATES), choices=list(RATES))
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
     parser.add_argument("--data-root", default=None, help="V2V4Real folder (default: synthetic)")
+    parser.add_argument("--profile", action="store_true",
+                        help="profile the core at the largest B (time per env step by function)")
     args = parser.parse_args(argv)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
@@ -86,7 +93,22 @@ def main(argv=None) -> int:
             print(f"{name:10s} B={batch:3d}: {statistics.median(rates):9.1f} steps/s "
                   f"(range {min(rates):.1f}..{max(rates):.1f}, {args.repeats} x {args.steps} "
                   f"calls)", flush=True)
+    if args.profile:
+        _profile(data, config, max(args.batch), args.steps)
     return 0
+
+
+def _profile(data, config, batch: int, steps: int, top: int = 8) -> None:
+    profiler = cProfile.Profile()
+    profiler.runcall(_core_rate, data, config, batch, steps)
+    stats = pstats.Stats(profiler)
+    total = stats.total_tt
+    print(f"profile, core B={batch}: {1e6 * total / (batch * steps):.0f} us per env step"
+          " (profiled); by own time:")
+    rows = sorted(stats.stats.items(), key=lambda kv: -kv[1][2])[:top]
+    for (path, line, name), (_, _, own, _, _) in rows:
+        print(f"  {1e6 * own / (batch * steps):7.1f} us/step {100 * own / total:5.1f}%  "
+              f"{Path(path).name}:{line}({name})")
 
 
 if __name__ == "__main__":
