@@ -119,6 +119,18 @@ def test_multi_sensor_two_hits_in_one_frame_and_births_per_cav():
     assert state["alive"][0].tolist()[:2] == [True, False]
 
 
+def test_a_step_leaves_the_input_state_and_earlier_outputs_untouched():
+    # the NumPy path updates and creates tracks in place, in arrays the step made itself
+    cfg = TrackerConfig.preset("dmstrack")
+    a, a1, d = _box(0, 0), _box(0.3, 0.2), _box(40, 0)
+    state, out = tracker.step(tracker.init_state(1, cfg), *_frame([[a], [a1, d]]), cfg)
+    kept_state, kept_out = state.clone(), out.clone()
+    second = _frame([[_box(0.5, 0.1), _box(80, 0)], [_box(40.5, 0.2)]])  # updates and a birth
+    new_state, _ = tracker.step(state, *second, cfg)
+    assert not torch.equal(new_state["x"], state["x"])  # the step did change the tracks
+    assert (state == kept_state).all() and (out == kept_out).all()
+
+
 def test_capacity_grows_or_raises_and_never_drops():
     cfg = TrackerConfig.preset("ab3dmot", capacity=2)
     dets = [_box(20.0 * i, 0) for i in range(5)]
