@@ -97,6 +97,14 @@ _POSE_DIM = 4
 _DONTCARE = "dontcare"
 
 
+@functools.cache
+def _tracker_config(preset: str, dtype: str | None) -> tracker.TrackerConfig:
+    """One (frozen) tracker configuration per preset and dtype: every env step asks for it."""
+    if dtype is None:
+        return tracker.TrackerConfig.preset(preset)
+    return tracker.TrackerConfig.preset(preset, dtype=dtype)
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """Parameters of the environment.
@@ -128,9 +136,7 @@ class EnvConfig:
 
     def tracker_config(self) -> tracker.TrackerConfig:
         """The tracker's configuration (the preset, with ``dtype`` when given)."""
-        if self.dtype is None:
-            return tracker.TrackerConfig.preset(self.preset)
-        return tracker.TrackerConfig.preset(self.preset, dtype=self.dtype)
+        return _tracker_config(self.preset, self.dtype)
 
     @property
     def torch_dtype(self) -> torch.dtype:
