@@ -9,7 +9,13 @@ number of recall levels for
 - ``per-sequence oracle``: each CAV's RMS error per box dimension over the sequence (matched to
   labels within 2 m), rescaled to mean variance 1 per dimension (relative trust only);
 - ``per-detection oracle``: every detection's own absolute error as its standard deviation
-  (floor ``--floor``); detections with no label within 2 m get ``--fp-std``.
+  (floor ``--floor``); detections with no label within 2 m get ``--fp-std``;
+- with ``--variants``: the per-sequence oracle scaled by 0.5 and 0.7 and the per-detection
+  oracle with floors 0.3 and 0.5 m.
+
+Under ``reference`` the AMOTA of ``n`` recall levels is about ``sum_{k<n} k / 1600 + MOTA / 40``
+(false positives barely count): 37 levels cap near 43.86, so 43.90 needs a 38th level, i.e.
+recall >= 37/40 = 0.925.
 
 ::
 
@@ -70,6 +76,12 @@ def per_sequence_std(err, matched):
     return rms / np.sqrt((rms ** 2).mean(1, keepdims=True))
 
 
+def _per_detection(err, matched, floor: float, fp_std: float):
+    """Each detection's own absolute error as its standard deviation (``>= floor``);
+    ``fp_std`` where no label is within reach."""
+    return np.where(matched[..., None], np.maximum(err, floor), fp_std)
+
+
 def _residual_fn(std):
     """Replays ``std (T, B, C, D, 7)`` frame by frame as residuals ``s = std - 1``."""
     res = torch.zeros(std.shape[:-1] + (10,), dtype=torch.float64)
@@ -84,6 +96,7 @@ def main(argv=None) -> int:
     parser.add_argument("--split", default="test")
     parser.add_argument("--floor", type=float, default=0.1)
     parser.add_argument("--fp-std", type=float, default=1.0)
+    parser.add_argument("--variants", action="store_true")
     args = parser.parse_args(argv)
     seqmap = read_seqmap(args.data / "labels" / args.split / "seqmap.txt")
     folders = [args.data / "detections" / "pointpillars" / args.split / c for c in ("ego", "1")]
@@ -93,11 +106,16 @@ def main(argv=None) -> int:
     err, matched = detection_errors(batch, labels, seqmap)
     seq_std = np.broadcast_to(per_sequence_std(err, matched)[None, :, :, None],
                               err.shape).copy()
-    det_std = np.where(matched[..., None], np.maximum(err, args.floor), args.fp_std)
+    runs = [("constant", None), ("per-sequence oracle", seq_std),
+            ("per-detection oracle", _per_detection(err, matched, args.floor, args.fp_std))]
+    if args.variants:
+        runs += [(f"per-sequence x{k}", seq_std * k) for k in (0.5, 0.7)]
+        runs += [(f"per-detection, floor {f}", _per_detection(err, matched, f, args.fp_std))
+                 for f in (0.3, 0.5)]
     config = TrackerConfig.preset("dmstrack")
     print(f"{args.split}: dmstrack preset, {sum(e.num_frames for e in seqmap)} frames")
-    for name, fn in (("constant", None), ("per-sequence oracle", _residual_fn(seq_std)),
-                     ("per-detection oracle", _residual_fn(det_std))):
+    for name, std in runs:
+        fn = None if std is None else _residual_fn(std)
         tables, _ = run_batch(batch, config, residual_fn=fn)
         tracks = {e.name: t for e, t in zip(seqmap, tables, strict=True)}
         cells = []
