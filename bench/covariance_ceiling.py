@@ -14,8 +14,8 @@ number of recall levels for
   oracle with floors 0.3 and 0.5 m.
 
 Under ``reference`` the AMOTA of ``n`` recall levels is about ``sum_{k<n} k / 1600 + MOTA / 40``
-(false positives barely count): 37 levels cap near 43.86, so 43.90 needs a 38th level, i.e.
-recall >= 37/40 = 0.925.
+(false positives barely count) plus a few tenths from matches won or lost at the intermediate
+thresholds: 37 levels give ~43.85, a 38th level needs recall >= 37/40 = 0.925.
 
 ::
 
