@@ -19,6 +19,21 @@ masked mean over the ``C x D`` valid detections ``(B, 20)``, plus the fraction o
 and ``t / time_scale`` (frames since the episode's reset); MLP -> ``state_value (B, 1)``.
 
 Reward: the env's ``-`` mean tracking error of each frame (:func:`trackenv.core.step`).
+
+Credit (``PGConfig.credit``):
+
+| credit | reward | log-probability per | advantage | critic |
+|---|---|---|---|---|
+| ``frame`` | ``reward (B, T, 1)`` | frame (``C x D x 10``) | ``GAE`` | :class:`ValueNet` |
+| ``detection`` | ``detection_reward (B, T, C, D)`` | detection (10) | ``r - V`` | per detection |
+
+With one scalar per frame the policy gradient of each of the ``C x D x 10`` action values is
+buried under the noise of all others. ``detection`` credits each detection's action with the
+error of the track it updated, right after the update (the env's ``detection_reward``, where
+``detection_scored``): a one-step return (``gamma = 0``), so the advantage is the reward minus
+a per-detection baseline, normalised over the scored detections of the batch; unscored
+detections (births, tracks without ground truth) get advantage 0. The update's effect on later
+frames is not credited.
 """
 
 from __future__ import annotations
@@ -53,6 +68,7 @@ from trackenv import core
 from trackenv.config import from_dict, load_config, to_dict
 from trackenv.data.v2v4real import SeqMapEntry, TrackTable, load_label_folder
 from trackenv.envs.torchrl_env import TrackEnv
+from trackenv.features import extra_dim, extra_features
 from trackenv.metrics import evaluate
 from trackenv.policy import (
     CHECKPOINT_FORMAT,
@@ -71,6 +87,10 @@ __all__ = [
     "load_sets",
     "ValueNet",
     "value_module",
+    "DetectionValueNet",
+    "detection_value_module",
+    "detection_advantage",
+    "masked_mean",
     "build_agent",
     "track_policy",
     "evaluate_policy",
@@ -80,6 +100,8 @@ __all__ = [
 ]
 
 UpdateFn = Callable[..., dict]
+CREDITS = ("frame", "detection")
+_EPS = 1e-8
 
 
 # ----------------------------------------------------------------------------------- configs
@@ -128,7 +150,8 @@ class PGConfig:
     ``B * frames_per_env`` frames), ``iterations`` batches. Policy: ``net`` (ignored when
     ``init_policy`` names a policy file, whose network and ``action_scale`` are used),
     ``init_std`` (initial ``exp(log_std)``), ``distribution``. Value: ``value_hidden``,
-    ``time_scale``. Returns: ``gamma``, ``lmbda`` (REINFORCE uses ``lmbda = 1``: Monte-Carlo
+    ``time_scale``. ``credit``: ``"frame"`` or ``"detection"`` (module docstring). Returns
+    (``frame`` credit): ``gamma``, ``lmbda`` (REINFORCE uses ``lmbda = 1``: Monte-Carlo
     returns minus the value baseline). Updates: ``lr`` (policy), ``value_lr``, ``epochs``
     and ``minibatch`` (PPO passes over each batch), ``clip_epsilon``, ``entropy_coef``
     (0: no entropy bonus), ``critic_coef``, ``grad_clip``. ``eval_every``: iterations between
@@ -150,6 +173,7 @@ class PGConfig:
     distribution: str = "tanh_normal"
     value_hidden: tuple[int, ...] = (64, 64)
     time_scale: float = 10.0
+    credit: str = "frame"
     gamma: float = 0.95
     lmbda: float = 0.95
     lr: float = 3e-4
@@ -169,6 +193,8 @@ class PGConfig:
     progress: bool = True
 
     def __post_init__(self):
+        if self.credit not in CREDITS:
+            raise ValueError(f"credit must be one of {CREDITS}, got {self.credit!r}")
         if self.algorithm not in ("ppo", "reinforce"):
             raise ValueError(f"algorithm must be 'ppo' or 'reinforce', got {self.algorithm!r}")
         if self.num_envs < 1 or self.frames_per_env < 1 or self.iterations < 0:
@@ -196,7 +222,7 @@ class PGConfig:
     def env_config(self, action_scale: float | None = None) -> core.EnvConfig:
         return core.EnvConfig(preset=self.preset, window=self.window, gate=self.gate,
                               action_scale=self.action_scale if action_scale is None
-                              else action_scale)
+                              else action_scale, detection_reward=self.credit == "detection")
 
 
 # ----------------------------------------------------------------------------------- data
@@ -318,6 +344,65 @@ def value_module(value: ValueNet) -> TensorDictModule:
                             out_keys=["state_value"])
 
 
+class DetectionValueNet(nn.Module):
+    """``V(det)``: the baseline of one detection's reward, an MLP on its positional feature
+    (``pos * pos_valid``, 18) and :func:`trackenv.features.extra_features` (score, sending
+    CAV, range). Inputs ``(B, C, D, ...)``; output ``detection_value (B, C, D, 1)``."""
+
+    def __init__(self, hidden=(64, 64), *, num_cavs: int = 2):
+        super().__init__()
+        self.num_cavs = int(num_cavs)
+        layers: list[nn.Module] = []
+        width = 18 + extra_dim(self.num_cavs)
+        for h in hidden:
+            layers += [nn.Linear(width, h), nn.Tanh()]
+            width = h
+        layers.append(nn.Linear(width, 1))
+        self.mlp = nn.Sequential(*layers)
+
+    def forward(self, pos, pos_valid, score, cav) -> torch.Tensor:
+        f = torch.cat([torch.where(pos_valid, pos, 0.0),
+                       extra_features(score, cav, pos, pos_valid, num_cavs=self.num_cavs)], -1)
+        return self.mlp(f)
+
+
+def detection_value_module(value: DetectionValueNet) -> TensorDictModule:
+    return TensorDictModule(value, in_keys=["pos", "pos_valid", "score", "cav"],
+                            out_keys=["detection_value"])
+
+
+def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean of ``x`` over the entries where ``mask`` (same shape; 0 when none)."""
+    m = mask.to(x.dtype)
+    return (x * m).sum() / m.sum().clamp_min(1.0)
+
+
+def detection_advantage(batch: TensorDictBase, value: TensorDictModule) -> None:
+    """Write ``advantage`` and ``value_target`` ``(B, T, C, D, 1)`` and ``scored (B, T, C, D)``
+    into ``batch`` for ``detection`` credit: ``A = (r - V(det) - mean) / std`` over the scored
+    detections, 0 elsewhere; the target of ``V`` is ``r``."""
+    r = batch["next", "detection_reward"]
+    scored = batch["next", "detection_scored"]
+    with torch.no_grad():
+        v = value(batch.select(*value.in_keys).clone(False))["detection_value"].squeeze(-1)
+    a = r - v
+    mean = masked_mean(a, scored)
+    std = masked_mean((a - mean) ** 2, scored).sqrt()
+    batch["advantage"] = torch.where(scored, (a - mean) / (std + _EPS), 0.0).unsqueeze(-1)
+    batch["value_target"] = r.unsqueeze(-1)
+    batch["scored"] = scored
+
+
+def critic_loss(value: TensorDictModule, td: TensorDictBase) -> torch.Tensor:
+    """``mean (V - target)^2``: over the scored detections for ``detection`` credit (``td``
+    has ``scored``), over all frames otherwise."""
+    v = value(td.select(*value.in_keys).clone(False))[value.out_keys[0]]
+    err = (v - td["value_target"]) ** 2
+    if "scored" in td.keys():
+        return masked_mean(err.squeeze(-1), td["scored"])
+    return err.mean()
+
+
 def build_agent(config: PGConfig):
     """``(net, actor, value, action_scale)``: the covariance network (from ``init_policy`` or
     fresh with ``config.net``; ``log_std = log(init_std)``), its Gaussian policy, the value
@@ -331,8 +416,13 @@ def build_agent(config: PGConfig):
         net = CovarianceNet(config.net)
     with torch.no_grad():
         net.log_std.fill_(math.log(config.init_std))
-    actor = gaussian_policy(net, distribution=config.distribution)
-    value = value_module(ValueNet(config.value_hidden, time_scale=config.time_scale))
+    per_detection = config.credit == "detection"
+    actor = gaussian_policy(net, distribution=config.distribution, per_detection=per_detection)
+    if per_detection:
+        value = detection_value_module(DetectionValueNet(config.value_hidden,
+                                                         num_cavs=net.config.num_cavs))
+    else:
+        value = value_module(ValueNet(config.value_hidden, time_scale=config.time_scale))
     return net, actor, value, action_scale
 
 
@@ -438,8 +528,11 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
         t0 = time.perf_counter()
         for i, batch in zip(range(first, n_iter + 1), collector, strict=False):
             net.train()
-            with torch.no_grad():
-                gae(batch)
+            if config.credit == "detection":
+                detection_advantage(batch, value)
+            else:
+                with torch.no_grad():
+                    gae(batch)
             stats = update(batch, actor=actor, value=value, net=net, optimizer=optimizer,
                            config=config)
             env_steps += batch.numel()

@@ -4,8 +4,10 @@
 ``B x frames_per_env`` frames gets ``torchrl.objectives.value.GAE`` advantages from the value
 network (:class:`learners.pg_common.ValueNet`), then ``epochs`` passes of shuffled minibatches of
 ``torchrl.objectives.ClipPPOLoss`` (log-probabilities under ``"action_log_prob"``, advantages
-normalised per minibatch, squared-error critic). Held-out AMOTA every ``eval_every``
-iterations picks the shipped policy (see :mod:`learners.pg_common`).
+normalised per minibatch, squared-error critic). With ``credit: detection`` the ratio, the
+advantage and the clipped surrogate are per detection (``reduction="none"``, then averaged over
+the scored detections; the critic is the per-detection baseline, trained here). Held-out AMOTA
+every ``eval_every`` iterations picks the shipped policy (see :mod:`learners.pg_common`).
 
 Usage::
 
@@ -21,7 +23,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.objectives import ClipPPOLoss
 
-from learners.pg_common import PGConfig, main
+from learners.pg_common import PGConfig, critic_loss, main, masked_mean
 
 __all__ = ["PPOUpdate", "ppo_loss"]
 
@@ -29,7 +31,15 @@ __all__ = ["PPOUpdate", "ppo_loss"]
 def ppo_loss(actor, value, config: PGConfig) -> ClipPPOLoss:
     """The clipped surrogate ``min(r A, clip(r, 1 - eps, 1 + eps) A)``, ``r = exp(log pi -
     log pi_old)``, plus ``critic_coef (V - V_target)^2`` (and the entropy bonus when
-    ``entropy_coef > 0``)."""
+    ``entropy_coef > 0``). ``detection`` credit: the unreduced per-detection surrogate, no
+    critic (:class:`PPOUpdate` reduces and adds it)."""
+    if config.credit == "detection":
+        loss = ClipPPOLoss(actor, None, clip_epsilon=config.clip_epsilon,
+                           entropy_bonus=config.entropy_coef > 0,
+                           entropy_coeff=config.entropy_coef if config.entropy_coef > 0 else None,
+                           critic_coeff=None, normalize_advantage=False, reduction="none")
+        loss.set_keys(sample_log_prob="action_log_prob")
+        return loss
     loss = ClipPPOLoss(actor, value, clip_epsilon=config.clip_epsilon,
                        entropy_bonus=config.entropy_coef > 0,
                        entropy_coeff=config.entropy_coef if config.entropy_coef > 0 else None,
@@ -59,6 +69,12 @@ class PPOUpdate:
             for lo in range(0, n, config.minibatch):
                 mb = flat[perm[lo:lo + config.minibatch]]
                 out = self.loss(mb)
+                if config.credit == "detection":
+                    scored = mb["scored"]
+                    out["loss_objective"] = masked_mean(out["loss_objective"], scored)
+                    out["loss_critic"] = config.critic_coef * critic_loss(value, mb)
+                    if "loss_entropy" in out.keys():
+                        out["loss_entropy"] = masked_mean(out["loss_entropy"], mb["det_mask"])
                 total = out["loss_objective"] + out["loss_critic"]
                 if "loss_entropy" in out.keys():
                     total = total + out["loss_entropy"]

@@ -4,7 +4,9 @@ The collector and value network are those of :mod:`learners.ppo` (:mod:`learners
 the advantage is the Monte-Carlo return minus the baseline, ``A_t = G_t - V(s_t)`` with
 ``G_t = sum_k gamma^k r_{t+k}`` (``GAE`` with ``lambda = 1``, bootstrapped at the batch's end),
 normalised over the batch. One gradient step per batch:
-``L = -mean(log pi(a_t | s_t) A_t) + critic_coef mean((V(s_t) - G_t)^2)``.
+``L = -mean(log pi(a_t | s_t) A_t) + critic_coef mean((V(s_t) - G_t)^2)``. With
+``credit: detection`` both means run over the scored detections, ``a_t`` one detection's action
+and ``A_t`` its one-step advantage (:func:`learners.pg_common.detection_advantage`).
 
 Usage::
 
@@ -18,7 +20,7 @@ import sys
 import torch
 from tensordict import TensorDictBase
 
-from learners.pg_common import PGConfig, main
+from learners.pg_common import PGConfig, critic_loss, main, masked_mean
 
 __all__ = ["reinforce_update"]
 
@@ -30,12 +32,14 @@ def reinforce_update(batch: TensorDictBase, *, actor, value, net, optimizer,
     """One policy-gradient step on ``batch`` (``(B, T)``, with ``advantage`` and
     ``value_target`` from GAE)."""
     flat = batch.reshape(-1)
-    adv = flat["advantage"].reshape(-1)
-    adv = (adv - adv.mean()) / (adv.std() + _EPS)
-    log_p = actor.get_dist(flat.clone(False)).log_prob(flat["action"]).reshape(-1)
-    loss_pi = -(log_p * adv).mean()
-    v = value(flat.select(*value.in_keys).clone(False))["state_value"]
-    loss_v = ((v - flat["value_target"]) ** 2).mean()  # (V - G)^2
+    log_p = actor.get_dist(flat.clone(False)).log_prob(flat["action"])
+    if config.credit == "detection":  # advantages already normalised over the scored ones
+        loss_pi = -masked_mean(log_p * flat["advantage"].squeeze(-1), flat["scored"])
+    else:
+        adv = flat["advantage"].reshape(-1)
+        adv = (adv - adv.mean()) / (adv.std() + _EPS)
+        loss_pi = -(log_p.reshape(-1) * adv).mean()
+    loss_v = critic_loss(value, flat)  # (V - G)^2
     total = loss_pi + config.critic_coef * loss_v
     optimizer.zero_grad(set_to_none=True)
     total.backward()

@@ -34,6 +34,13 @@ Reward ``(B, 1)``: minus the mean DMSTrack regression error of this frame,
 with the live tracks within ``gate`` metres, BEV centre distance; L2 norm of the 7-vector
 difference). Frames without a pair give 0. Differentiable in the actions.
 
+Per-detection reward (``EnvConfig.detection_reward``; in the observation that follows the
+step, zeros after a reset): ``detection_reward (B, C, D)`` is minus the error term of the track
+the detection updated (its pair's ``|| gt - track ||_2``), ``detection_scored (B, C, D)`` bool
+where that term exists (the detection updated a live track paired with ground truth; not a
+birth, whose box is the detection itself). Each update's covariance acts first on that track:
+a learner can credit the detection's own action with it (:mod:`learners.pg_common`).
+
 Episodes end by truncation only: after ``length`` frames (``window`` frames, or the whole
 sequence when ``window`` is None); ``done = truncated``, nothing terminates. A fresh tracker
 (``frame_count = 0``, no tracks) starts each episode, so a window is tracked as if its first
@@ -114,6 +121,8 @@ class EnvConfig:
     used). ``action_scale``: ``s = action_scale * action``. ``gate``: reward gating distance (m).
     ``dtype``: float dtype of the tracker and the observations (None: the preset's).
     ``use_bev``: put the data's BEV maps into the observation (ignored when it has none).
+    ``detection_reward``: add each detection's share of the reward to the observation
+    (``detection_reward``, ``detection_scored``; see the module docstring).
     """
 
     preset: str = "dmstrack"
@@ -122,6 +131,7 @@ class EnvConfig:
     gate: float = 4.0
     dtype: str | None = None
     use_bev: bool = True
+    detection_reward: bool = False
 
     def __post_init__(self):
         tracker.TrackerConfig.preset(self.preset)
@@ -441,7 +451,20 @@ def reset(data: TrackData, episodes: TensorDict, *, config: EnvConfig
     )
     obs = observe(data, state, config=config)
     obs["tracks"] = _empty_tracks(batch, num_output_slots(data, config), data.boxes.dtype)
+    if config.detection_reward:
+        obs["detection_reward"] = torch.zeros(obs["score"].shape, dtype=data.boxes.dtype)
+        obs["detection_scored"] = torch.zeros(obs["score"].shape, dtype=torch.bool)
     return state, obs
+
+
+def _detection_reward(out: TensorDict, gt_boxes, gt_mask, *, gate: float):
+    """``(reward (B, C, D), scored (B, C, D))``: minus the error of the track each detection
+    updated, where it updated a live track paired with ground truth."""
+    error, paired = tracker.track_errors(out, gt_boxes, gt_mask, gate=gate)
+    k = out["det_track"]
+    safe = k.clamp_min(0).flatten(1)
+    scored = (k >= 0) & ~out["det_born"] & paired.gather(1, safe).view_as(k)
+    return torch.where(scored, -error.gather(1, safe).view_as(k), 0.0), scored
 
 
 def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: EnvConfig
@@ -469,6 +492,9 @@ def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: En
     obs = observe(data, new_state, config=config)
     out["emit"] = out["emit"] & active.unsqueeze(-1)
     obs["tracks"] = _output_tracks(out, num_output_slots(data, config))
+    if config.detection_reward:
+        obs["detection_reward"], obs["detection_scored"] = _detection_reward(
+            out, _at(data.gt_boxes, frame), gt_mask, gate=config.gate)
     done = (t >= state["length"]).unsqueeze(-1)
     return new_state, obs, reward, done
 

@@ -231,20 +231,28 @@ def covariance_module(net: CovarianceNet, *, out_key: str = "action") -> TensorD
 class _MaskedBase(D.Distribution):
     """A factorised distribution over ``(..., C, D, 10)`` whose padded detections do not count.
 
-    ``batch_shape`` is ``loc.shape[:-3]``, ``event_shape`` ``(C, D, 10)``; ``log_prob`` sums over
-    the valid detections only, so padding never changes log-probability ratios.
+    ``event_dims = 3`` (default): ``batch_shape`` is ``loc.shape[:-3]``, ``event_shape``
+    ``(C, D, 10)``, one log-probability per frame. ``event_dims = 1``: ``event_shape`` ``(10,)``,
+    one log-probability per detection ``(..., C, D)`` (0 at padding), for learners that credit
+    each detection with its own reward. ``log_prob`` sums over the valid detections only, so
+    padding never changes log-probability ratios.
     """
 
     arg_constraints: dict = {}
     has_rsample = True
+    EVENT_DIMS = (1, 3)
 
-    def __init__(self, loc: torch.Tensor, scale: torch.Tensor, mask: torch.Tensor):
+    def __init__(self, loc: torch.Tensor, scale: torch.Tensor, mask: torch.Tensor, *,
+                 event_dims: int = 3):
+        if event_dims not in self.EVENT_DIMS:
+            raise ValueError(f"event_dims must be one of {self.EVENT_DIMS}, got {event_dims!r}")
         self.base = D.Normal(loc, scale, validate_args=False)
         self.mask = torch.broadcast_to(mask.unsqueeze(-1), loc.shape)
-        super().__init__(loc.shape[:-3], loc.shape[-3:], validate_args=False)
+        self.event_dims = event_dims
+        super().__init__(loc.shape[:-event_dims], loc.shape[-event_dims:], validate_args=False)
 
     def _sum(self, value: torch.Tensor) -> torch.Tensor:
-        return torch.where(self.mask, value, 0.0).sum((-3, -2, -1))
+        return torch.where(self.mask, value, 0.0).sum(tuple(range(-self.event_dims, 0)))
 
 
 class MaskedNormal(_MaskedBase):
@@ -282,12 +290,14 @@ class MaskedTanhNormal(_MaskedBase):
     EPS = 1e-6
     LOC_MAX = 4.0  # tanh(4) = 0.99933: the pre-tanh mean is clamped here when sampling
 
-    def __init__(self, loc: torch.Tensor, scale: torch.Tensor, mask: torch.Tensor):
+    def __init__(self, loc: torch.Tensor, scale: torch.Tensor, mask: torch.Tensor, *,
+                 event_dims: int = 3):
         """The Normal's mean is ``clamp(loc, -LOC_MAX, LOC_MAX)``: beyond it ``tanh`` rounds
         to +-1 within a few standard deviations, ``atanh`` of the action no longer recovers the
         draw and log-probability ratios blow up. The mode stays ``tanh(loc)`` (the network's
         deterministic action)."""
-        super().__init__(loc.clamp(-self.LOC_MAX, self.LOC_MAX), scale, mask)
+        super().__init__(loc.clamp(-self.LOC_MAX, self.LOC_MAX), scale, mask,
+                         event_dims=event_dims)
         self.loc = loc
 
     @staticmethod
@@ -326,10 +336,12 @@ def gaussian_policy(
     *,
     distribution: str = "tanh_normal",
     default_interaction_type: InteractionType = InteractionType.DETERMINISTIC,
+    per_detection: bool = False,
 ) -> ProbabilisticTensorDictSequential:
     """A stochastic policy around ``net`` for RL (torchrl losses take it as the actor).
 
-    Writes ``"loc"``, ``"scale"``, ``"action" (..., C, D, 10)`` and ``"action_log_prob" (...)``.
+    Writes ``"loc"``, ``"scale"``, ``"action" (..., C, D, 10)`` and ``"action_log_prob" (...)``
+    (``(..., C, D)`` with ``per_detection``: one log-probability per detection).
     ``distribution``: ``"tanh_normal"`` (actions in (-1, 1)) or ``"normal"``. The deterministic
     action (``InteractionType.DETERMINISTIC``, the default as in ``ProbabilisticActor``; collectors
     switch to ``RANDOM``) is the mode, equal to :func:`covariance_module`'s output for
@@ -344,6 +356,7 @@ def gaussian_policy(
         in_keys={"loc": "loc", "scale": "scale", "mask": "det_mask"},
         out_keys=["action"],
         distribution_class=_DISTRIBUTIONS[distribution],
+        distribution_kwargs={"event_dims": 1 if per_detection else 3},
         return_log_prob=True,
         log_prob_key="action_log_prob",
         default_interaction_type=default_interaction_type,

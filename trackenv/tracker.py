@@ -56,8 +56,8 @@ if TYPE_CHECKING:
     from tensordict import TensorDict
 
 __all__ = [
-    "TrackerConfig", "init_state", "step", "tracking_loss", "live_boxes", "EXISTENCE_FEATURES",
-    "existence_features", "existence_probability", "existence_param_count",
+    "TrackerConfig", "init_state", "step", "tracking_loss", "track_errors", "live_boxes",
+    "EXISTENCE_FEATURES", "existence_features", "existence_probability", "existence_param_count",
 ]
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
@@ -1017,21 +1017,12 @@ def live_boxes(state_or_out: TensorDict):
     return state_or_out["x"][..., :kalman.DIM_Z], state_or_out["alive"]
 
 
-def tracking_loss(state_or_out: TensorDict, gt_boxes, gt_mask, *, gate: float = 4.0):
-    """DMSTrack's regression loss of one frame; returns ``(sum (B,), pairs (B,) int64)``.
-
-    Ground-truth boxes ``gt_boxes (B, G, 7)`` (internal order, ``gt_mask (B, G)``) are matched
-    greedily to the live tracks by BEV centre distance (without gradients); each pair closer
-    than ``gate`` metres adds ``|| gt - track ||_2`` over the 7-vector, the ground truth's yaw
-    orientation-corrected against the track's wrapped yaw (as DMSTrack does). The default gate
-    is 4 m, the value of the released DMSTrack code that produced its published numbers and
-    checkpoint (the paper's text says 2 m). Divide the sum over a sub-sequence by its pairs.
-    """
+def _pair_errors(state_or_out: TensorDict, gt_boxes, gt_mask, gate: float):
+    """The pairs of :func:`tracking_loss`: ``(env, track, error)`` 1-D, one entry per pair."""
     if not (math.isfinite(gate) and gate > 0):
         raise ValueError(f"gate must be a positive distance ({gate})")
     box, live = live_boxes(state_or_out)
     gt_boxes = gt_boxes.to(box.dtype)
-    batch = box.shape[0]
     with torch.no_grad():
         dist = geometry.pairwise(geometry.center_distance_bev, gt_boxes.detach(),
                                  box.detach()).numpy()
@@ -1042,7 +1033,35 @@ def tracking_loss(state_or_out: TensorDict, gt_boxes, gt_mask, *, gate: float = 
     obs = geometry.wrap_angle(trk[..., _YAW])
     pre, _ = geometry.orientation_correction(gt[..., _YAW], obs)
     diff = _with_yaw(_TorchBackend, gt, pre) - _with_yaw(_TorchBackend, trk, obs)
-    per_pair = torch.linalg.vector_norm(diff, dim=-1)
-    total = box.new_zeros(batch).index_add(0, env, per_pair)
+    return env, ti, torch.linalg.vector_norm(diff, dim=-1)
+
+
+def tracking_loss(state_or_out: TensorDict, gt_boxes, gt_mask, *, gate: float = 4.0):
+    """DMSTrack's regression loss of one frame; returns ``(sum (B,), pairs (B,) int64)``.
+
+    Ground-truth boxes ``gt_boxes (B, G, 7)`` (internal order, ``gt_mask (B, G)``) are matched
+    greedily to the live tracks by BEV centre distance (without gradients); each pair closer
+    than ``gate`` metres adds ``|| gt - track ||_2`` over the 7-vector, the ground truth's yaw
+    orientation-corrected against the track's wrapped yaw (as DMSTrack does). The default gate
+    is 4 m, the value of the released DMSTrack code that produced its published numbers and
+    checkpoint (the paper's text says 2 m). Divide the sum over a sub-sequence by its pairs.
+    """
+    env, _, per_pair = _pair_errors(state_or_out, gt_boxes, gt_mask, gate)
+    batch = state_or_out["alive"].shape[0]
+    total = per_pair.new_zeros(batch).index_add(0, env, per_pair)
     count = torch.zeros(batch, dtype=torch.int64).index_add(0, env, torch.ones_like(env))
     return total, count
+
+
+def track_errors(state_or_out: TensorDict, gt_boxes, gt_mask, *, gate: float = 4.0):
+    """Each live track's term of :func:`tracking_loss`: ``(error (B, K), paired (B, K) bool)``.
+
+    ``error`` is ``|| gt - track ||_2`` of the track's ground-truth pair (0 where ``paired`` is
+    False: no ground truth within ``gate``, or not live); ``error.sum(1)`` is the loss's sum.
+    """
+    env, ti, per_pair = _pair_errors(state_or_out, gt_boxes, gt_mask, gate)
+    shape = state_or_out["alive"].shape
+    error = per_pair.new_zeros(shape).index_put((env, ti), per_pair)
+    paired = torch.zeros(shape, dtype=torch.bool).index_put(
+        (env, ti), torch.ones_like(env, dtype=torch.bool))
+    return error, paired

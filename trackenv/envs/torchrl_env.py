@@ -49,6 +49,8 @@ class TrackEnv(EnvBase):
     """
 
     batch_locked = True
+    # observation keys that come from the last step, not from the state (kept by partial resets)
+    _CARRIED = ("tracks", "detection_reward", "detection_scored")
 
     def __init__(
         self,
@@ -77,7 +79,7 @@ class TrackEnv(EnvBase):
         self.data = data.to(self.config.torch_dtype)
         self._generator = torch.Generator()
         self._state: TensorDict | None = None
-        self._tracks: TensorDict | None = None
+        self._carried: TensorDict | None = None  # obs keys not derived from the state
         self._make_specs()
         self.set_seed(seed)
 
@@ -105,6 +107,9 @@ class TrackEnv(EnvBase):
                 shape=(b,),
             ),
         }
+        if self.config.detection_reward:
+            obs["detection_reward"] = Unbounded(shape=det, dtype=dtype)
+            obs["detection_scored"] = Binary(shape=det, dtype=torch.bool)
         if self.config.use_bev and data.bev is not None:
             obs["bev"] = Unbounded(shape=det + tuple(data.bev.shape[4:]), dtype=dtype)
         self.observation_spec = Composite(obs, shape=(b,))
@@ -128,13 +133,14 @@ class TrackEnv(EnvBase):
         mask = None
         if tensordict is not None and "_reset" in tensordict.keys() and self._state is not None:
             mask = tensordict["_reset"].reshape(b)
+        carried = obs.select(*self._CARRIED, strict=False)
         if mask is None or bool(mask.all()):
-            self._state, self._tracks = fresh, obs["tracks"]
+            self._state, self._carried = fresh, carried
         else:
             self._state = core.where_reset(mask, fresh, self._state)
-            self._tracks = core.where_reset(mask, obs["tracks"], self._tracks)
+            self._carried = core.where_reset(mask, carried, self._carried)
             obs = core.observe(self.data, self._state, config=self.config)
-            obs["tracks"] = self._tracks
+            obs.update(self._carried)
         flag = torch.zeros(b, 1, dtype=torch.bool)
         obs.update({"done": flag, "terminated": flag.clone(), "truncated": flag.clone()})
         return obs
@@ -144,7 +150,7 @@ class TrackEnv(EnvBase):
             raise RuntimeError("TrackEnv.step called before reset")
         state, obs, reward, done = core.step(self.data, self._state, tensordict["action"],
                                              config=self.config)
-        self._state, self._tracks = state, obs["tracks"]
+        self._state, self._carried = state, obs.select(*self._CARRIED, strict=False)
         obs.update({"reward": reward, "done": done, "terminated": torch.zeros_like(done),
                     "truncated": done})
         return obs
