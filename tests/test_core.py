@@ -127,6 +127,37 @@ def test_reward_is_minus_mean_tracking_error():
         assert torch.equal(obs["tracks", "valid"].sum(1), emitted)
 
 
+def test_detection_reward_is_minus_the_error_of_the_track_it_updated():
+    data = _data()
+    cfg = core.EnvConfig(window=4, detection_reward=True)
+    state, obs = core.reset(data, core.whole_sequences(data, [0, 1]), config=cfg)
+    assert not obs["detection_scored"].any() and (obs["detection_reward"] == 0).all()
+    trk_cfg = cfg.tracker_config()
+    trk = tracker.init_state(2, trk_cfg)
+    scored_updates = 0
+    for t in range(4):
+        plain = core.step(data, state, _zeros(obs), config=core.EnvConfig(window=4))
+        state, obs, reward, _ = core.step(data, state, _zeros(obs), config=cfg)
+        torch.testing.assert_close(reward, plain[2], rtol=0, atol=0)  # the scalar is unchanged
+        trk, out = tracker.step(trk, data.boxes[:2, t], data.score[:2, t], data.det_mask[:2, t],
+                                trk_cfg)
+        error, paired = tracker.track_errors(out, data.gt_boxes[:2, t], data.gt_mask[:2, t],
+                                             gate=cfg.gate)
+        r, scored = obs["detection_reward"], obs["detection_scored"]
+        k = out["det_track"]
+        assert not (scored & (out["det_born"] | ~data.det_mask[:2, t])).any()
+        assert (r[~scored] == 0).all()
+        for b, c, d in scored.nonzero().tolist():
+            assert paired[b, k[b, c, d]]
+            assert float(r[b, c, d]) == -float(error[b, k[b, c, d]])
+        updated = (k >= 0) & ~out["det_born"]
+        unpaired = updated & ~scored
+        for b, c, d in unpaired.nonzero().tolist():
+            assert not paired[b, k[b, c, d]]
+        scored_updates += int(scored.sum())
+    assert scored_updates > 0
+
+
 def test_where_reset_merges_per_environment():
     data, cfg = _data(), core.EnvConfig(window=5)
     old, obs = core.reset(data, core.whole_sequences(data, [0, 1]), config=cfg)

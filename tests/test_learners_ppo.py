@@ -13,6 +13,7 @@ from learners.pg_common import (
     PGDataConfig,
     ValueNet,
     build_agent,
+    detection_advantage,
     load_sets,
     run,
     save_pg_policy,
@@ -56,8 +57,9 @@ def stochastic_reward(config: PGConfig, policy_path, train) -> float:
     return float(td["next", "reward"].mean())
 
 
-def test_ppo_improves_mean_reward(tmp_path, sets):
-    config = tiny_config(tmp_path)
+@pytest.mark.parametrize("credit", ["frame", "detection"])
+def test_ppo_improves_mean_reward(tmp_path, sets, credit):
+    config = tiny_config(tmp_path, credit=credit)
     run(dataclasses.replace(config, iterations=0, out_dir=str(tmp_path / "init")),
         PPOUpdate(), data=sets, log=lambda *_: None)
     summary = run(config, PPOUpdate(), data=sets, log=lambda *_: None)
@@ -109,6 +111,22 @@ def test_value_net_summary_ignores_padding():
     assert torch.equal(out, value(pos2, valid, score2, mask, t))
 
 
+def test_detection_advantage_is_normalised_over_the_scored_detections(tmp_path, sets):
+    config = tiny_config(tmp_path, credit="detection")
+    _, actor, value, _ = build_agent(config)
+    env = TrackEnv(batch_size=[4], data=sets[0], config=config.env_config(), seed=EVAL_SEED)
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        batch = env.rollout(config.window, actor)
+    assert batch["action_log_prob"].shape == batch["det_mask"].shape  # one per detection
+    detection_advantage(batch, value)
+    adv, scored = batch["advantage"].squeeze(-1), batch["scored"]
+    assert adv.shape == scored.shape == batch["det_mask"].shape and scored.any()
+    assert (adv[~scored] == 0).all()
+    assert float(adv[scored].mean()) == pytest.approx(0.0, abs=1e-5)
+    assert float(adv[scored].std(unbiased=False)) == pytest.approx(1.0, abs=1e-3)
+    assert torch.equal(batch["value_target"].squeeze(-1), batch["next", "detection_reward"])
+
+
 def test_subset_and_config_validation(sets):
     train, _ = sets
     one = subset(train, [train.names[0]])
@@ -119,6 +137,8 @@ def test_subset_and_config_validation(sets):
         PGConfig(clip_epsilon=1.5)
     with pytest.raises(ValueError, match="algorithm"):
         PGConfig(algorithm="sac")
+    with pytest.raises(ValueError, match="credit"):
+        PGConfig(credit="track")
 
 
 def test_cli_rejects_unknown_override(tmp_path, capsys):

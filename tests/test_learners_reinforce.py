@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import pytest
 import torch
 
 from learners.pg_common import PGConfig, PGDataConfig, load_sets, run
@@ -12,8 +13,10 @@ from trackenv.features import PositionalConfig
 from trackenv.policy import CovarianceNetConfig, load_policy
 
 
-def test_reinforce_end_to_end(tmp_path):
+@pytest.mark.parametrize("credit", ["frame", "detection"])
+def test_reinforce_end_to_end(tmp_path, credit):
     config = PGConfig(
+        credit=credit,
         algorithm="reinforce",
         data=PGDataConfig(source="synthetic", synth_sequences=1, synth_val_sequences=1,
                           synth_frames=20),

@@ -132,6 +132,22 @@ def test_tanh_normal_log_prob_matches_change_of_variables():
                                torch.where(mask.unsqueeze(-1), torch.tanh(loc), 0.0))
 
 
+@pytest.mark.parametrize("cls", [MaskedTanhNormal, MaskedNormal])
+def test_per_detection_log_prob_sums_to_the_frame_log_prob(cls):
+    gen = torch.Generator().manual_seed(6)
+    loc = torch.randn(B, C, D, 10, generator=gen, dtype=torch.float64)
+    scale = torch.rand(B, C, D, 10, generator=gen, dtype=torch.float64) + 0.2
+    mask = torch.rand(B, C, D, generator=gen) > 0.4
+    frame, per_det = cls(loc, scale, mask), cls(loc, scale, mask, event_dims=1)
+    assert per_det.batch_shape == (B, C, D) and per_det.event_shape == (10,)
+    a = frame.rsample()
+    lp = per_det.log_prob(a)
+    assert lp.shape == (B, C, D) and (lp[~mask] == 0).all()
+    torch.testing.assert_close(lp.sum((-2, -1)), frame.log_prob(a))
+    with pytest.raises(ValueError, match="event_dims"):
+        cls(loc, scale, mask, event_dims=2)
+
+
 def test_tanh_normal_stored_log_prob_is_recomputable_when_saturated():
     """A saturated mean (float32 tanh(12) is exactly 1): samples stay inside (-1, 1), the
     log-probability written at sampling is the one ``log_prob`` recomputes (PPO's ratio is 1 at

@@ -54,6 +54,21 @@ def test_partial_reset_keeps_the_other_environments():
     assert not td["tracks", "valid"][0].any()
 
 
+def test_detection_reward_keys_pass_the_spec_check_and_survive_partial_resets():
+    env = TrackEnv(batch_size=[2], config=core.EnvConfig(window=5, detection_reward=True))
+    check_env_specs(env)
+    td = env.reset()
+    for _ in range(3):
+        td["action"] = torch.zeros(env.action_spec.shape)
+        td = env.step(td)["next"]
+    assert td["detection_scored"].any()
+    kept = td["detection_reward"][1].clone()
+    td["_reset"] = torch.tensor([[True], [False]])
+    td = env.reset(td)
+    assert not td["detection_scored"][0].any() and (td["detection_reward"][0] == 0).all()
+    assert torch.equal(td["detection_reward"][1], kept)
+
+
 def test_step_is_differentiable_in_the_actions():
     env = TrackEnv(batch_size=[2], config=core.EnvConfig(window=4))
     td = env.reset()
