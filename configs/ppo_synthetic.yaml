@@ -1,10 +1,10 @@
-# PPO fine-tuning of helper-5's supervised synthetic network (checkpoints/synthetic_supervised.pt,
-# its network and action_scale; `net` is only used when init_policy is empty) on helper-3's synthetic
-# scenarios (poses and BEV maps known). From scratch (the "ppo" row of bench/pg_compare.py):
-#   python -m learners.ppo --config configs/ppo_synthetic.yaml --set init_policy= lr=0.0003 \
-#     init_std=0.2 iterations=60 out_dir=runs/ppo_synthetic checkpoint=
+# PPO from the constant covariance (a fresh network: its output layer starts at zero) with
+# per-detection credit (learners/pg_common.py: each detection's action is credited with the
+# error of the track it updated) on the synthetic scenarios (poses and BEV maps known).
+#   python -m learners.ppo --config configs/ppo_synthetic.yaml
 # Train: 4 sequences of seed 0; held-out (iteration choice): 4 sequences of seed 1;
 # reported: 4 test sequences of seed 1000 (constant / oracle / learned in bench/pg_compare.py).
+# Frame credit (one scalar reward per frame, GAE): --set credit=frame
 algorithm: ppo
 data:
   source: synthetic
@@ -24,21 +24,22 @@ net:
   bev_channels: 8
   positional:
     num_frequencies: 8
-init_policy: checkpoints/synthetic_supervised.pt
+init_policy: ""
 preset: dmstrack
 action_scale: 2.0
 window: 10
 gate: 2.0
 num_envs: 16
 frames_per_env: 10
-iterations: 30
-init_std: 0.05
+iterations: 60
+init_std: 0.3
 distribution: tanh_normal
 value_hidden: [64, 64]
 time_scale: 10.0
+credit: detection
 gamma: 0.95
 lmbda: 0.95
-lr: 0.00003
+lr: 0.0003
 value_lr: 0.001
 epochs: 4
 minibatch: 40
@@ -49,6 +50,6 @@ grad_clip: 1.0
 eval_every: 10
 protocol: reference
 seed: 0
-out_dir: runs/ppo_synthetic_from_supervised
+out_dir: runs/ppo_synthetic
 checkpoint: checkpoints/synthetic_ppo.pt
 threads: 1

@@ -1,4 +1,5 @@
-# REINFORCE (value baseline, one step per batch) on helper-3's synthetic scenarios, fresh network.
+# REINFORCE (value baseline, one step per batch) with per-detection credit on the synthetic
+# scenarios, fresh network (starts at the constant covariance). Frame credit: --set credit=frame
 # Train: 4 sequences of seed 0; held-out (iteration choice): 4 sequences of seed 1;
 # reported: 4 test sequences of seed 1000 (constant / oracle / learned in bench/pg_compare.py).
 algorithm: reinforce
@@ -32,6 +33,7 @@ init_std: 0.2
 distribution: tanh_normal
 value_hidden: [64, 64]
 time_scale: 10.0
+credit: detection
 gamma: 0.95
 lmbda: 0.95
 lr: 0.001

@@ -150,7 +150,8 @@ class PGConfig:
     ``B * frames_per_env`` frames), ``iterations`` batches. Policy: ``net`` (ignored when
     ``init_policy`` names a policy file, whose network and ``action_scale`` are used),
     ``init_std`` (initial ``exp(log_std)``), ``distribution``. Value: ``value_hidden``,
-    ``time_scale``. ``credit``: ``"frame"`` or ``"detection"`` (module docstring). Returns
+    ``time_scale``. ``credit``: ``"frame"`` or ``"detection"`` (module docstring), the latter
+    with the env's ``detection_reward`` (``"error"`` or ``"iou"``). Returns
     (``frame`` credit): ``gamma``, ``lmbda`` (REINFORCE uses ``lmbda = 1``: Monte-Carlo
     returns minus the value baseline). Updates: ``lr`` (policy), ``value_lr``, ``epochs``
     and ``minibatch`` (PPO passes over each batch), ``clip_epsilon``, ``entropy_coef``
@@ -174,6 +175,7 @@ class PGConfig:
     value_hidden: tuple[int, ...] = (64, 64)
     time_scale: float = 10.0
     credit: str = "frame"
+    detection_reward: str = "error"
     gamma: float = 0.95
     lmbda: float = 0.95
     lr: float = 3e-4
@@ -195,6 +197,9 @@ class PGConfig:
     def __post_init__(self):
         if self.credit not in CREDITS:
             raise ValueError(f"credit must be one of {CREDITS}, got {self.credit!r}")
+        if self.detection_reward not in ("error", "iou"):
+            raise ValueError(f"detection_reward must be 'error' or 'iou', got "
+                             f"{self.detection_reward!r}")
         if self.algorithm not in ("ppo", "reinforce"):
             raise ValueError(f"algorithm must be 'ppo' or 'reinforce', got {self.algorithm!r}")
         if self.num_envs < 1 or self.frames_per_env < 1 or self.iterations < 0:
@@ -222,7 +227,9 @@ class PGConfig:
     def env_config(self, action_scale: float | None = None) -> core.EnvConfig:
         return core.EnvConfig(preset=self.preset, window=self.window, gate=self.gate,
                               action_scale=self.action_scale if action_scale is None
-                              else action_scale, detection_reward=self.credit == "detection")
+                              else action_scale,
+                              detection_reward=self.detection_reward
+                              if self.credit == "detection" else None)
 
 
 # ----------------------------------------------------------------------------------- data

@@ -127,9 +127,10 @@ def test_reward_is_minus_mean_tracking_error():
         assert torch.equal(obs["tracks", "valid"].sum(1), emitted)
 
 
-def test_detection_reward_is_minus_the_error_of_the_track_it_updated():
+@pytest.mark.parametrize("kind", ["error", "iou"])
+def test_detection_reward_is_the_term_of_the_track_it_updated(kind):
     data = _data()
-    cfg = core.EnvConfig(window=4, detection_reward=True)
+    cfg = core.EnvConfig(window=4, detection_reward=kind)
     state, obs = core.reset(data, core.whole_sequences(data, [0, 1]), config=cfg)
     assert not obs["detection_scored"].any() and (obs["detection_reward"] == 0).all()
     trk_cfg = cfg.tracker_config()
@@ -141,19 +142,22 @@ def test_detection_reward_is_minus_the_error_of_the_track_it_updated():
         torch.testing.assert_close(reward, plain[2], rtol=0, atol=0)  # the scalar is unchanged
         trk, out = tracker.step(trk, data.boxes[:2, t], data.score[:2, t], data.det_mask[:2, t],
                                 trk_cfg)
-        error, paired = tracker.track_errors(out, data.gt_boxes[:2, t], data.gt_mask[:2, t],
-                                             gate=cfg.gate)
+        terms = tracker.track_ious if kind == "iou" else tracker.track_errors
+        value, paired = terms(out, data.gt_boxes[:2, t], data.gt_mask[:2, t], gate=cfg.gate)
+        value = value if kind == "iou" else -value
         r, scored = obs["detection_reward"], obs["detection_scored"]
         k = out["det_track"]
         assert not (scored & (out["det_born"] | ~data.det_mask[:2, t])).any()
         assert (r[~scored] == 0).all()
         for b, c, d in scored.nonzero().tolist():
             assert paired[b, k[b, c, d]]
-            assert float(r[b, c, d]) == -float(error[b, k[b, c, d]])
+            assert float(r[b, c, d]) == float(value[b, k[b, c, d]])
         updated = (k >= 0) & ~out["det_born"]
         unpaired = updated & ~scored
         for b, c, d in unpaired.nonzero().tolist():
             assert not paired[b, k[b, c, d]]
+        if kind == "iou":
+            assert ((r[scored] >= 0) & (r[scored] <= 1)).all()
         scored_updates += int(scored.sum())
     assert scored_updates > 0
 

@@ -20,6 +20,7 @@ from learners.pg_common import (
     subset,
 )
 from learners.ppo import PPOUpdate
+from trackenv import core
 from trackenv.envs.torchrl_env import TrackEnv
 from trackenv.features import PositionalConfig
 from trackenv.policy import CovarianceNetConfig, gaussian_policy, load_policy
@@ -139,6 +140,10 @@ def test_subset_and_config_validation(sets):
         PGConfig(algorithm="sac")
     with pytest.raises(ValueError, match="credit"):
         PGConfig(credit="track")
+    with pytest.raises(ValueError, match="detection_reward"):
+        PGConfig(detection_reward="tp")
+    with pytest.raises(ValueError, match="detection_reward"):
+        core.EnvConfig(detection_reward="tp")
 
 
 def test_cli_rejects_unknown_override(tmp_path, capsys):

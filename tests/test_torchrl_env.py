@@ -55,7 +55,7 @@ def test_partial_reset_keeps_the_other_environments():
 
 
 def test_detection_reward_keys_pass_the_spec_check_and_survive_partial_resets():
-    env = TrackEnv(batch_size=[2], config=core.EnvConfig(window=5, detection_reward=True))
+    env = TrackEnv(batch_size=[2], config=core.EnvConfig(window=5, detection_reward="error"))
     check_env_specs(env)
     td = env.reset()
     for _ in range(3):

@@ -280,19 +280,24 @@ def test_tracking_loss_pairs_and_orientation():
         tracker.tracking_loss(state, gts, torch.ones(1, 4, dtype=bool), gate=-1)
 
 
-def test_track_errors_are_the_terms_of_tracking_loss():
+def test_track_errors_and_ious_are_per_track_terms():
     cfg = TrackerConfig.preset("ab3dmot")
     state = tracker.init_state(1, cfg)
     state, _ = tracker.step(state, *_frame([[_box(0, 0, 0.3), _box(50, 0), _box(20, 5)]]), cfg)
-    gts = torch.tensor([[_box(1, 0, 0.3), _box(20, 7), _box(90, 0)]], dtype=torch.float64)
+    # the same box; one shifted by 1 m along its length (yaw 0: along x); none for x = 50
+    gts = torch.tensor([[_box(0, 0, 0.3), _box(21, 5), _box(90, 0)]], dtype=torch.float64)
     gt_mask = torch.ones(1, 3, dtype=bool)
     error, paired = tracker.track_errors(state, gts, gt_mask, gate=3.0)
     total, count = tracker.tracking_loss(state, gts, gt_mask, gate=3.0)
     assert error.shape == paired.shape == state["alive"].shape
-    assert int(paired.sum()) == int(count[0]) == 2  # the track at x = 50 has no ground truth
+    assert int(paired.sum()) == int(count[0]) == 2
     assert not (paired & ~state["alive"]).any() and (error[~paired] == 0).all()
     torch.testing.assert_close(error.sum(1), total)
-    assert sorted(error[paired].tolist()) == pytest.approx([1.0, 2.0])
+    assert sorted(error[paired].tolist()) == pytest.approx([0.0, 1.0])
+    iou, paired_iou = tracker.track_ious(state, gts, gt_mask, gate=3.0)
+    assert torch.equal(paired_iou, paired) and (iou[~paired] == 0).all()
+    length = BOX[0]
+    assert sorted(iou[paired].tolist()) == pytest.approx([(length - 1) / (length + 1), 1.0])
 
 
 # ----------------------------------------------------------------------------- real data

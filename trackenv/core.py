@@ -35,10 +35,11 @@ with the live tracks within ``gate`` metres, BEV centre distance; L2 norm of the
 difference). Frames without a pair give 0. Differentiable in the actions.
 
 Per-detection reward (``EnvConfig.detection_reward``; in the observation that follows the
-step, zeros after a reset): ``detection_reward (B, C, D)`` is minus the error term of the track
-the detection updated (its pair's ``|| gt - track ||_2``), ``detection_scored (B, C, D)`` bool
-where that term exists (the detection updated a live track paired with ground truth; not a
-birth, whose box is the detection itself). Each update's covariance acts first on that track:
+step, zeros after a reset): ``detection_reward (B, C, D)`` is, for the track the detection
+updated and its ground-truth pair above, minus the pair's ``|| gt - track ||_2`` (``"error"``)
+or their 3D IoU (``"iou"``, not differentiable); ``detection_scored (B, C, D)`` bool where the
+pair exists (the detection updated a live track paired with ground truth; not a birth, whose
+box is the detection itself). Each update's covariance acts first on that track:
 a learner can credit the detection's own action with it (:mod:`learners.pg_common`).
 
 Episodes end by truncation only: after ``length`` frames (``window`` frames, or the whole
@@ -98,6 +99,7 @@ __all__ = [
 ]
 
 ACTION_DIM = 10
+DETECTION_REWARDS = (None, "error", "iou")
 os.register_at_fork(after_in_child=functools.partial(torch.set_num_threads, 1))
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 _POSE_DIM = 4
@@ -121,8 +123,10 @@ class EnvConfig:
     used). ``action_scale``: ``s = action_scale * action``. ``gate``: reward gating distance (m).
     ``dtype``: float dtype of the tracker and the observations (None: the preset's).
     ``use_bev``: put the data's BEV maps into the observation (ignored when it has none).
-    ``detection_reward``: add each detection's share of the reward to the observation
-    (``detection_reward``, ``detection_scored``; see the module docstring).
+    ``detection_reward``: None, or add each detection's reward to the observation
+    (``detection_reward``, ``detection_scored``; module docstring): ``"error"`` (minus the
+    regression error of the track it updated) or ``"iou"`` (that track's 3D IoU with its
+    ground truth).
     """
 
     preset: str = "dmstrack"
@@ -131,7 +135,7 @@ class EnvConfig:
     gate: float = 4.0
     dtype: str | None = None
     use_bev: bool = True
-    detection_reward: bool = False
+    detection_reward: str | None = None
 
     def __post_init__(self):
         tracker.TrackerConfig.preset(self.preset)
@@ -141,6 +145,9 @@ class EnvConfig:
             raise ValueError(f"action_scale must be > 0, got {self.action_scale}")
         if not (math.isfinite(self.gate) and self.gate > 0):
             raise ValueError(f"gate must be > 0, got {self.gate}")
+        if self.detection_reward not in DETECTION_REWARDS:
+            raise ValueError(f"detection_reward must be one of {DETECTION_REWARDS}, got "
+                             f"{self.detection_reward!r}")
         if self.dtype is not None and self.dtype not in _DTYPES:
             raise ValueError(f"dtype must be None or one of {sorted(_DTYPES)}, got {self.dtype!r}")
 
@@ -451,20 +458,24 @@ def reset(data: TrackData, episodes: TensorDict, *, config: EnvConfig
     )
     obs = observe(data, state, config=config)
     obs["tracks"] = _empty_tracks(batch, num_output_slots(data, config), data.boxes.dtype)
-    if config.detection_reward:
+    if config.detection_reward is not None:
         obs["detection_reward"] = torch.zeros(obs["score"].shape, dtype=data.boxes.dtype)
         obs["detection_scored"] = torch.zeros(obs["score"].shape, dtype=torch.bool)
     return state, obs
 
 
-def _detection_reward(out: TensorDict, gt_boxes, gt_mask, *, gate: float):
-    """``(reward (B, C, D), scored (B, C, D))``: minus the error of the track each detection
-    updated, where it updated a live track paired with ground truth."""
-    error, paired = tracker.track_errors(out, gt_boxes, gt_mask, gate=gate)
+def _detection_reward(out: TensorDict, gt_boxes, gt_mask, *, config: EnvConfig):
+    """``(reward (B, C, D), scored (B, C, D))``: minus the error (or the IoU) of the track each
+    detection updated, where it updated a live track paired with ground truth."""
+    if config.detection_reward == "iou":
+        value, paired = tracker.track_ious(out, gt_boxes, gt_mask, gate=config.gate)
+    else:
+        error, paired = tracker.track_errors(out, gt_boxes, gt_mask, gate=config.gate)
+        value = -error
     k = out["det_track"]
     safe = k.clamp_min(0).flatten(1)
     scored = (k >= 0) & ~out["det_born"] & paired.gather(1, safe).view_as(k)
-    return torch.where(scored, -error.gather(1, safe).view_as(k), 0.0), scored
+    return torch.where(scored, value.gather(1, safe).view_as(k), 0.0), scored
 
 
 def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: EnvConfig
@@ -492,9 +503,9 @@ def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: En
     obs = observe(data, new_state, config=config)
     out["emit"] = out["emit"] & active.unsqueeze(-1)
     obs["tracks"] = _output_tracks(out, num_output_slots(data, config))
-    if config.detection_reward:
+    if config.detection_reward is not None:
         obs["detection_reward"], obs["detection_scored"] = _detection_reward(
-            out, _at(data.gt_boxes, frame), gt_mask, gate=config.gate)
+            out, _at(data.gt_boxes, frame), gt_mask, config=config)
     done = (t >= state["length"]).unsqueeze(-1)
     return new_state, obs, reward, done
 

@@ -56,8 +56,9 @@ if TYPE_CHECKING:
     from tensordict import TensorDict
 
 __all__ = [
-    "TrackerConfig", "init_state", "step", "tracking_loss", "track_errors", "live_boxes",
-    "EXISTENCE_FEATURES", "existence_features", "existence_probability", "existence_param_count",
+    "TrackerConfig", "init_state", "step", "tracking_loss", "track_errors", "track_ious",
+    "live_boxes", "EXISTENCE_FEATURES", "existence_features", "existence_probability",
+    "existence_param_count",
 ]
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
@@ -1017,8 +1018,9 @@ def live_boxes(state_or_out: TensorDict):
     return state_or_out["x"][..., :kalman.DIM_Z], state_or_out["alive"]
 
 
-def _pair_errors(state_or_out: TensorDict, gt_boxes, gt_mask, gate: float):
-    """The pairs of :func:`tracking_loss`: ``(env, track, error)`` 1-D, one entry per pair."""
+def _pairs(state_or_out: TensorDict, gt_boxes, gt_mask, gate: float):
+    """The pairs of :func:`tracking_loss`: ``(ground truth (P, 7), track box (P, 7), env (P,),
+    track slot (P,))``."""
     if not (math.isfinite(gate) and gate > 0):
         raise ValueError(f"gate must be a positive distance ({gate})")
     box, live = live_boxes(state_or_out)
@@ -1029,7 +1031,12 @@ def _pair_errors(state_or_out: TensorDict, gt_boxes, gt_mask, gate: float):
     live_np, gt_np = live.numpy(), gt_mask.detach().numpy().astype(bool)
     env, gi, ti = map(torch.from_numpy, association.greedy_assign(
         dist, gt_np[:, :, None] & live_np[:, None, :] & (dist < gate)))
-    gt, trk = gt_boxes[env, gi], box[env, ti]
+    return gt_boxes[env, gi], box[env, ti], env, ti
+
+
+def _pair_errors(state_or_out: TensorDict, gt_boxes, gt_mask, gate: float):
+    """``(env, track slot, || gt - track ||_2)`` 1-D, one entry per pair of :func:`_pairs`."""
+    gt, trk, env, ti = _pairs(state_or_out, gt_boxes, gt_mask, gate)
     obs = geometry.wrap_angle(trk[..., _YAW])
     pre, _ = geometry.orientation_correction(gt[..., _YAW], obs)
     diff = _with_yaw(_TorchBackend, gt, pre) - _with_yaw(_TorchBackend, trk, obs)
@@ -1060,8 +1067,21 @@ def track_errors(state_or_out: TensorDict, gt_boxes, gt_mask, *, gate: float = 4
     False: no ground truth within ``gate``, or not live); ``error.sum(1)`` is the loss's sum.
     """
     env, ti, per_pair = _pair_errors(state_or_out, gt_boxes, gt_mask, gate)
+    return _per_track(state_or_out, env, ti, per_pair)
+
+
+def track_ious(state_or_out: TensorDict, gt_boxes, gt_mask, *, gate: float = 4.0):
+    """The 3D IoU of each live track with its ground-truth pair of :func:`tracking_loss`:
+    ``(iou (B, K), paired (B, K) bool)``, 0 where not paired; no gradient."""
+    with torch.no_grad():
+        gt, trk, env, ti = _pairs(state_or_out, gt_boxes, gt_mask, gate)
+        iou = torch.from_numpy(geometry.iou_3d(gt.numpy(), trk.numpy())).to(trk.dtype)
+    return _per_track(state_or_out, env, ti, iou)
+
+
+def _per_track(state_or_out: TensorDict, env, ti, value):
     shape = state_or_out["alive"].shape
-    error = per_pair.new_zeros(shape).index_put((env, ti), per_pair)
+    per_track = value.new_zeros(shape).index_put((env, ti), value)
     paired = torch.zeros(shape, dtype=torch.bool).index_put(
         (env, ti), torch.ones_like(env, dtype=torch.bool))
-    return error, paired
+    return per_track, paired

@@ -107,7 +107,7 @@ class TrackEnv(EnvBase):
                 shape=(b,),
             ),
         }
-        if self.config.detection_reward:
+        if self.config.detection_reward is not None:
             obs["detection_reward"] = Unbounded(shape=det, dtype=dtype)
             obs["detection_scored"] = Binary(shape=det, dtype=torch.bool)
         if self.config.use_bev and data.bev is not None:
