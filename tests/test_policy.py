@@ -96,6 +96,21 @@ def test_per_cav_networks_are_separate():
     torch.testing.assert_close(action[:, 0], action[:, 1])
 
 
+def test_cav_blind_network_ignores_what_names_the_sender():
+    net = CovarianceNet(CovarianceNetConfig(cav_blind=True, hidden=(32,)))
+    _randomise_head(net)
+    obs = _obs()
+    action = covariance_module(net)(obs.clone())["action"]
+    other = obs.clone()  # another sender: CAV label, sender-frame values and their validity
+    other["cav"] = 1 - obs["cav"]
+    other["pos"][..., 8:] = torch.randn(other["pos"][..., 8:].shape)
+    other["pos_valid"][..., 8:] = ~obs["pos_valid"][..., 8:]
+    torch.testing.assert_close(covariance_module(net)(other)["action"], action)
+    moved = obs.clone()  # the receiver-frame box still counts
+    moved["pos"][..., 0] = obs["pos"][..., 0] + 0.5
+    assert not torch.allclose(covariance_module(net)(moved)["action"], action)
+
+
 def test_bev_branch_runs_and_changes_output():
     bev = BevConfig(channels=4, size=6)
     net = CovarianceNet(CovarianceNetConfig(use_bev=True, bev=bev, hidden=(16,), bev_channels=8))
@@ -219,6 +234,7 @@ def test_load_rejects_foreign_file(tmp_path):
 @pytest.mark.parametrize("kwargs", [
     {"num_cavs": 0}, {"hidden": (0,)}, {"init_std": 0.0},
     {"use_positional": False, "use_extra": False, "use_bev": False},
+    {"cav_blind": True, "use_bev": True},
 ])
 def test_config_rejects_bad_values(kwargs):
     with pytest.raises(ValueError):

@@ -45,6 +45,7 @@ from torch import nn
 from trackenv.config import from_dict, to_dict
 from trackenv.features import (
     POS_DIM,
+    POS_GLOBAL,
     BevConfig,
     PositionalConfig,
     extra_dim,
@@ -65,6 +66,8 @@ __all__ = [
 ]
 
 ACTION_DIM = 10
+_GLOBAL_ONLY = torch.zeros(POS_DIM, dtype=torch.bool)
+_GLOBAL_ONLY[POS_GLOBAL] = True
 CHECKPOINT_FORMAT = "trackenv.covariance_net/1"
 _LOG2 = math.log(2.0)
 _SCALAR = torch.Size()
@@ -77,7 +80,10 @@ class CovarianceNetConfig:
     ``hidden``: widths of the MLP's hidden layers (ReLU). ``shared``: one network for all CAVs
     (the released DMSTrack code) or one per CAV (the paper). ``bev_channels``: width of the BEV
     branch (Conv3x3 + ReLU twice, global average pool); ``bev`` gives the crops' channels and size.
-    ``init_std``: initial ``scale`` of :func:`gaussian_policy`.
+    ``init_std``: initial ``scale`` of :func:`gaussian_policy`. ``cav_blind``: the network sees
+    nothing that names the sending CAV (the positional feature's receiver-frame part
+    ``f_global`` only, and of the extra features only the score; BEV maps are not allowed), so
+    every CAV's detection at the same place and score gets the same covariance.
     """
 
     num_cavs: int = 2
@@ -90,6 +96,7 @@ class CovarianceNetConfig:
     init_std: float = 0.3
     positional: PositionalConfig = field(default_factory=PositionalConfig)
     bev: BevConfig = field(default_factory=BevConfig)
+    cav_blind: bool = False
 
     def __post_init__(self):
         if self.num_cavs < 1:
@@ -102,6 +109,8 @@ class CovarianceNetConfig:
             raise ValueError(f"bev_channels must be >= 1, got {self.bev_channels}")
         if not self.init_std > 0:
             raise ValueError(f"init_std must be > 0, got {self.init_std}")
+        if self.cav_blind and self.use_bev:
+            raise ValueError("cav_blind excludes use_bev (a CAV's BEV crop shows its own view)")
 
     @property
     def in_keys(self) -> list[str]:
@@ -116,7 +125,7 @@ class CovarianceNetConfig:
         if self.use_positional:
             n += POS_DIM * self.positional.encoding_dim
         if self.use_extra:
-            n += extra_dim(self.num_cavs)
+            n += 1 if self.cav_blind else extra_dim(self.num_cavs)
         return n
 
 
@@ -169,9 +178,13 @@ class CovarianceNet(nn.Module):
         cfg = self.config
         parts = []
         if cfg.use_positional:
+            if cfg.cav_blind:  # f_local and f_l2g read as unknown, for every CAV
+                pos_valid = pos_valid & _GLOBAL_ONLY.to(pos_valid.device)
             enc = sinusoidal_encoding(pos, pos_valid, config=cfg.positional)
             parts.append(enc.flatten(-2))
-        if cfg.use_extra:
+        if cfg.use_extra and cfg.cav_blind:
+            parts.append(score.unsqueeze(-1).to(pos.dtype))
+        elif cfg.use_extra:
             parts.append(extra_features(score, cav, pos, pos_valid, num_cavs=cfg.num_cavs))
         if not parts:
             return pos.new_zeros(pos.shape[:-1] + (0,))
