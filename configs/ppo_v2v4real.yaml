@@ -1,14 +1,17 @@
-# PPO fine-tuning of the supervised covariance network on V2V4Real (TRAIN split only: 5 train
-# sequences held out for choosing the iteration; the test split is only reported).
-# init_policy: helper-5's supervised policy file (its network and action_scale are used; `net`
-# below is only the fallback when init_policy is empty). Small lr and exploration noise.
-# The shipped checkpoints/v2v4real_ppo.pt came from `--init-policy runs/s3/best_policy.pt`
-# (helper-5's action_scale 3.0 run, epoch 2 by validation recall; not committed): held-out AMOTA
-# 0.3958 at iteration 30, vs 0.3955 (iteration 0) when fine-tuning checkpoints/v2v4real_supervised.pt.
+# PPO on V2V4Real (TRAIN split only; 5 train sequences held out for choosing the iteration; the
+# test split is only reported), from the constant covariance (fresh network, output layer at
+# zero), per-detection credit, and a CAV-blind network (net.cav_blind: it sees the box in the
+# receiver's frame and the score, nothing that names the sending CAV). Why blind: on the train
+# split which CAV's boxes are worse flips between sequences (bench/covariance_transfer.py
+# --offsets --split train), and CAV-aware networks learn "trust the ego" (mean residuals of its
+# x, y, z -0.4 to -0.6, CAV 1's +0.1 to +0.4), which loses recall on test.
+#   python -m learners.ppo --config configs/ppo_v2v4real.yaml
+# REINFORCE, same settings: python -m learners.reinforce --config configs/ppo_v2v4real.yaml \
+#   --set out_dir=runs/reinforce_v2v4real checkpoint=
 algorithm: ppo
 data:
   source: v2v4real
-  root: /work/shared/data/v2v4real
+  root: ../shared/data/v2v4real
   split: train
   cavs: ["ego", "1"]
   detector: pointpillars
@@ -23,21 +26,23 @@ net:
   shared: true
   positional:
     num_frequencies: 16
-init_policy: checkpoints/v2v4real_supervised.pt
+  cav_blind: true
+init_policy: ""
 preset: dmstrack
 action_scale: 1.0
 window: 10
 gate: 2.0
 num_envs: 16
 frames_per_env: 10
-iterations: 30
-init_std: 0.05
+iterations: 60
+init_std: 0.3
 distribution: tanh_normal
 value_hidden: [64, 64]
 time_scale: 10.0
+credit: detection
 gamma: 0.95
 lmbda: 0.95
-lr: 0.00001
+lr: 0.0003
 value_lr: 0.001
 epochs: 4
 minibatch: 40

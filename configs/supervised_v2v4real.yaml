@@ -5,14 +5,14 @@
 data:
   source: v2v4real
   detections:
-    - /work/shared/data/v2v4real/detections/pointpillars/train/ego
-    - /work/shared/data/v2v4real/detections/pointpillars/train/1
-  labels: /work/shared/data/v2v4real/labels/train
+    - ../shared/data/v2v4real/detections/pointpillars/train/ego
+    - ../shared/data/v2v4real/detections/pointpillars/train/1
+  labels: ../shared/data/v2v4real/labels/train
   val_sequences: ["0001", "0009", "0016", "0022", "0028"]
   test_detections:
-    - /work/shared/data/v2v4real/detections/pointpillars/test/ego
-    - /work/shared/data/v2v4real/detections/pointpillars/test/1
-  test_labels: /work/shared/data/v2v4real/labels/test
+    - ../shared/data/v2v4real/detections/pointpillars/test/ego
+    - ../shared/data/v2v4real/detections/pointpillars/test/1
+  test_labels: ../shared/data/v2v4real/labels/test
 net:
   num_cavs: 2
   use_positional: true
