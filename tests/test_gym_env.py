@@ -77,6 +77,27 @@ def test_vector_entry_point_matches_single_envs_and_autoresets_next_step():
         np.testing.assert_array_equal(np.array(own, dtype=np.float64), rewards[:4, i])
 
 
+def test_detection_reward_in_info_of_single_and_vector_envs():
+    cfg = core.EnvConfig(window=4, detection_reward="error")
+    single = CoopTrackEnv(config=cfg)
+    venv = CoopTrackVectorEnv(2, config=cfg)
+    _, info = single.reset(options={"sequence": 1, "start": 0})
+    assert not info["detection_scored"].any()
+    venv.reset(seed=0)
+    zero = np.zeros(single.action_space.shape, np.float32)
+    scored = 0
+    for _ in range(5):  # the fifth vector step is the autoreset step: nothing tracked
+        _, reward, _, _, info = single.step(zero)
+        _, _, _, _, infos = venv.step(np.stack([zero, zero]))
+        r, m = info["detection_reward"], info["detection_scored"]
+        assert r.shape == m.shape == zero.shape[:-1] and r.dtype == np.float32
+        assert (r[~m] == 0).all() and (r[m] < 0).all()
+        scored += int(m.sum())
+        assert infos["detection_reward"].shape == (2,) + zero.shape[:-1]
+    assert scored > 0 and not infos["detection_scored"].any()
+    assert "detection_reward" not in CoopTrackEnv().reset(seed=0)[1]
+
+
 @pytest.mark.parametrize("mode, vector_kwargs", [("sync", {}), ("async", {"context": "fork"})])
 def test_sync_and_async_vector_envs(mode, vector_kwargs):
     # fork explicitly: once torchrl's ParallelEnv ran, the default start method is spawn

@@ -77,6 +77,15 @@ def _numpy_tracks(obs: TensorDict) -> dict[str, np.ndarray]:
     return out
 
 
+def _numpy_detection_reward(obs: TensorDict) -> dict[str, np.ndarray]:
+    """``detection_reward`` (float32) and ``detection_scored`` ``(B, C, D)`` where present."""
+    out = {}
+    if "detection_reward" in obs.keys():
+        out["detection_reward"] = obs["detection_reward"].detach().to(torch.float32).numpy()
+        out["detection_scored"] = obs["detection_scored"].detach().numpy()
+    return out
+
+
 def _generator(np_random: np.random.Generator) -> torch.Generator:
     """A torch generator drawn from the env's numpy generator (seeded by ``reset(seed=)``)."""
     return torch.Generator().manual_seed(int(np_random.integers(_SEED_BOUND)))
@@ -154,7 +163,9 @@ class CoopTrackEnv(gym.Env):
     ``info["tracks"]``: the tracks output for the frame just tracked, in output order,
     ``box (M, 7)``, ``track_id (M,)``, ``score (M,)``, ``valid (M,)``;
     ``info["sequence"]``, ``info["frame"]``: the sequence index and the frame index of the
-    observation returned.
+    observation returned. With ``EnvConfig(detection_reward="error" | "iou")`` also
+    ``info["detection_reward"] (C, D)`` float32 and ``info["detection_scored"] (C, D)`` bool:
+    each detection's reward for the frame just tracked (:mod:`trackenv.core`).
 
     ## Starting State
 
@@ -170,7 +181,7 @@ class CoopTrackEnv(gym.Env):
 
     | Argument | Default | Meaning |
     |---|---|---|
-    | ``config`` | ``EnvConfig()`` | preset, ``window``, ``action_scale``, ``gate``, ``dtype`` |
+    | ``config`` | ``EnvConfig()`` | preset, window, action scale, gate, dtype, detection reward |
     | ``data`` | None | a ready :class:`trackenv.core.TrackData` |
     | ``data_seed`` | 0 | seed of the synthetic scenario |
     | ``split`` | ``"train"`` | synthetic split (``"test"`` for V2V4Real) |
@@ -211,7 +222,9 @@ class CoopTrackEnv(gym.Env):
         state = self._state
         tracks = {k: v[0] for k, v in _numpy_tracks(obs).items()}
         frame = int(state["start"][0] + torch.minimum(state["t"], state["length"] - 1)[0])
-        return {"tracks": tracks, "sequence": int(state["seq"][0]), "frame": frame}
+        info = {"tracks": tracks, "sequence": int(state["seq"][0]), "frame": frame}
+        info.update({k: v[0] for k, v in _numpy_detection_reward(obs).items()})
+        return info
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -286,13 +299,18 @@ class CoopTrackVectorEnv(VectorEnv):
         return core.sample_episodes(self.data, self.num_envs, window=self.config.window,
                                     generator=_generator(self.np_random))
 
-    def _infos(self, obs: TensorDict) -> dict[str, Any]:
+    def _infos(self, obs: TensorDict, rewarded: TensorDict | None = None) -> dict[str, Any]:
+        """``rewarded``: the step's own observation (its per-detection rewards), when ``obs``
+        was rebuilt after autoresets."""
         state = self._state
         every = np.ones(self.num_envs, dtype=bool)
         frame = state["start"] + torch.minimum(state["t"], state["length"] - 1)
-        return {"tracks": _numpy_tracks(obs), "_tracks": every,
-                "sequence": state["seq"].numpy().copy(), "_sequence": every,
-                "frame": frame.numpy(), "_frame": every.copy()}
+        infos = {"tracks": _numpy_tracks(obs), "_tracks": every,
+                 "sequence": state["seq"].numpy().copy(), "_sequence": every,
+                 "frame": frame.numpy(), "_frame": every.copy()}
+        for k, v in _numpy_detection_reward(obs if rewarded is None else rewarded).items():
+            infos[k], infos["_" + k] = v, every.copy()
+        return infos
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None and not isinstance(seed, int):
@@ -309,6 +327,7 @@ class CoopTrackVectorEnv(VectorEnv):
         with torch.no_grad():
             state, obs, reward, done = core.step(self.data, self._state, act,
                                                  config=self.config)
+            rewarded = obs
             restart = torch.from_numpy(self._autoreset.copy())
             if restart.any():
                 fresh, fresh_obs = core.reset(self.data, self._draw(), config=self.config)
@@ -322,7 +341,7 @@ class CoopTrackVectorEnv(VectorEnv):
         self._autoreset = truncated.copy()
         terminated = np.zeros(self.num_envs, dtype=bool)
         return (_numpy_obs(obs, self.single_observation_space), rewards, terminated, truncated,
-                self._infos(obs))
+                self._infos(obs, rewarded))
 
 
 class V2V4RealVectorEnv(CoopTrackVectorEnv):
