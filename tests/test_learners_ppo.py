@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import pytest
 import torch
@@ -26,6 +27,7 @@ from trackenv.features import PositionalConfig
 from trackenv.policy import CovarianceNetConfig, gaussian_policy, load_policy
 
 EVAL_SEED = 123
+REPO = Path(__file__).resolve().parents[1]
 
 
 def tiny_config(tmp_path, **changes) -> PGConfig:
@@ -155,3 +157,19 @@ def test_cli_rejects_unknown_override(tmp_path, capsys):
     assert "nope=1" in capsys.readouterr().err
     assert main(["--config", str(cfg), "--set", "clip_epsilon=3"], PPOUpdate(), "ppo") == 2
     assert "clip_epsilon" in capsys.readouterr().err
+
+
+def test_shipped_v2v4real_ppo_policy_on_the_test_split(v2v4real, tmp_path):
+    """Issue 7's bar: ``reference`` AMOTA >= 0.4280 (constant covariance + 1 point) with the
+    shipped checkpoint, through ``trackenv track --preset dmstrack --policy``."""
+    from trackenv import cli
+    from trackenv.metrics import evaluate_folders
+
+    policy = REPO / "checkpoints" / "v2v4real_ppo.pt"
+    assert policy.stat().st_size < 20_000_000
+    det = v2v4real / "detections" / "pointpillars" / "test"
+    out = tmp_path / "out"
+    assert cli.main(["track", "--preset", "dmstrack", "--policy", str(policy), "--detections",
+                     str(det / "ego"), str(det / "1"), "--out", str(out)]) == 0
+    reference = evaluate_folders(out, v2v4real / "labels" / "test", protocol="reference")
+    assert reference["AMOTA"] >= 0.4280
