@@ -68,7 +68,7 @@ from trackenv import core
 from trackenv.config import from_dict, load_config, to_dict
 from trackenv.data.v2v4real import SeqMapEntry, TrackTable, load_label_folder
 from trackenv.envs.torchrl_env import TrackEnv
-from trackenv.features import extra_dim, extra_features
+from trackenv.features import POS_DIM, extra_dim, extra_features
 from trackenv.metrics import evaluate
 from trackenv.policy import (
     CHECKPOINT_FORMAT,
@@ -90,6 +90,7 @@ __all__ = [
     "DetectionValueNet",
     "detection_value_module",
     "detection_advantage",
+    "critic_loss",
     "masked_mean",
     "build_agent",
     "track_policy",
@@ -360,7 +361,7 @@ class DetectionValueNet(nn.Module):
         super().__init__()
         self.num_cavs = int(num_cavs)
         layers: list[nn.Module] = []
-        width = 18 + extra_dim(self.num_cavs)
+        width = POS_DIM + extra_dim(self.num_cavs)
         for h in hidden:
             layers += [nn.Linear(width, h), nn.Tanh()]
             width = h
