@@ -9,6 +9,8 @@ or the V2V4Real files (``--data-root``). Three entry points: the functional core
 Prints one line per (interface, B): median steps/s over the repeats, and the range.
 ``--profile`` then profiles the core at the largest ``B`` and prints where the time goes (the
 exact GIoU loop, ``geometry._overlap_kernel``, bounds what the rest can gain).
+``--detection-reward error|iou`` adds the per-detection rewards (what ``credit: detection``
+learners use) to every step.
 """
 
 from __future__ import annotations
@@ -77,12 +79,14 @@ def main(argv=None) -> int:
     parser.add_argument("--interfaces", nargs="+", default=list(RATES), choices=list(RATES))
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
     parser.add_argument("--data-root", default=None, help="V2V4Real folder (default: synthetic)")
+    parser.add_argument("--detection-reward", default=None, choices=["error", "iou"],
+                        help="also compute the per-detection rewards each step")
     parser.add_argument("--profile", action="store_true",
                         help="profile the core at the largest B (time per env step by function)")
     args = parser.parse_args(argv)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    config = core.EnvConfig()
+    config = core.EnvConfig(detection_reward=args.detection_reward)
     data = core.load_data(data_root=args.data_root).to(config.torch_dtype)
     print(f"data: {data.num_sequences} sequences, C={data.num_cavs}, D={data.max_detections}; "
           f"torch threads {torch.get_num_threads()}")
