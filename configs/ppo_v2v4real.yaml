@@ -4,7 +4,7 @@
 # receiver's frame and the score, nothing that names the sending CAV). Why blind: on the train
 # split which CAV's boxes are worse flips between sequences (bench/covariance_transfer.py
 # --offsets --split train), and CAV-aware networks learn "trust the ego" (mean residuals of its
-# x, y, z -0.4 to -0.6, CAV 1's +0.1 to +0.4), which loses recall on test.
+# x and vertical y -0.4 to -0.6, CAV 1's +0.1 to +0.4), which loses recall on test.
 #   python -m learners.ppo --config configs/ppo_v2v4real.yaml
 # REINFORCE, same settings: python -m learners.reinforce --config configs/ppo_v2v4real.yaml \
 #   --set out_dir=runs/reinforce_v2v4real checkpoint=
