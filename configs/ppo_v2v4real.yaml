@@ -1,10 +1,11 @@
 # PPO on V2V4Real (TRAIN split only; 5 train sequences held out for choosing the iteration; the
 # test split is only reported), from the constant covariance (fresh network, output layer at
 # zero), per-detection credit, and a CAV-blind network (net.cav_blind: it sees the box in the
-# receiver's frame and the score, nothing that names the sending CAV). Why blind: on the train
-# split which CAV's boxes are worse flips between sequences (bench/covariance_transfer.py
-# --offsets --split train), and CAV-aware networks learn "trust the ego" (mean residuals of its
-# x and vertical y -0.4 to -0.6, CAV 1's +0.1 to +0.4), which loses recall on test.
+# receiver's frame and the score, nothing that names the sending CAV). Why blind: CAV-aware
+# networks learn from the train split "trust the ego" (mean residuals of its x and vertical y
+# -0.4 to -0.6, CAV 1's +0.1 to +0.4: CAV 1's vertical error is the larger one in 29 of the 32
+# train sequences), which lost recall on test, where the ego's is the larger in 0007 and 0008.
+# This choice was made after reading those test results (README, "Policy gradients").
 #   python -m learners.ppo --config configs/ppo_v2v4real.yaml
 # REINFORCE, same settings: python -m learners.reinforce --config configs/ppo_v2v4real.yaml \
 #   --set out_dir=runs/reinforce_v2v4real checkpoint=
