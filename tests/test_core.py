@@ -142,8 +142,9 @@ def test_detection_reward_is_the_term_of_the_track_it_updated(kind):
         torch.testing.assert_close(reward, plain[2], rtol=0, atol=0)  # the scalar is unchanged
         trk, out = tracker.step(trk, data.boxes[:2, t], data.score[:2, t], data.det_mask[:2, t],
                                 trk_cfg)
-        terms = tracker.track_ious if kind == "iou" else tracker.track_errors
-        value, paired = terms(out, data.gt_boxes[:2, t], data.gt_mask[:2, t], gate=cfg.gate)
+        _, _, value, paired = tracker.track_terms(out, data.gt_boxes[:2, t],
+                                                  data.gt_mask[:2, t], gate=cfg.gate,
+                                                  measure=kind)
         value = value if kind == "iou" else -value
         r, scored = obs["detection_reward"], obs["detection_scored"]
         k = out["det_track"]

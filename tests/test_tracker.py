@@ -280,24 +280,29 @@ def test_tracking_loss_pairs_and_orientation():
         tracker.tracking_loss(state, gts, torch.ones(1, 4, dtype=bool), gate=-1)
 
 
-def test_track_errors_and_ious_are_per_track_terms():
+def test_track_terms_are_the_per_track_errors_and_ious():
     cfg = TrackerConfig.preset("ab3dmot")
     state = tracker.init_state(1, cfg)
     state, _ = tracker.step(state, *_frame([[_box(0, 0, 0.3), _box(50, 0), _box(20, 5)]]), cfg)
     # the same box; one shifted by 1 m along its length (yaw 0: along x); none for x = 50
     gts = torch.tensor([[_box(0, 0, 0.3), _box(21, 5), _box(90, 0)]], dtype=torch.float64)
     gt_mask = torch.ones(1, 3, dtype=bool)
-    error, paired = tracker.track_errors(state, gts, gt_mask, gate=3.0)
+    total_e, count_e, error, paired = tracker.track_terms(state, gts, gt_mask, gate=3.0)
     total, count = tracker.tracking_loss(state, gts, gt_mask, gate=3.0)
+    assert torch.equal(total_e, total) and torch.equal(count_e, count)
     assert error.shape == paired.shape == state["alive"].shape
     assert int(paired.sum()) == int(count[0]) == 2
     assert not (paired & ~state["alive"]).any() and (error[~paired] == 0).all()
     torch.testing.assert_close(error.sum(1), total)
     assert sorted(error[paired].tolist()) == pytest.approx([0.0, 1.0])
-    iou, paired_iou = tracker.track_ious(state, gts, gt_mask, gate=3.0)
+    total_i, _, iou, paired_iou = tracker.track_terms(state, gts, gt_mask, gate=3.0,
+                                                      measure="iou")
+    assert torch.equal(total_i, total)  # the loss does not depend on the measure
     assert torch.equal(paired_iou, paired) and (iou[~paired] == 0).all()
     length = BOX[0]
     assert sorted(iou[paired].tolist()) == pytest.approx([(length - 1) / (length + 1), 1.0])
+    with pytest.raises(ValueError, match="measure"):
+        tracker.track_terms(state, gts, gt_mask, measure="giou")
 
 
 # ----------------------------------------------------------------------------- real data

@@ -99,7 +99,7 @@ __all__ = [
 ]
 
 ACTION_DIM = 10
-DETECTION_REWARDS = (None, "error", "iou")
+DETECTION_REWARDS = (None, *tracker.TRACK_TERMS)
 os.register_at_fork(after_in_child=functools.partial(torch.set_num_threads, 1))
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 _POSE_DIM = 4
@@ -464,18 +464,14 @@ def reset(data: TrackData, episodes: TensorDict, *, config: EnvConfig
     return state, obs
 
 
-def _detection_reward(out: TensorDict, gt_boxes, gt_mask, *, config: EnvConfig):
-    """``(reward (B, C, D), scored (B, C, D))``: minus the error (or the IoU) of the track each
-    detection updated, where it updated a live track paired with ground truth."""
-    if config.detection_reward == "iou":
-        value, paired = tracker.track_ious(out, gt_boxes, gt_mask, gate=config.gate)
-    else:
-        error, paired = tracker.track_errors(out, gt_boxes, gt_mask, gate=config.gate)
-        value = -error
+def _detection_reward(out: TensorDict, term, paired):
+    """``(reward (B, C, D), scored (B, C, D))``: each detection gets the term ``(B, K)`` of the
+    track it updated (an error counts negatively), where that track is ``paired`` with ground
+    truth; births and padding are not scored."""
     k = out["det_track"]
     safe = k.clamp_min(0).flatten(1)
     scored = (k >= 0) & ~out["det_born"] & paired.gather(1, safe).view_as(k)
-    return torch.where(scored, value.gather(1, safe).view_as(k), 0.0), scored
+    return torch.where(scored, term.gather(1, safe).view_as(k), 0.0), scored
 
 
 def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: EnvConfig
@@ -495,7 +491,13 @@ def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: En
     trk, out = tracker.step(state["tracker"], _at(data.boxes, frame), _at(data.score, frame),
                             mask, cfg, residuals=s, extra={"row": _at(data.row, frame)})
     gt_mask = _at(data.gt_mask, frame) & active[:, None]
-    total, pairs = tracker.tracking_loss(out, _at(data.gt_boxes, frame), gt_mask, gate=config.gate)
+    gt_boxes = _at(data.gt_boxes, frame)
+    if config.detection_reward is None:
+        total, pairs = tracker.tracking_loss(out, gt_boxes, gt_mask, gate=config.gate)
+    else:  # one pairing for both rewards
+        total, pairs, term, paired = tracker.track_terms(out, gt_boxes, gt_mask, gate=config.gate,
+                                                         measure=config.detection_reward)
+        term = term if config.detection_reward == "iou" else -term
     reward = torch.where(active, -total / pairs.clamp_min(1).to(total.dtype), 0.0).unsqueeze(-1)
     t = state["t"] + active.to(torch.int64)
     new_state = TensorDict(seq=state["seq"], start=state["start"], length=state["length"], t=t,
@@ -504,8 +506,7 @@ def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: En
     out["emit"] = out["emit"] & active.unsqueeze(-1)
     obs["tracks"] = _output_tracks(out, num_output_slots(data, config))
     if config.detection_reward is not None:
-        obs["detection_reward"], obs["detection_scored"] = _detection_reward(
-            out, _at(data.gt_boxes, frame), gt_mask, config=config)
+        obs["detection_reward"], obs["detection_scored"] = _detection_reward(out, term, paired)
     done = (t >= state["length"]).unsqueeze(-1)
     return new_state, obs, reward, done
 

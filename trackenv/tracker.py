@@ -56,7 +56,7 @@ if TYPE_CHECKING:
     from tensordict import TensorDict
 
 __all__ = [
-    "TrackerConfig", "init_state", "step", "tracking_loss", "track_errors", "track_ious",
+    "TrackerConfig", "init_state", "step", "tracking_loss", "track_terms", "TRACK_TERMS",
     "live_boxes", "EXISTENCE_FEATURES", "existence_features", "existence_probability",
     "existence_param_count",
 ]
@@ -1034,13 +1034,20 @@ def _pairs(state_or_out: TensorDict, gt_boxes, gt_mask, gate: float):
     return gt_boxes[env, gi], box[env, ti], env, ti
 
 
-def _pair_errors(state_or_out: TensorDict, gt_boxes, gt_mask, gate: float):
-    """``(env, track slot, || gt - track ||_2)`` 1-D, one entry per pair of :func:`_pairs`."""
-    gt, trk, env, ti = _pairs(state_or_out, gt_boxes, gt_mask, gate)
+def _errors(gt, trk):
+    """``|| gt - track ||_2 (P,)`` of paired boxes, the ground truth's yaw orientation-corrected
+    against the track's wrapped yaw."""
     obs = geometry.wrap_angle(trk[..., _YAW])
     pre, _ = geometry.orientation_correction(gt[..., _YAW], obs)
     diff = _with_yaw(_TorchBackend, gt, pre) - _with_yaw(_TorchBackend, trk, obs)
-    return env, ti, torch.linalg.vector_norm(diff, dim=-1)
+    return torch.linalg.vector_norm(diff, dim=-1)
+
+
+def _sums(env, per_pair, batch: int):
+    """``(sum (B,), pairs (B,) int64)`` of per-pair values over each environment."""
+    total = per_pair.new_zeros(batch).index_add(0, env, per_pair)
+    count = torch.zeros(batch, dtype=torch.int64).index_add(0, env, torch.ones_like(env))
+    return total, count
 
 
 def tracking_loss(state_or_out: TensorDict, gt_boxes, gt_mask, *, gate: float = 4.0):
@@ -1053,35 +1060,35 @@ def tracking_loss(state_or_out: TensorDict, gt_boxes, gt_mask, *, gate: float = 
     is 4 m, the value of the released DMSTrack code that produced its published numbers and
     checkpoint (the paper's text says 2 m). Divide the sum over a sub-sequence by its pairs.
     """
-    env, _, per_pair = _pair_errors(state_or_out, gt_boxes, gt_mask, gate)
-    batch = state_or_out["alive"].shape[0]
-    total = per_pair.new_zeros(batch).index_add(0, env, per_pair)
-    count = torch.zeros(batch, dtype=torch.int64).index_add(0, env, torch.ones_like(env))
-    return total, count
+    gt, trk, env, _ = _pairs(state_or_out, gt_boxes, gt_mask, gate)
+    return _sums(env, _errors(gt, trk), state_or_out["alive"].shape[0])
 
 
-def track_errors(state_or_out: TensorDict, gt_boxes, gt_mask, *, gate: float = 4.0):
-    """Each live track's term of :func:`tracking_loss`: ``(error (B, K), paired (B, K) bool)``.
+TRACK_TERMS = ("error", "iou")
 
-    ``error`` is ``|| gt - track ||_2`` of the track's ground-truth pair (0 where ``paired`` is
-    False: no ground truth within ``gate``, or not live); ``error.sum(1)`` is the loss's sum.
+
+def track_terms(state_or_out: TensorDict, gt_boxes, gt_mask, *, gate: float = 4.0,
+                measure: str = "error"):
+    """:func:`tracking_loss` and each live track's term, from one pairing.
+
+    Returns ``(sum (B,), pairs (B,), term (B, K), paired (B, K) bool)``: the loss's two values,
+    and for each track paired with ground truth its ``|| gt - track ||_2`` (``measure
+    "error"``; ``term.sum(1)`` is the sum) or its 3D IoU with that ground truth (``"iou"``, no
+    gradient); 0 where not ``paired`` (no ground truth within ``gate``, or not live).
     """
-    env, ti, per_pair = _pair_errors(state_or_out, gt_boxes, gt_mask, gate)
-    return _per_track(state_or_out, env, ti, per_pair)
-
-
-def track_ious(state_or_out: TensorDict, gt_boxes, gt_mask, *, gate: float = 4.0):
-    """The 3D IoU of each live track with its ground-truth pair of :func:`tracking_loss`:
-    ``(iou (B, K), paired (B, K) bool)``, 0 where not paired; no gradient."""
-    with torch.no_grad():
-        gt, trk, env, ti = _pairs(state_or_out, gt_boxes, gt_mask, gate)
-        iou = torch.from_numpy(geometry.iou_3d(gt.numpy(), trk.numpy())).to(trk.dtype)
-    return _per_track(state_or_out, env, ti, iou)
-
-
-def _per_track(state_or_out: TensorDict, env, ti, value):
+    if measure not in TRACK_TERMS:
+        raise ValueError(f"measure must be one of {TRACK_TERMS}, got {measure!r}")
+    gt, trk, env, ti = _pairs(state_or_out, gt_boxes, gt_mask, gate)
+    error = _errors(gt, trk)
+    total, count = _sums(env, error, state_or_out["alive"].shape[0])
+    if measure == "iou":
+        with torch.no_grad():
+            term = torch.from_numpy(geometry.iou_3d(gt.detach().numpy(), trk.detach().numpy()))
+        term = term.to(trk.dtype)
+    else:
+        term = error
     shape = state_or_out["alive"].shape
-    per_track = value.new_zeros(shape).index_put((env, ti), value)
+    per_track = term.new_zeros(shape).index_put((env, ti), term)
     paired = torch.zeros(shape, dtype=torch.bool).index_put(
         (env, ti), torch.ones_like(env, dtype=torch.bool))
-    return per_track, paired
+    return total, count, per_track, paired
