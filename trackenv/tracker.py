@@ -655,9 +655,7 @@ def _cav_update(s, c, matching, boxes, score, r_det, consts, extra, config, xp):
     if not len(env):
         return s
     if not xp.is_torch:
-        batch, n_det = matching.det_to_trk.shape
-        r_c = (np.broadcast_to(consts.r, (batch, n_det, kalman.DIM_Z)) if r_det is None
-               else r_det[:, c])
+        r_c = _cav_diagonal(consts.r, r_det, c, matching.det_to_trk.shape)
         _update_kernel(s["fl"], s["it"], matching.trk_to_det, boxes[:, c], score[:, c], r_c,
                        config.joseph, _SCORE_MODE_CODE[config.score_mode], 1 << c, consts.angles)
         return _put_extra(s, (env, slot), c, matching.trk_to_det[env, slot], extra, xp)
@@ -680,6 +678,15 @@ def _cav_update(s, c, matching, boxes, score, r_det, consts, extra, config, xp):
     s["it"] = xp.index_put(s["it"], (env, slot),
                            (it_rows * consts.hit_mul + consts.hit_add) | xp.asarray(cav_bit))
     return _put_extra(s, (env, slot), c, det, extra, xp)
+
+
+def _cav_diagonal(const: np.ndarray, per_det, c: int, shape) -> np.ndarray:
+    """CAV ``c``'s covariance diagonals per detection ``(B, D, n)``: ``per_det[:, c]`` of the
+    per-detection values ``(B, C, D, n)``, or the config's ``const (n,)`` broadcast to ``shape
+    = (B, D)`` when there are none."""
+    if per_det is None:
+        return np.broadcast_to(const, tuple(shape) + const.shape)
+    return per_det[:, c]
 
 
 def _put_extra(s, index, c, det, extra, xp):
@@ -767,9 +774,7 @@ def _cav_births(s, c, matching, boxes, score, p0_det, consts, extra, config, xp,
     if xp.is_torch:
         s = _write_births(s, c, env, det, slot, new_id, boxes, score, p0_det, consts, config, xp)
     else:
-        batch, n_det = matching.det_to_trk.shape
-        p0_c = (np.broadcast_to(consts.p0, (batch, n_det, kalman.DIM_X)) if p0_det is None
-                else p0_det[:, c])
+        p0_c = _cav_diagonal(consts.p0, p0_det, c, matching.det_to_trk.shape)
         _birth_kernel(s["fl"], s["it"], s["alive"], env, det, slot, new_id, boxes[:, c],
                       score[:, c], p0_c, config.first_id, 1 << c)
     s = _put_extra(s, (env, slot), c, det, extra, xp)
@@ -841,8 +846,8 @@ def _step_arrays(s: dict, boxes, score, mask_np: np.ndarray, config: TrackerConf
         trk_var = det_var = None
         if config.metric == "mahalanobis":
             trk_var = fl_np[..., kalman.DIM_X:kalman.DIM_X + kalman.DIM_Z]
-            det_var = (np.broadcast_to(xp.numpy(consts.r), (batch, n_det, kalman.DIM_Z))
-                       if r_det is None else xp.numpy(r_det[:, c]))
+            det_var = _cav_diagonal(xp.numpy(consts.r),
+                                    None if r_det is None else xp.numpy(r_det), c, (batch, n_det))
         matching = association.associate(
             xp.numpy(boxes[:, c]), mask_np[:, c], fl_np[..., :kalman.DIM_Z],
             xp.numpy(s["alive"]), metric=config.metric, threshold=config.threshold,
