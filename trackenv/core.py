@@ -100,6 +100,9 @@ __all__ = [
 
 ACTION_DIM = 10
 DETECTION_REWARDS = (None, *tracker.TRACK_TERMS)
+# observation keys that come from the last step, not from the state (:func:`observe`): a
+# partial reset keeps them for the environments it does not restart
+CARRIED_KEYS = ("tracks", "detection_reward", "detection_scored")
 os.register_at_fork(after_in_child=functools.partial(torch.set_num_threads, 1))
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 _POSE_DIM = 4

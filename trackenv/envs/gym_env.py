@@ -299,16 +299,14 @@ class CoopTrackVectorEnv(VectorEnv):
         return core.sample_episodes(self.data, self.num_envs, window=self.config.window,
                                     generator=_generator(self.np_random))
 
-    def _infos(self, obs: TensorDict, rewarded: TensorDict | None = None) -> dict[str, Any]:
-        """``rewarded``: the step's own observation (its per-detection rewards), when ``obs``
-        was rebuilt after autoresets."""
+    def _infos(self, obs: TensorDict) -> dict[str, Any]:
         state = self._state
         every = np.ones(self.num_envs, dtype=bool)
         frame = state["start"] + torch.minimum(state["t"], state["length"] - 1)
         infos = {"tracks": _numpy_tracks(obs), "_tracks": every,
                  "sequence": state["seq"].numpy().copy(), "_sequence": every,
                  "frame": frame.numpy(), "_frame": every.copy()}
-        for k, v in _numpy_detection_reward(obs if rewarded is None else rewarded).items():
+        for k, v in _numpy_detection_reward(obs).items():
             infos[k], infos["_" + k] = v, every.copy()
         return infos
 
@@ -327,21 +325,22 @@ class CoopTrackVectorEnv(VectorEnv):
         with torch.no_grad():
             state, obs, reward, done = core.step(self.data, self._state, act,
                                                  config=self.config)
-            rewarded = obs
             restart = torch.from_numpy(self._autoreset.copy())
             if restart.any():
                 fresh, fresh_obs = core.reset(self.data, self._draw(), config=self.config)
                 state = core.where_reset(restart, fresh, state)
-                tracks = core.where_reset(restart, fresh_obs["tracks"], obs["tracks"])
+                carried = core.where_reset(
+                    restart, fresh_obs.select(*core.CARRIED_KEYS, strict=False),
+                    obs.select(*core.CARRIED_KEYS, strict=False))
                 obs = core.observe(self.data, state, config=self.config)
-                obs["tracks"] = tracks
+                obs.update(carried)
         self._state = state
         truncated = done[:, 0].numpy() & ~self._autoreset
         rewards = np.where(self._autoreset, 0.0, reward[:, 0].numpy()).astype(np.float64)
         self._autoreset = truncated.copy()
         terminated = np.zeros(self.num_envs, dtype=bool)
         return (_numpy_obs(obs, self.single_observation_space), rewards, terminated, truncated,
-                self._infos(obs, rewarded))
+                self._infos(obs))
 
 
 class V2V4RealVectorEnv(CoopTrackVectorEnv):

@@ -49,8 +49,6 @@ class TrackEnv(EnvBase):
     """
 
     batch_locked = True
-    # observation keys that come from the last step, not from the state (kept by partial resets)
-    _CARRIED = ("tracks", "detection_reward", "detection_scored")
 
     def __init__(
         self,
@@ -133,7 +131,7 @@ class TrackEnv(EnvBase):
         mask = None
         if tensordict is not None and "_reset" in tensordict.keys() and self._state is not None:
             mask = tensordict["_reset"].reshape(b)
-        carried = obs.select(*self._CARRIED, strict=False)
+        carried = obs.select(*core.CARRIED_KEYS, strict=False)
         if mask is None or bool(mask.all()):
             self._state, self._carried = fresh, carried
         else:
@@ -150,7 +148,7 @@ class TrackEnv(EnvBase):
             raise RuntimeError("TrackEnv.step called before reset")
         state, obs, reward, done = core.step(self.data, self._state, tensordict["action"],
                                              config=self.config)
-        self._state, self._carried = state, obs.select(*self._CARRIED, strict=False)
+        self._state, self._carried = state, obs.select(*core.CARRIED_KEYS, strict=False)
         obs.update({"reward": reward, "done": done, "terminated": torch.zeros_like(done),
                     "truncated": done})
         return obs
