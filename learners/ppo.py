@@ -33,19 +33,17 @@ def ppo_loss(actor, value, config: PGConfig) -> ClipPPOLoss:
     log pi_old)``, plus ``critic_coef (V - V_target)^2`` (and the entropy bonus when
     ``entropy_coef > 0``). ``detection`` credit: the unreduced per-detection surrogate, no
     critic (:class:`PPOUpdate` reduces and adds it)."""
+    entropy = config.entropy_coef > 0
+    common = {"clip_epsilon": config.clip_epsilon, "entropy_bonus": entropy,
+              "entropy_coeff": config.entropy_coef if entropy else None}
     if config.credit == "detection":
-        loss = ClipPPOLoss(actor, None, clip_epsilon=config.clip_epsilon,
-                           entropy_bonus=config.entropy_coef > 0,
-                           entropy_coeff=config.entropy_coef if config.entropy_coef > 0 else None,
-                           critic_coeff=None, normalize_advantage=False, reduction="none")
+        loss = ClipPPOLoss(actor, None, critic_coeff=None, normalize_advantage=False,
+                           reduction="none", **common)
         loss.set_keys(sample_log_prob="action_log_prob")
-        return loss
-    loss = ClipPPOLoss(actor, value, clip_epsilon=config.clip_epsilon,
-                       entropy_bonus=config.entropy_coef > 0,
-                       entropy_coeff=config.entropy_coef if config.entropy_coef > 0 else None,
-                       critic_coeff=config.critic_coef, loss_critic_type="l2",
-                       normalize_advantage=True)
-    loss.set_keys(sample_log_prob="action_log_prob", value="state_value")
+    else:
+        loss = ClipPPOLoss(actor, value, critic_coeff=config.critic_coef, loss_critic_type="l2",
+                           normalize_advantage=True, **common)
+        loss.set_keys(sample_log_prob="action_log_prob", value="state_value")
     return loss
 
 
