@@ -8,7 +8,7 @@ or the V2V4Real files (``--data-root``). Three entry points: the functional core
 
 Prints one line per (interface, B): median steps/s over the repeats, and the range.
 ``--profile`` then profiles the core at the largest ``B`` and prints where the time goes (the
-exact GIoU loop, ``geometry._overlap_kernel``, bounds what the rest can gain).
+exact GIoU loop, ``geometry.kernels._overlap_kernel``, bounds what the rest can gain).
 ``--detection-reward error|iou`` adds the per-detection rewards (what ``credit: detection``
 learners use) to every step.
 """

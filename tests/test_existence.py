@@ -60,9 +60,9 @@ def test_existence_features_of_a_known_track():
 
 
 def _features_of(state):
-    """Features of a TensorDict state through the packed arrays the tracker uses."""
-    s = tracker._from_state(state, tracker._NumpyBackend)
-    return existence_features(s["fl"], s["it"], s["alive"])
+    """Features of a TensorDict state through the named arrays of its bank."""
+    return existence_features({k: v.numpy() for k, v in state.items() if k != "extra"},
+                              state["alive"].numpy())
 
 
 def test_near_older_marks_the_younger_of_two_close_tracks():
@@ -107,8 +107,8 @@ def test_existence_score_replaces_the_output_score():
     state = tracker.init_state(1, config)
     for dets in frames:
         state, out = tracker.step(state, *_frame(dets), config)
-    s = tracker._from_state(state, tracker._NumpyBackend)
-    phi = existence_features(s["fl"], s["it"], np.asarray(out["alive"]))
+    phi = existence_features({k: v.numpy() for k, v in state.items() if k != "extra"},
+                             np.asarray(out["alive"]))
     expected = existence_probability(phi, params, hidden)[0]
     emitted = _emitted_scores(out)
     assert len(emitted) == 2

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from scipy.spatial import ConvexHull
 
 from trackenv import geometry as G
+from trackenv.geometry.boxes import _SPLIT_HULL_PAIRS
 
 
 def _boxes(rng, n, *, spread=4.0):
@@ -148,7 +149,7 @@ def test_two_bridge_hull_of_separated_boxes():
     a, b = _boxes(rng, 40, spread=30.0), _boxes(rng, 40, spread=30.0)
     b[:10, 3] = a[:10, 3]  # some parallel, lane-aligned pairs: collinear edges
     b[:10, 2], b[:10, 5] = a[:10, 2], a[:10, 5]
-    assert 40 * 40 >= G._SPLIT_HULL_PAIRS
+    assert 40 * 40 >= _SPLIT_HULL_PAIRS
     hull = G.pairwise(G.footprint_hull_area, a, b)
     split = G.pairwise(G.footprint_hull_area, torch.tensor(a), torch.tensor(b)).numpy()
     small = G.pairwise(G.footprint_hull_area, torch.tensor(a[:20]), torch.tensor(b[:20])).numpy()

@@ -115,7 +115,7 @@ def test_multi_sensor_two_hits_in_one_frame_and_births_per_cav():
     assert state["since_update"][0][:2].tolist() == [0, 1]
     state, out = tracker.step(state, *_frame([[], []]), cfg)
     assert _emitted(out) == [1]  # D: since_update = 2, not emitted and removed
-    assert state["x"].dtype == state["P"].dtype == out["box"].dtype == torch.float32
+    assert state["x"].dtype == state["Pc"].dtype == out["box"].dtype == torch.float32
     assert state["alive"][0].tolist()[:2] == [True, False]
 
 
@@ -257,7 +257,7 @@ def test_gradient_path_and_numpy_path_are_bitwise_identical(preset, score_mode):
             without, out_np = tracker.step(without, boxes, score, mask, cfg,
                                            residuals=residuals[t])
     assert with_grad["x"].requires_grad and not without["x"].requires_grad
-    for key in ("x", "P", "score", "alive", "track_id", "hits", "since_update"):
+    for key in ("x", "Pc", "score", "alive", "track_id", "hits", "since_update"):
         assert torch.equal(with_grad[key].detach(), without[key]), key
     assert torch.equal(out["emit"], out_np["emit"])
 

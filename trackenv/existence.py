@@ -1,22 +1,94 @@
-"""The existence-model checkpoint (JSON) that ``learners/existence.py`` writes and
-``trackenv track --config`` reads (the ``existence:`` key of a run config).
+"""The track existence model: per-track features, the model's probability, and its checkpoint.
 
-Fields: ``format`` (:data:`FORMAT`), ``features`` (:data:`trackenv.tracker.EXISTENCE_FEATURES`
-at fitting time), ``hidden`` widths, ``params`` (the flat layout of
-:func:`trackenv.tracker.existence_probability`), ``tracker`` (the preset and overrides it was
-fitted behind) and ``fit`` (what it was fitted on, held-out scores).
+A learned existence score (``TrackerConfig.existence``) replaces a track's output score by the
+probability that its box is a true positive given :func:`existence_features` of the track bank;
+``learners/existence.py`` fits it and writes the JSON checkpoint that ``trackenv track --config``
+reads (the ``existence:`` key of a run config).
+
+Checkpoint fields: ``format`` (:data:`FORMAT`), ``features`` (:data:`EXISTENCE_FEATURES` at
+fitting time), ``hidden`` widths, ``params`` (the flat layout of :func:`existence_probability`),
+``tracker`` (the preset and overrides it was fitted behind) and ``fit`` (what it was fitted on,
+held-out scores).
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from pathlib import Path
 
-from trackenv.tracker import EXISTENCE_FEATURES, existence_param_count
+import numpy as np
 
-__all__ = ["FORMAT", "load_existence"]
+__all__ = [
+    "EXISTENCE_FEATURES", "existence_features", "existence_probability",
+    "existence_param_count", "seen_by_two_cavs", "FORMAT", "load_existence",
+]
 
 FORMAT = "trackenv-existence-1"
+EXISTENCE_FEATURES = (
+    "confidence", "log_hits", "log_age", "match_rate", "coasting", "multi_cav", "receiver",
+    "range", "near_older", "bottom_y", "length", "width", "height", "speed",
+)
+_RANGE_SCALE = 100.0  # m: range feature in units of the labelled area's size
+_NEAR_SCALE = 1.0  # m: near_older = max exp(-d^2 / (2 s^2)) over older live tracks
+
+
+def seen_by_two_cavs(cavs):
+    """``cavs (B, K)`` CAV bit sets -> whether at least two bits are set (two CAVs matched)."""
+    return (cavs & (cavs - 1)) != 0
+
+
+def existence_features(bank: Mapping, alive: np.ndarray) -> np.ndarray:
+    """Per-slot features ``(B, K, F)`` of :data:`EXISTENCE_FEATURES` (numpy, no gradients) from
+    a track bank's named arrays (``x (B, K, 10)``, ``score``, ``hits``, ``age``,
+    ``since_update``, ``cavs``, ``order`` ``(B, K)``; :mod:`trackenv.tracker.bank`) and the
+    live slots ``alive (B, K)``: confidence, ``log(1 + hits)``, ``log(1 + age)``,
+    ``hits / (age + 1)``, coasting (not updated this frame), matched by two CAVs, matched by the
+    receiver, range / 100 m, closeness to an older live track ``max exp(-d^2 / 2)`` (``d`` the
+    ground-plane centre distance in m: duplicates), the box's bottom ``y``, ``l``, ``w``, ``h``
+    and the ground-plane speed (m per frame)."""
+    x, hits, age, cavs = bank["x"], bank["hits"], bank["age"], bank["cavs"]
+    xz = x[..., [0, 2]].astype(np.float64)
+    d2 = ((xz[:, :, None] - xz[:, None]) ** 2).sum(-1)  # (B, K, K)
+    order = bank["order"]
+    older = alive[:, None, :] & (order[:, None, :] < order[:, :, None])
+    near = np.zeros(d2.shape)
+    near[older] = np.exp(-d2[older] / (2.0 * _NEAR_SCALE ** 2))  # only pairs with a live track
+    near = near.max(-1)
+    phi = [
+        bank["score"], np.log1p(hits), np.log1p(age), hits / (age + 1.0),
+        bank["since_update"] > 0, seen_by_two_cavs(cavs), (cavs & 1) != 0,
+        np.hypot(xz[..., 0], xz[..., 1]) / _RANGE_SCALE, near,
+        x[..., 1], x[..., 4], x[..., 5], x[..., 6], np.hypot(x[..., 7], x[..., 9]),
+    ]
+    return np.stack([np.asarray(f, dtype=np.float64) for f in phi], -1)
+
+
+def _layers(hidden: tuple[int, ...]) -> list[tuple[int, int]]:
+    widths = (len(EXISTENCE_FEATURES), *hidden, 1)
+    return list(zip(widths[:-1], widths[1:], strict=True))
+
+
+def existence_param_count(hidden: tuple[int, ...] = ()) -> int:
+    """Parameters of an existence model with hidden widths ``hidden``: the feature mean and
+    standard deviation ``(F,)`` each, then per layer ``W (in, out)`` row-major and ``b (out,)``."""
+    return 2 * len(EXISTENCE_FEATURES) + sum(i * o + o for i, o in _layers(hidden))
+
+
+def existence_probability(phi: np.ndarray, params, hidden: tuple[int, ...] = ()) -> np.ndarray:
+    """``(...)`` probabilities from features ``phi (..., F)``: standardise ``u = (phi - mu) /
+    sd``, then ``u <- tanh(u W + b)`` per hidden layer and ``sigmoid(u W + b)`` at the end."""
+    params = np.asarray(params, dtype=np.float64)
+    n = len(EXISTENCE_FEATURES)
+    u = (phi - params[:n]) / params[n:2 * n]
+    at = 2 * n
+    for k, (i, o) in enumerate(_layers(hidden)):
+        w, b = params[at:at + i * o].reshape(i, o), params[at + i * o:at + i * o + o]
+        at += i * o + o
+        u = u @ w + b
+        if k < len(hidden):
+            u = np.tanh(u)
+    return 1.0 / (1.0 + np.exp(-u[..., 0]))
 
 
 def load_existence(path) -> tuple[tuple[float, ...], tuple[int, ...]]:

@@ -13,7 +13,10 @@ Two equivalent forms:
   ``(..., 16)`` =
   ``(diag (10), upper (3), lower (3))`` and :func:`predict_cv` / :func:`update_cv` do the same
   arithmetic elementwise, in the same order as the matrix products (each product entry has at
-  most two non-zero terms), so they round like the matrix form. The tracker uses these.
+  most two non-zero terms), so they round like the matrix form. The tracker uses these; beside
+  each stands its compiled copy for one track (:func:`predict_cv_row`, :func:`update_cv_row`,
+  numba: the tracker's path without gradients), the same IEEE operations in the same order
+  (tested bitwise equal).
 
 :func:`covariance_from_residuals` builds DMSTrack's learned ``P0`` and ``R`` from a network's
 10-vector per detection.
@@ -21,6 +24,7 @@ Two equivalent forms:
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import torch
 
@@ -37,7 +41,9 @@ __all__ = [
     "pack_covariance",
     "unpack_covariance",
     "predict_cv",
+    "predict_cv_row",
     "update_cv",
+    "update_cv_row",
     "innovation_variance_cv",
 ]
 
@@ -45,6 +51,9 @@ DIM_X = 10
 DIM_Z = 7
 N_VEL = 3  # velocities of x, y, z
 N_PACKED = DIM_X + 2 * N_VEL  # diag, P[i, i+7], P[i+7, i]
+# packed columns: P[j, j] at j, P[i, i+7] at UPPER + i, P[i+7, i] at LOWER + i (i < 3)
+UPPER, LOWER = DIM_X, DIM_X + N_VEL
+_jit = numba.njit(cache=True, nogil=True, inline="always")
 
 _ROWS = list(range(DIM_X)) + list(range(N_VEL)) + list(range(DIM_Z, DIM_X))
 _COLS = list(range(DIM_X)) + list(range(DIM_Z, DIM_X)) + list(range(N_VEL))
@@ -167,6 +176,22 @@ def predict_cv(x, Pc, q):
     return x, Pc
 
 
+@_jit
+def predict_cv_row(x, pc, q, x_out, pc_out):
+    """:func:`predict_cv` of one track, compiled: ``x (10,)``, ``pc (16,)``, ``q (10,)`` in the
+    filter's dtype; writes ``F x`` into ``x_out`` and ``F P F^T + Q`` into ``pc_out``."""
+    for i in range(DIM_X):
+        x_out[i] = x[i]
+    for i in range(N_VEL):
+        x_out[i] = x[i] + x[DIM_Z + i]  # x = F x
+        uv = pc[UPPER + i] + pc[DIM_Z + i]  # u + v
+        pc_out[i] = ((pc[i] + pc[LOWER + i]) + uv) + q[i]  # (p + l) + (u + v) + q
+        pc_out[UPPER + i] = uv
+        pc_out[LOWER + i] = pc[LOWER + i] + pc[DIM_Z + i]  # l + v
+    for i in range(N_VEL, DIM_X):
+        pc_out[i] = pc[i] + q[i]
+
+
 def update_cv(x, Pc, z, r, *, joseph: bool):
     """Kalman update on the compact covariance; ``z (..., 7)``, ``r (..., 7)`` = diag R.
 
@@ -202,6 +227,41 @@ def update_cv(x, Pc, z, r, *, joseph: bool):
         vel = b * u + v
     Pc = _cat([diag7, vel, up, low])
     return x, Pc
+
+
+@_jit
+def update_cv_row(x, pc, z, r, joseph, one):
+    """:func:`update_cv` of one track, compiled and in place: ``x (10,)``, ``pc (16,)``,
+    ``z (7,)``, ``r (7,)`` and ``one`` (1 in the filter's dtype: a float literal would promote
+    float32 to float64). The velocity blocks read the old ``P`` before the diagonal changes."""
+    for j in range(DIM_Z):
+        s_inv = one / (pc[j] + r[j])  # S^-1 = 1 / (P_jj + R_jj)
+        y = z[j] - x[j]  # z - H x
+        if j < N_VEL:
+            x[DIM_Z + j] = x[DIM_Z + j] + (pc[LOWER + j] * s_inv) * y  # K[j+7, j] y
+        x[j] = x[j] + (pc[j] * s_inv) * y  # K[j, j] y
+    for i in range(N_VEL):
+        s_inv = one / (pc[i] + r[i])
+        k, kv = pc[i] * s_inv, pc[LOWER + i] * s_inv  # K[i, i], K[i+7, i]
+        a, b = one - k, -kv  # (I - K H)[i, i], (I - K H)[i+7, i]
+        p3, u, lo, v = pc[i], pc[UPPER + i], pc[LOWER + i], pc[DIM_Z + i]
+        if joseph:
+            ap, kr, kvr = a * p3, k * r[i], kv * r[i]
+            lo_ap = b * p3 + lo  # (A P)[i+7, i]
+            pc[UPPER + i] = (ap * b + a * u) + kr * kv
+            pc[LOWER + i] = lo_ap * a + kvr * k
+            pc[DIM_Z + i] = (lo_ap * b + (b * u + v)) + kvr * kv
+        else:
+            pc[UPPER + i] = a * u
+            pc[LOWER + i] = b * p3 + lo
+            pc[DIM_Z + i] = b * u + v
+    for j in range(DIM_Z):
+        k = pc[j] * (one / (pc[j] + r[j]))
+        a = one - k
+        if joseph:
+            pc[j] = (a * pc[j]) * a + (k * r[j]) * k
+        else:
+            pc[j] = a * pc[j]
 
 
 def innovation_variance_cv(Pc, r):

@@ -180,12 +180,11 @@ def run_batch(batch: DetectionBatch, config: tracker.TrackerConfig, *,
     ``mask``, ``row`` and ``frame (B,)`` to residuals ``(B, C, D, 10)``. Sequence ``b``'s ids
     start at ``config.first_id + id_offset +`` the ids of sequences ``0..b-1``. ``progress(n)``
     is called after each frame with the number of sequence frames it processed. The step runs
-    on numpy arrays (:func:`trackenv.tracker.step` without gradients does the same).
+    on numpy arrays (:func:`trackenv.tracker.step_bank`).
     """
     n_env = batch.batch_size
-    xp = tracker._NumpyBackend
-    fdt = xp.float_dtype(config)
-    s = tracker._initial_arrays(n_env, config, config.capacity, xp)
+    fdt = np.float32 if config.dtype == "float32" else np.float64
+    bank = tracker.init_bank(n_env, config)
     boxes = batch.boxes.numpy().astype(fdt)
     score = batch.score.numpy().astype(fdt)
     mask = batch.mask.numpy()
@@ -198,12 +197,12 @@ def run_batch(batch: DetectionBatch, config: tracker.TrackerConfig, *,
             if residual_fn is not None:
                 residuals = residual_fn(_frame_inputs(batch, t)).detach().cpu().numpy()
                 residuals = residuals.astype(fdt)
-            s, out = tracker._step_arrays(s, boxes[t], score[t], mask[t], config, xp,
+            bank, out = tracker.step_bank(bank, boxes[t], score[t], mask[t], config,
                                           residuals=residuals, extra={"row": row[t]})
             emit = out["emit"] & (t < num_frames)[:, None]
             env, slot = np.nonzero(emit)
             if len(env):
-                phi = (tracker.existence_features(s["fl"], s["it"], out["alive"])[env, slot]
+                phi = (tracker.existence_features(bank, out["alive"])[env, slot]
                        if features else np.zeros((len(env), 0)))
                 chunks.append((
                     np.full(len(env), t), env, out["box"][env, slot], out["track_id"][env, slot],
@@ -212,7 +211,7 @@ def run_batch(batch: DetectionBatch, config: tracker.TrackerConfig, *,
                 ))
             if progress is not None:
                 progress(int((t < num_frames).sum()))
-    created = s["next_id"] - config.first_id
+    created = bank["next_id"] - config.first_id
     offsets = id_offset + np.concatenate([[0], np.cumsum(created)[:-1]])
     if chunks:
         t, env, box, tid, order, score, row, phi = (np.concatenate(v)

@@ -1,0 +1,105 @@
+"""The tracking loss and its per-track terms: the env's reward and the supervised loss.
+
+One pairing of ground truth with the live tracks of a state or a step output (greedy by BEV
+centre distance, :func:`trackenv.association.greedy_assign`, within ``gate`` metres) gives
+DMSTrack's regression loss (:func:`tracking_loss`) and each track's term (:func:`track_terms`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import torch
+
+from trackenv import association, geometry, kalman
+
+if TYPE_CHECKING:
+    from tensordict import TensorDict
+
+__all__ = ["tracking_loss", "track_terms", "TRACK_TERMS", "live_boxes"]
+
+TRACK_TERMS = ("error", "iou")
+_YAW = 3
+
+
+def live_boxes(state_or_out: TensorDict):
+    """``(box (B, K, 7), live (B, K))`` of a state (its live tracks) or a step output (the
+    tracks alive before that frame's deaths)."""
+    if "box" in state_or_out.keys():
+        return state_or_out["box"], state_or_out["alive"]
+    return state_or_out["x"][..., :kalman.DIM_Z], state_or_out["alive"]
+
+
+def _pairs(state_or_out: TensorDict, gt_boxes, gt_mask, gate: float):
+    """The pairs of :func:`tracking_loss`: ``(ground truth (P, 7), track box (P, 7), env (P,),
+    track slot (P,))``."""
+    if not (math.isfinite(gate) and gate > 0):
+        raise ValueError(f"gate must be a positive distance ({gate})")
+    box, live = live_boxes(state_or_out)
+    gt_boxes = gt_boxes.to(box.dtype)
+    with torch.no_grad():
+        dist = geometry.pairwise(geometry.center_distance_bev, gt_boxes.detach(),
+                                 box.detach()).numpy()
+    live_np, gt_np = live.numpy(), gt_mask.detach().numpy().astype(bool)
+    env, gi, ti = map(torch.from_numpy, association.greedy_assign(
+        dist, gt_np[:, :, None] & live_np[:, None, :] & (dist < gate)))
+    return gt_boxes[env, gi], box[env, ti], env, ti
+
+
+def _errors(gt, trk):
+    """``|| gt - track ||_2 (P,)`` of paired boxes, the ground truth's yaw orientation-corrected
+    against the track's wrapped yaw."""
+    obs = geometry.wrap_angle(trk[..., _YAW])
+    pre, _ = geometry.orientation_correction(gt[..., _YAW], obs)
+    diff = (torch.cat([gt[..., :_YAW], pre[..., None], gt[..., _YAW + 1:]], -1)
+            - torch.cat([trk[..., :_YAW], obs[..., None], trk[..., _YAW + 1:]], -1))
+    return torch.linalg.vector_norm(diff, dim=-1)
+
+
+def _sums(env, per_pair, batch: int):
+    """``(sum (B,), pairs (B,) int64)`` of per-pair values over each environment."""
+    total = per_pair.new_zeros(batch).index_add(0, env, per_pair)
+    count = torch.zeros(batch, dtype=torch.int64).index_add(0, env, torch.ones_like(env))
+    return total, count
+
+
+def tracking_loss(state_or_out: TensorDict, gt_boxes, gt_mask, *, gate: float = 4.0):
+    """DMSTrack's regression loss of one frame; returns ``(sum (B,), pairs (B,) int64)``.
+
+    Ground-truth boxes ``gt_boxes (B, G, 7)`` (internal order, ``gt_mask (B, G)``) are matched
+    greedily to the live tracks by BEV centre distance (without gradients); each pair closer
+    than ``gate`` metres adds ``|| gt - track ||_2`` over the 7-vector, the ground truth's yaw
+    orientation-corrected against the track's wrapped yaw (as DMSTrack does). The default gate
+    is 4 m, the value of the released DMSTrack code that produced its published numbers and
+    checkpoint (the paper's text says 2 m). Divide the sum over a sub-sequence by its pairs.
+    """
+    gt, trk, env, _ = _pairs(state_or_out, gt_boxes, gt_mask, gate)
+    return _sums(env, _errors(gt, trk), state_or_out["alive"].shape[0])
+
+
+def track_terms(state_or_out: TensorDict, gt_boxes, gt_mask, *, gate: float = 4.0,
+                measure: str = "error"):
+    """:func:`tracking_loss` and each live track's term, from one pairing.
+
+    Returns ``(sum (B,), pairs (B,), term (B, K), paired (B, K) bool)``: the loss's two values,
+    and for each track paired with ground truth its ``|| gt - track ||_2`` (``measure
+    "error"``; ``term.sum(1)`` is the sum) or its 3D IoU with that ground truth (``"iou"``, no
+    gradient); 0 where not ``paired`` (no ground truth within ``gate``, or not live).
+    """
+    if measure not in TRACK_TERMS:
+        raise ValueError(f"measure must be one of {TRACK_TERMS}, got {measure!r}")
+    gt, trk, env, ti = _pairs(state_or_out, gt_boxes, gt_mask, gate)
+    error = _errors(gt, trk)
+    total, count = _sums(env, error, state_or_out["alive"].shape[0])
+    if measure == "iou":
+        with torch.no_grad():
+            term = torch.from_numpy(geometry.iou_3d(gt.detach().numpy(), trk.detach().numpy()))
+        term = term.to(trk.dtype)
+    else:
+        term = error
+    shape = state_or_out["alive"].shape
+    per_track = term.new_zeros(shape).index_put((env, ti), term)
+    paired = torch.zeros(shape, dtype=torch.bool).index_put(
+        (env, ti), torch.ones_like(env, dtype=torch.bool))
+    return total, count, per_track, paired

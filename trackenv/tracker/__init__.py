@@ -1,0 +1,50 @@
+"""The track bank of AB3DMOT / DMSTrack and its frame step: one tracker for every caller.
+
+One call of :func:`step` (TensorDict state) or :func:`step_bank` (the same step on a dict of
+numpy arrays or torch tensors) processes one frame of ``B`` independent environments
+(sequences) with ``C`` CAVs each (CAV 0 is the receiver; ``C = 1`` is single-sensor AB3DMOT)
+exactly as ``docs/tracker-spec.md`` describes: ``frame_count += 1``; predict every track; for
+CAV ``0 .. C-1`` in order: associate its detections with the tracks as they stand (including
+tracks born from an earlier CAV of this frame), update the matched tracks, create one track per
+unmatched detection; then the output rule; then deaths.
+
+- :mod:`~trackenv.tracker.config`: :class:`TrackerConfig`, its presets and validation;
+- :mod:`~trackenv.tracker.bank`: the named arrays of the bank (keys and shapes), grow /
+  compact, the TensorDict state (same memory); the dense covariance on demand;
+- :mod:`~trackenv.tracker.kernels`: the compiled loops of the inference path;
+- :mod:`~trackenv.tracker.step`: the step.
+
+The covariance keeps the constant-velocity structure (diagonal ``Q``, ``R``, ``P0``), so the
+filter runs on its 16 non-zero entries (``Pc``, :func:`trackenv.kalman.update_cv`).
+Differentiable with respect to ``residuals`` (DMSTrack's learned covariances) and the boxes:
+association indices are computed without gradients, every tensor in the graph is written out
+of place (``torch.where``, ``index_put``, gathers). Without gradients the step runs on numpy
+arrays, its predict / update / birth as compiled loops (bitwise-identical numbers).
+
+The training loss and the existence model live beside it (:mod:`trackenv.loss`,
+:mod:`trackenv.existence`) and are re-exported here.
+"""
+
+from trackenv.existence import (
+    EXISTENCE_FEATURES,
+    existence_features,
+    existence_param_count,
+    existence_probability,
+)
+from trackenv.loss import TRACK_TERMS, live_boxes, track_terms, tracking_loss
+from trackenv.tracker.bank import covariance, init_bank, to_state
+from trackenv.tracker.config import SCORE_MODES, TrackerConfig
+from trackenv.tracker.step import step, step_bank
+
+__all__ = [
+    "TrackerConfig", "SCORE_MODES", "init_state", "init_bank", "step", "step_bank",
+    "covariance", "tracking_loss", "track_terms", "TRACK_TERMS", "live_boxes",
+    "EXISTENCE_FEATURES", "existence_features", "existence_probability",
+    "existence_param_count",
+]
+
+
+def init_state(batch_size: int, config: TrackerConfig, *, capacity: int | None = None):
+    """A fresh tracker state (TensorDict, batch ``[batch_size]``): no tracks,
+    ``frame_count = 0`` (:func:`trackenv.tracker.bank.init_bank`)."""
+    return to_state(init_bank(batch_size, config, capacity=capacity))

@@ -1,0 +1,190 @@
+"""The tracker's configuration: every constant, the presets, validation at construction."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import torch
+
+from trackenv import association, kalman
+from trackenv.existence import existence_param_count
+
+__all__ = ["TrackerConfig", "SCORE_MODES"]
+
+_DTYPES = {"float32": torch.float32, "float64": torch.float64}
+_ON_FULL = ("grow", "raise")
+SCORE_MODES = ("last", "mean", "max")
+
+
+def _positive_tuple(name: str, values, length: int) -> tuple[float, ...]:
+    values = tuple(float(v) for v in values)
+    if len(values) != length:
+        raise ValueError(f"TrackerConfig.{name} needs {length} values, got {len(values)}")
+    if not all(math.isfinite(v) and v > 0 for v in values):
+        raise ValueError(f"TrackerConfig.{name} must be finite and > 0 ({values})")
+    return values
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Every constant of the tracker; presets :meth:`preset` ``"ab3dmot"`` and ``"dmstrack"``.
+
+    Covariances are diagonals: ``q_diag`` (Q, 10), ``p0_diag`` (default initial P, 10),
+    ``r_diag`` (default R, 7). ``joseph``: Joseph-form covariance update (else ``(I - K H) P``).
+    ``dtype``: ``"float64"`` or ``"float32"`` for the whole filter. ``metric``, ``algorithm``,
+    ``threshold``: association (:mod:`trackenv.association`; distances are given as distances).
+    ``min_hits``, ``max_age``: life cycle. ``capacity``: initial track slots per environment;
+    ``on_full``: ``"grow"`` (double the slots) or ``"raise"`` when a frame's births do not fit.
+    ``first_id``: id of an environment's first track. ``min_variance``: clamp of learned
+    variances. ``affinity_dtype``: precision the affinity matrix is stored in before matching.
+
+    False-positive controls (the defaults reproduce the published trackers): ``score_mode``, a
+    track's confidence from its matched detection scores: ``"last"`` (AB3DMOT), ``"mean"``
+    (running mean over its hits) or ``"max"``. ``birth_score``: an unmatched detection whose
+    score is below it creates no track (low-score detections only extend tracks).
+    ``single_cav_factor``: the output score is the confidence times this factor until a second
+    CAV has matched the track (cross-CAV support). ``emit_coasting``: whether tracks not updated
+    in this frame are output (with their prediction). ``birth_gap``: an unmatched detection whose
+    ground-plane centre lies within this distance (m) of a live track creates no track
+    (duplicate suppression: e.g. a second CAV's box of an object that failed the 3D association
+    because of that CAV's pose error); 0 disables it. ``existence``: empty (off), or the
+    flattened parameters of a learned existence model (:func:`existence_probability`, fitted by
+    ``learners/existence.py``) with hidden layer widths ``existence_hidden`` (none: logistic
+    regression): the output score becomes the probability that the track's box is a true
+    positive given its :func:`existence_features`, before ``single_cav_factor``.
+    """
+
+    q_diag: tuple[float, ...] = (1.0,) * 7 + (0.01,) * 3
+    p0_diag: tuple[float, ...] = (10.0,) * 7 + (10000.0,) * 3
+    r_diag: tuple[float, ...] = (1.0,) * 7
+    joseph: bool = True
+    dtype: str = "float64"
+    metric: str = "giou_3d"
+    algorithm: str = "hungarian"
+    threshold: float = -0.2
+    min_hits: int = 3
+    max_age: int = 2
+    capacity: int = 64
+    on_full: str = "grow"
+    first_id: int = 1
+    min_variance: float = 0.01
+    affinity_dtype: str = "float32"
+    score_mode: str = "last"
+    birth_score: float = 0.0
+    single_cav_factor: float = 1.0
+    emit_coasting: bool = True
+    birth_gap: float = 0.0
+    existence: tuple[float, ...] = ()
+    existence_hidden: tuple[int, ...] = ()
+
+    def __post_init__(self):
+        object.__setattr__(self, "q_diag", _positive_tuple("q_diag", self.q_diag, kalman.DIM_X))
+        object.__setattr__(self, "p0_diag", _positive_tuple("p0_diag", self.p0_diag, kalman.DIM_X))
+        object.__setattr__(self, "r_diag", _positive_tuple("r_diag", self.r_diag, kalman.DIM_Z))
+        if self.dtype not in _DTYPES:
+            raise ValueError(
+                f"TrackerConfig.dtype must be one of {sorted(_DTYPES)} ({self.dtype!r})"
+            )
+        if self.affinity_dtype not in _DTYPES:
+            raise ValueError(
+                f"TrackerConfig.affinity_dtype must be one of {sorted(_DTYPES)}"
+                f" ({self.affinity_dtype!r})"
+            )
+        if self.metric not in association.METRICS:
+            raise ValueError(
+                f"TrackerConfig.metric must be one of {association.METRICS} ({self.metric!r})"
+            )
+        if self.algorithm not in association.ALGORITHMS:
+            raise ValueError(
+                f"TrackerConfig.algorithm must be one of {association.ALGORITHMS}"
+                f" ({self.algorithm!r})"
+            )
+        if not math.isfinite(self.threshold):
+            raise ValueError(f"TrackerConfig.threshold must be finite ({self.threshold})")
+        if self.metric in association.DISTANCE_METRICS and self.threshold <= 0:
+            raise ValueError(
+                f"TrackerConfig.threshold is a distance for metric {self.metric!r} and must be"
+                f" > 0 ({self.threshold})"
+            )
+        if self.metric in association.OVERLAP_METRICS and not -1.0 <= self.threshold <= 1.0:
+            raise ValueError(
+                f"TrackerConfig.threshold of overlap metric {self.metric!r} must lie in"
+                f" [-1, 1] ({self.threshold})"
+            )
+        for name, low in (("min_hits", 0), ("max_age", 1), ("capacity", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"TrackerConfig.{name} must be an integer >= {low} ({value!r})")
+        if isinstance(self.first_id, bool) or not isinstance(self.first_id, int):
+            raise ValueError(f"TrackerConfig.first_id must be an integer ({self.first_id!r})")
+        if self.on_full not in _ON_FULL:
+            raise ValueError(f"TrackerConfig.on_full must be one of {_ON_FULL} ({self.on_full!r})")
+        if not (math.isfinite(self.min_variance) and self.min_variance > 0):
+            raise ValueError(f"TrackerConfig.min_variance must be > 0 ({self.min_variance})")
+        if not isinstance(self.joseph, bool):
+            raise ValueError(f"TrackerConfig.joseph must be a bool ({self.joseph!r})")
+        if self.score_mode not in SCORE_MODES:
+            raise ValueError(
+                f"TrackerConfig.score_mode must be one of {SCORE_MODES} ({self.score_mode!r})"
+            )
+        if not math.isfinite(self.birth_score):
+            raise ValueError(f"TrackerConfig.birth_score must be finite ({self.birth_score})")
+        if not (math.isfinite(self.single_cav_factor) and self.single_cav_factor >= 0):
+            raise ValueError(
+                f"TrackerConfig.single_cav_factor must be finite and >= 0"
+                f" ({self.single_cav_factor})"
+            )
+        existence = tuple(float(w) for w in self.existence)
+        hidden = tuple(self.existence_hidden)
+        object.__setattr__(self, "existence", existence)
+        object.__setattr__(self, "existence_hidden", hidden)
+        if not all(isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in hidden):
+            raise ValueError(f"TrackerConfig.existence_hidden must be positive ints ({hidden})")
+        if existence and len(existence) != existence_param_count(hidden):
+            raise ValueError(
+                f"TrackerConfig.existence needs {existence_param_count(hidden)} parameters for"
+                f" hidden layers {hidden}, got {len(existence)}"
+            )
+        if not all(math.isfinite(w) for w in existence):
+            raise ValueError("TrackerConfig.existence parameters must be finite")
+        if not (math.isfinite(self.birth_gap) and self.birth_gap >= 0):
+            raise ValueError(f"TrackerConfig.birth_gap must be finite and >= 0 ({self.birth_gap})")
+        if not isinstance(self.emit_coasting, bool):
+            raise ValueError(
+                f"TrackerConfig.emit_coasting must be a bool ({self.emit_coasting!r})"
+            )
+
+    @classmethod
+    def preset(cls, name: str, **overrides) -> TrackerConfig:
+        """``"ab3dmot"``: the CoBEVT / late-fusion baselines (float64, ``P0 = diag(10 x7,
+        10000 x3)``, ``R = I7``, Joseph form). ``"dmstrack"``: the multi-sensor KF (float32,
+        ``P0 = I10``, ``R = I7``, ``P = (I - K H) P``). Both: GIoU 3D, Hungarian, -0.2,
+        ``min_hits = 3``, ``max_age = 2``, ``Q = diag(1 x7, 0.01 x3)``."""
+        presets = {
+            "ab3dmot": {},
+            "dmstrack": {"p0_diag": (1.0,) * 10, "joseph": False, "dtype": "float32"},
+        }
+        if name not in presets:
+            raise ValueError(f"unknown tracker preset {name!r}; expected one of {sorted(presets)}")
+        return cls(**{**presets[name], **overrides})
+
+    @classmethod
+    def from_dict(cls, values: dict) -> TrackerConfig:
+        """Build from a mapping (e.g. YAML); unknown keys are an error."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ValueError(f"unknown TrackerConfig fields {unknown}")
+        return cls(**values)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def replace(self, **changes) -> TrackerConfig:
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def torch_dtype(self) -> torch.dtype:
+        return _DTYPES[self.dtype]

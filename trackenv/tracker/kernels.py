@@ -1,0 +1,96 @@
+"""Compiled loops over the track slots: the inference path of predict, update and birth.
+
+Each loop applies, per slot, the compiled copies of the formulas that the gradient path calls
+(:func:`trackenv.kalman.predict_cv_row` / :func:`~trackenv.kalman.update_cv_row` beside
+:func:`~trackenv.kalman.predict_cv` / :func:`~trackenv.kalman.update_cv`;
+:func:`trackenv.geometry.orientation_correction_scalar` and
+:func:`~trackenv.geometry.wrap_angle_scalar` beside their array forms), in the filter's dtype
+(every constant comes in that dtype: a Python float would promote float32 to float64), so both
+paths give bitwise-identical banks (tests/test_tracker.py). The update and birth loops write in
+place into arrays the step has made itself, never into the caller's bank.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from trackenv import kalman
+from trackenv.geometry import orientation_correction_scalar, wrap_angle_scalar
+
+__all__ = ["predict_kernel", "update_kernel", "birth_kernel", "SCORE_MODE_CODE"]
+
+_jit = numba.njit(cache=True, nogil=True)
+_YAW = 3
+SCORE_MODE_CODE = {"last": 0, "mean": 1, "max": 2}
+
+
+@_jit
+def predict_kernel(x, pc, q, angles):
+    """``x (B, K, 10)``, ``pc (B, K, 16)`` -> new arrays ``F x`` (yaw wrapped) and
+    ``F P F^T + Q``."""
+    x_out, pc_out = np.empty_like(x), np.empty_like(pc)
+    for b in range(x.shape[0]):
+        for k in range(x.shape[1]):
+            kalman.predict_cv_row(x[b, k], pc[b, k], q, x_out[b, k], pc_out[b, k])
+            x_out[b, k, _YAW] = wrap_angle_scalar(x_out[b, k, _YAW], angles[0], angles[1])
+    return x_out, pc_out
+
+
+@_jit
+def update_kernel(x, pc, score, hits, since, cavs, trk_to_det, z_c, score_c, r_c, joseph,
+                  score_mode, cav_bit, angles):
+    """In place: each slot ``(b, k)`` with ``d = trk_to_det[b, k] >= 0`` takes the update with
+    detection ``z_c[b, d]`` (``R = diag(r_c[b, d])``): orientation correction, Kalman update,
+    yaw wrap, confidence (``score_mode`` 0 last, 1 running mean, 2 max), counters (``hits += 1``,
+    ``since_update = 0``, ``cavs |= cav_bit``)."""
+    one = angles[4]
+    z = np.empty(kalman.DIM_Z, x.dtype)
+    n_hits = np.empty(1, x.dtype)
+    for b in range(trk_to_det.shape[0]):
+        for k in range(trk_to_det.shape[1]):
+            d = trk_to_det[b, k]
+            if d < 0:
+                continue
+            xr = x[b, k]
+            for j in range(kalman.DIM_Z):
+                z[j] = z_c[b, d, j]
+            xr[_YAW], z[_YAW] = orientation_correction_scalar(xr[_YAW], z[_YAW], angles)
+            kalman.update_cv_row(xr, pc[b, k], z, r_c[b, d], joseph, one)
+            xr[_YAW] = wrap_angle_scalar(xr[_YAW], angles[0], angles[1])
+            old, det_score = score[b, k], score_c[b, d]
+            if score_mode == 2:
+                score[b, k] = det_score if det_score > old else old
+            elif score_mode == 1:  # running mean over the matched detections
+                n_hits[0] = hits[b, k] + 1
+                score[b, k] = old + (det_score - old) / n_hits[0]
+            else:
+                score[b, k] = det_score
+            hits[b, k] += 1
+            since[b, k] = 0
+            cavs[b, k] |= cav_bit
+
+
+@_jit
+def birth_kernel(bank_x, bank_pc, score, ints, alive, env, det, slot, new_id, z_c, score_c,
+                 p0_c, first_id, cav_bit):
+    """In place: slot ``slot[m]`` of environment ``env[m]`` becomes a new track from detection
+    ``det[m]``: ``x0 = (z, 0, 0, 0)``, ``P0 = diag(p0_c[env, det])``, one hit. ``ints`` holds
+    ``(track_id, order, hits, age, since_update, cavs)`` arrays ``(B, K)``."""
+    track_id, order, hits, age, since, cavs = ints
+    for m in range(env.shape[0]):
+        b, d, k = env[m], det[m], slot[m]
+        bank_x[b, k, :] = 0
+        bank_pc[b, k, :] = 0
+        for j in range(kalman.DIM_Z):
+            bank_x[b, k, j] = z_c[b, d, j]
+        for j in range(kalman.DIM_X):
+            bank_pc[b, k, j] = p0_c[b, d, j]
+        score[b, k] = score_c[b, d]
+        track_id[b, k] = new_id[m]
+        order[b, k] = new_id[m] - first_id
+        hits[b, k] = 1
+        age[b, k] = 0
+        since[b, k] = 0
+        cavs[b, k] = cav_bit
+        alive[b, k] = True

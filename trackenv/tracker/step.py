@@ -1,0 +1,385 @@
+"""The frame step of the track bank: predict, per CAV associate / update / birth, output, deaths.
+
+:func:`step_bank` runs on a bank of numpy arrays (inference: compiled loops, low per-operation
+overhead) or of torch tensors (gradients); both do the same IEEE operations in the same order,
+so they give identical numbers. :func:`step` is its TensorDict form (the same memory in and out).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+
+from trackenv import association, existence, geometry, kalman
+from trackenv.tracker import kernels
+from trackenv.tracker.bank import NUMPY, TORCH, from_state, make_room, to_state
+from trackenv.tracker.config import TrackerConfig
+
+if TYPE_CHECKING:
+    from tensordict import TensorDict
+
+__all__ = ["step", "step_bank"]
+
+_YAW = 3
+_CONSTANTS: dict = {}
+
+
+def _constants(config: TrackerConfig, xp) -> dict:
+    """``q``, ``p0``, ``r`` in the filter's dtype and backend, and the compiled path's
+    ``angles = (pi, 2 pi, pi / 2, 3 pi / 2, 1)`` in that dtype (cached per configuration)."""
+    key = (config.dtype, config.q_diag, config.p0_diag, config.r_diag, xp.is_torch)
+    if key not in _CONSTANTS:
+        fdt = xp.float_dtype(config)
+        _CONSTANTS[key] = {
+            "q": xp.asarray(config.q_diag, fdt), "p0": xp.asarray(config.p0_diag, fdt),
+            "r": xp.asarray(config.r_diag, fdt),
+            "angles": np.array([geometry.PI, geometry.TWO_PI, geometry.HALF_PI,
+                                geometry.THREE_HALF_PI, 1.0], dtype=NUMPY.float_dtype(config)),
+        }
+    return _CONSTANTS[key]
+
+
+def _with_yaw(xp, v, yaw):
+    """``v (..., n)`` with column 3 replaced by ``yaw (...)`` (out of place)."""
+    return xp.cat([v[..., :_YAW], yaw[..., None], v[..., _YAW + 1:]])
+
+
+def _cav_diagonal(const, per_det, c: int, shape):
+    """CAV ``c``'s covariance diagonals per detection ``(B, D, n)``: ``per_det[:, c]`` of the
+    per-detection values ``(B, C, D, n)``, or the config's ``const (n,)`` broadcast to ``shape
+    = (B, D)`` when there are none."""
+    if per_det is None:
+        return np.broadcast_to(const, tuple(shape) + const.shape)
+    return per_det[:, c]
+
+
+def _confidence(old, det_score, hits, config: TrackerConfig, xp):
+    """A matched track's new confidence ``(M,)`` from its old one, the detection's score and
+    its hits before this update (``score_mode``)."""
+    if config.score_mode == "max":
+        return xp.where(det_score > old, det_score, old)
+    if config.score_mode == "mean":
+        n = xp.asarray(xp.numpy(hits) + 1, old.dtype)
+        return old + (det_score - old) / n  # running mean over the n matched detections
+    return det_score
+
+
+def _put_extra(bank, index, c, det, extra, xp):
+    """Slots ``index = (env, slot)`` take the ``extra`` values of CAV ``c``'s detections ``det``
+    (out of place)."""
+    if extra:
+        env_x, det_x = xp.asarray(index[0]), xp.asarray(det)
+        bank["extra"] = {k: xp.index_put(v, index, extra[k][env_x, c, det_x])
+                         for k, v in bank["extra"].items()}
+    return bank
+
+
+def _cav_update(bank, c, t2d, boxes, score, r_det, consts, extra, config, xp):
+    """Update the tracks matched to CAV ``c``'s detections (``t2d (B, K)``: detection of each
+    slot, -1 none). The torch path gathers the matched rows, updates them and writes them back
+    out of place; the numpy path runs one compiled loop in place."""
+    env, slot = np.nonzero(t2d >= 0)
+    if not len(env):
+        return bank
+    det = t2d[env, slot]
+    bank = dict(bank)
+    if not xp.is_torch:
+        r_c = _cav_diagonal(consts["r"], r_det, c, (t2d.shape[0], boxes.shape[2]))
+        kernels.update_kernel(bank["x"], bank["Pc"], bank["score"], bank["hits"],
+                              bank["since_update"], bank["cavs"], t2d, boxes[:, c], score[:, c],
+                              r_c, config.joseph, kernels.SCORE_MODE_CODE[config.score_mode],
+                              1 << c, consts["angles"])
+        return _put_extra(bank, (env, slot), c, det, extra, xp)
+    env_x, slot_x, det_x = xp.asarray(env), xp.asarray(slot), xp.asarray(det)
+    x, pc = bank["x"][env_x, slot_x], bank["Pc"][env_x, slot_x]  # (M, 10), (M, 16)
+    z = boxes[env_x, c, det_x]  # (M, 7)
+    r = consts["r"] if r_det is None else r_det[env_x, c, det_x]
+    pre, obs = geometry.orientation_correction(x[:, _YAW], z[:, _YAW])
+    x, pc = kalman.update_cv(_with_yaw(xp, x, pre), pc, _with_yaw(xp, z, obs), r,
+                             joseph=config.joseph)
+    x = _with_yaw(xp, x, geometry.wrap_angle(x[:, _YAW]))
+    hits = bank["hits"][env_x, slot_x]
+    conf = _confidence(bank["score"][env_x, slot_x], score[env_x, c, det_x], hits, config, xp)
+    index = (env, slot)
+    bank["x"] = xp.index_put(bank["x"], index, x)
+    bank["Pc"] = xp.index_put(bank["Pc"], index, pc)
+    bank["score"] = xp.index_put(bank["score"], index, conf)
+    bank["hits"] = xp.index_put(bank["hits"], index, hits + 1)  # hits += 1
+    bank["since_update"] = xp.index_put(bank["since_update"], index, 0)  # since_update = 0
+    bank["cavs"] = xp.index_put(bank["cavs"], index, bank["cavs"][env_x, slot_x] | (1 << c))
+    return _put_extra(bank, index, c, det, extra, xp)
+
+
+def _far_from_tracks(bank, env, det_xz, gap: float, xp) -> np.ndarray:
+    """``(M,)`` whether each candidate's ground-plane centre ``det_xz (M, 2)`` is at least
+    ``gap`` from every live track of its environment ``env (M,)``."""
+    x, alive = xp.numpy(bank["x"]), xp.numpy(bank["alive"])
+    d2 = ((x[env][..., [0, 2]] - det_xz[:, None]) ** 2).sum(-1)  # (M, K)
+    return ~(alive[env] & (d2 < gap * gap)).any(1)
+
+
+def _rank_within(counts: np.ndarray) -> np.ndarray:
+    """``0 .. n - 1`` for each ``n`` of ``counts``, concatenated."""
+    return np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+
+
+def _birth_candidates(bank, c, matching, boxes, score, config, xp):
+    """``(env, det)`` of CAV ``c``'s unmatched detections that may create a track, in birth
+    order: score at least ``birth_score``, ``birth_gap`` away from every live track."""
+    n_new = matching.num_births
+    env = np.repeat(np.arange(len(n_new)), n_new)
+    det = matching.births[env, _rank_within(n_new)]
+    if config.birth_score > 0 or config.birth_gap > 0:
+        keep = xp.numpy(score)[env, c, det] >= config.birth_score
+        if config.birth_gap > 0:
+            det_xz = xp.numpy(boxes)[env, c, det][:, [0, 2]]
+            keep &= _far_from_tracks(bank, env, det_xz, config.birth_gap, xp)
+        env, det = env[keep], det[keep]
+    return env, det
+
+
+def _write_births(bank, c, env, det, slot, new_id, boxes, score, p0_det, consts, config, xp):
+    """The torch path's births: ``x0 = (z, 0)``, ``P0 = diag(p0)``, one hit, out of place."""
+    env_x, det_x = xp.asarray(env), xp.asarray(det)
+    m, fdt = len(env), bank["x"].dtype
+    p0 = consts["p0"].expand(m, kalman.DIM_X) if p0_det is None else p0_det[env_x, c, det_x]
+    index = (env, slot)
+    rows = {
+        "x": xp.cat([boxes[env_x, c, det_x], xp.zeros((m, kalman.DIM_X - kalman.DIM_Z), fdt)]),
+        "Pc": xp.cat([p0, xp.zeros((m, kalman.N_PACKED - kalman.DIM_X), fdt)]),  # diag(p0)
+        "score": score[env_x, c, det_x], "track_id": new_id, "order": new_id - config.first_id,
+        "hits": 1, "age": 0, "since_update": 0, "cavs": 1 << c, "alive": True,
+    }
+    for key, value in rows.items():
+        bank[key] = xp.index_put(bank[key], index, value)
+    return bank
+
+
+def _cav_births(bank, c, matching, boxes, score, p0_det, consts, extra, config, xp, det_track):
+    """One new track per birth candidate of CAV ``c``, appended at ``slot_end`` in birth order;
+    ``det_track[:, c]`` records each one's slot."""
+    if not matching.num_births.any():
+        return bank
+    env, det = _birth_candidates(bank, c, matching, boxes, score, config, xp)
+    n_new = np.bincount(env, minlength=len(matching.num_births))
+    if not n_new.any():
+        return bank
+    rank = _rank_within(n_new)
+    slot = xp.numpy(bank["slot_end"])[env] + rank
+    det_track[env, c, det] = slot
+    new_id = xp.numpy(bank["next_id"])[env] + rank
+    bank = dict(bank)
+    if xp.is_torch:
+        bank = _write_births(bank, c, env, det, slot, new_id, boxes, score, p0_det, consts,
+                             config, xp)
+    else:
+        p0_c = _cav_diagonal(consts["p0"], p0_det, c, matching.det_to_trk.shape)
+        ints = tuple(bank[k] for k in ("track_id", "order", "hits", "age", "since_update",
+                                       "cavs"))
+        kernels.birth_kernel(bank["x"], bank["Pc"], bank["score"], ints, bank["alive"], env,
+                             det, slot, new_id, boxes[:, c], score[:, c], p0_c,
+                             config.first_id, 1 << c)
+    bank = _put_extra(bank, (env, slot), c, det, extra, xp)
+    added = xp.asarray(n_new.astype(np.int64))
+    bank["next_id"] = bank["next_id"] + added
+    bank["slot_end"] = bank["slot_end"] + added
+    return bank
+
+
+def _covariance_diagonals(residuals, mask_np, config: TrackerConfig, xp):
+    """``(p0_det (B, C, D, 10), r_det (B, C, D, 7))`` from the residuals (None: constants)."""
+    if residuals is None:
+        return None, None
+    bad = ~np.isfinite(xp.numpy(residuals)) & mask_np[..., None]
+    if bad.any():
+        b, c, d, k = np.argwhere(bad)[0]
+        raise ValueError(
+            f"covariance residuals must be finite: environment {b}, CAV {c}, detection {d},"
+            f" component {k} is {xp.numpy(residuals)[b, c, d, k]}"
+        )
+    p0_det = kalman.diagonal_from_residuals(residuals, config.p0_diag,
+                                            min_variance=config.min_variance)
+    r_det = kalman.diagonal_from_residuals(residuals[..., :kalman.DIM_Z], config.r_diag,
+                                           min_variance=config.min_variance)
+    return p0_det, r_det
+
+
+def _predict(bank, consts, xp):
+    """New frame: ``frame_count += 1``; ``x = F x`` (yaw wrapped), ``P = F P F^T + Q``;
+    ``age += 1``, ``since_update += 1`` for live tracks. New arrays throughout (the compiled
+    updates and births write into them)."""
+    bank = dict(bank)
+    bank["frame_count"] = bank["frame_count"] + 1
+    if xp.is_torch:
+        x, pc = kalman.predict_cv(bank["x"], bank["Pc"], consts["q"])
+        bank["x"], bank["Pc"] = _with_yaw(xp, x, geometry.wrap_angle(x[..., _YAW])), pc
+    else:
+        bank["x"], bank["Pc"] = kernels.predict_kernel(bank["x"], bank["Pc"], consts["q"],
+                                                       consts["angles"])
+        for key in ("score", "alive", "hits", "track_id", "order", "cavs"):
+            bank[key] = bank[key].copy()
+    for key in ("age", "since_update"):
+        bank[key] = bank[key] + bank["alive"]
+    return bank
+
+
+def _associate(bank, c, boxes, mask_np, r_det, consts, config, xp):
+    """CAV ``c``'s detections against the tracks as they stand
+    (:func:`trackenv.association.associate`)."""
+    x_np = xp.numpy(bank["x"])
+    trk_var = det_var = None
+    if config.metric == "mahalanobis":
+        trk_var = xp.numpy(bank["Pc"])[..., :kalman.DIM_Z]
+        det_var = _cav_diagonal(xp.numpy(consts["r"]), None if r_det is None else
+                                xp.numpy(r_det), c, mask_np[:, c].shape)
+    return association.associate(
+        xp.numpy(boxes[:, c]), mask_np[:, c], x_np[..., :kalman.DIM_Z], xp.numpy(bank["alive"]),
+        metric=config.metric, threshold=config.threshold, algorithm=config.algorithm,
+        det_var=det_var, trk_var=trk_var,
+        affinity_dtype=np.float32 if config.affinity_dtype == "float32" else np.float64,
+    )
+
+
+def _output(bank, config: TrackerConfig, xp) -> dict:
+    """The output rule: which tracks this frame emits and with what score."""
+    since, alive, hits = bank["since_update"], bank["alive"], bank["hits"]
+    young = (bank["frame_count"] <= config.min_hits)[:, None]
+    recent = since < config.max_age
+    emit = alive & recent & ((hits >= config.min_hits) | young)
+    if not config.emit_coasting:
+        emit = emit & (since == 0)
+    out_score = bank["score"]
+    if config.existence:
+        out_score = _existence_score(bank, config, xp)
+    if config.single_cav_factor != 1.0:
+        supported = existence.seen_by_two_cavs(bank["cavs"])
+        out_score = xp.where(supported, out_score, out_score * config.single_cav_factor)
+    return {"emit": emit, "box": bank["x"][..., :kalman.DIM_Z], "track_id": bank["track_id"],
+            "score": out_score, "order": bank["order"], "alive": alive,
+            "extra": dict(bank["extra"])}
+
+
+def _existence_score(bank, config: TrackerConfig, xp):
+    """Existence probability ``(B, K)`` of the live tracks (``config.existence``; 0 elsewhere)."""
+    alive = xp.numpy(bank["alive"])
+    phi = existence.existence_features({k: xp.numpy(v) for k, v in bank.items()
+                                        if k != "extra"}, alive)
+    p = np.zeros(alive.shape)
+    p[alive] = existence.existence_probability(phi[alive], config.existence,
+                                               config.existence_hidden)
+    return xp.asarray(p.astype(xp.numpy(bank["x"]).dtype))
+
+
+def _ensure_extra(bank: dict, extra, batch: int, xp) -> dict:
+    """Slots for every ``extra`` key (zeros until a detection carries a value)."""
+    missing = [k for k in extra if k not in bank["extra"]]
+    if not missing:
+        return bank
+    bank = dict(bank)
+    bank["extra"] = dict(bank["extra"])
+    slots = bank["x"].shape[1]
+    for k in missing:
+        bank["extra"][k] = xp.zeros((batch, slots) + tuple(extra[k].shape[3:]), extra[k].dtype)
+    return bank
+
+
+def step_bank(bank: dict, boxes, score, mask_np: np.ndarray, config: TrackerConfig, *,
+              residuals=None, extra=None):
+    """One frame on a bank of numpy arrays or torch tensors (:mod:`trackenv.tracker.bank`; the
+    inputs in the same backend and the filter's dtype; ``mask_np`` numpy); returns
+    ``(bank, out)`` as :func:`step` describes, ``out`` a dict of the same backend's arrays."""
+    xp = TORCH if isinstance(bank["x"], torch.Tensor) else NUMPY
+    batch, n_cav, n_det = mask_np.shape
+    consts = _constants(config, xp)
+    extra = extra or {}
+    bank = _ensure_extra(bank, extra, batch, xp)
+    need = mask_np.sum((1, 2))
+    if (xp.numpy(bank["slot_end"]) + need > bank["x"].shape[1]).any():
+        bank = make_room(bank, need, config, xp)
+    p0_det, r_det = _covariance_diagonals(residuals, mask_np, config, xp)
+    bank = _predict(bank, consts, xp)
+    det_track = np.full((batch, n_cav, n_det), -1, dtype=np.int64)
+    det_born = np.zeros((batch, n_cav, n_det), dtype=bool)
+    for c in range(n_cav):
+        if not mask_np[:, c].any():
+            continue
+        matching = _associate(bank, c, boxes, mask_np, r_det, consts, config, xp)
+        det_track[:, c] = matching.det_to_trk
+        bank = _cav_update(bank, c, matching.trk_to_det, boxes, score, r_det, consts, extra,
+                           config, xp)
+        bank = _cav_births(bank, c, matching, boxes, score, p0_det, consts, extra, config, xp,
+                           det_track)
+        det_born[:, c] = (det_track[:, c] >= 0) & (matching.det_to_trk < 0)
+    out = _output(bank, config, xp)
+    out["det_track"], out["det_born"] = det_track, det_born
+    bank = dict(bank)
+    bank["alive"] = bank["alive"] & (bank["since_update"] < config.max_age)  # deaths
+    return bank, out
+
+
+def _out_tensordict(out: dict, batch: int) -> TensorDict:
+    from tensordict import TensorDict  # see bank.to_state
+
+    def tensor(v):
+        return v if isinstance(v, torch.Tensor) else torch.from_numpy(np.ascontiguousarray(v))
+
+    source = {k: tensor(v) for k, v in out.items() if k != "extra"}
+    if out["extra"]:
+        source["extra"] = TensorDict({k: tensor(v) for k, v in out["extra"].items()},
+                                     batch_size=[batch, out["emit"].shape[1]])
+    return TensorDict(source, batch_size=[batch])
+
+
+def _needs_torch(state: TensorDict, *tensors) -> bool:
+    """Gradients are wanted when grad mode is on and an input requires grad."""
+    if not torch.is_grad_enabled():
+        return False
+    candidates = [state["x"], state["Pc"], state["score"], *tensors]
+    if "extra" in state.keys():
+        candidates += list(state["extra"].values())
+    return any(isinstance(t, torch.Tensor) and t.requires_grad for t in candidates)
+
+
+def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residuals=None,
+         extra=None):
+    """Process one frame; returns ``(new_state, out)``.
+
+    ``boxes (B, C, D, 7)`` internal order ``(x, y, z, ry, l, w, h)``, ``score (B, C, D)``,
+    ``mask (B, C, D)`` bool (valid detections; padding may be anywhere), CAV 0 the receiver.
+    ``residuals (B, C, D, 10)`` or None: DMSTrack's per-detection covariance residuals ``s``;
+    a track born from a detection starts with ``P0 = diag(d)``, a detection updates with
+    ``R = diag(d_R)`` (:func:`trackenv.kalman.diagonal_from_residuals`); None uses the config's
+    ``p0_diag`` / ``r_diag``. ``extra``: mapping of per-detection tensors ``(B, C, D, ...)``
+    carried into the state as the values of each track's last matched detection.
+
+    ``out`` (batch ``[B]``): ``emit (B, K)`` the output rule (write emitted tracks in decreasing
+    ``order``); ``box (B, K, 7)`` every slot's current box (posterior if updated this frame,
+    prior if coasting; differentiable); ``track_id``, ``score`` (the confidence, or the
+    existence probability, times ``single_cav_factor`` for tracks matched by one CAV only),
+    ``order (B, K)``; ``alive (B, K)`` the live tracks before this frame's deaths (what the
+    training loss sees); ``det_track (B, C, D)`` the slot each detection updated or created
+    (-1: padding, or a detection below ``birth_score`` that matched no track); ``det_born (B, C,
+    D)`` whether it created a track; ``extra`` the carried values.
+
+    Without gradients (grad mode off, or no input requiring grad) the step runs on numpy views
+    of the state and returns tensors sharing its arrays; with gradients it runs the same code in
+    torch.
+    """
+    extra = dict(extra) if extra else {}
+    xp = TORCH if _needs_torch(state, boxes, score, residuals, *extra.values()) else NUMPY
+    fdt = xp.float_dtype(config)
+    if xp.is_torch:
+        boxes, score = boxes.to(fdt), score.to(fdt)
+        residuals = None if residuals is None else residuals.to(fdt)
+    else:
+        boxes = boxes.detach().cpu().numpy().astype(fdt, copy=False)
+        score = score.detach().cpu().numpy().astype(fdt, copy=False)
+        if residuals is not None:
+            residuals = residuals.detach().cpu().numpy().astype(fdt, copy=False)
+        extra = {k: v.detach().cpu().numpy() for k, v in extra.items()}
+    mask_np = mask.detach().cpu().numpy().astype(bool)
+    bank, out = step_bank(from_state(state, xp), boxes, score, mask_np, config,
+                          residuals=residuals, extra=extra)
+    return to_state(bank), _out_tensordict(out, mask_np.shape[0])
