@@ -54,6 +54,7 @@ import numpy as np
 import yaml
 
 from trackenv.config import from_dict, to_dict
+from trackenv.data.synthetic_scene import SceneConfig, _check_unit
 from trackenv.data.synthetic_sensor import (
     NOISE_DIM,
     CavDetections,
@@ -64,7 +65,7 @@ from trackenv.data.synthetic_sensor import (
     observe,
     relative_poses,
 )
-from trackenv.data.synthetic_world import SceneConfig, _check_unit, simulate_world
+from trackenv.data.synthetic_world import simulate_world
 from trackenv.data.v2v4real import (
     DataFormatError,
     DetectionTable,
