@@ -44,17 +44,18 @@ MATCH_M = 2.0  # ground-plane distance for a detection to count as a label's det
 
 def detection_errors(batch, labels, seqmap):
     """``err (T, B, C, D, 7)`` absolute internal-order errors and ``matched (T, B, C, D)``."""
-    err = np.zeros(tuple(batch.mask.shape) + (7,))
-    matched = np.zeros(tuple(batch.mask.shape), dtype=bool)
+    mask, boxes = batch.det_mask.transpose(0, 1), batch.boxes.transpose(0, 1)  # (T, B, ...)
+    err = np.zeros(tuple(mask.shape) + (7,))
+    matched = np.zeros(tuple(mask.shape), dtype=bool)
     for b, entry in enumerate(seqmap):
         gt_all = labels[entry.name]
         for t in range(entry.num_frames):
             gt = geometry.file_to_internal(gt_all.box3d[gt_all.frame == entry.first + t])
             for c in range(batch.num_cavs):
-                idx = np.flatnonzero(batch.mask[t, b, c].numpy())
+                idx = np.flatnonzero(mask[t, b, c].numpy())
                 if not len(idx) or not len(gt):
                     continue
-                det = batch.boxes[t, b, c, idx].numpy()
+                det = boxes[t, b, c, idx].numpy()
                 dist = np.linalg.norm(det[:, None, [0, 2]] - gt[None, :, [0, 2]], axis=-1)
                 r, k = linear_sum_assignment(dist)
                 ok = dist[r, k] < MATCH_M

@@ -94,6 +94,18 @@ def test_orientation_correction_makes_angles_acute(pre, obs):
     assert abs(turns - round(turns)) < 1e-9  # only flips by multiples of pi
 
 
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-3 * math.pi + 1e-6, 3 * math.pi - 1e-6),
+       st.floats(-3 * math.pi + 1e-6, 3 * math.pi - 1e-6), st.sampled_from([np.float32, np.float64]))
+def test_compiled_angle_formulas_equal_the_array_ones_bitwise(pre, obs, dtype):
+    angles = np.array([G.PI, G.TWO_PI, G.HALF_PI, G.THREE_HALF_PI], dtype=dtype)
+    pre, obs = dtype(pre), dtype(obs)
+    want_pre, want_obs = G.orientation_correction(np.array([pre]), np.array([obs]))
+    got_pre, got_obs = G.orientation_correction_scalar(pre, obs, angles)
+    assert (got_pre, got_obs) == (want_pre[0], want_obs[0])
+    assert G.wrap_angle_scalar(pre, angles[0], angles[1]) == G.wrap_angle(np.array([pre]))[0]
+
+
 def test_orientation_correction_cases():
     pre, obs = G.orientation_correction(np.array([0.1, 3.0, -3.0]), np.array([0.2, 0.1, 3.0]))
     np.testing.assert_allclose(pre, [0.1, 3.0 - math.pi, -3.0 + 2 * math.pi])

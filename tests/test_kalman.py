@@ -181,3 +181,28 @@ def test_covariance_stays_symmetric_positive_definite(p0, rs, observed, joseph):
         assert torch.allclose(P, P.T, rtol=1e-9, atol=1e-9 * float(P.abs().max()))
         eig = torch.linalg.eigvalsh((P + P.T) / 2)
         assert float(eig.min()) > 0
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("joseph", [True, False])
+def test_compiled_rows_equal_the_compact_formulas_bitwise(dtype, joseph):
+    """predict_cv_row / update_cv_row (numba) are the same IEEE operations as predict_cv /
+    update_cv, in the filter's dtype."""
+    rng = np.random.default_rng(3)
+    n = 64
+    x = rng.normal(size=(n, KF.DIM_X)).astype(dtype)
+    pc = KF.pack_covariance(np.stack([np.diag(rng.uniform(0.1, 5.0, KF.DIM_X))] * n))
+    pc[:, KF.UPPER:] = rng.uniform(-0.5, 0.5, (n, 2 * KF.N_VEL))
+    pc = pc.astype(dtype)
+    q, z = rng.uniform(0.01, 1.0, KF.DIM_X).astype(dtype), rng.normal(size=(n, 7)).astype(dtype)
+    r = rng.uniform(0.1, 2.0, (n, 7)).astype(dtype)
+    x_pred, pc_pred = KF.predict_cv(x, pc, q)
+    x_upd, pc_upd = KF.update_cv(x_pred, pc_pred, z, r, joseph=joseph)
+    for i in range(n):
+        xo, po = np.empty_like(x[i]), np.empty_like(pc[i])
+        KF.predict_cv_row(x[i], pc[i], q, xo, po)
+        np.testing.assert_array_equal(xo, x_pred[i])
+        np.testing.assert_array_equal(po, pc_pred[i])
+        KF.update_cv_row(xo, po, z[i], r[i], joseph, dtype(1.0))
+        np.testing.assert_array_equal(xo, x_upd[i])
+        np.testing.assert_array_equal(po, pc_upd[i])

@@ -296,13 +296,13 @@ def test_oracle_residual_fn_gives_each_padded_detection_its_row():
                             zip(scenario.seqmap, scenario.sequences, strict=True)])
     fn = oracle_residual_fn(scenario)
     t = 7
-    got = fn({"row": batch.row[t]})
+    got = fn({"row": batch.row[:, t]})
     for b, seq in enumerate(scenario.sequences):
         rows = oracle_rows(seq)
         for c in range(seq.num_cavs):
-            valid = batch.mask[t, b, c]
-            expect = rows[batch.row[t, b, c][valid].numpy()]
+            valid = batch.det_mask[b, t, c]
+            expect = rows[batch.row[b, t, c][valid].numpy()]
             np.testing.assert_array_equal(got[b, c][valid].numpy(), expect)
             assert torch.all(got[b, c][~valid] == 0)
     with pytest.raises(ValueError, match="one batch"):
-        fn({"row": batch.row[t][:1]})
+        fn({"row": batch.row[:1, t]})

@@ -67,18 +67,16 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from trackenv import geometry, tracker
+from trackenv import tracker
 from trackenv.data import synthetic
 from trackenv.data.v2v4real import (
-    DetectionTable,
-    SeqMapEntry,
     TrackTable,
     load_detection_folders,
     load_label_folder,
     read_seqmap,
 )
 from trackenv.features import positional_feature
-from trackenv.sequence import TYPE_NAMES, pad_detections
+from trackenv.sequence import TrackData, pad_detections, run_batch
 
 __all__ = [
     "ACTION_DIM",
@@ -95,6 +93,7 @@ __all__ = [
     "step",
     "where_reset",
     "rollout_tracks",
+    "policy_residual_fn",
     "num_output_slots",
 ]
 
@@ -106,7 +105,6 @@ CARRIED_KEYS = ("tracks", "detection_reward", "detection_scored")
 os.register_at_fork(after_in_child=functools.partial(torch.set_num_threads, 1))
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 _POSE_DIM = 4
-_DONTCARE = "dontcare"
 
 
 @functools.cache
@@ -163,107 +161,6 @@ class EnvConfig:
         return self.tracker_config().torch_dtype
 
 
-@dataclass(frozen=True)
-class TrackData:
-    """``N`` sequences as padded tensors (``T`` frames, ``C`` CAVs, ``D`` detections, ``G`` labels).
-
-    | field | shape | meaning |
-    |---|---|---|
-    | ``boxes`` | ``(N, T, C, D, 7)`` | detections, internal order, receiver's frame |
-    | ``score``, ``det_mask`` | ``(N, T, C, D)`` | scores; real detections |
-    | ``row`` | ``(N, T, C, D)`` int64 | row in the CAV tables concatenated (-1: padding) |
-    | ``pose`` | ``(N, T, C, 4)`` | CAV pose ``(tx, ty, tz, yaw)`` as the receiver knows it |
-    | ``pose_valid`` | ``(N, T, C)`` bool | whether the pose is known |
-    | ``bev`` | ``(N, T, C, D, ch, S, S)`` or None | BEV map per detection |
-    | ``gt_boxes`` | ``(N, T, G, 7)`` | ground truth, internal order |
-    | ``gt_mask`` | ``(N, T, G)`` bool | real labels (DontCare rows left out) |
-    | ``length`` | ``(N,)`` int64 | frames of each sequence |
-
-    ``entries`` are the sequence-map entries, ``tables`` each sequence's detection tables (CAV
-    order), ``cav_names`` the CAVs' folder names.
-    """
-
-    entries: tuple[SeqMapEntry, ...]
-    cav_names: tuple[str, ...]
-    tables: tuple[tuple[DetectionTable, ...], ...]
-    length: torch.Tensor
-    boxes: torch.Tensor
-    score: torch.Tensor
-    det_mask: torch.Tensor
-    row: torch.Tensor
-    pose: torch.Tensor
-    pose_valid: torch.Tensor
-    gt_boxes: torch.Tensor
-    gt_mask: torch.Tensor
-    bev: torch.Tensor | None = None
-
-    @property
-    def num_sequences(self) -> int:
-        return len(self.entries)
-
-    @property
-    def num_cavs(self) -> int:
-        return self.det_mask.shape[2]
-
-    @property
-    def max_detections(self) -> int:
-        return self.det_mask.shape[3]
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        return tuple(e.name for e in self.entries)
-
-    def to(self, dtype: torch.dtype) -> TrackData:
-        """The same data with float tensors in ``dtype``."""
-        fields = {f: getattr(self, f).to(dtype) for f in ("boxes", "score", "pose", "gt_boxes")}
-        if self.bev is not None:
-            fields["bev"] = self.bev.to(dtype)
-        return _replace(self, **fields)
-
-
-def _replace(data: TrackData, **changes) -> TrackData:
-    return dataclasses.replace(data, **changes)
-
-
-def _pad_labels(entries: Sequence[SeqMapEntry], labels: Sequence[TrackTable]):
-    """Labels as one CAV's detections, padded like them: ``(N, T, G, 7)`` and ``(N, T, G)``."""
-    rows = []
-    for entry, lab in zip(entries, labels, strict=True):
-        keep = (lab.track_id >= 0) & np.array([_DONTCARE not in str(t).lower() for t in lab.type],
-                                               dtype=bool).reshape(-1)
-        n = int(keep.sum())
-        table = DetectionTable(frame=lab.frame[keep], type=np.zeros(n, dtype=np.int64),
-                               box2d=lab.box2d[keep].reshape(-1, 4), score=np.zeros(n),
-                               box3d=lab.box3d[keep].reshape(-1, 7), alpha=lab.alpha[keep])
-        rows.append((entry, [table]))
-    padded = pad_detections(rows)
-    return padded.boxes[:, :, 0].transpose(0, 1), padded.mask[:, :, 0].transpose(0, 1)
-
-
-def _build(entries, cav_names, tables, labels, *, pose=None, pose_valid=None, bev=None
-           ) -> TrackData:
-    """Pad per-sequence tables into a :class:`TrackData` (float64)."""
-    batch = pad_detections(list(zip(entries, tables, strict=True)))
-    n, t_max, c = len(entries), batch.boxes.shape[0], batch.num_cavs
-    gt_boxes, gt_mask = _pad_labels(entries, labels)
-    if pose is None:
-        pose = torch.zeros(n, t_max, c, _POSE_DIM, dtype=torch.float64)
-        pose_valid = torch.zeros(n, t_max, c, dtype=torch.bool)
-        pose_valid[:, :, 0] = True  # the receiver's own pose is the identity
-    return TrackData(
-        entries=tuple(entries), cav_names=tuple(cav_names),
-        tables=tuple(tuple(t) for t in tables),
-        length=torch.as_tensor(batch.num_frames, dtype=torch.int64),
-        boxes=batch.boxes.transpose(0, 1).contiguous(),
-        score=batch.score.transpose(0, 1).contiguous(),
-        det_mask=batch.mask.transpose(0, 1).contiguous(),
-        row=batch.row.transpose(0, 1).contiguous(),
-        pose=pose, pose_valid=pose_valid, gt_boxes=gt_boxes.contiguous(),
-        gt_mask=gt_mask.contiguous(),
-        bev=None if bev is None else bev(batch.row.transpose(0, 1)),
-    )
-
-
 def load_v2v4real(data_root, *, split: str = "test", cavs: Sequence[str] = ("ego", "1"),
                   detector: str = "pointpillars") -> TrackData:
     """The V2V4Real files: ``data_root/detections/<detector>/<split>/<cav>/NNNN.txt`` per CAV
@@ -276,7 +173,8 @@ def load_v2v4real(data_root, *, split: str = "test", cavs: Sequence[str] = ("ego
     folders = [root / "detections" / detector / split / c for c in cavs]
     dets = load_detection_folders(folders, seqmap)
     labels = load_label_folder(root / "labels" / split, seqmap)
-    return _build(seqmap, cavs, [dets[e.name] for e in seqmap], [labels[e.name] for e in seqmap])
+    return pad_detections([(e, dets[e.name]) for e in seqmap],
+                          labels=[labels[e.name] for e in seqmap], cav_names=cavs)
 
 
 def from_scenario(scenario) -> TrackData:
@@ -302,8 +200,10 @@ def from_scenario(scenario) -> TrackData:
             out[i][valid] = torch.from_numpy(m.astype(np.float64))[r[valid]]
         return out
 
-    return _build(entries, scenario.cav_names, [list(s.detections) for s in seqs],
-                  [s.labels for s in seqs], pose=pose, pose_valid=pose_valid, bev=bev)
+    data = pad_detections(list(zip(entries, [list(s.detections) for s in seqs], strict=True)),
+                          labels=[s.labels for s in seqs], cav_names=scenario.cav_names,
+                          pose=pose, pose_valid=pose_valid)
+    return dataclasses.replace(data, bev=bev(data.row))
 
 
 @functools.lru_cache(maxsize=4)
@@ -477,6 +377,12 @@ def _detection_reward(out: TensorDict, term, paired):
     return torch.where(scored, term.gather(1, safe).view_as(k), 0.0), scored
 
 
+def _residuals(action: torch.Tensor, mask: torch.Tensor, config: EnvConfig) -> torch.Tensor:
+    """``s = action_scale * clamp(action, -1, 1)`` ``(B, C, D, 10)``, 0 at padded detections."""
+    s = config.action_scale * action.clamp(-1.0, 1.0)
+    return torch.where(mask.unsqueeze(-1), s, 0.0)
+
+
 def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: EnvConfig
          ) -> tuple[TensorDict, TensorDict, torch.Tensor, torch.Tensor]:
     """Track the current frame with ``action (B, C, D, 10)``; returns ``(state, obs, reward,
@@ -488,9 +394,7 @@ def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: En
     frame = _frame_index(data, state)
     active = state["t"] < state["length"]
     mask = _at(data.det_mask, frame) & active[:, None, None]
-    # s = action_scale * clamp(action, -1, 1), ignored at padded detections
-    s = config.action_scale * action.clamp(-1.0, 1.0)
-    s = torch.where(mask.unsqueeze(-1), s, 0.0)
+    s = _residuals(action, mask, config)
     trk, out = tracker.step(state["tracker"], _at(data.boxes, frame), _at(data.score, frame),
                             mask, cfg, residuals=s, extra={"row": _at(data.row, frame)})
     gt_mask = _at(data.gt_mask, frame) & active[:, None]
@@ -555,69 +459,45 @@ def _pad_slots(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Te
 Policy = Callable[[TensorDict], TensorDict]
 
 
+def policy_residual_fn(data: TrackData, policy: Policy, config: EnvConfig):
+    """A :func:`trackenv.sequence.run_batch` ``residual_fn`` acting as in :func:`step`: the
+    observation of each sequence's frame (:func:`observe`, without ``tracks``), then
+    ``s = action_scale * clamp(policy(obs)["action"], -1, 1)``, 0 at padded detections."""
+
+    def residuals(frame: TensorDict) -> torch.Tensor:
+        seq = frame["seq"]
+        state = TensorDict(seq=seq, start=torch.zeros_like(seq), length=data.length[seq],
+                           t=frame["t"], batch_size=[len(seq)])
+        obs = observe(data, state, config=config)
+        return _residuals(policy(obs)["action"], obs["det_mask"], config)
+
+    return residuals
+
+
 def rollout_tracks(data: TrackData, *, config: EnvConfig = EnvConfig(),
                    policy: Policy | None = None, sequences: Sequence[int] | None = None,
                    batch_size: int | None = None) -> dict[str, TrackTable]:
-    """Track whole sequences through :func:`step`; returns ``{name: TrackTable}``.
+    """Track whole sequences with the env's tracker and actions; returns ``{name: TrackTable}``.
 
-    ``policy`` maps an observation TensorDict to one with ``"action" (B, C, D, 10)`` (e.g.
-    :func:`trackenv.policy.covariance_module`); None gives zero actions (constant covariance).
-    ``sequences`` (indices, default all) run ``batch_size`` at a time (default: all as one batch);
-    the results do not depend on the batching. Ids run on across the sequences in the given
-    order, as AB3DMOT's global counter (and :func:`trackenv.sequence.run_batch`) numbers them.
-    Runs without gradients; the episode length is each sequence's (``config.window`` unused).
+    ``policy`` maps an observation TensorDict (:func:`observe`) to one with ``"action" (B, C, D,
+    10)`` (e.g. :func:`trackenv.policy.covariance_module`); None gives zero actions (constant
+    covariance). ``sequences`` (indices, default all) run ``batch_size`` at a time (default: all
+    as one batch) through the one sequence runner (:func:`trackenv.sequence.run_batch`); the
+    results do not depend on the batching. Ids run on across the sequences in the given order,
+    as AB3DMOT's global counter numbers them. Runs without gradients; the episode length is each
+    sequence's (``config.window`` unused).
     """
     order = list(range(data.num_sequences)) if sequences is None else list(sequences)
     size = len(order) if batch_size is None else batch_size
     if size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-    first_id = config.tracker_config().first_id
+    residual_fn = None if policy is None else policy_residual_fn(data, policy, config)
     tables: dict[str, TrackTable] = {}
     ids_used = 0
-    with torch.no_grad():
-        for lo in range(0, len(order), size):
-            group = order[lo:lo + size]
-            state, obs = reset(data, whole_sequences(data, group), config=config)
-            chunks = []
-            while bool((state["t"] < state["length"]).any()):
-                t_now = state["t"]
-                action = (torch.zeros(obs["boxes"].shape[:-1] + (ACTION_DIM,),
-                                      dtype=obs["boxes"].dtype)
-                          if policy is None else policy(obs)["action"])
-                state, obs, _, _ = step(data, state, action, config=config)
-                chunks.append((t_now, obs["tracks"]))
-            created = state["tracker", "next_id"] - first_id
-            offsets = ids_used + torch.cumsum(created, 0) - created
-            ids_used += int(created.sum())
-            for b, seq in enumerate(group):
-                tables[data.entries[seq].name] = _track_table(data, seq, b, chunks,
-                                                              int(offsets[b]))
+    for lo in range(0, len(order), size):
+        group = order[lo:lo + size]
+        results, used = run_batch(data, config.tracker_config(), sequences=group,
+                                  residual_fn=residual_fn, id_offset=ids_used)
+        ids_used += used
+        tables.update({data.entries[i].name: tab for i, tab in zip(group, results, strict=True)})
     return tables
-
-
-def _track_table(data: TrackData, seq: int, b: int, chunks, id_offset: int) -> TrackTable:
-    """Rows of environment ``b`` (running sequence ``seq``) from the collected frames."""
-    frames, boxes, ids, scores, rows = [], [], [], [], []
-    for t_now, tracks in chunks:
-        valid = tracks["valid"][b]
-        n = int(valid.sum())
-        frames.append(np.full(n, int(t_now[b]), dtype=np.int64))
-        boxes.append(tracks["box"][b][valid].to(torch.float64).numpy())
-        ids.append(tracks["track_id"][b][valid].numpy())
-        scores.append(tracks["score"][b][valid].to(torch.float64).numpy())
-        rows.append(tracks["row"][b][valid].numpy())
-    t, box, tid, score, row = (np.concatenate(v) for v in (frames, boxes, ids, scores, rows))
-    cat = data.tables[seq]
-    types = np.concatenate([tab.type for tab in cat])
-    alpha = np.concatenate([tab.alpha for tab in cat])
-    box2d = np.concatenate([tab.box2d for tab in cat]).reshape(-1, 4)
-    n = len(t)
-    return TrackTable(
-        frame=(data.entries[seq].first + t).astype(np.int64),
-        track_id=(tid + id_offset).astype(np.int64),
-        type=np.array([TYPE_NAMES.get(int(v), str(int(v))) for v in types[row]], dtype=object),
-        truncation=np.zeros(n), occlusion=np.zeros(n),
-        alpha=alpha[row].astype(np.float64), box2d=box2d[row].astype(np.float64),
-        box3d=geometry.internal_to_file(box.reshape(-1, 7)),
-        score=score,
-    )

@@ -1,20 +1,24 @@
 """Run the tracker over whole sequences: detection tables in, :class:`TrackTable` results out.
 
-- :func:`pad_detections` turns the detection tables of ``B`` sequences (``C`` CAVs each, CAV 0
-  the receiver) into padded frame tensors ``(T, B, C, D, ...)`` with masks; every frame
-  ``first..last`` of the sequence map is a frame, with or without detections; sequences shorter
-  than ``T`` are masked out after their end.
-- :func:`run_batch` steps :func:`trackenv.tracker.step` over the frames of such a batch and
-  returns one :class:`TrackTable` per sequence (emitted tracks in reverse creation order per
-  frame, as AB3DMOT writes them). A batch of ``B`` sequences gives exactly the results of ``B``
-  runs of one sequence: environments never interact. Ids run on across the sequences of a run
-  (sequence ``i`` starts after the ids the earlier ones used, as AB3DMOT's global counter).
+- :class:`TrackData`: the one padded-data container (detections, labels, poses of ``N``
+  sequences), used by this runner, the envs (:mod:`trackenv.core`) and the learners;
+  :func:`pad_detections` builds it from detection tables (``C`` CAVs each, CAV 0 the receiver);
+  every frame ``first..last`` of the sequence map is a frame, with or without detections;
+  sequences shorter than ``T`` are masked out after their end.
+- :func:`run_batch`, the one sequence runner (the CLI, the evaluation, the envs' rollouts, the
+  learners' validation): steps :func:`trackenv.tracker.step_bank` over the frames of a batch
+  of sequences and returns one :class:`TrackTable` per sequence (:func:`track_table`: emitted
+  tracks in reverse creation order per frame, as AB3DMOT writes them). A batch of ``B``
+  sequences gives exactly the results of ``B`` runs of one sequence: environments never
+  interact. Ids run on across the sequences of a run (sequence ``i`` starts after the ids the
+  earlier ones used, as AB3DMOT's global counter).
 - :func:`track_sequences` loads folders, runs one sequence at a time or all as one batch, and
   measures frames, time and the communication cost (:func:`communication_cost`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -34,7 +38,8 @@ from trackenv.data.v2v4real import (
 
 __all__ = [
     "TYPE_NAMES",
-    "DetectionBatch",
+    "track_table",
+    "TrackData",
     "TrackingRun",
     "pad_detections",
     "run_batch",
@@ -51,33 +56,68 @@ BYTES_PER_FLOAT = 4  # float32 on the wire
 BOX_FLOATS = 7  # a detection box (late fusion)
 COVARIANCE_FLOATS = 10  # DMSTrack also sends the 10 covariance values
 BYTES_PER_MB = 1e6
+_POSE_DIM = 4
+_DONTCARE = "dontcare"
 
 
 @dataclass(frozen=True)
-class DetectionBatch:
-    """Detections of ``B`` sequences as padded frame tensors.
+class TrackData:
+    """``N`` sequences as padded tensors (``T`` frames, ``C`` CAVs, ``D`` detections, ``G`` labels):
+    the one container of the sequence runner, the envs and the learners.
 
-    ``boxes (T, B, C, D, 7)`` internal order ``(x, y, z, ry, l, w, h)`` float64, ``score (T, B,
-    C, D)``, ``mask (T, B, C, D)`` bool, ``row (T, B, C, D)`` int64: the detection's row in its
-    sequence's CAV tables concatenated in CAV order (-1 for padding). ``entries (B,)`` the
-    sequence map entries, ``num_frames (B,)``, ``tables`` the source tables per sequence.
+    | field | shape | meaning |
+    |---|---|---|
+    | ``boxes`` | ``(N, T, C, D, 7)`` | detections, internal order, receiver's frame (float64) |
+    | ``score``, ``det_mask`` | ``(N, T, C, D)`` | scores; real detections |
+    | ``row`` | ``(N, T, C, D)`` int64 | row in the CAV tables concatenated (-1: padding) |
+    | ``pose`` | ``(N, T, C, 4)`` | CAV pose ``(tx, ty, tz, yaw)`` as the receiver knows it |
+    | ``pose_valid`` | ``(N, T, C)`` bool | whether the pose is known |
+    | ``bev`` | ``(N, T, C, D, ch, S, S)`` or None | BEV map per detection |
+    | ``gt_boxes`` | ``(N, T, G, 7)`` | ground truth, internal order (``G = 1``, masked, if none) |
+    | ``gt_mask`` | ``(N, T, G)`` bool | real labels (DontCare rows left out) |
+    | ``length`` | ``(N,)`` int64 | frames of each sequence |
+
+    ``entries`` are the sequence-map entries, ``tables`` each sequence's detection tables (CAV
+    order), ``cav_names`` the CAVs' names. Frame ``t`` is the sequence map's frame
+    ``first + t``; frames after a sequence's end are masked out.
     """
 
     entries: tuple[SeqMapEntry, ...]
-    num_frames: np.ndarray
+    cav_names: tuple[str, ...]
+    tables: tuple[tuple[DetectionTable, ...], ...]
+    length: torch.Tensor
     boxes: torch.Tensor
     score: torch.Tensor
-    mask: torch.Tensor
+    det_mask: torch.Tensor
     row: torch.Tensor
-    tables: tuple[tuple[DetectionTable, ...], ...]
+    pose: torch.Tensor
+    pose_valid: torch.Tensor
+    gt_boxes: torch.Tensor
+    gt_mask: torch.Tensor
+    bev: torch.Tensor | None = None
 
     @property
-    def batch_size(self) -> int:
+    def num_sequences(self) -> int:
         return len(self.entries)
 
     @property
     def num_cavs(self) -> int:
-        return self.mask.shape[2]
+        return self.det_mask.shape[2]
+
+    @property
+    def max_detections(self) -> int:
+        return self.det_mask.shape[3]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(e.name for e in self.entries)
+
+    def to(self, dtype: torch.dtype) -> TrackData:
+        """The same data with float tensors in ``dtype``."""
+        fields = {f: getattr(self, f).to(dtype) for f in ("boxes", "score", "pose", "gt_boxes")}
+        if self.bev is not None:
+            fields["bev"] = self.bev.to(dtype)
+        return dataclasses.replace(self, **fields)
 
 
 def _frame_slots(table: DetectionTable, first: int):
@@ -93,41 +133,74 @@ def _frame_slots(table: DetectionTable, first: int):
     return t, slot
 
 
-def pad_detections(sequences: Sequence[tuple[SeqMapEntry, Sequence[DetectionTable]]]
-                   ) -> DetectionBatch:
-    """Pad ``[(entry, [table_cav0, table_cav1, ...]), ...]`` (same number of CAVs each)."""
-    if not sequences:
-        raise ValueError("pad_detections needs at least one sequence")
+def _pad(sequences, n_frames: int):
+    """``boxes (N, T, C, D, 7)``, ``score``, ``mask``, ``row`` of ``[(entry, tables), ...]``."""
     n_cav = len(sequences[0][1])
     if n_cav < 1 or any(len(tables) != n_cav for _, tables in sequences):
         raise ValueError("every sequence needs the same number (>= 1) of CAV detection tables")
     slots = [[_frame_slots(tab, entry.first) for tab in tables] for entry, tables in sequences]
-    num_frames = np.array([entry.num_frames for entry, _ in sequences], dtype=np.int64)
-    n_frames = int(num_frames.max())
     n_det = max([int(s.max()) + 1 for per_seq in slots for _, s in per_seq if len(s)] + [1])
-    shape = (n_frames, len(sequences), n_cav, n_det)
+    shape = (len(sequences), n_frames, n_cav, n_det)
     boxes = np.zeros(shape + (7,))
     boxes[..., 4:] = 1.0  # padding boxes have unit size: no 0/0 in masked-out affinities
-    score = np.zeros(shape)
-    mask = np.zeros(shape, dtype=bool)
+    score, mask = np.zeros(shape), np.zeros(shape, dtype=bool)
     row = np.full(shape, -1, dtype=np.int64)
     for b, (_, tables) in enumerate(sequences):
         offset = 0
         for c, tab in enumerate(tables):
             t, s = slots[b][c]
-            boxes[t, b, c, s] = geometry.file_to_internal(tab.box3d)
-            score[t, b, c, s] = tab.score
-            mask[t, b, c, s] = True
-            row[t, b, c, s] = offset + np.arange(len(tab))
+            boxes[b, t, c, s] = geometry.file_to_internal(tab.box3d)
+            score[b, t, c, s] = tab.score
+            mask[b, t, c, s] = True
+            row[b, t, c, s] = offset + np.arange(len(tab))
             offset += len(tab)
-    return DetectionBatch(
-        entries=tuple(entry for entry, _ in sequences),
-        num_frames=num_frames,
-        boxes=torch.from_numpy(boxes),
-        score=torch.from_numpy(score),
-        mask=torch.from_numpy(mask),
-        row=torch.from_numpy(row),
-        tables=tuple(tuple(tables) for _, tables in sequences),
+    return boxes, score, mask, row
+
+
+def _labels_as_detections(entries, labels) -> list:
+    """Each sequence's labels (DontCare rows and negative ids left out) as one detection table."""
+    rows = []
+    for entry, lab in zip(entries, labels, strict=True):
+        keep = (lab.track_id >= 0) & np.array([_DONTCARE not in str(t).lower() for t in lab.type],
+                                               dtype=bool).reshape(-1)
+        n = int(keep.sum())
+        rows.append((entry, [DetectionTable(
+            frame=lab.frame[keep], type=np.zeros(n, dtype=np.int64),
+            box2d=lab.box2d[keep].reshape(-1, 4), score=np.zeros(n),
+            box3d=lab.box3d[keep].reshape(-1, 7), alpha=lab.alpha[keep])]))
+    return rows
+
+
+def pad_detections(sequences: Sequence[tuple[SeqMapEntry, Sequence[DetectionTable]]], *,
+                   labels: Sequence[TrackTable] | None = None, cav_names=None, pose=None,
+                   pose_valid=None) -> TrackData:
+    """Pad ``[(entry, [table_cav0, table_cav1, ...]), ...]`` (same number of CAVs each) and
+    optionally their ``labels`` (one table per sequence) into a :class:`TrackData`. Every frame
+    ``first..last`` of the sequence map is a frame, with or without detections. Without
+    ``pose`` only the receiver's own pose (the identity) is known."""
+    if not sequences:
+        raise ValueError("pad_detections needs at least one sequence")
+    entries = tuple(entry for entry, _ in sequences)
+    length = np.array([entry.num_frames for entry in entries], dtype=np.int64)
+    n, t_max = len(entries), int(length.max())
+    boxes, score, mask, row = _pad(sequences, t_max)
+    n_cav = boxes.shape[2]
+    if labels is None:
+        gt_boxes, gt_mask = np.zeros((n, t_max, 1, 7)), np.zeros((n, t_max, 1), dtype=bool)
+    else:
+        gt_boxes, _, gt_mask, _ = _pad(_labels_as_detections(entries, labels), t_max)
+        gt_boxes, gt_mask = gt_boxes[:, :, 0], gt_mask[:, :, 0]
+    if pose is None:
+        pose = torch.zeros(n, t_max, n_cav, _POSE_DIM, dtype=torch.float64)
+        pose_valid = torch.zeros(n, t_max, n_cav, dtype=torch.bool)
+        pose_valid[:, :, 0] = True  # the receiver's own pose is the identity
+    names = tuple(cav_names) if cav_names is not None else tuple(str(c) for c in range(n_cav))
+    return TrackData(
+        entries=entries, cav_names=names, tables=tuple(tuple(t) for _, t in sequences),
+        length=torch.from_numpy(length), boxes=torch.from_numpy(boxes),
+        score=torch.from_numpy(score), det_mask=torch.from_numpy(mask),
+        row=torch.from_numpy(row), pose=pose, pose_valid=pose_valid,
+        gt_boxes=torch.from_numpy(gt_boxes), gt_mask=torch.from_numpy(gt_mask),
     )
 
 
@@ -157,62 +230,74 @@ if TYPE_CHECKING:
 ResidualFn = Callable[["TensorDict"], torch.Tensor]
 
 
-def _frame_inputs(batch: DetectionBatch, t: int) -> TensorDict:
-    from tensordict import TensorDict  # only with a policy: it imports torch._dynamo (~2 s)
+def _frame_inputs(data: TrackData, seqs: np.ndarray, t: int) -> TensorDict:
+    from tensordict import TensorDict  # only with a residual_fn: it imports torch._dynamo (~2 s)
 
-    frame = torch.as_tensor([e.first + t for e in batch.entries], dtype=torch.int64)
+    seq = torch.from_numpy(seqs)
+    first = torch.as_tensor([data.entries[i].first for i in seqs], dtype=torch.int64)
     return TensorDict(
-        {"boxes": batch.boxes[t], "score": batch.score[t], "mask": batch.mask[t],
-         "row": batch.row[t], "frame": frame},
-        batch_size=[batch.batch_size],
+        {"boxes": data.boxes[seq, t], "score": data.score[seq, t], "mask": data.det_mask[seq, t],
+         "row": data.row[seq, t], "frame": first + t, "seq": seq,
+         "t": torch.full((len(seqs),), t, dtype=torch.int64)},
+        batch_size=[len(seqs)],
     )
 
 
-def run_batch(batch: DetectionBatch, config: tracker.TrackerConfig, *,
+def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
               residual_fn: ResidualFn | None = None, id_offset: int = 0,
               progress: Callable[[int], None] | None = None, features: bool = False):
-    """Track every sequence of ``batch`` (inference, no gradients); returns
-    ``(tables, ids_used)``, and with ``features=True`` also one array ``(N, F)`` per table: the
-    :func:`trackenv.tracker.existence_features` of each output row (what an existence model
-    sees).
+    """Track ``sequences`` of ``data`` (indices, default all) as one batch of environments
+    (inference, no gradients); returns ``(tables, ids_used)`` (one :class:`TrackTable` per
+    sequence, in the given order), and with ``features=True`` also one array ``(N, F)`` per
+    table: the :func:`trackenv.tracker.existence_features` of each output row (what an
+    existence model sees).
 
     ``residual_fn(frame)`` (optional) maps a TensorDict with ``boxes (B, C, D, 7)``, ``score``,
-    ``mask``, ``row`` and ``frame (B,)`` to residuals ``(B, C, D, 10)``. Sequence ``b``'s ids
-    start at ``config.first_id + id_offset +`` the ids of sequences ``0..b-1``. ``progress(n)``
-    is called after each frame with the number of sequence frames it processed. The step runs
-    on numpy arrays (:func:`trackenv.tracker.step_bank`).
+    ``mask``, ``row``, ``frame (B,)`` (the sequence map's frame), ``seq (B,)`` (indices into
+    ``data``) and ``t (B,)`` to residuals ``(B, C, D, 10)``. Sequence ``b``'s ids start at
+    ``config.first_id + id_offset +`` the ids of sequences ``0..b-1``. ``progress(n)`` is called
+    after each frame with the number of sequence frames it processed. The step runs on numpy
+    arrays (:func:`trackenv.tracker.step_bank`).
     """
-    n_env = batch.batch_size
+    seqs = np.arange(data.num_sequences) if sequences is None else np.asarray(sequences)
     fdt = np.float32 if config.dtype == "float32" else np.float64
-    bank = tracker.init_bank(n_env, config)
-    boxes = batch.boxes.numpy().astype(fdt)
-    score = batch.score.numpy().astype(fdt)
-    mask = batch.mask.numpy()
-    row = batch.row.numpy()
-    num_frames = batch.num_frames
+
+    def frames(x, dtype=None):  # (T, B, ...) contiguous, in the tracker's dtype
+        return np.ascontiguousarray(np.swapaxes(x.numpy()[seqs], 0, 1), dtype=dtype)
+
+    boxes, score = frames(data.boxes, fdt), frames(data.score, fdt)
+    mask, row = frames(data.det_mask), frames(data.row)
+    num_frames = data.length.numpy()[seqs]
+    bank = tracker.init_bank(len(seqs), config)
     chunks = []
     with torch.no_grad():
-        for t in range(boxes.shape[0]):
+        for t in range(int(num_frames.max())):
             residuals = None
             if residual_fn is not None:
-                residuals = residual_fn(_frame_inputs(batch, t)).detach().cpu().numpy()
+                residuals = residual_fn(_frame_inputs(data, seqs, t)).detach().cpu().numpy()
                 residuals = residuals.astype(fdt)
             bank, out = tracker.step_bank(bank, boxes[t], score[t], mask[t], config,
                                           residuals=residuals, extra={"row": row[t]})
-            emit = out["emit"] & (t < num_frames)[:, None]
-            env, slot = np.nonzero(emit)
+            env, slot = np.nonzero(out["emit"] & (t < num_frames)[:, None])
             if len(env):
                 phi = (tracker.existence_features(bank, out["alive"])[env, slot]
                        if features else np.zeros((len(env), 0)))
-                chunks.append((
-                    np.full(len(env), t), env, out["box"][env, slot], out["track_id"][env, slot],
-                    out["order"][env, slot], out["score"][env, slot],
-                    out["extra"]["row"][env, slot], phi,
-                ))
+                chunks.append((np.full(len(env), t), env, out["box"][env, slot],
+                               out["track_id"][env, slot], out["order"][env, slot],
+                               out["score"][env, slot], out["extra"]["row"][env, slot], phi))
             if progress is not None:
                 progress(int((t < num_frames).sum()))
     created = bank["next_id"] - config.first_id
     offsets = id_offset + np.concatenate([[0], np.cumsum(created)[:-1]])
+    tables, phis = _tables(data, seqs, chunks, offsets, features)
+    if features:
+        return tables, int(created.sum()), phis
+    return tables, int(created.sum())
+
+
+def _tables(data: TrackData, seqs, chunks, offsets, features: bool):
+    """One :class:`TrackTable` (and feature array) per environment from the emitted rows:
+    frame by frame, reverse creation order within a frame, as AB3DMOT writes them."""
     if chunks:
         t, env, box, tid, order, score, row, phi = (np.concatenate(v)
                                                     for v in zip(*chunks, strict=True))
@@ -221,32 +306,33 @@ def run_batch(batch: DetectionBatch, config: tracker.TrackerConfig, *,
         box, score = np.zeros((0, 7)), np.zeros(0)
         phi = np.zeros((0, len(tracker.EXISTENCE_FEATURES) if features else 0))
     tables, phis = [], []
-    for b in range(n_env):
+    for b, seq in enumerate(seqs):
         sel = np.flatnonzero(env == b)
         sel = sel[np.lexsort((-order[sel], t[sel]))]
-        tables.append(_track_table(batch, b, t[sel], box[sel], tid[sel] + offsets[b],
-                                   score[sel], row[sel]))
+        tables.append(track_table(data, int(seq), t[sel], box[sel], tid[sel] + offsets[b],
+                                  score[sel], row[sel]))
         phis.append(phi[sel])
-    if features:
-        return tables, int(created.sum()), phis
-    return tables, int(created.sum())
+    return tables, phis
 
 
-def _track_table(batch: DetectionBatch, b: int, t, box, track_id, score, row) -> TrackTable:
-    cat = batch.tables[b]
+def track_table(data: TrackData, seq: int, t, box, track_id, score, row) -> TrackTable:
+    """The result table of sequence ``seq``: rows at frame indices ``t (N,)`` with boxes ``box
+    (N, 7)`` (internal order), ids, scores and the data row of each track's last matched
+    detection (its type, alpha and 2D box are written)."""
+    cat = data.tables[seq]
     types = np.concatenate([tab.type for tab in cat])
     alpha = np.concatenate([tab.alpha for tab in cat])
     box2d = np.concatenate([tab.box2d for tab in cat]).reshape(-1, 4)
     n = len(t)
     return TrackTable(
-        frame=(batch.entries[b].first + t).astype(np.int64),
+        frame=(data.entries[seq].first + t).astype(np.int64),
         track_id=np.asarray(track_id, dtype=np.int64),
         type=np.array([TYPE_NAMES.get(int(v), str(int(v))) for v in types[row]], dtype=object),
         truncation=np.zeros(n),
         occlusion=np.zeros(n),
         alpha=alpha[row].astype(np.float64),
         box2d=box2d[row].astype(np.float64),
-        box3d=geometry.internal_to_file(np.asarray(box, dtype=np.float64)),
+        box3d=geometry.internal_to_file(np.asarray(box, dtype=np.float64).reshape(-1, 7)),
         score=np.asarray(score, dtype=np.float64),
     )
 
@@ -292,18 +378,19 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
     start = time.perf_counter()
     loaded = load_detection_folders(list(folders), list(seqmap))
     sequences = [(entry, loaded[entry.name]) for entry in seqmap]
+    data = pad_detections(sequences)
     size = num_envs if num_envs is not None else (len(sequences) if batch else 1)
-    groups = [sequences[i:i + size] for i in range(0, len(sequences), size)]
-    padded = [pad_detections(g) for g in groups]
     load_seconds = time.perf_counter() - start
     start = time.perf_counter()
     tables: dict[str, TrackTable] = {}
     ids_used = 0
-    for group in padded:
-        results, used = run_batch(group, config, residual_fn=residual_fn, id_offset=ids_used,
-                                  progress=progress)
+    for lo in range(0, len(sequences), size):
+        group = np.arange(lo, min(lo + size, len(sequences)))
+        results, used = run_batch(data, config, sequences=group, residual_fn=residual_fn,
+                                  id_offset=ids_used, progress=progress)
         ids_used += used
-        tables.update({e.name: tab for e, tab in zip(group.entries, results, strict=True)})
+        tables.update({data.entries[i].name: tab for i, tab in zip(group, results,
+                                                                     strict=True)})
     seconds = time.perf_counter() - start
     frames = sum(entry.num_frames for entry in seqmap)
     per_seq = [tables_ for _, tables_ in sequences]
