@@ -96,7 +96,8 @@ def test_orientation_correction_makes_angles_acute(pre, obs):
 
 @settings(max_examples=200, deadline=None)
 @given(st.floats(-3 * math.pi + 1e-6, 3 * math.pi - 1e-6),
-       st.floats(-3 * math.pi + 1e-6, 3 * math.pi - 1e-6), st.sampled_from([np.float32, np.float64]))
+       st.floats(-3 * math.pi + 1e-6, 3 * math.pi - 1e-6),
+       st.sampled_from([np.float32, np.float64]))
 def test_compiled_angle_formulas_equal_the_array_ones_bitwise(pre, obs, dtype):
     angles = np.array([G.PI, G.TWO_PI, G.HALF_PI, G.THREE_HALF_PI], dtype=dtype)
     pre, obs = dtype(pre), dtype(obs)
