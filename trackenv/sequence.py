@@ -170,7 +170,8 @@ def _frame_inputs(batch: DetectionBatch, t: int) -> TensorDict:
 
 def run_batch(batch: DetectionBatch, config: tracker.TrackerConfig, *,
               residual_fn: ResidualFn | None = None, id_offset: int = 0,
-              progress: Callable[[int], None] | None = None, features: bool = False):
+              progress: Callable[[int], None] | None = None, features: bool = False,
+              ego: np.ndarray | None = None):
     """Track every sequence of ``batch`` (inference, no gradients); returns
     ``(tables, ids_used)``, and with ``features=True`` also one array ``(N, F)`` per table: the
     :func:`trackenv.tracker.existence_features` of each output row (what an existence model
@@ -180,7 +181,8 @@ def run_batch(batch: DetectionBatch, config: tracker.TrackerConfig, *,
     ``mask``, ``row`` and ``frame (B,)`` to residuals ``(B, C, D, 10)``. Sequence ``b``'s ids
     start at ``config.first_id + id_offset +`` the ids of sequences ``0..b-1``. ``progress(n)``
     is called after each frame with the number of sequence frames it processed. The step runs
-    on numpy arrays (:func:`trackenv.tracker.step` without gradients does the same).
+    on numpy arrays (:func:`trackenv.tracker.step` without gradients does the same). ``ego
+    (T, B, 5)`` (optional): the receiver's motion per frame (:mod:`trackenv.ego_motion`).
     """
     n_env = batch.batch_size
     xp = tracker._NumpyBackend
@@ -199,7 +201,8 @@ def run_batch(batch: DetectionBatch, config: tracker.TrackerConfig, *,
                 residuals = residual_fn(_frame_inputs(batch, t)).detach().cpu().numpy()
                 residuals = residuals.astype(fdt)
             s, out = tracker._step_arrays(s, boxes[t], score[t], mask[t], config, xp,
-                                          residuals=residuals, extra={"row": row[t]})
+                                          residuals=residuals, extra={"row": row[t]},
+                                          ego=None if ego is None else ego[t])
             emit = out["emit"] & (t < num_frames)[:, None]
             env, slot = np.nonzero(emit)
             if len(env):
@@ -273,6 +276,7 @@ class TrackingRun:
     load_seconds: float
     comm_mb: float
     comm_mb_covariance: float
+    ids_used: int = 0  # tracks created (ids consumed), shown or not
 
     @property
     def frames_per_second(self) -> float:
@@ -282,16 +286,22 @@ class TrackingRun:
 def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
                     config: tracker.TrackerConfig, *, batch: bool = True,
                     num_envs: int | None = None, residual_fn: ResidualFn | None = None,
-                    progress: Callable[[int], None] | None = None) -> TrackingRun:
+                    progress: Callable[[int], None] | None = None,
+                    types: Sequence[int] | None = None,
+                    ego: dict[str, np.ndarray] | None = None) -> TrackingRun:
     """Track every sequence of ``seqmap`` from the detection ``folders`` (one per CAV, the
     receiver first): all sequences as one batch (``batch=True``), one at a time, or (``num_envs``
     given, overriding ``batch``) ``num_envs`` sequences at a time, each batch one call of
-    :func:`run_batch` with ``num_envs`` environments. The results do not depend on the grouping."""
+    :func:`run_batch` with ``num_envs`` environments. The results do not depend on the grouping.
+    ``types``: keep only detections of these types; ``ego``: ``{name: (T, 5)}`` receiver motion
+    per frame of each sequence (:mod:`trackenv.ego_motion`)."""
     if num_envs is not None and (isinstance(num_envs, bool) or not isinstance(num_envs, int)
                                  or num_envs < 1):
         raise ValueError(f"num_envs must be an integer >= 1 ({num_envs!r})")
     start = time.perf_counter()
     loaded = load_detection_folders(list(folders), list(seqmap))
+    if types is not None:
+        loaded = {k: [t.select(np.isin(t.type, types)) for t in v] for k, v in loaded.items()}
     sequences = [(entry, loaded[entry.name]) for entry in seqmap]
     size = num_envs if num_envs is not None else (len(sequences) if batch else 1)
     groups = [sequences[i:i + size] for i in range(0, len(sequences), size)]
@@ -301,8 +311,11 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
     tables: dict[str, TrackTable] = {}
     ids_used = 0
     for group in padded:
+        motion = None if ego is None else np.stack(  # (T, B, 5), zero after a sequence's end
+            [np.pad(ego[e.name], ((0, group.boxes.shape[0] - e.num_frames), (0, 0)))
+             for e in group.entries], 1)
         results, used = run_batch(group, config, residual_fn=residual_fn, id_offset=ids_used,
-                                  progress=progress)
+                                  progress=progress, ego=motion)
         ids_used += used
         tables.update({e.name: tab for e, tab in zip(group.entries, results, strict=True)})
     seconds = time.perf_counter() - start
@@ -312,4 +325,5 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
         tables=tables, frames=frames, seconds=seconds, load_seconds=load_seconds,
         comm_mb=communication_cost(per_seq, frames),
         comm_mb_covariance=communication_cost(per_seq, frames, with_covariance=True),
+        ids_used=ids_used,
     )

@@ -50,7 +50,7 @@ import numba
 import numpy as np
 import torch
 
-from trackenv import association, geometry, kalman
+from trackenv import association, ego_motion, geometry, kalman
 
 if TYPE_CHECKING:
     from tensordict import TensorDict
@@ -800,7 +800,7 @@ def _ensure_extra(s: dict, extra, batch: int, xp) -> dict:
 
 
 def _step_arrays(s: dict, boxes, score, mask_np: np.ndarray, config: TrackerConfig, xp, *,
-                 residuals=None, extra=None):
+                 residuals=None, extra=None, ego=None):
     """The frame step on a dict of backend arrays (see :func:`step`); returns ``(s, out)``."""
     batch, n_cav, n_det = mask_np.shape
     consts = _constants(config, xp)
@@ -835,6 +835,9 @@ def _step_arrays(s: dict, boxes, score, mask_np: np.ndarray, config: TrackerConf
         s["fl"] = _predict_kernel(fl, consts.q, consts.angles)
         s["alive"] = s["alive"].copy()
     s["it"] = s["it"] + consts.predict_add * s["alive"][..., None]
+    if ego is not None:  # ego-motion compensation: the tracks into the receiver's new frame
+        s["fl"] = xp.cat([ego_motion.move_states(s["fl"][..., _X], s["alive"], ego),
+                          s["fl"][..., kalman.DIM_X:]])
 
     det_track = np.full((batch, n_cav, n_det), -1, dtype=np.int64)
     det_born = np.zeros((batch, n_cav, n_det), dtype=bool)
@@ -969,7 +972,7 @@ def _needs_torch(state: TensorDict, *tensors) -> bool:
 
 
 def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residuals=None,
-         extra=None):
+         extra=None, ego=None):
     """Process one frame; returns ``(new_state, out)``.
 
     ``boxes (B, C, D, 7)`` internal order ``(x, y, z, ry, l, w, h)``, ``score (B, C, D)``,
@@ -978,7 +981,9 @@ def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residu
     a track born from a detection starts with ``P0 = diag(d)``, a detection updates with
     ``R = diag(d_R)`` (:func:`trackenv.kalman.diagonal_from_residuals`); None uses the config's
     ``p0_diag`` / ``r_diag``. ``extra``: mapping of per-detection tensors ``(B, C, D, ...)``
-    carried into the state as the values of each track's last matched detection.
+    carried into the state as the values of each track's last matched detection. ``ego (B, 5)``
+    or None: the receiver's motion since the last frame (:mod:`trackenv.ego_motion`), applied
+    to the tracks right after the prediction.
 
     ``out`` (batch ``[B]``): ``emit (B, K)`` the output rule (write emitted tracks in decreasing
     ``order``); ``box (B, K, 7)`` every slot's current box (posterior if updated this frame,
@@ -1008,7 +1013,7 @@ def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residu
     mask_np = mask.detach().cpu().numpy().astype(bool)
     batch = mask_np.shape[0]
     s, out = _step_arrays(_from_state(state, xp), boxes, score, mask_np, config, xp,
-                          residuals=residuals, extra=extra)
+                          residuals=residuals, extra=extra, ego=ego)
     return _to_state(s, batch), _out_tensordict(out, batch)
 
 

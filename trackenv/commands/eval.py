@@ -1,9 +1,20 @@
-"""``trackenv eval``: evaluate a folder of tracking results against a folder of labels."""
+"""``trackenv eval``: evaluate a folder of tracking results against a folder of labels.
+
+``--category`` is the object class of the labels that is evaluated (its neighbouring classes
+and DontCare as the evaluation spec says). ``--seqmap-last`` reads the map's last column as
+the last frame (``inclusive``, V2V4Real) or a frame count (``count``, KITTI); ``auto`` decides
+from the label files (:mod:`trackenv.data.seqmap`). Only the frames a sequence has are
+evaluated; a result line past them is an error. (KITTI's devkit counts one frame more per
+sequence on its own maps, which changes FAR and MODP only: ``--seqmap-last inclusive``
+reproduces its digits.)
+"""
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
+from trackenv.data.seqmap import SEQMAP_LAST, resolve_seqmap
 from trackenv.metrics import CATEGORIES, PROTOCOLS, evaluate_folders, format_table, write_json
 
 HELP = "evaluate tracking results (AMOTA, AMOTP, sAMOTA, MOTA, MT, ML, IDS, FRAG, ...)"
@@ -14,9 +25,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--labels", required=True, help="folder of label files NNNN.txt")
     parser.add_argument("--seqmap", default=None,
                         help="sequence map (default: seqmap.txt in the labels folder)")
+    parser.add_argument("--seqmap-last", choices=SEQMAP_LAST, default="auto",
+                        help="the map's last column: inclusive (the last frame, V2V4Real),"
+                             " count (the number of frames, KITTI), auto (from the labels)")
     parser.add_argument("--protocol", choices=sorted(PROTOCOLS), default="reference",
                         help="reference: the published protocol; strict: no 2D-height rule")
-    parser.add_argument("--category", choices=sorted(CATEGORIES), default="car")
+    parser.add_argument("--category", choices=sorted(CATEGORIES), default="car",
+                        help="object class of the labels that is evaluated (default car)")
     parser.add_argument("--iou-threshold", type=float, default=0.25,
                         help="3D IoU needed for a match (default 0.25)")
     parser.add_argument("--json", default=None,
@@ -24,11 +39,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    path = args.seqmap if args.seqmap is not None else Path(args.labels) / "seqmap.txt"
+    seqmap, convention = resolve_seqmap(path, args.seqmap_last, [args.labels])
     result = evaluate_folders(
-        args.tracks, args.labels, seqmap=args.seqmap, protocol=args.protocol,
+        args.tracks, args.labels, seqmap=seqmap, protocol=args.protocol,
         iou_threshold=args.iou_threshold, category=args.category,
     )
     print(format_table(result))
+    print(f"sequence map: {path}, last column read as {convention}"
+          + (" (detected)" if args.seqmap_last == "auto" else ""))
     if args.json is not None:
         write_json(args.json, result)
     return 0

@@ -14,6 +14,15 @@ against the scenario's labels and prints the metrics table (``reference`` and ``
 ``--covariance oracle`` (synthetic data only) gives each detection its true noise std as ``R``
 and ``P0`` (:func:`trackenv.data.synthetic.oracle_residuals`) instead of the preset's constants.
 
+The sequence map's last column is a last frame (V2V4Real) or a frame count (KITTI):
+``--seqmap-last`` (default ``auto``, :mod:`trackenv.data.seqmap`); only the frames a sequence
+has are tracked and written. ``--category car pedestrian cyclist`` tracks each class with
+AB3DMOT's KITTI settings (:mod:`trackenv.categories`), one after the other with ids continuing,
+into ``OUT/<category>/`` when there are several (``{category}`` in a ``--detections`` path
+becomes ``Car``, ``Pedestrian``, ``Cyclist``: AB3DMOT's per-class folders). ``--poses DIR``
+(one plain or oxts file per sequence, :mod:`trackenv.data.poses`) with ``--axes`` compensates
+the receiver's motion (:mod:`trackenv.ego_motion`).
+
 The work is done by :func:`track_to_folder`; :func:`run` only parses (options are added in
 :func:`add_arguments` and turned into arguments of the functions below).
 """
@@ -29,8 +38,12 @@ from typing import Any
 
 from tqdm import tqdm
 
+from trackenv.categories import DETECTION_TYPE, KITTI_NAME, category_config, check_categories
 from trackenv.config import load_config
+from trackenv.data.poses import AXES, load_pose_folder
+from trackenv.data.seqmap import SEQMAP_LAST, resolve_seqmap
 from trackenv.data.v2v4real import read_seqmap, write_tracking
+from trackenv.ego_motion import relative_motion
 from trackenv.existence import load_existence
 from trackenv.sequence import TrackingRun, find_seqmap, track_sequences
 from trackenv.tracker import TrackerConfig
@@ -91,6 +104,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seqmap", metavar="FILE", default=None,
                         help="sequence map (default: seqmap.txt of the folder, or of the labels"
                              " of the same split)")
+    parser.add_argument("--seqmap-last", choices=SEQMAP_LAST, default="auto",
+                        help="the map's last column: inclusive (the last frame, V2V4Real),"
+                             " count (the number of frames, KITTI), auto (from the files)")
+    parser.add_argument("--category", nargs="+", metavar="CLASS", default=None,
+                        help="car, pedestrian and/or cyclist: AB3DMOT's KITTI settings for each"
+                             " class, detections of that type only, ids continuing across"
+                             " classes; several go to OUT/<class>/")
+    parser.add_argument("--poses", metavar="DIR", default=None,
+                        help="receiver poses, DIR/NNNN.txt per sequence (frame x y z yaw, or"
+                             " KITTI oxts): ego-motion compensation")
+    parser.add_argument("--axes", choices=AXES, default=None,
+                        help="axes of the box files for --poses: kitti (camera) or v2v4real"
+                             " (LiDAR with y, z swapped; trackenv synth, the default for --data)")
     parser.add_argument("--batch", action="store_true",
                         help="track all sequences as one batch (same results, faster)")
     parser.add_argument("--num-envs", type=int, default=None, metavar="N",
@@ -115,8 +141,31 @@ def tracker_config(preset: str | None, num_folders: int) -> TrackerConfig:
     return TrackerConfig.preset(preset or default_preset(num_folders))
 
 
-def load_seqmap(seqmap, first_folder):
-    return read_seqmap(seqmap if seqmap is not None else find_seqmap(first_folder))
+def category_folders(folders, category: str | None) -> list[str]:
+    """``folders`` with ``{category}`` replaced by AB3DMOT's class name (``Car``, ...)."""
+    if category is None:
+        return list(folders)
+    return [str(f).replace("{category}", KITTI_NAME[category]) for f in folders]
+
+
+def load_seqmap(seqmap, folders, last: str = "auto"):
+    """``(entries, convention, path)`` of ``--seqmap`` (default: :func:`find_seqmap` of the
+    first folder) in convention ``last`` (``auto``: from the files of ``folders``)."""
+    path = seqmap if seqmap is not None else find_seqmap(folders[0])
+    entries, convention = resolve_seqmap(path, last, folders)
+    return entries, convention, path
+
+
+def ego_motions(poses, seqmap, axes: str | None):
+    """``{name: (T, 5)}`` receiver motion from the pose folder ``poses`` (None: no poses)."""
+    if poses is None:
+        if axes is not None:
+            raise ValueError("--axes needs --poses")
+        return None
+    if axes is None:
+        raise ValueError("--poses needs --axes kitti|v2v4real (the box files' axes)")
+    return {name: relative_motion(p, axes)
+            for name, p in load_pose_folder(poses, seqmap, axes).items()}
 
 
 def policy_residual_fn(path, *, num_cavs: int):
@@ -156,13 +205,15 @@ def policy_residual_fn(path, *, num_cavs: int):
 
 def track_to_folder(folders, out, config: TrackerConfig, seqmap, *, batch: bool = False,
                     num_envs: int | None = None, residual_fn=None,
-                    progress: bool = True) -> TrackingRun:
-    """Track ``folders`` over ``seqmap`` (entries) and write ``out/NNNN.txt`` for every sequence."""
+                    progress: bool = True, types=None, ego=None) -> TrackingRun:
+    """Track ``folders`` over ``seqmap`` (entries) and write ``out/NNNN.txt`` for every sequence
+    (``types``, ``ego``: see :func:`trackenv.sequence.track_sequences`)."""
     total = sum(entry.num_frames for entry in seqmap)
     with tqdm(total=total, unit="frame", file=sys.stderr, delay=PROGRESS_DELAY_S,
               mininterval=PROGRESS_REFRESH_S, disable=not progress) as bar:
         result = track_sequences(folders, seqmap, config, batch=batch, num_envs=num_envs,
-                                 residual_fn=residual_fn, progress=bar.update)
+                                 residual_fn=residual_fn, progress=bar.update, types=types,
+                                 ego=ego)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     for entry in seqmap:
@@ -215,6 +266,8 @@ def run(args: argparse.Namespace) -> int:
             args.detections = [str(f) for f in folders]
             args.seqmap = args.seqmap or str(labels / "seqmap.txt")
             args.out = args.out or str(Path(tmp) / "tracks")
+            if args.poses is not None:
+                args.axes = args.axes or "v2v4real"
             oracle = oracle_fn(data, args) if args.covariance == "oracle" else None
             status = track_folders(args, oracle=oracle)
             evaluate_and_print(args.out, labels)
@@ -250,7 +303,12 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
         policy = policy if policy is not None else run_config.policy
     else:
         config = tracker_config(preset, len(args.detections))
-    seqmap = load_seqmap(args.seqmap, args.detections[0])
+    categories = (None,) if args.category is None else check_categories(args.category)
+    every_folder = [f for c in categories for f in category_folders(args.detections, c)]
+    seqmap, convention, seqmap_path = load_seqmap(args.seqmap, every_folder, args.seqmap_last)
+    print(f"sequence map: {seqmap_path}, last column read as {convention}"
+          + (" (detected)" if args.seqmap_last == "auto" else ""))
+    ego = ego_motions(args.poses, seqmap, args.axes)
     residual_fn = oracle
     if policy is not None:
         if oracle is not None:
@@ -262,9 +320,18 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
         raise ValueError("--covariance oracle needs the dmstrack preset")
     if args.num_envs is not None and (args.batch or oracle is not None):
         raise ValueError("--num-envs excludes --batch and --covariance oracle (one batch)")
-    # the oracle indexes the sequences of one batch
-    result = track_to_folder(args.detections, args.out, config, seqmap,
-                             batch=args.batch or oracle is not None, num_envs=args.num_envs,
-                             residual_fn=residual_fn)
-    print(summary(result))
+    next_id = config.first_id
+    for category in categories:
+        cfg = config if category is None else category_config(category, config)
+        out = Path(args.out) / category if len(categories) > 1 else Path(args.out)
+        # the oracle indexes the sequences of one batch
+        result = track_to_folder(category_folders(args.detections, category), out,
+                                 cfg.replace(first_id=next_id), seqmap,
+                                 batch=args.batch or oracle is not None, num_envs=args.num_envs,
+                                 residual_fn=residual_fn, ego=ego,
+                                 types=None if category is None else [DETECTION_TYPE[category]])
+        if category is not None:
+            print(f"category {category}: {out}, ids from {next_id} ({result.ids_used} created)")
+        next_id += result.ids_used
+        print(summary(result))
     return 0
