@@ -22,6 +22,7 @@ On disk (the V2V4Real layout, so the same readers serve both)::
     DIR/detections/<split>/<cav>/NNNN.txt      cav folders: ego, 1, 2, ...
     DIR/detections/<split>/NNNN.npz            poses, BEV maps, true noise std (see below)
     DIR/detections/<split>/synth.yaml          seed and config that made the split
+    DIR/poses/<split>/NNNN.txt, DIR/oxts/<split>/NNNN.txt   the receiver's world pose per frame
 
 ``NNNN.npz`` holds ``cav_pose (C, T, 4)`` (the pose ``(tx, ty, tz, yaw)`` of each CAV in the
 ego frame as the receiver knows it: with localisation error), ``cav_pose_true (C, T, 4)``, and
@@ -33,6 +34,11 @@ get ``fp_std``), ``bev_k (N, 2, S, S)`` float32, ``target_k (N,)`` (vehicle id, 
 positive), ``visibility_k (N,)`` and ``box_local_k (N, 7)`` (internal order, sending CAV's
 frame). A pose maps a local point ``(x, y, z)`` to ``(c x - s z + tx, y + ty, s x + c z + tz)``
 and a local yaw ``a`` to ``a + yaw``.
+
+The receiver's own pose in the world (true, as a vehicle's GPS/IMU would give it), one line per
+frame, in two formats (:mod:`trackenv.data.poses`): ``poses/`` plain ``frame x y z yaw`` (world
+ground plane ``(x, z)``, ``y`` the LiDAR's height, yaw as the boxes'), ``oxts/`` KITTI oxts;
+``trackenv track --poses DIR/poses/<split> --axes v2v4real`` compensates the receiver's motion.
 
 The oracle covariance (:func:`oracle_residuals`): the tracker's learned covariance is
 ``d = (sqrt(P0_def) + s)^2`` (``P0_def = I`` for ``dmstrack``), so the true std as residual is
@@ -63,8 +69,10 @@ from trackenv.data.synthetic_sensor import (
     ego_frame_velocity,
     observe,
     relative_poses,
+    sensor_origin,
 )
 from trackenv.data.synthetic_world import SceneConfig, _check_unit, simulate_world
+from trackenv.data.poses import write_oxts, write_pose_file
 from trackenv.data.v2v4real import (
     DataFormatError,
     DetectionTable,
@@ -142,7 +150,8 @@ class SequenceData:
     ``labels`` and ``detections[c]`` are exactly the tables the V2V4Real readers return for
     the written files; ``cav[c]`` adds noise std, BEV maps, targets, visibilities and local
     boxes aligned with the rows of ``detections[c]``; ``cav_pose (C, T, 4)`` the estimated
-    poses, ``cav_pose_true (C, T, 4)`` the true ones.
+    poses, ``cav_pose_true (C, T, 4)`` the true ones; ``receiver_pose (T, 4)`` the receiver's
+    world pose ``(x, y, z, yaw)`` in the files' axes (None when not known).
     """
 
     name: str
@@ -152,6 +161,7 @@ class SequenceData:
     cav: tuple[CavDetections, ...]
     cav_pose: np.ndarray
     cav_pose_true: np.ndarray
+    receiver_pose: np.ndarray | None = None
 
     @property
     def num_cavs(self) -> int:
@@ -289,10 +299,12 @@ def generate_sequence(config: SynthConfig, *, seed: int, split: str = "test", in
     pose_est[..., :3] += errors[..., :3]
     pose_est[..., 3] += errors[..., 3]
     labels = _labels(config, world, boxes, seen)
+    e_xy, e_h, e_yaw = sensor_origin(world, scene, int(world.cav[0]))
     return SequenceData(
         name=f"{index:04d}", num_frames=t_count, labels=labels,
         detections=tuple(_detection_table(d) for d in cav_out), cav=tuple(cav_out),
         cav_pose=np.round(pose_est, 6), cav_pose_true=np.round(pose_true, 6),
+        receiver_pose=np.stack([e_xy[:, 0], e_h, e_xy[:, 1], e_yaw], axis=-1),
     )
 
 
@@ -396,6 +408,10 @@ def write_scenario(scenario: Scenario, out_dir) -> Path:
         for name, table in zip(names, seq.detections, strict=True):
             write_detections(det_dir / name / f"{seq.name}.txt", table)
         _write_npz(det_dir / f"{seq.name}.npz", _npz_arrays(seq, names))
+        if seq.receiver_pose is not None:
+            write_pose_file(out / "poses" / split / f"{seq.name}.txt", range(seq.num_frames),
+                            seq.receiver_pose)
+            write_oxts(out / "oxts" / split / f"{seq.name}.txt", seq.receiver_pose, "v2v4real")
     write_seqmap(labels_dir / "seqmap.txt", scenario.seqmap)
     meta = {"seed": scenario.seed, "split": split, "config": to_dict(scenario.config)}
     (det_dir / _CONFIG_FILE).write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")
