@@ -47,10 +47,10 @@ def test_category_names_are_checked():
 
 def _corners(box):
     """8 corners of an internal box (x, y, z, ry, l, w, h), KITTI camera convention."""
-    x, y, z, ry, l, w, h = box
+    x, y, z, ry, length, w, h = box
     c, s = np.cos(ry), np.sin(ry)
     rot = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-    local = np.array([[sx * l / 2, -sy * h, sz * w / 2]
+    local = np.array([[sx * length / 2, -sy * h, sz * w / 2]
                       for sx in (-1, 1) for sy in (0, 1) for sz in (-1, 1)])
     return local @ rot.T + [x, y, z]
 
@@ -61,7 +61,7 @@ def test_cyclist_distance_is_the_distance_of_the_corner_means():
     a = np.column_stack([rng.normal(0, 5, (6, 3)), rng.uniform(-3, 3, 6),
                          rng.uniform(0.5, 2, (6, 3))])
     b = a + rng.normal(0, 1, a.shape) * [1, 1, 1, 1, 0, 0, 0]
-    want = [np.linalg.norm(_corners(p).mean(0) - _corners(q).mean(0)) for p, q in zip(a, b)]
+    want = [np.linalg.norm(_corners(p).mean(0) - _corners(q).mean(0)) for p, q in zip(a, b, strict=True)]
     np.testing.assert_allclose(geometry.center_distance_3d(a, b), want, atol=1e-12)
     affinity = association.affinity(a, b, "dist_3d")
     np.testing.assert_allclose(affinity, -np.asarray(want), atol=1e-12)

@@ -60,6 +60,7 @@ import numpy as np
 import yaml
 
 from trackenv.config import from_dict, to_dict
+from trackenv.data.poses import write_oxts, write_pose_file
 from trackenv.data.synthetic_sensor import (
     NOISE_DIM,
     CavDetections,
@@ -72,7 +73,6 @@ from trackenv.data.synthetic_sensor import (
     sensor_origin,
 )
 from trackenv.data.synthetic_world import SceneConfig, _check_unit, simulate_world
-from trackenv.data.poses import write_oxts, write_pose_file
 from trackenv.data.v2v4real import (
     DataFormatError,
     DetectionTable,
