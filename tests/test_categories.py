@@ -61,7 +61,8 @@ def test_cyclist_distance_is_the_distance_of_the_corner_means():
     a = np.column_stack([rng.normal(0, 5, (6, 3)), rng.uniform(-3, 3, 6),
                          rng.uniform(0.5, 2, (6, 3))])
     b = a + rng.normal(0, 1, a.shape) * [1, 1, 1, 1, 0, 0, 0]
-    want = [np.linalg.norm(_corners(p).mean(0) - _corners(q).mean(0)) for p, q in zip(a, b, strict=True)]
+    want = [np.linalg.norm(_corners(p).mean(0) - _corners(q).mean(0))
+            for p, q in zip(a, b, strict=True)]
     np.testing.assert_allclose(geometry.center_distance_3d(a, b), want, atol=1e-12)
     affinity = association.affinity(a, b, "dist_3d")
     np.testing.assert_allclose(affinity, -np.asarray(want), atol=1e-12)
