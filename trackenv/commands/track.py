@@ -264,6 +264,8 @@ def run(args: argparse.Namespace) -> int:
                 print(f"default synthetic scenario (seed {args.seed}) in {data}")
             folders, labels = synthetic_folders(data, args.split)
             args.detections = [str(f) for f in folders]
+            if args.seqmap is None and args.seqmap_last == "auto":
+                args.seqmap_last = "inclusive"  # trackenv synth's own map: last frames
             args.seqmap = args.seqmap or str(labels / "seqmap.txt")
             args.out = args.out or str(Path(tmp) / "tracks")
             if args.poses is not None:
