@@ -308,8 +308,6 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     categories = (None,) if args.category is None else check_categories(args.category)
     every_folder = [f for c in categories for f in category_folders(args.detections, c)]
     seqmap, convention, seqmap_path = load_seqmap(args.seqmap, every_folder, args.seqmap_last)
-    print(f"sequence map: {seqmap_path}, last column read as {convention}"
-          + (" (detected)" if args.seqmap_last == "auto" else ""))
     ego = ego_motions(args.poses, seqmap, args.axes)
     residual_fn = oracle
     if policy is not None:
@@ -320,6 +318,8 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
         residual_fn = policy_residual_fn(policy, num_cavs=len(args.detections))
     if oracle is not None and (preset or default_preset(len(args.detections))) != "dmstrack":
         raise ValueError("--covariance oracle needs the dmstrack preset")
+    if oracle is not None and args.category is not None:
+        raise ValueError("--covariance oracle and --category are exclusive")
     if args.num_envs is not None and (args.batch or oracle is not None):
         raise ValueError("--num-envs excludes --batch and --covariance oracle (one batch)")
     next_id = config.first_id
@@ -336,4 +336,6 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
             print(f"category {category}: {out}, ids from {next_id} ({result.ids_used} created)")
         next_id += result.ids_used
         print(summary(result))
+    print(f"sequence map: {seqmap_path}, last column read as {convention}"
+          + (" (detected)" if args.seqmap_last == "auto" else ""))
     return 0
