@@ -245,7 +245,8 @@ def _frame_inputs(data: TrackData, seqs: np.ndarray, t: int) -> TensorDict:
 
 def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
               residual_fn: ResidualFn | None = None, id_offset: int = 0,
-              progress: Callable[[int], None] | None = None, features: bool = False):
+              progress: Callable[[int], None] | None = None, features: bool = False,
+              ego: np.ndarray | None = None):
     """Track ``sequences`` of ``data`` (indices, default all) as one batch of environments
     (inference, no gradients); returns ``(tables, ids_used)`` (one :class:`TrackTable` per
     sequence, in the given order), and with ``features=True`` also one array ``(N, F)`` per
@@ -256,8 +257,10 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
     ``mask``, ``row``, ``frame (B,)`` (the sequence map's frame), ``seq (B,)`` (indices into
     ``data``) and ``t (B,)`` to residuals ``(B, C, D, 10)``. Sequence ``b``'s ids start at
     ``config.first_id + id_offset +`` the ids of sequences ``0..b-1``. ``progress(n)`` is called
-    after each frame with the number of sequence frames it processed. The step runs on numpy
-    arrays (:func:`trackenv.tracker.step_bank`).
+    after each frame with the number of sequence frames it processed. ``ego (N, T, 5)``
+    (optional, aligned with ``data``): the receiver's motion per frame
+    (:mod:`trackenv.ego_motion`). The step runs on numpy arrays
+    (:func:`trackenv.tracker.step_bank`).
     """
     seqs = np.arange(data.num_sequences) if sequences is None else np.asarray(sequences)
     fdt = np.float32 if config.dtype == "float32" else np.float64
@@ -267,6 +270,7 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
 
     boxes, score = frames(data.boxes, fdt), frames(data.score, fdt)
     mask, row = frames(data.det_mask), frames(data.row)
+    motion = None if ego is None else np.swapaxes(np.asarray(ego)[seqs], 0, 1)  # (T, B, 5)
     num_frames = data.length.numpy()[seqs]
     bank = tracker.init_bank(len(seqs), config)
     chunks = []
@@ -277,7 +281,8 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
                 residuals = residual_fn(_frame_inputs(data, seqs, t)).detach().cpu().numpy()
                 residuals = residuals.astype(fdt)
             bank, out = tracker.step_bank(bank, boxes[t], score[t], mask[t], config,
-                                          residuals=residuals, extra={"row": row[t]})
+                                          residuals=residuals, extra={"row": row[t]},
+                                          ego=None if motion is None else motion[t])
             env, slot = np.nonzero(out["emit"] & (t < num_frames)[:, None])
             if len(env):
                 phi = (tracker.existence_features(bank, out["alive"])[env, slot]
@@ -358,6 +363,7 @@ class TrackingRun:
     load_seconds: float
     comm_mb: float
     comm_mb_covariance: float
+    ids_used: int = 0  # tracks created (ids consumed), shown or not
 
     @property
     def frames_per_second(self) -> float:
@@ -367,18 +373,29 @@ class TrackingRun:
 def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
                     config: tracker.TrackerConfig, *, batch: bool = True,
                     num_envs: int | None = None, residual_fn: ResidualFn | None = None,
-                    progress: Callable[[int], None] | None = None) -> TrackingRun:
+                    progress: Callable[[int], None] | None = None,
+                    types: Sequence[int] | None = None,
+                    ego: dict[str, np.ndarray] | None = None) -> TrackingRun:
     """Track every sequence of ``seqmap`` from the detection ``folders`` (one per CAV, the
     receiver first): all sequences as one batch (``batch=True``), one at a time, or (``num_envs``
     given, overriding ``batch``) ``num_envs`` sequences at a time, each batch one call of
-    :func:`run_batch` with ``num_envs`` environments. The results do not depend on the grouping."""
+    :func:`run_batch` with ``num_envs`` environments. The results do not depend on the grouping.
+    ``types``: keep only detections of these types; ``ego``: ``{name: (T, 5)}`` receiver motion
+    per frame of each sequence (:mod:`trackenv.ego_motion`)."""
     if num_envs is not None and (isinstance(num_envs, bool) or not isinstance(num_envs, int)
                                  or num_envs < 1):
         raise ValueError(f"num_envs must be an integer >= 1 ({num_envs!r})")
     start = time.perf_counter()
     loaded = load_detection_folders(list(folders), list(seqmap))
+    if types is not None:
+        loaded = {k: [t.select(np.isin(t.type, types)) for t in v] for k, v in loaded.items()}
     sequences = [(entry, loaded[entry.name]) for entry in seqmap]
     data = pad_detections(sequences)
+    motion = None
+    if ego is not None:  # (N, T, 5), zero after a sequence's end
+        t_max = data.det_mask.shape[1]
+        motion = np.stack([np.pad(ego[e.name], ((0, t_max - e.num_frames), (0, 0)))
+                           for e in seqmap])
     size = num_envs if num_envs is not None else (len(sequences) if batch else 1)
     load_seconds = time.perf_counter() - start
     start = time.perf_counter()
@@ -387,7 +404,7 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
     for lo in range(0, len(sequences), size):
         group = np.arange(lo, min(lo + size, len(sequences)))
         results, used = run_batch(data, config, sequences=group, residual_fn=residual_fn,
-                                  id_offset=ids_used, progress=progress)
+                                  id_offset=ids_used, progress=progress, ego=motion)
         ids_used += used
         tables.update({data.entries[i].name: tab for i, tab in zip(group, results,
                                                                      strict=True)})
@@ -398,4 +415,5 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
         tables=tables, frames=frames, seconds=seconds, load_seconds=load_seconds,
         comm_mb=communication_cost(per_seq, frames),
         comm_mb_covariance=communication_cost(per_seq, frames, with_covariance=True),
+        ids_used=ids_used,
     )

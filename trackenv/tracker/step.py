@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from trackenv import association, existence, geometry, kalman
+from trackenv import association, ego_motion, existence, geometry, kalman
 from trackenv.tracker import kernels
 from trackenv.tracker.bank import NUMPY, TORCH, from_state, make_room, to_state
 from trackenv.tracker.config import TrackerConfig
@@ -286,7 +286,7 @@ def _ensure_extra(bank: dict, extra, batch: int, xp) -> dict:
 
 
 def step_bank(bank: dict, boxes, score, mask_np: np.ndarray, config: TrackerConfig, *,
-              residuals=None, extra=None):
+              residuals=None, extra=None, ego=None):
     """One frame on a bank of numpy arrays or torch tensors (:mod:`trackenv.tracker.bank`; the
     inputs in the same backend and the filter's dtype; ``mask_np`` numpy); returns
     ``(bank, out)`` as :func:`step` describes, ``out`` a dict of the same backend's arrays."""
@@ -300,6 +300,8 @@ def step_bank(bank: dict, boxes, score, mask_np: np.ndarray, config: TrackerConf
         bank = make_room(bank, need, config, xp)
     p0_det, r_det = _covariance_diagonals(residuals, mask_np, config, xp)
     bank = _predict(bank, consts, xp)
+    if ego is not None:  # ego-motion compensation: the tracks into the receiver's new frame
+        bank["x"] = ego_motion.move_states(bank["x"], bank["alive"], ego)
     det_track = np.full((batch, n_cav, n_det), -1, dtype=np.int64)
     det_born = np.zeros((batch, n_cav, n_det), dtype=bool)
     for c in range(n_cav):
@@ -343,7 +345,7 @@ def _needs_torch(state: TensorDict, *tensors) -> bool:
 
 
 def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residuals=None,
-         extra=None):
+         extra=None, ego=None):
     """Process one frame; returns ``(new_state, out)``.
 
     ``boxes (B, C, D, 7)`` internal order ``(x, y, z, ry, l, w, h)``, ``score (B, C, D)``,
@@ -352,7 +354,9 @@ def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residu
     a track born from a detection starts with ``P0 = diag(d)``, a detection updates with
     ``R = diag(d_R)`` (:func:`trackenv.kalman.diagonal_from_residuals`); None uses the config's
     ``p0_diag`` / ``r_diag``. ``extra``: mapping of per-detection tensors ``(B, C, D, ...)``
-    carried into the state as the values of each track's last matched detection.
+    carried into the state as the values of each track's last matched detection. ``ego (B, 5)``
+    or None: the receiver's motion since the last frame (:mod:`trackenv.ego_motion`), applied
+    to the tracks right after the prediction.
 
     ``out`` (batch ``[B]``): ``emit (B, K)`` the output rule (write emitted tracks in decreasing
     ``order``); ``box (B, K, 7)`` every slot's current box (posterior if updated this frame,
@@ -381,5 +385,5 @@ def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residu
         extra = {k: v.detach().cpu().numpy() for k, v in extra.items()}
     mask_np = mask.detach().cpu().numpy().astype(bool)
     bank, out = step_bank(from_state(state, xp), boxes, score, mask_np, config,
-                          residuals=residuals, extra=extra)
+                          residuals=residuals, extra=extra, ego=ego)
     return to_state(bank), _out_tensordict(out, mask_np.shape[0])
