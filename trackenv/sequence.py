@@ -35,6 +35,7 @@ from trackenv.data.v2v4real import (
     TrackTable,
     load_detection_folders,
 )
+from trackenv.link import deliver_sequences
 
 __all__ = [
     "TYPE_NAMES",
@@ -73,7 +74,8 @@ class TrackData:
     | ``pose`` | ``(N, T, C, 4)`` | CAV pose ``(tx, ty, tz, yaw)`` as the receiver knows it |
     | ``pose_valid`` | ``(N, T, C)`` bool | whether the pose is known |
     | ``bev`` | ``(N, T, C, D, ch, S, S)`` or None | BEV map per detection |
-    | ``gt_boxes`` | ``(N, T, G, 7)`` | ground truth, internal order (``G = 1``, masked, if none) |
+    | ``age`` | ``(N, T, C, D)`` int64 or None | frames since capture (:mod:`trackenv.link`) |
+    | ``gt_boxes`` | ``(N, T, G, 7)`` | ground truth, internal order (none: ``G = 1``, masked) |
     | ``gt_mask`` | ``(N, T, G)`` bool | real labels (DontCare rows left out) |
     | ``length`` | ``(N,)`` int64 | frames of each sequence |
 
@@ -95,6 +97,7 @@ class TrackData:
     gt_boxes: torch.Tensor
     gt_mask: torch.Tensor
     bev: torch.Tensor | None = None
+    age: torch.Tensor | None = None
 
     @property
     def num_sequences(self) -> int:
@@ -133,8 +136,10 @@ def _frame_slots(table: DetectionTable, first: int):
     return t, slot
 
 
-def _pad(sequences, n_frames: int):
-    """``boxes (N, T, C, D, 7)``, ``score``, ``mask``, ``row`` of ``[(entry, tables), ...]``."""
+def _pad(sequences, n_frames: int, ages=None):
+    """``boxes (N, T, C, D, 7)``, ``score``, ``mask``, ``row`` and ``age`` (zeros without
+    ``ages``, per sequence and CAV one array aligned with the table) of ``[(entry, tables),
+    ...]``."""
     n_cav = len(sequences[0][1])
     if n_cav < 1 or any(len(tables) != n_cav for _, tables in sequences):
         raise ValueError("every sequence needs the same number (>= 1) of CAV detection tables")
@@ -145,6 +150,7 @@ def _pad(sequences, n_frames: int):
     boxes[..., 4:] = 1.0  # padding boxes have unit size: no 0/0 in masked-out affinities
     score, mask = np.zeros(shape), np.zeros(shape, dtype=bool)
     row = np.full(shape, -1, dtype=np.int64)
+    age = np.zeros(shape, dtype=np.int64)
     for b, (_, tables) in enumerate(sequences):
         offset = 0
         for c, tab in enumerate(tables):
@@ -153,8 +159,10 @@ def _pad(sequences, n_frames: int):
             score[b, t, c, s] = tab.score
             mask[b, t, c, s] = True
             row[b, t, c, s] = offset + np.arange(len(tab))
+            if ages is not None:
+                age[b, t, c, s] = ages[b][c]
             offset += len(tab)
-    return boxes, score, mask, row
+    return boxes, score, mask, row, age
 
 
 def _labels_as_detections(entries, labels) -> list:
@@ -173,22 +181,23 @@ def _labels_as_detections(entries, labels) -> list:
 
 def pad_detections(sequences: Sequence[tuple[SeqMapEntry, Sequence[DetectionTable]]], *,
                    labels: Sequence[TrackTable] | None = None, cav_names=None, pose=None,
-                   pose_valid=None) -> TrackData:
+                   pose_valid=None, ages=None) -> TrackData:
     """Pad ``[(entry, [table_cav0, table_cav1, ...]), ...]`` (same number of CAVs each) and
     optionally their ``labels`` (one table per sequence) into a :class:`TrackData`. Every frame
     ``first..last`` of the sequence map is a frame, with or without detections. Without
-    ``pose`` only the receiver's own pose (the identity) is known."""
+    ``pose`` only the receiver's own pose (the identity) is known. ``ages``: per sequence and
+    CAV the age of each row (:func:`trackenv.link.deliver`); None: every detection is fresh."""
     if not sequences:
         raise ValueError("pad_detections needs at least one sequence")
     entries = tuple(entry for entry, _ in sequences)
     length = np.array([entry.num_frames for entry in entries], dtype=np.int64)
     n, t_max = len(entries), int(length.max())
-    boxes, score, mask, row = _pad(sequences, t_max)
+    boxes, score, mask, row, age = _pad(sequences, t_max, ages)
     n_cav = boxes.shape[2]
     if labels is None:
         gt_boxes, gt_mask = np.zeros((n, t_max, 1, 7)), np.zeros((n, t_max, 1), dtype=bool)
     else:
-        gt_boxes, _, gt_mask, _ = _pad(_labels_as_detections(entries, labels), t_max)
+        gt_boxes, _, gt_mask, _, _ = _pad(_labels_as_detections(entries, labels), t_max)
         gt_boxes, gt_mask = gt_boxes[:, :, 0], gt_mask[:, :, 0]
     if pose is None:
         pose = torch.zeros(n, t_max, n_cav, _POSE_DIM, dtype=torch.float64)
@@ -201,6 +210,7 @@ def pad_detections(sequences: Sequence[tuple[SeqMapEntry, Sequence[DetectionTabl
         score=torch.from_numpy(score), det_mask=torch.from_numpy(mask),
         row=torch.from_numpy(row), pose=pose, pose_valid=pose_valid,
         gt_boxes=torch.from_numpy(gt_boxes), gt_mask=torch.from_numpy(gt_mask),
+        age=None if ages is None else torch.from_numpy(age),
     )
 
 
@@ -238,7 +248,8 @@ def _frame_inputs(data: TrackData, seqs: np.ndarray, t: int) -> TensorDict:
     return TensorDict(
         {"boxes": data.boxes[seq, t], "score": data.score[seq, t], "mask": data.det_mask[seq, t],
          "row": data.row[seq, t], "frame": first + t, "seq": seq,
-         "t": torch.full((len(seqs),), t, dtype=torch.int64)},
+         "t": torch.full((len(seqs),), t, dtype=torch.int64),
+         **({} if data.age is None else {"age": data.age[seq, t]})},
         batch_size=[len(seqs)],
     )
 
@@ -270,6 +281,7 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
 
     boxes, score = frames(data.boxes, fdt), frames(data.score, fdt)
     mask, row = frames(data.det_mask), frames(data.row)
+    age = None if data.age is None else frames(data.age)
     motion = None if ego is None else np.swapaxes(np.asarray(ego)[seqs], 0, 1)  # (T, B, 5)
     num_frames = data.length.numpy()[seqs]
     bank = tracker.init_bank(len(seqs), config)
@@ -282,7 +294,8 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
                 residuals = residuals.astype(fdt)
             bank, out = tracker.step_bank(bank, boxes[t], score[t], mask[t], config,
                                           residuals=residuals, extra={"row": row[t]},
-                                          ego=None if motion is None else motion[t])
+                                          ego=None if motion is None else motion[t],
+                                          age=None if age is None else age[t])
             env, slot = np.nonzero(out["emit"] & (t < num_frames)[:, None])
             if len(env):
                 phi = (tracker.existence_features(bank, out["alive"])[env, slot]
@@ -375,13 +388,16 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
                     num_envs: int | None = None, residual_fn: ResidualFn | None = None,
                     progress: Callable[[int], None] | None = None,
                     types: Sequence[int] | None = None,
-                    ego: dict[str, np.ndarray] | None = None) -> TrackingRun:
+                    ego: dict[str, np.ndarray] | None = None, links=None,
+                    link_seed: int = 0) -> TrackingRun:
     """Track every sequence of ``seqmap`` from the detection ``folders`` (one per CAV, the
     receiver first): all sequences as one batch (``batch=True``), one at a time, or (``num_envs``
     given, overriding ``batch``) ``num_envs`` sequences at a time, each batch one call of
     :func:`run_batch` with ``num_envs`` environments. The results do not depend on the grouping.
     ``types``: keep only detections of these types; ``ego``: ``{name: (T, 5)}`` receiver motion
-    per frame of each sequence (:mod:`trackenv.ego_motion`)."""
+    per frame of each sequence (:mod:`trackenv.ego_motion`); ``links``: one
+    :class:`trackenv.link.LinkConfig` per CAV after the receiver (None: perfect links), drawn
+    with ``link_seed``; the communication cost counts what was delivered."""
     if num_envs is not None and (isinstance(num_envs, bool) or not isinstance(num_envs, int)
                                  or num_envs < 1):
         raise ValueError(f"num_envs must be an integer >= 1 ({num_envs!r})")
@@ -390,7 +406,10 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
     if types is not None:
         loaded = {k: [t.select(np.isin(t.type, types)) for t in v] for k, v in loaded.items()}
     sequences = [(entry, loaded[entry.name]) for entry in seqmap]
-    data = pad_detections(sequences)
+    ages = None
+    if links is not None and not all(link.perfect for link in links):
+        sequences, ages = deliver_sequences(sequences, links, link_seed)
+    data = pad_detections(sequences, ages=ages)
     motion = None
     if ego is not None:  # (N, T, 5), zero after a sequence's end
         t_max = data.det_mask.shape[1]

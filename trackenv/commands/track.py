@@ -45,6 +45,7 @@ from trackenv.data.seqmap import SEQMAP_LAST, resolve_seqmap
 from trackenv.data.v2v4real import read_seqmap, write_tracking
 from trackenv.ego_motion import relative_motion
 from trackenv.existence import load_existence
+from trackenv.link import LOSS_MODELS, LinkConfig
 from trackenv.sequence import TrackingRun, find_seqmap, track_sequences
 from trackenv.tracker import TrackerConfig
 
@@ -60,18 +61,31 @@ class TrackRunConfig:
     """A ``--config`` YAML file: tracker ``preset``, ``overrides`` of its
     :class:`~trackenv.tracker.TrackerConfig` fields, optional ``policy`` checkpoint path and
     optional ``existence`` checkpoint path (a learned existence score,
-    :mod:`trackenv.existence`; relative paths are relative to the working directory)."""
+    :mod:`trackenv.existence`; relative paths are relative to the working directory) and the
+    V2V ``link`` (:class:`~trackenv.link.LinkConfig` fields: one mapping for every CAV after
+    the receiver, or a list of one mapping per CAV)."""
 
     preset: str = "dmstrack"
     overrides: dict[str, Any] = field(default_factory=dict)
     policy: str | None = None
     existence: str | None = None
+    link: dict[str, Any] | list[dict[str, Any]] | None = None
 
     def __post_init__(self):
         if self.preset not in PRESETS:
             raise ValueError(f"preset must be one of {PRESETS} ({self.preset!r})")
         if not isinstance(self.overrides, dict):
             raise ValueError(f"overrides must be a mapping ({self.overrides!r})")
+
+    def links(self, num_cavs: int) -> tuple[LinkConfig, ...] | None:
+        """One link per CAV after the receiver (None: perfect links)."""
+        if self.link is None:
+            return None
+        per_cav = self.link if isinstance(self.link, list) else [self.link] * (num_cavs - 1)
+        if len(per_cav) != num_cavs - 1:
+            raise ValueError(f"link: {len(per_cav)} entries for {num_cavs - 1} CAVs after the"
+                             " receiver")
+        return tuple(LinkConfig.from_dict(dict(v)) for v in per_cav)
 
     def tracker_config(self) -> TrackerConfig:
         fields = {**TrackerConfig.preset(self.preset).to_dict(), **self.overrides}
@@ -97,7 +111,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="synthetic data set (trackenv synth); tracked and evaluated")
     parser.add_argument("--split", default="test", help="split of --data (default: test)")
     parser.add_argument("--seed", type=int, default=0,
-                        help="seed of the default synthetic scenario (no data argument)")
+                        help="seed of the V2V link's draws and of the default synthetic"
+                             " scenario (no data argument)")
+    link = parser.add_argument_group("V2V link (every CAV after the receiver; trackenv.link)")
+    link.add_argument("--latency-ms", type=float, default=None, metavar="MS",
+                      help="message latency (ms; at the data's 10 Hz, ceil(MS / 100) frames)")
+    link.add_argument("--jitter-ms", type=float, default=None, metavar="MS",
+                      help="mean of an exponential extra delay per message (ms)")
+    link.add_argument("--packet-loss", type=float, default=None, metavar="P",
+                      help="probability that a message is lost")
+    link.add_argument("--loss-model", choices=LOSS_MODELS, default=None,
+                      help="bernoulli (independent) or gilbert_elliott (bursts)")
+    link.add_argument("--burst-length", type=float, default=None, metavar="N",
+                      help="gilbert_elliott: mean messages lost in a burst")
     parser.add_argument("--out", metavar="DIR", default=None, help="folder for the result files")
     parser.add_argument("--preset", choices=PRESETS, default=None,
                         help="tracker preset (default: ab3dmot for one folder, dmstrack for more)")
@@ -205,15 +231,16 @@ def policy_residual_fn(path, *, num_cavs: int):
 
 def track_to_folder(folders, out, config: TrackerConfig, seqmap, *, batch: bool = False,
                     num_envs: int | None = None, residual_fn=None,
-                    progress: bool = True, types=None, ego=None) -> TrackingRun:
+                    progress: bool = True, types=None, ego=None, links=None,
+                    link_seed: int = 0) -> TrackingRun:
     """Track ``folders`` over ``seqmap`` (entries) and write ``out/NNNN.txt`` for every sequence
-    (``types``, ``ego``: see :func:`trackenv.sequence.track_sequences`)."""
+    (``types``, ``ego``, ``links``: see :func:`trackenv.sequence.track_sequences`)."""
     total = sum(entry.num_frames for entry in seqmap)
     with tqdm(total=total, unit="frame", file=sys.stderr, delay=PROGRESS_DELAY_S,
               mininterval=PROGRESS_REFRESH_S, disable=not progress) as bar:
         result = track_sequences(folders, seqmap, config, batch=batch, num_envs=num_envs,
                                  residual_fn=residual_fn, progress=bar.update, types=types,
-                                 ego=ego)
+                                 ego=ego, links=links, link_seed=link_seed)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     for entry in seqmap:
@@ -293,22 +320,38 @@ def oracle_fn(data, args: argparse.Namespace):
     return oracle_residual_fn(scenario)
 
 
+_LINK_FLAGS = ("latency_ms", "jitter_ms", "packet_loss", "loss_model", "burst_length")
+
+
+def cli_links(args: argparse.Namespace, num_cavs: int, links):
+    """The links of the ``--latency-ms`` ... flags (one for every CAV after the receiver), which
+    replace a run config's; else ``links``."""
+    given = {k: getattr(args, k) for k in _LINK_FLAGS if getattr(args, k, None) is not None}
+    if not given:
+        return links
+    if num_cavs < 2:
+        raise ValueError("the V2V link flags need at least two --detections folders")
+    return (LinkConfig(**given),) * (num_cavs - 1)
+
+
 def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     if args.out is None:
         raise ValueError("--out DIR is required")
-    preset, policy = args.preset, args.policy
+    preset, policy, links = args.preset, args.policy, None
     if args.config is not None:
         if preset is not None:
             raise ValueError("--config and --preset are exclusive (the config names its preset)")
         run_config = load_run_config(args.config)
         config, preset = run_config.tracker_config(), run_config.preset
         policy = policy if policy is not None else run_config.policy
+        links = run_config.links(len(args.detections))
     else:
         config = tracker_config(preset, len(args.detections))
     categories = (None,) if args.category is None else check_categories(args.category)
     every_folder = [f for c in categories for f in category_folders(args.detections, c)]
     seqmap, convention, seqmap_path = load_seqmap(args.seqmap, every_folder, args.seqmap_last)
     ego = ego_motions(args.poses, seqmap, args.axes)
+    links = cli_links(args, len(args.detections), links)
     residual_fn = oracle
     if policy is not None:
         if oracle is not None:
@@ -330,7 +373,8 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
         result = track_to_folder(category_folders(args.detections, category), out,
                                  cfg.replace(first_id=next_id), seqmap,
                                  batch=args.batch or oracle is not None, num_envs=args.num_envs,
-                                 residual_fn=residual_fn, ego=ego,
+                                 residual_fn=residual_fn, ego=ego, links=links,
+                                 link_seed=args.seed,
                                  types=None if category is None else [DETECTION_TYPE[category]])
         if category is not None:
             print(f"category {category}: {out}, ids from {next_id} ({result.ids_used} created)")

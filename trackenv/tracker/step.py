@@ -50,9 +50,11 @@ def _cav_diagonal(const, per_det, c: int, shape):
     """CAV ``c``'s covariance diagonals per detection ``(B, D, n)``: ``per_det[:, c]`` of the
     per-detection values ``(B, C, D, n)``, or the config's ``const (n,)`` broadcast to ``shape
     = (B, D)`` when there are none."""
-    if per_det is None:
-        return np.broadcast_to(const, tuple(shape) + const.shape)
-    return per_det[:, c]
+    if per_det is not None:
+        return per_det[:, c]
+    if isinstance(const, torch.Tensor):
+        return const.expand(tuple(shape) + tuple(const.shape))
+    return np.broadcast_to(const, tuple(shape) + const.shape)
 
 
 def _confidence(old, det_score, hits, config: TrackerConfig, xp):
@@ -76,26 +78,25 @@ def _put_extra(bank, index, c, det, extra, xp):
     return bank
 
 
-def _cav_update(bank, c, t2d, boxes, score, r_det, consts, extra, config, xp):
-    """Update the tracks matched to CAV ``c``'s detections (``t2d (B, K)``: detection of each
-    slot, -1 none). The torch path gathers the matched rows, updates them and writes them back
-    out of place; the numpy path runs one compiled loop in place."""
+def _cav_update(bank, c, t2d, z_c, score, r_c, consts, extra, config, xp):
+    """Update the tracks matched to CAV ``c``'s detections ``z_c (B, D, 7)`` with ``R =
+    diag(r_c) (B, D, 7)`` (``t2d (B, K)``: detection of each slot, -1 none). The torch path
+    gathers the matched rows, updates them and writes them back out of place; the numpy path
+    runs one compiled loop in place."""
     env, slot = np.nonzero(t2d >= 0)
     if not len(env):
         return bank
     det = t2d[env, slot]
     bank = dict(bank)
     if not xp.is_torch:
-        r_c = _cav_diagonal(consts["r"], r_det, c, (t2d.shape[0], boxes.shape[2]))
         kernels.update_kernel(bank["x"], bank["Pc"], bank["score"], bank["hits"],
-                              bank["since_update"], bank["cavs"], t2d, boxes[:, c], score[:, c],
-                              r_c, config.joseph, kernels.SCORE_MODE_CODE[config.score_mode],
+                              bank["since_update"], bank["cavs"], t2d, z_c, score[:, c], r_c,
+                              config.joseph, kernels.SCORE_MODE_CODE[config.score_mode],
                               1 << c, consts["angles"])
         return _put_extra(bank, (env, slot), c, det, extra, xp)
     env_x, slot_x, det_x = xp.asarray(env), xp.asarray(slot), xp.asarray(det)
     x, pc = bank["x"][env_x, slot_x], bank["Pc"][env_x, slot_x]  # (M, 10), (M, 16)
-    z = boxes[env_x, c, det_x]  # (M, 7)
-    r = consts["r"] if r_det is None else r_det[env_x, c, det_x]
+    z, r = z_c[env_x, det_x], r_c[env_x, det_x]  # (M, 7)
     pre, obs = geometry.orientation_correction(x[:, _YAW], z[:, _YAW])
     x, pc = kalman.update_cv(_with_yaw(xp, x, pre), pc, _with_yaw(xp, z, obs), r,
                              joseph=config.joseph)
@@ -110,6 +111,25 @@ def _cav_update(bank, c, t2d, boxes, score, r_det, consts, extra, config, xp):
     bank["since_update"] = xp.index_put(bank["since_update"], index, 0)  # since_update = 0
     bank["cavs"] = xp.index_put(bank["cavs"], index, bank["cavs"][env_x, slot_x] | (1 << c))
     return _put_extra(bank, index, c, det, extra, xp)
+
+
+def _delayed(bank, d2t, z_c, r_c, lag: int, consts, xp):
+    """Detections ``z_c (B, D, 7)`` captured ``lag`` frames ago, predicted to this frame with
+    the velocity of the track each is matched to (``d2t (B, D)``, -1: none, left as they are):
+    ``z + lag v`` (positions), and their noise ``R + lag Q + lag^2 P_vv`` (positions; ``lag Q``
+    on all seven): the process noise of the ``lag`` frames and the error of the velocity."""
+    matched = xp.asarray((d2t >= 0)[..., None])
+    env = xp.asarray(np.arange(d2t.shape[0])[:, None])
+    trk = xp.asarray(np.maximum(d2t, 0))
+    vel = bank["x"][env, trk, kalman.DIM_Z:]  # (B, D, 3)
+    var_v = bank["Pc"][env, trk, kalman.DIM_Z:kalman.DIM_X]  # P_vv diagonal (B, D, 3)
+    pos = z_c[..., :kalman.N_VEL] + lag * vel  # z + lag v
+    z_new = xp.where(matched, xp.cat([pos, z_c[..., kalman.N_VEL:]]), z_c)
+    extra_var = xp.cat([(lag * lag) * var_v, xp.zeros(var_v.shape[:-1] + (kalman.DIM_Z
+                                                                          - kalman.N_VEL,),
+                                                        var_v.dtype)])
+    r_new = xp.where(matched, (r_c + lag * consts["q"][:kalman.DIM_Z]) + extra_var, r_c)
+    return z_new, r_new
 
 
 def _far_from_tracks(bank, env, det_xz, gap: float, xp) -> np.ndarray:
@@ -225,21 +245,51 @@ def _predict(bank, consts, xp):
     return bank
 
 
-def _associate(bank, c, boxes, mask_np, r_det, consts, config, xp):
-    """CAV ``c``'s detections against the tracks as they stand
+def _associate(bank, c, boxes, mask_c, lag: int, r_det, consts, config, xp):
+    """CAV ``c``'s detections ``mask_c (B, D)`` against the tracks as they stand, retrodicted
+    by ``lag`` frames (positions ``x - lag v``) for detections that old
     (:func:`trackenv.association.associate`)."""
     x_np = xp.numpy(bank["x"])
+    trk = x_np[..., :kalman.DIM_Z]
+    if lag:
+        trk = np.concatenate([trk[..., :kalman.N_VEL] - lag * x_np[..., kalman.DIM_Z:],
+                              trk[..., kalman.N_VEL:]], -1)
     trk_var = det_var = None
     if config.metric == "mahalanobis":
         trk_var = xp.numpy(bank["Pc"])[..., :kalman.DIM_Z]
         det_var = _cav_diagonal(xp.numpy(consts["r"]), None if r_det is None else
-                                xp.numpy(r_det), c, mask_np[:, c].shape)
+                                xp.numpy(r_det), c, mask_c.shape)
     return association.associate(
-        xp.numpy(boxes[:, c]), mask_np[:, c], x_np[..., :kalman.DIM_Z], xp.numpy(bank["alive"]),
+        xp.numpy(boxes[:, c]), mask_c, trk, xp.numpy(bank["alive"]),
         metric=config.metric, threshold=config.threshold, algorithm=config.algorithm,
         det_var=det_var, trk_var=trk_var,
         affinity_dtype=np.float32 if config.affinity_dtype == "float32" else np.float64,
     )
+
+
+def _lag_groups(mask_c: np.ndarray, age_c):
+    """``(lag, mask)`` passes over one CAV's detections ``mask_c (B, D)``: one per distinct age
+    ``age_c (B, D)`` (None: all fresh), the oldest first."""
+    if age_c is None:
+        return [(0, mask_c)]
+    lags = np.unique(age_c[mask_c])[::-1]
+    return [(int(k), mask_c & (age_c == k)) for k in lags]
+
+
+def _cav_pass(bank, c, lag, mask_c, inputs, consts, config, xp, det_track, det_born):
+    """Associate, update and birth for CAV ``c``'s detections of one age ``lag``."""
+    boxes, score, p0_det, r_det, extra = inputs
+    matching = _associate(bank, c, boxes, mask_c, lag, r_det, consts, config, xp)
+    det_track[:, c] = np.where(mask_c, matching.det_to_trk, det_track[:, c])
+    z_c = boxes[:, c]
+    r_c = _cav_diagonal(consts["r"], r_det, c, mask_c.shape)
+    if lag:
+        z_c, r_c = _delayed(bank, matching.det_to_trk, z_c, r_c, lag, consts, xp)
+    bank = _cav_update(bank, c, matching.trk_to_det, z_c, score, r_c, consts, extra, config, xp)
+    bank = _cav_births(bank, c, matching, boxes, score, p0_det, consts, extra, config, xp,
+                       det_track)
+    det_born[:, c] |= mask_c & (det_track[:, c] >= 0) & (matching.det_to_trk < 0)
+    return bank
 
 
 def _output(bank, config: TrackerConfig, xp) -> dict:
@@ -286,10 +336,11 @@ def _ensure_extra(bank: dict, extra, batch: int, xp) -> dict:
 
 
 def step_bank(bank: dict, boxes, score, mask_np: np.ndarray, config: TrackerConfig, *,
-              residuals=None, extra=None, ego=None):
+              residuals=None, extra=None, ego=None, age=None):
     """One frame on a bank of numpy arrays or torch tensors (:mod:`trackenv.tracker.bank`; the
     inputs in the same backend and the filter's dtype; ``mask_np`` numpy); returns
-    ``(bank, out)`` as :func:`step` describes, ``out`` a dict of the same backend's arrays."""
+    ``(bank, out)`` as :func:`step` describes, ``out`` a dict of the same backend's arrays.
+    ``age (B, C, D)`` numpy int or None: frames since each detection was captured."""
     xp = TORCH if isinstance(bank["x"], torch.Tensor) else NUMPY
     batch, n_cav, n_det = mask_np.shape
     consts = _constants(config, xp)
@@ -304,16 +355,13 @@ def step_bank(bank: dict, boxes, score, mask_np: np.ndarray, config: TrackerConf
         bank["x"] = ego_motion.move_states(bank["x"], bank["alive"], ego)
     det_track = np.full((batch, n_cav, n_det), -1, dtype=np.int64)
     det_born = np.zeros((batch, n_cav, n_det), dtype=bool)
+    inputs = (boxes, score, p0_det, r_det, extra)
     for c in range(n_cav):
         if not mask_np[:, c].any():
             continue
-        matching = _associate(bank, c, boxes, mask_np, r_det, consts, config, xp)
-        det_track[:, c] = matching.det_to_trk
-        bank = _cav_update(bank, c, matching.trk_to_det, boxes, score, r_det, consts, extra,
-                           config, xp)
-        bank = _cav_births(bank, c, matching, boxes, score, p0_det, consts, extra, config, xp,
-                           det_track)
-        det_born[:, c] = (det_track[:, c] >= 0) & (matching.det_to_trk < 0)
+        for lag, mask_c in _lag_groups(mask_np[:, c], None if age is None else age[:, c]):
+            bank = _cav_pass(bank, c, lag, mask_c, inputs, consts, config, xp, det_track,
+                             det_born)
     out = _output(bank, config, xp)
     out["det_track"], out["det_born"] = det_track, det_born
     bank = dict(bank)
@@ -345,7 +393,7 @@ def _needs_torch(state: TensorDict, *tensors) -> bool:
 
 
 def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residuals=None,
-         extra=None, ego=None):
+         extra=None, ego=None, age=None):
     """Process one frame; returns ``(new_state, out)``.
 
     ``boxes (B, C, D, 7)`` internal order ``(x, y, z, ry, l, w, h)``, ``score (B, C, D)``,
@@ -356,7 +404,12 @@ def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residu
     ``p0_diag`` / ``r_diag``. ``extra``: mapping of per-detection tensors ``(B, C, D, ...)``
     carried into the state as the values of each track's last matched detection. ``ego (B, 5)``
     or None: the receiver's motion since the last frame (:mod:`trackenv.ego_motion`), applied
-    to the tracks right after the prediction.
+    to the tracks right after the prediction. ``age (B, C, D)`` int or None (all 0): frames
+    since each detection was captured (a delayed V2V message, :mod:`trackenv.link`); each CAV's
+    detections are fused one age at a time, the oldest first: associated against the tracks
+    retrodicted to their capture (``x - age v``), then predicted to this frame with the matched
+    track's velocity, ``z + age v``, with ``R + age Q + age^2 P_vv``; a delayed detection that
+    matches no track is born where it was seen.
 
     ``out`` (batch ``[B]``): ``emit (B, K)`` the output rule (write emitted tracks in decreasing
     ``order``); ``box (B, K, 7)`` every slot's current box (posterior if updated this frame,
@@ -384,6 +437,8 @@ def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residu
             residuals = residuals.detach().cpu().numpy().astype(fdt, copy=False)
         extra = {k: v.detach().cpu().numpy() for k, v in extra.items()}
     mask_np = mask.detach().cpu().numpy().astype(bool)
+    if age is not None:
+        age = age.detach().cpu().numpy() if isinstance(age, torch.Tensor) else np.asarray(age)
     bank, out = step_bank(from_state(state, xp), boxes, score, mask_np, config,
-                          residuals=residuals, extra=extra, ego=ego)
+                          residuals=residuals, extra=extra, ego=ego, age=age)
     return to_state(bank), _out_tensordict(out, mask_np.shape[0])

@@ -1,0 +1,156 @@
+"""The V2V link: message latency and packet loss between each CAV and the receiver, seeded.
+
+Every frame each CAV other than the receiver (CAV 0, which has no link) sends one message: its
+detections of that frame. A message is lost (Bernoulli per message, or the bursty
+Gilbert-Elliott channel: a good state that delivers and a bad state that loses, with mean burst
+length ``burst_length`` messages and stationary loss rate ``packet_loss``) or delivered after
+``latency_ms`` plus, per message, an exponential extra delay of mean ``jitter_ms``. At the data's
+``frame_rate_hz`` (10 Hz for V2V4Real) a message captured at frame ``t`` with delay ``d`` ms
+arrives for frame ``t + ceil(d / period)``; messages arriving after a sequence's last frame are
+not delivered. :func:`deliver` turns a CAV's detection table into the table the receiver gets,
+each row with the frame it arrives at and its **age** (frames since capture), which the tracker
+fuses (:func:`trackenv.tracker.step_bank` ``age=``) and the envs observe.
+
+Draws depend only on ``(seed, sequence name, CAV index)``: a run is reproducible, and a
+sequence's link does not depend on which other sequences are tracked with it.
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from trackenv.data.v2v4real import DetectionTable
+
+__all__ = ["LOSS_MODELS", "LinkConfig", "deliver", "deliver_sequences", "link_rng",
+           "message_delays", "message_lost"]
+
+LOSS_MODELS = ("bernoulli", "gilbert_elliott")
+_MAX_LATENCY_MS = 60_000.0  # a minute: beyond it every message of a sequence is stale
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """One CAV's link to the receiver; the defaults are a perfect link."""
+
+    latency_ms: float = 0.0
+    """fixed delay of every message (ms)"""
+    jitter_ms: float = 0.0
+    """mean of an exponential extra delay drawn per message (ms); 0: fixed latency"""
+    packet_loss: float = 0.0
+    """probability that a message is lost (the stationary rate for Gilbert-Elliott)"""
+    loss_model: str = "bernoulli"
+    """``"bernoulli"`` (independent losses) or ``"gilbert_elliott"`` (bursts)"""
+    burst_length: float = 1.0
+    """Gilbert-Elliott: mean number of consecutive messages lost in a burst (>= 1)"""
+    frame_rate_hz: float = 10.0
+    """frames per second of the data (V2V4Real: 10 Hz)"""
+
+    def __post_init__(self):
+        for name, high in (("latency_ms", _MAX_LATENCY_MS), ("jitter_ms", _MAX_LATENCY_MS)):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value)
+                    and 0 <= value <= high):
+                raise ValueError(f"LinkConfig.{name} must lie in [0, {high:g}] ms ({value!r})")
+        if not (isinstance(self.packet_loss, int | float) and 0 <= self.packet_loss <= 1):
+            raise ValueError(f"LinkConfig.packet_loss must lie in [0, 1] ({self.packet_loss!r})")
+        if self.loss_model not in LOSS_MODELS:
+            raise ValueError(f"LinkConfig.loss_model must be one of {LOSS_MODELS}"
+                             f" ({self.loss_model!r})")
+        if not (math.isfinite(self.burst_length) and self.burst_length >= 1):
+            raise ValueError(f"LinkConfig.burst_length must be >= 1 ({self.burst_length!r})")
+        if not (math.isfinite(self.frame_rate_hz) and self.frame_rate_hz > 0):
+            raise ValueError(f"LinkConfig.frame_rate_hz must be > 0 ({self.frame_rate_hz!r})")
+
+    @classmethod
+    def from_dict(cls, values: dict) -> LinkConfig:
+        """From a mapping (a run config's ``link`` entry); unknown keys are an error."""
+        unknown = sorted(set(values) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ValueError(f"unknown LinkConfig fields {unknown}")
+        return cls(**values)
+
+    @property
+    def perfect(self) -> bool:
+        """No delay and no loss: the link delivers every message in its own frame."""
+        return self.latency_ms == 0 and self.jitter_ms == 0 and self.packet_loss == 0
+
+
+def link_rng(seed: int, sequence: str, cav: int) -> np.random.Generator:
+    """The generator of one sequence's link from one CAV (independent of the other sequences)."""
+    return np.random.default_rng([int(seed), zlib.crc32(sequence.encode()), int(cav)])
+
+
+def message_lost(link: LinkConfig, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``(n,)`` bool: which of ``n`` consecutive messages are lost.
+
+    Gilbert-Elliott: the bad state (every message lost) is left with probability ``1 /
+    burst_length`` per message and entered with ``g = p / (burst_length (1 - p))``, so that the
+    stationary loss rate is ``p``; the first message starts in the stationary distribution."""
+    p = float(link.packet_loss)
+    if link.loss_model == "bernoulli" or p in (0.0, 1.0):
+        return rng.random(n) < p
+    leave = 1.0 / link.burst_length  # P(bad -> good)
+    enter = min(1.0, p * leave / (1.0 - p))  # P(good -> bad)
+    u = rng.random(n)
+    lost = np.empty(n, dtype=bool)
+    bad = u[0] < p if n else False
+    for i in range(n):
+        if i:
+            bad = (u[i] >= leave) if bad else (u[i] < enter)
+        lost[i] = bad
+    return lost
+
+
+def message_delays(link: LinkConfig, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``(n,)`` int64: frames between capture and arrival of each of ``n`` messages,
+    ``ceil(d / period)`` for ``d = latency_ms + Exp(jitter_ms)`` (ms)."""
+    delay_ms = np.full(n, float(link.latency_ms))
+    if link.jitter_ms > 0:
+        delay_ms = delay_ms + rng.exponential(link.jitter_ms, n)
+    period_ms = 1000.0 / link.frame_rate_hz
+    return np.ceil(delay_ms / period_ms - 1e-9).astype(np.int64)
+
+
+def deliver(table: DetectionTable, first: int, num_frames: int, link: LinkConfig,
+            rng: np.random.Generator) -> tuple[DetectionTable, np.ndarray]:
+    """What the receiver gets of one CAV's detections of one sequence (frames ``first ..
+    first + num_frames - 1``): the delivered rows with ``frame`` the frame they arrive at,
+    ordered by arrival, then capture, then file order, and their ages ``(M,)`` int64 (frames
+    since capture). A perfect link returns the table itself and zero ages."""
+    if link.perfect:
+        return table, np.zeros(len(table), dtype=np.int64)
+    lost = message_lost(link, num_frames, rng)  # draws in this order: losses, then delays
+    delay = message_delays(link, num_frames, rng)
+    t = table.frame - first
+    arrive = t + delay[t]
+    keep = ~lost[t] & (arrive < num_frames)
+    rows = np.flatnonzero(keep)
+    rows = rows[np.lexsort((rows, t[rows], arrive[rows]))]
+    out = table.select(rows)
+    out = DetectionTable(frame=first + arrive[rows], type=out.type, box2d=out.box2d,
+                         score=out.score, box3d=out.box3d, alpha=out.alpha)
+    return out, (arrive - t)[rows].astype(np.int64)
+
+
+def deliver_sequences(sequences, links, seed: int):
+    """``[(entry, [table_cav0, table_cav1, ...]), ...]`` as the receiver gets them over
+    ``links`` (one :class:`LinkConfig` per CAV after the receiver; CAV 0 has no link); returns
+    ``(sequences, ages)`` for :func:`trackenv.sequence.pad_detections`."""
+    out, ages = [], []
+    for entry, tables in sequences:
+        if len(links) != len(tables) - 1:
+            raise ValueError(f"{len(tables) - 1} CAVs besides the receiver need as many links,"
+                             f" got {len(links)}")
+        got, age = [tables[0]], [np.zeros(len(tables[0]), dtype=np.int64)]
+        for c, (table, link) in enumerate(zip(tables[1:], links, strict=True), start=1):
+            table, a = deliver(table, entry.first, entry.num_frames, link,
+                               link_rng(seed, entry.name, c))
+            got.append(table)
+            age.append(a)
+        out.append((entry, got))
+        ages.append(age)
+    return out, ages
