@@ -16,3 +16,24 @@ def v2v4real() -> Path:
     if not (V2V4REAL / "labels" / "test" / "seqmap.txt").is_file():
         pytest.skip(f"V2V4Real data not found at {V2V4REAL}")
     return V2V4REAL
+
+
+# the V2V4Real reference runs cross-checked against py-motmetrics and TrackEval (run, IoU gate)
+CROSSCHECK_RUNS = (("cobevt_ab3dmot", 0.25), ("multisensor_constant_cov", 0.25),
+                   ("late_fusion_ab3dmot", 0.5))
+
+
+@pytest.fixture(scope="session", params=CROSSCHECK_RUNS,
+                ids=[f"{n}-{t}" for n, t in CROSSCHECK_RUNS])
+def reference_crosscheck(request, v2v4real):
+    """``(ours, motmetrics, TrackEval)`` of a reference run under ``strict`` (``libcheck``)."""
+    from libcheck import crosscheck
+
+    from trackenv.data.v2v4real import load_label_folder, read_seqmap
+    from trackenv.metrics import load_track_folder
+
+    name, iou_threshold = request.param
+    seqmap = read_seqmap(v2v4real / "labels" / "test" / "seqmap.txt")
+    labels = load_label_folder(v2v4real / "labels" / "test", seqmap)
+    tracks = load_track_folder(v2v4real / "reference" / "tracks" / name, seqmap)
+    return crosscheck(tracks, labels, seqmap, iou_threshold=iou_threshold)

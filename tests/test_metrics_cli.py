@@ -51,13 +51,17 @@ def test_eval_prints_table_and_writes_json(folders, tmp_path, capsys):
                      "--json", str(out)]) == 0
     printed = capsys.readouterr().out.splitlines()
     assert printed[0].split() == ["AMOTA", "AMOTP", "sAMOTA", "MOTA", "MOTP", "IDS", "FRAG",
-                                  "MT", "ML", "FP", "FN"]
+                                  "MT", "ML", "FP", "FN", "IDF1", "IDP", "IDR", "HOTA", "DetA",
+                                  "AssA", "LocA"]
     assert printed[1].split()[0] == "reference"
     result = json.loads(out.read_text())
     assert set(result) == set(METRIC_KEYS) | {"protocol"}
     # 12 GT boxes, 10 found (car 2 of sequence 0001 is missed), one id switch
     assert (result["GT"], result["TP"], result["FN"], result["FP"], result["IDS"]) == (
         12, 10, 2, 0, 1)
+    # identity: car 1 of 0000 as ids 5 and 6 (IDTP 2 of 4), the rest one id each
+    assert (result["IDTP"], result["IDFN"], result["IDFP"]) == (8, 4, 2)
+    assert result["IDF1"] == 8 / (8 + 0.5 * 2 + 0.5 * 4)
     assert result["MOTA"] == pytest.approx(1 - 3 / 12)
     assert isinstance(result["TP"], int) and isinstance(result["MOTA"], float)
     assert printed[1].split()[4] == f"{100 * result['MOTA']:.2f}"
@@ -110,12 +114,13 @@ def test_console_script(folders, tmp_path):
 
 
 def test_format_table_rows_and_percentages():
-    row = {k: 0.5 for k in ("AMOTA", "AMOTP", "sAMOTA", "MOTA", "MOTP", "MT", "ML")}
+    row = {k: 0.5 for k in ("AMOTA", "AMOTP", "sAMOTA", "MOTA", "MOTP", "MT", "ML", "IDF1",
+                            "IDP", "IDR", "HOTA", "DetA", "AssA", "LocA")}
     row.update(IDS=3, FRAG=4, FP=5, FN=6)
     text = format_table({"ours": row, "theirs": {**row, "MOTA": -math.inf}})
     lines = text.splitlines()
     assert lines[1].split() == ["ours", "50.00", "50.00", "50.00", "50.00", "50.00", "3", "4",
-                                "50.00", "50.00", "5", "6"]
+                                "50.00", "50.00", "5", "6"] + ["50.00"] * 7
     assert lines[2].split()[4] == "n/a"
 
 

@@ -12,7 +12,13 @@ import numpy as np
 import pytest
 
 from trackenv.data.v2v4real import load_label_folder, read_seqmap
-from trackenv.metrics import METRIC_KEYS, evaluate, load_track_folder, recall_thresholds
+from trackenv.metrics import (
+    EXTRA_KEYS,
+    PUBLISHED_KEYS,
+    evaluate,
+    load_track_folder,
+    recall_thresholds,
+)
 
 RUNS = ("cobevt_ab3dmot", "late_fusion_ab3dmot", "multisensor_constant_cov")
 SIX_DECIMALS = ("best_threshold", "best_recall_level", "threshold", "recall_level")
@@ -66,7 +72,8 @@ def test_reference_protocol_equals_the_published_script(golden, name):
     expected, results = golden
     want = {k: v for k, v in expected[name]["py312"].items() if k != "_meta"}
     got = results[name]["reference"]
-    assert set(got) == set(want) | {"protocol"} == set(METRIC_KEYS) | {"protocol"}
+    assert set(got) == set(want) | {"protocol"} | set(EXTRA_KEYS)
+    assert set(want) == set(PUBLISHED_KEYS)
     wrong = [(k, got[k], v) for k, v in want.items()
              if k != "per_threshold" and not _same(k, got[k], v)]
     assert not wrong

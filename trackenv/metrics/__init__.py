@@ -2,14 +2,18 @@
 
 ``evaluate`` / ``evaluate_folders`` return the metrics (fractions, integer counts) under the keys
 of the reference ``metrics.json``; ``format_table`` prints them as the papers do (percentages).
-Protocols: ``reference`` (the published one) and ``strict`` (no 2D-height rule).
+Protocols: ``reference`` (the published one) and ``strict`` (no 2D-height rule). Beside the
+published fields (:data:`PUBLISHED_KEYS`): IDF1 / IDP / IDR and HOTA / DetA / AssA / LocA
+(:data:`EXTRA_KEYS`, ``identity`` and ``hota``), on the boxes of the best single threshold.
 """
 
 from trackenv.metrics.clear import CATEGORIES, PROTOCOLS, EvalParams
 from trackenv.metrics.iou import iou_3d, iou_3d_matrix
 from trackenv.metrics.report import format_table, to_json, write_json
 from trackenv.metrics.sweep import (
+    EXTRA_KEYS,
     METRIC_KEYS,
+    PUBLISHED_KEYS,
     evaluate,
     evaluate_folders,
     load_track_folder,
@@ -21,6 +25,8 @@ __all__ = [
     "PROTOCOLS",
     "EvalParams",
     "METRIC_KEYS",
+    "PUBLISHED_KEYS",
+    "EXTRA_KEYS",
     "evaluate",
     "evaluate_folders",
     "load_track_folder",

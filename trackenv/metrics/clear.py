@@ -32,6 +32,7 @@ __all__ = [
     "kept_types",
     "prepare_run",
     "match_run",
+    "ignored_tracker_boxes",
     "evaluate_call",
     "clear_metrics",
 ]
@@ -102,7 +103,10 @@ class PreparedRun:
     ``traj_of (G,)`` the trajectory index of each sorted box, ``n_gt_traj``.
     Tracker (``T`` boxes), sorted by frame: ``trk_frame (T,)``, ``trk_id (T,)``, ``trk_score (T,)``
     (the track's mean score), ``trk_exempt (T,)`` (neighbouring class or inside DontCare),
-    ``trk_small (T,)`` (2D height at most ``min_height``).
+    ``trk_small (T,)`` (2D height at most ``min_height``), ``trk_traj (T,)`` (index of the box's
+    distinct (sequence, track id)).
+    Overlapping pairs (``S``, same frame, IoU > 0), sorted by frame: ``sim_gt (S,)``,
+    ``sim_trk (S,)``, ``sim_iou (S,)`` (for the identity and HOTA metrics).
     Candidate pairs (``Q``, IoU at or above the threshold), sorted by frame: ``pair_gt (Q,)``,
     ``pair_trk (Q,)``, ``pair_cost (Q,)`` (``1 - IoU``), ``pair_frame (Q,)``.
     """
@@ -118,7 +122,11 @@ class PreparedRun:
     trk_score: np.ndarray
     trk_exempt: np.ndarray
     trk_small: np.ndarray
+    trk_traj: np.ndarray
     n_trk_traj: int
+    sim_gt: np.ndarray
+    sim_trk: np.ndarray
+    sim_iou: np.ndarray
     pair_gt: np.ndarray
     pair_trk: np.ndarray
     pair_cost: np.ndarray
@@ -299,9 +307,13 @@ def prepare_run(
     not_dc = ~trk["dontcare"]
     n_trk_traj = int(_group_index(trk["seq"][not_dc], trk["id"][not_dc]).max(initial=-1)) + 1
 
-    pair_gt, pair_trk, pair_cost = _candidate_pairs(
-        gt["frame"], gt["box"], trk["frame"], trk["box"], n_frames, params.iou_threshold
+    sim_gt, sim_trk, sim_iou = _overlapping_pairs(
+        gt["frame"], gt["box"], trk["frame"], trk["box"], n_frames
     )
+    # the gate: cost c = 1 - IoU <= 1 - threshold
+    cost = 1.0 - sim_iou
+    gate = cost <= 1.0 - params.iou_threshold
+    pair_gt, pair_trk, pair_cost = sim_gt[gate], sim_trk[gate], cost[gate]
     return PreparedRun(
         n_frames=n_frames,
         gt_frame=gt["frame"],
@@ -314,7 +326,11 @@ def prepare_run(
         trk_score=trk_score,
         trk_exempt=trk["neighbour"] | trk_in_dc,
         trk_small=trk["small"],
+        trk_traj=_group_index(trk["seq"], trk["id"]),
         n_trk_traj=n_trk_traj,
+        sim_gt=sim_gt,
+        sim_trk=sim_trk,
+        sim_iou=sim_iou,
         pair_gt=pair_gt,
         pair_trk=pair_trk,
         pair_cost=pair_cost,
@@ -322,8 +338,8 @@ def prepare_run(
     )
 
 
-def _candidate_pairs(gt_frame, gt_box, trk_frame, trk_box, n_frames, iou_threshold):
-    """Same-frame pairs whose cost ``c = 1 - IoU`` passes the gate ``c <= 1 - threshold``.
+def _overlapping_pairs(gt_frame, gt_box, trk_frame, trk_box, n_frames):
+    """Same-frame pairs with IoU > 0: ``(gt index, tracker index, IoU)``, each ``(S,)``.
 
     Pairs whose circumscribed ground circles do not meet (IoU exactly 0) skip the clipping.
     """
@@ -334,9 +350,9 @@ def _candidate_pairs(gt_frame, gt_box, trk_frame, trk_box, n_frames, iou_thresho
     dist = np.hypot(gt_box[ig, 3] - trk_box[it, 3], gt_box[ig, 5] - trk_box[it, 5])
     near = dist <= radius_g[ig] + radius_t[it] + CIRCLE_MARGIN
     ig, it = ig[near], it[near]
-    cost = 1.0 - iou_3d(gt_box[ig], trk_box[it])
-    gate = cost <= 1.0 - iou_threshold
-    return ig[gate], it[gate], cost[gate]
+    iou = iou_3d(gt_box[ig], trk_box[it])
+    overlap = iou > 0.0
+    return ig[overlap], it[overlap], iou[overlap]
 
 
 def _solve_frame(run: PreparedRun, group: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -438,6 +454,15 @@ def _trajectory_counts(run: PreparedRun, g_sorted: np.ndarray, ign: np.ndarray):
     return ids, frag, mt, pt, ml, int(counted.sum())
 
 
+def ignored_tracker_boxes(
+    run: PreparedRun, kept: np.ndarray, valid: np.ndarray, protocol: Protocol
+) -> np.ndarray:
+    """Kept tracker boxes ``(T,)`` that a call ignores: never matched (``valid`` after the call)
+    and exempt, or small under a protocol with the 2D-height rule."""
+    rule = run.trk_exempt | run.trk_small if protocol.height_rule else run.trk_exempt
+    return kept & ~valid & rule
+
+
 def evaluate_call(
     run: PreparedRun,
     threshold: float,
@@ -470,9 +495,7 @@ def evaluate_call(
     n_igt = int(gi.sum())
     n_gt = gi.size - n_igt
 
-    # unmatched tracker boxes never matched (in any call) are ignored when exempt or small
-    rule = run.trk_exempt | run.trk_small if protocol.height_rule else run.trk_exempt
-    ignored_trk = kept & ~valid & rule
+    ignored_trk = ignored_tracker_boxes(run, kept, valid, protocol)
     n_tr = int(kept.sum())
     n_itr = int(ignored_trk.sum())
     fp = n_tr - tp - n_itr

@@ -15,6 +15,8 @@ __all__ = ["TABLE_COLUMNS", "format_table", "to_json", "write_json"]
 TABLE_COLUMNS = (
     ("AMOTA", True), ("AMOTP", True), ("sAMOTA", True), ("MOTA", True), ("MOTP", True),
     ("IDS", False), ("FRAG", False), ("MT", True), ("ML", True), ("FP", False), ("FN", False),
+    ("IDF1", True), ("IDP", True), ("IDR", True), ("HOTA", True), ("DetA", True), ("AssA", True),
+    ("LocA", True),
 )
 PERCENT = 100.0
 

@@ -1,6 +1,9 @@
 """The recall sweep (AMOTA, AMOTP, sAMOTA) and the public entry points ``evaluate``,
 ``evaluate_folders``.
 
+Beside the published fields, the identity (IDF1, IDP, IDR) and HOTA (HOTA, DetA, AssA, LocA)
+metrics are computed at the best single threshold on the boxes that its CLEAR counts count.
+
 The calls run in the reference's order, the sticky ``valid`` flags carried from one to the next:
 call 0 without score filter, one call per recorded recall level, then the final call at the best
 single threshold. Matches depend only on the threshold, so they are computed once per threshold.
@@ -36,8 +39,18 @@ from trackenv.metrics.clear import (
     match_run,
     prepare_run,
 )
+from trackenv.metrics.hota import HOTA_KEYS, hota_counts, hota_fields
+from trackenv.metrics.identity import (
+    IDENTITY_KEYS,
+    counted_boxes,
+    id_data,
+    identity_counts,
+    identity_fields,
+)
 
 __all__ = [
+    "PUBLISHED_KEYS",
+    "EXTRA_KEYS",
     "METRIC_KEYS",
     "recall_thresholds",
     "sweep",
@@ -54,9 +67,12 @@ COUNT_KEYS = (
     "TP", "iTP", "FP", "FN", "iFN", "IDS", "FRAG", "GT", "iGT", "GT_trajectories", "TR", "iTR",
     "TR_trajectories",
 )
-METRIC_KEYS = FRACTION_KEYS + COUNT_KEYS + (
+# the fields of the published script's output (reference/metrics.json)
+PUBLISHED_KEYS = FRACTION_KEYS + COUNT_KEYS + (
     "best_threshold", "best_recall_level", "num_recall_points", "per_threshold",
 )
+EXTRA_KEYS = IDENTITY_KEYS + HOTA_KEYS  # the fields the field also reports
+METRIC_KEYS = PUBLISHED_KEYS + EXTRA_KEYS
 
 
 def recall_thresholds(
@@ -152,6 +168,10 @@ def sweep(
         "num_recall_points": len(thresholds), "per_threshold": per_threshold,
         "protocol": protocol.name,
     })
+    counted = counted_boxes(run, best_threshold, valid, protocol, cache[best_threshold])
+    data = id_data(run, *counted)
+    result.update(identity_fields(identity_counts(data, params.iou_threshold)))
+    result.update(hota_fields(hota_counts(data)))
     return result
 
 
