@@ -124,3 +124,35 @@ def test_default_presets():
     assert track.tracker_config(None, 1) == TrackerConfig.preset("ab3dmot")
     assert track.tracker_config(None, 2) == TrackerConfig.preset("dmstrack")
     assert track.tracker_config("ab3dmot", 2) == TrackerConfig.preset("ab3dmot")
+
+
+def test_ids_start_per_preset(layout):
+    # dmstrack (DMSTrack's files): every sequence from 0; ab3dmot: one count over the run from 1
+    root, cavs, entries = layout
+    for preset, dets in (("dmstrack", [cavs["ego"], cavs["1"]]), ("ab3dmot", [cavs["ego"]])):
+        out = root / preset
+        assert cli.main(["track", "--preset", preset, "--detections", *map(str, dets),
+                         "--out", str(out)]) == 0
+        ids = [read_tracking(out / f"{e.name}.txt").track_id for e in entries]
+        if preset == "dmstrack":
+            assert ids[0].min() == ids[1].min() == 0
+        else:
+            assert ids[0].min() == 1 and ids[1].min() > ids[0].max()
+
+
+REFERENCE_RUNS = {  # reference/tracks/NAME: preset, detection folders under detections/
+    "multisensor_constant_cov": ("dmstrack", ("pointpillars/test/ego", "pointpillars/test/1")),
+    "cobevt_ab3dmot": ("ab3dmot", ("cobevt/test",)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(REFERENCE_RUNS))
+def test_reference_files_equal_line_for_line(v2v4real, tmp_path, name):
+    preset, folders = REFERENCE_RUNS[name]
+    dets = [str(v2v4real / "detections" / f) for f in folders]
+    assert cli.main(["track", "--preset", preset, "--detections", *dets,
+                     "--out", str(tmp_path)]) == 0
+    reference = sorted((v2v4real / "reference" / "tracks" / name).glob("*.txt"))
+    assert len(reference) == 9
+    for path in reference:
+        assert (tmp_path / path.name).read_bytes() == path.read_bytes(), path.name

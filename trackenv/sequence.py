@@ -178,7 +178,8 @@ def run_batch(batch: DetectionBatch, config: tracker.TrackerConfig, *,
 
     ``residual_fn(frame)`` (optional) maps a TensorDict with ``boxes (B, C, D, 7)``, ``score``,
     ``mask``, ``row`` and ``frame (B,)`` to residuals ``(B, C, D, 10)``. Sequence ``b``'s ids
-    start at ``config.first_id + id_offset +`` the ids of sequences ``0..b-1``. ``progress(n)``
+    start at ``config.first_id + id_offset +`` the ids of sequences ``0..b-1`` (at
+    ``config.first_id`` with ``config.sequence_ids``). ``progress(n)``
     is called after each frame with the number of sequence frames it processed. The step runs
     on numpy arrays (:func:`trackenv.tracker.step` without gradients does the same).
     """
@@ -214,6 +215,8 @@ def run_batch(batch: DetectionBatch, config: tracker.TrackerConfig, *,
                 progress(int((t < num_frames).sum()))
     created = s["next_id"] - config.first_id
     offsets = id_offset + np.concatenate([[0], np.cumsum(created)[:-1]])
+    if config.sequence_ids:
+        offsets = np.zeros_like(offsets)
     if chunks:
         t, env, box, tid, order, score, row, phi = (np.concatenate(v)
                                                     for v in zip(*chunks, strict=True))

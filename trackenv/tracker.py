@@ -102,7 +102,9 @@ class TrackerConfig:
     ``threshold``: association (:mod:`trackenv.association`; distances are given as distances).
     ``min_hits``, ``max_age``: life cycle. ``capacity``: initial track slots per environment;
     ``on_full``: ``"grow"`` (double the slots) or ``"raise"`` when a frame's births do not fit.
-    ``first_id``: id of an environment's first track. ``min_variance``: clamp of learned
+    ``first_id``: id of an environment's first track; ``sequence_ids``: every sequence of a run
+    numbers its tracks from ``first_id`` (DMSTrack) rather than going on from the previous
+    sequence's (AB3DMOT). ``min_variance``: clamp of learned
     variances. ``affinity_dtype``: precision the affinity matrix is stored in before matching.
 
     False-positive controls (the defaults reproduce the published trackers): ``score_mode``, a
@@ -134,6 +136,7 @@ class TrackerConfig:
     capacity: int = 64
     on_full: str = "grow"
     first_id: int = 1
+    sequence_ids: bool = False
     min_variance: float = 0.01
     affinity_dtype: str = "float32"
     score_mode: str = "last"
@@ -188,6 +191,8 @@ class TrackerConfig:
             raise ValueError(f"TrackerConfig.on_full must be one of {_ON_FULL} ({self.on_full!r})")
         if not (math.isfinite(self.min_variance) and self.min_variance > 0):
             raise ValueError(f"TrackerConfig.min_variance must be > 0 ({self.min_variance})")
+        if not isinstance(self.sequence_ids, bool):
+            raise ValueError(f"TrackerConfig.sequence_ids must be a bool ({self.sequence_ids!r})")
         if not isinstance(self.joseph, bool):
             raise ValueError(f"TrackerConfig.joseph must be a bool ({self.joseph!r})")
         if self.score_mode not in SCORE_MODES:
@@ -225,11 +230,12 @@ class TrackerConfig:
     def preset(cls, name: str, **overrides) -> TrackerConfig:
         """``"ab3dmot"``: the CoBEVT / late-fusion baselines (float64, ``P0 = diag(10 x7,
         10000 x3)``, ``R = I7``, Joseph form). ``"dmstrack"``: the multi-sensor KF (float32,
-        ``P0 = I10``, ``R = I7``, ``P = (I - K H) P``). Both: GIoU 3D, Hungarian, -0.2,
-        ``min_hits = 3``, ``max_age = 2``, ``Q = diag(1 x7, 0.01 x3)``."""
+        ``P0 = I10``, ``R = I7``, ``P = (I - K H) P``, ids from 0 in every sequence). Both: GIoU
+        3D, Hungarian, -0.2, ``min_hits = 3``, ``max_age = 2``, ``Q = diag(1 x7, 0.01 x3)``."""
         presets = {
             "ab3dmot": {},
-            "dmstrack": {"p0_diag": (1.0,) * 10, "joseph": False, "dtype": "float32"},
+            "dmstrack": {"p0_diag": (1.0,) * 10, "joseph": False, "dtype": "float32",
+                         "first_id": 0, "sequence_ids": True},
         }
         if name not in presets:
             raise ValueError(f"unknown tracker preset {name!r}; expected one of {sorted(presets)}")
