@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 from trackenv import cli
 from trackenv.data.synthetic import SynthConfig, generate, write_scenario
 from trackenv.data.v2v4real import read_tracking
@@ -21,6 +23,11 @@ def test_track_synthetic_data_folder(tmp_path, capsys):
     header = next(i for i, line in enumerate(lines) if line.split()[:1] == ["AMOTA"])
     assert lines[header + 1].split()[0] == "reference"
     assert lines[header + 2].split()[0] == "strict"
+    # one table: every column ends at the same place in the header and both rows (after the
+    # label column, which the header leaves blank)
+    table = lines[header:header + 3]
+    ends = [[m.end() for m in re.finditer(r"\S+", line)] for line in table]
+    assert ends[0] == ends[1][1:] == ends[2][1:]
     amota = float(lines[header + 1].split()[1])
     assert 0.0 <= amota <= 100.0
     tracks = read_tracking(out / "0000.txt")

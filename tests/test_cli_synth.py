@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from trackenv.cli import main
@@ -86,3 +87,31 @@ def test_track_oracle_covariance_needs_synthetic_data(data_dir, tmp_path, capsys
     assert main(["track", "--detections", *folders, "--covariance", "oracle",
                  "--out", str(tmp_path)]) == 2
     assert "needs synthetic data" in capsys.readouterr().err
+
+
+def test_plot_labels_track_ids_above_their_boxes():
+    from trackenv.commands.plot import box_corners, label_anchors
+
+    boxes = [[1.5, 2.0, 4.0, 10.0, 0.0, -3.0, 0.3], [1.5, 2.0, 4.0, -20.0, 0.0, 5.0, -1.2]]
+    corners = box_corners(np.array(boxes))
+    anchors = label_anchors(corners)
+    assert np.allclose(anchors[:, 1], corners[:, :, 1].max(axis=1))  # the top-most corner
+    assert all(any(np.allclose(a, c) for c in cs) for a, cs in zip(anchors, corners, strict=True))
+
+
+def test_plot_one_detector_folder(v2v4real, tmp_path, capsys):
+    # CoBEVT's detections are one folder (no ego/1 sub-folders)
+    png = tmp_path / "cobevt.png"
+    tracks = v2v4real / "reference" / "tracks" / "cobevt_ab3dmot"
+    assert main(["plot", "--data", str(v2v4real), "--detector", "cobevt", "--sequence", "0001",
+                 "--frame", "40", "--tracks", str(tracks), "--out", str(png)]) == 0
+    assert png.read_bytes()[:8] == PNG_SIGNATURE
+
+
+def test_plot_without_detections_is_a_one_line_error(tmp_path, capsys):
+    (tmp_path / "labels" / "test").mkdir(parents=True)
+    (tmp_path / "labels" / "test" / "seqmap.txt").write_text("0000 empty 000000 000003\n")
+    assert main(["plot", "--data", str(tmp_path), "--detector", "none",
+                 "--out", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no NNNN.txt files" in err

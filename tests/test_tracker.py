@@ -95,7 +95,7 @@ def test_single_sensor_life_cycle_exact():
 
 
 def test_multi_sensor_two_hits_in_one_frame_and_births_per_cav():
-    cfg = TrackerConfig.preset("dmstrack")
+    cfg = TrackerConfig.preset("dmstrack", first_id=1)  # the ids below count from 1
     a, a1, d = _box(0, 0), _box(0.3, 0.2), _box(40, 0)
     state = tracker.init_state(1, cfg)
     state, out = tracker.step(state, *_frame([[a], [a1, d]]), cfg)

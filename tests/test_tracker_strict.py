@@ -70,7 +70,7 @@ def test_default_options_are_the_published_tracker():
         assert (cfg.score_mode, cfg.birth_score, cfg.single_cav_factor, cfg.emit_coasting) == (
             "last", 0.0, 1.0, True)
     # default: a coasting track is output with the last matched score; low scores give birth
-    config = TrackerConfig.preset("dmstrack")
+    config = TrackerConfig.preset("dmstrack", first_id=1)  # the ids below count from 1
     _, outs = _run(config, [[[(10.0, 5.0, 0.8)], [(30.0, 5.0, 0.05)]]] * 4 + [[[], []]])
     assert _emitted_scores(outs[3]) == pytest.approx({1: 0.8, 2: 0.05})
     assert _emitted_scores(outs[4]) == pytest.approx({1: 0.8, 2: 0.05})
@@ -96,7 +96,7 @@ def test_birth_score_low_detection_only_extends_a_track():
 
 
 def test_single_cav_factor_until_a_second_cav_matches():
-    config = TrackerConfig.preset("dmstrack", single_cav_factor=0.5, score_mode="max")
+    config = TrackerConfig.preset("dmstrack", single_cav_factor=0.5, score_mode="max", first_id=1)
     frames = [
         [[(10.0, 5.0, 0.8)], []],  # ego only
         [[(10.0, 5.0, 0.6)], [(10.1, 5.0, 0.7)]],  # CAV 1 joins: full score from now on

@@ -12,21 +12,30 @@ import argparse
 import importlib
 import sys
 
+from trackenv import __version__
+
 COMMANDS = {
     "track": "track detections (or a synthetic scenario) and write result files",
     "eval": "evaluate tracking results against labels (AMOTA, MOTA, ...)",
     "synth": "generate a synthetic cooperative-driving scenario",
     "plot": "draw one frame in bird's-eye view as a PNG",
 }
+DESCRIPTION = (
+    "trackenv: 3D multi-object cooperative tracking (the DMSTrack / AB3DMOT multi-sensor Kalman"
+    " filter) with the AB3DMOT / KITTI evaluation, as gymnasium and TorchRL environments."
+)
+EPILOG = "Run 'trackenv COMMAND --help' for the options of a command."
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
-    """The parser; the full arguments of ``command`` (all of them when None)."""
-    parser = argparse.ArgumentParser(prog="trackenv", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+    """The parser, with the full arguments of ``command`` only (none when None: the top-level
+    help and ``--version`` import no command module)."""
+    parser = argparse.ArgumentParser(prog="trackenv", description=DESCRIPTION, epilog=EPILOG)
+    parser.add_argument("--version", action="version", version=f"trackenv {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, help_text in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
-        if command is None or name == command:
+        if name == command:
             module = importlib.import_module(f"trackenv.commands.{name}")
             module.add_arguments(p)
             p.set_defaults(_run=module.run)

@@ -564,14 +564,16 @@ def rollout_tracks(data: TrackData, *, config: EnvConfig = EnvConfig(),
     :func:`trackenv.policy.covariance_module`); None gives zero actions (constant covariance).
     ``sequences`` (indices, default all) run ``batch_size`` at a time (default: all as one batch);
     the results do not depend on the batching. Ids run on across the sequences in the given
-    order, as AB3DMOT's global counter (and :func:`trackenv.sequence.run_batch`) numbers them.
+    order, as AB3DMOT's global counter (and :func:`trackenv.sequence.run_batch`) numbers them,
+    or start at ``first_id`` in every sequence with the tracker's ``sequence_ids`` (DMSTrack).
     Runs without gradients; the episode length is each sequence's (``config.window`` unused).
     """
     order = list(range(data.num_sequences)) if sequences is None else list(sequences)
     size = len(order) if batch_size is None else batch_size
     if size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-    first_id = config.tracker_config().first_id
+    tracker_config = config.tracker_config()
+    first_id = tracker_config.first_id
     tables: dict[str, TrackTable] = {}
     ids_used = 0
     with torch.no_grad():
@@ -588,6 +590,8 @@ def rollout_tracks(data: TrackData, *, config: EnvConfig = EnvConfig(),
                 chunks.append((t_now, obs["tracks"]))
             created = state["tracker", "next_id"] - first_id
             offsets = ids_used + torch.cumsum(created, 0) - created
+            if tracker_config.sequence_ids:
+                offsets = torch.zeros_like(offsets)
             ids_used += int(created.sum())
             for b, seq in enumerate(group):
                 tables[data.entries[seq].name] = _track_table(data, seq, b, chunks,

@@ -2,10 +2,11 @@
 
 The ego frame is drawn with ``x`` (forward) to the right and ``z`` (left) up; boxes use the files'
 heading ``(cos ry, sin ry)`` in the ``(x, z)`` plane. Works on synthetic data (``trackenv synth``,
-which adds the CAV poses) and on the V2V4Real files (``--detector pointpillars``). Tracks are
-result files ``NNNN.txt``; if ``NNNN.npz`` with ``frame (N,)``, ``track_id (N,)`` and
-``P (N, 10, 10)`` (or ``P_xz (N, 2, 2)``) lies beside one, each track gets its 2-sigma
-position-covariance ellipse.
+which adds the CAV poses) and on the V2V4Real files (``--detector pointpillars``, one folder per
+CAV, or ``--detector cobevt`` / ``late_fusion``, one folder). Tracks are result files
+``NNNN.txt``, each labelled with its id above its box; if ``NNNN.npz`` with ``frame (N,)``,
+``track_id (N,)`` and ``P (N, 10, 10)`` (or ``P_xz (N, 2, 2)``) lies beside one (``trackenv track
+--save-covariance`` writes it), each track gets its 2-sigma position-covariance ellipse.
 """
 
 from __future__ import annotations
@@ -32,8 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, help="data folder (labels/, detections/)")
     parser.add_argument("--split", default="test", help="split (default test)")
     parser.add_argument("--detector", default=None,
-                        help="detector folder under detections/ (V2V4Real: pointpillars); "
-                             "synthetic data has none")
+                        help="detector folder under detections/ (V2V4Real: pointpillars, with"
+                             " one folder per CAV, or cobevt / late_fusion, one folder);"
+                             " synthetic data has none")
     parser.add_argument("--sequence", default=None, help="sequence name (default: the first)")
     parser.add_argument("--frame", type=int, default=None,
                         help="frame (default: the middle of the sequence)")
@@ -68,10 +70,21 @@ def ellipse_points(mean: np.ndarray, cov: np.ndarray, *, sigma: float = _ELLIPSE
 
 
 def _cav_folders(det_root: Path) -> list[Path]:
+    """The CAV folders ``ego, 1, 2, ...`` of ``det_root``; a folder of ``NNNN.txt`` files with no
+    CAV sub-folders (one detector, e.g. ``cobevt``) is its own single folder."""
     folders = [p for p in det_root.iterdir() if p.is_dir()] if det_root.is_dir() else []
     ego = [p for p in folders if p.name == "ego"]
     others = sorted((p for p in folders if p.name.isdigit()), key=lambda p: int(p.name))
+    if not ego + others and det_root.is_dir() and any(det_root.glob("[0-9]*.txt")):
+        return [det_root]
     return ego + others
+
+
+def label_anchors(corners: np.ndarray) -> np.ndarray:
+    """Where a box's id label goes: ``(N, 2)``, the top-most corner of each footprint
+    ``(N, 4, 2)`` (labels sit above their boxes instead of on top of them)."""
+    top = np.argmax(corners[:, :, 1], axis=1)
+    return corners[np.arange(corners.shape[0]), top]
 
 
 def _track_covariances(tracks_dir: Path, name: str, frame: int):
@@ -85,6 +98,37 @@ def _track_covariances(tracks_dir: Path, name: str, frame: int):
         else:
             cov = z["P"][keep][:, [0, 2]][:, :, [0, 2]]
         return z["track_id"][keep], cov
+
+
+def _draw_tracks(ax, tracks_dir: Path, name: str, frame: int, extent) -> None:
+    """The frame's tracks (dashed, each labelled with its id above it) and, if saved, their
+    position-covariance ellipses."""
+    from matplotlib.patches import Polygon
+
+    tracks = read_tracking(tracks_dir / f"{name}.txt")
+    rows = tracks.frame == frame
+    corners = box_corners(tracks.box3d[rows])
+    x_half, z_half = extent
+    for k, (c, anchor, tid) in enumerate(zip(corners, label_anchors(corners),
+                                            tracks.track_id[rows], strict=True)):
+        ax.add_patch(Polygon(c, closed=True, fill=False, edgecolor="tab:red", ls="--",
+                             lw=1.4, label="tracks" if k == 0 else None))
+        if abs(anchor[0]) <= x_half and abs(anchor[1]) <= z_half:
+            ax.annotate(str(int(tid)), anchor, xytext=(0, 3), textcoords="offset points",
+                        ha="center", va="bottom", fontsize=8, color="darkred",
+                        bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none",
+                              "alpha": 0.8})
+    cov = _track_covariances(tracks_dir, name, frame)
+    if cov is not None:
+        ids, p_xz = cov
+        centre = {int(t): b[[3, 5]] for t, b in zip(tracks.track_id[rows], tracks.box3d[rows],
+                                                     strict=True)}
+        have = [i for i, t in enumerate(ids) if int(t) in centre]
+        if have:
+            mean = np.stack([centre[int(ids[i])] for i in have])
+            for k, pts in enumerate(ellipse_points(mean, p_xz[have])):
+                ax.plot(pts[:, 0], pts[:, 1], color="tab:red", lw=0.8,
+                        label=f"{_ELLIPSE_SIGMA:g}-sigma P" if k == 0 else None)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -108,7 +152,8 @@ def run(args: argparse.Namespace) -> int:
     det_root = data / "detections" / (args.detector or "") / args.split
     cav_dirs = _cav_folders(det_root)
     if not cav_dirs:
-        raise DataFormatError(det_root, None, "no CAV detection folders (ego, 1, ...)")
+        raise DataFormatError(det_root, None,
+                              "no CAV detection folders (ego, 1, ...) and no NNNN.txt files")
 
     fig, ax = plt.subplots(figsize=(12, 6.5))
     labels = read_tracking(labels_dir / f"{name}.txt", allow_score=False)
@@ -121,11 +166,12 @@ def run(args: argparse.Namespace) -> int:
         table = read_detections(folder / f"{name}.txt")
         rows = table.frame == frame
         colour = _CAV_COLOURS[c % len(_CAV_COLOURS)]
+        source = args.detector if folder == det_root else folder.name
         for k, (corners, score) in enumerate(zip(box_corners(table.box3d[rows]),
                                                  table.score[rows], strict=True)):
             ax.add_patch(Polygon(corners, closed=True, fill=False, edgecolor=colour,
                                  alpha=0.3 + 0.7 * float(np.clip(score, 0, 1)), lw=1.2,
-                                 label=f"detections {folder.name}" if k == 0 else None))
+                                 label=f"detections {source}" if k == 0 else None))
     npz = det_root / f"{name}.npz"
     if npz.is_file():
         with np.load(npz, allow_pickle=False) as z:
@@ -139,25 +185,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         ax.plot([0.0], [0.0], marker="o", ms=8, color=_CAV_COLOURS[0])
     if args.tracks is not None:
-        tracks_dir = Path(args.tracks)
-        tracks = read_tracking(tracks_dir / f"{name}.txt")
-        rows = tracks.frame == frame
-        for k, (corners, tid) in enumerate(zip(box_corners(tracks.box3d[rows]),
-                                               tracks.track_id[rows], strict=True)):
-            ax.add_patch(Polygon(corners, closed=True, fill=False, edgecolor="tab:red", ls="--",
-                                 lw=1.4, label="tracks" if k == 0 else None))
-            ax.annotate(str(int(tid)), corners.mean(axis=0), color="tab:red", fontsize=7)
-        cov = _track_covariances(tracks_dir, name, frame)
-        if cov is not None:
-            ids, p_xz = cov
-            centre = {int(t): b[[3, 5]] for t, b in zip(tracks.track_id[rows],
-                                                         tracks.box3d[rows], strict=True)}
-            have = [i for i, t in enumerate(ids) if int(t) in centre]
-            if have:
-                mean = np.stack([centre[int(ids[i])] for i in have])
-                for k, pts in enumerate(ellipse_points(mean, p_xz[have])):
-                    ax.plot(pts[:, 0], pts[:, 1], color="tab:red", lw=0.8,
-                            label=f"{_ELLIPSE_SIGMA:g}-sigma P" if k == 0 else None)
+        _draw_tracks(ax, Path(args.tracks), name, frame, args.range)
     x_half, z_half = args.range
     ax.set_xlim(-x_half, x_half)
     ax.set_ylim(-z_half, z_half)

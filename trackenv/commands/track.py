@@ -199,9 +199,9 @@ def write_default_scenario(out, *, seed: int) -> Path:
 def evaluate_and_print(out, labels) -> None:
     from trackenv.metrics import evaluate_folders, format_table
 
-    for protocol in ("reference", "strict"):
-        table = format_table(evaluate_folders(out, labels, protocol=protocol)).splitlines()
-        print("\n".join(table if protocol == "reference" else table[1:]))
+    # one table: the rows share the column widths
+    print(format_table({p: evaluate_folders(out, labels, protocol=p)
+                        for p in ("reference", "strict")}))
 
 
 def run(args: argparse.Namespace) -> int:
