@@ -115,3 +115,17 @@ def test_plot_without_detections_is_a_one_line_error(tmp_path, capsys):
                  "--out", str(tmp_path / "x.png")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "no NNNN.txt files" in err
+
+
+def test_plot_draws_the_saved_covariances(data_dir, tmp_path):
+    from trackenv.commands.plot import _track_covariances
+
+    tracks = tmp_path / "tracks"
+    assert main(["track", "--data", str(data_dir), "--out", str(tracks),
+                 "--save-covariance"]) == 0
+    ids, cov = _track_covariances(tracks, "0001", 12)
+    assert len(ids) > 0 and cov.shape == (len(ids), 2, 2)
+    png = tmp_path / "cov.png"
+    assert main(["plot", "--data", str(data_dir), "--sequence", "0001", "--frame", "12",
+                 "--tracks", str(tracks), "--out", str(png)]) == 0
+    assert png.read_bytes()[:8] == PNG_SIGNATURE

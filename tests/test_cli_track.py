@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -17,6 +19,8 @@ from trackenv.data.v2v4real import (
     write_seqmap,
 )
 from trackenv.tracker import TrackerConfig
+
+PPO = Path(__file__).resolve().parents[1] / "checkpoints" / "v2v4real_ppo.pt"
 
 
 def _table(rng, n_frames, *, offset=0.0):
@@ -156,3 +160,37 @@ def test_reference_files_equal_line_for_line(v2v4real, tmp_path, name):
     assert len(reference) == 9
     for path in reference:
         assert (tmp_path / path.name).read_bytes() == path.read_bytes(), path.name
+
+
+@pytest.mark.parametrize("preset", ["ab3dmot", "dmstrack"])
+def test_save_covariance_row_for_row_with_the_result_files(layout, preset):
+    root, cavs, entries = layout
+    dets = [cavs["ego"]] if preset == "ab3dmot" else [cavs["ego"], cavs["1"]]
+    out = root / preset
+    assert cli.main(["track", "--preset", preset, "--detections", *map(str, dets),
+                     "--out", str(out), "--save-covariance"]) == 0
+    p0 = TrackerConfig.preset(preset).p0_diag
+    p0_xz = np.diag([p0[0], p0[2]])
+    for e in entries:
+        table = read_tracking(out / f"{e.name}.txt")
+        with np.load(out / f"{e.name}.npz") as z:
+            np.testing.assert_array_equal(z["frame"], table.frame)
+            np.testing.assert_array_equal(z["track_id"], table.track_id)
+            cov = z["P_xz"]
+        assert cov.shape == (len(table), 2, 2)
+        np.testing.assert_allclose(cov, cov.transpose(0, 2, 1), atol=1e-12)
+        assert (np.linalg.eigvalsh(cov) > 0).all()
+        first = cov[table.frame == e.first]  # the first frame's boxes are births
+        assert len(first) > 0
+        if preset == "ab3dmot":  # one CAV: a birth's P is P0
+            np.testing.assert_allclose(first, np.broadcast_to(p0_xz, first.shape), rtol=1e-6)
+        else:  # CAV 1 may update a track the receiver created: P <= P0
+            assert (np.linalg.eigvalsh(p0_xz - first) >= -1e-6).all()
+
+
+def test_save_covariance_needs_the_constant_covariance(layout, capsys):
+    root, cavs, _ = layout
+    assert cli.main(["track", "--detections", str(cavs["ego"]), str(cavs["1"]), "--out",
+                     str(root / "o"), "--save-covariance", "--policy", str(PPO)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--save-covariance needs the constant covariance" in err

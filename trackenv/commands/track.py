@@ -13,6 +13,7 @@ the fly (the package's embedded default, no files needed); it then also evaluate
 against the scenario's labels and prints the metrics table (``reference`` and ``strict``).
 ``--covariance oracle`` (synthetic data only) gives each detection its true noise std as ``R``
 and ``P0`` (:func:`trackenv.data.synthetic.oracle_residuals`) instead of the preset's constants.
+``--save-covariance`` also writes each box's position covariance (:mod:`.covariance`).
 
 The work is done by :func:`track_to_folder`; :func:`run` only parses (options are added in
 :func:`add_arguments` and turned into arguments of the functions below).
@@ -105,6 +106,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--covariance", choices=COVARIANCES, default="constant",
                         help="constant (the preset's R and P0) or oracle: each detection's true"
                              " noise std as R and P0 (synthetic data only; preset dmstrack)")
+    parser.add_argument("--save-covariance", action="store_true",
+                        help="also write NNNN.npz beside each result file: frame, track_id and"
+                             " P_xz (N, 2, 2), each box's ground-plane position covariance"
+                             " (drawn by trackenv plot; constant covariance only)")
 
 
 def default_preset(num_folders: int) -> str:
@@ -262,9 +267,16 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
         raise ValueError("--covariance oracle needs the dmstrack preset")
     if args.num_envs is not None and (args.batch or oracle is not None):
         raise ValueError("--num-envs excludes --batch and --covariance oracle (one batch)")
+    if args.save_covariance and residual_fn is not None:
+        raise ValueError("--save-covariance needs the constant covariance (no --policy or"
+                         " --covariance oracle)")
     # the oracle indexes the sequences of one batch
     result = track_to_folder(args.detections, args.out, config, seqmap,
                              batch=args.batch or oracle is not None, num_envs=args.num_envs,
                              residual_fn=residual_fn)
+    if args.save_covariance:
+        from trackenv.commands.covariance import write_covariances
+
+        write_covariances(args.out, args.detections, seqmap, config, result.tables)
     print(summary(result))
     return 0
