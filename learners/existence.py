@@ -34,7 +34,7 @@ from trackenv.data.v2v4real import load_detection_folders, load_label_folder, re
 from trackenv.existence import FORMAT
 from trackenv.metrics import evaluate
 from trackenv.metrics.iou import iou_3d_matrix
-from trackenv.sequence import pad_detections, run_batch
+from trackenv.sequence import existence_rows, pad_detections, run_batch
 from trackenv.tracker import EXISTENCE_FEATURES, TrackerConfig, existence_probability
 
 __all__ = ["ExistenceConfig", "tp_labels", "fit_existence", "main"]
@@ -152,7 +152,7 @@ def run(config: ExistenceConfig, *, log=print) -> dict:
     labels = load_label_folder(Path(config.labels), seqmap)
     batch = pad_detections([(e, loaded[e.name]) for e in seqmap])
     tracker_config = config.tracker_config()
-    results, _, features = run_batch(batch, tracker_config, features=True)
+    results, _, features = run_batch(batch, tracker_config, collect=existence_rows)
     names = [e.name for e in seqmap]
     tables, phis = dict(zip(names, results, strict=True)), dict(zip(names, features, strict=True))
     tp = {n: tp_labels(t.frame, t.box3d, labels[n].frame, labels[n].box3d,

@@ -40,6 +40,8 @@ from trackenv.link import deliver_sequences
 __all__ = [
     "TYPE_NAMES",
     "track_table",
+    "existence_rows",
+    "covariance_rows",
     "TrackData",
     "TrackingRun",
     "pad_detections",
@@ -256,18 +258,21 @@ def _frame_inputs(data: TrackData, seqs: np.ndarray, t: int) -> TensorDict:
 
 def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
               residual_fn: ResidualFn | None = None, id_offset: int = 0,
-              progress: Callable[[int], None] | None = None, features: bool = False,
+              progress: Callable[[int], None] | None = None,
+              collect: Callable[[dict, dict], np.ndarray] | None = None,
               ego: np.ndarray | None = None):
     """Track ``sequences`` of ``data`` (indices, default all) as one batch of environments
     (inference, no gradients); returns ``(tables, ids_used)`` (one :class:`TrackTable` per
-    sequence, in the given order), and with ``features=True`` also one array ``(N, F)`` per
-    table: the :func:`trackenv.tracker.existence_features` of each output row (what an
-    existence model sees).
+    sequence, in the given order), and with ``collect`` also one array ``(N, ...)`` per table:
+    ``collect(bank, out) (B, K, ...)`` after each frame (the bank after the step and its output,
+    :func:`trackenv.tracker.step_bank`) at each output row's slot; e.g.
+    :func:`existence_rows` (what an existence model sees) or :func:`covariance_rows`.
 
     ``residual_fn(frame)`` (optional) maps a TensorDict with ``boxes (B, C, D, 7)``, ``score``,
     ``mask``, ``row``, ``frame (B,)`` (the sequence map's frame), ``seq (B,)`` (indices into
     ``data``) and ``t (B,)`` to residuals ``(B, C, D, 10)``. Sequence ``b``'s ids start at
-    ``config.first_id + id_offset +`` the ids of sequences ``0..b-1``. ``progress(n)`` is called
+    ``config.first_id + id_offset +`` the ids of sequences ``0..b-1`` (at ``config.first_id``
+    with ``config.sequence_ids``). ``progress(n)`` is called
     after each frame with the number of sequence frames it processed. ``ego (N, T, 5)``
     (optional, aligned with ``data``): the receiver's motion per frame
     (:mod:`trackenv.ego_motion`). The step runs on numpy arrays
@@ -298,8 +303,8 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
                                           age=None if age is None else age[t])
             env, slot = np.nonzero(out["emit"] & (t < num_frames)[:, None])
             if len(env):
-                phi = (tracker.existence_features(bank, out["alive"])[env, slot]
-                       if features else np.zeros((len(env), 0)))
+                phi = (collect(bank, out)[env, slot] if collect is not None
+                       else np.zeros((len(env), 0)))
                 chunks.append((np.full(len(env), t), env, out["box"][env, slot],
                                out["track_id"][env, slot], out["order"][env, slot],
                                out["score"][env, slot], out["extra"]["row"][env, slot], phi))
@@ -307,13 +312,28 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
                 progress(int((t < num_frames).sum()))
     created = bank["next_id"] - config.first_id
     offsets = id_offset + np.concatenate([[0], np.cumsum(created)[:-1]])
-    tables, phis = _tables(data, seqs, chunks, offsets, features)
-    if features:
+    if config.sequence_ids:
+        offsets = np.zeros_like(offsets)
+    tables, phis = _tables(data, seqs, chunks, offsets)
+    if collect is not None:
         return tables, int(created.sum()), phis
     return tables, int(created.sum())
 
 
-def _tables(data: TrackData, seqs, chunks, offsets, features: bool):
+def existence_rows(bank: dict, out: dict) -> np.ndarray:
+    """``collect`` of :func:`run_batch`: :func:`trackenv.tracker.existence_features` ``(B, K,
+    F)`` of the tracks alive in the frame."""
+    return tracker.existence_features(bank, out["alive"])
+
+
+def covariance_rows(bank: dict, out: dict) -> np.ndarray:
+    """``collect`` of :func:`run_batch`: the ground-plane ``(x, z)`` block ``(B, K, 2, 2)`` of
+    each track's covariance (posterior if updated in the frame, prior if coasting)."""
+    xz = [0, 2]
+    return tracker.covariance(bank)[:, :, xz][:, :, :, xz]
+
+
+def _tables(data: TrackData, seqs, chunks, offsets):
     """One :class:`TrackTable` (and feature array) per environment from the emitted rows:
     frame by frame, reverse creation order within a frame, as AB3DMOT writes them."""
     if chunks:
@@ -321,8 +341,7 @@ def _tables(data: TrackData, seqs, chunks, offsets, features: bool):
                                                     for v in zip(*chunks, strict=True))
     else:
         t = env = tid = order = row = np.zeros(0, dtype=np.int64)
-        box, score = np.zeros((0, 7)), np.zeros(0)
-        phi = np.zeros((0, len(tracker.EXISTENCE_FEATURES) if features else 0))
+        box, score, phi = np.zeros((0, 7)), np.zeros(0), np.zeros(0)
     tables, phis = [], []
     for b, seq in enumerate(seqs):
         sel = np.flatnonzero(env == b)

@@ -13,6 +13,7 @@ the fly (the package's embedded default, no files needed); it then also evaluate
 against the scenario's labels and prints the metrics table (``reference`` and ``strict``).
 ``--covariance oracle`` (synthetic data only) gives each detection its true noise std as ``R``
 and ``P0`` (:func:`trackenv.data.synthetic.oracle_residuals`) instead of the preset's constants.
+``--save-covariance`` also writes each box's position covariance (:mod:`.covariance`).
 
 The sequence map's last column is a last frame (V2V4Real) or a frame count (KITTI):
 ``--seqmap-last`` (default ``auto``, :mod:`trackenv.data.seqmap`); only the frames a sequence
@@ -157,6 +158,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--covariance", choices=COVARIANCES, default="constant",
                         help="constant (the preset's R and P0) or oracle: each detection's true"
                              " noise std as R and P0 (synthetic data only; preset dmstrack)")
+    parser.add_argument("--save-covariance", action="store_true",
+                        help="also write NNNN.npz beside each result file: frame, track_id and"
+                             " P_xz (N, 2, 2), each box's ground-plane position covariance"
+                             " (drawn by trackenv plot; constant covariance only)")
 
 
 def default_preset(num_folders: int) -> str:
@@ -277,9 +282,9 @@ def write_default_scenario(out, *, seed: int) -> Path:
 def evaluate_and_print(out, labels) -> None:
     from trackenv.metrics import evaluate_folders, format_table
 
-    for protocol in ("reference", "strict"):
-        table = format_table(evaluate_folders(out, labels, protocol=protocol)).splitlines()
-        print("\n".join(table if protocol == "reference" else table[1:]))
+    # one table: the rows share the column widths
+    print(format_table({p: evaluate_folders(out, labels, protocol=p)
+                        for p in ("reference", "strict")}))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -365,6 +370,10 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
         raise ValueError("--covariance oracle and --category are exclusive")
     if args.num_envs is not None and (args.batch or oracle is not None):
         raise ValueError("--num-envs excludes --batch and --covariance oracle (one batch)")
+    if args.save_covariance and (residual_fn is not None or links is not None
+                                 or ego is not None or args.category is not None):
+        raise ValueError("--save-covariance needs the constant covariance and a plain run (no"
+                         " --policy, --covariance oracle, link, --poses or --category)")
     next_id = config.first_id
     for category in categories:
         cfg = config if category is None else category_config(category, config)
@@ -376,6 +385,10 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
                                  residual_fn=residual_fn, ego=ego, links=links,
                                  link_seed=args.seed,
                                  types=None if category is None else [DETECTION_TYPE[category]])
+        if args.save_covariance:
+            from trackenv.commands.covariance import write_covariances
+
+            write_covariances(args.out, args.detections, seqmap, config, result.tables)
         if category is not None:
             print(f"category {category}: {out}, ids from {next_id} ({result.ids_used} created)")
         next_id += result.ids_used
