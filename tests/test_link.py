@@ -91,6 +91,20 @@ def test_delivery_delays_and_drops_messages_and_counts_what_arrived(cavs):
     np.testing.assert_array_equal(got.box3d, table.box3d[table.frame < 27])
 
 
+def test_delayed_boxes_move_into_the_receivers_frame_at_arrival():
+    rng = np.random.default_rng(6)
+    table = _table(rng, 20)
+    cfg, gen = LinkConfig(latency_ms=200), (lambda: link.link_rng(0, "s", 1))
+    plain, _ = link.deliver(table, 0, 20, cfg, gen())
+    still, _ = link.deliver(table, 0, 20, cfg, gen(), poses=np.zeros((20, 4)))
+    np.testing.assert_array_equal(still.box3d, plain.box3d)
+    poses = np.zeros((20, 4))
+    poses[:, 0] = np.arange(20) * 0.5  # the receiver drives +0.5 m per frame along x
+    moved, age = link.deliver(table, 0, 20, cfg, gen(), poses=poses)
+    np.testing.assert_allclose(moved.box3d[:, 3], plain.box3d[:, 3] - 0.5 * age)  # x, file order
+    np.testing.assert_allclose(moved.box3d[:, [4, 5, 6]], plain.box3d[:, [4, 5, 6]])
+
+
 @pytest.mark.parametrize("p, burst", [(0.3, 1.0), (0.3, 5.0), (0.1, 3.0)])
 def test_loss_models_reach_their_rate_and_burst_length(p, burst):
     model = "bernoulli" if burst == 1.0 else "gilbert_elliott"
