@@ -9,7 +9,6 @@ data:
   synth_test_seed: 1000
   synth_test_sequences: 4
   synth_frames: 150
-  use_poses: true
 net:
   num_cavs: 2
   use_positional: true
@@ -30,8 +29,8 @@ weight_decay: 0.00001
 grad_clip: 1.0
 gate: 2.0
 seed: 0
-filter:
-  capacity: 384  # track slots per lane: the calibrated generator needs > 192
+tracker:          # as a run config (trackenv track --config): preset, overrides, existence
+  preset: dmstrack  # the track bank grows as needed (capacity is only the initial slots)
 select: amota
 protocol: reference
 out_dir: runs/supervised_synthetic

@@ -4,15 +4,11 @@
 # epoch 6 chosen by validation recall (0.8583; constant covariance 0.8543).
 data:
   source: v2v4real
-  detections:
-    - ../shared/data/v2v4real/detections/pointpillars/train/ego
-    - ../shared/data/v2v4real/detections/pointpillars/train/1
-  labels: ../shared/data/v2v4real/labels/train
+  root: ../shared/data/v2v4real  # detections/pointpillars/<split>/{ego,1}, labels/<split>
+  split: train
+  cavs: [ego, "1"]
   val_sequences: ["0001", "0009", "0016", "0022", "0028"]
-  test_detections:
-    - ../shared/data/v2v4real/detections/pointpillars/test/ego
-    - ../shared/data/v2v4real/detections/pointpillars/test/1
-  test_labels: ../shared/data/v2v4real/labels/test
+  test_split: test  # only read by --report
 net:
   num_cavs: 2
   use_positional: true
@@ -32,6 +28,8 @@ weight_decay: 0.00001
 grad_clip: 1.0
 gate: 2.0
 seed: 0
+tracker:  # as a run config (trackenv track --config): preset, overrides, existence
+  preset: dmstrack
 select: recall
 protocol: reference
 out_dir: runs/supervised_v2v4real

@@ -47,10 +47,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import torch
 import yaml
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.collectors import Collector
@@ -64,17 +63,22 @@ from learners.common import (
     progress,
     save_checkpoint,
 )
+from learners.sets import DataConfig as PGDataConfig
+from learners.sets import (
+    EvalSet,
+    evaluate_policy,
+    load_sets,
+    subset,
+    track_policy,
+)
+from learners.sets import save_policy_file as save_pg_policy
 from trackenv import core
 from trackenv.config import from_dict, load_config, to_dict
-from trackenv.data.v2v4real import SeqMapEntry, TrackTable, load_label_folder
 from trackenv.envs.torchrl_env import TrackEnv
 from trackenv.features import POS_DIM, extra_dim, extra_features
-from trackenv.metrics import evaluate
 from trackenv.policy import (
-    CHECKPOINT_FORMAT,
     CovarianceNet,
     CovarianceNetConfig,
-    covariance_module,
     gaussian_policy,
     load_policy,
 )
@@ -106,40 +110,6 @@ _EPS = 1e-8
 
 
 # ----------------------------------------------------------------------------------- configs
-
-
-@dataclass(frozen=True)
-class PGDataConfig:
-    """Where the data comes from.
-
-    ``source``: ``"synthetic"`` (training: ``synth_sequences`` of seed ``synth_seed``;
-    held-out: ``synth_val_sequences`` of seed ``synth_seed + 1``; reported: ``synth_test_sequences``
-    of ``synth_test_seed``, split ``test``; each ``synth_frames`` long) or ``"v2v4real"``
-    (``root``'s ``split`` split, ``val_sequences`` held out for evaluation; ``test_split`` only
-    reported).
-    """
-
-    source: str = "synthetic"
-    root: str = ""
-    split: str = "train"
-    cavs: tuple[str, ...] = ("ego", "1")
-    detector: str = "pointpillars"
-    val_sequences: tuple[str, ...] = ()
-    test_split: str = "test"
-    synth_seed: int = 0
-    synth_sequences: int = 4
-    synth_val_sequences: int = 2
-    synth_test_seed: int = 1000
-    synth_test_sequences: int = 4
-    synth_frames: int = 150
-
-    def __post_init__(self):
-        if self.source not in ("synthetic", "v2v4real"):
-            raise ValueError(f"source must be 'synthetic' or 'v2v4real', got {self.source!r}")
-        if self.source == "v2v4real" and not self.root:
-            raise ValueError("source 'v2v4real' needs root (the folder with detections/, labels/)")
-        if min(self.synth_sequences, self.synth_val_sequences, self.synth_frames) < 1:
-            raise ValueError("synthetic sequence counts and frames must be >= 1")
 
 
 @dataclass(frozen=True)
@@ -231,82 +201,6 @@ class PGConfig:
                               else action_scale,
                               detection_reward=self.detection_reward
                               if self.credit == "detection" else None)
-
-
-# ----------------------------------------------------------------------------------- data
-
-
-@dataclass(frozen=True)
-class EvalSet:
-    """Sequences evaluated as a whole: ``data``, their ``labels`` and ``seqmap``; ``oracle``
-    the true residuals ``s (N, T, C, D, 10)`` where the data is synthetic, else None."""
-
-    data: core.TrackData
-    labels: dict[str, TrackTable]
-    seqmap: tuple[SeqMapEntry, ...]
-    oracle: torch.Tensor | None = None
-
-
-def subset(data: core.TrackData, names) -> core.TrackData:
-    """The sequences of ``data`` named ``names`` (in ``data``'s order)."""
-    wanted = set(names)
-    missing = sorted(wanted - set(data.names))
-    if missing:
-        raise ValueError(f"sequence {missing[0]!r} is not in the data")
-    idx = [i for i, n in enumerate(data.names) if n in wanted]
-    t = torch.as_tensor(idx)
-    tensors = {f: getattr(data, f)[t] for f in ("length", "boxes", "score", "det_mask", "row",
-                                                 "pose", "pose_valid", "gt_boxes", "gt_mask")}
-    return dataclasses.replace(
-        data, entries=tuple(data.entries[i] for i in idx),
-        tables=tuple(data.tables[i] for i in idx),
-        bev=None if data.bev is None else data.bev[t], **tensors)
-
-
-def _synthetic_set(d: PGDataConfig, *, seed: int, sequences: int, split: str) -> EvalSet:
-    from trackenv.data import synthetic
-
-    scen = synthetic.generate(synthetic.SynthConfig.default(sequences=sequences,
-                                                            frames=d.synth_frames),
-                              seed=seed, split=split)
-    data = core.from_scenario(scen)
-    oracle = torch.zeros(data.boxes.shape[:-1] + (core.ACTION_DIM,), dtype=torch.float64)
-    for i, s in enumerate(scen.sequences):
-        table = torch.from_numpy(np.concatenate(
-            [synthetic.oracle_residuals(c.noise_std) for c in s.cav]))
-        row = data.row[i]
-        ok = row >= 0
-        oracle[i][ok] = table[row[ok]]
-    return EvalSet(data, dict(scen.labels), tuple(scen.seqmap), oracle)
-
-
-def _v2v4real_set(d: PGDataConfig, split: str, names=None) -> EvalSet:
-    data = core.load_v2v4real(d.root, split=split, cavs=d.cavs, detector=d.detector)
-    if names is not None:
-        data = subset(data, names)
-    labels = load_label_folder(Path(d.root) / "labels" / split, list(data.entries))
-    return EvalSet(data, labels, data.entries)
-
-
-def load_sets(d: PGDataConfig, *, test: bool = False):
-    """``(train_data, val_set, test_set)``; ``test_set`` is None unless ``test``."""
-    if d.source == "synthetic":
-        train = _synthetic_set(d, seed=d.synth_seed, sequences=d.synth_sequences, split="train")
-        val = _synthetic_set(d, seed=d.synth_seed + 1, sequences=d.synth_val_sequences,
-                             split="train")
-        tst = (_synthetic_set(d, seed=d.synth_test_seed, sequences=d.synth_test_sequences,
-                              split="test") if test else None)
-        return train.data, val, tst
-    full = core.load_v2v4real(d.root, split=d.split, cavs=d.cavs, detector=d.detector)
-    held = set(d.val_sequences)
-    train = subset(full, [n for n in full.names if n not in held])
-    val = None
-    if held:
-        data = subset(full, sorted(held))
-        val = EvalSet(data, load_label_folder(Path(d.root) / "labels" / d.split,
-                                              list(data.entries)), data.entries)
-    tst = _v2v4real_set(d, d.test_split) if test else None
-    return train, val, tst
 
 
 # ----------------------------------------------------------------------------------- modules
@@ -432,49 +326,6 @@ def build_agent(config: PGConfig):
     else:
         value = value_module(ValueNet(config.value_hidden, time_scale=config.time_scale))
     return net, actor, value, action_scale
-
-
-def _oracle_policy(es: EvalSet, action_scale: float):
-    """Actions ``s / action_scale`` of the true residuals; valid for rollouts of all of
-    ``es.data``'s sequences as one batch in order (environment ``b`` runs sequence ``b``)."""
-    seq = torch.arange(es.data.num_sequences)
-
-    def policy(obs: TensorDictBase) -> TensorDictBase:
-        t = torch.minimum(obs["t"], es.data.length - 1)
-        a = (es.oracle[seq, t] / action_scale).clamp(-1.0, 1.0).to(obs["boxes"].dtype)
-        return TensorDict(action=torch.where(obs["det_mask"].unsqueeze(-1), a, 0.0),
-                          batch_size=obs.batch_size)
-
-    return policy
-
-
-def track_policy(es: EvalSet, net: CovarianceNet | None, *, config: core.EnvConfig,
-                 oracle: bool = False) -> dict[str, TrackTable]:
-    """Whole-sequence tracking of ``es`` with the network's deterministic action ``tanh(z)``
-    (``net``), the constant covariance (``net`` None) or the true residuals (``oracle``)."""
-    cfg = dataclasses.replace(config, window=None)
-    if oracle:
-        if es.oracle is None:
-            raise ValueError("this data has no oracle residuals (synthetic only)")
-        policy = _oracle_policy(es, cfg.action_scale)
-    else:
-        policy = None if net is None else covariance_module(net.eval())
-    return core.rollout_tracks(es.data.to(cfg.torch_dtype), config=cfg, policy=policy)
-
-
-def evaluate_policy(es: EvalSet, net: CovarianceNet | None, *, config: core.EnvConfig,
-                    protocol: str = "reference", oracle: bool = False) -> dict:
-    """The metrics of :func:`track_policy`'s tables under ``protocol``."""
-    tables = track_policy(es, net, config=config, oracle=oracle)
-    return evaluate(tables, es.labels, list(es.seqmap), protocol=protocol)
-
-
-def save_pg_policy(path, net: CovarianceNet, *, action_scale: float, extra=None) -> None:
-    """The policy file (:func:`trackenv.policy.load_policy` reads it) with ``action_scale``."""
-    payload = {"format": CHECKPOINT_FORMAT, "config": to_dict(net.config),
-               "state_dict": net.state_dict(), "action_scale": float(action_scale),
-               **(extra or {})}
-    atomic_torch_save(payload, path)
 
 
 # ----------------------------------------------------------------------------------- loop

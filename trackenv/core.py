@@ -129,7 +129,9 @@ class EnvConfig:
     ``detection_reward``: None, or add each detection's reward to the observation
     (``detection_reward``, ``detection_scored``; module docstring): ``"error"`` (minus the
     regression error of the track it updated) or ``"iou"`` (that track's 3D IoU with its
-    ground truth).
+    ground truth). ``tracker``: a full tracker configuration (every option; e.g. a run
+    config's preset with overrides) used instead of ``preset`` (``dtype``, when given, still
+    overrides its dtype).
     """
 
     preset: str = "dmstrack"
@@ -139,6 +141,7 @@ class EnvConfig:
     dtype: str | None = None
     use_bev: bool = True
     detection_reward: str | None = None
+    tracker: tracker.TrackerConfig | None = None
 
     def __post_init__(self):
         tracker.TrackerConfig.preset(self.preset)
@@ -153,10 +156,16 @@ class EnvConfig:
                              f"{self.detection_reward!r}")
         if self.dtype is not None and self.dtype not in _DTYPES:
             raise ValueError(f"dtype must be None or one of {sorted(_DTYPES)}, got {self.dtype!r}")
+        if self.tracker is not None and not isinstance(self.tracker, tracker.TrackerConfig):
+            raise ValueError(f"tracker must be None or a TrackerConfig, got {self.tracker!r}")
+        if self.tracker is not None and self.dtype not in (None, self.tracker.dtype):
+            object.__setattr__(self, "tracker", self.tracker.replace(dtype=self.dtype))
 
     def tracker_config(self) -> tracker.TrackerConfig:
-        """The tracker's configuration (the preset, with ``dtype`` when given)."""
-        return _tracker_config(self.preset, self.dtype)
+        """The tracker's configuration (``tracker`` or the preset, with ``dtype`` when given)."""
+        if self.tracker is None:
+            return _tracker_config(self.preset, self.dtype)
+        return self.tracker
 
     @property
     def torch_dtype(self) -> torch.dtype:
