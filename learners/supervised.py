@@ -271,6 +271,11 @@ def _score(metrics: dict, select: str) -> tuple[float, float]:
     return float(metrics["Recall"]), float(metrics["AMOTA"])
 
 
+def _plain(metrics: dict) -> dict:
+    """The metrics as Python numbers (a checkpoint's ``extra`` loads with ``weights_only``)."""
+    return {k: (v.item() if isinstance(v, np.generic) else v) for k, v in metrics.items()}
+
+
 def _val_record(metrics: dict) -> dict:
     keys = ("AMOTA", "AMOTP", "sAMOTA", "MOTA", "MOTP", "Recall", "TP", "FP", "FN", "IDS",
             "num_recall_points")
@@ -289,7 +294,7 @@ def _first_record(val, env, config: SupervisedConfig, out: Path, net, log) -> tu
     rec = {"epoch": 0, "train_loss": float("nan"), **_val_record(metrics), "seconds": 0.0}
     best = {"epoch": 0, "score": (-math.inf, -math.inf), "metrics": {}}
     if metrics:
-        best = {"epoch": 0, "score": _score(metrics, config.select), "metrics": metrics}
+        best = {"epoch": 0, "score": _score(metrics, config.select), "metrics": _plain(metrics)}
         save_policy_file(out / "best_policy.pt", net, action_scale=config.action_scale)
     log(f"epoch 0 (constant covariance): val AMOTA {rec['val_amota']:.4f}, recall "
         f"{rec['val_recall']:.4f}")
@@ -343,7 +348,7 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
             _save_epoch_policy(out, f"policies/epoch{epoch:03d}.pt", net, config, epoch)
             score = _score(metrics, config.select)
             if score > tuple(best["score"]):
-                best = {"epoch": epoch, "score": score, "metrics": metrics}
+                best = {"epoch": epoch, "score": score, "metrics": _plain(metrics)}
                 _save_epoch_policy(out, "best_policy.pt", net, config, epoch)
         runlog.append(rec)
         save_checkpoint(out / "last.pt", epoch=epoch, modules={"net": net},
