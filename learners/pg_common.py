@@ -3,13 +3,15 @@
 - :class:`PGConfig`: one frozen config for both (``configs/{ppo,reinforce}_*.yaml``);
 - :func:`load_sets`: the training :class:`trackenv.core.TrackData` and the held-out
   :class:`EvalSet` (synthetic: other seeds; V2V4Real: held-out TRAIN sequences; the test split
-  is only reported, never used for a choice);
+  is only reported, never used for a choice); with :func:`evaluate_policy`, :func:`subset`,
+  :data:`PGDataConfig` and :func:`save_pg_policy` these live in :mod:`learners.sets`, shared
+  with the supervised learner, and are re-exported here;
 - :class:`ValueNet`: the critic, a small MLP on a per-environment summary of the observation;
 - :func:`build_agent`: the Gaussian policy around the covariance network (optionally initialised
   from a supervised policy file) and the value module;
 - :func:`evaluate_policy`: AMOTA of the deterministic policy (the mode) over whole sequences,
   through :func:`trackenv.core.rollout_tracks` (the env's own tracker), or of the constant /
-  oracle covariance;
+  oracle covariance (:mod:`learners.sets`);
 - :func:`run`: the training loop (``torchrl.collectors.Collector`` on ``TrackEnv`` with ``B``
   environments, ``torchrl.objectives.value.GAE``, a per-algorithm update), with atomic
   checkpoints, ``--resume``, ``RunLog`` JSON/CSV and a learning-curve PNG.

@@ -60,7 +60,6 @@ from learners.sets import (
     DataConfig,
     EvalSet,
     TrackerSpec,
-    blanked,
     evaluate_policy,
     load_eval_sets,
     save_policy_file,
@@ -68,13 +67,14 @@ from learners.sets import (
 from learners.supervised_nll import detection_pool, freeze_velocity, nll_epoch
 from trackenv import core
 from trackenv.config import load_config, to_dict
-from trackenv.policy import CovarianceNet, CovarianceNetConfig, covariance_module, load_policy
+from trackenv.policy import CovarianceNet, CovarianceNetConfig, load_policy
 
 __all__ = [
     "SupervisedConfig",
     "load_data",
     "segments",
     "epoch_episodes",
+    "packed_policy",
     "train_epoch",
     "train",
     "report",
@@ -204,6 +204,37 @@ def _zero_action(obs: TensorDict) -> TensorDict:
                       batch_size=obs.batch_size)
 
 
+def packed_policy(net: CovarianceNet, blank=()):
+    """The deterministic policy ``action = tanh(net(obs))`` of
+    :func:`trackenv.policy.covariance_module` (0 at padded detections), with the network run on
+    the valid detections only: per CAV ``c`` its ``N_c`` valid entries of all environments are
+    packed into row ``c`` of a ``(1, C, max N_c)`` observation and the output is scattered back
+    (padding is most of a ``(B, C, D)`` observation). Entries named in ``blank`` are zeroed."""
+
+    def policy(obs: TensorDict) -> TensorDict:
+        mask = obs["det_mask"]
+        b, c, d = mask.shape
+        flat = mask.transpose(0, 1).reshape(c, b * d)  # (C, B D)
+        cav, col = torch.nonzero(flat, as_tuple=True)
+        rank = (torch.cumsum(flat, 1) - 1)[cav, col]
+        width = max(int(flat.sum(1).max()), 1)
+        packed = {"det_mask": torch.zeros((1, c, width), dtype=torch.bool).index_put(
+            (cav * 0, cav, rank), torch.tensor(True))}
+        for key in net.config.in_keys:
+            if key == "det_mask":
+                continue
+            v = torch.zeros_like(obs[key]) if key in blank else obs[key]
+            v = v.transpose(0, 1).reshape((c, b * d) + v.shape[3:])
+            packed[key] = v.new_zeros((1, c, width) + v.shape[2:]).index_put(
+                (cav * 0, cav, rank), v[cav, col])
+        z = net(*(packed[k] for k in net.config.in_keys))[0, cav, rank]  # (N, 10)
+        out = z.new_zeros((c, b * d, core.ACTION_DIM)).index_put((cav, col), torch.tanh(z))
+        action = out.reshape(c, b, d, core.ACTION_DIM).transpose(0, 1)
+        return TensorDict(action=action, batch_size=obs.batch_size)
+
+    return policy
+
+
 def _descend(loss: torch.Tensor, net: CovarianceNet, optimizer: torch.optim.Optimizer,
              grad_clip: float) -> None:
     """One optimiser step on ``loss``: gradients clipped to norm ``grad_clip``."""
@@ -249,7 +280,7 @@ def train_epoch(net: CovarianceNet | None, optimizer: torch.optim.Optimizer | No
     losses, n_steps, start = [], 0, time.perf_counter()
     if net is not None:
         net.train(optimizer is not None)
-    policy = _zero_action if net is None else blanked(covariance_module(net), config.blank_inputs)
+    policy = _zero_action if net is None else packed_policy(net, config.blank_inputs)
     with torch.set_grad_enabled(optimizer is not None):
         for episodes in batches:
             for loss, steps, paired in _windows(policy, data, episodes, env, config.window):

@@ -13,7 +13,14 @@ from tensordict import TensorDict
 
 from learners.common import load_checkpoint
 from learners.sets import DataConfig, TrackerSpec, evaluate_policy, load_eval_sets
-from learners.supervised import SupervisedConfig, epoch_episodes, main, train, train_epoch
+from learners.supervised import (
+    SupervisedConfig,
+    epoch_episodes,
+    main,
+    packed_policy,
+    train,
+    train_epoch,
+)
 from learners.supervised_nll import detection_pool, freeze_velocity, nll_epoch
 from trackenv import core
 from trackenv.data.v2v4real import (
@@ -130,6 +137,31 @@ def test_loss_is_minus_the_envs_summed_reward(tiny, tmp_path):
     assert abs(learned["train_loss"] - sum(windows) / len(windows)) < 1e-9
     constant = train_epoch(None, None, data, config, epoch=1, env=env)["train_loss"]
     assert abs(constant - learned["train_loss"]) > 1e-3  # the residuals do change the loss
+
+
+def test_packed_policy_equals_the_covariance_module(tiny, tmp_path):
+    """The training policy (network on the valid detections only) gives the evaluation policy's
+    actions, gradients included, and blanks what it is told to."""
+    config = _config(tmp_path)
+    data = tiny[0].data.to(torch.float64)
+    env = dataclasses.replace(config.env_config(), dtype="float64")
+    _, obs = core.reset(data, epoch_episodes(data, config, epoch=1)[0], config=env)
+    mask = obs["det_mask"].clone()
+    mask[0, 1] = False  # padding: environment 0 sees nothing from CAV 1, environment 1 ...
+    mask[1, 0, 2] = False  # ... two detections from the ego
+    obs["det_mask"] = mask
+    net = _perturbed_net(config).double()
+    packed = packed_policy(net)(obs)["action"]
+    full = covariance_module(net)(obs.clone())["action"]
+    assert bool(obs["det_mask"].any()) and not bool(obs["det_mask"].all())
+    torch.testing.assert_close(packed, full, rtol=0, atol=1e-12)
+    g_packed, = torch.autograd.grad(packed.sum(), net.heads[0].mlp[-1].bias)
+    g_full, = torch.autograd.grad(full.sum(), net.heads[0].mlp[-1].bias)
+    torch.testing.assert_close(g_packed, g_full, rtol=0, atol=1e-10)
+    blank = obs.clone()
+    blank["score"] = torch.zeros_like(obs["score"])
+    torch.testing.assert_close(packed_policy(net, ("score",))(obs)["action"],
+                               covariance_module(net)(blank)["action"], rtol=0, atol=1e-12)
 
 
 def test_a_covariance_trains_through_the_strict_configuration(tmp_path):
