@@ -83,7 +83,7 @@ def main() -> None:
     unknown = sorted(set(names) - set(ROWS))
     if unknown:
         raise SystemExit(f"unknown row {unknown[0]!r}; rows: {', '.join(ROWS)}")
-    data = load_data(base)
+    data = load_data(base, test=True)  # the reported split: each run of this bench reads it
     runs = Path(args.runs)
     runs.mkdir(parents=True, exist_ok=True)
 
