@@ -63,10 +63,12 @@ from learners.sets import (
     evaluate_policy,
     load_eval_sets,
     save_policy_file,
+    track_policy,
 )
 from learners.supervised_nll import detection_pool, freeze_velocity, nll_epoch
 from trackenv import core
 from trackenv.config import load_config, to_dict
+from trackenv.metrics import evaluate
 from trackenv.policy import CovarianceNet, CovarianceNetConfig, load_policy
 
 __all__ = [
@@ -302,11 +304,6 @@ def _score(metrics: dict, select: str) -> tuple[float, float]:
     return float(metrics["Recall"]), float(metrics["AMOTA"])
 
 
-def _plain(metrics: dict) -> dict:
-    """The metrics as Python numbers (a checkpoint's ``extra`` loads with ``weights_only``)."""
-    return {k: (v.item() if isinstance(v, np.generic) else v) for k, v in metrics.items()}
-
-
 def _val_record(metrics: dict) -> dict:
     keys = ("AMOTA", "AMOTP", "sAMOTA", "MOTA", "MOTP", "Recall", "TP", "FP", "FN", "IDS",
             "num_recall_points")
@@ -325,11 +322,39 @@ def _first_record(val, env, config: SupervisedConfig, out: Path, net, log) -> tu
     rec = {"epoch": 0, "train_loss": float("nan"), **_val_record(metrics), "seconds": 0.0}
     best = {"epoch": 0, "score": (-math.inf, -math.inf), "metrics": {}}
     if metrics:
-        best = {"epoch": 0, "score": _score(metrics, config.select), "metrics": _plain(metrics)}
+        best = {"epoch": 0, "score": _score(metrics, config.select), "metrics": metrics}
         save_policy_file(out / "best_policy.pt", net, action_scale=config.action_scale)
     log(f"epoch 0 (constant covariance): val AMOTA {rec['val_amota']:.4f}, recall "
         f"{rec['val_recall']:.4f}")
     return rec, best
+
+
+def _resume(out: Path, net, optimizer, log) -> tuple[RunLog | None, dict | None, int]:
+    """``(runlog, best, first epoch)`` from ``out/last.pt`` (:func:`learners.common.
+    load_checkpoint`); ``(None, None, 1)`` when there is none yet."""
+    if not (out / "last.pt").is_file():
+        return None, None, 1
+    payload = load_checkpoint(out / "last.pt", modules={"net": net},
+                              optimizers={"adam": optimizer})
+    log(f"resumed after epoch {payload['epoch']}")
+    return (RunLog(out / "log", payload["history"]), payload["extra"]["best"],
+            payload["epoch"] + 1)
+
+
+def _validate(rec: dict, best: dict, val: EvalSet, env, net, config: SupervisedConfig,
+              out: Path) -> dict:
+    """Validation metrics of the epoch into ``rec``, its policy file, and the new ``best``
+    (its policy copied to ``best_policy.pt`` when it beats ``best``)."""
+    epoch, t0 = rec["epoch"], time.perf_counter()
+    metrics = evaluate_policy(val, net, config=env, protocol=config.protocol,
+                              blank=config.blank_inputs)
+    rec.update(_val_record(metrics), val_seconds=time.perf_counter() - t0)
+    _save_epoch_policy(out, f"policies/epoch{epoch:03d}.pt", net, config, epoch)
+    score = _score(metrics, config.select)
+    if score > tuple(best["score"]):
+        best = {"epoch": epoch, "score": score, "metrics": metrics}
+        _save_epoch_policy(out, "best_policy.pt", net, config, epoch)
+    return best
 
 
 def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None = None,
@@ -350,17 +375,9 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
         freeze_velocity(net)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr,
                                  weight_decay=config.weight_decay)
-    runlog = RunLog(out / "log")
-    best = {"epoch": 0, "score": (-math.inf, -math.inf), "metrics": {}}
-    first = 1
-    if resume and (out / "last.pt").is_file():
-        payload = load_checkpoint(out / "last.pt", modules={"net": net},
-                                  optimizers={"adam": optimizer})
-        runlog = RunLog(out / "log", payload["history"])
-        best = payload["extra"]["best"]
-        first = payload["epoch"] + 1
-        log(f"resumed after epoch {payload['epoch']}")
-    if first == 1 and not runlog.records:
+    runlog, best, first = _resume(out, net, optimizer, log) if resume else (None, None, 1)
+    if runlog is None:
+        runlog = RunLog(out / "log")
         rec, best = _first_record(val, env, config, out, net, log)
         runlog.append(rec)
     pool = (detection_pool(train_set, env, gate=config.gate) if config.loss == "nll" else None)
@@ -372,15 +389,7 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
         net.eval()
         rec = {"epoch": epoch, **stats}
         if val is not None:
-            t0 = time.perf_counter()
-            metrics = evaluate_policy(val, net, config=env, protocol=config.protocol,
-                                      blank=config.blank_inputs)
-            rec.update(_val_record(metrics), val_seconds=time.perf_counter() - t0)
-            _save_epoch_policy(out, f"policies/epoch{epoch:03d}.pt", net, config, epoch)
-            score = _score(metrics, config.select)
-            if score > tuple(best["score"]):
-                best = {"epoch": epoch, "score": score, "metrics": _plain(metrics)}
-                _save_epoch_policy(out, "best_policy.pt", net, config, epoch)
+            best = _validate(rec, best, val, env, net, config, out)
         runlog.append(rec)
         save_checkpoint(out / "last.pt", epoch=epoch, modules={"net": net},
                         optimizers={"adam": optimizer}, history=runlog.records,
@@ -420,9 +429,10 @@ def report(config: SupervisedConfig, policy_path=None, *, data: EvalSet | None =
                            tuple(payload.get("blank_inputs", ())), False)
     rows: dict[str, dict] = {}
     for name, (net, scale, blank, oracle) in runs.items():
-        env = config.env_config(scale)
-        rows[name] = {proto: {k: m[k] for k in REPORT_KEYS} for proto, m in (
-            (p, evaluate_policy(test, net, config=env, protocol=p, oracle=oracle, blank=blank))
+        tables = track_policy(test, net, config=config.env_config(scale), oracle=oracle,
+                              blank=blank)
+        rows[name] = {p: {k: m[k] for k in REPORT_KEYS} for p, m in (
+            (p, evaluate(tables, test.labels, list(test.seqmap), protocol=p))
             for p in ("reference", "strict"))}
     return rows
 
