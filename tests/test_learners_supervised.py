@@ -249,6 +249,19 @@ def test_config_rejects_bad_values():
         core.EnvConfig(tracker="dmstrack")
 
 
+def test_env_config_takes_a_full_tracker_config():
+    """``core.EnvConfig(tracker=...)``: the run's TrackerConfig (every option) replaces the
+    preset; ``dtype`` still overrides its dtype."""
+    spec = TrackerSpec(overrides={"min_hits": 0, "birth_score": 0.2}, existence=EXISTENCE)
+    env = core.EnvConfig(tracker=spec.tracker_config(), dtype="float64")
+    cfg = env.tracker_config()
+    assert (cfg.min_hits, cfg.birth_score, cfg.dtype) == (0, 0.2, "float64")
+    assert cfg.existence == spec.tracker_config().existence != ()
+    assert env.torch_dtype == torch.float64
+    assert core.EnvConfig().tracker_config() == core.EnvConfig(
+        tracker=TrackerSpec().tracker_config()).tracker_config()
+
+
 def test_cli_trains_one_epoch_and_rejects_a_bad_config(tiny_root, tmp_path, capsys):
     config = tmp_path / "tiny.yaml"
     config.write_text(
