@@ -9,8 +9,9 @@ constant covariance) tracks the split and is evaluated under both protocols. Two
 delayed boxes: ``age-aware`` (the tracker's: associated at their capture time, predicted to the
 current frame, noise inflated; :func:`trackenv.tracker.step`) and ``as fresh`` (the same
 delivered boxes with their age dropped: what a tracker unaware of the link does). The receiver
-alone (every message lost) is the floor. On synthetic data the delayed boxes are moved into the
-receiver's frame at their arrival with its true poses; V2V4Real has none.
+alone (every message lost) is the floor. On synthetic data the tracker compensates the
+receiver's motion with its true poses (``--poses``) and the delayed boxes are moved into the
+receiver's frame at their arrival; V2V4Real has no poses.
 """
 
 from __future__ import annotations
@@ -18,8 +19,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
+
 from trackenv import link, sequence
 from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
+from trackenv.ego_motion import relative_motion
 from trackenv.metrics import evaluate
 from trackenv.tracker import TrackerConfig
 
@@ -41,12 +45,15 @@ def synthetic(seed: int, sequences: int):
 
     scen = syn.generate(syn.SynthConfig.default(sequences=sequences), seed=seed, split="test")
     seqs = [(e, list(s.detections)) for e, s in zip(scen.seqmap, scen.sequences, strict=True)]
-    return list(scen.seqmap), seqs, dict(scen.labels), [s.receiver_pose for s in scen.sequences]
+    t_max = max(e.num_frames for e in scen.seqmap)
+    motions = [relative_motion(s.receiver_pose, "v2v4real") for s in scen.sequences]
+    padded = np.stack([np.pad(m, ((0, t_max - len(m)), (0, 0))) for m in motions])
+    return list(scen.seqmap), seqs, dict(scen.labels), motions, padded
 
 
-def amota(seqmap, labels, sequences, ages, config) -> tuple[float, float]:
+def amota(seqmap, labels, sequences, ages, config, ego=None) -> tuple[float, float]:
     data = sequence.pad_detections(sequences, ages=ages)
-    tables, _ = sequence.run_batch(data, config)
+    tables, _ = sequence.run_batch(data, config, ego=ego)
     tracks = {e.name: t for e, t in zip(seqmap, tables, strict=True)}
     return tuple(100 * evaluate(tracks, labels, seqmap, protocol=p)["AMOTA"]
                  for p in ("reference", "strict"))
@@ -64,24 +71,24 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     if args.synthetic:
-        seqmap, seqs, labels, poses = synthetic(args.synth_seed, args.sequences)
+        seqmap, seqs, labels, motions, ego = synthetic(args.synth_seed, args.sequences)
         print(f"synthetic test seed {args.synth_seed}, {len(seqs)} sequences")
     else:
         seqmap, seqs, labels = v2v4real(args.data, args.split)
-        poses = None
+        motions = ego = None
         print(f"V2V4Real {args.split}, {len(seqs)} sequences")
     config = TrackerConfig.preset("dmstrack")
     alone = amota(seqmap, labels, link.deliver_sequences(
-        seqs, (link.LinkConfig(packet_loss=1.0),), args.seed)[0], None, config)
+        seqs, (link.LinkConfig(packet_loss=1.0),), args.seed)[0], None, config, ego)
     print(f"receiver alone: reference {alone[0]:.2f}, strict {alone[1]:.2f}")
     print("| latency ms | loss | age-aware ref | strict | as fresh ref | strict |")
     print("|---|---|---|---|---|---|")
     for latency in args.latency_ms:
         for loss in args.loss:
             cfg = link.LinkConfig(latency_ms=latency, packet_loss=loss)
-            got, ages = link.deliver_sequences(seqs, (cfg,), args.seed, poses=poses)
-            aware = amota(seqmap, labels, got, ages, config)
-            fresh = amota(seqmap, labels, got, None, config) if latency else aware
+            got, ages = link.deliver_sequences(seqs, (cfg,), args.seed, motions=motions)
+            aware = amota(seqmap, labels, got, ages, config, ego)
+            fresh = amota(seqmap, labels, got, None, config, ego) if latency else aware
             print(f"| {latency:g} | {100 * loss:g}% | {aware[0]:.2f} | {aware[1]:.2f} |"
                   f" {fresh[0]:.2f} | {fresh[1]:.2f} |", flush=True)
     return 0

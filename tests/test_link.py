@@ -9,6 +9,7 @@ import torch
 
 from trackenv import cli, link, sequence, tracker
 from trackenv.data.v2v4real import DetectionTable, SeqMapEntry, write_detections, write_seqmap
+from trackenv.ego_motion import relative_motion
 from trackenv.link import LinkConfig
 from trackenv.tracker import TrackerConfig
 
@@ -96,11 +97,12 @@ def test_delayed_boxes_move_into_the_receivers_frame_at_arrival():
     table = _table(rng, 20)
     cfg, gen = LinkConfig(latency_ms=200), (lambda: link.link_rng(0, "s", 1))
     plain, _ = link.deliver(table, 0, 20, cfg, gen())
-    still, _ = link.deliver(table, 0, 20, cfg, gen(), poses=np.zeros((20, 4)))
+    still, _ = link.deliver(table, 0, 20, cfg, gen(), motion=np.zeros((20, 5)))
     np.testing.assert_array_equal(still.box3d, plain.box3d)
     poses = np.zeros((20, 4))
     poses[:, 0] = np.arange(20) * 0.5  # the receiver drives +0.5 m per frame along x
-    moved, age = link.deliver(table, 0, 20, cfg, gen(), poses=poses)
+    motion = relative_motion(poses, "v2v4real")
+    moved, age = link.deliver(table, 0, 20, cfg, gen(), motion=motion)
     np.testing.assert_allclose(moved.box3d[:, 3], plain.box3d[:, 3] - 0.5 * age)  # x, file order
     np.testing.assert_allclose(moved.box3d[:, [4, 5, 6]], plain.box3d[:, [4, 5, 6]])
 

@@ -9,12 +9,14 @@ length ``burst_length`` messages and stationary loss rate ``packet_loss``) or de
 arrives for frame ``t + ceil(d / period)``; messages arriving after a sequence's last frame are
 not delivered. :func:`deliver` turns a CAV's detection table into the table the receiver gets,
 each row with the frame it arrives at and its **age** (frames since capture), which the tracker
-fuses (:func:`trackenv.tracker.step_bank` ``age=``) and the envs observe. Where the receiver's
-poses are known (synthetic data) a delayed box is moved into the receiver's frame at its
-arrival; on V2V4Real (no poses) it stays in the receiver's frame at its capture, and only the
-tracker's forward prediction with the matched track's velocity (which, in the receiver's frame,
-includes the receiver's own translation) compensates the delay: the receiver's rotation over
-the delay is not compensated.
+fuses (:func:`trackenv.tracker.step_bank` ``age=``) and the envs observe.
+
+Where the receiver's poses are known and the tracker compensates ego motion (synthetic data,
+``--poses``) a delayed box is moved into the receiver's frame at its arrival, and the tracker's
+velocities are the objects' own. On V2V4Real (no poses) it stays in the receiver's frame at its
+capture and the tracks' velocities are relative to the receiver: the tracker's forward
+prediction with the matched track's velocity then compensates the receiver's translation over
+the delay too (to first order), but not its rotation.
 
 Draws depend only on ``(seed, sequence name, CAV index)``: a run is reproducible, and a
 sequence's link does not depend on which other sequences are tracked with it.
@@ -122,28 +124,32 @@ def message_delays(link: LinkConfig, n: int, rng: np.random.Generator) -> np.nda
 
 
 def _to_arrival_frame(box3d: np.ndarray, capture: np.ndarray, arrive: np.ndarray,
-                      poses: np.ndarray, axes: str) -> np.ndarray:
+                      motion: np.ndarray) -> np.ndarray:
     """File-order boxes ``(M, 7)`` seen in the receiver's frame at ``capture (M,)`` moved into
-    its frame at ``arrive (M,)`` with the receiver's world ``poses (T, 4)``
-    (:mod:`trackenv.ego_motion`)."""
-    pairs = np.stack([poses[capture], poses[arrive]], 1).reshape(-1, 4)  # capture, arrive, ...
-    motion = ego_motion.relative_motion(pairs, axes)[1::2]  # (M, 5)
+    its frame at ``arrive (M,)`` by the receiver's per-frame motions ``motion (T, 5)``
+    (:func:`trackenv.ego_motion.relative_motion`: row ``t`` maps frame ``t - 1`` into ``t``),
+    applied frame by frame as the tracker applies them to its tracks."""
     state = np.zeros((len(box3d), 1, 10))
     state[:, 0, :7] = geometry.file_to_internal(box3d)
-    moved = ego_motion.move_states(state, np.ones((len(box3d), 1), dtype=bool), motion)
-    return geometry.internal_to_file(moved[:, 0, :7])
+    for lag in range(1, int((arrive - capture).max(initial=0)) + 1):
+        rows = capture + lag <= arrive
+        state[rows] = ego_motion.move_states(state[rows], np.ones((int(rows.sum()), 1), bool),
+                                             motion[capture[rows] + lag])
+    return geometry.internal_to_file(state[:, 0, :7])
 
 
 def deliver(table: DetectionTable, first: int, num_frames: int, link: LinkConfig,
-            rng: np.random.Generator, *, poses: np.ndarray | None = None,
-            axes: str = "v2v4real") -> tuple[DetectionTable, np.ndarray]:
+            rng: np.random.Generator, *, motion: np.ndarray | None = None
+            ) -> tuple[DetectionTable, np.ndarray]:
     """What the receiver gets of one CAV's detections of one sequence (frames ``first ..
     first + num_frames - 1``): the delivered rows with ``frame`` the frame they arrive at,
     ordered by arrival, then capture, then file order, and their ages ``(M,)`` int64 (frames
     since capture). A perfect link returns the table itself and zero ages. With the receiver's
-    world ``poses (num_frames, 4)`` (in the box files' ``axes``) a delayed box is moved from the
-    receiver's frame at its capture into the one at its arrival; without them (V2V4Real) it
-    stays where the receiver was when it was captured."""
+    motion ``(num_frames, 5)`` (the tracker's ego-motion compensation, which must then be on:
+    its tracks' velocities are then the objects' own) a delayed box is moved from the
+    receiver's frame at its capture into the one at its arrival; without it (V2V4Real) it stays
+    where the receiver was when it was captured, as consistent with tracks whose velocities are
+    relative to the receiver."""
     if link.perfect:
         return table, np.zeros(len(table), dtype=np.int64)
     lost = message_lost(link, num_frames, rng)  # draws in this order: losses, then delays
@@ -155,18 +161,18 @@ def deliver(table: DetectionTable, first: int, num_frames: int, link: LinkConfig
     rows = rows[np.lexsort((rows, t[rows], arrive[rows]))]
     out = table.select(rows)
     box3d = out.box3d
-    if poses is not None and len(rows):
-        box3d = _to_arrival_frame(box3d, t[rows], arrive[rows], np.asarray(poses), axes)
+    if motion is not None and len(rows):
+        box3d = _to_arrival_frame(box3d, t[rows], arrive[rows], np.asarray(motion))
     out = DetectionTable(frame=first + arrive[rows], type=out.type, box2d=out.box2d,
                          score=out.score, box3d=box3d, alpha=out.alpha)
     return out, (arrive - t)[rows].astype(np.int64)
 
 
-def deliver_sequences(sequences, links, seed: int, *, poses=None, axes: str = "v2v4real"):
+def deliver_sequences(sequences, links, seed: int, *, motions=None):
     """``[(entry, [table_cav0, table_cav1, ...]), ...]`` as the receiver gets them over
     ``links`` (one :class:`LinkConfig` per CAV after the receiver; CAV 0 has no link); returns
-    ``(sequences, ages)`` for :func:`trackenv.sequence.pad_detections`. ``poses``: optional
-    receiver world poses per sequence (:func:`deliver`)."""
+    ``(sequences, ages)`` for :func:`trackenv.sequence.pad_detections`. ``motions``: optional
+    receiver motion ``(T, 5)`` per sequence (:func:`deliver`)."""
     out, ages = [], []
     for i, (entry, tables) in enumerate(sequences):
         if len(links) != len(tables) - 1:
@@ -176,7 +182,7 @@ def deliver_sequences(sequences, links, seed: int, *, poses=None, axes: str = "v
         for c, (table, link) in enumerate(zip(tables[1:], links, strict=True), start=1):
             table, a = deliver(table, entry.first, entry.num_frames, link,
                                link_rng(seed, entry.name, c),
-                               poses=None if poses is None else poses[i], axes=axes)
+                               motion=None if motions is None else motions[i])
             got.append(table)
             age.append(a)
         out.append((entry, got))

@@ -427,7 +427,9 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
     sequences = [(entry, loaded[entry.name]) for entry in seqmap]
     ages = None
     if links is not None and not all(link.perfect for link in links):
-        sequences, ages = deliver_sequences(sequences, links, link_seed)
+        sequences, ages = deliver_sequences(
+            sequences, links, link_seed,
+            motions=None if ego is None else [ego[e.name] for e in seqmap])
     data = pad_detections(sequences, ages=ages)
     motion = None
     if ego is not None:  # (N, T, 5), zero after a sequence's end
