@@ -24,6 +24,7 @@ from pathlib import Path
 
 import torch
 
+from learners.common import read_checkpoint
 from learners.pg_common import PGConfig, load_sets, track_policy
 from trackenv.config import load_config
 from trackenv.metrics import evaluate
@@ -36,7 +37,7 @@ def _cost(run_dir: Path, train_frames: int) -> tuple[float, int]:
     """``(wall seconds, env steps)`` of a run folder (PG ``last.pt`` or supervised log;
     ``train_frames``: frames of one supervised epoch unless its config says otherwise)."""
     last = run_dir / "last.pt"
-    payload = torch.load(last, map_location="cpu", weights_only=False) if last.is_file() else None
+    payload = read_checkpoint(last) if last.is_file() else None
     extra = payload["extra"] if payload else {}
     if "env_steps" in extra:
         return float(extra["wall"]), int(extra["env_steps"])

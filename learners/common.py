@@ -3,7 +3,11 @@
 - :func:`atomic_torch_save` / :func:`atomic_write_text`: write to ``path.tmp`` then
   ``os.replace``, so an interrupted run never leaves a half-written file;
 - :func:`save_checkpoint` / :func:`load_checkpoint`: the whole training state (modules,
-  optimisers, epoch, history, RNG states, anything else) in one file, for ``--resume``;
+  optimisers, epoch, history, RNG states, anything else) in one file, for ``--resume``, read
+  with ``weights_only=True`` (a checkpoint never runs code); :func:`resume_checkpoint` says
+  when there is nothing to resume and refuses another learner's or network's file;
+- :func:`ship_policy`: the best policy copied to a shipped ``checkpoints/*.pt`` only on
+  ``--ship``;
 - :class:`RunLog`: one record per epoch, rewritten as JSON and CSV after every record;
 - :func:`plot_learning_curve`: a PNG of chosen history columns (matplotlib, Agg backend);
 - :func:`progress`: a tqdm progress bar that can be switched off;
@@ -17,13 +21,16 @@ import io
 import json
 import math
 import os
+import pickle
 import random
+import sys
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+import yaml
 
 __all__ = [
     "atomic_write_bytes",
@@ -31,6 +38,14 @@ __all__ = [
     "atomic_torch_save",
     "save_checkpoint",
     "load_checkpoint",
+    "read_checkpoint",
+    "resume_checkpoint",
+    "ship_policy",
+    "is_shipped",
+    "reseed_iteration",
+    "set_fields",
+    "add_learner_arguments",
+    "learner_overrides",
     "rng_state",
     "set_rng_state",
     "seed_everything",
@@ -39,7 +54,7 @@ __all__ = [
     "progress",
 ]
 
-CHECKPOINT_FORMAT = "trackenv.learner_checkpoint/1"
+CHECKPOINT_FORMAT = "trackenv.learner_checkpoint/2"  # /1 held pickled numpy state
 
 
 def atomic_write_bytes(path, data: bytes) -> None:
@@ -67,15 +82,22 @@ def atomic_torch_save(obj: Any, path) -> None:
 
 
 def rng_state() -> dict:
-    """The states of Python's, numpy's and torch's global generators (for exact resume)."""
-    return {"python": random.getstate(), "numpy": np.random.get_state(),
+    """The states of Python's, numpy's and torch's global generators (for exact resume), as
+    tensors and plain types so that ``torch.load(..., weights_only=True)`` reads them."""
+    version, mt, gauss = random.getstate()
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    return {"python": (version, torch.tensor(mt, dtype=torch.int64), gauss),
+            "numpy": (kind, torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss),
+                      float(cached)),
             "torch": torch.get_rng_state()}
 
 
 def set_rng_state(state: Mapping) -> None:
     """Restore what :func:`rng_state` returned."""
-    random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
+    version, mt, gauss = state["python"]
+    random.setstate((version, tuple(int(v) for v in mt.tolist()), gauss))
+    kind, keys, pos, has_gauss, cached = state["numpy"]
+    np.random.set_state((kind, keys.numpy().astype(np.uint32), pos, has_gauss, cached))
     torch.set_rng_state(state["torch"])
 
 
@@ -96,18 +118,25 @@ def save_checkpoint(
     optimizers: Mapping[str, torch.optim.Optimizer] | None = None,
     history: Sequence[Mapping] = (),
     extra: Mapping[str, Any] | None = None,
+    identity: Mapping[str, Any] | None = None,
+    settings: Mapping[str, Any] | None = None,
 ) -> None:
     """Write the training state after ``epoch`` epochs to ``path`` atomically.
 
     ``modules``/``optimizers``: named objects whose ``state_dict`` is saved; ``history``: the
-    per-epoch records; ``extra``: anything else picklable (best score, config, ...). The global
-    RNG states are saved too, so a resumed run draws the same numbers as an uninterrupted one.
+    per-epoch records; ``extra``: anything else made of tensors and plain types (best score,
+    config, ...). ``identity`` (learner name, network config) must match on resume;
+    ``settings`` (learning rates, seed) are compared on resume and a change is reported. The
+    global RNG states are saved too, so a resumed run draws the same numbers as an
+    uninterrupted one. Everything loads with ``torch.load(..., weights_only=True)``.
     """
     if epoch < 0:
         raise ValueError(f"epoch must be >= 0, got {epoch}")
     payload = {
         "format": CHECKPOINT_FORMAT,
         "epoch": epoch,
+        "identity": dict(identity or {}),
+        "settings": dict(settings or {}),
         "modules": {k: m.state_dict() for k, m in modules.items()},
         "optimizers": {k: o.state_dict() for k, o in (optimizers or {}).items()},
         "history": [dict(r) for r in history],
@@ -117,28 +146,150 @@ def save_checkpoint(
     atomic_torch_save(payload, path)
 
 
+def _first_line(exc: BaseException) -> str:
+    return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+
+
+def read_checkpoint(path) -> dict:
+    """The payload of a learner checkpoint, loaded with ``weights_only=True`` (no code runs);
+    anything else (a pickled object, a truncated, empty or foreign file) raises ``ValueError``
+    ``not a trackenv checkpoint: FILE (why)``."""
+    try:
+        payload = torch.load(Path(path), map_location="cpu", weights_only=True)
+    except (OSError, EOFError, RuntimeError, ValueError, pickle.UnpicklingError,
+            AttributeError, TypeError, IndexError, KeyError) as exc:
+        if isinstance(exc, FileNotFoundError | IsADirectoryError | PermissionError):
+            raise
+        raise ValueError(f"not a trackenv checkpoint: {path} ({_first_line(exc)})") from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise ValueError(f"not a trackenv checkpoint: {path} (format {found!r}, expected "
+                         f"{CHECKPOINT_FORMAT!r})")
+    return payload
+
+
 def load_checkpoint(
     path,
     *,
     modules: Mapping[str, torch.nn.Module],
     optimizers: Mapping[str, torch.optim.Optimizer] | None = None,
     restore_rng: bool = True,
+    identity: Mapping[str, Any] | None = None,
+    settings: Mapping[str, Any] | None = None,
+    warn=None,
 ) -> dict:
     """Load what :func:`save_checkpoint` wrote into ``modules``/``optimizers`` (in place).
 
-    Returns the payload (``epoch``, ``history``, ``extra``, ...). A missing name is an error.
+    A checkpoint whose ``identity`` differs (another learner, another network) is refused; a
+    changed ``settings`` value is reported through ``warn`` (default: a line on stderr) and the
+    new one applies (the optimisers keep the learning rates they were built with). Returns the
+    payload (``epoch``, ``history``, ``extra``, ...). A missing name is an error.
     """
-    payload = torch.load(Path(path), map_location="cpu", weights_only=False)
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: not a trackenv learner checkpoint")
+    payload = read_checkpoint(path)
+    for key, want in (identity or {}).items():
+        got = payload["identity"].get(key)
+        if got != want:
+            raise ValueError(f"{path}: a checkpoint of another {key} ({got!r}), this run is "
+                             f"{want!r}; use another --out-dir")
+    warn = warn or (lambda line: print(line, file=sys.stderr))
+    for key, want in (settings or {}).items():
+        got = payload["settings"].get(key)
+        if got != want:
+            warn(f"{path}: resuming with {key} changed from {got!r} to {want!r}")
     for kind, objs in (("modules", modules), ("optimizers", optimizers or {})):
         for name, obj in objs.items():
             if name not in payload[kind]:
                 raise ValueError(f"{path}: no {kind[:-1]} named {name!r} in the checkpoint")
-            obj.load_state_dict(payload[kind][name])
+            lrs = [g.get("lr") for g in getattr(obj, "param_groups", ())]
+            try:
+                obj.load_state_dict(payload[kind][name])
+            except (RuntimeError, ValueError, KeyError) as exc:
+                raise ValueError(f"not a trackenv checkpoint: {path} ({kind[:-1]} {name!r} "
+                                 f"does not fit: {_first_line(exc)})") from None
+            for group, lr in zip(getattr(obj, "param_groups", ()), lrs, strict=True):
+                group["lr"] = lr
     if restore_rng:
         set_rng_state(payload["rng"])
     return payload
+
+
+def resume_checkpoint(out_dir, *, resume: bool, warn=None, **kwargs) -> dict | None:
+    """``out_dir/last.pt`` loaded by :func:`load_checkpoint` (``kwargs``) when ``resume``;
+    None (and a line through ``warn``, default stderr) when there is none to resume."""
+    path = Path(out_dir) / "last.pt"
+    if not resume:
+        return None
+    if not path.is_file():
+        (warn or (lambda line: print(line, file=sys.stderr)))(
+            f"--resume: no checkpoint {path}; starting a fresh run")
+        return None
+    return load_checkpoint(path, warn=warn, **kwargs)
+
+
+def reseed_iteration(env, seed: int, iteration: int) -> None:
+    """Seed ``env`` (torchrl ``set_seed``) from ``(seed, iteration)`` alone before the batch of
+    ``iteration`` is collected: its episodes do not depend on whether the run was resumed."""
+    env.set_seed(seed * 100_003 + iteration, static_seed=True)
+
+
+def add_learner_arguments(parser, config_class: str) -> None:
+    """The options every learner takes: ``--config``, ``--resume``, ``--out-dir``,
+    ``--no-progress``, ``--ship`` (see :func:`learner_overrides`)."""
+    parser.add_argument("--config", required=True, help=f"YAML file ({config_class})")
+    parser.add_argument("--resume", action="store_true", help="continue from out_dir/last.pt")
+    parser.add_argument("--out-dir", default="", help="override out_dir")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--ship", action="store_true",
+                        help="copy the best policy to the config's shipped checkpoint (without"
+                             " it a run writes only under out_dir)")
+
+
+def learner_overrides(args) -> dict:
+    """Config fields replaced by :func:`add_learner_arguments`' options."""
+    changes: dict[str, Any] = {"out_dir": args.out_dir} if args.out_dir else {}
+    if args.no_progress:
+        changes["progress"] = False
+    return changes
+
+
+def set_fields(config, items: Sequence[str]):
+    """``config`` (a frozen dataclass) with ``--set KEY=VALUE`` top-level fields replaced
+    (VALUE read as YAML)."""
+    from trackenv.config import from_dict, to_dict
+
+    if not items:
+        return config
+    fields = to_dict(config)
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in fields:
+            raise ValueError(f"--set needs KEY=VALUE with a config field, got {item!r}")
+        fields[key] = yaml.safe_load(value) if value else ""
+    return from_dict(type(config), fields, where="--set")
+
+
+SHIPPED_DIR = Path(__file__).resolve().parents[1] / "checkpoints"
+
+
+def is_shipped(path) -> bool:
+    """Whether ``path`` lies in the repository's shipped ``checkpoints/`` folder."""
+    return Path(path).resolve().is_relative_to(SHIPPED_DIR)
+
+
+def ship_policy(best, target, *, ship: bool, log=print, extra=None) -> bool:
+    """Copy the policy file ``best`` to the shipped checkpoint ``target`` only when ``ship``
+    (``--ship``); otherwise say how. ``extra`` entries are added to the copy. Returns whether
+    it was copied."""
+    best = Path(best)
+    if not target or not best.is_file():
+        return False
+    if not ship:
+        log(f"best policy in {best}; not updating the shipped {target} (pass --ship to)")
+        return False
+    payload = torch.load(best, map_location="cpu", weights_only=True)
+    atomic_torch_save({**payload, **(extra or {})}, target)
+    log(f"updated the shipped {target} from {best}")
+    return True
 
 
 def _csv_value(v: Any) -> Any:

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
-from learners.common import atomic_write_text, seed_everything
+from learners.common import atomic_write_text, is_shipped, seed_everything
 from trackenv.config import load_config
 from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
 from trackenv.existence import FORMAT
@@ -191,10 +191,16 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True, help="YAML file of ExistenceConfig fields")
     parser.add_argument("--out", default=None, help="checkpoint path (overrides the config)")
+    parser.add_argument("--ship", action="store_true",
+                        help="allow writing into the shipped checkpoints/ folder")
     args = parser.parse_args(argv)
     config = load_config(args.config, ExistenceConfig)
     if args.out is not None:
         config = dataclasses.replace(config, out=args.out)
+    if is_shipped(config.out) and not args.ship:
+        print(f"error: {config.out} is a shipped checkpoint: pass --ship to replace it, or"
+              " --out FILE", file=sys.stderr)
+        return 2
     checkpoint = run(config)
     Path(config.out).parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(config.out, json.dumps(checkpoint) + "\n")

@@ -49,7 +49,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
@@ -58,14 +57,20 @@ from torchrl.objectives.value import GAE
 
 from learners.common import (
     RunLog,
+    add_learner_arguments,
     atomic_torch_save,
-    load_checkpoint,
+    learner_overrides,
     plot_learning_curve,
     progress,
+    reseed_iteration,
+    resume_checkpoint,
     save_checkpoint,
+    set_fields,
+    set_rng_state,
+    ship_policy,
 )
 from trackenv import core
-from trackenv.config import from_dict, load_config, to_dict
+from trackenv.config import load_config, to_dict
 from trackenv.data.v2v4real import SeqMapEntry, TrackTable, load_label_folder
 from trackenv.envs.torchrl_env import TrackEnv
 from trackenv.features import POS_DIM, extra_dim, extra_features
@@ -482,17 +487,19 @@ def save_pg_policy(path, net: CovarianceNet, *, action_scale: float, extra=None)
 
 def _collector(env: TrackEnv, actor, config: PGConfig, iterations: int) -> Collector:
     fpb = config.num_envs * config.frames_per_env
+    # every iteration starts fresh episodes (reseed_iteration), so a resumed run draws the same
     return Collector(env, actor, frames_per_batch=fpb, total_frames=fpb * max(iterations, 1),
-                     auto_register_policy_transforms=False)
+                     auto_register_policy_transforms=False, reset_at_each_iter=True)
 
 
 def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations: int | None = None,
-        data=None, log=print) -> dict:
+        data=None, log=print, ship: bool = False) -> dict:
     """Train with ``update(batch, actor=, value=, net=, optimizer=, config=) -> stats`` (the
     batch of shape ``(B, frames_per_env)`` already carries ``advantage``/``value_target``).
 
     Writes ``out_dir/{last.pt, best_policy.pt, log.json, log.csv, curve.png}``, copies the best
-    held-out policy to ``config.checkpoint`` if set. ``data``: ``(train_data, val_set)``.
+    held-out policy to ``config.checkpoint`` if set and ``ship``. ``data``: ``(train_data,
+    val_set)``.
     """
     torch.set_num_threads(config.threads)
     out = Path(config.out_dir)
@@ -510,9 +517,13 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
     best = {"iteration": -1, "amota": -math.inf}
     first, env_steps, wall = 1, 0, 0.0
     n_iter = config.iterations if iterations is None else iterations
-    if resume and (out / "last.pt").is_file():
-        payload = load_checkpoint(out / "last.pt", modules={"net": net, "value": value},
-                                  optimizers={"adam": optimizer})
+    identity = {"learner": config.algorithm, "network": to_dict(net.config),
+                "credit": config.credit}
+    settings = {"lr": config.lr, "value_lr": config.value_lr, "seed": config.seed}
+    payload = resume_checkpoint(out, resume=resume, modules={"net": net, "value": value},
+                                optimizers={"adam": optimizer}, identity=identity,
+                                settings=settings)
+    if payload is not None:
         runlog = RunLog(out / "log", payload["history"])
         best, env_steps, wall = (payload["extra"][k] for k in ("best", "env_steps", "wall"))
         first = payload["epoch"] + 1
@@ -527,13 +538,15 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
         log(f"iteration 0 (initial policy): val AMOTA {m['AMOTA']:.4f}")
     remaining = n_iter - first + 1
     if remaining > 0:
-        # each (re)start draws its episodes from its own seed, so a resumed run is reproducible
         env = TrackEnv(batch_size=[config.num_envs], data=train_data, config=env_cfg,
-                       seed=config.seed * 100_003 + first)
+                       seed=config.seed)
         collector = _collector(env, actor, config, remaining)
         bar = progress(range(remaining), desc=config.algorithm, enabled=config.progress)
         it = iter(bar)
         t0 = time.perf_counter()
+        reseed_iteration(env, config.seed, first)
+        if payload is not None:  # the generators as saved, after building the collector
+            set_rng_state(payload["rng"])
         for i, batch in zip(range(first, n_iter + 1), collector, strict=False):
             net.train()
             if config.credit == "detection":
@@ -561,55 +574,41 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
             save_checkpoint(out / "last.pt", epoch=i, modules={"net": net, "value": value},
                             optimizers={"adam": optimizer}, history=runlog.records,
                             extra={"best": best, "env_steps": env_steps, "wall": wall,
-                                   "config": to_dict(config)})
+                                   "config": to_dict(config)}, identity=identity,
+                            settings=settings)
             plot_learning_curve(runlog.records, out / "curve.png", x="iteration",
                                 panels=(("mean_reward",), ("val_amota",), ("std",)),
                                 title=f"{config.algorithm} ({config.data.source})")
             log(f"iteration {i}: reward {rec['mean_reward']:.4f}, std {rec['std']:.3f}"
                 + (f", val AMOTA {rec['val_amota']:.4f}" if "val_amota" in rec else ""))
             next(it, None)
+            reseed_iteration(env, config.seed, i + 1)
         collector.shutdown()
         if hasattr(bar, "close"):
             bar.close()
-    if config.checkpoint and (out / "best_policy.pt").is_file():
-        payload = torch.load(out / "best_policy.pt", weights_only=True)
-        atomic_torch_save({**payload, "env_steps": env_steps, "wall_seconds": wall},
-                          config.checkpoint)
+    ship_policy(out / "best_policy.pt", config.checkpoint, ship=ship, log=log,
+                extra={"env_steps": env_steps, "wall_seconds": wall})
     return {"best": best, "history": runlog.records, "env_steps": env_steps, "wall": wall,
             "out_dir": str(out)}
 
 
 def main(argv, update: UpdateFn, algorithm: str) -> int:
     parser = argparse.ArgumentParser(prog=f"python -m learners.{algorithm}")
-    parser.add_argument("--config", required=True, help="YAML file (PGConfig)")
-    parser.add_argument("--resume", action="store_true", help="continue from out_dir/last.pt")
+    add_learner_arguments(parser, "PGConfig")
     parser.add_argument("--iterations", type=int, default=None, help="override iterations")
     parser.add_argument("--init-policy", default=None, help="override init_policy")
-    parser.add_argument("--out-dir", default="", help="override out_dir")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--set", nargs="*", default=(), metavar="KEY=VALUE",
                         help="override top-level config fields (VALUE read as YAML)")
     args = parser.parse_args(argv)
     try:
-        config = load_config(args.config, PGConfig)
-        if args.set:
-            fields = to_dict(config)
-            for item in args.set:
-                key, sep, value = item.partition("=")
-                if not sep or key not in fields:
-                    raise ValueError(f"--set needs KEY=VALUE with a config field, got {item!r}")
-                fields[key] = yaml.safe_load(value) if value else ""
-            config = from_dict(PGConfig, fields, where="--set")
-        changes = {"algorithm": algorithm}
-        if args.out_dir:
-            changes["out_dir"] = args.out_dir
+        config = set_fields(load_config(args.config, PGConfig), args.set)
+        changes = {"algorithm": algorithm, **learner_overrides(args)}
         if args.init_policy is not None:
             changes["init_policy"] = args.init_policy
-        if args.no_progress:
-            changes["progress"] = False
         config = dataclasses.replace(config, **changes)
-        summary = run(config, update, resume=args.resume, iterations=args.iterations)
-    except ValueError as exc:
+        summary = run(config, update, resume=args.resume, iterations=args.iterations,
+                      ship=args.ship)
+    except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(f"best iteration {summary['best']['iteration']}: val AMOTA "

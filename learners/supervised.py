@@ -36,12 +36,15 @@ import torch
 
 from learners.common import (
     RunLog,
+    add_learner_arguments,
     atomic_torch_save,
     atomic_write_text,
-    load_checkpoint,
+    learner_overrides,
     plot_learning_curve,
     progress,
+    resume_checkpoint,
     save_checkpoint,
+    ship_policy,
 )
 from trackenv import geometry, kalman
 from trackenv.association import associate
@@ -882,10 +885,10 @@ def freeze_velocity(net: CovarianceNet) -> None:
 
 
 def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None = None,
-          data=None, log=print) -> dict:
+          data=None, log=print, ship: bool = False) -> dict:
     """Train (or resume) and write ``out_dir/{last.pt, best_policy.pt, log.json, log.csv,
-    curve.png}``; copies the best policy to ``config.checkpoint`` if set. Returns a summary
-    with the best epoch and its validation metrics. ``data``: ``(train, val, test)`` to skip
+    curve.png}``; copies the best policy to ``config.checkpoint`` if set and ``ship``. Returns a
+    summary with the best epoch and its validation metrics. ``data``: ``(train, val, test)`` to skip
     loading."""
     torch.set_num_threads(config.threads)
     out = Path(config.out_dir)
@@ -900,9 +903,12 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
     runlog = RunLog(out / "log")
     best = {"epoch": 0, "score": (-math.inf, -math.inf), "metrics": {}}
     first = 1
-    if resume and (out / "last.pt").is_file():
-        payload = load_checkpoint(out / "last.pt", modules={"net": net},
-                                  optimizers={"adam": optimizer})
+    identity = {"learner": "supervised", "network": to_dict(config.net)}
+    settings = {"lr": config.lr, "seed": config.seed}
+    payload = resume_checkpoint(out, resume=resume, modules={"net": net},
+                                optimizers={"adam": optimizer}, identity=identity,
+                                settings=settings)
+    if payload is not None:
         runlog = RunLog(out / "log", payload["history"])
         best = payload["extra"]["best"]
         first = payload["epoch"] + 1
@@ -947,7 +953,8 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
         runlog.append(rec)
         save_checkpoint(out / "last.pt", epoch=epoch, modules={"net": net},
                         optimizers={"adam": optimizer}, history=runlog.records,
-                        extra={"best": best, "config": to_dict(config)})
+                        extra={"best": best, "config": to_dict(config)}, identity=identity,
+                        settings=settings)
         plot_learning_curve(runlog.records, out / "curve.png",
                             panels=(("train_loss",), ("val_amota",), ("val_recall",)),
                             title=f"supervised covariance ({config.data.source})")
@@ -955,9 +962,7 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
             f"{stats['steps']} steps), val AMOTA {rec.get('val_amota', float('nan')):.4f}, "
             f"recall {rec.get('val_recall', float('nan')):.4f}"
             f" (best epoch {best['epoch']})")
-    if config.checkpoint and (out / "best_policy.pt").is_file():
-        payload = torch.load(out / "best_policy.pt", weights_only=True)
-        atomic_torch_save(payload, config.checkpoint)
+    ship_policy(out / "best_policy.pt", config.checkpoint, ship=ship, log=log)
     return {"best_epoch": best["epoch"], "best_val": best["metrics"], "out_dir": str(out),
             "history": runlog.records}
 
@@ -992,22 +997,15 @@ def report(config: SupervisedConfig, policy_path=None, *, data=None) -> dict:
 
 
 def _override(config: SupervisedConfig, args) -> SupervisedConfig:
-    changes = {}
-    if args.out_dir:
-        changes["out_dir"] = args.out_dir
-    if args.no_progress:
-        changes["progress"] = False
+    changes = learner_overrides(args)
     return dataclasses.replace(config, **changes) if changes else config
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m learners.supervised", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--config", required=True, help="YAML file (SupervisedConfig)")
-    parser.add_argument("--resume", action="store_true", help="continue from out_dir/last.pt")
+    add_learner_arguments(parser, "SupervisedConfig")
     parser.add_argument("--epochs", type=int, default=None, help="override config.epochs")
-    parser.add_argument("--out-dir", default="", help="override config.out_dir")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--report", metavar="POLICY", default=None,
                         help="no training: evaluate POLICY (and the constant/oracle covariance) "
                              "on the reported test split, write out_dir/report.json")
@@ -1024,8 +1022,8 @@ def main(argv=None) -> int:
                     f"{proto} AMOTA {m['AMOTA']:.4f} MOTA {m['MOTA']:.4f} recall "
                     f"{m['Recall']:.4f}" for proto, m in row.items()))
             return 0
-        summary = train(config, resume=args.resume, epochs=args.epochs)
-    except ValueError as exc:
+        summary = train(config, resume=args.resume, epochs=args.epochs, ship=args.ship)
+    except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     val = summary["best_val"]

@@ -60,7 +60,7 @@ def test_checkpoint_round_trip_restores_modules_optimizers_and_rng(tmp_path):
 def test_checkpoint_rejects_other_files_and_missing_names(tmp_path):
     torch.save({"format": "something else"}, tmp_path / "x.pt")
     net, _ = _model_and_optimizer(0)
-    with pytest.raises(ValueError, match="not a trackenv learner checkpoint"):
+    with pytest.raises(ValueError, match="not a trackenv checkpoint"):
         load_checkpoint(tmp_path / "x.pt", modules={"net": net})
     save_checkpoint(tmp_path / "c.pt", epoch=0, modules={"net": net})
     with pytest.raises(ValueError, match="no module named 'critic'"):

@@ -62,7 +62,7 @@ def stochastic_reward(config: PGConfig, policy_path, train) -> float:
 
 @pytest.mark.parametrize("credit", ["frame", "detection"])
 def test_ppo_improves_mean_reward(tmp_path, sets, credit):
-    config = tiny_config(tmp_path, credit=credit)
+    config = tiny_config(tmp_path, credit=credit, iterations=4)
     run(dataclasses.replace(config, iterations=0, out_dir=str(tmp_path / "init")),
         PPOUpdate(), data=sets, log=lambda *_: None)
     summary = run(config, PPOUpdate(), data=sets, log=lambda *_: None)
@@ -70,7 +70,7 @@ def test_ppo_improves_mean_reward(tmp_path, sets, credit):
     assert len(rewards) == config.iterations
     before = stochastic_reward(config, tmp_path / "init" / "best_policy.pt", sets[0])
     net, *_ = build_agent(config)
-    payload = torch.load(tmp_path / "run" / "last.pt", weights_only=False)
+    payload = torch.load(tmp_path / "run" / "last.pt", weights_only=True)
     net.load_state_dict(payload["modules"]["net"])
     save_pg_policy(tmp_path / "after.pt", net, action_scale=config.action_scale)
     after = stochastic_reward(config, tmp_path / "after.pt", sets[0])
@@ -82,7 +82,7 @@ def test_resume_continues_where_it_stopped(tmp_path, sets):
     config = tiny_config(tmp_path, iterations=2)
     first = run(config, PPOUpdate(), data=sets, log=lambda *_: None)
     assert [r["iteration"] for r in first["history"]] == [0, 1, 2]
-    saved = torch.load(tmp_path / "run" / "last.pt", weights_only=False)
+    saved = torch.load(tmp_path / "run" / "last.pt", weights_only=True)
     assert saved["epoch"] == 2 and saved["extra"]["env_steps"] == 2 * 16 * 10
     lines = []
     second = run(config, PPOUpdate(), data=sets, resume=True, iterations=3, log=lines.append)
@@ -90,7 +90,7 @@ def test_resume_continues_where_it_stopped(tmp_path, sets):
     assert [r["iteration"] for r in second["history"]] == [0, 1, 2, 3]
     assert second["env_steps"] == 3 * 16 * 10
     assert second["history"][:3] == first["history"]
-    resumed = torch.load(tmp_path / "run" / "last.pt", weights_only=False)
+    resumed = torch.load(tmp_path / "run" / "last.pt", weights_only=True)
     assert resumed["epoch"] == 3
     changed = [not torch.equal(saved["modules"]["net"][k], resumed["modules"]["net"][k])
                for k in saved["modules"]["net"]]

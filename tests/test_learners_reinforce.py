@@ -26,7 +26,7 @@ def test_reinforce_end_to_end(tmp_path, credit):
         out_dir=str(tmp_path / "run"), checkpoint=str(tmp_path / "policy.pt"), progress=False,
     )
     sets = load_sets(config.data)[:2]
-    summary = run(config, reinforce_update, data=sets, log=lambda *_: None)
+    summary = run(config, reinforce_update, data=sets, log=lambda *_: None, ship=True)
     hist = summary["history"]
     assert [r["iteration"] for r in hist] == [0, 1, 2]
     assert all(torch.isfinite(torch.tensor(r["loss_objective"])) for r in hist[1:])
@@ -36,7 +36,7 @@ def test_reinforce_end_to_end(tmp_path, credit):
         assert (tmp_path / "run" / name).is_file()
     shipped = load_policy(tmp_path / "policy.pt")
     assert shipped.config == config.net
-    last = torch.load(tmp_path / "run" / "last.pt", weights_only=False)
+    last = torch.load(tmp_path / "run" / "last.pt", weights_only=True)
     fresh = dataclasses.replace(config, iterations=0, out_dir=str(tmp_path / "fresh"))
     run(fresh, reinforce_update, data=sets, log=lambda *_: None)
     init = torch.load(tmp_path / "fresh" / "best_policy.pt", weights_only=True)

@@ -102,8 +102,8 @@ def test_resumed_run_equals_an_uninterrupted_one(tiny, tmp_path):
     assert [r["epoch"] for r in resumed["history"]] == [0, 1, 2]
     for key in ("train_loss", "val_amota"):
         assert [r[key] for r in resumed["history"][1:]] == [r[key] for r in full["history"][1:]]
-    a = torch.load(tmp_path / "full" / "last.pt", weights_only=False)["modules"]["net"]
-    b = torch.load(tmp_path / "cut" / "last.pt", weights_only=False)["modules"]["net"]
+    a = torch.load(tmp_path / "full" / "last.pt", weights_only=True)["modules"]["net"]
+    b = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)["modules"]["net"]
     for k in a:
         assert torch.equal(a[k], b[k]), k
     policy = load_policy(tmp_path / "cut" / "best_policy.pt")
