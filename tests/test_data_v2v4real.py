@@ -46,13 +46,15 @@ def raises_at(path, line, value, func, *args, **kw):
 
 
 def test_read_tracking_fields(tmp_path):
-    t = read_tracking(write(tmp_path / "a.txt", RESULT, "", LABEL.replace("0 1 Car", "3 2 Van")))
+    t = read_tracking(write(tmp_path / "a.txt", RESULT, "", RESULT.replace("0 1 Car", "3 2 Van")))
     assert len(t) == 2
     np.testing.assert_array_equal(t.frame, [0, 3])
     np.testing.assert_array_equal(t.track_id, [1, 2])
     assert list(t.type) == ["Car", "Van"]
     np.testing.assert_allclose(t.box3d[0], [1.5, 2.0, 4.0, -20.5, -0.9, -0.1, 0.02])
-    np.testing.assert_allclose(t.score, [0.75, -1.0])  # 17 fields: no score
+    np.testing.assert_allclose(t.score, [0.75, 0.75])
+    labels = read_tracking(write(tmp_path / "b.txt", LABEL))
+    np.testing.assert_allclose(labels.score, [-1.0])  # 17 fields: no score
 
 
 @pytest.mark.parametrize("line, value", [

@@ -2,8 +2,10 @@
 
 Each module in :mod:`trackenv.commands` exposes ``HELP`` (one line), ``add_arguments(parser)``
 and ``run(args) -> int``; only the module of the command being run is imported. Bad input
-(:class:`~trackenv.data.v2v4real.DataFormatError` or a ``ValueError`` from validation) prints one
-line to stderr and exits with status 2, no traceback.
+(:class:`~trackenv.data.v2v4real.DataFormatError` or a ``ValueError`` from validation), a file
+that cannot be read or written (``OSError``: permissions, a folder where a file is expected,
+...) and, as a last resort, ``MemoryError`` / ``OverflowError`` / ``ZeroDivisionError`` print one
+line ``trackenv CMD: error: ...`` to stderr and exit with status 2, no traceback.
 """
 
 from __future__ import annotations
@@ -39,9 +41,21 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser(command if command in COMMANDS else None).parse_args(argv)
     try:
         return int(args._run(args) or 0)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"trackenv {args.command}: error: {exc}", file=sys.stderr)
+    except (ValueError, OSError, MemoryError, OverflowError, ZeroDivisionError) as exc:
+        print(f"trackenv {args.command}: error: {error_line(exc)}", file=sys.stderr)
         return 2
+
+
+def error_line(exc: BaseException) -> str:
+    """One line for ``exc``: an ``OSError`` as ``FILE: reason``; the limits the commands check
+    up front make ``MemoryError`` / ``OverflowError`` / ``ZeroDivisionError`` a last resort."""
+    if isinstance(exc, OSError) and exc.filename is not None and exc.strerror:
+        text = f"{exc.filename}: {exc.strerror}"
+    elif isinstance(exc, ValueError | OSError):
+        text = str(exc)
+    else:
+        text = f"{type(exc).__name__}: {exc}"
+    return " ".join(text.split()) or type(exc).__name__
 
 
 if __name__ == "__main__":

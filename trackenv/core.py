@@ -102,6 +102,7 @@ ACTION_DIM = 10
 DETECTION_REWARDS = (None, *tracker.TRACK_TERMS)
 # observation keys that come from the last step, not from the state (:func:`observe`): a
 # partial reset keeps them for the environments it does not restart
+MAX_ACTION_SCALE = 1e3  # largest |s| (m): variances up to ~1e6 stay finite in float32
 CARRIED_KEYS = ("tracks", "detection_reward", "detection_scored")
 os.register_at_fork(after_in_child=functools.partial(torch.set_num_threads, 1))
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
@@ -144,8 +145,9 @@ class EnvConfig:
         tracker.TrackerConfig.preset(self.preset)
         if self.window is not None and (isinstance(self.window, bool) or self.window < 1):
             raise ValueError(f"window must be None or >= 1, got {self.window!r}")
-        if not (math.isfinite(self.action_scale) and self.action_scale > 0):
-            raise ValueError(f"action_scale must be > 0, got {self.action_scale}")
+        if not (math.isfinite(self.action_scale) and 0 < self.action_scale <= MAX_ACTION_SCALE):
+            raise ValueError(f"action_scale must lie in (0, {MAX_ACTION_SCALE:g}] (a std residual"
+                             f" in m; past it the filter overflows), got {self.action_scale}")
         if not (math.isfinite(self.gate) and self.gate > 0):
             raise ValueError(f"gate must be > 0, got {self.gate}")
         if self.detection_reward not in DETECTION_REWARDS:

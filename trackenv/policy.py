@@ -387,10 +387,25 @@ def save_policy(path, net: CovarianceNet) -> None:
 
 
 def load_policy(path, *, map_location: str | torch.device = "cpu") -> CovarianceNet:
-    """Rebuild the network written by :func:`save_policy`."""
-    payload = torch.load(Path(path), map_location=map_location, weights_only=True)
+    """Rebuild the network written by :func:`save_policy`; anything else (a truncated, empty or
+    foreign file, a pickled object, weights of another architecture) is a one-line
+    ``ValueError`` naming the file."""
+    what = f"{path}: not a trackenv covariance-network checkpoint"
+    try:
+        payload = torch.load(Path(path), map_location=map_location, weights_only=True)
+    except (FileNotFoundError, IsADirectoryError, PermissionError):
+        raise
+    except Exception as exc:  # torch.load raises many kinds on a broken file
+        raise ValueError(f"{what} ({_first_line(exc)})") from None
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: not a trackenv covariance-network checkpoint")
+        raise ValueError(what)
     net = CovarianceNet(from_dict(CovarianceNetConfig, payload["config"], where=str(path)))
-    net.load_state_dict(payload["state_dict"])
+    try:
+        net.load_state_dict(payload["state_dict"])
+    except (RuntimeError, KeyError, TypeError) as exc:
+        raise ValueError(f"{what} of this architecture ({_first_line(exc)})") from None
     return net
+
+
+def _first_line(exc: BaseException) -> str:
+    return (str(exc).strip().splitlines() or [type(exc).__name__])[0]

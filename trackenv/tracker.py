@@ -184,6 +184,15 @@ class TrackerConfig:
                 raise ValueError(f"TrackerConfig.{name} must be an integer >= {low} ({value!r})")
         if isinstance(self.first_id, bool) or not isinstance(self.first_id, int):
             raise ValueError(f"TrackerConfig.first_id must be an integer ({self.first_id!r})")
+        # limits (issue 16): ids exact in int64 and float64, slots that fit memory, 1/var finite
+        if not 0 <= self.first_id <= 2**53:
+            raise ValueError(f"TrackerConfig.first_id must lie in 0..2**53 ({self.first_id})")
+        if self.capacity > 100_000:
+            raise ValueError(f"TrackerConfig.capacity must be <= 100000 ({self.capacity})")
+        for name in ("q_diag", "p0_diag", "r_diag"):
+            if not all(1e-9 <= v <= 1e9 for v in getattr(self, name)):
+                raise ValueError(f"TrackerConfig.{name} must lie in [1e-9, 1e9] "
+                                 f"({getattr(self, name)})")
         if self.on_full not in _ON_FULL:
             raise ValueError(f"TrackerConfig.on_full must be one of {_ON_FULL} ({self.on_full!r})")
         if not (math.isfinite(self.min_variance) and self.min_variance > 0):

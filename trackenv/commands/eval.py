@@ -3,8 +3,17 @@
 from __future__ import annotations
 
 import argparse
+import json
+import sys
 
-from trackenv.metrics import CATEGORIES, PROTOCOLS, evaluate_folders, format_table, write_json
+from trackenv.metrics import (
+    CATEGORIES,
+    PROTOCOLS,
+    evaluate_folders,
+    format_table,
+    to_json,
+    write_json,
+)
 
 HELP = "evaluate tracking results (AMOTA, AMOTP, sAMOTA, MOTA, MT, ML, IDS, FRAG, ...)"
 
@@ -20,15 +29,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--iou-threshold", type=float, default=0.25,
                         help="3D IoU needed for a match (default 0.25)")
     parser.add_argument("--json", default=None,
-                        help="also write the metrics here (fractions, integer counts)")
+                        help="also write the metrics here (fractions, integer counts); '-':"
+                             " to stdout (the table then goes to stderr)")
 
 
 def run(args: argparse.Namespace) -> int:
+    to_stdout = args.json == "-"
     result = evaluate_folders(
         args.tracks, args.labels, seqmap=args.seqmap, protocol=args.protocol,
         iou_threshold=args.iou_threshold, category=args.category,
+        warn=lambda line: print(f"trackenv eval: warning: {line}", file=sys.stderr),
     )
-    print(format_table(result))
-    if args.json is not None:
+    # with --json - the JSON alone goes to stdout (for pipes) and the table to stderr
+    print(format_table(result), file=sys.stderr if to_stdout else sys.stdout)
+    if to_stdout:
+        print(json.dumps(to_json(result), indent=2))
+    elif args.json is not None:
         write_json(args.json, result)
     return 0

@@ -94,6 +94,9 @@ def run(args: argparse.Namespace) -> int:
     import matplotlib.pyplot as plt
     from matplotlib.patches import Polygon
 
+    out = Path(args.out)
+    if not str(args.out).strip() or out.is_dir():
+        raise ValueError(f"--out must name a PNG file, not a folder ({args.out!r})")
     data = Path(args.data)
     labels_dir = data / "labels" / args.split
     seqmap = read_seqmap(labels_dir / "seqmap.txt")
@@ -167,7 +170,6 @@ def run(args: argparse.Namespace) -> int:
     ax.set_ylabel("z left (m)")
     ax.set_title(f"{data.name} {args.split} sequence {name} frame {frame}")
     ax.legend(loc="upper right", fontsize=8)
-    out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110, bbox_inches="tight")
     plt.close(fig)

@@ -1,11 +1,18 @@
-"""``trackenv synth``: write a seeded synthetic cooperative-driving data set (V2V4Real layout)."""
+"""``trackenv synth``: write a seeded synthetic cooperative-driving data set (V2V4Real layout).
+
+The data set is written into a fresh folder swapped in at the end
+(:func:`trackenv.outputs.atomic_folder`): an interrupted run leaves the previous data set as it
+was; the splits an existing data set has and this run does not write are kept."""
 
 from __future__ import annotations
 
 import argparse
+import shutil
 import time
+from pathlib import Path
 
 from trackenv.data.synthetic import SPLITS, SynthConfig, generate, write_scenario
+from trackenv.outputs import atomic_folder, check_out, is_synth_entry
 
 HELP = "generate a seeded synthetic cooperative-tracking data set in the V2V4Real layout"
 
@@ -27,16 +34,29 @@ def run(args: argparse.Namespace) -> int:
     splits = [s.strip() for s in args.splits.split(",") if s.strip()]
     if not splits:
         raise ValueError(f"--splits names no split ({args.splits!r})")
+    out = check_out(args.out, owns=is_synth_entry)
     config = SynthConfig.default(sequences=args.sequences, frames=args.frames, cavs=args.cavs)
-    for split in splits:
-        start = time.perf_counter()
-        scenario = generate(config, seed=args.seed, split=split)
-        write_scenario(scenario, args.out)
-        frames = sum(s.num_frames for s in scenario.sequences)
-        labels = sum(len(s.labels) for s in scenario.sequences)
-        dets = [sum(len(s.detections[c]) for s in scenario.sequences)
-                for c in range(config.scene.num_cavs)]
-        per_cav = ", ".join(f"{n} {k}" for n, k in zip(dets, scenario.cav_names, strict=True))
-        print(f"{split}: {len(scenario.sequences)} sequences, {frames} frames, {labels} labels, "
-              f"detections {per_cav} ({time.perf_counter() - start:.1f} s) -> {args.out}")
+    with atomic_folder(out) as tmp:
+        _keep_other_splits(out, tmp, splits)
+        for split in splits:
+            start = time.perf_counter()
+            scenario = generate(config, seed=args.seed, split=split)
+            write_scenario(scenario, tmp)
+            frames = sum(s.num_frames for s in scenario.sequences)
+            labels = sum(len(s.labels) for s in scenario.sequences)
+            dets = [sum(len(s.detections[c]) for s in scenario.sequences)
+                    for c in range(config.scene.num_cavs)]
+            per_cav = ", ".join(f"{n} {k}" for n, k in zip(dets, scenario.cav_names, strict=True))
+            print(f"{split}: {len(scenario.sequences)} sequences, {frames} frames, {labels} labels,"
+                  f" detections {per_cav} ({time.perf_counter() - start:.1f} s) -> {args.out}")
     return 0
+
+
+def _keep_other_splits(out: Path, tmp: Path, splits: list[str]) -> None:
+    """Copy the splits of an existing data set ``out`` that this run does not write into ``tmp``
+    (each split is whole: its own ``synth.yaml``, labels and detections)."""
+    for sub in ("labels", "detections"):
+        folder = out / sub
+        for split_dir in sorted(folder.iterdir()) if folder.is_dir() else ():
+            if split_dir.name not in splits:
+                shutil.copytree(split_dir, tmp / sub / split_dir.name, symlinks=True)

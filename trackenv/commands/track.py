@@ -32,6 +32,7 @@ from tqdm import tqdm
 from trackenv.config import load_config
 from trackenv.data.v2v4real import read_seqmap, write_tracking
 from trackenv.existence import load_existence
+from trackenv.outputs import atomic_folder, check_out, is_track_file
 from trackenv.sequence import TrackingRun, find_seqmap, track_sequences
 from trackenv.tracker import TrackerConfig
 
@@ -115,10 +116,6 @@ def tracker_config(preset: str | None, num_folders: int) -> TrackerConfig:
     return TrackerConfig.preset(preset or default_preset(num_folders))
 
 
-def load_seqmap(seqmap, first_folder):
-    return read_seqmap(seqmap if seqmap is not None else find_seqmap(first_folder))
-
-
 def policy_residual_fn(path, *, num_cavs: int):
     """``residual_fn`` of a covariance-network checkpoint: per frame, the observation of
     :func:`trackenv.core.observe` without poses (only the receiver's identity pose is known),
@@ -157,16 +154,16 @@ def policy_residual_fn(path, *, num_cavs: int):
 def track_to_folder(folders, out, config: TrackerConfig, seqmap, *, batch: bool = False,
                     num_envs: int | None = None, residual_fn=None,
                     progress: bool = True) -> TrackingRun:
-    """Track ``folders`` over ``seqmap`` (entries) and write ``out/NNNN.txt`` for every sequence."""
+    """Track ``folders`` over ``seqmap`` (entries) and write ``out/NNNN.txt`` for every sequence
+    (into a fresh folder swapped in at the end: :func:`trackenv.outputs.atomic_folder`)."""
     total = sum(entry.num_frames for entry in seqmap)
     with tqdm(total=total, unit="frame", file=sys.stderr, delay=PROGRESS_DELAY_S,
               mininterval=PROGRESS_REFRESH_S, disable=not progress) as bar:
         result = track_sequences(folders, seqmap, config, batch=batch, num_envs=num_envs,
                                  residual_fn=residual_fn, progress=bar.update)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    for entry in seqmap:
-        write_tracking(out / f"{entry.name}.txt", result.tables[entry.name])
+    with atomic_folder(out) as tmp:
+        for entry in seqmap:
+            write_tracking(tmp / f"{entry.name}.txt", result.tables[entry.name])
     return result
 
 
@@ -214,7 +211,7 @@ def run(args: argparse.Namespace) -> int:
             folders, labels = synthetic_folders(data, args.split)
             args.detections = [str(f) for f in folders]
             args.seqmap = args.seqmap or str(labels / "seqmap.txt")
-            args.out = args.out or str(Path(tmp) / "tracks")
+            args.out = str(Path(tmp) / "tracks") if args.out is None else args.out
             oracle = oracle_fn(data, args) if args.covariance == "oracle" else None
             status = track_folders(args, oracle=oracle)
             evaluate_and_print(args.out, labels)
@@ -241,6 +238,9 @@ def oracle_fn(data, args: argparse.Namespace):
 def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     if args.out is None:
         raise ValueError("--out DIR is required")
+    seqmap_path = args.seqmap if args.seqmap is not None else find_seqmap(args.detections[0])
+    check_out(args.out, [*args.detections, Path(seqmap_path).parent, args.data],
+              owns=is_track_file)
     preset, policy = args.preset, args.policy
     if args.config is not None:
         if preset is not None:
@@ -250,7 +250,7 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
         policy = policy if policy is not None else run_config.policy
     else:
         config = tracker_config(preset, len(args.detections))
-    seqmap = load_seqmap(args.seqmap, args.detections[0])
+    seqmap = read_seqmap(seqmap_path)
     residual_fn = oracle
     if policy is not None:
         if oracle is not None:

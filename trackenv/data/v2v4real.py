@@ -41,6 +41,11 @@ __all__ = [
 
 N_DET_FIELDS = 15
 N_TRK_FIELDS = 17  # labels; results may add a score (18)
+MAX_FRAME = 1_000_000  # last frame a sequence map may name (refused past it, before any work)
+MAX_ABS_POSITION = 1e4  # |x|, |y|, |z| of a detection (m)
+MAX_SIZE = 1e3  # h, w, l of a detection (m)
+MAX_ABS_YAW = 1e3  # |ry| of a detection (rad): far past any wrapping convention
+DETECTION_TYPES = {1: "Pedestrian", 2: "Car", 3: "Cyclist"}  # AB3DMOT / KITTI type ids
 
 
 class DataFormatError(ValueError):
@@ -150,10 +155,16 @@ def _lines(path):
 
 
 def read_detections(path) -> DetectionTable:
-    """Read one AB3DMOT detection file (comma separated, 15 fields a line)."""
+    """Read one AB3DMOT detection file (comma separated, 15 fields a line).
+
+    Besides the format, each line must be physically plausible: type id in
+    :data:`DETECTION_TYPES`, score a probability in ``[0, 1]``, sizes in ``(0, MAX_SIZE]``,
+    ``|x|, |y|, |z| <= MAX_ABS_POSITION`` and ``|ry| <= MAX_ABS_YAW``.
+    """
     fast = _fast_numeric(path, ",", N_DET_FIELDS, int_columns=(0, 1))
     values, linenos = fast if fast is not None else _slow_detections(path)
     _check_positive_dims(path, values[:, 7:10], linenos)
+    _check_plausible(path, values, linenos)
     return DetectionTable(
         frame=values[:, 0].astype(np.int64),
         type=values[:, 1].astype(np.int64),
@@ -211,6 +222,27 @@ def _check_positive_dims(path, hwl: np.ndarray, linenos: list[int]) -> None:
         raise DataFormatError(path, linenos[i], f"box size h, w, l must be > 0 ({hwl[i].tolist()})")
 
 
+_PLAUSIBLE = (  # (what, columns, bad(values) -> bool per row)
+    ("type id not one of 1, 2, 3 (Pedestrian, Car, Cyclist)", [1],
+     lambda v: ~np.isin(v[:, 0], list(DETECTION_TYPES))),
+    ("score outside [0, 1] (a detection score is a probability)", [6],
+     lambda v: (v[:, 0] < 0) | (v[:, 0] > 1)),
+    (f"box size h, w, l above {MAX_SIZE:g} m", [7, 8, 9], lambda v: (v > MAX_SIZE).any(axis=1)),
+    (f"|x|, |y| or |z| above {MAX_ABS_POSITION:g} m", [10, 11, 12],
+     lambda v: (np.abs(v) > MAX_ABS_POSITION).any(axis=1)),
+    (f"|ry| above {MAX_ABS_YAW:g} rad", [13], lambda v: np.abs(v[:, 0]) > MAX_ABS_YAW),
+)
+
+
+def _check_plausible(path, values: np.ndarray, linenos: list[int]) -> None:
+    """Raise on the first detection line out of the plausible ranges (:data:`_PLAUSIBLE`)."""
+    for what, columns, bad in _PLAUSIBLE:
+        rows = np.flatnonzero(bad(values[:, columns]))
+        if rows.size:
+            i = int(rows[0])
+            raise DataFormatError(path, linenos[i], f"{what} ({values[i, columns].tolist()})")
+
+
 def read_tracking(path, *, allow_score: bool = True, check_duplicates: bool = True) -> TrackTable:
     """Read a KITTI-tracking label or result file (space separated, 17 or 18 fields a line).
 
@@ -224,11 +256,16 @@ def read_tracking(path, *, allow_score: bool = True, check_duplicates: bool = Tr
         return fast
     frame, track_id, types, floats, score, linenos = [], [], [], [], [], []
     seen: dict[tuple[int, int], int] = {}
+    first: tuple[int, int] | None = None  # (line, fields) of the first line
     for lineno, line in _lines(path):
         tokens = line.split()
         if len(tokens) not in allowed:
             want = " or ".join(str(n) for n in allowed)
             raise DataFormatError(path, lineno, f"expected {want} fields, got {len(tokens)}")
+        first = first or (lineno, len(tokens))
+        if len(tokens) != first[1]:
+            raise DataFormatError(path, lineno, f"{len(tokens)} fields, but line {first[0]} has"
+                                                f" {first[1]} (a score on some lines only)")
         f = _parse_int(tokens[0], path, lineno, 0, minimum=0)
         tid = _parse_int(tokens[1], path, lineno, 1, minimum=-1)
         if check_duplicates and tid >= 0:
@@ -299,15 +336,23 @@ def _fast_tracking(path, allowed: tuple[int, ...], *, check_duplicates: bool):
 
 
 def read_seqmap(path) -> list[SeqMapEntry]:
-    """Read a sequence map: ``seq empty first last`` per line."""
+    """Read a sequence map: ``seq empty first last`` per line.
+
+    A sequence name is a plain file stem (no ``/``, ``\\``, ``..``, drive or absolute path): it
+    names ``NAME.txt`` inside the input and output folders and never leaves them. Frames past
+    :data:`MAX_FRAME` are refused.
+    """
     entries: list[SeqMapEntry] = []
     names: set[str] = set()
     for lineno, line in _lines(path):
         tokens = line.split()
         if len(tokens) != 4:
             raise DataFormatError(path, lineno, f"expected 4 fields, got {len(tokens)}")
+        _check_sequence_name(path, lineno, tokens[0])
         first = _parse_int(tokens[2], path, lineno, 2, minimum=0)
         last = _parse_int(tokens[3], path, lineno, 3, minimum=0)
+        if last > MAX_FRAME:
+            raise DataFormatError(path, lineno, f"last frame {last} above the limit {MAX_FRAME}")
         if last < first:
             raise DataFormatError(path, lineno, f"last frame {last} before first frame {first}")
         if tokens[0] in names:
@@ -317,6 +362,13 @@ def read_seqmap(path) -> list[SeqMapEntry]:
     if not entries:
         raise DataFormatError(path, None, "sequence map is empty")
     return entries
+
+
+def _check_sequence_name(path, lineno: int, name: str) -> None:
+    if (not name or name in (".", "..") or any(c in name for c in "/\\:")
+            or name.startswith("~") or Path(name).is_absolute()):
+        raise DataFormatError(path, lineno, f"sequence name {name!r} is not a plain file stem"
+                                            " (no '/', '\\', ':', '..')")
 
 
 def check_frames_in_range(path, frames: np.ndarray, entry: SeqMapEntry) -> None:

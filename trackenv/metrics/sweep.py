@@ -9,6 +9,7 @@ single threshold. Matches depend only on the threshold, so they are computed onc
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -213,6 +214,23 @@ def load_track_folder(
     return out
 
 
+def score_ranking_problem(tracks: Mapping[str, TrackTable], where="the results") -> str | None:
+    """A one-line warning when the track scores of ``tracks`` rank nothing (no score column, or
+    every score equal): AMOTA's recall sweep then keeps all boxes at every threshold, which
+    inflates it. The arithmetic stays the reference's; only the warning is added."""
+    scores = np.concatenate([t.score for t in tracks.values()] or [np.zeros(0)])
+    if scores.size == 0:
+        return None
+    if (scores == -1.0).all():
+        why = "the result files have no score column (17 fields)"
+    elif (scores == scores[0]).all():
+        why = f"every track score is {scores[0]:g}"
+    else:
+        return None
+    return (f"AMOTA needs a ranking of track scores: {why} in {where}; AMOTA, AMOTP and sAMOTA"
+            " are computed as the reference does but overstate the tracker")
+
+
 def evaluate_folders(
     tracks_dir: str | os.PathLike,
     labels_dir: str | os.PathLike,
@@ -221,10 +239,12 @@ def evaluate_folders(
     protocol: str = "reference",
     iou_threshold: float = 0.25,
     category: str = "car",
+    warn: Callable[[str], None] | None = None,
 ) -> dict:
     """:func:`evaluate` on a folder of result files and a folder of label files.
 
     ``seqmap``: a sequence-map file or its entries; by default ``seqmap.txt`` in ``labels_dir``.
+    ``warn``: called with :func:`score_ranking_problem`'s line when the scores rank nothing.
     """
     _protocol(protocol)
     if seqmap is None:
@@ -232,5 +252,8 @@ def evaluate_folders(
     entries = seqmap if isinstance(seqmap, list) else read_seqmap(seqmap)
     labels = load_label_folder(labels_dir, entries)
     tracks = load_track_folder(tracks_dir, entries, category=category)
+    problem = score_ranking_problem(tracks, tracks_dir)
+    if problem is not None and warn is not None:
+        warn(problem)
     return evaluate(tracks, labels, entries, protocol=protocol, iou_threshold=iou_threshold,
                     category=category)
