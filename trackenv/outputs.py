@@ -36,10 +36,12 @@ def is_synth_entry(entry: Path) -> bool:
     return entry.is_dir() and entry.name in ("labels", "detections")
 
 
-def check_out(out, inputs: Iterable = (), *, owns: Callable[[Path], bool]) -> Path:
+def check_out(out, inputs: Iterable = (), *, files: Iterable = (),
+              owns: Callable[[Path], bool]) -> Path:
     """``out`` as a path, or ``ValueError`` naming the reason: ``''``, a file, the same folder
-    as an input, inside one or holding one, or an existing folder with entries that ``owns``
-    does not recognise as the command's own."""
+    as an input folder (``inputs``), inside one or holding one, holding an input file
+    (``files``), or an existing folder with entries that ``owns`` does not recognise as the
+    command's own."""
     if out is None or not str(out).strip():
         raise ValueError(f"--out must name a folder, got {out!r}")
     path = Path(out)
@@ -51,6 +53,9 @@ def check_out(out, inputs: Iterable = (), *, owns: Callable[[Path], bool]) -> Pa
         if target == inp or target.is_relative_to(inp) or inp.is_relative_to(target):
             raise ValueError(f"--out {path} overlaps the input folder {item}: results are never"
                              " written into an input folder")
+    for item in files:
+        if Path(item).resolve().is_relative_to(target):
+            raise ValueError(f"--out {path} holds the input file {item}")
     if path.exists() and not path.is_dir():
         raise ValueError(f"--out {path} exists and is not a folder")
     if path.is_dir():

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import sys
+from pathlib import Path
 
 from trackenv.metrics import (
     CATEGORIES,
@@ -33,8 +35,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              " to stdout (the table then goes to stderr)")
 
 
+def check_json_target(path) -> None:
+    """Raise the ``OSError`` that writing ``--json path`` would raise, before the evaluation."""
+    path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(errno.EISDIR, "is a folder, --json needs a file", str(path))
+    for parent in path.parents:
+        if parent.exists() and not parent.is_dir():
+            raise NotADirectoryError(errno.ENOTDIR, "is not a folder", str(parent))
+
+
 def run(args: argparse.Namespace) -> int:
     to_stdout = args.json == "-"
+    if args.json is not None and not to_stdout:
+        check_json_target(args.json)
     result = evaluate_folders(
         args.tracks, args.labels, seqmap=args.seqmap, protocol=args.protocol,
         iou_threshold=args.iou_threshold, category=args.category,

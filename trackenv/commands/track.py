@@ -239,8 +239,7 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     if args.out is None:
         raise ValueError("--out DIR is required")
     seqmap_path = args.seqmap if args.seqmap is not None else find_seqmap(args.detections[0])
-    check_out(args.out, [*args.detections, Path(seqmap_path).parent, args.data],
-              owns=is_track_file)
+    check_out(args.out, [*args.detections, args.data], files=[seqmap_path], owns=is_track_file)
     preset, policy = args.preset, args.policy
     if args.config is not None:
         if preset is not None:
