@@ -21,7 +21,6 @@ import io
 import json
 import math
 import os
-import pickle
 import random
 import sys
 from collections.abc import Iterable, Mapping, Sequence
@@ -31,6 +30,8 @@ from typing import Any
 import numpy as np
 import torch
 import yaml
+
+from trackenv.policy import describe_load_error
 
 __all__ = [
     "atomic_write_bytes",
@@ -146,21 +147,17 @@ def save_checkpoint(
     atomic_torch_save(payload, path)
 
 
-def _first_line(exc: BaseException) -> str:
-    return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-
-
 def read_checkpoint(path) -> dict:
     """The payload of a learner checkpoint, loaded with ``weights_only=True`` (no code runs);
     anything else (a pickled object, a truncated, empty or foreign file) raises ``ValueError``
     ``not a trackenv checkpoint: FILE (why)``."""
     try:
         payload = torch.load(Path(path), map_location="cpu", weights_only=True)
-    except (OSError, EOFError, RuntimeError, ValueError, pickle.UnpicklingError,
-            AttributeError, TypeError, IndexError, KeyError) as exc:
-        if isinstance(exc, FileNotFoundError | IsADirectoryError | PermissionError):
-            raise
-        raise ValueError(f"not a trackenv checkpoint: {path} ({_first_line(exc)})") from None
+    except (FileNotFoundError, IsADirectoryError, PermissionError):
+        raise
+    except Exception as exc:  # torch.load raises many kinds on a broken or foreign file
+        why = describe_load_error(exc)
+        raise ValueError(f"not a trackenv checkpoint: {path} ({why})") from None
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise ValueError(f"not a trackenv checkpoint: {path} (format {found!r}, expected "
@@ -205,7 +202,7 @@ def load_checkpoint(
                 obj.load_state_dict(payload[kind][name])
             except (RuntimeError, ValueError, KeyError) as exc:
                 raise ValueError(f"not a trackenv checkpoint: {path} ({kind[:-1]} {name!r} "
-                                 f"does not fit: {_first_line(exc)})") from None
+                                 f"does not fit: {describe_load_error(exc)})") from None
             for group, lr in zip(getattr(obj, "param_groups", ()), lrs, strict=True):
                 group["lr"] = lr
     if restore_rng:

@@ -12,7 +12,6 @@ import pytest
 import torch
 
 from learners import common
-from learners.common import load_checkpoint, read_checkpoint, save_checkpoint
 from learners.pg_common import PGConfig, PGDataConfig, load_sets, run
 from learners.ppo import PPOUpdate
 from trackenv.features import PositionalConfig
@@ -46,7 +45,7 @@ def test_a_pickled_payload_is_not_run(tmp_path):
     path = _hostile(tmp_path / "last.pt", marker)
     net, _ = _net_and_opt()
     with pytest.raises(ValueError, match=r"^not a trackenv checkpoint: .*last\.pt"):
-        load_checkpoint(path, modules={"net": net})
+        common.load_checkpoint(path, modules={"net": net})
     assert not marker.exists()
 
 
@@ -55,22 +54,24 @@ def test_broken_files_are_one_line_refusals(tmp_path, content):
     path = tmp_path / "last.pt"
     net, opt = _net_and_opt()
     if content == "truncated":
-        save_checkpoint(path, epoch=1, modules={"net": net}, optimizers={"adam": opt})
+        common.save_checkpoint(path, epoch=1, modules={"net": net}, optimizers={"adam": opt})
         path.write_bytes(path.read_bytes()[:200])
     else:
         path.write_bytes(content)
     with pytest.raises(ValueError) as err:
-        read_checkpoint(path)
+        common.read_checkpoint(path)
     assert str(err.value).startswith(f"not a trackenv checkpoint: {path}")
     assert "\n" not in str(err.value)
 
 
 def test_another_architecture_is_refused_in_one_line(tmp_path):
     net, opt = _net_and_opt(2)
-    save_checkpoint(tmp_path / "c.pt", epoch=1, modules={"net": net}, optimizers={"adam": opt})
+    common.save_checkpoint(tmp_path / "c.pt", epoch=1, modules={"net": net},
+                           optimizers={"adam": opt})
     wide, wide_opt = _net_and_opt(5)
     with pytest.raises(ValueError) as err:
-        load_checkpoint(tmp_path / "c.pt", modules={"net": wide}, optimizers={"adam": wide_opt})
+        common.load_checkpoint(tmp_path / "c.pt", modules={"net": wide},
+                               optimizers={"adam": wide_opt})
     assert str(err.value).startswith("not a trackenv checkpoint:") and "\n" not in str(err.value)
 
 
@@ -78,15 +79,16 @@ def test_the_whole_state_loads_with_weights_only(tmp_path):
     net, opt = _net_and_opt()
     net(torch.ones(1, 3)).sum().backward()
     opt.step()
-    save_checkpoint(tmp_path / "c.pt", epoch=2, modules={"net": net}, optimizers={"adam": opt},
-                    history=[{"epoch": 1, "x": float("-inf")}], extra={"best": (1.0, 2.0)})
+    common.save_checkpoint(tmp_path / "c.pt", epoch=2, modules={"net": net},
+                           optimizers={"adam": opt}, history=[{"epoch": 1, "x": float("-inf")}],
+                           extra={"best": (1.0, 2.0)})
     payload = torch.load(tmp_path / "c.pt", weights_only=True)  # raises on any pickled object
     assert payload["epoch"] == 2 and payload["extra"]["best"] == (1.0, 2.0)
 
 
 def test_resume_refuses_another_learner_and_reports_changed_settings(tmp_path):
     net, opt = _net_and_opt()
-    save_checkpoint(tmp_path / "last.pt", epoch=1, modules={"net": net},
+    common.save_checkpoint(tmp_path / "last.pt", epoch=1, modules={"net": net},
                     optimizers={"adam": opt}, identity={"learner": "ppo"},
                     settings={"lr": 0.1, "seed": 0})
     with pytest.raises(ValueError, match="another learner .*'ppo'.* 'supervised'"):
@@ -141,8 +143,8 @@ def test_a_resumed_ppo_run_draws_the_same_numbers(tmp_path, sets):
     keys = ("mean_reward", "val_amota", "env_steps")
     assert ([[r.get(k) for k in keys] for r in resumed["history"]]
             == [[r.get(k) for k in keys] for r in full["history"]])
-    a = read_checkpoint(tmp_path / "full" / "last.pt")["modules"]
-    b = read_checkpoint(tmp_path / "cut" / "last.pt")["modules"]
+    a = common.read_checkpoint(tmp_path / "full" / "last.pt")["modules"]
+    b = common.read_checkpoint(tmp_path / "cut" / "last.pt")["modules"]
     for name in a:
         for k in a[name]:
             assert torch.equal(a[name][k], b[name][k]), (name, k)

@@ -124,7 +124,13 @@ def test_a_huge_seqmap_range_is_refused_up_front(tmp_path, det, capsys):
 
 
 def test_plot_refuses_a_folder_as_out(tmp_path, capsys):
-    _one_line_error(capsys, ["plot", "--data", tmp_path, "--out", tmp_path], "folder")
+    data, figures = tmp_path / "data", tmp_path / "figures"
+    assert cli.main(["synth", "--out", str(data), "--sequences", "1", "--frames", "8",
+                     "--splits", "test"]) == 0
+    figures.mkdir()
+    _one_line_error(capsys, ["plot", "--data", data, "--out", figures], "not a folder",
+                    figures)
+    assert list(figures.iterdir()) == []
 
 
 def test_import_without_a_writable_home_or_numba_cache(tmp_path):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from trackenv import cli, outputs
+from trackenv import cli
 from trackenv.commands import track
 from trackenv.data import v2v4real
 from trackenv.data.v2v4real import DetectionTable, SeqMapEntry, write_detections, write_seqmap
@@ -101,6 +101,8 @@ def test_an_interrupted_track_run_leaves_the_previous_run(det, tmp_path, capsys,
 
 
 def test_concurrent_swaps_leave_one_whole_run(tmp_path):
+    from trackenv import outputs
+
     out = tmp_path / "out"
     barrier = threading.Barrier(4)
 

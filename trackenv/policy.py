@@ -63,6 +63,7 @@ __all__ = [
     "gaussian_policy",
     "save_policy",
     "load_policy",
+    "describe_load_error",
 ]
 
 ACTION_DIM = 10
@@ -396,16 +397,24 @@ def load_policy(path, *, map_location: str | torch.device = "cpu") -> Covariance
     except (FileNotFoundError, IsADirectoryError, PermissionError):
         raise
     except Exception as exc:  # torch.load raises many kinds on a broken file
-        raise ValueError(f"{what} ({_first_line(exc)})") from None
+        raise ValueError(f"{what} ({describe_load_error(exc)})") from None
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(what)
     net = CovarianceNet(from_dict(CovarianceNetConfig, payload["config"], where=str(path)))
     try:
         net.load_state_dict(payload["state_dict"])
     except (RuntimeError, KeyError, TypeError) as exc:
-        raise ValueError(f"{what} of this architecture ({_first_line(exc)})") from None
+        raise ValueError(f"{what} of this architecture ({describe_load_error(exc)})") from None
     return net
 
 
-def _first_line(exc: BaseException) -> str:
-    return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+def describe_load_error(exc: BaseException) -> str:
+    """One line for a ``torch.load`` failure: the unpickler's own reason where
+    ``weights_only`` refused an object (``... unsupported GLOBAL posix.system ...``), else the
+    first line of the message (or the exception's name)."""
+    lines = [line.strip() for line in str(exc).strip().splitlines() if line.strip()]
+    if lines and lines[0].startswith("Weights only load failed"):
+        reasons = [line for line in lines[1:]
+                   if not line.startswith(("Please file", "Check the documentation"))]
+        return "refused by weights_only loading" + (f": {reasons[0]}" if reasons else "")
+    return lines[0] if lines else type(exc).__name__
