@@ -12,7 +12,8 @@
   oracle covariance;
 - :func:`run`: the training loop (``torchrl.collectors.Collector`` on ``TrackEnv`` with ``B``
   environments, ``torchrl.objectives.value.GAE``, a per-algorithm update), with atomic
-  checkpoints, ``--resume``, ``RunLog`` JSON/CSV and a learning-curve PNG.
+  checkpoints, an exact ``--resume`` (episodes seeded per iteration), ``--ship`` (to update the
+  config's shipped checkpoint), ``RunLog`` JSON/CSV and a learning-curve PNG.
 
 Value summary (:class:`ValueNet`): per detection ``f = (pos * pos_valid (18), score, 1)``,
 masked mean over the ``C x D`` valid detections ``(B, 20)``, plus the fraction of valid slots

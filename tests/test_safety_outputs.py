@@ -3,7 +3,11 @@ folder is always one whole run (``trackenv.outputs``, ``trackenv track``, ``trac
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +17,8 @@ from trackenv import cli
 from trackenv.commands import track
 from trackenv.data import v2v4real
 from trackenv.data.v2v4real import DetectionTable, SeqMapEntry, write_detections, write_seqmap
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def _detections(n_frames: int, offset: float) -> DetectionTable:
@@ -120,6 +126,24 @@ def test_concurrent_swaps_leave_one_whole_run(tmp_path):
     texts = {p.read_text() for p in out.iterdir()}
     assert len(list(out.iterdir())) == 20 and len(texts) == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_two_concurrent_track_processes_leave_one_of_their_runs(det, tmp_path, capsys):
+    runs = {}
+    for preset in ("ab3dmot", "dmstrack"):
+        assert _track(capsys, "--detections", det, "--out", tmp_path / preset, "--preset",
+                      preset)[0] == 0
+        runs[preset] = _snapshot(tmp_path / preset)
+    assert runs["ab3dmot"] != runs["dmstrack"]
+    shared = tmp_path / "shared"
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    procs = [subprocess.Popen([sys.executable, "-m", "trackenv", "track", "--detections",
+                               str(det), "--out", str(shared), "--preset", preset], env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+             for preset in runs]
+    errors = [p.communicate(timeout=300)[1] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], errors
+    assert _snapshot(shared) in list(runs.values())
 
 
 def _synth(capsys, out, *args) -> tuple[int, str]:
