@@ -94,7 +94,13 @@ def atomic_folder(out) -> Iterator[Path]:
             if out.exists():
                 old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
                 os.replace(out, old / out.name)
-            os.replace(tmp, out)
+            try:
+                os.replace(tmp, out)
+            except OSError:
+                if old is not None:  # put the previous run back
+                    os.replace(old / out.name, out)
+                    old.rmdir()
+                raise
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
     finally:
