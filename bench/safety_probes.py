@@ -102,13 +102,29 @@ def _probes(work: Path, det: Path) -> list[tuple[str, list[str]]]:
         ("detection score 1e30", [*tk, "track", "--detections", str(bad_det), "--out",
                                   str(work / "o6")]),
         ("eval --json DIR", [*tk, "eval", "--tracks", str(work / "ok"), "--labels",
-                             str(work / "ok"), "--json", str(work)]),
-        ("plot --out DIR", [*tk, "plot", "--data", str(work), "--out", str(work)]),
+                             str(work / "labels"), "--json", str(work / "figures")]),
+        ("plot --out DIR", [*tk, "plot", "--data", str(work / "synth"), "--out",
+                            str(work / "figures")]),
         ("ppo --resume hostile last.pt", [sys.executable, "-m", "learners.ppo", "--config",
                                           str(REPO / "configs" / "ppo_synthetic.yaml"),
                                           "--out-dir", str(run_dir), "--resume",
                                           "--iterations", "0", "--no-progress", "--set", tiny]),
     ]
+
+
+def _setup(work: Path, det: Path, env: dict) -> None:
+    """A result folder ``ok`` of ``det``, its labels (the results without the score column),
+    a tiny synthetic data set ``synth`` and an empty folder ``figures``."""
+    tk = [sys.executable, "-m", "trackenv"]
+    subprocess.run([*tk, "track", "--detections", str(det), "--out", str(work / "ok")], env=env,
+                   capture_output=True, check=True)
+    (work / "labels").mkdir()
+    shutil.copy(det / "seqmap.txt", work / "labels" / "seqmap.txt")
+    lines = [" ".join(t.split()[:17]) for t in (work / "ok" / "0000.txt").read_text().splitlines()]
+    (work / "labels" / "0000.txt").write_text("\n".join(lines) + "\n")
+    subprocess.run([*tk, "synth", "--out", str(work / "synth"), "--sequences", "1", "--frames",
+                    "8", "--splits", "test"], env=env, capture_output=True, check=True)
+    (work / "figures").mkdir()
 
 
 def main() -> int:
@@ -121,10 +137,15 @@ def main() -> int:
     (work / "victim").mkdir()
     (work / "victim" / "seqB.txt").write_text("precious\n")
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
-    subprocess.run([sys.executable, "-m", "trackenv", "track", "--detections", str(det),
-                    "--out", str(work / "ok")], env=env, capture_output=True, check=True)
+    _setup(work, det, env)
+    pristine = work / "pristine"
+    shutil.copytree(det, pristine / "det")
+    shutil.copytree(work / "victim", pristine / "victim")
     print("| probe | exit | stderr (first line) | inputs intact |\n|---|---|---|---|")
     for name, argv in _probes(work, det):
+        for sub in ("det", "victim"):  # every probe starts from the same inputs
+            shutil.rmtree(work / sub)
+            shutil.copytree(pristine / sub, work / sub)
         before = (_digest(det), _digest(work / "victim"))
         proc = subprocess.run(argv, env=env, capture_output=True, text=True, cwd=REPO)
         lines = proc.stderr.strip().splitlines()

@@ -223,10 +223,14 @@ def resume_checkpoint(out_dir, *, resume: bool, warn=None, **kwargs) -> dict | N
     return load_checkpoint(path, warn=warn, **kwargs)
 
 
-def reseed_iteration(env, seed: int, iteration: int) -> None:
+def reseed_iteration(env, seed: int, iteration: int, *, rng: Mapping | None = None) -> None:
     """Seed ``env`` (torchrl ``set_seed``) from ``(seed, iteration)`` alone before the batch of
-    ``iteration`` is collected: its episodes do not depend on whether the run was resumed."""
+    ``iteration`` is collected: its episodes do not depend on whether the run was resumed.
+    ``rng``: a checkpoint's global generator states, restored here on a resumed run's first
+    iteration (after the collector is built, which may draw)."""
     env.set_seed(seed * 100_003 + iteration, static_seed=True)
+    if rng is not None:
+        set_rng_state(rng)
 
 
 def add_learner_arguments(parser, config_class: str) -> None:

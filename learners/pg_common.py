@@ -67,7 +67,6 @@ from learners.common import (
     resume_checkpoint,
     save_checkpoint,
     set_fields,
-    set_rng_state,
     ship_policy,
 )
 from trackenv import core
@@ -212,9 +211,12 @@ class PGConfig:
         if self.num_envs < 1 or self.frames_per_env < 1 or self.iterations < 0:
             raise ValueError(f"need num_envs >= 1, frames_per_env >= 1, iterations >= 0 "
                              f"({self.num_envs}, {self.frames_per_env}, {self.iterations})")
-        if self.window < 1 or not self.gate > 0 or not self.action_scale > 0:
-            raise ValueError(f"need window >= 1, gate > 0, action_scale > 0 ({self.window}, "
-                             f"{self.gate}, {self.action_scale})")
+        # each iteration starts fresh episodes: a window longer than a batch would be cut
+        if (self.window < 1 or self.frames_per_env % self.window or not self.gate > 0
+                or not self.action_scale > 0):
+            raise ValueError(f"need window >= 1 dividing frames_per_env, gate > 0, action_scale"
+                             f" > 0 ({self.window}, {self.frames_per_env}, {self.gate},"
+                             f" {self.action_scale})")
         if not (0 < self.gamma <= 1 and 0 <= self.lmbda <= 1):
             raise ValueError(f"need 0 < gamma <= 1 and 0 <= lmbda <= 1 ({self.gamma}, "
                              f"{self.lmbda})")
@@ -545,9 +547,7 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
         bar = progress(range(remaining), desc=config.algorithm, enabled=config.progress)
         it = iter(bar)
         t0 = time.perf_counter()
-        reseed_iteration(env, config.seed, first)
-        if payload is not None:  # the generators as saved, after building the collector
-            set_rng_state(payload["rng"])
+        reseed_iteration(env, config.seed, first, rng=payload and payload["rng"])
         for i, batch in zip(range(first, n_iter + 1), collector, strict=False):
             net.train()
             if config.credit == "detection":

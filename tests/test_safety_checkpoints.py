@@ -150,6 +150,11 @@ def test_a_resumed_ppo_run_draws_the_same_numbers(tmp_path, sets):
             assert torch.equal(a[name][k], b[name][k]), (name, k)
 
 
+def test_a_window_longer_than_a_batch_is_refused():
+    with pytest.raises(ValueError, match="dividing frames_per_env"):
+        PGConfig(frames_per_env=5, window=10)  # each iteration starts fresh episodes
+
+
 def test_ppo_resume_refuses_a_reinforce_checkpoint(tmp_path, sets):
     config = _tiny(tmp_path, iterations=1, algorithm="reinforce")
     run(config, PPOUpdate(), data=sets, log=lambda *_: None)
