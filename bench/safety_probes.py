@@ -3,7 +3,8 @@ Markdown table ``probe | exit | first stderr line | inputs intact`` (``bench/saf
 
     OMP_NUM_THREADS=1 python bench/safety_probes.py [--work /tmp/safety-probes]
 
-Everything is written under ``--work`` (a fresh folder); nothing else is touched.
+Everything is written under ``--work`` (a fresh folder) and ``WORK/../x`` (the victim of the
+``../../x/seqA`` probe); nothing else is touched.
 """
 
 from __future__ import annotations
@@ -129,31 +130,36 @@ def _setup(work: Path, det: Path, env: dict) -> None:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--work", default="/tmp/safety-probes")
+    parser.add_argument("--work", default="/tmp/safety-probes/w")
     work = Path(parser.parse_args().work)
+    shutil.rmtree(work.parent / "x", ignore_errors=True)
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
     det = _layout(work)
-    (work / "victim").mkdir()
-    (work / "victim" / "seqB.txt").write_text("precious\n")
+    # victims: detection files the hostile sequence names point at (read, then overwritten on
+    # main); ../../x/seqA from W/det and W/o2 is W/../x/seqA
+    for victim in (work / "victim" / "seqB.txt", work.parent / "x" / "seqA.txt"):
+        victim.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(det / "0000.txt", victim)
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
     _setup(work, det, env)
     pristine = work / "pristine"
     shutil.copytree(det, pristine / "det")
     shutil.copytree(work / "victim", pristine / "victim")
+    shutil.copytree(work.parent / "x", pristine / "x")
     print("| probe | exit | stderr (first line) | inputs intact |\n|---|---|---|---|")
     for name, argv in _probes(work, det):
-        for sub in ("det", "victim"):  # every probe starts from the same inputs
-            shutil.rmtree(work / sub)
-            shutil.copytree(pristine / sub, work / sub)
-        before = (_digest(det), _digest(work / "victim"))
+        for sub, at in (("det", work), ("victim", work), ("x", work.parent)):
+            shutil.rmtree(at / sub)  # every probe starts from the same inputs
+            shutil.copytree(pristine / sub, at / sub)
+        before = (_digest(det), _digest(work / "victim"), _digest(work.parent / "x"))
         proc = subprocess.run(argv, env=env, capture_output=True, text=True, cwd=REPO)
         lines = proc.stderr.strip().splitlines()
         first = lines[0] if lines else ""
         first = first.replace(str(work), "W").replace("|", "\\|")
         if len(lines) > 1:
             first += f" (+{len(lines) - 1} lines)"
-        intact = before == (_digest(det), _digest(work / "victim"))
+        intact = before == (_digest(det), _digest(work / "victim"), _digest(work.parent / "x"))
         ran = " **payload ran**" if (work / "RAN").exists() else ""
         print(f"| {name} | {proc.returncode} | {first[:150]} | {'yes' if intact else 'NO'}{ran} |")
     return 0
