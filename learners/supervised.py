@@ -48,12 +48,14 @@ from tensordict import TensorDict
 
 from learners.common import (
     RunLog,
-    atomic_torch_save,
+    add_learner_arguments,
     atomic_write_text,
-    load_checkpoint,
+    learner_overrides,
     plot_learning_curve,
     progress,
+    resume_checkpoint,
     save_checkpoint,
+    ship_policy,
 )
 from learners.sets import (
     INPUTS,
@@ -329,13 +331,23 @@ def _first_record(val, env, config: SupervisedConfig, out: Path, net, log) -> tu
     return rec, best
 
 
-def _resume(out: Path, net, optimizer, log) -> tuple[RunLog | None, dict | None, int]:
+def _identity(config: SupervisedConfig) -> tuple[dict, dict]:
+    """What a resumed ``last.pt`` must match (learner, network) and the settings it reports
+    when they changed (:func:`learners.common.load_checkpoint`)."""
+    return ({"learner": "supervised", "network": to_dict(config.net)},
+            {"lr": config.lr, "seed": config.seed})
+
+
+def _resume(out: Path, net, optimizer, config: SupervisedConfig, log
+            ) -> tuple[RunLog | None, dict | None, int]:
     """``(runlog, best, first epoch)`` from ``out/last.pt`` (:func:`learners.common.
-    load_checkpoint`); ``(None, None, 1)`` when there is none yet."""
-    if not (out / "last.pt").is_file():
+    resume_checkpoint`); ``(None, None, 1)`` when there is none yet."""
+    identity, settings = _identity(config)
+    payload = resume_checkpoint(out, resume=True, modules={"net": net},
+                                optimizers={"adam": optimizer}, identity=identity,
+                                settings=settings)
+    if payload is None:
         return None, None, 1
-    payload = load_checkpoint(out / "last.pt", modules={"net": net},
-                              optimizers={"adam": optimizer})
     log(f"resumed after epoch {payload['epoch']}")
     return (RunLog(out / "log", payload["history"]), payload["extra"]["best"],
             payload["epoch"] + 1)
@@ -358,11 +370,11 @@ def _validate(rec: dict, best: dict, val: EvalSet, env, net, config: SupervisedC
 
 
 def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None = None,
-          data=None, log=print) -> dict:
+          data=None, log=print, ship: bool = False) -> dict:
     """Train (or resume) and write ``out_dir/{last.pt, best_policy.pt, policies/, log.json,
-    log.csv, curve.png}``; copies the best policy to ``config.checkpoint`` if set. Returns a
-    summary with the best epoch and its validation metrics. ``data``: ``(train, val, test)``
-    :class:`learners.sets.EvalSet` (val may be None) to skip loading."""
+    log.csv, curve.png}``; copies the best policy to ``config.checkpoint`` if set and ``ship``.
+    Returns a summary with the best epoch and its validation metrics. ``data``: ``(train, val,
+    test)`` :class:`learners.sets.EvalSet` (val may be None) to skip loading."""
     torch.set_num_threads(config.threads)
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -375,7 +387,9 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
         freeze_velocity(net)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr,
                                  weight_decay=config.weight_decay)
-    runlog, best, first = _resume(out, net, optimizer, log) if resume else (None, None, 1)
+    runlog, best, first = (_resume(out, net, optimizer, config, log) if resume
+                           else (None, None, 1))
+    identity, settings = _identity(config)
     if runlog is None:
         runlog = RunLog(out / "log")
         rec, best = _first_record(val, env, config, out, net, log)
@@ -393,16 +407,15 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
         runlog.append(rec)
         save_checkpoint(out / "last.pt", epoch=epoch, modules={"net": net},
                         optimizers={"adam": optimizer}, history=runlog.records,
-                        extra={"best": best, "config": to_dict(config)})
+                        extra={"best": best, "config": to_dict(config)}, identity=identity,
+                        settings=settings)
         plot_learning_curve(runlog.records, out / "curve.png",
                             panels=(("train_loss",), ("val_amota",), ("val_recall",)),
                             title=f"supervised covariance ({config.data.source})")
         log(f"epoch {epoch}: loss {stats['train_loss']:.4f} ({stats['seconds']:.0f} s, "
             f"{stats['updates']} steps), val AMOTA {rec.get('val_amota', float('nan')):.4f}, "
             f"recall {rec.get('val_recall', float('nan')):.4f} (best epoch {best['epoch']})")
-    if config.checkpoint and (out / "best_policy.pt").is_file():
-        atomic_torch_save(torch.load(out / "best_policy.pt", weights_only=True),
-                          config.checkpoint)
+    ship_policy(out / "best_policy.pt", config.checkpoint, ship=ship, log=log)
     return {"best_epoch": best["epoch"], "best_val": best["metrics"], "out_dir": str(out),
             "history": runlog.records}
 
@@ -438,11 +451,7 @@ def report(config: SupervisedConfig, policy_path=None, *, data: EvalSet | None =
 
 
 def _override(config: SupervisedConfig, args) -> SupervisedConfig:
-    changes = {}
-    if args.out_dir:
-        changes["out_dir"] = args.out_dir
-    if args.no_progress:
-        changes["progress"] = False
+    changes = learner_overrides(args)
     return dataclasses.replace(config, **changes) if changes else config
 
 
@@ -456,11 +465,8 @@ def _print_report(rows: dict) -> None:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m learners.supervised", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--config", required=True, help="YAML file (SupervisedConfig)")
-    parser.add_argument("--resume", action="store_true", help="continue from out_dir/last.pt")
+    add_learner_arguments(parser, "SupervisedConfig")
     parser.add_argument("--epochs", type=int, default=None, help="override config.epochs")
-    parser.add_argument("--out-dir", default="", help="override config.out_dir")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--report", metavar="POLICY", default=None,
                         help="no training: evaluate POLICY (and the constant/oracle covariance) "
                              "on the reported test split, write out_dir/report.json")
@@ -474,8 +480,8 @@ def main(argv=None) -> int:
                               json.dumps(rows, indent=1, default=float) + "\n")
             _print_report(rows)
             return 0
-        summary = train(config, resume=args.resume, epochs=args.epochs)
-    except ValueError as exc:
+        summary = train(config, resume=args.resume, epochs=args.epochs, ship=args.ship)
+    except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     val = summary["best_val"]

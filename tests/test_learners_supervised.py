@@ -11,7 +11,6 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from learners.common import load_checkpoint
 from learners.sets import DataConfig, TrackerSpec, evaluate_policy, load_eval_sets
 from learners.supervised import (
     SupervisedConfig,
@@ -217,12 +216,8 @@ def test_resumed_run_equals_an_uninterrupted_one(tiny, tmp_path):
     assert [r["epoch"] for r in resumed["history"]] == [0, 1, 2]
     for key in ("train_loss", "val_amota"):
         assert [r[key] for r in resumed["history"][1:]] == [r[key] for r in full["history"][1:]]
-    nets = {}
-    for run in ("full", "cut"):
-        nets[run] = CovarianceNet(_config(tmp_path).net)
-        load_checkpoint(tmp_path / run / "last.pt", modules={"net": nets[run]},
-                        restore_rng=False)
-    a, b = nets["full"].state_dict(), nets["cut"].state_dict()
+    a = torch.load(tmp_path / "full" / "last.pt", weights_only=True)["modules"]["net"]
+    b = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)["modules"]["net"]
     for k in a:
         assert torch.equal(a[k], b[k]), k
     policy = load_policy(tmp_path / "cut" / "best_policy.pt")

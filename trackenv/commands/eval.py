@@ -12,10 +12,20 @@ reproduces its digits.)
 from __future__ import annotations
 
 import argparse
+import errno
+import json
+import sys
 from pathlib import Path
 
 from trackenv.data.seqmap import SEQMAP_LAST, resolve_seqmap
-from trackenv.metrics import CATEGORIES, PROTOCOLS, evaluate_folders, format_table, write_json
+from trackenv.metrics import (
+    CATEGORIES,
+    PROTOCOLS,
+    evaluate_folders,
+    format_table,
+    to_json,
+    write_json,
+)
 
 HELP = "evaluate tracking results (AMOTA, AMOTP, sAMOTA, MOTA, MT, ML, IDS, FRAG, ...)"
 
@@ -35,19 +45,38 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--iou-threshold", type=float, default=0.25,
                         help="3D IoU needed for a match (default 0.25)")
     parser.add_argument("--json", default=None,
-                        help="also write the metrics here (fractions, integer counts)")
+                        help="also write the metrics here (fractions, integer counts); '-':"
+                             " to stdout (the table then goes to stderr)")
+
+
+def check_json_target(path) -> None:
+    """Raise the ``OSError`` that writing ``--json path`` would raise, before the evaluation."""
+    path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(errno.EISDIR, "is a folder, --json needs a file", str(path))
+    for parent in path.parents:
+        if parent.exists() and not parent.is_dir():
+            raise NotADirectoryError(errno.ENOTDIR, "is not a folder", str(parent))
 
 
 def run(args: argparse.Namespace) -> int:
+    to_stdout = args.json == "-"
+    if args.json is not None and not to_stdout:
+        check_json_target(args.json)
     path = args.seqmap if args.seqmap is not None else Path(args.labels) / "seqmap.txt"
     seqmap, convention = resolve_seqmap(path, args.seqmap_last, [args.labels])
     result = evaluate_folders(
         args.tracks, args.labels, seqmap=seqmap, protocol=args.protocol,
         iou_threshold=args.iou_threshold, category=args.category,
+        warn=lambda line: print(f"trackenv eval: warning: {line}", file=sys.stderr),
     )
-    print(format_table(result))
+    # with --json - the JSON alone goes to stdout (for pipes) and the table to stderr
+    screen = sys.stderr if to_stdout else sys.stdout
+    print(format_table(result), file=screen)
     print(f"sequence map: {path}, last column read as {convention}"
-          + (" (detected)" if args.seqmap_last == "auto" else ""))
-    if args.json is not None:
+          + (" (detected)" if args.seqmap_last == "auto" else ""), file=screen)
+    if to_stdout:
+        print(json.dumps(to_json(result), indent=2))
+    elif args.json is not None:
         write_json(args.json, result)
     return 0

@@ -47,6 +47,7 @@ from trackenv.data.v2v4real import read_seqmap, write_tracking
 from trackenv.ego_motion import relative_motion
 from trackenv.existence import load_existence
 from trackenv.link import LOSS_MODELS, LinkConfig
+from trackenv.outputs import atomic_folder, check_out, is_track_file
 from trackenv.sequence import TrackingRun, find_seqmap, track_sequences
 from trackenv.tracker import TrackerConfig
 
@@ -199,6 +200,12 @@ def ego_motions(poses, seqmap, axes: str | None):
             for name, p in load_pose_folder(poses, seqmap, axes).items()}
 
 
+def owns_entry(entry: Path) -> bool:
+    """Whether ``entry`` of an existing ``--out`` is something ``trackenv track`` writes: result
+    and covariance files, or a ``--category`` run's class folders."""
+    return is_track_file(entry) or (entry.is_dir() and entry.name in DETECTION_TYPE)
+
+
 def policy_residual_fn(path, *, num_cavs: int):
     """``residual_fn`` of a covariance-network checkpoint: per frame, the observation of
     :func:`trackenv.core.observe` without poses (only the receiver's identity pose is known),
@@ -239,18 +246,30 @@ def track_to_folder(folders, out, config: TrackerConfig, seqmap, *, batch: bool 
                     progress: bool = True, types=None, ego=None, links=None,
                     link_seed: int = 0) -> TrackingRun:
     """Track ``folders`` over ``seqmap`` (entries) and write ``out/NNNN.txt`` for every sequence
-    (``types``, ``ego``, ``links``: see :func:`trackenv.sequence.track_sequences`)."""
+    into a fresh folder swapped in at the end (:func:`trackenv.outputs.atomic_folder`;
+    ``types``, ``ego``, ``links``: see :func:`trackenv.sequence.track_sequences`)."""
+    result = run_tracking(folders, config, seqmap, batch=batch, num_envs=num_envs,
+                          residual_fn=residual_fn, progress=progress, types=types, ego=ego,
+                          links=links, link_seed=link_seed)
+    with atomic_folder(out) as tmp:
+        write_results(tmp, seqmap, result)
+    return result
+
+
+def write_results(folder: Path, seqmap, result: TrackingRun) -> None:
+    """``folder/NNNN.txt`` for every sequence of ``seqmap`` (the folder is made)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for entry in seqmap:
+        write_tracking(folder / f"{entry.name}.txt", result.tables[entry.name])
+
+
+def run_tracking(folders, config: TrackerConfig, seqmap, *, progress: bool = True,
+                 **options) -> TrackingRun:
+    """:func:`trackenv.sequence.track_sequences` with a progress bar on stderr."""
     total = sum(entry.num_frames for entry in seqmap)
     with tqdm(total=total, unit="frame", file=sys.stderr, delay=PROGRESS_DELAY_S,
               mininterval=PROGRESS_REFRESH_S, disable=not progress) as bar:
-        result = track_sequences(folders, seqmap, config, batch=batch, num_envs=num_envs,
-                                 residual_fn=residual_fn, progress=bar.update, types=types,
-                                 ego=ego, links=links, link_seed=link_seed)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    for entry in seqmap:
-        write_tracking(out / f"{entry.name}.txt", result.tables[entry.name])
-    return result
+        return track_sequences(folders, seqmap, config, progress=bar.update, **options)
 
 
 def summary(result: TrackingRun) -> str:
@@ -299,7 +318,7 @@ def run(args: argparse.Namespace) -> int:
             if args.seqmap is None and args.seqmap_last == "auto":
                 args.seqmap_last = "inclusive"  # trackenv synth's own map: last frames
             args.seqmap = args.seqmap or str(labels / "seqmap.txt")
-            args.out = args.out or str(Path(tmp) / "tracks")
+            args.out = str(Path(tmp) / "tracks") if args.out is None else args.out
             if args.poses is not None:
                 args.axes = args.axes or "v2v4real"
             oracle = oracle_fn(data, args) if args.covariance == "oracle" else None
@@ -354,7 +373,10 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
         config = tracker_config(preset, len(args.detections))
     categories = (None,) if args.category is None else check_categories(args.category)
     every_folder = [f for c in categories for f in category_folders(args.detections, c)]
-    seqmap, convention, seqmap_path = load_seqmap(args.seqmap, every_folder, args.seqmap_last)
+    seqmap_path = args.seqmap if args.seqmap is not None else find_seqmap(every_folder[0])
+    check_out(args.out, [*every_folder, args.data, args.poses], files=[seqmap_path],
+              owns=owns_entry)
+    seqmap, convention, seqmap_path = load_seqmap(seqmap_path, every_folder, args.seqmap_last)
     ego = ego_motions(args.poses, seqmap, args.axes)
     links = cli_links(args, len(args.detections), links)
     residual_fn = oracle
@@ -375,24 +397,27 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
         raise ValueError("--save-covariance needs the constant covariance and a plain run (no"
                          " --policy, --covariance oracle, link, --poses or --category)")
     next_id = config.first_id
-    for category in categories:
-        cfg = config if category is None else category_config(category, config)
-        out = Path(args.out) / category if len(categories) > 1 else Path(args.out)
-        # the oracle indexes the sequences of one batch
-        result = track_to_folder(category_folders(args.detections, category), out,
-                                 cfg.replace(first_id=next_id), seqmap,
-                                 batch=args.batch or oracle is not None, num_envs=args.num_envs,
-                                 residual_fn=residual_fn, ego=ego, links=links,
-                                 link_seed=args.seed,
-                                 types=None if category is None else [DETECTION_TYPE[category]])
-        if args.save_covariance:
-            from trackenv.commands.covariance import write_covariances
+    with atomic_folder(args.out) as tmp:  # the whole run, every class, or nothing
+        for category in categories:
+            cfg = config if category is None else category_config(category, config)
+            out = tmp / category if len(categories) > 1 else tmp
+            # the oracle indexes the sequences of one batch
+            result = run_tracking(category_folders(args.detections, category),
+                                  cfg.replace(first_id=next_id), seqmap,
+                                  batch=args.batch or oracle is not None,
+                                  num_envs=args.num_envs, residual_fn=residual_fn, ego=ego,
+                                  links=links, link_seed=args.seed,
+                                  types=None if category is None else [DETECTION_TYPE[category]])
+            write_results(out, seqmap, result)
+            if args.save_covariance:
+                from trackenv.commands.covariance import write_covariances
 
-            write_covariances(args.out, args.detections, seqmap, config, result.tables)
-        if category is not None:
-            print(f"category {category}: {out}, ids from {next_id} ({result.ids_used} created)")
-        next_id += result.ids_used
-        print(summary(result))
+                write_covariances(out, args.detections, seqmap, config, result.tables)
+            if category is not None:
+                print(f"category {category}: {Path(args.out) / category}, ids from {next_id}"
+                      f" ({result.ids_used} created)")
+            next_id += result.ids_used
+            print(summary(result))
     print(f"sequence map: {seqmap_path}, last column read as {convention}"
           + (" (detected)" if args.seqmap_last == "auto" else ""))
     return 0
