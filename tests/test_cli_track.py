@@ -6,11 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scenes import moving_cars
 
 from trackenv import cli, sequence
 from trackenv.commands import track
 from trackenv.data.v2v4real import (
-    DetectionTable,
     SeqMapEntry,
     read_detections,
     read_seqmap,
@@ -23,19 +23,6 @@ from trackenv.tracker import TrackerConfig
 PPO = Path(__file__).resolve().parents[1] / "checkpoints" / "v2v4real_ppo.pt"
 
 
-def _table(rng, n_frames, *, offset=0.0):
-    rows = []
-    for f in range(n_frames):
-        for o in range(3):
-            if rng.random() < 0.2:
-                continue
-            x, z = 15.0 * o + 0.5 * f + offset + rng.normal(0, 0.1), 10.0 + rng.normal(0, 0.1)
-            rows.append([f, 2, 0, 0, 0, 0, 0.6, 1.6, 1.9, 4.3, x, -1.0, z, 0.05, 0.0])
-    v = np.asarray(rows, dtype=np.float64).reshape(-1, 15)
-    return DetectionTable(v[:, 0].astype(np.int64), v[:, 1].astype(np.int64), v[:, 2:6],
-                          v[:, 6], v[:, 7:14], v[:, 14])
-
-
 @pytest.fixture()
 def layout(tmp_path):
     """``ROOT/detections/det/test/{ego,1}/NNNN.txt`` and ``ROOT/labels/test/seqmap.txt``."""
@@ -45,7 +32,7 @@ def layout(tmp_path):
     for cav in ("ego", "1"):
         folder = tmp_path / "detections" / "det" / "test" / cav
         for e in entries:
-            write_detections(folder / f"{e.name}.txt", _table(rng, e.num_frames,
+            write_detections(folder / f"{e.name}.txt", moving_cars(rng, e.num_frames,
                                                                offset=0.2 * (cav == "1")))
         cavs[cav] = folder
     write_seqmap(tmp_path / "labels" / "test" / "seqmap.txt", entries)

@@ -6,25 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from scenes import moving_cars
 
 from trackenv import cli, link, sequence, tracker
-from trackenv.data.v2v4real import DetectionTable, SeqMapEntry, write_detections, write_seqmap
+from trackenv.data.v2v4real import SeqMapEntry, write_detections, write_seqmap
 from trackenv.ego_motion import relative_motion
 from trackenv.link import LinkConfig
 from trackenv.tracker import TrackerConfig
-
-
-def _table(rng, n_frames, *, offset=0.0):
-    rows = []
-    for f in range(n_frames):
-        for o in range(3):
-            if rng.random() < 0.2:
-                continue
-            x, z = 15.0 * o + 0.5 * f + offset + rng.normal(0, 0.1), 10.0 + rng.normal(0, 0.1)
-            rows.append([f, 2, 0, 0, 0, 0, 0.6, 1.6, 1.9, 4.3, x, -1.0, z, 0.05, 0.0])
-    v = np.asarray(rows, dtype=np.float64).reshape(-1, 15)
-    return DetectionTable(v[:, 0].astype(np.int64), v[:, 1].astype(np.int64), v[:, 2:6],
-                          v[:, 6], v[:, 7:14], v[:, 14])
 
 
 @pytest.fixture()
@@ -36,7 +24,7 @@ def cavs(tmp_path):
         folder = tmp_path / "det" / cav
         for e in entries:
             write_detections(folder / f"{e.name}.txt",
-                             _table(rng, e.num_frames, offset=0.2 * (cav == "1")))
+                             moving_cars(rng, e.num_frames, offset=0.2 * (cav == "1")))
         write_seqmap(folder / "seqmap.txt", entries)
         folders[cav] = folder
     return tmp_path, folders
@@ -85,7 +73,7 @@ def test_delivery_delays_and_drops_messages_and_counts_what_arrived(cavs):
                                        links=(LinkConfig(latency_ms=200, packet_loss=0.5),))
     assert 0.3 < delayed.comm_mb / full.comm_mb < 0.7  # about half the messages arrive
     rng = np.random.default_rng(5)
-    table = _table(rng, 30)
+    table = moving_cars(rng, 30)
     got, age = link.deliver(table, 0, 30, LinkConfig(latency_ms=250), link.link_rng(0, "s", 1))
     assert (age == 3).all()  # ceil(250 ms / 100 ms)
     np.testing.assert_array_equal(got.frame, table.frame[table.frame < 27] + 3)
@@ -94,7 +82,7 @@ def test_delivery_delays_and_drops_messages_and_counts_what_arrived(cavs):
 
 def test_delayed_boxes_move_into_the_receivers_frame_at_arrival():
     rng = np.random.default_rng(6)
-    table = _table(rng, 20)
+    table = moving_cars(rng, 20)
     cfg, gen = LinkConfig(latency_ms=200), (lambda: link.link_rng(0, "s", 1))
     plain, _ = link.deliver(table, 0, 20, cfg, gen())
     still, _ = link.deliver(table, 0, 20, cfg, gen(), motion=np.zeros((20, 5)))
