@@ -1,118 +1,168 @@
-"""Environment steps per second (one step = one env-frame; a call with ``B`` envs counts ``B``).
+"""Environment speed against the tracker it wraps, in one run (one step = one env-frame).
 
-Zero actions, no gradients, on the embedded synthetic scenario (windows of 10 frames, autoreset)
-or the V2V4Real files (``--data-root``). Three entry points: the functional core
-(``trackenv.core.step``), the TorchRL ``TrackEnv`` and the gymnasium vector env.
+Random actions, no gradients, torch's default threads unless ``--threads``. Prints, on the
+V2V4Real files (``--data-root``, split ``--split``; default the test split, as issue 15 asks):
 
-    .venv/bin/python bench/env_speed.py --batch 1 64 --steps 30 --repeats 3
+- ``tracker``: ``trackenv track``'s tracker (:func:`trackenv.sequence.track_sequences`, one
+  sequence at a time, the CLI's default) in frames/s, against ``gym``: the gymnasium env
+  (``gym.make("trackenv/V2V4Real-v0")``, ``reset`` after each truncation) in steps/s;
+- ``tracker B=n``: :func:`trackenv.tracker.step` on ``n`` episodes side by side (frames/s), against
+  ``torchrl B=n``: ``TrackEnv(batch_size=[n])`` through ``step_and_maybe_reset``;
+- ``--threads-check``: each env again, default threads and 1 thread interleaved.
 
-Prints one line per (interface, B): median steps/s over the repeats, and the range.
-``--profile`` then profiles the core at the largest ``B`` and prints where the time goes (the
-exact GIoU loop, ``geometry._overlap_kernel``, bounds what the rest can gain).
-``--detection-reward error|iou`` adds the per-detection rewards (what ``credit: detection``
-learners use) to every step.
+Each figure is the best of ``--repeats`` (the machine is shared). ``--profile`` then profiles the
+gym env and prints where an env step's time goes.
+
+    PYTHONPATH=$PWD .venv/bin/python bench/env_speed.py --data-root ../shared/data/v2v4real
 """
 
 from __future__ import annotations
 
 import argparse
 import cProfile
+import os
 import pstats
-import statistics
 import time
 from pathlib import Path
 
-import numpy as np
+import gymnasium as gym
 import torch
 
-from trackenv import core
-from trackenv.envs.gym_env import CoopTrackVectorEnv
+import trackenv.envs  # noqa: F401  (registers the ids)
+from trackenv import core, tracker
+from trackenv.data.v2v4real import read_seqmap
 from trackenv.envs.torchrl_env import TrackEnv
+from trackenv.sequence import track_sequences
 
 
-def _core_rate(data, config, batch: int, steps: int) -> float:
-    gen = torch.Generator().manual_seed(0)
-    state, obs = core.reset(data, core.sample_episodes(data, batch, window=config.window,
-                                                       generator=gen), config=config)
-    action = torch.zeros(obs["boxes"].shape[:-1] + (core.ACTION_DIM,), dtype=obs["boxes"].dtype)
-    start = time.perf_counter()
-    with torch.no_grad():
-        for _ in range(steps):
-            state, obs, _, done = core.step(data, state, action, config=config)
-            if bool(done.any()):
-                fresh, _ = core.reset(data, core.sample_episodes(
-                    data, batch, window=config.window, generator=gen), config=config)
-                state = core.where_reset(done[:, 0], fresh, state)
-    return batch * steps / (time.perf_counter() - start)
+def _tracker_rate(root: Path, split: str) -> float:
+    folders = [root / "detections" / "pointpillars" / split / c for c in ("ego", "1")]
+    seqmap = read_seqmap(root / "labels" / split / "seqmap.txt")
+    run = track_sequences(folders, seqmap, tracker.TrackerConfig.preset("dmstrack"), batch=False)
+    return run.frames_per_second
 
 
-def _torchrl_rate(data, config, batch: int, steps: int) -> float:
-    env = TrackEnv(batch_size=[batch], data=data, config=config)
-    td = env.reset()
-    action = torch.zeros(env.action_spec.shape, dtype=env.action_spec.dtype)
-    start = time.perf_counter()
-    with torch.no_grad():
-        for _ in range(steps):
-            td["action"] = action
-            _, td = env.step_and_maybe_reset(td)
-    return batch * steps / (time.perf_counter() - start)
-
-
-def _gym_rate(data, config, batch: int, steps: int) -> float:
-    env = CoopTrackVectorEnv(batch, data=data, config=config)
+def _gym_rate(env, steps: int) -> float:
     env.reset(seed=0)
-    action = np.zeros(env.action_space.shape, dtype=np.float32)
+    env.action_space.seed(0)
     start = time.perf_counter()
     for _ in range(steps):
-        env.step(action)
+        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        if terminated or truncated:
+            env.reset()
+    return steps / (time.perf_counter() - start)
+
+
+def _batched_tracker_rate(data: core.TrackData, batch: int, steps: int) -> float:
+    """``tracker.step`` on ``batch`` whole sequences' frames (windows of ``steps``), random
+    residuals: the work a TorchRL env of that batch wraps."""
+    cfg = tracker.TrackerConfig.preset("dmstrack")
+    gen = torch.Generator().manual_seed(0)
+    seq = torch.randint(data.num_sequences, (batch,), generator=gen)
+    c, d = data.num_cavs, data.max_detections
+    state = tracker.init_state(batch, cfg)
+    start = time.perf_counter()
+    with torch.no_grad():
+        for t in range(steps):
+            frame = torch.minimum(torch.full_like(seq, t), data.length[seq] - 1)
+            s = 2.0 * (2 * torch.rand(batch, c, d, 10, generator=gen) - 1)
+            state, _ = tracker.step(state, data.boxes[seq, frame], data.score[seq, frame],
+                                    data.det_mask[seq, frame], cfg, residuals=s)
     return batch * steps / (time.perf_counter() - start)
 
 
-RATES = {"core": _core_rate, "torchrl": _torchrl_rate, "gym-vector": _gym_rate}
+def _torchrl_rate(env: TrackEnv, steps: int) -> float:
+    td = env.reset()
+    start = time.perf_counter()
+    with torch.no_grad():
+        for _ in range(steps):
+            td["action"] = env.action_spec.rand()
+            _, td = env.step_and_maybe_reset(td)
+    return env.batch_size[0] * steps / (time.perf_counter() - start)
+
+
+def _best(fn, repeats: int, threads: int | None = None) -> float:
+    default = torch.get_num_threads()
+    rates = []
+    for _ in range(repeats):
+        if threads is not None:
+            torch.set_num_threads(threads)
+        try:
+            rates.append(fn())
+        finally:
+            torch.set_num_threads(default)
+    return max(rates)
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--batch", type=int, nargs="+", default=[1, 64])
-    parser.add_argument("--steps", type=int, default=30, help="calls per measurement")
+    parser.add_argument("--data-root", type=Path, required=True, help="V2V4Real folder")
+    parser.add_argument("--split", default="test")
+    parser.add_argument("--batch", type=int, nargs="+", default=[16, 64])
+    parser.add_argument("--steps", type=int, default=400, help="gym env steps per measurement")
+    parser.add_argument("--batched-steps", type=int, default=40,
+                        help="batched calls per measurement (tracker and TorchRL env)")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--interfaces", nargs="+", default=list(RATES), choices=list(RATES))
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
-    parser.add_argument("--data-root", default=None, help="V2V4Real folder (default: synthetic)")
-    parser.add_argument("--detection-reward", default=None, choices=["error", "iou"],
-                        help="also compute the per-detection rewards each step")
-    parser.add_argument("--profile", action="store_true",
-                        help="profile the core at the largest B (time per env step by function)")
+    parser.add_argument("--threads-check", action="store_true",
+                        help="also each env with 1 thread, interleaved with default threads")
+    parser.add_argument("--profile", action="store_true", help="profile the gym env's steps")
     args = parser.parse_args(argv)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    config = core.EnvConfig(detection_reward=args.detection_reward)
-    data = core.load_data(data_root=args.data_root).to(config.torch_dtype)
-    print(f"data: {data.num_sequences} sequences, C={data.num_cavs}, D={data.max_detections}; "
-          f"torch threads {torch.get_num_threads()}")
-    for name in args.interfaces:
-        for batch in args.batch:
-            RATES[name](data, config, batch, 2)  # warm-up
-            rates = [RATES[name](data, config, batch, args.steps) for _ in range(args.repeats)]
-            print(f"{name:10s} B={batch:3d}: {statistics.median(rates):9.1f} steps/s "
-                  f"(range {min(rates):.1f}..{max(rates):.1f}, {args.repeats} x {args.steps} "
-                  f"calls)", flush=True)
+    print(f"torch threads {torch.get_num_threads()}, load average "
+          f"{' '.join(f'{v:.2f}' for v in os.getloadavg())}", flush=True)
+    gym_env = gym.make("trackenv/V2V4Real-v0", data_root=args.data_root, split=args.split)
+    data = gym_env.unwrapped.data
+    tracker_fps = _best(lambda: _tracker_rate(args.data_root, args.split), args.repeats)
+    gym_sps = _best(lambda: _gym_rate(gym_env, args.steps), args.repeats)
+    print(f"tracker     : {tracker_fps:8.1f} frames/s ({args.split} split, one sequence at a "
+          f"time)\ngym         : {gym_sps:8.1f} steps/s  ratio {gym_sps / tracker_fps:.2f}",
+          flush=True)
+    envs = {b: TrackEnv(batch_size=[b], data=data, seed=0) for b in args.batch}
+    for b, env in envs.items():
+        trk = _best(lambda b=b: _batched_tracker_rate(data, b, args.batched_steps), args.repeats)
+        rl = _best(lambda env=env: _torchrl_rate(env, args.batched_steps), args.repeats)
+        print(f"tracker B={b:<3d}: {trk:8.1f} frames/s\ntorchrl B={b:<3d}: {rl:8.1f} steps/s  "
+              f"ratio {rl / trk:.2f}", flush=True)
+    if args.threads_check:
+        _threads_check(gym_env, envs, args)
     if args.profile:
-        _profile(data, config, max(args.batch), args.steps)
+        _profile(gym_env, args.steps)
+    print(f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     return 0
 
 
-def _profile(data, config, batch: int, steps: int, top: int = 8) -> None:
+def _threads_check(gym_env, envs, args) -> None:
+    """Default threads and 1 thread, interleaved round by round (best of the rounds)."""
+    cases = {"gym": lambda: _gym_rate(gym_env, args.steps)}
+    cases.update({f"torchrl B={b}": (lambda env=env: _torchrl_rate(env, args.batched_steps))
+                  for b, env in envs.items()})
+    for name, fn in cases.items():
+        default, single = [], []
+        for _ in range(args.repeats):
+            default.append(_best(fn, 1))
+            single.append(_best(fn, 1, threads=1))
+        print(f"threads {name:12s}: default ({torch.get_num_threads()}) {max(default):8.1f}, "
+              f"1 thread {max(single):8.1f} steps/s  ratio {max(default) / max(single):.2f}",
+              flush=True)
+
+
+def _profile(env, steps: int, top: int = 14) -> None:
     profiler = cProfile.Profile()
-    profiler.runcall(_core_rate, data, config, batch, steps)
+    profiler.runcall(_gym_rate, env, steps)
     stats = pstats.Stats(profiler)
     total = stats.total_tt
-    print(f"profile, core B={batch}: {1e6 * total / (batch * steps):.0f} us per env step"
-          " (profiled); by own time:")
+    print(f"profile, gym env: {1e6 * total / steps:.0f} us per step (profiled); by own time:")
     rows = sorted(stats.stats.items(), key=lambda kv: -kv[1][2])[:top]
-    for (path, line, name), (_, _, own, _, _) in rows:
-        print(f"  {1e6 * own / (batch * steps):7.1f} us/step {100 * own / total:5.1f}%  "
-              f"{Path(path).name}:{line}({name})")
+    for (path, line, name), (_, _, own, cum, _) in rows:
+        print(f"  {1e6 * own / steps:7.1f} us/step own {1e6 * cum / steps:7.1f} cum "
+              f"{100 * own / total:5.1f}%  {Path(path).name}:{line}({name})")
+    print("by cumulative time (trackenv functions):")
+    rows = sorted(((k, v) for k, v in stats.stats.items() if "trackenv" in k[0]),
+                  key=lambda kv: -kv[1][3])[:top]
+    for (path, line, name), (_, _, _, cum, _) in rows:
+        print(f"  {1e6 * cum / steps:7.1f} us/step  {Path(path).name}:{line}({name})")
 
 
 if __name__ == "__main__":

@@ -97,7 +97,7 @@ def test_reset_step_shapes_truncation_and_reward():
     state, obs = core.reset(data, episodes, config=cfg)
     seq, start = episodes["seq"], episodes["start"]
     torch.testing.assert_close(obs["boxes"], data.boxes[seq, start])
-    assert not obs["tracks", "valid"].any() and (obs["t"] == 0).all()
+    assert not obs["tracks_valid"].any() and (obs["t"] == 0).all()
     assert obs["pos"].shape == obs["boxes"].shape[:-1] + (18,) and "bev" in obs.keys()
     for k in range(4):
         state, obs, reward, done = core.step(data, state, _zeros(obs), config=cfg)
@@ -124,7 +124,7 @@ def test_reward_is_minus_mean_tracking_error():
         assert (pairs > 0).all()
         torch.testing.assert_close(reward[:, 0], -total / pairs)
         emitted = out["emit"].sum(1)
-        assert torch.equal(obs["tracks", "valid"].sum(1), emitted)
+        assert torch.equal(obs["tracks_valid"].sum(1), emitted)
 
 
 @pytest.mark.parametrize("kind", ["error", "iou"])
@@ -231,7 +231,7 @@ def _window_loss(data, cfg, episodes, actions):
     for a in actions:
         state, obs, reward, _ = core.step(data, state, a, config=cfg)
         total = total + reward.sum()
-        ids.append(obs["tracks", "track_id"].clone())
+        ids.append(obs["tracks_track_id"].clone())
     return total, torch.stack(ids)
 
 

@@ -37,7 +37,7 @@ def test_seeded_rollouts_are_identical_and_episodes_restart():
     done = first["next", "done"][..., 0]
     assert done[:, 9].all() and not done[:, :9].any()  # window of 10 frames
     # after the truncation each environment starts a new episode with a fresh tracker
-    assert (first["t"][:, 10] == 0).all() and not first["tracks", "valid"][:, 10].any()
+    assert (first["t"][:, 10] == 0).all() and not first["tracks_valid"][:, 10].any()
     assert (first["next", "reward"] <= 0).all()
 
 
@@ -51,7 +51,7 @@ def test_partial_reset_keeps_the_other_environments():
     td["_reset"] = torch.tensor([[True], [False]])
     td = env.reset(td)
     assert td["t"].tolist() == [0, int(t_before[1])]
-    assert not td["tracks", "valid"][0].any()
+    assert not td["tracks_valid"][0].any()
 
 
 def test_detection_reward_keys_pass_the_spec_check_and_survive_partial_resets():

@@ -17,14 +17,20 @@ Observation of a frame (TensorDict, batch ``[B]``; ``C`` CAVs, ``D`` padded dete
 | ``pos_valid`` | ``(B, C, D, 18)`` bool | which positional values are known |
 | ``bev`` | ``(B, C, D, ch, S, S)`` | BEV map per detection (only where the data has maps) |
 | ``t`` | ``(B,)`` int64 | index of this frame in the episode |
-| ``tracks`` | TensorDict ``(B, M)`` | the previous frame's output (empty after a reset) |
+| ``tracks_box`` | ``(B, M, 7)`` | the previous frame's output tracks (none after a reset) |
+| ``tracks_track_id`` | ``(B, M)`` int64 | their ids (-1: empty slot) |
+| ``tracks_score`` | ``(B, M)`` | their confidences |
+| ``tracks_valid`` | ``(B, M)`` bool | occupied slots |
+| ``tracks_row`` | ``(B, M)`` int64 | data row of each track's last matched detection (-1: none) |
 
-``tracks`` holds ``box (B, M, 7)``, ``track_id (B, M)`` int64, ``score (B, M)``, ``valid (B, M)``
-bool and ``row (B, M)`` int64 (data row of each track's last matched detection): the emitted
-tracks in output order (reverse creation), padded to ``M`` (:func:`num_output_slots`).
+The tracks are the emitted ones in output order (reverse creation), padded to ``M``
+(:func:`num_output_slots`); flat keys, so that TorchRL's transforms and gymnasium's vector
+infos take them as they are. ``D`` and ``M`` can be fixed independently of the data
+(``EnvConfig.max_detections``, ``max_tracks``): the spaces are then the same on every split.
 
-Action: ``(B, C, D, 10)`` in ``[-1, 1]`` (clamped), one 10-vector per detection; masked entries
-are ignored. The tracker gets the residual ``s = action_scale * action`` of DMSTrack's learned
+Action: ``(B, C, D, 10)`` in ``[-1, 1]`` (clamped), one 10-vector per detection (another shape
+is a ValueError, never broadcast); masked entries are ignored. The tracker gets the residual
+``s = action_scale * action`` of DMSTrack's learned
 covariance ``d = (sqrt(diag(P0_def)) + s)^2`` (clamped at ``min_variance``), ``P0 = diag(d)`` for a
 track born from the detection and ``R = diag(d[:7])`` for an update with it. Zero actions give the
 constant-covariance ``dmstrack`` tracker.
@@ -55,44 +61,39 @@ thread pool does not survive ``fork``, and a child's first multi-threaded op wou
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import torch
 from tensordict import TensorDict
 
 from trackenv import geometry, tracker
-from trackenv.data import synthetic
-from trackenv.data.v2v4real import (
-    DetectionTable,
-    SeqMapEntry,
-    TrackTable,
-    load_detection_folders,
-    load_label_folder,
-    read_seqmap,
-)
+from trackenv.data.v2v4real import TrackTable
 from trackenv.features import positional_feature
-from trackenv.sequence import TYPE_NAMES, pad_detections
+from trackenv.sequence import TYPE_NAMES
+from trackenv.trackdata import TrackData, default_data, from_scenario, load_data, load_v2v4real
 
 __all__ = [
     "ACTION_DIM",
+    "TRACK_KEYS",
     "EnvConfig",
     "TrackData",
     "load_v2v4real",
     "from_scenario",
     "default_data",
     "load_data",
+    "env_data",
     "sample_episodes",
     "whole_sequences",
     "reset",
     "observe",
+    "transition",
     "step",
+    "partial_reset",
     "where_reset",
     "rollout_tracks",
     "num_output_slots",
@@ -100,13 +101,10 @@ __all__ = [
 
 ACTION_DIM = 10
 DETECTION_REWARDS = (None, *tracker.TRACK_TERMS)
-# observation keys that come from the last step, not from the state (:func:`observe`): a
-# partial reset keeps them for the environments it does not restart
-CARRIED_KEYS = ("tracks", "detection_reward", "detection_scored")
+# the previous frame's output tracks in the observation, flat keys ``(B, M, ...)``
+TRACK_KEYS = ("tracks_box", "tracks_track_id", "tracks_score", "tracks_valid", "tracks_row")
 os.register_at_fork(after_in_child=functools.partial(torch.set_num_threads, 1))
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
-_POSE_DIM = 4
-_DONTCARE = "dontcare"
 
 
 @functools.cache
@@ -129,7 +127,9 @@ class EnvConfig:
     ``detection_reward``: None, or add each detection's reward to the observation
     (``detection_reward``, ``detection_scored``; module docstring): ``"error"`` (minus the
     regression error of the track it updated) or ``"iou"`` (that track's 3D IoU with its
-    ground truth).
+    ground truth). ``max_detections``: ``D``, the detections per CAV and frame of the
+    observation and action (None: the data's most); a frame with more is an error.
+    ``max_tracks``: ``M``, the output slots of the observation (None: ``max_age * C * D``).
     """
 
     preset: str = "dmstrack"
@@ -139,6 +139,8 @@ class EnvConfig:
     dtype: str | None = None
     use_bev: bool = True
     detection_reward: str | None = None
+    max_detections: int | None = None
+    max_tracks: int | None = None
 
     def __post_init__(self):
         tracker.TrackerConfig.preset(self.preset)
@@ -153,6 +155,11 @@ class EnvConfig:
                              f"{self.detection_reward!r}")
         if self.dtype is not None and self.dtype not in _DTYPES:
             raise ValueError(f"dtype must be None or one of {sorted(_DTYPES)}, got {self.dtype!r}")
+        for name in ("max_detections", "max_tracks"):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int)
+                                      or value < 1):
+                raise ValueError(f"{name} must be None or an integer >= 1, got {value!r}")
 
     def tracker_config(self) -> tracker.TrackerConfig:
         """The tracker's configuration (the preset, with ``dtype`` when given)."""
@@ -163,169 +170,23 @@ class EnvConfig:
         return self.tracker_config().torch_dtype
 
 
-@dataclass(frozen=True)
-class TrackData:
-    """``N`` sequences as padded tensors (``T`` frames, ``C`` CAVs, ``D`` detections, ``G`` labels).
 
-    | field | shape | meaning |
-    |---|---|---|
-    | ``boxes`` | ``(N, T, C, D, 7)`` | detections, internal order, receiver's frame |
-    | ``score``, ``det_mask`` | ``(N, T, C, D)`` | scores; real detections |
-    | ``row`` | ``(N, T, C, D)`` int64 | row in the CAV tables concatenated (-1: padding) |
-    | ``pose`` | ``(N, T, C, 4)`` | CAV pose ``(tx, ty, tz, yaw)`` as the receiver knows it |
-    | ``pose_valid`` | ``(N, T, C)`` bool | whether the pose is known |
-    | ``bev`` | ``(N, T, C, D, ch, S, S)`` or None | BEV map per detection |
-    | ``gt_boxes`` | ``(N, T, G, 7)`` | ground truth, internal order |
-    | ``gt_mask`` | ``(N, T, G)`` bool | real labels (DontCare rows left out) |
-    | ``length`` | ``(N,)`` int64 | frames of each sequence |
-
-    ``entries`` are the sequence-map entries, ``tables`` each sequence's detection tables (CAV
-    order), ``cav_names`` the CAVs' folder names.
-    """
-
-    entries: tuple[SeqMapEntry, ...]
-    cav_names: tuple[str, ...]
-    tables: tuple[tuple[DetectionTable, ...], ...]
-    length: torch.Tensor
-    boxes: torch.Tensor
-    score: torch.Tensor
-    det_mask: torch.Tensor
-    row: torch.Tensor
-    pose: torch.Tensor
-    pose_valid: torch.Tensor
-    gt_boxes: torch.Tensor
-    gt_mask: torch.Tensor
-    bev: torch.Tensor | None = None
-
-    @property
-    def num_sequences(self) -> int:
-        return len(self.entries)
-
-    @property
-    def num_cavs(self) -> int:
-        return self.det_mask.shape[2]
-
-    @property
-    def max_detections(self) -> int:
-        return self.det_mask.shape[3]
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        return tuple(e.name for e in self.entries)
-
-    def to(self, dtype: torch.dtype) -> TrackData:
-        """The same data with float tensors in ``dtype``."""
-        fields = {f: getattr(self, f).to(dtype) for f in ("boxes", "score", "pose", "gt_boxes")}
-        if self.bev is not None:
-            fields["bev"] = self.bev.to(dtype)
-        return _replace(self, **fields)
-
-
-def _replace(data: TrackData, **changes) -> TrackData:
-    return dataclasses.replace(data, **changes)
-
-
-def _pad_labels(entries: Sequence[SeqMapEntry], labels: Sequence[TrackTable]):
-    """Labels as one CAV's detections, padded like them: ``(N, T, G, 7)`` and ``(N, T, G)``."""
-    rows = []
-    for entry, lab in zip(entries, labels, strict=True):
-        keep = (lab.track_id >= 0) & np.array([_DONTCARE not in str(t).lower() for t in lab.type],
-                                               dtype=bool).reshape(-1)
-        n = int(keep.sum())
-        table = DetectionTable(frame=lab.frame[keep], type=np.zeros(n, dtype=np.int64),
-                               box2d=lab.box2d[keep].reshape(-1, 4), score=np.zeros(n),
-                               box3d=lab.box3d[keep].reshape(-1, 7), alpha=lab.alpha[keep])
-        rows.append((entry, [table]))
-    padded = pad_detections(rows)
-    return padded.boxes[:, :, 0].transpose(0, 1), padded.mask[:, :, 0].transpose(0, 1)
-
-
-def _build(entries, cav_names, tables, labels, *, pose=None, pose_valid=None, bev=None
-           ) -> TrackData:
-    """Pad per-sequence tables into a :class:`TrackData` (float64)."""
-    batch = pad_detections(list(zip(entries, tables, strict=True)))
-    n, t_max, c = len(entries), batch.boxes.shape[0], batch.num_cavs
-    gt_boxes, gt_mask = _pad_labels(entries, labels)
-    if pose is None:
-        pose = torch.zeros(n, t_max, c, _POSE_DIM, dtype=torch.float64)
-        pose_valid = torch.zeros(n, t_max, c, dtype=torch.bool)
-        pose_valid[:, :, 0] = True  # the receiver's own pose is the identity
-    return TrackData(
-        entries=tuple(entries), cav_names=tuple(cav_names),
-        tables=tuple(tuple(t) for t in tables),
-        length=torch.as_tensor(batch.num_frames, dtype=torch.int64),
-        boxes=batch.boxes.transpose(0, 1).contiguous(),
-        score=batch.score.transpose(0, 1).contiguous(),
-        det_mask=batch.mask.transpose(0, 1).contiguous(),
-        row=batch.row.transpose(0, 1).contiguous(),
-        pose=pose, pose_valid=pose_valid, gt_boxes=gt_boxes.contiguous(),
-        gt_mask=gt_mask.contiguous(),
-        bev=None if bev is None else bev(batch.row.transpose(0, 1)),
-    )
-
-
-def load_v2v4real(data_root, *, split: str = "test", cavs: Sequence[str] = ("ego", "1"),
-                  detector: str = "pointpillars") -> TrackData:
-    """The V2V4Real files: ``data_root/detections/<detector>/<split>/<cav>/NNNN.txt`` per CAV
-    (receiver first) and ``data_root/labels/<split>/``. No CAV poses and no BEV maps: only the
-    receiver's pose (the identity) is known."""
-    root = Path(data_root)
-    if not cavs:
-        raise ValueError("cavs must name at least one CAV folder")
-    seqmap = read_seqmap(root / "labels" / split / "seqmap.txt")
-    folders = [root / "detections" / detector / split / c for c in cavs]
-    dets = load_detection_folders(folders, seqmap)
-    labels = load_label_folder(root / "labels" / split, seqmap)
-    return _build(seqmap, cavs, [dets[e.name] for e in seqmap], [labels[e.name] for e in seqmap])
-
-
-def from_scenario(scenario) -> TrackData:
-    """A synthetic :class:`trackenv.data.synthetic.Scenario`: detections, labels, the poses as
-    the receiver estimates them (all known) and one BEV map per detection."""
-    seqs = scenario.sequences
-    entries = scenario.seqmap
-    n, t_max, c = len(seqs), max(s.num_frames for s in seqs), seqs[0].num_cavs
-    pose = torch.zeros(n, t_max, c, _POSE_DIM, dtype=torch.float64)
-    pose_valid = torch.zeros(n, t_max, c, dtype=torch.bool)
-    for i, s in enumerate(seqs):
-        cav_pose = torch.from_numpy(np.asarray(s.cav_pose, dtype=np.float64))  # (C, T, 4)
-        pose[i, :s.num_frames] = cav_pose.transpose(0, 1)
-        pose_valid[i, :s.num_frames] = True
-    maps = [np.concatenate([d.bev for d in s.cav]) for s in seqs]
-
-    def bev(row: torch.Tensor) -> torch.Tensor:
-        shape = maps[0].shape[1:]
-        out = torch.zeros(row.shape + shape, dtype=torch.float64)
-        for i, m in enumerate(maps):
-            r = row[i]
-            valid = r >= 0
-            out[i][valid] = torch.from_numpy(m.astype(np.float64))[r[valid]]
-        return out
-
-    return _build(entries, scenario.cav_names, [list(s.detections) for s in seqs],
-                  [s.labels for s in seqs], pose=pose, pose_valid=pose_valid, bev=bev)
-
-
-@functools.lru_cache(maxsize=4)
-def default_data(*, seed: int = 0, split: str = "train") -> TrackData:
-    """The embedded synthetic scenario (:func:`trackenv.data.synthetic.generate`, defaults);
-    cached (the data is never modified)."""
-    return from_scenario(synthetic.generate(synthetic.SynthConfig(), seed=seed, split=split))
-
-
-def load_data(*, data_root=None, split: str | None = None, cavs: Sequence[str] = ("ego", "1"),
-              detector: str = "pointpillars", data_seed: int = 0) -> TrackData:
-    """The envs' data: the V2V4Real files under ``data_root`` (split ``test`` by default), else
-    the embedded synthetic scenario drawn with ``data_seed`` (split ``train`` by default)."""
-    if data_root is not None:
-        return load_v2v4real(data_root, split=split or "test", cavs=tuple(cavs),
-                             detector=detector)
-    return default_data(seed=data_seed, split=split or "train")
+def env_data(data: TrackData, config: EnvConfig) -> TrackData:
+    """The data as the envs use it: floats in the config's dtype, padded to
+    ``config.max_detections`` (ValueError naming a frame with more), positional features
+    precomputed (:meth:`TrackData.with_features`)."""
+    data = data.to(config.torch_dtype)
+    if config.max_detections is not None:
+        data = data.padded(config.max_detections)
+    return data.with_features()
 
 
 def num_output_slots(data: TrackData, config: EnvConfig) -> int:
-    """``M = max_age * C * D``: a bound on the tracks output in one frame (each has been updated
-    or born from a distinct detection in the last ``max_age`` frames)."""
+    """``M``: ``config.max_tracks``, else ``max_age * C * D``, a bound on the tracks output in
+    one frame (each has been updated or born from a distinct detection in the last ``max_age``
+    frames)."""
+    if config.max_tracks is not None:
+        return config.max_tracks
     return config.tracker_config().max_age * data.num_cavs * data.max_detections
 
 
@@ -383,25 +244,24 @@ def _at(field: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     return field.flatten(0, 1).index_select(0, index)
 
 
-def _empty_tracks(batch: int, slots: int, dtype: torch.dtype) -> TensorDict:
+def _empty_tracks(batch: int, slots: int, dtype: torch.dtype) -> dict[str, torch.Tensor]:
     none = torch.full((batch, slots), -1, dtype=torch.int64)
-    return TensorDict(
-        box=torch.zeros(batch, slots, 7, dtype=dtype), track_id=none,
-        score=torch.zeros(batch, slots, dtype=dtype),
-        valid=torch.zeros(batch, slots, dtype=torch.bool), row=none.clone(),
-        batch_size=[batch],
-    )
+    return {"tracks_box": torch.zeros(batch, slots, 7, dtype=dtype), "tracks_track_id": none,
+            "tracks_score": torch.zeros(batch, slots, dtype=dtype),
+            "tracks_valid": torch.zeros(batch, slots, dtype=torch.bool),
+            "tracks_row": none.clone()}
 
 
-def _output_tracks(out: TensorDict, slots: int) -> TensorDict:
+def _output_tracks(out: TensorDict, slots: int) -> dict[str, torch.Tensor]:
     """The emitted tracks of a tracker step in output order (decreasing creation index), padded
-    to ``slots``: ``box``, ``track_id``, ``score``, ``valid`` and ``row`` (the data row of the
-    track's last matched detection). ``box`` keeps its gradient."""
+    to ``slots`` (:data:`TRACK_KEYS`; ``tracks_row``: the data row of the track's last matched
+    detection). ``tracks_box`` keeps its gradient."""
     emit = out["emit"]
     batch, k = emit.shape
     n_emit = int(emit.sum(1).max())
     if n_emit > slots:
-        raise RuntimeError(f"{n_emit} tracks emitted in one frame, more than the {slots} slots")
+        raise RuntimeError(f"{n_emit} tracks emitted in one frame, more than the {slots} output "
+                           f"slots (EnvConfig.max_tracks)")
     key = torch.where(emit, out["order"], -1)
     if k < slots:
         key = torch.cat([key, key.new_full((batch, slots - k), -1)], 1)
@@ -409,30 +269,38 @@ def _output_tracks(out: TensorDict, slots: int) -> TensorDict:
     valid = key.gather(1, index) >= 0
     safe = index.clamp_max(k - 1)
     box = out["box"].gather(1, safe.unsqueeze(-1).expand(batch, slots, out["box"].shape[-1]))
-    return TensorDict(
-        box=torch.where(valid.unsqueeze(-1), box, 0.0),
-        track_id=torch.where(valid, out["track_id"].gather(1, safe), -1),
-        score=torch.where(valid, out["score"].gather(1, safe), 0.0),
-        valid=valid,
-        row=torch.where(valid, out["extra", "row"].gather(1, safe), -1),
-        batch_size=[batch],
-    )
+    return {
+        "tracks_box": torch.where(valid.unsqueeze(-1), box, 0.0),
+        "tracks_track_id": torch.where(valid, out["track_id"].gather(1, safe), -1),
+        "tracks_score": torch.where(valid, out["score"].gather(1, safe), 0.0),
+        "tracks_valid": valid,
+        "tracks_row": torch.where(valid, out["extra", "row"].gather(1, safe), -1),
+    }
+
+
+def _features(data: TrackData, frame: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``pos, pos_valid (B, C, D, 18)`` of the frames: precomputed ones where the data has them
+    (:func:`env_data`), else computed."""
+    if data.pos is not None:
+        return _at(data.pos, frame), _at(data.pos_valid, frame)
+    pos, valid = positional_feature(_at(data.boxes, frame), _at(data.pose, frame).unsqueeze(-2),
+                                    _at(data.pose_valid, frame).unsqueeze(-1))
+    return pos.to(data.boxes.dtype), valid
 
 
 def observe(data: TrackData, state: TensorDict, *, config: EnvConfig) -> TensorDict:
-    """The observation of each environment's current frame (without ``tracks``)."""
+    """The observation of each environment's current frame (without the step-made keys:
+    :data:`TRACK_KEYS`, the detection rewards)."""
     frame = _frame_index(data, state)
-    boxes = _at(data.boxes, frame)
     mask = _at(data.det_mask, frame) & (state["t"] < state["length"])[:, None, None]
-    pos, pos_valid = positional_feature(boxes, _at(data.pose, frame).unsqueeze(-2),
-                                        _at(data.pose_valid, frame).unsqueeze(-1))
+    pos, pos_valid = _features(data, frame)
     batch, c, d = mask.shape
     obs = {
-        "boxes": boxes,
+        "boxes": _at(data.boxes, frame),
         "score": _at(data.score, frame),
         "det_mask": mask,
         "cav": torch.arange(c).view(1, c, 1).expand(batch, c, d),
-        "pos": pos.to(boxes.dtype),
+        "pos": pos,
         "pos_valid": pos_valid,
         "t": state["t"],
     }
@@ -446,7 +314,7 @@ def reset(data: TrackData, episodes: TensorDict, *, config: EnvConfig
     """Start the episodes ``episodes`` (``seq``, ``start``, ``length``, batch ``[B]``).
 
     Returns ``(state, obs)``: ``state`` holds the episodes, ``t = 0`` and a fresh tracker under
-    ``"tracker"``; ``obs`` is the first frame's observation.
+    ``"tracker"``; ``obs`` is the first frame's observation (no tracks, zero detection rewards).
     """
     batch = episodes.batch_size[0]
     trk = tracker.init_state(batch, config.tracker_config())
@@ -460,11 +328,24 @@ def reset(data: TrackData, episodes: TensorDict, *, config: EnvConfig
         t=torch.zeros(batch, dtype=torch.int64), tracker=trk, batch_size=[batch],
     )
     obs = observe(data, state, config=config)
-    obs["tracks"] = _empty_tracks(batch, num_output_slots(data, config), data.boxes.dtype)
+    obs.update(_empty_tracks(batch, num_output_slots(data, config), data.boxes.dtype))
     if config.detection_reward is not None:
         obs["detection_reward"] = torch.zeros(obs["score"].shape, dtype=data.boxes.dtype)
         obs["detection_scored"] = torch.zeros(obs["score"].shape, dtype=torch.bool)
     return state, obs
+
+
+def partial_reset(data: TrackData, state: TensorDict | None, obs: TensorDict | None,
+                  mask: torch.Tensor | None, episodes: TensorDict, *, config: EnvConfig
+                  ) -> tuple[TensorDict, TensorDict]:
+    """Restart the environments where ``mask (B,)`` bool with ``episodes`` (batch ``[B]``; the
+    rows of the others are not used); the others keep their ``state`` and observation ``obs``
+    (the last :func:`reset` / :func:`step` output). ``state`` None or ``mask`` None restarts
+    all. The one partial reset of both shells."""
+    fresh, fresh_obs = reset(data, episodes, config=config)
+    if state is None or mask is None or bool(mask.all()):
+        return fresh, fresh_obs
+    return where_reset(mask, fresh, state), where_reset(mask, fresh_obs, obs)
 
 
 def _detection_reward(out: TensorDict, term, paired):
@@ -477,40 +358,70 @@ def _detection_reward(out: TensorDict, term, paired):
     return torch.where(scored, term.gather(1, safe).view_as(k), 0.0), scored
 
 
-def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: EnvConfig
-         ) -> tuple[TensorDict, TensorDict, torch.Tensor, torch.Tensor]:
-    """Track the current frame with ``action (B, C, D, 10)``; returns ``(state, obs, reward,
-    done)``: the advanced state, the next frame's observation (with this frame's output
-    ``tracks``), ``reward (B, 1)`` and ``done (B, 1)`` bool (the episode's last frame was
-    tracked). Environments already done track nothing and get reward 0. Out of place throughout.
-    """
-    cfg = config.tracker_config()
+def _check_action(action: torch.Tensor, mask: torch.Tensor) -> None:
+    expected = tuple(mask.shape) + (ACTION_DIM,)
+    if tuple(action.shape) != expected:
+        raise ValueError(f"action must have shape (B, C, D, {ACTION_DIM}) = {expected}, got "
+                         f"{tuple(action.shape)}")
+
+
+def transition(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: EnvConfig
+               ) -> tuple[TensorDict, TensorDict]:
+    """Track each environment's current frame with ``action (B, C, D, 10)``; returns ``(state,
+    out)``: the advanced state (``t + 1`` where not done) and the tracker's step output with
+    ``emit`` cleared where done (environments already done track nothing)."""
     frame = _frame_index(data, state)
     active = state["t"] < state["length"]
     mask = _at(data.det_mask, frame) & active[:, None, None]
+    _check_action(action, mask)
     # s = action_scale * clamp(action, -1, 1), ignored at padded detections
     s = config.action_scale * action.clamp(-1.0, 1.0)
     s = torch.where(mask.unsqueeze(-1), s, 0.0)
     trk, out = tracker.step(state["tracker"], _at(data.boxes, frame), _at(data.score, frame),
-                            mask, cfg, residuals=s, extra={"row": _at(data.row, frame)})
+                            mask, config.tracker_config(), residuals=s,
+                            extra={"row": _at(data.row, frame)})
+    out["emit"] = out["emit"] & active.unsqueeze(-1)
+    new_state = TensorDict(seq=state["seq"], start=state["start"], length=state["length"],
+                           t=state["t"] + active.to(torch.int64), tracker=trk,
+                           batch_size=state.batch_size)
+    return new_state, out
+
+
+def _reward(data: TrackData, state: TensorDict, out: TensorDict, *, config: EnvConfig
+            ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """``reward (B, 1)`` of the frame ``out`` tracked (``state``: the state before it), and the
+    per-detection rewards (``EnvConfig.detection_reward``; empty without)."""
+    frame = _frame_index(data, state)
+    active = state["t"] < state["length"]
     gt_mask = _at(data.gt_mask, frame) & active[:, None]
     gt_boxes = _at(data.gt_boxes, frame)
+    per_detection = {}
     if config.detection_reward is None:
         total, pairs = tracker.tracking_loss(out, gt_boxes, gt_mask, gate=config.gate)
     else:  # one pairing for both rewards
         total, pairs, term, paired = tracker.track_terms(out, gt_boxes, gt_mask, gate=config.gate,
                                                          measure=config.detection_reward)
         term = term if config.detection_reward == "iou" else -term
-    reward = torch.where(active, -total / pairs.clamp_min(1).to(total.dtype), 0.0).unsqueeze(-1)
-    t = state["t"] + active.to(torch.int64)
-    new_state = TensorDict(seq=state["seq"], start=state["start"], length=state["length"], t=t,
-                           tracker=trk, batch_size=state.batch_size)
+        reward, scored = _detection_reward(out, term, paired)
+        per_detection = {"detection_reward": reward, "detection_scored": scored}
+    # r = -sum / max(pairs, 1), 0 once done
+    reward = torch.where(active, -total / pairs.clamp_min(1).to(total.dtype), 0.0)
+    return reward.unsqueeze(-1), per_detection
+
+
+def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: EnvConfig
+         ) -> tuple[TensorDict, TensorDict, torch.Tensor, torch.Tensor]:
+    """Track the current frame with ``action (B, C, D, 10)``; returns ``(state, obs, reward,
+    done)``: the advanced state, the next frame's observation (with this frame's output tracks
+    and detection rewards), ``reward (B, 1)`` and ``done (B, 1)`` bool (the episode's last
+    frame was tracked). Environments already done track nothing and get reward 0. Out of place
+    throughout: transition, reward, observation, done."""
+    new_state, out = transition(data, state, action, config=config)
+    reward, per_detection = _reward(data, state, out, config=config)
     obs = observe(data, new_state, config=config)
-    out["emit"] = out["emit"] & active.unsqueeze(-1)
-    obs["tracks"] = _output_tracks(out, num_output_slots(data, config))
-    if config.detection_reward is not None:
-        obs["detection_reward"], obs["detection_scored"] = _detection_reward(out, term, paired)
-    done = (t >= state["length"]).unsqueeze(-1)
+    obs.update(_output_tracks(out, num_output_slots(data, config)))
+    obs.update(per_detection)
+    done = (new_state["t"] >= new_state["length"]).unsqueeze(-1)
     return new_state, obs, reward, done
 
 
@@ -585,7 +496,7 @@ def rollout_tracks(data: TrackData, *, config: EnvConfig = EnvConfig(),
                                       dtype=obs["boxes"].dtype)
                           if policy is None else policy(obs)["action"])
                 state, obs, _, _ = step(data, state, action, config=config)
-                chunks.append((t_now, obs["tracks"]))
+                chunks.append((t_now, obs.select(*TRACK_KEYS)))
             created = state["tracker", "next_id"] - first_id
             offsets = ids_used + torch.cumsum(created, 0) - created
             ids_used += int(created.sum())
@@ -599,13 +510,13 @@ def _track_table(data: TrackData, seq: int, b: int, chunks, id_offset: int) -> T
     """Rows of environment ``b`` (running sequence ``seq``) from the collected frames."""
     frames, boxes, ids, scores, rows = [], [], [], [], []
     for t_now, tracks in chunks:
-        valid = tracks["valid"][b]
+        valid = tracks["tracks_valid"][b]
         n = int(valid.sum())
         frames.append(np.full(n, int(t_now[b]), dtype=np.int64))
-        boxes.append(tracks["box"][b][valid].to(torch.float64).numpy())
-        ids.append(tracks["track_id"][b][valid].numpy())
-        scores.append(tracks["score"][b][valid].to(torch.float64).numpy())
-        rows.append(tracks["row"][b][valid].numpy())
+        boxes.append(tracks["tracks_box"][b][valid].to(torch.float64).numpy())
+        ids.append(tracks["tracks_track_id"][b][valid].numpy())
+        scores.append(tracks["tracks_score"][b][valid].to(torch.float64).numpy())
+        rows.append(tracks["tracks_row"][b][valid].numpy())
     t, box, tid, score, row = (np.concatenate(v) for v in (frames, boxes, ids, scores, rows))
     cat = data.tables[seq]
     types = np.concatenate([tab.type for tab in cat])

@@ -21,10 +21,10 @@ from trackenv.data.v2v4real import (
     read_seqmap,
     read_tracking,
 )
+from trackenv.render import CAV_COLOURS, box_corners
 
 HELP = "draw one frame (ground truth, detections per CAV, tracks) as a bird's-eye PNG"
 
-_CAV_COLOURS = ("tab:blue", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
 _ELLIPSE_SIGMA = 2.0
 
 
@@ -41,19 +41,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--range", type=float, nargs=2, default=(100.0, 50.0),
                         metavar=("X", "Z"), help="half extents drawn (default 100 50 m)")
     parser.add_argument("--out", required=True, help="PNG to write")
-
-
-def box_corners(boxes: np.ndarray) -> np.ndarray:
-    """Footprint corners ``(N, 4, 2)`` in ``(x, z)`` of file-order boxes ``(N, 7)``
-    ``(h, w, l, x, y, z, ry)``, heading ``(cos ry, sin ry)``."""
-    w, length, x, z, ry = boxes[:, 1], boxes[:, 2], boxes[:, 3], boxes[:, 5], boxes[:, 6]
-    c, s = np.cos(ry), np.sin(ry)
-    local = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])  # (along, across)
-    along = local[None, :, 0] * length[:, None]
-    across = local[None, :, 1] * w[:, None]
-    cx = x[:, None] + along * c[:, None] - across * s[:, None]
-    cz = z[:, None] + along * s[:, None] + across * c[:, None]
-    return np.stack([cx, cz], axis=-1)
 
 
 def ellipse_points(mean: np.ndarray, cov: np.ndarray, *, sigma: float = _ELLIPSE_SIGMA,
@@ -120,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     for c, folder in enumerate(cav_dirs):
         table = read_detections(folder / f"{name}.txt")
         rows = table.frame == frame
-        colour = _CAV_COLOURS[c % len(_CAV_COLOURS)]
+        colour = CAV_COLOURS[c % len(CAV_COLOURS)]
         for k, (corners, score) in enumerate(zip(box_corners(table.box3d[rows]),
                                                  table.score[rows], strict=True)):
             ax.add_patch(Polygon(corners, closed=True, fill=False, edgecolor=colour,
@@ -131,13 +118,13 @@ def run(args: argparse.Namespace) -> int:
         with np.load(npz, allow_pickle=False) as z:
             pose = z["cav_pose"][:, frame - entry.first]
         for c, (tx, _, tz, yaw) in enumerate(pose):
-            colour = _CAV_COLOURS[c % len(_CAV_COLOURS)]
+            colour = CAV_COLOURS[c % len(CAV_COLOURS)]
             ax.plot([tx], [tz], marker="o", ms=8, color=colour)
             ax.arrow(tx, tz, 4 * np.cos(yaw), 4 * np.sin(yaw), width=0.3, color=colour)
             ax.annotate(cav_dirs[c].name if c < len(cav_dirs) else str(c), (tx, tz),
                         textcoords="offset points", xytext=(6, 6), color=colour)
     else:
-        ax.plot([0.0], [0.0], marker="o", ms=8, color=_CAV_COLOURS[0])
+        ax.plot([0.0], [0.0], marker="o", ms=8, color=CAV_COLOURS[0])
     if args.tracks is not None:
         tracks_dir = Path(args.tracks)
         tracks = read_tracking(tracks_dir / f"{name}.txt")

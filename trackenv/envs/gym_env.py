@@ -13,7 +13,8 @@ environments as one batch through the tracker; ``"sync"`` and ``"async"`` wrap s
 
 from __future__ import annotations
 
-import math
+import dataclasses
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -21,11 +22,12 @@ import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium import spaces
+from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from tensordict import TensorDict
 
-from trackenv import core
+from trackenv import core, geometry, render
 from trackenv.features import POS_DIM
 
 __all__ = [
@@ -33,57 +35,76 @@ __all__ = [
     "V2V4RealEnv",
     "CoopTrackVectorEnv",
     "V2V4RealVectorEnv",
+    "env_config",
     "observation_space",
     "action_space",
 ]
 
 _SEED_BOUND = 2**62
-_INFO_KEYS = ("box", "track_id", "score", "valid")
+_CONFIG_FIELDS = tuple(f.name for f in dataclasses.fields(core.EnvConfig))
+_RENDER_MODES = ["rgb_array", "human"]
+_FLOAT = np.float32
+
+
+def env_config(config: core.EnvConfig | dict | None = None, **fields) -> core.EnvConfig:
+    """An :class:`trackenv.core.EnvConfig` from ``config`` (a config, a dict of its fields, or
+    None) with the flat keyword arguments ``fields`` replacing its fields
+    (``gym.make(id, window=5)``); unknown names are a TypeError listing the known ones."""
+    if isinstance(config, dict):
+        fields = {**config, **fields}
+        config = None
+    unknown = sorted(set(fields) - set(_CONFIG_FIELDS))
+    if unknown:
+        raise TypeError(f"unknown env argument(s) {unknown}; EnvConfig fields: "
+                        f"{list(_CONFIG_FIELDS)}")
+    if config is not None and not isinstance(config, core.EnvConfig):
+        raise TypeError(f"config must be an EnvConfig, a dict or None, got {config!r}")
+    return dataclasses.replace(config or core.EnvConfig(), **fields)
 
 
 def observation_space(data: core.TrackData, config: core.EnvConfig) -> spaces.Dict:
-    """The ``Dict`` space of one environment (float32 arrays, masks as 0/1)."""
+    """The ``Dict`` space of one environment: float32 values, bool masks, int64 CAV indices
+    (the dtypes of the TorchRL env's masks and indices)."""
     c, d = data.num_cavs, data.max_detections
-    f32 = np.float32
     obs = {
-        "boxes": spaces.Box(-np.inf, np.inf, (c, d, 7), f32),
-        "score": spaces.Box(0.0, 1.0, (c, d), f32),
-        "det_mask": spaces.Box(0.0, 1.0, (c, d), f32),
-        "cav": spaces.Box(0.0, float(c - 1), (c, d), f32),
-        "pos": spaces.Box(-math.pi, math.pi, (c, d, POS_DIM), f32),
-        "pos_valid": spaces.Box(0.0, 1.0, (c, d, POS_DIM), f32),
+        "boxes": spaces.Box(-np.inf, np.inf, (c, d, 7), _FLOAT),
+        "score": spaces.Box(0.0, 1.0, (c, d), _FLOAT),
+        "det_mask": spaces.Box(0, 1, (c, d), np.bool_),
+        "cav": spaces.Box(0, c - 1, (c, d), np.int64),
+        "pos": spaces.Box(-np.pi, np.pi, (c, d, POS_DIM), _FLOAT),
+        "pos_valid": spaces.Box(0, 1, (c, d, POS_DIM), np.bool_),
     }
     if config.use_bev and data.bev is not None:
-        obs["bev"] = spaces.Box(-np.inf, np.inf, (c, d) + tuple(data.bev.shape[4:]), f32)
+        obs["bev"] = spaces.Box(-np.inf, np.inf, (c, d) + tuple(data.bev.shape[4:]), _FLOAT)
     return spaces.Dict(obs)
 
 
 def action_space(data: core.TrackData) -> spaces.Box:
     """``Box(-1, 1, (C, D, 10), float32)``."""
-    return spaces.Box(-1.0, 1.0, (data.num_cavs, data.max_detections, core.ACTION_DIM),
-                      np.float32)
+    return spaces.Box(-1.0, 1.0, (data.num_cavs, data.max_detections, core.ACTION_DIM), _FLOAT)
+
+
+def _numpy(x: torch.Tensor) -> np.ndarray:
+    """A tensor as numpy, floats as float32 (no copy where it already is)."""
+    x = x.detach()
+    return (x.to(torch.float32) if x.is_floating_point() else x).numpy()
 
 
 def _numpy_obs(obs: TensorDict, space: spaces.Dict) -> dict[str, np.ndarray]:
-    """Batched observation TensorDict -> ``{key: float32 array (B, ...)}``."""
-    return {k: obs[k].detach().to(torch.float32).numpy() for k in space.spaces}
+    """Batched observation TensorDict -> ``{key: array (B, ...)}`` in the space's dtypes."""
+    return {k: _numpy(obs.get(k)) for k in space.spaces}
 
 
-def _numpy_tracks(obs: TensorDict) -> dict[str, np.ndarray]:
-    tracks = obs["tracks"]
-    out = {k: tracks[k].detach().numpy() for k in _INFO_KEYS}
-    out["box"] = out["box"].astype(np.float32)
-    out["score"] = out["score"].astype(np.float32)
-    return out
-
-
-def _numpy_detection_reward(obs: TensorDict) -> dict[str, np.ndarray]:
-    """``detection_reward`` (float32) and ``detection_scored`` ``(B, C, D)`` where present."""
-    out = {}
-    if "detection_reward" in obs.keys():
-        out["detection_reward"] = obs["detection_reward"].detach().to(torch.float32).numpy()
-        out["detection_scored"] = obs["detection_scored"].detach().numpy()
-    return out
+def _numpy_info(obs: TensorDict, state: TensorDict) -> dict[str, np.ndarray]:
+    """The info arrays ``(B, ...)``: the output tracks (:data:`trackenv.core.TRACK_KEYS`), the
+    detection rewards where configured, ``sequence`` and ``frame`` of the observation."""
+    info = {k: _numpy(obs.get(k)) for k in core.TRACK_KEYS}
+    for k in ("detection_reward", "detection_scored"):
+        if k in obs.keys():
+            info[k] = _numpy(obs.get(k))
+    info["sequence"] = state["seq"].numpy().copy()
+    info["frame"] = (state["start"] + torch.minimum(state["t"], state["length"] - 1)).numpy()
+    return info
 
 
 def _generator(np_random: np.random.Generator) -> torch.Generator:
@@ -91,19 +112,66 @@ def _generator(np_random: np.random.Generator) -> torch.Generator:
     return torch.Generator().manual_seed(int(np_random.integers(_SEED_BOUND)))
 
 
-def _chosen_episode(data: core.TrackData, config: core.EnvConfig, options: dict) -> TensorDict:
-    """The episode of ``reset(options={"sequence": i, "start": s})``."""
-    seq = int(options["sequence"])
+def _episode(data: core.TrackData, config: core.EnvConfig, options: dict | None, index: int,
+             np_random: np.random.Generator) -> TensorDict:
+    """One environment's next episode (batch ``[1]``): ``options["sequence"]`` (an int, or one
+    per environment; ``"start"`` likewise, default 0), else one drawn from ``np_random``."""
+    if not options or "sequence" not in options:
+        return core.sample_episodes(data, 1, window=config.window,
+                                    generator=_generator(np_random))
+    pick = lambda v: int(np.asarray(v).reshape(-1)[index] if np.ndim(v) else v)  # noqa: E731
+    seq, start = pick(options["sequence"]), pick(options.get("start", 0))
     if not 0 <= seq < data.num_sequences:
         raise ValueError(f"options['sequence'] must lie in 0..{data.num_sequences - 1}, got {seq}")
-    start = int(options.get("start", 0))
     total = int(data.length[seq])
     length = total - start if config.window is None else config.window
     if start < 0 or length < 1 or start + length > total:
         raise ValueError(f"options['start'] = {start} leaves no episode of {length} frames in "
                          f"sequence {seq} ({total} frames)")
-    as_t = torch.tensor([seq]), torch.tensor([start]), torch.tensor([length])
-    return TensorDict(seq=as_t[0], start=as_t[1], length=as_t[2], batch_size=[1])
+    return TensorDict(seq=torch.tensor([seq]), start=torch.tensor([start]),
+                      length=torch.tensor([length]), batch_size=[1])
+
+
+def _bev_frame(data: core.TrackData, state: TensorDict, obs: TensorDict, b: int
+               ) -> render.BevFrame:
+    """What environment ``b``'s current frame shows: its detections, ground truth and the
+    tracks output for the frame just tracked."""
+    seq, t = int(state["seq"][b]), int(state["start"][b] + min(int(state["t"][b]),
+                                                                 int(state["length"][b]) - 1))
+    as_file = lambda x: geometry.internal_to_file(x.detach().to(torch.float64).numpy())  # noqa: E731
+    dets = [as_file(data.boxes[seq, t, c][data.det_mask[seq, t, c]])
+            for c in range(data.num_cavs)]
+    valid = obs["tracks_valid"][b]
+    entry = data.entries[seq]
+    return render.BevFrame(
+        gt=as_file(data.gt_boxes[seq, t][data.gt_mask[seq, t]]), detections=dets,
+        tracks=as_file(obs["tracks_box"][b][valid]),
+        track_ids=obs["tracks_track_id"][b][valid].numpy(), cav_names=data.cav_names,
+        title=f"sequence {entry.name} frame {entry.first + t}")
+
+
+class _Renderer:
+    """``render_mode`` ``"rgb_array"`` (an image per call) or ``"human"`` (a window)."""
+
+    def __init__(self, render_mode: str | None):
+        if render_mode is not None and render_mode not in _RENDER_MODES:
+            raise ValueError(f"render_mode must be None or one of {_RENDER_MODES}, got "
+                             f"{render_mode!r}")
+        self.mode = render_mode
+        self._window: render.Window | None = None
+
+    def __call__(self, frame: render.BevFrame) -> np.ndarray | None:
+        if self.mode == "rgb_array":
+            return render.rgb_array(frame)
+        if self.mode == "human":
+            self._window = self._window or render.Window()
+            self._window(frame)
+        return None
+
+    def close(self) -> None:
+        if self._window is not None:
+            self._window.close()
+            self._window = None
 
 
 class CoopTrackEnv(gym.Env):
@@ -136,17 +204,18 @@ class CoopTrackEnv(gym.Env):
 
     ## Observation Space
 
-    ``Dict`` of float32 arrays, padded to ``D`` detections per CAV:
+    ``Dict`` of arrays, padded to ``D`` detections per CAV (``EnvConfig.max_detections``, else
+    the data's most); masks and CAV indices have the TorchRL env's dtypes:
 
-    | Key | Shape | Min | Max | Meaning |
-    |---|---|---|---|---|
-    | ``boxes`` | ``(C, D, 7)`` | -inf | inf | ``(x, y, z, ry, l, w, h)``, receiver's frame |
-    | ``score`` | ``(C, D)`` | 0 | 1 | detection score |
-    | ``det_mask`` | ``(C, D)`` | 0 | 1 | 1 where a detection is present |
-    | ``cav`` | ``(C, D)`` | 0 | C-1 | sending CAV (0: the receiver) |
-    | ``pos`` | ``(C, D, 18)`` | -pi | pi | DMSTrack's positional feature, normalised |
-    | ``pos_valid`` | ``(C, D, 18)`` | 0 | 1 | 1 where the positional value is known |
-    | ``bev`` | ``(C, D, 2, S, S)`` | -inf | inf | BEV map per detection (synthetic data only) |
+    | Key | Shape | dtype | Min | Max | Meaning |
+    |---|---|---|---|---|---|
+    | ``boxes`` | ``(C, D, 7)`` | float32 | -inf | inf | ``(x, y, z, ry, l, w, h)``, ego frame |
+    | ``score`` | ``(C, D)`` | float32 | 0 | 1 | detection score |
+    | ``det_mask`` | ``(C, D)`` | bool | | | True where a detection is present |
+    | ``cav`` | ``(C, D)`` | int64 | 0 | C-1 | sending CAV (0: the receiver) |
+    | ``pos`` | ``(C, D, 18)`` | float32 | -pi | pi | DMSTrack's positional feature, normalised |
+    | ``pos_valid`` | ``(C, D, 18)`` | bool | | | True where the positional value is known |
+    | ``bev`` | ``(C, D, 2, S, S)`` | float32 | -inf | inf | BEV map per detection (synthetic) |
 
     On the V2V4Real files there are no CAV poses: ``pos`` values 8..17 (the sending CAV's frame
     and its transform) are 0 and invalid for CAV 1, and there is no ``bev``.
@@ -160,8 +229,9 @@ class CoopTrackEnv(gym.Env):
 
     ## Info
 
-    ``info["tracks"]``: the tracks output for the frame just tracked, in output order,
-    ``box (M, 7)``, ``track_id (M,)``, ``score (M,)``, ``valid (M,)``;
+    The tracks output for the frame just tracked, in output order (flat keys):
+    ``info["tracks_box"] (M, 7)`` float32, ``tracks_track_id (M,)`` int64, ``tracks_score (M,)``
+    float32, ``tracks_valid (M,)`` bool, ``tracks_row (M,)`` int64;
     ``info["sequence"]``, ``info["frame"]``: the sequence index and the frame index of the
     observation returned. With ``EnvConfig(detection_reward="error" | "iou")`` also
     ``info["detection_reward"] (C, D)`` float32 and ``info["detection_scored"] (C, D)`` bool:
@@ -175,23 +245,32 @@ class CoopTrackEnv(gym.Env):
 
     ## Episode End
 
-    Never terminates. Truncates after ``window`` frames (or at the sequence's end).
+    Never terminates. Truncates after ``window`` frames (or at the sequence's end); a step after
+    that warns and tracks nothing (reward 0).
+
+    ## Rendering
+
+    ``render_mode="rgb_array"``: ``render()`` gives the bird's-eye view of the current frame
+    (ground truth, each CAV's detections, the tracks; as ``trackenv plot``) as ``(H, W, 3)``
+    uint8; ``"human"`` shows it in a matplotlib window.
 
     ## Arguments
 
     | Argument | Default | Meaning |
     |---|---|---|
-    | ``config`` | ``EnvConfig()`` | preset, window, action scale, gate, dtype, detection reward |
+    | ``config`` | ``EnvConfig()`` | an ``EnvConfig`` or a dict of its fields |
+    | any ``EnvConfig`` field | | flat: ``gym.make(id, window=5, max_detections=64)`` |
     | ``data`` | None | a ready :class:`trackenv.core.TrackData` |
     | ``data_seed`` | 0 | seed of the synthetic scenario |
-    | ``split`` | ``"train"`` | synthetic split (``"test"`` for V2V4Real) |
+    | ``split`` | ``"train"`` | split of either data |
     | ``data_root`` | None | V2V4Real folder (required by ``trackenv/V2V4Real-v0``) |
     | ``cavs`` | ``("ego", "1")`` | V2V4Real detection folders, receiver first |
     | ``detector`` | ``"pointpillars"`` | V2V4Real detector folder |
+    | ``render_mode`` | None | None, ``"rgb_array"`` or ``"human"`` |
 
     ```python
     >>> import gymnasium as gym, trackenv.envs
-    >>> env = gym.make("trackenv/CoopTrack-v0")
+    >>> env = gym.make("trackenv/CoopTrack-v0", window=5)
     >>> obs, info = env.reset(seed=0)
     >>> obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
     ```
@@ -201,155 +280,247 @@ class CoopTrackEnv(gym.Env):
     * v0: Initial version.
     """
 
-    metadata: dict[str, Any] = {"render_modes": []}
+    metadata: dict[str, Any] = {"render_modes": _RENDER_MODES, "render_fps": 10}
 
-    def __init__(self, *, config: core.EnvConfig | None = None, data: core.TrackData | None = None,
-                 data_seed: int = 0, split: str | None = None, data_root=None,
-                 cavs: Sequence[str] = ("ego", "1"), detector: str = "pointpillars",
-                 render_mode: str | None = None):
-        if render_mode is not None:
-            raise ValueError(f"render_mode must be None (no rendering), got {render_mode!r}")
-        self.config = core.EnvConfig() if config is None else config
+    def __init__(self, *, config: core.EnvConfig | dict | None = None,
+                 data: core.TrackData | None = None, data_seed: int = 0, split: str | None = None,
+                 data_root=None, cavs: Sequence[str] = ("ego", "1"),
+                 detector: str = "pointpillars", render_mode: str | None = None, **fields):
+        self._renderer = _Renderer(render_mode)
+        self.render_mode = render_mode
+        self.config = env_config(config, **fields)
         if data is None:
             data = core.load_data(data_root=data_root, split=split, cavs=cavs, detector=detector,
                                   data_seed=data_seed)
-        self.data = data.to(self.config.torch_dtype)
+        self.data = core.env_data(data, self.config)
         self.observation_space = observation_space(self.data, self.config)
         self.action_space = action_space(self.data)
         self._state: TensorDict | None = None
+        self._obs: TensorDict | None = None
+        self._truncated = False
 
-    def _info(self, obs: TensorDict) -> dict[str, Any]:
-        state = self._state
-        tracks = {k: v[0] for k, v in _numpy_tracks(obs).items()}
-        frame = int(state["start"][0] + torch.minimum(state["t"], state["length"] - 1)[0])
-        info = {"tracks": tracks, "sequence": int(state["seq"][0]), "frame": frame}
-        info.update({k: v[0] for k, v in _numpy_detection_reward(obs).items()})
-        return info
+    def _out(self):
+        obs = {k: v[0] for k, v in _numpy_obs(self._obs, self.observation_space).items()}
+        info = {k: v[0] for k, v in _numpy_info(self._obs, self._state).items()}
+        info["sequence"], info["frame"] = int(info["sequence"]), int(info["frame"])
+        return obs, info
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        if options and "sequence" in options:
-            episodes = _chosen_episode(self.data, self.config, options)
-        else:
-            episodes = core.sample_episodes(self.data, 1, window=self.config.window,
-                                            generator=_generator(self.np_random))
-        self._state, obs = core.reset(self.data, episodes, config=self.config)
-        out = {k: v[0] for k, v in _numpy_obs(obs, self.observation_space).items()}
-        return out, self._info(obs)
+        episode = _episode(self.data, self.config, options, 0, self.np_random)
+        self._state, self._obs = core.reset(self.data, episode, config=self.config)
+        self._truncated = False
+        return self._out()
 
     def step(self, action):
         if self._state is None:
             raise RuntimeError("CoopTrackEnv.step called before reset")
-        act = torch.as_tensor(np.asarray(action, dtype=np.float32)).to(self.config.torch_dtype)
+        action = np.asarray(action)
+        if action.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape} (action_space), "
+                             f"got {action.shape}")
+        if self._truncated:
+            warnings.warn("CoopTrackEnv.step after the episode was truncated: call reset(); the "
+                          "env tracks nothing more (reward 0)", stacklevel=2)
+        act = torch.from_numpy(action.astype(np.float32, copy=False)).to(self.config.torch_dtype)
         with torch.no_grad():
-            self._state, obs, reward, done = core.step(self.data, self._state, act[None],
-                                                       config=self.config)
-        out = {k: v[0] for k, v in _numpy_obs(obs, self.observation_space).items()}
-        return out, float(reward[0, 0]), False, bool(done[0, 0]), self._info(obs)
+            self._state, self._obs, reward, done = core.step(self.data, self._state, act[None],
+                                                             config=self.config)
+        self._truncated = bool(done[0, 0])
+        obs, info = self._out()
+        return obs, float(reward[0, 0]), False, self._truncated, info
+
+    def render(self):
+        if self._state is None:
+            raise RuntimeError("CoopTrackEnv.render called before reset")
+        return self._renderer(_bev_frame(self.data, self._state, self._obs, 0))
+
+    def close(self):
+        self._renderer.close()
 
 
 class V2V4RealEnv(CoopTrackEnv):
     """:class:`CoopTrackEnv` on the V2V4Real files: ``data_root`` (required), ``split`` (default
-    ``"test"``), ``cavs`` (detection folders, receiver first; default ``("ego", "1")``),
+    ``"train"``), ``cavs`` (detection folders, receiver first; default ``("ego", "1")``),
     ``detector`` (default ``"pointpillars"``). Labels give the reward; no poses, no BEV maps."""
 
-    def __init__(self, *, data_root=None, split: str = "test", cavs: Sequence[str] = ("ego", "1"),
-                 detector: str = "pointpillars", config: core.EnvConfig | None = None,
-                 render_mode: str | None = None):
+    def __init__(self, *, data_root=None, split: str = "train", **kwargs):
         if data_root is None:
             raise ValueError("trackenv/V2V4Real-v0 needs data_root= (the V2V4Real folder)")
-        super().__init__(config=config, data_root=data_root, split=split, cavs=cavs,
-                         detector=detector, render_mode=render_mode)
+        super().__init__(data_root=data_root, split=split, **kwargs)
 
 
 class CoopTrackVectorEnv(VectorEnv):
     """``num_envs`` :class:`CoopTrackEnv` run as one batch through the tracker.
 
-    Same spaces (batched), rewards and episodes as :class:`CoopTrackEnv`; autoreset
-    ``NEXT_STEP``: the step after a truncation resets that environment (its action is ignored,
-    reward 0, not truncated). ``reset(seed=)`` takes an int (or None) for the whole batch.
-    Infos: ``"tracks"`` with ``(num_envs, M, ...)`` arrays, ``"sequence"`` and ``"frame"``
-    ``(num_envs,)``, each with its ``"_key"`` mask.
+    Same spaces (batched), rewards and episodes as :class:`CoopTrackEnv`: environment ``i`` has
+    its own random generator, seeded as ``SyncVectorEnv`` seeds its ``i``-th env (``reset(seed=s)``
+    gives ``s + i``; a list gives one seed each), so the same seed gives the same episodes in the
+    ``"vector_entry_point"``, ``"sync"`` and ``"async"`` modes. ``reset(options=)``: ``"sequence"``
+    and ``"start"`` (an int for all, or one per env) and ``"reset_mask"`` (bool ``(num_envs,)``:
+    only those restart). ``autoreset_mode`` (``metadata["autoreset_mode"]``): ``NEXT_STEP``
+    (default: the step after a truncation restarts that env, its action ignored, reward 0),
+    ``SAME_STEP`` (the truncating step restarts it and returns the new episode's first
+    observation; ``infos["final_obs"]``, ``infos["final_info"]`` hold the last one) or
+    ``DISABLED`` (restart with ``reset(options={"reset_mask": ...})``). Infos: the
+    :data:`trackenv.core.TRACK_KEYS` arrays ``(num_envs, M, ...)``, ``"sequence"`` and
+    ``"frame"`` ``(num_envs,)``, each with its ``"_key"`` mask.
     """
 
-    metadata: dict[str, Any] = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10,
+                                "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs: int = 1, *, config: core.EnvConfig | None = None,
+    def __init__(self, num_envs: int = 1, *, config: core.EnvConfig | dict | None = None,
                  data: core.TrackData | None = None, data_seed: int = 0,
                  split: str | None = None, data_root=None, cavs: Sequence[str] = ("ego", "1"),
-                 detector: str = "pointpillars", render_mode: str | None = None):
+                 detector: str = "pointpillars", render_mode: str | None = None,
+                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP, **fields):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-        if render_mode is not None:
-            raise ValueError(f"render_mode must be None (no rendering), got {render_mode!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        self.autoreset_mode = AutoresetMode(autoreset_mode)
+        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
         self.num_envs = num_envs
-        self.config = core.EnvConfig() if config is None else config
+        self.config = env_config(config, **fields)
         if data is None:
             data = core.load_data(data_root=data_root, split=split, cavs=cavs, detector=detector,
                                   data_seed=data_seed)
-        self.data = data.to(self.config.torch_dtype)
+        self.data = core.env_data(data, self.config)
         self.single_observation_space = observation_space(self.data, self.config)
         self.single_action_space = action_space(self.data)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
+        self._rngs: list[np.random.Generator | None] = [None] * num_envs
         self._state: TensorDict | None = None
-        self._autoreset = np.zeros(num_envs, dtype=bool)
+        self._obs: TensorDict | None = None
+        self._done = np.zeros(num_envs, dtype=bool)  # truncated at the last step
 
-    def _draw(self) -> TensorDict:
-        return core.sample_episodes(self.data, self.num_envs, window=self.config.window,
-                                    generator=_generator(self.np_random))
+    def _episodes(self, mask: np.ndarray, options: dict | None) -> TensorDict:
+        """The next episodes ``[num_envs]`` of the envs in ``mask`` (the others' rows: theirs)."""
+        rows = []
+        for i in range(self.num_envs):
+            if mask[i]:
+                rows.append(_episode(self.data, self.config, options, i, self._rngs[i]))
+            else:
+                rows.append(self._state.select("seq", "start", "length")[i:i + 1])
+        return torch.cat(rows)
 
-    def _infos(self, obs: TensorDict) -> dict[str, Any]:
-        state = self._state
-        every = np.ones(self.num_envs, dtype=bool)
-        frame = state["start"] + torch.minimum(state["t"], state["length"] - 1)
-        infos = {"tracks": _numpy_tracks(obs), "_tracks": every,
-                 "sequence": state["seq"].numpy().copy(), "_sequence": every,
-                 "frame": frame.numpy(), "_frame": every.copy()}
-        for k, v in _numpy_detection_reward(obs).items():
+    def _restart(self, mask: np.ndarray, options: dict | None = None) -> None:
+        episodes = self._episodes(mask, options)
+        self._state, self._obs = core.partial_reset(
+            self.data, self._state, self._obs, torch.from_numpy(mask), episodes,
+            config=self.config)
+        self._done[mask] = False
+
+    def _infos(self, mask: np.ndarray | None = None) -> dict[str, Any]:
+        every = np.ones(self.num_envs, dtype=bool) if mask is None else mask
+        infos = {}
+        for k, v in _numpy_info(self._obs, self._state).items():
             infos[k], infos["_" + k] = v, every.copy()
         return infos
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        if seed is not None and not isinstance(seed, int):
-            raise ValueError(f"seed must be an int or None for the batched env, got {seed!r}")
-        super().reset(seed=seed)
-        self._state, obs = core.reset(self.data, self._draw(), config=self.config)
-        self._autoreset[:] = False
-        return _numpy_obs(obs, self.single_observation_space), self._infos(obs)
+    def reset(self, *, seed: int | Sequence[int | None] | None = None,
+              options: dict | None = None):
+        seeds = _seeds(seed, self.num_envs)
+        options = dict(options or {})
+        mask = _reset_mask(options.pop("reset_mask", None), self.num_envs)
+        if self._state is None and not mask.all():
+            raise ValueError("options['reset_mask'] needs a first reset of every environment")
+        for i in np.flatnonzero(mask):
+            if seeds[i] is not None or self._rngs[i] is None:
+                self._rngs[i], _ = seeding.np_random(seeds[i])
+        self._restart(mask, options)
+        return _numpy_obs(self._obs, self.single_observation_space), self._infos(mask)
 
     def step(self, actions):
         if self._state is None:
             raise RuntimeError("CoopTrackVectorEnv.step called before reset")
-        act = torch.as_tensor(np.asarray(actions, dtype=np.float32)).to(self.config.torch_dtype)
+        actions = np.asarray(actions)
+        if actions.shape != self.action_space.shape:
+            raise ValueError(f"actions must have shape {self.action_space.shape} (action_space), "
+                             f"got {actions.shape}")
+        restart = self._done.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else None
+        if self.autoreset_mode == AutoresetMode.DISABLED and self._done.any():
+            warnings.warn(f"CoopTrackVectorEnv.step after truncation of envs "
+                          f"{np.flatnonzero(self._done).tolist()} (autoreset DISABLED): reset them"
+                          f" with options={{'reset_mask': ...}}; they track nothing", stacklevel=2)
+        act = torch.from_numpy(actions.astype(np.float32, copy=False)).to(self.config.torch_dtype)
         with torch.no_grad():
-            state, obs, reward, done = core.step(self.data, self._state, act,
-                                                 config=self.config)
-            restart = torch.from_numpy(self._autoreset.copy())
-            if restart.any():
-                fresh, fresh_obs = core.reset(self.data, self._draw(), config=self.config)
-                state = core.where_reset(restart, fresh, state)
-                carried = core.where_reset(
-                    restart, fresh_obs.select(*core.CARRIED_KEYS, strict=False),
-                    obs.select(*core.CARRIED_KEYS, strict=False))
-                obs = core.observe(self.data, state, config=self.config)
-                obs.update(carried)
-        self._state = state
-        truncated = done[:, 0].numpy() & ~self._autoreset
-        rewards = np.where(self._autoreset, 0.0, reward[:, 0].numpy()).astype(np.float64)
-        self._autoreset = truncated.copy()
-        terminated = np.zeros(self.num_envs, dtype=bool)
-        return (_numpy_obs(obs, self.single_observation_space), rewards, terminated, truncated,
-                self._infos(obs))
+            self._state, self._obs, reward, done = core.step(self.data, self._state, act,
+                                                             config=self.config)
+            truncated = done[:, 0].numpy().copy()
+            rewards = reward[:, 0].numpy().astype(np.float64)
+            if restart is not None and restart.any():  # NEXT_STEP: this step only restarts
+                self._restart(restart)
+                truncated &= ~restart
+                rewards[restart] = 0.0
+            final = None
+            if self.autoreset_mode == AutoresetMode.SAME_STEP and truncated.any():
+                final = self._final(truncated)
+                self._restart(truncated)
+        self._done = truncated.copy() if self.autoreset_mode != AutoresetMode.SAME_STEP else \
+            np.zeros(self.num_envs, dtype=bool)
+        infos = self._infos()
+        if final is not None:
+            infos.update(final)
+        return (_numpy_obs(self._obs, self.single_observation_space),
+                rewards, np.zeros(self.num_envs, dtype=bool),
+                truncated, infos)
+
+    def _final(self, mask: np.ndarray) -> dict[str, Any]:
+        """``final_obs`` (object array of the last observations) and ``final_info`` of the envs
+        in ``mask``, as ``SyncVectorEnv`` gives them in ``SAME_STEP`` mode."""
+        obs = _numpy_obs(self._obs, self.single_observation_space)
+        info = _numpy_info(self._obs, self._state)
+        out: dict[str, Any] = {}
+        for i in np.flatnonzero(mask):
+            single = {k: v[i] for k, v in info.items()}
+            single["sequence"], single["frame"] = int(single["sequence"]), int(single["frame"])
+            out = self._add_info(out, {"final_obs": {k: v[i].copy() for k, v in obs.items()},
+                                       "final_info": single}, int(i))
+        return out
+
+    def render(self):
+        """A tuple of each environment's current frame ``(H, W, 3)`` uint8
+        (``render_mode="rgb_array"``), else None."""
+        if self.render_mode is None:
+            return None
+        if self._state is None:
+            raise RuntimeError("CoopTrackVectorEnv.render called before reset")
+        return tuple(render.rgb_array(_bev_frame(self.data, self._state, self._obs, b))
+                     for b in range(self.num_envs))
+
+
+def _seeds(seed, n: int) -> list[int | None]:
+    """Per-env seeds as ``SyncVectorEnv`` derives them: None, ``s + i`` or the list given."""
+    if seed is None:
+        return [None] * n
+    if isinstance(seed, int) and not isinstance(seed, bool):
+        return [seed + i for i in range(n)]
+    seeds = list(seed)
+    if len(seeds) != n:
+        raise ValueError(f"seed must be an int, None or {n} seeds (one per env), got {seed!r}")
+    return seeds
+
+
+def _reset_mask(mask, n: int) -> np.ndarray:
+    """``options["reset_mask"]`` checked as ``SyncVectorEnv`` checks it (None: every env)."""
+    if mask is None:
+        return np.ones(n, dtype=bool)
+    if not isinstance(mask, np.ndarray) or mask.dtype != np.bool_ or mask.shape != (n,):
+        raise ValueError(f"options['reset_mask'] must be a bool numpy array of shape ({n},), "
+                         f"got {mask!r}")
+    if not mask.any():
+        raise ValueError("options['reset_mask'] must select at least one environment")
+    return mask
 
 
 class V2V4RealVectorEnv(CoopTrackVectorEnv):
     """:class:`CoopTrackVectorEnv` on the V2V4Real files (arguments of :class:`V2V4RealEnv`)."""
 
-    def __init__(self, num_envs: int = 1, *, data_root=None, split: str = "test",
-                 cavs: Sequence[str] = ("ego", "1"), detector: str = "pointpillars",
-                 config: core.EnvConfig | None = None, render_mode: str | None = None):
+    def __init__(self, num_envs: int = 1, *, data_root=None, split: str = "train", **kwargs):
         if data_root is None:
             raise ValueError("trackenv/V2V4Real-v0 needs data_root= (the V2V4Real folder)")
-        super().__init__(num_envs, config=config, data_root=data_root, split=split, cavs=cavs,
-                         detector=detector, render_mode=render_mode)
+        super().__init__(num_envs, data_root=data_root, split=split, **kwargs)
