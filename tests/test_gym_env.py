@@ -12,6 +12,7 @@ from gymnasium.vector import AutoresetMode
 
 import trackenv.envs
 from trackenv import core
+from trackenv.data.v2v4real import read_seqmap
 from trackenv.envs.gym_env import CoopTrackEnv, CoopTrackVectorEnv
 
 COOP, V2V = trackenv.envs.ENV_IDS
@@ -126,6 +127,8 @@ def test_v2v4real_id(v2v4real):
     assert (obs["pos_valid"][1, :, 8:] == 0).all() and (obs["pos_valid"][0] == 1).all()
     venv = gym.make_vec(V2V, num_envs=2, vectorization_mode="vector_entry_point",
                         data_root=v2v4real)
+    train = read_seqmap(v2v4real / "labels" / "train" / "seqmap.txt")
+    assert venv.unwrapped.data.names == tuple(e.name for e in train)  # train by default
     obs, _ = venv.reset(seed=0)
     _, rewards, *_ = venv.step(np.zeros(venv.action_space.shape, np.float32))
     assert rewards.shape == (2,) and (rewards <= 0).all()

@@ -3,13 +3,24 @@
 from __future__ import annotations
 
 import functools
+import re
 
+import gymnasium as gym
 import pytest
 import torch
+from gymnasium.vector import AutoresetMode
 from tensordict.nn import InteractionType, set_interaction_type
-from torchrl.envs import ParallelEnv
+from torchrl.envs import (
+    ExcludeTransform,
+    GymEnv,
+    GymWrapper,
+    ParallelEnv,
+    SerialEnv,
+    TransformedEnv,
+)
 from torchrl.envs.utils import check_env_specs
 
+import trackenv.envs  # noqa: F401  (registers the gymnasium ids)
 from trackenv import core
 from trackenv.envs.torchrl_env import TrackEnv
 from trackenv.policy import CovarianceNet, CovarianceNetConfig, gaussian_policy
@@ -115,5 +126,75 @@ def test_v2v4real_env(v2v4real):
 def test_bad_arguments():
     with pytest.raises(ValueError, match="batch_size"):
         TrackEnv(batch_size=[2, 2])
+    with pytest.raises(ValueError, match="batch_size"):
+        TrackEnv(batch_size=[0])
     with pytest.raises(ValueError, match="device"):
         TrackEnv(batch_size=[1], device="meta")
+
+
+def test_default_seeds_differ_and_explicit_seeds_reproduce():
+    first = [TrackEnv(batch_size=[4]).reset()["boxes"] for _ in range(2)]
+    assert not torch.equal(*first)  # fresh entropy: other episodes
+    serial = SerialEnv(2, functools.partial(TrackEnv, batch_size=[2]))
+    td = serial.reset()
+    assert not torch.equal(td["boxes"][0], td["boxes"][1])
+    seeded = []
+    for _ in range(2):
+        env = TrackEnv(batch_size=[2], seed=3)
+        torch.manual_seed(0)  # the random actions
+        seeded.append(env.rollout(4, break_when_any_done=False))
+    assert (seeded[0] == seeded[1]).all()
+
+
+def test_unbatched_env():
+    env = TrackEnv(batch_size=[], seed=0)
+    check_env_specs(env)
+    td = env.rollout(12, break_when_any_done=False)
+    assert td.batch_size == (12,) and td["next", "reward"].shape == (12, 1)
+    assert td["action"].shape == (12,) + env.action_spec.shape
+    assert td["next", "done"][9].all() and td["t"][10] == 0
+
+
+def test_wrong_action_shape_is_an_error_naming_the_spec():
+    env = TrackEnv(batch_size=[2], seed=0)
+    td = env.reset()
+    td["action"] = torch.zeros(env.action_spec.shape[1:])
+    with pytest.raises(ValueError, match=re.escape(str(tuple(env.action_spec.shape)))):
+        env._step(td)
+
+
+def test_max_detections_fixes_the_specs_across_data():
+    cfg = core.EnvConfig(max_detections=80, max_tracks=120)
+    a = TrackEnv(batch_size=[2], config=cfg, seed=0)
+    b = TrackEnv(batch_size=[2], config=cfg, seed=0, split="test", data_seed=1)
+    assert a.action_spec == b.action_spec and a.observation_spec == b.observation_spec
+    assert a.observation_spec["tracks_box"].shape == (2, 120, 7)
+    check_env_specs(b)
+
+
+def test_gym_env_wrapper_with_two_envs_info_dict_and_exclude():
+    # the "module:id" form registers the ids in TorchRL's (spawned) workers
+    env = GymEnv("trackenv.envs:trackenv/CoopTrack-v0", num_envs=2, window=3)
+    try:
+        td = TransformedEnv(env, ExcludeTransform("tracks_box", "bev")).rollout(
+            5, break_when_any_done=False)
+        assert td.batch_size == (2, 5)
+        assert "tracks_box" not in td["next"].keys() and "tracks_valid" in td["next"].keys()
+        assert td["next", "truncated"][:, 2].all()
+    finally:
+        env.close()
+    single = GymEnv("trackenv/CoopTrack-v0", window=3)
+    single.auto_register_info_dict()
+    td = single.rollout(4, break_when_any_done=False)
+    assert td["next", "tracks_valid"].shape[0] == 4 and td["next", "frame"].dtype == torch.int64
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.SAME_STEP, AutoresetMode.DISABLED])
+def test_gym_wrapper_on_the_native_vector_env(mode):
+    venv = gym.make_vec("trackenv/CoopTrack-v0", num_envs=2, window=3,
+                        vectorization_mode="vector_entry_point", autoreset_mode=mode)
+    env = GymWrapper(venv)
+    check_env_specs(env)
+    td = env.rollout(7, break_when_any_done=False)
+    done = td["next", "truncated"][..., 0]
+    assert done[:, [2, 5]].all() and not done[:, [0, 1, 3, 4, 6]].any()

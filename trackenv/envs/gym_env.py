@@ -54,9 +54,9 @@ def env_config(config: core.EnvConfig | dict | None = None, **fields) -> core.En
         fields = {**config, **fields}
         config = None
     unknown = sorted(set(fields) - set(_CONFIG_FIELDS))
-    if unknown:
-        raise TypeError(f"unknown env argument(s) {unknown}; EnvConfig fields: "
-                        f"{list(_CONFIG_FIELDS)}")
+    if unknown:  # Python's own wording, which wrappers (TorchRL's GymEnv) recognise
+        raise TypeError(f"got an unexpected keyword argument {unknown[0]!r} (EnvConfig fields: "
+                        f"{', '.join(_CONFIG_FIELDS)})")
     if config is not None and not isinstance(config, core.EnvConfig):
         raise TypeError(f"config must be an EnvConfig, a dict or None, got {config!r}")
     return dataclasses.replace(config or core.EnvConfig(), **fields)
@@ -232,7 +232,7 @@ class CoopTrackEnv(gym.Env):
     The tracks output for the frame just tracked, in output order (flat keys):
     ``info["tracks_box"] (M, 7)`` float32, ``tracks_track_id (M,)`` int64, ``tracks_score (M,)``
     float32, ``tracks_valid (M,)`` bool, ``tracks_row (M,)`` int64;
-    ``info["sequence"]``, ``info["frame"]``: the sequence index and the frame index of the
+    ``info["sequence"]``, ``info["frame"]`` (int64): the sequence index and the frame index of the
     observation returned. With ``EnvConfig(detection_reward="error" | "iou")`` also
     ``info["detection_reward"] (C, D)`` float32 and ``info["detection_scored"] (C, D)`` bool:
     each detection's reward for the frame just tracked (:mod:`trackenv.core`).
@@ -302,7 +302,6 @@ class CoopTrackEnv(gym.Env):
     def _out(self):
         obs = {k: v[0] for k, v in _numpy_obs(self._obs, self.observation_space).items()}
         info = {k: v[0] for k, v in _numpy_info(self._obs, self._state).items()}
-        info["sequence"], info["frame"] = int(info["sequence"]), int(info["frame"])
         return obs, info
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -477,7 +476,6 @@ class CoopTrackVectorEnv(VectorEnv):
         out: dict[str, Any] = {}
         for i in np.flatnonzero(mask):
             single = {k: v[i] for k, v in info.items()}
-            single["sequence"], single["frame"] = int(single["sequence"]), int(single["frame"])
             out = self._add_info(out, {"final_obs": {k: v[i].copy() for k, v in obs.items()},
                                        "final_info": single}, int(i))
         return out
