@@ -107,6 +107,24 @@ os.register_at_fork(after_in_child=functools.partial(torch.set_num_threads, 1))
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
 
+def _single_threaded(fn):
+    """Run ``fn`` with one torch thread (restored after): an env step is many small ops, which
+    torch's thread pool slows down (5-10x on a loaded machine) instead of speeding up."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        threads = torch.get_num_threads()
+        if threads == 1:
+            return fn(*args, **kwargs)
+        torch.set_num_threads(1)
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            torch.set_num_threads(threads)
+
+    return wrapper
+
+
 @functools.cache
 def _tracker_config(preset: str, dtype: str | None) -> tracker.TrackerConfig:
     """One (frozen) tracker configuration per preset and dtype: every env step asks for it."""
@@ -309,6 +327,7 @@ def observe(data: TrackData, state: TensorDict, *, config: EnvConfig) -> TensorD
     return TensorDict(obs, batch_size=[batch])
 
 
+@_single_threaded
 def reset(data: TrackData, episodes: TensorDict, *, config: EnvConfig
           ) -> tuple[TensorDict, TensorDict]:
     """Start the episodes ``episodes`` (``seq``, ``start``, ``length``, batch ``[B]``).
@@ -335,6 +354,7 @@ def reset(data: TrackData, episodes: TensorDict, *, config: EnvConfig
     return state, obs
 
 
+@_single_threaded
 def partial_reset(data: TrackData, state: TensorDict | None, obs: TensorDict | None,
                   mask: torch.Tensor | None, episodes: TensorDict, *, config: EnvConfig
                   ) -> tuple[TensorDict, TensorDict]:
@@ -409,6 +429,7 @@ def _reward(data: TrackData, state: TensorDict, out: TensorDict, *, config: EnvC
     return reward.unsqueeze(-1), per_detection
 
 
+@_single_threaded
 def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: EnvConfig
          ) -> tuple[TensorDict, TensorDict, torch.Tensor, torch.Tensor]:
     """Track the current frame with ``action (B, C, D, 10)``; returns ``(state, obs, reward,
@@ -466,6 +487,7 @@ def _pad_slots(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Te
 Policy = Callable[[TensorDict], TensorDict]
 
 
+@_single_threaded
 def rollout_tracks(data: TrackData, *, config: EnvConfig = EnvConfig(),
                    policy: Policy | None = None, sequences: Sequence[int] | None = None,
                    batch_size: int | None = None) -> dict[str, TrackTable]:
