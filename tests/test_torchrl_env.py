@@ -9,12 +9,14 @@ import gymnasium as gym
 import pytest
 import torch
 from gymnasium.vector import AutoresetMode
-from tensordict.nn import InteractionType, set_interaction_type
+from tensordict.nn import InteractionType, TensorDictModule, set_interaction_type
+from torch import nn
 from torchrl.envs import (
     ExcludeTransform,
     GymEnv,
     GymWrapper,
     ParallelEnv,
+    RenameTransform,
     SerialEnv,
     TransformedEnv,
 )
@@ -22,7 +24,9 @@ from torchrl.envs.utils import check_env_specs
 
 import trackenv.envs  # noqa: F401  (registers the gymnasium ids)
 from trackenv import core
-from trackenv.envs.torchrl_env import TrackEnv
+from trackenv.data import synthetic
+from trackenv.envs.torchrl_env import TrackEnv, evaluate_policy
+from trackenv.metrics import evaluate
 from trackenv.policy import CovarianceNet, CovarianceNetConfig, gaussian_policy
 
 
@@ -198,3 +202,22 @@ def test_gym_wrapper_on_the_native_vector_env(mode):
     td = env.rollout(7, break_when_any_done=False)
     done = td["next", "truncated"][..., 0]
     assert done[:, [2, 5]].all() and not done[:, [0, 1, 3, 4, 6]].any()
+
+
+def test_evaluate_policy_runs_a_transformed_env_actor():
+    transform = RenameTransform(in_keys=["pos"], out_keys=["observation"])
+    env = TransformedEnv(TrackEnv(batch_size=[2], seed=0), transform.clone())
+    linear = nn.Linear(18, 10)
+    nn.init.zeros_(linear.weight)
+    nn.init.zeros_(linear.bias)
+    actor = TensorDictModule(nn.Sequential(linear, nn.Tanh()), in_keys=["observation"],
+                             out_keys=["action"])
+    assert env.rollout(2, actor)["action"].shape == (2, 2) + env.action_spec.shape[1:]
+    data = core.env_data(core.load_data(split="test"), core.EnvConfig())
+    with pytest.raises(KeyError, match="observation"):
+        core.rollout_tracks(data, policy=actor, sequences=[0])  # the raw observation
+    metrics = evaluate_policy(actor, transform, split="test")
+    labels = synthetic.generate(synthetic.SynthConfig(), seed=0, split="test").labels
+    constant = evaluate(core.rollout_tracks(data), labels, list(data.entries))
+    assert metrics["AMOTA"] == constant["AMOTA"] and metrics["MOTA"] == constant["MOTA"]
+    assert 0 < metrics["AMOTA"] < 1

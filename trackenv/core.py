@@ -97,6 +97,7 @@ __all__ = [
     "where_reset",
     "rollout_tracks",
     "num_output_slots",
+    "single_threaded",
 ]
 
 ACTION_DIM = 10
@@ -107,9 +108,10 @@ os.register_at_fork(after_in_child=functools.partial(torch.set_num_threads, 1))
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
 
-def _single_threaded(fn):
-    """Run ``fn`` with one torch thread (restored after): an env step is many small ops, which
-    torch's thread pool slows down (5-10x on a loaded machine) instead of speeding up."""
+def single_threaded(fn):
+    """``fn`` run with one torch thread (restored after): an env step is many small ops, which
+    torch's thread pool slows down (5-10x on a loaded machine) instead of speeding up. The
+    shells wrap their whole step and reset with it (conversions included)."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
@@ -327,7 +329,7 @@ def observe(data: TrackData, state: TensorDict, *, config: EnvConfig) -> TensorD
     return TensorDict(obs, batch_size=[batch])
 
 
-@_single_threaded
+@single_threaded
 def reset(data: TrackData, episodes: TensorDict, *, config: EnvConfig
           ) -> tuple[TensorDict, TensorDict]:
     """Start the episodes ``episodes`` (``seq``, ``start``, ``length``, batch ``[B]``).
@@ -354,7 +356,7 @@ def reset(data: TrackData, episodes: TensorDict, *, config: EnvConfig
     return state, obs
 
 
-@_single_threaded
+@single_threaded
 def partial_reset(data: TrackData, state: TensorDict | None, obs: TensorDict | None,
                   mask: torch.Tensor | None, episodes: TensorDict, *, config: EnvConfig
                   ) -> tuple[TensorDict, TensorDict]:
@@ -429,7 +431,7 @@ def _reward(data: TrackData, state: TensorDict, out: TensorDict, *, config: EnvC
     return reward.unsqueeze(-1), per_detection
 
 
-@_single_threaded
+@single_threaded
 def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: EnvConfig
          ) -> tuple[TensorDict, TensorDict, torch.Tensor, torch.Tensor]:
     """Track the current frame with ``action (B, C, D, 10)``; returns ``(state, obs, reward,
@@ -487,7 +489,7 @@ def _pad_slots(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Te
 Policy = Callable[[TensorDict], TensorDict]
 
 
-@_single_threaded
+@single_threaded
 def rollout_tracks(data: TrackData, *, config: EnvConfig = EnvConfig(),
                    policy: Policy | None = None, sequences: Sequence[int] | None = None,
                    batch_size: int | None = None) -> dict[str, TrackTable]:

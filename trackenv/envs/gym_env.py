@@ -304,6 +304,7 @@ class CoopTrackEnv(gym.Env):
         info = {k: v[0] for k, v in _numpy_info(self._obs, self._state).items()}
         return obs, info
 
+    @core.single_threaded
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         episode = _episode(self.data, self.config, options, 0, self.np_random)
@@ -311,6 +312,7 @@ class CoopTrackEnv(gym.Env):
         self._truncated = False
         return self._out()
 
+    @core.single_threaded
     def step(self, action):
         if self._state is None:
             raise RuntimeError("CoopTrackEnv.step called before reset")
@@ -420,6 +422,7 @@ class CoopTrackVectorEnv(VectorEnv):
             infos[k], infos["_" + k] = v, every.copy()
         return infos
 
+    @core.single_threaded
     def reset(self, *, seed: int | Sequence[int | None] | None = None,
               options: dict | None = None):
         seeds = _seeds(seed, self.num_envs)
@@ -433,6 +436,7 @@ class CoopTrackVectorEnv(VectorEnv):
         self._restart(mask, options)
         return _numpy_obs(self._obs, self.single_observation_space), self._infos(mask)
 
+    @core.single_threaded
     def step(self, actions):
         if self._state is None:
             raise RuntimeError("CoopTrackVectorEnv.step called before reset")

@@ -14,16 +14,20 @@ draw a new episode (:func:`trackenv.core.partial_reset`, as the gymnasium vector
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Composite, Unbounded
-from torchrl.envs import EnvBase
+from torchrl.envs import EnvBase, Transform
 
 from trackenv import core
+from trackenv.data import synthetic
+from trackenv.data.v2v4real import load_label_folder
+from trackenv.metrics import evaluate
 
-__all__ = ["TrackEnv"]
+__all__ = ["TrackEnv", "evaluate_policy"]
 
 
 class TrackEnv(EnvBase):
@@ -121,6 +125,11 @@ class TrackEnv(EnvBase):
 
     # ------------------------------------------------------------------------ EnvBase
 
+    # one torch thread through TorchRL's own work around a step too (core.single_threaded)
+    step = core.single_threaded(EnvBase.step)
+    reset = core.single_threaded(EnvBase.reset)
+    step_and_maybe_reset = core.single_threaded(EnvBase.step_and_maybe_reset)
+
     def _set_seed(self, seed: int | None) -> None:
         if seed is None:
             self._generator.seed()  # fresh entropy
@@ -159,3 +168,43 @@ class TrackEnv(EnvBase):
         obs.update({"reward": reward, "done": done, "terminated": torch.zeros_like(done),
                     "truncated": done})
         return self._outside(obs)
+
+
+def evaluate_policy(actor: Callable[[TensorDictBase], TensorDictBase],
+                    env_transforms: Transform | None = None, *, split: str = "test",
+                    data_root=None, cavs: Sequence[str] = ("ego", "1"),
+                    detector: str = "pointpillars", data_seed: int = 0,
+                    config: core.EnvConfig | None = None, protocol: str = "reference",
+                    batch_size: int | None = None) -> dict:
+    """The tracking metrics (AMOTA, AMOTP, MOTA, ...; :func:`trackenv.metrics.evaluate`) of a
+    policy trained with plain TorchRL, over every whole sequence of ``split``.
+
+    ``actor``: any TensorDict -> TensorDict callable writing ``"action"`` (a ``TensorDictModule``,
+    ``ProbabilisticActor`` under the interaction type its caller sets, TorchScript wrapped in
+    one), trained on ``TransformedEnv(TrackEnv(...), env_transforms)``: each observation of
+    :func:`trackenv.core.rollout_tracks` goes through ``env_transforms`` (their forward call, as
+    the transformed env applies them) before the actor, and the action back through their
+    inverse. Data: the V2V4Real files under ``data_root`` (labels from ``labels/<split>``),
+    else the synthetic scenario of ``data_seed``. ``config`` as the env was trained with
+    (``window`` unused: whole sequences); ``batch_size`` sequences run side by side (default
+    all). Runs without gradients.
+    """
+    config = core.EnvConfig() if config is None else config
+    data = core.load_data(data_root=data_root, split=split, cavs=cavs, detector=detector,
+                          data_seed=data_seed)
+    if data_root is None:
+        scenario = synthetic.generate(synthetic.SynthConfig(), seed=data_seed, split=split)
+        labels = scenario.labels
+    else:
+        labels = load_label_folder(Path(data_root) / "labels" / split, list(data.entries))
+
+    def policy(obs: TensorDictBase) -> TensorDictBase:
+        td = obs.clone(False)
+        if env_transforms is not None:
+            td = env_transforms(td)
+        td = actor(td)
+        return td if env_transforms is None else env_transforms.inv(td)
+
+    tables = core.rollout_tracks(core.env_data(data, config), config=config, policy=policy,
+                                 batch_size=batch_size)
+    return evaluate(tables, labels, list(data.entries), protocol=protocol)
