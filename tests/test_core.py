@@ -268,3 +268,60 @@ def test_track_data_to_keeps_masks_and_changes_floats():
     assert d64.boxes.dtype == torch.float64 and d64.bev.dtype == torch.float64
     assert d64.det_mask is data.det_mask
     torch.testing.assert_close(d64.boxes, data.boxes.to(torch.float64), rtol=0, atol=0)
+
+
+def test_partial_reset_restarts_only_the_masked_envs():
+    data, cfg = _data(), core.EnvConfig(window=5, detection_reward="error")
+    state, obs = core.reset(data, core.whole_sequences(data, [0, 1]), config=cfg)
+    for _ in range(3):
+        state, obs, _, _ = core.step(data, state, _zeros(obs), config=cfg)
+    mask = torch.tensor([True, False])
+    new_state, new_obs = core.partial_reset(data, state, obs, mask,
+                                            core.whole_sequences(data, [2, 2]), config=cfg)
+    fresh_state, fresh_obs = core.reset(data, core.whole_sequences(data, [2]), config=cfg)
+    assert new_obs.keys() == obs.keys()
+    for key in obs.keys():
+        assert torch.equal(new_obs[key][1], obs[key][1]), key  # kept, step-made keys included
+        assert torch.equal(new_obs[key][0], fresh_obs[key][0]), key
+    assert new_state["t"].tolist() == [0, 3] and new_state["seq"].tolist() == [2, 1]
+    # the kept env goes on exactly as without the reset
+    a = core.step(data, new_state, _zeros(obs), config=cfg)
+    b = core.step(data, state, _zeros(obs), config=cfg)
+    assert torch.equal(a[2][1], b[2][1])
+    assert torch.equal(a[1]["tracks_box"][1], b[1]["tracks_box"][1])
+    all_state, _ = core.partial_reset(data, state, obs, None, core.whole_sequences(data, [2, 2]),
+                                      config=cfg)
+    assert (all_state["t"] == 0).all() and fresh_state["seq"].item() == 2
+
+
+def test_env_data_pads_to_max_detections_without_changing_the_episode():
+    data = _data()
+    d = data.max_detections
+    cfg = core.EnvConfig(window=4, max_detections=d + 7, max_tracks=4 * d + 3)
+    wide = core.env_data(data, cfg)
+    assert wide.max_detections == d + 7 and wide.pos.shape[:4] == wide.det_mask.shape
+    assert not wide.det_mask[..., d:].any() and (wide.row[..., d:] == -1).all()
+    episodes = core.whole_sequences(data, [0, 1])
+    runs = []
+    for dat, c in ((data, core.EnvConfig(window=4)), (wide, cfg)):
+        state, obs = core.reset(dat, episodes, config=c)
+        rewards = []
+        for _ in range(4):
+            state, obs, reward, _ = core.step(dat, state, _zeros(obs), config=c)
+            rewards.append(reward)
+        runs.append((torch.cat(rewards), obs))
+    assert torch.equal(runs[0][0], runs[1][0])
+    assert torch.equal(runs[0][1]["pos"], runs[1][1]["pos"][:, :, :d])
+    assert runs[1][1]["tracks_box"].shape == (2, 4 * d + 3, 7)
+    with pytest.raises(ValueError, match=f"more than max_detections = {d - 1}"):
+        core.env_data(data, core.EnvConfig(max_detections=d - 1))
+    with pytest.raises(ValueError, match="max_tracks"):
+        core.EnvConfig(max_tracks=0)
+
+
+def test_step_rejects_a_wrong_action_shape():
+    data, cfg = _data(), core.EnvConfig(window=4)
+    state, obs = core.reset(data, core.whole_sequences(data, [0, 1]), config=cfg)
+    for bad in (torch.zeros(core.ACTION_DIM), _zeros(obs)[:1], _zeros(obs)[:, :, :1]):
+        with pytest.raises(ValueError, match="action must have shape"):
+            core.step(data, state, bad, config=cfg)
