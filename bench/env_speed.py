@@ -6,8 +6,12 @@ V2V4Real files (``--data-root``, split ``--split``; default the test split, as i
 - ``tracker``: ``trackenv track``'s tracker (:func:`trackenv.sequence.track_sequences`, one
   sequence at a time, the CLI's default) in frames/s, against ``gym``: the gymnasium env
   (``gym.make("trackenv/V2V4Real-v0")``, ``reset`` after each truncation) in steps/s;
-- ``tracker B=n``: :func:`trackenv.tracker.step` on ``n`` episodes side by side (frames/s), against
-  ``torchrl B=n``: ``TrackEnv(batch_size=[n])`` through ``step_and_maybe_reset``;
+- ``tracker API``: the tracker's public calls an env step makes (``tracker.step`` on TensorDicts
+  and ``tracker.tracking_loss``), one env, the better of default threads and 1 thread: the
+  ceiling of the gym env under today's tracker;
+- ``tracker B=n``: :func:`trackenv.tracker.step` on ``n`` episodes side by side (frames/s, the
+  better of default threads and 1 thread), against ``torchrl B=n``: ``TrackEnv(batch_size=[n])``
+  through ``step_and_maybe_reset``;
 - ``--threads-check``: each env again, default threads and 1 thread interleaved.
 
 Each figure is the best of ``--repeats`` (the machine is shared). ``--profile`` then profiles the
@@ -71,6 +75,28 @@ def _batched_tracker_rate(data: core.TrackData, batch: int, steps: int) -> float
     return batch * steps / (time.perf_counter() - start)
 
 
+def _tracker_api_rate(data: core.TrackData, steps: int) -> float:
+    """One sequence's frames through the tracker's public calls an env step makes,
+    ``tracker.step`` (TensorDict state) and ``tracker.tracking_loss`` (the reward), B = 1:
+    the floor of a gym env step under today's tracker API."""
+    cfg = tracker.TrackerConfig.preset("dmstrack")
+    gen = torch.Generator().manual_seed(0)
+    state = tracker.init_state(1, cfg)
+    c, d = data.num_cavs, data.max_detections
+    start = time.perf_counter()
+    with torch.no_grad():
+        for t in range(steps):
+            i, f = 0, t % int(data.length[0])
+            if f == 0:
+                state = tracker.init_state(1, cfg)
+            s = 2.0 * (2 * torch.rand(1, c, d, 10, generator=gen) - 1)
+            state, out = tracker.step(state, data.boxes[i, f][None], data.score[i, f][None],
+                                      data.det_mask[i, f][None], cfg, residuals=s,
+                                      extra={"row": data.row[i, f][None]})
+            tracker.tracking_loss(out, data.gt_boxes[i, f][None], data.gt_mask[i, f][None])
+    return steps / (time.perf_counter() - start)
+
+
 def _torchrl_rate(env: TrackEnv, steps: int) -> float:
     td = env.reset()
     start = time.perf_counter()
@@ -116,12 +142,17 @@ def main(argv=None) -> int:
     data = gym_env.unwrapped.data
     tracker_fps = _best(lambda: _tracker_rate(args.data_root, args.split), args.repeats)
     gym_sps = _best(lambda: _gym_rate(gym_env, args.steps), args.repeats)
+    api = lambda: _tracker_api_rate(data, args.steps)  # noqa: E731
+    api_fps = max(_best(api, args.repeats), _best(api, args.repeats, threads=1))
     print(f"tracker     : {tracker_fps:8.1f} frames/s ({args.split} split, one sequence at a "
-          f"time)\ngym         : {gym_sps:8.1f} steps/s  ratio {gym_sps / tracker_fps:.2f}",
-          flush=True)
+          f"time)\ngym         : {gym_sps:8.1f} steps/s  ratio {gym_sps / tracker_fps:.2f}\n"
+          f"tracker API : {api_fps:8.1f} frames/s (tracker.step + tracking_loss, B=1; ratio "
+          f"{api_fps / tracker_fps:.2f}: the most a gym env can reach today)", flush=True)
     envs = {b: TrackEnv(batch_size=[b], data=data, seed=0) for b in args.batch}
     for b, env in envs.items():
-        trk = _best(lambda b=b: _batched_tracker_rate(data, b, args.batched_steps), args.repeats)
+        run = lambda b=b: _batched_tracker_rate(data, b, args.batched_steps)  # noqa: E731
+        # the tracker at its best: default threads or 1 thread
+        trk = max(_best(run, args.repeats), _best(run, args.repeats, threads=1))
         rl = _best(lambda env=env: _torchrl_rate(env, args.batched_steps), args.repeats)
         print(f"tracker B={b:<3d}: {trk:8.1f} frames/s\ntorchrl B={b:<3d}: {rl:8.1f} steps/s  "
               f"ratio {rl / trk:.2f}", flush=True)

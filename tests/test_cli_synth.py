@@ -62,6 +62,16 @@ def test_plot_writes_a_png_with_detections_and_tracks(data_dir, tmp_path):
     assert png.stat().st_size > 10_000
 
 
+def test_plot_video_writes_a_gif_of_every_frame(data_dir, tmp_path):
+    from PIL import Image
+
+    gif = tmp_path / "seq.gif"
+    assert main(["plot", "--data", str(data_dir), "--sequence", "0001", "--video",
+                 "--tracks", str(data_dir / "labels" / "test"), "--out", str(gif)]) == 0
+    with Image.open(gif) as image:
+        assert image.format == "GIF" and image.n_frames == 30  # frames 0..29
+
+
 def test_plot_rejects_a_frame_outside_the_sequence(data_dir, tmp_path, capsys):
     assert main(["plot", "--data", str(data_dir), "--frame", "30",
                  "--out", str(tmp_path / "x.png")]) == 2

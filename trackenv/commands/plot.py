@@ -11,19 +11,22 @@ position-covariance ellipse.
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from trackenv.data.v2v4real import (
     DataFormatError,
+    TrackTable,
     read_detections,
     read_seqmap,
     read_tracking,
 )
 from trackenv.render import CAV_COLOURS, box_corners
 
-HELP = "draw one frame (ground truth, detections per CAV, tracks) as a bird's-eye PNG"
+HELP = ("draw one frame (ground truth, detections per CAV, tracks) as a bird's-eye PNG, or a"
+        " sequence as a GIF (--video)")
 
 _ELLIPSE_SIGMA = 2.0
 
@@ -40,7 +43,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tracks", default=None, help="folder of tracking results NNNN.txt")
     parser.add_argument("--range", type=float, nargs=2, default=(100.0, 50.0),
                         metavar=("X", "Z"), help="half extents drawn (default 100 50 m)")
-    parser.add_argument("--out", required=True, help="PNG to write")
+    parser.add_argument("--video", action="store_true",
+                        help="draw every frame of the sequence into an animated GIF (--out)")
+    parser.add_argument("--fps", type=int, default=10, help="frames per second of --video")
+    parser.add_argument("--out", required=True, help="PNG (or GIF with --video) to write")
 
 
 def ellipse_points(mean: np.ndarray, cov: np.ndarray, *, sigma: float = _ELLIPSE_SIGMA,
@@ -79,7 +85,6 @@ def run(args: argparse.Namespace) -> int:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Polygon
 
     data = Path(args.data)
     labels_dir = data / "labels" / args.split
@@ -96,55 +101,76 @@ def run(args: argparse.Namespace) -> int:
     cav_dirs = _cav_folders(det_root)
     if not cav_dirs:
         raise DataFormatError(det_root, None, "no CAV detection folders (ego, 1, ...)")
+    tables = _Tables(
+        labels=read_tracking(labels_dir / f"{name}.txt", allow_score=False),
+        detections=[(f.name, read_detections(f / f"{name}.txt")) for f in cav_dirs],
+        tracks=None if args.tracks is None else read_tracking(Path(args.tracks) / f"{name}.txt"),
+        pose_file=det_root / f"{name}.npz")
 
     fig, ax = plt.subplots(figsize=(12, 6.5))
-    labels = read_tracking(labels_dir / f"{name}.txt", allow_score=False)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if args.video:
+        from matplotlib.animation import FuncAnimation, PillowWriter
+
+        frames = range(entry.first, entry.last + 1)
+        animation = FuncAnimation(fig, lambda f: _draw_frame(ax, args, tables, entry, f),
+                                  frames=frames, repeat=False)
+        animation.save(out, writer=PillowWriter(fps=args.fps), dpi=60)
+    else:
+        _draw_frame(ax, args, tables, entry, frame)
+        fig.savefig(out, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    print(f"wrote {out}")
+    return 0
+
+
+@dataclass(frozen=True)
+class _Tables:
+    """One sequence's tables, read once."""
+
+    labels: TrackTable
+    """ground truth"""
+    detections: list
+    """``(CAV folder name, DetectionTable)`` per CAV, receiver first"""
+    tracks: TrackTable | None
+    """tracking results (``--tracks``)"""
+    pose_file: Path
+    """``NNNN.npz`` with the CAV poses (synthetic data), if it exists"""
+
+
+def _draw_frame(ax, args, tables: _Tables, entry, frame: int) -> None:
+    """One frame into ``ax`` (cleared first): ground truth, detections, poses, tracks."""
+    from matplotlib.patches import Polygon
+
+    ax.clear()
+    labels = tables.labels
     gt = labels.box3d[labels.frame == frame]
     for k, corners in enumerate(box_corners(gt)):
         ax.add_patch(Polygon(corners, closed=True, facecolor="tab:green", alpha=0.35,
                              edgecolor="darkgreen", lw=1.0,
                              label="ground truth" if k == 0 else None))
-    for c, folder in enumerate(cav_dirs):
-        table = read_detections(folder / f"{name}.txt")
+    for c, (cav, table) in enumerate(tables.detections):
         rows = table.frame == frame
         colour = CAV_COLOURS[c % len(CAV_COLOURS)]
         for k, (corners, score) in enumerate(zip(box_corners(table.box3d[rows]),
                                                  table.score[rows], strict=True)):
             ax.add_patch(Polygon(corners, closed=True, fill=False, edgecolor=colour,
                                  alpha=0.3 + 0.7 * float(np.clip(score, 0, 1)), lw=1.2,
-                                 label=f"detections {folder.name}" if k == 0 else None))
-    npz = det_root / f"{name}.npz"
-    if npz.is_file():
-        with np.load(npz, allow_pickle=False) as z:
+                                 label=f"detections {cav}" if k == 0 else None))
+    if tables.pose_file.is_file():
+        with np.load(tables.pose_file, allow_pickle=False) as z:
             pose = z["cav_pose"][:, frame - entry.first]
         for c, (tx, _, tz, yaw) in enumerate(pose):
             colour = CAV_COLOURS[c % len(CAV_COLOURS)]
             ax.plot([tx], [tz], marker="o", ms=8, color=colour)
             ax.arrow(tx, tz, 4 * np.cos(yaw), 4 * np.sin(yaw), width=0.3, color=colour)
-            ax.annotate(cav_dirs[c].name if c < len(cav_dirs) else str(c), (tx, tz),
-                        textcoords="offset points", xytext=(6, 6), color=colour)
+            ax.annotate(tables.detections[c][0] if c < len(tables.detections) else str(c),
+                        (tx, tz), textcoords="offset points", xytext=(6, 6), color=colour)
     else:
         ax.plot([0.0], [0.0], marker="o", ms=8, color=CAV_COLOURS[0])
-    if args.tracks is not None:
-        tracks_dir = Path(args.tracks)
-        tracks = read_tracking(tracks_dir / f"{name}.txt")
-        rows = tracks.frame == frame
-        for k, (corners, tid) in enumerate(zip(box_corners(tracks.box3d[rows]),
-                                               tracks.track_id[rows], strict=True)):
-            ax.add_patch(Polygon(corners, closed=True, fill=False, edgecolor="tab:red", ls="--",
-                                 lw=1.4, label="tracks" if k == 0 else None))
-            ax.annotate(str(int(tid)), corners.mean(axis=0), color="tab:red", fontsize=7)
-        cov = _track_covariances(tracks_dir, name, frame)
-        if cov is not None:
-            ids, p_xz = cov
-            centre = {int(t): b[[3, 5]] for t, b in zip(tracks.track_id[rows],
-                                                         tracks.box3d[rows], strict=True)}
-            have = [i for i, t in enumerate(ids) if int(t) in centre]
-            if have:
-                mean = np.stack([centre[int(ids[i])] for i in have])
-                for k, pts in enumerate(ellipse_points(mean, p_xz[have])):
-                    ax.plot(pts[:, 0], pts[:, 1], color="tab:red", lw=0.8,
-                            label=f"{_ELLIPSE_SIGMA:g}-sigma P" if k == 0 else None)
+    if tables.tracks is not None:
+        _draw_tracks(ax, Path(args.tracks), tables.tracks, entry.name, frame)
     x_half, z_half = args.range
     ax.set_xlim(-x_half, x_half)
     ax.set_ylim(-z_half, z_half)
@@ -152,11 +178,27 @@ def run(args: argparse.Namespace) -> int:
     ax.grid(True, lw=0.3)
     ax.set_xlabel("x forward (m)")
     ax.set_ylabel("z left (m)")
-    ax.set_title(f"{data.name} {args.split} sequence {name} frame {frame}")
+    ax.set_title(f"{Path(args.data).name} {args.split} sequence {entry.name} frame {frame}")
     ax.legend(loc="upper right", fontsize=8)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    print(f"wrote {out}")
-    return 0
+
+
+def _draw_tracks(ax, tracks_dir: Path, tracks: TrackTable, name: str, frame: int) -> None:
+    from matplotlib.patches import Polygon
+
+    rows = tracks.frame == frame
+    for k, (corners, tid) in enumerate(zip(box_corners(tracks.box3d[rows]),
+                                           tracks.track_id[rows], strict=True)):
+        ax.add_patch(Polygon(corners, closed=True, fill=False, edgecolor="tab:red", ls="--",
+                             lw=1.4, label="tracks" if k == 0 else None))
+        ax.annotate(str(int(tid)), corners.mean(axis=0), color="tab:red", fontsize=7)
+    cov = _track_covariances(tracks_dir, name, frame)
+    if cov is not None:
+        ids, p_xz = cov
+        centre = {int(t): b[[3, 5]] for t, b in zip(tracks.track_id[rows],
+                                                     tracks.box3d[rows], strict=True)}
+        have = [i for i, t in enumerate(ids) if int(t) in centre]
+        if have:
+            mean = np.stack([centre[int(ids[i])] for i in have])
+            for k, pts in enumerate(ellipse_points(mean, p_xz[have])):
+                ax.plot(pts[:, 0], pts[:, 1], color="tab:red", lw=0.8,
+                        label=f"{_ELLIPSE_SIGMA:g}-sigma P" if k == 0 else None)
