@@ -1,6 +1,7 @@
 """Environment speed against the tracker it wraps, in one run (one step = one env-frame).
 
-Random actions, no gradients, torch's default threads unless ``--threads``. Prints, on the
+Random actions (drawn beforehand, ``_POOL``), no gradients, torch's default threads unless
+``--threads``. Prints, on the
 V2V4Real files (``--data-root``, split ``--split``; default the test split, as issue 15 asks):
 
 - ``tracker``: ``trackenv track``'s tracker (:func:`trackenv.sequence.track_sequences`, one
@@ -38,6 +39,11 @@ from trackenv.data.v2v4real import read_seqmap
 from trackenv.envs.torchrl_env import TrackEnv
 from trackenv.sequence import track_sequences
 
+# random actions are drawn before the timing (a pool cycled through): drawing B x C x D x 10
+# numbers on torch's thread pool each step is the policy's cost, and on a loaded machine it
+# oversubscribes the cores as much as any small op does
+_POOL = 8
+
 
 def _tracker_rate(root: Path, split: str) -> float:
     folders = [root / "detections" / "pointpillars" / split / c for c in ("ego", "1")]
@@ -49,9 +55,10 @@ def _tracker_rate(root: Path, split: str) -> float:
 def _gym_rate(env, steps: int) -> float:
     env.reset(seed=0)
     env.action_space.seed(0)
+    actions = [env.action_space.sample() for _ in range(_POOL)]
     start = time.perf_counter()
-    for _ in range(steps):
-        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+    for k in range(steps):
+        _, _, terminated, truncated, _ = env.step(actions[k % _POOL])
         if terminated or truncated:
             env.reset()
     return steps / (time.perf_counter() - start)
@@ -65,11 +72,12 @@ def _batched_tracker_rate(data: core.TrackData, batch: int, steps: int) -> float
     seq = torch.randint(data.num_sequences, (batch,), generator=gen)
     c, d = data.num_cavs, data.max_detections
     state = tracker.init_state(batch, cfg)
+    pool = [2.0 * (2 * torch.rand(batch, c, d, 10, generator=gen) - 1) for _ in range(_POOL)]
     start = time.perf_counter()
     with torch.no_grad():
         for t in range(steps):
             frame = torch.minimum(torch.full_like(seq, t), data.length[seq] - 1)
-            s = 2.0 * (2 * torch.rand(batch, c, d, 10, generator=gen) - 1)
+            s = pool[t % _POOL]
             state, _ = tracker.step(state, data.boxes[seq, frame], data.score[seq, frame],
                                     data.det_mask[seq, frame], cfg, residuals=s)
     return batch * steps / (time.perf_counter() - start)
@@ -83,13 +91,14 @@ def _tracker_api_rate(data: core.TrackData, steps: int) -> float:
     gen = torch.Generator().manual_seed(0)
     state = tracker.init_state(1, cfg)
     c, d = data.num_cavs, data.max_detections
+    pool = [2.0 * (2 * torch.rand(1, c, d, 10, generator=gen) - 1) for _ in range(_POOL)]
     start = time.perf_counter()
     with torch.no_grad():
         for t in range(steps):
             i, f = 0, t % int(data.length[0])
             if f == 0:
                 state = tracker.init_state(1, cfg)
-            s = 2.0 * (2 * torch.rand(1, c, d, 10, generator=gen) - 1)
+            s = pool[t % _POOL]
             state, out = tracker.step(state, data.boxes[i, f][None], data.score[i, f][None],
                                       data.det_mask[i, f][None], cfg, residuals=s,
                                       extra={"row": data.row[i, f][None]})
@@ -99,10 +108,12 @@ def _tracker_api_rate(data: core.TrackData, steps: int) -> float:
 
 def _torchrl_rate(env: TrackEnv, steps: int) -> float:
     td = env.reset()
+    torch.manual_seed(0)
+    actions = [env.action_spec.rand() for _ in range(_POOL)]
     start = time.perf_counter()
     with torch.no_grad():
-        for _ in range(steps):
-            td["action"] = env.action_spec.rand()
+        for k in range(steps):
+            td["action"] = actions[k % _POOL]
             _, td = env.step_and_maybe_reset(td)
     return env.batch_size[0] * steps / (time.perf_counter() - start)
 
