@@ -104,7 +104,7 @@ def test_env_action_scale_is_bounded_and_the_bound_stays_finite():
         action = torch.ones(obs["det_mask"].shape + (core.ACTION_DIM,))
         state, obs, reward, _ = core.step(data, state, action, config=config)
         assert torch.isfinite(reward).all()
-        assert torch.isfinite(obs["tracks"]["box"]).all()
+        assert torch.isfinite(obs["tracks_box"]).all()
 
 
 @pytest.mark.parametrize("kwargs, key", [

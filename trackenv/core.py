@@ -17,14 +17,20 @@ Observation of a frame (TensorDict, batch ``[B]``; ``C`` CAVs, ``D`` padded dete
 | ``pos_valid`` | ``(B, C, D, 18)`` bool | which positional values are known |
 | ``bev`` | ``(B, C, D, ch, S, S)`` | BEV map per detection (only where the data has maps) |
 | ``t`` | ``(B,)`` int64 | index of this frame in the episode |
-| ``tracks`` | TensorDict ``(B, M)`` | the previous frame's output (empty after a reset) |
+| ``tracks_box`` | ``(B, M, 7)`` | the previous frame's output tracks (none after a reset) |
+| ``tracks_track_id`` | ``(B, M)`` int64 | their ids (-1: empty slot) |
+| ``tracks_score`` | ``(B, M)`` | their confidences |
+| ``tracks_valid`` | ``(B, M)`` bool | occupied slots |
+| ``tracks_row`` | ``(B, M)`` int64 | data row of each track's last matched detection (-1: none) |
 
-``tracks`` holds ``box (B, M, 7)``, ``track_id (B, M)`` int64, ``score (B, M)``, ``valid (B, M)``
-bool and ``row (B, M)`` int64 (data row of each track's last matched detection): the emitted
-tracks in output order (reverse creation), padded to ``M`` (:func:`num_output_slots`).
+The tracks are the emitted ones in output order (reverse creation), padded to ``M``
+(:func:`num_output_slots`); flat keys, so that TorchRL's transforms and gymnasium's vector
+infos take them as they are. ``D`` and ``M`` can be fixed independently of the data
+(``EnvConfig.max_detections``, ``max_tracks``): the spaces are then the same on every split.
 
-Action: ``(B, C, D, 10)`` in ``[-1, 1]`` (clamped), one 10-vector per detection; masked entries
-are ignored. The tracker gets the residual ``s = action_scale * action`` of DMSTrack's learned
+Action: ``(B, C, D, 10)`` in ``[-1, 1]`` (clamped), one 10-vector per detection (another shape
+is a ValueError, never broadcast); masked entries are ignored. The tracker gets the residual
+``s = action_scale * action`` of DMSTrack's learned
 covariance ``d = (sqrt(diag(P0_def)) + s)^2`` (clamped at ``min_variance``), ``P0 = diag(d)`` for a
 track born from the detection and ``R = diag(d[:7])`` for an update with it. Zero actions give the
 constant-covariance ``dmstrack`` tracker.
@@ -55,57 +61,71 @@ thread pool does not survive ``fork``, and a child's first multi-threaded op wou
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
-import numpy as np
 import torch
 from tensordict import TensorDict
 
 from trackenv import tracker
-from trackenv.data import synthetic
-from trackenv.data.v2v4real import (
-    TrackTable,
-    load_detection_folders,
-    load_label_folder,
-    read_seqmap,
-)
+from trackenv.data.v2v4real import TrackTable
 from trackenv.features import positional_feature
-from trackenv.sequence import TrackData, pad_detections, run_batch
+from trackenv.sequence import TrackData, run_batch
+from trackenv.trackdata import default_data, from_scenario, load_data, load_v2v4real
 
 __all__ = [
     "ACTION_DIM",
+    "TRACK_KEYS",
     "EnvConfig",
     "TrackData",
     "load_v2v4real",
     "from_scenario",
     "default_data",
     "load_data",
+    "env_data",
     "sample_episodes",
     "whole_sequences",
     "reset",
     "observe",
+    "transition",
     "step",
+    "partial_reset",
     "where_reset",
     "rollout_tracks",
     "policy_residual_fn",
     "num_output_slots",
+    "single_threaded",
 ]
 
 ACTION_DIM = 10
 DETECTION_REWARDS = (None, *tracker.TRACK_TERMS)
-# observation keys that come from the last step, not from the state (:func:`observe`): a
-# partial reset keeps them for the environments it does not restart
 MAX_ACTION_SCALE = 1e3  # largest |s| (m): variances up to ~1e6 stay finite in float32
-CARRIED_KEYS = ("tracks", "detection_reward", "detection_scored")
+# the previous frame's output tracks in the observation, flat keys ``(B, M, ...)``
+TRACK_KEYS = ("tracks_box", "tracks_track_id", "tracks_score", "tracks_valid", "tracks_row")
 os.register_at_fork(after_in_child=functools.partial(torch.set_num_threads, 1))
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
-_POSE_DIM = 4
+
+
+def single_threaded(fn):
+    """``fn`` run with one torch thread (restored after): an env step is many small ops, which
+    torch's thread pool slows down (5-10x on a loaded machine) instead of speeding up. The
+    shells wrap their whole step and reset with it (conversions included)."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        threads = torch.get_num_threads()
+        if threads == 1:
+            return fn(*args, **kwargs)
+        torch.set_num_threads(1)
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            torch.set_num_threads(threads)
+
+    return wrapper
 
 
 @functools.cache
@@ -131,6 +151,9 @@ class EnvConfig:
     ground truth). ``tracker``: a full tracker configuration (every option; e.g. a run
     config's preset with overrides) used instead of ``preset`` (``dtype``, when given, still
     overrides its dtype).
+    ``max_detections``: ``D``, the detections per CAV and frame of the
+    observation and action (None: the data's most); a frame with more is an error.
+    ``max_tracks``: ``M``, the output slots of the observation (None: ``max_age * C * D``).
     """
 
     preset: str = "dmstrack"
@@ -141,6 +164,8 @@ class EnvConfig:
     use_bev: bool = True
     detection_reward: str | None = None
     tracker: tracker.TrackerConfig | None = None
+    max_detections: int | None = None
+    max_tracks: int | None = None
 
     def __post_init__(self):
         tracker.TrackerConfig.preset(self.preset)
@@ -160,6 +185,11 @@ class EnvConfig:
             raise ValueError(f"tracker must be None or a TrackerConfig, got {self.tracker!r}")
         if self.tracker is not None and self.dtype not in (None, self.tracker.dtype):
             object.__setattr__(self, "tracker", self.tracker.replace(dtype=self.dtype))
+        for name in ("max_detections", "max_tracks"):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int)
+                                      or value < 1):
+                raise ValueError(f"{name} must be None or an integer >= 1, got {value!r}")
 
     def tracker_config(self) -> tracker.TrackerConfig:
         """The tracker's configuration (``tracker`` or the preset, with ``dtype`` when given)."""
@@ -172,71 +202,23 @@ class EnvConfig:
         return self.tracker_config().torch_dtype
 
 
-def load_v2v4real(data_root, *, split: str = "test", cavs: Sequence[str] = ("ego", "1"),
-                  detector: str = "pointpillars") -> TrackData:
-    """The V2V4Real files: ``data_root/detections/<detector>/<split>/<cav>/NNNN.txt`` per CAV
-    (receiver first) and ``data_root/labels/<split>/``. No CAV poses and no BEV maps: only the
-    receiver's pose (the identity) is known."""
-    root = Path(data_root)
-    if not cavs:
-        raise ValueError("cavs must name at least one CAV folder")
-    seqmap = read_seqmap(root / "labels" / split / "seqmap.txt")
-    folders = [root / "detections" / detector / split / c for c in cavs]
-    dets = load_detection_folders(folders, seqmap)
-    labels = load_label_folder(root / "labels" / split, seqmap)
-    return pad_detections([(e, dets[e.name]) for e in seqmap],
-                          labels=[labels[e.name] for e in seqmap], cav_names=cavs)
 
-
-def from_scenario(scenario) -> TrackData:
-    """A synthetic :class:`trackenv.data.synthetic.Scenario`: detections, labels, the poses as
-    the receiver estimates them (all known) and one BEV map per detection."""
-    seqs = scenario.sequences
-    entries = scenario.seqmap
-    n, t_max, c = len(seqs), max(s.num_frames for s in seqs), seqs[0].num_cavs
-    pose = torch.zeros(n, t_max, c, _POSE_DIM, dtype=torch.float64)
-    pose_valid = torch.zeros(n, t_max, c, dtype=torch.bool)
-    for i, s in enumerate(seqs):
-        cav_pose = torch.from_numpy(np.asarray(s.cav_pose, dtype=np.float64))  # (C, T, 4)
-        pose[i, :s.num_frames] = cav_pose.transpose(0, 1)
-        pose_valid[i, :s.num_frames] = True
-    maps = [np.concatenate([d.bev for d in s.cav]) for s in seqs]
-
-    def bev(row: torch.Tensor) -> torch.Tensor:
-        shape = maps[0].shape[1:]
-        out = torch.zeros(row.shape + shape, dtype=torch.float64)
-        for i, m in enumerate(maps):
-            r = row[i]
-            valid = r >= 0
-            out[i][valid] = torch.from_numpy(m.astype(np.float64))[r[valid]]
-        return out
-
-    data = pad_detections(list(zip(entries, [list(s.detections) for s in seqs], strict=True)),
-                          labels=[s.labels for s in seqs], cav_names=scenario.cav_names,
-                          pose=pose, pose_valid=pose_valid)
-    return dataclasses.replace(data, bev=bev(data.row))
-
-
-@functools.lru_cache(maxsize=4)
-def default_data(*, seed: int = 0, split: str = "train") -> TrackData:
-    """The embedded synthetic scenario (:func:`trackenv.data.synthetic.generate`, defaults);
-    cached (the data is never modified)."""
-    return from_scenario(synthetic.generate(synthetic.SynthConfig(), seed=seed, split=split))
-
-
-def load_data(*, data_root=None, split: str | None = None, cavs: Sequence[str] = ("ego", "1"),
-              detector: str = "pointpillars", data_seed: int = 0) -> TrackData:
-    """The envs' data: the V2V4Real files under ``data_root`` (split ``test`` by default), else
-    the embedded synthetic scenario drawn with ``data_seed`` (split ``train`` by default)."""
-    if data_root is not None:
-        return load_v2v4real(data_root, split=split or "test", cavs=tuple(cavs),
-                             detector=detector)
-    return default_data(seed=data_seed, split=split or "train")
+def env_data(data: TrackData, config: EnvConfig) -> TrackData:
+    """The data as the envs use it: floats in the config's dtype, padded to
+    ``config.max_detections`` (ValueError naming a frame with more), positional features
+    precomputed (:meth:`TrackData.with_features`)."""
+    data = data.to(config.torch_dtype)
+    if config.max_detections is not None:
+        data = data.padded(config.max_detections)
+    return data.with_features()
 
 
 def num_output_slots(data: TrackData, config: EnvConfig) -> int:
-    """``M = max_age * C * D``: a bound on the tracks output in one frame (each has been updated
-    or born from a distinct detection in the last ``max_age`` frames)."""
+    """``M``: ``config.max_tracks``, else ``max_age * C * D``, a bound on the tracks output in
+    one frame (each has been updated or born from a distinct detection in the last ``max_age``
+    frames)."""
+    if config.max_tracks is not None:
+        return config.max_tracks
     return config.tracker_config().max_age * data.num_cavs * data.max_detections
 
 
@@ -294,25 +276,24 @@ def _at(field: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     return field.flatten(0, 1).index_select(0, index)
 
 
-def _empty_tracks(batch: int, slots: int, dtype: torch.dtype) -> TensorDict:
+def _empty_tracks(batch: int, slots: int, dtype: torch.dtype) -> dict[str, torch.Tensor]:
     none = torch.full((batch, slots), -1, dtype=torch.int64)
-    return TensorDict(
-        box=torch.zeros(batch, slots, 7, dtype=dtype), track_id=none,
-        score=torch.zeros(batch, slots, dtype=dtype),
-        valid=torch.zeros(batch, slots, dtype=torch.bool), row=none.clone(),
-        batch_size=[batch],
-    )
+    return {"tracks_box": torch.zeros(batch, slots, 7, dtype=dtype), "tracks_track_id": none,
+            "tracks_score": torch.zeros(batch, slots, dtype=dtype),
+            "tracks_valid": torch.zeros(batch, slots, dtype=torch.bool),
+            "tracks_row": none.clone()}
 
 
-def _output_tracks(out: TensorDict, slots: int) -> TensorDict:
+def _output_tracks(out: TensorDict, slots: int) -> dict[str, torch.Tensor]:
     """The emitted tracks of a tracker step in output order (decreasing creation index), padded
-    to ``slots``: ``box``, ``track_id``, ``score``, ``valid`` and ``row`` (the data row of the
-    track's last matched detection). ``box`` keeps its gradient."""
+    to ``slots`` (:data:`TRACK_KEYS`; ``tracks_row``: the data row of the track's last matched
+    detection). ``tracks_box`` keeps its gradient."""
     emit = out["emit"]
     batch, k = emit.shape
     n_emit = int(emit.sum(1).max())
     if n_emit > slots:
-        raise RuntimeError(f"{n_emit} tracks emitted in one frame, more than the {slots} slots")
+        raise RuntimeError(f"{n_emit} tracks emitted in one frame, more than the {slots} output "
+                           f"slots (EnvConfig.max_tracks)")
     key = torch.where(emit, out["order"], -1)
     if k < slots:
         key = torch.cat([key, key.new_full((batch, slots - k), -1)], 1)
@@ -320,30 +301,38 @@ def _output_tracks(out: TensorDict, slots: int) -> TensorDict:
     valid = key.gather(1, index) >= 0
     safe = index.clamp_max(k - 1)
     box = out["box"].gather(1, safe.unsqueeze(-1).expand(batch, slots, out["box"].shape[-1]))
-    return TensorDict(
-        box=torch.where(valid.unsqueeze(-1), box, 0.0),
-        track_id=torch.where(valid, out["track_id"].gather(1, safe), -1),
-        score=torch.where(valid, out["score"].gather(1, safe), 0.0),
-        valid=valid,
-        row=torch.where(valid, out["extra", "row"].gather(1, safe), -1),
-        batch_size=[batch],
-    )
+    return {
+        "tracks_box": torch.where(valid.unsqueeze(-1), box, 0.0),
+        "tracks_track_id": torch.where(valid, out["track_id"].gather(1, safe), -1),
+        "tracks_score": torch.where(valid, out["score"].gather(1, safe), 0.0),
+        "tracks_valid": valid,
+        "tracks_row": torch.where(valid, out["extra", "row"].gather(1, safe), -1),
+    }
+
+
+def _features(data: TrackData, frame: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``pos, pos_valid (B, C, D, 18)`` of the frames: precomputed ones where the data has them
+    (:func:`env_data`), else computed."""
+    if data.pos is not None:
+        return _at(data.pos, frame), _at(data.pos_valid, frame)
+    pos, valid = positional_feature(_at(data.boxes, frame), _at(data.pose, frame).unsqueeze(-2),
+                                    _at(data.pose_valid, frame).unsqueeze(-1))
+    return pos.to(data.boxes.dtype), valid
 
 
 def observe(data: TrackData, state: TensorDict, *, config: EnvConfig) -> TensorDict:
-    """The observation of each environment's current frame (without ``tracks``)."""
+    """The observation of each environment's current frame (without the step-made keys:
+    :data:`TRACK_KEYS`, the detection rewards)."""
     frame = _frame_index(data, state)
-    boxes = _at(data.boxes, frame)
     mask = _at(data.det_mask, frame) & (state["t"] < state["length"])[:, None, None]
-    pos, pos_valid = positional_feature(boxes, _at(data.pose, frame).unsqueeze(-2),
-                                        _at(data.pose_valid, frame).unsqueeze(-1))
+    pos, pos_valid = _features(data, frame)
     batch, c, d = mask.shape
     obs = {
-        "boxes": boxes,
+        "boxes": _at(data.boxes, frame),
         "score": _at(data.score, frame),
         "det_mask": mask,
         "cav": torch.arange(c).view(1, c, 1).expand(batch, c, d),
-        "pos": pos.to(boxes.dtype),
+        "pos": pos,
         "pos_valid": pos_valid,
         "t": state["t"],
     }
@@ -352,12 +341,13 @@ def observe(data: TrackData, state: TensorDict, *, config: EnvConfig) -> TensorD
     return TensorDict(obs, batch_size=[batch])
 
 
+@single_threaded
 def reset(data: TrackData, episodes: TensorDict, *, config: EnvConfig
           ) -> tuple[TensorDict, TensorDict]:
     """Start the episodes ``episodes`` (``seq``, ``start``, ``length``, batch ``[B]``).
 
     Returns ``(state, obs)``: ``state`` holds the episodes, ``t = 0`` and a fresh tracker under
-    ``"tracker"``; ``obs`` is the first frame's observation.
+    ``"tracker"``; ``obs`` is the first frame's observation (no tracks, zero detection rewards).
     """
     batch = episodes.batch_size[0]
     trk = tracker.init_state(batch, config.tracker_config())
@@ -371,11 +361,25 @@ def reset(data: TrackData, episodes: TensorDict, *, config: EnvConfig
         t=torch.zeros(batch, dtype=torch.int64), tracker=trk, batch_size=[batch],
     )
     obs = observe(data, state, config=config)
-    obs["tracks"] = _empty_tracks(batch, num_output_slots(data, config), data.boxes.dtype)
+    obs.update(_empty_tracks(batch, num_output_slots(data, config), data.boxes.dtype))
     if config.detection_reward is not None:
         obs["detection_reward"] = torch.zeros(obs["score"].shape, dtype=data.boxes.dtype)
         obs["detection_scored"] = torch.zeros(obs["score"].shape, dtype=torch.bool)
     return state, obs
+
+
+@single_threaded
+def partial_reset(data: TrackData, state: TensorDict | None, obs: TensorDict | None,
+                  mask: torch.Tensor | None, episodes: TensorDict, *, config: EnvConfig
+                  ) -> tuple[TensorDict, TensorDict]:
+    """Restart the environments where ``mask (B,)`` bool with ``episodes`` (batch ``[B]``; the
+    rows of the others are not used); the others keep their ``state`` and observation ``obs``
+    (the last :func:`reset` / :func:`step` output). ``state`` None or ``mask`` None restarts
+    all. The one partial reset of both shells."""
+    fresh, fresh_obs = reset(data, episodes, config=config)
+    if state is None or mask is None or bool(mask.all()):
+        return fresh, fresh_obs
+    return where_reset(mask, fresh, state), where_reset(mask, fresh_obs, obs)
 
 
 def _detection_reward(out: TensorDict, term, paired):
@@ -394,38 +398,69 @@ def _residuals(action: torch.Tensor, mask: torch.Tensor, config: EnvConfig) -> t
     return torch.where(mask.unsqueeze(-1), s, 0.0)
 
 
-def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: EnvConfig
-         ) -> tuple[TensorDict, TensorDict, torch.Tensor, torch.Tensor]:
-    """Track the current frame with ``action (B, C, D, 10)``; returns ``(state, obs, reward,
-    done)``: the advanced state, the next frame's observation (with this frame's output
-    ``tracks``), ``reward (B, 1)`` and ``done (B, 1)`` bool (the episode's last frame was
-    tracked). Environments already done track nothing and get reward 0. Out of place throughout.
-    """
-    cfg = config.tracker_config()
+def _check_action(action: torch.Tensor, mask: torch.Tensor) -> None:
+    expected = tuple(mask.shape) + (ACTION_DIM,)
+    if tuple(action.shape) != expected:
+        raise ValueError(f"action must have shape (B, C, D, {ACTION_DIM}) = {expected}, got "
+                         f"{tuple(action.shape)}")
+
+
+def transition(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: EnvConfig
+               ) -> tuple[TensorDict, TensorDict]:
+    """Track each environment's current frame with ``action (B, C, D, 10)``; returns ``(state,
+    out)``: the advanced state (``t + 1`` where not done) and the tracker's step output with
+    ``emit`` cleared where done (environments already done track nothing)."""
     frame = _frame_index(data, state)
     active = state["t"] < state["length"]
     mask = _at(data.det_mask, frame) & active[:, None, None]
+    _check_action(action, mask)
     s = _residuals(action, mask, config)
     trk, out = tracker.step(state["tracker"], _at(data.boxes, frame), _at(data.score, frame),
-                            mask, cfg, residuals=s, extra={"row": _at(data.row, frame)})
+                            mask, config.tracker_config(), residuals=s,
+                            extra={"row": _at(data.row, frame)})
+    out["emit"] = out["emit"] & active.unsqueeze(-1)
+    new_state = TensorDict(seq=state["seq"], start=state["start"], length=state["length"],
+                           t=state["t"] + active.to(torch.int64), tracker=trk,
+                           batch_size=state.batch_size)
+    return new_state, out
+
+
+def _reward(data: TrackData, state: TensorDict, out: TensorDict, *, config: EnvConfig
+            ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """``reward (B, 1)`` of the frame ``out`` tracked (``state``: the state before it), and the
+    per-detection rewards (``EnvConfig.detection_reward``; empty without)."""
+    frame = _frame_index(data, state)
+    active = state["t"] < state["length"]
     gt_mask = _at(data.gt_mask, frame) & active[:, None]
     gt_boxes = _at(data.gt_boxes, frame)
+    per_detection = {}
     if config.detection_reward is None:
         total, pairs = tracker.tracking_loss(out, gt_boxes, gt_mask, gate=config.gate)
     else:  # one pairing for both rewards
         total, pairs, term, paired = tracker.track_terms(out, gt_boxes, gt_mask, gate=config.gate,
                                                          measure=config.detection_reward)
         term = term if config.detection_reward == "iou" else -term
-    reward = torch.where(active, -total / pairs.clamp_min(1).to(total.dtype), 0.0).unsqueeze(-1)
-    t = state["t"] + active.to(torch.int64)
-    new_state = TensorDict(seq=state["seq"], start=state["start"], length=state["length"], t=t,
-                           tracker=trk, batch_size=state.batch_size)
+        reward, scored = _detection_reward(out, term, paired)
+        per_detection = {"detection_reward": reward, "detection_scored": scored}
+    # r = -sum / max(pairs, 1), 0 once done
+    reward = torch.where(active, -total / pairs.clamp_min(1).to(total.dtype), 0.0)
+    return reward.unsqueeze(-1), per_detection
+
+
+@single_threaded
+def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: EnvConfig
+         ) -> tuple[TensorDict, TensorDict, torch.Tensor, torch.Tensor]:
+    """Track the current frame with ``action (B, C, D, 10)``; returns ``(state, obs, reward,
+    done)``: the advanced state, the next frame's observation (with this frame's output tracks
+    and detection rewards), ``reward (B, 1)`` and ``done (B, 1)`` bool (the episode's last
+    frame was tracked). Environments already done track nothing and get reward 0. Out of place
+    throughout: transition, reward, observation, done."""
+    new_state, out = transition(data, state, action, config=config)
+    reward, per_detection = _reward(data, state, out, config=config)
     obs = observe(data, new_state, config=config)
-    out["emit"] = out["emit"] & active.unsqueeze(-1)
-    obs["tracks"] = _output_tracks(out, num_output_slots(data, config))
-    if config.detection_reward is not None:
-        obs["detection_reward"], obs["detection_scored"] = _detection_reward(out, term, paired)
-    done = (t >= state["length"]).unsqueeze(-1)
+    obs.update(_output_tracks(out, num_output_slots(data, config)))
+    obs.update(per_detection)
+    done = (new_state["t"] >= new_state["length"]).unsqueeze(-1)
     return new_state, obs, reward, done
 
 
@@ -485,6 +520,7 @@ def policy_residual_fn(data: TrackData, policy: Policy, config: EnvConfig):
     return residuals
 
 
+@single_threaded
 def rollout_tracks(data: TrackData, *, config: EnvConfig = EnvConfig(),
                    policy: Policy | None = None, sequences: Sequence[int] | None = None,
                    batch_size: int | None = None) -> dict[str, TrackTable]:

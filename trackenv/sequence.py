@@ -35,6 +35,7 @@ from trackenv.data.v2v4real import (
     TrackTable,
     load_detection_folders,
 )
+from trackenv.features import positional_feature
 from trackenv.link import deliver_sequences
 
 __all__ = [
@@ -77,6 +78,8 @@ class TrackData:
     | ``pose_valid`` | ``(N, T, C)`` bool | whether the pose is known |
     | ``bev`` | ``(N, T, C, D, ch, S, S)`` or None | BEV map per detection |
     | ``age`` | ``(N, T, C, D)`` int64 or None | frames since capture (:mod:`trackenv.link`) |
+    | ``pos``, ``pos_valid`` | ``(N, T, C, D, 18)`` or None | positional features
+    (:meth:`with_features`) |
     | ``gt_boxes`` | ``(N, T, G, 7)`` | ground truth, internal order (none: ``G = 1``, masked) |
     | ``gt_mask`` | ``(N, T, G)`` bool | real labels (DontCare rows left out) |
     | ``length`` | ``(N,)`` int64 | frames of each sequence |
@@ -100,6 +103,8 @@ class TrackData:
     gt_mask: torch.Tensor
     bev: torch.Tensor | None = None
     age: torch.Tensor | None = None
+    pos: torch.Tensor | None = None
+    pos_valid: torch.Tensor | None = None
 
     @property
     def num_sequences(self) -> int:
@@ -120,9 +125,43 @@ class TrackData:
     def to(self, dtype: torch.dtype) -> TrackData:
         """The same data with float tensors in ``dtype``."""
         fields = {f: getattr(self, f).to(dtype) for f in ("boxes", "score", "pose", "gt_boxes")}
-        if self.bev is not None:
-            fields["bev"] = self.bev.to(dtype)
+        for f in ("bev", "pos"):
+            if getattr(self, f) is not None:
+                fields[f] = getattr(self, f).to(dtype)
         return dataclasses.replace(self, **fields)
+
+    def with_features(self) -> TrackData:
+        """The same data with ``pos``, ``pos_valid`` ``(N, T, C, D, 18)`` computed once
+        (:func:`trackenv.features.positional_feature`, in the data's dtype): an env step then
+        only indexes them."""
+        pos, valid = positional_feature(self.boxes, self.pose.unsqueeze(-2),
+                                        self.pose_valid.unsqueeze(-1))
+        return dataclasses.replace(self, pos=pos.to(self.boxes.dtype), pos_valid=valid)
+
+    def padded(self, max_detections: int) -> TrackData:
+        """The same data padded to ``D = max_detections`` detections per CAV and frame; raises
+        ValueError naming the first frame with more."""
+        count = self.det_mask.sum(-1)  # (N, T, C)
+        if int(count.max()) > max_detections:
+            i, t, c = (int(v) for v in (count > max_detections).nonzero()[0])
+            entry = self.entries[i]
+            raise ValueError(f"sequence {entry.name} frame {entry.first + t} CAV "
+                             f"{self.cav_names[c]!r}: {int(count[i, t, c])} detections, more "
+                             f"than max_detections = {max_detections}")
+        extra = max_detections - self.max_detections
+        if extra <= 0:
+            return self
+        fields = {"row": -1, "det_mask": False, "score": 0.0, "boxes": 0.0, "bev": 0.0,
+                  "pos": 0.0, "pos_valid": False, "age": 0}
+        return dataclasses.replace(self, **{f: _pad_dim3(getattr(self, f), extra, v)
+                                            for f, v in fields.items()
+                                            if getattr(self, f) is not None})
+
+
+def _pad_dim3(x: torch.Tensor, extra: int, value) -> torch.Tensor:
+    """``x (N, T, C, D, ...)`` with ``extra`` entries of ``value`` appended along ``D``."""
+    pad = torch.full(x.shape[:3] + (extra,) + x.shape[4:], value, dtype=x.dtype)
+    return torch.cat([x, pad], 3)
 
 
 def _frame_slots(table: DetectionTable, first: int):
