@@ -10,8 +10,8 @@
 - :func:`evaluate_policy`: AMOTA of the deterministic policy (the mode) over whole sequences,
   through :func:`trackenv.core.rollout_tracks` (the env's own tracker), or of the constant /
   oracle covariance;
-- :func:`run`: the training loop (``torchrl.collectors.Collector`` on ``TrackEnv`` with ``B``
-  environments, ``torchrl.objectives.value.GAE``, a per-algorithm update), with atomic
+- :func:`run`: the training loop (the collector of :mod:`learners.ray_collect` on ``TrackEnv``
+  with ``B`` environments, ``torchrl.objectives.value.GAE``, a per-algorithm update), with atomic
   checkpoints, ``--resume``, ``RunLog`` JSON/CSV and a learning-curve PNG.
 
 Value summary (:class:`ValueNet`): per detection ``f = (pos * pos_valid (18), score, 1)``,
@@ -53,7 +53,6 @@ import yaml
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
-from torchrl.collectors import Collector
 from torchrl.objectives.value import GAE
 
 from learners.common import (
@@ -64,10 +63,10 @@ from learners.common import (
     progress,
     save_checkpoint,
 )
+from learners.ray_collect import COLLECTORS, make_collector
 from trackenv import core
 from trackenv.config import from_dict, load_config, to_dict
 from trackenv.data.v2v4real import SeqMapEntry, TrackTable, load_label_folder
-from trackenv.envs.torchrl_env import TrackEnv
 from trackenv.features import POS_DIM, extra_dim, extra_features
 from trackenv.metrics import evaluate
 from trackenv.policy import (
@@ -157,7 +156,8 @@ class PGConfig:
     returns minus the value baseline). Updates: ``lr`` (policy), ``value_lr``, ``epochs``
     and ``minibatch`` (PPO passes over each batch), ``clip_epsilon``, ``entropy_coef``
     (0: no entropy bonus), ``critic_coef``, ``grad_clip``. ``eval_every``: iterations between
-    held-out AMOTA evaluations (the best one is kept).
+    held-out AMOTA evaluations (the best one is kept). ``collector``: ``"local"`` or
+    ``"ray"`` with ``collector_workers`` env workers (:mod:`learners.ray_collect`).
     """
 
     algorithm: str = "ppo"
@@ -194,8 +194,15 @@ class PGConfig:
     checkpoint: str = ""
     threads: int = 1
     progress: bool = True
+    collector: str = "local"
+    collector_workers: int = 1
 
     def __post_init__(self):
+        if self.collector not in COLLECTORS or self.collector_workers < 1 \
+                or self.num_envs % self.collector_workers:
+            raise ValueError(f"need collector in {COLLECTORS} and collector_workers >= 1 "
+                             f"dividing num_envs ({self.collector!r}, {self.collector_workers}, "
+                             f"{self.num_envs})")
         if self.credit not in CREDITS:
             raise ValueError(f"credit must be one of {CREDITS}, got {self.credit!r}")
         if self.detection_reward not in ("error", "iou"):
@@ -480,12 +487,6 @@ def save_pg_policy(path, net: CovarianceNet, *, action_scale: float, extra=None)
 # ----------------------------------------------------------------------------------- loop
 
 
-def _collector(env: TrackEnv, actor, config: PGConfig, iterations: int) -> Collector:
-    fpb = config.num_envs * config.frames_per_env
-    return Collector(env, actor, frames_per_batch=fpb, total_frames=fpb * max(iterations, 1),
-                     auto_register_policy_transforms=False)
-
-
 def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations: int | None = None,
         data=None, log=print) -> dict:
     """Train with ``update(batch, actor=, value=, net=, optimizer=, config=) -> stats`` (the
@@ -527,10 +528,8 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
         log(f"iteration 0 (initial policy): val AMOTA {m['AMOTA']:.4f}")
     remaining = n_iter - first + 1
     if remaining > 0:
-        # each (re)start draws its episodes from its own seed, so a resumed run is reproducible
-        env = TrackEnv(batch_size=[config.num_envs], data=train_data, config=env_cfg,
-                       seed=config.seed * 100_003 + first)
-        collector = _collector(env, actor, config, remaining)
+        collector = make_collector(config, actor, train_data, env_cfg, first=first,
+                                   iterations=remaining)
         bar = progress(range(remaining), desc=config.algorithm, enabled=config.progress)
         it = iter(bar)
         t0 = time.perf_counter()

@@ -17,6 +17,7 @@ COMMANDS = {
     "eval": "evaluate tracking results against labels (AMOTA, MOTA, ...)",
     "synth": "generate a synthetic cooperative-driving scenario",
     "plot": "draw one frame in bird's-eye view as a PNG",
+    "sweep": "train one run per seed on Ray, evaluate each on the test split (mean, std)",
 }
 
 

@@ -14,6 +14,10 @@ against the scenario's labels and prints the metrics table (``reference`` and ``
 ``--covariance oracle`` (synthetic data only) gives each detection its true noise std as ``R``
 and ``P0`` (:func:`trackenv.data.synthetic.oracle_residuals`) instead of the preset's constants.
 
+``--ray-workers W`` spreads the sequences (in groups of ``--num-envs``, else one at a time)
+over ``W`` Ray tasks (:func:`trackenv.distributed.track_on_ray`; a local Ray instance, or
+``--ray-address``); the result files are those of the local run.
+
 The work is done by :func:`track_to_folder`; :func:`run` only parses (options are added in
 :func:`add_arguments` and turned into arguments of the functions below).
 """
@@ -96,6 +100,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--num-envs", type=int, default=None, metavar="N",
                         help="track N sequences at a time as one batch of N environments"
                              " (vectorized evaluation; same results)")
+    parser.add_argument("--ray-workers", type=int, default=None, metavar="W",
+                        help="spread the sequences (groups of --num-envs) over W Ray tasks"
+                             " (same result files; trackenv.distributed)")
+    parser.add_argument("--ray-address", default=None, metavar="ADDR",
+                        help="with --ray-workers: join this Ray cluster (auto, ray://HOST:PORT);"
+                             " default: a local instance")
     parser.add_argument("--config", metavar="FILE", default=None,
                         help="YAML: tracker preset, overrides of its fields, optional policy"
                              " checkpoint (replaces --preset; --policy overrides its policy)")
@@ -262,9 +272,28 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
         raise ValueError("--covariance oracle needs the dmstrack preset")
     if args.num_envs is not None and (args.batch or oracle is not None):
         raise ValueError("--num-envs excludes --batch and --covariance oracle (one batch)")
+    if args.ray_workers is not None:
+        if args.batch or oracle is not None:
+            raise ValueError("--ray-workers excludes --batch and --covariance oracle (one batch)")
+        result = track_to_folder_ray(args, config, seqmap, policy)
+        print(summary(result))
+        return 0
     # the oracle indexes the sequences of one batch
     result = track_to_folder(args.detections, args.out, config, seqmap,
                              batch=args.batch or oracle is not None, num_envs=args.num_envs,
                              residual_fn=residual_fn)
     print(summary(result))
     return 0
+
+
+def track_to_folder_ray(args: argparse.Namespace, config: TrackerConfig, seqmap, policy):
+    """:func:`track_to_folder` with the sequences spread over ``--ray-workers`` Ray tasks."""
+    from trackenv.distributed import track_on_ray
+
+    result = track_on_ray(args.detections, list(seqmap), config, workers=args.ray_workers,
+                          num_envs=args.num_envs, policy=policy, address=args.ray_address)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for entry in seqmap:
+        write_tracking(out / f"{entry.name}.txt", result.tables[entry.name])
+    return result
