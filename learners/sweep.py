@@ -14,7 +14,7 @@ writes moved into the seed's folder: ``out_dir`` (PPO / REINFORCE / supervised: 
 name); ``checkpoint`` (the copy of the shipped policy) is cleared. :func:`train_seed` runs the
 learner's public training function with ``resume`` (PPO / REINFORCE ``run``, supervised
 ``train``: a rerun continues from ``last.pt``; the existence fit is redone, it is
-deterministic). :func:`test_metrics` evaluates the chosen policy (``best_policy.pt``: the
+deterministic). :func:`evaluate_on_test` evaluates the chosen policy (``best_policy.pt``: the
 held-out choice of the learner) or the fitted existence model on the split that is only
 reported: the PG config's ``test`` set (synthetic test seeds / ``data.test_split``), the
 supervised config's ``test_detections`` / synthetic test seeds, and for existence the ``test``
@@ -36,7 +36,7 @@ from trackenv.metrics import evaluate
 from trackenv.metrics.sweep import COUNT_KEYS, FRACTION_KEYS
 
 __all__ = ["LEARNERS", "PROTOCOLS", "SWEEP_OWNED", "infer_learner", "seed_config", "train_seed",
-           "test_sibling", "test_metrics"]
+           "sibling_test_folder", "evaluate_on_test"]
 
 LEARNERS = ("ppo", "reinforce", "supervised", "existence")
 PROTOCOLS = ("reference", "strict")
@@ -163,7 +163,7 @@ def _supervised_test(config) -> dict:
                                               "best_policy.pt")["learned"].items()}
 
 
-def test_sibling(folder) -> Path:
+def sibling_test_folder(folder) -> Path:
     """``ROOT/.../train[/CAV]`` -> ``ROOT/.../test[/CAV]`` (the last ``train`` part)."""
     parts = list(Path(folder).parts)
     if "train" not in parts:
@@ -178,17 +178,18 @@ def _existence_test(config) -> dict:
     from trackenv.sequence import track_sequences
     from trackenv.tracker import TrackerConfig
 
-    labels_dir = test_sibling(config.labels)
+    labels_dir = sibling_test_folder(config.labels)
     seqmap = read_seqmap(labels_dir / "seqmap.txt")
     params, hidden = load_existence(config.out)
     tracker = TrackerConfig.from_dict({**config.tracker_config().to_dict(), "existence": params,
                                        "existence_hidden": hidden})
-    tables = track_sequences([test_sibling(d) for d in config.detections], seqmap, tracker).tables
+    folders = [sibling_test_folder(d) for d in config.detections]
+    tables = track_sequences(folders, seqmap, tracker).tables
     labels = load_label_folder(labels_dir, seqmap)
     return {p: _scalars(evaluate(tables, labels, list(seqmap), protocol=p)) for p in PROTOCOLS}
 
 
-def test_metrics(learner: str, config) -> dict[str, dict[str, float]]:
+def evaluate_on_test(learner: str, config) -> dict[str, dict[str, float]]:
     """``{protocol: {metric: value}}`` of the seed's chosen policy on the test split."""
     if learner in ("ppo", "reinforce"):
         return _pg_test(config)

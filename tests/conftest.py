@@ -16,3 +16,17 @@ def v2v4real() -> Path:
     if not (V2V4REAL / "labels" / "test" / "seqmap.txt").is_file():
         pytest.skip(f"V2V4Real data not found at {V2V4REAL}")
     return V2V4REAL
+
+
+@pytest.fixture(scope="session")
+def ray_local():
+    """A local Ray instance (2 CPUs) for the whole session, its workers importing this checkout;
+    shut down at the end."""
+    import os
+
+    ray = pytest.importorskip("ray")
+    path = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH", "")) if p)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="warning",
+             runtime_env={"env_vars": {"PYTHONPATH": path, "OMP_NUM_THREADS": "1"}})
+    yield ray
+    ray.shutdown()

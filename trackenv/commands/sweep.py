@@ -62,7 +62,7 @@ def check_out(out) -> Path:
 
 def run_seed(learner: str, config, folder: str, cwd: str) -> dict:
     """The Ray task of one seed: train (resuming), then the test-split metrics."""
-    from learners.sweep import test_metrics, train_seed
+    from learners.sweep import evaluate_on_test, train_seed
 
     if Path(cwd).is_dir():
         os.chdir(cwd)  # the config's relative paths
@@ -72,7 +72,7 @@ def run_seed(learner: str, config, folder: str, cwd: str) -> dict:
                                                                flush=True))
     train_seconds, start = time.perf_counter() - start, time.perf_counter()
     read_at = datetime.now(UTC).isoformat(timespec="seconds")
-    test = test_metrics(learner, config)
+    test = evaluate_on_test(learner, config)
     return {"status": "ok", "resumed": resumed, **chosen, "train_seconds": train_seconds,
             "test_seconds": time.perf_counter() - start, "test_read_at": read_at, "test": test}
 

@@ -1,0 +1,47 @@
+"""``trackenv track --ray-workers``: the result files of the local run; a caller's Ray instance
+is used and left running."""
+
+from __future__ import annotations
+
+import pytest
+
+from trackenv import cli
+from trackenv.distributed import ray_instance
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    """A 5-sequence synthetic test split (``trackenv synth``)."""
+    root = tmp_path_factory.mktemp("synth")
+    assert cli.main(["synth", "--out", str(root), "--sequences", "5", "--frames", "30",
+                     "--splits", "test"]) == 0
+    return root
+
+
+@pytest.mark.ray
+@pytest.mark.parametrize("num_envs", [None, "2"])
+def test_ray_workers_write_the_local_result_files(tmp_path, data, ray_local, num_envs):
+    envs = [] if num_envs is None else ["--num-envs", num_envs]
+    assert cli.main(["track", "--data", str(data), "--out", str(tmp_path / "local"), *envs]) == 0
+    assert cli.main(["track", "--data", str(data), "--out", str(tmp_path / "ray"), *envs,
+                     "--ray-workers", "2"]) == 0
+    names = sorted(p.name for p in (tmp_path / "local").iterdir())
+    assert len(names) == 5 and names == sorted(p.name for p in (tmp_path / "ray").iterdir())
+    for name in names:
+        assert (tmp_path / "ray" / name).read_text() == (tmp_path / "local" / name).read_text()
+    ids = [[int(line.split()[1]) for line in (tmp_path / "ray" / n).read_text().splitlines()
+            if line] for n in (names[0], names[-1])]
+    assert min(ids[1]) > max(ids[0])  # numbered after the other worker's sequences
+
+
+@pytest.mark.ray
+def test_ray_instance_keeps_the_callers_instance(ray_local):
+    with ray_instance() as ray:
+        assert ray is ray_local
+    assert ray_local.is_initialized()
+
+
+def test_ray_workers_exclude_one_batch(data, tmp_path, capsys):
+    assert cli.main(["track", "--data", str(data), "--out", str(tmp_path / "o"), "--batch",
+                     "--ray-workers", "2"]) == 2
+    assert "--ray-workers excludes --batch" in capsys.readouterr().err
