@@ -50,3 +50,7 @@ seed: 0
 out_dir: runs/reinforce_synthetic
 checkpoint: ""
 threads: 1
+# collector: local (in-process) or ray (TorchRL RayCollector, collector_workers remote env
+# workers, the learner local; same batches as local with the same number of workers)
+collector: local
+collector_workers: 1

@@ -3,10 +3,17 @@ is used and left running."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 
 from trackenv import cli
 from trackenv.distributed import ray_instance
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -45,3 +52,12 @@ def test_ray_workers_exclude_one_batch(data, tmp_path, capsys):
     assert cli.main(["track", "--data", str(data), "--out", str(tmp_path / "o"), "--batch",
                      "--ray-workers", "2"]) == 2
     assert "--ray-workers excludes --batch" in capsys.readouterr().err
+
+
+def test_importing_trackenv_and_its_cli_does_not_import_ray():
+    code = ("import sys, trackenv, trackenv.cli, trackenv.distributed, trackenv.commands.sweep, "
+            "trackenv.commands.track; print('ray' in sys.modules)")
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         check=True)
+    assert out.stdout.strip() == "False"
