@@ -93,7 +93,7 @@ def _collect(ray, refs: dict) -> dict[int, dict]:
             seed = pending.pop(ref)
             try:
                 results[seed] = ray.get(ref)
-            except Exception as exc:  # noqa: BLE001 - any failure of the task is reported
+            except Exception as exc:  # raised, or out of retries: reported, never dropped
                 results[seed] = {"status": "failed", "error": _error_line(exc)}
             r = results[seed]
             print(f"seed {seed}: {r['status']}" + (f" ({r['error']})" if "error" in r else ""),
