@@ -8,6 +8,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 V2V4REAL = REPO.parent / "shared" / "data" / "v2v4real"
+RAY_SESSION_VAR = "TRACKENV_TEST_RAY_SESSION"
 
 
 @pytest.fixture(scope="session")
@@ -20,13 +21,15 @@ def v2v4real() -> Path:
 
 @pytest.fixture(scope="session")
 def ray_local():
-    """A local Ray instance (2 CPUs) for the whole session, its workers importing this checkout;
-    shut down at the end."""
+    """A local Ray instance (2 CPUs) for the whole session, its workers importing this checkout
+    and marked with ``RAY_SESSION_VAR`` = this process's id (so a test can tell them from other
+    Ray instances' workers on the machine); shut down at the end."""
     import os
 
     ray = pytest.importorskip("ray")
     path = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH", "")) if p)
+    env = {"PYTHONPATH": path, "OMP_NUM_THREADS": "1", RAY_SESSION_VAR: str(os.getpid())}
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="warning",
-             runtime_env={"env_vars": {"PYTHONPATH": path, "OMP_NUM_THREADS": "1"}})
+             runtime_env={"env_vars": env})
     yield ray
     ray.shutdown()

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import RAY_SESSION_VAR
 
 from trackenv import cli
 from trackenv.commands.sweep import aggregate, check_out
@@ -102,12 +103,15 @@ def test_two_seed_sweep_writes_runs_and_summary(tmp_path, tiny, ray_local, capsy
 
 
 def _worker_pids(title: str) -> list[int]:
-    """Processes whose command line (Ray's process title) starts with ``title``."""
+    """This session's Ray workers (``RAY_SESSION_VAR`` in their environment) whose command line
+    (Ray's process title) starts with ``title``."""
+    mark = f"{RAY_SESSION_VAR}={os.getpid()}".encode()
     pids = []
     for entry in Path("/proc").iterdir():
         if entry.name.isdigit():
             try:
-                if (entry / "cmdline").read_bytes().startswith(title.encode()):
+                if ((entry / "cmdline").read_bytes().startswith(title.encode())
+                        and mark in (entry / "environ").read_bytes().split(b"\0")):
                     pids.append(int(entry.name))
             except OSError:
                 continue
