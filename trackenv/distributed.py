@@ -50,7 +50,11 @@ def ray_instance(address: str | None = None, *, packages=("trackenv",)) -> Itera
                  logging_level="warning")
     else:
         modules = [str(Path(importlib.import_module(p).__file__).parent) for p in packages]
-        ray.init(address=address, logging_level="warning", runtime_env={"py_modules": modules})
+        try:
+            ray.init(address=address, logging_level="warning",
+                     runtime_env={"py_modules": modules})
+        except ConnectionError as exc:  # a bad address is bad input: one line, exit 2
+            raise ValueError(f"--address {address}: {str(exc).splitlines()[0]}") from None
     try:
         yield ray
     finally:
