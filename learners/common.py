@@ -228,7 +228,8 @@ def reseed_iteration(env, seed: int, iteration: int, *, rng: Mapping | None = No
     ``iteration`` is collected: its episodes do not depend on whether the run was resumed.
     ``rng``: a checkpoint's global generator states, restored here on a resumed run's first
     iteration (after the collector is built, which may draw)."""
-    env.set_seed(seed * 100_003 + iteration, static_seed=True)
+    if env is not None:  # None: the collector's workers seed themselves per (re)start
+        env.set_seed(seed * 100_003 + iteration, static_seed=True)
     if rng is not None:
         set_rng_state(rng)
 

@@ -24,6 +24,10 @@ becomes ``Car``, ``Pedestrian``, ``Cyclist``: AB3DMOT's per-class folders). ``--
 (one plain or oxts file per sequence, :mod:`trackenv.data.poses`) with ``--axes`` compensates
 the receiver's motion (:mod:`trackenv.ego_motion`).
 
+``--ray-workers W`` spreads the sequences (in groups of ``--num-envs``, else one at a time)
+over ``W`` Ray tasks (:func:`trackenv.distributed.track_on_ray`; a local Ray instance, or
+``--ray-address``); the result files are those of the local run.
+
 The work is done by :func:`track_to_folder`; :func:`run` only parses (options are added in
 :func:`add_arguments` and turned into arguments of the functions below).
 """
@@ -150,6 +154,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--num-envs", type=int, default=None, metavar="N",
                         help="track N sequences at a time as one batch of N environments"
                              " (vectorized evaluation; same results)")
+    parser.add_argument("--ray-workers", type=int, default=None, metavar="W",
+                        help="spread the sequences (groups of --num-envs) over W Ray tasks"
+                             " (same result files; trackenv.distributed)")
+    parser.add_argument("--ray-address", default=None, metavar="ADDR",
+                        help="with --ray-workers: join this Ray cluster (auto, ray://HOST:PORT);"
+                             " default: a local instance")
     parser.add_argument("--config", metavar="FILE", default=None,
                         help="YAML: tracker preset, overrides of its fields, optional policy"
                              " checkpoint (replaces --preset; --policy overrides its policy)")
@@ -392,6 +402,13 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
         raise ValueError("--covariance oracle and --category are exclusive")
     if args.num_envs is not None and (args.batch or oracle is not None):
         raise ValueError("--num-envs excludes --batch and --covariance oracle (one batch)")
+    if args.ray_workers is not None:
+        if (args.batch or oracle is not None or links is not None or ego is not None
+                or args.category is not None or args.save_covariance):
+            raise ValueError("--ray-workers excludes --batch, --covariance oracle, the link,"
+                             " --poses, --category and --save-covariance")
+        print(summary(track_to_folder_ray(args, config, seqmap, policy)))
+        return 0
     if args.save_covariance and (residual_fn is not None or links is not None
                                  or ego is not None or args.category is not None):
         raise ValueError("--save-covariance needs the constant covariance and a plain run (no"
@@ -421,3 +438,14 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     print(f"sequence map: {seqmap_path}, last column read as {convention}"
           + (" (detected)" if args.seqmap_last == "auto" else ""))
     return 0
+
+
+def track_to_folder_ray(args: argparse.Namespace, config: TrackerConfig, seqmap, policy):
+    """:func:`track_to_folder` with the sequences spread over ``--ray-workers`` Ray tasks."""
+    from trackenv.distributed import track_on_ray
+
+    result = track_on_ray(args.detections, list(seqmap), config, workers=args.ray_workers,
+                          num_envs=args.num_envs, policy=policy, address=args.ray_address)
+    with atomic_folder(args.out) as tmp:
+        write_results(tmp, seqmap, result)
+    return result
