@@ -132,3 +132,27 @@ def test_identity_poses_give_byte_identical_files(tmp_path, capsys):
     capsys.readouterr()
     assert cli.main(base + [str(tmp_path / "d"), "--poses", str(poses)]) == 2
     assert "--axes" in capsys.readouterr().err
+
+
+def test_the_env_observes_the_receiver_pose_and_compensates_on_request():
+    from trackenv import core
+
+    data = core.default_data()
+    episodes = core.whole_sequences(data, [0, 1])
+    rewards = {}
+    for ego in (False, True):
+        config = core.EnvConfig(ego_motion=ego, window=None)
+        env_data = core.env_data(data, config)
+        state, obs = core.reset(env_data, episodes, config=config)
+        total = 0.0
+        for t in range(40):
+            pose = env_data.receiver_pose[episodes["seq"], t]
+            torch.testing.assert_close(obs["receiver_pose"], pose)
+            action = torch.zeros(obs["boxes"].shape[:-1] + (10,), dtype=obs["boxes"].dtype)
+            state, obs, reward, _ = core.step(env_data, state, action, config=config)
+            total += float(reward.sum())
+        rewards[ego] = total
+    assert rewards[True] != rewards[False]  # the synthetic receiver moves
+    runner = core.rollout_tracks(data, config=core.EnvConfig(ego_motion=True), sequences=[0])
+    plain = core.rollout_tracks(data, config=core.EnvConfig(), sequences=[0])
+    assert not np.array_equal(runner["0000"].box3d, plain["0000"].box3d)

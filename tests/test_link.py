@@ -8,7 +8,7 @@ import pytest
 import torch
 from scenes import moving_cars
 
-from trackenv import cli, link, sequence, tracker
+from trackenv import cli, core, link, sequence, tracker
 from trackenv.data.v2v4real import SeqMapEntry, write_detections, write_seqmap
 from trackenv.ego_motion import relative_motion
 from trackenv.link import LinkConfig
@@ -186,3 +186,29 @@ def test_delayed_fusion_numpy_and_torch_paths_are_bitwise_equal(preset):
     assert torch.equal(out["det_track"], out_np["det_track"])
     with_grad["x"].sum().backward()
     assert torch.isfinite(residuals.grad).all() and residuals.grad.abs().sum() > 0
+
+
+def test_the_envs_observe_each_detections_age_over_a_link():
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+    from torchrl.envs.utils import check_env_specs
+
+    import trackenv.envs  # noqa: F401
+    from trackenv.envs.torchrl_env import TrackEnv
+
+    env = gym.make("trackenv/CoopTrack-v0", latency_ms=200, packet_loss=0.3, link_seed=3)
+    check_env(env.unwrapped, skip_render_check=True)
+    ages = []
+    obs, _ = env.reset(seed=0)
+    for _ in range(8):
+        ages.append(obs["age"][obs["det_mask"]])
+        assert (obs["age"][0][obs["det_mask"][0]] == 0).all()  # the receiver's are fresh
+        obs, *_ = env.step(np.zeros(env.action_space.shape, np.float32))
+    assert (np.concatenate(ages) == 2).any()  # ceil(200 ms / 100 ms) frames old
+    plain = gym.make("trackenv/CoopTrack-v0")
+    assert "age" not in plain.observation_space.spaces  # a perfect link adds nothing
+    torchrl_env = TrackEnv(batch_size=[2], config=core.EnvConfig(latency_ms=100), seed=0)
+    check_env_specs(torchrl_env)
+    td = torchrl_env.rollout(3)
+    age = td["age"][td["det_mask"]]
+    assert set(age.unique().tolist()) <= {0, 1} and (age == 1).any()

@@ -16,6 +16,8 @@ Observation of a frame (TensorDict, batch ``[B]``; ``C`` CAVs, ``D`` padded dete
 | ``pos`` | ``(B, C, D, 18)`` | positional feature, normalised (:mod:`trackenv.features`) |
 | ``pos_valid`` | ``(B, C, D, 18)`` bool | which positional values are known |
 | ``bev`` | ``(B, C, D, ch, S, S)`` | BEV map per detection (only where the data has maps) |
+| ``age`` | ``(B, C, D)`` int64 | frames since capture (only with a V2V link, ``EnvConfig``) |
+| ``receiver_pose`` | ``(B, 4)`` | the receiver's world pose (only where the data has it) |
 | ``t`` | ``(B,)`` int64 | index of this frame in the episode |
 | ``tracks_box`` | ``(B, M, 7)`` | the previous frame's output tracks (none after a reset) |
 | ``tracks_track_id`` | ``(B, M)`` int64 | their ids (-1: empty slot) |
@@ -72,8 +74,10 @@ from tensordict import TensorDict
 
 from trackenv import tracker
 from trackenv.data.v2v4real import TrackTable
+from trackenv.ego_motion import relative_motion
 from trackenv.features import positional_feature
-from trackenv.sequence import TrackData, run_batch
+from trackenv.link import LinkConfig
+from trackenv.sequence import TrackData, run_batch, with_link
 from trackenv.trackdata import default_data, from_scenario, load_data, load_v2v4real
 
 __all__ = [
@@ -154,6 +158,13 @@ class EnvConfig:
     ``max_detections``: ``D``, the detections per CAV and frame of the
     observation and action (None: the data's most); a frame with more is an error.
     ``max_tracks``: ``M``, the output slots of the observation (None: ``max_age * C * D``).
+    ``latency_ms``, ``jitter_ms``, ``packet_loss``, ``loss_model``, ``burst_length``: the V2V
+    link of every CAV after the receiver (:class:`trackenv.link.LinkConfig`; the defaults are a
+    perfect link), drawn with ``link_seed``; with a link the observation has each detection's
+    ``age`` (frames since capture) and the tracker fuses delayed detections by their age.
+    ``ego_motion``: where the data has the receiver's poses (synthetic), compensate its motion
+    in the tracker (:mod:`trackenv.ego_motion`: tracks moved into each new receiver frame after
+    the prediction); the observation has ``receiver_pose`` whenever the data has it.
     """
 
     preset: str = "dmstrack"
@@ -166,6 +177,13 @@ class EnvConfig:
     tracker: tracker.TrackerConfig | None = None
     max_detections: int | None = None
     max_tracks: int | None = None
+    latency_ms: float = 0.0
+    jitter_ms: float = 0.0
+    packet_loss: float = 0.0
+    loss_model: str = "bernoulli"
+    burst_length: float = 1.0
+    link_seed: int = 0
+    ego_motion: bool = False
 
     def __post_init__(self):
         tracker.TrackerConfig.preset(self.preset)
@@ -190,6 +208,13 @@ class EnvConfig:
             if value is not None and (isinstance(value, bool) or not isinstance(value, int)
                                       or value < 1):
                 raise ValueError(f"{name} must be None or an integer >= 1, got {value!r}")
+        self.link()  # validated as a LinkConfig
+
+    def link(self) -> LinkConfig:
+        """The link of every CAV after the receiver."""
+        return LinkConfig(latency_ms=self.latency_ms, jitter_ms=self.jitter_ms,
+                          packet_loss=self.packet_loss, loss_model=self.loss_model,
+                          burst_length=self.burst_length)
 
     def tracker_config(self) -> tracker.TrackerConfig:
         """The tracker's configuration (``tracker`` or the preset, with ``dtype`` when given)."""
@@ -204,9 +229,12 @@ class EnvConfig:
 
 
 def env_data(data: TrackData, config: EnvConfig) -> TrackData:
-    """The data as the envs use it: floats in the config's dtype, padded to
+    """The data as the envs use it: delivered over the config's V2V link
+    (:func:`trackenv.sequence.with_link`), floats in the config's dtype, padded to
     ``config.max_detections`` (ValueError naming a frame with more), positional features
     precomputed (:meth:`TrackData.with_features`)."""
+    if not config.link().perfect:
+        data = with_link(data, (config.link(),) * (data.num_cavs - 1), config.link_seed)
     data = data.to(config.torch_dtype)
     if config.max_detections is not None:
         data = data.padded(config.max_detections)
@@ -338,6 +366,10 @@ def observe(data: TrackData, state: TensorDict, *, config: EnvConfig) -> TensorD
     }
     if config.use_bev and data.bev is not None:
         obs["bev"] = _at(data.bev, frame)
+    if data.age is not None:
+        obs["age"] = _at(data.age, frame)
+    if data.receiver_pose is not None:
+        obs["receiver_pose"] = data.receiver_pose.flatten(0, 1).index_select(0, frame)
     return TensorDict(obs, batch_size=[batch])
 
 
@@ -405,6 +437,17 @@ def _check_action(action: torch.Tensor, mask: torch.Tensor) -> None:
                          f"{tuple(action.shape)}")
 
 
+def _ego(data: TrackData, frame: torch.Tensor, config: EnvConfig):
+    """``(B, 5)`` receiver motion into each environment's frame (``config.ego_motion`` and
+    receiver poses), else None. A fresh tracker has no track to move at an episode's start."""
+    if not config.ego_motion or data.receiver_pose is None:
+        return None
+    pose = data.receiver_pose.flatten(0, 1)
+    previous = torch.where((frame % data.receiver_pose.shape[1] == 0), frame, frame - 1)
+    pairs = torch.stack([pose[previous], pose[frame]], 1).reshape(-1, 4).to(torch.float64)
+    return relative_motion(pairs.numpy(), "v2v4real")[1::2]
+
+
 def transition(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: EnvConfig
                ) -> tuple[TensorDict, TensorDict]:
     """Track each environment's current frame with ``action (B, C, D, 10)``; returns ``(state,
@@ -417,7 +460,9 @@ def transition(data: TrackData, state: TensorDict, action: torch.Tensor, *, conf
     s = _residuals(action, mask, config)
     trk, out = tracker.step(state["tracker"], _at(data.boxes, frame), _at(data.score, frame),
                             mask, config.tracker_config(), residuals=s,
-                            extra={"row": _at(data.row, frame)})
+                            extra={"row": _at(data.row, frame)},
+                            age=None if data.age is None else _at(data.age, frame),
+                            ego=_ego(data, frame, config))
     out["emit"] = out["emit"] & active.unsqueeze(-1)
     new_state = TensorDict(seq=state["seq"], start=state["start"], length=state["length"],
                            t=state["t"] + active.to(torch.int64), tracker=trk,
@@ -544,7 +589,8 @@ def rollout_tracks(data: TrackData, *, config: EnvConfig = EnvConfig(),
     for lo in range(0, len(order), size):
         group = order[lo:lo + size]
         results, used = run_batch(data, config.tracker_config(), sequences=group,
-                                  residual_fn=residual_fn, id_offset=ids_used)
+                                  residual_fn=residual_fn, id_offset=ids_used,
+                                  ego=data.receiver_motion() if config.ego_motion else None)
         ids_used += used
         tables.update({data.entries[i].name: tab for i, tab in zip(group, results, strict=True)})
     return tables

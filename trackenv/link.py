@@ -33,8 +33,8 @@ import numpy as np
 from trackenv import ego_motion, geometry
 from trackenv.data.v2v4real import DetectionTable
 
-__all__ = ["LOSS_MODELS", "LinkConfig", "deliver", "deliver_sequences", "link_rng",
-           "message_delays", "message_lost"]
+__all__ = ["LOSS_MODELS", "LinkConfig", "deliver", "deliver_rows", "deliver_sequences",
+           "link_rng", "message_delays", "message_lost"]
 
 LOSS_MODELS = ("bernoulli", "gilbert_elliott")
 _MAX_LATENCY_MS = 60_000.0  # a minute: beyond it every message of a sequence is stale
@@ -150,22 +150,32 @@ def deliver(table: DetectionTable, first: int, num_frames: int, link: LinkConfig
     receiver's frame at its capture into the one at its arrival; without it (V2V4Real) it stays
     where the receiver was when it was captured, as consistent with tracks whose velocities are
     relative to the receiver."""
+    rows, arrive = deliver_rows(table, first, num_frames, link, rng)
+    t = table.frame - first
     if link.perfect:
         return table, np.zeros(len(table), dtype=np.int64)
-    lost = message_lost(link, num_frames, rng)  # draws in this order: losses, then delays
-    delay = message_delays(link, num_frames, rng)
-    t = table.frame - first
-    arrive = t + delay[t]
-    keep = ~lost[t] & (arrive < num_frames)
-    rows = np.flatnonzero(keep)
-    rows = rows[np.lexsort((rows, t[rows], arrive[rows]))]
     out = table.select(rows)
     box3d = out.box3d
     if motion is not None and len(rows):
-        box3d = _to_arrival_frame(box3d, t[rows], arrive[rows], np.asarray(motion))
-    out = DetectionTable(frame=first + arrive[rows], type=out.type, box2d=out.box2d,
+        box3d = _to_arrival_frame(box3d, t[rows], arrive, np.asarray(motion))
+    out = DetectionTable(frame=first + arrive, type=out.type, box2d=out.box2d,
                          score=out.score, box3d=box3d, alpha=out.alpha)
-    return out, (arrive - t)[rows].astype(np.int64)
+    return out, (arrive - t[rows]).astype(np.int64)
+
+
+def deliver_rows(table: DetectionTable, first: int, num_frames: int, link: LinkConfig,
+                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``(rows (M,), arrive (M,))``: the table rows delivered (in :func:`deliver`'s order) and
+    the frame index (from ``first``) each arrives at."""
+    t = table.frame - first
+    if link.perfect:
+        return np.arange(len(table)), t
+    lost = message_lost(link, num_frames, rng)  # draws in this order: losses, then delays
+    delay = message_delays(link, num_frames, rng)
+    arrive = t + delay[t]
+    rows = np.flatnonzero(~lost[t] & (arrive < num_frames))
+    rows = rows[np.lexsort((rows, t[rows], arrive[rows]))]
+    return rows, arrive[rows]
 
 
 def deliver_sequences(sequences, links, seed: int, *, motions=None):

@@ -35,12 +35,14 @@ from trackenv.data.v2v4real import (
     TrackTable,
     load_detection_folders,
 )
+from trackenv.ego_motion import relative_motion
 from trackenv.features import positional_feature
-from trackenv.link import deliver_sequences
+from trackenv.link import deliver_rows, deliver_sequences, link_rng
 
 __all__ = [
     "TYPE_NAMES",
     "track_table",
+    "with_link",
     "existence_rows",
     "covariance_rows",
     "TrackData",
@@ -80,6 +82,8 @@ class TrackData:
     | ``age`` | ``(N, T, C, D)`` int64 or None | frames since capture (:mod:`trackenv.link`) |
     | ``pos``, ``pos_valid`` | ``(N, T, C, D, 18)`` or None | positional features
     (:meth:`with_features`) |
+    | ``receiver_pose`` | ``(N, T, 4)`` or None | the receiver's world pose ``(x, y, z, yaw)``
+    in the box files' axes, where the data has it (synthetic) |
     | ``gt_boxes`` | ``(N, T, G, 7)`` | ground truth, internal order (none: ``G = 1``, masked) |
     | ``gt_mask`` | ``(N, T, G)`` bool | real labels (DontCare rows left out) |
     | ``length`` | ``(N,)`` int64 | frames of each sequence |
@@ -105,6 +109,7 @@ class TrackData:
     age: torch.Tensor | None = None
     pos: torch.Tensor | None = None
     pos_valid: torch.Tensor | None = None
+    receiver_pose: torch.Tensor | None = None
 
     @property
     def num_sequences(self) -> int:
@@ -125,10 +130,22 @@ class TrackData:
     def to(self, dtype: torch.dtype) -> TrackData:
         """The same data with float tensors in ``dtype``."""
         fields = {f: getattr(self, f).to(dtype) for f in ("boxes", "score", "pose", "gt_boxes")}
-        for f in ("bev", "pos"):
+        for f in ("bev", "pos", "receiver_pose"):
             if getattr(self, f) is not None:
                 fields[f] = getattr(self, f).to(dtype)
         return dataclasses.replace(self, **fields)
+
+    def receiver_motion(self) -> np.ndarray | None:
+        """``(N, T, 5)``: the receiver's motion into each frame from the one before
+        (:func:`trackenv.ego_motion.relative_motion`, ``v2v4real`` axes; 0 at frame 0 and after
+        a sequence's end), or None without receiver poses."""
+        if self.receiver_pose is None:
+            return None
+        motion = np.zeros(tuple(self.receiver_pose.shape[:2]) + (5,))
+        for i, n in enumerate(self.length.tolist()):
+            pose = self.receiver_pose[i, :n].to(torch.float64).numpy()
+            motion[i, :n] = relative_motion(pose, "v2v4real")
+        return motion
 
     def with_features(self) -> TrackData:
         """The same data with ``pos``, ``pos_valid`` ``(N, T, C, D, 18)`` computed once
@@ -496,3 +513,48 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
         comm_mb_covariance=communication_cost(per_seq, frames, with_covariance=True),
         ids_used=ids_used,
     )
+
+
+def with_link(data: TrackData, links, seed: int) -> TrackData:
+    """``data`` as the receiver gets it over ``links`` (one :class:`trackenv.link.LinkConfig`
+    per CAV after the receiver; :func:`trackenv.link.deliver_rows`): each CAV's delivered rows
+    in the frames they arrive at, with their ``age``; labels, poses and BEV maps (per delivered
+    row) kept. A delayed box stays in the receiver's frame at its capture (the envs do not
+    compensate ego motion)."""
+    if all(link.perfect for link in links):
+        return data
+    sequences, ages, origin = [], [], []
+    for entry, tables in zip(data.entries, data.tables, strict=True):
+        if len(links) != len(tables) - 1:
+            raise ValueError(f"{len(tables) - 1} CAVs besides the receiver need as many links,"
+                             f" got {len(links)}")
+        got, age, rows, offset = [tables[0]], [np.zeros(len(tables[0]), np.int64)], [], 0
+        rows.append(np.arange(len(tables[0])))
+        for c, (table, link) in enumerate(zip(tables[1:], links, strict=True), start=1):
+            offset += len(tables[c - 1])
+            r, arrive = deliver_rows(table, entry.first, entry.num_frames, link,
+                                     link_rng(seed, entry.name, c))
+            sel = table.select(r)
+            got.append(dataclasses.replace(sel, frame=entry.first + arrive))
+            age.append(arrive - (table.frame[r] - entry.first))
+            rows.append(offset + r)
+        sequences.append((entry, got))
+        ages.append(age)
+        origin.append(np.concatenate(rows))
+    new = pad_detections(sequences, cav_names=data.cav_names, pose=data.pose,
+                         pose_valid=data.pose_valid, ages=ages)
+    return dataclasses.replace(new, gt_boxes=data.gt_boxes, gt_mask=data.gt_mask,
+                               bev=None if data.bev is None else _bev_by_row(data, new, origin))
+
+
+def _bev_by_row(old: TrackData, new: TrackData, origin: list[np.ndarray]) -> torch.Tensor:
+    """The BEV maps of ``new``'s detections, looked up by the original row of each."""
+    out = torch.zeros(new.det_mask.shape + old.bev.shape[4:], dtype=old.bev.dtype)
+    for i, orig in enumerate(origin):
+        valid = old.row[i] >= 0
+        by_row = torch.zeros((int(old.row[i].max()) + 1,) + old.bev.shape[4:],
+                             dtype=old.bev.dtype)
+        by_row[old.row[i][valid]] = old.bev[i][valid]
+        keep = new.row[i] >= 0
+        out[i][keep] = by_row[torch.from_numpy(orig)[new.row[i][keep]]]
+    return out

@@ -69,7 +69,11 @@ def from_scenario(scenario) -> TrackData:
     data = pad_detections(list(zip(entries, [list(s.detections) for s in seqs], strict=True)),
                           labels=[s.labels for s in seqs], cav_names=scenario.cav_names,
                           pose=pose, pose_valid=pose_valid)
-    return dataclasses.replace(data, bev=bev(data.row))
+    receiver = None
+    if all(s.receiver_pose is not None for s in seqs):  # (N, T, 4), the last pose after the end
+        receiver = torch.stack([torch.from_numpy(np.asarray(s.receiver_pose, np.float64))[
+            torch.arange(t_max).clamp_max(s.num_frames - 1)] for s in seqs])
+    return dataclasses.replace(data, bev=bev(data.row), receiver_pose=receiver)
 
 
 @functools.lru_cache(maxsize=4)

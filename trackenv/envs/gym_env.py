@@ -76,6 +76,10 @@ def observation_space(data: core.TrackData, config: core.EnvConfig) -> spaces.Di
     }
     if config.use_bev and data.bev is not None:
         obs["bev"] = spaces.Box(-np.inf, np.inf, (c, d) + tuple(data.bev.shape[4:]), _FLOAT)
+    if data.age is not None:  # a V2V link: frames since each detection was captured
+        obs["age"] = spaces.Box(0, int(data.length.max()), (c, d), np.int64)
+    if data.receiver_pose is not None:
+        obs["receiver_pose"] = spaces.Box(-np.inf, np.inf, (4,), _FLOAT)
     return spaces.Dict(obs)
 
 

@@ -115,6 +115,10 @@ class TrackEnv(EnvBase):
             obs["detection_scored"] = Binary(shape=det, dtype=torch.bool)
         if self.config.use_bev and data.bev is not None:
             obs["bev"] = Unbounded(shape=det + tuple(data.bev.shape[4:]), dtype=dtype)
+        if data.age is not None:  # a V2V link: frames since each detection was captured
+            obs["age"] = Bounded(low=0, high=longest, shape=det, dtype=torch.int64)
+        if data.receiver_pose is not None:
+            obs["receiver_pose"] = Unbounded(shape=lead + (4,), dtype=dtype)
         self.observation_spec = Composite(obs, shape=lead)
         self.action_spec = Bounded(low=-1.0, high=1.0, shape=det + (core.ACTION_DIM,),
                                    dtype=dtype)
