@@ -20,7 +20,7 @@ greedily with the tracks alive before the frame's deaths, ``e = || gt - track ||
 frames): the mean per-frame error of the window's env steps. DMSTrack's objective is instead
 ``sum_{b, t in w} sum_pairs e / sum_{b, t in w} pairs_{b,t}`` (the pairs of the whole window
 weigh equally, so crowded frames weigh more; after the frame's deaths): see
-``docs/notes/supervised.md``. A window without any pair gives no optimiser step.
+``docs/supervised.md``. A window without any pair gives no optimiser step.
 
 Evaluation (held-out AMOTA, the epoch choice) tracks whole sequences through
 :func:`trackenv.core.rollout_tracks` with the deterministic policy
