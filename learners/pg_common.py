@@ -118,6 +118,9 @@ _EPS = 1e-8
 # ----------------------------------------------------------------------------------- configs
 
 
+_LINK_FIELDS = ("latency_ms", "jitter_ms", "packet_loss", "loss_model", "burst_length")
+
+
 @dataclass(frozen=True)
 class PGConfig:
     """One REINFORCE or PPO run.
@@ -134,7 +137,10 @@ class PGConfig:
     and ``minibatch`` (PPO passes over each batch), ``clip_epsilon``, ``entropy_coef``
     (0: no entropy bonus), ``critic_coef``, ``grad_clip``. ``eval_every``: iterations between
     held-out AMOTA evaluations (the best one is kept). ``collector``: ``"local"`` or
-    ``"ray"`` with ``collector_workers`` env workers (:mod:`learners.ray_collect`).
+    ``"ray"`` with ``collector_workers`` env workers (:mod:`learners.ray_collect`). ``link``:
+    the V2V link of the training env and of the held-out evaluation (``EnvConfig``'s
+    ``latency_ms``, ``jitter_ms``, ``packet_loss``, ``loss_model``, ``burst_length``; drawn with
+    ``seed``; empty: a perfect link).
     """
 
     algorithm: str = "ppo"
@@ -173,8 +179,12 @@ class PGConfig:
     progress: bool = True
     collector: str = "local"
     collector_workers: int = 1
+    link: dict = field(default_factory=dict)
 
     def __post_init__(self):
+        unknown = sorted(set(self.link) - set(_LINK_FIELDS))
+        if unknown:
+            raise ValueError(f"link: unknown fields {unknown}; expected some of {_LINK_FIELDS}")
         if self.collector not in COLLECTORS or self.collector_workers < 1 \
                 or self.num_envs % self.collector_workers:
             raise ValueError(f"need collector in {COLLECTORS} and collector_workers >= 1 "
@@ -217,7 +227,8 @@ class PGConfig:
                               action_scale=self.action_scale if action_scale is None
                               else action_scale,
                               detection_reward=self.detection_reward
-                              if self.credit == "detection" else None)
+                              if self.credit == "detection" else None,
+                              link_seed=self.seed, **self.link)
 
 
 # ----------------------------------------------------------------------------------- modules

@@ -146,6 +146,10 @@ def test_subset_and_config_validation(sets):
         PGConfig(detection_reward="tp")
     with pytest.raises(ValueError, match="detection_reward"):
         core.EnvConfig(detection_reward="tp")
+    with pytest.raises(ValueError, match="link: unknown"):
+        PGConfig(link={"latency": 100})
+    env = PGConfig(link={"latency_ms": 200.0, "packet_loss": 0.3}, seed=4).env_config()
+    assert (env.latency_ms, env.packet_loss, env.link_seed) == (200.0, 0.3, 4)
 
 
 def test_cli_rejects_unknown_override(tmp_path, capsys):

@@ -244,3 +244,24 @@ def test_config_rejects_bad_values(kwargs):
 def test_input_width_matches_encoding():
     cfg = CovarianceNetConfig(num_cavs=3)
     assert cfg.vector_dim == POS_DIM * 256 + 3 + 3
+
+
+@pytest.mark.parametrize("use_bev", [False, True])
+def test_an_age_aware_network_reads_the_age_after_the_bev_maps(use_bev):
+    cfg = CovarianceNetConfig(num_cavs=C, use_age=True, use_bev=use_bev, hidden=(16,),
+                              bev_channels=4)
+    assert cfg.in_keys[-1] == "age" and ("bev" in cfg.in_keys) == use_bev
+    net = CovarianceNet(cfg)
+    obs = _obs(bev=cfg.bev if use_bev else None)
+    obs["age"] = torch.zeros(B, C, D, dtype=torch.int64)
+    module = covariance_module(net)
+    assert torch.equal(module(obs.clone())["action"], torch.zeros(B, C, D, 10))  # zero head
+    _randomise_head(net)
+    fresh = module(obs.clone())["action"]
+    obs["age"][:, 1] = 3  # CAV 1's detections three frames old
+    old = module(obs.clone())["action"]
+    mask = obs["det_mask"]
+    assert torch.equal(fresh[:, 0][mask[:, 0]], old[:, 0][mask[:, 0]])
+    assert not torch.equal(fresh[:, 1][mask[:, 1]], old[:, 1][mask[:, 1]])
+    with pytest.raises(ValueError, match="age"):
+        net(*(obs[k] for k in cfg.in_keys[:-1]))

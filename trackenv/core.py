@@ -577,12 +577,15 @@ def rollout_tracks(data: TrackData, *, config: EnvConfig = EnvConfig(),
     as one batch) through the one sequence runner (:func:`trackenv.sequence.run_batch`); the
     results do not depend on the batching. Ids run on across the sequences in the given order,
     as AB3DMOT's global counter numbers them. Runs without gradients; the episode length is each
-    sequence's (``config.window`` unused).
+    sequence's (``config.window`` unused). Data not yet delivered over the config's V2V link
+    is delivered first (:func:`trackenv.sequence.with_link`).
     """
     order = list(range(data.num_sequences)) if sequences is None else list(sequences)
     size = len(order) if batch_size is None else batch_size
     if size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    if data.age is None and not config.link().perfect:  # the env's link, as env_data gives it
+        data = with_link(data, (config.link(),) * (data.num_cavs - 1), config.link_seed)
     residual_fn = None if policy is None else policy_residual_fn(data, policy, config)
     tables: dict[str, TrackTable] = {}
     ids_used = 0

@@ -11,6 +11,7 @@ The network reads the env's observation entries (shapes with any leading batch `
 | ``"cav"`` | ``(..., C, D)`` | int64 | ``use_extra`` (one-hot) |
 | ``"det_mask"`` | ``(..., C, D)`` | bool | always (padded entries give 0) |
 | ``"bev"`` | ``(..., C, D, ch, h, w)`` | float | ``use_bev`` |
+| ``"age"`` | ``(..., C, D)`` | int64 | ``use_age`` (frames since capture over a V2V link) |
 
 and writes ``"action" (..., C, D, 10)`` in ``[-1, 1]``: ``action = tanh(z)`` with ``z`` the
 network's head output, 0 at padded detections. The env turns it into the residual
@@ -72,6 +73,7 @@ _GLOBAL_ONLY[POS_GLOBAL] = True
 CHECKPOINT_FORMAT = "trackenv.covariance_net/1"
 _LOG2 = math.log(2.0)
 _SCALAR = torch.Size()
+_AGE_DIM, _AGE_SCALE = 2, 10.0  # age features (age / 10, age > 0)
 
 
 @dataclass(frozen=True)
@@ -84,7 +86,9 @@ class CovarianceNetConfig:
     ``init_std``: initial ``scale`` of :func:`gaussian_policy`. ``cav_blind``: the network sees
     nothing that names the sending CAV (the positional feature's receiver-frame part
     ``f_global`` only, and of the extra features only the score; BEV maps are not allowed), so
-    every CAV's detection at the same place and score gets the same covariance.
+    every CAV's detection at the same place and score gets the same covariance. ``use_age``:
+    the network also sees each detection's age over a V2V link (``age / 10`` and ``age > 0``;
+    the env's ``age`` observation, :mod:`trackenv.link`).
     """
 
     num_cavs: int = 2
@@ -98,6 +102,7 @@ class CovarianceNetConfig:
     positional: PositionalConfig = field(default_factory=PositionalConfig)
     bev: BevConfig = field(default_factory=BevConfig)
     cav_blind: bool = False
+    use_age: bool = False
 
     def __post_init__(self):
         if self.num_cavs < 1:
@@ -117,7 +122,7 @@ class CovarianceNetConfig:
     def in_keys(self) -> list[str]:
         """Observation keys the network reads, in its ``forward`` order."""
         keys = ["pos", "pos_valid", "score", "cav", "det_mask"]
-        return keys + ["bev"] if self.use_bev else keys
+        return keys + ["bev"] * self.use_bev + ["age"] * self.use_age
 
     @property
     def vector_dim(self) -> int:
@@ -127,7 +132,7 @@ class CovarianceNetConfig:
             n += POS_DIM * self.positional.encoding_dim
         if self.use_extra:
             n += 1 if self.cav_blind else extra_dim(self.num_cavs)
-        return n
+        return n + _AGE_DIM * self.use_age
 
 
 class _Head(nn.Module):
@@ -175,9 +180,12 @@ class CovarianceNet(nn.Module):
         self.heads = nn.ModuleList(_Head(config) for _ in range(n_heads))
         self.log_std = nn.Parameter(torch.full((ACTION_DIM,), math.log(config.init_std)))
 
-    def _vector(self, pos, pos_valid, score, cav) -> torch.Tensor:
+    def _vector(self, pos, pos_valid, score, cav, age=None) -> torch.Tensor:
         cfg = self.config
         parts = []
+        if cfg.use_age:  # (age / 10, age > 0)
+            a = age.to(pos.dtype)
+            parts.append(torch.stack([a / _AGE_SCALE, (a > 0).to(pos.dtype)], -1))
         if cfg.use_positional:
             if cfg.cav_blind:  # f_local and f_l2g read as unknown, for every CAV
                 pos_valid = pos_valid & _GLOBAL_ONLY.to(pos_valid.device)
@@ -191,15 +199,21 @@ class CovarianceNet(nn.Module):
             return pos.new_zeros(pos.shape[:-1] + (0,))
         return torch.cat(parts, dim=-1)
 
-    def forward(self, pos, pos_valid, score, cav, det_mask, bev=None) -> torch.Tensor:
-        """Shapes in the module docstring; ``z (..., C, D, 10)``, 0 where not ``det_mask``."""
+    def forward(self, pos, pos_valid, score, cav, det_mask, *rest) -> torch.Tensor:
+        """Inputs in :attr:`CovarianceNetConfig.in_keys` order (``bev`` if ``use_bev``, then
+        ``age`` if ``use_age``), shapes in the module docstring; ``z (..., C, D, 10)``, 0 where
+        not ``det_mask``."""
         cfg = self.config
+        bev = rest[0] if cfg.use_bev and rest else None
+        age = rest[int(cfg.use_bev)] if cfg.use_age and len(rest) > int(cfg.use_bev) else None
+        if cfg.use_age and age is None:
+            raise ValueError("use_age is True but no 'age' observation was given")
         c, d = det_mask.shape[-2:]
         if c != cfg.num_cavs and not cfg.shared:
             raise ValueError(f"observation has {c} CAVs, the per-CAV network {cfg.num_cavs}")
         if cfg.use_bev and bev is None:
             raise ValueError("use_bev is True but no 'bev' observation was given")
-        vec = self._vector(pos, pos_valid, score, cav)
+        vec = self._vector(pos, pos_valid, score, cav, age)
         lead = det_mask.shape[:-2]
         if cfg.shared:
             flat_bev = bev.reshape((-1,) + bev.shape[-3:]) if cfg.use_bev else None

@@ -519,8 +519,8 @@ def with_link(data: TrackData, links, seed: int) -> TrackData:
     """``data`` as the receiver gets it over ``links`` (one :class:`trackenv.link.LinkConfig`
     per CAV after the receiver; :func:`trackenv.link.deliver_rows`): each CAV's delivered rows
     in the frames they arrive at, with their ``age``; labels, poses and BEV maps (per delivered
-    row) kept. A delayed box stays in the receiver's frame at its capture (the envs do not
-    compensate ego motion)."""
+    row) kept, floats in ``data``'s dtype. A delayed box stays in the receiver's frame at its
+    capture (the envs do not compensate ego motion)."""
     if all(link.perfect for link in links):
         return data
     sequences, ages, origin = [], [], []
@@ -543,8 +543,10 @@ def with_link(data: TrackData, links, seed: int) -> TrackData:
         origin.append(np.concatenate(rows))
     new = pad_detections(sequences, cav_names=data.cav_names, pose=data.pose,
                          pose_valid=data.pose_valid, ages=ages)
-    return dataclasses.replace(new, gt_boxes=data.gt_boxes, gt_mask=data.gt_mask,
-                               bev=None if data.bev is None else _bev_by_row(data, new, origin))
+    new = dataclasses.replace(new, gt_boxes=data.gt_boxes, gt_mask=data.gt_mask,
+                              receiver_pose=data.receiver_pose,
+                              bev=None if data.bev is None else _bev_by_row(data, new, origin))
+    return new.to(data.boxes.dtype)
 
 
 def _bev_by_row(old: TrackData, new: TrackData, origin: list[np.ndarray]) -> torch.Tensor:
