@@ -45,6 +45,7 @@ __all__ = [
     "is_shipped",
     "reseed_iteration",
     "set_fields",
+    "set_item",
     "add_learner_arguments",
     "learner_overrides",
     "rng_state",
@@ -235,9 +236,12 @@ def reseed_iteration(env, seed: int, iteration: int, *, rng: Mapping | None = No
 
 
 def add_learner_arguments(parser, config_class: str) -> None:
-    """The options every learner takes: ``--config``, ``--resume``, ``--out-dir``,
-    ``--no-progress``, ``--ship`` (see :func:`learner_overrides`)."""
+    """The options every learner takes: ``--config``, ``--set``, ``--resume``, ``--out-dir``,
+    ``--no-progress``, ``--ship`` (see :func:`learner_overrides`, :func:`set_fields`)."""
     parser.add_argument("--config", required=True, help=f"YAML file ({config_class})")
+    parser.add_argument("--set", nargs="*", default=(), metavar="KEY=VALUE",
+                        help="override config fields (dotted keys for nested ones, e.g."
+                             " net.hidden=[32]; VALUE read as YAML)")
     parser.add_argument("--resume", action="store_true", help="continue from out_dir/last.pt")
     parser.add_argument("--out-dir", default="", help="override out_dir")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -254,19 +258,33 @@ def learner_overrides(args) -> dict:
     return changes
 
 
+def set_item(fields: dict, item: str) -> None:
+    """Apply one ``--set KEY=VALUE`` to a config's nested field dict: ``KEY`` a field or a
+    dotted path to a nested one (``net.hidden``), ``VALUE`` read as YAML; only the named field
+    changes (the rest of a section is kept)."""
+    key, sep, value = item.partition("=")
+    if not sep or not key:
+        raise ValueError(f"--set needs KEY=VALUE, got {item!r}")
+    node, parts = fields, key.split(".")
+    for part in parts[:-1]:
+        if not isinstance(node.get(part), dict):
+            raise ValueError(f"--set {key}: {part!r} is not a config section")
+        node = node[part]
+    if parts[-1] not in node:
+        raise ValueError(f"--set {key}: no config field {parts[-1]!r}")
+    node[parts[-1]] = yaml.safe_load(value) if value else ""
+
+
 def set_fields(config, items: Sequence[str]):
-    """``config`` (a frozen dataclass) with ``--set KEY=VALUE`` top-level fields replaced
-    (VALUE read as YAML)."""
+    """``config`` (a frozen dataclass) with ``--set KEY=VALUE`` fields replaced
+    (:func:`set_item`: dotted keys reach nested fields)."""
     from trackenv.config import from_dict, to_dict
 
     if not items:
         return config
     fields = to_dict(config)
     for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or key not in fields:
-            raise ValueError(f"--set needs KEY=VALUE with a config field, got {item!r}")
-        fields[key] = yaml.safe_load(value) if value else ""
+        set_item(fields, item)
     return from_dict(type(config), fields, where="--set")
 
 

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
-from learners.common import atomic_write_text, is_shipped, seed_everything
+from learners.common import atomic_write_text, is_shipped, seed_everything, set_fields
 from trackenv.config import load_config
 from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
 from trackenv.existence import FORMAT
@@ -190,11 +190,13 @@ def run(config: ExistenceConfig, *, log=print) -> dict:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True, help="YAML file of ExistenceConfig fields")
+    parser.add_argument("--set", nargs="*", default=(), metavar="KEY=VALUE",
+                        help="override config fields (dotted keys for nested ones)")
     parser.add_argument("--out", default=None, help="checkpoint path (overrides the config)")
     parser.add_argument("--ship", action="store_true",
                         help="allow writing into the shipped checkpoints/ folder")
     args = parser.parse_args(argv)
-    config = load_config(args.config, ExistenceConfig)
+    config = set_fields(load_config(args.config, ExistenceConfig), args.set)
     if args.out is not None:
         config = dataclasses.replace(config, out=args.out)
     if is_shipped(config.out) and not args.ship:

@@ -461,8 +461,6 @@ def main(argv, update: UpdateFn, algorithm: str) -> int:
     add_learner_arguments(parser, "PGConfig")
     parser.add_argument("--iterations", type=int, default=None, help="override iterations")
     parser.add_argument("--init-policy", default=None, help="override init_policy")
-    parser.add_argument("--set", nargs="*", default=(), metavar="KEY=VALUE",
-                        help="override top-level config fields (VALUE read as YAML)")
     args = parser.parse_args(argv)
     try:
         config = set_fields(load_config(args.config, PGConfig), args.set)

@@ -55,6 +55,7 @@ from learners.common import (
     progress,
     resume_checkpoint,
     save_checkpoint,
+    set_fields,
     ship_policy,
 )
 from learners.sets import (
@@ -472,7 +473,8 @@ def main(argv=None) -> int:
                              "on the reported test split, write out_dir/report.json")
     args = parser.parse_args(argv)
     try:
-        config = _override(load_config(args.config, SupervisedConfig), args)
+        config = _override(set_fields(load_config(args.config, SupervisedConfig), args.set),
+                           args)
         torch.set_num_threads(config.threads)
         if args.report is not None:
             rows = report(config, args.report)

@@ -30,7 +30,7 @@ from typing import Any
 import torch
 import yaml
 
-from learners.common import atomic_write_text
+from learners.common import atomic_write_text, set_item
 from trackenv.config import from_dict, to_dict
 from trackenv.metrics import evaluate
 from trackenv.metrics.sweep import COUNT_KEYS, FRACTION_KEYS
@@ -87,19 +87,10 @@ def infer_learner(raw: dict, where: str) -> str:
 
 
 def _apply_set(fields: dict, item: str) -> None:
-    key, sep, value = item.partition("=")
-    if not sep or not key:
-        raise ValueError(f"--set needs KEY=VALUE, got {item!r}")
-    if key.split(".")[0] in SWEEP_OWNED:
-        raise ValueError(f"--set {key}: the sweep sets {', '.join(SWEEP_OWNED)} itself")
-    node, parts = fields, key.split(".")
-    for part in parts[:-1]:
-        if not isinstance(node.get(part), dict):
-            raise ValueError(f"--set {key}: {part!r} is not a config section")
-        node = node[part]
-    if parts[-1] not in node:
-        raise ValueError(f"--set {key}: no config field {parts[-1]!r}")
-    node[parts[-1]] = yaml.safe_load(value) if value else ""
+    if item.partition("=")[0].split(".")[0] in SWEEP_OWNED:
+        raise ValueError(f"--set {item.partition('=')[0]}: the sweep sets"
+                         f" {', '.join(SWEEP_OWNED)} itself")
+    set_item(fields, item)
 
 
 def seed_config(path, sets, seed: int, folder) -> tuple[str, Any]:

@@ -86,3 +86,18 @@ def test_progress_can_be_disabled():
     items = [1, 2, 3]
     assert progress(items, enabled=False) is items
     assert list(progress(items, desc="x")) == items
+
+
+def test_set_reaches_nested_fields_and_keeps_the_rest_of_a_section():
+    from learners.common import set_fields
+    from learners.pg_common import PGConfig
+
+    base = PGConfig()
+    changed = set_fields(base, ["net.hidden=[32]", "lr=0.001", "data.synth_frames=40"])
+    assert changed.net.hidden == (32,) and changed.lr == 0.001
+    assert changed.data.synth_frames == 40
+    assert changed.net.use_bev == base.net.use_bev and changed.net.num_cavs == base.net.num_cavs
+    for bad, match in (("net.nope=1", "no config field"), ("lr.x=1", "not a config section"),
+                       ("lr", "KEY=VALUE")):
+        with pytest.raises(ValueError, match=match):
+            set_fields(base, [bad])
