@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["BevFrame", "Window", "box_corners", "draw", "rgb_array"]
+__all__ = ["BevFrame", "Window", "box_corners", "draw", "finish_axes", "rgb_array"]
 
 CAV_COLOURS = ("tab:blue", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
 _FIGSIZE = (8.0, 4.5)
@@ -72,16 +72,22 @@ def draw(ax, frame: BevFrame) -> None:
         ax.add_patch(Polygon(corners, closed=True, fill=False, edgecolor="tab:red", ls="--",
                              lw=1.4, label="tracks" if k == 0 else None))
         ax.annotate(str(int(tid)), corners.mean(axis=0), color="tab:red", fontsize=7)
-    x_half, z_half = frame.extent
+    finish_axes(ax, frame.extent, frame.title, legend_size=7)
+
+
+def finish_axes(ax, extent, title: str, *, legend_size: int) -> None:
+    """The bird's-eye frame: ``extent = (x_half, z_half)`` metres around the receiver, equal
+    aspect, grid, axis labels, ``title``, and the legend where anything is labelled."""
+    x_half, z_half = extent
     ax.set_xlim(-x_half, x_half)
     ax.set_ylim(-z_half, z_half)
     ax.set_aspect("equal")
     ax.grid(True, lw=0.3)
     ax.set_xlabel("x forward (m)")
     ax.set_ylabel("z left (m)")
-    ax.set_title(frame.title)
+    ax.set_title(title)
     if ax.get_legend_handles_labels()[0]:
-        ax.legend(loc="upper right", fontsize=7)
+        ax.legend(loc="upper right", fontsize=legend_size)
 
 
 def rgb_array(frame: BevFrame) -> np.ndarray:

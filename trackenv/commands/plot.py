@@ -25,7 +25,7 @@ from trackenv.data.v2v4real import (
     read_seqmap,
     read_tracking,
 )
-from trackenv.render import CAV_COLOURS, box_corners
+from trackenv.render import CAV_COLOURS, box_corners, finish_axes
 
 HELP = ("draw one frame (ground truth, detections per CAV, tracks) as a bird's-eye PNG, or a"
         " sequence as a GIF (--video)")
@@ -189,15 +189,8 @@ def _draw_frame(ax, args, tables: _Tables, entry, frame: int) -> None:
         ax.plot([0.0], [0.0], marker="o", ms=8, color=CAV_COLOURS[0])
     if tables.tracks is not None:
         _draw_tracks(ax, Path(args.tracks), tables.tracks, entry.name, frame, args.range)
-    x_half, z_half = args.range
-    ax.set_xlim(-x_half, x_half)
-    ax.set_ylim(-z_half, z_half)
-    ax.set_aspect("equal")
-    ax.grid(True, lw=0.3)
-    ax.set_xlabel("x forward (m)")
-    ax.set_ylabel("z left (m)")
-    ax.set_title(f"{Path(args.data).name} {args.split} sequence {entry.name} frame {frame}")
-    ax.legend(loc="upper right", fontsize=8)
+    finish_axes(ax, args.range, f"{Path(args.data).name} {args.split} sequence {entry.name}"
+                f" frame {frame}", legend_size=8)
 
 
 def _draw_tracks(ax, tracks_dir: Path, tracks: TrackTable, name: str, frame: int,
