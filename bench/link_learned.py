@@ -2,7 +2,8 @@
 
     .venv/bin/python bench/link_learned.py --policy runs/ppo_link_synthetic/best_policy.pt
 
-On the synthetic test seed (``--synth-seed 1000``, 4 sequences: the PG learners' test set),
+On the synthetic test seed (``--synth-seed 1000``, 4 sequences: the PG learners' test set), or
+the V2V4Real ``--split`` under ``--data-root``,
 CAV 1's messages reach the receiver over each ``--links`` setting ``LATENCY_MS/LOSS`` (default
 200/0.3, the issue's bar, and 100/0.1, 300/0.5), drawn with each of ``--link-seeds``; the
 multi-sensor KF tracks them with the constant covariance and with the learned, age-aware one
@@ -13,12 +14,14 @@ both are evaluated under both protocols (AMOTA %, mean over the link seeds, and 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from trackenv import core
 from trackenv.data import synthetic
+from trackenv.data.v2v4real import load_label_folder
 from trackenv.metrics import evaluate
 from trackenv.policy import covariance_module, load_policy
 
@@ -32,20 +35,29 @@ def amota(data, labels, config, policy) -> tuple[float, float]:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--policy", required=True)
+    parser.add_argument("--data-root", default=None,
+                        help="V2V4Real folder (its --split); default: the synthetic test seed")
+    parser.add_argument("--split", default="test")
     parser.add_argument("--synth-seed", type=int, default=1000)
     parser.add_argument("--sequences", type=int, default=4)
     parser.add_argument("--links", nargs="+", default=["200/0.3", "100/0.1", "300/0.5"])
     parser.add_argument("--link-seeds", type=int, nargs="+", default=[0, 1, 2])
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    scen = synthetic.generate(synthetic.SynthConfig.default(sequences=args.sequences),
-                              seed=args.synth_seed, split="test")
-    data, labels = core.from_scenario(scen), dict(scen.labels)
+    if args.data_root is not None:
+        data = core.load_v2v4real(args.data_root, split=args.split)
+        labels = load_label_folder(Path(args.data_root) / "labels" / args.split,
+                                   list(data.entries))
+        where = f"V2V4Real {args.split}"
+    else:
+        scen = synthetic.generate(synthetic.SynthConfig.default(sequences=args.sequences),
+                                  seed=args.synth_seed, split="test")
+        data, labels = core.from_scenario(scen), dict(scen.labels)
+        where = f"synthetic test seed {args.synth_seed}, {args.sequences} sequences"
     net = load_policy(args.policy).eval()
     scale = float(torch.load(args.policy, weights_only=True).get("action_scale", 2.0))
     policy = covariance_module(net)
-    print(f"synthetic test seed {args.synth_seed}, {args.sequences} sequences; policy"
-          f" {args.policy}")
+    print(f"{where}; policy {args.policy}")
     print("| latency ms / loss | constant ref | strict | learned ref | strict | per link seed"
           " (constant -> learned, ref / strict) |")
     print("|---|---|---|---|---|---|")
