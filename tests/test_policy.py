@@ -263,5 +263,6 @@ def test_an_age_aware_network_reads_the_age_after_the_bev_maps(use_bev):
     mask = obs["det_mask"]
     assert torch.equal(fresh[:, 0][mask[:, 0]], old[:, 0][mask[:, 0]])
     assert not torch.equal(fresh[:, 1][mask[:, 1]], old[:, 1][mask[:, 1]])
-    with pytest.raises(ValueError, match="age"):
-        net(*(obs[k] for k in cfg.in_keys[:-1]))
+    obs["age"].zero_()  # without a link there is no age: every detection fresh
+    assert torch.equal(net(*(obs[k] for k in cfg.in_keys[:-1])),
+                       net(*(obs[k] for k in cfg.in_keys)))

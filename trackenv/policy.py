@@ -201,13 +201,13 @@ class CovarianceNet(nn.Module):
 
     def forward(self, pos, pos_valid, score, cav, det_mask, *rest) -> torch.Tensor:
         """Inputs in :attr:`CovarianceNetConfig.in_keys` order (``bev`` if ``use_bev``, then
-        ``age`` if ``use_age``), shapes in the module docstring; ``z (..., C, D, 10)``, 0 where
-        not ``det_mask``."""
+        ``age`` if ``use_age``; absent or None: 0, data without a link), shapes in the module
+        docstring; ``z (..., C, D, 10)``, 0 where not ``det_mask``."""
         cfg = self.config
         bev = rest[0] if cfg.use_bev and rest else None
         age = rest[int(cfg.use_bev)] if cfg.use_age and len(rest) > int(cfg.use_bev) else None
-        if cfg.use_age and age is None:
-            raise ValueError("use_age is True but no 'age' observation was given")
+        if cfg.use_age and age is None:  # no link (no age observation): every detection fresh
+            age = torch.zeros(det_mask.shape, dtype=torch.int64, device=det_mask.device)
         c, d = det_mask.shape[-2:]
         if c != cfg.num_cavs and not cfg.shared:
             raise ValueError(f"observation has {c} CAVs, the per-CAV network {cfg.num_cavs}")
