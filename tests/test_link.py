@@ -212,3 +212,23 @@ def test_the_envs_observe_each_detections_age_over_a_link():
     td = torchrl_env.rollout(3)
     age = td["age"][td["det_mask"]]
     assert set(age.unique().tolist()) <= {0, 1} and (age == 1).any()
+
+
+def test_the_shipped_age_aware_covariance_beats_the_constant_one_over_a_bad_link():
+    """Issue 18's bar: at 200 ms / 30 % loss on the synthetic test seed, the covariance PPO
+    learned with the link on (configs/ppo_link_synthetic.yaml) beats the constant one."""
+    from trackenv.data import synthetic
+    from trackenv.metrics import evaluate
+    from trackenv.policy import covariance_module, load_policy
+
+    scen = synthetic.generate(synthetic.SynthConfig.default(sequences=4), seed=1000,
+                              split="test")
+    config = core.EnvConfig(latency_ms=200, packet_loss=0.3, link_seed=0)
+    data = core.from_scenario(scen).to(config.torch_dtype)
+    policy = covariance_module(load_policy("checkpoints/synthetic_link_ppo.pt").eval())
+    amota = {}
+    for name, actor in (("constant", None), ("learned", policy)):
+        tables = core.rollout_tracks(data, config=config, policy=actor)
+        amota[name] = [evaluate(tables, dict(scen.labels), list(scen.seqmap), protocol=p)["AMOTA"]
+                       for p in ("reference", "strict")]
+    assert amota["learned"][0] > amota["constant"][0] and amota["learned"][1] > amota["constant"][1]
