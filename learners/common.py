@@ -268,10 +268,10 @@ def set_item(fields: dict, item: str) -> None:
     node, parts = fields, key.split(".")
     for part in parts[:-1]:
         if not isinstance(node.get(part), dict):
-            raise ValueError(f"--set {key}: {part!r} is not a config section")
+            raise ValueError(f"--set {item}: {part!r} is not a config section")
         node = node[part]
     if parts[-1] not in node:
-        raise ValueError(f"--set {key}: no config field {parts[-1]!r}")
+        raise ValueError(f"--set {item}: no config field {parts[-1]!r}")
     node[parts[-1]] = yaml.safe_load(value) if value else ""
 
 
