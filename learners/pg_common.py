@@ -441,7 +441,8 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
                                    "config": to_dict(config)}, identity=identity,
                             settings=settings)
             plot_learning_curve(runlog.records, out / "curve.png", x="iteration",
-                                panels=(("mean_reward",), ("val_amota",), ("std",)),
+                                panels=(("mean_reward",), ("val_amota",), ("std",))
+                            + ((("kl_approx", "clip_fraction"),) if "kl_approx" in rec else ()),
                                 title=f"{config.algorithm} ({config.data.source})")
             log(f"iteration {i}: reward {rec['mean_reward']:.4f}, std {rec['std']:.3f}"
                 + (f", val AMOTA {rec['val_amota']:.4f}" if "val_amota" in rec else ""))
