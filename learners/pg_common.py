@@ -402,7 +402,7 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
         best = {"iteration": 0, "amota": float(m["AMOTA"])}
         save_pg_policy(out / "best_policy.pt", net, action_scale=action_scale,
                        extra={"iteration": 0})
-        log(f"iteration 0 (initial policy): val AMOTA {m['AMOTA']:.4f}")
+        log(f"iteration 0 (initial policy): val AMOTA {100 * m['AMOTA']:.2f} %")
     remaining = n_iter - first + 1
     if remaining > 0:
         collector, env = make_collector(config, actor, train_data, env_cfg, first=first,
@@ -445,7 +445,7 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
                             + ((("kl_approx", "clip_fraction"),) if "kl_approx" in rec else ()),
                                 title=f"{config.algorithm} ({config.data.source})")
             log(f"iteration {i}: reward {rec['mean_reward']:.4f}, std {rec['std']:.3f}"
-                + (f", val AMOTA {rec['val_amota']:.4f}" if "val_amota" in rec else ""))
+                + (f", val AMOTA {100 * rec['val_amota']:.2f} %" if "val_amota" in rec else ""))
             next(it, None)
             reseed_iteration(env, config.seed, i + 1)
         collector.shutdown()
@@ -475,6 +475,6 @@ def main(argv, update: UpdateFn, algorithm: str) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(f"best iteration {summary['best']['iteration']}: val AMOTA "
-          f"{summary['best']['amota']:.4f}; {summary['env_steps']} env steps, "
+          f"{100 * summary['best']['amota']:.2f} %; {summary['env_steps']} env steps, "
           f"{summary['wall']:.0f} s; outputs in {summary['out_dir']}")
     return 0

@@ -327,8 +327,8 @@ def _first_record(val, env, config: SupervisedConfig, out: Path, net, log) -> tu
     if metrics:
         best = {"epoch": 0, "score": _score(metrics, config.select), "metrics": metrics}
         save_policy_file(out / "best_policy.pt", net, action_scale=config.action_scale)
-    log(f"epoch 0 (constant covariance): val AMOTA {rec['val_amota']:.4f}, recall "
-        f"{rec['val_recall']:.4f}")
+    log(f"epoch 0 (constant covariance): val AMOTA {100 * rec['val_amota']:.2f} %, recall "
+        f"{100 * rec['val_recall']:.2f} %")
     return rec, best
 
 
@@ -414,8 +414,9 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
                             panels=(("train_loss",), ("val_amota",), ("val_recall",)),
                             title=f"supervised covariance ({config.data.source})")
         log(f"epoch {epoch}: loss {stats['train_loss']:.4f} ({stats['seconds']:.0f} s, "
-            f"{stats['updates']} steps), val AMOTA {rec.get('val_amota', float('nan')):.4f}, "
-            f"recall {rec.get('val_recall', float('nan')):.4f} (best epoch {best['epoch']})")
+            f"{stats['updates']} steps), val AMOTA {100 * rec.get('val_amota', float('nan')):.2f}"
+            f" %, recall {100 * rec.get('val_recall', float('nan')):.2f} % (best epoch"
+            f" {best['epoch']})")
     ship_policy(out / "best_policy.pt", config.checkpoint, ship=ship, log=log)
     return {"best_epoch": best["epoch"], "best_val": best["metrics"], "out_dir": str(out),
             "history": runlog.records}
@@ -488,7 +489,8 @@ def main(argv=None) -> int:
         return 2
     val = summary["best_val"]
     print(f"best epoch {summary['best_epoch']}: val AMOTA "
-          f"{val.get('AMOTA', float('nan')):.4f}, recall {val.get('Recall', float('nan')):.4f};"
+          f"{100 * val.get('AMOTA', float('nan')):.2f} %, recall"
+          f" {100 * val.get('Recall', float('nan')):.2f} %;"
           f" outputs in {summary['out_dir']}")
     return 0
 
