@@ -28,10 +28,9 @@ from pathlib import Path
 from typing import Any
 
 import torch
-import yaml
 
 from learners.common import atomic_write_text, set_item
-from trackenv.config import from_dict, to_dict
+from trackenv.config import from_dict, read_mapping, to_dict
 from trackenv.metrics import evaluate
 from trackenv.metrics.sweep import COUNT_KEYS, FRACTION_KEYS
 
@@ -49,19 +48,6 @@ def _schemas() -> dict[str, type]:
     from learners.supervised import SupervisedConfig
 
     return {"pg": PGConfig, "supervised": SupervisedConfig, "existence": ExistenceConfig}
-
-
-def _read(path) -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{path}: config file not found")
-    try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
-    except yaml.YAMLError as exc:
-        raise ValueError(f"{path}: not valid YAML ({exc})".replace("\n", " ")) from None
-    if not isinstance(raw, dict):
-        raise ValueError(f"{path}: expected a mapping at the top level")
-    return raw
 
 
 def infer_learner(raw: dict, where: str) -> str:
@@ -95,7 +81,7 @@ def _apply_set(fields: dict, item: str) -> None:
 
 def seed_config(path, sets, seed: int, folder) -> tuple[str, Any]:
     """``(learner, config)`` of seed ``seed`` writing into ``folder`` (module docstring)."""
-    raw = _read(path)
+    raw = read_mapping(path)
     learner = infer_learner(raw, str(path))
     cls = _schemas()["pg" if learner in ("ppo", "reinforce") else learner]
     fields = to_dict(from_dict(cls, raw, where=str(path)))

@@ -19,7 +19,7 @@ import yaml
 
 T = TypeVar("T")
 
-__all__ = ["load_config", "from_dict", "to_dict", "save_config"]
+__all__ = ["load_config", "read_mapping", "from_dict", "to_dict", "save_config"]
 
 
 def _is_dataclass_type(tp: Any) -> bool:
@@ -89,8 +89,8 @@ def from_dict(cls: type[T], data: dict, *, where: str = "config") -> T:
         raise ValueError(f"{where}: {exc}") from None
 
 
-def load_config(path, cls: type[T]) -> T:
-    """Read the YAML file ``path`` into ``cls``; errors name the file and the key."""
+def read_mapping(path) -> dict:
+    """The top-level mapping of the YAML file ``path``; errors name the file."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: config file not found")
@@ -100,7 +100,12 @@ def load_config(path, cls: type[T]) -> T:
         raise ValueError(f"{path}: not valid YAML ({exc})".replace("\n", " ")) from None
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
-    return from_dict(cls, data, where=str(path))
+    return data
+
+
+def load_config(path, cls: type[T]) -> T:
+    """Read the YAML file ``path`` into ``cls``; errors name the file and the key."""
+    return from_dict(cls, read_mapping(path), where=str(path))
 
 
 def to_dict(obj: Any) -> Any:
