@@ -3,7 +3,7 @@
 # checkpoints/v2v4real_supervised.pt: this config (epochs 12, stopped after 6 for time),
 # epoch 6 chosen by validation recall (0.8583; constant covariance 0.8543). It was trained by
 # the learner's former own tracker copy; the env's rollout now used for evaluation gives the
-# same validation metrics for it (docs/notes/supervised.md).
+# same validation metrics for it (docs/supervised.md).
 data:
   source: v2v4real
   root: ../shared/data/v2v4real  # detections/pointpillars/<split>/{ego,1}, labels/<split>
