@@ -232,3 +232,26 @@ def test_the_shipped_age_aware_covariance_beats_the_constant_one_over_a_bad_link
         amota[name] = [evaluate(tables, dict(scen.labels), list(scen.seqmap), protocol=p)["AMOTA"]
                        for p in ("reference", "strict")]
     assert amota["learned"][0] > amota["constant"][0] and amota["learned"][1] > amota["constant"][1]
+
+
+def test_env_data_over_a_link_keeps_each_delivered_detections_bev_map_and_labels():
+    data = core.default_data()
+    linked = sequence.with_link(data, (LinkConfig(latency_ms=200, packet_loss=0.3),), seed=5)
+    assert torch.equal(linked.gt_boxes, data.gt_boxes) and linked.age is not None
+    for i in range(data.num_sequences):
+        old_rows = {int(r): k for k, r in enumerate(data.row[i].reshape(-1)) if r >= 0}
+        flat_old = data.bev[i].reshape((-1,) + data.bev.shape[4:])
+        tables = data.tables[i]
+        offsets = np.cumsum([0] + [len(t) for t in tables[:-1]])
+        got = linked.tables[i]
+        new_offsets = np.cumsum([0] + [len(t) for t in got[:-1]])
+        valid = linked.row[i] >= 0
+        for pos in np.flatnonzero(valid.reshape(-1).numpy())[:200]:
+            new_row = int(linked.row[i].reshape(-1)[pos])
+            c = int(np.searchsorted(new_offsets, new_row, side="right") - 1)
+            box = got[c].box3d[new_row - new_offsets[c]]
+            same = np.flatnonzero((tables[c].box3d == box).all(1))  # the original row
+            assert len(same) >= 1
+            old = old_rows[int(offsets[c] + same[0])]
+            assert torch.equal(linked.bev[i].reshape((-1,) + data.bev.shape[4:])[pos],
+                               flat_old[old])
