@@ -33,8 +33,8 @@ import numpy as np
 from trackenv import ego_motion, geometry
 from trackenv.data.v2v4real import DetectionTable
 
-__all__ = ["LOSS_MODELS", "LinkConfig", "deliver", "deliver_rows", "deliver_sequences",
-           "link_rng", "message_delays", "message_lost"]
+__all__ = ["LOSS_MODELS", "LinkConfig", "deliver", "deliver_sequences", "link_rng",
+           "message_delays", "message_lost"]
 
 LOSS_MODELS = ("bernoulli", "gilbert_elliott")
 _MAX_LATENCY_MS = 60_000.0  # a minute: beyond it every message of a sequence is stale
@@ -150,51 +150,53 @@ def deliver(table: DetectionTable, first: int, num_frames: int, link: LinkConfig
     receiver's frame at its capture into the one at its arrival; without it (V2V4Real) it stays
     where the receiver was when it was captured, as consistent with tracks whose velocities are
     relative to the receiver."""
-    rows, arrive = deliver_rows(table, first, num_frames, link, rng)
-    t = table.frame - first
-    if link.perfect:
-        return table, np.zeros(len(table), dtype=np.int64)
-    out = table.select(rows)
-    box3d = out.box3d
-    if motion is not None and len(rows):
-        box3d = _to_arrival_frame(box3d, t[rows], arrive, np.asarray(motion))
-    out = DetectionTable(frame=first + arrive, type=out.type, box2d=out.box2d,
-                         score=out.score, box3d=box3d, alpha=out.alpha)
-    return out, (arrive - t[rows]).astype(np.int64)
+    delivered, age, _ = _deliver(table, first, num_frames, link, rng, motion)
+    return delivered, age
 
 
-def deliver_rows(table: DetectionTable, first: int, num_frames: int, link: LinkConfig,
-                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """``(rows (M,), arrive (M,))``: the table rows delivered (in :func:`deliver`'s order) and
-    the frame index (from ``first``) each arrives at."""
-    t = table.frame - first
+def _deliver(table: DetectionTable, first: int, num_frames: int, link: LinkConfig,
+             rng: np.random.Generator, motion) -> tuple[DetectionTable, np.ndarray, np.ndarray]:
+    """:func:`deliver` and the table rows ``(M,)`` it delivered, in its order."""
     if link.perfect:
-        return np.arange(len(table)), t
+        return table, np.zeros(len(table), dtype=np.int64), np.arange(len(table))
+    t = table.frame - first
     lost = message_lost(link, num_frames, rng)  # draws in this order: losses, then delays
     delay = message_delays(link, num_frames, rng)
     arrive = t + delay[t]
     rows = np.flatnonzero(~lost[t] & (arrive < num_frames))
     rows = rows[np.lexsort((rows, t[rows], arrive[rows]))]
-    return rows, arrive[rows]
+    out = table.select(rows)
+    box3d = out.box3d
+    if motion is not None and len(rows):
+        box3d = _to_arrival_frame(box3d, t[rows], arrive[rows], np.asarray(motion))
+    out = DetectionTable(frame=first + arrive[rows], type=out.type, box2d=out.box2d,
+                         score=out.score, box3d=box3d, alpha=out.alpha)
+    return out, (arrive - t)[rows].astype(np.int64), rows
 
 
-def deliver_sequences(sequences, links, seed: int, *, motions=None):
+def deliver_sequences(sequences, links, seed: int, *, motions=None, with_rows: bool = False):
     """``[(entry, [table_cav0, table_cav1, ...]), ...]`` as the receiver gets them over
     ``links`` (one :class:`LinkConfig` per CAV after the receiver; CAV 0 has no link); returns
-    ``(sequences, ages)`` for :func:`trackenv.sequence.pad_detections`. ``motions``: optional
-    receiver motion ``(T, 5)`` per sequence (:func:`deliver`)."""
-    out, ages = [], []
+    ``(sequences, ages)`` for :func:`trackenv.sequence.pad_detections`, and with ``with_rows``
+    also, per sequence, each delivered row's index ``(M,)`` into its original CAV tables
+    concatenated in CAV order. ``motions``: optional receiver motion ``(T, 5)`` per sequence
+    (:func:`deliver`)."""
+    out, ages, origin = [], [], []
     for i, (entry, tables) in enumerate(sequences):
         if len(links) != len(tables) - 1:
             raise ValueError(f"{len(tables) - 1} CAVs besides the receiver need as many links,"
                              f" got {len(links)}")
         got, age = [tables[0]], [np.zeros(len(tables[0]), dtype=np.int64)]
+        rows, offset = [np.arange(len(tables[0]))], len(tables[0])
         for c, (table, link) in enumerate(zip(tables[1:], links, strict=True), start=1):
-            table, a = deliver(table, entry.first, entry.num_frames, link,
-                               link_rng(seed, entry.name, c),
-                               motion=None if motions is None else motions[i])
-            got.append(table)
+            delivered, a, r = _deliver(table, entry.first, entry.num_frames, link,
+                                       link_rng(seed, entry.name, c),
+                                       None if motions is None else motions[i])
+            got.append(delivered)
             age.append(a)
+            rows.append(offset + r)
+            offset += len(table)
         out.append((entry, got))
         ages.append(age)
-    return out, ages
+        origin.append(np.concatenate(rows))
+    return (out, ages, origin) if with_rows else (out, ages)

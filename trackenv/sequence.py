@@ -37,7 +37,7 @@ from trackenv.data.v2v4real import (
 )
 from trackenv.ego_motion import relative_motion
 from trackenv.features import positional_feature
-from trackenv.link import deliver_rows, deliver_sequences, link_rng
+from trackenv.link import deliver_sequences
 
 __all__ = [
     "TYPE_NAMES",
@@ -517,30 +517,14 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
 
 def with_link(data: TrackData, links, seed: int) -> TrackData:
     """``data`` as the receiver gets it over ``links`` (one :class:`trackenv.link.LinkConfig`
-    per CAV after the receiver; :func:`trackenv.link.deliver_rows`): each CAV's delivered rows
+    per CAV after the receiver; :func:`trackenv.link.deliver_sequences`): each CAV's delivered rows
     in the frames they arrive at, with their ``age``; labels, poses and BEV maps (per delivered
     row) kept, floats in ``data``'s dtype. A delayed box stays in the receiver's frame at its
     capture (the envs do not compensate ego motion)."""
     if all(link.perfect for link in links):
         return data
-    sequences, ages, origin = [], [], []
-    for entry, tables in zip(data.entries, data.tables, strict=True):
-        if len(links) != len(tables) - 1:
-            raise ValueError(f"{len(tables) - 1} CAVs besides the receiver need as many links,"
-                             f" got {len(links)}")
-        got, age, rows, offset = [tables[0]], [np.zeros(len(tables[0]), np.int64)], [], 0
-        rows.append(np.arange(len(tables[0])))
-        for c, (table, link) in enumerate(zip(tables[1:], links, strict=True), start=1):
-            offset += len(tables[c - 1])
-            r, arrive = deliver_rows(table, entry.first, entry.num_frames, link,
-                                     link_rng(seed, entry.name, c))
-            sel = table.select(r)
-            got.append(dataclasses.replace(sel, frame=entry.first + arrive))
-            age.append(arrive - (table.frame[r] - entry.first))
-            rows.append(offset + r)
-        sequences.append((entry, got))
-        ages.append(age)
-        origin.append(np.concatenate(rows))
+    sequences, ages, origin = deliver_sequences(list(zip(data.entries, data.tables, strict=True)),
+                                                links, seed, with_rows=True)
     new = pad_detections(sequences, cav_names=data.cav_names, pose=data.pose,
                          pose_valid=data.pose_valid, ages=ages)
     new = dataclasses.replace(new, gt_boxes=data.gt_boxes, gt_mask=data.gt_mask,
