@@ -31,7 +31,8 @@ from scipy.spatial import cKDTree
 
 from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
 from trackenv.metrics import evaluate
-from trackenv.sequence import pad_detections, run_batch
+from trackenv.padded import pad_detections
+from trackenv.sequence import run_batch
 from trackenv.tracker import TrackerConfig
 
 REPO = Path(__file__).resolve().parents[1]

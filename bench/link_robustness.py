@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from trackenv import link, sequence
+from trackenv import link, padded, sequence
 from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
 from trackenv.ego_motion import relative_motion
 from trackenv.metrics import evaluate
@@ -52,7 +52,7 @@ def synthetic(seed: int, sequences: int):
 
 
 def amota(seqmap, labels, sequences, ages, config, ego=None) -> tuple[float, float]:
-    data = sequence.pad_detections(sequences, ages=ages)
+    data = padded.pad_detections(sequences, ages=ages)
     tables, _ = sequence.run_batch(data, config, ego=ego)
     tracks = {e.name: t for e, t in zip(seqmap, tables, strict=True)}
     return tuple(100 * evaluate(tracks, labels, seqmap, protocol=p)["AMOTA"]

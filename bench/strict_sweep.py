@@ -17,7 +17,8 @@ from pathlib import Path
 from trackenv.commands.track import policy_residual_fn
 from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
 from trackenv.metrics import evaluate
-from trackenv.sequence import pad_detections, run_batch
+from trackenv.padded import pad_detections
+from trackenv.sequence import run_batch
 from trackenv.tracker import TrackerConfig
 
 DEFAULT_DATA = Path("/work/shared/data/v2v4real")

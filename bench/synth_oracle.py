@@ -17,7 +17,8 @@ import numpy as np
 
 from trackenv.data.synthetic import SynthConfig, generate, oracle_residual_fn
 from trackenv.metrics import evaluate
-from trackenv.sequence import pad_detections, run_batch
+from trackenv.padded import pad_detections
+from trackenv.sequence import run_batch
 from trackenv.tracker import TrackerConfig
 
 

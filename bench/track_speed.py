@@ -26,7 +26,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from trackenv import sequence
+from trackenv import padded, sequence
 from trackenv.commands.track import track_to_folder
 from trackenv.data.v2v4real import load_detection_folders, read_seqmap
 from trackenv.tracker import TrackerConfig
@@ -58,8 +58,8 @@ def bench(data: Path, preset: str, repeat: int) -> None:
     frames = sum(e.num_frames for e in seqmap)
     loaded = load_detection_folders(folders, seqmap)
     sequences = [(e, loaded[e.name]) for e in seqmap]
-    singles = [sequence.pad_detections([s]) for s in sequences]
-    together = sequence.pad_detections(sequences)
+    singles = [padded.pad_detections([s]) for s in sequences]
+    together = padded.pad_detections(sequences)
     print(f"{preset}: {len(seqmap)} sequences, {frames} frames, {len(folders)} CAV(s)")
 
     def one_at_a_time():

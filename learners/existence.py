@@ -34,7 +34,8 @@ from trackenv.data.v2v4real import load_detection_folders, load_label_folder, re
 from trackenv.existence import FORMAT
 from trackenv.metrics import evaluate
 from trackenv.metrics.iou import iou_3d_matrix
-from trackenv.sequence import existence_rows, pad_detections, run_batch
+from trackenv.padded import pad_detections
+from trackenv.sequence import existence_rows, run_batch
 from trackenv.tracker import EXISTENCE_FEATURES, TrackerConfig, existence_probability
 
 __all__ = ["ExistenceConfig", "tp_labels", "fit_existence", "main"]

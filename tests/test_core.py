@@ -11,8 +11,9 @@ import torch
 from trackenv import core, tracker
 from trackenv.data import synthetic
 from trackenv.data.v2v4real import write_tracking
+from trackenv.padded import pad_detections
 from trackenv.policy import CovarianceNet, covariance_module
-from trackenv.sequence import pad_detections, run_batch
+from trackenv.sequence import run_batch
 
 REFERENCE = "multisensor_constant_cov"  # the dmstrack preset, constant covariance (AMOTA 0.418)
 

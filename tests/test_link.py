@@ -8,7 +8,7 @@ import pytest
 import torch
 from scenes import moving_cars
 
-from trackenv import cli, core, link, sequence, tracker
+from trackenv import cli, core, link, padded, sequence, tracker
 from trackenv.data.v2v4real import SeqMapEntry, write_detections, write_seqmap
 from trackenv.ego_motion import relative_motion
 from trackenv.link import LinkConfig
@@ -236,7 +236,7 @@ def test_the_shipped_age_aware_covariance_beats_the_constant_one_over_a_bad_link
 
 def test_env_data_over_a_link_keeps_each_delivered_detections_bev_map_and_labels():
     data = core.default_data()
-    linked = sequence.with_link(data, (LinkConfig(latency_ms=200, packet_loss=0.3),), seed=5)
+    linked = padded.with_link(data, (LinkConfig(latency_ms=200, packet_loss=0.3),), seed=5)
     assert torch.equal(linked.gt_boxes, data.gt_boxes) and linked.age is not None
     for i in range(data.num_sequences):
         old_rows = {int(r): k for k, r in enumerate(data.row[i].reshape(-1)) if r >= 0}

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from trackenv import sequence, tracker
+from trackenv import padded, sequence, tracker
 from trackenv.data.v2v4real import DetectionTable, SeqMapEntry, read_seqmap, read_tracking
 from trackenv.tracker import TrackerConfig
 
@@ -173,10 +173,10 @@ def test_batched_equals_one_at_a_time_and_small_capacity_equals_large(preset):
     seqs = [(SeqMapEntry(f"{i:04d}", 0, n - 1), _random_tables(rng, n, n_cav))
             for i, n in enumerate([30, 12, 21])]
     cfg = TrackerConfig.preset(preset)
-    batched, used = sequence.run_batch(sequence.pad_detections(seqs), cfg)
+    batched, used = sequence.run_batch(padded.pad_detections(seqs), cfg)
     offset = 0
     for (entry, tables), together in zip(seqs, batched, strict=True):
-        alone, n_ids = sequence.run_batch(sequence.pad_detections([(entry, tables)]), cfg,
+        alone, n_ids = sequence.run_batch(padded.pad_detections([(entry, tables)]), cfg,
                                           id_offset=offset)
         offset += n_ids
         for field in ("frame", "track_id", "box3d", "score", "alpha", "box2d"):
@@ -185,7 +185,7 @@ def test_batched_equals_one_at_a_time_and_small_capacity_equals_large(preset):
         assert len(together) > 20
         assert set(together.frame.tolist()) <= set(range(entry.first, entry.last + 1))
     assert used == offset
-    tiny, _ = sequence.run_batch(sequence.pad_detections(seqs), cfg.replace(capacity=1))
+    tiny, _ = sequence.run_batch(padded.pad_detections(seqs), cfg.replace(capacity=1))
     for a, b in zip(tiny, batched, strict=True):
         np.testing.assert_array_equal(a.track_id, b.track_id)
         np.testing.assert_array_equal(a.box3d, b.box3d)

@@ -74,10 +74,10 @@ from tensordict import TensorDict
 
 from trackenv import tracker
 from trackenv.data.v2v4real import TrackTable
-from trackenv.ego_motion import relative_motion
 from trackenv.features import positional_feature
 from trackenv.link import LinkConfig
-from trackenv.sequence import TrackData, run_batch, with_link
+from trackenv.padded import TrackData, with_link
+from trackenv.sequence import run_batch
 from trackenv.trackdata import default_data, from_scenario, load_data, load_v2v4real
 
 __all__ = [
@@ -230,7 +230,7 @@ class EnvConfig:
 
 def env_data(data: TrackData, config: EnvConfig) -> TrackData:
     """The data as the envs use it: delivered over the config's V2V link
-    (:func:`trackenv.sequence.with_link`), floats in the config's dtype, padded to
+    (:func:`trackenv.padded.with_link`), floats in the config's dtype, padded to
     ``config.max_detections`` (ValueError naming a frame with more), positional features
     precomputed (:meth:`TrackData.with_features`)."""
     if not config.link().perfect:
@@ -440,12 +440,9 @@ def _check_action(action: torch.Tensor, mask: torch.Tensor) -> None:
 def _ego(data: TrackData, frame: torch.Tensor, config: EnvConfig):
     """``(B, 5)`` receiver motion into each environment's frame (``config.ego_motion`` and
     receiver poses), else None. A fresh tracker has no track to move at an episode's start."""
-    if not config.ego_motion or data.receiver_pose is None:
+    if not config.ego_motion or data.receiver_motion is None:
         return None
-    pose = data.receiver_pose.flatten(0, 1)
-    previous = torch.where((frame % data.receiver_pose.shape[1] == 0), frame, frame - 1)
-    pairs = torch.stack([pose[previous], pose[frame]], 1).reshape(-1, 4).to(torch.float64)
-    return relative_motion(pairs.numpy(), "v2v4real")[1::2]
+    return _at(data.receiver_motion, frame).numpy()
 
 
 def transition(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: EnvConfig
@@ -578,7 +575,7 @@ def rollout_tracks(data: TrackData, *, config: EnvConfig = EnvConfig(),
     results do not depend on the batching. Ids run on across the sequences in the given order,
     as AB3DMOT's global counter numbers them. Runs without gradients; the episode length is each
     sequence's (``config.window`` unused). Data not yet delivered over the config's V2V link
-    is delivered first (:func:`trackenv.sequence.with_link`).
+    is delivered first (:func:`trackenv.padded.with_link`).
     """
     order = list(range(data.num_sequences)) if sequences is None else list(sequences)
     size = len(order) if batch_size is None else batch_size
@@ -593,7 +590,9 @@ def rollout_tracks(data: TrackData, *, config: EnvConfig = EnvConfig(),
         group = order[lo:lo + size]
         results, used = run_batch(data, config.tracker_config(), sequences=group,
                                   residual_fn=residual_fn, id_offset=ids_used,
-                                  ego=data.receiver_motion() if config.ego_motion else None)
+                                  ego=data.receiver_motion.numpy()
+                                  if config.ego_motion and data.receiver_motion is not None
+                                  else None)
         ids_used += used
         tables.update({data.entries[i].name: tab for i, tab in zip(group, results, strict=True)})
     return tables

@@ -29,7 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from trackenv.data.v2v4real import SeqMapEntry, load_detection_folders
-from trackenv.sequence import TrackingRun, communication_cost, pad_detections, run_batch
+from trackenv.padded import pad_detections
+from trackenv.sequence import TrackingRun, communication_cost, run_batch
 
 __all__ = ["ray_instance", "track_part", "track_on_ray"]
 

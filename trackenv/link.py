@@ -177,7 +177,7 @@ def _deliver(table: DetectionTable, first: int, num_frames: int, link: LinkConfi
 def deliver_sequences(sequences, links, seed: int, *, motions=None, with_rows: bool = False):
     """``[(entry, [table_cav0, table_cav1, ...]), ...]`` as the receiver gets them over
     ``links`` (one :class:`LinkConfig` per CAV after the receiver; CAV 0 has no link); returns
-    ``(sequences, ages)`` for :func:`trackenv.sequence.pad_detections`, and with ``with_rows``
+    ``(sequences, ages)`` for :func:`trackenv.padded.pad_detections`, and with ``with_rows``
     also, per sequence, each delivered row's index ``(M,)`` into its original CAV tables
     concatenated in CAV order. ``motions``: optional receiver motion ``(T, 5)`` per sequence
     (:func:`deliver`)."""

@@ -1,5 +1,5 @@
 """The envs' and learners' data loaders: V2V4Real files or a synthetic scenario as a
-:class:`trackenv.sequence.TrackData` (the one padded container, re-exported here), labels and
+:class:`trackenv.padded.TrackData` (the one padded container, re-exported here), labels and
 poses included. :meth:`TrackData.padded` fixes ``D`` and :meth:`TrackData.with_features`
 precomputes the positional features, so that an env step only indexes them.
 """
@@ -20,7 +20,8 @@ from trackenv.data.v2v4real import (
     load_label_folder,
     read_seqmap,
 )
-from trackenv.sequence import TrackData, pad_detections
+from trackenv.ego_motion import relative_motion
+from trackenv.padded import TrackData, pad_detections
 
 __all__ = ["TrackData", "load_v2v4real", "from_scenario", "default_data", "load_data"]
 
@@ -73,7 +74,10 @@ def from_scenario(scenario) -> TrackData:
     if all(s.receiver_pose is not None for s in seqs):  # (N, T, 4), the last pose after the end
         receiver = torch.stack([torch.from_numpy(np.asarray(s.receiver_pose, np.float64))[
             torch.arange(t_max).clamp_max(s.num_frames - 1)] for s in seqs])
-    return dataclasses.replace(data, bev=bev(data.row), receiver_pose=receiver)
+    motion = None if receiver is None else torch.from_numpy(  # 0 at frame 0, after the end
+        np.stack([relative_motion(p.numpy(), "v2v4real") for p in receiver]))
+    return dataclasses.replace(data, bev=bev(data.row), receiver_pose=receiver,
+                               receiver_motion=motion)
 
 
 @functools.lru_cache(maxsize=4)

@@ -17,7 +17,8 @@ import numpy as np
 
 from trackenv import tracker
 from trackenv.data.v2v4real import TrackTable, load_detection_folders
-from trackenv.sequence import covariance_rows, pad_detections, run_batch
+from trackenv.padded import pad_detections
+from trackenv.sequence import covariance_rows, run_batch
 
 __all__ = ["covariance_tables", "write_covariances"]
 

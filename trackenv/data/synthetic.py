@@ -229,7 +229,7 @@ def oracle_residuals(noise_std: np.ndarray, *, p0_default=1.0, velocity: bool = 
 def oracle_rows(sequence: SequenceData, *, p0_default=1.0, velocity: bool = True
                 ) -> np.ndarray:
     """Oracle residuals ``(N, 10)`` of one sequence, rows of its CAV tables concatenated in CAV
-    order (the ``row`` numbering of :func:`trackenv.sequence.pad_detections`)."""
+    order (the ``row`` numbering of :func:`trackenv.padded.pad_detections`)."""
     return np.concatenate([oracle_residuals(c.noise_std, p0_default=p0_default,
                                             velocity=velocity) for c in sequence.cav])
 
