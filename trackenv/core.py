@@ -63,19 +63,22 @@ thread pool does not survive ``fork``, and a child's first multi-threaded op wou
 
 from __future__ import annotations
 
-import functools
-import math
-import os
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict
 
 from trackenv import tracker
+from trackenv.batched import where_reset
 from trackenv.data.v2v4real import TrackTable
+from trackenv.env_config import (
+    ACTION_DIM,
+    MAX_ACTION_SCALE,
+    TRACK_KEYS,
+    EnvConfig,
+    single_threaded,
+)
 from trackenv.features import positional_feature
-from trackenv.link import LinkConfig
 from trackenv.padded import TrackData, with_link
 from trackenv.sequence import run_batch
 from trackenv.trackdata import default_data, from_scenario, load_data, load_v2v4real
@@ -83,6 +86,7 @@ from trackenv.trackdata import default_data, from_scenario, load_data, load_v2v4
 __all__ = [
     "ACTION_DIM",
     "TRACK_KEYS",
+    "MAX_ACTION_SCALE",
     "EnvConfig",
     "TrackData",
     "load_v2v4real",
@@ -103,130 +107,6 @@ __all__ = [
     "num_output_slots",
     "single_threaded",
 ]
-
-ACTION_DIM = 10
-DETECTION_REWARDS = (None, *tracker.TRACK_TERMS)
-MAX_ACTION_SCALE = 1e3  # largest |s| (m): variances up to ~1e6 stay finite in float32
-# the previous frame's output tracks in the observation, flat keys ``(B, M, ...)``
-TRACK_KEYS = ("tracks_box", "tracks_track_id", "tracks_score", "tracks_valid", "tracks_row")
-os.register_at_fork(after_in_child=functools.partial(torch.set_num_threads, 1))
-_DTYPES = {"float32": torch.float32, "float64": torch.float64}
-
-
-def single_threaded(fn):
-    """``fn`` run with one torch thread (restored after): an env step is many small ops, which
-    torch's thread pool slows down (5-10x on a loaded machine) instead of speeding up. The
-    shells wrap their whole step and reset with it (conversions included)."""
-
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        threads = torch.get_num_threads()
-        if threads == 1:
-            return fn(*args, **kwargs)
-        torch.set_num_threads(1)
-        try:
-            return fn(*args, **kwargs)
-        finally:
-            torch.set_num_threads(threads)
-
-    return wrapper
-
-
-@functools.cache
-def _tracker_config(preset: str, dtype: str | None) -> tracker.TrackerConfig:
-    """One (frozen) tracker configuration per preset and dtype: every env step asks for it."""
-    if dtype is None:
-        return tracker.TrackerConfig.preset(preset)
-    return tracker.TrackerConfig.preset(preset, dtype=dtype)
-
-
-@dataclass(frozen=True)
-class EnvConfig:
-    """Parameters of the environment.
-
-    ``preset``: tracker preset (:meth:`trackenv.tracker.TrackerConfig.preset`). ``window``:
-    episode length in frames (None: whole sequences; sequences shorter than a window are not
-    used). ``action_scale``: ``s = action_scale * action``. ``gate``: reward gating distance (m).
-    ``dtype``: float dtype of the tracker and the observations (None: the preset's).
-    ``use_bev``: put the data's BEV maps into the observation (ignored when it has none).
-    ``detection_reward``: None, or add each detection's reward to the observation
-    (``detection_reward``, ``detection_scored``; module docstring): ``"error"`` (minus the
-    regression error of the track it updated) or ``"iou"`` (that track's 3D IoU with its
-    ground truth). ``tracker``: a full tracker configuration (every option; e.g. a run
-    config's preset with overrides) used instead of ``preset`` (``dtype``, when given, still
-    overrides its dtype).
-    ``max_detections``: ``D``, the detections per CAV and frame of the
-    observation and action (None: the data's most); a frame with more is an error.
-    ``max_tracks``: ``M``, the output slots of the observation (None: ``max_age * C * D``).
-    ``latency_ms``, ``jitter_ms``, ``packet_loss``, ``loss_model``, ``burst_length``: the V2V
-    link of every CAV after the receiver (:class:`trackenv.link.LinkConfig`; the defaults are a
-    perfect link), drawn with ``link_seed``; with a link the observation has each detection's
-    ``age`` (frames since capture) and the tracker fuses delayed detections by their age.
-    ``ego_motion``: where the data has the receiver's poses (synthetic), compensate its motion
-    in the tracker (:mod:`trackenv.ego_motion`: tracks moved into each new receiver frame after
-    the prediction); the observation has ``receiver_pose`` whenever the data has it.
-    """
-
-    preset: str = "dmstrack"
-    window: int | None = 10
-    action_scale: float = 2.0
-    gate: float = 4.0
-    dtype: str | None = None
-    use_bev: bool = True
-    detection_reward: str | None = None
-    tracker: tracker.TrackerConfig | None = None
-    max_detections: int | None = None
-    max_tracks: int | None = None
-    latency_ms: float = 0.0
-    jitter_ms: float = 0.0
-    packet_loss: float = 0.0
-    loss_model: str = "bernoulli"
-    burst_length: float = 1.0
-    link_seed: int = 0
-    ego_motion: bool = False
-
-    def __post_init__(self):
-        tracker.TrackerConfig.preset(self.preset)
-        if self.window is not None and (isinstance(self.window, bool) or self.window < 1):
-            raise ValueError(f"window must be None or >= 1, got {self.window!r}")
-        if not (math.isfinite(self.action_scale) and 0 < self.action_scale <= MAX_ACTION_SCALE):
-            raise ValueError(f"action_scale must lie in (0, {MAX_ACTION_SCALE:g}] (a std residual"
-                             f" in m; past it the filter overflows), got {self.action_scale}")
-        if not (math.isfinite(self.gate) and self.gate > 0):
-            raise ValueError(f"gate must be > 0, got {self.gate}")
-        if self.detection_reward not in DETECTION_REWARDS:
-            raise ValueError(f"detection_reward must be one of {DETECTION_REWARDS}, got "
-                             f"{self.detection_reward!r}")
-        if self.dtype is not None and self.dtype not in _DTYPES:
-            raise ValueError(f"dtype must be None or one of {sorted(_DTYPES)}, got {self.dtype!r}")
-        if self.tracker is not None and not isinstance(self.tracker, tracker.TrackerConfig):
-            raise ValueError(f"tracker must be None or a TrackerConfig, got {self.tracker!r}")
-        if self.tracker is not None and self.dtype not in (None, self.tracker.dtype):
-            object.__setattr__(self, "tracker", self.tracker.replace(dtype=self.dtype))
-        for name in ("max_detections", "max_tracks"):
-            value = getattr(self, name)
-            if value is not None and (isinstance(value, bool) or not isinstance(value, int)
-                                      or value < 1):
-                raise ValueError(f"{name} must be None or an integer >= 1, got {value!r}")
-        self.link()  # validated as a LinkConfig
-
-    def link(self) -> LinkConfig:
-        """The link of every CAV after the receiver."""
-        return LinkConfig(latency_ms=self.latency_ms, jitter_ms=self.jitter_ms,
-                          packet_loss=self.packet_loss, loss_model=self.loss_model,
-                          burst_length=self.burst_length)
-
-    def tracker_config(self) -> tracker.TrackerConfig:
-        """The tracker's configuration (``tracker`` or the preset, with ``dtype`` when given)."""
-        if self.tracker is None:
-            return _tracker_config(self.preset, self.dtype)
-        return self.tracker
-
-    @property
-    def torch_dtype(self) -> torch.dtype:
-        return self.tracker_config().torch_dtype
-
-
 
 def env_data(data: TrackData, config: EnvConfig) -> TrackData:
     """The data as the envs use it: delivered over the config's V2V link
@@ -506,44 +386,6 @@ def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: En
     return new_state, obs, reward, done
 
 
-def where_reset(mask: torch.Tensor, fresh: TensorDict, old: TensorDict) -> TensorDict:
-    """Element-wise ``fresh if mask else old`` over batch ``[B]`` (``mask (B,)`` bool); tensors of
-    different sizes along dim 1 (tracker slots) are padded first with ``fresh``'s empty rows.
-    Both must hold the same keys."""
-    keys_fresh = set(fresh.keys(include_nested=True, leaves_only=True))
-    keys_old = set(old.keys(include_nested=True, leaves_only=True))
-    if keys_fresh != keys_old:
-        raise ValueError(f"where_reset needs the same keys; differing: "
-                         f"{sorted(map(str, keys_fresh ^ keys_old))}")
-
-    return _merge(mask, fresh, old)
-
-
-def _merge(mask: torch.Tensor, fresh: TensorDict, old: TensorDict) -> TensorDict:
-    """:func:`where_reset` recursively; nested TensorDicts come back with batch ``[B]``."""
-    out = {}
-    for key in fresh.keys():
-        a, b = fresh.get(key), old.get(key)
-        if isinstance(a, TensorDict):
-            out[key] = _merge(mask, a, b)
-            continue
-        if a.dim() > 1 and a.shape[1] != b.shape[1]:
-            a, b = _pad_slots(a, b)
-        out[key] = torch.where(mask.reshape((-1,) + (1,) * (a.dim() - 1)), a, b)
-    return TensorDict(out, batch_size=fresh.batch_size[:1])
-
-
-def _pad_slots(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Pad the smaller of two slot-major tensors along dim 1 with copies of ``a``'s last slot
-    (an empty slot of a fresh tracker)."""
-    k = max(a.shape[1], b.shape[1])
-    if a.shape[1] < k:
-        a = torch.cat([a, a[:, -1:].expand((a.shape[0], k - a.shape[1]) + a.shape[2:])], 1)
-    if b.shape[1] < k:
-        b = torch.cat([b, a[:, -1:].expand((b.shape[0], k - b.shape[1]) + b.shape[2:])], 1)
-    return a, b
-
-
 Policy = Callable[[TensorDict], TensorDict]
 
 
@@ -563,7 +405,7 @@ def policy_residual_fn(data: TrackData, policy: Policy, config: EnvConfig):
 
 
 @single_threaded
-def rollout_tracks(data: TrackData, *, config: EnvConfig = EnvConfig(),
+def rollout_tracks(data: TrackData, *, config: EnvConfig | None = None,
                    policy: Policy | None = None, sequences: Sequence[int] | None = None,
                    batch_size: int | None = None) -> dict[str, TrackTable]:
     """Track whole sequences with the env's tracker and actions; returns ``{name: TrackTable}``.
@@ -575,8 +417,9 @@ def rollout_tracks(data: TrackData, *, config: EnvConfig = EnvConfig(),
     results do not depend on the batching. Ids run on across the sequences in the given order,
     as AB3DMOT's global counter numbers them. Runs without gradients; the episode length is each
     sequence's (``config.window`` unused). Data not yet delivered over the config's V2V link
-    is delivered first (:func:`trackenv.padded.with_link`).
+    is delivered first (:func:`trackenv.padded.with_link`). ``config`` None: ``EnvConfig()``.
     """
+    config = EnvConfig() if config is None else config
     order = list(range(data.num_sequences)) if sequences is None else list(sequences)
     size = len(order) if batch_size is None else batch_size
     if size < 1:
