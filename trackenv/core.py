@@ -68,7 +68,7 @@ from collections.abc import Callable, Sequence
 import torch
 from tensordict import TensorDict
 
-from trackenv import tracker
+from trackenv import lifecycle, tracker
 from trackenv.batched import where_reset
 from trackenv.data.v2v4real import TrackTable
 from trackenv.env_config import (
@@ -104,6 +104,7 @@ __all__ = [
     "where_reset",
     "rollout_tracks",
     "policy_residual_fn",
+    "policy_action_fn",
     "num_output_slots",
     "single_threaded",
 ]
@@ -250,6 +251,9 @@ def observe(data: TrackData, state: TensorDict, *, config: EnvConfig) -> TensorD
         obs["age"] = _at(data.age, frame)
     if data.receiver_pose is not None:
         obs["receiver_pose"] = data.receiver_pose.flatten(0, 1).index_select(0, frame)
+    if config.track_actions:  # the live tracks the track action addresses
+        obs.update(lifecycle.observe_tracks(state["tracker"], config,
+                                            num_output_slots(data, config)))
     return TensorDict(obs, batch_size=[batch])
 
 
@@ -277,6 +281,9 @@ def reset(data: TrackData, episodes: TensorDict, *, config: EnvConfig
     if config.detection_reward is not None:
         obs["detection_reward"] = torch.zeros(obs["score"].shape, dtype=data.boxes.dtype)
         obs["detection_scored"] = torch.zeros(obs["score"].shape, dtype=torch.bool)
+    if config.track_actions:
+        obs.update(lifecycle.empty_track_reward(batch, num_output_slots(data, config),
+                                                data.boxes.dtype))
     return state, obs
 
 
@@ -325,22 +332,33 @@ def _ego(data: TrackData, frame: torch.Tensor, config: EnvConfig):
     return _at(data.receiver_motion, frame).numpy()
 
 
-def transition(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: EnvConfig
+def transition(data: TrackData, state: TensorDict, action, *, config: EnvConfig
                ) -> tuple[TensorDict, TensorDict]:
-    """Track each environment's current frame with ``action (B, C, D, 10)``; returns ``(state,
-    out)``: the advanced state (``t + 1`` where not done) and the tracker's step output with
-    ``emit`` cleared where done (environments already done track nothing)."""
+    """Track each environment's current frame with ``action (B, C, D, 10)`` (with
+    ``track_actions`` a mapping of ``residuals`` and ``track``); returns ``(state, out)``: the
+    advanced state (``t + 1`` where not done) and the tracker's step output with ``emit``
+    cleared where done (environments already done track nothing; their track actions are
+    ignored); with ``track_actions`` also ``track_order``, ``track_terminated`` ``(B, M)``
+    (:func:`trackenv.lifecycle.track_action`)."""
     frame = _frame_index(data, state)
     active = state["t"] < state["length"]
     mask = _at(data.det_mask, frame) & active[:, None, None]
+    action, track = lifecycle.split_action(action, config)
     _check_action(action, mask)
     s = _residuals(action, mask, config)
+    track_action = seen = None
+    if track is not None:
+        track = torch.where(active[:, None, None], track, 0.0)
+        track_action, seen = lifecycle.track_action(state["tracker"], track, config,
+                                                    num_output_slots(data, config))
     trk, out = tracker.step(state["tracker"], _at(data.boxes, frame), _at(data.score, frame),
                             mask, config.tracker_config(), residuals=s,
                             extra={"row": _at(data.row, frame)},
                             age=None if data.age is None else _at(data.age, frame),
-                            ego=_ego(data, frame, config))
+                            ego=_ego(data, frame, config), track_action=track_action)
     out["emit"] = out["emit"] & active.unsqueeze(-1)
+    if seen is not None:
+        out.update(seen)
     new_state = TensorDict(seq=state["seq"], start=state["start"], length=state["length"],
                            t=state["t"] + active.to(torch.int64), tracker=trk,
                            batch_size=state.batch_size)
@@ -350,7 +368,8 @@ def transition(data: TrackData, state: TensorDict, action: torch.Tensor, *, conf
 def _reward(data: TrackData, state: TensorDict, out: TensorDict, *, config: EnvConfig
             ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """``reward (B, 1)`` of the frame ``out`` tracked (``state``: the state before it), and the
-    per-detection rewards (``EnvConfig.detection_reward``; empty without)."""
+    per-detection rewards (``EnvConfig.detection_reward``) and per-track rewards
+    (``EnvConfig.track_actions``; empty without)."""
     frame = _frame_index(data, state)
     active = state["t"] < state["length"]
     gt_mask = _at(data.gt_mask, frame) & active[:, None]
@@ -364,15 +383,18 @@ def _reward(data: TrackData, state: TensorDict, out: TensorDict, *, config: EnvC
         term = term if config.detection_reward == "iou" else -term
         reward, scored = _detection_reward(out, term, paired)
         per_detection = {"detection_reward": reward, "detection_scored": scored}
+    if config.track_actions:
+        per_detection.update(lifecycle.track_reward(out, gt_boxes, gt_mask, data.boxes.dtype))
     # r = -sum / max(pairs, 1), 0 once done
     reward = torch.where(active, -total / pairs.clamp_min(1).to(total.dtype), 0.0)
     return reward.unsqueeze(-1), per_detection
 
 
 @single_threaded
-def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: EnvConfig
+def step(data: TrackData, state: TensorDict, action, *, config: EnvConfig
          ) -> tuple[TensorDict, TensorDict, torch.Tensor, torch.Tensor]:
-    """Track the current frame with ``action (B, C, D, 10)``; returns ``(state, obs, reward,
+    """Track the current frame with ``action (B, C, D, 10)`` (with ``track_actions``: a
+    mapping of ``residuals`` and ``track``); returns ``(state, obs, reward,
     done)``: the advanced state, the next frame's observation (with this frame's output tracks
     and detection rewards), ``reward (B, 1)`` and ``done (B, 1)`` bool (the episode's last
     frame was tracked). Environments already done track nothing and get reward 0. Out of place
@@ -404,6 +426,27 @@ def policy_residual_fn(data: TrackData, policy: Policy, config: EnvConfig):
     return residuals
 
 
+def policy_action_fn(data: TrackData, policy: Policy, config: EnvConfig):
+    """A :func:`trackenv.sequence.run_batch` ``action_fn`` acting as :func:`step` does with
+    ``track_actions``: the env's observation of each sequence's frame (:func:`observe` with the
+    runner's bank as the tracker state: the per-track keys included), then the policy's
+    ``("action", "residuals")`` as residuals and ``("action", "track")`` as the tracker's
+    ``track_action`` (:func:`trackenv.lifecycle.track_action`)."""
+    slots = num_output_slots(data, config)
+
+    def act(frame: TensorDict, bank: dict):
+        seq = frame["seq"]
+        state = TensorDict(seq=seq, start=torch.zeros_like(seq), length=data.length[seq],
+                           t=frame["t"], tracker=tracker.bank_state(bank),
+                           batch_size=[len(seq)])
+        obs = observe(data, state, config=config)
+        action, track = lifecycle.split_action(policy(obs)["action"], config)
+        track_action, _ = lifecycle.track_action(state["tracker"], track, config, slots)
+        return _residuals(action, obs["det_mask"], config), track_action
+
+    return act
+
+
 @single_threaded
 def rollout_tracks(data: TrackData, *, config: EnvConfig | None = None,
                    policy: Policy | None = None, sequences: Sequence[int] | None = None,
@@ -411,10 +454,12 @@ def rollout_tracks(data: TrackData, *, config: EnvConfig | None = None,
     """Track whole sequences with the env's tracker and actions; returns ``{name: TrackTable}``.
 
     ``policy`` maps an observation TensorDict (:func:`observe`) to one with ``"action" (B, C, D,
-    10)`` (e.g. :func:`trackenv.policy.covariance_module`); None gives zero actions (constant
-    covariance). ``sequences`` (indices, default all) run ``batch_size`` at a time (default: all
-    as one batch) through the one sequence runner (:func:`trackenv.sequence.run_batch`); the
-    results do not depend on the batching. Ids run on across the sequences in the given order,
+    10)`` (e.g. :func:`trackenv.policy.covariance_module`), with ``config.track_actions`` with
+    ``("action", "residuals")`` and ``("action", "track") (B, M, 3)``
+    (:func:`policy_action_fn`); None gives zero actions (constant covariance, the rule).
+    ``sequences`` (indices, default all) run ``batch_size`` at a time (default: all as one
+    batch) through the one sequence runner (:func:`trackenv.sequence.run_batch`); the results
+    do not depend on the batching. Ids run on across the sequences in the given order,
     as AB3DMOT's global counter numbers them. Runs without gradients; the episode length is each
     sequence's (``config.window`` unused). Data not yet delivered over the config's V2V link
     is delivered first (:func:`trackenv.padded.with_link`). ``config`` None: ``EnvConfig()``.
@@ -426,13 +471,18 @@ def rollout_tracks(data: TrackData, *, config: EnvConfig | None = None,
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     if data.age is None and not config.link().perfect:  # the env's link, as env_data gives it
         data = with_link(data, (config.link(),) * (data.num_cavs - 1), config.link_seed)
-    residual_fn = None if policy is None else policy_residual_fn(data, policy, config)
+    residual_fn = action_fn = None
+    if policy is not None and config.track_actions:
+        action_fn = policy_action_fn(data, policy, config)
+    elif policy is not None:
+        residual_fn = policy_residual_fn(data, policy, config)
     tables: dict[str, TrackTable] = {}
     ids_used = 0
     for lo in range(0, len(order), size):
         group = order[lo:lo + size]
         results, used = run_batch(data, config.tracker_config(), sequences=group,
-                                  residual_fn=residual_fn, id_offset=ids_used,
+                                  residual_fn=residual_fn, action_fn=action_fn,
+                                  id_offset=ids_used,
                                   ego=data.receiver_motion.numpy()
                                   if config.ego_motion and data.receiver_motion is not None
                                   else None)

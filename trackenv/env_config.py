@@ -74,6 +74,10 @@ class EnvConfig:
     ``ego_motion``: where the data has the receiver's poses (synthetic), compensate its motion
     in the tracker (:mod:`trackenv.ego_motion`: tracks moved into each new receiver frame after
     the prediction); the observation has ``receiver_pose`` whenever the data has it.
+    ``track_actions``: the action gains the per-track life-cycle part ``track (B, M, 3)``
+    (score residual, terminate, confirm) and the observation the per-track keys and rewards
+    (:mod:`trackenv.core`, :mod:`trackenv.lifecycle`). ``track_score_scale``: the score
+    residual is ``track_score_scale * clamp(a0, -1, 1)``.
     """
 
     preset: str = "dmstrack"
@@ -93,6 +97,8 @@ class EnvConfig:
     burst_length: float = 1.0
     link_seed: int = 0
     ego_motion: bool = False
+    track_actions: bool = False
+    track_score_scale: float = 4.0
 
     def __post_init__(self):
         tracker.TrackerConfig.preset(self.preset)
@@ -117,6 +123,11 @@ class EnvConfig:
             if value is not None and (isinstance(value, bool) or not isinstance(value, int)
                                       or value < 1):
                 raise ValueError(f"{name} must be None or an integer >= 1, got {value!r}")
+        if not isinstance(self.track_actions, bool):
+            raise ValueError(f"track_actions must be a bool, got {self.track_actions!r}")
+        if not (math.isfinite(self.track_score_scale) and self.track_score_scale > 0):
+            raise ValueError(f"track_score_scale must be finite and > 0, got "
+                             f"{self.track_score_scale!r}")
         self.link()  # validated as a LinkConfig
 
     def link(self) -> LinkConfig:

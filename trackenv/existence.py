@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 
 __all__ = [
-    "EXISTENCE_FEATURES", "existence_features", "existence_probability",
-    "existence_param_count", "seen_by_two_cavs", "FORMAT", "load_existence",
+    "EXISTENCE_FEATURES", "existence_features", "existence_probability", "existence_logit",
+    "sigmoid", "existence_param_count", "seen_by_two_cavs", "FORMAT", "load_existence",
 ]
 
 FORMAT = "trackenv-existence-1"
@@ -76,8 +76,19 @@ def existence_param_count(hidden: tuple[int, ...] = ()) -> int:
 
 
 def existence_probability(phi: np.ndarray, params, hidden: tuple[int, ...] = ()) -> np.ndarray:
-    """``(...)`` probabilities from features ``phi (..., F)``: standardise ``u = (phi - mu) /
-    sd``, then ``u <- tanh(u W + b)`` per hidden layer and ``sigmoid(u W + b)`` at the end."""
+    """``(...)`` probabilities from features ``phi (..., F)``: ``sigmoid`` of
+    :func:`existence_logit`."""
+    return sigmoid(existence_logit(phi, params, hidden))
+
+
+def sigmoid(u: np.ndarray) -> np.ndarray:
+    """``1 / (1 + exp(-u))``: the existence model's output map."""
+    return 1.0 / (1.0 + np.exp(-u))
+
+
+def existence_logit(phi: np.ndarray, params, hidden: tuple[int, ...] = ()) -> np.ndarray:
+    """``(...)`` logits from features ``phi (..., F)``: standardise ``u = (phi - mu) / sd``, then
+    ``u <- tanh(u W + b)`` per hidden layer and ``u W + b`` at the end."""
     params = np.asarray(params, dtype=np.float64)
     n = len(EXISTENCE_FEATURES)
     u = (phi - params[:n]) / params[n:2 * n]
@@ -88,7 +99,7 @@ def existence_probability(phi: np.ndarray, params, hidden: tuple[int, ...] = ())
         u = u @ w + b
         if k < len(hidden):
             u = np.tanh(u)
-    return 1.0 / (1.0 + np.exp(-u[..., 0]))
+    return u[..., 0]
 
 
 def load_existence(path) -> tuple[tuple[float, ...], tuple[int, ...]]:

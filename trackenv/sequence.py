@@ -80,6 +80,7 @@ if TYPE_CHECKING:
     from tensordict import TensorDict
 
 ResidualFn = Callable[["TensorDict"], torch.Tensor]
+ActionFn = Callable[["TensorDict", dict], tuple]
 
 
 def _frame_inputs(data: TrackData, seqs: np.ndarray, t: int) -> TensorDict:
@@ -100,7 +101,7 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
               residual_fn: ResidualFn | None = None, id_offset: int = 0,
               progress: Callable[[int], None] | None = None,
               collect: Callable[[dict, dict], np.ndarray] | None = None,
-              ego: np.ndarray | None = None):
+              ego: np.ndarray | None = None, action_fn: ActionFn | None = None):
     """Track ``sequences`` of ``data`` (indices, default all) as one batch of environments
     (inference, no gradients); returns ``(tables, ids_used)`` (one :class:`TrackTable` per
     sequence, in the given order), and with ``collect`` also one array ``(N, ...)`` per table:
@@ -110,9 +111,12 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
 
     ``residual_fn(frame)`` (optional) maps a TensorDict with ``boxes (B, C, D, 7)``, ``score``,
     ``mask``, ``row``, ``frame (B,)`` (the sequence map's frame), ``seq (B,)`` (indices into
-    ``data``) and ``t (B,)`` to residuals ``(B, C, D, 10)``. Sequence ``b``'s ids start at
-    ``config.first_id + id_offset +`` the ids of sequences ``0..b-1`` (at ``config.first_id``
-    with ``config.sequence_ids``). ``progress(n)`` is called
+    ``data``) and ``t (B,)`` to residuals ``(B, C, D, 10)``. ``action_fn(frame, bank)``
+    (optional, instead of ``residual_fn``) also sees the bank before the frame and returns
+    ``(residuals or None, track_action or None)`` (the life-cycle decisions over the bank's
+    slots, :func:`trackenv.tracker.step_bank`; e.g. :func:`trackenv.core.policy_action_fn`).
+    Sequence ``b``'s ids start at ``config.first_id + id_offset +`` the ids of sequences
+    ``0..b-1`` (at ``config.first_id`` with ``config.sequence_ids``). ``progress(n)`` is called
     after each frame with the number of sequence frames it processed. ``ego (N, T, 5)``
     (optional, aligned with ``data``): the receiver's motion per frame
     (:mod:`trackenv.ego_motion`). The step runs on numpy arrays
@@ -131,16 +135,17 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
     num_frames = data.length.numpy()[seqs]
     bank = tracker.init_bank(len(seqs), config)
     chunks = []
+    if residual_fn is not None and action_fn is not None:
+        raise ValueError("run_batch takes residual_fn or action_fn, not both")
     with torch.no_grad():
         for t in range(int(num_frames.max())):
-            residuals = None
-            if residual_fn is not None:
-                residuals = residual_fn(_frame_inputs(data, seqs, t)).detach().cpu().numpy()
-                residuals = residuals.astype(fdt)
+            residuals, track_action = _frame_actions(data, seqs, t, bank, residual_fn,
+                                                     action_fn, fdt)
             bank, out = tracker.step_bank(bank, boxes[t], score[t], mask[t], config,
                                           residuals=residuals, extra={"row": row[t]},
                                           ego=None if motion is None else motion[t],
-                                          age=None if age is None else age[t])
+                                          age=None if age is None else age[t],
+                                          track_action=track_action)
             env, slot = np.nonzero(out["emit"] & (t < num_frames)[:, None])
             if len(env):
                 phi = (collect(bank, out)[env, slot] if collect is not None
@@ -158,6 +163,18 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
     if collect is not None:
         return tables, int(created.sum()), phis
     return tables, int(created.sum())
+
+
+def _frame_actions(data: TrackData, seqs, t: int, bank: dict, residual_fn, action_fn, fdt):
+    """``(residuals (B, C, D, 10) or None, track_action or None)`` of frame ``t``."""
+    residuals = track_action = None
+    if residual_fn is not None:
+        residuals = residual_fn(_frame_inputs(data, seqs, t))
+    elif action_fn is not None:
+        residuals, track_action = action_fn(_frame_inputs(data, seqs, t), bank)
+    if residuals is not None:
+        residuals = residuals.detach().cpu().numpy().astype(fdt)
+    return residuals, track_action
 
 
 def existence_rows(bank: dict, out: dict) -> np.ndarray:
@@ -248,7 +265,7 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
                     progress: Callable[[int], None] | None = None,
                     types: Sequence[int] | None = None,
                     ego: dict[str, np.ndarray] | None = None, links=None,
-                    link_seed: int = 0) -> TrackingRun:
+                    link_seed: int = 0, action_fn: ActionFn | None = None) -> TrackingRun:
     """Track every sequence of ``seqmap`` from the detection ``folders`` (one per CAV, the
     receiver first): all sequences as one batch (``batch=True``), one at a time, or (``num_envs``
     given, overriding ``batch``) ``num_envs`` sequences at a time, each batch one call of
@@ -256,7 +273,8 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
     ``types``: keep only detections of these types; ``ego``: ``{name: (T, 5)}`` receiver motion
     per frame of each sequence (:mod:`trackenv.ego_motion`); ``links``: one
     :class:`trackenv.link.LinkConfig` per CAV after the receiver (None: perfect links), drawn
-    with ``link_seed``; the communication cost counts what was delivered."""
+    with ``link_seed``; the communication cost counts what was delivered. ``action_fn``: see
+    :func:`run_batch`."""
     if num_envs is not None and (isinstance(num_envs, bool) or not isinstance(num_envs, int)
                                  or num_envs < 1):
         raise ValueError(f"num_envs must be an integer >= 1 ({num_envs!r})")
@@ -284,7 +302,8 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
     for lo in range(0, len(sequences), size):
         group = np.arange(lo, min(lo + size, len(sequences)))
         results, used = run_batch(data, config, sequences=group, residual_fn=residual_fn,
-                                  id_offset=ids_used, progress=progress, ego=motion)
+                                  id_offset=ids_used, progress=progress, ego=motion,
+                                  action_fn=action_fn)
         ids_used += used
         tables.update({data.entries[i].name: tab for i, tab in zip(group, results,
                                                                      strict=True)})

@@ -27,7 +27,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from tensordict import TensorDict
 
-from trackenv import core, geometry, render
+from trackenv import core, geometry, lifecycle, render
+from trackenv.existence import EXISTENCE_FEATURES
 from trackenv.features import POS_DIM
 
 __all__ = [
@@ -80,12 +81,45 @@ def observation_space(data: core.TrackData, config: core.EnvConfig) -> spaces.Di
         obs["age"] = spaces.Box(0, int(data.length.max()), (c, d), np.int64)
     if data.receiver_pose is not None:
         obs["receiver_pose"] = spaces.Box(-np.inf, np.inf, (4,), _FLOAT)
+    if config.track_actions:  # the live tracks the track action addresses
+        m = core.num_output_slots(data, config)
+        obs["track_features"] = spaces.Box(-np.inf, np.inf, (m, len(EXISTENCE_FEATURES)),
+                                           _FLOAT)
+        obs["track_mask"] = spaces.Box(0, 1, (m,), np.bool_)
+        obs["track_track_id"] = spaces.Box(-1, np.iinfo(np.int64).max, (m,), np.int64)
+        obs["track_score"] = spaces.Box(-np.inf, np.inf, (m,), _FLOAT)
     return spaces.Dict(obs)
 
 
-def action_space(data: core.TrackData) -> spaces.Box:
-    """``Box(-1, 1, (C, D, 10), float32)``."""
-    return spaces.Box(-1.0, 1.0, (data.num_cavs, data.max_detections, core.ACTION_DIM), _FLOAT)
+def action_space(data: core.TrackData, config: core.EnvConfig | None = None
+                 ) -> spaces.Box | spaces.Dict:
+    """``Box(-1, 1, (C, D, 10), float32)``; with ``config.track_actions`` ``Dict(residuals=
+    that Box, track=Box(-1, 1, (M, 3), float32))``."""
+    residuals = spaces.Box(-1.0, 1.0, (data.num_cavs, data.max_detections, core.ACTION_DIM),
+                           _FLOAT)
+    if config is None or not config.track_actions:
+        return residuals
+    track = spaces.Box(-1.0, 1.0, (core.num_output_slots(data, config),
+                                   lifecycle.TRACK_ACTION_DIM), _FLOAT)
+    return spaces.Dict({"residuals": residuals, "track": track})
+
+
+def _torch_action(action, space: spaces.Space, dtype: torch.dtype, batched: bool):
+    """An action of ``space`` (an array, or a dict of arrays for a ``Dict`` space) as float
+    tensors of ``dtype`` with a leading batch dimension; a ValueError names a wrong shape."""
+    if isinstance(space, spaces.Dict):
+        if not isinstance(action, dict) or set(action) != set(space.spaces):
+            raise ValueError(f"action must be a dict with keys {sorted(space.spaces)} "
+                             f"(action_space), got {type(action).__name__}"
+                             + (f" with keys {sorted(action)}" if isinstance(action, dict) else ""))
+        return {k: _torch_action(action[k], sub, dtype, batched)
+                for k, sub in space.spaces.items()}
+    action = np.asarray(action)
+    if action.shape != space.shape:
+        raise ValueError(f"action must have shape {space.shape} (action_space), got "
+                         f"{action.shape}")
+    act = torch.from_numpy(action.astype(np.float32, copy=False)).to(dtype)
+    return act if batched else act[None]
 
 
 def _numpy(x: torch.Tensor) -> np.ndarray:
@@ -103,7 +137,7 @@ def _numpy_info(obs: TensorDict, state: TensorDict) -> dict[str, np.ndarray]:
     """The info arrays ``(B, ...)``: the output tracks (:data:`trackenv.core.TRACK_KEYS`), the
     detection rewards where configured, ``sequence`` and ``frame`` of the observation."""
     info = {k: _numpy(obs.get(k)) for k in core.TRACK_KEYS}
-    for k in ("detection_reward", "detection_scored"):
+    for k in ("detection_reward", "detection_scored", *lifecycle.TRACK_REWARD_KEYS):
         if k in obs.keys():
             info[k] = _numpy(obs.get(k))
     info["sequence"] = state["seq"].numpy().copy()
@@ -298,7 +332,7 @@ class CoopTrackEnv(gym.Env):
                                   data_seed=data_seed)
         self.data = core.env_data(data, self.config)
         self.observation_space = observation_space(self.data, self.config)
-        self.action_space = action_space(self.data)
+        self.action_space = action_space(self.data, self.config)
         self._state: TensorDict | None = None
         self._obs: TensorDict | None = None
         self._truncated = False
@@ -320,16 +354,12 @@ class CoopTrackEnv(gym.Env):
     def step(self, action):
         if self._state is None:
             raise RuntimeError("CoopTrackEnv.step called before reset")
-        action = np.asarray(action)
-        if action.shape != self.action_space.shape:
-            raise ValueError(f"action must have shape {self.action_space.shape} (action_space), "
-                             f"got {action.shape}")
+        act = _torch_action(action, self.action_space, self.config.torch_dtype, batched=False)
         if self._truncated:
             warnings.warn("CoopTrackEnv.step after the episode was truncated: call reset(); the "
                           "env tracks nothing more (reward 0)", stacklevel=2)
-        act = torch.from_numpy(action.astype(np.float32, copy=False)).to(self.config.torch_dtype)
         with torch.no_grad():
-            self._state, self._obs, reward, done = core.step(self.data, self._state, act[None],
+            self._state, self._obs, reward, done = core.step(self.data, self._state, act,
                                                              config=self.config)
         self._truncated = bool(done[0, 0])
         obs, info = self._out()
@@ -394,7 +424,7 @@ class CoopTrackVectorEnv(VectorEnv):
                                   data_seed=data_seed)
         self.data = core.env_data(data, self.config)
         self.single_observation_space = observation_space(self.data, self.config)
-        self.single_action_space = action_space(self.data)
+        self.single_action_space = action_space(self.data, self.config)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._rngs: list[np.random.Generator | None] = [None] * num_envs
@@ -444,16 +474,12 @@ class CoopTrackVectorEnv(VectorEnv):
     def step(self, actions):
         if self._state is None:
             raise RuntimeError("CoopTrackVectorEnv.step called before reset")
-        actions = np.asarray(actions)
-        if actions.shape != self.action_space.shape:
-            raise ValueError(f"actions must have shape {self.action_space.shape} (action_space), "
-                             f"got {actions.shape}")
+        act = _torch_action(actions, self.action_space, self.config.torch_dtype, batched=True)
         restart = self._done.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else None
         if self.autoreset_mode == AutoresetMode.DISABLED and self._done.any():
             warnings.warn(f"CoopTrackVectorEnv.step after truncation of envs "
                           f"{np.flatnonzero(self._done).tolist()} (autoreset DISABLED): reset them"
                           f" with options={{'reset_mask': ...}}; they track nothing", stacklevel=2)
-        act = torch.from_numpy(actions.astype(np.float32, copy=False)).to(self.config.torch_dtype)
         with torch.no_grad():
             self._state, self._obs, reward, done = core.step(self.data, self._state, act,
                                                              config=self.config)

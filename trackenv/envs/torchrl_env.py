@@ -22,9 +22,10 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase, Transform
 
-from trackenv import core
+from trackenv import core, lifecycle
 from trackenv.data import synthetic
 from trackenv.data.v2v4real import load_label_folder
+from trackenv.existence import EXISTENCE_FEATURES
 from trackenv.metrics import evaluate
 
 __all__ = ["TrackEnv", "evaluate_policy"]
@@ -119,9 +120,17 @@ class TrackEnv(EnvBase):
             obs["age"] = Bounded(low=0, high=longest, shape=det, dtype=torch.int64)
         if data.receiver_pose is not None:
             obs["receiver_pose"] = Unbounded(shape=lead + (4,), dtype=dtype)
+        residuals = Bounded(low=-1.0, high=1.0, shape=det + (core.ACTION_DIM,), dtype=dtype)
+        if self.config.track_actions:  # score residuals move output scores out of [0, 1]
+            obs.update(_track_specs(slots, dtype))
+            obs["tracks_score"] = Unbounded(shape=slots, dtype=dtype)
+            track = Bounded(low=-1.0, high=1.0, shape=slots + (lifecycle.TRACK_ACTION_DIM,),
+                            dtype=dtype)
+            self.full_action_spec = Composite(
+                action=Composite(residuals=residuals, track=track, shape=lead), shape=lead)
+        else:
+            self.action_spec = residuals
         self.observation_spec = Composite(obs, shape=lead)
-        self.action_spec = Bounded(low=-1.0, high=1.0, shape=det + (core.ACTION_DIM,),
-                                   dtype=dtype)
         self.reward_spec = Unbounded(shape=lead + (1,), dtype=dtype)
         flag = {"shape": lead + (1,), "dtype": torch.bool}
         self.done_spec = Composite(done=Binary(**flag), terminated=Binary(**flag),
@@ -161,9 +170,11 @@ class TrackEnv(EnvBase):
         if self._state is None:
             raise RuntimeError("TrackEnv.step called before reset")
         action = tensordict["action"]
-        if action.shape != self.action_spec.shape:
-            raise ValueError(f"action must have shape {tuple(self.action_spec.shape)} "
-                             f"(action_spec), got {tuple(action.shape)}")
+        for key in self.action_keys:
+            spec, value = self.full_action_spec[key], tensordict[key]
+            if value.shape != spec.shape:
+                raise ValueError(f"{key} must have shape {tuple(spec.shape)} (action_spec), "
+                                 f"got {tuple(value.shape)}")
         if not len(self.batch_size):
             action = action.unsqueeze(0)
         self._state, self._obs, reward, done = core.step(self.data, self._state, action,
@@ -172,6 +183,19 @@ class TrackEnv(EnvBase):
         obs.update({"reward": reward, "done": done, "terminated": torch.zeros_like(done),
                     "truncated": done})
         return self._outside(obs)
+
+
+def _track_specs(slots: tuple[int, ...], dtype: torch.dtype) -> dict:
+    """The per-track observation and reward specs of ``track_actions`` (``slots = lead +
+    (M,)``; :mod:`trackenv.lifecycle`)."""
+    return {
+        "track_features": Unbounded(shape=slots + (len(EXISTENCE_FEATURES),), dtype=dtype),
+        "track_mask": Binary(shape=slots, dtype=torch.bool),
+        "track_track_id": Unbounded(shape=slots, dtype=torch.int64),
+        "track_score": Unbounded(shape=slots, dtype=dtype),
+        "track_reward": Unbounded(shape=slots, dtype=dtype),
+        "track_scored": Binary(shape=slots, dtype=torch.bool),
+    }
 
 
 def evaluate_policy(actor: Callable[[TensorDictBase], TensorDictBase],
@@ -183,15 +207,16 @@ def evaluate_policy(actor: Callable[[TensorDictBase], TensorDictBase],
     """The tracking metrics (AMOTA, AMOTP, MOTA, ...; :func:`trackenv.metrics.evaluate`) of a
     policy trained with plain TorchRL, over every whole sequence of ``split``.
 
-    ``actor``: any TensorDict -> TensorDict callable writing ``"action"`` (a ``TensorDictModule``,
-    ``ProbabilisticActor`` under the interaction type its caller sets, TorchScript wrapped in
-    one), trained on ``TransformedEnv(TrackEnv(...), env_transforms)``: each observation of
-    :func:`trackenv.core.rollout_tracks` goes through ``env_transforms`` (their forward call, as
-    the transformed env applies them) before the actor, and the action back through their
-    inverse. Data: the V2V4Real files under ``data_root`` (labels from ``labels/<split>``),
-    else the synthetic scenario of ``data_seed``. ``config`` as the env was trained with
-    (``window`` unused: whole sequences); ``batch_size`` sequences run side by side (default
-    all). Runs without gradients.
+    ``actor``: any TensorDict -> TensorDict callable writing ``"action"`` (with
+    ``config.track_actions``: ``("action", "residuals")`` and ``("action", "track")``; a
+    ``TensorDictModule``, ``ProbabilisticActor`` under the interaction type its caller sets,
+    TorchScript wrapped in one), trained on ``TransformedEnv(TrackEnv(...), env_transforms)``:
+    each observation of :func:`trackenv.core.rollout_tracks` goes through ``env_transforms``
+    (their forward call, as the transformed env applies them) before the actor, and the action
+    back through their inverse. Data: the V2V4Real files under ``data_root`` (labels from
+    ``labels/<split>``), else the synthetic scenario of ``data_seed``. ``config`` as the env was
+    trained with (``window`` unused: whole sequences); ``batch_size`` sequences run side by side
+    (default all). Runs without gradients.
     """
     config = core.EnvConfig() if config is None else config
     data = core.load_data(data_root=data_root, split=split, cavs=cavs, detector=detector,

@@ -12,7 +12,9 @@ unmatched detection; then the output rule; then deaths.
 - :mod:`~trackenv.tracker.bank`: the named arrays of the bank (keys and shapes), grow /
   compact, the TensorDict state (same memory); the dense covariance on demand;
 - :mod:`~trackenv.tracker.kernels`: the compiled loops of the inference path;
-- :mod:`~trackenv.tracker.step`: the step.
+- :mod:`~trackenv.tracker.step`: the step;
+- :mod:`~trackenv.tracker.lifecycle`: the life cycle as actions (``step(track_action=)``:
+  per-track score residual, terminate, confirm) and the output score.
 
 The covariance keeps the constant-velocity structure (diagonal ``Q``, ``R``, ``P0``), so the
 filter runs on its 16 non-zero entries (``Pc``, :func:`trackenv.kalman.update_cv`).
@@ -34,13 +36,14 @@ from trackenv.existence import (
 from trackenv.loss import TRACK_TERMS, live_boxes, track_terms, tracking_loss
 from trackenv.tracker.bank import covariance, init_bank, to_state
 from trackenv.tracker.config import SCORE_MODES, TrackerConfig
+from trackenv.tracker.lifecycle import TRACK_ACTION_KEYS, output_score
 from trackenv.tracker.step import step, step_bank
 
 __all__ = [
     "TrackerConfig", "SCORE_MODES", "init_state", "init_bank", "step", "step_bank",
     "covariance", "tracking_loss", "track_terms", "TRACK_TERMS", "live_boxes",
     "EXISTENCE_FEATURES", "existence_features", "existence_probability",
-    "existence_param_count",
+    "existence_param_count", "TRACK_ACTION_KEYS", "output_score", "bank_state",
 ]
 
 
@@ -48,3 +51,9 @@ def init_state(batch_size: int, config: TrackerConfig, *, capacity: int | None =
     """A fresh tracker state (TensorDict, batch ``[batch_size]``): no tracks,
     ``frame_count = 0`` (:func:`trackenv.tracker.bank.init_bank`)."""
     return to_state(init_bank(batch_size, config, capacity=capacity))
+
+
+def bank_state(bank: dict):
+    """A bank (:func:`step_bank`'s dict of arrays) as the TensorDict state of :func:`step`
+    (sharing its memory)."""
+    return to_state(bank)

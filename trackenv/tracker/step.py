@@ -12,9 +12,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from trackenv import association, ego_motion, existence, geometry, kalman
-from trackenv.tracker import kernels
-from trackenv.tracker.bank import NUMPY, TORCH, from_state, make_room, to_state
+from trackenv import association, ego_motion, geometry, kalman
+from trackenv.tracker import kernels, lifecycle
+from trackenv.tracker.bank import NUMPY, TORCH, from_state, to_state
 from trackenv.tracker.config import TrackerConfig
 
 if TYPE_CHECKING:
@@ -292,34 +292,24 @@ def _cav_pass(bank, c, lag, mask_c, inputs, consts, config, xp, det_track, det_b
     return bank
 
 
-def _output(bank, config: TrackerConfig, xp) -> dict:
-    """The output rule: which tracks this frame emits and with what score."""
+def _output(bank, config: TrackerConfig, xp, action=None) -> dict:
+    """The output rule: which tracks this frame emits and with what score (``action``: the
+    life-cycle decisions, :mod:`trackenv.tracker.lifecycle`; ``confirm`` counts as enough
+    hits, ``score`` moves the score)."""
     since, alive, hits = bank["since_update"], bank["alive"], bank["hits"]
     young = (bank["frame_count"] <= config.min_hits)[:, None]
     recent = since < config.max_age
-    emit = alive & recent & ((hits >= config.min_hits) | young)
+    confirmed = hits >= config.min_hits
+    if action is not None:
+        confirmed = confirmed | xp.asarray(action["confirm"])
+    emit = alive & recent & (confirmed | young)
     if not config.emit_coasting:
         emit = emit & (since == 0)
-    out_score = bank["score"]
-    if config.existence:
-        out_score = _existence_score(bank, config, xp)
-    if config.single_cav_factor != 1.0:
-        supported = existence.seen_by_two_cavs(bank["cavs"])
-        out_score = xp.where(supported, out_score, out_score * config.single_cav_factor)
+    out_score = lifecycle.output_score(bank, config, xp,
+                                       None if action is None else action["score"])
     return {"emit": emit, "box": bank["x"][..., :kalman.DIM_Z], "track_id": bank["track_id"],
             "score": out_score, "order": bank["order"], "alive": alive,
             "extra": dict(bank["extra"])}
-
-
-def _existence_score(bank, config: TrackerConfig, xp):
-    """Existence probability ``(B, K)`` of the live tracks (``config.existence``; 0 elsewhere)."""
-    alive = xp.numpy(bank["alive"])
-    phi = existence.existence_features({k: xp.numpy(v) for k, v in bank.items()
-                                        if k != "extra"}, alive)
-    p = np.zeros(alive.shape)
-    p[alive] = existence.existence_probability(phi[alive], config.existence,
-                                               config.existence_hidden)
-    return xp.asarray(p.astype(xp.numpy(bank["x"]).dtype))
 
 
 def _ensure_extra(bank: dict, extra, batch: int, xp) -> dict:
@@ -336,19 +326,23 @@ def _ensure_extra(bank: dict, extra, batch: int, xp) -> dict:
 
 
 def step_bank(bank: dict, boxes, score, mask_np: np.ndarray, config: TrackerConfig, *,
-              residuals=None, extra=None, ego=None, age=None):
+              residuals=None, extra=None, ego=None, age=None, track_action=None):
     """One frame on a bank of numpy arrays or torch tensors (:mod:`trackenv.tracker.bank`; the
     inputs in the same backend and the filter's dtype; ``mask_np`` numpy); returns
     ``(bank, out)`` as :func:`step` describes, ``out`` a dict of the same backend's arrays.
-    ``age (B, C, D)`` numpy int or None: frames since each detection was captured."""
+    ``age (B, C, D)`` numpy int or None: frames since each detection was captured.
+    ``track_action``: None, or the life-cycle decisions over the bank's slots ``(B, K)``
+    (``score``, ``terminate``, ``confirm``; :mod:`trackenv.tracker.lifecycle`)."""
     xp = TORCH if isinstance(bank["x"], torch.Tensor) else NUMPY
     batch, n_cav, n_det = mask_np.shape
     consts = _constants(config, xp)
     extra = extra or {}
     bank = _ensure_extra(bank, extra, batch, xp)
+    action = lifecycle.bank_action(track_action, xp.numpy(bank["alive"]))
+    bank = lifecycle.terminate(bank, action, xp)  # before association: never matched again
     need = mask_np.sum((1, 2))
     if (xp.numpy(bank["slot_end"]) + need > bank["x"].shape[1]).any():
-        bank = make_room(bank, need, config, xp)
+        bank, action = lifecycle.room_for(bank, need, config, xp, action)
     p0_det, r_det = _covariance_diagonals(residuals, mask_np, config, xp)
     bank = _predict(bank, consts, xp)
     if ego is not None:  # ego-motion compensation: the tracks into the receiver's new frame
@@ -362,7 +356,7 @@ def step_bank(bank: dict, boxes, score, mask_np: np.ndarray, config: TrackerConf
         for lag, mask_c in _lag_groups(mask_np[:, c], None if age is None else age[:, c]):
             bank = _cav_pass(bank, c, lag, mask_c, inputs, consts, config, xp, det_track,
                              det_born)
-    out = _output(bank, config, xp)
+    out = _output(bank, config, xp, action)
     out["det_track"], out["det_born"] = det_track, det_born
     bank = dict(bank)
     bank["alive"] = bank["alive"] & (bank["since_update"] < config.max_age)  # deaths
@@ -393,7 +387,7 @@ def _needs_torch(state: TensorDict, *tensors) -> bool:
 
 
 def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residuals=None,
-         extra=None, ego=None, age=None):
+         extra=None, ego=None, age=None, track_action=None):
     """Process one frame; returns ``(new_state, out)``.
 
     ``boxes (B, C, D, 7)`` internal order ``(x, y, z, ry, l, w, h)``, ``score (B, C, D)``,
@@ -409,7 +403,10 @@ def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residu
     detections are fused one age at a time, the oldest first: associated against the tracks
     retrodicted to their capture (``x - age v``), then predicted to this frame with the matched
     track's velocity, ``z + age v``, with ``R + age Q + age^2 P_vv``; a delayed detection that
-    matches no track is born where it was seen.
+    matches no track is born where it was seen. ``track_action``: None, or a mapping of ``(B,
+    K)`` tensors or arrays over the state's slots: the life-cycle decisions ``score`` (a
+    residual on the output score), ``terminate``, ``confirm``
+    (:mod:`trackenv.tracker.lifecycle`); None or zeros: the rule.
 
     ``out`` (batch ``[B]``): ``emit (B, K)`` the output rule (write emitted tracks in decreasing
     ``order``); ``box (B, K, 7)`` every slot's current box (posterior if updated this frame,
@@ -440,5 +437,6 @@ def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residu
     if age is not None:
         age = age.detach().cpu().numpy() if isinstance(age, torch.Tensor) else np.asarray(age)
     bank, out = step_bank(from_state(state, xp), boxes, score, mask_np, config,
-                          residuals=residuals, extra=extra, ego=ego, age=age)
+                          residuals=residuals, extra=extra, ego=ego, age=age,
+                          track_action=track_action)
     return to_state(bank), _out_tensordict(out, mask_np.shape[0])

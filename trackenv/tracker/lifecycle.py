@@ -1,0 +1,119 @@
+"""The track life cycle as actions: per-track decisions on one frame step of the bank.
+
+``track_action`` of :func:`trackenv.tracker.step_bank` is a mapping over the bank's slots
+``(B, K)`` (the bank as passed in) with any of
+
+| key | dtype | meaning (0 / False: the rule) |
+|---|---|---|
+| ``score`` | float | residual ``r`` on the output score: with an existence model the track's
+probability is ``sigmoid(logit + r)``, else its confidence ``+ r``; then ``single_cav_factor`` |
+| ``terminate`` | bool | the track dies at the start of the frame, before association: never
+associated, never output again |
+| ``confirm`` | bool | a tentative track (``hits < min_hits``) is output this frame as if confirmed
+(the rest of the output rule, ``max_age`` and ``emit_coasting``, still applies) |
+
+Decisions apply to the tracks alive in the bank passed in (born in an earlier frame); slots
+empty then, and so the tracks born in this frame, get the rule. All zero / False (or None)
+gives the default tracker exactly.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+import torch
+
+from trackenv import existence
+from trackenv.tracker.bank import make_room
+from trackenv.tracker.config import TrackerConfig
+
+__all__ = ["TRACK_ACTION_KEYS", "bank_action", "terminate", "room_for", "output_score",
+           "existence_score"]
+
+TRACK_ACTION_KEYS = ("score", "terminate", "confirm")
+_CARRY = "_track_action_"  # prefix of the decisions carried through make_room in ``extra``
+
+
+def _as_numpy(value) -> np.ndarray:
+    if isinstance(value, torch.Tensor):
+        return value.detach().cpu().numpy()
+    return np.asarray(value)
+
+
+def bank_action(track_action: Mapping | None, alive: np.ndarray) -> dict | None:
+    """The decisions as numpy ``(B, K)`` arrays (``score`` float64, ``terminate``, ``confirm``
+    bool; missing keys: the rule), cleared where ``alive (B, K)`` is False; None stays None.
+    Unknown keys, other shapes and non-finite scores are ValueErrors."""
+    if track_action is None:
+        return None
+    unknown = sorted(set(track_action) - set(TRACK_ACTION_KEYS))
+    if unknown:
+        raise ValueError(f"track_action keys must be among {TRACK_ACTION_KEYS}, got {unknown}")
+    out = {}
+    for key in TRACK_ACTION_KEYS:
+        dtype = np.float64 if key == "score" else bool
+        value = track_action.get(key)
+        value = np.zeros(alive.shape, dtype) if value is None else _as_numpy(value).astype(dtype)
+        if value.shape != alive.shape:
+            raise ValueError(f"track_action[{key!r}] must have the bank's shape (B, K) = "
+                             f"{alive.shape}, got {value.shape}")
+        out[key] = np.where(alive, value, np.zeros((), dtype))
+    bad = ~np.isfinite(out["score"])
+    if bad.any():
+        b, k = np.argwhere(bad)[0]
+        raise ValueError(f"track_action['score'] must be finite: environment {b}, slot {k} is "
+                         f"{out['score'][b, k]}")
+    return out
+
+
+def terminate(bank: dict, action: dict | None, xp) -> dict:
+    """The bank with the tracks of ``action["terminate"]`` dead (a new bank)."""
+    if action is None or not action["terminate"].any():
+        return bank
+    bank = dict(bank)
+    bank["alive"] = bank["alive"] & xp.asarray(~action["terminate"])  # alive &= ~terminate
+    return bank
+
+
+def room_for(bank: dict, need: np.ndarray, config: TrackerConfig, xp, action: dict | None):
+    """:func:`trackenv.tracker.bank.make_room` with the decisions ``action`` moved along with
+    their tracks (compacted and grown as the slots); returns ``(bank, action)``."""
+    if action is None:
+        return make_room(bank, need, config, xp), None
+    carried = {_CARRY + k: xp.asarray(v) for k, v in action.items()}
+    bank = make_room({**bank, "extra": {**bank["extra"], **carried}}, need, config, xp)
+    extra = dict(bank["extra"])
+    action = {k: xp.numpy(extra.pop(_CARRY + k)) for k in action}
+    return {**bank, "extra": extra}, action
+
+
+def existence_score(bank: dict, config: TrackerConfig, xp, residual=None):
+    """Existence probability ``(B, K)`` of the live tracks (``config.existence``; 0 elsewhere):
+    ``p = sigmoid(logit + residual)`` (``residual (B, K)`` numpy or None: 0)."""
+    alive = xp.numpy(bank["alive"])
+    phi = existence.existence_features({k: xp.numpy(v) for k, v in bank.items()
+                                        if k != "extra"}, alive)
+    logit = np.zeros(alive.shape)
+    logit[alive] = existence.existence_logit(phi[alive], config.existence,
+                                             config.existence_hidden)
+    if residual is not None:
+        logit = logit + residual  # logit + r
+    p = np.where(alive, existence.sigmoid(logit), 0.0)
+    return xp.asarray(p.astype(xp.numpy(bank["x"]).dtype))
+
+
+def output_score(bank: dict, config: TrackerConfig, xp, residual=None):
+    """The output score ``(B, K)`` of every slot: the confidence, or the existence probability
+    (``config.existence``), moved by the score residual ``residual (B, K)`` (numpy or None),
+    times ``single_cav_factor`` for tracks matched by one CAV only."""
+    if config.existence:
+        score = existence_score(bank, config, xp, residual)
+    else:
+        score = bank["score"]
+        if residual is not None:
+            score = score + xp.asarray(residual.astype(xp.numpy(score).dtype))  # confidence + r
+    if config.single_cav_factor != 1.0:
+        supported = existence.seen_by_two_cavs(bank["cavs"])
+        score = xp.where(supported, score, score * config.single_cav_factor)
+    return score
