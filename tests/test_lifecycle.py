@@ -23,6 +23,7 @@ from trackenv.data.v2v4real import (
     TrackTable,
     load_detection_folders,
     read_seqmap,
+    write_seqmap,
     write_tracking,
 )
 from trackenv.metrics.clear import EvalParams, match_run, prepare_run
@@ -281,14 +282,25 @@ def _synth_folders(tmp_path: Path):
     return [det / "ego", det / "1"], root / "labels" / "train" / "seqmap.txt"
 
 
+def _v2v4real_folders(root: Path, tmp_path: Path):
+    """Two sequences of the V2V4Real train split (their own sequence map)."""
+    entries = [e for e in read_seqmap(root / "labels" / "train" / "seqmap.txt")
+               if e.name in ("0000", "0002")]
+    write_seqmap(tmp_path / "seqmap.txt", entries)
+    det = root / "detections" / "pointpillars" / "train"
+    return [det / "ego", det / "1"], tmp_path / "seqmap.txt"
+
+
+@pytest.mark.parametrize("source", ["synthetic", "v2v4real"])
 @pytest.mark.parametrize("run_config", [None, "configs/strict_v2v4real.yaml"])
-def test_pass_through_policy_writes_the_files_of_trackenv_track(tmp_path, monkeypatch,
-                                                               run_config):
+def test_pass_through_policy_writes_the_files_of_trackenv_track(tmp_path, monkeypatch, request,
+                                                               source, run_config):
     """Zero residuals and zero track actions through the env's rollout give byte for byte the
     result files of ``trackenv track`` (the constant-covariance dmstrack tracker; and the
     shipped strict config: min_hits 0 and the existence model)."""
     monkeypatch.chdir(REPO)
-    folders, seqmap_path = _synth_folders(tmp_path)
+    folders, seqmap_path = (_synth_folders(tmp_path) if source == "synthetic" else
+                            _v2v4real_folders(request.getfixturevalue("v2v4real"), tmp_path))
     out = tmp_path / "cli"
     given = ["--preset", "dmstrack"] if run_config is None else ["--config", run_config]
     assert cli.main(["track", *given, "--detections", *map(str, folders), "--out", str(out),

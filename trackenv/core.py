@@ -24,6 +24,10 @@ Observation of a frame (TensorDict, batch ``[B]``; ``C`` CAVs, ``D`` padded dete
 | ``tracks_score`` | ``(B, M)`` | their confidences |
 | ``tracks_valid`` | ``(B, M)`` bool | occupied slots |
 | ``tracks_row`` | ``(B, M)`` int64 | data row of each track's last matched detection (-1: none) |
+| ``track_features`` | ``(B, M, F)`` | existence features of each live track (``track_actions``) |
+| ``track_mask`` | ``(B, M)`` bool | live-track slots (``track_actions``) |
+| ``track_track_id`` | ``(B, M)`` int64 | their ids (-1: empty slot; ``track_actions``) |
+| ``track_score`` | ``(B, M)`` | their score under the output rule (``track_actions``) |
 
 The tracks are the emitted ones in output order (reverse creation), padded to ``M``
 (:func:`num_output_slots`); flat keys, so that TorchRL's transforms and gymnasium's vector
@@ -37,6 +41,21 @@ covariance ``d = (sqrt(diag(P0_def)) + s)^2`` (clamped at ``min_variance``), ``P
 track born from the detection and ``R = diag(d[:7])`` for an update with it. Zero actions give the
 constant-covariance ``dmstrack`` tracker.
 
+Life-cycle actions (``EnvConfig.track_actions``; :mod:`trackenv.lifecycle`): the ``track_*``
+keys are the live tracks of the tracker's bank as the previous frame left it (births and
+deaths done, before this frame's prediction), newest first (decreasing creation order), padded
+to ``M``: ``track_features`` are :func:`trackenv.existence.existence_features` (``F =
+len(EXISTENCE_FEATURES)``, in :data:`~trackenv.existence.EXISTENCE_FEATURES` order) and
+``track_score`` the output rule's score of that bank (:func:`trackenv.tracker.output_score`).
+The action is then a mapping (TorchRL: a ``Composite`` under ``"action"``) of ``residuals (B,
+C, D, 10)`` (as above) and ``track (B, M, 3)`` in ``[-1, 1]``, one ``[score, terminate,
+confirm]`` per observed track (padding ignored): the track's output score this frame moves by
+``r = track_score_scale * clamp(a0, -1, 1)`` (with an existence model ``p = sigmoid(logit +
+r)``, else ``confidence + r``; then ``single_cav_factor``), ``a1 > 0`` ends the track before
+the frame's association (never associated nor output again), ``a2 > 0`` outputs a tentative
+track (``hits < min_hits``) this frame (:mod:`trackenv.tracker.lifecycle`). Tracks born in the
+frame follow the rule. ``track = 0`` (with zero residuals) is the default tracker exactly.
+
 Reward ``(B, 1)``: minus the mean DMSTrack regression error of this frame,
 ``-sum / max(pairs, 1)`` of :func:`trackenv.tracker.tracking_loss` (ground truth greedily paired
 with the live tracks within ``gate`` metres, BEV centre distance; L2 norm of the 7-vector
@@ -49,6 +68,15 @@ or their 3D IoU (``"iou"``, not differentiable); ``detection_scored (B, C, D)`` 
 pair exists (the detection updated a live track paired with ground truth; not a birth, whose
 box is the detection itself). Each update's covariance acts first on that track:
 a learner can credit the detection's own action with it (:mod:`learners.pg_common`).
+
+Per-track reward (``EnvConfig.track_actions``; in the observation that follows the step, zeros
+after a reset), over the ``M`` observed tracks the action addressed: ``track_reward (B, M)`` is,
+for a track output this frame, ``+p`` if the evaluation's matching of the frame matches it to
+ground truth and ``-p`` if not (a false positive), ``p`` its output score clamped to ``[0, 1]``;
+the matching is the strict protocol's: every output box of the frame against the frame's
+ground truth, 3D IoU at least 0.25, Hungarian on ``1 - IoU`` (:func:`trackenv.lifecycle.
+true_positives`). A terminated track gets 0, a track not output 0. ``track_scored (B, M)``
+bool: output or terminated. Not differentiable.
 
 Episodes end by truncation only: after ``length`` frames (``window`` frames, or the whole
 sequence when ``window`` is None); ``done = truncated``, nothing terminates. A fresh tracker

@@ -240,6 +240,13 @@ class CoopTrackEnv(gym.Env):
     ``d = (sqrt(diag(P0_def)) + s)^2`` clamped at 0.01, ``R = diag(d[:7])``, ``P0 = diag(d)``;
     ``P0_def = I`` (``dmstrack`` preset), so ``action = 0`` means unit standard deviations.
 
+    With ``track_actions=True`` (the track life cycle as actions) the action space is
+    ``Dict(residuals=<the Box above>, track=Box(-1, 1, (M, 3), float32))``: per observed track
+    (the ``track_*`` observation slots) ``[score, terminate, confirm]``: the output score moves
+    by ``track_score_scale * a0`` (default 4; the existence logit with an existence model),
+    ``a1 > 0`` ends the track before this frame's association, ``a2 > 0`` outputs a tentative
+    track this frame. ``track = 0`` is the default life cycle exactly.
+
     ## Observation Space
 
     ``Dict`` of arrays, padded to ``D`` detections per CAV (``EnvConfig.max_detections``, else
@@ -254,6 +261,13 @@ class CoopTrackEnv(gym.Env):
     | ``pos`` | ``(C, D, 18)`` | float32 | -pi | pi | DMSTrack's positional feature, normalised |
     | ``pos_valid`` | ``(C, D, 18)`` | bool | | | True where the positional value is known |
     | ``bev`` | ``(C, D, 2, S, S)`` | float32 | -inf | inf | BEV map per detection (synthetic) |
+    | ``track_features`` | ``(M, 14)`` | float32 | -inf | inf | existence features per live track |
+    | ``track_mask`` | ``(M,)`` | bool | | | True where a live track sits |
+    | ``track_track_id`` | ``(M,)`` | int64 | -1 | | its id (-1: empty) |
+    | ``track_score`` | ``(M,)`` | float32 | -inf | inf | its score under the output rule |
+
+    The ``track_*`` keys (``track_actions=True`` only): the tracker's live tracks before this
+    frame, newest first, padded to ``M`` (``EnvConfig.max_tracks``, else ``max_age * C * D``).
 
     On the V2V4Real files there are no CAV poses: ``pos`` values 8..17 (the sending CAV's frame
     and its transform) are 0 and invalid for CAV 1, and there is no ``bev``.
@@ -273,7 +287,12 @@ class CoopTrackEnv(gym.Env):
     ``info["sequence"]``, ``info["frame"]`` (int64): the sequence index and the frame index of the
     observation returned. With ``EnvConfig(detection_reward="error" | "iou")`` also
     ``info["detection_reward"] (C, D)`` float32 and ``info["detection_scored"] (C, D)`` bool:
-    each detection's reward for the frame just tracked (:mod:`trackenv.core`).
+    each detection's reward for the frame just tracked (:mod:`trackenv.core`). With
+    ``track_actions=True`` also ``info["track_reward"] (M,)`` float32 and ``track_scored (M,)``
+    bool over the track slots the action addressed: ``+p`` for a track output and matched to
+    ground truth by the evaluation's matching of the frame (3D IoU >= 0.25), ``-p`` for one
+    output and unmatched (``p`` its output score in ``[0, 1]``), 0 (scored) for a terminated
+    track, 0 (not scored) for one not output.
 
     ## Starting State
 
