@@ -18,8 +18,9 @@ from tensordict import TensorDict
 
 from trackenv import existence, geometry
 from trackenv.env_config import EnvConfig
-from trackenv.metrics import EvalParams, iou_3d_matrix
-from trackenv.tracker.bank import NUMPY, from_state
+from trackenv.metrics import EvalParams, iou_3d
+from trackenv.metrics.clear import CIRCLE_MARGIN
+from trackenv.tracker.bank import NUMPY, SLOT_KEYS, from_state
 from trackenv.tracker.lifecycle import output_score
 
 __all__ = ["TRACK_ACTION_DIM", "TRACK_OBS_KEYS", "TRACK_REWARD_KEYS", "IOU_THRESHOLD",
@@ -51,6 +52,19 @@ def _bank(tracker_state: TensorDict) -> dict:
     return from_state(tracker_state, NUMPY)
 
 
+def _observed_bank(bank: dict, index: np.ndarray) -> dict:
+    """The bank's slot arrays at the observed slots ``index (B, M)``, cut to the most live
+    tracks of an environment (``alive`` False past them): the features and scores of the live
+    tracks without the bank's dead slots (the existence features compare every pair)."""
+    n = max(int((index >= 0).sum(1).max(initial=0)), 1)
+    index = index[:, :n]
+    safe = np.maximum(index, 0)
+    sub = {k: np.take_along_axis(bank[k], safe.reshape(safe.shape + (1,) * (bank[k].ndim - 2)),
+                                 1) for k in SLOT_KEYS}
+    sub["alive"] = index >= 0
+    return sub
+
+
 def observe_tracks(tracker_state: TensorDict, config: EnvConfig, slots: int
                    ) -> dict[str, torch.Tensor]:
     """The per-track observation (:data:`TRACK_OBS_KEYS`) of a tracker state: ``track_features
@@ -58,18 +72,21 @@ def observe_tracks(tracker_state: TensorDict, config: EnvConfig, slots: int
     ``track_track_id (B, M)`` (-1 empty) and ``track_score (B, M)`` (the output rule's score of
     the bank as it stands), zeros in empty slots."""
     bank = _bank(tracker_state)
-    alive = bank["alive"]
-    index = observed_slots(alive, bank["order"], slots)
-    valid = index >= 0
-    env, safe = np.arange(len(index))[:, None], np.maximum(index, 0)
-    phi = existence.existence_features(bank, alive)[env, safe]
-    score = output_score(bank, config.tracker_config(), NUMPY)[env, safe]
+    sub = _observed_bank(bank, observed_slots(bank["alive"], bank["order"], slots))
+    valid = sub["alive"]
+    phi = np.where(valid[..., None], existence.existence_features(sub, valid), 0.0)
+    score = np.where(valid, output_score(sub, config.tracker_config(), NUMPY), 0.0)
+    pad = slots - valid.shape[1]
+
+    def padded(x, value):  # (B, n, ...) -> (B, M, ...)
+        return np.pad(x, [(0, 0), (0, pad)] + [(0, 0)] * (x.ndim - 2), constant_values=value)
+
     dtype = config.torch_dtype
     return {
-        "track_features": torch.from_numpy(np.where(valid[..., None], phi, 0.0)).to(dtype),
-        "track_mask": torch.from_numpy(valid),
-        "track_track_id": torch.from_numpy(np.where(valid, bank["track_id"][env, safe], -1)),
-        "track_score": torch.from_numpy(np.where(valid, score, 0.0)).to(dtype),
+        "track_features": torch.from_numpy(padded(phi, 0.0)).to(dtype),
+        "track_mask": torch.from_numpy(padded(valid, False)),
+        "track_track_id": torch.from_numpy(padded(np.where(valid, sub["track_id"], -1), -1)),
+        "track_score": torch.from_numpy(padded(score, 0.0)).to(dtype),
     }
 
 
@@ -109,6 +126,21 @@ def track_action(tracker_state: TensorDict, track: torch.Tensor, config: EnvConf
     return action, seen
 
 
+def _candidate_pairs(trk: np.ndarray, gt: np.ndarray, threshold: float):
+    """``(g, t, cost)`` of the pairs of one frame within the gate ``1 - IoU <= 1 - threshold``
+    (IoU computed where the circumscribed ground circles meet, as the evaluation does)."""
+    g, t = (v.ravel() for v in np.meshgrid(np.arange(len(gt)), np.arange(len(trk)),
+                                           indexing="ij"))
+    radius_g, radius_t = 0.5 * np.hypot(gt[:, 1], gt[:, 2]), 0.5 * np.hypot(trk[:, 1], trk[:, 2])
+    dist = np.hypot(gt[g, 3] - trk[t, 3], gt[g, 5] - trk[t, 5])
+    near = dist <= radius_g[g] + radius_t[t] + CIRCLE_MARGIN
+    g, t = g[near], t[near]
+    iou = iou_3d(gt[g], trk[t])
+    cost = 1.0 - iou
+    gate = (iou > 0.0) & (cost <= 1.0 - threshold)
+    return g[gate], t[gate], cost[gate]
+
+
 def true_positives(trk_boxes: np.ndarray, gt_boxes: np.ndarray,
                    threshold: float = IOU_THRESHOLD) -> np.ndarray:
     """``(T,)`` whether each tracker box of one frame ``trk_boxes (T, 7)`` (file order, in
@@ -119,18 +151,17 @@ def true_positives(trk_boxes: np.ndarray, gt_boxes: np.ndarray,
     tp = np.zeros(len(trk_boxes), dtype=bool)
     if not len(trk_boxes) or not len(gt_boxes):
         return tp
-    iou = iou_3d_matrix(gt_boxes, trk_boxes)  # (G, T)
-    cost = 1.0 - iou
-    g, t = np.nonzero((iou > 0.0) & (cost <= 1.0 - threshold))
+    trk = np.asarray(trk_boxes, dtype=np.float64)
+    g, t, cost = _candidate_pairs(trk, np.asarray(gt_boxes, dtype=np.float64), threshold)
     lone = (np.bincount(g, minlength=len(gt_boxes))[g] == 1) & (
-        np.bincount(t, minlength=len(trk_boxes))[t] == 1)
+        np.bincount(t, minlength=len(trk))[t] == 1)
     tp[t[lone]] = True
-    g, t = g[~lone], t[~lone]
+    g, t, cost = g[~lone], t[~lone], cost[~lone]
     if len(g):
         rows, ri = np.unique(g, return_inverse=True)
         cols, ci = np.unique(t, return_inverse=True)
         sub = np.full((len(rows), len(cols)), 1.0 + min(len(rows), len(cols)))  # blocked
-        sub[ri, ci] = cost[g, t]
+        sub[ri, ci] = cost
         gated = np.zeros(sub.shape, dtype=bool)
         gated[ri, ci] = True
         r, c = linear_sum_assignment(sub)
