@@ -322,3 +322,22 @@ def test_pass_through_policy_writes_the_files_of_trackenv_track(tmp_path, monkey
         write_tracking(tmp_path / f"{entry.name}.txt", tables[entry.name])
         ours = (tmp_path / f"{entry.name}.txt").read_bytes()
         assert ours and ours == (out / f"{entry.name}.txt").read_bytes()
+
+
+def test_config_and_action_errors_name_the_problem():
+    with pytest.raises(ValueError, match="track_score_scale"):
+        core.EnvConfig(track_actions=True, track_score_scale=0.0)
+    with pytest.raises(ValueError, match="track_actions must be a bool"):
+        core.EnvConfig(track_actions=1)
+    data = _data()
+    state, obs = core.reset(data, core.whole_sequences(data, [0]), config=CFG)
+    action = _zero_action(obs)
+    with pytest.raises(ValueError, match="keys 'residuals'"):
+        core.step(data, state, action["residuals"], config=CFG)
+    with pytest.raises(ValueError, match=r"action\['track'\] must have shape"):
+        core.step(data, state, {**action, "track": action["track"][:, :-1]}, config=CFG)
+    small = core.EnvConfig(track_actions=True, window=6, max_tracks=2)
+    state, obs = core.reset(data, core.whole_sequences(data, [0]), config=small)
+    with pytest.raises(RuntimeError, match="track slots"):
+        for _ in range(3):
+            state, obs, _, _ = core.step(data, state, _zero_action(obs), config=small)

@@ -80,6 +80,29 @@ def test_zero_track_action_is_the_rule_exactly(existence, grad):
         assert (out_plain.detach() == out.detach()).all()
 
 
+@pytest.mark.parametrize("existence", [False, True])
+def test_random_decisions_give_the_same_tracks_on_the_gradient_and_numpy_paths(existence):
+    config = (_existence_config(capacity=3) if existence
+              else TrackerConfig.preset("dmstrack", capacity=3))
+    rng = np.random.default_rng(1)
+    grad = fast = tracker.init_state(1, config)
+    terminated = 0
+    for dets in _random_frames(rng, 15):
+        boxes, score, mask = _frame(dets, n_det=7)
+        k = grad["alive"].shape[1]
+        action = {"score": torch.from_numpy(rng.normal(0, 1, (1, k))),
+                  "terminate": torch.from_numpy(rng.random((1, k)) < 0.2),
+                  "confirm": torch.from_numpy(rng.random((1, k)) < 0.5)}
+        terminated += int((action["terminate"] & grad["alive"]).sum())
+        residuals = torch.zeros(1, 2, 7, 10, requires_grad=True)
+        grad, out_grad = tracker.step(grad, boxes, score, mask, config, residuals=residuals,
+                                      track_action=action)
+        fast, out = tracker.step(fast, boxes, score, mask, config,
+                                 residuals=residuals.detach(), track_action=action)
+        assert (grad.detach() == fast).all() and (out_grad.detach() == out).all()
+    assert terminated > 0
+
+
 def test_terminate_kills_the_track_before_association():
     config = TrackerConfig.preset("dmstrack", first_id=1)
     a, b = (10.0, 5.0, 0.8), (30.0, 5.0, 0.7)
