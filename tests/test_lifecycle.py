@@ -341,3 +341,21 @@ def test_config_and_action_errors_name_the_problem():
     with pytest.raises(RuntimeError, match="track slots"):
         for _ in range(3):
             state, obs, _, _ = core.step(data, state, _zero_action(obs), config=small)
+
+
+def test_native_vector_env_equals_sync_vector_env_with_track_actions():
+    kw = {"data": _data(), "window": 3, "track_actions": True}
+    sync = gym.make_vec("trackenv/CoopTrack-v0", num_envs=2, vectorization_mode="sync", **kw)
+    native = gym.make_vec("trackenv/CoopTrack-v0", num_envs=2,
+                          vectorization_mode="vector_entry_point", **kw)
+    sync.reset(seed=3)
+    native.reset(seed=3)
+    sync.action_space.seed(0)
+    for _ in range(5):  # past a truncation and its restart
+        action = sync.action_space.sample()
+        a, b = sync.step(action), native.step(action)
+        for k in a[0]:
+            np.testing.assert_array_equal(a[0][k], b[0][k])
+        np.testing.assert_allclose(a[1], b[1], rtol=1e-6)
+        for k in lifecycle.TRACK_REWARD_KEYS:
+            np.testing.assert_array_equal(a[4][k], b[4][k])
