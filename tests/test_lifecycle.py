@@ -28,6 +28,7 @@ from trackenv.data.v2v4real import (
 )
 from trackenv.metrics.clear import EvalParams, match_run, prepare_run
 from trackenv.padded import pad_detections
+from trackenv.sequence import track_sequences
 from trackenv.tracker.bank import NUMPY, from_state
 
 REPO = Path(__file__).resolve().parents[1]
@@ -359,3 +360,23 @@ def test_native_vector_env_equals_sync_vector_env_with_track_actions():
         np.testing.assert_allclose(a[1], b[1], rtol=1e-6)
         for k in lifecycle.TRACK_REWARD_KEYS:
             np.testing.assert_array_equal(a[4][k], b[4][k])
+
+
+def test_track_sequences_runs_a_life_cycle_policy_as_the_rollout(tmp_path):
+    folders, seqmap_path = _synth_folders(tmp_path)
+    seqmap = read_seqmap(seqmap_path)
+    env_cfg = core.EnvConfig(track_actions=True, window=None)
+    run = track_sequences(folders, seqmap, env_cfg.tracker_config(), make_action_fn=lambda data:
+                          core.policy_action_fn(core.env_data(data, env_cfg), _lifecycle_policy,
+                                                env_cfg))
+    dets = load_detection_folders(folders, seqmap)
+    data = core.env_data(pad_detections([(e, dets[e.name]) for e in seqmap]), env_cfg)
+    tables = core.rollout_tracks(data, config=env_cfg, policy=_lifecycle_policy)
+    plain = core.rollout_tracks(data, config=env_cfg)
+    for entry in seqmap:
+        for name, table in (("cli", run.tables[entry.name]), ("env", tables[entry.name]),
+                            ("rule", plain[entry.name])):
+            write_tracking(tmp_path / f"{name}.txt", table)
+        env = (tmp_path / "env.txt").read_bytes()
+        assert env == (tmp_path / "cli.txt").read_bytes()
+        assert env != (tmp_path / "rule.txt").read_bytes()  # the policy changed the tracks

@@ -265,7 +265,9 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
                     progress: Callable[[int], None] | None = None,
                     types: Sequence[int] | None = None,
                     ego: dict[str, np.ndarray] | None = None, links=None,
-                    link_seed: int = 0, action_fn: ActionFn | None = None) -> TrackingRun:
+                    link_seed: int = 0,
+                    make_action_fn: Callable[[TrackData], ActionFn] | None = None
+                    ) -> TrackingRun:
     """Track every sequence of ``seqmap`` from the detection ``folders`` (one per CAV, the
     receiver first): all sequences as one batch (``batch=True``), one at a time, or (``num_envs``
     given, overriding ``batch``) ``num_envs`` sequences at a time, each batch one call of
@@ -273,8 +275,10 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
     ``types``: keep only detections of these types; ``ego``: ``{name: (T, 5)}`` receiver motion
     per frame of each sequence (:mod:`trackenv.ego_motion`); ``links``: one
     :class:`trackenv.link.LinkConfig` per CAV after the receiver (None: perfect links), drawn
-    with ``link_seed``; the communication cost counts what was delivered. ``action_fn``: see
-    :func:`run_batch`."""
+    with ``link_seed``; the communication cost counts what was delivered. ``make_action_fn(data)``
+    (optional): the :func:`run_batch` ``action_fn`` for the padded data the sequences are
+    tracked on (e.g. ``lambda data: core.policy_action_fn(core.env_data(data, env_config),
+    policy, env_config)``: a life-cycle policy)."""
     if num_envs is not None and (isinstance(num_envs, bool) or not isinstance(num_envs, int)
                                  or num_envs < 1):
         raise ValueError(f"num_envs must be an integer >= 1 ({num_envs!r})")
@@ -294,6 +298,7 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
         t_max = data.det_mask.shape[1]
         motion = np.stack([np.pad(ego[e.name], ((0, t_max - e.num_frames), (0, 0)))
                            for e in seqmap])
+    action_fn = None if make_action_fn is None else make_action_fn(data)
     size = num_envs if num_envs is not None else (len(sequences) if batch else 1)
     load_seconds = time.perf_counter() - start
     start = time.perf_counter()
