@@ -111,10 +111,10 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
 
     ``residual_fn(frame)`` (optional) maps a TensorDict with ``boxes (B, C, D, 7)``, ``score``,
     ``mask``, ``row``, ``frame (B,)`` (the sequence map's frame), ``seq (B,)`` (indices into
-    ``data``) and ``t (B,)`` to residuals ``(B, C, D, 10)``. ``action_fn(frame, bank)``
-    (optional, instead of ``residual_fn``) also sees the bank before the frame and returns
-    ``(residuals or None, track_action or None)`` (the life-cycle decisions over the bank's
-    slots, :func:`trackenv.tracker.step_bank`; e.g. :func:`trackenv.core.policy_action_fn`).
+    ``data``) and ``t (B,)`` to residuals ``(B, C, D, 10)``; ``action_fn(frame, bank)`` (or)
+    also sees the bank before the frame and returns ``(residuals or None, track_action or
+    None)`` (life-cycle decisions, :func:`trackenv.tracker.step_bank`; e.g.
+    :func:`trackenv.core.policy_action_fn`).
     Sequence ``b``'s ids start at ``config.first_id + id_offset +`` the ids of sequences
     ``0..b-1`` (at ``config.first_id`` with ``config.sequence_ids``). ``progress(n)`` is called
     after each frame with the number of sequence frames it processed. ``ego (N, T, 5)``
@@ -134,13 +134,10 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
     motion = None if ego is None else np.swapaxes(np.asarray(ego)[seqs], 0, 1)  # (T, B, 5)
     num_frames = data.length.numpy()[seqs]
     bank = tracker.init_bank(len(seqs), config)
-    chunks = []
-    if residual_fn is not None and action_fn is not None:
-        raise ValueError("run_batch takes residual_fn or action_fn, not both")
+    chunks, act = [], _action_fn(residual_fn, action_fn)
     with torch.no_grad():
         for t in range(int(num_frames.max())):
-            residuals, track_action = _frame_actions(data, seqs, t, bank, residual_fn,
-                                                     action_fn, fdt)
+            residuals, track_action = _frame_actions(data, seqs, t, bank, act, fdt)
             bank, out = tracker.step_bank(bank, boxes[t], score[t], mask[t], config,
                                           residuals=residuals, extra={"row": row[t]},
                                           ego=None if motion is None else motion[t],
@@ -165,13 +162,20 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
     return tables, int(created.sum())
 
 
-def _frame_actions(data: TrackData, seqs, t: int, bank: dict, residual_fn, action_fn, fdt):
-    """``(residuals (B, C, D, 10) or None, track_action or None)`` of frame ``t``."""
-    residuals = track_action = None
+def _action_fn(residual_fn: ResidualFn | None, action_fn: ActionFn | None) -> ActionFn | None:
+    """The one ``action_fn(frame, bank)`` of :func:`run_batch`'s two options (None: none)."""
+    if residual_fn is not None and action_fn is not None:
+        raise ValueError("run_batch takes residual_fn or action_fn, not both")
     if residual_fn is not None:
-        residuals = residual_fn(_frame_inputs(data, seqs, t))
-    elif action_fn is not None:
-        residuals, track_action = action_fn(_frame_inputs(data, seqs, t), bank)
+        return lambda frame, bank: (residual_fn(frame), None)
+    return action_fn
+
+
+def _frame_actions(data: TrackData, seqs, t: int, bank: dict, act: ActionFn | None, fdt):
+    """``(residuals (B, C, D, 10) or None, track_action or None)`` of frame ``t``."""
+    if act is None:
+        return None, None
+    residuals, track_action = act(_frame_inputs(data, seqs, t), bank)
     if residuals is not None:
         residuals = residuals.detach().cpu().numpy().astype(fdt)
     return residuals, track_action
@@ -265,9 +269,7 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
                     progress: Callable[[int], None] | None = None,
                     types: Sequence[int] | None = None,
                     ego: dict[str, np.ndarray] | None = None, links=None,
-                    link_seed: int = 0,
-                    make_action_fn: Callable[[TrackData], ActionFn] | None = None
-                    ) -> TrackingRun:
+                    link_seed: int = 0, make_action_fn: Callable | None = None) -> TrackingRun:
     """Track every sequence of ``seqmap`` from the detection ``folders`` (one per CAV, the
     receiver first): all sequences as one batch (``batch=True``), one at a time, or (``num_envs``
     given, overriding ``batch``) ``num_envs`` sequences at a time, each batch one call of
@@ -276,9 +278,8 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
     per frame of each sequence (:mod:`trackenv.ego_motion`); ``links``: one
     :class:`trackenv.link.LinkConfig` per CAV after the receiver (None: perfect links), drawn
     with ``link_seed``; the communication cost counts what was delivered. ``make_action_fn(data)``
-    (optional): the :func:`run_batch` ``action_fn`` for the padded data the sequences are
-    tracked on (e.g. ``lambda data: core.policy_action_fn(core.env_data(data, env_config),
-    policy, env_config)``: a life-cycle policy)."""
+    gives :func:`run_batch`'s ``action_fn`` for the padded data (a life-cycle policy:
+    ``lambda data: core.policy_action_fn(core.env_data(data, cfg), policy, cfg)``)."""
     if num_envs is not None and (isinstance(num_envs, bool) or not isinstance(num_envs, int)
                                  or num_envs < 1):
         raise ValueError(f"num_envs must be an integer >= 1 ({num_envs!r})")
@@ -298,7 +299,7 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
         t_max = data.det_mask.shape[1]
         motion = np.stack([np.pad(ego[e.name], ((0, t_max - e.num_frames), (0, 0)))
                            for e in seqmap])
-    action_fn = None if make_action_fn is None else make_action_fn(data)
+    action_fn = make_action_fn(data) if make_action_fn else None
     size = num_envs if num_envs is not None else (len(sequences) if batch else 1)
     load_seconds = time.perf_counter() - start
     start = time.perf_counter()
