@@ -193,7 +193,7 @@ def test_track_reward_of_a_hand_made_frame():
     file = geometry.internal_to_file(out["box"][0].numpy())
     assert _evaluation_tp(file[[5, 2, 1, 0]], geometry.internal_to_file(gt[0].numpy())
                           ).tolist() == [False, False, False, True]
-    got = lifecycle.track_reward(out, gt, gt_mask, torch.float64)
+    got = lifecycle.track_reward(out, gt, gt_mask)
     # slots, newest first: 4 (not output), 3 (terminated), 2 (FP, p clamped to 1), 1 (FP), 0 (TP)
     assert got["track_reward"][0].tolist() == pytest.approx([0.0, 0.0, -1.0, -0.8, 0.9, 0, 0])
     assert got["track_scored"][0].tolist() == [False, True, True, True, True, False, False]
@@ -380,3 +380,36 @@ def test_track_sequences_runs_a_life_cycle_policy_as_the_rollout(tmp_path):
         env = (tmp_path / "env.txt").read_bytes()
         assert env == (tmp_path / "cli.txt").read_bytes()
         assert env != (tmp_path / "rule.txt").read_bytes()  # the policy changed the tracks
+
+
+def test_helpers_give_the_same_values_on_numpy_banks_and_outputs():
+    """The inference path's numpy state (a bank, dicts of arrays) gets the values of the
+    TensorDict path, as arrays."""
+    data = _data()
+    m = core.num_output_slots(data, CFG)
+    state, obs = core.reset(data, core.whole_sequences(data, [0, 1]), config=CFG)
+    for _ in range(4):
+        state, obs, _, _ = core.step(data, state, _zero_action(obs), config=CFG)
+    bank = from_state(state["tracker"], NUMPY)
+    as_torch = lifecycle.observe_tracks(state["tracker"], CFG, m)
+    as_numpy = lifecycle.observe_tracks(bank, CFG, m)
+    for key in lifecycle.TRACK_OBS_KEYS:
+        assert isinstance(as_numpy[key], np.ndarray) and as_numpy[key].dtype == as_torch[
+            key].numpy().dtype
+        np.testing.assert_array_equal(as_numpy[key], as_torch[key].numpy())
+    track = torch.rand(2, m, 3, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    act_t, seen_t = lifecycle.track_action(state["tracker"], track, CFG, m)
+    act_n, seen_n = lifecycle.track_action(bank, track.numpy(), CFG, m)
+    for key in act_t:
+        np.testing.assert_array_equal(act_t[key], act_n[key])
+    _, out = core.transition(data, state, {"residuals": _zero_action(obs)["residuals"],
+                                           "track": track}, config=CFG)
+    frame = state["seq"] * data.det_mask.shape[1] + state["start"] + state["t"]
+    gt, gt_mask = (x.flatten(0, 1)[frame] for x in (data.gt_boxes, data.gt_mask))
+    numpy_out = {k: out[k].numpy() for k in ("emit", "box", "order", "score")}
+    numpy_out.update({k: v.numpy() for k, v in seen_t.items()})
+    reward_t = lifecycle.track_reward(out, gt, gt_mask)
+    reward_n = lifecycle.track_reward(numpy_out, gt.numpy(), gt_mask.numpy())
+    for key in lifecycle.TRACK_REWARD_KEYS:
+        np.testing.assert_array_equal(reward_n[key], reward_t[key].numpy())
+    assert reward_t["track_scored"].any()

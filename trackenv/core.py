@@ -311,7 +311,7 @@ def reset(data: TrackData, episodes: TensorDict, *, config: EnvConfig
         obs["detection_scored"] = torch.zeros(obs["score"].shape, dtype=torch.bool)
     if config.track_actions:
         obs.update(lifecycle.empty_track_reward(batch, num_output_slots(data, config),
-                                                data.boxes.dtype))
+                                                obs["score"]))
     return state, obs
 
 
@@ -376,9 +376,8 @@ def transition(data: TrackData, state: TensorDict, action, *, config: EnvConfig
     s = _residuals(action, mask, config)
     track_action = seen = None
     if track is not None:
-        track = torch.where(active[:, None, None], track, 0.0)
         track_action, seen = lifecycle.track_action(state["tracker"], track, config,
-                                                    num_output_slots(data, config))
+                                                    num_output_slots(data, config), active)
     trk, out = tracker.step(state["tracker"], _at(data.boxes, frame), _at(data.score, frame),
                             mask, config.tracker_config(), residuals=s,
                             extra={"row": _at(data.row, frame)},
@@ -412,7 +411,7 @@ def _reward(data: TrackData, state: TensorDict, out: TensorDict, *, config: EnvC
         reward, scored = _detection_reward(out, term, paired)
         per_detection = {"detection_reward": reward, "detection_scored": scored}
     if config.track_actions:
-        per_detection.update(lifecycle.track_reward(out, gt_boxes, gt_mask, data.boxes.dtype))
+        per_detection.update(lifecycle.track_reward(out, gt_boxes, gt_mask))
     # r = -sum / max(pairs, 1), 0 once done
     reward = torch.where(active, -total / pairs.clamp_min(1).to(total.dtype), 0.0)
     return reward.unsqueeze(-1), per_detection

@@ -48,8 +48,26 @@ def observed_slots(alive: np.ndarray, order: np.ndarray, slots: int) -> np.ndarr
     return np.where(np.take_along_axis(key, index, 1) >= 0, index, -1)
 
 
-def _bank(tracker_state: TensorDict) -> dict:
-    return from_state(tracker_state, NUMPY)
+def _bank(tracker_state) -> dict:
+    """The numpy bank of a tracker state: a TensorDict (the torch path) or a bank already."""
+    return from_state(tracker_state, NUMPY) if isinstance(tracker_state, TensorDict) \
+        else tracker_state
+
+
+def _np(x) -> np.ndarray:
+    """A tensor (detached) or an array as numpy."""
+    return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+
+
+def _as(arrays: dict[str, np.ndarray], torch_out: bool, fdt=None) -> dict:
+    """``arrays`` as torch tensors (``torch_out``) or numpy; floats in ``fdt`` (a numpy or
+    torch dtype, None: as they are)."""
+    if torch_out:
+        out = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in arrays.items()}
+        return {k: v.to(fdt) if fdt is not None and v.is_floating_point() else v
+                for k, v in out.items()}
+    return {k: v.astype(fdt) if fdt is not None and v.dtype.kind == "f" else v
+            for k, v in arrays.items()}
 
 
 def _observed_bank(bank: dict, index: np.ndarray) -> dict:
@@ -65,12 +83,12 @@ def _observed_bank(bank: dict, index: np.ndarray) -> dict:
     return sub
 
 
-def observe_tracks(tracker_state: TensorDict, config: EnvConfig, slots: int
-                   ) -> dict[str, torch.Tensor]:
+def observe_tracks(tracker_state, config: EnvConfig, slots: int) -> dict:
     """The per-track observation (:data:`TRACK_OBS_KEYS`) of a tracker state: ``track_features
     (B, M, F)`` (:func:`trackenv.existence.existence_features`), ``track_mask (B, M)``,
     ``track_track_id (B, M)`` (-1 empty) and ``track_score (B, M)`` (the output rule's score of
-    the bank as it stands), zeros in empty slots."""
+    the bank as it stands), zeros in empty slots. Tensors in the config's dtype for a
+    TensorDict state, numpy arrays for a bank (:mod:`trackenv.tracker.bank`)."""
     bank = _bank(tracker_state)
     sub = _observed_bank(bank, observed_slots(bank["alive"], bank["order"], slots))
     valid = sub["alive"]
@@ -81,28 +99,29 @@ def observe_tracks(tracker_state: TensorDict, config: EnvConfig, slots: int
     def padded(x, value):  # (B, n, ...) -> (B, M, ...)
         return np.pad(x, [(0, 0), (0, pad)] + [(0, 0)] * (x.ndim - 2), constant_values=value)
 
-    dtype = config.torch_dtype
-    return {
-        "track_features": torch.from_numpy(padded(phi, 0.0)).to(dtype),
-        "track_mask": torch.from_numpy(padded(valid, False)),
-        "track_track_id": torch.from_numpy(padded(np.where(valid, sub["track_id"], -1), -1)),
-        "track_score": torch.from_numpy(padded(score, 0.0)).to(dtype),
-    }
+    is_torch = isinstance(tracker_state, TensorDict)
+    return _as({"track_features": padded(phi, 0.0), "track_mask": padded(valid, False),
+                "track_track_id": padded(np.where(valid, sub["track_id"], -1), -1),
+                "track_score": padded(score, 0.0)}, is_torch,
+               config.torch_dtype if is_torch else NUMPY.float_dtype(config.tracker_config()))
 
 
-def empty_track_reward(batch: int, slots: int, dtype: torch.dtype) -> dict[str, torch.Tensor]:
-    """:data:`TRACK_REWARD_KEYS` after a reset: zeros, nothing scored."""
-    return {"track_reward": torch.zeros(batch, slots, dtype=dtype),
-            "track_scored": torch.zeros(batch, slots, dtype=torch.bool)}
+def empty_track_reward(batch: int, slots: int, like) -> dict:
+    """:data:`TRACK_REWARD_KEYS` after a reset: zeros, nothing scored (in the backend and float
+    dtype of the array ``like``)."""
+    zeros = {"track_reward": np.zeros((batch, slots)),
+             "track_scored": np.zeros((batch, slots), dtype=bool)}
+    return _as(zeros, isinstance(like, torch.Tensor), like.dtype)
 
 
-def track_action(tracker_state: TensorDict, track: torch.Tensor, config: EnvConfig,
-                 slots: int) -> tuple[dict[str, np.ndarray], dict[str, torch.Tensor]]:
+def track_action(tracker_state, track, config: EnvConfig, slots: int, active=None
+                 ) -> tuple[dict[str, np.ndarray], dict]:
     """The tracker's ``track_action`` over the bank's slots ``(B, K)`` from the env's ``track
     (B, M, 3)`` over the observed tracks: ``score = track_score_scale * clamp(a0, -1, 1)``,
-    ``terminate = a1 > 0``, ``confirm = a2 > 0`` (padding slots ignored). Also returns what the
+    ``terminate = a1 > 0``, ``confirm = a2 > 0`` (padding slots, and environments not
+    ``active (B,)`` when given, ignored: the rule). Also returns what the
     per-track reward needs: ``track_order (B, M)`` (creation index of each observed track, -1
-    empty) and ``track_terminated (B, M)``."""
+    empty) and ``track_terminated (B, M)``, in ``track``'s backend (a tensor or an array)."""
     bank = _bank(tracker_state)
     alive, order = bank["alive"], bank["order"]
     expected = (len(alive), slots, TRACK_ACTION_DIM)
@@ -110,7 +129,9 @@ def track_action(tracker_state: TensorDict, track: torch.Tensor, config: EnvConf
         raise ValueError(f"action['track'] must have shape (B, M, {TRACK_ACTION_DIM}) = "
                          f"{expected}, got {tuple(track.shape)}")
     index = observed_slots(alive, order, slots)
-    a = track.detach().to(torch.float64).clamp(-1.0, 1.0).numpy()
+    a = np.clip(_np(track).astype(np.float64), -1.0, 1.0)
+    if active is not None:
+        a[~_np(active)] = 0.0
     env, m = np.nonzero(index >= 0)
     k = index[env, m]
     action = {"score": np.zeros(alive.shape), "terminate": np.zeros(alive.shape, dtype=bool),
@@ -121,9 +142,8 @@ def track_action(tracker_state: TensorDict, track: torch.Tensor, config: EnvConf
     terminated = np.zeros(index.shape, dtype=bool)
     terminated[env, m] = action["terminate"][env, k]
     seen_order = np.take_along_axis(order, np.maximum(index, 0), 1)
-    seen = {"track_order": torch.from_numpy(np.where(index >= 0, seen_order, -1)),
-            "track_terminated": torch.from_numpy(terminated)}
-    return action, seen
+    seen = {"track_order": np.where(index >= 0, seen_order, -1), "track_terminated": terminated}
+    return action, _as(seen, isinstance(track, torch.Tensor))
 
 
 def _candidate_pairs(trk: np.ndarray, gt: np.ndarray, threshold: float):
@@ -169,12 +189,12 @@ def true_positives(trk_boxes: np.ndarray, gt_boxes: np.ndarray,
     return tp
 
 
-def _frame_credit(out: TensorDict, gt_boxes: np.ndarray, gt_mask: np.ndarray) -> np.ndarray:
+def _frame_credit(out, gt_boxes: np.ndarray, gt_mask: np.ndarray) -> np.ndarray:
     """``(B, K)`` credit of each emitted slot: ``+p`` if a true positive, ``-p`` if not (``p``
     its output score clamped to ``[0, 1]``), 0 where not emitted."""
-    emit, order = out["emit"].numpy(), out["order"].numpy()
-    box = geometry.internal_to_file(out["box"].detach().to(torch.float64).numpy())
-    p = np.clip(out["score"].detach().to(torch.float64).numpy(), 0.0, 1.0)
+    emit, order = _np(out["emit"]), _np(out["order"])
+    box = geometry.internal_to_file(_np(out["box"]).astype(np.float64))
+    p = np.clip(_np(out["score"]).astype(np.float64), 0.0, 1.0)
     credit = np.zeros(emit.shape)
     for b in range(len(emit)):
         slots = np.flatnonzero(emit[b])
@@ -184,20 +204,19 @@ def _frame_credit(out: TensorDict, gt_boxes: np.ndarray, gt_mask: np.ndarray) ->
     return credit
 
 
-def track_reward(out: TensorDict, gt_boxes: torch.Tensor, gt_mask: torch.Tensor,
-                 dtype: torch.dtype) -> dict[str, torch.Tensor]:
+def track_reward(out, gt_boxes, gt_mask) -> dict:
     """:data:`TRACK_REWARD_KEYS` ``(B, M)`` of a frame's tracker output ``out`` (with
     ``track_order``, ``track_terminated`` of :func:`track_action`) against its ground truth
     ``gt_boxes (B, G, 7)``, ``gt_mask (B, G)``: each observed track output this frame gets its
     credit (+p true positive, -p false positive), a terminated one 0 (scored), one not output
-    0 (not scored)."""
-    credit = _frame_credit(out, gt_boxes.detach().to(torch.float64).numpy(), gt_mask.numpy())
-    seen, terminated = out["track_order"].numpy(), out["track_terminated"].numpy()
-    same = (seen[:, :, None] == out["order"].numpy()[:, None, :]) & (seen >= 0)[..., None]
-    emitted = (same & out["emit"].numpy()[:, None, :]).any(-1)  # (B, M)
+    0 (not scored). In the backend and float dtype of ``gt_boxes`` (tensors or arrays)."""
+    credit = _frame_credit(out, _np(gt_boxes).astype(np.float64), _np(gt_mask))
+    seen, terminated = _np(out["track_order"]), _np(out["track_terminated"])
+    same = (seen[:, :, None] == _np(out["order"])[:, None, :]) & (seen >= 0)[..., None]
+    emitted = (same & _np(out["emit"])[:, None, :]).any(-1)  # (B, M)
     reward = np.where(emitted, (same * credit[:, None, :]).sum(-1), 0.0)
-    return {"track_reward": torch.from_numpy(reward).to(dtype),
-            "track_scored": torch.from_numpy(emitted | terminated)}
+    return _as({"track_reward": reward, "track_scored": emitted | terminated},
+               isinstance(gt_boxes, torch.Tensor), gt_boxes.dtype)
 
 
 def split_action(action, config: EnvConfig):
