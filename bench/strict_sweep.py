@@ -14,7 +14,8 @@ import sys
 import time
 from pathlib import Path
 
-from trackenv.commands.track import policy_residual_fn
+from trackenv.actors import load_actor
+from trackenv.commands.track import policy_residuals
 from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
 from trackenv.metrics import evaluate
 from trackenv.padded import pad_detections
@@ -35,7 +36,8 @@ def load_split(data: Path, split: str):
 
 def score_setting(seqmap, batch, labels, config: TrackerConfig, *,
                   policy: str | None = None) -> tuple[float, float]:
-    residual_fn = None if policy is None else policy_residual_fn(policy, num_cavs=2)
+    residual_fn = (None if policy is None
+                   else policy_residuals(load_actor(policy), config)(batch))
     tables, _ = run_batch(batch, config, residual_fn=residual_fn)
     tracks = {e.name: t for e, t in zip(seqmap, tables, strict=True)}
     strict = evaluate(tracks, labels, seqmap, protocol="strict")["AMOTA"]

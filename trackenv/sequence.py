@@ -248,7 +248,9 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
                     progress: Callable[[int], None] | None = None,
                     types: Sequence[int] | None = None,
                     ego: dict[str, np.ndarray] | None = None, links=None,
-                    link_seed: int = 0) -> TrackingRun:
+                    link_seed: int = 0,
+                    make_residual_fn: Callable[[TrackData], ResidualFn] | None = None
+                    ) -> TrackingRun:
     """Track every sequence of ``seqmap`` from the detection ``folders`` (one per CAV, the
     receiver first): all sequences as one batch (``batch=True``), one at a time, or (``num_envs``
     given, overriding ``batch``) ``num_envs`` sequences at a time, each batch one call of
@@ -256,7 +258,9 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
     ``types``: keep only detections of these types; ``ego``: ``{name: (T, 5)}`` receiver motion
     per frame of each sequence (:mod:`trackenv.ego_motion`); ``links``: one
     :class:`trackenv.link.LinkConfig` per CAV after the receiver (None: perfect links), drawn
-    with ``link_seed``; the communication cost counts what was delivered."""
+    with ``link_seed``; the communication cost counts what was delivered.
+    ``make_residual_fn(data)``: the ``residual_fn`` built from the padded (and delivered) data,
+    instead of ``residual_fn`` (e.g. an actor's, :func:`trackenv.actors.residual_factory`)."""
     if num_envs is not None and (isinstance(num_envs, bool) or not isinstance(num_envs, int)
                                  or num_envs < 1):
         raise ValueError(f"num_envs must be an integer >= 1 ({num_envs!r})")
@@ -271,6 +275,8 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
             sequences, links, link_seed,
             motions=None if ego is None else [ego[e.name] for e in seqmap])
     data = pad_detections(sequences, ages=ages)
+    if make_residual_fn is not None:
+        residual_fn = make_residual_fn(data)
     motion = None
     if ego is not None:  # (N, T, 5), zero after a sequence's end
         t_max = data.det_mask.shape[1]

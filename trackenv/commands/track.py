@@ -163,9 +163,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", default=None,
                         help="YAML: tracker preset, overrides of its fields, optional policy"
                              " checkpoint (replaces --preset; --policy overrides its policy)")
-    parser.add_argument("--policy", metavar="CKPT", default=None,
-                        help="covariance network (trackenv.policy checkpoint) giving each"
-                             " detection's covariance residuals (preset dmstrack)")
+    parser.add_argument("--policy", metavar="FILE", default=None,
+                        help="the actor giving each detection's covariance residuals (preset"
+                             " dmstrack): a trackenv policy checkpoint or a TorchScript archive"
+                             " (forward(obs: Dict[str, Tensor]) -> action; trackenv.actors)")
+    parser.add_argument("--policy-module", metavar="PKG.MODULE:FACTORY", default=None,
+                        help="instead of --policy: a Python callable returning a TensorDict ->"
+                             " TensorDict actor (TensorDictModule, ProbabilisticActor)")
+    parser.add_argument("--policy-weights", metavar="FILE", default=None,
+                        help="state dict of the --policy-module actor (torch.save of"
+                             " actor.state_dict(); read with weights_only=True)")
     parser.add_argument("--covariance", choices=COVARIANCES, default="constant",
                         help="constant (the preset's R and P0) or oracle: each detection's true"
                              " noise std as R and P0 (synthetic data only; preset dmstrack)")
@@ -216,51 +223,42 @@ def owns_entry(entry: Path) -> bool:
     return is_track_file(entry) or (entry.is_dir() and entry.name in DETECTION_TYPE)
 
 
-def policy_residual_fn(path, *, num_cavs: int):
-    """``residual_fn`` of a covariance-network checkpoint: per frame, the observation of
-    :func:`trackenv.core.observe` without poses (only the receiver's identity pose is known),
-    then ``s = action_scale * tanh(net(obs))`` (``action_scale`` stored in the checkpoint, else
-    the env's default)."""
-    import torch
+def load_policy_actor(args: argparse.Namespace, policy: str | None):
+    """The outside policy of ``--policy FILE`` (or the run config's ``policy``) or
+    ``--policy-module SPEC`` with ``--policy-weights`` (:func:`trackenv.actors.load_actor`);
+    None without one."""
+    module = getattr(args, "policy_module", None)
+    weights = getattr(args, "policy_weights", None)
+    if module is not None and args.policy is not None:
+        raise ValueError("--policy and --policy-module are exclusive")
+    if weights is not None and module is None:
+        raise ValueError("--policy-weights needs --policy-module")
+    if module is None and policy is None:
+        return None
+    from trackenv.actors import load_actor
 
+    return load_actor(module, weights) if module is not None else load_actor(policy)
+
+
+def policy_residuals(actor, config: TrackerConfig):
+    """``make_residual_fn`` of :func:`trackenv.sequence.track_sequences` for ``actor``: the
+    env's observation of the padded detections (:func:`trackenv.actors.residual_factory`)."""
+    from trackenv.actors import residual_factory
     from trackenv.core import EnvConfig
-    from trackenv.features import positional_feature
-    from trackenv.policy import load_policy
 
-    net = load_policy(path).eval()
-    if net.config.use_bev:
-        raise ValueError(f"{path}: the network needs BEV maps, which detection files do not have")
-    payload = torch.load(path, map_location="cpu", weights_only=True)
-    scale = float(payload.get("action_scale", EnvConfig().action_scale))
-
-    def residuals(frame):
-        boxes, mask = frame["boxes"].float(), frame["mask"]
-        batch, c, d = mask.shape
-        if c != num_cavs:
-            raise ValueError(f"{path}: got {c} CAVs, expected {num_cavs}")
-        pose = boxes.new_zeros((batch, c, 1, 4))
-        pose_valid = torch.zeros((batch, c, 1), dtype=torch.bool)
-        pose_valid[:, 0] = True  # the receiver's own pose is the identity
-        pos, pos_valid = positional_feature(boxes, pose, pose_valid)
-        obs = {"pos": pos, "pos_valid": pos_valid, "score": frame["score"].float(),
-               "cav": torch.arange(c).view(1, c, 1).expand(batch, c, d), "det_mask": mask}
-        with torch.no_grad():
-            z = net(*(obs[k] for k in net.config.in_keys))
-        return scale * torch.tanh(z)
-
-    return residuals
+    return residual_factory(actor, EnvConfig(tracker=config))
 
 
 def track_to_folder(folders, out, config: TrackerConfig, seqmap, *, batch: bool = False,
                     num_envs: int | None = None, residual_fn=None,
                     progress: bool = True, types=None, ego=None, links=None,
-                    link_seed: int = 0) -> TrackingRun:
+                    link_seed: int = 0, make_residual_fn=None) -> TrackingRun:
     """Track ``folders`` over ``seqmap`` (entries) and write ``out/NNNN.txt`` for every sequence
     into a fresh folder swapped in at the end (:func:`trackenv.outputs.atomic_folder`;
     ``types``, ``ego``, ``links``: see :func:`trackenv.sequence.track_sequences`)."""
     result = run_tracking(folders, config, seqmap, batch=batch, num_envs=num_envs,
                           residual_fn=residual_fn, progress=progress, types=types, ego=ego,
-                          links=links, link_seed=link_seed)
+                          links=links, link_seed=link_seed, make_residual_fn=make_residual_fn)
     with atomic_folder(out) as tmp:
         write_results(tmp, seqmap, result)
     return result
@@ -389,13 +387,14 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     seqmap, convention, seqmap_path = load_seqmap(seqmap_path, every_folder, args.seqmap_last)
     ego = ego_motions(args.poses, seqmap, args.axes)
     links = cli_links(args, len(args.detections), links)
-    residual_fn = oracle
-    if policy is not None:
+    actor = load_policy_actor(args, policy)
+    make_residual_fn = None
+    if actor is not None:
         if oracle is not None:
             raise ValueError("--covariance oracle and --policy are exclusive")
         if (preset or default_preset(len(args.detections))) != "dmstrack":
             raise ValueError("--policy needs the dmstrack preset")
-        residual_fn = policy_residual_fn(policy, num_cavs=len(args.detections))
+        make_residual_fn = policy_residuals(actor, config)
     if oracle is not None and (preset or default_preset(len(args.detections))) != "dmstrack":
         raise ValueError("--covariance oracle needs the dmstrack preset")
     if oracle is not None and args.category is not None:
@@ -407,9 +406,12 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
                 or args.category is not None or args.save_covariance):
             raise ValueError("--ray-workers excludes --batch, --covariance oracle, the link,"
                              " --poses, --category and --save-covariance")
+        if getattr(args, "policy_module", None) is not None:
+            raise ValueError("--ray-workers takes a --policy file, not --policy-module (the"
+                             " module would have to import on every worker)")
         print(summary(track_to_folder_ray(args, config, seqmap, policy)))
         return 0
-    if args.save_covariance and (residual_fn is not None or links is not None
+    if args.save_covariance and (actor is not None or oracle is not None or links is not None
                                  or ego is not None or args.category is not None):
         raise ValueError("--save-covariance needs the constant covariance and a plain run (no"
                          " --policy, --covariance oracle, link, --poses or --category)")
@@ -422,8 +424,9 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
             result = run_tracking(category_folders(args.detections, category),
                                   cfg.replace(first_id=next_id), seqmap,
                                   batch=args.batch or oracle is not None,
-                                  num_envs=args.num_envs, residual_fn=residual_fn, ego=ego,
+                                  num_envs=args.num_envs, residual_fn=oracle, ego=ego,
                                   links=links, link_seed=args.seed,
+                                  make_residual_fn=make_residual_fn,
                                   types=None if category is None else [DETECTION_TYPE[category]])
             write_results(out, seqmap, result)
             if args.save_covariance:

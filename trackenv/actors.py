@@ -1,0 +1,228 @@
+"""Outside policies for ``trackenv track``: an actor loaded from a file or a Python factory.
+
+An actor maps the env's observation (a TensorDict of batch ``[B]``, the keys of
+:func:`trackenv.core.observe`: ``boxes (B, C, D, 7)``, ``score``, ``det_mask``, ``cav``,
+``pos (B, C, D, 18)``, ``pos_valid``, ``t``, and ``age`` over a V2V link) to one holding
+``"action" (B, C, D, 10)`` in ``[-1, 1]``, as :func:`trackenv.core.rollout_tracks` and
+:func:`trackenv.envs.torchrl_env.evaluate_policy` call it. :func:`load_actor` reads:
+
+- a **trackenv checkpoint** (``torch.load(weights_only=True)``): its ``format`` field picks
+  the loader (:data:`CHECKPOINT_LOADERS`; the covariance network of :mod:`trackenv.policy`);
+- a **TorchScript archive** (``torch.jit.save``; ``torch.jit.load`` runs TorchScript code, no
+  Python unpickling) whose ``forward`` takes the observation as ``obs: Dict[str, Tensor]`` or
+  observation keys by name (``forward(self, score: Tensor, det_mask: Tensor)``), and returns the
+  action ``Tensor`` or a ``Dict[str, Tensor]`` holding ``"action"``;
+- ``pkg.module:factory``: ``factory()`` (imported) returns a TensorDict -> TensorDict actor
+  (``TensorDictModule``, ``ProbabilisticActor``, ...), with optional ``weights``: a
+  ``state_dict`` file (``torch.load(weights_only=True)``).
+
+Every actor runs under ``InteractionType.DETERMINISTIC`` (a ``ProbabilisticActor`` gives its
+distribution's mode) without gradients. :func:`residual_factory` turns an actor into the
+``make_residual_fn`` of :func:`trackenv.sequence.track_sequences`: the observation of each frame
+built from the padded detections by :func:`trackenv.core.env_data` and
+:func:`trackenv.core.policy_residual_fn` (the one path of ``rollout_tracks``). Anything else
+(a pickled object, a foreign file, a bad spec) is a one-line ``ValueError`` naming it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import re
+import warnings
+import zipfile
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import InteractionType, set_interaction_type
+
+from trackenv import core
+from trackenv.env_config import ACTION_DIM, EnvConfig
+from trackenv.policy import CHECKPOINT_FORMAT as COVARIANCE_FORMAT
+from trackenv.policy import covariance_module, describe_load_error, load_policy
+
+__all__ = ["Actor", "CHECKPOINT_LOADERS", "load_actor", "residual_factory"]
+
+_FACTORY = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_][\w.]*$")
+
+
+@dataclass(frozen=True)
+class Actor:
+    """A loaded outside policy."""
+
+    policy: Callable[[TensorDictBase], TensorDictBase]
+    """observation TensorDict ``[B]`` -> the same with ``"action" (B, C, D, 10)``"""
+    source: str
+    """the file or ``module:factory`` it came from (named in errors)"""
+    action_scale: float | None = None
+    """``s = action_scale * action`` stored with the policy (None: the env's default)"""
+
+    def __call__(self, obs: TensorDictBase) -> TensorDictBase:
+        with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
+            out = self.policy(obs)
+        action = out.get("action", None) if isinstance(out, TensorDictBase) else None
+        if action is None:
+            raise ValueError(f"{self.source}: the actor wrote no 'action' (got"
+                             f" {type(out).__name__})")
+        expected = tuple(obs["det_mask"].shape) + (ACTION_DIM,)
+        if tuple(action.shape) != expected:
+            raise ValueError(f"{self.source}: action of shape {tuple(action.shape)}, expected"
+                             f" (B, C, D, {ACTION_DIM}) = {expected}")
+        return out
+
+
+def _covariance_actor(path: Path, payload: dict) -> Actor:
+    """A covariance network (:func:`trackenv.policy.save_policy`): ``action = tanh(net(obs))``."""
+    net = load_policy(path).eval()
+    if net.config.use_bev:
+        raise ValueError(f"{path}: the network needs BEV maps, which detection files do not have")
+    scale = payload.get("action_scale")
+    return Actor(covariance_module(net), str(path), None if scale is None else float(scale))
+
+
+# checkpoint ``format`` -> loader(path, payload); other trackenv policy formats register here
+CHECKPOINT_LOADERS: dict[str, Callable[[Path, dict], Actor]] = {
+    COVARIANCE_FORMAT: _covariance_actor,
+}
+
+
+def _is_torchscript(path: Path) -> bool:
+    """A TorchScript archive: a zip with ``code/`` and ``constants.pkl`` (``torch.save``'s has
+    neither)."""
+    if not zipfile.is_zipfile(path):
+        return False
+    names = zipfile.ZipFile(path).namelist()
+    return (any("/code/" in n for n in names)
+            and any(n.endswith("/constants.pkl") for n in names))
+
+
+class _ScriptActor:
+    """A TorchScript module called on the observation (module docstring's convention)."""
+
+    def __init__(self, module: torch.jit.ScriptModule, path: Path):
+        args = module.forward.schema.arguments[1:]  # after self
+        self.module, self.path = module, path
+        self.by_dict = len(args) == 1 and str(args[0].type) == "Dict[str, Tensor]"
+        self.names = [a.name for a in args if not a.has_default_value()]
+
+    def __call__(self, obs: TensorDictBase) -> TensorDictBase:
+        if self.by_dict:
+            out = self.module({k: obs[k] for k in obs.keys()})
+        else:
+            missing = [n for n in self.names if n not in obs.keys()]
+            if missing:
+                raise ValueError(f"{self.path}: forward takes {missing[0]!r}, not an observation"
+                                 f" key ({', '.join(sorted(obs.keys()))})")
+            out = self.module(*(obs[n] for n in self.names))
+        obs = obs.clone(False)
+        if isinstance(out, torch.Tensor):
+            obs["action"] = out
+        elif isinstance(out, dict):
+            obs.update(out)
+        else:
+            raise ValueError(f"{self.path}: forward returned {type(out).__name__}, not a Tensor"
+                             " or Dict[str, Tensor]")
+        return obs
+
+
+def _script_actor(path: Path) -> Actor:
+    with warnings.catch_warnings():  # torch 2.13 deprecates TorchScript; it still loads
+        warnings.simplefilter("ignore", DeprecationWarning)
+        try:
+            module = torch.jit.load(str(path), map_location="cpu")
+        except Exception as exc:  # noqa: BLE001 - a broken archive raises many kinds
+            raise ValueError(f"{path}: not a loadable TorchScript archive"
+                             f" ({describe_load_error(exc)})") from None
+    return Actor(_ScriptActor(module.eval(), path), str(path))
+
+
+def _file_actor(path: Path) -> Actor:
+    if not path.is_file():
+        raise ValueError(f"{path}: no such policy file")
+    if _is_torchscript(path):
+        return _script_actor(path)
+    what = f"{path}: not a trackenv policy checkpoint or TorchScript archive"
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - torch.load raises many kinds on a foreign file
+        raise ValueError(f"{what} ({describe_load_error(exc)})") from None
+    fmt = payload.get("format") if isinstance(payload, dict) else None
+    if fmt not in CHECKPOINT_LOADERS:
+        found = f"format {fmt!r}" if isinstance(payload, dict) else type(payload).__name__
+        raise ValueError(f"{what} ({found}; known formats: {', '.join(CHECKPOINT_LOADERS)})")
+    return CHECKPOINT_LOADERS[fmt](path, payload)
+
+
+def _state_dict(weights: Path) -> Mapping:
+    """A ``state_dict`` file (or a mapping holding one under ``"state_dict"``)."""
+    try:
+        payload = torch.load(weights, map_location="cpu", weights_only=True)
+    except (FileNotFoundError, IsADirectoryError):
+        raise ValueError(f"{weights}: no such weights file") from None
+    except Exception as exc:  # noqa: BLE001
+        raise ValueError(f"{weights}: not a state dict ({describe_load_error(exc)})") from None
+    if isinstance(payload, Mapping) and isinstance(payload.get("state_dict"), Mapping):
+        payload = payload["state_dict"]
+    if not isinstance(payload, Mapping):
+        raise ValueError(f"{weights}: not a state dict ({type(payload).__name__})")
+    return payload
+
+
+def _factory_actor(spec: str, weights: Path | None) -> Actor:
+    if not _FACTORY.match(spec):
+        raise ValueError(f"{spec}: expected pkg.module:factory")
+    module_name, attr = spec.split(":")
+    try:
+        obj = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise ValueError(f"{spec}: cannot import {module_name} ({exc})") from None
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise ValueError(f"{spec}: {module_name} has no {attr!r}")
+        obj = getattr(obj, part)
+    try:
+        actor = obj()
+    except Exception as exc:  # noqa: BLE001 - the factory is outside code
+        raise ValueError(f"{spec}: the factory raised {type(exc).__name__}: {exc}") from None
+    if not callable(actor):
+        raise ValueError(f"{spec}: the factory returned {type(actor).__name__}, not a callable")
+    if weights is not None:
+        if not isinstance(actor, torch.nn.Module):
+            raise ValueError(f"{spec}: weights need an nn.Module, got {type(actor).__name__}")
+        try:
+            actor.load_state_dict(_state_dict(weights))
+        except (RuntimeError, KeyError, TypeError) as exc:
+            raise ValueError(f"{weights}: does not fit {spec}"
+                             f" ({describe_load_error(exc)})") from None
+    if isinstance(actor, torch.nn.Module):
+        actor.eval()
+    return Actor(actor, spec)
+
+
+def load_actor(spec, weights=None) -> Actor:
+    """The actor of ``spec``: a policy file (trackenv checkpoint, TorchScript archive) or
+    ``pkg.module:factory`` with optional ``weights`` (a ``state_dict`` file; only with a
+    factory). One-line ``ValueError`` naming the file or spec on bad input."""
+    text = str(spec)
+    if _FACTORY.match(text) and not Path(text).exists():
+        return _factory_actor(text, None if weights is None else Path(weights))
+    if weights is not None:
+        raise ValueError(f"{weights}: weights go with a pkg.module:factory, not a file ({text})")
+    return _file_actor(Path(text))
+
+
+def residual_factory(actor: Actor, config: EnvConfig):
+    """``make_residual_fn(data)`` of :func:`trackenv.sequence.track_sequences`: the residuals
+    ``s = action_scale * actor(obs)["action"]`` of each frame, ``obs`` as the env observes
+    ``data`` (:func:`trackenv.core.env_data`; ``config``'s tracker dtype and link, its
+    ``action_scale`` unless the actor stores one)."""
+    if actor.action_scale is not None:
+        config = dataclasses.replace(config, action_scale=actor.action_scale)
+
+    def make(data):
+        return core.policy_residual_fn(core.env_data(data, config), actor, config)
+
+    return make
