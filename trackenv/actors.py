@@ -202,12 +202,15 @@ def _factory_actor(spec: str, weights: Path | None) -> Actor:
     return Actor(actor, spec)
 
 
-def load_actor(spec, weights=None) -> Actor:
+def load_actor(spec, weights=None, *, factory: bool | None = None) -> Actor:
     """The actor of ``spec``: a policy file (trackenv checkpoint, TorchScript archive) or
     ``pkg.module:factory`` with optional ``weights`` (a ``state_dict`` file; only with a
-    factory). One-line ``ValueError`` naming the file or spec on bad input."""
+    factory). ``factory``: whether ``spec`` is a factory (None: a ``pkg.module:factory`` that
+    is not a file is one). One-line ``ValueError`` naming the file or spec on bad input."""
     text = str(spec)
-    if _FACTORY.match(text) and not Path(text).exists():
+    if factory is None:
+        factory = bool(_FACTORY.match(text)) and not Path(text).exists()
+    if factory:
         return _factory_actor(text, None if weights is None else Path(weights))
     if weights is not None:
         raise ValueError(f"{weights}: weights go with a pkg.module:factory, not a file ({text})")

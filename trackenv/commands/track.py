@@ -237,7 +237,9 @@ def load_policy_actor(args: argparse.Namespace, policy: str | None):
         return None
     from trackenv.actors import load_actor
 
-    return load_actor(module, weights) if module is not None else load_actor(policy)
+    if module is not None:
+        return load_actor(module, weights, factory=True)
+    return load_actor(policy, factory=False)
 
 
 def policy_residuals(actor, config: TrackerConfig):
