@@ -8,7 +8,9 @@
   when there is nothing to resume and refuses another learner's or network's file;
 - :func:`ship_policy`: the best policy copied to a shipped ``checkpoints/*.pt`` only on
   ``--ship``;
-- :class:`RunLog`: one record per epoch, rewritten as JSON and CSV after every record;
+- :class:`RunLog`: one record per epoch, rewritten as JSON and CSV after every record, and
+  logged through a TorchRL logger (:func:`make_logger`: ``csv`` by default, ``tensorboard``)
+  into ``out_dir/metrics/``;
 - :func:`plot_learning_curve`: a PNG of chosen history columns (matplotlib, Agg backend);
 - :func:`progress`: a tqdm progress bar that can be switched off;
 - :func:`seed_everything`: seeds passed in, never read from globals.
@@ -17,6 +19,7 @@
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import math
@@ -52,6 +55,9 @@ __all__ = [
     "set_rng_state",
     "seed_everything",
     "RunLog",
+    "LOGGERS",
+    "check_logger",
+    "make_logger",
     "plot_learning_curve",
     "progress",
 ]
@@ -318,20 +324,101 @@ def _csv_value(v: Any) -> Any:
     return v
 
 
+LOGGERS = ("csv", "tensorboard")
+LOGGER_DIR = "metrics"  # the TorchRL logger's experiment folder under a run's out folder
+
+
+def check_logger(kind: str, where: str) -> None:
+    """``kind`` must be one of :data:`LOGGERS` (``where`` names the config field)."""
+    if kind not in LOGGERS:
+        raise ValueError(f"{where} must be one of {LOGGERS} ({kind!r})")
+
+
+def make_logger(kind: str, out_dir):
+    """A ``torchrl.record.loggers`` logger writing under ``out_dir/metrics/``: ``"csv"``
+    (:class:`AtomicCSVLogger`, ``scalars/<name>.csv`` with ``step,value`` lines, each file
+    rewritten atomically) or ``"tensorboard"`` (``TensorboardLogger``'s event file; needs the
+    ``tensorboard`` package)."""
+    check_logger(kind, "logger")
+    if kind == "csv":
+        return _atomic_csv_logger()(LOGGER_DIR, log_dir=str(out_dir))
+    from torchrl.record.loggers.tensorboard import TensorboardLogger, _has_tb
+
+    if not _has_tb:
+        raise ValueError("logger: tensorboard needs the tensorboard package (pip install"
+                         " tensorboard), or use logger: csv")
+    return TensorboardLogger(LOGGER_DIR, log_dir=str(out_dir))
+
+
+@functools.cache
+def _atomic_csv_logger():
+    """``AtomicCSVLogger``, built on first use (torchrl imports in ~2 s)."""
+    from torchrl.record.loggers.csv import CSVExperiment, CSVLogger
+
+    class AtomicCSVExperiment(CSVExperiment):
+        """CSVExperiment whose scalar files are rewritten whole and atomically (the learners'
+        safety rule) instead of appended."""
+
+        def add_scalar(self, name: str, value: float, global_step: int | None = None):
+            step = len(self.scalars[name]) if global_step is None else global_step
+            self.scalars[name].append((step, float(value)))
+            lines = "".join(f"{s},{v}\n" for s, v in self.scalars[name])
+            atomic_write_text(Path(self.log_dir) / "scalars" / f"{name}.csv", lines)
+
+    class AtomicCSVLogger(CSVLogger):
+        """``torchrl.record.loggers.csv.CSVLogger`` writing through :func:`atomic_write_text`;
+        its files hold what was logged since it was made (``rewrites``)."""
+
+        rewrites = True
+
+        def _create_experiment(self):
+            return AtomicCSVExperiment(str(Path(self.log_dir) / self.exp_name))
+
+    return AtomicCSVLogger
+
+
 class RunLog:
-    """Per-epoch records written as ``<stem>.json`` (a list) and ``<stem>.csv`` after each one.
+    """Per-epoch records written as ``<stem>.json`` (a list) and ``<stem>.csv`` after each one,
+    and, with a ``logger`` (:func:`make_logger`), every finite number of a record logged as a
+    scalar at step ``record[step]`` (named ``record[group]/key`` when ``group`` is given and the
+    record has it). Records given at construction (a resumed run's history) are logged again to
+    a logger that rewrites its files (the CSV one), so they hold exactly the checkpoint's
+    history; TensorBoard appends a new event file per (resumed) run.
 
     Only scalar values (numbers, strings, booleans) go to the CSV; the JSON keeps everything.
+    Fractions stay fractions (AMOTA 0.43, not 43 %).
     """
 
-    def __init__(self, stem, records: Iterable[Mapping] = ()):
+    def __init__(self, stem, records: Iterable[Mapping] = (), *, logger=None,
+                 step: str = "epoch", group: str | None = None):
         self.stem = Path(stem)
         self.records: list[dict] = [dict(r) for r in records]
+        self.logger, self.step, self.group = logger, step, group
+        if getattr(logger, "rewrites", False):
+            for r in self.records:
+                self._log(r)
+
+    def _log(self, record: Mapping) -> None:
+        if self.logger is None:
+            return
+        step = record.get(self.step)
+        prefix = f"{record[self.group]}/" if self.group and self.group in record else ""
+        for key, value in record.items():
+            if (key not in (self.step, self.group) and isinstance(value, int | float)
+                    and not isinstance(value, bool) and math.isfinite(value)):
+                self.logger.log_scalar(prefix + key, float(value), step=step)
+        self.logger.flush()
 
     def append(self, record: Mapping) -> None:
-        """Add one record and rewrite both files."""
+        """Add one record, rewrite both files and log it."""
         self.records.append(dict(record))
         self.write()
+        self._log(record)
+
+    def close(self) -> None:
+        """Flush and close the logger (the end of a run)."""
+        if self.logger is not None:
+            self.logger.shutdown()
 
     def write(self) -> None:
         """Rewrite ``<stem>.json`` and ``<stem>.csv`` atomically."""

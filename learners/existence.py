@@ -10,16 +10,24 @@ sequence-wise held-out folds (sequence ``i`` in fold ``i % folds``), then fits o
 and writes the JSON checkpoint that ``trackenv track --config`` loads (``existence:`` key)::
 
     python -m learners.existence --config configs/existence_v2v4real.yaml
+
+On screen: a progress bar per fit (steps, loss) and each fold's held-out AMOTA (%) as it comes.
+Into ``out_dir``: ``log.json`` / ``log.csv`` (one record per ``log_every`` steps of each fit,
+``fit`` = ``fold0``, ..., ``all``, with the loss, and one per fit with its AMOTA, fractions) and
+the same scalars through the TorchRL logger (``logger``, :func:`learners.common.make_logger`)
+in ``out_dir/metrics/`` (e.g. ``scalars/fold0/loss.csv``).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,7 +36,15 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
-from learners.common import atomic_write_text, is_shipped, seed_everything, set_fields
+from learners.common import (
+    RunLog,
+    atomic_write_text,
+    check_logger,
+    is_shipped,
+    make_logger,
+    seed_everything,
+    set_fields,
+)
 from trackenv.config import load_config
 from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
 from trackenv.existence import FORMAT
@@ -46,7 +62,9 @@ class ExistenceConfig:
     ``seqmap.txt`` lists the sequences); the tracker: ``preset`` and ``overrides``; the model:
     ``hidden`` widths, ``steps`` of Adam (``lr``, ``weight_decay``) on minibatches of
     ``batch_size`` boxes, ``seed``; ``folds`` for the held-out report (1: none); ``out``: the
-    checkpoint written."""
+    checkpoint written. ``out_dir``: the run's log folder (module docstring), ``log_every``
+    steps between loss records, ``logger`` (``csv`` or ``tensorboard``), ``progress``: the
+    progress bar."""
 
     detections: tuple[str, ...] = ()
     labels: str = ""
@@ -61,11 +79,16 @@ class ExistenceConfig:
     folds: int = 2
     iou_threshold: float = 0.25
     out: str = "checkpoints/v2v4real_existence.json"
+    out_dir: str = "runs/existence"
+    log_every: int = 20
+    logger: str = "csv"
+    progress: bool = True
 
     def __post_init__(self):
+        check_logger(self.logger, "ExistenceConfig.logger")
         if not self.detections:
             raise ValueError("ExistenceConfig.detections needs at least one folder")
-        for name in ("steps", "batch_size", "folds"):
+        for name in ("steps", "batch_size", "folds", "log_every"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"ExistenceConfig.{name} must be an integer >= 1 ({value!r})")
@@ -110,8 +133,10 @@ def _flat_params(net: torch.nn.Sequential, mu: np.ndarray, sd: np.ndarray) -> li
     return [float(v) for v in np.concatenate(parts)]
 
 
-def fit_existence(phi: np.ndarray, label: np.ndarray, config: ExistenceConfig) -> list[float]:
-    """Fit the MLP on features ``phi (N, F)`` and labels ``(N,)``; returns the flat params."""
+def fit_existence(phi: np.ndarray, label: np.ndarray, config: ExistenceConfig, *,
+                  report: Callable[[int, float], None] | None = None) -> list[float]:
+    """Fit the MLP on features ``phi (N, F)`` and labels ``(N,)``; returns the flat params.
+    ``report(step, loss)`` is called after each Adam step (1 .. ``config.steps``)."""
     seed_everything(config.seed)
     generator = torch.Generator().manual_seed(config.seed)
     mu, sd = phi.mean(0), phi.std(0)
@@ -124,13 +149,36 @@ def fit_existence(phi: np.ndarray, label: np.ndarray, config: ExistenceConfig) -
         layers += [torch.nn.Linear(i, o), torch.nn.Tanh()]
     net = torch.nn.Sequential(*layers, torch.nn.Linear(widths[-1], 1))
     opt = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    for _ in range(config.steps):
+    for step in range(1, config.steps + 1):
         idx = torch.randint(0, len(y), (min(config.batch_size, len(y)),), generator=generator)
         loss = torch.nn.functional.binary_cross_entropy_with_logits(net(u[idx])[:, 0], y[idx])
         opt.zero_grad()
         loss.backward()
         opt.step()
+        if report is not None:
+            report(step, float(loss.detach()))
     return _flat_params(net, mu, sd)
+
+
+@contextlib.contextmanager
+def _fit_progress(runlog: RunLog, fit: str, config: ExistenceConfig):
+    """A ``report`` for :func:`fit_existence`: a progress bar (steps, loss) when
+    ``config.progress``, and a ``runlog`` record every ``log_every`` steps and at the last."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=config.steps, desc=f"existence {fit}", disable=not config.progress,
+               mininterval=0.5, leave=False, dynamic_ncols=True, file=sys.stderr)
+
+    def report(step: int, loss: float) -> None:
+        bar.update(1)
+        if step % config.log_every == 0 or step == config.steps:
+            bar.set_postfix(loss=f"{loss:.4f}")  # redrawn: the step count and this loss
+            runlog.append({"fit": fit, "step": step, "loss": loss})
+
+    try:
+        yield report
+    finally:
+        bar.close()
 
 
 def _amota(names, tables, labels, seqmap) -> dict[str, float]:
@@ -161,24 +209,35 @@ def run(config: ExistenceConfig, *, log=print) -> dict:
     boxes, positives = sum(len(t.frame) for t in tables.values()), sum(v.sum() for v in tp.values())
     log(f"tracked {len(names)} sequences: {boxes} boxes, {positives} true positives"
         f" ({time.perf_counter() - start:.0f} s)")
+    out = Path(config.out_dir)
+    runlog = RunLog(out / "log", logger=make_logger(config.logger, out), step="step", group="fit")
     folds = []
     for k in range(config.folds if config.folds > 1 else 0):
         held = [n for i, n in enumerate(names) if i % config.folds == k]
         fit_on = [n for n in names if n not in held]
-        params = fit_existence(np.concatenate([phis[n] for n in fit_on]),
-                               np.concatenate([tp[n] for n in fit_on]), config)
+        with _fit_progress(runlog, f"fold{k}", config) as report:
+            params = fit_existence(np.concatenate([phis[n] for n in fit_on]),
+                                   np.concatenate([tp[n] for n in fit_on]), config,
+                                   report=report)
         before = _amota(held, tables, labels, seqmap)
         after = _amota(held, _rescored(tables, phis, held, params, config.hidden), labels, seqmap)
         folds.append({"held_out": held, "before": before, "after": after})
+        runlog.append({"fit": f"fold{k}", "step": config.steps,
+                       **{f"held_out_{p}_amota_before": v for p, v in before.items()},
+                       **{f"held_out_{p}_amota": v for p, v in after.items()}})
         log(f"fold {k}: held-out strict AMOTA {100 * before['strict']:.2f} ->"
-            f" {100 * after['strict']:.2f}, reference {100 * before['reference']:.2f} ->"
-            f" {100 * after['reference']:.2f}")
-    params = fit_existence(np.concatenate([phis[n] for n in names]),
-                           np.concatenate([tp[n] for n in names]), config)
+            f" {100 * after['strict']:.2f} %, reference {100 * before['reference']:.2f} ->"
+            f" {100 * after['reference']:.2f} %")
+    with _fit_progress(runlog, "all", config) as report:
+        params = fit_existence(np.concatenate([phis[n] for n in names]),
+                               np.concatenate([tp[n] for n in names]), config, report=report)
     fitted = _amota(names, _rescored(tables, phis, names, params, config.hidden), labels, seqmap)
+    runlog.append({"fit": "all", "step": config.steps,
+                   **{f"in_sample_{p}_amota": v for p, v in fitted.items()}})
+    runlog.close()
     log(f"fitted on all {len(names)} sequences (in-sample): strict AMOTA"
-        f" {100 * fitted['strict']:.2f}, reference {100 * fitted['reference']:.2f}"
-        f" ({time.perf_counter() - start:.0f} s)")
+        f" {100 * fitted['strict']:.2f} %, reference {100 * fitted['reference']:.2f} %"
+        f" ({time.perf_counter() - start:.0f} s); log in {out}")
     return {
         "format": FORMAT, "features": list(EXISTENCE_FEATURES), "hidden": list(config.hidden),
         "params": params, "tracker": {"preset": config.preset, "overrides": config.overrides},
@@ -194,12 +253,19 @@ def main(argv=None) -> int:
     parser.add_argument("--set", nargs="*", default=(), metavar="KEY=VALUE",
                         help="override config fields (dotted keys for nested ones)")
     parser.add_argument("--out", default=None, help="checkpoint path (overrides the config)")
+    parser.add_argument("--out-dir", default=None, help="log folder (overrides out_dir)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--ship", action="store_true",
                         help="allow writing into the shipped checkpoints/ folder")
     args = parser.parse_args(argv)
-    config = set_fields(load_config(args.config, ExistenceConfig), args.set)
-    if args.out is not None:
-        config = dataclasses.replace(config, out=args.out)
+    try:
+        config = set_fields(load_config(args.config, ExistenceConfig), args.set)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    changes = {"out": args.out, "out_dir": args.out_dir,
+               "progress": False if args.no_progress else None}
+    config = dataclasses.replace(config, **{k: v for k, v in changes.items() if v is not None})
     if is_shipped(config.out) and not args.ship:
         print(f"error: {config.out} is a shipped checkpoint: pass --ship to replace it, or"
               " --out FILE", file=sys.stderr)

@@ -60,7 +60,9 @@ from torchrl.objectives.value import GAE
 from learners.common import (
     RunLog,
     add_learner_arguments,
+    check_logger,
     learner_overrides,
+    make_logger,
     plot_learning_curve,
     progress,
     reseed_iteration,
@@ -140,7 +142,8 @@ class PGConfig:
     ``"ray"`` with ``collector_workers`` env workers (:mod:`learners.ray_collect`). ``link``:
     the V2V link of the training env and of the held-out evaluation (``EnvConfig``'s
     ``latency_ms``, ``jitter_ms``, ``packet_loss``, ``loss_model``, ``burst_length``; drawn with
-    ``seed``; empty: a perfect link).
+    ``seed``; empty: a perfect link). ``logger``: the TorchRL logger of the curve
+    (:func:`learners.common.make_logger`: ``csv`` or ``tensorboard``, into ``out_dir/metrics``).
     """
 
     algorithm: str = "ppo"
@@ -180,8 +183,10 @@ class PGConfig:
     collector: str = "local"
     collector_workers: int = 1
     link: dict = field(default_factory=dict)
+    logger: str = "csv"
 
     def __post_init__(self):
+        check_logger(self.logger, "logger")
         unknown = sorted(set(self.link) - set(_LINK_FIELDS))
         if unknown:
             raise ValueError(f"link: unknown fields {unknown}; expected some of {_LINK_FIELDS}")
@@ -380,7 +385,8 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
         {"params": list(value.parameters()), "lr": config.value_lr}])
     gae = GAE(gamma=config.gamma, lmbda=1.0 if config.algorithm == "reinforce" else config.lmbda,
               value_network=value, average_gae=False)
-    runlog = RunLog(out / "log")
+    logger = make_logger(config.logger, out)
+    runlog = RunLog(out / "log", logger=logger, step="iteration")
     best = {"iteration": -1, "amota": -math.inf}
     first, env_steps, wall = 1, 0, 0.0
     n_iter = config.iterations if iterations is None else iterations
@@ -391,7 +397,7 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
                                 optimizers={"adam": optimizer}, identity=identity,
                                 settings=settings)
     if payload is not None:
-        runlog = RunLog(out / "log", payload["history"])
+        runlog = RunLog(out / "log", payload["history"], logger=logger, step="iteration")
         best, env_steps, wall = (payload["extra"][k] for k in ("best", "env_steps", "wall"))
         first = payload["epoch"] + 1
         log(f"resumed after iteration {payload['epoch']}")
@@ -451,6 +457,7 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
         collector.shutdown()
         if hasattr(bar, "close"):
             bar.close()
+    runlog.close()
     ship_policy(out / "best_policy.pt", config.checkpoint, ship=ship, log=log,
                 extra={"env_steps": env_steps, "wall_seconds": wall})
     return {"best": best, "history": runlog.records, "env_steps": env_steps, "wall": wall,

@@ -50,7 +50,9 @@ from learners.common import (
     RunLog,
     add_learner_arguments,
     atomic_write_text,
+    check_logger,
     learner_overrides,
+    make_logger,
     plot_learning_curve,
     progress,
     resume_checkpoint,
@@ -109,6 +111,8 @@ class SupervisedConfig:
     ``select``: the validation metric that picks the epoch. ``loss``: :data:`LOSSES`;
     ``nll_batch``: detections per CAV per NLL step. ``learn_velocity``: False keeps the
     velocity part of ``P0`` at the default (:func:`learners.supervised_nll.freeze_velocity`).
+    ``logger``: the TorchRL logger of the curve (:func:`learners.common.make_logger`: ``csv``
+    or ``tensorboard``, into ``out_dir/metrics``).
     """
 
     data: DataConfig = field(default_factory=DataConfig)
@@ -134,8 +138,10 @@ class SupervisedConfig:
     checkpoint: str = ""
     threads: int = 1
     progress: bool = True
+    logger: str = "csv"
 
     def __post_init__(self):
+        check_logger(self.logger, "logger")
         if self.window < 1 or self.segment_frames < self.window or self.batch_segments < 1:
             raise ValueError(f"need window >= 1, segment_frames >= window, batch_segments >= 1 "
                              f"({self.window}, {self.segment_frames}, {self.batch_segments})")
@@ -339,7 +345,7 @@ def _identity(config: SupervisedConfig) -> tuple[dict, dict]:
             {"lr": config.lr, "seed": config.seed})
 
 
-def _resume(out: Path, net, optimizer, config: SupervisedConfig, log
+def _resume(out: Path, net, optimizer, config: SupervisedConfig, log, logger
             ) -> tuple[RunLog | None, dict | None, int]:
     """``(runlog, best, first epoch)`` from ``out/last.pt`` (:func:`learners.common.
     resume_checkpoint`); ``(None, None, 1)`` when there is none yet."""
@@ -350,7 +356,7 @@ def _resume(out: Path, net, optimizer, config: SupervisedConfig, log
     if payload is None:
         return None, None, 1
     log(f"resumed after epoch {payload['epoch']}")
-    return (RunLog(out / "log", payload["history"]), payload["extra"]["best"],
+    return (RunLog(out / "log", payload["history"], logger=logger), payload["extra"]["best"],
             payload["epoch"] + 1)
 
 
@@ -388,11 +394,12 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
         freeze_velocity(net)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr,
                                  weight_decay=config.weight_decay)
-    runlog, best, first = (_resume(out, net, optimizer, config, log) if resume
+    logger = make_logger(config.logger, out)
+    runlog, best, first = (_resume(out, net, optimizer, config, log, logger) if resume
                            else (None, None, 1))
     identity, settings = _identity(config)
     if runlog is None:
-        runlog = RunLog(out / "log")
+        runlog = RunLog(out / "log", logger=logger)
         rec, best = _first_record(val, env, config, out, net, log)
         runlog.append(rec)
     pool = (detection_pool(train_set, env, gate=config.gate) if config.loss == "nll" else None)
@@ -417,6 +424,7 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
             f"{stats['updates']} steps), val AMOTA {100 * rec.get('val_amota', float('nan')):.2f}"
             f" %, recall {100 * rec.get('val_recall', float('nan')):.2f} % (best epoch"
             f" {best['epoch']})")
+    runlog.close()
     ship_policy(out / "best_policy.pt", config.checkpoint, ship=ship, log=log)
     return {"best_epoch": best["epoch"], "best_val": best["metrics"], "out_dir": str(out),
             "history": runlog.records}

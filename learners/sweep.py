@@ -8,18 +8,17 @@ that the file loads into (the two schemas share no required key, so exactly one 
 both or neither load into is refused).
 
 Each seed's config (:func:`seed_config`) is the file with ``--set`` overrides (``key=value``,
-dotted keys reach nested fields: ``data.synth_frames=40``), ``seed`` set, and every path it
-writes moved into the seed's folder: ``out_dir`` (PPO / REINFORCE / supervised: ``last.pt``,
-``best_policy.pt``, ``log.json``, ...) or ``out`` (existence: the JSON checkpoint, same file
-name); ``checkpoint`` (the copy of the shipped policy) is cleared. :func:`train_seed` runs the
-learner's public training function with ``resume`` (PPO / REINFORCE ``run``, supervised
-``train``: a rerun continues from ``last.pt``; the existence fit is redone, it is
-deterministic). :func:`evaluate_on_test` evaluates the chosen policy (``best_policy.pt``: the
-held-out choice of the learner) or the fitted existence model on the split that is only
-reported: the PG config's ``test`` set (synthetic test seeds / ``data.test_split``), the
-supervised config's ``test_detections`` / synthetic test seeds, and for existence the ``test``
-siblings of the ``train`` folders of the V2V4Real layout (``.../train/ego`` -> ``.../test/ego``).
-"""
+dotted keys reach nested fields: ``data.synth_frames=40``), ``seed`` set, and every path it writes
+moved into the seed's folder: ``out_dir`` (PPO / REINFORCE / supervised: ``last.pt``,
+``best_policy.pt``, ``log.json``, ...; existence: its log) and ``out`` (existence: the JSON
+checkpoint, same file name); ``checkpoint`` (the copy of the shipped policy) is cleared.
+:func:`train_seed` runs the learner's public training function with ``resume`` (PPO / REINFORCE
+``run``, supervised ``train``: a rerun continues from ``last.pt``; the existence fit is redone, it
+is deterministic). :func:`evaluate_on_test` evaluates the chosen policy (``best_policy.pt``: the
+held-out choice of the learner) or the fitted existence model on the split that is only reported:
+the PG config's ``test`` set (synthetic test seeds / ``data.test_split``), the supervised config's
+``test_detections`` / synthetic test seeds, and for existence the ``test`` siblings of the
+``train`` folders of the V2V4Real layout (``.../train/ego`` -> ``.../test/ego``). """
 
 from __future__ import annotations
 
@@ -90,6 +89,7 @@ def seed_config(path, sets, seed: int, folder) -> tuple[str, Any]:
     fields["seed"] = int(seed)
     if learner == "existence":
         fields["out"] = str(Path(folder) / Path(fields["out"] or "existence.json").name)
+        fields.update(out_dir=str(folder), progress=False)
     else:
         fields.update(out_dir=str(folder), checkpoint="", progress=False)
     return learner, from_dict(cls, fields, where=f"{path} (with --set)")

@@ -197,3 +197,36 @@ def test_shipped_strict_config_on_the_v2v4real_test_split(v2v4real, tmp_path, mo
     strict = evaluate_folders(out, labels, protocol="strict")
     reference = evaluate_folders(out, labels, protocol="reference")
     assert strict["AMOTA"] >= 0.38 and reference["AMOTA"] >= 0.439
+
+
+def test_existence_learner_shows_progress_and_logs_each_fit(tmp_path, capsys):
+    """``learners.existence``: a progress bar per fit, each fold's held-out AMOTA on screen (%)
+    as it comes, and ``out_dir/log.json`` + the TorchRL CSV logger's files (fractions)."""
+    from learners import existence
+    from trackenv.data import synthetic
+
+    scenario = synthetic.generate(synthetic.SynthConfig.default(sequences=2, frames=30), seed=1,
+                                  split="train")
+    root = synthetic.write_scenario(scenario, tmp_path / "data")
+    config = tmp_path / "existence.yaml"
+    dets = "".join(f"  - {root / 'detections' / 'train' / c}\n" for c in scenario.cav_names)
+    config.write_text(f"detections:\n{dets}labels: {root / 'labels' / 'train'}\nhidden: [4]\n"
+                      "steps: 30\nbatch_size: 256\nlog_every: 10\n")
+    out, run = tmp_path / "e.json", tmp_path / "run"
+    assert existence.main(["--config", str(config), "--out", str(out), "--out-dir", str(run),
+                           "--set", "logger=csv"]) == 0
+    captured = capsys.readouterr()
+    assert "existence fold0" in captured.err and "loss=" in captured.err  # the progress bar
+    folds = [line for line in captured.out.splitlines() if line.startswith("fold ")]
+    assert len(folds) == 2 and all(line.endswith("%") for line in folds)
+    records = json.loads((run / "log.json").read_text())
+    assert [(r["fit"], r["step"]) for r in records if "loss" in r] == [
+        (f, s) for f in ("fold0", "fold1", "all") for s in (10, 20, 30)]
+    held = [r for r in records if "held_out_strict_amota" in r]
+    assert len(held) == 2 and all(0.0 <= r["held_out_strict_amota"] <= 1.0 for r in held)
+    loss = (run / "metrics" / "scalars" / "fold1" / "loss.csv").read_text().splitlines()
+    assert loss == [f"{r['step']},{r['loss']}" for r in records
+                    if r["fit"] == "fold1" and "loss" in r]
+    assert json.loads(out.read_text())["format"] == FORMAT
+    assert existence.main(["--config", str(config), "--set", "logger=wandb"]) == 2
+    assert "logger" in capsys.readouterr().err

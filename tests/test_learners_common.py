@@ -9,10 +9,12 @@ import pytest
 import torch
 
 from learners.common import (
+    LOGGER_DIR,
     RunLog,
     atomic_torch_save,
     atomic_write_text,
     load_checkpoint,
+    make_logger,
     plot_learning_curve,
     progress,
     save_checkpoint,
@@ -80,6 +82,66 @@ def test_run_log_writes_json_and_csv_and_the_curve(tmp_path):
     assert "per_threshold" not in rows[0]
     plot_learning_curve(records, tmp_path / "curve.png")
     assert (tmp_path / "curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _scalars(folder) -> dict[str, list[tuple[int, float]]]:
+    """``{name: [(step, value), ...]}`` of a CSV logger's ``scalars/`` folder."""
+    root = folder / LOGGER_DIR / "scalars"
+    return {str(p.relative_to(root).with_suffix("")): [
+        (int(a), float(b)) for a, b in (line.split(",") for line in p.read_text().splitlines())]
+        for p in root.rglob("*.csv")}
+
+
+RECORDS = [{"epoch": 0, "val_amota": 0.3, "tag": "x", "ok": True, "bad": float("nan")},
+           {"epoch": 1, "train_loss": 0.9, "val_amota": 0.35, "per_threshold": [1, 2]}]
+
+
+def test_run_log_logs_finite_numbers_through_the_torchrl_csv_logger(tmp_path):
+    log = RunLog(tmp_path / "log", logger=make_logger("csv", tmp_path))
+    for r in RECORDS:
+        log.append(r)
+    log.close()
+    # one file per number, (epoch, value); strings, booleans, NaN and lists are not scalars
+    assert _scalars(tmp_path) == {"val_amota": [(0, 0.3), (1, 0.35)], "train_loss": [(1, 0.9)]}
+    assert not list(tmp_path.rglob("*.tmp"))  # written atomically
+    # a resumed run logs the checkpoint's history again: the files hold exactly it
+    (tmp_path / LOGGER_DIR / "scalars" / "val_amota.csv").write_text("0,0.3\n1,0.35\n2,0.4\n")
+    resumed = RunLog(tmp_path / "log", RECORDS[:1], logger=make_logger("csv", tmp_path))
+    assert _scalars(tmp_path)["val_amota"] == [(0, 0.3)]
+    resumed.append({"epoch": 1, "val_amota": 0.5})
+    assert _scalars(tmp_path)["val_amota"] == [(0, 0.3), (1, 0.5)]
+
+
+def test_run_log_groups_name_the_scalars(tmp_path):
+    log = RunLog(tmp_path / "log", logger=make_logger("csv", tmp_path), step="step", group="fit")
+    log.append({"fit": "fold0", "step": 10, "loss": 0.7})
+    log.append({"fit": "all", "step": 10, "loss": 0.6})
+    assert _scalars(tmp_path) == {"fold0/loss": [(10, 0.7)], "all/loss": [(10, 0.6)]}
+
+
+def test_tensorboard_logger_writes_an_event_file(tmp_path):
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    log = RunLog(tmp_path / "log", logger=make_logger("tensorboard", tmp_path))
+    for r in RECORDS:
+        log.append(r)
+    log.close()
+    events = EventAccumulator(str(tmp_path / LOGGER_DIR))
+    events.Reload()
+    got = [(e.step, round(e.value, 6)) for e in events.Scalars("val_amota")]
+    assert got == [(0, 0.3), (1, 0.35)]
+
+
+def test_unknown_or_missing_logger_is_refused(tmp_path, monkeypatch):
+    with pytest.raises(ValueError, match="'wandb'"):
+        make_logger("wandb", tmp_path)
+    from torchrl.record.loggers import tensorboard
+
+    monkeypatch.setattr(tensorboard, "_has_tb", False)  # as without the tensorboard package
+    with pytest.raises(ValueError, match="pip install tensorboard"):
+        make_logger("tensorboard", tmp_path)
+    assert not (tmp_path / LOGGER_DIR).exists()
 
 
 def test_progress_can_be_disabled():

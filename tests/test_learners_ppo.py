@@ -90,6 +90,12 @@ def test_resume_continues_where_it_stopped(tmp_path, sets):
     assert [r["iteration"] for r in second["history"]] == [0, 1, 2, 3]
     assert second["env_steps"] == 3 * 16 * 10
     assert second["history"][:3] == first["history"]
+    # the TorchRL CSV logger holds the same curve (fractions), resumed without duplicates
+    scalars = tmp_path / "run" / "metrics" / "scalars"
+    for key in ("mean_reward", "val_amota", "kl_approx", "clip_fraction"):
+        lines = (scalars / f"{key}.csv").read_text().splitlines()
+        assert lines == [f"{r['iteration']},{float(r[key])}" for r in second["history"]
+                         if key in r], key
     resumed = torch.load(tmp_path / "run" / "last.pt", weights_only=True)
     assert resumed["epoch"] == 3
     changed = [not torch.equal(saved["modules"]["net"][k], resumed["modules"]["net"][k])
@@ -161,6 +167,8 @@ def test_cli_rejects_unknown_override(tmp_path, capsys):
     assert "nope=1" in capsys.readouterr().err
     assert main(["--config", str(cfg), "--set", "clip_epsilon=3"], PPOUpdate(), "ppo") == 2
     assert "clip_epsilon" in capsys.readouterr().err
+    assert main(["--config", str(cfg), "--set", "logger=wandb"], PPOUpdate(), "ppo") == 2
+    assert "logger" in capsys.readouterr().err
 
 
 def test_shipped_v2v4real_ppo_policy_on_the_test_split(v2v4real, tmp_path):

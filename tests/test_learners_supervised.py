@@ -225,6 +225,8 @@ def test_resumed_run_equals_an_uninterrupted_one(tiny, tmp_path):
     payload = torch.load(tmp_path / "cut" / "best_policy.pt", weights_only=True)
     assert payload["action_scale"] == 1.0
     assert (tmp_path / "cut" / "log.csv").is_file() and (tmp_path / "cut" / "curve.png").is_file()
+    lines = (tmp_path / "cut" / "metrics" / "scalars" / "val_amota.csv").read_text().splitlines()
+    assert lines == [f"{r['epoch']},{r['val_amota']}" for r in resumed["history"]]
 
 
 def test_config_rejects_bad_values():

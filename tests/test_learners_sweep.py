@@ -97,5 +97,6 @@ folds: 1
         assert set(metrics) == {"reference", "strict"}
         assert all(0 <= m["AMOTA"] <= 1 and 0 < m["Recall"] <= 1 for m in metrics.values())
     assert (tmp_path / "supervised" / "best_policy.pt").is_file()
-    # the file name of the config's out (here its default), in the seed folder
-    assert [p.name for p in (tmp_path / "existence").iterdir()] == ["v2v4real_existence.json"]
+    # the file name of the config's out (here its default) and the fit's log, in the seed folder
+    assert sorted(p.name for p in (tmp_path / "existence").iterdir()) == [
+        "log.csv", "log.json", "metrics", "v2v4real_existence.json"]
