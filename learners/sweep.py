@@ -18,7 +18,8 @@ is deterministic). :func:`evaluate_on_test` evaluates the chosen policy (``best_
 held-out choice of the learner) or the fitted existence model on the split that is only reported:
 the PG config's ``test`` set (synthetic test seeds / ``data.test_split``), the supervised config's
 ``test_detections`` / synthetic test seeds, and for existence the ``test`` siblings of the
-``train`` folders of the V2V4Real layout (``.../train/ego`` -> ``.../test/ego``). """
+``train`` folders of the V2V4Real layout (``.../train/ego`` -> ``.../test/ego``).
+"""
 
 from __future__ import annotations
 
