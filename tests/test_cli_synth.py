@@ -139,3 +139,39 @@ def test_plot_draws_the_saved_covariances(data_dir, tmp_path):
     assert main(["plot", "--data", str(data_dir), "--sequence", "0001", "--frame", "12",
                  "--tracks", str(tracks), "--out", str(png)]) == 0
     assert png.read_bytes()[:8] == PNG_SIGNATURE
+
+
+def test_plot_video_writes_an_mp4_of_every_frame(data_dir, tmp_path):
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
+    mp4 = tmp_path / "seq.mp4"
+    assert main(["plot", "--data", str(data_dir), "--sequence", "0001", "--video", "--fps", "5",
+                 "--tracks", str(data_dir / "labels" / "test"), "--out", str(mp4)]) == 0
+    assert mp4.read_bytes()[4:8] == b"ftyp"  # an ISO media (MP4) file
+    frames, seconds = imageio_ffmpeg.count_frames_and_secs(str(mp4))
+    assert frames == 30 and seconds == pytest.approx(30 / 5)  # frames 0..29 at 5 fps
+    meta = next(imageio_ffmpeg.read_frames(str(mp4)))
+    assert meta["codec"] == "h264" and meta["pix_fmt"].startswith("yuv420p")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["seq.mp4"]  # no partial file left
+
+
+def test_plot_video_names_a_missing_writer_and_a_bad_suffix(data_dir, tmp_path, capsys,
+                                                            monkeypatch):
+    import builtins
+    import shutil
+
+    real_import = builtins.__import__
+
+    def no_imageio_ffmpeg(name, *args, **kwargs):
+        if name == "imageio_ffmpeg":
+            raise ImportError(name)
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_imageio_ffmpeg)
+    monkeypatch.setattr(shutil, "which", lambda _: None)
+    argv = ["plot", "--data", str(data_dir), "--video", "--out"]
+    assert main([*argv, str(tmp_path / "a.mp4")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "pip install imageio-ffmpeg" in err, err
+    assert main([*argv, str(tmp_path / "a.avi")]) == 2
+    assert "'.avi'" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())

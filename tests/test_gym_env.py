@@ -232,6 +232,66 @@ def test_record_video(tmp_path):
     assert list(tmp_path.glob("*.mp4"))
 
 
+class _ClipRecorder:
+    """Stands in for ``moviepy``'s ``ImageSequenceClip`` (what ``RecordVideo`` encodes with):
+    keeps the frames and writes them with imageio-ffmpeg when it is installed."""
+
+    clips: list = []
+
+    def __init__(self, frames, fps):
+        self.frames, self.fps = [np.array(f) for f in frames], fps
+        _ClipRecorder.clips.append(self)
+
+    def write_videofile(self, path, logger=None):
+        try:
+            import imageio_ffmpeg
+        except ImportError:
+            return
+        h, w = self.frames[0].shape[:2]
+        writer = imageio_ffmpeg.write_frames(path, (w, h), fps=self.fps, macro_block_size=1)
+        writer.send(None)
+        for frame in self.frames:
+            writer.send(np.ascontiguousarray(frame))
+        writer.close()
+
+
+def test_record_video_captures_every_rendered_frame(tmp_path, monkeypatch):
+    """``RecordVideo`` without moviepy: its capture path hands the encoder one ``(H, W, 3)``
+    uint8 frame per reset and step (the env's ``render()``), at the env's ``render_fps``."""
+    import sys
+    import types
+
+    names = ("moviepy", "moviepy.video", "moviepy.video.io", "moviepy.video.io.ImageSequenceClip")
+    modules = {name: types.ModuleType(name) for name in names}
+    modules["moviepy.video.io.ImageSequenceClip"].ImageSequenceClip = _ClipRecorder
+    for name, module in modules.items():
+        monkeypatch.setitem(sys.modules, name, module)
+    monkeypatch.setattr(_ClipRecorder, "clips", [])
+    base = gym.make(COOP, render_mode="rgb_array", window=3)
+    env = gym.wrappers.RecordVideo(base, str(tmp_path / "videos"), episode_trigger=lambda _: True)
+    env.reset(seed=0)
+    truncated = False
+    steps = 0
+    while not truncated:
+        *_, truncated, _ = env.step(env.action_space.sample())
+        steps += 1
+    env.close()
+    (clip,) = _ClipRecorder.clips
+    assert steps == 3 and len(clip.frames) == 1 + steps
+    assert clip.fps == base.metadata["render_fps"]
+    first = clip.frames[0]
+    assert first.dtype == np.uint8 and first.ndim == 3 and first.shape[2] == 3
+    assert all(f.shape == first.shape for f in clip.frames)
+    assert any(not np.array_equal(f, first) for f in clip.frames[1:])  # the tracks move
+    import importlib.util
+
+    if importlib.util.find_spec("imageio_ffmpeg") is not None:  # encoded: one MP4, every frame
+        import imageio_ffmpeg
+
+        (video,) = (tmp_path / "videos").glob("*.mp4")
+        assert imageio_ffmpeg.count_frames_and_secs(str(video))[0] == 1 + steps
+
+
 def _run(venv, seed, steps: int, options=None):
     """Infos' episodes, observations' boxes, rewards and truncations of ``steps`` zero steps."""
     _, infos = venv.reset(seed=seed, options=options)

@@ -10,11 +10,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
-__all__ = ["BevFrame", "Window", "box_corners", "draw", "finish_axes", "rgb_array"]
+__all__ = ["BevFrame", "Window", "VIDEO_FORMATS", "box_corners", "draw", "finish_axes",
+           "rgb_array", "video_writer"]
 
+VIDEO_FORMATS = (".gif", ".mp4")  # animated GIF (Pillow), H.264 MP4 (ffmpeg)
 CAV_COLOURS = ("tab:blue", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
 _FIGSIZE = (8.0, 4.5)
 _DPI = 80
@@ -118,3 +121,36 @@ class Window:
 
     def close(self) -> None:
         self._plt.close(self._fig)
+
+
+def _ffmpeg() -> str:
+    """The ffmpeg binary: imageio-ffmpeg's bundled one, else ``ffmpeg`` on ``PATH``."""
+    import shutil
+
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        found = shutil.which("ffmpeg")
+        if found is None:
+            raise ValueError("writing MP4 needs ffmpeg: pip install imageio-ffmpeg (or put"
+                             " ffmpeg on PATH), or write a .gif") from None
+        return found
+    return imageio_ffmpeg.get_ffmpeg_exe()
+
+
+def video_writer(path, fps: int):
+    """A ``matplotlib.animation`` writer for ``path`` by its suffix (:data:`VIDEO_FORMATS`):
+    ``.gif`` (``PillowWriter``) or ``.mp4`` (``FFMpegWriter``, H.264 in yuv420p, the format
+    browsers and players take). ValueError for another suffix or without ffmpeg."""
+    import matplotlib
+    from matplotlib.animation import FFMpegWriter, PillowWriter
+
+    suffix = Path(path).suffix.lower()
+    if suffix not in VIDEO_FORMATS:
+        raise ValueError(f"{path}: a video is {' or '.join(VIDEO_FORMATS)}, not {suffix!r}")
+    if fps < 1:
+        raise ValueError(f"--fps must be >= 1 ({fps})")
+    if suffix == ".gif":
+        return PillowWriter(fps=fps)
+    matplotlib.rcParams["animation.ffmpeg_path"] = _ffmpeg()
+    return FFMpegWriter(fps=fps, codec="h264")  # matplotlib: even frame sizes, yuv420p

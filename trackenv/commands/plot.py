@@ -7,12 +7,15 @@ CAV, or ``--detector cobevt`` / ``late_fusion``, one folder). Tracks are result 
 ``NNNN.txt``, each labelled with its id above its box; if ``NNNN.npz`` with ``frame (N,)``,
 ``track_id (N,)`` and ``P (N, 10, 10)`` (or ``P_xz (N, 2, 2)``) lies beside one (``trackenv track
 --save-covariance`` writes it), each track gets its 2-sigma position-covariance ellipse.
-``--video`` writes every frame of the sequence as an animated GIF.
+``--video`` writes every frame of the sequence as an animated GIF or an MP4 (by ``--out``'s
+suffix; MP4 through ffmpeg: the ``imageio-ffmpeg`` package, or ``ffmpeg`` on ``PATH``), into a
+partial file renamed at the end.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,10 +28,10 @@ from trackenv.data.v2v4real import (
     read_seqmap,
     read_tracking,
 )
-from trackenv.render import CAV_COLOURS, box_corners, finish_axes
+from trackenv.render import CAV_COLOURS, box_corners, finish_axes, video_writer
 
 HELP = ("draw one frame (ground truth, detections per CAV, tracks) as a bird's-eye PNG, or a"
-        " sequence as a GIF (--video)")
+        " sequence as a GIF or MP4 (--video)")
 
 _ELLIPSE_SIGMA = 2.0
 
@@ -47,9 +50,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--range", type=float, nargs=2, default=(100.0, 50.0),
                         metavar=("X", "Z"), help="half extents drawn (default 100 50 m)")
     parser.add_argument("--video", action="store_true",
-                        help="draw every frame of the sequence into an animated GIF (--out)")
+                        help="draw every frame of the sequence into a video: --out NAME.gif"
+                             " (animated GIF) or NAME.mp4 (H.264, needs imageio-ffmpeg)")
     parser.add_argument("--fps", type=int, default=10, help="frames per second of --video")
-    parser.add_argument("--out", required=True, help="PNG (or GIF with --video) to write")
+    parser.add_argument("--out", required=True,
+                        help="PNG (or GIF / MP4 with --video) to write")
 
 
 def ellipse_points(mean: np.ndarray, cov: np.ndarray, *, sigma: float = _ELLIPSE_SIGMA,
@@ -126,15 +131,21 @@ def run(args: argparse.Namespace) -> int:
         tracks=None if args.tracks is None else read_tracking(Path(args.tracks) / f"{name}.txt"),
         pose_file=det_root / f"{name}.npz")
 
+    writer = video_writer(out, args.fps) if args.video else None
     fig, ax = plt.subplots(figsize=(12, 6.5))
     out.parent.mkdir(parents=True, exist_ok=True)
     if args.video:
-        from matplotlib.animation import FuncAnimation, PillowWriter
+        from matplotlib.animation import FuncAnimation
 
         frames = range(entry.first, entry.last + 1)
         animation = FuncAnimation(fig, lambda f: _draw_frame(ax, args, tables, entry, f),
                                   frames=frames, repeat=False)
-        animation.save(out, writer=PillowWriter(fps=args.fps), dpi=60)
+        partial = out.with_name(f".{out.stem}.partial{out.suffix}")  # the writer's format
+        try:
+            animation.save(partial, writer=writer, dpi=60)
+            os.replace(partial, out)
+        finally:
+            partial.unlink(missing_ok=True)
     else:
         _draw_frame(ax, args, tables, entry, frame)
         fig.savefig(out, dpi=110, bbox_inches="tight")
