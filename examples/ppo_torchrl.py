@@ -14,6 +14,11 @@ What this env needs beyond the tutorial:
 
 After training, the deterministic policy (the TanhNormal's mode) is evaluated on the test
 sequences with :func:`trackenv.envs.torchrl_env.evaluate_policy` (AMOTA as the field reports it).
+``--save actor.pt`` writes the actor's ``state_dict``; ``trackenv track`` then runs it on
+detection folders through the factory :func:`make_actor`::
+
+    PYTHONPATH=examples trackenv track --policy-module ppo_torchrl:make_actor \
+        --policy-weights actor.pt --detections DIR/ego DIR/1 --out OUT
 """
 
 from __future__ import annotations
@@ -71,12 +76,20 @@ def make_agent(hidden: int = 64):
     return actor, critic
 
 
+def make_actor():
+    """The actor of :func:`make_agent` (fresh weights): the ``--policy-module`` factory."""
+    return make_agent()[0]
+
+
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--iterations", type=int, default=20)
     parser.add_argument("--num-envs", type=int, default=8)
     parser.add_argument("--frames-per-env", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--save", default=None, metavar="FILE",
+                        help="write the trained actor's state_dict (trackenv track"
+                             " --policy-module ppo_torchrl:make_actor --policy-weights FILE)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
@@ -106,7 +119,9 @@ def main(argv=None) -> dict:
     collector.shutdown()
     with set_exploration_type(ExplorationType.DETERMINISTIC):  # the TanhNormal's mode
         metrics = evaluate_policy(actor, None, split="test")
-    print(f"test AMOTA {100 * metrics['AMOTA']:.2f} (reference protocol)")
+    print(f"test AMOTA {100 * metrics['AMOTA']:.2f} % (reference protocol)")
+    if args.save is not None:
+        torch.save(actor.state_dict(), args.save)
     return {"rewards": history, "metrics": metrics}
 
 
