@@ -18,7 +18,9 @@ from trackenv.actors import CHECKPOINT_LOADERS, load_actor
 from trackenv.data import synthetic
 from trackenv.data.v2v4real import write_tracking
 from trackenv.envs.torchrl_env import evaluate_policy
+from trackenv.features import PositionalConfig
 from trackenv.metrics import evaluate_folders
+from trackenv.policy import CovarianceNet, CovarianceNetConfig, covariance_module, save_policy
 
 SPLIT = "test"
 
@@ -78,6 +80,27 @@ def test_torchscript_actor_matches_rollout_tracks(root, tmp_path, module):
     from_files = evaluate_folders(tmp_path / "cli", root / "labels" / SPLIT)
     assert metrics["AMOTA"] == pytest.approx(from_files["AMOTA"], abs=1e-12)
     assert (metrics["TP"], metrics["FP"]) == (from_files["TP"], from_files["FP"])
+
+
+def test_covariance_checkpoint_matches_rollout_tracks_with_its_action_scale(root, tmp_path):
+    torch.manual_seed(2)
+    net = CovarianceNet(CovarianceNetConfig(use_bev=False, hidden=(8,),
+                                            positional=PositionalConfig(num_frequencies=2)))
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.5 * torch.randn_like(p))  # a fresh network acts 0 (the constant covariance)
+    path = tmp_path / "policy.pt"
+    save_policy(path, net)
+    payload = torch.load(path, weights_only=True)
+    torch.save({**payload, "action_scale": 0.7}, path)
+    assert _track(root, tmp_path / "cli", "--policy", path) == 0
+    data = core.load_v2v4real(root, split=SPLIT, cavs=_cavs(root), detector="det")
+    config = core.EnvConfig(action_scale=0.7)
+    tables = core.rollout_tracks(core.env_data(data, config), config=config,
+                                 policy=covariance_module(net.eval()))
+    for name, table in tables.items():
+        write_tracking(tmp_path / "rollout" / f"{name}.txt", table)
+    _same_files(tmp_path / "cli", tmp_path / "rollout")
 
 
 def test_policy_module_with_weights_matches_rollout_tracks(root, tmp_path):

@@ -94,7 +94,8 @@ def _is_torchscript(path: Path) -> bool:
     neither)."""
     if not zipfile.is_zipfile(path):
         return False
-    names = zipfile.ZipFile(path).namelist()
+    with zipfile.ZipFile(path) as archive:
+        names = archive.namelist()
     return (any("/code/" in n for n in names)
             and any(n.endswith("/constants.pkl") for n in names))
 
