@@ -56,6 +56,7 @@ __all__ = [
     "seed_everything",
     "RunLog",
     "LOGGERS",
+    "LOGGER_DIR",
     "check_logger",
     "make_logger",
     "plot_learning_curve",
