@@ -269,7 +269,8 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
                     progress: Callable[[int], None] | None = None,
                     types: Sequence[int] | None = None,
                     ego: dict[str, np.ndarray] | None = None, links=None,
-                    link_seed: int = 0, make_action_fn: Callable | None = None) -> TrackingRun:
+                    link_seed: int = 0, make_residual_fn: Callable | None = None,
+                    make_action_fn: Callable | None = None) -> TrackingRun:
     """Track every sequence of ``seqmap`` from the detection ``folders`` (one per CAV, the
     receiver first): all sequences as one batch (``batch=True``), one at a time, or (``num_envs``
     given, overriding ``batch``) ``num_envs`` sequences at a time, each batch one call of
@@ -277,9 +278,10 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
     ``types``: keep only detections of these types; ``ego``: ``{name: (T, 5)}`` receiver motion
     per frame of each sequence (:mod:`trackenv.ego_motion`); ``links``: one
     :class:`trackenv.link.LinkConfig` per CAV after the receiver (None: perfect links), drawn
-    with ``link_seed``; the communication cost counts what was delivered. ``make_action_fn(data)``
-    gives :func:`run_batch`'s ``action_fn`` for the padded data (a life-cycle policy:
-    ``lambda data: core.policy_action_fn(core.env_data(data, cfg), policy, cfg)``)."""
+    with ``link_seed``; the communication cost counts what was delivered. ``make_residual_fn``
+    / ``make_action_fn(data)``: :func:`run_batch`'s ``residual_fn`` / ``action_fn`` made from
+    the padded (and delivered) data (:func:`trackenv.actors.residual_factory`; a life-cycle
+    policy: ``lambda data: core.policy_action_fn(core.env_data(data, cfg), policy, cfg)``)."""
     if num_envs is not None and (isinstance(num_envs, bool) or not isinstance(num_envs, int)
                                  or num_envs < 1):
         raise ValueError(f"num_envs must be an integer >= 1 ({num_envs!r})")
@@ -294,12 +296,14 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
             sequences, links, link_seed,
             motions=None if ego is None else [ego[e.name] for e in seqmap])
     data = pad_detections(sequences, ages=ages)
+    if make_residual_fn is not None:
+        residual_fn = make_residual_fn(data)
+    action_fn = make_action_fn(data) if make_action_fn else None
     motion = None
     if ego is not None:  # (N, T, 5), zero after a sequence's end
         t_max = data.det_mask.shape[1]
         motion = np.stack([np.pad(ego[e.name], ((0, t_max - e.num_frames), (0, 0)))
                            for e in seqmap])
-    action_fn = make_action_fn(data) if make_action_fn else None
     size = num_envs if num_envs is not None else (len(sequences) if batch else 1)
     load_seconds = time.perf_counter() - start
     start = time.perf_counter()
