@@ -24,6 +24,10 @@ Observation of a frame (TensorDict, batch ``[B]``; ``C`` CAVs, ``D`` padded dete
 | ``tracks_score`` | ``(B, M)`` | their confidences |
 | ``tracks_valid`` | ``(B, M)`` bool | occupied slots |
 | ``tracks_row`` | ``(B, M)`` int64 | data row of each track's last matched detection (-1: none) |
+| ``track_features`` | ``(B, M, F)`` | existence features of each live track (``track_actions``) |
+| ``track_mask`` | ``(B, M)`` bool | live-track slots (``track_actions``) |
+| ``track_track_id`` | ``(B, M)`` int64 | their ids (-1: empty slot; ``track_actions``) |
+| ``track_score`` | ``(B, M)`` | their score under the output rule (``track_actions``) |
 
 The tracks are the emitted ones in output order (reverse creation), padded to ``M``
 (:func:`num_output_slots`); flat keys, so that TorchRL's transforms and gymnasium's vector
@@ -37,6 +41,21 @@ covariance ``d = (sqrt(diag(P0_def)) + s)^2`` (clamped at ``min_variance``), ``P
 track born from the detection and ``R = diag(d[:7])`` for an update with it. Zero actions give the
 constant-covariance ``dmstrack`` tracker.
 
+Life-cycle actions (``EnvConfig.track_actions``; :mod:`trackenv.lifecycle`): the ``track_*``
+keys are the live tracks of the tracker's bank as the previous frame left it (births and
+deaths done, before this frame's prediction), newest first (decreasing creation order), padded
+to ``M``: ``track_features`` are :func:`trackenv.existence.existence_features` (``F =
+len(EXISTENCE_FEATURES)``, in :data:`~trackenv.existence.EXISTENCE_FEATURES` order) and
+``track_score`` the output rule's score of that bank (:func:`trackenv.tracker.output_score`).
+The action is then a mapping (TorchRL: a ``Composite`` under ``"action"``) of ``residuals (B,
+C, D, 10)`` (as above) and ``track (B, M, 3)`` in ``[-1, 1]``, one ``[score, terminate,
+confirm]`` per observed track (padding ignored): the track's output score this frame moves by
+``r = track_score_scale * clamp(a0, -1, 1)`` (with an existence model ``p = sigmoid(logit +
+r)``, else ``confidence + r``; then ``single_cav_factor``), ``a1 > 0`` ends the track before
+the frame's association (never associated nor output again), ``a2 > 0`` outputs a tentative
+track (``hits < min_hits``) this frame (:mod:`trackenv.tracker.lifecycle`). Tracks born in the
+frame follow the rule. ``track = 0`` (with zero residuals) is the default tracker exactly.
+
 Reward ``(B, 1)``: minus the mean DMSTrack regression error of this frame,
 ``-sum / max(pairs, 1)`` of :func:`trackenv.tracker.tracking_loss` (ground truth greedily paired
 with the live tracks within ``gate`` metres, BEV centre distance; L2 norm of the 7-vector
@@ -49,6 +68,15 @@ or their 3D IoU (``"iou"``, not differentiable); ``detection_scored (B, C, D)`` 
 pair exists (the detection updated a live track paired with ground truth; not a birth, whose
 box is the detection itself). Each update's covariance acts first on that track:
 a learner can credit the detection's own action with it (:mod:`learners.pg_common`).
+
+Per-track reward (``EnvConfig.track_actions``; in the observation that follows the step, zeros
+after a reset), over the ``M`` observed tracks the action addressed: ``track_reward (B, M)`` is,
+for a track output this frame, ``+p`` if the evaluation's matching of the frame matches it to
+ground truth and ``-p`` if not (a false positive), ``p`` its output score clamped to ``[0, 1]``;
+the matching is the strict protocol's: every output box of the frame against the frame's
+ground truth, 3D IoU at least 0.25, Hungarian on ``1 - IoU`` (:func:`trackenv.lifecycle.
+true_positives`). A terminated track gets 0, a track not output 0. ``track_scored (B, M)``
+bool: output or terminated. Not differentiable.
 
 Episodes end by truncation only: after ``length`` frames (``window`` frames, or the whole
 sequence when ``window`` is None); ``done = truncated``, nothing terminates. A fresh tracker
@@ -68,7 +96,7 @@ from collections.abc import Callable, Sequence
 import torch
 from tensordict import TensorDict
 
-from trackenv import tracker
+from trackenv import lifecycle, tracker
 from trackenv.batched import where_reset
 from trackenv.data.v2v4real import TrackTable
 from trackenv.env_config import (
@@ -104,6 +132,7 @@ __all__ = [
     "where_reset",
     "rollout_tracks",
     "policy_residual_fn",
+    "policy_action_fn",
     "num_output_slots",
     "single_threaded",
 ]
@@ -250,6 +279,9 @@ def observe(data: TrackData, state: TensorDict, *, config: EnvConfig) -> TensorD
         obs["age"] = _at(data.age, frame)
     if data.receiver_pose is not None:
         obs["receiver_pose"] = data.receiver_pose.flatten(0, 1).index_select(0, frame)
+    if config.track_actions:  # the live tracks the track action addresses
+        obs.update(lifecycle.observe_tracks(state["tracker"], config,
+                                            num_output_slots(data, config)))
     return TensorDict(obs, batch_size=[batch])
 
 
@@ -277,6 +309,9 @@ def reset(data: TrackData, episodes: TensorDict, *, config: EnvConfig
     if config.detection_reward is not None:
         obs["detection_reward"] = torch.zeros(obs["score"].shape, dtype=data.boxes.dtype)
         obs["detection_scored"] = torch.zeros(obs["score"].shape, dtype=torch.bool)
+    if config.track_actions:
+        obs.update(lifecycle.empty_track_reward(batch, num_output_slots(data, config),
+                                                obs["score"]))
     return state, obs
 
 
@@ -325,22 +360,32 @@ def _ego(data: TrackData, frame: torch.Tensor, config: EnvConfig):
     return _at(data.receiver_motion, frame).numpy()
 
 
-def transition(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: EnvConfig
+def transition(data: TrackData, state: TensorDict, action, *, config: EnvConfig
                ) -> tuple[TensorDict, TensorDict]:
-    """Track each environment's current frame with ``action (B, C, D, 10)``; returns ``(state,
-    out)``: the advanced state (``t + 1`` where not done) and the tracker's step output with
-    ``emit`` cleared where done (environments already done track nothing)."""
+    """Track each environment's current frame with ``action (B, C, D, 10)`` (with
+    ``track_actions`` a mapping of ``residuals`` and ``track``); returns ``(state, out)``: the
+    advanced state (``t + 1`` where not done) and the tracker's step output with ``emit``
+    cleared where done (environments already done track nothing; their track actions are
+    ignored); with ``track_actions`` also ``track_order``, ``track_terminated`` ``(B, M)``
+    (:func:`trackenv.lifecycle.track_action`)."""
     frame = _frame_index(data, state)
     active = state["t"] < state["length"]
     mask = _at(data.det_mask, frame) & active[:, None, None]
+    action, track = lifecycle.split_action(action, config)
     _check_action(action, mask)
     s = _residuals(action, mask, config)
+    track_action = seen = None
+    if track is not None:
+        track_action, seen = lifecycle.track_action(state["tracker"], track, config,
+                                                    num_output_slots(data, config), active)
     trk, out = tracker.step(state["tracker"], _at(data.boxes, frame), _at(data.score, frame),
                             mask, config.tracker_config(), residuals=s,
                             extra={"row": _at(data.row, frame)},
                             age=None if data.age is None else _at(data.age, frame),
-                            ego=_ego(data, frame, config))
+                            ego=_ego(data, frame, config), track_action=track_action)
     out["emit"] = out["emit"] & active.unsqueeze(-1)
+    if seen is not None:
+        out.update(seen)
     new_state = TensorDict(seq=state["seq"], start=state["start"], length=state["length"],
                            t=state["t"] + active.to(torch.int64), tracker=trk,
                            batch_size=state.batch_size)
@@ -350,7 +395,8 @@ def transition(data: TrackData, state: TensorDict, action: torch.Tensor, *, conf
 def _reward(data: TrackData, state: TensorDict, out: TensorDict, *, config: EnvConfig
             ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """``reward (B, 1)`` of the frame ``out`` tracked (``state``: the state before it), and the
-    per-detection rewards (``EnvConfig.detection_reward``; empty without)."""
+    per-detection rewards (``EnvConfig.detection_reward``) and per-track rewards
+    (``EnvConfig.track_actions``; empty without)."""
     frame = _frame_index(data, state)
     active = state["t"] < state["length"]
     gt_mask = _at(data.gt_mask, frame) & active[:, None]
@@ -364,15 +410,18 @@ def _reward(data: TrackData, state: TensorDict, out: TensorDict, *, config: EnvC
         term = term if config.detection_reward == "iou" else -term
         reward, scored = _detection_reward(out, term, paired)
         per_detection = {"detection_reward": reward, "detection_scored": scored}
+    if config.track_actions:
+        per_detection.update(lifecycle.track_reward(out, gt_boxes, gt_mask))
     # r = -sum / max(pairs, 1), 0 once done
     reward = torch.where(active, -total / pairs.clamp_min(1).to(total.dtype), 0.0)
     return reward.unsqueeze(-1), per_detection
 
 
 @single_threaded
-def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: EnvConfig
+def step(data: TrackData, state: TensorDict, action, *, config: EnvConfig
          ) -> tuple[TensorDict, TensorDict, torch.Tensor, torch.Tensor]:
-    """Track the current frame with ``action (B, C, D, 10)``; returns ``(state, obs, reward,
+    """Track the current frame with ``action (B, C, D, 10)`` (with ``track_actions``: a
+    mapping of ``residuals`` and ``track``); returns ``(state, obs, reward,
     done)``: the advanced state, the next frame's observation (with this frame's output tracks
     and detection rewards), ``reward (B, 1)`` and ``done (B, 1)`` bool (the episode's last
     frame was tracked). Environments already done track nothing and get reward 0. Out of place
@@ -404,6 +453,27 @@ def policy_residual_fn(data: TrackData, policy: Policy, config: EnvConfig):
     return residuals
 
 
+def policy_action_fn(data: TrackData, policy: Policy, config: EnvConfig):
+    """A :func:`trackenv.sequence.run_batch` ``action_fn`` acting as :func:`step` does with
+    ``track_actions``: the env's observation of each sequence's frame (:func:`observe` with the
+    runner's bank as the tracker state: the per-track keys included), then the policy's
+    ``("action", "residuals")`` as residuals and ``("action", "track")`` as the tracker's
+    ``track_action`` (:func:`trackenv.lifecycle.track_action`)."""
+    slots = num_output_slots(data, config)
+
+    def act(frame: TensorDict, bank: dict):
+        seq = frame["seq"]
+        state = TensorDict(seq=seq, start=torch.zeros_like(seq), length=data.length[seq],
+                           t=frame["t"], tracker=tracker.bank_state(bank),
+                           batch_size=[len(seq)])
+        obs = observe(data, state, config=config)
+        action, track = lifecycle.split_action(policy(obs)["action"], config)
+        track_action, _ = lifecycle.track_action(state["tracker"], track, config, slots)
+        return _residuals(action, obs["det_mask"], config), track_action
+
+    return act
+
+
 @single_threaded
 def rollout_tracks(data: TrackData, *, config: EnvConfig | None = None,
                    policy: Policy | None = None, sequences: Sequence[int] | None = None,
@@ -411,10 +481,12 @@ def rollout_tracks(data: TrackData, *, config: EnvConfig | None = None,
     """Track whole sequences with the env's tracker and actions; returns ``{name: TrackTable}``.
 
     ``policy`` maps an observation TensorDict (:func:`observe`) to one with ``"action" (B, C, D,
-    10)`` (e.g. :func:`trackenv.policy.covariance_module`); None gives zero actions (constant
-    covariance). ``sequences`` (indices, default all) run ``batch_size`` at a time (default: all
-    as one batch) through the one sequence runner (:func:`trackenv.sequence.run_batch`); the
-    results do not depend on the batching. Ids run on across the sequences in the given order,
+    10)`` (e.g. :func:`trackenv.policy.covariance_module`), with ``config.track_actions`` with
+    ``("action", "residuals")`` and ``("action", "track") (B, M, 3)``
+    (:func:`policy_action_fn`); None gives zero actions (constant covariance, the rule).
+    ``sequences`` (indices, default all) run ``batch_size`` at a time (default: all as one
+    batch) through the one sequence runner (:func:`trackenv.sequence.run_batch`); the results
+    do not depend on the batching. Ids run on across the sequences in the given order,
     as AB3DMOT's global counter numbers them. Runs without gradients; the episode length is each
     sequence's (``config.window`` unused). Data not yet delivered over the config's V2V link
     is delivered first (:func:`trackenv.padded.with_link`). ``config`` None: ``EnvConfig()``.
@@ -426,13 +498,18 @@ def rollout_tracks(data: TrackData, *, config: EnvConfig | None = None,
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     if data.age is None and not config.link().perfect:  # the env's link, as env_data gives it
         data = with_link(data, (config.link(),) * (data.num_cavs - 1), config.link_seed)
-    residual_fn = None if policy is None else policy_residual_fn(data, policy, config)
+    residual_fn = action_fn = None
+    if policy is not None and config.track_actions:
+        action_fn = policy_action_fn(data, policy, config)
+    elif policy is not None:
+        residual_fn = policy_residual_fn(data, policy, config)
     tables: dict[str, TrackTable] = {}
     ids_used = 0
     for lo in range(0, len(order), size):
         group = order[lo:lo + size]
         results, used = run_batch(data, config.tracker_config(), sequences=group,
-                                  residual_fn=residual_fn, id_offset=ids_used,
+                                  residual_fn=residual_fn, action_fn=action_fn,
+                                  id_offset=ids_used,
                                   ego=data.receiver_motion.numpy()
                                   if config.ego_motion and data.receiver_motion is not None
                                   else None)

@@ -1,0 +1,234 @@
+"""The track life cycle as actions in the environment (``EnvConfig.track_actions``): the
+per-track observation, the per-track action and the per-track reward.
+
+The ``M`` observed tracks of a frame are the live tracks of the tracker's bank as the previous
+frame left it (its births and deaths done; this frame's prediction not yet), in decreasing
+creation order (newest first), padded to ``M`` (:func:`observed_slots`). The per-track action
+``track (B, M, 3)`` addresses the same slots; the per-track reward of the next observation
+credits the same tracks. :mod:`trackenv.core`'s docstring is the specification; the tracker's
+side is :mod:`trackenv.tracker.lifecycle`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.optimize import linear_sum_assignment
+from tensordict import TensorDict
+
+from trackenv import existence, geometry
+from trackenv.env_config import EnvConfig
+from trackenv.metrics import EvalParams, iou_3d
+from trackenv.metrics.clear import CIRCLE_MARGIN
+from trackenv.tracker.bank import NUMPY, SLOT_KEYS, from_state
+from trackenv.tracker.lifecycle import output_score
+
+__all__ = ["TRACK_ACTION_DIM", "TRACK_OBS_KEYS", "TRACK_REWARD_KEYS", "IOU_THRESHOLD",
+           "observed_slots", "observe_tracks", "empty_track_reward", "track_action",
+           "true_positives", "track_reward"]
+
+TRACK_ACTION_DIM = 3  # [score, terminate, confirm]
+TRACK_OBS_KEYS = ("track_features", "track_mask", "track_track_id", "track_score")
+TRACK_REWARD_KEYS = ("track_reward", "track_scored")
+IOU_THRESHOLD = EvalParams().iou_threshold  # the evaluation's 3D IoU gate (0.25)
+
+
+def observed_slots(alive: np.ndarray, order: np.ndarray, slots: int) -> np.ndarray:
+    """``(B, M)`` bank slot of each observed track: the live slots of ``alive (B, K)`` in
+    decreasing creation ``order (B, K)``, -1 past them; RuntimeError when more than ``M =
+    slots`` tracks live."""
+    n_live = int(alive.sum(1).max(initial=0))
+    if n_live > slots:
+        raise RuntimeError(f"{n_live} live tracks, more than the {slots} track slots "
+                           f"(EnvConfig.max_tracks)")
+    key = np.where(alive, order, -1)
+    if key.shape[1] < slots:
+        key = np.concatenate([key, np.full((len(key), slots - key.shape[1]), -1)], 1)
+    index = np.argsort(-key, axis=1, kind="stable")[:, :slots]  # newest first, empty last
+    return np.where(np.take_along_axis(key, index, 1) >= 0, index, -1)
+
+
+def _bank(tracker_state) -> dict:
+    """The numpy bank of a tracker state: a TensorDict (the torch path) or a bank already."""
+    return from_state(tracker_state, NUMPY) if isinstance(tracker_state, TensorDict) \
+        else tracker_state
+
+
+def _np(x) -> np.ndarray:
+    """A tensor (detached) or an array as numpy."""
+    return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+
+
+def _as(arrays: dict[str, np.ndarray], torch_out: bool, fdt=None) -> dict:
+    """``arrays`` as torch tensors (``torch_out``) or numpy; floats in ``fdt`` (a numpy or
+    torch dtype, None: as they are)."""
+    if torch_out:
+        out = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in arrays.items()}
+        return {k: v.to(fdt) if fdt is not None and v.is_floating_point() else v
+                for k, v in out.items()}
+    return {k: v.astype(fdt) if fdt is not None and v.dtype.kind == "f" else v
+            for k, v in arrays.items()}
+
+
+def _observed_bank(bank: dict, index: np.ndarray) -> dict:
+    """The bank's slot arrays at the observed slots ``index (B, M)``, cut to the most live
+    tracks of an environment (``alive`` False past them): the features and scores of the live
+    tracks without the bank's dead slots (the existence features compare every pair)."""
+    n = max(int((index >= 0).sum(1).max(initial=0)), 1)
+    index = index[:, :n]
+    safe = np.maximum(index, 0)
+    sub = {k: np.take_along_axis(bank[k], safe.reshape(safe.shape + (1,) * (bank[k].ndim - 2)),
+                                 1) for k in SLOT_KEYS}
+    sub["alive"] = index >= 0
+    return sub
+
+
+def observe_tracks(tracker_state, config: EnvConfig, slots: int) -> dict:
+    """The per-track observation (:data:`TRACK_OBS_KEYS`) of a tracker state: ``track_features
+    (B, M, F)`` (:func:`trackenv.existence.existence_features`), ``track_mask (B, M)``,
+    ``track_track_id (B, M)`` (-1 empty) and ``track_score (B, M)`` (the output rule's score of
+    the bank as it stands), zeros in empty slots. Tensors in the config's dtype for a
+    TensorDict state, numpy arrays for a bank (:mod:`trackenv.tracker.bank`)."""
+    bank = _bank(tracker_state)
+    sub = _observed_bank(bank, observed_slots(bank["alive"], bank["order"], slots))
+    valid = sub["alive"]
+    phi = np.where(valid[..., None], existence.existence_features(sub, valid), 0.0)
+    score = np.where(valid, output_score(sub, config.tracker_config(), NUMPY), 0.0)
+    pad = slots - valid.shape[1]
+
+    def padded(x, value):  # (B, n, ...) -> (B, M, ...)
+        return np.pad(x, [(0, 0), (0, pad)] + [(0, 0)] * (x.ndim - 2), constant_values=value)
+
+    is_torch = isinstance(tracker_state, TensorDict)
+    return _as({"track_features": padded(phi, 0.0), "track_mask": padded(valid, False),
+                "track_track_id": padded(np.where(valid, sub["track_id"], -1), -1),
+                "track_score": padded(score, 0.0)}, is_torch,
+               config.torch_dtype if is_torch else NUMPY.float_dtype(config.tracker_config()))
+
+
+def empty_track_reward(batch: int, slots: int, like) -> dict:
+    """:data:`TRACK_REWARD_KEYS` after a reset: zeros, nothing scored (in the backend and float
+    dtype of the array ``like``)."""
+    zeros = {"track_reward": np.zeros((batch, slots)),
+             "track_scored": np.zeros((batch, slots), dtype=bool)}
+    return _as(zeros, isinstance(like, torch.Tensor), like.dtype)
+
+
+def track_action(tracker_state, track, config: EnvConfig, slots: int, active=None
+                 ) -> tuple[dict[str, np.ndarray], dict]:
+    """The tracker's ``track_action`` over the bank's slots ``(B, K)`` from the env's ``track
+    (B, M, 3)`` over the observed tracks: ``score = track_score_scale * clamp(a0, -1, 1)``,
+    ``terminate = a1 > 0``, ``confirm = a2 > 0`` (padding slots, and environments not
+    ``active (B,)`` when given, ignored: the rule). Also returns what the
+    per-track reward needs: ``track_order (B, M)`` (creation index of each observed track, -1
+    empty) and ``track_terminated (B, M)``, in ``track``'s backend (a tensor or an array)."""
+    bank = _bank(tracker_state)
+    alive, order = bank["alive"], bank["order"]
+    expected = (len(alive), slots, TRACK_ACTION_DIM)
+    if tuple(track.shape) != expected:
+        raise ValueError(f"action['track'] must have shape (B, M, {TRACK_ACTION_DIM}) = "
+                         f"{expected}, got {tuple(track.shape)}")
+    index = observed_slots(alive, order, slots)
+    a = np.clip(_np(track).astype(np.float64), -1.0, 1.0)
+    if active is not None:
+        a[~_np(active)] = 0.0
+    env, m = np.nonzero(index >= 0)
+    k = index[env, m]
+    action = {"score": np.zeros(alive.shape), "terminate": np.zeros(alive.shape, dtype=bool),
+              "confirm": np.zeros(alive.shape, dtype=bool)}
+    action["score"][env, k] = config.track_score_scale * a[env, m, 0]  # r = scale * a0
+    action["terminate"][env, k] = a[env, m, 1] > 0
+    action["confirm"][env, k] = a[env, m, 2] > 0
+    terminated = np.zeros(index.shape, dtype=bool)
+    terminated[env, m] = action["terminate"][env, k]
+    seen_order = np.take_along_axis(order, np.maximum(index, 0), 1)
+    seen = {"track_order": np.where(index >= 0, seen_order, -1), "track_terminated": terminated}
+    return action, _as(seen, isinstance(track, torch.Tensor))
+
+
+def _candidate_pairs(trk: np.ndarray, gt: np.ndarray, threshold: float):
+    """``(g, t, cost)`` of the pairs of one frame within the gate ``1 - IoU <= 1 - threshold``
+    (IoU computed where the circumscribed ground circles meet, as the evaluation does)."""
+    g, t = (v.ravel() for v in np.meshgrid(np.arange(len(gt)), np.arange(len(trk)),
+                                           indexing="ij"))
+    radius_g, radius_t = 0.5 * np.hypot(gt[:, 1], gt[:, 2]), 0.5 * np.hypot(trk[:, 1], trk[:, 2])
+    dist = np.hypot(gt[g, 3] - trk[t, 3], gt[g, 5] - trk[t, 5])
+    near = dist <= radius_g[g] + radius_t[t] + CIRCLE_MARGIN
+    g, t = g[near], t[near]
+    iou = iou_3d(gt[g], trk[t])
+    cost = 1.0 - iou
+    gate = (iou > 0.0) & (cost <= 1.0 - threshold)
+    return g[gate], t[gate], cost[gate]
+
+
+def true_positives(trk_boxes: np.ndarray, gt_boxes: np.ndarray,
+                   threshold: float = IOU_THRESHOLD) -> np.ndarray:
+    """``(T,)`` whether each tracker box of one frame ``trk_boxes (T, 7)`` (file order, in
+    output order) is matched to one of ``gt_boxes (G, 7)``, as the evaluation matches a frame
+    (:func:`trackenv.metrics.clear.match_run`): pairs with cost ``1 - IoU <= 1 - threshold``;
+    a pair whose boxes have no other candidate is matched directly, the rest by the Hungarian
+    method on the cost with blocked entries ``1 + min(rows, cols)``."""
+    tp = np.zeros(len(trk_boxes), dtype=bool)
+    if not len(trk_boxes) or not len(gt_boxes):
+        return tp
+    trk = np.asarray(trk_boxes, dtype=np.float64)
+    g, t, cost = _candidate_pairs(trk, np.asarray(gt_boxes, dtype=np.float64), threshold)
+    lone = (np.bincount(g, minlength=len(gt_boxes))[g] == 1) & (
+        np.bincount(t, minlength=len(trk))[t] == 1)
+    tp[t[lone]] = True
+    g, t, cost = g[~lone], t[~lone], cost[~lone]
+    if len(g):
+        rows, ri = np.unique(g, return_inverse=True)
+        cols, ci = np.unique(t, return_inverse=True)
+        sub = np.full((len(rows), len(cols)), 1.0 + min(len(rows), len(cols)))  # blocked
+        sub[ri, ci] = cost
+        gated = np.zeros(sub.shape, dtype=bool)
+        gated[ri, ci] = True
+        r, c = linear_sum_assignment(sub)
+        tp[cols[c[gated[r, c]]]] = True
+    return tp
+
+
+def _frame_credit(out, gt_boxes: np.ndarray, gt_mask: np.ndarray) -> np.ndarray:
+    """``(B, K)`` credit of each emitted slot: ``+p`` if a true positive, ``-p`` if not (``p``
+    its output score clamped to ``[0, 1]``), 0 where not emitted."""
+    emit, order = _np(out["emit"]), _np(out["order"])
+    box = geometry.internal_to_file(_np(out["box"]).astype(np.float64))
+    p = np.clip(_np(out["score"]).astype(np.float64), 0.0, 1.0)
+    credit = np.zeros(emit.shape)
+    for b in range(len(emit)):
+        slots = np.flatnonzero(emit[b])
+        slots = slots[np.argsort(-order[b, slots], kind="stable")]  # output order
+        tp = true_positives(box[b, slots], geometry.internal_to_file(gt_boxes[b][gt_mask[b]]))
+        credit[b, slots] = np.where(tp, p[b, slots], -p[b, slots])  # +p TP, -p FP
+    return credit
+
+
+def track_reward(out, gt_boxes, gt_mask) -> dict:
+    """:data:`TRACK_REWARD_KEYS` ``(B, M)`` of a frame's tracker output ``out`` (with
+    ``track_order``, ``track_terminated`` of :func:`track_action`) against its ground truth
+    ``gt_boxes (B, G, 7)``, ``gt_mask (B, G)``: each observed track output this frame gets its
+    credit (+p true positive, -p false positive), a terminated one 0 (scored), one not output
+    0 (not scored). In the backend and float dtype of ``gt_boxes`` (tensors or arrays)."""
+    credit = _frame_credit(out, _np(gt_boxes).astype(np.float64), _np(gt_mask))
+    seen, terminated = _np(out["track_order"]), _np(out["track_terminated"])
+    same = (seen[:, :, None] == _np(out["order"])[:, None, :]) & (seen >= 0)[..., None]
+    emitted = (same & _np(out["emit"])[:, None, :]).any(-1)  # (B, M)
+    reward = np.where(emitted, (same * credit[:, None, :]).sum(-1), 0.0)
+    return _as({"track_reward": reward, "track_scored": emitted | terminated},
+               isinstance(gt_boxes, torch.Tensor), gt_boxes.dtype)
+
+
+def split_action(action, config: EnvConfig):
+    """``(residuals, track)`` of an env action: the action itself and None without
+    ``track_actions``; else the mapping's ``"residuals"`` and ``"track"`` (a ValueError names
+    the keys when it is not such a mapping)."""
+    if not config.track_actions:
+        return action, None
+    keys = set(action.keys()) if hasattr(action, "keys") else None
+    if keys != {"residuals", "track"}:
+        raise ValueError("with EnvConfig.track_actions the action is a mapping with keys "
+                         f"'residuals' (B, C, D, 10) and 'track' (B, M, {TRACK_ACTION_DIM}), "
+                         f"got {type(action).__name__}"
+                         + ("" if keys is None else f" with keys {sorted(keys)}"))
+    return action["residuals"], action["track"]
