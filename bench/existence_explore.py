@@ -1,0 +1,312 @@
+"""Which existence model ranks the boxes best? Held-out exploration on the V2V4Real TRAIN split.
+
+Tracks the 32 train sequences once per life cycle (``--overrides``, cached under ``--cache``),
+labels every output box a true positive as :func:`learners.existence.tp_labels` does, and
+compares existence models on the 2 sequence-wise held-out folds of ``learners/existence.py``
+(sequence ``i`` in fold ``i % 2``), reporting ``strict`` / ``reference`` AMOTA, AMOTP, MOTA,
+recall and IDS of the held-out sequences pooled (each fold's model scores its own held-out
+half). Variants (``--variants``):
+
+- ``base``: the shipped model (14 features, 32x32 tanh MLP, box-wise cross-entropy);
+- ``hist``: + causal per-track history features (running mean / max over the track's output
+  rows so far of the confidence, the coasting flag and the closeness to an older track, the
+  number of rows, the log trace of the ground-plane position covariance);
+- ``track`` / ``hist_track``: the track-level loss: the evaluation averages a track's box
+  scores over the track and thresholds whole tracks, so the loss is the cross-entropy of the
+  track's mean probability against its true-positive fraction, weighted by its rows;
+- ``smooth``: the base model's logit averaged over the track's rows so far (online);
+- ``oracle``: every box scored by its track's true-positive fraction, ties broken at random
+  (perfect ranking of the same tracks: the bound of any existence score behind this life
+  cycle; without the tie-break the 482 all-true tracks tie at 1.0, and tied top scores inflate
+  AMOTA: the recall levels below their share all read the same threshold);
+- ``det``: the detection score as track score (the tracker without an existence model).
+
+Only the train split is read::
+
+    OMP_NUM_THREADS=1 .venv/bin/python bench/existence_explore.py --variants base hist oracle
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import pickle
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from learners.existence import ExistenceConfig, fit_existence, tp_labels
+from trackenv.commands.track import policy_residual_fn
+from trackenv.config import load_config
+from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
+from trackenv.metrics import evaluate
+from trackenv.padded import pad_detections
+from trackenv.sequence import run_batch
+from trackenv.tracker import covariance, existence_features, existence_probability
+
+HIST_NAMES = ("rows", "mean_conf", "max_conf", "mean_coast", "mean_near", "max_near")
+
+
+def collect(bank: dict, out: dict) -> np.ndarray:
+    """Base features, ``log(P_xx + P_zz)``, then the heading-velocity alignment
+    ``|cos(ry - atan2(vz, vx))|``-like ``|v . (cos ry, -sin ry)| / |v|`` and ``log(P_vx + P_vz)``
+    of every slot ``(B, K, 17)``."""
+    phi = existence_features(bank, out["alive"])
+    p = covariance(bank)
+    ptr = np.log(np.maximum(p[..., 0, 0] + p[..., 2, 2], 1e-9))
+    x = bank["x"]
+    speed = np.hypot(x[..., 7], x[..., 9])
+    along = np.abs(x[..., 7] * np.cos(x[..., 3]) - x[..., 9] * np.sin(x[..., 3]))
+    align = np.where(speed > 1e-6, along / np.maximum(speed, 1e-6), 1.0)
+    pv = np.log(np.maximum(p[..., 7, 7] + p[..., 9, 9], 1e-9))
+    return np.concatenate([phi, ptr[..., None], align[..., None], pv[..., None]], -1)
+
+
+def _track_groups(table):
+    """Row order by (track, frame) and each row's position within its track."""
+    order = np.lexsort((table.frame, table.track_id))
+    tid = table.track_id[order]
+    start = np.r_[True, tid[1:] != tid[:-1]]
+    first = np.maximum.accumulate(np.where(start, np.arange(len(tid)), 0))
+    return order, first, np.arange(len(tid)) - first
+
+
+def _cum(values, first, how):
+    """Running mean / max of ``values`` (rows in track order) within each track."""
+    out = np.empty_like(values, dtype=np.float64)
+    if how == "mean":
+        c = np.cumsum(values)
+        base = np.where(first > 0, c[first - 1], 0.0)
+        return (c - base) / (np.arange(len(values)) - first + 1)
+    for i in range(len(values)):  # max: short loop over rows (exploration only)
+        out[i] = values[i] if i == first[i] else max(out[i - 1], values[i])
+    return out
+
+
+def history(table, phi) -> np.ndarray:
+    """Causal per-track history features ``(N, 6)`` (:data:`HIST_NAMES`) in table row order."""
+    order, first, pos = _track_groups(table)
+    ph = phi[order]
+    cols = [np.log1p(pos + 1.0), _cum(ph[:, 0], first, "mean"), _cum(ph[:, 0], first, "max"),
+            _cum(ph[:, 4], first, "mean"), _cum(ph[:, 8], first, "mean"),
+            _cum(ph[:, 8], first, "max")]
+    h = np.stack(cols, -1)
+    out = np.empty_like(h)
+    out[order] = h
+    return out
+
+
+def align_heights(tables, how: str, gate: float = 2.0):
+    """Online per-sequence vertical alignment of the two CAVs' boxes: each frame, mutually
+    nearest ego / CAV-1 detections within ``gate`` m (ground plane) give ``dy = y_1 - y_0``;
+    ``b`` is the running mean of every ``dy`` up to this frame; ``how`` ``"mid"`` moves both
+    CAVs' boxes of the frame half way (``y_0 + b / 2``, ``y_1 - b / 2``), ``"ego"`` moves
+    CAV 1's onto the ego's (``y_1 - b``)."""
+    ego, cav = (dataclasses.replace(t, box3d=t.box3d.copy()) for t in tables)
+    total, count = 0.0, 0
+    for f in np.union1d(ego.frame, cav.frame):
+        i, j = np.flatnonzero(ego.frame == f), np.flatnonzero(cav.frame == f)
+        if len(i) and len(j):
+            a, c = ego.box3d[i], cav.box3d[j]
+            d = np.hypot(a[:, None, 3] - c[None, :, 3], a[:, None, 5] - c[None, :, 5])
+            near_c, near_a = d.argmin(1), d.argmin(0)
+            for k in range(len(i)):
+                if near_a[near_c[k]] == k and d[k, near_c[k]] < gate:
+                    total += c[near_c[k], 4] - a[k, 4]
+                    count += 1
+        b = total / count if count else 0.0
+        if how == "mid":
+            ego.box3d[i, 4] += b / 2
+            cav.box3d[j, 4] -= b / 2
+        else:
+            cav.box3d[j, 4] -= b
+    return [ego, cav]
+
+
+def track_data(config: ExistenceConfig, cache: Path, policy: str | None = None,
+               align: str = "none"):
+    """Tracked train tables, features and labels (cached per overrides, policy, alignment)."""
+    what = [config.overrides, policy, 2] + ([align] if align != "none" else [])
+    key = hashlib.sha1(json.dumps(what, sort_keys=True).encode()).hexdigest()[:10]
+    path = cache / f"track-{key}.pkl"
+    if path.exists():
+        return pickle.loads(path.read_bytes())
+    seqmap = read_seqmap(Path(config.labels) / "seqmap.txt")
+    loaded = load_detection_folders([Path(d) for d in config.detections], seqmap)
+    if align != "none":
+        loaded = {n: align_heights(t, align) for n, t in loaded.items()}
+    labels = load_label_folder(Path(config.labels), seqmap)
+    batch = pad_detections([(e, loaded[e.name]) for e in seqmap])
+    residual_fn = None if policy is None else policy_residual_fn(policy, num_cavs=2)
+    results, _, feats = run_batch(batch, config.tracker_config(), collect=collect,
+                                  residual_fn=residual_fn)
+    names = [e.name for e in seqmap]
+    tables = dict(zip(names, results, strict=True))
+    phis = {n: np.concatenate([f, history(tables[n], f)], -1)
+            for n, f in zip(names, feats, strict=True)}
+    tp = {n: tp_labels(t.frame, t.box3d, labels[n].frame, labels[n].box3d,
+                       iou_threshold=config.iou_threshold) for n, t in tables.items()}
+    data = (seqmap, labels, names, tables, phis, tp)
+    cache.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(pickle.dumps(data))
+    return data
+
+
+def _track_index(tables, names):
+    """Per row (names' tables concatenated) a global track index."""
+    idx, at = [], 0
+    for n in names:
+        _, inv = np.unique(tables[n].track_id, return_inverse=True)
+        idx.append(inv + at)
+        at += inv.max() + 1 if len(inv) else 0
+    return np.concatenate(idx), at
+
+
+def fit_track_loss(phi, label, track, n_tracks, config: ExistenceConfig) -> list[float]:
+    """The MLP fitted on the track-level cross-entropy: ``q_j = mean_{i in j} sigmoid(f(phi_i))``
+    against ``y_j = mean_{i in j} tp_i``, each track weighted by its rows."""
+    torch.manual_seed(config.seed)
+    mu, sd = phi.mean(0), phi.std(0)
+    sd = np.where(sd > 0, sd, 1.0)
+    u = torch.as_tensor((phi - mu) / sd, dtype=torch.float32)
+    t = torch.as_tensor(track)
+    n = torch.zeros(n_tracks).index_add_(0, t, torch.ones(len(t)))
+    y = torch.zeros(n_tracks).index_add_(0, t, torch.as_tensor(label, dtype=torch.float32)) / n
+    widths = (phi.shape[1], *config.hidden)
+    layers: list[torch.nn.Module] = []
+    for i, o in zip(widths[:-1], widths[1:], strict=True):
+        layers += [torch.nn.Linear(i, o), torch.nn.Tanh()]
+    net = torch.nn.Sequential(*layers, torch.nn.Linear(widths[-1], 1))
+    opt = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    for _ in range(config.steps):
+        p = torch.sigmoid(net(u)[:, 0])
+        q = (torch.zeros(n_tracks).index_add_(0, t, p) / n).clamp(1e-6, 1 - 1e-6)
+        loss = -(n * (y * q.log() + (1 - y) * (1 - q).log())).sum() / n.sum()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    from learners.existence import _flat_params  # the checkpoint layout
+    return _flat_params(net, mu, sd)
+
+
+def _probability(phi, params, hidden):
+    """:func:`existence_probability` with any number of features (the layout is the same)."""
+    import trackenv.existence as ex
+    saved = ex.EXISTENCE_FEATURES
+    ex.EXISTENCE_FEATURES = tuple(f"f{i}" for i in range(phi.shape[1]))
+    try:
+        return existence_probability(phi, params, hidden)
+    finally:
+        ex.EXISTENCE_FEATURES = saved
+
+
+def _smoothed(table, p):
+    """Online running mean over the track's rows of the logit of ``p``, back to a probability."""
+    order, first, _ = _track_groups(table)
+    lg = np.log(np.clip(p, 1e-9, 1 - 1e-9) / np.clip(1 - p, 1e-9, 1))[order]
+    m = _cum(lg, first, "mean")
+    out = np.empty_like(m)
+    out[order] = 1.0 / (1.0 + np.exp(-m))
+    return out
+
+
+def _features(parts, table, phi):
+    """The feature groups ``parts`` (``base``, ``hist``, ``pos``) of one sequence's rows."""
+    hist = np.concatenate([phi[:, 14:15], phi[:, 17:]], -1)
+    cols = {"base": [phi[:, :14]], "hist": [hist], "kin": [phi[:, 15:17]],
+            "pos": [np.stack([table.box3d[:, 3] / 100.0, table.box3d[:, 5] / 40.0,
+                              np.abs(table.box3d[:, 5]) / 40.0], -1)]}
+    return np.concatenate([c for p in parts for c in cols[p]], -1)
+
+
+def scores(variant, data, config, held, fit_on):
+    """``{name: (N,) score}`` of the held-out sequences under ``variant``: ``det``, ``oracle``
+    or feature groups joined by ``+`` (``base+pos``), optionally ``+track`` (the track-level
+    loss) and ``+smooth`` (running mean of the logit)."""
+    seqmap, labels, names, tables, phis, tp = data
+    if variant == "det":
+        return {n: tables[n].score for n in held}
+    if variant == "oracle":  # ties broken at random per track: tied scores inflate AMOTA
+        out, rng = {}, np.random.default_rng(0)
+        for n in held:
+            _, inv = np.unique(tables[n].track_id, return_inverse=True)
+            frac = np.bincount(inv, tp[n].astype(float)) / np.bincount(inv)
+            out[n] = (0.999 * frac + 0.001 * rng.random(len(frac)))[inv]
+        return out
+    words = variant.split("+")
+    parts = [w for w in words if w in ("base", "hist", "pos", "kin")]
+    x = np.concatenate([_features(parts, tables[n], phis[n]) for n in fit_on])
+    y = np.concatenate([tp[n] for n in fit_on])
+    if "track" in words:
+        track, n_tracks = _track_index(tables, fit_on)
+        params = fit_track_loss(x, y, track, n_tracks, config)
+    else:
+        params = fit_existence(x, y, config)
+    out = {n: _probability(_features(parts, tables[n], phis[n]), params, config.hidden)
+           for n in held}
+    if "smooth" in words:
+        out = {n: _smoothed(tables[n], p) for n, p in out.items()}
+    return out
+
+
+KEYS = ("AMOTA", "AMOTP", "MOTA", "Recall", "IDS")
+
+
+def measure(variant, data, config, folds=2) -> dict:
+    seqmap, labels, names, tables, phis, tp = data
+    rescored = {}
+    for k in range(folds):
+        held = [n for i, n in enumerate(names) if i % folds == k]
+        fit_on = [n for n in names if n not in held]
+        for n, s in scores(variant, data, config, held, fit_on).items():
+            rescored[n] = dataclasses.replace(tables[n], score=np.asarray(s, dtype=np.float64))
+    row = {}
+    for protocol in ("strict", "reference"):
+        m = evaluate(rescored, labels, seqmap, protocol=protocol)
+        row[protocol] = {k: float(m[k]) for k in KEYS}
+        for k in range(folds):  # per-fold AMOTA too (learners/existence.py reports these)
+            held = [n for i, n in enumerate(names) if i % folds == k]
+            entries = [e for e in seqmap if e.name in held]
+            mk = evaluate({n: rescored[n] for n in held}, labels, entries, protocol=protocol)
+            row[protocol][f"fold{k}"] = float(mk["AMOTA"])
+    return row
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", default="configs/existence_v2v4real.yaml")
+    parser.add_argument("--overrides", default="{}", help="JSON tracker overrides (+ config's)")
+    parser.add_argument("--set", default="{}", help="JSON ExistenceConfig fields (model)")
+    parser.add_argument("--variants", nargs="+", default=["det", "base", "oracle"])
+    parser.add_argument("--policy", default=None, help="covariance network checkpoint")
+    parser.add_argument("--align", default="none", choices=("none", "mid", "ego"),
+                        help="online vertical alignment of the CAVs' boxes (align_heights)")
+    parser.add_argument("--cache", default="/tmp/accuracy-cache")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    base = load_config(args.config, ExistenceConfig)
+    config = dataclasses.replace(base, overrides={**base.overrides, **json.loads(args.overrides)},
+                                 **json.loads(args.set))
+    start = time.perf_counter()
+    data = track_data(config, Path(args.cache), args.policy, args.align)
+    print(f"# overrides {config.overrides} policy {args.policy} align {args.align}"
+          f" model {json.loads(args.set)}"
+          f" ({time.perf_counter() - start:.0f} s tracking/cache)", flush=True)
+    for variant in args.variants:
+        r = measure(variant, data, config)
+        s, f = r["strict"], r["reference"]
+        print(f"| {variant} | {100 * s['AMOTA']:.2f} ({100 * s['fold0']:.2f} / "
+              f"{100 * s['fold1']:.2f}) | {100 * f['AMOTA']:.2f} ({100 * f['fold0']:.2f} / "
+              f"{100 * f['fold1']:.2f}) | {100 * s['AMOTP']:.2f} | {100 * s['MOTA']:.2f} / "
+              f"{100 * f['MOTA']:.2f} | {100 * s['Recall']:.2f} | {s['IDS']:.0f} / "
+              f"{f['IDS']:.0f} | {time.perf_counter() - start:.0f} s |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
