@@ -14,12 +14,17 @@ half). Variants (``--variants``):
 - ``track`` / ``hist_track``: the track-level loss: the evaluation averages a track's box
   scores over the track and thresholds whole tracks, so the loss is the cross-entropy of the
   track's mean probability against its true-positive fraction, weighted by its rows;
+- ``soft``: each row's label is its track's true-positive fraction (soft cross-entropy): the
+  evaluation keeps or drops whole tracks, so every row should estimate the whole track's
+  fraction, coasting rows included;
 - ``smooth``: the base model's logit averaged over the track's rows so far (online);
 - ``oracle``: every box scored by its track's true-positive fraction, ties broken at random
   (perfect ranking of the same tracks: the bound of any existence score behind this life
   cycle; without the tie-break the 482 all-true tracks tie at 1.0, and tied top scores inflate
   AMOTA: the recall levels below their share all read the same threshold);
-- ``det``: the detection score as track score (the tracker without an existence model).
+- ``det``: the detection score as track score (the tracker without an existence model);
+- ``MODEL@RULE``: an output rule after the model (:func:`post`): ``base@gate0.007`` outputs a
+  coasting box only if its probability is >= 0.007, ``base@truegate`` only the true ones.
 
 Only the train split is read::
 
@@ -224,10 +229,17 @@ def _features(parts, table, phi):
     return np.concatenate([c for p in parts for c in cols[p]], -1)
 
 
+def _track_fraction(table, tp):
+    """``(N,)`` each row's track's true-positive fraction over the track's whole life."""
+    _, inv = np.unique(table.track_id, return_inverse=True)
+    return (np.bincount(inv, tp.astype(float)) / np.bincount(inv))[inv]
+
+
 def scores(variant, data, config, held, fit_on):
     """``{name: (N,) score}`` of the held-out sequences under ``variant``: ``det``, ``oracle``
     or feature groups joined by ``+`` (``base+pos``), optionally ``+track`` (the track-level
-    loss) and ``+smooth`` (running mean of the logit)."""
+    loss), ``+soft`` (each row labelled with its track's true-positive fraction) and
+    ``+smooth`` (running mean of the logit)."""
     seqmap, labels, names, tables, phis, tp = data
     if variant == "det":
         return {n: tables[n].score for n in held}
@@ -242,6 +254,8 @@ def scores(variant, data, config, held, fit_on):
     parts = [w for w in words if w in ("base", "hist", "pos", "kin")]
     x = np.concatenate([_features(parts, tables[n], phis[n]) for n in fit_on])
     y = np.concatenate([tp[n] for n in fit_on])
+    if "soft" in words:  # each row's label: its track's true-positive fraction (the whole track)
+        y = np.concatenate([_track_fraction(tables[n], tp[n]) for n in fit_on])
     if "track" in words:
         track, n_tracks = _track_index(tables, fit_on)
         params = fit_track_loss(x, y, track, n_tracks, config)
@@ -257,14 +271,59 @@ def scores(variant, data, config, held, fit_on):
 KEYS = ("AMOTA", "AMOTP", "MOTA", "Recall", "IDS")
 
 
+def _frames_coasting(table, coasting):
+    """``(N,)`` frames since each row's track was last updated (its run of coasting rows)."""
+    order, first, _ = _track_groups(table)
+    co, since = coasting[order], np.zeros(len(order), dtype=np.int64)
+    for i in range(len(order)):
+        since[i] = since[i - 1] + 1 if co[i] and i != first[i] else int(co[i])
+    out = np.empty_like(since)
+    out[order] = since
+    return out
+
+
+def post(rule: str, table, score, tp, coasting):
+    """``(score, keep)`` of one sequence's rows after an output ``rule`` (the part of a variant
+    after ``@``): ``gateTAU`` outputs coasting rows only if their score is >= TAU (an output
+    rule ``emit &= p >= TAU`` for coasting tracks); ``sinceN`` only rows of tracks updated
+    less than N frames ago; ``truegate`` only the true coasting rows
+    (oracle); ``zerofp_lo`` / ``zerofp_hi`` / ``zerofp`` zero the tracks without a true positive
+    whose mean score is < 0.4 / >= 0.4 / any (oracle decompositions)."""
+    keep = np.ones(len(score), dtype=bool)
+    if rule.startswith("gate"):
+        keep = ~coasting | (score >= float(rule[4:]))
+    elif rule.startswith("since"):
+        keep = _frames_coasting(table, coasting) < int(rule[5:])
+    elif rule == "truegate":
+        keep = ~coasting | tp
+    elif rule.startswith("zerofp"):
+        _, inv = np.unique(table.track_id, return_inverse=True)
+        count = np.bincount(inv)
+        false = (np.bincount(inv, tp.astype(float)) == 0)[inv]
+        mean = (np.bincount(inv, score) / count)[inv]
+        part = {"zerofp": mean >= 0.0, "zerofp_lo": mean < 0.4, "zerofp_hi": mean >= 0.4}
+        score = np.where(false & part[rule], 0.0, score)
+    else:
+        raise ValueError(f"unknown output rule {rule!r}")
+    return score, keep
+
+
 def measure(variant, data, config, folds=2) -> dict:
+    """Pooled and per-fold metrics of ``variant`` (``MODEL`` or ``MODEL@RULE``, :func:`post`)."""
     seqmap, labels, names, tables, phis, tp = data
+    model, _, rule = variant.partition("@")
     rescored = {}
     for k in range(folds):
         held = [n for i, n in enumerate(names) if i % folds == k]
         fit_on = [n for n in names if n not in held]
-        for n, s in scores(variant, data, config, held, fit_on).items():
-            rescored[n] = dataclasses.replace(tables[n], score=np.asarray(s, dtype=np.float64))
+        for n, s in scores(model, data, config, held, fit_on).items():
+            s, keep = np.asarray(s, dtype=np.float64), np.ones(len(s), dtype=bool)
+            if rule:
+                s, keep = post(rule, tables[n], s, tp[n], phis[n][:, 4] > 0)
+            t = tables[n]
+            t = dataclasses.replace(t, **{f.name: getattr(t, f.name)[keep]
+                                          for f in dataclasses.fields(t)})
+            rescored[n] = dataclasses.replace(t, score=s[keep])
     row = {}
     for protocol in ("strict", "reference"):
         m = evaluate(rescored, labels, seqmap, protocol=protocol)
