@@ -24,7 +24,8 @@ half). Variants (``--variants``):
   AMOTA: the recall levels below their share all read the same threshold);
 - ``det``: the detection score as track score (the tracker without an existence model);
 - ``MODEL@RULE``: an output rule after the model (:func:`post`): ``base@gate0.007`` outputs a
-  coasting box only if its probability is >= 0.007, ``base@truegate`` only the true ones.
+  coasting box only if its probability is >= 0.007, ``base@truegate`` only the true ones,
+  ``base@cgate0.95`` those a dedicated coasting-row model keeps (:func:`coasting_gate`).
 
 Only the train split is read::
 
@@ -308,6 +309,30 @@ def post(rule: str, table, score, tp, coasting):
     return score, keep
 
 
+def coasting_gate(data, config, held, fit_on, keep_share: float) -> dict:
+    """``{name: (N,) keep}``: a dedicated model of the coasting rows (base features plus the
+    frames since the update), fitted on ``fit_on``'s coasting rows; a held-out coasting row is
+    output if its probability reaches the threshold that keeps ``keep_share`` of ``fit_on``'s
+    true coasting rows (the threshold chosen on the fitting sequences only)."""
+    _, _, _, tables, phis, tp = data
+
+    def rows(n):
+        co = phis[n][:, 4] > 0
+        since = _frames_coasting(tables[n], co)
+        return co, np.concatenate([phis[n][:, :14], np.log(since + 1.0)[:, None]], -1)
+
+    fit = [rows(n) for n in fit_on]
+    x = np.concatenate([f[co] for co, f in fit])
+    y = np.concatenate([tp[n][co] for n, (co, _) in zip(fit_on, fit, strict=True)])
+    params = fit_existence(x, y, config)
+    tau = np.quantile(_probability(x, params, config.hidden)[y], 1.0 - keep_share)
+    out = {}
+    for n in held:
+        co, f = rows(n)
+        out[n] = ~co | (_probability(f, params, config.hidden) >= tau)
+    return out
+
+
 def measure(variant, data, config, folds=2) -> dict:
     """Pooled and per-fold metrics of ``variant`` (``MODEL`` or ``MODEL@RULE``, :func:`post`)."""
     seqmap, labels, names, tables, phis, tp = data
@@ -316,9 +341,13 @@ def measure(variant, data, config, folds=2) -> dict:
     for k in range(folds):
         held = [n for i, n in enumerate(names) if i % folds == k]
         fit_on = [n for n in names if n not in held]
+        gate = (coasting_gate(data, config, held, fit_on, float(rule[5:]))
+                if rule.startswith("cgate") else {})
         for n, s in scores(model, data, config, held, fit_on).items():
             s, keep = np.asarray(s, dtype=np.float64), np.ones(len(s), dtype=bool)
-            if rule:
+            if gate:
+                keep = gate[n]
+            elif rule:
                 s, keep = post(rule, tables[n], s, tp[n], phis[n][:, 4] > 0)
             t = tables[n]
             t = dataclasses.replace(t, **{f.name: getattr(t, f.name)[keep]
