@@ -1,6 +1,6 @@
 """Which existence model ranks the boxes best? Held-out exploration on the V2V4Real TRAIN split.
 
-Tracks the 32 train sequences once per life cycle (``--overrides``, cached under ``--cache``),
+Tracks the 32 train sequences once per run (``--overrides`` set the life cycle),
 labels every output box a true positive as :func:`learners.existence.tp_labels` does, and
 compares existence models on the 2 sequence-wise held-out folds of ``learners/existence.py``
 (sequence ``i`` in fold ``i % 2``), reporting ``strict`` / ``reference`` AMOTA, AMOTP, MOTA,
@@ -36,9 +36,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
 import json
-import pickle
 import sys
 import time
 from pathlib import Path
@@ -47,7 +45,8 @@ import numpy as np
 import torch
 
 from learners.existence import ExistenceConfig, fit_existence, tp_labels
-from trackenv.commands.track import policy_residual_fn
+from trackenv.actors import load_actor
+from trackenv.commands.track import policy_residuals
 from trackenv.config import load_config
 from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
 from trackenv.metrics import evaluate
@@ -134,21 +133,16 @@ def align_heights(tables, how: str, gate: float = 2.0):
     return [ego, cav]
 
 
-def track_data(config: ExistenceConfig, cache: Path, policy: str | None = None,
-               align: str = "none"):
-    """Tracked train tables, features and labels (cached per overrides, policy, alignment)."""
-    what = [config.overrides, policy, 2] + ([align] if align != "none" else [])
-    key = hashlib.sha1(json.dumps(what, sort_keys=True).encode()).hexdigest()[:10]
-    path = cache / f"track-{key}.pkl"
-    if path.exists():
-        return pickle.loads(path.read_bytes())
+def track_data(config: ExistenceConfig, policy: str | None = None, align: str = "none"):
+    """Tracked train tables, features and labels (behind the overrides, policy, alignment)."""
     seqmap = read_seqmap(Path(config.labels) / "seqmap.txt")
     loaded = load_detection_folders([Path(d) for d in config.detections], seqmap)
     if align != "none":
         loaded = {n: align_heights(t, align) for n, t in loaded.items()}
     labels = load_label_folder(Path(config.labels), seqmap)
     batch = pad_detections([(e, loaded[e.name]) for e in seqmap])
-    residual_fn = None if policy is None else policy_residual_fn(policy, num_cavs=2)
+    residual_fn = (None if policy is None else
+                   policy_residuals(load_actor(policy), config.tracker_config())(batch))
     results, _, feats = run_batch(batch, config.tracker_config(), collect=collect,
                                   residual_fn=residual_fn)
     names = [e.name for e in seqmap]
@@ -157,10 +151,7 @@ def track_data(config: ExistenceConfig, cache: Path, policy: str | None = None,
             for n, f in zip(names, feats, strict=True)}
     tp = {n: tp_labels(t.frame, t.box3d, labels[n].frame, labels[n].box3d,
                        iou_threshold=config.iou_threshold) for n, t in tables.items()}
-    data = (seqmap, labels, names, tables, phis, tp)
-    cache.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(pickle.dumps(data))
-    return data
+    return seqmap, labels, names, tables, phis, tp
 
 
 def _track_index(tables, names):
@@ -374,17 +365,16 @@ def main(argv=None) -> int:
     parser.add_argument("--policy", default=None, help="covariance network checkpoint")
     parser.add_argument("--align", default="none", choices=("none", "mid", "ego"),
                         help="online vertical alignment of the CAVs' boxes (align_heights)")
-    parser.add_argument("--cache", default="/tmp/accuracy-cache")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     base = load_config(args.config, ExistenceConfig)
     config = dataclasses.replace(base, overrides={**base.overrides, **json.loads(args.overrides)},
                                  **json.loads(args.set))
     start = time.perf_counter()
-    data = track_data(config, Path(args.cache), args.policy, args.align)
+    data = track_data(config, args.policy, args.align)
     print(f"# overrides {config.overrides} policy {args.policy} align {args.align}"
           f" model {json.loads(args.set)}"
-          f" ({time.perf_counter() - start:.0f} s tracking/cache)", flush=True)
+          f" ({time.perf_counter() - start:.0f} s tracking)", flush=True)
     for variant in args.variants:
         r = measure(variant, data, config)
         s, f = r["strict"], r["reference"]
