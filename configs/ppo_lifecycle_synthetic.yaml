@@ -1,0 +1,49 @@
+# PPO of the track life cycle (issue 19) with per-track credit on the synthetic scenarios:
+# per live track an output-score residual (x track_score_scale on the existence logit) and a
+# terminate / confirm decision (trackenv/lifecycle_policy.py), each track credited with +p / -p
+# for its true / false positive output this frame (learners/ppo_lifecycle.py).
+# The tracker: the strict configuration (min_hits 0, the existence model fitted on the same
+# training data by configs/existence_synthetic.yaml); the policy starts as the pass-through.
+#   python -m learners.ppo_lifecycle --config configs/ppo_lifecycle_synthetic.yaml [--report]
+# Train: 4 sequences of seed 0; held-out (iteration and hyperparameter choice): 4 sequences of
+# seed 1; reported (--report): 4 test sequences of seed 1000 (docs/notes/lcppo.md).
+data:
+  source: synthetic
+  synth_seed: 0
+  synth_sequences: 4
+  synth_val_sequences: 4
+  synth_test_seed: 1000
+  synth_test_sequences: 4
+  synth_frames: 150
+tracker:
+  preset: dmstrack
+  overrides:
+    min_hits: 0
+  existence: checkpoints/synthetic_existence.json
+net:
+  hidden: [64, 64]
+  init_std: 0.2
+  init_logit: -4.0
+  score_only: false
+track_score_scale: 4.0
+window: 10
+num_envs: 16
+frames_per_env: 10
+iterations: 30
+value_hidden: [64, 64]
+lr: 0.0003
+value_lr: 0.001
+epochs: 4
+minibatch: 40
+clip_epsilon: 0.2
+entropy_coef: 0.0
+critic_coef: 1.0
+grad_clip: 1.0
+eval_every: 5
+protocol: strict
+seed: 0
+out_dir: runs/ppo_lifecycle_synthetic
+checkpoint: checkpoints/synthetic_lifecycle_ppo.pt
+threads: 1
+collector: local
+collector_workers: 1

@@ -1,0 +1,418 @@
+"""PPO of the track life cycle (issue 19) with per-track credit.
+
+The env runs with ``EnvConfig(track_actions=True)`` behind the strict tracker of a run config
+(``tracker:`` preset, overrides, existence checkpoint; ``configs/ppo_lifecycle_*.yaml``): each
+live track slot gets an action ``[score residual, terminate, confirm]``
+(:mod:`trackenv.lifecycle_policy`; the covariance residuals stay 0) and, in the next
+observation, its own reward ``track_reward (B, M)`` where ``track_scored``: ``+p`` for a true
+positive, ``-p`` for a false positive of the track's output this frame (``p`` its output score;
+strict-protocol matching), 0 when terminated.
+
+Credit: one-step, per slot. The advantage of slot ``m`` at frame ``t`` is
+
+    A = (r - V(s) - mean) / std     (mean, std over the scored slots of the batch; 0 elsewhere)
+
+with ``V`` a per-slot critic (:class:`TrackValueNet`, an MLP on the policy's standardised inputs)
+fitted to ``r`` by squared error. The update is PPO's clipped surrogate over per-slot
+log-probabilities ``rho = exp(log pi(a | s) - log pi_old(a | s))``:
+
+    L = -mean_scored min(rho A, clip(rho, 1 - eps, 1 + eps) A)
+        - entropy_coef * mean_live H(pi) + critic_coef * mean_scored (V - r)^2
+
+for ``epochs`` passes of shuffled minibatches of ``minibatch`` frames. The policy starts as the
+pass-through (the tracker as configured: PPO starts from the shipped existence model); held-out
+AMOTA (``protocol``, ``eval_every``) picks the policy kept in ``out_dir/best_policy.pt``
+(:func:`trackenv.lifecycle_policy.load_lifecycle_policy` reads it). ``--report`` evaluates it and
+the pass-through tracker on the test part (``strict`` and ``reference``).
+
+Usage::
+
+    python -m learners.ppo_lifecycle --config configs/ppo_lifecycle_synthetic.yaml [--resume]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+
+from learners.common import (
+    RunLog,
+    add_learner_arguments,
+    atomic_torch_save,
+    atomic_write_text,
+    learner_overrides,
+    plot_learning_curve,
+    progress,
+    reseed_iteration,
+    resume_checkpoint,
+    save_checkpoint,
+    set_fields,
+    ship_policy,
+)
+from learners.pg_common import masked_mean
+from learners.ray_collect import COLLECTORS, make_collector
+from learners.sets import DataConfig, EvalSet, TrackerSpec, load_eval_sets
+from trackenv import core
+from trackenv.config import load_config, to_dict
+from trackenv.existence import EXISTENCE_FEATURES, load_existence
+from trackenv.lifecycle_policy import (
+    LifecycleActor,
+    LifecycleNet,
+    LifecycleNetConfig,
+    load_lifecycle_policy,
+    save_lifecycle_policy,
+)
+from trackenv.metrics import evaluate
+
+__all__ = ["LifecycleConfig", "TrackValueNet", "build_agent", "track_advantage", "ppo_update",
+           "evaluate_lifecycle", "run", "report", "main"]
+
+_EPS = 1e-8
+PROTOCOLS = ("strict", "reference")
+
+
+@dataclass(frozen=True)
+class LifecycleConfig:
+    """One PPO run of the life-cycle policy."""
+
+    data: DataConfig = field(default_factory=DataConfig)
+    """Training / held-out / test data (:class:`learners.sets.DataConfig`)."""
+    tracker: TrackerSpec = field(default_factory=TrackerSpec)
+    """The tracker behind the env (preset, overrides, existence checkpoint)."""
+    net: LifecycleNetConfig = field(default_factory=LifecycleNetConfig)
+    """The policy network and its initial law."""
+    track_score_scale: float = 4.0
+    """``EnvConfig.track_score_scale``: score residual = this x action (logit units)."""
+    window: int = 10
+    """Frames per training episode."""
+    num_envs: int = 16
+    """``B``, environments side by side."""
+    frames_per_env: int = 10
+    """Steps per environment per iteration (a multiple of ``window``)."""
+    iterations: int = 20
+    """Collected batches."""
+    value_hidden: tuple[int, ...] = (64, 64)
+    """Widths of the per-slot critic's hidden layers (tanh)."""
+    lr: float = 3e-4
+    """Adam learning rate of the policy."""
+    value_lr: float = 1e-3
+    """Adam learning rate of the critic."""
+    epochs: int = 4
+    """PPO passes over each batch."""
+    minibatch: int = 40
+    """Frames (``B x T`` entries) per minibatch."""
+    clip_epsilon: float = 0.2
+    """PPO ratio clip."""
+    entropy_coef: float = 0.0
+    """Entropy bonus weight (0: none)."""
+    critic_coef: float = 1.0
+    """Weight of the critic's squared error."""
+    grad_clip: float = 1.0
+    """Gradient norm clip."""
+    eval_every: int = 5
+    """Iterations between held-out evaluations (the best one is kept)."""
+    protocol: str = "strict"
+    """The held-out AMOTA's evaluation protocol (``strict`` or ``reference``)."""
+    seed: int = 0
+    """Seed of the network, the episodes and the actions."""
+    out_dir: str = "runs/ppo_lifecycle"
+    """Where the run writes (last.pt, best_policy.pt, log, curve)."""
+    checkpoint: str = ""
+    """The shipped policy file ``--ship`` updates (empty: none)."""
+    threads: int = 1
+    """Torch threads."""
+    progress: bool = True
+    """Show a progress bar."""
+    collector: str = "local"
+    """``local`` or ``ray`` (:mod:`learners.ray_collect`)."""
+    collector_workers: int = 1
+    """Env workers (dividing ``num_envs``)."""
+
+    def __post_init__(self):
+        if self.collector not in COLLECTORS or self.collector_workers < 1 \
+                or self.num_envs % self.collector_workers:
+            raise ValueError(f"need collector in {COLLECTORS} and collector_workers >= 1 dividing"
+                             f" num_envs ({self.collector!r}, {self.collector_workers},"
+                             f" {self.num_envs})")
+        if self.num_envs < 1 or self.iterations < 0 or self.window < 1 \
+                or self.frames_per_env < 1 or self.frames_per_env % self.window:
+            raise ValueError(f"need num_envs >= 1, iterations >= 0, window >= 1 dividing"
+                             f" frames_per_env ({self.num_envs}, {self.iterations},"
+                             f" {self.window}, {self.frames_per_env})")
+        for name in ("lr", "value_lr", "grad_clip", "track_score_scale"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"LifecycleConfig.{name} must be > 0 ({getattr(self, name)})")
+        if self.epochs < 1 or self.minibatch < 1 or self.eval_every < 1:
+            raise ValueError(f"need epochs, minibatch, eval_every >= 1 ({self.epochs},"
+                             f" {self.minibatch}, {self.eval_every})")
+        if not (0 < self.clip_epsilon < 1) or self.entropy_coef < 0 or self.critic_coef < 0:
+            raise ValueError(f"need 0 < clip_epsilon < 1, entropy_coef >= 0, critic_coef >= 0"
+                             f" ({self.clip_epsilon}, {self.entropy_coef}, {self.critic_coef})")
+        if self.protocol not in PROTOCOLS:
+            raise ValueError(f"LifecycleConfig.protocol must be one of {PROTOCOLS}"
+                             f" ({self.protocol!r})")
+        if any(h < 1 for h in self.value_hidden):
+            raise ValueError(f"LifecycleConfig.value_hidden widths must be >= 1"
+                             f" ({self.value_hidden})")
+
+    def env_config(self, *, track_actions: bool = True) -> core.EnvConfig:
+        """The env: the configured tracker, with (or without) the life-cycle actions."""
+        return core.EnvConfig(tracker=self.tracker.tracker_config(), window=self.window,
+                              track_actions=track_actions,
+                              track_score_scale=self.track_score_scale, link_seed=self.seed)
+
+
+class TrackValueNet(nn.Module):
+    """``V(slot)``: the baseline of a slot's reward, an MLP on :meth:`LifecycleNet.inputs`
+    ``(..., M, F + 1)`` -> ``(..., M)``."""
+
+    def __init__(self, hidden=(64, 64)):
+        super().__init__()
+        layers: list[nn.Module] = []
+        width = len(EXISTENCE_FEATURES) + 1
+        for h in hidden:
+            layers += [nn.Linear(width, h), nn.Tanh()]
+            width = h
+        self.mlp = nn.Sequential(*layers, nn.Linear(width, 1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.mlp(x)[..., 0]
+
+
+def build_agent(config: LifecycleConfig) -> tuple[LifecycleNet, LifecycleActor, TrackValueNet]:
+    """The pass-through policy network (features standardised by the existence checkpoint's
+    mean and std where the tracker has one), its actor, and the critic."""
+    net = LifecycleNet(config.net)
+    if config.tracker.existence:
+        params, _ = load_existence(config.tracker.existence)
+        n = len(EXISTENCE_FEATURES)
+        net.set_standardisation(params[:n], params[n:2 * n])
+    return net, LifecycleActor(net), TrackValueNet(config.value_hidden)
+
+
+def _value_inputs(net: LifecycleNet, td: TensorDictBase) -> torch.Tensor:
+    x = net.inputs(td["track_features"], td["track_score"])
+    return torch.where(td["track_mask"].unsqueeze(-1), x, 0.0)
+
+
+def track_advantage(batch: TensorDictBase, net: LifecycleNet, value: TrackValueNet) -> None:
+    """Write ``track_advantage (..., M)`` and ``track_credit (..., M)`` bool into ``batch``
+    (module docstring): ``A = (r - V - mean) / std`` over the slots ``("next",
+    "track_scored")``, 0 elsewhere; the critic's target is ``r``."""
+    r = batch["next", "track_reward"].to(torch.float32)
+    scored = batch["next", "track_scored"] & batch["track_mask"]
+    with torch.no_grad():
+        a = r - value(_value_inputs(net, batch))
+    mean = masked_mean(a, scored)
+    std = masked_mean((a - mean) ** 2, scored).sqrt()
+    batch["track_advantage"] = torch.where(scored, (a - mean) / (std + _EPS), 0.0)
+    batch["track_credit"] = scored
+
+
+def _minibatch_loss(mb: TensorDictBase, actor: LifecycleActor, value: TrackValueNet,
+                    config: LifecycleConfig) -> dict[str, torch.Tensor]:
+    """The clipped surrogate, entropy and critic terms of one minibatch (module docstring)."""
+    dist = actor.distribution(mb)
+    scored, adv = mb["track_credit"], mb["track_advantage"]
+    log_ratio = dist.log_prob(mb["action", "track"]) - mb["track_log_prob"]
+    rho = torch.exp(log_ratio.clamp(-20.0, 20.0))
+    eps = config.clip_epsilon
+    surrogate = torch.minimum(rho * adv, rho.clamp(1.0 - eps, 1.0 + eps) * adv)
+    v = value(_value_inputs(actor.net, mb))
+    r = mb["next", "track_reward"].to(v.dtype)
+    return {"objective": -masked_mean(surrogate, scored),
+            "entropy": masked_mean(dist.entropy(), mb["track_mask"]),
+            "critic": masked_mean((v - r) ** 2, scored),
+            "kl_approx": masked_mean(-log_ratio, scored).detach(),
+            "clip_fraction": masked_mean(((rho - 1).abs() > eps).float(), scored).detach()}
+
+
+def ppo_update(batch: TensorDictBase, *, actor: LifecycleActor, value: TrackValueNet,
+               optimizer, config: LifecycleConfig, iteration: int) -> dict:
+    """``epochs`` passes of shuffled minibatch steps over one batch (with
+    :func:`track_advantage` written); returns the mean of each term."""
+    flat = batch.reshape(-1)
+    n = flat.shape[0]
+    gen = torch.Generator().manual_seed(int(config.seed) * 100_003 + iteration)
+    params = list(actor.net.parameters()) + list(value.parameters())
+    stats: dict[str, list[float]] = {}
+    for _ in range(config.epochs):
+        perm = torch.randperm(n, generator=gen)
+        for lo in range(0, n, config.minibatch):
+            terms = _minibatch_loss(flat[perm[lo:lo + config.minibatch]], actor, value, config)
+            total = (terms["objective"] - config.entropy_coef * terms["entropy"]
+                     + config.critic_coef * terms["critic"])
+            optimizer.zero_grad(set_to_none=True)
+            total.backward()
+            torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
+            optimizer.step()
+            for k, v in terms.items():
+                stats.setdefault(k, []).append(float(v.detach()))
+    return {f"loss_{k}" if k in ("objective", "entropy", "critic") else k: float(np.mean(v))
+            for k, v in stats.items()}
+
+
+def evaluate_lifecycle(es: EvalSet, actor: LifecycleActor | None, *, config: LifecycleConfig,
+                       protocols=PROTOCOLS) -> dict[str, float]:
+    """AMOTA (fractions) under each protocol of whole-sequence tracking of ``es`` with the
+    actor's deterministic action, or (``actor`` None) of the tracker as configured, without
+    the life-cycle actions (the pass-through)."""
+    env_cfg = dataclasses.replace(config.env_config(track_actions=actor is not None),
+                                  window=None)
+    if actor is not None:
+        actor.net.eval()
+    with torch.no_grad():
+        tables = core.rollout_tracks(es.data.to(env_cfg.torch_dtype), config=env_cfg,
+                                     policy=actor)
+    return {p: float(evaluate(tables, es.labels, list(es.seqmap), protocol=p)["AMOTA"])
+            for p in protocols}
+
+
+def _save_best(path, net: LifecycleNet, config: LifecycleConfig, iteration: int) -> None:
+    atomic_torch_save(save_lifecycle_policy(None, net, extra={
+        "iteration": iteration, "tracker": to_dict(config.tracker),
+        "track_score_scale": float(config.track_score_scale)}), path)
+
+
+def _evaluate_into(rec: dict, val: EvalSet | None, actor, config: LifecycleConfig) -> None:
+    if val is not None:
+        m = evaluate_lifecycle(val, actor, config=config)
+        rec.update({f"val_{p}": v for p, v in m.items()})
+
+
+def run(config: LifecycleConfig, *, resume: bool = False, iterations: int | None = None,
+        data=None, log=print, ship: bool = False) -> dict:
+    """Train (module docstring); writes ``out_dir/{last.pt, best_policy.pt, log.json, log.csv,
+    curve.png}``. ``data``: ``(train_data, val_set)`` (default: :func:`load_eval_sets`)."""
+    torch.set_num_threads(config.threads)
+    out = Path(config.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if data is None:
+        train, val, _ = load_eval_sets(config.data)
+        data = (train.data, val)
+    train_data, val = data
+    torch.manual_seed(config.seed)
+    net, actor, value = build_agent(config)
+    optimizer = torch.optim.Adam([{"params": list(net.parameters()), "lr": config.lr},
+                                  {"params": list(value.parameters()), "lr": config.value_lr}])
+    runlog, best = RunLog(out / "log"), {"iteration": -1, "amota": -math.inf}
+    first, env_steps, wall = 1, 0, 0.0
+    n_iter = config.iterations if iterations is None else iterations
+    identity = {"learner": "ppo_lifecycle", "network": to_dict(net.config)}
+    settings = {"lr": config.lr, "value_lr": config.value_lr, "seed": config.seed}
+    payload = resume_checkpoint(out, resume=resume, modules={"net": net, "value": value},
+                                optimizers={"adam": optimizer}, identity=identity,
+                                settings=settings)
+    if payload is not None:
+        runlog = RunLog(out / "log", payload["history"])
+        best, env_steps, wall = (payload["extra"][k] for k in ("best", "env_steps", "wall"))
+        first = payload["epoch"] + 1
+        log(f"resumed after iteration {payload['epoch']}")
+    key = f"val_{config.protocol}"
+    if first == 1 and not runlog.records and val is not None:
+        rec = {"iteration": 0, "env_steps": 0, "seconds": 0.0}
+        _evaluate_into(rec, val, actor, config)
+        runlog.append(rec)
+        best = {"iteration": 0, "amota": rec[key]}
+        _save_best(out / "best_policy.pt", net, config, 0)
+        log(f"iteration 0 (pass-through): val {config.protocol} AMOTA {100 * rec[key]:.2f} %")
+    remaining = n_iter - first + 1
+    if remaining > 0:
+        collector, env = make_collector(config, actor, train_data, config.env_config(),
+                                        first=first, iterations=remaining)
+        bar = iter(progress(range(remaining), desc="ppo_lifecycle", enabled=config.progress))
+        t0 = time.perf_counter()
+        reseed_iteration(env, config.seed, first, rng=payload and payload["rng"])
+        for i, batch in zip(range(first, n_iter + 1), collector, strict=False):
+            net.train()
+            track_advantage(batch, net, value)
+            stats = ppo_update(batch, actor=actor, value=value, optimizer=optimizer,
+                               config=config, iteration=i)
+            env_steps += batch.numel()
+            scored = batch["next", "track_scored"]
+            rec = {"iteration": i, "env_steps": env_steps,
+                   "mean_track_reward": float(masked_mean(batch["next", "track_reward"], scored)),
+                   "terminated": float(masked_mean((batch["action", "track"][..., 1] > 0).float(),
+                                                   batch["track_mask"])),
+                   "std": float(net.log_std.detach().exp()), **stats}
+            if i % config.eval_every == 0 or i == n_iter:
+                _evaluate_into(rec, val, actor, config)
+                if key in rec and rec[key] > best["amota"]:
+                    best = {"iteration": i, "amota": rec[key]}
+                    _save_best(out / "best_policy.pt", net, config, i)
+            wall += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            rec["seconds"] = wall
+            runlog.append(rec)
+            save_checkpoint(out / "last.pt", epoch=i, modules={"net": net, "value": value},
+                            optimizers={"adam": optimizer}, history=runlog.records,
+                            extra={"best": best, "env_steps": env_steps, "wall": wall,
+                                   "config": to_dict(config)}, identity=identity,
+                            settings=settings)
+            plot_learning_curve(runlog.records, out / "curve.png", x="iteration",
+                                panels=(("mean_track_reward",), ("val_strict", "val_reference"),
+                                        ("terminated", "std"), ("kl_approx", "clip_fraction")),
+                                title=f"ppo_lifecycle ({config.data.source})")
+            log(f"iteration {i}: track reward {rec['mean_track_reward']:.4f}, terminated"
+                f" {rec['terminated']:.3f}, std {rec['std']:.3f}"
+                + (f", val {config.protocol} AMOTA {100 * rec[key]:.2f} %" if key in rec else ""))
+            next(bar, None)
+            reseed_iteration(env, config.seed, i + 1)
+        collector.shutdown()
+    ship_policy(out / "best_policy.pt", config.checkpoint, ship=ship, log=log,
+                extra={"env_steps": env_steps, "wall_seconds": wall})
+    return {"best": best, "history": runlog.records, "env_steps": env_steps, "wall": wall,
+            "out_dir": str(out)}
+
+
+def report(config: LifecycleConfig, policy_path, *, log=print) -> dict:
+    """Test-part AMOTA (strict, reference) of the policy file and of the pass-through tracker
+    (the configured existence model); written to ``out_dir/report.json``."""
+    tst = load_eval_sets(config.data, test=True)[2]
+    result = {"policy": str(policy_path), "tracker": to_dict(config.tracker),
+              "pass_through": evaluate_lifecycle(tst, None, config=config),
+              "learned": evaluate_lifecycle(tst, load_lifecycle_policy(policy_path),
+                                            config=config)}
+    atomic_write_text(Path(config.out_dir) / "report.json", json.dumps(result, indent=1) + "\n")
+    for kind in ("pass_through", "learned"):
+        log(f"test {kind}: " + ", ".join(f"{p} AMOTA {100 * v:.2f} %"
+                                         for p, v in result[kind].items()))
+    return result
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m learners.ppo_lifecycle")
+    add_learner_arguments(parser, "LifecycleConfig")
+    parser.add_argument("--iterations", type=int, default=None, help="override iterations")
+    parser.add_argument("--report", action="store_true",
+                        help="after training, evaluate out_dir/best_policy.pt and the"
+                             " pass-through tracker on the test part (out_dir/report.json)")
+    args = parser.parse_args(argv)
+    try:
+        config = set_fields(load_config(args.config, LifecycleConfig), args.set)
+        config = dataclasses.replace(config, **learner_overrides(args))
+        summary = run(config, resume=args.resume, iterations=args.iterations, ship=args.ship)
+        print(f"best iteration {summary['best']['iteration']}: val {config.protocol} AMOTA "
+              f"{100 * summary['best']['amota']:.2f} %; {summary['env_steps']} env steps, "
+              f"{summary['wall']:.0f} s; outputs in {summary['out_dir']}")
+        if args.report:
+            report(config, Path(config.out_dir) / "best_policy.pt")
+    except (ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,127 @@
+"""PPO of the track life cycle: per-track credit, the update's direction, an end-to-end run."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import InteractionType, set_interaction_type
+
+from learners import ppo_lifecycle
+from learners.ppo_lifecycle import (
+    LifecycleConfig,
+    build_agent,
+    evaluate_lifecycle,
+    ppo_update,
+    track_advantage,
+)
+from learners.sets import DataConfig, TrackerSpec, load_eval_sets
+from trackenv.existence import EXISTENCE_FEATURES
+from trackenv.lifecycle_policy import LifecycleNetConfig, load_lifecycle_policy
+
+F = len(EXISTENCE_FEATURES)
+EXISTENCE = "checkpoints/synthetic_existence.json"
+
+
+def _config(tmp_path, **changes) -> LifecycleConfig:
+    base = LifecycleConfig(
+        data=DataConfig(synth_sequences=1, synth_val_sequences=1, synth_test_sequences=1,
+                        synth_frames=20),
+        tracker=TrackerSpec(overrides={"min_hits": 0}, existence=EXISTENCE),
+        net=LifecycleNetConfig(hidden=(16,)), value_hidden=(16,), window=5, num_envs=4,
+        frames_per_env=5, iterations=2, epochs=2, minibatch=10, eval_every=1,
+        out_dir=str(tmp_path / "run"), progress=False)
+    return dataclasses.replace(base, **changes)
+
+
+def _batch(actor, b=4, t=3, m=6, seed=0) -> TensorDict:
+    """A hand-built (B, T) batch of observations with actions sampled from ``actor``."""
+    g = torch.Generator().manual_seed(seed)
+    mask = torch.rand(b, t, m, generator=g) > 0.3
+    obs = TensorDict(track_features=torch.randn(b, t, m, F, generator=g),
+                     track_score=torch.rand(b, t, m, generator=g), track_mask=mask,
+                     det_mask=torch.ones(b, t, 2, 3, dtype=torch.bool), batch_size=[b, t])
+    torch.manual_seed(seed)
+    with set_interaction_type(InteractionType.RANDOM):
+        return actor(obs)
+
+
+def test_advantages_only_on_scored_slots(tmp_path):
+    net, actor, value = build_agent(_config(tmp_path))
+    batch = _batch(actor)
+    g = torch.Generator().manual_seed(3)
+    scored = batch["track_mask"] & (torch.rand(batch["track_mask"].shape, generator=g) > 0.4)
+    reward = torch.where(scored, torch.randn(scored.shape, generator=g), 0.0)
+    batch["next"] = TensorDict(track_reward=reward, track_scored=scored, batch_size=batch.shape)
+    track_advantage(batch, net, value)
+    adv = batch["track_advantage"]
+    assert torch.equal(adv[~scored], torch.zeros_like(adv[~scored]))
+    assert abs(float(adv[scored].mean())) < 1e-5
+    assert abs(float(adv[scored].std(unbiased=False)) - 1.0) < 1e-3
+    assert torch.equal(batch["track_credit"], scored)
+
+
+def test_update_raises_the_probability_of_rewarded_decisions(tmp_path):
+    """Terminating is rewarded (+1), not terminating punished (-1): after one update the
+    terminate probability of the same observations is higher."""
+    config = _config(tmp_path, net=LifecycleNetConfig(hidden=(16,), init_logit=-1.0),
+                     lr=1e-2, epochs=4)
+    net, actor, value = build_agent(config)
+    batch = _batch(actor, b=8, t=4, m=8)
+    live = batch["track_mask"]
+    reward = torch.where(batch["action", "track"][..., 1] > 0, 1.0, -1.0)
+    batch["next"] = TensorDict(track_reward=torch.where(live, reward, 0.0), track_scored=live,
+                               batch_size=batch.shape)
+    with torch.no_grad():
+        before = torch.sigmoid(actor.distribution(batch).logits[..., 0])[live].mean()
+    optimizer = torch.optim.Adam(list(net.parameters()) + list(value.parameters()), lr=config.lr)
+    track_advantage(batch, net, value)
+    stats = ppo_update(batch, actor=actor, value=value, optimizer=optimizer, config=config,
+                       iteration=1)
+    with torch.no_grad():
+        after = torch.sigmoid(actor.distribution(batch).logits[..., 0])[live].mean()
+    assert float(after) > float(before) + 0.05
+    assert {"loss_objective", "loss_critic", "kl_approx", "clip_fraction"} <= stats.keys()
+
+
+def test_pass_through_policy_reproduces_the_tracker(tmp_path):
+    config = _config(tmp_path)
+    _, val, _ = load_eval_sets(config.data)
+    _, actor, _ = build_agent(config)
+    assert evaluate_lifecycle(val, actor, config=config) == \
+        evaluate_lifecycle(val, None, config=config)
+
+
+def test_two_iterations_end_to_end_and_resume(tmp_path):
+    config = _config(tmp_path)
+    summary = ppo_lifecycle.run(config, log=lambda line: None)
+    out = tmp_path / "run"
+    for name in ("last.pt", "best_policy.pt", "log.json", "log.csv", "curve.png"):
+        assert (out / name).is_file()
+    hist = summary["history"]
+    assert [r["iteration"] for r in hist] == [0, 1, 2]
+    assert summary["env_steps"] == 2 * config.num_envs * config.frames_per_env
+    assert all("val_strict" in r and "val_reference" in r for r in hist)
+    load_lifecycle_policy(out / "best_policy.pt")
+    resumed = ppo_lifecycle.run(config, resume=True, iterations=3, log=lambda line: None)
+    assert [r["iteration"] for r in resumed["history"]] == [0, 1, 2, 3]
+
+
+def test_cli_bad_set_is_exit_2(capsys):
+    code = ppo_lifecycle.main(["--config", "configs/ppo_lifecycle_synthetic.yaml",
+                               "--set", "net.init_logit=1.0"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "init_logit" in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("path", ["configs/ppo_lifecycle_synthetic.yaml",
+                                  "configs/ppo_lifecycle_v2v4real.yaml"])
+def test_configs_load_with_the_strict_tracker(path):
+    from trackenv.config import load_config
+
+    config = load_config(path, LifecycleConfig)
+    tracker = config.tracker.tracker_config()
+    assert tracker.min_hits == 0 and tracker.existence

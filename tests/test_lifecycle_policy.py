@@ -1,0 +1,153 @@
+"""The life-cycle policy network: pass-through start, masked law, policy file."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import InteractionType, set_interaction_type
+
+from trackenv.existence import EXISTENCE_FEATURES
+from trackenv.lifecycle_policy import (
+    LifecycleActor,
+    LifecycleNet,
+    LifecycleNetConfig,
+    TrackActionDistribution,
+    load_lifecycle_policy,
+    save_lifecycle_policy,
+)
+from trackenv.policy import CovarianceNet, save_policy
+
+F = len(EXISTENCE_FEATURES)
+
+
+def _obs(b=3, m=5, c=2, d=4, seed=0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    mask = torch.rand(b, m, generator=g) > 0.4
+    mask[0, 0] = True
+    return TensorDict(
+        track_features=torch.randn(b, m, F, generator=g, dtype=torch.float64),
+        track_score=torch.rand(b, m, generator=g, dtype=torch.float64),
+        track_mask=mask, track_track_id=torch.arange(m).expand(b, m).clone(),
+        det_mask=torch.ones(b, c, d, dtype=torch.bool), batch_size=[b])
+
+
+def _perturb(net: LifecycleNet, seed=1) -> LifecycleNet:
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.5 * torch.randn(p.shape, generator=g))
+    return net
+
+
+def test_pass_through_init_mode_is_zero():
+    obs = _obs()
+    out = LifecycleActor(LifecycleNet())(obs.clone())
+    assert out["action", "track"].shape == (3, 5, 3)
+    assert torch.equal(out["action", "track"], torch.zeros(3, 5, 3, dtype=torch.float64))
+    assert torch.equal(out["action", "residuals"], torch.zeros(3, 2, 4, 10, dtype=torch.float64))
+    assert "track_log_prob" not in out.keys()
+
+
+def test_sampling_writes_log_prob_and_respects_mask():
+    obs = _obs()
+    actor = LifecycleActor(_perturb(LifecycleNet()))
+    with set_interaction_type(InteractionType.RANDOM):
+        out = actor(obs.clone())
+    a, mask = out["action", "track"], obs["track_mask"]
+    assert torch.equal(a[~mask], torch.zeros_like(a[~mask]))
+    assert ((a[..., 0] > -1) & (a[..., 0] < 1)).all()
+    assert set(a[..., 1:].unique().tolist()) <= {0.0, 1.0}
+    lp = out["track_log_prob"]
+    assert lp.shape == mask.shape and torch.equal(lp[~mask], torch.zeros_like(lp[~mask]))
+    again = actor.distribution(out).log_prob(out["action", "track"])
+    torch.testing.assert_close(again, lp)
+
+
+def test_initial_decision_rate_is_sigmoid_init_logit():
+    cfg = LifecycleNetConfig(init_logit=-2.0)
+    obs = _obs(b=400, m=50)
+    with set_interaction_type(InteractionType.RANDOM):
+        a = LifecycleActor(LifecycleNet(cfg))(obs.clone())["action", "track"]
+    rate = a[..., 1:][obs["track_mask"]].mean()
+    p = 1 / (1 + math.exp(2.0))
+    n = int(obs["track_mask"].sum()) * 2
+    assert abs(float(rate) - p) < 4 * math.sqrt(p * (1 - p) / n)
+
+
+def test_log_prob_ignores_padded_slots():
+    net = _perturb(LifecycleNet())
+    obs = _obs()
+    actor = LifecycleActor(net)
+    with set_interaction_type(InteractionType.RANDOM):
+        out = actor(obs.clone())
+    lp = actor.distribution(out).log_prob(out["action", "track"])
+    changed = out.clone()
+    pad = ~obs["track_mask"]
+    changed["track_features"][pad] = 1e3
+    changed["track_score"][pad] = 0.5
+    changed["action", "track"][pad] = torch.tensor([0.9, 1.0, 1.0], dtype=torch.float64)
+    lp2 = actor.distribution(changed).log_prob(changed["action", "track"])
+    torch.testing.assert_close(lp2, lp)
+    assert torch.equal(lp[pad], torch.zeros_like(lp[pad]))
+
+
+def test_slot_law_is_normalised():
+    """exp(log pi) integrates to 1 over a_score in (-1, 1) and the four decision pairs."""
+    x = torch.linspace(-6, 6, 4001, dtype=torch.float64)  # a = tanh(x), da = (1 - a^2) dx
+    a, n = torch.tanh(x), len(x)
+    dist = TrackActionDistribution(torch.full((n,), 0.3, dtype=torch.float64),
+                                   torch.full((n,), 0.5, dtype=torch.float64),
+                                   torch.tensor([-0.7, 1.2], dtype=torch.float64).expand(n, 2),
+                                   torch.ones(n, dtype=torch.bool))
+    total = 0.0
+    for bt in (0.0, 1.0):
+        for bc in (0.0, 1.0):
+            act = torch.stack([a, torch.full_like(a, bt), torch.full_like(a, bc)], -1)
+            total += float(torch.trapezoid(dist.log_prob(act).exp() * (1 - a ** 2), x))
+    assert abs(total - 1.0) < 1e-3
+
+
+def test_score_only_never_decides():
+    net = _perturb(LifecycleNet(LifecycleNetConfig(score_only=True)))
+    obs = _obs(b=50, m=20)
+    actor = LifecycleActor(net)
+    with set_interaction_type(InteractionType.RANDOM):
+        out = actor(obs.clone())
+    assert torch.equal(out["action", "track"][..., 1:], torch.zeros(50, 20, 2,
+                                                                    dtype=torch.float64))
+    assert not torch.equal(out["action", "track"][..., 0], torch.zeros(50, 20,
+                                                                       dtype=torch.float64))
+
+
+def test_config_validation_names_the_value():
+    with pytest.raises(ValueError, match="init_logit.*0.5"):
+        LifecycleNetConfig(init_logit=0.5)
+    with pytest.raises(ValueError, match="hidden.*0"):
+        LifecycleNetConfig(hidden=(0,))
+
+
+def test_policy_file_round_trip(tmp_path):
+    net = _perturb(LifecycleNet(LifecycleNetConfig(hidden=(8,))))
+    net.set_standardisation(torch.arange(F) * 0.1, torch.full((F,), 2.0))
+    path = tmp_path / "policy.pt"
+    save_lifecycle_policy(path, net, extra={"iteration": 3})
+    loaded = load_lifecycle_policy(path)
+    obs = _obs()
+    torch.testing.assert_close(loaded(obs.clone())["action", "track"],
+                               LifecycleActor(net.eval())(obs.clone())["action", "track"])
+    assert loaded.net.config == net.config
+
+
+def test_foreign_files_are_one_line_errors(tmp_path):
+    cov = tmp_path / "cov.pt"
+    save_policy(cov, CovarianceNet())
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    for path in (cov, junk):
+        with pytest.raises(ValueError) as info:
+            load_lifecycle_policy(path)
+        msg = str(info.value)
+        assert str(path) in msg and "\n" not in msg
