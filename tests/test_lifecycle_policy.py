@@ -48,7 +48,6 @@ def test_pass_through_init_mode_is_zero():
     assert out["action", "track"].shape == (3, 5, 3)
     assert torch.equal(out["action", "track"], torch.zeros(3, 5, 3, dtype=torch.float64))
     assert torch.equal(out["action", "residuals"], torch.zeros(3, 2, 4, 10, dtype=torch.float64))
-    assert "track_log_prob" not in out.keys()
 
 
 def test_sampling_writes_log_prob_and_respects_mask():

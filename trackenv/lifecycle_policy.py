@@ -22,9 +22,9 @@ pass-through policy: the last layer's weights at zero, its bias ``(0, init_logit
 with ``init_logit < 0``, so the mode is exactly 0 (the default tracker) and a sampled
 terminate / confirm has probability ``sigmoid(init_logit)``.
 
-:class:`LifecycleActor` (a ``TensorDictModuleBase``) writes both action keys: a sample and
-``track_log_prob (..., M)`` under ``InteractionType.RANDOM`` (what TorchRL collectors set), the
-mode otherwise. :func:`save_lifecycle_policy` / :func:`load_lifecycle_policy`: the policy file
+:class:`LifecycleActor` (a ``TensorDictModuleBase``) writes both action keys and the track
+action's ``track_log_prob (..., M)``: a sample under ``InteractionType.RANDOM`` (what TorchRL
+collectors set), the mode otherwise. :func:`save_lifecycle_policy` / :func:`load_lifecycle_policy`: the policy file
 (``format`` :data:`CHECKPOINT_FORMAT`), read with ``torch.load(weights_only=True)``.
 """
 
@@ -189,7 +189,7 @@ class TrackActionDistribution:
 
 class LifecycleActor(TensorDictModuleBase):
     """The policy as a TensorDict module: observation -> ``("action", "residuals")`` (zeros of
-    ``det_mask``'s shape ``+ (10,)``), ``("action", "track")`` and, when sampling,
+    ``det_mask``'s shape ``+ (10,)``), ``("action", "track")`` and its
     ``track_log_prob (..., M)``. Samples under ``InteractionType.RANDOM``; the mode otherwise
     (``default_interaction_type``, used outside any ``set_interaction_type``)."""
 
@@ -213,12 +213,9 @@ class LifecycleActor(TensorDictModuleBase):
         dtype = td["track_score"].dtype
         det = td["det_mask"]
         td[("action", "residuals")] = torch.zeros(det.shape + (ACTION_DIM,), dtype=dtype)
-        if kind == InteractionType.RANDOM:
-            a = dist.sample()
-            td["track_log_prob"] = dist.log_prob(a).detach()
-        else:
-            a = dist.mode.detach()
+        a = dist.sample() if kind == InteractionType.RANDOM else dist.mode.detach()
         td[("action", "track")] = a.to(dtype)
+        td["track_log_prob"] = dist.log_prob(a).detach()
         return td
 
 
