@@ -8,16 +8,24 @@ observation, its own reward ``track_reward (B, M)`` where ``track_scored``: ``+p
 positive, ``-p`` for a false positive of the track's output this frame (``p`` its output score;
 strict-protocol matching), 0 when terminated.
 
-Credit: one-step, per slot. The advantage of slot ``m`` at frame ``t`` is
+Credit, per slot, in two parts (:meth:`TrackActionDistribution.log_prob_parts`). What acts on
+this frame's output only (the score residual, confirm) is credited one step:
 
-    A = (r - V(s) - mean) / std     (mean, std over the scored slots of the batch; 0 elsewhere)
+    A_now = norm(r - V_now(s))                  over the scored slots (0 elsewhere)
 
-with ``V`` a per-slot critic (:class:`TrackValueNet`, an MLP on the policy's standardised inputs)
-fitted to ``r`` by squared error. The update is PPO's clipped surrogate over per-slot
-log-probabilities ``rho = exp(log pi(a | s) - log pi_old(a | s))``:
+The terminate decision acts on the track's future: it is credited with the track's own
+discounted return, followed by its id through the window (``gamma``; a terminated track's
+return is 0; bootstrapped with ``V_term`` of the next observation at the window's end):
 
-    L = -mean_scored min(rho A, clip(rho, 1 - eps, 1 + eps) A)
-        - entropy_coef * mean_live H(pi) + critic_coef * mean_scored (V - r)^2
+    G_t = r_t + gamma * G_{t+1}(same track),  A_term = norm(G - V_term(s))   over live slots
+
+``norm``: minus the mean, over the std, of the batch's credited slots. ``V = (V_now, V_term)``
+is a per-slot critic (:class:`TrackValueNet`, an MLP on the policy's standardised inputs) fitted
+to ``(r, G)`` by squared error. The update is PPO's clipped surrogate per part, with the
+per-slot ratios ``rho = exp(log pi(a | s) - log pi_old(a | s))`` of that part:
+
+    L = -sum_parts mean_credited min(rho A, clip(rho, 1 - eps, 1 + eps) A)
+        - entropy_coef * mean_live H(pi) + critic_coef * mean_credited (V - target)^2
 
 for ``epochs`` passes of shuffled minibatches of ``minibatch`` frames. The policy starts as the
 pass-through (the tracker as configured: PPO starts from the shipped existence model); held-out
@@ -75,7 +83,8 @@ from trackenv.lifecycle_policy import (
 )
 from trackenv.metrics import evaluate
 
-__all__ = ["LifecycleConfig", "TrackValueNet", "build_agent", "track_advantage", "ppo_update",
+__all__ = ["LifecycleConfig", "TrackValueNet", "build_agent", "track_returns", "track_advantage",
+           "ppo_update",
            "evaluate_lifecycle", "run", "report", "main"]
 
 _EPS = 1e-8
@@ -102,6 +111,9 @@ class LifecycleConfig:
     """Steps per environment per iteration (a multiple of ``window``)."""
     iterations: int = 20
     """Collected batches."""
+    gamma: float = 0.9
+    """Discount of a track's own future rewards in the terminate decision's credit (0: one
+    step)."""
     value_hidden: tuple[int, ...] = (64, 64)
     """Widths of the per-slot critic's hidden layers (tanh)."""
     lr: float = 3e-4
@@ -156,6 +168,8 @@ class LifecycleConfig:
         if self.epochs < 1 or self.minibatch < 1 or self.eval_every < 1:
             raise ValueError(f"need epochs, minibatch, eval_every >= 1 ({self.epochs},"
                              f" {self.minibatch}, {self.eval_every})")
+        if not 0 <= self.gamma <= 1:
+            raise ValueError(f"LifecycleConfig.gamma must lie in [0, 1] ({self.gamma})")
         if not (0 < self.clip_epsilon < 1) or self.entropy_coef < 0 or self.critic_coef < 0:
             raise ValueError(f"need 0 < clip_epsilon < 1, entropy_coef >= 0, critic_coef >= 0"
                              f" ({self.clip_epsilon}, {self.entropy_coef}, {self.critic_coef})")
@@ -174,8 +188,8 @@ class LifecycleConfig:
 
 
 class TrackValueNet(nn.Module):
-    """``V(slot)``: the baseline of a slot's reward, an MLP on :meth:`LifecycleNet.inputs`
-    ``(..., M, F + 1)`` -> ``(..., M)``."""
+    """``V(slot) = (V_now, V_term)``: the baselines of a slot's reward and of its return, an
+    MLP on :meth:`LifecycleNet.inputs` ``(..., M, F + 1)`` -> ``(..., M, 2)``."""
 
     def __init__(self, hidden=(64, 64)):
         super().__init__()
@@ -184,10 +198,10 @@ class TrackValueNet(nn.Module):
         for h in hidden:
             layers += [nn.Linear(width, h), nn.Tanh()]
             width = h
-        self.mlp = nn.Sequential(*layers, nn.Linear(width, 1))
+        self.mlp = nn.Sequential(*layers, nn.Linear(width, 2))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.mlp(x)[..., 0]
+        return self.mlp(x)
 
 
 def build_agent(config: LifecycleConfig) -> tuple[LifecycleNet, LifecycleActor, TrackValueNet]:
@@ -206,36 +220,73 @@ def _value_inputs(net: LifecycleNet, td: TensorDictBase) -> torch.Tensor:
     return torch.where(td["track_mask"].unsqueeze(-1), x, 0.0)
 
 
-def track_advantage(batch: TensorDictBase, net: LifecycleNet, value: TrackValueNet) -> None:
-    """Write ``track_advantage (..., M)`` and ``track_credit (..., M)`` bool into ``batch``
-    (module docstring): ``A = (r - V - mean) / std`` over the slots ``("next",
-    "track_scored")``, 0 elsewhere; the critic's target is ``r``."""
+def track_returns(batch: TensorDictBase, v_next: torch.Tensor, gamma: float) -> torch.Tensor:
+    """``G (B, T, M)``: ``G_t = r_t + gamma * G_{t+1}`` of the same track (matched by
+    ``track_track_id`` in the next observation; 0 once it is gone), ``v_next (B, T, M)`` (the
+    value of each slot of the next observation) in place of ``G_{t+1}`` where the episode was
+    done or the batch ends."""
+    r = batch["next", "track_reward"].to(v_next.dtype)
+    ids, mask = batch["track_track_id"], batch["track_mask"]
+    next_ids, next_mask = batch["next", "track_track_id"], batch["next", "track_mask"]
+    cut = batch["next", "done"].reshape(r.shape[:2])
+    g = torch.zeros_like(r)
+    for t in reversed(range(r.shape[1])):
+        last = cut[:, t:t + 1] | (t == r.shape[1] - 1)
+        ahead = torch.where(last, v_next[:, t], g[:, min(t + 1, r.shape[1] - 1)])  # (B, M')
+        same = ((ids[:, t, :, None] == next_ids[:, t, None, :]) & mask[:, t, :, None]
+                & next_mask[:, t, None, :])  # (B, M, M'): at most one match per row
+        g[:, t] = r[:, t] + gamma * (same.to(r.dtype) * ahead[:, None, :]).sum(-1)
+    return torch.where(mask, g, 0.0)
+
+
+def _normalised(a: torch.Tensor, credited: torch.Tensor) -> torch.Tensor:
+    mean = masked_mean(a, credited)
+    std = masked_mean((a - mean) ** 2, credited).sqrt()
+    return torch.where(credited, (a - mean) / (std + _EPS), 0.0)
+
+
+def track_advantage(batch: TensorDictBase, actor: LifecycleActor, value: TrackValueNet, *,
+                    gamma: float) -> None:
+    """Write the credit of both parts into ``batch`` (module docstring): ``adv_now``,
+    ``credit_now`` (the scored slots), ``target_now`` (``r``), ``adv_term``, ``credit_term``
+    (the live slots), ``target_term`` (``G``), and the behaviour policy's ``lp_now``,
+    ``lp_term`` (all ``(B, T, M)``)."""
     r = batch["next", "track_reward"].to(torch.float32)
-    scored = batch["next", "track_scored"] & batch["track_mask"]
+    live = batch["track_mask"]
     with torch.no_grad():
-        a = r - value(_value_inputs(net, batch))
-    mean = masked_mean(a, scored)
-    std = masked_mean((a - mean) ** 2, scored).sqrt()
-    batch["track_advantage"] = torch.where(scored, (a - mean) / (std + _EPS), 0.0)
-    batch["track_credit"] = scored
+        v = value(_value_inputs(actor.net, batch))
+        v_next = value(_value_inputs(actor.net, batch["next"]))[..., 1]
+        g = track_returns(batch, torch.where(batch["next", "track_mask"], v_next, 0.0), gamma)
+        lp_now, lp_term = actor.distribution(batch).log_prob_parts(batch["action", "track"])
+    credit_now = batch["next", "track_scored"] & live
+    batch.update({"adv_now": _normalised(r - v[..., 0], credit_now), "credit_now": credit_now,
+                  "target_now": r, "adv_term": _normalised(g - v[..., 1], live),
+                  "credit_term": live, "target_term": g, "lp_now": lp_now, "lp_term": lp_term})
+
+
+def _clipped(log_ratio, adv, credited, eps) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(-mean min(rho A, clip(rho) A), approximate KL, clip fraction)`` over ``credited``."""
+    rho = torch.exp(log_ratio.clamp(-20.0, 20.0))
+    surrogate = torch.minimum(rho * adv, rho.clamp(1.0 - eps, 1.0 + eps) * adv)
+    return (-masked_mean(surrogate, credited), masked_mean(-log_ratio, credited).detach(),
+            masked_mean(((rho - 1).abs() > eps).float(), credited).detach())
 
 
 def _minibatch_loss(mb: TensorDictBase, actor: LifecycleActor, value: TrackValueNet,
                     config: LifecycleConfig) -> dict[str, torch.Tensor]:
-    """The clipped surrogate, entropy and critic terms of one minibatch (module docstring)."""
+    """The clipped surrogates, entropy and critic terms of one minibatch (module docstring)."""
     dist = actor.distribution(mb)
-    scored, adv = mb["track_credit"], mb["track_advantage"]
-    log_ratio = dist.log_prob(mb["action", "track"]) - mb["track_log_prob"]
-    rho = torch.exp(log_ratio.clamp(-20.0, 20.0))
+    now, term = dist.log_prob_parts(mb["action", "track"])
     eps = config.clip_epsilon
-    surrogate = torch.minimum(rho * adv, rho.clamp(1.0 - eps, 1.0 + eps) * adv)
+    obj_now, kl, clip = _clipped(now - mb["lp_now"], mb["adv_now"], mb["credit_now"], eps)
+    obj_term, kl_term, clip_term = _clipped(term - mb["lp_term"], mb["adv_term"],
+                                            mb["credit_term"], eps)
     v = value(_value_inputs(actor.net, mb))
-    r = mb["next", "track_reward"].to(v.dtype)
-    return {"objective": -masked_mean(surrogate, scored),
-            "entropy": masked_mean(dist.entropy(), mb["track_mask"]),
-            "critic": masked_mean((v - r) ** 2, scored),
-            "kl_approx": masked_mean(-log_ratio, scored).detach(),
-            "clip_fraction": masked_mean(((rho - 1).abs() > eps).float(), scored).detach()}
+    critic = (masked_mean((v[..., 0] - mb["target_now"]) ** 2, mb["credit_now"])
+              + masked_mean((v[..., 1] - mb["target_term"]) ** 2, mb["credit_term"]))
+    return {"objective": obj_now + obj_term,
+            "entropy": masked_mean(dist.entropy(), mb["track_mask"]), "critic": critic,
+            "kl_approx": kl + kl_term, "clip_fraction": torch.maximum(clip, clip_term)}
 
 
 def ppo_update(batch: TensorDictBase, *, actor: LifecycleActor, value: TrackValueNet,
@@ -336,7 +387,7 @@ def run(config: LifecycleConfig, *, resume: bool = False, iterations: int | None
         reseed_iteration(env, config.seed, first, rng=payload and payload["rng"])
         for i, batch in zip(range(first, n_iter + 1), collector, strict=False):
             net.train()
-            track_advantage(batch, net, value)
+            track_advantage(batch, actor, value, gamma=config.gamma)
             stats = ppo_update(batch, actor=actor, value=value, optimizer=optimizer,
                                config=config, iteration=i)
             env_steps += batch.numel()

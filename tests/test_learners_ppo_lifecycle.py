@@ -16,6 +16,7 @@ from learners.ppo_lifecycle import (
     evaluate_lifecycle,
     ppo_update,
     track_advantage,
+    track_returns,
 )
 from learners.sets import DataConfig, TrackerSpec, load_eval_sets
 from trackenv.existence import EXISTENCE_FEATURES
@@ -37,47 +38,77 @@ def _config(tmp_path, **changes) -> LifecycleConfig:
 
 
 def _batch(actor, b=4, t=3, m=6, seed=0) -> TensorDict:
-    """A hand-built (B, T) batch of observations with actions sampled from ``actor``."""
+    """A hand-built (B, T) batch of observations with actions sampled from ``actor``; the next
+    observation keeps every track (same ids and slots), nothing is done."""
     g = torch.Generator().manual_seed(seed)
     mask = torch.rand(b, t, m, generator=g) > 0.3
     obs = TensorDict(track_features=torch.randn(b, t, m, F, generator=g),
                      track_score=torch.rand(b, t, m, generator=g), track_mask=mask,
+                     track_track_id=torch.arange(m).expand(b, t, m).clone(),
                      det_mask=torch.ones(b, t, 2, 3, dtype=torch.bool), batch_size=[b, t])
     torch.manual_seed(seed)
     with set_interaction_type(InteractionType.RANDOM):
-        return actor(obs)
+        batch = actor(obs)
+    batch["next"] = obs.select("track_features", "track_score", "track_mask",
+                               "track_track_id").clone()
+    batch["next", "done"] = torch.zeros(b, t, 1, dtype=torch.bool)
+    return batch
 
 
-def test_advantages_only_on_scored_slots(tmp_path):
+def _rewarded(batch, reward, scored):
+    batch["next", "track_reward"] = torch.where(scored, reward, 0.0)
+    batch["next", "track_scored"] = scored
+    return batch
+
+
+def test_advantages_only_on_credited_slots(tmp_path):
     net, actor, value = build_agent(_config(tmp_path))
     batch = _batch(actor)
     g = torch.Generator().manual_seed(3)
     scored = batch["track_mask"] & (torch.rand(batch["track_mask"].shape, generator=g) > 0.4)
-    reward = torch.where(scored, torch.randn(scored.shape, generator=g), 0.0)
-    batch["next"] = TensorDict(track_reward=reward, track_scored=scored, batch_size=batch.shape)
-    track_advantage(batch, net, value)
-    adv = batch["track_advantage"]
-    assert torch.equal(adv[~scored], torch.zeros_like(adv[~scored]))
-    assert abs(float(adv[scored].mean())) < 1e-5
-    assert abs(float(adv[scored].std(unbiased=False)) - 1.0) < 1e-3
-    assert torch.equal(batch["track_credit"], scored)
+    _rewarded(batch, torch.randn(scored.shape, generator=g), scored)
+    track_advantage(batch, actor, value, gamma=0.9)
+    live = batch["track_mask"]
+    for key, credited in (("adv_now", scored), ("adv_term", live)):
+        adv = batch[key]
+        assert torch.equal(adv[~credited], torch.zeros_like(adv[~credited]))
+        assert abs(float(adv[credited].mean())) < 1e-5
+        assert abs(float(adv[credited].std(unbiased=False)) - 1.0) < 1e-3
+    assert torch.equal(batch["credit_now"], scored) and torch.equal(batch["credit_term"], live)
+
+
+def test_track_returns_follow_each_track_by_id():
+    """Two frames, tracks 7 and 9; at frame 0 track 9 sits in slot 1, at frame 1 (one track born
+    before it) in slot 2; track 7 is terminated at frame 0 (reward 0, gone in frame 1)."""
+    r = torch.tensor([[[0.0, 0.5, 0.0], [0.2, 0.0, -0.3]]])
+    ids = torch.tensor([[[7, 9, -1], [11, 12, 9]]])
+    mask = ids >= 0
+    next_ids = torch.tensor([[[11, 12, 9], [11, 12, 9]]])
+    batch = TensorDict(track_track_id=ids, track_mask=mask, next=TensorDict(
+        track_reward=r, track_track_id=next_ids, track_mask=next_ids >= 0,
+        done=torch.tensor([[[False], [True]]]), batch_size=[1, 2]), batch_size=[1, 2])
+    v_next = torch.tensor([[[0.0, 0.0, 0.0], [1.0, 2.0, 4.0]]])
+    g = track_returns(batch, v_next, 0.5)
+    # frame 1 (done): G = r + 0.5 * V(next slot of the same id)
+    expected_1 = [0.2 + 0.5 * 1.0, 0.0 + 0.5 * 2.0, -0.3 + 0.5 * 4.0]
+    # frame 0: track 7 gone -> G = 0; track 9 -> 0.5 + 0.5 * G_1(track 9)
+    expected_0 = [0.0, 0.5 + 0.5 * expected_1[2], 0.0]
+    torch.testing.assert_close(g, torch.tensor([[expected_0, expected_1]]))
 
 
 def test_update_raises_the_probability_of_rewarded_decisions(tmp_path):
     """Terminating is rewarded (+1), not terminating punished (-1): after one update the
     terminate probability of the same observations is higher."""
     config = _config(tmp_path, net=LifecycleNetConfig(hidden=(16,), init_logit=-1.0),
-                     lr=1e-2, epochs=4)
+                     lr=1e-2, epochs=4, gamma=0.0)
     net, actor, value = build_agent(config)
     batch = _batch(actor, b=8, t=4, m=8)
     live = batch["track_mask"]
-    reward = torch.where(batch["action", "track"][..., 1] > 0, 1.0, -1.0)
-    batch["next"] = TensorDict(track_reward=torch.where(live, reward, 0.0), track_scored=live,
-                               batch_size=batch.shape)
+    _rewarded(batch, torch.where(batch["action", "track"][..., 1] > 0, 1.0, -1.0), live)
     with torch.no_grad():
         before = torch.sigmoid(actor.distribution(batch).logits[..., 0])[live].mean()
     optimizer = torch.optim.Adam(list(net.parameters()) + list(value.parameters()), lr=config.lr)
-    track_advantage(batch, net, value)
+    track_advantage(batch, actor, value, gamma=config.gamma)
     stats = ppo_update(batch, actor=actor, value=value, optimizer=optimizer, config=config,
                        iteration=1)
     with torch.no_grad():

@@ -61,8 +61,14 @@ def test_sampling_writes_log_prob_and_respects_mask():
     assert set(a[..., 1:].unique().tolist()) <= {0.0, 1.0}
     lp = out["track_log_prob"]
     assert lp.shape == mask.shape and torch.equal(lp[~mask], torch.zeros_like(lp[~mask]))
-    again = actor.distribution(out).log_prob(out["action", "track"])
-    torch.testing.assert_close(again, lp)
+    dist = actor.distribution(out)
+    torch.testing.assert_close(dist.log_prob(out["action", "track"]), lp)
+    now, term = dist.log_prob_parts(out["action", "track"])
+    torch.testing.assert_close(now + term, lp)
+    b_term = out["action", "track"][..., 1]
+    p_term = torch.sigmoid(dist.logits[..., 0])
+    torch.testing.assert_close(term, torch.where(mask, torch.where(b_term > 0, p_term,
+                                                                   1 - p_term).log(), 0.0))
 
 
 def test_initial_decision_rate_is_sigmoid_init_logit():

@@ -24,8 +24,9 @@ terminate / confirm has probability ``sigmoid(init_logit)``.
 
 :class:`LifecycleActor` (a ``TensorDictModuleBase``) writes both action keys and the track
 action's ``track_log_prob (..., M)``: a sample under ``InteractionType.RANDOM`` (what TorchRL
-collectors set), the mode otherwise. :func:`save_lifecycle_policy` / :func:`load_lifecycle_policy`: the policy file
-(``format`` :data:`CHECKPOINT_FORMAT`), read with ``torch.load(weights_only=True)``.
+collectors set), the mode otherwise. :func:`save_lifecycle_policy` /
+:func:`load_lifecycle_policy`: the policy file (``format`` :data:`CHECKPOINT_FORMAT`), read with
+``torch.load(weights_only=True)``.
 """
 
 from __future__ import annotations
@@ -163,17 +164,25 @@ class TrackActionDistribution:
         b = (self.logits > 0).to(self.loc.dtype)
         return self._masked(torch.cat([torch.tanh(self.loc).unsqueeze(-1), b], -1))
 
-    def log_prob(self, action: torch.Tensor) -> torch.Tensor:
-        """``(..., M)`` log-probability of each slot's action (0 at padded slots)."""
+    def log_prob_parts(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(now, terminate)`` ``(..., M)``: the log-probability of what acts on this frame's
+        output only (the score residual and confirm) and of the terminate decision (which acts
+        on the track's future); 0 at padded slots. Their sum is :meth:`log_prob`."""
         a = action[..., 0].to(self.loc.dtype).clamp(-1.0 + _TANH_EPS, 1.0 - _TANH_EPS)
         x = torch.atanh(a)
         # log(1 - tanh(x)^2) = 2 (log 2 - x - softplus(-2 x))
-        lp = self.normal.log_prob(x) - 2.0 * (_LOG2 - x - F.softplus(-2.0 * x))
+        now = self.normal.log_prob(x) - 2.0 * (_LOG2 - x - F.softplus(-2.0 * x))
+        term = torch.zeros_like(now)
         if self.decisions:
             b = (action[..., 1:] > 0).to(self.logits.dtype)
-            lp = lp - F.binary_cross_entropy_with_logits(self.logits, b,
-                                                         reduction="none").sum(-1)
-        return torch.where(self.mask, lp, 0.0)
+            nll = F.binary_cross_entropy_with_logits(self.logits, b, reduction="none")
+            term, now = -nll[..., 0], now - nll[..., 1]
+        return torch.where(self.mask, now, 0.0), torch.where(self.mask, term, 0.0)
+
+    def log_prob(self, action: torch.Tensor) -> torch.Tensor:
+        """``(..., M)`` log-probability of each slot's action (0 at padded slots)."""
+        now, term = self.log_prob_parts(action)
+        return now + term
 
     def entropy(self) -> torch.Tensor:
         """``(..., M)``: the pre-tanh Normal's entropy plus the Bernoullis' (0 at padding)."""
