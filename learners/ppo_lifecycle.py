@@ -11,7 +11,11 @@ strict-protocol matching), 0 when terminated.
 Credit, per slot, in two parts (:meth:`TrackActionDistribution.log_prob_parts`). What acts on
 this frame's output only (the score residual, confirm) is credited one step:
 
-    A_now = norm(r - V_now(s))                  over the scored slots (0 elsewhere)
+    A_now = norm(r' - V_now(s))     over the scored slots not terminated (0 elsewhere)
+
+with ``r'`` the log score ``y log p + (1 - y) log(1 - p)`` of the output (``y = r > 0``,
+``p = |r|``; ``score_reward: log``, a proper scoring rule: the env's ``+-p`` is largest at
+``p`` in {0, 1} and would flatten the ranking AMOTA reads) or ``r`` itself (``signed``).
 
 The terminate decision acts on the track's future: it is credited with the track's own
 discounted return, followed by its id through the window (``gamma``; a terminated track's
@@ -89,6 +93,8 @@ __all__ = ["LifecycleConfig", "TrackValueNet", "build_agent", "track_returns", "
 
 _EPS = 1e-8
 PROTOCOLS = ("strict", "reference")
+SCORE_REWARDS = ("signed", "log")
+_P_EPS = 1e-4  # p clamped to [eps, 1 - eps] in the log score
 
 
 @dataclass(frozen=True)
@@ -111,6 +117,10 @@ class LifecycleConfig:
     """Steps per environment per iteration (a multiple of ``window``)."""
     iterations: int = 20
     """Collected batches."""
+    score_reward: str = "log"
+    """The reward of the score residual and confirm (what acts on this frame only): ``signed``
+    (the env's ``+p`` / ``-p``), or ``log``: the log score ``y log p + (1 - y) log(1 - p)``
+    (``y = r > 0``, ``p = |r|``), whose expectation is largest at the calibrated ``p``."""
     gamma: float = 0.9
     """Discount of a track's own future rewards in the terminate decision's credit (0: one
     step)."""
@@ -168,6 +178,9 @@ class LifecycleConfig:
         if self.epochs < 1 or self.minibatch < 1 or self.eval_every < 1:
             raise ValueError(f"need epochs, minibatch, eval_every >= 1 ({self.epochs},"
                              f" {self.minibatch}, {self.eval_every})")
+        if self.score_reward not in SCORE_REWARDS:
+            raise ValueError(f"LifecycleConfig.score_reward must be one of {SCORE_REWARDS}"
+                             f" ({self.score_reward!r})")
         if not 0 <= self.gamma <= 1:
             raise ValueError(f"LifecycleConfig.gamma must lie in [0, 1] ({self.gamma})")
         if not (0 < self.clip_epsilon < 1) or self.entropy_coef < 0 or self.critic_coef < 0:
@@ -246,22 +259,29 @@ def _normalised(a: torch.Tensor, credited: torch.Tensor) -> torch.Tensor:
 
 
 def track_advantage(batch: TensorDictBase, actor: LifecycleActor, value: TrackValueNet, *,
-                    gamma: float) -> None:
+                    gamma: float, score_reward: str = "log") -> None:
     """Write the credit of both parts into ``batch`` (module docstring): ``adv_now``,
-    ``credit_now`` (the scored slots), ``target_now`` (``r``), ``adv_term``, ``credit_term``
+    ``credit_now`` (the scored slots not terminated), ``target_now`` (``r`` or its log score,
+    ``score_reward``), ``adv_term``, ``credit_term``
     (the live slots), ``target_term`` (``G``), and the behaviour policy's ``lp_now``,
     ``lp_term`` (all ``(B, T, M)``)."""
     r = batch["next", "track_reward"].to(torch.float32)
     live = batch["track_mask"]
+    # the score part of a terminated track does not act: not credited
+    credit_now = batch["next", "track_scored"] & live & ~(batch["action", "track"][..., 1] > 0)
+    r_now = r
+    if score_reward == "log":  # y log p + (1 - y) log(1 - p), y = r > 0, p = |r|
+        p = r.abs().clamp(_P_EPS, 1.0 - _P_EPS)
+        r_now = torch.where(credit_now, torch.where(r > 0, p.log(), (1.0 - p).log()), 0.0)
     with torch.no_grad():
         v = value(_value_inputs(actor.net, batch))
         v_next = value(_value_inputs(actor.net, batch["next"]))[..., 1]
         g = track_returns(batch, torch.where(batch["next", "track_mask"], v_next, 0.0), gamma)
         lp_now, lp_term = actor.distribution(batch).log_prob_parts(batch["action", "track"])
-    credit_now = batch["next", "track_scored"] & live
-    batch.update({"adv_now": _normalised(r - v[..., 0], credit_now), "credit_now": credit_now,
-                  "target_now": r, "adv_term": _normalised(g - v[..., 1], live),
-                  "credit_term": live, "target_term": g, "lp_now": lp_now, "lp_term": lp_term})
+    batch.update({"adv_now": _normalised(r_now - v[..., 0], credit_now),
+                  "credit_now": credit_now, "target_now": r_now,
+                  "adv_term": _normalised(g - v[..., 1], live), "credit_term": live,
+                  "target_term": g, "lp_now": lp_now, "lp_term": lp_term})
 
 
 def _clipped(log_ratio, adv, credited, eps) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -387,7 +407,8 @@ def run(config: LifecycleConfig, *, resume: bool = False, iterations: int | None
         reseed_iteration(env, config.seed, first, rng=payload and payload["rng"])
         for i, batch in zip(range(first, n_iter + 1), collector, strict=False):
             net.train()
-            track_advantage(batch, actor, value, gamma=config.gamma)
+            track_advantage(batch, actor, value, gamma=config.gamma,
+                            score_reward=config.score_reward)
             stats = ppo_update(batch, actor=actor, value=value, optimizer=optimizer,
                                config=config, iteration=i)
             env_steps += batch.numel()

@@ -69,6 +69,7 @@ def test_advantages_only_on_credited_slots(tmp_path):
     _rewarded(batch, torch.randn(scored.shape, generator=g), scored)
     track_advantage(batch, actor, value, gamma=0.9)
     live = batch["track_mask"]
+    scored = scored & ~(batch["action", "track"][..., 1] > 0)  # a terminated score does not act
     for key, credited in (("adv_now", scored), ("adv_term", live)):
         adv = batch[key]
         assert torch.equal(adv[~credited], torch.zeros_like(adv[~credited]))
