@@ -111,6 +111,9 @@ class LifecycleConfig:
     """``EnvConfig.track_score_scale``: score residual = this x action (logit units)."""
     window: int = 10
     """Frames per training episode."""
+    burn_in: int = 0
+    """Frames at each episode's start that are tracked but not credited: an episode starts a
+    fresh tracker, whose young tracks the evaluation's whole sequences do not have."""
     num_envs: int = 16
     """``B``, environments side by side."""
     frames_per_env: int = 10
@@ -172,6 +175,9 @@ class LifecycleConfig:
             raise ValueError(f"need num_envs >= 1, iterations >= 0, window >= 1 dividing"
                              f" frames_per_env ({self.num_envs}, {self.iterations},"
                              f" {self.window}, {self.frames_per_env})")
+        if not 0 <= self.burn_in < self.window:
+            raise ValueError(f"LifecycleConfig.burn_in must lie in [0, window) ({self.burn_in},"
+                             f" window {self.window})")
         for name in ("lr", "value_lr", "grad_clip", "track_score_scale"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"LifecycleConfig.{name} must be > 0 ({getattr(self, name)})")
@@ -259,14 +265,14 @@ def _normalised(a: torch.Tensor, credited: torch.Tensor) -> torch.Tensor:
 
 
 def track_advantage(batch: TensorDictBase, actor: LifecycleActor, value: TrackValueNet, *,
-                    gamma: float, score_reward: str = "log") -> None:
+                    gamma: float, score_reward: str = "log", burn_in: int = 0) -> None:
     """Write the credit of both parts into ``batch`` (module docstring): ``adv_now``,
     ``credit_now`` (the scored slots not terminated), ``target_now`` (``r`` or its log score,
-    ``score_reward``), ``adv_term``, ``credit_term``
-    (the live slots), ``target_term`` (``G``), and the behaviour policy's ``lp_now``,
-    ``lp_term`` (all ``(B, T, M)``)."""
+    ``score_reward``), ``adv_term``, ``credit_term`` (the live slots), ``target_term`` (``G``),
+    and the behaviour policy's ``lp_now``, ``lp_term`` (all ``(B, T, M)``); frames before
+    ``burn_in`` of each episode are not credited."""
     r = batch["next", "track_reward"].to(torch.float32)
-    live = batch["track_mask"]
+    live = batch["track_mask"] & (batch["t"] >= burn_in).unsqueeze(-1)
     # the score part of a terminated track does not act: not credited
     credit_now = batch["next", "track_scored"] & live & ~(batch["action", "track"][..., 1] > 0)
     r_now = r
@@ -408,7 +414,7 @@ def run(config: LifecycleConfig, *, resume: bool = False, iterations: int | None
         for i, batch in zip(range(first, n_iter + 1), collector, strict=False):
             net.train()
             track_advantage(batch, actor, value, gamma=config.gamma,
-                            score_reward=config.score_reward)
+                            score_reward=config.score_reward, burn_in=config.burn_in)
             stats = ppo_update(batch, actor=actor, value=value, optimizer=optimizer,
                                config=config, iteration=i)
             env_steps += batch.numel()
