@@ -34,8 +34,9 @@ per-slot ratios ``rho = exp(log pi(a | s) - log pi_old(a | s))`` of that part:
 for ``epochs`` passes of shuffled minibatches of ``minibatch`` frames. The policy starts as the
 pass-through (the tracker as configured: PPO starts from the shipped existence model); held-out
 AMOTA (``protocol``, ``eval_every``) picks the policy kept in ``out_dir/best_policy.pt``
-(:func:`trackenv.lifecycle_policy.load_lifecycle_policy` reads it). ``--report`` evaluates it and
-the pass-through tracker on the test part (``strict`` and ``reference``).
+(:func:`trackenv.lifecycle_policy.load_lifecycle_policy` reads it; the last iteration's in
+``last_policy.pt``). ``--report`` evaluates both and the pass-through tracker on the test part
+(``strict``, ``reference``).
 
 Usage::
 
@@ -370,8 +371,9 @@ def _evaluate_into(rec: dict, val: EvalSet | None, actor, config: LifecycleConfi
 
 def run(config: LifecycleConfig, *, resume: bool = False, iterations: int | None = None,
         data=None, log=print, ship: bool = False) -> dict:
-    """Train (module docstring); writes ``out_dir/{last.pt, best_policy.pt, log.json, log.csv,
-    curve.png}``. ``data``: ``(train_data, val_set)`` (default: :func:`load_eval_sets`)."""
+    """Train (module docstring); writes ``out_dir/{last.pt, best_policy.pt, last_policy.pt,
+    log.json, log.csv, curve.png}``. ``data``: ``(train_data, val_set)`` (default:
+    :func:`load_eval_sets`)."""
     torch.set_num_threads(config.threads)
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -448,24 +450,29 @@ def run(config: LifecycleConfig, *, resume: bool = False, iterations: int | None
             next(bar, None)
             reseed_iteration(env, config.seed, i + 1)
         collector.shutdown()
+        _save_best(out / "last_policy.pt", net, config, n_iter)
     ship_policy(out / "best_policy.pt", config.checkpoint, ship=ship, log=log,
                 extra={"env_steps": env_steps, "wall_seconds": wall})
     return {"best": best, "history": runlog.records, "env_steps": env_steps, "wall": wall,
             "out_dir": str(out)}
 
 
-def report(config: LifecycleConfig, policy_path, *, log=print) -> dict:
-    """Test-part AMOTA (strict, reference) of the policy file and of the pass-through tracker
-    (the configured existence model); written to ``out_dir/report.json``."""
+def report(config: LifecycleConfig, out_dir, *, log=print) -> dict:
+    """Test-part AMOTA (strict, reference) of the pass-through tracker (the configured existence
+    model) and of ``out_dir``'s ``best_policy.pt`` (chosen on the held-out part) and
+    ``last_policy.pt`` (the last iteration's); written to ``out_dir/report.json``."""
+    out = Path(out_dir)
     tst = load_eval_sets(config.data, test=True)[2]
-    result = {"policy": str(policy_path), "tracker": to_dict(config.tracker),
-              "pass_through": evaluate_lifecycle(tst, None, config=config),
-              "learned": evaluate_lifecycle(tst, load_lifecycle_policy(policy_path),
-                                            config=config)}
-    atomic_write_text(Path(config.out_dir) / "report.json", json.dumps(result, indent=1) + "\n")
-    for kind in ("pass_through", "learned"):
-        log(f"test {kind}: " + ", ".join(f"{p} AMOTA {100 * v:.2f} %"
-                                         for p, v in result[kind].items()))
+    result = {"tracker": to_dict(config.tracker),
+              "pass_through": evaluate_lifecycle(tst, None, config=config)}
+    for name in ("best_policy", "last_policy"):
+        if (out / f"{name}.pt").is_file():
+            actor = load_lifecycle_policy(out / f"{name}.pt")
+            result[name] = evaluate_lifecycle(tst, actor, config=config)
+    atomic_write_text(out / "report.json", json.dumps(result, indent=1) + "\n")
+    for kind, m in result.items():
+        if kind != "tracker":
+            log(f"test {kind}: " + ", ".join(f"{p} AMOTA {100 * v:.2f} %" for p, v in m.items()))
     return result
 
 
@@ -474,8 +481,9 @@ def main(argv=None) -> int:
     add_learner_arguments(parser, "LifecycleConfig")
     parser.add_argument("--iterations", type=int, default=None, help="override iterations")
     parser.add_argument("--report", action="store_true",
-                        help="after training, evaluate out_dir/best_policy.pt and the"
-                             " pass-through tracker on the test part (out_dir/report.json)")
+                        help="after training, evaluate the pass-through tracker and"
+                             " out_dir/{best,last}_policy.pt on the test part"
+                             " (out_dir/report.json)")
     args = parser.parse_args(argv)
     try:
         config = set_fields(load_config(args.config, LifecycleConfig), args.set)
@@ -485,7 +493,7 @@ def main(argv=None) -> int:
               f"{100 * summary['best']['amota']:.2f} %; {summary['env_steps']} env steps, "
               f"{summary['wall']:.0f} s; outputs in {summary['out_dir']}")
         if args.report:
-            report(config, Path(config.out_dir) / "best_policy.pt")
+            report(config, config.out_dir)
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -130,7 +130,8 @@ def test_two_iterations_end_to_end_and_resume(tmp_path):
     config = _config(tmp_path)
     summary = ppo_lifecycle.run(config, log=lambda line: None)
     out = tmp_path / "run"
-    for name in ("last.pt", "best_policy.pt", "log.json", "log.csv", "curve.png"):
+    for name in ("last.pt", "best_policy.pt", "last_policy.pt", "log.json", "log.csv",
+                 "curve.png"):
         assert (out / name).is_file()
     hist = summary["history"]
     assert [r["iteration"] for r in hist] == [0, 1, 2]
