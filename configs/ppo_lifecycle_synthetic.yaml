@@ -7,6 +7,11 @@
 #   python -m learners.ppo_lifecycle --config configs/ppo_lifecycle_synthetic.yaml [--report]
 # Train: 4 sequences of seed 0; held-out (iteration and hyperparameter choice): 4 sequences of
 # seed 1; reported (--report): 4 test sequences of seed 1000 (docs/notes/lcppo.md).
+# Chosen on the held-out seed (docs/notes/lcppo.md): the log score for the score residual (the
+# env's +-p drifted the held-out AMOTA down), 30-frame episodes whose first 15 frames are not
+# credited (10-frame fresh-tracker windows taught the policy to boost young tracks), 10
+# iterations (held-out AMOTA peaked by iteration 5 and fell after). Score residual only:
+#   --set net.score_only=true
 data:
   source: synthetic
   synth_seed: 0
@@ -26,20 +31,23 @@ net:
   init_logit: -4.0
   score_only: false
 track_score_scale: 4.0
-window: 10
-num_envs: 16
-frames_per_env: 10
-iterations: 30
+score_reward: log
+gamma: 0.9
+window: 30
+burn_in: 15
+num_envs: 8
+frames_per_env: 30
+iterations: 10
 value_hidden: [64, 64]
 lr: 0.0003
 value_lr: 0.001
 epochs: 4
-minibatch: 40
+minibatch: 20
 clip_epsilon: 0.2
 entropy_coef: 0.0
 critic_coef: 1.0
 grad_clip: 1.0
-eval_every: 5
+eval_every: 2
 protocol: strict
 seed: 0
 out_dir: runs/ppo_lifecycle_synthetic

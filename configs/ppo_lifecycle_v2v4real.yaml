@@ -5,6 +5,7 @@
 # each track credited with +p / -p for its true / false positive output this frame.
 # The tracker: configs/strict_v2v4real.yaml's (min_hits 0, checkpoints/v2v4real_existence.json);
 # the policy starts as the pass-through (that tracker exactly).
+# Settings: those chosen on the synthetic held-out seed (configs/ppo_lifecycle_synthetic.yaml).
 #   python -m learners.ppo_lifecycle --config configs/ppo_lifecycle_v2v4real.yaml
 data:
   source: v2v4real
@@ -25,20 +26,23 @@ net:
   init_logit: -4.0
   score_only: false
 track_score_scale: 4.0
-window: 10
-num_envs: 16
-frames_per_env: 10
-iterations: 30
+score_reward: log
+gamma: 0.9
+window: 30
+burn_in: 15
+num_envs: 8
+frames_per_env: 30
+iterations: 10
 value_hidden: [64, 64]
 lr: 0.0003
 value_lr: 0.001
 epochs: 4
-minibatch: 40
+minibatch: 20
 clip_epsilon: 0.2
 entropy_coef: 0.0
 critic_coef: 1.0
 grad_clip: 1.0
-eval_every: 5
+eval_every: 2
 protocol: strict
 seed: 0
 out_dir: runs/ppo_lifecycle_v2v4real

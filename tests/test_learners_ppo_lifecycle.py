@@ -158,3 +158,12 @@ def test_configs_load_with_the_strict_tracker(path):
     config = load_config(path, LifecycleConfig)
     tracker = config.tracker.tracker_config()
     assert tracker.min_hits == 0 and tracker.existence
+
+
+@pytest.mark.parametrize("changes, match", [({"burn_in": 5}, "burn_in.*5.*window 5"),
+                                            ({"score_reward": "brier"}, "score_reward.*brier"),
+                                            ({"gamma": 1.5}, "gamma.*1.5"),
+                                            ({"protocol": "loose"}, "protocol.*loose")])
+def test_config_validation_names_the_value(tmp_path, changes, match):
+    with pytest.raises(ValueError, match=match):
+        _config(tmp_path, **changes)
