@@ -156,3 +156,17 @@ def test_foreign_files_are_one_line_errors(tmp_path):
             load_lifecycle_policy(path)
         msg = str(info.value)
         assert str(path) in msg and "\n" not in msg
+
+
+@pytest.mark.parametrize("name", ["synthetic_lifecycle_ppo.pt", "v2v4real_lifecycle_ppo.pt"])
+def test_shipped_policies_load_with_their_tracker(name):
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "checkpoints" / name
+    actor = load_lifecycle_policy(path)
+    payload = torch.load(path, weights_only=True)
+    assert payload["tracker"]["overrides"] == {"min_hits": 0}
+    assert (path.parents[1] / payload["tracker"]["existence"]).is_file()
+    out = actor(_obs())
+    a = out["action", "track"]
+    assert ((a[..., 0] >= -1) & (a[..., 0] <= 1)).all()
