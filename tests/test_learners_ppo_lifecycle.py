@@ -45,7 +45,8 @@ def _batch(actor, b=4, t=3, m=6, seed=0) -> TensorDict:
     obs = TensorDict(track_features=torch.randn(b, t, m, F, generator=g),
                      track_score=torch.rand(b, t, m, generator=g), track_mask=mask,
                      track_track_id=torch.arange(m).expand(b, t, m).clone(),
-                     det_mask=torch.ones(b, t, 2, 3, dtype=torch.bool), batch_size=[b, t])
+                     det_mask=torch.ones(b, t, 2, 3, dtype=torch.bool),
+                     t=torch.arange(t).expand(b, t).clone(), batch_size=[b, t])
     torch.manual_seed(seed)
     with set_interaction_type(InteractionType.RANDOM):
         batch = actor(obs)
@@ -67,9 +68,9 @@ def test_advantages_only_on_credited_slots(tmp_path):
     g = torch.Generator().manual_seed(3)
     scored = batch["track_mask"] & (torch.rand(batch["track_mask"].shape, generator=g) > 0.4)
     _rewarded(batch, torch.randn(scored.shape, generator=g), scored)
-    track_advantage(batch, actor, value, gamma=0.9)
-    live = batch["track_mask"]
-    scored = scored & ~(batch["action", "track"][..., 1] > 0)  # a terminated score does not act
+    track_advantage(batch, actor, value, gamma=0.9, burn_in=1)
+    live = batch["track_mask"] & (batch["t"] >= 1).unsqueeze(-1)  # frame 0: burn-in
+    scored = scored & live & ~(batch["action", "track"][..., 1] > 0)  # terminated: not acting
     for key, credited in (("adv_now", scored), ("adv_term", live)):
         adv = batch[key]
         assert torch.equal(adv[~credited], torch.zeros_like(adv[~credited]))
