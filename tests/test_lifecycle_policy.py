@@ -170,3 +170,44 @@ def test_shipped_policies_load_with_their_tracker(name):
     out = actor(_obs())
     a = out["action", "track"]
     assert ((a[..., 0] >= -1) & (a[..., 0] <= 1)).all()
+
+
+def test_action_factory_runs_the_policy_through_track_sequences(tmp_path):
+    """The shipped synthetic policy through trackenv track's runner writes the files of
+    core.rollout_tracks with it, and changes the tracks of the plain tracker."""
+    from pathlib import Path
+
+    from trackenv import cli, core
+    from trackenv.data.v2v4real import load_detection_folders, read_seqmap, write_tracking
+    from trackenv.existence import load_existence
+    from trackenv.lifecycle_policy import lifecycle_action_factory
+    from trackenv.padded import pad_detections
+    from trackenv.sequence import track_sequences
+    from trackenv.tracker import TrackerConfig
+
+    repo = Path(__file__).resolve().parents[1]
+    root = tmp_path / "synth"
+    assert cli.main(["synth", "--out", str(root), "--seed", "4", "--sequences", "2",
+                     "--frames", "20", "--splits", "train"]) == 0
+    folders = [root / "detections" / "train" / c for c in ("ego", "1")]
+    seqmap = read_seqmap(root / "labels" / "train" / "seqmap.txt")
+    params, hidden = load_existence(repo / "checkpoints" / "synthetic_existence.json")
+    tracker = TrackerConfig.preset("dmstrack", min_hits=0, existence=params,
+                                   existence_hidden=hidden)
+    path = repo / "checkpoints" / "synthetic_lifecycle_ppo.pt"
+    run = track_sequences(folders, seqmap, tracker,
+                          make_action_fn=lifecycle_action_factory(path, tracker))
+    cfg = core.EnvConfig(tracker=tracker, window=None, track_actions=True)
+    dets = load_detection_folders(folders, seqmap)
+    data = core.env_data(pad_detections([(e, dets[e.name]) for e in seqmap]), cfg)
+    tables = core.rollout_tracks(data, config=cfg, policy=load_lifecycle_policy(path))
+    plain = core.rollout_tracks(data, config=cfg)
+    changed = False
+    for entry in seqmap:
+        for name, table in (("cli", run.tables[entry.name]), ("env", tables[entry.name]),
+                            ("rule", plain[entry.name])):
+            write_tracking(tmp_path / f"{name}.txt", table)
+        env = (tmp_path / "env.txt").read_bytes()
+        assert env == (tmp_path / "cli.txt").read_bytes()
+        changed |= env != (tmp_path / "rule.txt").read_bytes()
+    assert changed
