@@ -7,11 +7,10 @@
 #   python -m learners.ppo_lifecycle --config configs/ppo_lifecycle_synthetic.yaml [--report]
 # Train: 4 sequences of seed 0; held-out (iteration and hyperparameter choice): 4 sequences of
 # seed 1; reported (--report): 4 test sequences of seed 1000 (docs/notes/lcppo.md).
-# Chosen on the held-out seed (docs/notes/lcppo.md): the log score for the score residual (the
-# env's +-p drifted the held-out AMOTA down), 30-frame episodes whose first 15 frames are not
-# credited (10-frame fresh-tracker windows taught the policy to boost young tracks), 10
-# iterations (held-out AMOTA peaked by iteration 5 and fell after). Score residual only:
-#   --set net.score_only=true
+# Chosen on the held-out seed (docs/notes/lcppo.md): the log score for the score residual,
+# 30-frame episodes whose first 15 frames (a fresh tracker's young tracks) are not credited
+# (with 10-frame episodes the held-out AMOTA drifted down), 10 iterations (longer runs fell
+# after iteration 5-10). Score residual only: --set net.score_only=true
 data:
   source: synthetic
   synth_seed: 0
