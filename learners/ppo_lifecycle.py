@@ -23,10 +23,11 @@ return is 0; bootstrapped with ``V_term`` of the next observation at the window'
 
     G_t = r_t + gamma * G_{t+1}(same track),  A_term = norm(G - V_term(s))   over live slots
 
-``norm``: minus the mean, over the std, of the batch's credited slots. ``V = (V_now, V_term)``
-is a per-slot critic (:class:`TrackValueNet`, an MLP on the policy's standardised inputs) fitted
-to ``(r, G)`` by squared error. The update is PPO's clipped surrogate per part, with the
-per-slot ratios ``rho = exp(log pi(a | s) - log pi_old(a | s))`` of that part:
+``norm``: minus the mean, over the std, of the batch's credited slots; the first ``burn_in``
+frames of each episode (a fresh tracker's young tracks) are not credited. ``V = (V_now,
+V_term)`` is a per-slot critic (:class:`TrackValueNet`, an MLP on the policy's standardised
+inputs) fitted to ``(r', G)`` by squared error. The update is PPO's clipped surrogate per
+part, with the per-slot ratios ``rho = exp(log pi(a | s) - log pi_old(a | s))`` of that part:
 
     L = -sum_parts mean_credited min(rho A, clip(rho, 1 - eps, 1 + eps) A)
         - entropy_coef * mean_live H(pi) + critic_coef * mean_credited (V - target)^2
