@@ -143,7 +143,9 @@ def test_foreign_and_pickled_files_are_refused(root, tmp_path, capsys):
         _one_line(capsys, _track(root, tmp_path / "o", "--policy", path), path, why)
     _one_line(capsys, _track(root, tmp_path / "o", "--policy", tmp_path / "none.pt"), "none.pt")
     assert not (tmp_path / "o").exists()
-    assert set(CHECKPOINT_LOADERS) == {"trackenv.covariance_net/1"}
+    from trackenv import lifecycle_policy, policy
+
+    assert set(CHECKPOINT_LOADERS) == {policy.CHECKPOINT_FORMAT, lifecycle_policy.CHECKPOINT_FORMAT}
 
 
 @pytest.mark.parametrize("argv, needle", [

@@ -172,17 +172,16 @@ def test_shipped_policies_load_with_their_tracker(name):
     assert ((a[..., 0] >= -1) & (a[..., 0] <= 1)).all()
 
 
-def test_action_factory_runs_the_policy_through_track_sequences(tmp_path):
-    """The shipped synthetic policy through trackenv track's runner writes the files of
-    core.rollout_tracks with it, and changes the tracks of the plain tracker."""
+def test_trackenv_track_runs_a_lifecycle_policy_file(tmp_path):
+    """``trackenv track --config (min_hits 0 + existence) --policy`` the shipped synthetic
+    life-cycle policy writes the files of core.rollout_tracks with it, and they differ from
+    the plain tracker's."""
     from pathlib import Path
 
     from trackenv import cli, core
     from trackenv.data.v2v4real import load_detection_folders, read_seqmap, write_tracking
     from trackenv.existence import load_existence
-    from trackenv.lifecycle_policy import lifecycle_action_factory
     from trackenv.padded import pad_detections
-    from trackenv.sequence import track_sequences
     from trackenv.tracker import TrackerConfig
 
     repo = Path(__file__).resolve().parents[1]
@@ -191,12 +190,18 @@ def test_action_factory_runs_the_policy_through_track_sequences(tmp_path):
                      "--frames", "20", "--splits", "train"]) == 0
     folders = [root / "detections" / "train" / c for c in ("ego", "1")]
     seqmap = read_seqmap(root / "labels" / "train" / "seqmap.txt")
-    params, hidden = load_existence(repo / "checkpoints" / "synthetic_existence.json")
+    existence = repo / "checkpoints" / "synthetic_existence.json"
+    path = repo / "checkpoints" / "synthetic_lifecycle_ppo.pt"
+    run_config = tmp_path / "run.yaml"
+    run_config.write_text(f"preset: dmstrack\noverrides:\n  min_hits: 0\n"
+                          f"existence: {existence}\n")
+    out = tmp_path / "out"
+    assert cli.main(["track", "--config", str(run_config), "--policy", str(path),
+                     "--detections", *map(str, folders), "--seqmap",
+                     str(root / "labels" / "train" / "seqmap.txt"), "--out", str(out)]) == 0
+    params, hidden = load_existence(existence)
     tracker = TrackerConfig.preset("dmstrack", min_hits=0, existence=params,
                                    existence_hidden=hidden)
-    path = repo / "checkpoints" / "synthetic_lifecycle_ppo.pt"
-    run = track_sequences(folders, seqmap, tracker,
-                          make_action_fn=lifecycle_action_factory(path, tracker))
     cfg = core.EnvConfig(tracker=tracker, window=None, track_actions=True)
     dets = load_detection_folders(folders, seqmap)
     data = core.env_data(pad_detections([(e, dets[e.name]) for e in seqmap]), cfg)
@@ -204,10 +209,9 @@ def test_action_factory_runs_the_policy_through_track_sequences(tmp_path):
     plain = core.rollout_tracks(data, config=cfg)
     changed = False
     for entry in seqmap:
-        for name, table in (("cli", run.tables[entry.name]), ("env", tables[entry.name]),
-                            ("rule", plain[entry.name])):
-            write_tracking(tmp_path / f"{name}.txt", table)
+        write_tracking(tmp_path / "env.txt", tables[entry.name])
+        write_tracking(tmp_path / "rule.txt", plain[entry.name])
         env = (tmp_path / "env.txt").read_bytes()
-        assert env == (tmp_path / "cli.txt").read_bytes()
+        assert env == (out / f"{entry.name}.txt").read_bytes()
         changed |= env != (tmp_path / "rule.txt").read_bytes()
     assert changed

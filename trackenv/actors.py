@@ -41,10 +41,12 @@ from tensordict.nn import InteractionType, set_interaction_type
 
 from trackenv import core
 from trackenv.env_config import ACTION_DIM, EnvConfig
+from trackenv.lifecycle_policy import CHECKPOINT_FORMAT as LIFECYCLE_FORMAT
+from trackenv.lifecycle_policy import load_lifecycle_policy
 from trackenv.policy import CHECKPOINT_FORMAT as COVARIANCE_FORMAT
 from trackenv.policy import covariance_module, describe_load_error, load_policy
 
-__all__ = ["Actor", "CHECKPOINT_LOADERS", "load_actor", "residual_factory"]
+__all__ = ["Actor", "CHECKPOINT_LOADERS", "load_actor", "residual_factory", "action_factory"]
 
 _FACTORY = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_][\w.]*$")
 
@@ -59,13 +61,18 @@ class Actor:
     """the file or ``module:factory`` it came from (named in errors)"""
     action_scale: float | None = None
     """``s = action_scale * action`` stored with the policy (None: the env's default)"""
+    track_score_scale: float | None = None
+    """None: a covariance actor (``"action" (B, C, D, 10)``); else a life-cycle actor
+    (``("action", "residuals")``, ``("action", "track")``; ``EnvConfig.track_actions``) and the
+    score scale it was trained with"""
 
     def __call__(self, obs: TensorDictBase) -> TensorDictBase:
         with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
             out = self.policy(obs)
-        action = out.get("action", None) if isinstance(out, TensorDictBase) else None
+        key = "action" if self.track_score_scale is None else ("action", "residuals")
+        action = out.get(key, None) if isinstance(out, TensorDictBase) else None
         if action is None:
-            raise ValueError(f"{self.source}: the actor wrote no 'action' (got"
+            raise ValueError(f"{self.source}: the actor wrote no {key!r} (got"
                              f" {type(out).__name__})")
         expected = tuple(obs["det_mask"].shape) + (ACTION_DIM,)
         if tuple(action.shape) != expected:
@@ -83,9 +90,16 @@ def _covariance_actor(path: Path, payload: dict) -> Actor:
     return Actor(covariance_module(net), str(path), None if scale is None else float(scale))
 
 
+def _lifecycle_actor(path: Path, payload: dict) -> Actor:
+    """A life-cycle policy (:func:`trackenv.lifecycle_policy.save_lifecycle_policy`)."""
+    scale = payload.get("track_score_scale", EnvConfig().track_score_scale)
+    return Actor(load_lifecycle_policy(path), str(path), track_score_scale=float(scale))
+
+
 # checkpoint ``format`` -> loader(path, payload); other trackenv policy formats register here
 CHECKPOINT_LOADERS: dict[str, Callable[[Path, dict], Actor]] = {
     COVARIANCE_FORMAT: _covariance_actor,
+    LIFECYCLE_FORMAT: _lifecycle_actor,
 }
 
 
@@ -222,11 +236,25 @@ def residual_factory(actor: Actor, config: EnvConfig):
     """``make_residual_fn(data)`` of :func:`trackenv.sequence.track_sequences`: the residuals
     ``s = action_scale * actor(obs)["action"]`` of each frame, ``obs`` as the env observes
     ``data`` (:func:`trackenv.core.env_data`; ``config``'s tracker dtype and link, its
-    ``action_scale`` unless the actor stores one)."""
+    ``action_scale`` unless the actor stores one). A covariance actor only."""
     if actor.action_scale is not None:
         config = dataclasses.replace(config, action_scale=actor.action_scale)
 
     def make(data):
         return core.policy_residual_fn(core.env_data(data, config), actor, config)
+
+    return make
+
+
+def action_factory(actor: Actor, config: EnvConfig):
+    """``make_action_fn(data)`` of :func:`trackenv.sequence.track_sequences` for a life-cycle
+    actor: its residuals and track decisions of each frame (:func:`trackenv.core.policy_action_fn`,
+    the path of ``rollout_tracks``), behind ``config``'s tracker with ``track_actions`` and the
+    actor's ``track_score_scale``."""
+    config = dataclasses.replace(config, window=None, track_actions=True,
+                                 track_score_scale=actor.track_score_scale)
+
+    def make(data):
+        return core.policy_action_fn(core.env_data(data, config), actor, config)
 
     return make

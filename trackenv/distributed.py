@@ -66,12 +66,12 @@ def track_part(folders, entries, config, *, group: int, policy: str | None = Non
     """Track ``entries`` (consecutive sequences) in groups of ``group``, ids from
     ``config.first_id``: ``tables``, ``ids_used``, ``load_seconds``, ``seconds`` and the
     boxes-only / with-covariance MB sent (``comm_mb`` times frames)."""
-    make_residual_fn = None
+    runner = {}
     if policy is not None:  # an outside policy file (trackenv.actors)
         from trackenv.actors import load_actor
-        from trackenv.commands.track import policy_residuals
+        from trackenv.commands.track import policy_runner
 
-        make_residual_fn = policy_residuals(load_actor(policy), config)
+        runner = policy_runner(load_actor(policy), config)
     start = time.perf_counter()
     loaded = load_detection_folders([Path(f) for f in folders], list(entries))
     sequences = [(e, loaded[e.name]) for e in entries]
@@ -79,8 +79,8 @@ def track_part(folders, entries, config, *, group: int, policy: str | None = Non
     load_seconds, start = time.perf_counter() - start, time.perf_counter()
     tables, used = {}, 0
     for batch in padded:
-        residual_fn = None if make_residual_fn is None else make_residual_fn(batch)
-        results, n = run_batch(batch, config, residual_fn=residual_fn, id_offset=used)
+        fns = {key[len("make_"):]: make(batch) for key, make in runner.items()}
+        results, n = run_batch(batch, config, id_offset=used, **fns)
         used += n
         tables.update({e.name: t for e, t in zip(batch.entries, results, strict=True)})
     frames = sum(e.num_frames for e in entries)

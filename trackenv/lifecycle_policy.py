@@ -26,8 +26,8 @@ terminate / confirm has probability ``sigmoid(init_logit)``.
 action's ``track_log_prob (..., M)``: a sample under ``InteractionType.RANDOM`` (what TorchRL
 collectors set), the mode otherwise. :func:`save_lifecycle_policy` /
 :func:`load_lifecycle_policy`: the policy file (``format`` :data:`CHECKPOINT_FORMAT`), read with
-``torch.load(weights_only=True)``. :func:`lifecycle_action_factory`: a policy file as the
-``make_action_fn`` of :func:`trackenv.sequence.track_sequences` (``trackenv track``'s runner).
+``torch.load(weights_only=True)``; ``trackenv track --policy FILE`` runs it
+(:func:`trackenv.actors.load_actor`, :func:`trackenv.actors.action_factory`).
 """
 
 from __future__ import annotations
@@ -56,7 +56,6 @@ __all__ = [
     "LifecycleActor",
     "save_lifecycle_policy",
     "load_lifecycle_policy",
-    "lifecycle_action_factory",
 ]
 
 CHECKPOINT_FORMAT = "trackenv.lifecycle_policy/1"
@@ -261,22 +260,3 @@ def load_lifecycle_policy(path, *, map_location: str | torch.device = "cpu") -> 
     except (RuntimeError, KeyError, TypeError) as exc:
         raise ValueError(f"{what} of this architecture ({describe_load_error(exc)})") from None
     return LifecycleActor(net.eval())
-
-
-def lifecycle_action_factory(path, tracker_config):
-    """``make_action_fn(data)`` for :func:`trackenv.sequence.track_sequences`: the policy file's
-    deterministic actor on the padded data, behind ``tracker_config`` (the run's tracker, e.g.
-    ``configs/strict_v2v4real.yaml``'s) with the file's ``track_score_scale``; the same tracks
-    as :func:`trackenv.core.rollout_tracks` with the actor."""
-    from trackenv import core
-
-    actor = load_lifecycle_policy(path)
-    scale = torch.load(Path(path), map_location="cpu", weights_only=True).get(
-        "track_score_scale", core.EnvConfig().track_score_scale)
-    config = core.EnvConfig(tracker=tracker_config, window=None, track_actions=True,
-                            track_score_scale=float(scale))
-
-    def make_action_fn(data):
-        return core.policy_action_fn(core.env_data(data, config), actor, config)
-
-    return make_action_fn

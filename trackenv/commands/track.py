@@ -243,12 +243,26 @@ def load_policy_actor(args: argparse.Namespace, policy: str | None):
 
 
 def policy_residuals(actor, config: TrackerConfig):
-    """``make_residual_fn`` of :func:`trackenv.sequence.track_sequences` for ``actor``: the
-    env's observation of the padded detections (:func:`trackenv.actors.residual_factory`)."""
+    """``make_residual_fn`` of :func:`trackenv.sequence.track_sequences` for a covariance
+    ``actor``: the env's observation of the padded detections
+    (:func:`trackenv.actors.residual_factory`)."""
     from trackenv.actors import residual_factory
     from trackenv.core import EnvConfig
 
     return residual_factory(actor, EnvConfig(tracker=config))
+
+
+def policy_runner(actor, config: TrackerConfig) -> dict:
+    """The :func:`trackenv.sequence.track_sequences` option running ``actor``:
+    ``make_action_fn`` for a life-cycle actor (:func:`trackenv.actors.action_factory`), else
+    ``make_residual_fn`` (:func:`policy_residuals`); ``run_batch``'s ``action_fn`` /
+    ``residual_fn`` are what they make of the padded data."""
+    if actor.track_score_scale is None:
+        return {"make_residual_fn": policy_residuals(actor, config)}
+    from trackenv.actors import action_factory
+    from trackenv.core import EnvConfig
+
+    return {"make_action_fn": action_factory(actor, EnvConfig(tracker=config))}
 
 
 def track_to_folder(folders, out, config: TrackerConfig, seqmap, *, batch: bool = False,
@@ -390,13 +404,13 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     ego = ego_motions(args.poses, seqmap, args.axes)
     links = cli_links(args, len(args.detections), links)
     actor = load_policy_actor(args, policy)
-    make_residual_fn = None
+    runner = {}
     if actor is not None:
         if oracle is not None:
             raise ValueError("--covariance oracle and --policy are exclusive")
         if (preset or default_preset(len(args.detections))) != "dmstrack":
             raise ValueError("--policy needs the dmstrack preset")
-        make_residual_fn = policy_residuals(actor, config)
+        runner = policy_runner(actor, config)
     if oracle is not None and (preset or default_preset(len(args.detections))) != "dmstrack":
         raise ValueError("--covariance oracle needs the dmstrack preset")
     if oracle is not None and args.category is not None:
@@ -427,8 +441,7 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
                                   cfg.replace(first_id=next_id), seqmap,
                                   batch=args.batch or oracle is not None,
                                   num_envs=args.num_envs, residual_fn=oracle, ego=ego,
-                                  links=links, link_seed=args.seed,
-                                  make_residual_fn=make_residual_fn,
+                                  links=links, link_seed=args.seed, **runner,
                                   types=None if category is None else [DETECTION_TYPE[category]])
             write_results(out, seqmap, result)
             if args.save_covariance:
