@@ -1,17 +1,29 @@
-"""Element-wise selection between two batched TensorDicts (the shells' partial resets)."""
+"""Element-wise selection between two batched states or observations (the shells' partial
+resets): TensorDicts, or nested dicts of numpy arrays (the inference path)."""
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from tensordict import TensorDict
 
 
-def where_reset(mask: torch.Tensor, fresh: TensorDict, old: TensorDict) -> TensorDict:
+def _leaves(tree, prefix=()) -> set:
+    if isinstance(tree, TensorDict):
+        return {(k,) if isinstance(k, str) else k
+                for k in tree.keys(include_nested=True, leaves_only=True)}
+    out = set()
+    for k, v in tree.items():
+        out |= _leaves(v, prefix + (k,)) if isinstance(v, dict) else {prefix + (k,)}
+    return out
+
+
+def where_reset(mask, fresh, old):
     """Element-wise ``fresh if mask else old`` over batch ``[B]`` (``mask (B,)`` bool); tensors of
     different sizes along dim 1 (tracker slots) are padded first with ``fresh``'s empty rows.
-    Both must hold the same keys."""
-    keys_fresh = set(fresh.keys(include_nested=True, leaves_only=True))
-    keys_old = set(old.keys(include_nested=True, leaves_only=True))
+    Both must hold the same keys; TensorDicts (torch ``mask``) or dicts of numpy arrays (numpy
+    ``mask``)."""
+    keys_fresh, keys_old = _leaves(fresh), _leaves(old)
     if keys_fresh != keys_old:
         raise ValueError(f"where_reset needs the same keys; differing: "
                          f"{sorted(map(str, keys_fresh ^ keys_old))}")
@@ -19,26 +31,32 @@ def where_reset(mask: torch.Tensor, fresh: TensorDict, old: TensorDict) -> Tenso
     return _merge(mask, fresh, old)
 
 
-def _merge(mask: torch.Tensor, fresh: TensorDict, old: TensorDict) -> TensorDict:
+def _merge(mask, fresh, old):
     """:func:`where_reset` recursively; nested TensorDicts come back with batch ``[B]``."""
+    numpy = not isinstance(fresh, TensorDict)
     out = {}
     for key in fresh.keys():
         a, b = fresh.get(key), old.get(key)
-        if isinstance(a, TensorDict):
+        if isinstance(a, (TensorDict, dict)):
             out[key] = _merge(mask, a, b)
             continue
-        if a.dim() > 1 and a.shape[1] != b.shape[1]:
+        if a.ndim > 1 and a.shape[1] != b.shape[1]:
             a, b = _pad_slots(a, b)
-        out[key] = torch.where(mask.reshape((-1,) + (1,) * (a.dim() - 1)), a, b)
-    return TensorDict(out, batch_size=fresh.batch_size[:1])
+        where = np.where if numpy else torch.where
+        out[key] = where(mask.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)
+    return out if numpy else TensorDict(out, batch_size=fresh.batch_size[:1])
 
 
-def _pad_slots(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Pad the smaller of two slot-major tensors along dim 1 with copies of ``a``'s last slot
+def _pad_slots(a, b):
+    """Pad the smaller of two slot-major arrays along dim 1 with copies of ``a``'s last slot
     (an empty slot of a fresh tracker)."""
     k = max(a.shape[1], b.shape[1])
-    if a.shape[1] < k:
-        a = torch.cat([a, a[:, -1:].expand((a.shape[0], k - a.shape[1]) + a.shape[2:])], 1)
-    if b.shape[1] < k:
-        b = torch.cat([b, a[:, -1:].expand((b.shape[0], k - b.shape[1]) + b.shape[2:])], 1)
-    return a, b
+    cat = np.concatenate if isinstance(a, np.ndarray) else torch.cat
+
+    def pad(x):
+        fill = a[:, -1:]
+        shape = (x.shape[0], k - x.shape[1]) + tuple(x.shape[2:])
+        fill = np.broadcast_to(fill, shape) if isinstance(a, np.ndarray) else fill.expand(shape)
+        return cat([x, fill], 1)
+
+    return (pad(a) if a.shape[1] < k else a), (pad(b) if b.shape[1] < k else b)

@@ -63,8 +63,11 @@ thread pool does not survive ``fork``, and a child's first multi-threaded op wou
 
 from __future__ import annotations
 
+import dataclasses
+import weakref
 from collections.abc import Callable, Sequence
 
+import numpy as np
 import torch
 from tensordict import TensorDict
 
@@ -82,6 +85,7 @@ from trackenv.features import positional_feature
 from trackenv.padded import TrackData, with_link
 from trackenv.sequence import run_batch
 from trackenv.trackdata import default_data, from_scenario, load_data, load_v2v4real
+from trackenv.tracker.bank import NUMPY, TORCH, from_state, to_state
 
 __all__ = [
     "ACTION_DIM",
@@ -106,6 +110,8 @@ __all__ = [
     "policy_residual_fn",
     "num_output_slots",
     "single_threaded",
+    "to_tensordict",
+    "to_numpy",
 ]
 
 def env_data(data: TrackData, config: EnvConfig) -> TrackData:
@@ -171,190 +177,237 @@ def whole_sequences(data: TrackData, sequences: Sequence[int]) -> TensorDict:
 # ----------------------------------------------------------------------------- reset / step
 
 
-def _frame_index(data: TrackData, state: TensorDict) -> torch.Tensor:
+def _backend(state):
+    """The backend of a state (or episodes, or observation): numpy for dicts of numpy arrays
+    (the inference path), torch for TensorDicts (gradients)."""
+    return NUMPY if isinstance(state["seq"], np.ndarray) else TORCH
+
+
+_NUMPY_FIELDS: dict[int, dict[str, np.ndarray]] = {}
+
+
+def _numpy_fields(data: TrackData) -> dict[str, np.ndarray]:
+    """The data's per-frame fields as numpy views ``(N * T, ...)``, made once per data."""
+    key = id(data)
+    if key not in _NUMPY_FIELDS:
+        fields = {f.name: getattr(data, f.name) for f in dataclasses.fields(data)}
+        _NUMPY_FIELDS[key] = {k: v.flatten(0, 1).numpy() for k, v in fields.items()
+                              if isinstance(v, torch.Tensor) and v.dim() > 1}
+        weakref.finalize(data, _NUMPY_FIELDS.pop, key, None)
+    return _NUMPY_FIELDS[key]
+
+
+def _frame_index(data: TrackData, state):
     """``(B,)`` index ``seq * T + frame`` of each environment's current frame (the last one once
     done) into the data's ``(N * T, ...)`` views."""
-    t = torch.minimum(state["t"], state["length"] - 1)
+    xp = _backend(state)
+    t = xp.where(state["t"] < state["length"], state["t"], state["length"] - 1)
     return state["seq"] * data.det_mask.shape[1] + state["start"] + t
 
 
-def _at(field: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
-    """``field (N, T, ...)`` at the flat frame indices ``index (B,)`` -> ``(B, ...)`` (one
-    ``index_select`` of rows: cheaper than advanced indexing of two dimensions)."""
-    return field.flatten(0, 1).index_select(0, index)
+def _at(data: TrackData, name: str, index):
+    """``data.<name> (N, T, ...)`` at the flat frame indices ``index (B,)`` -> ``(B, ...)``: one
+    ``index_select`` of rows (torch; cheaper than advanced indexing of two dimensions), or
+    numpy indexing of the cached flat view (numpy ``index``)."""
+    if isinstance(index, np.ndarray):
+        return _numpy_fields(data)[name][index]
+    return getattr(data, name).flatten(0, 1).index_select(0, index)
 
 
-def _empty_tracks(batch: int, slots: int, dtype: torch.dtype) -> dict[str, torch.Tensor]:
-    none = torch.full((batch, slots), -1, dtype=torch.int64)
-    return {"tracks_box": torch.zeros(batch, slots, 7, dtype=dtype), "tracks_track_id": none,
-            "tracks_score": torch.zeros(batch, slots, dtype=dtype),
-            "tracks_valid": torch.zeros(batch, slots, dtype=torch.bool),
-            "tracks_row": none.clone()}
+def _dtypes(xp) -> tuple:
+    """``(int64, bool)`` of a backend."""
+    return (torch.int64, torch.bool) if xp.is_torch else (np.int64, np.bool_)
 
 
-def _output_tracks(out: TensorDict, slots: int) -> dict[str, torch.Tensor]:
+def _empty_tracks(xp, batch: int, slots: int, fdt) -> dict:
+    i64, flag = _dtypes(xp)
+    return {"tracks_box": xp.zeros((batch, slots, 7), fdt),
+            "tracks_track_id": xp.zeros((batch, slots), i64) - 1,
+            "tracks_score": xp.zeros((batch, slots), fdt),
+            "tracks_valid": xp.zeros((batch, slots), flag),
+            "tracks_row": xp.zeros((batch, slots), i64) - 1}
+
+
+def _take(a, index):
+    """``a (B, K, ...)`` at the slots ``index (B, M)`` -> ``(B, M, ...)`` (a gather: keeps
+    gradients)."""
+    if isinstance(a, np.ndarray):
+        return a[np.arange(a.shape[0])[:, None], index]
+    index = index.view(index.shape + (1,) * (a.dim() - 2)).expand(index.shape + a.shape[2:])
+    return a.gather(1, index)
+
+
+def _output_tracks(out, slots: int) -> dict:
     """The emitted tracks of a tracker step in output order (decreasing creation index), padded
     to ``slots`` (:data:`TRACK_KEYS`; ``tracks_row``: the data row of the track's last matched
-    detection). ``tracks_box`` keeps its gradient."""
+    detection), in the backend of ``out``. ``tracks_box`` keeps its gradient."""
     emit = out["emit"]
     batch, k = emit.shape
     n_emit = int(emit.sum(1).max())
     if n_emit > slots:
         raise RuntimeError(f"{n_emit} tracks emitted in one frame, more than the {slots} output "
                            f"slots (EnvConfig.max_tracks)")
-    key = torch.where(emit, out["order"], -1)
+    xp = TORCH if isinstance(emit, torch.Tensor) else NUMPY
+    key = np.where(np.asarray(emit), np.asarray(out["order"]), -1)
     if k < slots:
-        key = torch.cat([key, key.new_full((batch, slots - k), -1)], 1)
-    index = torch.sort(key, dim=1, descending=True, stable=True).indices[:, :slots]
-    valid = key.gather(1, index) >= 0
-    safe = index.clamp_max(k - 1)
-    box = out["box"].gather(1, safe.unsqueeze(-1).expand(batch, slots, out["box"].shape[-1]))
+        key = np.concatenate([key, np.full((batch, slots - k), -1)], 1)
+    index = np.argsort(-key, axis=1, kind="stable")[:, :slots]  # stable, descending key
+    valid = xp.asarray(np.take_along_axis(key, index, 1) >= 0)
+    safe = xp.asarray(np.minimum(index, k - 1))
     return {
-        "tracks_box": torch.where(valid.unsqueeze(-1), box, 0.0),
-        "tracks_track_id": torch.where(valid, out["track_id"].gather(1, safe), -1),
-        "tracks_score": torch.where(valid, out["score"].gather(1, safe), 0.0),
+        "tracks_box": xp.where(valid[..., None], _take(out["box"], safe), 0.0),
+        "tracks_track_id": xp.where(valid, _take(out["track_id"], safe), -1),
+        "tracks_score": xp.where(valid, _take(out["score"], safe), 0.0),
         "tracks_valid": valid,
-        "tracks_row": torch.where(valid, out["extra", "row"].gather(1, safe), -1),
+        "tracks_row": xp.where(valid, _take(out["extra"]["row"], safe), -1),
     }
 
 
-def _features(data: TrackData, frame: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def _features(data: TrackData, frame):
     """``pos, pos_valid (B, C, D, 18)`` of the frames: precomputed ones where the data has them
     (:func:`env_data`), else computed."""
     if data.pos is not None:
-        return _at(data.pos, frame), _at(data.pos_valid, frame)
-    pos, valid = positional_feature(_at(data.boxes, frame), _at(data.pose, frame).unsqueeze(-2),
-                                    _at(data.pose_valid, frame).unsqueeze(-1))
-    return pos.to(data.boxes.dtype), valid
+        return _at(data, "pos", frame), _at(data, "pos_valid", frame)
+    boxes, pose, valid = (torch.as_tensor(_at(data, k, frame))
+                          for k in ("boxes", "pose", "pose_valid"))
+    pos, valid = positional_feature(boxes, pose.unsqueeze(-2), valid.unsqueeze(-1))
+    pos = pos.to(data.boxes.dtype)
+    return (pos.numpy(), valid.numpy()) if isinstance(frame, np.ndarray) else (pos, valid)
 
 
-def observe(data: TrackData, state: TensorDict, *, config: EnvConfig) -> TensorDict:
+def observe(data: TrackData, state, *, config: EnvConfig):
     """The observation of each environment's current frame (without the step-made keys:
-    :data:`TRACK_KEYS`, the detection rewards)."""
+    :data:`TRACK_KEYS`, the detection rewards), in the state's backend."""
+    xp = _backend(state)
     frame = _frame_index(data, state)
-    mask = _at(data.det_mask, frame) & (state["t"] < state["length"])[:, None, None]
+    mask = _at(data, "det_mask", frame) & (state["t"] < state["length"])[:, None, None]
     pos, pos_valid = _features(data, frame)
     batch, c, d = mask.shape
-    obs = {
-        "boxes": _at(data.boxes, frame),
-        "score": _at(data.score, frame),
-        "det_mask": mask,
-        "cav": torch.arange(c).view(1, c, 1).expand(batch, c, d),
-        "pos": pos,
-        "pos_valid": pos_valid,
-        "t": state["t"],
-    }
+    cav = torch.arange(c).view(1, c, 1).expand(batch, c, d) if xp.is_torch else \
+        np.broadcast_to(np.arange(c)[None, :, None], (batch, c, d)).copy()
+    obs = {"boxes": _at(data, "boxes", frame), "score": _at(data, "score", frame),
+           "det_mask": mask, "cav": cav, "pos": pos, "pos_valid": pos_valid, "t": state["t"]}
     if config.use_bev and data.bev is not None:
-        obs["bev"] = _at(data.bev, frame)
+        obs["bev"] = _at(data, "bev", frame)
     if data.age is not None:
-        obs["age"] = _at(data.age, frame)
+        obs["age"] = _at(data, "age", frame)
     if data.receiver_pose is not None:
-        obs["receiver_pose"] = data.receiver_pose.flatten(0, 1).index_select(0, frame)
-    return TensorDict(obs, batch_size=[batch])
+        obs["receiver_pose"] = _at(data, "receiver_pose", frame)
+    return TensorDict(obs, batch_size=[batch]) if xp.is_torch else obs
 
 
 @single_threaded
-def reset(data: TrackData, episodes: TensorDict, *, config: EnvConfig
-          ) -> tuple[TensorDict, TensorDict]:
-    """Start the episodes ``episodes`` (``seq``, ``start``, ``length``, batch ``[B]``).
+def reset(data: TrackData, episodes, *, config: EnvConfig):
+    """Start the episodes ``episodes`` (``seq``, ``start``, ``length`` ``(B,)``).
 
     Returns ``(state, obs)``: ``state`` holds the episodes, ``t = 0`` and a fresh tracker under
     ``"tracker"``; ``obs`` is the first frame's observation (no tracks, zero detection rewards).
+    ``episodes`` a TensorDict (batch ``[B]``): TensorDicts (the torch path, gradients); a dict of
+    numpy arrays: dicts of numpy arrays, the tracker a bank (:mod:`trackenv.tracker.bank`; the
+    inference path, no torch); :func:`step` keeps the backend.
     """
-    batch = episodes.batch_size[0]
-    trk = tracker.init_state(batch, config.tracker_config())
-    slots = trk["alive"].shape[1]
+    xp = _backend(episodes)
+    batch = len(episodes["seq"])
+    bank = tracker.init_bank(batch, config.tracker_config())
     # the carried data row of each track's last matched detection, present from the start so
     # that fresh and running states have the same keys (where_reset)
-    trk["extra"] = TensorDict(row=torch.full((batch, slots), -1, dtype=torch.int64),
-                              batch_size=[batch, slots])
-    state = TensorDict(
-        seq=episodes["seq"], start=episodes["start"], length=episodes["length"],
-        t=torch.zeros(batch, dtype=torch.int64), tracker=trk, batch_size=[batch],
-    )
+    bank["extra"] = {"row": np.full(bank["alive"].shape, -1, dtype=np.int64)}
+    state = {"seq": episodes["seq"], "start": episodes["start"],
+             "length": episodes["length"], "t": xp.zeros((batch,), _dtypes(xp)[0]),
+             "tracker": to_state(bank) if xp.is_torch else bank}
+    if xp.is_torch:
+        state = TensorDict(state, batch_size=[batch])
     obs = observe(data, state, config=config)
-    obs.update(_empty_tracks(batch, num_output_slots(data, config), data.boxes.dtype))
+    fdt = obs["score"].dtype
+    obs.update(_empty_tracks(xp, batch, num_output_slots(data, config), fdt))
     if config.detection_reward is not None:
-        obs["detection_reward"] = torch.zeros(obs["score"].shape, dtype=data.boxes.dtype)
-        obs["detection_scored"] = torch.zeros(obs["score"].shape, dtype=torch.bool)
+        obs["detection_reward"] = xp.zeros(obs["score"].shape, fdt)
+        obs["detection_scored"] = xp.zeros(obs["score"].shape, _dtypes(xp)[1])
     return state, obs
 
 
 @single_threaded
-def partial_reset(data: TrackData, state: TensorDict | None, obs: TensorDict | None,
-                  mask: torch.Tensor | None, episodes: TensorDict, *, config: EnvConfig
-                  ) -> tuple[TensorDict, TensorDict]:
+def partial_reset(data: TrackData, state, obs, mask, episodes, *, config: EnvConfig):
     """Restart the environments where ``mask (B,)`` bool with ``episodes`` (batch ``[B]``; the
     rows of the others are not used); the others keep their ``state`` and observation ``obs``
     (the last :func:`reset` / :func:`step` output). ``state`` None or ``mask`` None restarts
-    all. The one partial reset of both shells."""
+    all. The one partial reset of both shells (either backend, :func:`reset`)."""
     fresh, fresh_obs = reset(data, episodes, config=config)
     if state is None or mask is None or bool(mask.all()):
         return fresh, fresh_obs
     return where_reset(mask, fresh, state), where_reset(mask, fresh_obs, obs)
 
 
-def _detection_reward(out: TensorDict, term, paired):
+def _detection_reward(out, term, paired):
     """``(reward (B, C, D), scored (B, C, D))``: each detection gets the term ``(B, K)`` of the
     track it updated (an error counts negatively), where that track is ``paired`` with ground
     truth; births and padding are not scored."""
     k = out["det_track"]
-    safe = k.clamp_min(0).flatten(1)
-    scored = (k >= 0) & ~out["det_born"] & paired.gather(1, safe).view_as(k)
-    return torch.where(scored, term.gather(1, safe).view_as(k), 0.0), scored
+    safe = k.clip(0, None).reshape(k.shape[0], -1)
+    scored = (k >= 0) & ~out["det_born"] & _take(paired, safe).reshape(k.shape)
+    xp = NUMPY if isinstance(k, np.ndarray) else TORCH
+    return xp.where(scored, _take(term, safe).reshape(k.shape), 0.0), scored
 
 
-def _residuals(action: torch.Tensor, mask: torch.Tensor, config: EnvConfig) -> torch.Tensor:
+def _residuals(action, mask, config: EnvConfig):
     """``s = action_scale * clamp(action, -1, 1)`` ``(B, C, D, 10)``, 0 at padded detections."""
-    s = config.action_scale * action.clamp(-1.0, 1.0)
-    return torch.where(mask.unsqueeze(-1), s, 0.0)
+    s = config.action_scale * action.clip(-1.0, 1.0)
+    xp = NUMPY if isinstance(action, np.ndarray) else TORCH
+    return xp.where(mask[..., None], s, 0.0)
 
 
-def _check_action(action: torch.Tensor, mask: torch.Tensor) -> None:
+def _check_action(action, mask) -> None:
     expected = tuple(mask.shape) + (ACTION_DIM,)
     if tuple(action.shape) != expected:
         raise ValueError(f"action must have shape (B, C, D, {ACTION_DIM}) = {expected}, got "
                          f"{tuple(action.shape)}")
 
 
-def _ego(data: TrackData, frame: torch.Tensor, config: EnvConfig):
+def _ego(data: TrackData, frame, config: EnvConfig):
     """``(B, 5)`` receiver motion into each environment's frame (``config.ego_motion`` and
     receiver poses), else None. A fresh tracker has no track to move at an episode's start."""
     if not config.ego_motion or data.receiver_motion is None:
         return None
-    return _at(data.receiver_motion, frame).numpy()
+    return np.asarray(_at(data, "receiver_motion", frame))
 
 
-def transition(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: EnvConfig
-               ) -> tuple[TensorDict, TensorDict]:
+def transition(data: TrackData, state, action, *, config: EnvConfig):
     """Track each environment's current frame with ``action (B, C, D, 10)``; returns ``(state,
     out)``: the advanced state (``t + 1`` where not done) and the tracker's step output with
-    ``emit`` cleared where done (environments already done track nothing)."""
+    ``emit`` cleared where done (environments already done track nothing). A TensorDict state
+    steps through :func:`trackenv.tracker.step`, a numpy one (numpy ``action``) through
+    :func:`trackenv.tracker.step_bank`."""
+    xp = _backend(state)
     frame = _frame_index(data, state)
     active = state["t"] < state["length"]
-    mask = _at(data.det_mask, frame) & active[:, None, None]
+    mask = _at(data, "det_mask", frame) & active[:, None, None]
     _check_action(action, mask)
-    s = _residuals(action, mask, config)
-    trk, out = tracker.step(state["tracker"], _at(data.boxes, frame), _at(data.score, frame),
-                            mask, config.tracker_config(), residuals=s,
-                            extra={"row": _at(data.row, frame)},
-                            age=None if data.age is None else _at(data.age, frame),
-                            ego=_ego(data, frame, config))
-    out["emit"] = out["emit"] & active.unsqueeze(-1)
-    new_state = TensorDict(seq=state["seq"], start=state["start"], length=state["length"],
-                           t=state["t"] + active.to(torch.int64), tracker=trk,
-                           batch_size=state.batch_size)
+    inputs = [_at(data, "boxes", frame), _at(data, "score", frame),
+              _residuals(action, mask, config)]
+    cfg = config.tracker_config()
+    if not xp.is_torch:  # step_bank takes the filter's dtype
+        inputs = [v.astype(xp.float_dtype(cfg), copy=False) for v in inputs]
+    boxes, score, s = inputs
+    trk, out = (tracker.step if xp.is_torch else tracker.step_bank)(
+        state["tracker"], boxes, score, mask, cfg, residuals=s,
+        extra={"row": _at(data, "row", frame)},
+        age=None if data.age is None else _at(data, "age", frame), ego=_ego(data, frame, config))
+    out["emit"] = out["emit"] & active[:, None]
+    new_state = {"seq": state["seq"], "start": state["start"], "length": state["length"],
+                 "t": state["t"] + active, "tracker": trk}  # t += 1 where not done
+    if xp.is_torch:
+        new_state = TensorDict(new_state, batch_size=state.batch_size)
     return new_state, out
 
 
-def _reward(data: TrackData, state: TensorDict, out: TensorDict, *, config: EnvConfig
-            ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+def _reward(data: TrackData, state, out, *, config: EnvConfig):
     """``reward (B, 1)`` of the frame ``out`` tracked (``state``: the state before it), and the
     per-detection rewards (``EnvConfig.detection_reward``; empty without)."""
+    xp = _backend(state)
     frame = _frame_index(data, state)
     active = state["t"] < state["length"]
-    gt_mask = _at(data.gt_mask, frame) & active[:, None]
-    gt_boxes = _at(data.gt_boxes, frame)
+    gt_mask = _at(data, "gt_mask", frame) & active[:, None]
+    gt_boxes = _at(data, "gt_boxes", frame)
     per_detection = {}
     if config.detection_reward is None:
         total, pairs = tracker.tracking_loss(out, gt_boxes, gt_mask, gate=config.gate)
@@ -365,25 +418,39 @@ def _reward(data: TrackData, state: TensorDict, out: TensorDict, *, config: EnvC
         reward, scored = _detection_reward(out, term, paired)
         per_detection = {"detection_reward": reward, "detection_scored": scored}
     # r = -sum / max(pairs, 1), 0 once done
-    reward = torch.where(active, -total / pairs.clamp_min(1).to(total.dtype), 0.0)
-    return reward.unsqueeze(-1), per_detection
+    reward = xp.where(active, -total / xp.asarray(pairs.clip(1, None), total.dtype), 0.0)
+    return reward[:, None], per_detection
 
 
 @single_threaded
-def step(data: TrackData, state: TensorDict, action: torch.Tensor, *, config: EnvConfig
-         ) -> tuple[TensorDict, TensorDict, torch.Tensor, torch.Tensor]:
+def step(data: TrackData, state, action, *, config: EnvConfig):
     """Track the current frame with ``action (B, C, D, 10)``; returns ``(state, obs, reward,
     done)``: the advanced state, the next frame's observation (with this frame's output tracks
     and detection rewards), ``reward (B, 1)`` and ``done (B, 1)`` bool (the episode's last
     frame was tracked). Environments already done track nothing and get reward 0. Out of place
-    throughout: transition, reward, observation, done."""
+    throughout: transition, reward, observation, done. A TensorDict state (torch ``action``)
+    gives TensorDicts and tensors (differentiable); a numpy state (:func:`reset`; numpy
+    ``action``) gives dicts of numpy arrays, the same numbers (the inference path)."""
     new_state, out = transition(data, state, action, config=config)
     reward, per_detection = _reward(data, state, out, config=config)
     obs = observe(data, new_state, config=config)
     obs.update(_output_tracks(out, num_output_slots(data, config)))
     obs.update(per_detection)
-    done = (new_state["t"] >= new_state["length"]).unsqueeze(-1)
+    done = (new_state["t"] >= new_state["length"])[:, None]
     return new_state, obs, reward, done
+
+
+def to_tensordict(tree: dict) -> TensorDict:
+    """A numpy state or observation (:func:`reset`) as a TensorDict of batch ``[B]`` sharing its
+    memory (the tracker's bank as :func:`trackenv.tracker.bank.to_state` gives it)."""
+    source = {k: to_state(v) if k == "tracker" else torch.from_numpy(v) for k, v in tree.items()}
+    return TensorDict(source, batch_size=[len(tree["t"])])
+
+
+def to_numpy(td: TensorDict) -> dict:
+    """A TensorDict state or observation as numpy (detached views; :func:`to_tensordict`)."""
+    return {k: from_state(v, NUMPY) if k == "tracker" else v.detach().numpy()
+            for k, v in td.items()}
 
 
 Policy = Callable[[TensorDict], TensorDict]

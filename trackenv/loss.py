@@ -3,6 +3,10 @@
 One pairing of ground truth with the live tracks of a state or a step output (greedy by BEV
 centre distance, :func:`trackenv.association.greedy_assign`, within ``gate`` metres) gives
 DMSTrack's regression loss (:func:`tracking_loss`) and each track's term (:func:`track_terms`).
+
+Both run on torch (a TensorDict or dict of tensors: differentiable) or on numpy (a dict of
+arrays, :func:`trackenv.tracker.step_bank`'s output: the env's inference path), with the same
+formulas and the same bits (the norm of the numpy path runs torch's kernel on a view).
 """
 
 from __future__ import annotations
@@ -10,6 +14,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
+import numpy as np
 import torch
 
 from trackenv import association, geometry, kalman
@@ -33,18 +38,37 @@ def live_boxes(state_or_out: TensorDict):
 
 def _pairs(state_or_out: TensorDict, gt_boxes, gt_mask, gate: float):
     """The pairs of :func:`tracking_loss`: ``(ground truth (P, 7), track box (P, 7), env (P,),
-    track slot (P,))``."""
+    track slot (P,))``, in the backend of the tracks (torch or numpy)."""
     if not (math.isfinite(gate) and gate > 0):
         raise ValueError(f"gate must be a positive distance ({gate})")
     box, live = live_boxes(state_or_out)
-    gt_boxes = gt_boxes.to(box.dtype)
-    with torch.no_grad():
-        dist = geometry.pairwise(geometry.center_distance_bev, gt_boxes.detach(),
-                                 box.detach()).numpy()
-    live_np, gt_np = live.numpy(), gt_mask.detach().numpy().astype(bool)
-    env, gi, ti = map(torch.from_numpy, association.greedy_assign(
-        dist, gt_np[:, :, None] & live_np[:, None, :] & (dist < gate)))
+    if isinstance(box, np.ndarray):
+        gt_boxes = np.asarray(gt_boxes).astype(box.dtype, copy=False)
+        dist = geometry.pairwise(geometry.center_distance_bev, gt_boxes, box)
+        live_np, gt_np = live, np.asarray(gt_mask, dtype=bool)
+    else:
+        gt_boxes = gt_boxes.to(box.dtype)
+        with torch.no_grad():
+            dist = geometry.pairwise(geometry.center_distance_bev, gt_boxes.detach(),
+                                     box.detach()).numpy()
+        live_np, gt_np = live.numpy(), gt_mask.detach().numpy().astype(bool)
+    env, gi, ti = association.greedy_assign(
+        dist, gt_np[:, :, None] & live_np[:, None, :] & (dist < gate))
+    if not isinstance(box, np.ndarray):
+        env, gi, ti = map(torch.from_numpy, (env, gi, ti))
     return gt_boxes[env, gi], box[env, ti], env, ti
+
+
+def _cat(parts):
+    return np.concatenate(parts, -1) if isinstance(parts[0], np.ndarray) else torch.cat(parts, -1)
+
+
+def _norm(diff):
+    """``|| diff ||_2`` over the last axis; a numpy array through torch's kernel on a view (no
+    copy), so that both paths give the same bits (numpy's float32 sum rounds otherwise)."""
+    if isinstance(diff, np.ndarray):
+        return torch.linalg.vector_norm(torch.from_numpy(diff), dim=-1).numpy()
+    return torch.linalg.vector_norm(diff, dim=-1)
 
 
 def _errors(gt, trk):
@@ -52,13 +76,18 @@ def _errors(gt, trk):
     against the track's wrapped yaw."""
     obs = geometry.wrap_angle(trk[..., _YAW])
     pre, _ = geometry.orientation_correction(gt[..., _YAW], obs)
-    diff = (torch.cat([gt[..., :_YAW], pre[..., None], gt[..., _YAW + 1:]], -1)
-            - torch.cat([trk[..., :_YAW], obs[..., None], trk[..., _YAW + 1:]], -1))
-    return torch.linalg.vector_norm(diff, dim=-1)
+    diff = (_cat([gt[..., :_YAW], pre[..., None], gt[..., _YAW + 1:]])
+            - _cat([trk[..., :_YAW], obs[..., None], trk[..., _YAW + 1:]]))
+    return _norm(diff)
 
 
 def _sums(env, per_pair, batch: int):
-    """``(sum (B,), pairs (B,) int64)`` of per-pair values over each environment."""
+    """``(sum (B,), pairs (B,) int64)`` of per-pair values over each environment (added in
+    pair order on both backends)."""
+    if isinstance(per_pair, np.ndarray):
+        total = np.zeros(batch, dtype=per_pair.dtype)
+        np.add.at(total, env, per_pair)
+        return total, np.bincount(env, minlength=batch).astype(np.int64)
     total = per_pair.new_zeros(batch).index_add(0, env, per_pair)
     count = torch.zeros(batch, dtype=torch.int64).index_add(0, env, torch.ones_like(env))
     return total, count
@@ -92,13 +121,18 @@ def track_terms(state_or_out: TensorDict, gt_boxes, gt_mask, *, gate: float = 4.
     gt, trk, env, ti = _pairs(state_or_out, gt_boxes, gt_mask, gate)
     error = _errors(gt, trk)
     total, count = _sums(env, error, state_or_out["alive"].shape[0])
+    shape = state_or_out["alive"].shape
+    if isinstance(error, np.ndarray):
+        term = geometry.iou_3d(gt, trk).astype(trk.dtype) if measure == "iou" else error
+        per_track, paired = np.zeros(shape, dtype=term.dtype), np.zeros(shape, dtype=bool)
+        per_track[env, ti], paired[env, ti] = term, True
+        return total, count, per_track, paired
     if measure == "iou":
         with torch.no_grad():
             term = torch.from_numpy(geometry.iou_3d(gt.detach().numpy(), trk.detach().numpy()))
         term = term.to(trk.dtype)
     else:
         term = error
-    shape = state_or_out["alive"].shape
     per_track = term.new_zeros(shape).index_put((env, ti), term)
     paired = torch.zeros(shape, dtype=torch.bool).index_put(
         (env, ti), torch.ones_like(env, dtype=torch.bool))

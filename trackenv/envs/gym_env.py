@@ -25,7 +25,6 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
-from tensordict import TensorDict
 
 from trackenv import core, geometry, render
 from trackenv.features import POS_DIM
@@ -88,26 +87,26 @@ def action_space(data: core.TrackData) -> spaces.Box:
     return spaces.Box(-1.0, 1.0, (data.num_cavs, data.max_detections, core.ACTION_DIM), _FLOAT)
 
 
-def _numpy(x: torch.Tensor) -> np.ndarray:
-    """A tensor as numpy, floats as float32 (no copy where it already is)."""
-    x = x.detach()
-    return (x.to(torch.float32) if x.is_floating_point() else x).numpy()
+def _numpy(x: np.ndarray) -> np.ndarray:
+    """Floats as float32 (no copy where they already are)."""
+    return x.astype(np.float32, copy=False) if x.dtype.kind == "f" else x
 
 
-def _numpy_obs(obs: TensorDict, space: spaces.Dict) -> dict[str, np.ndarray]:
-    """Batched observation TensorDict -> ``{key: array (B, ...)}`` in the space's dtypes."""
-    return {k: _numpy(obs.get(k)) for k in space.spaces}
+def _numpy_obs(obs: dict, space: spaces.Dict) -> dict[str, np.ndarray]:
+    """Batched numpy observation (:func:`trackenv.core.reset`) -> ``{key: array (B, ...)}`` in
+    the space's dtypes."""
+    return {k: _numpy(obs[k]) for k in space.spaces}
 
 
-def _numpy_info(obs: TensorDict, state: TensorDict) -> dict[str, np.ndarray]:
+def _numpy_info(obs: dict, state: dict) -> dict[str, np.ndarray]:
     """The info arrays ``(B, ...)``: the output tracks (:data:`trackenv.core.TRACK_KEYS`), the
     detection rewards where configured, ``sequence`` and ``frame`` of the observation."""
-    info = {k: _numpy(obs.get(k)) for k in core.TRACK_KEYS}
+    info = {k: _numpy(obs[k]) for k in core.TRACK_KEYS}
     for k in ("detection_reward", "detection_scored"):
-        if k in obs.keys():
-            info[k] = _numpy(obs.get(k))
-    info["sequence"] = state["seq"].numpy().copy()
-    info["frame"] = (state["start"] + torch.minimum(state["t"], state["length"] - 1)).numpy()
+        if k in obs:
+            info[k] = _numpy(obs[k])
+    info["sequence"] = state["seq"].copy()
+    info["frame"] = state["start"] + np.minimum(state["t"], state["length"] - 1)
     return info
 
 
@@ -117,12 +116,14 @@ def _generator(np_random: np.random.Generator) -> torch.Generator:
 
 
 def _episode(data: core.TrackData, config: core.EnvConfig, options: dict | None, index: int,
-             np_random: np.random.Generator) -> TensorDict:
-    """One environment's next episode (batch ``[1]``): ``options["sequence"]`` (an int, or one
-    per environment; ``"start"`` likewise, default 0), else one drawn from ``np_random``."""
+             np_random: np.random.Generator) -> dict[str, np.ndarray]:
+    """One environment's next episode (``seq``, ``start``, ``length`` ``(1,)`` numpy):
+    ``options["sequence"]`` (an int, or one per environment; ``"start"`` likewise, default 0),
+    else one drawn from ``np_random``."""
     if not options or "sequence" not in options:
-        return core.sample_episodes(data, 1, window=config.window,
-                                    generator=_generator(np_random))
+        drawn = core.sample_episodes(data, 1, window=config.window,
+                                     generator=_generator(np_random))
+        return {k: v.numpy() for k, v in drawn.items()}
     pick = lambda v: int(np.asarray(v).reshape(-1)[index] if np.ndim(v) else v)  # noqa: E731
     seq, start = pick(options["sequence"]), pick(options.get("start", 0))
     if not 0 <= seq < data.num_sequences:
@@ -132,17 +133,16 @@ def _episode(data: core.TrackData, config: core.EnvConfig, options: dict | None,
     if start < 0 or length < 1 or start + length > total:
         raise ValueError(f"options['start'] = {start} leaves no episode of {length} frames in "
                          f"sequence {seq} ({total} frames)")
-    return TensorDict(seq=torch.tensor([seq]), start=torch.tensor([start]),
-                      length=torch.tensor([length]), batch_size=[1])
+    return {k: np.array([v], dtype=np.int64) for k, v in (("seq", seq), ("start", start),
+                                                          ("length", length))}
 
 
-def _bev_frame(data: core.TrackData, state: TensorDict, obs: TensorDict, b: int
-               ) -> render.BevFrame:
+def _bev_frame(data: core.TrackData, state: dict, obs: dict, b: int) -> render.BevFrame:
     """What environment ``b``'s current frame shows: its detections, ground truth and the
     tracks output for the frame just tracked."""
     seq, t = int(state["seq"][b]), int(state["start"][b] + min(int(state["t"][b]),
                                                                  int(state["length"][b]) - 1))
-    as_file = lambda x: geometry.internal_to_file(x.detach().to(torch.float64).numpy())  # noqa: E731
+    as_file = lambda x: geometry.internal_to_file(np.asarray(x, dtype=np.float64))  # noqa: E731
     dets = [as_file(data.boxes[seq, t, c][data.det_mask[seq, t, c]])
             for c in range(data.num_cavs)]
     valid = obs["tracks_valid"][b]
@@ -150,7 +150,7 @@ def _bev_frame(data: core.TrackData, state: TensorDict, obs: TensorDict, b: int
     return render.BevFrame(
         gt=as_file(data.gt_boxes[seq, t][data.gt_mask[seq, t]]), detections=dets,
         tracks=as_file(obs["tracks_box"][b][valid]),
-        track_ids=obs["tracks_track_id"][b][valid].numpy(), cav_names=data.cav_names,
+        track_ids=obs["tracks_track_id"][b][valid], cav_names=data.cav_names,
         title=f"sequence {entry.name} frame {entry.first + t}")
 
 
@@ -297,10 +297,11 @@ class CoopTrackEnv(gym.Env):
             data = core.load_data(data_root=data_root, split=split, cavs=cavs, detector=detector,
                                   data_seed=data_seed)
         self.data = core.env_data(data, self.config)
+        self._float = np.float32 if self.config.tracker_config().dtype == "float32" else np.float64
         self.observation_space = observation_space(self.data, self.config)
         self.action_space = action_space(self.data)
-        self._state: TensorDict | None = None
-        self._obs: TensorDict | None = None
+        self._state: dict | None = None  # numpy (trackenv.core.reset): no torch in a step
+        self._obs: dict | None = None
         self._truncated = False
 
     def _out(self):
@@ -327,10 +328,9 @@ class CoopTrackEnv(gym.Env):
         if self._truncated:
             warnings.warn("CoopTrackEnv.step after the episode was truncated: call reset(); the "
                           "env tracks nothing more (reward 0)", stacklevel=2)
-        act = torch.from_numpy(action.astype(np.float32, copy=False)).to(self.config.torch_dtype)
-        with torch.no_grad():
-            self._state, self._obs, reward, done = core.step(self.data, self._state, act[None],
-                                                             config=self.config)
+        act = action.astype(self._float, copy=False)[None]
+        self._state, self._obs, reward, done = core.step(self.data, self._state, act,
+                                                         config=self.config)
         self._truncated = bool(done[0, 0])
         obs, info = self._out()
         return obs, float(reward[0, 0]), False, self._truncated, info
@@ -393,30 +393,30 @@ class CoopTrackVectorEnv(VectorEnv):
             data = core.load_data(data_root=data_root, split=split, cavs=cavs, detector=detector,
                                   data_seed=data_seed)
         self.data = core.env_data(data, self.config)
+        self._float = np.float32 if self.config.tracker_config().dtype == "float32" else np.float64
         self.single_observation_space = observation_space(self.data, self.config)
         self.single_action_space = action_space(self.data)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._rngs: list[np.random.Generator | None] = [None] * num_envs
-        self._state: TensorDict | None = None
-        self._obs: TensorDict | None = None
+        self._state: dict | None = None  # numpy (trackenv.core.reset): no torch in a step
+        self._obs: dict | None = None
         self._done = np.zeros(num_envs, dtype=bool)  # truncated at the last step
 
-    def _episodes(self, mask: np.ndarray, options: dict | None) -> TensorDict:
-        """The next episodes ``[num_envs]`` of the envs in ``mask`` (the others' rows: theirs)."""
+    def _episodes(self, mask: np.ndarray, options: dict | None) -> dict[str, np.ndarray]:
+        """The next episodes ``(num_envs,)`` of the envs in ``mask`` (the others' rows: theirs)."""
         rows = []
         for i in range(self.num_envs):
             if mask[i]:
                 rows.append(_episode(self.data, self.config, options, i, self._rngs[i]))
             else:
-                rows.append(self._state.select("seq", "start", "length")[i:i + 1])
-        return torch.cat(rows)
+                rows.append({k: self._state[k][i:i + 1] for k in ("seq", "start", "length")})
+        return {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
 
     def _restart(self, mask: np.ndarray, options: dict | None = None) -> None:
         episodes = self._episodes(mask, options)
         self._state, self._obs = core.partial_reset(
-            self.data, self._state, self._obs, torch.from_numpy(mask), episodes,
-            config=self.config)
+            self.data, self._state, self._obs, mask, episodes, config=self.config)
         self._done[mask] = False
 
     def _infos(self, mask: np.ndarray | None = None) -> dict[str, Any]:
@@ -453,20 +453,19 @@ class CoopTrackVectorEnv(VectorEnv):
             warnings.warn(f"CoopTrackVectorEnv.step after truncation of envs "
                           f"{np.flatnonzero(self._done).tolist()} (autoreset DISABLED): reset them"
                           f" with options={{'reset_mask': ...}}; they track nothing", stacklevel=2)
-        act = torch.from_numpy(actions.astype(np.float32, copy=False)).to(self.config.torch_dtype)
-        with torch.no_grad():
-            self._state, self._obs, reward, done = core.step(self.data, self._state, act,
-                                                             config=self.config)
-            truncated = done[:, 0].numpy().copy()
-            rewards = reward[:, 0].numpy().astype(np.float64)
-            if restart is not None and restart.any():  # NEXT_STEP: this step only restarts
-                self._restart(restart)
-                truncated &= ~restart
-                rewards[restart] = 0.0
-            final = None
-            if self.autoreset_mode == AutoresetMode.SAME_STEP and truncated.any():
-                final = self._final(truncated)
-                self._restart(truncated)
+        act = actions.astype(self._float, copy=False)
+        self._state, self._obs, reward, done = core.step(self.data, self._state, act,
+                                                         config=self.config)
+        truncated = done[:, 0].copy()
+        rewards = reward[:, 0].astype(np.float64)
+        if restart is not None and restart.any():  # NEXT_STEP: this step only restarts
+            self._restart(restart)
+            truncated &= ~restart
+            rewards[restart] = 0.0
+        final = None
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and truncated.any():
+            final = self._final(truncated)
+            self._restart(truncated)
         self._done = truncated.copy() if self.autoreset_mode != AutoresetMode.SAME_STEP else \
             np.zeros(self.num_envs, dtype=bool)
         infos = self._infos()

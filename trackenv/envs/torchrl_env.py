@@ -83,8 +83,10 @@ class TrackEnv(EnvBase):
         self.data = core.env_data(data, self.config)
         self._num = batch_size[0] if len(batch_size) else 1  # environments inside
         self._generator = torch.Generator()
-        self._state: TensorDict | None = None
-        self._obs: TensorDict | None = None  # the last observation, batch [num]
+        # the state and last observation (batch [num]): numpy dicts (trackenv.core.reset), or
+        # TensorDicts while gradients flow (core.step's torch path)
+        self._state: dict | TensorDict | None = None
+        self._obs: dict | TensorDict | None = None
         self._make_specs()
         self.set_seed(seed)
 
@@ -150,10 +152,20 @@ class TrackEnv(EnvBase):
         mask = None
         if tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict["_reset"].reshape(self._num)
-        self._state, self._obs = core.partial_reset(self.data, self._state, self._obs, mask,
-                                                    episodes, config=self.config)
+        partial = mask is not None and not bool(mask.all())
+        if isinstance(self._state, TensorDictBase) and partial:  # kept envs keep their gradients
+            self._state, self._obs = core.partial_reset(self.data, self._state, self._obs, mask,
+                                                        episodes, config=self.config)
+            obs = self._obs.clone(False)
+        else:
+            state, obs = self._state, self._obs
+            if isinstance(state, TensorDictBase):
+                state, obs = core.to_numpy(state), core.to_numpy(obs)
+            self._state, self._obs = core.partial_reset(
+                self.data, state, obs, mask.numpy() if partial else None,
+                core.to_numpy(episodes), config=self.config)
+            obs = core.to_tensordict(self._obs)
         flag = torch.zeros(self._num, 1, dtype=torch.bool)
-        obs = self._obs.clone(False)
         obs.update({"done": flag, "terminated": flag.clone(), "truncated": flag.clone()})
         return self._outside(obs)
 
@@ -166,9 +178,22 @@ class TrackEnv(EnvBase):
                              f"(action_spec), got {tuple(action.shape)}")
         if not len(self.batch_size):
             action = action.unsqueeze(0)
-        self._state, self._obs, reward, done = core.step(self.data, self._state, action,
-                                                         config=self.config)
-        obs = self._obs.clone(False)
+        # gradients through the torch path: an action that requires grad, or a state that
+        # carries them from the steps before; else the numpy path (same numbers, no TensorDict)
+        torch_state = isinstance(self._state, TensorDictBase)
+        if torch.is_grad_enabled() and (action.requires_grad or torch_state):
+            if not torch_state:
+                self._state = core.to_tensordict(self._state)
+            self._state, self._obs, reward, done = core.step(self.data, self._state, action,
+                                                             config=self.config)
+            obs = self._obs.clone(False)
+        else:
+            if torch_state:
+                self._state = core.to_numpy(self._state)
+            self._state, self._obs, reward, done = core.step(
+                self.data, self._state, action.detach().numpy(), config=self.config)
+            obs = core.to_tensordict(self._obs)
+            reward, done = torch.from_numpy(reward), torch.from_numpy(done)
         obs.update({"reward": reward, "done": done, "terminated": torch.zeros_like(done),
                     "truncated": done})
         return self._outside(obs)
