@@ -67,6 +67,7 @@ import dataclasses
 import weakref
 from collections.abc import Callable, Sequence
 
+import numba
 import numpy as np
 import torch
 from tensordict import TensorDict
@@ -237,29 +238,41 @@ def _take(a, index):
     return a.gather(1, index)
 
 
+@numba.njit(cache=True, nogil=True)
+def _output_order(emit, order, slots: int):
+    """``(index, valid) (B, slots)``: each environment's emitted slots (``emit (B, K)``) by
+    decreasing ``order``, then unused entries (index 0, not valid)."""
+    batch, k = emit.shape
+    index = np.zeros((batch, slots), np.int64)
+    valid = np.zeros((batch, slots), np.bool_)
+    for b in range(batch):
+        key = np.where(emit[b], order[b], -1)
+        by_key = np.argsort(-key, kind="mergesort")
+        for m in range(min(slots, k)):
+            if key[by_key[m]] < 0:
+                break
+            index[b, m], valid[b, m] = by_key[m], True
+    return index, valid
+
+
 def _output_tracks(out, slots: int) -> dict:
     """The emitted tracks of a tracker step in output order (decreasing creation index), padded
     to ``slots`` (:data:`TRACK_KEYS`; ``tracks_row``: the data row of the track's last matched
     detection), in the backend of ``out``. ``tracks_box`` keeps its gradient."""
     emit = out["emit"]
-    batch, k = emit.shape
     n_emit = int(emit.sum(1).max())
     if n_emit > slots:
         raise RuntimeError(f"{n_emit} tracks emitted in one frame, more than the {slots} output "
                            f"slots (EnvConfig.max_tracks)")
     xp = TORCH if isinstance(emit, torch.Tensor) else NUMPY
-    key = np.where(np.asarray(emit), np.asarray(out["order"]), -1)
-    if k < slots:
-        key = np.concatenate([key, np.full((batch, slots - k), -1)], 1)
-    index = np.argsort(-key, axis=1, kind="stable")[:, :slots]  # stable, descending key
-    valid = xp.asarray(np.take_along_axis(key, index, 1) >= 0)
-    safe = xp.asarray(np.minimum(index, k - 1))
+    index, valid = map(xp.asarray, _output_order(np.asarray(emit), np.asarray(out["order"]),
+                                                 slots))
     return {
-        "tracks_box": xp.where(valid[..., None], _take(out["box"], safe), 0.0),
-        "tracks_track_id": xp.where(valid, _take(out["track_id"], safe), -1),
-        "tracks_score": xp.where(valid, _take(out["score"], safe), 0.0),
+        "tracks_box": xp.where(valid[..., None], _take(out["box"], index), 0.0),
+        "tracks_track_id": xp.where(valid, _take(out["track_id"], index), -1),
+        "tracks_score": xp.where(valid, _take(out["score"], index), 0.0),
         "tracks_valid": valid,
-        "tracks_row": xp.where(valid, _take(out["extra"]["row"], safe), -1),
+        "tracks_row": xp.where(valid, _take(out["extra"]["row"], index), -1),
     }
 
 

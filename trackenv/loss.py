@@ -14,10 +14,12 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
+import numba
 import numpy as np
 import torch
 
 from trackenv import association, geometry, kalman
+from trackenv.geometry import orientation_correction_scalar, wrap_angle_scalar
 
 if TYPE_CHECKING:
     from tensordict import TensorDict
@@ -26,6 +28,9 @@ __all__ = ["tracking_loss", "track_terms", "TRACK_TERMS", "live_boxes"]
 
 TRACK_TERMS = ("error", "iou")
 _YAW = 3
+# (pi, 2 pi, pi / 2, 3 pi / 2) in each float dtype: the compiled path's angle constants
+_ANGLES = {dt: np.array([geometry.PI, geometry.TWO_PI, geometry.HALF_PI, geometry.THREE_HALF_PI],
+                        dtype=dt) for dt in (np.float32, np.float64)}
 
 
 def live_boxes(state_or_out: TensorDict):
@@ -59,10 +64,6 @@ def _pairs(state_or_out: TensorDict, gt_boxes, gt_mask, gate: float):
     return gt_boxes[env, gi], box[env, ti], env, ti
 
 
-def _cat(parts):
-    return np.concatenate(parts, -1) if isinstance(parts[0], np.ndarray) else torch.cat(parts, -1)
-
-
 def _norm(diff):
     """``|| diff ||_2`` over the last axis; a numpy array through torch's kernel on a view (no
     copy), so that both paths give the same bits (numpy's float32 sum rounds otherwise)."""
@@ -73,12 +74,28 @@ def _norm(diff):
 
 def _errors(gt, trk):
     """``|| gt - track ||_2 (P,)`` of paired boxes, the ground truth's yaw orientation-corrected
-    against the track's wrapped yaw."""
+    against the track's wrapped yaw (numpy: the compiled copy, :func:`_diff_kernel`)."""
+    if isinstance(trk, np.ndarray):
+        return _norm(_diff_kernel(gt, trk, _ANGLES[trk.dtype.type]))
     obs = geometry.wrap_angle(trk[..., _YAW])
     pre, _ = geometry.orientation_correction(gt[..., _YAW], obs)
-    diff = (_cat([gt[..., :_YAW], pre[..., None], gt[..., _YAW + 1:]])
-            - _cat([trk[..., :_YAW], obs[..., None], trk[..., _YAW + 1:]]))
+    diff = (torch.cat([gt[..., :_YAW], pre[..., None], gt[..., _YAW + 1:]], -1)
+            - torch.cat([trk[..., :_YAW], obs[..., None], trk[..., _YAW + 1:]], -1))
     return _norm(diff)
+
+
+@numba.njit(cache=True, nogil=True)
+def _diff_kernel(gt, trk, angles):
+    """The differences ``(P, 7)`` of :func:`_errors`, pair by pair: its formulas compiled
+    (:func:`trackenv.geometry.orientation_correction_scalar`; ``angles`` in the boxes' dtype)."""
+    diff = np.empty_like(trk)
+    for p in range(trk.shape[0]):
+        obs = wrap_angle_scalar(trk[p, _YAW], angles[0], angles[1])
+        pre, _ = orientation_correction_scalar(gt[p, _YAW], obs, angles)
+        for j in range(trk.shape[1]):
+            diff[p, j] = gt[p, j] - trk[p, j]
+        diff[p, _YAW] = pre - obs
+    return diff
 
 
 def _sums(env, per_pair, batch: int):
