@@ -326,3 +326,75 @@ def test_step_rejects_a_wrong_action_shape():
     for bad in (torch.zeros(core.ACTION_DIM), _zeros(obs)[:1], _zeros(obs)[:, :, :1]):
         with pytest.raises(ValueError, match="action must have shape"):
             core.step(data, state, bad, config=cfg)
+
+
+def _assert_same(numpy_tree: dict, torch_tree, path: str = "") -> None:
+    """Every array of a numpy state / observation equals (bitwise) the torch one's tensor."""
+    reference = core.to_numpy(torch_tree) if not isinstance(torch_tree, dict) else torch_tree
+    assert set(numpy_tree) == set(reference), path
+    for key, value in numpy_tree.items():
+        if isinstance(value, dict):
+            _assert_same(value, reference[key], f"{path}/{key}")
+            continue
+        other = reference[key]
+        other = other.detach().numpy() if isinstance(other, torch.Tensor) else other
+        assert value.dtype == other.dtype, f"{path}/{key}"
+        np.testing.assert_array_equal(value, other, err_msg=f"{path}/{key}")
+
+
+@pytest.mark.parametrize("dtype, detection_reward, link", [
+    ("float32", None, False), ("float64", "error", False), ("float32", "iou", True)])
+def test_numpy_path_equals_the_torch_path(dtype, detection_reward, link):
+    """The inference path (numpy state, :func:`core.reset` on numpy episodes) gives the torch
+    path's observations, rewards, done flags and tracker state bit for bit, through a partial
+    reset and past an episode's end; the torch path runs with gradients (torch tracker)."""
+    cfg = core.EnvConfig(window=4, dtype=dtype, detection_reward=detection_reward,
+                         latency_ms=150.0 if link else 0.0, jitter_ms=60.0 if link else 0.0)
+    data = core.env_data(_data(), cfg)
+    draw = functools.partial(core.sample_episodes, data, 3, window=4)
+    episodes = draw(generator=torch.Generator().manual_seed(0))
+    state_t, obs_t = core.reset(data, episodes, config=cfg)
+    state_n, obs_n = core.reset(data, core.to_numpy(episodes), config=cfg)
+    gen = torch.Generator().manual_seed(1)
+    rewarded = False
+    for k in range(6):  # the step after the end of the episodes tracks nothing
+        _assert_same(obs_n, obs_t)
+        if k == 2:  # environment 1 restarts
+            fresh = draw(generator=torch.Generator().manual_seed(2))
+            mask = torch.tensor([False, True, False])
+            state_t, obs_t = core.partial_reset(data, state_t, obs_t, mask, fresh, config=cfg)
+            state_n, obs_n = core.partial_reset(data, state_n, obs_n, mask.numpy(),
+                                                core.to_numpy(fresh), config=cfg)
+            _assert_same(obs_n, obs_t)
+        action = 2 * torch.rand(obs_t["score"].shape + (core.ACTION_DIM,), generator=gen,
+                                dtype=cfg.torch_dtype) - 1
+        state_t, obs_t, reward_t, done_t = core.step(data, state_t, action.requires_grad_(),
+                                                     config=cfg)
+        assert obs_t["tracks_box"].requires_grad  # the torch tracker ran
+        state_n, obs_n, reward_n, done_n = core.step(data, state_n, action.detach().numpy(),
+                                                     config=cfg)
+        assert isinstance(reward_n, np.ndarray) and isinstance(state_n["tracker"], dict)
+        np.testing.assert_array_equal(reward_n, reward_t.detach().numpy())
+        np.testing.assert_array_equal(done_n, done_t.numpy())
+        _assert_same(state_n, state_t)
+        rewarded |= bool((reward_n < 0).any() and obs_n["tracks_valid"].any())
+    assert rewarded and done_n.all()
+
+
+def test_tracking_loss_on_numpy_outputs_equals_torch():
+    """:func:`trackenv.tracker.track_terms` on a numpy step output gives the torch output's
+    values (float64: bit for bit, every measure)."""
+    cfg = tracker.TrackerConfig.preset("dmstrack", dtype="float64")
+    data = _data(torch.float64)
+    bank = tracker.init_bank(2, cfg)
+    for t in range(5):
+        bank, out = tracker.step_bank(bank, data.boxes[:2, t].numpy(), data.score[:2, t].numpy(),
+                                      data.det_mask[:2, t].numpy(), cfg)
+    gt, gt_mask = data.gt_boxes[:2, 4], data.gt_mask[:2, 4]
+    out_t = {k: torch.from_numpy(v) for k, v in out.items() if k in ("box", "alive")}
+    for measure in tracker.TRACK_TERMS:
+        got = tracker.track_terms(out, gt.numpy(), gt_mask.numpy(), measure=measure)
+        want = tracker.track_terms(out_t, gt, gt_mask, measure=measure)
+        assert got[1].sum() > 0  # pairs exist
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_array_equal(g, w.numpy())
