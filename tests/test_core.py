@@ -342,13 +342,13 @@ def _assert_same(numpy_tree: dict, torch_tree, path: str = "") -> None:
         np.testing.assert_array_equal(value, other, err_msg=f"{path}/{key}")
 
 
-@pytest.mark.parametrize("dtype, detection_reward, link", [
-    ("float32", None, False), ("float64", "error", False), ("float32", "iou", True)])
-def test_numpy_path_equals_the_torch_path(dtype, detection_reward, link):
+@pytest.mark.parametrize("dtype, detection_reward, link, gate", [
+    ("float32", None, False, 4.0), ("float64", "error", False, 2.7), ("float32", "iou", True, 3.3)])
+def test_numpy_path_equals_the_torch_path(dtype, detection_reward, link, gate):
     """The inference path (numpy state, :func:`core.reset` on numpy episodes) gives the torch
     path's observations, rewards, done flags and tracker state bit for bit, through a partial
     reset and past an episode's end; the torch path runs with gradients (torch tracker)."""
-    cfg = core.EnvConfig(window=4, dtype=dtype, detection_reward=detection_reward,
+    cfg = core.EnvConfig(window=4, dtype=dtype, detection_reward=detection_reward, gate=gate,
                          latency_ms=150.0 if link else 0.0, jitter_ms=60.0 if link else 0.0)
     data = core.env_data(_data(), cfg)
     draw = functools.partial(core.sample_episodes, data, 3, window=4)

@@ -49,19 +49,39 @@ def _pairs(state_or_out: TensorDict, gt_boxes, gt_mask, gate: float):
     box, live = live_boxes(state_or_out)
     if isinstance(box, np.ndarray):
         gt_boxes = np.asarray(gt_boxes).astype(box.dtype, copy=False)
-        dist = geometry.pairwise(geometry.center_distance_bev, gt_boxes, box)
-        live_np, gt_np = live, np.asarray(gt_mask, dtype=bool)
-    else:
-        gt_boxes = gt_boxes.to(box.dtype)
-        with torch.no_grad():
-            dist = geometry.pairwise(geometry.center_distance_bev, gt_boxes.detach(),
-                                     box.detach()).numpy()
-        live_np, gt_np = live.numpy(), gt_mask.detach().numpy().astype(bool)
-    env, gi, ti = association.greedy_assign(
-        dist, gt_np[:, :, None] & live_np[:, None, :] & (dist < gate))
-    if not isinstance(box, np.ndarray):
-        env, gi, ti = map(torch.from_numpy, (env, gi, ti))
+        dist, valid = _gated_distances(gt_boxes, np.asarray(gt_mask, dtype=bool), box, live,
+                                       box.dtype.type(gate))
+        env, gi, ti = association.greedy_assign(dist, valid)
+        return gt_boxes[env, gi], box[env, ti], env, ti
+    gt_boxes = gt_boxes.to(box.dtype)
+    with torch.no_grad():
+        dist = geometry.pairwise(geometry.center_distance_bev, gt_boxes.detach(),
+                                 box.detach()).numpy()
+    live_np, gt_np = live.numpy(), gt_mask.detach().numpy().astype(bool)
+    env, gi, ti = map(torch.from_numpy, association.greedy_assign(
+        dist, gt_np[:, :, None] & live_np[:, None, :] & (dist < gate)))
     return gt_boxes[env, gi], box[env, ti], env, ti
+
+
+@numba.njit(cache=True, nogil=True)
+def _gated_distances(gt, gt_mask, box, live, gate):
+    """``(dist, valid) (B, G, K)``: the BEV centre distance of each ground truth to each live
+    track (:func:`trackenv.geometry.center_distance_bev` compiled, in the boxes' dtype), and
+    where it is a candidate pair (both real, closer than ``gate``, in that dtype); computed only
+    there (0 elsewhere)."""
+    batch, n_gt, n_trk = gt.shape[0], gt.shape[1], box.shape[1]
+    dist = np.zeros((batch, n_gt, n_trk), np.float64)
+    valid = np.zeros((batch, n_gt, n_trk), np.bool_)
+    for b in range(batch):
+        for g in range(n_gt):
+            if not gt_mask[b, g]:
+                continue
+            for k in range(n_trk):
+                if live[b, k]:
+                    dx, dz = gt[b, g, 0] - box[b, k, 0], gt[b, g, 2] - box[b, k, 2]
+                    d = np.sqrt(dx * dx + dz * dz)
+                    dist[b, g, k], valid[b, g, k] = d, d < gate
+    return dist, valid
 
 
 def _norm(diff):
