@@ -7,16 +7,17 @@ V2V4Real files (``--data-root``, split ``--split``; default the test split, as i
 - ``tracker``: ``trackenv track``'s tracker (:func:`trackenv.sequence.track_sequences`, one
   sequence at a time, the CLI's default) in frames/s, against ``gym``: the gymnasium env
   (``gym.make("trackenv/V2V4Real-v0")``, ``reset`` after each truncation) in steps/s;
-- ``tracker API``: the tracker's public calls an env step makes (``tracker.step`` on TensorDicts
-  and ``tracker.tracking_loss``), one env, the better of default threads and 1 thread: the
-  ceiling of the gym env under today's tracker;
+- ``tracker API``: the tracker's public calls on TensorDicts (``tracker.step`` and
+  ``tracker.tracking_loss``), one env, the better of default threads and 1 thread: what the
+  env's torch path (gradients) costs at least; the gym env runs the numpy path (no torch);
 - ``tracker B=n``: :func:`trackenv.tracker.step` on ``n`` episodes side by side (frames/s, the
   better of default threads and 1 thread), against ``torchrl B=n``: ``TrackEnv(batch_size=[n])``
   through ``step_and_maybe_reset``;
 - ``--threads-check``: each env again, default threads and 1 thread interleaved.
 
-Each figure is the best of ``--repeats`` (the machine is shared). ``--profile`` then profiles the
-gym env and prints where an env step's time goes.
+Each figure is the best of ``--repeats``, the figures of one ratio measured round by round
+(interleaved: the machine is shared). ``--profile`` then profiles the gym env and prints where
+an env step's time goes.
 
     PYTHONPATH=$PWD .venv/bin/python bench/env_speed.py --data-root ../shared/data/v2v4real
 """
@@ -84,9 +85,9 @@ def _batched_tracker_rate(data: core.TrackData, batch: int, steps: int) -> float
 
 
 def _tracker_api_rate(data: core.TrackData, steps: int) -> float:
-    """One sequence's frames through the tracker's public calls an env step makes,
-    ``tracker.step`` (TensorDict state) and ``tracker.tracking_loss`` (the reward), B = 1:
-    the floor of a gym env step under today's tracker API."""
+    """One sequence's frames through the tracker's public TensorDict calls, ``tracker.step``
+    and ``tracker.tracking_loss`` (the reward), B = 1: the floor of an env step on the torch
+    path."""
     cfg = tracker.TrackerConfig.preset("dmstrack")
     gen = torch.Generator().manual_seed(0)
     state = tracker.init_state(1, cfg)
@@ -131,6 +132,16 @@ def _best(fn, repeats: int, threads: int | None = None) -> float:
     return max(rates)
 
 
+def _interleaved(cases: dict, repeats: int) -> dict[str, float]:
+    """The best rate of each case ``name: (fn, threads)`` (threads None: the default), the
+    cases run round by round, so that a change of the machine's load hits them alike."""
+    rates: dict[str, list[float]] = {name: [] for name in cases}
+    for _ in range(repeats):
+        for name, (fn, threads) in cases.items():
+            rates[name].append(_best(fn, 1, threads))
+    return {name: max(values) for name, values in rates.items()}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data-root", type=Path, required=True, help="V2V4Real folder")
@@ -151,20 +162,25 @@ def main(argv=None) -> int:
           f"{' '.join(f'{v:.2f}' for v in os.getloadavg())}", flush=True)
     gym_env = gym.make("trackenv/V2V4Real-v0", data_root=args.data_root, split=args.split)
     data = gym_env.unwrapped.data
-    tracker_fps = _best(lambda: _tracker_rate(args.data_root, args.split), args.repeats)
-    gym_sps = _best(lambda: _gym_rate(gym_env, args.steps), args.repeats)
     api = lambda: _tracker_api_rate(data, args.steps)  # noqa: E731
-    api_fps = max(_best(api, args.repeats), _best(api, args.repeats, threads=1))
+    best = _interleaved({
+        "tracker": (lambda: _tracker_rate(args.data_root, args.split), None),
+        "gym": (lambda: _gym_rate(gym_env, args.steps), None),
+        "api": (api, None), "api 1": (api, 1)}, args.repeats)
+    tracker_fps, gym_sps = best["tracker"], best["gym"]
+    api_fps = max(best["api"], best["api 1"])
     print(f"tracker     : {tracker_fps:8.1f} frames/s ({args.split} split, one sequence at a "
           f"time)\ngym         : {gym_sps:8.1f} steps/s  ratio {gym_sps / tracker_fps:.2f}\n"
-          f"tracker API : {api_fps:8.1f} frames/s (tracker.step + tracking_loss, B=1; ratio "
-          f"{api_fps / tracker_fps:.2f}: the most a gym env can reach today)", flush=True)
+          f"tracker API : {api_fps:8.1f} frames/s (tracker.step + tracking_loss on TensorDicts, "
+          f"B=1; ratio {api_fps / tracker_fps:.2f}: the torch path's calls)", flush=True)
     envs = {b: TrackEnv(batch_size=[b], data=data, seed=0) for b in args.batch}
     for b, env in envs.items():
         run = lambda b=b: _batched_tracker_rate(data, b, args.batched_steps)  # noqa: E731
+        best = _interleaved({"tracker": (run, None), "tracker 1": (run, 1),
+                             "torchrl": (lambda env=env: _torchrl_rate(env, args.batched_steps),
+                                         None)}, args.repeats)
         # the tracker at its best: default threads or 1 thread
-        trk = max(_best(run, args.repeats), _best(run, args.repeats, threads=1))
-        rl = _best(lambda env=env: _torchrl_rate(env, args.batched_steps), args.repeats)
+        trk, rl = max(best["tracker"], best["tracker 1"]), best["torchrl"]
         print(f"tracker B={b:<3d}: {trk:8.1f} frames/s\ntorchrl B={b:<3d}: {rl:8.1f} steps/s  "
               f"ratio {rl / trk:.2f}", flush=True)
     if args.threads_check:

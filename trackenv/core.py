@@ -233,26 +233,39 @@ def _take(a, index):
     """``a (B, K, ...)`` at the slots ``index (B, M)`` -> ``(B, M, ...)`` (a gather: keeps
     gradients)."""
     if isinstance(a, np.ndarray):
-        return a[np.arange(a.shape[0])[:, None], index]
-    index = index.view(index.shape + (1,) * (a.dim() - 2)).expand(index.shape + a.shape[2:])
+        return np.take_along_axis(a, index, 1)
     return a.gather(1, index)
 
 
 @numba.njit(cache=True, nogil=True)
-def _output_order(emit, order, slots: int):
-    """``(index, valid) (B, slots)``: each environment's emitted slots (``emit (B, K)``) by
-    decreasing ``order``, then unused entries (index 0, not valid)."""
+def _output_order(emit, order):
+    """``(env, m, slot)`` ``(E,)``: the emitted slots (``emit (B, K)``) of each environment by
+    decreasing ``order``, ``m`` their rank."""
     batch, k = emit.shape
-    index = np.zeros((batch, slots), np.int64)
-    valid = np.zeros((batch, slots), np.bool_)
+    env, rank, slot = np.empty(batch * k, np.int64), np.empty(batch * k, np.int64), \
+        np.empty(batch * k, np.int64)
+    n = 0
     for b in range(batch):
         key = np.where(emit[b], order[b], -1)
         by_key = np.argsort(-key, kind="mergesort")
-        for m in range(min(slots, k)):
+        for m in range(k):
             if key[by_key[m]] < 0:
                 break
-            index[b, m], valid[b, m] = by_key[m], True
-    return index, valid
+            env[n], rank[n], slot[n] = b, m, by_key[m]
+            n += 1
+    return env[:n], rank[:n], slot[:n]
+
+
+def _placed(a, where, fill, slots: int):
+    """``a (B, K, ...)`` at the emitted slots, in output order, ``fill`` elsewhere -> ``(B,
+    slots, ...)`` (``where = (env, m, slot)``, :func:`_output_order`; keeps gradients)."""
+    env, m, slot = where
+    shape = (a.shape[0], slots) + tuple(a.shape[2:])
+    if isinstance(a, np.ndarray):
+        placed = np.full(shape, fill, dtype=a.dtype)
+        placed[env, m] = a[env, slot]
+        return placed
+    return a.new_full(shape, fill).index_put((env, m), a[env, slot])
 
 
 def _output_tracks(out, slots: int) -> dict:
@@ -265,14 +278,13 @@ def _output_tracks(out, slots: int) -> dict:
         raise RuntimeError(f"{n_emit} tracks emitted in one frame, more than the {slots} output "
                            f"slots (EnvConfig.max_tracks)")
     xp = TORCH if isinstance(emit, torch.Tensor) else NUMPY
-    index, valid = map(xp.asarray, _output_order(np.asarray(emit), np.asarray(out["order"]),
-                                                 slots))
+    where = tuple(map(xp.asarray, _output_order(np.asarray(emit), np.asarray(out["order"]))))
     return {
-        "tracks_box": xp.where(valid[..., None], _take(out["box"], index), 0.0),
-        "tracks_track_id": xp.where(valid, _take(out["track_id"], index), -1),
-        "tracks_score": xp.where(valid, _take(out["score"], index), 0.0),
-        "tracks_valid": valid,
-        "tracks_row": xp.where(valid, _take(out["extra"]["row"], index), -1),
+        "tracks_box": _placed(out["box"], where, 0.0, slots),
+        "tracks_track_id": _placed(out["track_id"], where, -1, slots),
+        "tracks_score": _placed(out["score"], where, 0.0, slots),
+        "tracks_valid": _placed(xp.asarray(np.asarray(emit)), where, False, slots),
+        "tracks_row": _placed(out["extra"]["row"], where, -1, slots),
     }
 
 
