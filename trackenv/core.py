@@ -1,10 +1,16 @@
-"""The functional environment: batched ``reset`` / ``step`` on TensorDicts around the tracker.
+"""The functional environment: batched ``reset`` / ``step`` around the tracker.
 
 One environment step is one frame of one (sub-)sequence. ``B`` environments run side by side,
 each on its own episode (a sequence of :class:`TrackData`, from a start frame, for a number of
-frames), all through one call of :func:`trackenv.tracker.step`.
+frames), all through one tracker call. Two backends, one set of functions (the backend is the
+state's): TensorDicts of tensors (:func:`trackenv.tracker.step`; differentiable, the
+supervised learner's and a TorchRL env's path with gradients), or dicts of numpy arrays (the
+inference path of the gymnasium env and of the TorchRL env without gradients: the tracker's
+bank through :func:`trackenv.tracker.step_bank`, no TensorDict, no torch but one norm), with
+the same numbers bit for bit (tests/test_core.py). :func:`to_tensordict` / :func:`to_numpy`
+convert a state or an observation between them (sharing memory).
 
-Observation of a frame (TensorDict, batch ``[B]``; ``C`` CAVs, ``D`` padded detections per CAV,
+Observation of a frame (batch ``[B]``; ``C`` CAVs, ``D`` padded detections per CAV,
 ``M`` output slots; the data's float dtype unless noted):
 
 | key | shape | meaning |

@@ -49,9 +49,10 @@ def _pairs(state_or_out: TensorDict, gt_boxes, gt_mask, gate: float):
     box, live = live_boxes(state_or_out)
     if isinstance(box, np.ndarray):
         gt_boxes = np.asarray(gt_boxes).astype(box.dtype, copy=False)
-        dist, valid = _gated_distances(gt_boxes, np.asarray(gt_mask, dtype=bool), box, live,
-                                       box.dtype.type(gate))
-        env, gi, ti = association.greedy_assign(dist, valid)
+        dist, valid, gt_index, trk_index = _gated_distances(
+            gt_boxes, np.asarray(gt_mask, dtype=bool), box, live, box.dtype.type(gate))
+        env, i, j = association.greedy_assign(dist, valid)  # the same pairs, in the same order
+        gi, ti = gt_index[env, i], trk_index[env, j]
         return gt_boxes[env, gi], box[env, ti], env, ti
     gt_boxes = gt_boxes.to(box.dtype)
     with torch.no_grad():
@@ -65,23 +66,29 @@ def _pairs(state_or_out: TensorDict, gt_boxes, gt_mask, gate: float):
 
 @numba.njit(cache=True, nogil=True)
 def _gated_distances(gt, gt_mask, box, live, gate):
-    """``(dist, valid) (B, G, K)``: the BEV centre distance of each ground truth to each live
-    track (:func:`trackenv.geometry.center_distance_bev` compiled, in the boxes' dtype), and
-    where it is a candidate pair (both real, closer than ``gate``, in that dtype); computed only
-    there (0 elsewhere)."""
-    batch, n_gt, n_trk = gt.shape[0], gt.shape[1], box.shape[1]
-    dist = np.zeros((batch, n_gt, n_trk), np.float64)
-    valid = np.zeros((batch, n_gt, n_trk), np.bool_)
+    """The candidate pairs of :func:`_pairs` in a compact dense form: ``dist, valid (B, G', K')``
+    over each environment's real ground truth ``gt_index (B, G')`` and live tracks
+    ``trk_index (B, K')`` (in their order; ``G'``, ``K'`` the most of any environment): the
+    BEV centre distance (:func:`trackenv.geometry.center_distance_bev` compiled, in the boxes'
+    dtype) and whether it is below ``gate`` (in that dtype)."""
+    batch = gt.shape[0]
+    n_gt, n_trk = gt_mask.sum(1), live.sum(1)
+    gt_index = np.zeros((batch, max(n_gt.max(), 1)), np.int64)
+    trk_index = np.zeros((batch, max(n_trk.max(), 1)), np.int64)
     for b in range(batch):
-        for g in range(n_gt):
-            if not gt_mask[b, g]:
-                continue
-            for k in range(n_trk):
-                if live[b, k]:
-                    dx, dz = gt[b, g, 0] - box[b, k, 0], gt[b, g, 2] - box[b, k, 2]
-                    d = np.sqrt(dx * dx + dz * dz)
-                    dist[b, g, k], valid[b, g, k] = d, d < gate
-    return dist, valid
+        gt_index[b, :n_gt[b]] = np.flatnonzero(gt_mask[b])
+        trk_index[b, :n_trk[b]] = np.flatnonzero(live[b])
+    dist = np.zeros(gt_index.shape + trk_index.shape[1:], np.float64)
+    valid = np.zeros(dist.shape, np.bool_)
+    for b in range(batch):
+        for i in range(n_gt[b]):
+            g = gt_index[b, i]
+            for j in range(n_trk[b]):
+                k = trk_index[b, j]
+                dx, dz = gt[b, g, 0] - box[b, k, 0], gt[b, g, 2] - box[b, k, 2]
+                d = np.sqrt(dx * dx + dz * dz)
+                dist[b, i, j], valid[b, i, j] = d, d < gate
+    return dist, valid, gt_index, trk_index
 
 
 def _norm(diff):
