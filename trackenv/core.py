@@ -88,6 +88,7 @@ from trackenv.env_config import (
     EnvConfig,
     single_threaded,
 )
+from trackenv.episodes import sample_episodes, whole_sequences
 from trackenv.features import positional_feature
 from trackenv.padded import TrackData, with_link
 from trackenv.sequence import run_batch
@@ -141,44 +142,6 @@ def num_output_slots(data: TrackData, config: EnvConfig) -> int:
     if config.max_tracks is not None:
         return config.max_tracks
     return config.tracker_config().max_age * data.num_cavs * data.max_detections
-
-
-# ----------------------------------------------------------------------------- episodes
-
-
-def sample_episodes(data: TrackData, batch_size: int, *, window: int | None,
-                    generator: torch.Generator) -> TensorDict:
-    """Draw ``batch_size`` episodes: ``seq``, ``start``, ``length`` ``(B,)`` int64.
-
-    With a ``window`` every window of every sequence at least that long is equally likely; without
-    one each sequence is equally likely and runs from its first frame to its last.
-    """
-    lengths = data.length
-    if window is None:
-        seq = torch.randint(len(lengths), (batch_size,), generator=generator)
-        return TensorDict(seq=seq, start=torch.zeros_like(seq), length=lengths[seq],
-                          batch_size=[batch_size])
-    count = (lengths - window + 1).clamp_min(0)  # windows per sequence
-    total = int(count.sum())
-    if total == 0:
-        raise ValueError(f"no sequence has {window} frames (window); longest has "
-                         f"{int(lengths.max())}")
-    k = torch.randint(total, (batch_size,), generator=generator)
-    ends = torch.cumsum(count, 0)
-    seq = torch.searchsorted(ends, k, right=True)
-    start = k - (ends[seq] - count[seq])
-    return TensorDict(seq=seq, start=start, length=torch.full_like(seq, window),
-                      batch_size=[batch_size])
-
-
-def whole_sequences(data: TrackData, sequences: Sequence[int]) -> TensorDict:
-    """Episodes running the given sequences (indices into ``data``) from start to end."""
-    seq = torch.as_tensor(list(sequences), dtype=torch.int64)
-    if seq.numel() == 0 or (seq < 0).any() or (seq >= data.num_sequences).any():
-        raise ValueError(f"sequence indices must lie in 0..{data.num_sequences - 1}, got "
-                         f"{list(sequences)}")
-    return TensorDict(seq=seq, start=torch.zeros_like(seq), length=data.length[seq],
-                      batch_size=[len(seq)])
 
 
 # ----------------------------------------------------------------------------- reset / step
