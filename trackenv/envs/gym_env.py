@@ -297,7 +297,7 @@ class CoopTrackEnv(gym.Env):
             data = core.load_data(data_root=data_root, split=split, cavs=cavs, detector=detector,
                                   data_seed=data_seed)
         self.data = core.env_data(data, self.config)
-        self._float = np.float32 if self.config.tracker_config().dtype == "float32" else np.float64
+        self._float = np.dtype(self.config.tracker_config().dtype)  # the actions step in it
         self.observation_space = observation_space(self.data, self.config)
         self.action_space = action_space(self.data)
         self._state: dict | None = None  # numpy (trackenv.core.reset): no torch in a step
@@ -393,7 +393,7 @@ class CoopTrackVectorEnv(VectorEnv):
             data = core.load_data(data_root=data_root, split=split, cavs=cavs, detector=detector,
                                   data_seed=data_seed)
         self.data = core.env_data(data, self.config)
-        self._float = np.float32 if self.config.tracker_config().dtype == "float32" else np.float64
+        self._float = np.dtype(self.config.tracker_config().dtype)  # the actions step in it
         self.single_observation_space = observation_space(self.data, self.config)
         self.single_action_space = action_space(self.data)
         self.observation_space = batch_space(self.single_observation_space, num_envs)

@@ -5,7 +5,10 @@ env (it is large and grows); observations, actions, rewards and done flags are t
 :mod:`trackenv.core` (see its docstring for the tables). ``step`` is differentiable: with
 actions that require gradients, the reward and the next observation's ``tracks.box`` carry
 gradients through every Kalman update since the episode's reset; nothing is written in place.
-Detach between sub-sequences by resetting (each episode starts a fresh tracker).
+Detach between sub-sequences by resetting (each episode starts a fresh tracker). Steps that
+need no gradient (grad mode off, or actions that do not require grad, and no gradient carried
+in the state) run :mod:`trackenv.core`'s numpy path, the same numbers without a TensorDict
+inside; their observation is wrapped as one at the boundary (sharing memory).
 
 Partial resets follow TorchRL's ``"_reset"`` convention ``(B, 1)``: only the flagged environments
 draw a new episode (:func:`trackenv.core.partial_reset`, as the gymnasium vector env does).
