@@ -10,9 +10,10 @@ V2V4Real files (``--data-root``, split ``--split``; default the test split, as i
 - ``tracker API``: the tracker's public calls on TensorDicts (``tracker.step`` and
   ``tracker.tracking_loss``), one env, the better of default threads and 1 thread: what the
   env's torch path (gradients) costs at least; the gym env runs the numpy path (no torch);
-- ``tracker B=n``: :func:`trackenv.tracker.step` on ``n`` episodes side by side (frames/s, the
-  better of default threads and 1 thread), against ``torchrl B=n``: ``TrackEnv(batch_size=[n])``
-  through ``step_and_maybe_reset``;
+- ``tracker B=n``: :func:`trackenv.tracker.step` on ``n`` episodes side by side, the TorchRL
+  env's (its windows, a fresh tracker each; frames/s, the better of default threads and 1
+  thread), against ``torchrl B=n``: ``TrackEnv(batch_size=[n])`` through
+  ``step_and_maybe_reset``;
 - ``--threads-check``: each env again, default threads and 1 thread interleaved.
 
 Each figure is the best of ``--repeats``, the figures of one ratio measured round by round
@@ -65,22 +66,25 @@ def _gym_rate(env, steps: int) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def _batched_tracker_rate(data: core.TrackData, batch: int, steps: int) -> float:
-    """``tracker.step`` on ``batch`` whole sequences' frames (windows of ``steps``), random
-    residuals: the work a TorchRL env of that batch wraps."""
+def _batched_tracker_rate(data: core.TrackData, batch: int, steps: int, window: int) -> float:
+    """``tracker.step`` on ``batch`` episodes side by side, the TorchRL env's (``window``
+    frames at random starts, drawn as its resets draw them; a fresh tracker for each, drawn and
+    made inside the timing as the env's resets are), random residuals: the work a TorchRL env
+    of that batch wraps."""
     cfg = tracker.TrackerConfig.preset("dmstrack")
     gen = torch.Generator().manual_seed(0)
-    seq = torch.randint(data.num_sequences, (batch,), generator=gen)
     c, d = data.num_cavs, data.max_detections
-    state = tracker.init_state(batch, cfg)
     pool = [2.0 * (2 * torch.rand(batch, c, d, 10, generator=gen) - 1) for _ in range(_POOL)]
+    gen = torch.Generator().manual_seed(0)  # the env's draws (TrackEnv(seed=0))
     start = time.perf_counter()
     with torch.no_grad():
         for t in range(steps):
-            frame = torch.minimum(torch.full_like(seq, t), data.length[seq] - 1)
-            s = pool[t % _POOL]
+            if t % window == 0:
+                episodes = core.sample_episodes(data, batch, window=window, generator=gen)
+                state = tracker.init_state(batch, cfg)
+            seq, frame = episodes["seq"], episodes["start"] + t % window
             state, _ = tracker.step(state, data.boxes[seq, frame], data.score[seq, frame],
-                                    data.det_mask[seq, frame], cfg, residuals=s)
+                                    data.det_mask[seq, frame], cfg, residuals=pool[t % _POOL])
     return batch * steps / (time.perf_counter() - start)
 
 
@@ -175,7 +179,8 @@ def main(argv=None) -> int:
           f"B=1; ratio {api_fps / tracker_fps:.2f}: the torch path's calls)", flush=True)
     envs = {b: TrackEnv(batch_size=[b], data=data, seed=0) for b in args.batch}
     for b, env in envs.items():
-        run = lambda b=b: _batched_tracker_rate(data, b, args.batched_steps)  # noqa: E731
+        run = lambda b=b, w=env.config.window: _batched_tracker_rate(  # noqa: E731
+            data, b, args.batched_steps, w)
         best = _interleaved({"tracker": (run, None), "tracker 1": (run, 1),
                              "torchrl": (lambda env=env: _torchrl_rate(env, args.batched_steps),
                                          None)}, args.repeats)
