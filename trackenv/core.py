@@ -277,8 +277,11 @@ def observe(data: TrackData, state, *, config: EnvConfig):
     mask = _at(data, "det_mask", frame) & (state["t"] < state["length"])[:, None, None]
     pos, pos_valid = _features(data, frame)
     batch, c, d = mask.shape
-    cav = torch.arange(c).view(1, c, 1).expand(batch, c, d) if xp.is_torch else \
-        np.broadcast_to(np.arange(c)[None, :, None], (batch, c, d)).copy()
+    if xp.is_torch:
+        cav = torch.arange(c).view(1, c, 1).expand(batch, c, d)
+    else:
+        cav = np.empty((batch, c, d), dtype=np.int64)
+        cav[:] = np.arange(c)[:, None]
     obs = {"boxes": _at(data, "boxes", frame), "score": _at(data, "score", frame),
            "det_mask": mask, "cav": cav, "pos": pos, "pos_valid": pos_valid, "t": state["t"]}
     if config.use_bev and data.bev is not None:
