@@ -123,7 +123,7 @@ def _episode(data: core.TrackData, config: core.EnvConfig, options: dict | None,
     if not options or "sequence" not in options:
         drawn = core.sample_episodes(data, 1, window=config.window,
                                      generator=_generator(np_random))
-        return {k: v.numpy() for k, v in drawn.items()}
+        return {k: drawn[k].numpy() for k in ("seq", "start", "length")}
     pick = lambda v: int(np.asarray(v).reshape(-1)[index] if np.ndim(v) else v)  # noqa: E731
     seq, start = pick(options["sequence"]), pick(options.get("start", 0))
     if not 0 <= seq < data.num_sequences:
