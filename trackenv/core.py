@@ -227,14 +227,28 @@ def _output_order(emit, order):
 
 def _placed(a, where, fill, slots: int):
     """``a (B, K, ...)`` at the emitted slots, in output order, ``fill`` elsewhere -> ``(B,
-    slots, ...)`` (``where = (env, m, slot)``, :func:`_output_order`; keeps gradients)."""
+    slots, ...)`` (``where = (env, m, slot)``, :func:`_output_order`; torch, ``index_put``:
+    keeps gradients)."""
     env, m, slot = where
     shape = (a.shape[0], slots) + tuple(a.shape[2:])
-    if isinstance(a, np.ndarray):
-        placed = np.full(shape, fill, dtype=a.dtype)
-        placed[env, m] = a[env, slot]
-        return placed
     return a.new_full(shape, fill).index_put((env, m), a[env, slot])
+
+
+@numba.njit(cache=True, nogil=True)
+def _placed_tracks(env, m, slot, box, track_id, score, row, slots: int):
+    """:func:`_placed` of the five :data:`TRACK_KEYS` on the numpy path, in one compiled loop
+    (the same values)."""
+    batch = box.shape[0]
+    out_box = np.zeros((batch, slots, box.shape[2]), box.dtype)
+    out_id, out_row = np.full((batch, slots), -1, np.int64), np.full((batch, slots), -1, np.int64)
+    out_score = np.zeros((batch, slots), score.dtype)
+    valid = np.zeros((batch, slots), np.bool_)
+    for e in range(len(env)):
+        b, i, k = env[e], m[e], slot[e]
+        out_box[b, i] = box[b, k]
+        out_id[b, i], out_score[b, i], valid[b, i], out_row[b, i] = \
+            track_id[b, k], score[b, k], True, row[b, k]
+    return out_box, out_id, out_score, valid, out_row
 
 
 def _output_tracks(out, slots: int) -> dict:
@@ -248,11 +262,15 @@ def _output_tracks(out, slots: int) -> dict:
                            f"slots (EnvConfig.max_tracks)")
     xp = TORCH if isinstance(emit, torch.Tensor) else NUMPY
     where = tuple(map(xp.asarray, _output_order(np.asarray(emit), np.asarray(out["order"]))))
-    return {
+    if not xp.is_torch:
+        return dict(zip(TRACK_KEYS, _placed_tracks(*where, out["box"], out["track_id"],
+                                                   out["score"], out["extra"]["row"], slots),
+                        strict=True))
+    return {  # torch
         "tracks_box": _placed(out["box"], where, 0.0, slots),
         "tracks_track_id": _placed(out["track_id"], where, -1, slots),
         "tracks_score": _placed(out["score"], where, 0.0, slots),
-        "tracks_valid": _placed(xp.asarray(np.asarray(emit)), where, False, slots),
+        "tracks_valid": _placed(emit, where, False, slots),
         "tracks_row": _placed(out["extra"]["row"], where, -1, slots),
     }
 
