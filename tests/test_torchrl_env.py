@@ -221,3 +221,30 @@ def test_evaluate_policy_runs_a_transformed_env_actor():
     constant = evaluate(core.rollout_tracks(data), labels, list(data.entries))
     assert metrics["AMOTA"] == constant["AMOTA"] and metrics["MOTA"] == constant["MOTA"]
     assert 0 < metrics["AMOTA"] < 1
+
+
+def test_steps_without_gradients_give_the_gradient_path_numbers():
+    """The numpy path of a step (no gradient wanted) and the torch path (actions that require
+    grad) give the same observations, rewards and done flags, through an episode's end, the
+    auto-reset, and a switch between the paths mid-episode (the state converted both ways)."""
+    config = core.EnvConfig(window=3)
+    fast, slow = (TrackEnv(batch_size=[2], config=config, seed=0) for _ in range(2))
+    td_fast, td_slow = fast.reset(), slow.reset()
+    gen = torch.Generator().manual_seed(0)
+    ended = 0
+    for k in range(7):
+        action = 2 * torch.rand(fast.action_spec.shape, generator=gen) - 1
+        td_fast["action"] = action.clone()
+        td_slow["action"] = action.clone().requires_grad_()
+        grad = k != 4  # one step of the slow env under no_grad: to numpy and back
+        out_fast, td_fast = fast.step_and_maybe_reset(td_fast)
+        with torch.set_grad_enabled(grad):
+            out_slow, td_slow = slow.step_and_maybe_reset(td_slow)
+        ended += int(out_slow["next", "done"].any())
+        if not out_slow["next", "done"].any():  # (a full reset restarts on numpy)
+            assert isinstance(slow._state, dict) != grad  # the path taken: numpy, a dict
+        for key in out_fast["next"].keys():
+            assert torch.equal(out_fast["next", key], out_slow["next", key].detach()), (k, key)
+        for key in td_fast.keys():
+            assert torch.equal(td_fast[key], td_slow[key].detach()), (k, key)
+    assert ended == 2  # the episodes ended and restarted twice on the way
