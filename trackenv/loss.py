@@ -3,6 +3,10 @@
 One pairing of ground truth with the live tracks of a state or a step output (greedy by BEV
 centre distance, :func:`trackenv.association.greedy_assign`, within ``gate`` metres) gives
 DMSTrack's regression loss (:func:`tracking_loss`) and each track's term (:func:`track_terms`).
+
+Both run on torch (a TensorDict or dict of tensors: differentiable) or on numpy (a dict of
+arrays, :func:`trackenv.tracker.step_bank`'s output: the env's inference path), with the same
+formulas and the same bits (the norm of the numpy path runs torch's kernel on a view).
 """
 
 from __future__ import annotations
@@ -10,9 +14,12 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
+import numba
+import numpy as np
 import torch
 
 from trackenv import association, geometry, kalman
+from trackenv.geometry import orientation_correction_scalar, wrap_angle_scalar
 
 if TYPE_CHECKING:
     from tensordict import TensorDict
@@ -21,6 +28,9 @@ __all__ = ["tracking_loss", "track_terms", "TRACK_TERMS", "live_boxes"]
 
 TRACK_TERMS = ("error", "iou")
 _YAW = 3
+# (pi, 2 pi, pi / 2, 3 pi / 2) in each float dtype: the compiled path's angle constants
+_ANGLES = {dt: np.array([geometry.PI, geometry.TWO_PI, geometry.HALF_PI, geometry.THREE_HALF_PI],
+                        dtype=dt) for dt in (np.float32, np.float64)}
 
 
 def live_boxes(state_or_out: TensorDict):
@@ -33,10 +43,17 @@ def live_boxes(state_or_out: TensorDict):
 
 def _pairs(state_or_out: TensorDict, gt_boxes, gt_mask, gate: float):
     """The pairs of :func:`tracking_loss`: ``(ground truth (P, 7), track box (P, 7), env (P,),
-    track slot (P,))``."""
+    track slot (P,))``, in the backend of the tracks (torch or numpy)."""
     if not (math.isfinite(gate) and gate > 0):
         raise ValueError(f"gate must be a positive distance ({gate})")
     box, live = live_boxes(state_or_out)
+    if isinstance(box, np.ndarray):
+        gt_boxes = np.asarray(gt_boxes).astype(box.dtype, copy=False)
+        dist, valid, gt_index, trk_index = _gated_distances(
+            gt_boxes, np.asarray(gt_mask, dtype=bool), box, live, box.dtype.type(gate))
+        env, i, j = association.greedy_assign(dist, valid)  # the same pairs, in the same order
+        gi, ti = gt_index[env, i], trk_index[env, j]
+        return gt_boxes[env, gi], box[env, ti], env, ti
     gt_boxes = gt_boxes.to(box.dtype)
     with torch.no_grad():
         dist = geometry.pairwise(geometry.center_distance_bev, gt_boxes.detach(),
@@ -47,18 +64,74 @@ def _pairs(state_or_out: TensorDict, gt_boxes, gt_mask, gate: float):
     return gt_boxes[env, gi], box[env, ti], env, ti
 
 
+@numba.njit(cache=True, nogil=True)
+def _gated_distances(gt, gt_mask, box, live, gate):
+    """The candidate pairs of :func:`_pairs` in a compact dense form: ``dist, valid (B, G', K')``
+    over each environment's real ground truth ``gt_index (B, G')`` and live tracks
+    ``trk_index (B, K')`` (in their order; ``G'``, ``K'`` the most of any environment): the
+    BEV centre distance (:func:`trackenv.geometry.center_distance_bev` compiled, in the boxes'
+    dtype) and whether it is below ``gate`` (in that dtype)."""
+    batch = gt.shape[0]
+    n_gt, n_trk = gt_mask.sum(1), live.sum(1)
+    gt_index = np.zeros((batch, max(n_gt.max(), 1)), np.int64)
+    trk_index = np.zeros((batch, max(n_trk.max(), 1)), np.int64)
+    for b in range(batch):
+        gt_index[b, :n_gt[b]] = np.flatnonzero(gt_mask[b])
+        trk_index[b, :n_trk[b]] = np.flatnonzero(live[b])
+    dist = np.zeros(gt_index.shape + trk_index.shape[1:], np.float64)
+    valid = np.zeros(dist.shape, np.bool_)
+    for b in range(batch):
+        for i in range(n_gt[b]):
+            g = gt_index[b, i]
+            for j in range(n_trk[b]):
+                k = trk_index[b, j]
+                dx, dz = gt[b, g, 0] - box[b, k, 0], gt[b, g, 2] - box[b, k, 2]
+                d = np.sqrt(dx * dx + dz * dz)
+                dist[b, i, j], valid[b, i, j] = d, d < gate
+    return dist, valid, gt_index, trk_index
+
+
+def _norm(diff):
+    """``|| diff ||_2`` over the last axis; a numpy array through torch's kernel on a view (no
+    copy), so that both paths give the same bits (numpy's float32 sum rounds otherwise)."""
+    if isinstance(diff, np.ndarray):
+        return torch.linalg.vector_norm(torch.from_numpy(diff), dim=-1).numpy()
+    return torch.linalg.vector_norm(diff, dim=-1)
+
+
 def _errors(gt, trk):
     """``|| gt - track ||_2 (P,)`` of paired boxes, the ground truth's yaw orientation-corrected
-    against the track's wrapped yaw."""
+    against the track's wrapped yaw (numpy: the compiled copy, :func:`_diff_kernel`)."""
+    if isinstance(trk, np.ndarray):
+        return _norm(_diff_kernel(gt, trk, _ANGLES[trk.dtype.type]))
     obs = geometry.wrap_angle(trk[..., _YAW])
     pre, _ = geometry.orientation_correction(gt[..., _YAW], obs)
     diff = (torch.cat([gt[..., :_YAW], pre[..., None], gt[..., _YAW + 1:]], -1)
             - torch.cat([trk[..., :_YAW], obs[..., None], trk[..., _YAW + 1:]], -1))
-    return torch.linalg.vector_norm(diff, dim=-1)
+    return _norm(diff)
+
+
+@numba.njit(cache=True, nogil=True)
+def _diff_kernel(gt, trk, angles):
+    """The differences ``(P, 7)`` of :func:`_errors`, pair by pair: its formulas compiled
+    (:func:`trackenv.geometry.orientation_correction_scalar`; ``angles`` in the boxes' dtype)."""
+    diff = np.empty_like(trk)
+    for p in range(trk.shape[0]):
+        obs = wrap_angle_scalar(trk[p, _YAW], angles[0], angles[1])
+        pre, _ = orientation_correction_scalar(gt[p, _YAW], obs, angles)
+        for j in range(trk.shape[1]):
+            diff[p, j] = gt[p, j] - trk[p, j]
+        diff[p, _YAW] = pre - obs
+    return diff
 
 
 def _sums(env, per_pair, batch: int):
-    """``(sum (B,), pairs (B,) int64)`` of per-pair values over each environment."""
+    """``(sum (B,), pairs (B,) int64)`` of per-pair values over each environment (added in
+    pair order on both backends)."""
+    if isinstance(per_pair, np.ndarray):
+        total = np.zeros(batch, dtype=per_pair.dtype)
+        np.add.at(total, env, per_pair)
+        return total, np.bincount(env, minlength=batch).astype(np.int64)
     total = per_pair.new_zeros(batch).index_add(0, env, per_pair)
     count = torch.zeros(batch, dtype=torch.int64).index_add(0, env, torch.ones_like(env))
     return total, count
@@ -92,13 +165,18 @@ def track_terms(state_or_out: TensorDict, gt_boxes, gt_mask, *, gate: float = 4.
     gt, trk, env, ti = _pairs(state_or_out, gt_boxes, gt_mask, gate)
     error = _errors(gt, trk)
     total, count = _sums(env, error, state_or_out["alive"].shape[0])
+    shape = state_or_out["alive"].shape
+    if isinstance(error, np.ndarray):
+        term = geometry.iou_3d(gt, trk).astype(trk.dtype) if measure == "iou" else error
+        per_track, paired = np.zeros(shape, dtype=term.dtype), np.zeros(shape, dtype=bool)
+        per_track[env, ti], paired[env, ti] = term, True
+        return total, count, per_track, paired
     if measure == "iou":
         with torch.no_grad():
             term = torch.from_numpy(geometry.iou_3d(gt.detach().numpy(), trk.detach().numpy()))
         term = term.to(trk.dtype)
     else:
         term = error
-    shape = state_or_out["alive"].shape
     per_track = term.new_zeros(shape).index_put((env, ti), term)
     paired = torch.zeros(shape, dtype=torch.bool).index_put(
         (env, ti), torch.ones_like(env, dtype=torch.bool))
