@@ -1,11 +1,14 @@
 """Element-wise selection between two batched states or observations (the shells' partial
-resets): TensorDicts, or nested dicts of numpy arrays (the inference path)."""
+resets): TensorDicts, or nested dicts of numpy arrays (the inference path); conversion between
+the two (:func:`to_tensordict`, :func:`to_numpy`)."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
 from tensordict import TensorDict
+
+from trackenv.tracker.bank import NUMPY, from_state, to_state
 
 
 def _leaves(tree, prefix=()) -> set:
@@ -60,3 +63,17 @@ def _pad_slots(a, b):
         return cat([x, fill], 1)
 
     return (pad(a) if a.shape[1] < k else a), (pad(b) if b.shape[1] < k else b)
+
+
+def to_tensordict(tree: dict) -> TensorDict:
+    """A numpy state or observation (:func:`trackenv.core.reset`) as a TensorDict of batch
+    ``[B]`` sharing its memory (the tracker's bank as :func:`trackenv.tracker.bank.to_state`
+    gives it)."""
+    source = {k: to_state(v) if k == "tracker" else torch.from_numpy(v) for k, v in tree.items()}
+    return TensorDict(source, batch_size=[len(tree["t"])])
+
+
+def to_numpy(td: TensorDict) -> dict:
+    """A TensorDict state or observation as numpy (detached views; :func:`to_tensordict`)."""
+    return {k: from_state(v, NUMPY) if k == "tracker" else v.detach().numpy()
+            for k, v in td.items()}

@@ -107,7 +107,7 @@ import torch
 from tensordict import TensorDict
 
 from trackenv import lifecycle, tracker
-from trackenv.batched import where_reset
+from trackenv.batched import to_numpy, to_tensordict, where_reset
 from trackenv.data.v2v4real import TrackTable
 from trackenv.env_config import (
     ACTION_DIM,
@@ -121,7 +121,7 @@ from trackenv.features import positional_feature
 from trackenv.padded import TrackData, with_link
 from trackenv.sequence import run_batch
 from trackenv.trackdata import default_data, from_scenario, load_data, load_v2v4real
-from trackenv.tracker.bank import NUMPY, TORCH, from_state, to_state
+from trackenv.tracker.bank import NUMPY, TORCH, to_state
 
 __all__ = [
     "ACTION_DIM",
@@ -503,19 +503,6 @@ def step(data: TrackData, state, action, *, config: EnvConfig):
     obs.update(per_detection)
     done = (new_state["t"] >= new_state["length"])[:, None]
     return new_state, obs, reward, done
-
-
-def to_tensordict(tree: dict) -> TensorDict:
-    """A numpy state or observation (:func:`reset`) as a TensorDict of batch ``[B]`` sharing its
-    memory (the tracker's bank as :func:`trackenv.tracker.bank.to_state` gives it)."""
-    source = {k: to_state(v) if k == "tracker" else torch.from_numpy(v) for k, v in tree.items()}
-    return TensorDict(source, batch_size=[len(tree["t"])])
-
-
-def to_numpy(td: TensorDict) -> dict:
-    """A TensorDict state or observation as numpy (detached views; :func:`to_tensordict`)."""
-    return {k: from_state(v, NUMPY) if k == "tracker" else v.detach().numpy()
-            for k, v in td.items()}
 
 
 Policy = Callable[[TensorDict], TensorDict]
