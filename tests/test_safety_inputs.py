@@ -85,6 +85,34 @@ def test_eval_warns_when_scores_rank_nothing(tmp_path, capsys, scores, warned):
         assert "AMOTA needs a ranking of track scores" in err and warned in err
 
 
+def _one_box_tracks(folder, scores):
+    """Labels of ``len(scores)`` objects, one per frame (each its own track), and results
+    matching them with the given track scores."""
+    labels, tracks = folder / "labels", folder / "tracks"
+    labels.mkdir(parents=True)
+    tracks.mkdir()
+    (labels / "seqmap.txt").write_text(f"0000 empty 000000 {len(scores) - 1:06d}\n")
+    lab = [LABEL.format(f=f, i=f, x=0.0) for f in range(len(scores))]
+    res = [f"{LABEL.format(f=f, i=f, x=0.1)} {score}" for f, score in enumerate(scores)]
+    (labels / "0000.txt").write_text("\n".join(lab) + "\n")
+    (tracks / "0000.txt").write_text("\n".join(res) + "\n")
+    return ["eval", "--tracks", str(tracks), "--labels", str(labels)]
+
+
+def test_eval_warns_when_tied_scores_span_recall_levels(tmp_path, capsys):
+    """50 one-box tracks (each 1/50 of the recall, under one 1/40 step): distinct scores give
+    one threshold per recall level; 20 of them tied at 0.9 span 16 levels, which share that
+    threshold, and the warning says so (the evaluation averages a track's scores, so the ties
+    that matter are between tracks)."""
+    distinct = [round(0.99 - 0.01 * k, 2) for k in range(50)]
+    assert cli.main(_one_box_tracks(tmp_path / "distinct", distinct)) == 0
+    assert "share their score threshold" not in capsys.readouterr().err
+    tied = [0.9] * 20 + distinct[20:]
+    assert cli.main(_one_box_tracks(tmp_path / "tied", tied)) == 0
+    err = capsys.readouterr().err
+    assert "recall levels share their score threshold" in err and "tied scores, e.g. 0.9" in err
+
+
 def test_eval_json_dash_writes_stdout(tmp_path, capsys):
     assert cli.main(_eval_folders(tmp_path, (0.9, 0.4)) + ["--json", "-"]) == 0
     out = capsys.readouterr()

@@ -251,6 +251,22 @@ def score_ranking_problem(tracks: Mapping[str, TrackTable], where="the results")
             " are computed as the reference does but overstate the tracker")
 
 
+def tied_levels_problem(result: Mapping, where="the results") -> str | None:
+    """A one-line warning when recall levels of an :func:`evaluate` result share their score
+    threshold with the level before: a group of tied scores spans more than one recall step, so
+    those levels are evaluated at the group's whole recall and AMOTA, AMOTP and sAMOTA depend on
+    how the ties are broken (they overstate a tracker whose scores saturate). The evaluation
+    scores each box with its track's mean score, so the ties that matter are between tracks (or
+    one track longer than a recall step). None without."""
+    thresholds = [row["threshold"] for row in result["per_threshold"]]
+    tied = [b for a, b in zip(thresholds[:-1], thresholds[1:], strict=True) if a == b]
+    if not tied:
+        return None
+    return (f"{len(tied)} of the {len(thresholds)} recall levels share their score threshold"
+            f" with the level before (tied scores, e.g. {tied[0]:g}) in {where}: AMOTA, AMOTP"
+            " and sAMOTA depend on how the ties are broken and overstate the tracker")
+
+
 def evaluate_folders(
     tracks_dir: str | os.PathLike,
     labels_dir: str | os.PathLike,
@@ -264,7 +280,8 @@ def evaluate_folders(
     """:func:`evaluate` on a folder of result files and a folder of label files.
 
     ``seqmap``: a sequence-map file or its entries; by default ``seqmap.txt`` in ``labels_dir``.
-    ``warn``: called with :func:`score_ranking_problem`'s line when the scores rank nothing.
+    ``warn``: called with :func:`score_ranking_problem`'s line when the scores rank nothing,
+    and with :func:`tied_levels_problem`'s when tied scores span recall levels.
     """
     _protocol(protocol)
     if seqmap is None:
@@ -275,5 +292,9 @@ def evaluate_folders(
     problem = score_ranking_problem(tracks, tracks_dir)
     if problem is not None and warn is not None:
         warn(problem)
-    return evaluate(tracks, labels, entries, protocol=protocol, iou_threshold=iou_threshold,
-                    category=category)
+    result = evaluate(tracks, labels, entries, protocol=protocol, iou_threshold=iou_threshold,
+                      category=category)
+    tied = None if problem is not None else tied_levels_problem(result, tracks_dir)
+    if tied is not None and warn is not None:
+        warn(tied)
+    return result
