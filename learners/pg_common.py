@@ -123,6 +123,32 @@ _EPS = 1e-8
 _LINK_FIELDS = ("latency_ms", "jitter_ms", "packet_loss", "loss_model", "burst_length")
 
 
+def check_optimisation(config) -> None:
+    """The fields every PPO-style config shares (:class:`PGConfig`,
+    :class:`learners.ppo_lifecycle.LifecycleConfig`): the collector, learning rates, gradient
+    clip, epochs / minibatch / evaluation period, clip and loss weights, critic widths; a
+    ``ValueError`` naming the field and its value."""
+    name = type(config).__name__
+    if config.collector not in COLLECTORS or config.collector_workers < 1 \
+            or config.num_envs % config.collector_workers:
+        raise ValueError(f"{name}: need collector in {COLLECTORS} and collector_workers >= 1"
+                         f" dividing num_envs ({config.collector!r}, {config.collector_workers},"
+                         f" {config.num_envs})")
+    for field_name in ("lr", "value_lr", "grad_clip"):
+        value = getattr(config, field_name)
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"{name}.{field_name} must be > 0 ({value})")
+    if config.epochs < 1 or config.minibatch < 1 or config.eval_every < 1:
+        raise ValueError(f"{name}: need epochs, minibatch, eval_every >= 1 ({config.epochs},"
+                         f" {config.minibatch}, {config.eval_every})")
+    if not (0 < config.clip_epsilon < 1) or config.entropy_coef < 0 or config.critic_coef < 0:
+        raise ValueError(f"{name}: need 0 < clip_epsilon < 1, entropy_coef >= 0, critic_coef"
+                         f" >= 0 ({config.clip_epsilon}, {config.entropy_coef},"
+                         f" {config.critic_coef})")
+    if any(h < 1 for h in config.value_hidden):
+        raise ValueError(f"{name}.value_hidden widths must be >= 1 ({config.value_hidden})")
+
+
 @dataclass(frozen=True)
 class PGConfig:
     """One REINFORCE or PPO run.
@@ -190,11 +216,7 @@ class PGConfig:
         unknown = sorted(set(self.link) - set(_LINK_FIELDS))
         if unknown:
             raise ValueError(f"link: unknown fields {unknown}; expected some of {_LINK_FIELDS}")
-        if self.collector not in COLLECTORS or self.collector_workers < 1 \
-                or self.num_envs % self.collector_workers:
-            raise ValueError(f"need collector in {COLLECTORS} and collector_workers >= 1 "
-                             f"dividing num_envs ({self.collector!r}, {self.collector_workers}, "
-                             f"{self.num_envs})")
+        check_optimisation(self)
         if self.credit not in CREDITS:
             raise ValueError(f"credit must be one of {CREDITS}, got {self.credit!r}")
         if self.detection_reward not in ("error", "iou"):
@@ -214,18 +236,9 @@ class PGConfig:
         if not (0 < self.gamma <= 1 and 0 <= self.lmbda <= 1):
             raise ValueError(f"need 0 < gamma <= 1 and 0 <= lmbda <= 1 ({self.gamma}, "
                              f"{self.lmbda})")
-        if not (self.lr > 0 and self.value_lr > 0 and self.grad_clip > 0 and self.init_std > 0):
-            raise ValueError(f"lr, value_lr, grad_clip, init_std must be > 0 ({self.lr}, "
-                             f"{self.value_lr}, {self.grad_clip}, {self.init_std})")
-        if self.epochs < 1 or self.minibatch < 1 or self.eval_every < 1:
-            raise ValueError(f"need epochs, minibatch, eval_every >= 1 ({self.epochs}, "
-                             f"{self.minibatch}, {self.eval_every})")
-        if not (0 < self.clip_epsilon < 1) or self.entropy_coef < 0 or self.critic_coef < 0:
-            raise ValueError(f"need 0 < clip_epsilon < 1, entropy_coef >= 0, critic_coef >= 0 "
-                             f"({self.clip_epsilon}, {self.entropy_coef}, {self.critic_coef})")
-        if not self.time_scale > 0 or any(h < 1 for h in self.value_hidden):
-            raise ValueError(f"need time_scale > 0 and value_hidden widths >= 1 "
-                             f"({self.time_scale}, {self.value_hidden})")
+        if not (self.init_std > 0 and self.time_scale > 0):
+            raise ValueError(f"need init_std > 0 and time_scale > 0 ({self.init_std}, "
+                             f"{self.time_scale})")
 
     def env_config(self, action_scale: float | None = None) -> core.EnvConfig:
         return core.EnvConfig(preset=self.preset, window=self.window, gate=self.gate,

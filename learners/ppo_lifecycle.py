@@ -65,7 +65,9 @@ from learners.common import (
     add_learner_arguments,
     atomic_torch_save,
     atomic_write_text,
+    check_logger,
     learner_overrides,
+    make_logger,
     plot_learning_curve,
     progress,
     reseed_iteration,
@@ -74,8 +76,8 @@ from learners.common import (
     set_fields,
     ship_policy,
 )
-from learners.pg_common import masked_mean
-from learners.ray_collect import COLLECTORS, make_collector
+from learners.pg_common import check_optimisation, masked_mean
+from learners.ray_collect import make_collector
 from learners.sets import DataConfig, EvalSet, TrackerSpec, load_eval_sets
 from trackenv import core
 from trackenv.config import load_config, to_dict
@@ -165,13 +167,16 @@ class LifecycleConfig:
     """``local`` or ``ray`` (:mod:`learners.ray_collect`)."""
     collector_workers: int = 1
     """Env workers (dividing ``num_envs``)."""
+    logger: str = "csv"
+    """The curve's TorchRL logger (:func:`learners.common.make_logger`: ``csv`` or
+    ``tensorboard``) under ``out_dir/metrics/``."""
 
     def __post_init__(self):
-        if self.collector not in COLLECTORS or self.collector_workers < 1 \
-                or self.num_envs % self.collector_workers:
-            raise ValueError(f"need collector in {COLLECTORS} and collector_workers >= 1 dividing"
-                             f" num_envs ({self.collector!r}, {self.collector_workers},"
-                             f" {self.num_envs})")
+        check_logger(self.logger, "LifecycleConfig.logger")
+        check_optimisation(self)
+        if not (math.isfinite(self.track_score_scale) and self.track_score_scale > 0):
+            raise ValueError(f"LifecycleConfig.track_score_scale must be > 0"
+                             f" ({self.track_score_scale})")
         if self.num_envs < 1 or self.iterations < 0 or self.window < 1 \
                 or self.frames_per_env < 1 or self.frames_per_env % self.window:
             raise ValueError(f"need num_envs >= 1, iterations >= 0, window >= 1 dividing"
@@ -180,26 +185,14 @@ class LifecycleConfig:
         if not 0 <= self.burn_in < self.window:
             raise ValueError(f"LifecycleConfig.burn_in must lie in [0, window) ({self.burn_in},"
                              f" window {self.window})")
-        for name in ("lr", "value_lr", "grad_clip", "track_score_scale"):
-            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
-                raise ValueError(f"LifecycleConfig.{name} must be > 0 ({getattr(self, name)})")
-        if self.epochs < 1 or self.minibatch < 1 or self.eval_every < 1:
-            raise ValueError(f"need epochs, minibatch, eval_every >= 1 ({self.epochs},"
-                             f" {self.minibatch}, {self.eval_every})")
         if self.score_reward not in SCORE_REWARDS:
             raise ValueError(f"LifecycleConfig.score_reward must be one of {SCORE_REWARDS}"
                              f" ({self.score_reward!r})")
         if not 0 <= self.gamma <= 1:
             raise ValueError(f"LifecycleConfig.gamma must lie in [0, 1] ({self.gamma})")
-        if not (0 < self.clip_epsilon < 1) or self.entropy_coef < 0 or self.critic_coef < 0:
-            raise ValueError(f"need 0 < clip_epsilon < 1, entropy_coef >= 0, critic_coef >= 0"
-                             f" ({self.clip_epsilon}, {self.entropy_coef}, {self.critic_coef})")
         if self.protocol not in PROTOCOLS:
             raise ValueError(f"LifecycleConfig.protocol must be one of {PROTOCOLS}"
                              f" ({self.protocol!r})")
-        if any(h < 1 for h in self.value_hidden):
-            raise ValueError(f"LifecycleConfig.value_hidden widths must be >= 1"
-                             f" ({self.value_hidden})")
 
     def env_config(self, *, track_actions: bool = True) -> core.EnvConfig:
         """The env: the configured tracker, with (or without) the life-cycle actions."""
@@ -386,7 +379,9 @@ def run(config: LifecycleConfig, *, resume: bool = False, iterations: int | None
     net, actor, value = build_agent(config)
     optimizer = torch.optim.Adam([{"params": list(net.parameters()), "lr": config.lr},
                                   {"params": list(value.parameters()), "lr": config.value_lr}])
-    runlog, best = RunLog(out / "log"), {"iteration": -1, "amota": -math.inf}
+    logger = make_logger(config.logger, out)
+    runlog = RunLog(out / "log", logger=logger, step="iteration")
+    best = {"iteration": -1, "amota": -math.inf}
     first, env_steps, wall = 1, 0, 0.0
     n_iter = config.iterations if iterations is None else iterations
     identity = {"learner": "ppo_lifecycle", "network": to_dict(net.config)}
@@ -395,7 +390,7 @@ def run(config: LifecycleConfig, *, resume: bool = False, iterations: int | None
                                 optimizers={"adam": optimizer}, identity=identity,
                                 settings=settings)
     if payload is not None:
-        runlog = RunLog(out / "log", payload["history"])
+        runlog = RunLog(out / "log", payload["history"], logger=logger, step="iteration")
         best, env_steps, wall = (payload["extra"][k] for k in ("best", "env_steps", "wall"))
         first = payload["epoch"] + 1
         log(f"resumed after iteration {payload['epoch']}")

@@ -141,6 +141,12 @@ def test_two_iterations_end_to_end_and_resume(tmp_path):
     load_lifecycle_policy(out / "best_policy.pt")
     resumed = ppo_lifecycle.run(config, resume=True, iterations=3, log=lambda line: None)
     assert [r["iteration"] for r in resumed["history"]] == [0, 1, 2, 3]
+    # the TorchRL CSV logger holds the resumed curve (fractions), without duplicates
+    scalars = out / "metrics" / "scalars"
+    for key in ("val_strict", "val_reference"):
+        lines = (scalars / f"{key}.csv").read_text().splitlines()
+        assert lines == [f"{r['iteration']},{float(r[key])}" for r in resumed["history"]
+                         if key in r], key
 
 
 def test_cli_bad_set_is_exit_2(capsys):
