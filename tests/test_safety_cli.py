@@ -38,7 +38,10 @@ def det(tmp_path):
 
 def _one_line_error(capsys, argv, *needles) -> str:
     code = cli.main([str(a) for a in argv])
-    err = capsys.readouterr().err.strip()
+    # the error is one line; warnings about the results (e.g. tied scores) may precede it
+    warning = f"trackenv {argv[0]}: warning: "
+    err = "\n".join(line for line in capsys.readouterr().err.strip().splitlines()
+                     if not line.startswith(warning))
     assert code == 2, err
     assert len(err.splitlines()) == 1 and err.startswith(f"trackenv {argv[0]}: error: "), err
     for needle in needles:

@@ -44,7 +44,7 @@ from torch import nn
 
 from trackenv.config import from_dict, to_dict
 from trackenv.existence import EXISTENCE_FEATURES
-from trackenv.policy import ACTION_DIM, describe_load_error
+from trackenv.policy import ACTION_DIM, load_payload, load_weights
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -245,18 +245,6 @@ def load_lifecycle_policy(path, *, map_location: str | torch.device = "cpu") -> 
     empty or foreign file, a pickled object, other weights) is a one-line ``ValueError``
     naming the file."""
     what = f"{path}: not a trackenv life-cycle policy checkpoint"
-    try:
-        payload = torch.load(Path(path), map_location=map_location, weights_only=True)
-    except (FileNotFoundError, IsADirectoryError, PermissionError):
-        raise
-    except Exception as exc:  # torch.load raises many kinds on a broken file
-        raise ValueError(f"{what} ({describe_load_error(exc)})") from None
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-        raise ValueError(f"{what} (format {found!r}, expected {CHECKPOINT_FORMAT!r})")
+    payload = load_payload(path, CHECKPOINT_FORMAT, what, map_location=map_location)
     net = LifecycleNet(from_dict(LifecycleNetConfig, payload["config"], where=str(path)))
-    try:
-        net.load_state_dict(payload["state_dict"])
-    except (RuntimeError, KeyError, TypeError) as exc:
-        raise ValueError(f"{what} of this architecture ({describe_load_error(exc)})") from None
-    return LifecycleActor(net.eval())
+    return LifecycleActor(load_weights(net, payload, what).eval())

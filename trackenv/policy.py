@@ -406,15 +406,28 @@ def load_policy(path, *, map_location: str | torch.device = "cpu") -> Covariance
     foreign file, a pickled object, weights of another architecture) is a one-line
     ``ValueError`` naming the file."""
     what = f"{path}: not a trackenv covariance-network checkpoint"
+    payload = load_payload(path, CHECKPOINT_FORMAT, what, map_location=map_location)
+    net = CovarianceNet(from_dict(CovarianceNetConfig, payload["config"], where=str(path)))
+    return load_weights(net, payload, what)
+
+
+def load_payload(path, fmt: str, what: str, *, map_location="cpu") -> dict:
+    """The dict of a trackenv network file of format ``fmt`` (``torch.load(weights_only=True)``);
+    a broken, pickled or foreign file is the one-line ``ValueError`` ``what (why)``."""
     try:
         payload = torch.load(Path(path), map_location=map_location, weights_only=True)
     except (FileNotFoundError, IsADirectoryError, PermissionError):
         raise
     except Exception as exc:  # torch.load raises many kinds on a broken file
         raise ValueError(f"{what} ({describe_load_error(exc)})") from None
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(what)
-    net = CovarianceNet(from_dict(CovarianceNetConfig, payload["config"], where=str(path)))
+    if not isinstance(payload, dict) or payload.get("format") != fmt:
+        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise ValueError(f"{what} (format {found!r}, expected {fmt!r})")
+    return payload
+
+
+def load_weights(net: nn.Module, payload: dict, what: str) -> nn.Module:
+    """``net`` with the payload's ``state_dict``; other weights: ``what of this architecture``."""
     try:
         net.load_state_dict(payload["state_dict"])
     except (RuntimeError, KeyError, TypeError) as exc:

@@ -165,8 +165,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              " checkpoint (replaces --preset; --policy overrides its policy)")
     parser.add_argument("--policy", metavar="FILE", default=None,
                         help="the actor giving each detection's covariance residuals (preset"
-                             " dmstrack): a trackenv policy checkpoint or a TorchScript archive"
-                             " (forward(obs: Dict[str, Tensor]) -> action; trackenv.actors)")
+                             " dmstrack): a trackenv covariance or life-cycle policy checkpoint"
+                             " or a TorchScript archive (forward(obs: Dict[str, Tensor]) ->"
+                             " action; trackenv.actors)")
     parser.add_argument("--policy-module", metavar="PKG.MODULE:FACTORY", default=None,
                         help="instead of --policy: a Python callable returning a TensorDict ->"
                              " TensorDict actor (TensorDictModule, ProbabilisticActor)")
