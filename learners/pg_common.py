@@ -150,7 +150,55 @@ def check_optimisation(config) -> None:
 
 
 @dataclass(frozen=True)
-class PGConfig:
+class PPOFields:
+    """The fields every PPO-style run shares (:class:`PGConfig`,
+    :class:`learners.ppo_lifecycle.LifecycleConfig`), validated by :func:`check_optimisation`."""
+
+    num_envs: int = 16
+    """``B``, environments side by side."""
+    frames_per_env: int = 10
+    """Steps per environment per iteration (one batch of ``B * frames_per_env`` frames)."""
+    iterations: int = 20
+    """Collected batches."""
+    value_hidden: tuple[int, ...] = (64, 64)
+    """Widths of the critic's hidden layers."""
+    lr: float = 3e-4
+    """Adam learning rate of the policy."""
+    value_lr: float = 1e-3
+    """Adam learning rate of the critic."""
+    epochs: int = 4
+    """PPO passes over each batch."""
+    minibatch: int = 40
+    """Frames (``B x T`` entries) per minibatch."""
+    clip_epsilon: float = 0.2
+    """PPO ratio clip."""
+    entropy_coef: float = 0.0
+    """Entropy bonus weight (0: none)."""
+    critic_coef: float = 1.0
+    """Weight of the critic's squared error."""
+    grad_clip: float = 1.0
+    """Gradient norm clip."""
+    eval_every: int = 5
+    """Iterations between held-out evaluations (the best one is kept)."""
+    seed: int = 0
+    """Seed of the network, the episodes and the actions."""
+    checkpoint: str = ""
+    """The shipped policy file ``--ship`` updates (empty: none)."""
+    threads: int = 1
+    """Torch threads."""
+    progress: bool = True
+    """Show a progress bar."""
+    collector: str = "local"
+    """``local`` or ``ray`` with ``collector_workers`` env workers (:mod:`learners.ray_collect`)."""
+    collector_workers: int = 1
+    """Env workers (dividing ``num_envs``)."""
+    logger: str = "csv"
+    """The curve's TorchRL logger (:func:`learners.common.make_logger`: ``csv`` or
+    ``tensorboard``) under ``out_dir/metrics/``."""
+
+
+@dataclass(frozen=True)
+class PGConfig(PPOFields):
     """One REINFORCE or PPO run.
 
     Env: ``num_envs`` (``B``) environments of ``window`` frames, ``action_scale``, reward gate
@@ -180,36 +228,16 @@ class PGConfig:
     action_scale: float = 2.0
     window: int = 10
     gate: float = 2.0
-    num_envs: int = 16
-    frames_per_env: int = 10
-    iterations: int = 20
     init_std: float = 0.3
     distribution: str = "tanh_normal"
-    value_hidden: tuple[int, ...] = (64, 64)
     time_scale: float = 10.0
     credit: str = "frame"
     detection_reward: str = "error"
     gamma: float = 0.95
     lmbda: float = 0.95
-    lr: float = 3e-4
-    value_lr: float = 1e-3
-    epochs: int = 4
-    minibatch: int = 40
-    clip_epsilon: float = 0.2
-    entropy_coef: float = 0.0
-    critic_coef: float = 1.0
-    grad_clip: float = 1.0
-    eval_every: int = 5
     protocol: str = "reference"
-    seed: int = 0
     out_dir: str = "runs/ppo"
-    checkpoint: str = ""
-    threads: int = 1
-    progress: bool = True
-    collector: str = "local"
-    collector_workers: int = 1
     link: dict = field(default_factory=dict)
-    logger: str = "csv"
 
     def __post_init__(self):
         check_logger(self.logger, "logger")

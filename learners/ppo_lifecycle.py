@@ -76,7 +76,7 @@ from learners.common import (
     set_fields,
     ship_policy,
 )
-from learners.pg_common import check_optimisation, masked_mean
+from learners.pg_common import PPOFields, check_optimisation, masked_mean
 from learners.ray_collect import make_collector
 from learners.sets import DataConfig, EvalSet, TrackerSpec, load_eval_sets
 from trackenv import core
@@ -102,7 +102,7 @@ _P_EPS = 1e-4  # p clamped to [eps, 1 - eps] in the log score
 
 
 @dataclass(frozen=True)
-class LifecycleConfig:
+class LifecycleConfig(PPOFields):
     """One PPO run of the life-cycle policy."""
 
     data: DataConfig = field(default_factory=DataConfig)
@@ -118,12 +118,6 @@ class LifecycleConfig:
     burn_in: int = 0
     """Frames at each episode's start that are tracked but not credited: an episode starts a
     fresh tracker, whose young tracks the evaluation's whole sequences do not have."""
-    num_envs: int = 16
-    """``B``, environments side by side."""
-    frames_per_env: int = 10
-    """Steps per environment per iteration (a multiple of ``window``)."""
-    iterations: int = 20
-    """Collected batches."""
     score_reward: str = "log"
     """The reward of the score residual and confirm (what acts on this frame only): ``signed``
     (the env's ``+p`` / ``-p``), or ``log``: the log score ``y log p + (1 - y) log(1 - p)``
@@ -131,45 +125,10 @@ class LifecycleConfig:
     gamma: float = 0.9
     """Discount of a track's own future rewards in the terminate decision's credit (0: one
     step)."""
-    value_hidden: tuple[int, ...] = (64, 64)
-    """Widths of the per-slot critic's hidden layers (tanh)."""
-    lr: float = 3e-4
-    """Adam learning rate of the policy."""
-    value_lr: float = 1e-3
-    """Adam learning rate of the critic."""
-    epochs: int = 4
-    """PPO passes over each batch."""
-    minibatch: int = 40
-    """Frames (``B x T`` entries) per minibatch."""
-    clip_epsilon: float = 0.2
-    """PPO ratio clip."""
-    entropy_coef: float = 0.0
-    """Entropy bonus weight (0: none)."""
-    critic_coef: float = 1.0
-    """Weight of the critic's squared error."""
-    grad_clip: float = 1.0
-    """Gradient norm clip."""
-    eval_every: int = 5
-    """Iterations between held-out evaluations (the best one is kept)."""
     protocol: str = "strict"
     """The held-out AMOTA's evaluation protocol (``strict`` or ``reference``)."""
-    seed: int = 0
-    """Seed of the network, the episodes and the actions."""
     out_dir: str = "runs/ppo_lifecycle"
     """Where the run writes (last.pt, best_policy.pt, log, curve)."""
-    checkpoint: str = ""
-    """The shipped policy file ``--ship`` updates (empty: none)."""
-    threads: int = 1
-    """Torch threads."""
-    progress: bool = True
-    """Show a progress bar."""
-    collector: str = "local"
-    """``local`` or ``ray`` (:mod:`learners.ray_collect`)."""
-    collector_workers: int = 1
-    """Env workers (dividing ``num_envs``)."""
-    logger: str = "csv"
-    """The curve's TorchRL logger (:func:`learners.common.make_logger`: ``csv`` or
-    ``tensorboard``) under ``out_dir/metrics/``."""
 
     def __post_init__(self):
         check_logger(self.logger, "LifecycleConfig.logger")
