@@ -44,7 +44,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from learners.existence import ExistenceConfig, fit_existence, tp_labels
+from learners.existence import (
+    ExistenceConfig,
+    existence_mlp,
+    fit_existence,
+    flat_params,
+    tp_labels,
+)
 from trackenv.actors import load_actor
 from trackenv.commands.track import policy_residuals
 from trackenv.config import load_config
@@ -168,17 +174,10 @@ def fit_track_loss(phi, label, track, n_tracks, config: ExistenceConfig) -> list
     """The MLP fitted on the track-level cross-entropy: ``q_j = mean_{i in j} sigmoid(f(phi_i))``
     against ``y_j = mean_{i in j} tp_i``, each track weighted by its rows."""
     torch.manual_seed(config.seed)
-    mu, sd = phi.mean(0), phi.std(0)
-    sd = np.where(sd > 0, sd, 1.0)
-    u = torch.as_tensor((phi - mu) / sd, dtype=torch.float32)
+    net, u, mu, sd = existence_mlp(phi, config.hidden)
     t = torch.as_tensor(track)
     n = torch.zeros(n_tracks).index_add_(0, t, torch.ones(len(t)))
     y = torch.zeros(n_tracks).index_add_(0, t, torch.as_tensor(label, dtype=torch.float32)) / n
-    widths = (phi.shape[1], *config.hidden)
-    layers: list[torch.nn.Module] = []
-    for i, o in zip(widths[:-1], widths[1:], strict=True):
-        layers += [torch.nn.Linear(i, o), torch.nn.Tanh()]
-    net = torch.nn.Sequential(*layers, torch.nn.Linear(widths[-1], 1))
     opt = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     for _ in range(config.steps):
         p = torch.sigmoid(net(u)[:, 0])
@@ -187,8 +186,7 @@ def fit_track_loss(phi, label, track, n_tracks, config: ExistenceConfig) -> list
         opt.zero_grad()
         loss.backward()
         opt.step()
-    from learners.existence import _flat_params  # the checkpoint layout
-    return _flat_params(net, mu, sd)
+    return flat_params(net, mu, sd)
 
 
 def _probability(phi, params, hidden):

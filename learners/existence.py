@@ -54,7 +54,7 @@ from trackenv.padded import pad_detections
 from trackenv.sequence import existence_rows, run_batch
 from trackenv.tracker import EXISTENCE_FEATURES, TrackerConfig, existence_probability
 
-__all__ = ["ExistenceConfig", "tp_labels", "fit_existence", "main"]
+__all__ = ["ExistenceConfig", "tp_labels", "existence_mlp", "flat_params", "fit_existence", "main"]
 
 @dataclass(frozen=True)
 class ExistenceConfig:
@@ -123,7 +123,22 @@ def tp_labels(frame: np.ndarray, box3d: np.ndarray, gt_frame: np.ndarray, gt_box
     return tp
 
 
-def _flat_params(net: torch.nn.Sequential, mu: np.ndarray, sd: np.ndarray) -> list[float]:
+def existence_mlp(phi: np.ndarray, hidden) -> tuple[torch.nn.Sequential, torch.Tensor, np.ndarray,
+                                                   np.ndarray]:
+    """A fresh existence MLP (tanh hidden layers of widths ``hidden``, one logit) for features
+    ``phi (N, F)``, with the standardisation ``u = (phi - mu) / sd`` (``sd = 1`` where a feature
+    is constant): returns ``(net, u, mu, sd)``."""
+    mu, sd = phi.mean(0), phi.std(0)
+    sd = np.where(sd > 0, sd, 1.0)
+    u = torch.as_tensor((phi - mu) / sd, dtype=torch.float32)
+    widths = (phi.shape[1], *hidden)
+    layers: list[torch.nn.Module] = []
+    for i, o in zip(widths[:-1], widths[1:], strict=True):
+        layers += [torch.nn.Linear(i, o), torch.nn.Tanh()]
+    return torch.nn.Sequential(*layers, torch.nn.Linear(widths[-1], 1)), u, mu, sd
+
+
+def flat_params(net: torch.nn.Sequential, mu: np.ndarray, sd: np.ndarray) -> list[float]:
     """Parameters in :func:`trackenv.tracker.existence_probability`'s layout."""
     parts = [mu, sd]
     for layer in net:
@@ -139,15 +154,8 @@ def fit_existence(phi: np.ndarray, label: np.ndarray, config: ExistenceConfig, *
     ``report(step, loss)`` is called after each Adam step (1 .. ``config.steps``)."""
     seed_everything(config.seed)
     generator = torch.Generator().manual_seed(config.seed)
-    mu, sd = phi.mean(0), phi.std(0)
-    sd = np.where(sd > 0, sd, 1.0)
-    u = torch.as_tensor((phi - mu) / sd, dtype=torch.float32)
+    net, u, mu, sd = existence_mlp(phi, config.hidden)
     y = torch.as_tensor(label, dtype=torch.float32)
-    widths = (phi.shape[1], *config.hidden)
-    layers: list[torch.nn.Module] = []
-    for i, o in zip(widths[:-1], widths[1:], strict=True):
-        layers += [torch.nn.Linear(i, o), torch.nn.Tanh()]
-    net = torch.nn.Sequential(*layers, torch.nn.Linear(widths[-1], 1))
     opt = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     for step in range(1, config.steps + 1):
         idx = torch.randint(0, len(y), (min(config.batch_size, len(y)),), generator=generator)
@@ -157,7 +165,7 @@ def fit_existence(phi: np.ndarray, label: np.ndarray, config: ExistenceConfig, *
         opt.step()
         if report is not None:
             report(step, float(loss.detach()))
-    return _flat_params(net, mu, sd)
+    return flat_params(net, mu, sd)
 
 
 @contextlib.contextmanager
