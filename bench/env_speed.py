@@ -54,7 +54,9 @@ def _tracker_rate(root: Path, split: str) -> float:
     return run.frames_per_second
 
 
-def _gym_rate(env, steps: int) -> float:
+def gym_rate(env, steps: int) -> float:
+    """Steps/s of a gymnasium env under random actions (a pool drawn before the timing),
+    resetting after each truncation."""
     env.reset(seed=0)
     env.action_space.seed(0)
     actions = [env.action_space.sample() for _ in range(_POOL)]
@@ -169,7 +171,7 @@ def main(argv=None) -> int:
     api = lambda: _tracker_api_rate(data, args.steps)  # noqa: E731
     best = _interleaved({
         "tracker": (lambda: _tracker_rate(args.data_root, args.split), None),
-        "gym": (lambda: _gym_rate(gym_env, args.steps), None),
+        "gym": (lambda: gym_rate(gym_env, args.steps), None),
         "api": (api, None), "api 1": (api, 1)}, args.repeats)
     tracker_fps, gym_sps = best["tracker"], best["gym"]
     api_fps = max(best["api"], best["api 1"])
@@ -198,7 +200,7 @@ def main(argv=None) -> int:
 
 def _threads_check(gym_env, envs, args) -> None:
     """Default threads and 1 thread, interleaved round by round (best of the rounds)."""
-    cases = {"gym": lambda: _gym_rate(gym_env, args.steps)}
+    cases = {"gym": lambda: gym_rate(gym_env, args.steps)}
     cases.update({f"torchrl B={b}": (lambda env=env: _torchrl_rate(env, args.batched_steps))
                   for b, env in envs.items()})
     for name, fn in cases.items():
@@ -213,7 +215,7 @@ def _threads_check(gym_env, envs, args) -> None:
 
 def _profile(env, steps: int, top: int = 14) -> None:
     profiler = cProfile.Profile()
-    profiler.runcall(_gym_rate, env, steps)
+    profiler.runcall(gym_rate, env, steps)
     stats = pstats.Stats(profiler)
     total = stats.total_tt
     print(f"profile, gym env: {1e6 * total / steps:.0f} us per step (profiled); by own time:")

@@ -14,25 +14,16 @@ import time
 
 import gymnasium as gym
 import torch
+from env_speed import gym_rate  # bench/ is the script's path
 from tensordict import TensorDict
 
 import trackenv.envs  # noqa: F401  (registers the ids)
 from trackenv import core
 
-_POOL = 8
-
 
 def _gym_rate(data: core.TrackData, track_actions: bool, steps: int) -> float:
-    env = gym.make("trackenv/CoopTrack-v0", data=data, track_actions=track_actions)
-    env.reset(seed=0)
-    env.action_space.seed(0)
-    actions = [env.action_space.sample() for _ in range(_POOL)]
-    start = time.perf_counter()
-    for k in range(steps):
-        _, _, terminated, truncated, _ = env.step(actions[k % _POOL])
-        if terminated or truncated:
-            env.reset()
-    return steps / (time.perf_counter() - start)
+    return gym_rate(gym.make("trackenv/CoopTrack-v0", data=data, track_actions=track_actions),
+                    steps)
 
 
 def _pass_through(obs: TensorDict) -> TensorDict:
