@@ -58,20 +58,16 @@ from torch import nn
 from torchrl.objectives.value import GAE
 
 from learners.common import (
-    RunLog,
     add_learner_arguments,
     check_logger,
     learner_overrides,
-    make_logger,
-    plot_learning_curve,
     progress,
     reseed_iteration,
-    resume_checkpoint,
-    save_checkpoint,
     set_fields,
     ship_policy,
 )
 from learners.ray_collect import COLLECTORS, make_collector
+from learners.runs import IterationRun
 from learners.sets import DataConfig as PGDataConfig
 from learners.sets import (
     EvalSet,
@@ -421,76 +417,57 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
     torch.manual_seed(config.seed)
     net, actor, value, action_scale = build_agent(config)
     env_cfg = config.env_config(action_scale)
-    optimizer = torch.optim.Adam([
-        {"params": list(net.parameters()), "lr": config.lr},
-        {"params": list(value.parameters()), "lr": config.value_lr}])
     gae = GAE(gamma=config.gamma, lmbda=1.0 if config.algorithm == "reinforce" else config.lmbda,
               value_network=value, average_gae=False)
-    logger = make_logger(config.logger, out)
-    runlog = RunLog(out / "log", logger=logger, step="iteration")
-    best = {"iteration": -1, "amota": -math.inf}
-    first, env_steps, wall = 1, 0, 0.0
     n_iter = config.iterations if iterations is None else iterations
     identity = {"learner": config.algorithm, "network": to_dict(net.config),
                 "credit": config.credit}
-    settings = {"lr": config.lr, "value_lr": config.value_lr, "seed": config.seed}
-    payload = resume_checkpoint(out, resume=resume, modules={"net": net, "value": value},
-                                optimizers={"adam": optimizer}, identity=identity,
-                                settings=settings)
-    if payload is not None:
-        runlog = RunLog(out / "log", payload["history"], logger=logger, step="iteration")
-        best, env_steps, wall = (payload["extra"][k] for k in ("best", "env_steps", "wall"))
-        first = payload["epoch"] + 1
-        log(f"resumed after iteration {payload['epoch']}")
-    if first == 1 and not runlog.records and val is not None:
+    state = IterationRun(config, out, net=net, value=value, identity=identity, resume=resume,
+                         log=log)
+    if state.first == 1 and not state.runlog.records and val is not None:
         m = evaluate_policy(val, net, config=env_cfg, protocol=config.protocol)
-        runlog.append({"iteration": 0, "env_steps": 0, "val_amota": float(m["AMOTA"]),
-                       "val_recall": float(m["Recall"]), "seconds": 0.0})
-        best = {"iteration": 0, "amota": float(m["AMOTA"])}
+        state.runlog.append({"iteration": 0, "env_steps": 0, "val_amota": float(m["AMOTA"]),
+                             "val_recall": float(m["Recall"]), "seconds": 0.0})
+        state.best = {"iteration": 0, "amota": float(m["AMOTA"])}
         save_pg_policy(out / "best_policy.pt", net, action_scale=action_scale,
                        extra={"iteration": 0})
         log(f"iteration 0 (initial policy): val AMOTA {100 * m['AMOTA']:.2f} %")
-    remaining = n_iter - first + 1
+    remaining = n_iter - state.first + 1
     if remaining > 0:
-        collector, env = make_collector(config, actor, train_data, env_cfg, first=first,
+        collector, env = make_collector(config, actor, train_data, env_cfg, first=state.first,
                                         iterations=remaining)
         bar = progress(range(remaining), desc=config.algorithm, enabled=config.progress)
         it = iter(bar)
         t0 = time.perf_counter()
-        reseed_iteration(env, config.seed, first, rng=payload and payload["rng"])
-        for i, batch in zip(range(first, n_iter + 1), collector, strict=False):
+        reseed_iteration(env, config.seed, state.first,
+                         rng=state.payload and state.payload["rng"])
+        for i, batch in zip(range(state.first, n_iter + 1), collector, strict=False):
             net.train()
             if config.credit == "detection":
                 detection_advantage(batch, value)
             else:
                 with torch.no_grad():
                     gae(batch)
-            stats = update(batch, actor=actor, value=value, net=net, optimizer=optimizer,
+            stats = update(batch, actor=actor, value=value, net=net, optimizer=state.optimizer,
                            config=config)
-            env_steps += batch.numel()
-            rec = {"iteration": i, "env_steps": env_steps,
+            state.env_steps += batch.numel()
+            rec = {"iteration": i, "env_steps": state.env_steps,
                    "mean_reward": float(batch["next", "reward"].mean()),
                    "std": float(net.log_std.detach().exp().mean()), **stats}
             if val is not None and (i % config.eval_every == 0 or i == n_iter):
                 m = evaluate_policy(val, net, config=env_cfg, protocol=config.protocol)
                 rec.update(val_amota=float(m["AMOTA"]), val_recall=float(m["Recall"]))
-                if rec["val_amota"] > best["amota"]:
-                    best = {"iteration": i, "amota": rec["val_amota"]}
+                if rec["val_amota"] > state.best["amota"]:
+                    state.best = {"iteration": i, "amota": rec["val_amota"]}
                     save_pg_policy(out / "best_policy.pt", net, action_scale=action_scale,
                                    extra={"iteration": i})
-            wall += time.perf_counter() - t0
+            state.wall += time.perf_counter() - t0
             t0 = time.perf_counter()
-            rec["seconds"] = wall
-            runlog.append(rec)
-            save_checkpoint(out / "last.pt", epoch=i, modules={"net": net, "value": value},
-                            optimizers={"adam": optimizer}, history=runlog.records,
-                            extra={"best": best, "env_steps": env_steps, "wall": wall,
-                                   "config": to_dict(config)}, identity=identity,
-                            settings=settings)
-            plot_learning_curve(runlog.records, out / "curve.png", x="iteration",
+            rec["seconds"] = state.wall
+            state.end_iteration(i, rec, title=f"{config.algorithm} ({config.data.source})",
                                 panels=(("mean_reward",), ("val_amota",), ("std",))
-                            + ((("kl_approx", "clip_fraction"),) if "kl_approx" in rec else ()),
-                                title=f"{config.algorithm} ({config.data.source})")
+                                + ((("kl_approx", "clip_fraction"),) if "kl_approx" in rec
+                                   else ()))
             log(f"iteration {i}: reward {rec['mean_reward']:.4f}, std {rec['std']:.3f}"
                 + (f", val AMOTA {100 * rec['val_amota']:.2f} %" if "val_amota" in rec else ""))
             next(it, None)
@@ -498,11 +475,10 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
         collector.shutdown()
         if hasattr(bar, "close"):
             bar.close()
-    runlog.close()
+    state.runlog.close()
     ship_policy(out / "best_policy.pt", config.checkpoint, ship=ship, log=log,
-                extra={"env_steps": env_steps, "wall_seconds": wall})
-    return {"best": best, "history": runlog.records, "env_steps": env_steps, "wall": wall,
-            "out_dir": str(out)}
+                extra={"env_steps": state.env_steps, "wall_seconds": state.wall})
+    return state.summary()
 
 
 def main(argv, update: UpdateFn, algorithm: str) -> int:

@@ -61,23 +61,19 @@ from tensordict import TensorDictBase
 from torch import nn
 
 from learners.common import (
-    RunLog,
     add_learner_arguments,
     atomic_torch_save,
     atomic_write_text,
     check_logger,
     learner_overrides,
-    make_logger,
-    plot_learning_curve,
     progress,
     reseed_iteration,
-    resume_checkpoint,
-    save_checkpoint,
     set_fields,
     ship_policy,
 )
 from learners.pg_common import PPOFields, check_optimisation, masked_mean
 from learners.ray_collect import make_collector
+from learners.runs import IterationRun
 from learners.sets import DataConfig, EvalSet, TrackerSpec, load_eval_sets
 from trackenv import core
 from trackenv.config import load_config, to_dict
@@ -336,69 +332,50 @@ def run(config: LifecycleConfig, *, resume: bool = False, iterations: int | None
     train_data, val = data
     torch.manual_seed(config.seed)
     net, actor, value = build_agent(config)
-    optimizer = torch.optim.Adam([{"params": list(net.parameters()), "lr": config.lr},
-                                  {"params": list(value.parameters()), "lr": config.value_lr}])
-    logger = make_logger(config.logger, out)
-    runlog = RunLog(out / "log", logger=logger, step="iteration")
-    best = {"iteration": -1, "amota": -math.inf}
-    first, env_steps, wall = 1, 0, 0.0
     n_iter = config.iterations if iterations is None else iterations
     identity = {"learner": "ppo_lifecycle", "network": to_dict(net.config)}
-    settings = {"lr": config.lr, "value_lr": config.value_lr, "seed": config.seed}
-    payload = resume_checkpoint(out, resume=resume, modules={"net": net, "value": value},
-                                optimizers={"adam": optimizer}, identity=identity,
-                                settings=settings)
-    if payload is not None:
-        runlog = RunLog(out / "log", payload["history"], logger=logger, step="iteration")
-        best, env_steps, wall = (payload["extra"][k] for k in ("best", "env_steps", "wall"))
-        first = payload["epoch"] + 1
-        log(f"resumed after iteration {payload['epoch']}")
+    state = IterationRun(config, out, net=net, value=value, identity=identity, resume=resume,
+                         log=log)
     key = f"val_{config.protocol}"
-    if first == 1 and not runlog.records and val is not None:
+    if state.first == 1 and not state.runlog.records and val is not None:
         rec = {"iteration": 0, "env_steps": 0, "seconds": 0.0}
         _evaluate_into(rec, val, actor, config)
-        runlog.append(rec)
-        best = {"iteration": 0, "amota": rec[key]}
+        state.runlog.append(rec)
+        state.best = {"iteration": 0, "amota": rec[key]}
         _save_best(out / "best_policy.pt", net, config, 0)
         log(f"iteration 0 (pass-through): val {config.protocol} AMOTA {100 * rec[key]:.2f} %")
-    remaining = n_iter - first + 1
+    remaining = n_iter - state.first + 1
     if remaining > 0:
         collector, env = make_collector(config, actor, train_data, config.env_config(),
-                                        first=first, iterations=remaining)
+                                        first=state.first, iterations=remaining)
         bar = iter(progress(range(remaining), desc="ppo_lifecycle", enabled=config.progress))
         t0 = time.perf_counter()
-        reseed_iteration(env, config.seed, first, rng=payload and payload["rng"])
-        for i, batch in zip(range(first, n_iter + 1), collector, strict=False):
+        reseed_iteration(env, config.seed, state.first,
+                         rng=state.payload and state.payload["rng"])
+        for i, batch in zip(range(state.first, n_iter + 1), collector, strict=False):
             net.train()
             track_advantage(batch, actor, value, gamma=config.gamma,
                             score_reward=config.score_reward, burn_in=config.burn_in)
-            stats = ppo_update(batch, actor=actor, value=value, optimizer=optimizer,
+            stats = ppo_update(batch, actor=actor, value=value, optimizer=state.optimizer,
                                config=config, iteration=i)
-            env_steps += batch.numel()
+            state.env_steps += batch.numel()
             scored = batch["next", "track_scored"]
-            rec = {"iteration": i, "env_steps": env_steps,
+            rec = {"iteration": i, "env_steps": state.env_steps,
                    "mean_track_reward": float(masked_mean(batch["next", "track_reward"], scored)),
                    "terminated": float(masked_mean((batch["action", "track"][..., 1] > 0).float(),
                                                    batch["track_mask"])),
                    "std": float(net.log_std.detach().exp()), **stats}
             if i % config.eval_every == 0 or i == n_iter:
                 _evaluate_into(rec, val, actor, config)
-                if key in rec and rec[key] > best["amota"]:
-                    best = {"iteration": i, "amota": rec[key]}
+                if key in rec and rec[key] > state.best["amota"]:
+                    state.best = {"iteration": i, "amota": rec[key]}
                     _save_best(out / "best_policy.pt", net, config, i)
-            wall += time.perf_counter() - t0
+            state.wall += time.perf_counter() - t0
             t0 = time.perf_counter()
-            rec["seconds"] = wall
-            runlog.append(rec)
-            save_checkpoint(out / "last.pt", epoch=i, modules={"net": net, "value": value},
-                            optimizers={"adam": optimizer}, history=runlog.records,
-                            extra={"best": best, "env_steps": env_steps, "wall": wall,
-                                   "config": to_dict(config)}, identity=identity,
-                            settings=settings)
-            plot_learning_curve(runlog.records, out / "curve.png", x="iteration",
+            rec["seconds"] = state.wall
+            state.end_iteration(i, rec, title=f"ppo_lifecycle ({config.data.source})",
                                 panels=(("mean_track_reward",), ("val_strict", "val_reference"),
-                                        ("terminated", "std"), ("kl_approx", "clip_fraction")),
-                                title=f"ppo_lifecycle ({config.data.source})")
+                                        ("terminated", "std"), ("kl_approx", "clip_fraction")))
             log(f"iteration {i}: track reward {rec['mean_track_reward']:.4f}, terminated"
                 f" {rec['terminated']:.3f}, std {rec['std']:.3f}"
                 + (f", val {config.protocol} AMOTA {100 * rec[key]:.2f} %" if key in rec else ""))
@@ -406,10 +383,10 @@ def run(config: LifecycleConfig, *, resume: bool = False, iterations: int | None
             reseed_iteration(env, config.seed, i + 1)
         collector.shutdown()
         _save_best(out / "last_policy.pt", net, config, n_iter)
+    state.runlog.close()
     ship_policy(out / "best_policy.pt", config.checkpoint, ship=ship, log=log,
-                extra={"env_steps": env_steps, "wall_seconds": wall})
-    return {"best": best, "history": runlog.records, "env_steps": env_steps, "wall": wall,
-            "out_dir": str(out)}
+                extra={"env_steps": state.env_steps, "wall_seconds": state.wall})
+    return state.summary()
 
 
 def report(config: LifecycleConfig, out_dir, *, log=print) -> dict:
