@@ -26,7 +26,7 @@ from trackenv.data.v2v4real import (
     write_seqmap,
     write_tracking,
 )
-from trackenv.metrics.clear import EvalParams, match_run, prepare_run
+from trackenv.metrics.clear import EvalParams, frame_true_positives, match_run, prepare_run
 from trackenv.padded import pad_detections
 from trackenv.sequence import track_sequences
 from trackenv.tracker.bank import NUMPY, from_state
@@ -208,7 +208,7 @@ def test_true_positives_are_the_evaluations_matching_on_random_frames():
                               rng.uniform(5, 20, 6), rng.uniform(-np.pi, np.pi, 6)])
         pick = rng.integers(0, 6, 9)
         trk = gt[pick] + rng.normal(0, [0.05, 0.05, 0.1, 0.6, 0.05, 0.6, 0.2], (9, 7))
-        ours = lifecycle.true_positives(trk, gt)
+        ours = frame_true_positives(trk, gt, lifecycle.IOU_THRESHOLD)
         assert ours.tolist() == _evaluation_tp(trk, gt).tolist()
         shared += len(set(pick.tolist())) < len(pick)
     assert shared > 10  # most frames had several candidates per ground truth: the Hungarian

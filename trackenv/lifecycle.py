@@ -13,19 +13,18 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from scipy.optimize import linear_sum_assignment
 from tensordict import TensorDict
 
 from trackenv import existence, geometry
 from trackenv.env_config import EnvConfig
-from trackenv.metrics import EvalParams, iou_3d
-from trackenv.metrics.clear import CIRCLE_MARGIN
+from trackenv.metrics import EvalParams
+from trackenv.metrics.clear import frame_true_positives
 from trackenv.tracker.bank import NUMPY, SLOT_KEYS, from_state
 from trackenv.tracker.lifecycle import output_score
 
 __all__ = ["TRACK_ACTION_DIM", "TRACK_OBS_KEYS", "TRACK_REWARD_KEYS", "IOU_THRESHOLD",
            "observed_slots", "observe_tracks", "empty_track_reward", "track_action",
-           "true_positives", "track_reward"]
+           "track_reward"]
 
 TRACK_ACTION_DIM = 3  # [score, terminate, confirm]
 TRACK_OBS_KEYS = ("track_features", "track_mask", "track_track_id", "track_score")
@@ -146,49 +145,6 @@ def track_action(tracker_state, track, config: EnvConfig, slots: int, active=Non
     return action, _as(seen, isinstance(track, torch.Tensor))
 
 
-def _candidate_pairs(trk: np.ndarray, gt: np.ndarray, threshold: float):
-    """``(g, t, cost)`` of the pairs of one frame within the gate ``1 - IoU <= 1 - threshold``
-    (IoU computed where the circumscribed ground circles meet, as the evaluation does)."""
-    g, t = (v.ravel() for v in np.meshgrid(np.arange(len(gt)), np.arange(len(trk)),
-                                           indexing="ij"))
-    radius_g, radius_t = 0.5 * np.hypot(gt[:, 1], gt[:, 2]), 0.5 * np.hypot(trk[:, 1], trk[:, 2])
-    dist = np.hypot(gt[g, 3] - trk[t, 3], gt[g, 5] - trk[t, 5])
-    near = dist <= radius_g[g] + radius_t[t] + CIRCLE_MARGIN
-    g, t = g[near], t[near]
-    iou = iou_3d(gt[g], trk[t])
-    cost = 1.0 - iou
-    gate = (iou > 0.0) & (cost <= 1.0 - threshold)
-    return g[gate], t[gate], cost[gate]
-
-
-def true_positives(trk_boxes: np.ndarray, gt_boxes: np.ndarray,
-                   threshold: float = IOU_THRESHOLD) -> np.ndarray:
-    """``(T,)`` whether each tracker box of one frame ``trk_boxes (T, 7)`` (file order, in
-    output order) is matched to one of ``gt_boxes (G, 7)``, as the evaluation matches a frame
-    (:func:`trackenv.metrics.clear.match_run`): pairs with cost ``1 - IoU <= 1 - threshold``;
-    a pair whose boxes have no other candidate is matched directly, the rest by the Hungarian
-    method on the cost with blocked entries ``1 + min(rows, cols)``."""
-    tp = np.zeros(len(trk_boxes), dtype=bool)
-    if not len(trk_boxes) or not len(gt_boxes):
-        return tp
-    trk = np.asarray(trk_boxes, dtype=np.float64)
-    g, t, cost = _candidate_pairs(trk, np.asarray(gt_boxes, dtype=np.float64), threshold)
-    lone = (np.bincount(g, minlength=len(gt_boxes))[g] == 1) & (
-        np.bincount(t, minlength=len(trk))[t] == 1)
-    tp[t[lone]] = True
-    g, t, cost = g[~lone], t[~lone], cost[~lone]
-    if len(g):
-        rows, ri = np.unique(g, return_inverse=True)
-        cols, ci = np.unique(t, return_inverse=True)
-        sub = np.full((len(rows), len(cols)), 1.0 + min(len(rows), len(cols)))  # blocked
-        sub[ri, ci] = cost
-        gated = np.zeros(sub.shape, dtype=bool)
-        gated[ri, ci] = True
-        r, c = linear_sum_assignment(sub)
-        tp[cols[c[gated[r, c]]]] = True
-    return tp
-
-
 def _frame_credit(out, gt_boxes: np.ndarray, gt_mask: np.ndarray) -> np.ndarray:
     """``(B, K)`` credit of each emitted slot: ``+p`` if a true positive, ``-p`` if not (``p``
     its output score clamped to ``[0, 1]``), 0 where not emitted."""
@@ -199,7 +155,9 @@ def _frame_credit(out, gt_boxes: np.ndarray, gt_mask: np.ndarray) -> np.ndarray:
     for b in range(len(emit)):
         slots = np.flatnonzero(emit[b])
         slots = slots[np.argsort(-order[b, slots], kind="stable")]  # output order
-        tp = true_positives(box[b, slots], geometry.internal_to_file(gt_boxes[b][gt_mask[b]]))
+        tp = frame_true_positives(box[b, slots],
+                                  geometry.internal_to_file(gt_boxes[b][gt_mask[b]]),
+                                  IOU_THRESHOLD)
         credit[b, slots] = np.where(tp, p[b, slots], -p[b, slots])  # +p TP, -p FP
     return credit
 

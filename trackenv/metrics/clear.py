@@ -355,22 +355,47 @@ def _overlapping_pairs(gt_frame, gt_box, trk_frame, trk_box, n_frames):
     return ig[overlap], it[overlap], iou[overlap]
 
 
-def _solve_frame(run: PreparedRun, group: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Hungarian matching of one frame's shared candidate pairs ``group (n,)``.
+def _solve_frame(pair_gt: np.ndarray, pair_trk: np.ndarray, pair_cost: np.ndarray,
+                 group: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hungarian matching of one frame's shared candidate pairs ``group (n,)`` (indices into
+    the ``pair_*`` arrays).
 
     Returns the matched ground-truth boxes and their pair indices. The cost matrix holds ``1 - IoU``
     for gated pairs and a blocking cost above any sum of gated costs elsewhere.
     """
-    rows, ri = np.unique(run.pair_gt[group], return_inverse=True)
-    cols, ci = np.unique(run.pair_trk[group], return_inverse=True)
+    rows, ri = np.unique(pair_gt[group], return_inverse=True)
+    cols, ci = np.unique(pair_trk[group], return_inverse=True)
     blocked = 1.0 + min(rows.size, cols.size)  # gated costs are below 1 each
     cost = np.full((rows.size, cols.size), blocked)
-    cost[ri, ci] = run.pair_cost[group]
+    cost[ri, ci] = pair_cost[group]
     pair_of = np.full((rows.size, cols.size), -1, dtype=np.int64)
     pair_of[ri, ci] = group
     r, c = linear_sum_assignment(cost)
     ok = pair_of[r, c] >= 0
     return rows[r[ok]], pair_of[r[ok], c[ok]]
+
+
+def _match_pairs(pair_gt, pair_trk, pair_cost, pair_frame, alive: np.ndarray, n_gt: int,
+                 n_trk: int, solved: dict[bytes, tuple]) -> np.ndarray:
+    """The optimal per-frame assignment among the candidate pairs ``alive`` (indices into the
+    ``pair_*`` arrays, sorted by frame): for each of the ``n_gt`` ground-truth boxes the index
+    of its matched pair, or -1 ``(n_gt,)`` (:func:`match_run`)."""
+    pg, pt = pair_gt[alive], pair_trk[alive]
+    deg_g = np.bincount(pg, minlength=n_gt)
+    deg_t = np.bincount(pt, minlength=n_trk)
+    lone = (deg_g[pg] == 1) & (deg_t[pt] == 1)
+    match = np.full(n_gt, -1, dtype=np.int64)
+    match[pg[lone]] = alive[lone]
+    shared = alive[~lone]
+    if shared.size:
+        bounds = np.flatnonzero(np.diff(pair_frame[shared])) + 1
+        for group in np.split(shared, bounds):
+            key = group.tobytes()
+            if key not in solved:
+                solved[key] = _solve_frame(pair_gt, pair_trk, pair_cost, group)
+            rows, pairs = solved[key]
+            match[rows] = pairs
+    return match
 
 
 def match_run(
@@ -387,22 +412,30 @@ def match_run(
     """
     solved = {} if solved is None else solved
     alive = np.flatnonzero(kept[run.pair_trk])
-    pg, pt = run.pair_gt[alive], run.pair_trk[alive]
-    deg_g = np.bincount(pg, minlength=run.gt_frame.size)
-    deg_t = np.bincount(pt, minlength=run.trk_frame.size)
-    lone = (deg_g[pg] == 1) & (deg_t[pt] == 1)
-    match = np.full(run.gt_frame.size, -1, dtype=np.int64)
-    match[pg[lone]] = alive[lone]
-    shared = alive[~lone]
-    if shared.size:
-        bounds = np.flatnonzero(np.diff(run.pair_frame[shared])) + 1
-        for group in np.split(shared, bounds):
-            key = group.tobytes()
-            if key not in solved:
-                solved[key] = _solve_frame(run, group)
-            rows, pairs = solved[key]
-            match[rows] = pairs
-    return match
+    return _match_pairs(run.pair_gt, run.pair_trk, run.pair_cost, run.pair_frame, alive,
+                        run.gt_frame.size, run.trk_frame.size, solved)
+
+
+def frame_true_positives(trk_box: np.ndarray, gt_box: np.ndarray,
+                         iou_threshold: float) -> np.ndarray:
+    """``(T,)`` whether each tracker box of one frame ``trk_box (T, 7)`` is matched to one of
+    ``gt_box (G, 7)`` (file convention ``h w l x y z ry``) as :func:`match_run` matches a frame:
+    the candidate pairs of :func:`prepare_run` (IoU > 0, ``1 - IoU <= 1 - iou_threshold``),
+    lone pairs directly, the rest by the Hungarian method. No category, ignored or DontCare
+    handling (the boxes are taken as they are)."""
+    trk, gt = np.asarray(trk_box, dtype=np.float64), np.asarray(gt_box, dtype=np.float64)
+    tp = np.zeros(len(trk), dtype=bool)
+    if not len(trk) or not len(gt):
+        return tp
+    ig, it, iou = _overlapping_pairs(np.zeros(len(gt), dtype=np.int64), gt,
+                                     np.zeros(len(trk), dtype=np.int64), trk, 1)
+    cost = 1.0 - iou
+    gate = cost <= 1.0 - iou_threshold
+    pair_gt, pair_trk = ig[gate], it[gate]
+    match = _match_pairs(pair_gt, pair_trk, cost[gate], np.zeros(len(pair_gt), dtype=np.int64),
+                         np.arange(len(pair_gt)), len(gt), len(trk), {})
+    tp[pair_trk[match[match >= 0]]] = True
+    return tp
 
 
 def _trajectory_counts(run: PreparedRun, g_sorted: np.ndarray, ign: np.ndarray):
