@@ -235,29 +235,10 @@ def _take(a, index):
     return a.gather(1, index)
 
 
-@numba.njit(cache=True, nogil=True)
-def _output_order(emit, order):
-    """``(env, m, slot)`` ``(E,)``: the emitted slots (``emit (B, K)``) of each environment by
-    decreasing ``order``, ``m`` their rank."""
-    batch, k = emit.shape
-    env, rank, slot = np.empty(batch * k, np.int64), np.empty(batch * k, np.int64), \
-        np.empty(batch * k, np.int64)
-    n = 0
-    for b in range(batch):
-        key = np.where(emit[b], order[b], -1)
-        by_key = np.argsort(-key, kind="mergesort")
-        for m in range(k):
-            if key[by_key[m]] < 0:
-                break
-            env[n], rank[n], slot[n] = b, m, by_key[m]
-            n += 1
-    return env[:n], rank[:n], slot[:n]
-
-
 def _placed(a, where, fill, slots: int):
     """``a (B, K, ...)`` at the emitted slots, in output order, ``fill`` elsewhere -> ``(B,
-    slots, ...)`` (``where = (env, m, slot)``, :func:`_output_order`; torch, ``index_put``:
-    keeps gradients)."""
+    slots, ...)`` (``where = (env, m, slot)``, :func:`trackenv.tracker.ordered_slots`; torch,
+    ``index_put``: keeps gradients)."""
     env, m, slot = where
     shape = (a.shape[0], slots) + tuple(a.shape[2:])
     return a.new_full(shape, fill).index_put((env, m), a[env, slot])
@@ -290,7 +271,8 @@ def _output_tracks(out, slots: int) -> dict:
         raise RuntimeError(f"{n_emit} tracks emitted in one frame, more than the {slots} output "
                            f"slots (EnvConfig.max_tracks)")
     xp = TORCH if isinstance(emit, torch.Tensor) else NUMPY
-    where = tuple(map(xp.asarray, _output_order(np.asarray(emit), np.asarray(out["order"]))))
+    where = tuple(map(xp.asarray, tracker.ordered_slots(np.asarray(emit),
+                                                        np.asarray(out["order"]))))
     if not xp.is_torch:
         return dict(zip(TRACK_KEYS, _placed_tracks(*where, out["box"], out["track_id"],
                                                    out["score"], out["extra"]["row"], slots),

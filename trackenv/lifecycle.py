@@ -19,6 +19,7 @@ from trackenv import existence, geometry
 from trackenv.env_config import EnvConfig
 from trackenv.metrics import EvalParams
 from trackenv.metrics.clear import frame_true_positives
+from trackenv.tracker import ordered_slots
 from trackenv.tracker.bank import NUMPY, SLOT_KEYS, from_state
 from trackenv.tracker.lifecycle import output_score
 
@@ -34,17 +35,16 @@ IOU_THRESHOLD = EvalParams().iou_threshold  # the evaluation's 3D IoU gate (0.25
 
 def observed_slots(alive: np.ndarray, order: np.ndarray, slots: int) -> np.ndarray:
     """``(B, M)`` bank slot of each observed track: the live slots of ``alive (B, K)`` in
-    decreasing creation ``order (B, K)``, -1 past them; RuntimeError when more than ``M =
-    slots`` tracks live."""
+    decreasing creation ``order (B, K)`` (:func:`trackenv.tracker.ordered_slots`, the output
+    order), -1 past them; RuntimeError when more than ``M = slots`` tracks live."""
     n_live = int(alive.sum(1).max(initial=0))
     if n_live > slots:
         raise RuntimeError(f"{n_live} live tracks, more than the {slots} track slots "
                            f"(EnvConfig.max_tracks)")
-    key = np.where(alive, order, -1)
-    if key.shape[1] < slots:
-        key = np.concatenate([key, np.full((len(key), slots - key.shape[1]), -1)], 1)
-    index = np.argsort(-key, axis=1, kind="stable")[:, :slots]  # newest first, empty last
-    return np.where(np.take_along_axis(key, index, 1) >= 0, index, -1)
+    env, rank, slot = ordered_slots(alive, order)
+    index = np.full((len(alive), slots), -1, dtype=np.int64)
+    index[env, rank] = slot
+    return index
 
 
 def _bank(tracker_state) -> dict:
@@ -152,9 +152,9 @@ def _frame_credit(out, gt_boxes: np.ndarray, gt_mask: np.ndarray) -> np.ndarray:
     box = geometry.internal_to_file(_np(out["box"]).astype(np.float64))
     p = np.clip(_np(out["score"]).astype(np.float64), 0.0, 1.0)
     credit = np.zeros(emit.shape)
+    env, _, slot = ordered_slots(emit, order)  # output order
     for b in range(len(emit)):
-        slots = np.flatnonzero(emit[b])
-        slots = slots[np.argsort(-order[b, slots], kind="stable")]  # output order
+        slots = slot[env == b]
         tp = frame_true_positives(box[b, slots],
                                   geometry.internal_to_file(gt_boxes[b][gt_mask[b]]),
                                   IOU_THRESHOLD)

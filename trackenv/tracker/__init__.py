@@ -36,6 +36,7 @@ from trackenv.existence import (
 from trackenv.loss import TRACK_TERMS, live_boxes, track_terms, tracking_loss
 from trackenv.tracker.bank import covariance, init_bank, to_state
 from trackenv.tracker.config import SCORE_MODES, TrackerConfig
+from trackenv.tracker.kernels import ordered_slots
 from trackenv.tracker.lifecycle import TRACK_ACTION_KEYS, output_score
 from trackenv.tracker.step import step, step_bank
 
@@ -43,7 +44,7 @@ __all__ = [
     "TrackerConfig", "SCORE_MODES", "init_state", "init_bank", "step", "step_bank",
     "covariance", "tracking_loss", "track_terms", "TRACK_TERMS", "live_boxes",
     "EXISTENCE_FEATURES", "existence_features", "existence_probability",
-    "existence_param_count", "TRACK_ACTION_KEYS", "output_score", "bank_state",
+    "existence_param_count", "TRACK_ACTION_KEYS", "output_score", "bank_state", "ordered_slots",
 ]
 
 

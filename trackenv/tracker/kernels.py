@@ -94,3 +94,23 @@ def birth_kernel(bank_x, bank_pc, score, ints, alive, env, det, slot, new_id, z_
         since[b, k] = 0
         cavs[b, k] = cav_bit
         alive[b, k] = True
+
+
+@_jit
+def ordered_slots(mask, order):
+    """``(env, m, slot)`` ``(E,)``: the slots where ``mask (B, K)`` of each environment by
+    decreasing creation ``order (B, K)`` (newest first; stable), ``m`` their rank: the output
+    order of the emitted tracks, and of the observed live tracks of the life-cycle actions."""
+    batch, k = mask.shape
+    env, rank, slot = np.empty(batch * k, np.int64), np.empty(batch * k, np.int64), \
+        np.empty(batch * k, np.int64)
+    n = 0
+    for b in range(batch):
+        key = np.where(mask[b], order[b], -1)
+        by_key = np.argsort(-key, kind="mergesort")
+        for m in range(k):
+            if key[by_key[m]] < 0:
+                break
+            env[n], rank[n], slot[n] = b, m, by_key[m]
+            n += 1
+    return env[:n], rank[:n], slot[:n]
