@@ -26,7 +26,8 @@ from trackenv.data.v2v4real import (
     write_seqmap,
     write_tracking,
 )
-from trackenv.metrics.clear import EvalParams, frame_true_positives, match_run, prepare_run
+from trackenv.metrics.clear import EvalParams, match_run, prepare_run
+from trackenv.metrics.matching import frame_true_positives
 from trackenv.padded import pad_detections
 from trackenv.sequence import track_sequences
 from trackenv.tracker.bank import NUMPY, from_state

@@ -81,7 +81,7 @@ for a track output this frame, ``+p`` if the evaluation's matching of the frame 
 ground truth and ``-p`` if not (a false positive), ``p`` its output score clamped to ``[0, 1]``;
 the matching is the strict protocol's: every output box of the frame against the frame's
 ground truth, 3D IoU at least 0.25, Hungarian on ``1 - IoU``
-(:func:`trackenv.metrics.clear.frame_true_positives`). A terminated track gets 0, a track not
+(:func:`trackenv.metrics.matching.frame_true_positives`). A terminated track gets 0, a track not
 output 0. ``track_scored (B, M)`` bool: output or terminated. Not differentiable.
 
 Episodes end by truncation only: after ``length`` frames (``window`` frames, or the whole

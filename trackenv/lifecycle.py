@@ -18,7 +18,7 @@ from tensordict import TensorDict
 from trackenv import existence, geometry
 from trackenv.env_config import EnvConfig
 from trackenv.metrics import EvalParams
-from trackenv.metrics.clear import frame_true_positives
+from trackenv.metrics.matching import frame_true_positives
 from trackenv.tracker import ordered_slots
 from trackenv.tracker.bank import NUMPY, SLOT_KEYS, from_state
 from trackenv.tracker.lifecycle import output_score
