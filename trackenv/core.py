@@ -101,7 +101,6 @@ import dataclasses
 import weakref
 from collections.abc import Callable, Sequence
 
-import numba
 import numpy as np
 import torch
 from tensordict import TensorDict
@@ -118,6 +117,7 @@ from trackenv.env_config import (
 )
 from trackenv.episodes import sample_episodes, whole_sequences
 from trackenv.features import positional_feature
+from trackenv.output_tracks import empty_tracks, output_tracks
 from trackenv.padded import TrackData, with_link
 from trackenv.sequence import run_batch
 from trackenv.trackdata import default_data, from_scenario, load_data, load_v2v4real
@@ -213,77 +213,12 @@ def _at(data: TrackData, name: str, index):
     return getattr(data, name).flatten(0, 1).index_select(0, index)
 
 
-def _dtypes(xp) -> tuple:
-    """``(int64, bool)`` of a backend."""
-    return (torch.int64, torch.bool) if xp.is_torch else (np.int64, np.bool_)
-
-
-def _empty_tracks(xp, batch: int, slots: int, fdt) -> dict:
-    i64, flag = _dtypes(xp)
-    return {"tracks_box": xp.zeros((batch, slots, 7), fdt),
-            "tracks_track_id": xp.zeros((batch, slots), i64) - 1,
-            "tracks_score": xp.zeros((batch, slots), fdt),
-            "tracks_valid": xp.zeros((batch, slots), flag),
-            "tracks_row": xp.zeros((batch, slots), i64) - 1}
-
-
 def _take(a, index):
     """``a (B, K, ...)`` at the slots ``index (B, M)`` -> ``(B, M, ...)`` (a gather: keeps
     gradients)."""
     if isinstance(a, np.ndarray):
         return np.take_along_axis(a, index, 1)
     return a.gather(1, index)
-
-
-def _placed(a, where, fill, slots: int):
-    """``a (B, K, ...)`` at the emitted slots, in output order, ``fill`` elsewhere -> ``(B,
-    slots, ...)`` (``where = (env, m, slot)``, :func:`trackenv.tracker.ordered_slots`; torch,
-    ``index_put``: keeps gradients)."""
-    env, m, slot = where
-    shape = (a.shape[0], slots) + tuple(a.shape[2:])
-    return a.new_full(shape, fill).index_put((env, m), a[env, slot])
-
-
-@numba.njit(cache=True, nogil=True)
-def _placed_tracks(env, m, slot, box, track_id, score, row, slots: int):
-    """:func:`_placed` of the five :data:`TRACK_KEYS` on the numpy path, in one compiled loop
-    (the same values)."""
-    batch = box.shape[0]
-    out_box = np.zeros((batch, slots, box.shape[2]), box.dtype)
-    out_id, out_row = np.full((batch, slots), -1, np.int64), np.full((batch, slots), -1, np.int64)
-    out_score = np.zeros((batch, slots), score.dtype)
-    valid = np.zeros((batch, slots), np.bool_)
-    for e in range(len(env)):
-        b, i, k = env[e], m[e], slot[e]
-        out_box[b, i] = box[b, k]
-        out_id[b, i], out_score[b, i], valid[b, i], out_row[b, i] = \
-            track_id[b, k], score[b, k], True, row[b, k]
-    return out_box, out_id, out_score, valid, out_row
-
-
-def _output_tracks(out, slots: int) -> dict:
-    """The emitted tracks of a tracker step in output order (decreasing creation index), padded
-    to ``slots`` (:data:`TRACK_KEYS`; ``tracks_row``: the data row of the track's last matched
-    detection), in the backend of ``out``. ``tracks_box`` keeps its gradient."""
-    emit = out["emit"]
-    n_emit = int(emit.sum(1).max())
-    if n_emit > slots:
-        raise RuntimeError(f"{n_emit} tracks emitted in one frame, more than the {slots} output "
-                           f"slots (EnvConfig.max_tracks)")
-    xp = TORCH if isinstance(emit, torch.Tensor) else NUMPY
-    where = tuple(map(xp.asarray, tracker.ordered_slots(np.asarray(emit),
-                                                        np.asarray(out["order"]))))
-    if not xp.is_torch:
-        return dict(zip(TRACK_KEYS, _placed_tracks(*where, out["box"], out["track_id"],
-                                                   out["score"], out["extra"]["row"], slots),
-                        strict=True))
-    return {  # torch
-        "tracks_box": _placed(out["box"], where, 0.0, slots),
-        "tracks_track_id": _placed(out["track_id"], where, -1, slots),
-        "tracks_score": _placed(out["score"], where, 0.0, slots),
-        "tracks_valid": _placed(emit, where, False, slots),
-        "tracks_row": _placed(out["extra"]["row"], where, -1, slots),
-    }
 
 
 def _features(data: TrackData, frame):
@@ -342,16 +277,16 @@ def reset(data: TrackData, episodes, *, config: EnvConfig):
     # that fresh and running states have the same keys (where_reset)
     bank["extra"] = {"row": np.full(bank["alive"].shape, -1, dtype=np.int64)}
     state = {"seq": episodes["seq"], "start": episodes["start"],
-             "length": episodes["length"], "t": xp.zeros((batch,), _dtypes(xp)[0]),
+             "length": episodes["length"], "t": xp.zeros((batch,), xp.int64),
              "tracker": to_state(bank) if xp.is_torch else bank}
     if xp.is_torch:
         state = TensorDict(state, batch_size=[batch])
     obs = observe(data, state, config=config)
     fdt = obs["score"].dtype
-    obs.update(_empty_tracks(xp, batch, num_output_slots(data, config), fdt))
+    obs.update(empty_tracks(xp, batch, num_output_slots(data, config), fdt))
     if config.detection_reward is not None:
         obs["detection_reward"] = xp.zeros(obs["score"].shape, fdt)
-        obs["detection_scored"] = xp.zeros(obs["score"].shape, _dtypes(xp)[1])
+        obs["detection_scored"] = xp.zeros(obs["score"].shape, xp.bool_)
     if config.track_actions:
         obs.update(lifecycle.empty_track_reward(batch, num_output_slots(data, config),
                                                 obs["score"]))
@@ -481,7 +416,7 @@ def step(data: TrackData, state, action, *, config: EnvConfig):
     new_state, out = transition(data, state, action, config=config)
     reward, per_detection = _reward(data, state, out, config=config)
     obs = observe(data, new_state, config=config)
-    obs.update(_output_tracks(out, num_output_slots(data, config)))
+    obs.update(output_tracks(out, num_output_slots(data, config)))
     obs.update(per_detection)
     done = (new_state["t"] >= new_state["length"])[:, None]
     return new_state, obs, reward, done

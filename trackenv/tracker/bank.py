@@ -53,6 +53,7 @@ class _Numpy:
     """Array operations of the inference path (numpy; out of place where the torch path is)."""
 
     is_torch = False
+    int64, bool_ = np.int64, np.bool_
     where = staticmethod(np.where)
 
     @staticmethod
@@ -95,6 +96,7 @@ class _Torch:
     """The same operations on torch tensors, differentiable and out of place."""
 
     is_torch = True
+    int64, bool_ = torch.int64, torch.bool
     where = staticmethod(torch.where)
 
     @staticmethod
