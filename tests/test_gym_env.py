@@ -13,7 +13,8 @@ from gymnasium.vector import AutoresetMode
 import trackenv.envs
 from trackenv import core
 from trackenv.data.v2v4real import read_seqmap
-from trackenv.envs.gym_env import CoopTrackEnv, CoopTrackVectorEnv
+from trackenv.envs.gym_env import CoopTrackEnv
+from trackenv.envs.vector_env import CoopTrackVectorEnv
 
 COOP, V2V = trackenv.envs.ENV_IDS
 

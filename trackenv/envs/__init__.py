@@ -18,7 +18,7 @@ from gymnasium.envs.registration import register, registry
 
 __all__ = ["ENV_IDS", "register_envs"]
 
-_MODULE = "trackenv.envs.gym_env"
+_MODULE, _VECTOR_MODULE = "trackenv.envs.gym_env", "trackenv.envs.vector_env"
 _ENTRY_POINTS = {
     "trackenv/CoopTrack-v0": ("CoopTrackEnv", "CoopTrackVectorEnv"),
     "trackenv/V2V4Real-v0": ("V2V4RealEnv", "V2V4RealVectorEnv"),
@@ -31,7 +31,7 @@ def register_envs() -> None:
     for env_id, (single, vector) in _ENTRY_POINTS.items():
         if env_id not in registry:
             register(id=env_id, entry_point=f"{_MODULE}:{single}",
-                     vector_entry_point=f"{_MODULE}:{vector}")
+                     vector_entry_point=f"{_VECTOR_MODULE}:{vector}")
 
 
 register_envs()

@@ -1,11 +1,13 @@
-"""Gymnasium shells of :mod:`trackenv.core`: one environment, and a natively batched vector env.
+"""Gymnasium shell of :mod:`trackenv.core` (one environment) and what it shares with the
+natively batched vector env (:mod:`trackenv.envs.vector_env`): the spaces, the action and
+observation conversions, the episode draw and the bird's-eye frame.
 
 Registered ids (:func:`trackenv.envs.register_envs`, run on ``import trackenv.envs``):
 
 | id | data | env | vector env |
 |---|---|---|---|
-| ``trackenv/CoopTrack-v0`` | synthetic | :class:`CoopTrackEnv` | :class:`CoopTrackVectorEnv` |
-| ``trackenv/V2V4Real-v0`` | V2V4Real | :class:`V2V4RealEnv` | :class:`V2V4RealVectorEnv` |
+| ``trackenv/CoopTrack-v0`` | synthetic | ``CoopTrackEnv`` | ``vector_env.CoopTrackVectorEnv`` |
+| ``trackenv/V2V4Real-v0`` | V2V4Real | ``V2V4RealEnv`` | ``vector_env.V2V4RealVectorEnv`` |
 
 ``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` runs the ``N``
 environments as one batch through the tracker; ``"sync"`` and ``"async"`` wrap single envs.
@@ -22,9 +24,6 @@ import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium import spaces
-from gymnasium.utils import seeding
-from gymnasium.vector import AutoresetMode, VectorEnv
-from gymnasium.vector.utils import batch_space
 
 from trackenv import core, geometry, lifecycle, render
 from trackenv.existence import EXISTENCE_FEATURES
@@ -33,11 +32,14 @@ from trackenv.features import POS_DIM
 __all__ = [
     "CoopTrackEnv",
     "V2V4RealEnv",
-    "CoopTrackVectorEnv",
-    "V2V4RealVectorEnv",
     "env_config",
     "observation_space",
     "action_space",
+    "array_action",
+    "numpy_obs",
+    "numpy_info",
+    "draw_episode",
+    "bev_frame",
 ]
 
 _SEED_BOUND = 2**62
@@ -103,7 +105,7 @@ def action_space(data: core.TrackData, config: core.EnvConfig | None = None
     return spaces.Dict({"residuals": residuals, "track": track})
 
 
-def _array_action(action, space: spaces.Space, dtype: np.dtype, batched: bool):
+def array_action(action, space: spaces.Space, dtype: np.dtype, batched: bool):
     """An action of ``space`` (an array, or a dict of arrays for a ``Dict`` space) as float
     arrays of ``dtype`` (the filter's) with a leading batch dimension; a ValueError names a
     wrong shape."""
@@ -112,7 +114,7 @@ def _array_action(action, space: spaces.Space, dtype: np.dtype, batched: bool):
             raise ValueError(f"action must be a dict with keys {sorted(space.spaces)} "
                              f"(action_space), got {type(action).__name__}"
                              + (f" with keys {sorted(action)}" if isinstance(action, dict) else ""))
-        return {k: _array_action(action[k], sub, dtype, batched)
+        return {k: array_action(action[k], sub, dtype, batched)
                 for k, sub in space.spaces.items()}
     action = np.asarray(action)
     if action.shape != space.shape:
@@ -127,13 +129,13 @@ def _numpy(x: np.ndarray) -> np.ndarray:
     return x.astype(np.float32, copy=False) if x.dtype.kind == "f" else x
 
 
-def _numpy_obs(obs: dict, space: spaces.Dict) -> dict[str, np.ndarray]:
+def numpy_obs(obs: dict, space: spaces.Dict) -> dict[str, np.ndarray]:
     """Batched numpy observation (:func:`trackenv.core.reset`) -> ``{key: array (B, ...)}`` in
     the space's dtypes."""
     return {k: _numpy(obs[k]) for k in space.spaces}
 
 
-def _numpy_info(obs: dict, state: dict) -> dict[str, np.ndarray]:
+def numpy_info(obs: dict, state: dict) -> dict[str, np.ndarray]:
     """The info arrays ``(B, ...)``: the output tracks (:data:`trackenv.core.TRACK_KEYS`), the
     detection rewards where configured, ``sequence`` and ``frame`` of the observation."""
     info = {k: _numpy(obs[k]) for k in core.TRACK_KEYS}
@@ -150,7 +152,7 @@ def _generator(np_random: np.random.Generator) -> torch.Generator:
     return torch.Generator().manual_seed(int(np_random.integers(_SEED_BOUND)))
 
 
-def _episode(data: core.TrackData, config: core.EnvConfig, options: dict | None, index: int,
+def draw_episode(data: core.TrackData, config: core.EnvConfig, options: dict | None, index: int,
              np_random: np.random.Generator) -> dict[str, np.ndarray]:
     """One environment's next episode (``seq``, ``start``, ``length`` ``(1,)`` numpy):
     ``options["sequence"]`` (an int, or one per environment; ``"start"`` likewise, default 0),
@@ -172,7 +174,7 @@ def _episode(data: core.TrackData, config: core.EnvConfig, options: dict | None,
                                                           ("length", length))}
 
 
-def _bev_frame(data: core.TrackData, state: dict, obs: dict, b: int) -> render.BevFrame:
+def bev_frame(data: core.TrackData, state: dict, obs: dict, b: int) -> render.BevFrame:
     """What environment ``b``'s current frame shows: its detections, ground truth and the
     tracks output for the frame just tracked."""
     seq, t = int(state["seq"][b]), int(state["start"][b] + min(int(state["t"][b]),
@@ -359,14 +361,14 @@ class CoopTrackEnv(gym.Env):
         self._truncated = False
 
     def _out(self):
-        obs = {k: v[0] for k, v in _numpy_obs(self._obs, self.observation_space).items()}
-        info = {k: v[0] for k, v in _numpy_info(self._obs, self._state).items()}
+        obs = {k: v[0] for k, v in numpy_obs(self._obs, self.observation_space).items()}
+        info = {k: v[0] for k, v in numpy_info(self._obs, self._state).items()}
         return obs, info
 
     @core.single_threaded
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        episode = _episode(self.data, self.config, options, 0, self.np_random)
+        episode = draw_episode(self.data, self.config, options, 0, self.np_random)
         self._state, self._obs = core.reset(self.data, episode, config=self.config)
         self._truncated = False
         return self._out()
@@ -375,7 +377,7 @@ class CoopTrackEnv(gym.Env):
     def step(self, action):
         if self._state is None:
             raise RuntimeError("CoopTrackEnv.step called before reset")
-        act = _array_action(action, self.action_space, self._float, batched=False)
+        act = array_action(action, self.action_space, self._float, batched=False)
         if self._truncated:
             warnings.warn("CoopTrackEnv.step after the episode was truncated: call reset(); the "
                           "env tracks nothing more (reward 0)", stacklevel=2)
@@ -388,7 +390,7 @@ class CoopTrackEnv(gym.Env):
     def render(self):
         if self._state is None:
             raise RuntimeError("CoopTrackEnv.render called before reset")
-        return self._renderer(_bev_frame(self.data, self._state, self._obs, 0))
+        return self._renderer(bev_frame(self.data, self._state, self._obs, 0))
 
     def close(self):
         self._renderer.close()
@@ -403,175 +405,3 @@ class V2V4RealEnv(CoopTrackEnv):
         if data_root is None:
             raise ValueError("trackenv/V2V4Real-v0 needs data_root= (the V2V4Real folder)")
         super().__init__(data_root=data_root, split=split, **kwargs)
-
-
-class CoopTrackVectorEnv(VectorEnv):
-    """``num_envs`` :class:`CoopTrackEnv` run as one batch through the tracker.
-
-    Same spaces (batched), rewards and episodes as :class:`CoopTrackEnv`: environment ``i`` has
-    its own random generator, seeded as ``SyncVectorEnv`` seeds its ``i``-th env (``reset(seed=s)``
-    gives ``s + i``; a list gives one seed each), so the same seed gives the same episodes in the
-    ``"vector_entry_point"``, ``"sync"`` and ``"async"`` modes. ``reset(options=)``: ``"sequence"``
-    and ``"start"`` (an int for all, or one per env) and ``"reset_mask"`` (bool ``(num_envs,)``:
-    only those restart). ``autoreset_mode`` (``metadata["autoreset_mode"]``): ``NEXT_STEP``
-    (default: the step after a truncation restarts that env, its action ignored, reward 0),
-    ``SAME_STEP`` (the truncating step restarts it and returns the new episode's first
-    observation; ``infos["final_obs"]``, ``infos["final_info"]`` hold the last one) or
-    ``DISABLED`` (restart with ``reset(options={"reset_mask": ...})``). Infos: the
-    :data:`trackenv.core.TRACK_KEYS` arrays ``(num_envs, M, ...)``, ``"sequence"`` and
-    ``"frame"`` ``(num_envs,)``, each with its ``"_key"`` mask.
-    """
-
-    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10,
-                                "autoreset_mode": AutoresetMode.NEXT_STEP}
-
-    def __init__(self, num_envs: int = 1, *, config: core.EnvConfig | dict | None = None,
-                 data: core.TrackData | None = None, data_seed: int = 0,
-                 split: str | None = None, data_root=None, cavs: Sequence[str] = ("ego", "1"),
-                 detector: str = "pointpillars", render_mode: str | None = None,
-                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP, **fields):
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
-            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.render_mode = render_mode
-        self.autoreset_mode = AutoresetMode(autoreset_mode)
-        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
-        self.num_envs = num_envs
-        self.config = env_config(config, **fields)
-        if data is None:
-            data = core.load_data(data_root=data_root, split=split, cavs=cavs, detector=detector,
-                                  data_seed=data_seed)
-        self.data = core.env_data(data, self.config)
-        self._float = np.dtype(self.config.tracker_config().dtype)  # the actions step in it
-        self.single_observation_space = observation_space(self.data, self.config)
-        self.single_action_space = action_space(self.data, self.config)
-        self.observation_space = batch_space(self.single_observation_space, num_envs)
-        self.action_space = batch_space(self.single_action_space, num_envs)
-        self._rngs: list[np.random.Generator | None] = [None] * num_envs
-        self._state: dict | None = None  # numpy (trackenv.core.reset): no torch in a step
-        self._obs: dict | None = None
-        self._done = np.zeros(num_envs, dtype=bool)  # truncated at the last step
-
-    def _episodes(self, mask: np.ndarray, options: dict | None) -> dict[str, np.ndarray]:
-        """The next episodes ``(num_envs,)`` of the envs in ``mask`` (the others' rows: theirs)."""
-        rows = []
-        for i in range(self.num_envs):
-            if mask[i]:
-                rows.append(_episode(self.data, self.config, options, i, self._rngs[i]))
-            else:
-                rows.append({k: self._state[k][i:i + 1] for k in ("seq", "start", "length")})
-        return {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
-
-    def _restart(self, mask: np.ndarray, options: dict | None = None) -> None:
-        episodes = self._episodes(mask, options)
-        self._state, self._obs = core.partial_reset(
-            self.data, self._state, self._obs, mask, episodes, config=self.config)
-        self._done[mask] = False
-
-    def _infos(self, mask: np.ndarray | None = None) -> dict[str, Any]:
-        every = np.ones(self.num_envs, dtype=bool) if mask is None else mask
-        infos = {}
-        for k, v in _numpy_info(self._obs, self._state).items():
-            infos[k], infos["_" + k] = v, every.copy()
-        return infos
-
-    @core.single_threaded
-    def reset(self, *, seed: int | Sequence[int | None] | None = None,
-              options: dict | None = None):
-        seeds = _seeds(seed, self.num_envs)
-        options = dict(options or {})
-        mask = _reset_mask(options.pop("reset_mask", None), self.num_envs)
-        if self._state is None and not mask.all():
-            raise ValueError("options['reset_mask'] needs a first reset of every environment")
-        for i in np.flatnonzero(mask):
-            if seeds[i] is not None or self._rngs[i] is None:
-                self._rngs[i], _ = seeding.np_random(seeds[i])
-        self._restart(mask, options)
-        return _numpy_obs(self._obs, self.single_observation_space), self._infos(mask)
-
-    @core.single_threaded
-    def step(self, actions):
-        if self._state is None:
-            raise RuntimeError("CoopTrackVectorEnv.step called before reset")
-        act = _array_action(actions, self.action_space, self._float, batched=True)
-        restart = self._done.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else None
-        if self.autoreset_mode == AutoresetMode.DISABLED and self._done.any():
-            warnings.warn(f"CoopTrackVectorEnv.step after truncation of envs "
-                          f"{np.flatnonzero(self._done).tolist()} (autoreset DISABLED): reset them"
-                          f" with options={{'reset_mask': ...}}; they track nothing", stacklevel=2)
-        self._state, self._obs, reward, done = core.step(self.data, self._state, act,
-                                                         config=self.config)
-        truncated = done[:, 0].copy()
-        rewards = reward[:, 0].astype(np.float64)
-        if restart is not None and restart.any():  # NEXT_STEP: this step only restarts
-            self._restart(restart)
-            truncated &= ~restart
-            rewards[restart] = 0.0
-        final = None
-        if self.autoreset_mode == AutoresetMode.SAME_STEP and truncated.any():
-            final = self._final(truncated)
-            self._restart(truncated)
-        self._done = truncated.copy() if self.autoreset_mode != AutoresetMode.SAME_STEP else \
-            np.zeros(self.num_envs, dtype=bool)
-        infos = self._infos()
-        if final is not None:
-            infos.update(final)
-        return (_numpy_obs(self._obs, self.single_observation_space),
-                rewards, np.zeros(self.num_envs, dtype=bool),
-                truncated, infos)
-
-    def _final(self, mask: np.ndarray) -> dict[str, Any]:
-        """``final_obs`` (object array of the last observations) and ``final_info`` of the envs
-        in ``mask``, as ``SyncVectorEnv`` gives them in ``SAME_STEP`` mode."""
-        obs = _numpy_obs(self._obs, self.single_observation_space)
-        info = _numpy_info(self._obs, self._state)
-        out: dict[str, Any] = {}
-        for i in np.flatnonzero(mask):
-            single = {k: v[i] for k, v in info.items()}
-            out = self._add_info(out, {"final_obs": {k: v[i].copy() for k, v in obs.items()},
-                                       "final_info": single}, int(i))
-        return out
-
-    def render(self):
-        """A tuple of each environment's current frame ``(H, W, 3)`` uint8
-        (``render_mode="rgb_array"``), else None."""
-        if self.render_mode is None:
-            return None
-        if self._state is None:
-            raise RuntimeError("CoopTrackVectorEnv.render called before reset")
-        return tuple(render.rgb_array(_bev_frame(self.data, self._state, self._obs, b))
-                     for b in range(self.num_envs))
-
-
-def _seeds(seed, n: int) -> list[int | None]:
-    """Per-env seeds as ``SyncVectorEnv`` derives them: None, ``s + i`` or the list given."""
-    if seed is None:
-        return [None] * n
-    if isinstance(seed, int) and not isinstance(seed, bool):
-        return [seed + i for i in range(n)]
-    seeds = list(seed)
-    if len(seeds) != n:
-        raise ValueError(f"seed must be an int, None or {n} seeds (one per env), got {seed!r}")
-    return seeds
-
-
-def _reset_mask(mask, n: int) -> np.ndarray:
-    """``options["reset_mask"]`` checked as ``SyncVectorEnv`` checks it (None: every env)."""
-    if mask is None:
-        return np.ones(n, dtype=bool)
-    if not isinstance(mask, np.ndarray) or mask.dtype != np.bool_ or mask.shape != (n,):
-        raise ValueError(f"options['reset_mask'] must be a bool numpy array of shape ({n},), "
-                         f"got {mask!r}")
-    if not mask.any():
-        raise ValueError("options['reset_mask'] must select at least one environment")
-    return mask
-
-
-class V2V4RealVectorEnv(CoopTrackVectorEnv):
-    """:class:`CoopTrackVectorEnv` on the V2V4Real files (arguments of :class:`V2V4RealEnv`)."""
-
-    def __init__(self, num_envs: int = 1, *, data_root=None, split: str = "train", **kwargs):
-        if data_root is None:
-            raise ValueError("trackenv/V2V4Real-v0 needs data_root= (the V2V4Real folder)")
-        super().__init__(num_envs, data_root=data_root, split=split, **kwargs)
