@@ -33,6 +33,7 @@ __all__ = [
     "CoopTrackEnv",
     "V2V4RealEnv",
     "env_config",
+    "env_setup",
     "observation_space",
     "action_space",
     "array_action",
@@ -62,6 +63,18 @@ def env_config(config: core.EnvConfig | dict | None = None, **fields) -> core.En
     if config is not None and not isinstance(config, core.EnvConfig):
         raise TypeError(f"config must be an EnvConfig, a dict or None, got {config!r}")
     return dataclasses.replace(config or core.EnvConfig(), **fields)
+
+
+def env_setup(config, fields: dict, data: core.TrackData | None, *, data_root, split, cavs,
+              detector: str, data_seed: int) -> tuple[core.EnvConfig, core.TrackData, np.dtype]:
+    """What both gymnasium shells build first: the env config (:func:`env_config`), the data as
+    the env uses it (loaded unless given; :func:`trackenv.core.env_data`) and the filter's
+    float dtype (the actions step in it)."""
+    config = env_config(config, **fields)
+    if data is None:
+        data = core.load_data(data_root=data_root, split=split, cavs=cavs, detector=detector,
+                              data_seed=data_seed)
+    return config, core.env_data(data, config), np.dtype(config.tracker_config().dtype)
 
 
 def observation_space(data: core.TrackData, config: core.EnvConfig) -> spaces.Dict:
@@ -348,12 +361,9 @@ class CoopTrackEnv(gym.Env):
                  detector: str = "pointpillars", render_mode: str | None = None, **fields):
         self._renderer = _Renderer(render_mode)
         self.render_mode = render_mode
-        self.config = env_config(config, **fields)
-        if data is None:
-            data = core.load_data(data_root=data_root, split=split, cavs=cavs, detector=detector,
-                                  data_seed=data_seed)
-        self.data = core.env_data(data, self.config)
-        self._float = np.dtype(self.config.tracker_config().dtype)  # the actions step in it
+        self.config, self.data, self._float = env_setup(
+            config, fields, data, data_root=data_root, split=split, cavs=cavs, detector=detector,
+            data_seed=data_seed)
         self.observation_space = observation_space(self.data, self.config)
         self.action_space = action_space(self.data, self.config)
         self._state: dict | None = None  # numpy (trackenv.core.reset): no torch in a step

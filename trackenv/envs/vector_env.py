@@ -20,7 +20,7 @@ from trackenv.envs.gym_env import (
     array_action,
     bev_frame,
     draw_episode,
-    env_config,
+    env_setup,
     numpy_info,
     numpy_obs,
     observation_space,
@@ -62,12 +62,9 @@ class CoopTrackVectorEnv(VectorEnv):
         self.autoreset_mode = AutoresetMode(autoreset_mode)
         self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
         self.num_envs = num_envs
-        self.config = env_config(config, **fields)
-        if data is None:
-            data = core.load_data(data_root=data_root, split=split, cavs=cavs, detector=detector,
-                                  data_seed=data_seed)
-        self.data = core.env_data(data, self.config)
-        self._float = np.dtype(self.config.tracker_config().dtype)  # the actions step in it
+        self.config, self.data, self._float = env_setup(
+            config, fields, data, data_root=data_root, split=split, cavs=cavs, detector=detector,
+            data_seed=data_seed)
         self.single_observation_space = observation_space(self.data, self.config)
         self.single_action_space = action_space(self.data, self.config)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
