@@ -25,11 +25,15 @@ half). Variants (``--variants``):
 - ``det``: the detection score as track score (the tracker without an existence model);
 - ``MODEL@RULE``: an output rule after the model (:func:`post`): ``base@gate0.007`` outputs a
   coasting box only if its probability is >= 0.007, ``base@truegate`` only the true ones,
-  ``base@cgate0.95`` those a dedicated coasting-row model keeps (:func:`coasting_gate`).
+  ``base@cgate0.95`` those a dedicated coasting-row model keeps (:func:`coasting_gate`),
+  ``base@tailcut`` / ``base@killfp1`` the oracle bounds of a terminate decision.
 
 Only the train split is read::
 
     OMP_NUM_THREADS=1 .venv/bin/python bench/existence_explore.py --variants base hist oracle
+    # the synthetic training sequences of configs/existence_synthetic.yaml (trackenv synth first)
+    OMP_NUM_THREADS=1 .venv/bin/python bench/existence_explore.py \
+        --config configs/existence_synthetic.yaml --variants base oracle base@tailcut base@killfp1
 """
 
 from __future__ import annotations
@@ -272,13 +276,32 @@ def _frames_coasting(table, coasting):
     return out
 
 
+def _oracle_terminate(rule: str, table, tp) -> np.ndarray:
+    """``keep (N,)`` of an oracle terminate: ``tailcut`` drops each track's rows after its last
+    true positive (ended at the right frame); ``killfp1`` keeps only the first row of each track
+    without a true positive (ended at its first decision, one frame after its birth)."""
+    order, _, pos = _track_groups(table)
+    _, inv = np.unique(table.track_id[order], return_inverse=True)
+    row = np.arange(len(order))
+    last_tp = np.full(inv.max(initial=-1) + 1, -1)
+    np.maximum.at(last_tp, inv, np.where(tp[order], row, -1))
+    if rule == "tailcut":
+        keep_o = (last_tp[inv] < 0) | (row <= last_tp[inv])
+    else:
+        keep_o = (last_tp[inv] >= 0) | (pos == 0)
+    keep = np.empty(len(order), dtype=bool)
+    keep[order] = keep_o
+    return keep
+
+
 def post(rule: str, table, score, tp, coasting):
     """``(score, keep)`` of one sequence's rows after an output ``rule`` (the part of a variant
     after ``@``): ``gateTAU`` outputs coasting rows only if their score is >= TAU (an output
     rule ``emit &= p >= TAU`` for coasting tracks); ``sinceN`` only rows of tracks updated
     less than N frames ago; ``truegate`` only the true coasting rows
     (oracle); ``zerofp_lo`` / ``zerofp_hi`` / ``zerofp`` zero the tracks without a true positive
-    whose mean score is < 0.4 / >= 0.4 / any (oracle decompositions)."""
+    whose mean score is < 0.4 / >= 0.4 / any (oracle decompositions); ``tailcut`` / ``killfp1``
+    the bounds of a terminate decision (:func:`_oracle_terminate`)."""
     keep = np.ones(len(score), dtype=bool)
     if rule.startswith("gate"):
         keep = ~coasting | (score >= float(rule[4:]))
@@ -286,6 +309,8 @@ def post(rule: str, table, score, tp, coasting):
         keep = _frames_coasting(table, coasting) < int(rule[5:])
     elif rule == "truegate":
         keep = ~coasting | tp
+    elif rule in ("tailcut", "killfp1"):
+        keep = _oracle_terminate(rule, table, tp)
     elif rule.startswith("zerofp"):
         _, inv = np.unique(table.track_id, return_inverse=True)
         count = np.bincount(inv)

@@ -2,7 +2,8 @@
 # train sequences held out for the iteration choice; the test split only reported, each read
 # logged in docs/notes/lcppo.md): per live track an output-score residual (x track_score_scale
 # on the existence logit) and a terminate / confirm decision (trackenv/lifecycle_policy.py),
-# each track credited with +p / -p for its true / false positive output this frame.
+# each track credited with +p / -p for its true / false positive output this frame, the
+# terminate decision with the track's own discounted count of true (+1) / false (-1) boxes.
 # The tracker: configs/strict_v2v4real.yaml's (min_hits 0, checkpoints/v2v4real_existence.json);
 # the policy starts as the pass-through (that tracker exactly).
 # Settings: those chosen on the synthetic held-out seed (configs/ppo_lifecycle_synthetic.yaml).
@@ -27,12 +28,13 @@ net:
   score_only: false
 track_score_scale: 4.0
 score_reward: log
-gamma: 0.9
+term_reward: count
+gamma: 0.99
 window: 30
 burn_in: 15
 num_envs: 8
 frames_per_env: 30
-iterations: 10
+iterations: 16
 value_hidden: [64, 64]
 lr: 0.0003
 value_lr: 0.001

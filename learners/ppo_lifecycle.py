@@ -13,7 +13,7 @@ this frame's output only (the score residual, confirm) is credited one step:
 
     A_now = norm(r' - V_now(s))     over the scored slots not terminated (0 elsewhere)
 
-with ``r'`` the log score ``y log p + (1 - y) log(1 - p)`` of the output (``y = r > 0``,
+with ``r'`` the log score ``y log p + (1 - y) log(1 - p)`` of the output (``y = track_true``,
 ``p = |r|``; ``score_reward: log``, a proper scoring rule: the env's ``+-p`` is largest at
 ``p`` in {0, 1} and would flatten the ranking AMOTA reads) or ``r`` itself (``signed``).
 
@@ -22,6 +22,12 @@ discounted return, followed by its id through the window (``gamma``; a terminate
 return is 0; bootstrapped with ``V_term`` of the next observation at the window's end):
 
     G_t = r_t + gamma * G_{t+1}(same track),  A_term = norm(G - V_term(s))   over live slots
+
+with ``r`` the env's ``+-p`` (``term_reward: signed``) or the box count (``count``: +1 for a
+true positive output, ``track_true``, -1 for a false one, 0 otherwise). The count is what
+strict AMOTA weighs: a track's box counts at every threshold its mean score passes, however
+low that score, so a low-scored false track costs a full false positive at the high recall
+levels, which ``+-p`` discounts to almost nothing (docs/notes/lcppo.md).
 
 ``norm``: minus the mean, over the std, of the batch's credited slots; the first ``burn_in``
 frames of each episode (a fresh tracker's young tracks) are not credited. ``V = (V_now,
@@ -94,6 +100,7 @@ __all__ = ["LifecycleConfig", "TrackValueNet", "build_agent", "track_returns", "
 _EPS = 1e-8
 PROTOCOLS = ("strict", "reference")
 SCORE_REWARDS = ("signed", "log")
+TERM_REWARDS = ("signed", "count")
 _P_EPS = 1e-4  # p clamped to [eps, 1 - eps] in the log score
 
 
@@ -117,8 +124,12 @@ class LifecycleConfig(PPOFields):
     score_reward: str = "log"
     """The reward of the score residual and confirm (what acts on this frame only): ``signed``
     (the env's ``+p`` / ``-p``), or ``log``: the log score ``y log p + (1 - y) log(1 - p)``
-    (``y = r > 0``, ``p = |r|``), whose expectation is largest at the calibrated ``p``."""
-    gamma: float = 0.9
+    (``y = track_true``, ``p = |r|``), whose expectation is largest at the calibrated ``p``."""
+    term_reward: str = "count"
+    """The reward summed into the terminate decision's return: ``signed`` (the env's ``+p`` /
+    ``-p``) or ``count`` (``+1`` / ``-1`` per true / false positive output, the box counts
+    that MOTA adds up at every threshold the track passes, whatever its score)."""
+    gamma: float = 0.99
     """Discount of a track's own future rewards in the terminate decision's credit (0: one
     step)."""
     protocol: str = "strict"
@@ -143,6 +154,9 @@ class LifecycleConfig(PPOFields):
         if self.score_reward not in SCORE_REWARDS:
             raise ValueError(f"LifecycleConfig.score_reward must be one of {SCORE_REWARDS}"
                              f" ({self.score_reward!r})")
+        if self.term_reward not in TERM_REWARDS:
+            raise ValueError(f"LifecycleConfig.term_reward must be one of {TERM_REWARDS}"
+                             f" ({self.term_reward!r})")
         if not 0 <= self.gamma <= 1:
             raise ValueError(f"LifecycleConfig.gamma must lie in [0, 1] ({self.gamma})")
         if self.protocol not in PROTOCOLS:
@@ -189,12 +203,14 @@ def _value_inputs(net: LifecycleNet, td: TensorDictBase) -> torch.Tensor:
     return torch.where(td["track_mask"].unsqueeze(-1), x, 0.0)
 
 
-def track_returns(batch: TensorDictBase, v_next: torch.Tensor, gamma: float) -> torch.Tensor:
+def track_returns(batch: TensorDictBase, v_next: torch.Tensor, gamma: float,
+                  reward: torch.Tensor | None = None) -> torch.Tensor:
     """``G (B, T, M)``: ``G_t = r_t + gamma * G_{t+1}`` of the same track (matched by
     ``track_track_id`` in the next observation; 0 once it is gone), ``v_next (B, T, M)`` (the
     value of each slot of the next observation) in place of ``G_{t+1}`` where the episode was
-    done or the batch ends."""
-    r = batch["next", "track_reward"].to(v_next.dtype)
+    done or the batch ends. ``reward (B, T, M)``: ``r`` (default: the env's
+    ``track_reward``)."""
+    r = (batch["next", "track_reward"] if reward is None else reward).to(v_next.dtype)
     ids, mask = batch["track_track_id"], batch["track_mask"]
     next_ids, next_mask = batch["next", "track_track_id"], batch["next", "track_mask"]
     cut = batch["next", "done"].reshape(r.shape[:2])
@@ -215,10 +231,12 @@ def _normalised(a: torch.Tensor, credited: torch.Tensor) -> torch.Tensor:
 
 
 def track_advantage(batch: TensorDictBase, actor: LifecycleActor, value: TrackValueNet, *,
-                    gamma: float, score_reward: str = "log", burn_in: int = 0) -> None:
+                    gamma: float, score_reward: str = "log", term_reward: str = "count",
+                    burn_in: int = 0) -> None:
     """Write the credit of both parts into ``batch`` (module docstring): ``adv_now``,
     ``credit_now`` (the scored slots not terminated), ``target_now`` (``r`` or its log score,
-    ``score_reward``), ``adv_term``, ``credit_term`` (the live slots), ``target_term`` (``G``),
+    ``score_reward``), ``adv_term``, ``credit_term`` (the live slots), ``target_term`` (``G`` of
+    ``r`` or, ``term_reward`` ``count``, of +1 / -1 per true / false positive box output),
     and the behaviour policy's ``lp_now``, ``lp_term`` (all ``(B, T, M)``); frames before
     ``burn_in`` of each episode are not credited."""
     r = batch["next", "track_reward"].to(torch.float32)
@@ -226,13 +244,20 @@ def track_advantage(batch: TensorDictBase, actor: LifecycleActor, value: TrackVa
     # the score part of a terminated track does not act: not credited
     credit_now = batch["next", "track_scored"] & live & ~(batch["action", "track"][..., 1] > 0)
     r_now = r
-    if score_reward == "log":  # y log p + (1 - y) log(1 - p), y = r > 0, p = |r|
+    if score_reward == "log":  # y log p + (1 - y) log(1 - p), y = track_true, p = |r|
         p = r.abs().clamp(_P_EPS, 1.0 - _P_EPS)
-        r_now = torch.where(credit_now, torch.where(r > 0, p.log(), (1.0 - p).log()), 0.0)
+        y = batch["next", "track_true"]
+        r_now = torch.where(credit_now, torch.where(y, p.log(), (1.0 - p).log()), 0.0)
     with torch.no_grad():
         v = value(_value_inputs(actor.net, batch))
         v_next = value(_value_inputs(actor.net, batch["next"]))[..., 1]
-        g = track_returns(batch, torch.where(batch["next", "track_mask"], v_next, 0.0), gamma)
+        r_term = r
+        if term_reward == "count":  # +1 / -1 per true / false positive box output
+            output = batch["next", "track_scored"] & ~(batch["action", "track"][..., 1] > 0)
+            r_term = torch.where(batch["next", "track_true"], 1.0,
+                                 torch.where(output, -1.0, 0.0))
+        g = track_returns(batch, torch.where(batch["next", "track_mask"], v_next, 0.0), gamma,
+                          r_term)
         lp_now, lp_term = actor.distribution(batch).log_prob_parts(batch["action", "track"])
     batch.update({"adv_now": _normalised(r_now - v[..., 0], credit_now),
                   "credit_now": credit_now, "target_now": r_now,
@@ -355,7 +380,8 @@ def run(config: LifecycleConfig, *, resume: bool = False, iterations: int | None
         for i, batch in zip(range(state.first, n_iter + 1), collector, strict=False):
             net.train()
             track_advantage(batch, actor, value, gamma=config.gamma,
-                            score_reward=config.score_reward, burn_in=config.burn_in)
+                            score_reward=config.score_reward,
+                            term_reward=config.term_reward, burn_in=config.burn_in)
             stats = ppo_update(batch, actor=actor, value=value, optimizer=state.optimizer,
                                config=config, iteration=i)
             state.env_steps += batch.numel()

@@ -59,6 +59,7 @@ def _batch(actor, b=4, t=3, m=6, seed=0) -> TensorDict:
 def _rewarded(batch, reward, scored):
     batch["next", "track_reward"] = torch.where(scored, reward, 0.0)
     batch["next", "track_scored"] = scored
+    batch["next", "track_true"] = scored & (reward > 0)
     return batch
 
 
@@ -96,6 +97,30 @@ def test_track_returns_follow_each_track_by_id():
     # frame 0: track 7 gone -> G = 0; track 9 -> 0.5 + 0.5 * G_1(track 9)
     expected_0 = [0.0, 0.5 + 0.5 * expected_1[2], 0.0]
     torch.testing.assert_close(g, torch.tensor([[expected_0, expected_1]]))
+
+
+def test_count_return_counts_the_boxes(tmp_path):
+    """``term_reward: count`` with ``gamma = 0``: the terminate target is +1 for a true
+    positive output (``track_true``, also at ``p = 0``), -1 for a false positive output, 0 for
+    a terminated track and one not output; ``signed`` keeps the env's ``+-p``."""
+    net, actor, value = build_agent(_config(tmp_path))
+    batch = _batch(actor, b=3, t=4, m=5, seed=2)
+    g = torch.Generator().manual_seed(5)
+    mask = batch["track_mask"]
+    kill = mask & (torch.rand(mask.shape, generator=g) > 0.6)
+    batch["action", "track"][..., 1] = torch.where(kill, 1.0, -1.0)
+    output = mask & ~kill & (torch.rand(mask.shape, generator=g) > 0.3)
+    true = output & (torch.rand(mask.shape, generator=g) > 0.5)
+    p = torch.rand(mask.shape, generator=g)
+    p[0, 0] = 0.0  # a true positive output with score 0: +0 in the env's reward
+    _rewarded(batch, torch.where(true, p, -p), output | kill)
+    batch["next", "track_true"] = true
+    track_advantage(batch, actor, value, gamma=0.0, term_reward="count")
+    expected = torch.where(true, 1.0, torch.where(output, -1.0, 0.0))
+    torch.testing.assert_close(batch["target_term"], expected)
+    track_advantage(batch, actor, value, gamma=0.0, term_reward="signed")
+    signed = torch.where(mask, batch["next", "track_reward"], 0.0)
+    torch.testing.assert_close(batch["target_term"], signed)
 
 
 def test_update_raises_the_probability_of_rewarded_decisions(tmp_path):
@@ -170,6 +195,7 @@ def test_configs_load_with_the_strict_tracker(path):
 @pytest.mark.parametrize("changes, match", [({"burn_in": 5}, "burn_in.*5.*window 5"),
                                             ({"score_reward": "brier"}, "score_reward.*brier"),
                                             ({"gamma": 1.5}, "gamma.*1.5"),
+                                            ({"term_reward": "iou"}, "term_reward.*iou"),
                                             ({"protocol": "loose"}, "protocol.*loose")])
 def test_config_validation_names_the_value(tmp_path, changes, match):
     with pytest.raises(ValueError, match=match):

@@ -95,6 +95,7 @@ def test_observed_tracks_are_the_live_bank_newest_first():
     data = _data()
     state, obs = core.reset(data, core.whole_sequences(data, [0, 1]), config=CFG)
     assert not obs["track_mask"].any() and not obs["track_scored"].any()
+    assert not obs["track_true"].any()
     for _ in range(5):
         state, obs, _, _ = core.step(data, state, _zero_action(obs), config=CFG)
     bank = from_state(state["tracker"], NUMPY)
@@ -198,6 +199,7 @@ def test_track_reward_of_a_hand_made_frame():
     # slots, newest first: 4 (not output), 3 (terminated), 2 (FP, p clamped to 1), 1 (FP), 0 (TP)
     assert got["track_reward"][0].tolist() == pytest.approx([0.0, 0.0, -1.0, -0.8, 0.9, 0, 0])
     assert got["track_scored"][0].tolist() == [False, True, True, True, True, False, False]
+    assert got["track_true"][0].tolist() == [False, False, False, False, True, False, False]
 
 
 def test_true_positives_are_the_evaluations_matching_on_random_frames():
@@ -238,6 +240,7 @@ def test_track_reward_of_env_steps_against_the_evaluation():
                          obs["tracks_score"][b][valid].clamp(0, 1).tolist(), strict=True))
             for m, track_id in enumerate(seen[b].tolist()):
                 reward, scored = float(obs["track_reward"][b, m]), bool(obs["track_scored"][b, m])
+                assert bool(obs["track_true"][b, m]) == bool(tp.get(track_id, False))
                 if track_id < 0:
                     assert not scored and reward == 0.0
                 elif action["track"][b, m, 1] > 0:

@@ -220,6 +220,26 @@ def test_decisions_follow_their_tracks_through_compaction_and_growth():
     assert float(out["score"][0, _slot(new, 2)]) == pytest.approx(0.7)
 
 
+def test_a_terminated_tracks_decisions_do_not_pass_to_the_track_born_in_its_slot():
+    """Track 2 (slot 1) is terminated with a score residual and confirm; the frame's three
+    births need a compaction, which puts them in slots 0-2: each gets the rule."""
+    config = TrackerConfig.preset("dmstrack", first_id=1, capacity=4)
+    state = tracker.init_state(1, config)
+    state, _ = tracker.step(state, *_frame([[(10.0, 5.0, 0.8), (30.0, 5.0, 0.7)]]), config)
+    for _ in range(3):
+        state, _ = tracker.step(state, *_frame([[(30.0, 5.0, 0.7)]]), config)  # 1 dies
+    assert state["alive"][0].tolist() == [False, True, False, False]
+    frame = _frame([[(50.0, 5.0, 0.6), (70.0, 5.0, 0.5), (90.0, 5.0, 0.4)]])
+    kill = _action(state, terminate={2: True})
+    rule_state, rule = tracker.step(state, *frame, config, track_action=kill)
+    assert _slot(rule_state, 4) == 1  # born where track 2 was
+    both = _action(state, terminate={2: True}, score={2: 0.25}, confirm={2: True})
+    new, out = tracker.step(state, *frame, config, track_action=both)
+    assert torch.equal(out["emit"], rule["emit"]) and not out["emit"][0].any()  # tentative
+    assert out["score"][0].tolist() == pytest.approx([0.6, 0.5, 0.4, 0.0])
+    assert torch.equal(out["score"], rule["score"])
+
+
 def test_bad_track_actions_are_errors_naming_the_problem():
     config = TrackerConfig.preset("dmstrack")
     state = tracker.init_state(1, config)

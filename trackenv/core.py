@@ -82,7 +82,8 @@ ground truth and ``-p`` if not (a false positive), ``p`` its output score clampe
 the matching is the strict protocol's: every output box of the frame against the frame's
 ground truth, 3D IoU at least 0.25, Hungarian on ``1 - IoU``
 (:func:`trackenv.metrics.matching.frame_true_positives`). A terminated track gets 0, a track not
-output 0. ``track_scored (B, M)`` bool: output or terminated. Not differentiable.
+output 0. ``track_scored (B, M)`` bool: output or terminated; ``track_true (B, M)`` bool: output
+and matched (the sign of ``+-p``, also where ``p = 0``). Not differentiable.
 
 Episodes end by truncation only: after ``length`` frames (``window`` frames, or the whole
 sequence when ``window`` is None); ``done = truncated``, nothing terminates. A fresh tracker

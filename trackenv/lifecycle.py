@@ -29,7 +29,7 @@ __all__ = ["TRACK_ACTION_DIM", "TRACK_OBS_KEYS", "TRACK_REWARD_KEYS", "IOU_THRES
 
 TRACK_ACTION_DIM = 3  # [score, terminate, confirm]
 TRACK_OBS_KEYS = ("track_features", "track_mask", "track_track_id", "track_score")
-TRACK_REWARD_KEYS = ("track_reward", "track_scored")
+TRACK_REWARD_KEYS = ("track_reward", "track_scored", "track_true")
 IOU_THRESHOLD = EvalParams().iou_threshold  # the evaluation's 3D IoU gate (0.25)
 
 
@@ -109,7 +109,8 @@ def empty_track_reward(batch: int, slots: int, like) -> dict:
     """:data:`TRACK_REWARD_KEYS` after a reset: zeros, nothing scored (in the backend and float
     dtype of the array ``like``)."""
     zeros = {"track_reward": np.zeros((batch, slots)),
-             "track_scored": np.zeros((batch, slots), dtype=bool)}
+             "track_scored": np.zeros((batch, slots), dtype=bool),
+             "track_true": np.zeros((batch, slots), dtype=bool)}
     return _as(zeros, isinstance(like, torch.Tensor), like.dtype)
 
 
@@ -145,13 +146,15 @@ def track_action(tracker_state, track, config: EnvConfig, slots: int, active=Non
     return action, _as(seen, isinstance(track, torch.Tensor))
 
 
-def _frame_credit(out, gt_boxes: np.ndarray, gt_mask: np.ndarray) -> np.ndarray:
-    """``(B, K)`` credit of each emitted slot: ``+p`` if a true positive, ``-p`` if not (``p``
-    its output score clamped to ``[0, 1]``), 0 where not emitted."""
+def _frame_credit(out, gt_boxes: np.ndarray, gt_mask: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """``(credit, true)`` ``(B, K)`` of each emitted slot: ``+p`` if a true positive, ``-p`` if
+    not (``p`` its output score clamped to ``[0, 1]``), 0 where not emitted; whether it is a
+    true positive."""
     emit, order = _np(out["emit"]), _np(out["order"])
     box = geometry.internal_to_file(_np(out["box"]).astype(np.float64))
     p = np.clip(_np(out["score"]).astype(np.float64), 0.0, 1.0)
-    credit = np.zeros(emit.shape)
+    credit, true = np.zeros(emit.shape), np.zeros(emit.shape, dtype=bool)
     env, _, slot = ordered_slots(emit, order)  # output order
     for b in range(len(emit)):
         slots = slot[env == b]
@@ -159,7 +162,8 @@ def _frame_credit(out, gt_boxes: np.ndarray, gt_mask: np.ndarray) -> np.ndarray:
                                   geometry.internal_to_file(gt_boxes[b][gt_mask[b]]),
                                   IOU_THRESHOLD)
         credit[b, slots] = np.where(tp, p[b, slots], -p[b, slots])  # +p TP, -p FP
-    return credit
+        true[b, slots] = tp
+    return credit, true
 
 
 def track_reward(out, gt_boxes, gt_mask) -> dict:
@@ -167,13 +171,16 @@ def track_reward(out, gt_boxes, gt_mask) -> dict:
     ``track_order``, ``track_terminated`` of :func:`track_action`) against its ground truth
     ``gt_boxes (B, G, 7)``, ``gt_mask (B, G)``: each observed track output this frame gets its
     credit (+p true positive, -p false positive), a terminated one 0 (scored), one not output
-    0 (not scored). In the backend and float dtype of ``gt_boxes`` (tensors or arrays)."""
-    credit = _frame_credit(out, _np(gt_boxes).astype(np.float64), _np(gt_mask))
+    0 (not scored); ``track_true``: output and a true positive (what the sign of ``+-p`` says,
+    also where ``p = 0``). In the backend and float dtype of ``gt_boxes`` (tensors or
+    arrays)."""
+    credit, true = _frame_credit(out, _np(gt_boxes).astype(np.float64), _np(gt_mask))
     seen, terminated = _np(out["track_order"]), _np(out["track_terminated"])
     same = (seen[:, :, None] == _np(out["order"])[:, None, :]) & (seen >= 0)[..., None]
     emitted = (same & _np(out["emit"])[:, None, :]).any(-1)  # (B, M)
     reward = np.where(emitted, (same * credit[:, None, :]).sum(-1), 0.0)
-    return _as({"track_reward": reward, "track_scored": emitted | terminated},
+    return _as({"track_reward": reward, "track_scored": emitted | terminated,
+                "track_true": (same & true[:, None, :]).any(-1)},
                isinstance(gt_boxes, torch.Tensor), gt_boxes.dtype)
 
 

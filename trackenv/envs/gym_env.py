@@ -304,11 +304,11 @@ class CoopTrackEnv(gym.Env):
     observation returned. With ``EnvConfig(detection_reward="error" | "iou")`` also
     ``info["detection_reward"] (C, D)`` float32 and ``info["detection_scored"] (C, D)`` bool:
     each detection's reward for the frame just tracked (:mod:`trackenv.core`). With
-    ``track_actions=True`` also ``info["track_reward"] (M,)`` float32 and ``track_scored (M,)``
-    bool over the track slots the action addressed: ``+p`` for a track output and matched to
-    ground truth by the evaluation's matching of the frame (3D IoU >= 0.25), ``-p`` for one
-    output and unmatched (``p`` its output score in ``[0, 1]``), 0 (scored) for a terminated
-    track, 0 (not scored) for one not output.
+    ``track_actions=True`` also ``info["track_reward"] (M,)`` float32, ``track_scored (M,)``
+    and ``track_true (M,)`` bool over the track slots the action addressed: ``+p`` for a track
+    output and matched to ground truth by the evaluation's matching of the frame (3D IoU >=
+    0.25, ``track_true``), ``-p`` for one output and unmatched (``p`` its output score in
+    ``[0, 1]``), 0 (scored) for a terminated track, 0 (not scored) for one not output.
 
     ## Starting State
 

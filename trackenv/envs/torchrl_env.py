@@ -13,7 +13,8 @@ inside; their observation is wrapped as one at the boundary (sharing memory).
 With ``EnvConfig(track_actions=True)`` (the track life cycle as actions) the action spec is a
 ``Composite`` under ``"action"``: ``("action", "residuals") (B, C, D, 10)`` and ``("action",
 "track") (B, M, 3)``, and the observation spec gains ``track_features``, ``track_mask``,
-``track_track_id``, ``track_score``, ``track_reward``, ``track_scored`` (``tracks_score``
+``track_track_id``, ``track_score``, ``track_reward``, ``track_scored``, ``track_true``
+(``tracks_score``
 becomes unbounded: score residuals move output scores out of ``[0, 1]``).
 
 Partial resets follow TorchRL's ``"_reset"`` convention ``(B, 1)``: only the flagged environments
@@ -232,6 +233,7 @@ def _track_specs(slots: tuple[int, ...], dtype: torch.dtype) -> dict:
         "track_score": Unbounded(shape=slots, dtype=dtype),
         "track_reward": Unbounded(shape=slots, dtype=dtype),
         "track_scored": Binary(shape=slots, dtype=torch.bool),
+        "track_true": Binary(shape=slots, dtype=torch.bool),
     }
 
 

@@ -78,13 +78,17 @@ def terminate(bank: dict, action: dict | None, xp) -> dict:
 
 def room_for(bank: dict, need: np.ndarray, config: TrackerConfig, xp, action: dict | None):
     """:func:`trackenv.tracker.bank.make_room` with the decisions ``action`` moved along with
-    their tracks (compacted and grown as the slots); returns ``(bank, action)``."""
+    their tracks (compacted and grown as the slots) and cleared at the dead slots, where this
+    frame's births go (a terminated track's decisions do not pass to the track born in its
+    slot); returns ``(bank, action)``."""
     if action is None:
         return make_room(bank, need, config, xp), None
     carried = {_CARRY + k: xp.asarray(v) for k, v in action.items()}
     bank = make_room({**bank, "extra": {**bank["extra"], **carried}}, need, config, xp)
     extra = dict(bank["extra"])
-    action = {k: xp.numpy(extra.pop(_CARRY + k)) for k in action}
+    alive = xp.numpy(bank["alive"])  # the dead (the terminated too) sit behind: births go there
+    action = {k: np.where(alive, xp.numpy(extra.pop(_CARRY + k)), np.zeros((), v.dtype))
+              for k, v in action.items()}
     return {**bank, "extra": extra}, action
 
 
