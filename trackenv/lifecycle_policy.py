@@ -44,6 +44,7 @@ from torch import nn
 
 from trackenv.config import from_dict, to_dict
 from trackenv.existence import EXISTENCE_FEATURES
+from trackenv.lifecycle import TRACK_ACTION_DIM
 from trackenv.policy import ACTION_DIM, load_payload, load_weights
 
 __all__ = [
@@ -59,7 +60,6 @@ __all__ = [
 ]
 
 CHECKPOINT_FORMAT = "trackenv.lifecycle_policy/1"
-TRACK_ACTION_DIM = 3  # score residual, terminate, confirm
 OBS_KEYS = ("track_features", "track_score", "track_mask")
 _NUM_FEATURES = len(EXISTENCE_FEATURES)
 _SCORE_EPS = 1e-4  # logit(track_score) of a score clamped to [eps, 1 - eps]
