@@ -14,8 +14,7 @@ With ``EnvConfig(track_actions=True)`` (the track life cycle as actions) the act
 ``Composite`` under ``"action"``: ``("action", "residuals") (B, C, D, 10)`` and ``("action",
 "track") (B, M, 3)``, and the observation spec gains ``track_features``, ``track_mask``,
 ``track_track_id``, ``track_score``, ``track_reward``, ``track_scored``, ``track_true``
-(``tracks_score``
-becomes unbounded: score residuals move output scores out of ``[0, 1]``).
+(``tracks_score`` becomes unbounded: score residuals move output scores out of ``[0, 1]``).
 
 Partial resets follow TorchRL's ``"_reset"`` convention ``(B, 1)``: only the flagged environments
 draw a new episode (:func:`trackenv.core.partial_reset`, as the gymnasium vector env does).
