@@ -21,7 +21,7 @@ from trackenv.metrics import EvalParams
 from trackenv.metrics.matching import frame_true_positives
 from trackenv.tracker import ordered_slots
 from trackenv.tracker.bank import NUMPY, SLOT_KEYS, from_state
-from trackenv.tracker.lifecycle import output_score
+from trackenv.tracker.lifecycle import as_numpy, output_score
 
 __all__ = ["TRACK_ACTION_DIM", "TRACK_OBS_KEYS", "TRACK_REWARD_KEYS", "IOU_THRESHOLD",
            "observed_slots", "observe_tracks", "empty_track_reward", "track_action",
@@ -51,11 +51,6 @@ def _bank(tracker_state) -> dict:
     """The numpy bank of a tracker state: a TensorDict (the torch path) or a bank already."""
     return from_state(tracker_state, NUMPY) if isinstance(tracker_state, TensorDict) \
         else tracker_state
-
-
-def _np(x) -> np.ndarray:
-    """A tensor (detached) or an array as numpy."""
-    return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
 
 
 def _as(arrays: dict[str, np.ndarray], torch_out: bool, fdt=None) -> dict:
@@ -91,8 +86,9 @@ def observe_tracks(tracker_state, config: EnvConfig, slots: int) -> dict:
     bank = _bank(tracker_state)
     sub = _observed_bank(bank, observed_slots(bank["alive"], bank["order"], slots))
     valid = sub["alive"]
-    phi = np.where(valid[..., None], existence.existence_features(sub, valid), 0.0)
-    score = np.where(valid, output_score(sub, config.tracker_config(), NUMPY), 0.0)
+    phi = existence.existence_features(sub, valid)
+    score = np.where(valid, output_score(sub, config.tracker_config(), NUMPY, phi=phi), 0.0)
+    phi = np.where(valid[..., None], phi, 0.0)
     pad = slots - valid.shape[1]
 
     def padded(x, value):  # (B, n, ...) -> (B, M, ...)
@@ -129,9 +125,9 @@ def track_action(tracker_state, track, config: EnvConfig, slots: int, active=Non
         raise ValueError(f"action['track'] must have shape (B, M, {TRACK_ACTION_DIM}) = "
                          f"{expected}, got {tuple(track.shape)}")
     index = observed_slots(alive, order, slots)
-    a = np.clip(_np(track).astype(np.float64), -1.0, 1.0)
+    a = np.clip(as_numpy(track).astype(np.float64), -1.0, 1.0)
     if active is not None:
-        a[~_np(active)] = 0.0
+        a[~as_numpy(active)] = 0.0
     env, m = np.nonzero(index >= 0)
     k = index[env, m]
     action = {"score": np.zeros(alive.shape), "terminate": np.zeros(alive.shape, dtype=bool),
@@ -151,9 +147,9 @@ def _frame_credit(out, gt_boxes: np.ndarray, gt_mask: np.ndarray
     """``(credit, true)`` ``(B, K)`` of each emitted slot: ``+p`` if a true positive, ``-p`` if
     not (``p`` its output score clamped to ``[0, 1]``), 0 where not emitted; whether it is a
     true positive."""
-    emit, order = _np(out["emit"]), _np(out["order"])
-    box = geometry.internal_to_file(_np(out["box"]).astype(np.float64))
-    p = np.clip(_np(out["score"]).astype(np.float64), 0.0, 1.0)
+    emit, order = as_numpy(out["emit"]), as_numpy(out["order"])
+    box = geometry.internal_to_file(as_numpy(out["box"]).astype(np.float64))
+    p = np.clip(as_numpy(out["score"]).astype(np.float64), 0.0, 1.0)
     credit, true = np.zeros(emit.shape), np.zeros(emit.shape, dtype=bool)
     env, _, slot = ordered_slots(emit, order)  # output order
     for b in range(len(emit)):
@@ -174,10 +170,10 @@ def track_reward(out, gt_boxes, gt_mask) -> dict:
     0 (not scored); ``track_true``: output and a true positive (what the sign of ``+-p`` says,
     also where ``p = 0``). In the backend and float dtype of ``gt_boxes`` (tensors or
     arrays)."""
-    credit, true = _frame_credit(out, _np(gt_boxes).astype(np.float64), _np(gt_mask))
-    seen, terminated = _np(out["track_order"]), _np(out["track_terminated"])
-    same = (seen[:, :, None] == _np(out["order"])[:, None, :]) & (seen >= 0)[..., None]
-    emitted = (same & _np(out["emit"])[:, None, :]).any(-1)  # (B, M)
+    credit, true = _frame_credit(out, as_numpy(gt_boxes).astype(np.float64), as_numpy(gt_mask))
+    seen, terminated = as_numpy(out["track_order"]), as_numpy(out["track_terminated"])
+    same = (seen[:, :, None] == as_numpy(out["order"])[:, None, :]) & (seen >= 0)[..., None]
+    emitted = (same & as_numpy(out["emit"])[:, None, :]).any(-1)  # (B, M)
     reward = np.where(emitted, (same * credit[:, None, :]).sum(-1), 0.0)
     return _as({"track_reward": reward, "track_scored": emitted | terminated,
                 "track_true": (same & true[:, None, :]).any(-1)},

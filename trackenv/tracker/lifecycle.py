@@ -28,14 +28,15 @@ from trackenv import existence
 from trackenv.tracker.bank import make_room
 from trackenv.tracker.config import TrackerConfig
 
-__all__ = ["TRACK_ACTION_KEYS", "bank_action", "terminate", "room_for", "output_score",
-           "existence_score"]
+__all__ = ["TRACK_ACTION_KEYS", "as_numpy", "bank_action", "terminate", "room_for",
+           "output_score", "existence_score"]
 
 TRACK_ACTION_KEYS = ("score", "terminate", "confirm")
 _CARRY = "_track_action_"  # prefix of the decisions carried through make_room in ``extra``
 
 
-def _as_numpy(value) -> np.ndarray:
+def as_numpy(value) -> np.ndarray:
+    """A tensor (detached) or an array-like as numpy."""
     if isinstance(value, torch.Tensor):
         return value.detach().cpu().numpy()
     return np.asarray(value)
@@ -54,7 +55,7 @@ def bank_action(track_action: Mapping | None, alive: np.ndarray) -> dict | None:
     for key in TRACK_ACTION_KEYS:
         dtype = np.float64 if key == "score" else bool
         value = track_action.get(key)
-        value = np.zeros(alive.shape, dtype) if value is None else _as_numpy(value).astype(dtype)
+        value = np.zeros(alive.shape, dtype) if value is None else as_numpy(value).astype(dtype)
         if value.shape != alive.shape:
             raise ValueError(f"track_action[{key!r}] must have the bank's shape (B, K) = "
                              f"{alive.shape}, got {value.shape}")
@@ -92,12 +93,15 @@ def room_for(bank: dict, need: np.ndarray, config: TrackerConfig, xp, action: di
     return {**bank, "extra": extra}, action
 
 
-def existence_score(bank: dict, config: TrackerConfig, xp, residual=None):
+def existence_score(bank: dict, config: TrackerConfig, xp, residual=None, phi=None):
     """Existence probability ``(B, K)`` of the live tracks (``config.existence``; 0 elsewhere):
-    ``p = sigmoid(logit + residual)`` (``residual (B, K)`` numpy or None: 0)."""
+    ``p = sigmoid(logit + residual)`` (``residual (B, K)`` numpy or None: 0). ``phi (B, K, F)``:
+    the bank's :func:`trackenv.existence.existence_features` where the caller has them (None:
+    computed here)."""
     alive = xp.numpy(bank["alive"])
-    phi = existence.existence_features({k: xp.numpy(v) for k, v in bank.items()
-                                        if k != "extra"}, alive)
+    if phi is None:
+        phi = existence.existence_features({k: xp.numpy(v) for k, v in bank.items()
+                                            if k != "extra"}, alive)
     logit = np.zeros(alive.shape)
     logit[alive] = existence.existence_logit(phi[alive], config.existence,
                                              config.existence_hidden)
@@ -107,12 +111,13 @@ def existence_score(bank: dict, config: TrackerConfig, xp, residual=None):
     return xp.asarray(p.astype(xp.numpy(bank["x"]).dtype))
 
 
-def output_score(bank: dict, config: TrackerConfig, xp, residual=None):
+def output_score(bank: dict, config: TrackerConfig, xp, residual=None, phi=None):
     """The output score ``(B, K)`` of every slot: the confidence, or the existence probability
-    (``config.existence``), moved by the score residual ``residual (B, K)`` (numpy or None),
+    (``config.existence``; ``phi``: the bank's existence features if already computed, as
+    :func:`existence_score`), moved by the score residual ``residual (B, K)`` (numpy or None),
     times ``single_cav_factor`` for tracks matched by one CAV only."""
     if config.existence:
-        score = existence_score(bank, config, xp, residual)
+        score = existence_score(bank, config, xp, residual, phi)
     else:
         score = bank["score"]
         if residual is not None:
