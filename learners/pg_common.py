@@ -100,6 +100,7 @@ __all__ = [
     "detection_advantage",
     "critic_loss",
     "masked_mean",
+    "masked_standardise",
     "build_agent",
     "track_policy",
     "evaluate_policy",
@@ -349,6 +350,14 @@ def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return (x * m).sum() / m.sum().clamp_min(1.0)
 
 
+def masked_standardise(a: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """``(a - mean) / std`` over the entries where ``mask`` (:func:`masked_mean`, population
+    std), 0 elsewhere."""
+    mean = masked_mean(a, mask)
+    std = masked_mean((a - mean) ** 2, mask).sqrt()
+    return torch.where(mask, (a - mean) / (std + _EPS), 0.0)
+
+
 def detection_advantage(batch: TensorDictBase, value: TensorDictModule) -> None:
     """Write ``advantage`` and ``value_target`` ``(B, T, C, D, 1)`` and ``scored (B, T, C, D)``
     into ``batch`` for ``detection`` credit: ``A = (r - V(det) - mean) / std`` over the scored
@@ -357,10 +366,7 @@ def detection_advantage(batch: TensorDictBase, value: TensorDictModule) -> None:
     scored = batch["next", "detection_scored"]
     with torch.no_grad():
         v = value(batch.select(*value.in_keys).clone(False))["detection_value"].squeeze(-1)
-    a = r - v
-    mean = masked_mean(a, scored)
-    std = masked_mean((a - mean) ** 2, scored).sqrt()
-    batch["advantage"] = torch.where(scored, (a - mean) / (std + _EPS), 0.0).unsqueeze(-1)
+    batch["advantage"] = masked_standardise(r - v, scored).unsqueeze(-1)
     batch["value_target"] = r.unsqueeze(-1)
     batch["scored"] = scored
 

@@ -77,7 +77,7 @@ from learners.common import (
     set_fields,
     ship_policy,
 )
-from learners.pg_common import PPOFields, check_optimisation, masked_mean
+from learners.pg_common import PPOFields, check_optimisation, masked_mean, masked_standardise
 from learners.ray_collect import make_collector
 from learners.runs import IterationRun
 from learners.sets import DataConfig, EvalSet, TrackerSpec, load_eval_sets
@@ -97,7 +97,6 @@ __all__ = ["LifecycleConfig", "TrackValueNet", "build_agent", "track_returns", "
            "ppo_update",
            "evaluate_lifecycle", "run", "report", "main"]
 
-_EPS = 1e-8
 PROTOCOLS = ("strict", "reference")
 SCORE_REWARDS = ("signed", "log")
 TERM_REWARDS = ("signed", "count")
@@ -224,12 +223,6 @@ def track_returns(batch: TensorDictBase, v_next: torch.Tensor, gamma: float,
     return torch.where(mask, g, 0.0)
 
 
-def _normalised(a: torch.Tensor, credited: torch.Tensor) -> torch.Tensor:
-    mean = masked_mean(a, credited)
-    std = masked_mean((a - mean) ** 2, credited).sqrt()
-    return torch.where(credited, (a - mean) / (std + _EPS), 0.0)
-
-
 def track_advantage(batch: TensorDictBase, actor: LifecycleActor, value: TrackValueNet, *,
                     gamma: float, score_reward: str = "log", term_reward: str = "count",
                     burn_in: int = 0) -> None:
@@ -259,9 +252,9 @@ def track_advantage(batch: TensorDictBase, actor: LifecycleActor, value: TrackVa
         g = track_returns(batch, torch.where(batch["next", "track_mask"], v_next, 0.0), gamma,
                           r_term)
         lp_now, lp_term = actor.distribution(batch).log_prob_parts(batch["action", "track"])
-    batch.update({"adv_now": _normalised(r_now - v[..., 0], credit_now),
+    batch.update({"adv_now": masked_standardise(r_now - v[..., 0], credit_now),
                   "credit_now": credit_now, "target_now": r_now,
-                  "adv_term": _normalised(g - v[..., 1], live), "credit_term": live,
+                  "adv_term": masked_standardise(g - v[..., 1], live), "credit_term": live,
                   "target_term": g, "lp_now": lp_now, "lp_term": lp_term})
 
 
