@@ -37,7 +37,7 @@ from pathlib import Path
 import torch
 
 from learners.supervised import SupervisedConfig, load_data, report, train
-from trackenv.config import load_config
+from trackenv.config_io import load_config
 
 BASE = "configs/supervised_v2v4real.yaml"
 KEYS = ("AMOTA", "AMOTP", "sAMOTA", "MOTA", "MT", "ML", "Recall")

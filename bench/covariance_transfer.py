@@ -30,9 +30,9 @@ import torch
 from scipy.spatial import cKDTree
 
 from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
+from trackenv.envs.rollout import run_batch
+from trackenv.envs.track_data import pad_detections
 from trackenv.metrics import evaluate
-from trackenv.padded import pad_detections
-from trackenv.sequence import run_batch
 from trackenv.tracker import TrackerConfig
 
 REPO = Path(__file__).resolve().parents[1]

@@ -15,7 +15,7 @@ from pathlib import Path
 from trackenv.data.v2v4real import load_label_folder, read_seqmap
 from trackenv.metrics import load_track_folder
 from trackenv.metrics.clear import PROTOCOLS, EvalParams, prepare_run
-from trackenv.metrics.sweep import sweep
+from trackenv.metrics.recall_sweep import sweep
 
 RUNS = ("cobevt_ab3dmot", "late_fusion_ab3dmot", "multisensor_constant_cov")
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "v2v4real"

@@ -55,13 +55,13 @@ from learners.existence import (
     flat_params,
     tp_labels,
 )
-from trackenv.actors import load_actor
 from trackenv.commands.track import policy_residuals
-from trackenv.config import load_config
+from trackenv.config_io import load_config
 from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
+from trackenv.envs.rollout import run_batch
+from trackenv.envs.track_data import pad_detections
 from trackenv.metrics import evaluate
-from trackenv.padded import pad_detections
-from trackenv.sequence import run_batch
+from trackenv.policy.actors import load_actor
 from trackenv.tracker import covariance, existence_features, existence_probability
 
 HIST_NAMES = ("rows", "mean_conf", "max_conf", "mean_coast", "mean_near", "max_near")
@@ -195,7 +195,7 @@ def fit_track_loss(phi, label, track, n_tracks, config: ExistenceConfig) -> list
 
 def _probability(phi, params, hidden):
     """:func:`existence_probability` with any number of features (the layout is the same)."""
-    import trackenv.existence as ex
+    import trackenv.tracker.existence_model as ex
     saved = ex.EXISTENCE_FEATURES
     ex.EXISTENCE_FEATURES = tuple(f"f{i}" for i in range(phi.shape[1]))
     try:

@@ -16,7 +16,7 @@ import dataclasses
 import sys
 
 from learners.existence import ExistenceConfig, run
-from trackenv.config import load_config
+from trackenv.config_io import load_config
 
 SETTINGS = [
     {"min_hits": 3, "max_age": 2},

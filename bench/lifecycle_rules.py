@@ -22,12 +22,12 @@ from tensordict.nn import TensorDictModuleBase
 
 from learners.ppo_lifecycle import LifecycleConfig
 from learners.sets import load_eval_sets
-from trackenv import core
-from trackenv.config import load_config
-from trackenv.existence import EXISTENCE_FEATURES
-from trackenv.lifecycle import TRACK_ACTION_DIM
+from trackenv.config_io import load_config
+from trackenv.envs import functional as core
+from trackenv.envs.track_actions import TRACK_ACTION_DIM
 from trackenv.metrics import evaluate
-from trackenv.policy import ACTION_DIM
+from trackenv.policy.covariance_network import ACTION_DIM
+from trackenv.tracker.existence_model import EXISTENCE_FEATURES
 
 _LOG_HITS = EXISTENCE_FEATURES.index("log_hits")
 

@@ -18,7 +18,7 @@ from env_speed import gym_rate  # bench/ is the script's path
 from tensordict import TensorDict
 
 import trackenv.envs  # noqa: F401  (registers the ids)
-from trackenv import core
+from trackenv.envs import functional as core
 
 
 def _gym_rate(data: core.TrackData, track_actions: bool, steps: int) -> float:

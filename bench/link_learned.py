@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from trackenv import core
 from trackenv.data import synthetic
 from trackenv.data.v2v4real import load_label_folder
+from trackenv.envs import functional as core
 from trackenv.metrics import evaluate
-from trackenv.policy import covariance_module, load_policy
+from trackenv.policy.covariance_network import covariance_module, load_policy
 
 
 def amota(data, labels, config, policy) -> tuple[float, float]:

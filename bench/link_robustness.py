@@ -21,9 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
-from trackenv import link, padded, sequence
+from trackenv.data import v2v_link as link
 from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
-from trackenv.ego_motion import relative_motion
+from trackenv.envs import rollout as sequence
+from trackenv.envs import track_data as padded
+from trackenv.geometry.ego_motion import relative_motion
 from trackenv.metrics import evaluate
 from trackenv.tracker import TrackerConfig
 

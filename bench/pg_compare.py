@@ -26,9 +26,9 @@ import torch
 
 from learners.common import read_checkpoint
 from learners.pg_common import PGConfig, load_sets, track_policy
-from trackenv.config import load_config
+from trackenv.config_io import load_config
 from trackenv.metrics import evaluate
-from trackenv.policy import load_policy
+from trackenv.policy.covariance_network import load_policy
 
 PROTOCOLS = ("reference", "strict")
 

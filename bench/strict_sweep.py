@@ -14,12 +14,12 @@ import sys
 import time
 from pathlib import Path
 
-from trackenv.actors import load_actor
 from trackenv.commands.track import policy_residuals
 from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
+from trackenv.envs.rollout import run_batch
+from trackenv.envs.track_data import pad_detections
 from trackenv.metrics import evaluate
-from trackenv.padded import pad_detections
-from trackenv.sequence import run_batch
+from trackenv.policy.actors import load_actor
 from trackenv.tracker import TrackerConfig
 
 DEFAULT_DATA = Path("/work/shared/data/v2v4real")

@@ -3,10 +3,10 @@
     OMP_NUM_THREADS=1 .venv/bin/python bench/supervised_epoch_time.py
         [--config configs/supervised_v2v4real.yaml] [--repeats 2]
 
-The epoch steps the env (:func:`trackenv.core.step`) with gradients through every window, as
-``learners/supervised.py`` trains. Prints the seconds per epoch (data loading excluded), the
-optimiser steps, the env steps and the load average: the CPU is shared with other processes,
-so repeat, compare against the code before a change in the same sitting, and report the spread.
+The epoch steps the env (:func:`trackenv.envs.functional.step`) with gradients through every window,
+as ``learners/supervised.py`` trains. Prints the seconds per epoch (data loading excluded), the
+optimiser steps, the env steps and the load average: the CPU is shared with other processes, so
+repeat, compare against the code before a change in the same sitting, and report the spread.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ import torch
 
 from learners.sets import load_eval_sets
 from learners.supervised import SupervisedConfig, train_epoch
-from trackenv.config import load_config
-from trackenv.policy import CovarianceNet
+from trackenv.config_io import load_config
+from trackenv.policy.covariance_network import CovarianceNet
 
 
 def main() -> None:

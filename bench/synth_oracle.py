@@ -16,9 +16,9 @@ import time
 import numpy as np
 
 from trackenv.data.synthetic import SynthConfig, generate, oracle_residual_fn
+from trackenv.envs.rollout import run_batch
+from trackenv.envs.track_data import pad_detections
 from trackenv.metrics import evaluate
-from trackenv.padded import pad_detections
-from trackenv.sequence import run_batch
 from trackenv.tracker import TrackerConfig
 
 

@@ -26,9 +26,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from trackenv import padded, sequence
 from trackenv.commands.track import track_to_folder
 from trackenv.data.v2v4real import load_detection_folders, read_seqmap
+from trackenv.envs import rollout as sequence
+from trackenv.envs import track_data as padded
 from trackenv.tracker import TrackerConfig
 
 REPO = Path(__file__).resolve().parents[1]

@@ -1,6 +1,6 @@
 # PPO of the track life cycle (issue 19) with per-track credit on the synthetic scenarios:
 # per live track an output-score residual (x track_score_scale on the existence logit) and a
-# terminate / confirm decision (trackenv/lifecycle_policy.py), each track credited with +p / -p
+# terminate / confirm decision (trackenv/policy/lifecycle_network.py), each track credited with +p / -p
 # for its true / false positive output this frame, the terminate decision with the track's
 # own discounted count of true (+1) / false (-1) boxes (learners/ppo_lifecycle.py).
 # The tracker: the strict configuration (min_hits 0, the existence model fitted on the same

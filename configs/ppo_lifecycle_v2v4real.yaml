@@ -1,7 +1,7 @@
 # PPO of the track life cycle (issue 19) with per-track credit on V2V4Real (TRAIN split only; 5
 # train sequences held out for the iteration choice; the test split only reported, each read
 # logged in docs/notes/lcppo.md): per live track an output-score residual (x track_score_scale
-# on the existence logit) and a terminate / confirm decision (trackenv/lifecycle_policy.py),
+# on the existence logit) and a terminate / confirm decision (trackenv/policy/lifecycle_network.py),
 # each track credited with +p / -p for its true / false positive output this frame, the
 # terminate decision with the track's own discounted count of true (+1) / false (-1) boxes.
 # The tracker: configs/strict_v2v4real.yaml's (min_hits 0, checkpoints/v2v4real_existence.json);

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 import yaml
 
-from trackenv.policy import describe_load_error
+from trackenv.policy.covariance_network import describe_load_error
 
 __all__ = [
     "atomic_write_bytes",
@@ -285,7 +285,7 @@ def set_item(fields: dict, item: str) -> None:
 def set_fields(config, items: Sequence[str]):
     """``config`` (a frozen dataclass) with ``--set KEY=VALUE`` fields replaced
     (:func:`set_item`: dotted keys reach nested fields)."""
-    from trackenv.config import from_dict, to_dict
+    from trackenv.config_io import from_dict, to_dict
 
     if not items:
         return config

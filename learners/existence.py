@@ -45,14 +45,14 @@ from learners.common import (
     seed_everything,
     set_fields,
 )
-from trackenv.config import load_config
+from trackenv.config_io import load_config
 from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
-from trackenv.existence import FORMAT
+from trackenv.envs.rollout import existence_rows, run_batch
+from trackenv.envs.track_data import pad_detections
 from trackenv.metrics import evaluate
 from trackenv.metrics.iou import iou_3d_matrix
-from trackenv.padded import pad_detections
-from trackenv.sequence import existence_rows, run_batch
 from trackenv.tracker import EXISTENCE_FEATURES, TrackerConfig, existence_probability
+from trackenv.tracker.existence_model import FORMAT
 
 __all__ = ["ExistenceConfig", "tp_labels", "existence_mlp", "flat_params", "fit_existence", "main"]
 

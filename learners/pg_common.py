@@ -1,7 +1,7 @@
 """What REINFORCE (:mod:`learners.reinforce`) and PPO (:mod:`learners.ppo`) share.
 
 - :class:`PGConfig`: one frozen config for both (``configs/{ppo,reinforce}_*.yaml``);
-- :func:`load_sets`: the training :class:`trackenv.core.TrackData` and the held-out
+- :func:`load_sets`: the training :class:`trackenv.envs.functional.TrackData` and the held-out
   :class:`EvalSet` (synthetic: other seeds; V2V4Real: held-out TRAIN sequences; the test split
   is only reported, never used for a choice); with :func:`evaluate_policy`, :func:`subset`,
   :data:`PGDataConfig` and :func:`save_pg_policy` these live in :mod:`learners.sets`, shared
@@ -10,8 +10,8 @@
 - :func:`build_agent`: the Gaussian policy around the covariance network (optionally initialised
   from a supervised policy file) and the value module;
 - :func:`evaluate_policy`: AMOTA of the deterministic policy (the mode) over whole sequences,
-  through :func:`trackenv.core.rollout_tracks` (the env's own tracker), or of the constant /
-  oracle covariance (:mod:`learners.sets`);
+  through :func:`trackenv.envs.functional.rollout_tracks` (the env's own tracker), or of the
+  constant / oracle covariance (:mod:`learners.sets`);
 - :func:`run`: the training loop (the collector of :mod:`learners.ray_collect` on ``TrackEnv``
   with ``B`` environments, ``torchrl.objectives.value.GAE``, a per-algorithm update), with atomic
   checkpoints, ``--resume`` (exact with the local collector: episodes seeded per iteration),
@@ -22,7 +22,7 @@ Value summary (:class:`ValueNet`): per detection ``f = (pos * pos_valid (18), sc
 masked mean over the ``C x D`` valid detections ``(B, 20)``, plus the fraction of valid slots
 and ``t / time_scale`` (frames since the episode's reset); MLP -> ``state_value (B, 1)``.
 
-Reward: the env's ``-`` mean tracking error of each frame (:func:`trackenv.core.step`).
+Reward: the env's ``-`` mean tracking error of each frame (:func:`trackenv.envs.functional.step`).
 
 Credit (``PGConfig.credit``):
 
@@ -77,10 +77,10 @@ from learners.sets import (
     track_policy,
 )
 from learners.sets import save_policy_file as save_pg_policy
-from trackenv import core
-from trackenv.config import load_config, to_dict
-from trackenv.features import POS_DIM, extra_dim, extra_features
-from trackenv.policy import (
+from trackenv.config_io import load_config, to_dict
+from trackenv.envs import functional as core
+from trackenv.envs.features import POS_DIM, extra_dim, extra_features
+from trackenv.policy.covariance_network import (
     CovarianceNet,
     CovarianceNetConfig,
     gaussian_policy,
@@ -319,7 +319,7 @@ def value_module(value: ValueNet) -> TensorDictModule:
 
 class DetectionValueNet(nn.Module):
     """``V(det)``: the baseline of one detection's reward, an MLP on its positional feature
-    (``pos * pos_valid``, 18) and :func:`trackenv.features.extra_features` (score, sending
+    (``pos * pos_valid``, 18) and :func:`trackenv.envs.features.extra_features` (score, sending
     CAV, range). Inputs ``(B, C, D, ...)``; output ``detection_value (B, C, D, 1)``."""
 
     def __init__(self, hidden=(64, 64), *, num_cavs: int = 2):

@@ -3,7 +3,7 @@
 The env runs with ``EnvConfig(track_actions=True)`` behind the strict tracker of a run config
 (``tracker:`` preset, overrides, existence checkpoint; ``configs/ppo_lifecycle_*.yaml``): each
 live track slot gets an action ``[score residual, terminate, confirm]``
-(:mod:`trackenv.lifecycle_policy`; the covariance residuals stay 0) and, in the next
+(:mod:`trackenv.policy.lifecycle_network`; the covariance residuals stay 0) and, in the next
 observation, its own reward ``track_reward (B, M)`` where ``track_scored``: ``+p`` for a true
 positive, ``-p`` for a false positive of the track's output this frame (``p`` its output score;
 strict-protocol matching), 0 when terminated.
@@ -41,7 +41,7 @@ part, with the per-slot ratios ``rho = exp(log pi(a | s) - log pi_old(a | s))`` 
 for ``epochs`` passes of shuffled minibatches of ``minibatch`` frames. The policy starts as the
 pass-through (the tracker as configured: PPO starts from the shipped existence model); held-out
 AMOTA (``protocol``, ``eval_every``) picks the policy kept in ``out_dir/best_policy.pt``
-(:func:`trackenv.lifecycle_policy.load_lifecycle_policy` reads it; the last iteration's in
+(:func:`trackenv.policy.lifecycle_network.load_lifecycle_policy` reads it; the last iteration's in
 ``last_policy.pt``). ``--report`` evaluates both and the pass-through tracker on the test part
 (``strict``, ``reference``).
 
@@ -81,17 +81,17 @@ from learners.pg_common import PPOFields, check_optimisation, masked_mean, maske
 from learners.ray_collect import make_collector
 from learners.runs import IterationRun
 from learners.sets import DataConfig, EvalSet, TrackerSpec, load_eval_sets
-from trackenv import core
-from trackenv.config import load_config, to_dict
-from trackenv.existence import EXISTENCE_FEATURES, load_existence
-from trackenv.lifecycle_policy import (
+from trackenv.config_io import load_config, to_dict
+from trackenv.envs import functional as core
+from trackenv.metrics import evaluate
+from trackenv.policy.lifecycle_network import (
     LifecycleActor,
     LifecycleNet,
     LifecycleNetConfig,
     load_lifecycle_policy,
     save_lifecycle_policy,
 )
-from trackenv.metrics import evaluate
+from trackenv.tracker.existence_model import EXISTENCE_FEATURES, load_existence
 
 __all__ = ["LifecycleConfig", "TrackValueNet", "build_agent", "track_returns", "track_advantage",
            "ppo_update",

@@ -30,7 +30,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector
 
-from trackenv import core
+from trackenv.envs import functional as core
 from trackenv.envs.torchrl_env import TrackEnv
 
 __all__ = ["COLLECTORS", "EnvMaker", "worker_seed", "make_collector"]

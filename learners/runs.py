@@ -18,7 +18,7 @@ from learners.common import (
     resume_checkpoint,
     save_checkpoint,
 )
-from trackenv.config import to_dict
+from trackenv.config_io import to_dict
 
 __all__ = ["IterationRun"]
 

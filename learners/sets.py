@@ -4,12 +4,14 @@
   held-out TRAIN sequences; the test split is only reported, never used for a choice);
 - :class:`TrackerSpec`: the tracker configuration, named as a run config names it
   (``preset``, ``overrides``, optional ``existence`` checkpoint; ``trackenv track --config``);
-- :func:`load_sets` / :func:`load_eval_sets`: the :class:`trackenv.core.TrackData` of each part,
+- :func:`load_sets` / :func:`load_eval_sets`: the :class:`trackenv.envs.functional.TrackData` of
+each part,
   the evaluated parts as :class:`EvalSet` (data, labels, sequence map, oracle residuals);
 - :func:`track_policy` / :func:`evaluate_policy`: whole-sequence tracking through
-  :func:`trackenv.core.rollout_tracks` (the env's own step) with the network's deterministic
-  action ``tanh(z)``, the constant covariance or the true residuals, and its metrics;
-- :func:`save_policy_file`: the policy file :func:`trackenv.policy.load_policy` reads.
+  :func:`trackenv.envs.functional.rollout_tracks` (the env's own step) with the network's
+  deterministic action ``tanh(z)``, the constant covariance or the true residuals, and its metrics;
+- :func:`save_policy_file`: the policy file
+  :func:`trackenv.policy.covariance_network.load_policy` reads.
 """
 
 from __future__ import annotations
@@ -24,13 +26,13 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from learners.common import atomic_torch_save
-from trackenv import core
-from trackenv.config import to_dict
+from trackenv.config_io import to_dict
 from trackenv.data.v2v4real import SeqMapEntry, TrackTable, load_label_folder
-from trackenv.existence import load_existence
+from trackenv.envs import functional as core
 from trackenv.metrics import evaluate
-from trackenv.policy import CHECKPOINT_FORMAT, CovarianceNet, covariance_module
+from trackenv.policy.covariance_network import CHECKPOINT_FORMAT, CovarianceNet, covariance_module
 from trackenv.tracker import TrackerConfig
+from trackenv.tracker.existence_model import load_existence
 
 __all__ = [
     "DataConfig",
@@ -94,8 +96,8 @@ class TrackerSpec:
 
     ``preset``: :meth:`trackenv.tracker.TrackerConfig.preset`; ``overrides``: any of its fields
     (``min_hits``, ``score_mode``, ``birth_score``, ``joseph``, ``capacity``, ``dtype``, ...);
-    ``existence``: an existence checkpoint (:func:`trackenv.existence.load_existence`; relative
-    to the working directory) whose model becomes the output score.
+    ``existence``: an existence checkpoint (:func:`trackenv.tracker.existence_model.load_existence`;
+    relative to the working directory) whose model becomes the output score.
     """
 
     preset: str = "dmstrack"
@@ -201,7 +203,7 @@ def load_eval_sets(d: DataConfig, *, test: bool = False):
 
 def load_sets(d: DataConfig, *, test: bool = False):
     """``(train_data, val_set, test_set)``: :func:`load_eval_sets` with the training part as its
-    :class:`trackenv.core.TrackData` only."""
+    :class:`trackenv.envs.functional.TrackData` only."""
     train, val, tst = load_eval_sets(d, test=test)
     return train.data, val, tst
 
@@ -264,7 +266,8 @@ def evaluate_policy(es: EvalSet, net: CovarianceNet | None, *, config: core.EnvC
 
 
 def save_policy_file(path, net: CovarianceNet, *, action_scale: float, extra=None) -> None:
-    """The policy file (:func:`trackenv.policy.load_policy` reads it) with ``action_scale``."""
+    """The policy file (:func:`trackenv.policy.covariance_network.load_policy` reads it) with
+    ``action_scale``."""
     payload = {"format": CHECKPOINT_FORMAT, "config": to_dict(net.config),
                "state_dict": net.state_dict(), "action_scale": float(action_scale),
                **(extra or {})}

@@ -1,15 +1,15 @@
 """Supervised learning of the covariance network through the env's own differentiable step.
 
 The network's action ``a = tanh(z)`` per detection goes, with gradients on, into
-:func:`trackenv.core.step` (the functional env that ``TrackEnv._step`` calls, and through it
-:func:`trackenv.tracker.step` with every :class:`~trackenv.tracker.TrackerConfig` option): the
+:func:`trackenv.envs.functional.step` (the functional env that ``TrackEnv._step`` calls, and through
+it :func:`trackenv.tracker.step` with every :class:`~trackenv.tracker.TrackerConfig` option): the
 tracker gets DMSTrack's residual ``s = action_scale * a``, ``d = (sqrt(diag(P0_def)) + s)^2``
 (clamped), ``P0 = diag(d)``, ``R = diag(d[:7])``. The loss IS the env's reward, term for term.
 
 Episodes: every training sequence is cut into segments of ``segment_frames`` frames at a random
-offset each epoch (each segment a fresh tracker, :func:`trackenv.core.reset`); ``batch_segments``
-of them step together as the env's ``B`` environments. Each segment is tracked in windows of
-``window`` frames (truncated BPTT: the state is detached between windows, not reset). The
+offset each epoch (each segment a fresh tracker, :func:`trackenv.envs.functional.reset`);
+``batch_segments`` of them step together as the env's ``B`` environments. Each segment is tracked in
+windows of ``window`` frames (truncated BPTT: the state is detached between windows, not reset). The
 loss of one window ``w`` over the environments ``b`` and its steps ``t``::
 
     L_w = -(sum_{b, t in w} r_{b,t}) / N_w,   r_{b,t} = -sum_pairs e / max(pairs_{b,t}, 1)
@@ -23,8 +23,9 @@ weigh equally, so crowded frames weigh more; after the frame's deaths): see
 ``docs/supervised.md``. A window without any pair gives no optimiser step.
 
 Evaluation (held-out AMOTA, the epoch choice) tracks whole sequences through
-:func:`trackenv.core.rollout_tracks` with the deterministic policy
-(:func:`trackenv.policy.covariance_module`); the test split is only ever reported.
+:func:`trackenv.envs.functional.rollout_tracks` with the deterministic policy
+(:func:`trackenv.policy.covariance_network.covariance_module`); the test split is only ever
+reported.
 
 Usage::
 
@@ -71,10 +72,10 @@ from learners.sets import (
     track_policy,
 )
 from learners.supervised_nll import detection_pool, freeze_velocity, nll_epoch
-from trackenv import core
-from trackenv.config import load_config, to_dict
+from trackenv.config_io import load_config, to_dict
+from trackenv.envs import functional as core
 from trackenv.metrics import evaluate
-from trackenv.policy import CovarianceNet, CovarianceNetConfig, load_policy
+from trackenv.policy.covariance_network import CovarianceNet, CovarianceNetConfig, load_policy
 
 __all__ = [
     "SupervisedConfig",
@@ -217,10 +218,11 @@ def _zero_action(obs: TensorDict) -> TensorDict:
 
 def packed_policy(net: CovarianceNet, blank=()):
     """The deterministic policy ``action = tanh(net(obs))`` of
-    :func:`trackenv.policy.covariance_module` (0 at padded detections), with the network run on
-    the valid detections only: per CAV ``c`` its ``N_c`` valid entries of all environments are
-    packed into row ``c`` of a ``(1, C, max N_c)`` observation and the output is scattered back
-    (padding is most of a ``(B, C, D)`` observation). Entries named in ``blank`` are zeroed."""
+    :func:`trackenv.policy.covariance_network.covariance_module` (0 at padded detections), with the
+    network run on the valid detections only: per CAV ``c`` its ``N_c`` valid entries of all
+    environments are packed into row ``c`` of a ``(1, C, max N_c)`` observation and the output is
+    scattered back (padding is most of a ``(B, C, D)`` observation). Entries named in ``blank`` are
+    zeroed."""
 
     def policy(obs: TensorDict) -> TensorDict:
         mask = obs["det_mask"]

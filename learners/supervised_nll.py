@@ -1,14 +1,14 @@
 """The supervised learner's ``nll`` loss: the covariance fitted to labelled detections directly.
 
-Each training detection paired with ground truth (:func:`trackenv.supervision.detection_errors`:
-the package's one greedy matcher, BEV centre distance below ``gate``) has an error
-``e (10,)``: its box minus the ground truth's (7, yaw orientation-corrected) and the object's
-true displacement to the next frame (the error of a new track's zero velocity). The network's
-diagonal ``d = (sqrt(diag(P0_def)) + s)^2`` (clamped; :func:`trackenv.supervision.
-detection_variances` of the run's tracker), ``s = action_scale * tanh(z)``, is fitted by the
-Gaussian negative log-likelihood ``0.5 sum_i (log d_i + e_i^2 / d_i)``, minimised at
-``d = E[e^2 | features]``. The features are the env's observation of the detection's frame
-(:func:`trackenv.core.observe`).
+Each training detection paired with ground truth
+(:func:`trackenv.envs.supervision.detection_errors`: the package's one greedy matcher, BEV centre
+distance below ``gate``) has an error ``e (10,)``: its box minus the ground truth's (7, yaw
+orientation-corrected) and the object's true displacement to the next frame (the error of a new
+track's zero velocity). The network's diagonal ``d = (sqrt(diag(P0_def)) + s)^2`` (clamped;
+:func:`trackenv.envs.supervision. detection_variances` of the run's tracker), ``s = action_scale *
+tanh(z)``, is fitted by the Gaussian negative log-likelihood ``0.5 sum_i (log d_i + e_i^2 / d_i)``,
+minimised at ``d = E[e^2 | features]``. The features are the env's observation of the detection's
+frame (:func:`trackenv.envs.functional.observe`).
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ import torch
 from tensordict import TensorDict
 
 from learners.sets import EvalSet
-from trackenv import core
-from trackenv.policy import CovarianceNet
-from trackenv.supervision import BOX_DIM, detection_errors, detection_variances
+from trackenv.envs import functional as core
+from trackenv.envs.supervision import BOX_DIM, detection_errors, detection_variances
+from trackenv.policy.covariance_network import CovarianceNet
 
 __all__ = ["detection_pool", "nll_epoch", "freeze_velocity"]
 

@@ -1,6 +1,6 @@
-"""``trackenv track --policy`` / ``--policy-module`` with outside actors (trackenv.actors): the
-result files are those of the same actor through ``core.rollout_tracks`` and its metrics those of
-``evaluate_policy``; foreign or pickled files and bad specs are one-line errors (exit 2)."""
+"""``trackenv track --policy`` / ``--policy-module`` with outside actors (trackenv.policy.actors):
+the result files are those of the same actor through ``core.rollout_tracks`` and its metrics those
+of ``evaluate_policy``; foreign or pickled files and bad specs are one-line errors (exit 2)."""
 
 from __future__ import annotations
 
@@ -13,14 +13,20 @@ import pytest
 import torch
 from tensordict.nn import InteractionType, set_interaction_type
 
-from trackenv import cli, core
-from trackenv.actors import CHECKPOINT_LOADERS, load_actor
+from trackenv import cli
 from trackenv.data import synthetic
 from trackenv.data.v2v4real import write_tracking
+from trackenv.envs import functional as core
+from trackenv.envs.features import PositionalConfig
 from trackenv.envs.torchrl_env import evaluate_policy
-from trackenv.features import PositionalConfig
 from trackenv.metrics import evaluate_folders
-from trackenv.policy import CovarianceNet, CovarianceNetConfig, covariance_module, save_policy
+from trackenv.policy.actors import CHECKPOINT_LOADERS, load_actor
+from trackenv.policy.covariance_network import (
+    CovarianceNet,
+    CovarianceNetConfig,
+    covariance_module,
+    save_policy,
+)
 
 SPLIT = "test"
 
@@ -143,7 +149,8 @@ def test_foreign_and_pickled_files_are_refused(root, tmp_path, capsys):
         _one_line(capsys, _track(root, tmp_path / "o", "--policy", path), path, why)
     _one_line(capsys, _track(root, tmp_path / "o", "--policy", tmp_path / "none.pt"), "none.pt")
     assert not (tmp_path / "o").exists()
-    from trackenv import lifecycle_policy, policy
+    from trackenv.policy import covariance_network as policy
+    from trackenv.policy import lifecycle_network as lifecycle_policy
 
     assert set(CHECKPOINT_LOADERS) == {policy.CHECKPOINT_FORMAT, lifecycle_policy.CHECKPOINT_FORMAT}
 

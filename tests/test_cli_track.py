@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scenes import moving_cars
 
-from trackenv import cli, sequence
+from trackenv import cli
 from trackenv.commands import track
 from trackenv.data.v2v4real import (
     SeqMapEntry,
@@ -18,6 +18,7 @@ from trackenv.data.v2v4real import (
     write_detections,
     write_seqmap,
 )
+from trackenv.envs import rollout as sequence
 from trackenv.tracker import TrackerConfig
 
 PPO = Path(__file__).resolve().parents[1] / "checkpoints" / "v2v4real_ppo.pt"

@@ -1,4 +1,4 @@
-"""Contracts of trackenv.config: YAML into frozen dataclasses, errors naming file and key."""
+"""Contracts of trackenv.config_io: YAML into frozen dataclasses, errors naming file and key."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from trackenv.config import from_dict, load_config, save_config
+from trackenv.config_io import from_dict, load_config, save_config
 
 
 @dataclass(frozen=True)

@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 import torch
 
-from trackenv import core, tracker
+from trackenv import tracker
 from trackenv.data import synthetic
 from trackenv.data.v2v4real import write_tracking
-from trackenv.padded import pad_detections
-from trackenv.policy import CovarianceNet, covariance_module
-from trackenv.sequence import run_batch
+from trackenv.envs import functional as core
+from trackenv.envs.rollout import run_batch
+from trackenv.envs.track_data import pad_detections
+from trackenv.policy.covariance_network import CovarianceNet, covariance_module
 
 REFERENCE = "multisensor_constant_cov"  # the dmstrack preset, constant covariance (AMOTA 0.418)
 
@@ -349,7 +350,7 @@ def _track_tracker(kind: str | None):
         return None
     from pathlib import Path
 
-    from trackenv.existence import load_existence
+    from trackenv.tracker.existence_model import load_existence
 
     params, hidden = load_existence(Path(__file__).resolve().parents[1] / "checkpoints"
                                     / "synthetic_existence.json")

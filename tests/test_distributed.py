@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from trackenv import cli
-from trackenv.distributed import ray_instance
+from trackenv.commands.ray_runs import ray_instance
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -55,8 +55,8 @@ def test_ray_workers_exclude_one_batch(data, tmp_path, capsys):
 
 
 def test_importing_trackenv_and_its_cli_does_not_import_ray():
-    code = ("import sys, trackenv, trackenv.cli, trackenv.distributed, trackenv.commands.sweep, "
-            "trackenv.commands.track; print('ray' in sys.modules)")
+    code = ("import sys, trackenv, trackenv.cli, trackenv.commands.ray_runs, "
+            "trackenv.commands.sweep, trackenv.commands.track; print('ray' in sys.modules)")
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
                          check=True)

@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from trackenv import cli, ego_motion, tracker
+from trackenv import cli, tracker
 from trackenv.data.poses import write_pose_file
 from trackenv.data.v2v4real import DetectionTable, SeqMapEntry, write_detections, write_seqmap
+from trackenv.geometry import ego_motion
 from trackenv.tracker import TrackerConfig
 
 
@@ -135,7 +136,7 @@ def test_identity_poses_give_byte_identical_files(tmp_path, capsys):
 
 
 def test_the_env_observes_the_receiver_pose_and_compensates_on_request():
-    from trackenv import core
+    from trackenv.envs import functional as core
 
     data = core.default_data()
     episodes = core.whole_sequences(data, [0, 1])

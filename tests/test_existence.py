@@ -14,7 +14,6 @@ from test_tracker_strict import _emitted_scores, _frame, _run, _write_layout
 from learners.existence import ExistenceConfig, fit_existence, tp_labels
 from trackenv import cli, tracker
 from trackenv.commands.track import load_run_config
-from trackenv.existence import FORMAT, load_existence
 from trackenv.tracker import (
     EXISTENCE_FEATURES,
     TrackerConfig,
@@ -22,6 +21,7 @@ from trackenv.tracker import (
     existence_param_count,
     existence_probability,
 )
+from trackenv.tracker.existence_model import FORMAT, load_existence
 
 F = len(EXISTENCE_FEATURES)
 REPO = Path(__file__).resolve().parents[1]

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from trackenv.features import (
+from trackenv.envs.features import (
     POS_DIM,
     BevConfig,
     PositionalConfig,

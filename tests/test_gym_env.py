@@ -11,8 +11,8 @@ from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AutoresetMode
 
 import trackenv.envs
-from trackenv import core
 from trackenv.data.v2v4real import read_seqmap
+from trackenv.envs import functional as core
 from trackenv.envs.gym_env import CoopTrackEnv
 from trackenv.envs.vector_env import CoopTrackVectorEnv
 

@@ -21,10 +21,10 @@ from learners.pg_common import (
     subset,
 )
 from learners.ppo import PPOUpdate
-from trackenv import core
+from trackenv.envs import functional as core
+from trackenv.envs.features import PositionalConfig
 from trackenv.envs.torchrl_env import TrackEnv
-from trackenv.features import PositionalConfig
-from trackenv.policy import CovarianceNetConfig, gaussian_policy, load_policy
+from trackenv.policy.covariance_network import CovarianceNetConfig, gaussian_policy, load_policy
 
 EVAL_SEED = 123
 REPO = Path(__file__).resolve().parents[1]

@@ -19,8 +19,8 @@ from learners.ppo_lifecycle import (
     track_returns,
 )
 from learners.sets import DataConfig, TrackerSpec, load_eval_sets
-from trackenv.existence import EXISTENCE_FEATURES
-from trackenv.lifecycle_policy import LifecycleNetConfig, load_lifecycle_policy
+from trackenv.policy.lifecycle_network import LifecycleNetConfig, load_lifecycle_policy
+from trackenv.tracker.existence_model import EXISTENCE_FEATURES
 
 F = len(EXISTENCE_FEATURES)
 EXISTENCE = "checkpoints/synthetic_existence.json"
@@ -185,7 +185,7 @@ def test_cli_bad_set_is_exit_2(capsys):
 @pytest.mark.parametrize("path", ["configs/ppo_lifecycle_synthetic.yaml",
                                   "configs/ppo_lifecycle_v2v4real.yaml"])
 def test_configs_load_with_the_strict_tracker(path):
-    from trackenv.config import load_config
+    from trackenv.config_io import load_config
 
     config = load_config(path, LifecycleConfig)
     tracker = config.tracker.tracker_config()

@@ -12,8 +12,8 @@ from learners.common import load_checkpoint
 from learners.pg_common import PGConfig, PGDataConfig, build_agent, load_sets, run
 from learners.ppo import PPOUpdate
 from learners.ray_collect import EnvMaker, make_collector, worker_seed
-from trackenv.features import PositionalConfig
-from trackenv.policy import CovarianceNetConfig
+from trackenv.envs.features import PositionalConfig
+from trackenv.policy.covariance_network import CovarianceNetConfig
 
 
 def tiny_config(out, **changes) -> PGConfig:

@@ -9,8 +9,8 @@ import torch
 
 from learners.pg_common import PGConfig, PGDataConfig, load_sets, run
 from learners.reinforce import reinforce_update
-from trackenv.features import PositionalConfig
-from trackenv.policy import CovarianceNetConfig, load_policy
+from trackenv.envs.features import PositionalConfig
+from trackenv.policy.covariance_network import CovarianceNetConfig, load_policy
 
 
 @pytest.mark.parametrize("credit", ["frame", "detection"])

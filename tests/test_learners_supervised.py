@@ -21,7 +21,6 @@ from learners.supervised import (
     train_epoch,
 )
 from learners.supervised_nll import detection_pool, freeze_velocity, nll_epoch
-from trackenv import core
 from trackenv.data.v2v4real import (
     DetectionTable,
     SeqMapEntry,
@@ -30,9 +29,15 @@ from trackenv.data.v2v4real import (
     write_seqmap,
     write_tracking,
 )
-from trackenv.features import PositionalConfig
-from trackenv.policy import CovarianceNet, CovarianceNetConfig, covariance_module, load_policy
-from trackenv.supervision import detection_variances
+from trackenv.envs import functional as core
+from trackenv.envs.features import PositionalConfig
+from trackenv.envs.supervision import detection_variances
+from trackenv.policy.covariance_network import (
+    CovarianceNet,
+    CovarianceNetConfig,
+    covariance_module,
+    load_policy,
+)
 
 N_FRAMES = 24
 N_CARS = 3

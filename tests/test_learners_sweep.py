@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from learners.sweep import (
+from learners.sweep_seed import (
     evaluate_on_test,
     infer_learner,
     seed_config,

@@ -15,7 +15,7 @@ import torch
 from tensordict import TensorDict
 
 import trackenv.envs  # noqa: F401  (registers the gymnasium ids)
-from trackenv import cli, core, geometry, lifecycle, tracker
+from trackenv import cli, geometry, tracker
 from trackenv.commands.track import load_run_config
 from trackenv.data import synthetic
 from trackenv.data.v2v4real import (
@@ -26,10 +26,12 @@ from trackenv.data.v2v4real import (
     write_seqmap,
     write_tracking,
 )
+from trackenv.envs import functional as core
+from trackenv.envs import track_actions as lifecycle
+from trackenv.envs.rollout import track_sequences
+from trackenv.envs.track_data import pad_detections
 from trackenv.metrics.clear import EvalParams, match_run, prepare_run
 from trackenv.metrics.matching import frame_true_positives
-from trackenv.padded import pad_detections
-from trackenv.sequence import track_sequences
 from trackenv.tracker.bank import NUMPY, from_state
 
 REPO = Path(__file__).resolve().parents[1]

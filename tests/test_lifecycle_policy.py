@@ -9,8 +9,8 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import InteractionType, set_interaction_type
 
-from trackenv.existence import EXISTENCE_FEATURES
-from trackenv.lifecycle_policy import (
+from trackenv.policy.covariance_network import CovarianceNet, save_policy
+from trackenv.policy.lifecycle_network import (
     LifecycleActor,
     LifecycleNet,
     LifecycleNetConfig,
@@ -18,7 +18,7 @@ from trackenv.lifecycle_policy import (
     load_lifecycle_policy,
     save_lifecycle_policy,
 )
-from trackenv.policy import CovarianceNet, save_policy
+from trackenv.tracker.existence_model import EXISTENCE_FEATURES
 
 F = len(EXISTENCE_FEATURES)
 
@@ -178,11 +178,12 @@ def test_trackenv_track_runs_a_lifecycle_policy_file(tmp_path):
     the plain tracker's."""
     from pathlib import Path
 
-    from trackenv import cli, core
+    from trackenv import cli
     from trackenv.data.v2v4real import load_detection_folders, read_seqmap, write_tracking
-    from trackenv.existence import load_existence
-    from trackenv.padded import pad_detections
+    from trackenv.envs import functional as core
+    from trackenv.envs.track_data import pad_detections
     from trackenv.tracker import TrackerConfig
+    from trackenv.tracker.existence_model import load_existence
 
     repo = Path(__file__).resolve().parents[1]
     root = tmp_path / "synth"

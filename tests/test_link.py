@@ -8,10 +8,14 @@ import pytest
 import torch
 from scenes import moving_cars
 
-from trackenv import cli, core, link, padded, sequence, tracker
+from trackenv import cli, tracker
+from trackenv.data import v2v_link as link
 from trackenv.data.v2v4real import SeqMapEntry, write_detections, write_seqmap
-from trackenv.ego_motion import relative_motion
-from trackenv.link import LinkConfig
+from trackenv.data.v2v_link import LinkConfig
+from trackenv.envs import functional as core
+from trackenv.envs import rollout as sequence
+from trackenv.envs import track_data as padded
+from trackenv.geometry.ego_motion import relative_motion
 from trackenv.tracker import TrackerConfig
 
 
@@ -219,7 +223,7 @@ def test_the_shipped_age_aware_covariance_beats_the_constant_one_over_a_bad_link
     learned with the link on (configs/ppo_link_synthetic.yaml) beats the constant one."""
     from trackenv.data import synthetic
     from trackenv.metrics import evaluate
-    from trackenv.policy import covariance_module, load_policy
+    from trackenv.policy.covariance_network import covariance_module, load_policy
 
     scen = synthetic.generate(synthetic.SynthConfig.default(sequences=4), seed=1000,
                               split="test")

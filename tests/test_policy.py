@@ -9,8 +9,8 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import InteractionType, set_interaction_type
 
-from trackenv.features import POS_DIM, BevConfig, positional_feature
-from trackenv.policy import (
+from trackenv.envs.features import POS_DIM, BevConfig, positional_feature
+from trackenv.policy.covariance_network import (
     CovarianceNet,
     CovarianceNetConfig,
     MaskedNormal,

@@ -14,8 +14,8 @@ import torch
 from learners import common
 from learners.pg_common import PGConfig, PGDataConfig, load_sets, run
 from learners.ppo import PPOUpdate
-from trackenv.features import PositionalConfig
-from trackenv.policy import CovarianceNetConfig
+from trackenv.envs.features import PositionalConfig
+from trackenv.policy.covariance_network import CovarianceNetConfig
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -17,8 +17,8 @@ import torch
 from trackenv import cli
 from trackenv.commands import eval as eval_command
 from trackenv.data.v2v4real import DetectionTable, SeqMapEntry, write_detections, write_seqmap
-from trackenv.features import PositionalConfig
-from trackenv.policy import CovarianceNet, CovarianceNetConfig, save_policy
+from trackenv.envs.features import PositionalConfig
+from trackenv.policy.covariance_network import CovarianceNet, CovarianceNetConfig, save_policy
 
 REPO = Path(__file__).resolve().parents[1]
 

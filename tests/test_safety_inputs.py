@@ -9,8 +9,9 @@ import json
 import pytest
 import torch
 
-from trackenv import cli, core
+from trackenv import cli
 from trackenv.data.v2v4real import DataFormatError, read_detections, read_tracking
+from trackenv.envs import functional as core
 from trackenv.tracker import TrackerConfig
 
 GOOD = [0, 2, 0, 0, 0, 0, 0.58, 1.69, 2.03, 4.13, -20.65, -1.19, -0.14, 0.02, 0.0]

@@ -1,5 +1,6 @@
 """Issue 16, outputs: nothing written into an input folder or outside ``--out``, and a result
-folder is always one whole run (``trackenv.outputs``, ``trackenv track``, ``trackenv synth``)."""
+folder is always one whole run (``trackenv.commands.output_folders``, ``trackenv track``, ``trackenv
+synth``)."""
 
 from __future__ import annotations
 
@@ -107,7 +108,7 @@ def test_an_interrupted_track_run_leaves_the_previous_run(det, tmp_path, capsys,
 
 
 def test_concurrent_swaps_leave_one_whole_run(tmp_path):
-    from trackenv import outputs
+    from trackenv.commands import output_folders as outputs
 
     out = tmp_path / "out"
     barrier = threading.Barrier(4)

@@ -1,4 +1,4 @@
-"""trackenv.supervision: detection/ground-truth pairing, per-detection errors, variances."""
+"""trackenv.envs.supervision: detection/ground-truth pairing, per-detection errors, variances."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from trackenv.data.v2v4real import TrackTable
-from trackenv.supervision import detection_errors, detection_variances, greedy_pairs
+from trackenv.envs.supervision import detection_errors, detection_variances, greedy_pairs
 from trackenv.tracker import TrackerConfig
 
 

@@ -289,7 +289,7 @@ def test_bad_seed_and_split_are_rejected():
 def test_oracle_residual_fn_gives_each_padded_detection_its_row():
     torch = pytest.importorskip("torch")
     from trackenv.data.synthetic import oracle_residual_fn, oracle_rows
-    from trackenv.padded import pad_detections
+    from trackenv.envs.track_data import pad_detections
 
     scenario = generate(_small(), seed=4)
     batch = pad_detections([(e, list(s.detections)) for e, s in

@@ -23,11 +23,11 @@ from torchrl.envs import (
 from torchrl.envs.utils import check_env_specs
 
 import trackenv.envs  # noqa: F401  (registers the gymnasium ids)
-from trackenv import core
 from trackenv.data import synthetic
+from trackenv.envs import functional as core
 from trackenv.envs.torchrl_env import TrackEnv, evaluate_policy
 from trackenv.metrics import evaluate
-from trackenv.policy import CovarianceNet, CovarianceNetConfig, gaussian_policy
+from trackenv.policy.covariance_network import CovarianceNet, CovarianceNetConfig, gaussian_policy
 
 
 def _rollout(env: TrackEnv, seed: int, steps: int = 12):

@@ -11,8 +11,10 @@ import numpy as np
 import pytest
 import torch
 
-from trackenv import padded, sequence, tracker
+from trackenv import tracker
 from trackenv.data.v2v4real import DetectionTable, SeqMapEntry, read_seqmap, read_tracking
+from trackenv.envs import rollout as sequence
+from trackenv.envs import track_data as padded
 from trackenv.tracker import TrackerConfig
 
 BOX = (4.0, 2.0, 1.5)  # l, w, h

@@ -10,8 +10,8 @@ import torch
 from test_tracker_strict import _frame
 
 from trackenv import tracker
-from trackenv.existence import existence_param_count
 from trackenv.tracker import TrackerConfig
+from trackenv.tracker.existence_model import existence_param_count
 
 
 def _ids(out) -> set[int]:

@@ -4,8 +4,8 @@
 ``track_id (N,)`` and ``P_xz (N, 2, 2)``, the ground-plane ``(x, z)`` block of the track's
 covariance when the box was written (posterior if updated in that frame, prior if coasting);
 ``trackenv plot`` draws it as 2-sigma ellipses. The sequences are run once more, as one batch,
-through the sequence runner (:func:`trackenv.sequence.run_batch` collecting
-:func:`trackenv.sequence.covariance_rows`), and every box of that run must equal the written
+through the sequence runner (:func:`trackenv.envs.rollout.run_batch` collecting
+:func:`trackenv.envs.rollout.covariance_rows`), and every box of that run must equal the written
 one.
 """
 
@@ -17,8 +17,8 @@ import numpy as np
 
 from trackenv import tracker
 from trackenv.data.v2v4real import TrackTable, load_detection_folders
-from trackenv.padded import pad_detections
-from trackenv.sequence import covariance_rows, run_batch
+from trackenv.envs.rollout import covariance_rows, run_batch
+from trackenv.envs.track_data import pad_detections
 
 __all__ = ["covariance_tables", "write_covariances"]
 

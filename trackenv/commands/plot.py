@@ -28,7 +28,7 @@ from trackenv.data.v2v4real import (
     read_seqmap,
     read_tracking,
 )
-from trackenv.render import CAV_COLOURS, box_corners, finish_axes, video_writer
+from trackenv.envs.render import CAV_COLOURS, box_corners, finish_axes, video_writer
 
 HELP = ("draw one frame (ground truth, detections per CAV, tracks) as a bird's-eye PNG, or a"
         " sequence as a GIF or MP4 (--video)")

@@ -1,6 +1,6 @@
 """``trackenv sweep``: one training run per seed as a Ray task, each evaluated on the test split.
 
-``--config`` names the learner (:func:`learners.sweep.infer_learner`: PPO / REINFORCE by its
+``--config`` names the learner (:func:`learners.sweep_seed.infer_learner`: PPO / REINFORCE by its
 ``algorithm`` key, else supervised or existence by its schema); each seed ``N`` of ``--seeds``
 trains into ``OUT/seed-N/`` exactly as the learner writes a run alone (``out_dir`` / ``out``
 moved there, ``checkpoint`` cleared: nothing is written outside ``--out``), then its chosen policy
@@ -11,7 +11,7 @@ over the finished seeds, and each failed seed with its error; a table (percent) 
 
 Ray: no ``--address`` starts a local instance sized to the machine and shuts it down;
 ``--address auto`` / ``ray://HOST:PORT`` joins a cluster
-(:func:`trackenv.distributed.ray_instance`).
+(:func:`trackenv.commands.ray_runs.ray_instance`).
 Each seed's task reserves ``--cpus-per-run`` CPUs. A task whose worker dies (killed, node lost) is
 retried up to ``--retries`` times and resumes from the ``last.pt`` of its folder (the learner's
 ``--resume``; ``resumed`` in the summary); a task that raises, or runs out of retries, is reported
@@ -62,7 +62,7 @@ def check_out(out) -> Path:
 
 def run_seed(learner: str, config, folder: str, cwd: str) -> dict:
     """The Ray task of one seed: train (resuming), then the test-split metrics."""
-    from learners.sweep import evaluate_on_test, train_seed
+    from learners.sweep_seed import evaluate_on_test, train_seed
 
     if Path(cwd).is_dir():
         os.chdir(cwd)  # the config's relative paths
@@ -145,8 +145,8 @@ def _write_json(path: Path, payload: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from learners.sweep import seed_config
-    from trackenv.distributed import ray_instance
+    from learners.sweep_seed import seed_config
+    from trackenv.commands.ray_runs import ray_instance
 
     if len(set(args.seeds)) != len(args.seeds) or min(args.seeds) < 0:
         raise ValueError(f"--seeds must be distinct and >= 0 ({args.seeds})")

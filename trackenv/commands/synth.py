@@ -1,8 +1,8 @@
 """``trackenv synth``: write a seeded synthetic cooperative-driving data set (V2V4Real layout).
 
 The data set is written into a fresh folder swapped in at the end
-(:func:`trackenv.outputs.atomic_folder`): an interrupted run leaves the previous data set as it
-was; the splits an existing data set has and this run does not write are kept."""
+(:func:`trackenv.commands.output_folders.atomic_folder`): an interrupted run leaves the previous
+data set as it was; the splits an existing data set has and this run does not write are kept."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import shutil
 import time
 from pathlib import Path
 
+from trackenv.commands.output_folders import SYNTH_FOLDERS, atomic_folder, check_out, is_synth_entry
 from trackenv.data.synthetic import SPLITS, SynthConfig, generate, write_scenario
-from trackenv.outputs import SYNTH_FOLDERS, atomic_folder, check_out, is_synth_entry
 
 HELP = "generate a seeded synthetic cooperative-tracking data set in the V2V4Real layout"
 

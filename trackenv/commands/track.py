@@ -2,7 +2,7 @@
 
 One ``--detections`` folder is single-sensor AB3DMOT (default preset ``ab3dmot``); several are the
 multi-sensor KF, receiver first (default preset ``dmstrack``). The sequence map is ``--seqmap``,
-else :func:`trackenv.sequence.find_seqmap` of the first folder (``FOLDER/seqmap.txt``, or
+else :func:`trackenv.envs.rollout.find_seqmap` of the first folder (``FOLDER/seqmap.txt``, or
 ``ROOT/labels/SPLIT/seqmap.txt`` for ``ROOT/detections/DETECTOR/SPLIT[/CAV]``). Printed: frames,
 tracking frames/s (data loaded beforehand), total time, and the communication cost (mean MB per
 frame sent by the non-receiver CAVs: 7 float32 per box, 17 with covariance).
@@ -18,14 +18,14 @@ and ``P0`` (:func:`trackenv.data.synthetic.oracle_residuals`) instead of the pre
 The sequence map's last column is a last frame (V2V4Real) or a frame count (KITTI):
 ``--seqmap-last`` (default ``auto``, :mod:`trackenv.data.seqmap`); only the frames a sequence
 has are tracked and written. ``--category car pedestrian cyclist`` tracks each class with
-AB3DMOT's KITTI settings (:mod:`trackenv.categories`), one after the other with ids continuing,
+AB3DMOT's KITTI settings (:mod:`trackenv.data.categories`), one after the other with ids continuing,
 into ``OUT/<category>/`` when there are several (``{category}`` in a ``--detections`` path
 becomes ``Car``, ``Pedestrian``, ``Cyclist``: AB3DMOT's per-class folders). ``--poses DIR``
 (one plain or oxts file per sequence, :mod:`trackenv.data.poses`) with ``--axes`` compensates
-the receiver's motion (:mod:`trackenv.ego_motion`).
+the receiver's motion (:mod:`trackenv.geometry.ego_motion`).
 
 ``--ray-workers W`` spreads the sequences (in groups of ``--num-envs``, else one at a time)
-over ``W`` Ray tasks (:func:`trackenv.distributed.track_on_ray`; a local Ray instance, or
+over ``W`` Ray tasks (:func:`trackenv.commands.ray_runs.track_on_ray`; a local Ray instance, or
 ``--ray-address``); the result files are those of the local run.
 
 The work is done by :func:`track_to_folder`; :func:`run` only parses (options are added in
@@ -43,17 +43,17 @@ from typing import Any
 
 from tqdm import tqdm
 
-from trackenv.categories import DETECTION_TYPE, KITTI_NAME, category_config, check_categories
-from trackenv.config import load_config
+from trackenv.commands.output_folders import atomic_folder, check_out, is_track_file
+from trackenv.config_io import load_config
+from trackenv.data.categories import DETECTION_TYPE, KITTI_NAME, category_config, check_categories
 from trackenv.data.poses import AXES, load_pose_folder
 from trackenv.data.seqmap import SEQMAP_LAST, resolve_seqmap
 from trackenv.data.v2v4real import read_seqmap, write_tracking
-from trackenv.ego_motion import relative_motion
-from trackenv.existence import load_existence
-from trackenv.link import LOSS_MODELS, LinkConfig
-from trackenv.outputs import atomic_folder, check_out, is_track_file
-from trackenv.sequence import TrackingRun, find_seqmap, track_sequences
+from trackenv.data.v2v_link import LOSS_MODELS, LinkConfig
+from trackenv.envs.rollout import TrackingRun, find_seqmap, track_sequences
+from trackenv.geometry.ego_motion import relative_motion
 from trackenv.tracker import TrackerConfig
+from trackenv.tracker.existence_model import load_existence
 
 HELP = "track detections and write one result file per sequence (evaluation format)"
 PRESETS = ("ab3dmot", "dmstrack")
@@ -67,9 +67,9 @@ class TrackRunConfig:
     """A ``--config`` YAML file: tracker ``preset``, ``overrides`` of its
     :class:`~trackenv.tracker.TrackerConfig` fields, optional ``policy`` checkpoint path and
     optional ``existence`` checkpoint path (a learned existence score,
-    :mod:`trackenv.existence`; relative paths are relative to the working directory) and the
-    V2V ``link`` (:class:`~trackenv.link.LinkConfig` fields: one mapping for every CAV after
-    the receiver, or a list of one mapping per CAV)."""
+    :mod:`trackenv.tracker.existence_model`; relative paths are relative to the working directory)
+    and the V2V ``link`` (:class:`~trackenv.data.v2v_link.LinkConfig` fields: one mapping for every
+    CAV after the receiver, or a list of one mapping per CAV)."""
 
     preset: str = "dmstrack"
     overrides: dict[str, Any] = field(default_factory=dict)
@@ -119,7 +119,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of the V2V link's draws and of the default synthetic"
                              " scenario (no data argument)")
-    link = parser.add_argument_group("V2V link (every CAV after the receiver; trackenv.link)")
+    link = parser.add_argument_group(
+        "V2V link (every CAV after the receiver; trackenv.data.v2v_link)")
     link.add_argument("--latency-ms", type=float, default=None, metavar="MS",
                       help="message latency (ms; at the data's 10 Hz, ceil(MS / 100) frames)")
     link.add_argument("--jitter-ms", type=float, default=None, metavar="MS",
@@ -156,7 +157,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              " (vectorized evaluation; same results)")
     parser.add_argument("--ray-workers", type=int, default=None, metavar="W",
                         help="spread the sequences (groups of --num-envs) over W Ray tasks"
-                             " (same result files; trackenv.distributed)")
+                             " (same result files; trackenv.commands.ray_runs)")
     parser.add_argument("--ray-address", default=None, metavar="ADDR",
                         help="with --ray-workers: join this Ray cluster (auto, ray://HOST:PORT);"
                              " default: a local instance")
@@ -167,7 +168,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the actor giving each detection's covariance residuals (preset"
                              " dmstrack): a trackenv covariance or life-cycle policy checkpoint"
                              " or a TorchScript archive (forward(obs: Dict[str, Tensor]) ->"
-                             " action; trackenv.actors)")
+                             " action; trackenv.policy.actors)")
     parser.add_argument("--policy-module", metavar="PKG.MODULE:FACTORY", default=None,
                         help="instead of --policy: a Python callable returning a TensorDict ->"
                              " TensorDict actor (TensorDictModule, ProbabilisticActor)")
@@ -226,7 +227,7 @@ def owns_entry(entry: Path) -> bool:
 
 def load_policy_actor(args: argparse.Namespace, policy: str | None):
     """The outside policy of ``--policy FILE`` (or the run config's ``policy``) or
-    ``--policy-module SPEC`` with ``--policy-weights`` (:func:`trackenv.actors.load_actor`);
+    ``--policy-module SPEC`` with ``--policy-weights`` (:func:`trackenv.policy.actors.load_actor`);
     None without one."""
     module = getattr(args, "policy_module", None)
     weights = getattr(args, "policy_weights", None)
@@ -236,7 +237,7 @@ def load_policy_actor(args: argparse.Namespace, policy: str | None):
         raise ValueError("--policy-weights needs --policy-module")
     if module is None and policy is None:
         return None
-    from trackenv.actors import load_actor
+    from trackenv.policy.actors import load_actor
 
     if module is not None:
         return load_actor(module, weights, factory=True)
@@ -244,24 +245,24 @@ def load_policy_actor(args: argparse.Namespace, policy: str | None):
 
 
 def policy_residuals(actor, config: TrackerConfig):
-    """``make_residual_fn`` of :func:`trackenv.sequence.track_sequences` for a covariance
+    """``make_residual_fn`` of :func:`trackenv.envs.rollout.track_sequences` for a covariance
     ``actor``: the env's observation of the padded detections
-    (:func:`trackenv.actors.residual_factory`)."""
-    from trackenv.actors import residual_factory
-    from trackenv.core import EnvConfig
+    (:func:`trackenv.policy.actors.residual_factory`)."""
+    from trackenv.envs.functional import EnvConfig
+    from trackenv.policy.actors import residual_factory
 
     return residual_factory(actor, EnvConfig(tracker=config))
 
 
 def policy_runner(actor, config: TrackerConfig) -> dict:
-    """The :func:`trackenv.sequence.track_sequences` option running ``actor``:
-    ``make_action_fn`` for a life-cycle actor (:func:`trackenv.actors.action_factory`), else
+    """The :func:`trackenv.envs.rollout.track_sequences` option running ``actor``:
+    ``make_action_fn`` for a life-cycle actor (:func:`trackenv.policy.actors.action_factory`), else
     ``make_residual_fn`` (:func:`policy_residuals`); ``run_batch``'s ``action_fn`` /
     ``residual_fn`` are what they make of the padded data."""
     if actor.track_score_scale is None:
         return {"make_residual_fn": policy_residuals(actor, config)}
-    from trackenv.actors import action_factory
-    from trackenv.core import EnvConfig
+    from trackenv.envs.functional import EnvConfig
+    from trackenv.policy.actors import action_factory
 
     return {"make_action_fn": action_factory(actor, EnvConfig(tracker=config))}
 
@@ -271,8 +272,9 @@ def track_to_folder(folders, out, config: TrackerConfig, seqmap, *, batch: bool 
                     progress: bool = True, types=None, ego=None, links=None,
                     link_seed: int = 0, make_residual_fn=None) -> TrackingRun:
     """Track ``folders`` over ``seqmap`` (entries) and write ``out/NNNN.txt`` for every sequence
-    into a fresh folder swapped in at the end (:func:`trackenv.outputs.atomic_folder`;
-    ``types``, ``ego``, ``links``: see :func:`trackenv.sequence.track_sequences`)."""
+    into a fresh folder swapped in at the end
+    (:func:`trackenv.commands.output_folders.atomic_folder`; ``types``, ``ego``, ``links``: see
+    :func:`trackenv.envs.rollout.track_sequences`)."""
     result = run_tracking(folders, config, seqmap, batch=batch, num_envs=num_envs,
                           residual_fn=residual_fn, progress=progress, types=types, ego=ego,
                           links=links, link_seed=link_seed, make_residual_fn=make_residual_fn)
@@ -290,7 +292,7 @@ def write_results(folder: Path, seqmap, result: TrackingRun) -> None:
 
 def run_tracking(folders, config: TrackerConfig, seqmap, *, progress: bool = True,
                  **options) -> TrackingRun:
-    """:func:`trackenv.sequence.track_sequences` with a progress bar on stderr."""
+    """:func:`trackenv.envs.rollout.track_sequences` with a progress bar on stderr."""
     total = sum(entry.num_frames for entry in seqmap)
     with tqdm(total=total, unit="frame", file=sys.stderr, delay=PROGRESS_DELAY_S,
               mininterval=PROGRESS_REFRESH_S, disable=not progress) as bar:
@@ -461,7 +463,7 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
 
 def track_to_folder_ray(args: argparse.Namespace, config: TrackerConfig, seqmap, policy):
     """:func:`track_to_folder` with the sequences spread over ``--ray-workers`` Ray tasks."""
-    from trackenv.distributed import track_on_ray
+    from trackenv.commands.ray_runs import track_on_ray
 
     result = track_on_ray(args.detections, list(seqmap), config, workers=args.ray_workers,
                           num_envs=args.num_envs, policy=policy, address=args.ray_address)

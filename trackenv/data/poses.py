@@ -5,7 +5,7 @@ of its first line):
 
 - **plain** (5 fields, space separated): ``frame x y z yaw``, the receiver's pose in a world
   frame, in the axes of the box files (``y`` vertical) with the yaw in the sense of the boxes'
-  ``ry`` (:mod:`trackenv.ego_motion` defines both for ``--axes kitti`` and ``v2v4real``).
+  ``ry`` (:mod:`trackenv.geometry.ego_motion` defines both for ``--axes kitti`` and ``v2v4real``).
   One line per frame, any order; frames must be unique.
 - **oxts** (30 fields): KITTI's GPS/IMU lines ``lat lon alt roll pitch yaw vn ve ...``, line
   ``i`` (0-based) is frame ``i``. Positions are KITTI devkit's Mercator projection (scale

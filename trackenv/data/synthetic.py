@@ -59,7 +59,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from trackenv.config import from_dict, to_dict
+from trackenv.config_io import from_dict, to_dict
 from trackenv.data.poses import write_oxts, write_pose_file
 from trackenv.data.synthetic_scene import SceneConfig, _check_unit
 from trackenv.data.synthetic_sensor import (
@@ -229,13 +229,13 @@ def oracle_residuals(noise_std: np.ndarray, *, p0_default=1.0, velocity: bool = 
 def oracle_rows(sequence: SequenceData, *, p0_default=1.0, velocity: bool = True
                 ) -> np.ndarray:
     """Oracle residuals ``(N, 10)`` of one sequence, rows of its CAV tables concatenated in CAV
-    order (the ``row`` numbering of :func:`trackenv.padded.pad_detections`)."""
+    order (the ``row`` numbering of :func:`trackenv.envs.track_data.pad_detections`)."""
     return np.concatenate([oracle_residuals(c.noise_std, p0_default=p0_default,
                                             velocity=velocity) for c in sequence.cav])
 
 
 def oracle_residual_fn(scenario: Scenario, *, velocity: bool = True):
-    """``residual_fn`` for :func:`trackenv.sequence.run_batch` giving every detection its oracle
+    """``residual_fn`` for :func:`trackenv.envs.rollout.run_batch` giving every detection its oracle
     residuals, for all sequences of ``scenario`` tracked as ONE batch in sequence-map order.
 
     It maps a frame's ``row (B, C, D)`` (-1: padding) to ``(B, C, D, 10)`` float64 residuals

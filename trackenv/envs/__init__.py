@@ -1,4 +1,4 @@
-"""Environment shells of :mod:`trackenv.core`: gymnasium (:mod:`.gym_env`) and TorchRL
+"""Environment shells of :mod:`trackenv.envs.functional`: gymnasium (:mod:`.gym_env`) and TorchRL
 (:mod:`.torchrl_env`).
 
 Importing this package registers the gymnasium ids below (entry points as strings: nothing but

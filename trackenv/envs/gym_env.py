@@ -1,4 +1,4 @@
-"""Gymnasium shell of :mod:`trackenv.core` (one environment) and what it shares with the
+"""Gymnasium shell of :mod:`trackenv.envs.functional` (one environment) and what it shares with the
 natively batched vector env (:mod:`trackenv.envs.vector_env`): the spaces, the action and
 observation conversions, the episode draw and the bird's-eye frame.
 
@@ -25,9 +25,12 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from trackenv import core, geometry, lifecycle, render
-from trackenv.existence import EXISTENCE_FEATURES
-from trackenv.features import POS_DIM
+from trackenv import geometry
+from trackenv.envs import functional as core
+from trackenv.envs import render
+from trackenv.envs import track_actions as lifecycle
+from trackenv.envs.features import POS_DIM
+from trackenv.tracker.existence_model import EXISTENCE_FEATURES
 
 __all__ = [
     "CoopTrackEnv",
@@ -50,8 +53,8 @@ _FLOAT = np.float32
 
 
 def env_config(config: core.EnvConfig | dict | None = None, **fields) -> core.EnvConfig:
-    """An :class:`trackenv.core.EnvConfig` from ``config`` (a config, a dict of its fields, or
-    None) with the flat keyword arguments ``fields`` replacing its fields
+    """An :class:`trackenv.envs.functional.EnvConfig` from ``config`` (a config, a dict of its
+    fields, or None) with the flat keyword arguments ``fields`` replacing its fields
     (``gym.make(id, window=5)``); unknown names are a TypeError listing the known ones."""
     if isinstance(config, dict):
         fields = {**config, **fields}
@@ -68,8 +71,8 @@ def env_config(config: core.EnvConfig | dict | None = None, **fields) -> core.En
 def env_setup(config, fields: dict, data: core.TrackData | None, *, data_root, split, cavs,
               detector: str, data_seed: int) -> tuple[core.EnvConfig, core.TrackData, np.dtype]:
     """What both gymnasium shells build first: the env config (:func:`env_config`), the data as
-    the env uses it (loaded unless given; :func:`trackenv.core.env_data`) and the filter's
-    float dtype (the actions step in it)."""
+    the env uses it (loaded unless given; :func:`trackenv.envs.functional.env_data`) and the
+    filter's float dtype (the actions step in it)."""
     config = env_config(config, **fields)
     if data is None:
         data = core.load_data(data_root=data_root, split=split, cavs=cavs, detector=detector,
@@ -143,13 +146,14 @@ def _numpy(x: np.ndarray) -> np.ndarray:
 
 
 def numpy_obs(obs: dict, space: spaces.Dict) -> dict[str, np.ndarray]:
-    """Batched numpy observation (:func:`trackenv.core.reset`) -> ``{key: array (B, ...)}`` in
-    the space's dtypes."""
+    """Batched numpy observation (:func:`trackenv.envs.functional.reset`) -> ``{key: array (B,
+    ...)}`` in the space's dtypes."""
     return {k: _numpy(obs[k]) for k in space.spaces}
 
 
 def numpy_info(obs: dict, state: dict) -> dict[str, np.ndarray]:
-    """The info arrays ``(B, ...)``: the output tracks (:data:`trackenv.core.TRACK_KEYS`), the
+    """The info arrays ``(B, ...)``: the output tracks
+    (:data:`trackenv.envs.functional.TRACK_KEYS`), the
     detection rewards where configured, ``sequence`` and ``frame`` of the observation."""
     info = {k: _numpy(obs[k]) for k in core.TRACK_KEYS}
     for k in ("detection_reward", "detection_scored", *lifecycle.TRACK_REWARD_KEYS):
@@ -238,7 +242,7 @@ class CoopTrackEnv(gym.Env):
     multi-sensor Kalman filter (AB3DMOT life cycle: GIoU 3D association, ``min_hits = 3``,
     ``max_age = 2``; one update per CAV per frame, ego first). Each step is one frame; the agent
     sets, per detection, the residuals of its measurement and initial covariances. Zero actions
-    give the published constant-covariance tracker exactly. Details: ``trackenv.core``.
+    give the published constant-covariance tracker exactly. Details: ``trackenv.envs.functional``.
 
     ## Action Space
 
@@ -303,7 +307,7 @@ class CoopTrackEnv(gym.Env):
     ``info["sequence"]``, ``info["frame"]`` (int64): the sequence index and the frame index of the
     observation returned. With ``EnvConfig(detection_reward="error" | "iou")`` also
     ``info["detection_reward"] (C, D)`` float32 and ``info["detection_scored"] (C, D)`` bool:
-    each detection's reward for the frame just tracked (:mod:`trackenv.core`). With
+    each detection's reward for the frame just tracked (:mod:`trackenv.envs.functional`). With
     ``track_actions=True`` also ``info["track_reward"] (M,)`` float32, ``track_scored (M,)``
     and ``track_true (M,)`` bool over the track slots the action addressed: ``+p`` for a track
     output and matched to ground truth by the evaluation's matching of the frame (3D IoU >=
@@ -333,7 +337,7 @@ class CoopTrackEnv(gym.Env):
     |---|---|---|
     | ``config`` | ``EnvConfig()`` | an ``EnvConfig`` or a dict of its fields |
     | any ``EnvConfig`` field | | flat: ``gym.make(id, window=5, max_detections=64)`` |
-    | ``data`` | None | a ready :class:`trackenv.core.TrackData` |
+    | ``data`` | None | a ready :class:`trackenv.envs.functional.TrackData` |
     | ``data_seed`` | 0 | seed of the synthetic scenario |
     | ``split`` | ``"train"`` | split of either data |
     | ``data_root`` | None | V2V4Real folder (required by ``trackenv/V2V4Real-v0``) |
@@ -366,7 +370,8 @@ class CoopTrackEnv(gym.Env):
             data_seed=data_seed)
         self.observation_space = observation_space(self.data, self.config)
         self.action_space = action_space(self.data, self.config)
-        self._state: dict | None = None  # numpy (trackenv.core.reset): no torch in a step
+        # numpy (trackenv.envs.functional.reset): no torch in a step
+        self._state: dict | None = None
         self._obs: dict | None = None
         self._truncated = False
 

@@ -1,14 +1,14 @@
-"""TorchRL shell of :mod:`trackenv.core`: ``TrackEnv(EnvBase)`` with batch size ``[B]``.
+"""TorchRL shell of :mod:`trackenv.envs.functional`: ``TrackEnv(EnvBase)`` with batch size ``[B]``.
 
 ``B`` environments step together through one tracker call. The tracker's state lives inside the
 env (it is large and grows); observations, actions, rewards and done flags are those of
-:mod:`trackenv.core` (see its docstring for the tables). ``step`` is differentiable: with
+:mod:`trackenv.envs.functional` (see its docstring for the tables). ``step`` is differentiable: with
 actions that require gradients, the reward and the next observation's ``tracks.box`` carry
 gradients through every Kalman update since the episode's reset; nothing is written in place.
 Detach between sub-sequences by resetting (each episode starts a fresh tracker). Steps that
 need no gradient (grad mode off, or actions that do not require grad, and no gradient carried
-in the state) run :mod:`trackenv.core`'s numpy path, the same numbers without a TensorDict
-inside; their observation is wrapped as one at the boundary (sharing memory).
+in the state) run :mod:`trackenv.envs.functional`'s numpy path, the same numbers without a
+TensorDict inside; their observation is wrapped as one at the boundary (sharing memory).
 
 With ``EnvConfig(track_actions=True)`` (the track life cycle as actions) the action spec is a
 ``Composite`` under ``"action"``: ``("action", "residuals") (B, C, D, 10)`` and ``("action",
@@ -17,7 +17,8 @@ With ``EnvConfig(track_actions=True)`` (the track life cycle as actions) the act
 (``tracks_score`` becomes unbounded: score residuals move output scores out of ``[0, 1]``).
 
 Partial resets follow TorchRL's ``"_reset"`` convention ``(B, 1)``: only the flagged environments
-draw a new episode (:func:`trackenv.core.partial_reset`, as the gymnasium vector env does).
+draw a new episode (:func:`trackenv.envs.functional.partial_reset`, as the gymnasium vector env
+does).
 """
 
 from __future__ import annotations
@@ -31,11 +32,12 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase, Transform
 
-from trackenv import core, lifecycle
 from trackenv.data import synthetic
 from trackenv.data.v2v4real import load_label_folder
-from trackenv.existence import EXISTENCE_FEATURES
+from trackenv.envs import functional as core
+from trackenv.envs import track_actions as lifecycle
 from trackenv.metrics import evaluate
+from trackenv.tracker.existence_model import EXISTENCE_FEATURES
 
 __all__ = ["TrackEnv", "evaluate_policy"]
 
@@ -46,14 +48,16 @@ class TrackEnv(EnvBase):
     Args:
         batch_size: ``[B]``, the number of environments run as one batch, or ``[]`` (one
             environment, unbatched: TorchRL's single-env default).
-        data: a :class:`trackenv.core.TrackData`; default: the embedded synthetic scenario
-            (``core.default_data(seed=data_seed, split=split)``), or the V2V4Real files when
-            ``data_root`` is given (split ``train`` by default).
-        config: :class:`trackenv.core.EnvConfig` (tracker preset, window, action scale, gate,
-            ``max_detections`` / ``max_tracks`` fixing the specs); default ``EnvConfig()``.
+        data: a :class:`trackenv.envs.functional.TrackData`; default: the embedded
+            synthetic scenario (``core.default_data(seed=data_seed, split=split)``), or the
+            V2V4Real files when ``data_root`` is given (split ``train`` by default).
+        config: :class:`trackenv.envs.functional.EnvConfig` (tracker preset, window, action
+            scale, gate, ``max_detections`` / ``max_tracks`` fixing the specs); default
+            ``EnvConfig()``.
         seed: seed of the episode draws (``set_seed`` changes it); None (default) draws one from
             fresh entropy, so that sub-envs of a ``SerialEnv`` or collector workers differ.
-        data_root, split, cavs, detector: V2V4Real files (:func:`trackenv.core.load_v2v4real`).
+        data_root, split, cavs, detector: V2V4Real files
+        (:func:`trackenv.envs.functional.load_v2v4real`).
         data_seed: seed of the default synthetic scenario.
         device: only ``"cpu"`` (the association runs in numpy).
 
@@ -93,8 +97,9 @@ class TrackEnv(EnvBase):
         self.data = core.env_data(data, self.config)
         self._num = batch_size[0] if len(batch_size) else 1  # environments inside
         self._generator = torch.Generator()
-        # the state and last observation (batch [num]): numpy dicts (trackenv.core.reset), or
-        # TensorDicts while gradients flow (core.step's torch path)
+        # the state and last observation (batch [num]): numpy dicts
+        # (trackenv.envs.functional.reset), or TensorDicts while gradients flow (core.step's torch
+        # path)
         self._state: dict | TensorDict | None = None
         self._obs: dict | TensorDict | None = None
         self._make_specs()
@@ -224,7 +229,7 @@ class TrackEnv(EnvBase):
 
 def _track_specs(slots: tuple[int, ...], dtype: torch.dtype) -> dict:
     """The per-track observation and reward specs of ``track_actions`` (``slots = lead +
-    (M,)``; :mod:`trackenv.lifecycle`)."""
+    (M,)``; :mod:`trackenv.envs.track_actions`)."""
     return {
         "track_features": Unbounded(shape=slots + (len(EXISTENCE_FEATURES),), dtype=dtype),
         "track_mask": Binary(shape=slots, dtype=torch.bool),
@@ -248,10 +253,10 @@ def evaluate_policy(actor: Callable[[TensorDictBase], TensorDictBase],
     ``actor``: any TensorDict -> TensorDict callable writing ``"action"`` (with
     ``config.track_actions``: ``("action", "residuals")`` and ``("action", "track")``; a
     ``TensorDictModule``, ``ProbabilisticActor`` under the interaction type its caller sets,
-    TorchScript wrapped in one), trained on ``TransformedEnv(TrackEnv(...), env_transforms)``:
-    each observation of :func:`trackenv.core.rollout_tracks` goes through ``env_transforms``
-    (their forward call, as the transformed env applies them) before the actor, and the action
-    back through their inverse. Data: the V2V4Real files under ``data_root`` (labels from
+    TorchScript wrapped in one), trained on ``TransformedEnv(TrackEnv(...), env_transforms)``: each
+    observation of :func:`trackenv.envs.functional.rollout_tracks` goes through ``env_transforms``
+    (their forward call, as the transformed env applies them) before the actor, and the action back
+    through their inverse. Data: the V2V4Real files under ``data_root`` (labels from
     ``labels/<split>``), else the synthetic scenario of ``data_seed``. ``config`` as the env was
     trained with (``window`` unused: whole sequences); ``batch_size`` sequences run side by side
     (default all). Runs without gradients.

@@ -1,4 +1,4 @@
-"""The natively batched gymnasium vector env of :mod:`trackenv.core`: ``num_envs``
+"""The natively batched gymnasium vector env of :mod:`trackenv.envs.functional`: ``num_envs``
 :class:`trackenv.envs.gym_env.CoopTrackEnv` run as one batch through the tracker
 (``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")``; ids:
 :mod:`trackenv.envs`)."""
@@ -14,7 +14,8 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from trackenv import core, render
+from trackenv.envs import functional as core
+from trackenv.envs import render
 from trackenv.envs.gym_env import (
     action_space,
     array_action,
@@ -42,7 +43,7 @@ class CoopTrackVectorEnv(VectorEnv):
     ``SAME_STEP`` (the truncating step restarts it and returns the new episode's first
     observation; ``infos["final_obs"]``, ``infos["final_info"]`` hold the last one) or
     ``DISABLED`` (restart with ``reset(options={"reset_mask": ...})``). Infos: the
-    :data:`trackenv.core.TRACK_KEYS` arrays ``(num_envs, M, ...)``, ``"sequence"`` and
+    :data:`trackenv.envs.functional.TRACK_KEYS` arrays ``(num_envs, M, ...)``, ``"sequence"`` and
     ``"frame"`` ``(num_envs,)``, each with its ``"_key"`` mask.
     """
 
@@ -70,7 +71,8 @@ class CoopTrackVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._rngs: list[np.random.Generator | None] = [None] * num_envs
-        self._state: dict | None = None  # numpy (trackenv.core.reset): no torch in a step
+        # numpy (trackenv.envs.functional.reset): no torch in a step
+        self._state: dict | None = None
         self._obs: dict | None = None
         self._done = np.zeros(num_envs, dtype=bool)  # truncated at the last step
 

@@ -11,7 +11,7 @@ The measures (IoU, GIoU, distances) are elementwise over broadcastable boxes in 
 :func:`gathered` the pairs ``(a[ia], b[ib])`` of index arrays.
 
 Modules: :mod:`~trackenv.geometry.boxes` (conventions, angles and their compiled copies),
-:mod:`~trackenv.geometry.polygons` (footprints, convex areas), :mod:`~trackenv.geometry.kernels`
+:mod:`~trackenv.geometry.polygons` (footprints, convex areas), :mod:`~trackenv.geometry.box_kernels`
 (the compiled overlap loop), :mod:`~trackenv.geometry.measures` (IoU, GIoU, distances).
 
 Two implementations of the overlap measures, tested against each other:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from trackenv.geometry.box_kernels import _KERNEL, _overlap_numpy, _run_kernel
 from trackenv.geometry.boxes import _NEAR_FLOOR, _NEAR_SLACK, _SPLIT_HULL_PAIRS, _ops, _shape
-from trackenv.geometry.kernels import _KERNEL, _overlap_numpy, _run_kernel
 from trackenv.geometry.polygons import (
     _hull_area_disjoint_t,
     _hull_area_t,

@@ -9,8 +9,7 @@ published fields (:data:`PUBLISHED_KEYS`): IDF1 / IDP / IDR and HOTA / DetA / As
 
 from trackenv.metrics.clear import CATEGORIES, PROTOCOLS, EvalParams
 from trackenv.metrics.iou import iou_3d, iou_3d_matrix
-from trackenv.metrics.report import format_table, to_json, write_json
-from trackenv.metrics.sweep import (
+from trackenv.metrics.recall_sweep import (
     EXTRA_KEYS,
     METRIC_KEYS,
     PUBLISHED_KEYS,
@@ -19,6 +18,7 @@ from trackenv.metrics.sweep import (
     load_track_folder,
     recall_thresholds,
 )
+from trackenv.metrics.report import format_table, to_json, write_json
 
 __all__ = [
     "CATEGORIES",

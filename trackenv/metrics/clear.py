@@ -5,7 +5,7 @@ box, frames numbered globally across sequences) and computes the 3D IoUs of all 
 (ground truth, tracker) pairs once. ``evaluate_call`` then evaluates one score threshold: Hungarian
 matching per frame, the CLEAR counts, the sticky ``valid`` flags of the published script and the
 trajectory metrics (IDS, FRAG, MT/PT/ML). ``clear_metrics`` turns the counts into the scalar
-metrics. The threshold sweep lives in :mod:`trackenv.metrics.sweep`. See
+metrics. The threshold sweep lives in :mod:`trackenv.metrics.recall_sweep`. See
 ``docs/evaluation-spec.md`` for the rules, which are implemented here line for line.
 """
 

@@ -8,12 +8,12 @@ CAV ``0 .. C-1`` in order: associate its detections with the tracks as they stan
 tracks born from an earlier CAV of this frame), update the matched tracks, create one track per
 unmatched detection; then the output rule; then deaths.
 
-- :mod:`~trackenv.tracker.config`: :class:`TrackerConfig`, its presets and validation;
+- :mod:`~trackenv.tracker.tracker_config`: :class:`TrackerConfig`, its presets and validation;
 - :mod:`~trackenv.tracker.bank`: the named arrays of the bank (keys and shapes), grow /
   compact, the TensorDict state (same memory); the dense covariance on demand;
-- :mod:`~trackenv.tracker.kernels`: the compiled loops of the inference path;
+- :mod:`~trackenv.tracker.bank_kernels`: the compiled loops of the inference path;
 - :mod:`~trackenv.tracker.step`: the step;
-- :mod:`~trackenv.tracker.lifecycle`: the life cycle as actions (``step(track_action=)``:
+- :mod:`~trackenv.tracker.track_decisions`: the life cycle as actions (``step(track_action=)``:
   per-track score residual, terminate, confirm) and the output score.
 
 The covariance keeps the constant-velocity structure (diagonal ``Q``, ``R``, ``P0``), so the
@@ -23,22 +23,22 @@ association indices are computed without gradients, every tensor in the graph is
 of place (``torch.where``, ``index_put``, gathers). Without gradients the step runs on numpy
 arrays, its predict / update / birth as compiled loops (bitwise-identical numbers).
 
-The training loss and the existence model live beside it (:mod:`trackenv.loss`,
-:mod:`trackenv.existence`) and are re-exported here.
+The training loss and the existence model live beside it (:mod:`trackenv.tracker.tracking_loss`,
+:mod:`trackenv.tracker.existence_model`) and are re-exported here.
 """
 
-from trackenv.existence import (
+from trackenv.tracker.bank import covariance, init_bank, to_state
+from trackenv.tracker.bank_kernels import ordered_slots
+from trackenv.tracker.existence_model import (
     EXISTENCE_FEATURES,
     existence_features,
     existence_param_count,
     existence_probability,
 )
-from trackenv.loss import TRACK_TERMS, live_boxes, track_terms, tracking_loss
-from trackenv.tracker.bank import covariance, init_bank, to_state
-from trackenv.tracker.config import SCORE_MODES, TrackerConfig
-from trackenv.tracker.kernels import ordered_slots
-from trackenv.tracker.lifecycle import TRACK_ACTION_KEYS, output_score
 from trackenv.tracker.step import step, step_bank
+from trackenv.tracker.track_decisions import TRACK_ACTION_KEYS, output_score
+from trackenv.tracker.tracker_config import SCORE_MODES, TrackerConfig
+from trackenv.tracker.tracking_loss import TRACK_TERMS, live_boxes, track_terms, tracking_loss
 
 __all__ = [
     "TrackerConfig", "SCORE_MODES", "init_state", "init_bank", "step", "step_bank",

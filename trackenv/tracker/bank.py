@@ -39,7 +39,7 @@ from trackenv import kalman
 if TYPE_CHECKING:
     from tensordict import TensorDict
 
-    from trackenv.tracker.config import TrackerConfig
+    from trackenv.tracker.tracker_config import TrackerConfig
 
 __all__ = ["SLOT_KEYS", "INT_KEYS", "ENV_KEYS", "NUMPY", "TORCH", "init_bank", "make_room",
            "to_state", "from_state", "covariance"]

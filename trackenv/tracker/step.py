@@ -12,10 +12,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from trackenv import association, ego_motion, geometry, kalman
-from trackenv.tracker import kernels, lifecycle
+from trackenv import association, geometry, kalman
+from trackenv.geometry import ego_motion
+from trackenv.tracker import bank_kernels as kernels
+from trackenv.tracker import track_decisions as lifecycle
 from trackenv.tracker.bank import NUMPY, TORCH, from_state, to_state
-from trackenv.tracker.config import TrackerConfig
+from trackenv.tracker.tracker_config import TrackerConfig
 
 if TYPE_CHECKING:
     from tensordict import TensorDict
@@ -294,7 +296,7 @@ def _cav_pass(bank, c, lag, mask_c, inputs, consts, config, xp, det_track, det_b
 
 def _output(bank, config: TrackerConfig, xp, action=None) -> dict:
     """The output rule: which tracks this frame emits and with what score (``action``: the
-    life-cycle decisions, :mod:`trackenv.tracker.lifecycle`; ``confirm`` counts as enough
+    life-cycle decisions, :mod:`trackenv.tracker.track_decisions`; ``confirm`` counts as enough
     hits, ``score`` moves the score)."""
     since, alive, hits = bank["since_update"], bank["alive"], bank["hits"]
     young = (bank["frame_count"] <= config.min_hits)[:, None]
@@ -332,7 +334,7 @@ def step_bank(bank: dict, boxes, score, mask_np: np.ndarray, config: TrackerConf
     ``(bank, out)`` as :func:`step` describes, ``out`` a dict of the same backend's arrays.
     ``age (B, C, D)`` numpy int or None: frames since each detection was captured.
     ``track_action``: None, or the life-cycle decisions over the bank's slots ``(B, K)``
-    (``score``, ``terminate``, ``confirm``; :mod:`trackenv.tracker.lifecycle`)."""
+    (``score``, ``terminate``, ``confirm``; :mod:`trackenv.tracker.track_decisions`)."""
     xp = TORCH if isinstance(bank["x"], torch.Tensor) else NUMPY
     batch, n_cav, n_det = mask_np.shape
     consts = _constants(config, xp)
@@ -397,16 +399,16 @@ def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residu
     ``R = diag(d_R)`` (:func:`trackenv.kalman.diagonal_from_residuals`); None uses the config's
     ``p0_diag`` / ``r_diag``. ``extra``: mapping of per-detection tensors ``(B, C, D, ...)``
     carried into the state as the values of each track's last matched detection. ``ego (B, 5)``
-    or None: the receiver's motion since the last frame (:mod:`trackenv.ego_motion`), applied
-    to the tracks right after the prediction. ``age (B, C, D)`` int or None (all 0): frames
-    since each detection was captured (a delayed V2V message, :mod:`trackenv.link`); each CAV's
-    detections are fused one age at a time, the oldest first: associated against the tracks
+    or None: the receiver's motion since the last frame (:mod:`trackenv.geometry.ego_motion`),
+    applied to the tracks right after the prediction. ``age (B, C, D)`` int or None (all 0): frames
+    since each detection was captured (a delayed V2V message, :mod:`trackenv.data.v2v_link`); each
+    CAV's detections are fused one age at a time, the oldest first: associated against the tracks
     retrodicted to their capture (``x - age v``), then predicted to this frame with the matched
     track's velocity, ``z + age v``, with ``R + age Q + age^2 P_vv``; a delayed detection that
     matches no track is born where it was seen. ``track_action``: None, or a mapping of ``(B,
     K)`` tensors or arrays over the state's slots: the life-cycle decisions ``score`` (a
     residual on the output score), ``terminate``, ``confirm``
-    (:mod:`trackenv.tracker.lifecycle`); None or zeros: the rule.
+    (:mod:`trackenv.tracker.track_decisions`); None or zeros: the rule.
 
     ``out`` (batch ``[B]``): ``emit (B, K)`` the output rule (write emitted tracks in decreasing
     ``order``); ``box (B, K, 7)`` every slot's current box (posterior if updated this frame,

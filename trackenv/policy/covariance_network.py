@@ -14,10 +14,10 @@ The network reads the env's observation entries (shapes with any leading batch `
 | ``"age"`` | ``(..., C, D)`` | int64 | ``use_age`` (frames since capture over a V2V link) |
 
 and writes ``"action" (..., C, D, 10)`` in ``[-1, 1]``: ``action = tanh(z)`` with ``z`` the
-network's head output, 0 at padded detections. The env turns it into the residual
-``s = action_scale * action`` of ``d = (sqrt(diag(P0_def)) + s)^2`` (see ``trackenv.core``).
-The head's last layer starts at zero, so an untrained network gives ``action = 0``: the constant
-covariance of the ``dmstrack`` preset.
+network's head output, 0 at padded detections. The env turns it into the residual ``s = action_scale
+* action`` of ``d = (sqrt(diag(P0_def)) + s)^2`` (see ``trackenv.envs.functional``). The head's last
+layer starts at zero, so an untrained network gives ``action = 0``: the constant covariance of the
+``dmstrack`` preset.
 
 For reinforcement learning :func:`gaussian_policy` wraps the same network into a
 :class:`tensordict.nn.ProbabilisticTensorDictSequential` (what ``torchrl``'s ``ProbabilisticActor``
@@ -43,8 +43,8 @@ from tensordict.nn import (
 )
 from torch import nn
 
-from trackenv.config import from_dict, to_dict
-from trackenv.features import (
+from trackenv.config_io import from_dict, to_dict
+from trackenv.envs.features import (
     POS_DIM,
     POS_GLOBAL,
     BevConfig,
@@ -80,16 +80,15 @@ _AGE_DIM, _AGE_SCALE = 2, 10.0  # age features (age / 10, age > 0)
 class CovarianceNetConfig:
     """Sizes and inputs of the covariance network.
 
-    ``hidden``: widths of the MLP's hidden layers (ReLU). ``shared``: one network for all CAVs
-    (the released DMSTrack code) or one per CAV (the paper). ``bev_channels``: width of the BEV
-    branch (Conv3x3 + ReLU twice, global average pool); ``bev`` gives the crops' channels and size.
+    ``hidden``: widths of the MLP's hidden layers (ReLU). ``shared``: one network for all CAVs (the
+    released DMSTrack code) or one per CAV (the paper). ``bev_channels``: width of the BEV branch
+    (Conv3x3 + ReLU twice, global average pool); ``bev`` gives the crops' channels and size.
     ``init_std``: initial ``scale`` of :func:`gaussian_policy`. ``cav_blind``: the network sees
-    nothing that names the sending CAV (the positional feature's receiver-frame part
-    ``f_global`` only, and of the extra features only the score; BEV maps are not allowed), so
-    every CAV's detection at the same place and score gets the same covariance. ``use_age``:
-    the network also sees each detection's age over a V2V link (``age / 10`` and ``age > 0``;
-    the env's ``age`` observation, :mod:`trackenv.link`).
-    """
+    nothing that names the sending CAV (the positional feature's receiver-frame part ``f_global``
+    only, and of the extra features only the score; BEV maps are not allowed), so every CAV's
+    detection at the same place and score gets the same covariance. ``use_age``: the network also
+    sees each detection's age over a V2V link (``age / 10`` and ``age > 0``; the env's ``age``
+    observation, :mod:`trackenv.data.v2v_link`)."""
 
     num_cavs: int = 2
     use_positional: bool = True

@@ -1,6 +1,6 @@
 """Run the tracker over whole sequences: detection tables in, :class:`TrackTable` results out.
 
-Over the one padded-data container (:class:`trackenv.padded.TrackData`):
+Over the one padded-data container (:class:`trackenv.envs.track_data.TrackData`):
 
 - :func:`run_batch`, the one sequence runner (the CLI, the evaluation, the envs' rollouts, the
   learners' validation): steps :func:`trackenv.tracker.step_bank` over the frames of a batch
@@ -31,8 +31,8 @@ from trackenv.data.v2v4real import (
     TrackTable,
     load_detection_folders,
 )
-from trackenv.link import deliver_sequences
-from trackenv.padded import TrackData, pad_detections
+from trackenv.data.v2v_link import deliver_sequences
+from trackenv.envs.track_data import TrackData, pad_detections
 
 __all__ = [
     "TYPE_NAMES",
@@ -114,12 +114,12 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
     ``data``) and ``t (B,)`` to residuals ``(B, C, D, 10)``; ``action_fn(frame, bank)`` (or)
     also sees the bank before the frame and returns ``(residuals or None, track_action or
     None)`` (life-cycle decisions, :func:`trackenv.tracker.step_bank`; e.g.
-    :func:`trackenv.core.policy_action_fn`).
+    :func:`trackenv.envs.functional.policy_action_fn`).
     Sequence ``b``'s ids start at ``config.first_id + id_offset +`` the ids of sequences
     ``0..b-1`` (at ``config.first_id`` with ``config.sequence_ids``). ``progress(n)`` is called
     after each frame with the number of sequence frames it processed. ``ego (N, T, 5)``
     (optional, aligned with ``data``): the receiver's motion per frame
-    (:mod:`trackenv.ego_motion`). The step runs on numpy arrays
+    (:mod:`trackenv.geometry.ego_motion`). The step runs on numpy arrays
     (:func:`trackenv.tracker.step_bank`).
     """
     seqs = np.arange(data.num_sequences) if sequences is None else np.asarray(sequences)
@@ -276,11 +276,11 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
     given, overriding ``batch``) ``num_envs`` sequences at a time, each batch one call of
     :func:`run_batch` with ``num_envs`` environments. The results do not depend on the grouping.
     ``types``: keep only detections of these types; ``ego``: ``{name: (T, 5)}`` receiver motion
-    per frame of each sequence (:mod:`trackenv.ego_motion`); ``links``: one
-    :class:`trackenv.link.LinkConfig` per CAV after the receiver (None: perfect links), drawn
-    with ``link_seed``; the communication cost counts what was delivered. ``make_residual_fn``
+    per frame of each sequence (:mod:`trackenv.geometry.ego_motion`); ``links``: one
+    :class:`trackenv.data.v2v_link.LinkConfig` per CAV after the receiver (None: perfect links),
+    drawn with ``link_seed``; the communication cost counts what was delivered. ``make_residual_fn``
     / ``make_action_fn(data)``: :func:`run_batch`'s ``residual_fn`` / ``action_fn`` made from
-    the padded (and delivered) data (:func:`trackenv.actors.residual_factory`; a life-cycle
+    the padded (and delivered) data (:func:`trackenv.policy.actors.residual_factory`; a life-cycle
     policy: ``lambda data: core.policy_action_fn(core.env_data(data, cfg), policy, cfg)``)."""
     if num_envs is not None and (isinstance(num_envs, bool) or not isinstance(num_envs, int)
                                  or num_envs < 1):

@@ -66,8 +66,8 @@ def _pad_slots(a, b):
 
 
 def to_tensordict(tree: dict) -> TensorDict:
-    """A numpy state or observation (:func:`trackenv.core.reset`) as a TensorDict of batch
-    ``[B]`` sharing its memory (the tracker's bank as :func:`trackenv.tracker.bank.to_state`
+    """A numpy state or observation (:func:`trackenv.envs.functional.reset`) as a TensorDict of
+    batch ``[B]`` sharing its memory (the tracker's bank as :func:`trackenv.tracker.bank.to_state`
     gives it)."""
     source = {k: to_state(v) if k == "tracker" else torch.from_numpy(v) for k, v in tree.items()}
     return TensorDict(source, batch_size=[len(tree["t"])])

@@ -9,7 +9,7 @@ package (and ``learners`` for a sweep) to its workers (``runtime_env`` ``py_modu
 disconnected afterwards.
 
 :func:`track_on_ray`: the sequences of a sequence map in groups of ``num_envs`` (one
-:func:`trackenv.sequence.run_batch` call each, as ``track_sequences`` groups them), the groups
+:func:`trackenv.envs.rollout.run_batch` call each, as ``track_sequences`` groups them), the groups
 cut into ``W`` contiguous parts, one Ray task per part. Part ``k`` numbers its tracks from
 ``first_id``; the driver adds the track ids used by parts ``0 .. k-1`` (a batch's sequence ``b``
 starts at the ids used by sequences ``0 .. b-1``, so shifting is exactly the local numbering):
@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from trackenv.data.v2v4real import SeqMapEntry, load_detection_folders
-from trackenv.padded import pad_detections
-from trackenv.sequence import TrackingRun, communication_cost, run_batch
+from trackenv.envs.rollout import TrackingRun, communication_cost, run_batch
+from trackenv.envs.track_data import pad_detections
 
 __all__ = ["ray_instance", "track_part", "track_on_ray"]
 
@@ -67,9 +67,9 @@ def track_part(folders, entries, config, *, group: int, policy: str | None = Non
     ``config.first_id``: ``tables``, ``ids_used``, ``load_seconds``, ``seconds`` and the
     boxes-only / with-covariance MB sent (``comm_mb`` times frames)."""
     runner = {}
-    if policy is not None:  # an outside policy file (trackenv.actors)
-        from trackenv.actors import load_actor
+    if policy is not None:  # an outside policy file (trackenv.policy.actors)
         from trackenv.commands.track import policy_runner
+        from trackenv.policy.actors import load_actor
 
         runner = policy_runner(load_actor(policy), config)
     start = time.perf_counter()
@@ -94,7 +94,7 @@ def track_part(folders, entries, config, *, group: int, policy: str | None = Non
 def track_on_ray(folders, seqmap: list[SeqMapEntry], config, *, workers: int,
                  num_envs: int | None = None, policy: str | None = None,
                  address: str | None = None) -> TrackingRun:
-    """:func:`trackenv.sequence.track_sequences` (groups of ``num_envs``, one sequence when
+    """:func:`trackenv.envs.rollout.track_sequences` (groups of ``num_envs``, one sequence when
     None) with the groups spread over ``workers`` Ray tasks (module docstring)."""
     if workers < 1:
         raise ValueError(f"--ray-workers must be >= 1 ({workers})")

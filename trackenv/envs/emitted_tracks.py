@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from trackenv import tracker
-from trackenv.env_config import TRACK_KEYS
+from trackenv.envs.env_config import TRACK_KEYS
 from trackenv.tracker.bank import NUMPY, TORCH
 
 __all__ = ["empty_tracks", "output_tracks"]

@@ -1,13 +1,14 @@
 """Outside policies for ``trackenv track``: an actor loaded from a file or a Python factory.
 
 An actor maps the env's observation (a TensorDict of batch ``[B]``, the keys of
-:func:`trackenv.core.observe`: ``boxes (B, C, D, 7)``, ``score``, ``det_mask``, ``cav``,
+:func:`trackenv.envs.functional.observe`: ``boxes (B, C, D, 7)``, ``score``, ``det_mask``, ``cav``,
 ``pos (B, C, D, 18)``, ``pos_valid``, ``t``, and ``age`` over a V2V link) to one holding
-``"action" (B, C, D, 10)`` in ``[-1, 1]``, as :func:`trackenv.core.rollout_tracks` and
+``"action" (B, C, D, 10)`` in ``[-1, 1]``, as :func:`trackenv.envs.functional.rollout_tracks` and
 :func:`trackenv.envs.torchrl_env.evaluate_policy` call it. :func:`load_actor` reads:
 
 - a **trackenv checkpoint** (``torch.load(weights_only=True)``): its ``format`` field picks
-  the loader (:data:`CHECKPOINT_LOADERS`; the covariance network of :mod:`trackenv.policy`);
+  the loader (:data:`CHECKPOINT_LOADERS`; the covariance network of
+  :mod:`trackenv.policy.covariance_network`);
 - a **TorchScript archive** (``torch.jit.save``; ``torch.jit.load`` runs TorchScript code, no
   Python unpickling) whose ``forward`` takes the observation as ``obs: Dict[str, Tensor]`` or
   observation keys by name (``forward(self, score: Tensor, det_mask: Tensor)``), and returns the
@@ -18,10 +19,10 @@ An actor maps the env's observation (a TensorDict of batch ``[B]``, the keys of
 
 Every actor runs under ``InteractionType.DETERMINISTIC`` (a ``ProbabilisticActor`` gives its
 distribution's mode) without gradients. :func:`residual_factory` turns an actor into the
-``make_residual_fn`` of :func:`trackenv.sequence.track_sequences`: the observation of each frame
-built from the padded detections by :func:`trackenv.core.env_data` and
-:func:`trackenv.core.policy_residual_fn` (the one path of ``rollout_tracks``). Anything else
-(a pickled object, a foreign file, a bad spec) is a one-line ``ValueError`` naming it.
+``make_residual_fn`` of :func:`trackenv.envs.rollout.track_sequences`: the observation of each frame
+built from the padded detections by :func:`trackenv.envs.functional.env_data` and
+:func:`trackenv.envs.functional.policy_residual_fn` (the one path of ``rollout_tracks``). Anything
+else (a pickled object, a foreign file, a bad spec) is a one-line ``ValueError`` naming it.
 """
 
 from __future__ import annotations
@@ -39,12 +40,12 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import InteractionType, set_interaction_type
 
-from trackenv import core
-from trackenv.env_config import ACTION_DIM, EnvConfig
-from trackenv.lifecycle_policy import CHECKPOINT_FORMAT as LIFECYCLE_FORMAT
-from trackenv.lifecycle_policy import load_lifecycle_policy
-from trackenv.policy import CHECKPOINT_FORMAT as COVARIANCE_FORMAT
-from trackenv.policy import covariance_module, describe_load_error, load_policy
+from trackenv.envs import functional as core
+from trackenv.envs.env_config import ACTION_DIM, EnvConfig
+from trackenv.policy.covariance_network import CHECKPOINT_FORMAT as COVARIANCE_FORMAT
+from trackenv.policy.covariance_network import covariance_module, describe_load_error, load_policy
+from trackenv.policy.lifecycle_network import CHECKPOINT_FORMAT as LIFECYCLE_FORMAT
+from trackenv.policy.lifecycle_network import load_lifecycle_policy
 
 __all__ = ["Actor", "CHECKPOINT_LOADERS", "load_actor", "residual_factory", "action_factory"]
 
@@ -82,7 +83,8 @@ class Actor:
 
 
 def _covariance_actor(path: Path, payload: dict) -> Actor:
-    """A covariance network (:func:`trackenv.policy.save_policy`): ``action = tanh(net(obs))``."""
+    """A covariance network (:func:`trackenv.policy.covariance_network.save_policy`): ``action =
+    tanh(net(obs))``."""
     net = load_policy(path).eval()
     if net.config.use_bev:
         raise ValueError(f"{path}: the network needs BEV maps, which detection files do not have")
@@ -91,7 +93,7 @@ def _covariance_actor(path: Path, payload: dict) -> Actor:
 
 
 def _lifecycle_actor(path: Path, payload: dict) -> Actor:
-    """A life-cycle policy (:func:`trackenv.lifecycle_policy.save_lifecycle_policy`)."""
+    """A life-cycle policy (:func:`trackenv.policy.lifecycle_network.save_lifecycle_policy`)."""
     scale = payload.get("track_score_scale", EnvConfig().track_score_scale)
     return Actor(load_lifecycle_policy(path), str(path), track_score_scale=float(scale))
 
@@ -233,9 +235,9 @@ def load_actor(spec, weights=None, *, factory: bool | None = None) -> Actor:
 
 
 def residual_factory(actor: Actor, config: EnvConfig):
-    """``make_residual_fn(data)`` of :func:`trackenv.sequence.track_sequences`: the residuals
+    """``make_residual_fn(data)`` of :func:`trackenv.envs.rollout.track_sequences`: the residuals
     ``s = action_scale * actor(obs)["action"]`` of each frame, ``obs`` as the env observes
-    ``data`` (:func:`trackenv.core.env_data`; ``config``'s tracker dtype and link, its
+    ``data`` (:func:`trackenv.envs.functional.env_data`; ``config``'s tracker dtype and link, its
     ``action_scale`` unless the actor stores one). A covariance actor only."""
     if actor.action_scale is not None:
         config = dataclasses.replace(config, action_scale=actor.action_scale)
@@ -247,8 +249,9 @@ def residual_factory(actor: Actor, config: EnvConfig):
 
 
 def action_factory(actor: Actor, config: EnvConfig):
-    """``make_action_fn(data)`` of :func:`trackenv.sequence.track_sequences` for a life-cycle
-    actor: its residuals and track decisions of each frame (:func:`trackenv.core.policy_action_fn`,
+    """``make_action_fn(data)`` of :func:`trackenv.envs.rollout.track_sequences` for a life-cycle
+    actor: its residuals and track decisions of each frame
+    (:func:`trackenv.envs.functional.policy_action_fn`,
     the path of ``rollout_tracks``), behind ``config``'s tracker with ``track_actions`` and the
     actor's ``track_score_scale``."""
     config = dataclasses.replace(config, window=None, track_actions=True,

@@ -1,8 +1,8 @@
 """The track life-cycle policy: per live track, an output-score residual and terminate / confirm.
 
 With ``EnvConfig(track_actions=True)`` the observation carries, over ``M`` padded track slots,
-``track_features (..., M, F)`` (:data:`trackenv.existence.EXISTENCE_FEATURES`, ``F = 14``),
-``track_score (..., M)`` (the output rule's current score) and ``track_mask (..., M)`` bool;
+``track_features (..., M, F)`` (:data:`trackenv.tracker.existence_model.EXISTENCE_FEATURES`, ``F =
+14``), ``track_score (..., M)`` (the output rule's current score) and ``track_mask (..., M)`` bool;
 the action is ``("action", "residuals") (..., C, D, 10)`` (the covariance residuals, 0 here:
 the constant covariance) and ``("action", "track") (..., M, 3)`` in ``[-1, 1]``:
 ``[score residual, terminate if > 0, confirm if > 0]``; zero is the default tracker.
@@ -27,7 +27,7 @@ action's ``track_log_prob (..., M)``: a sample under ``InteractionType.RANDOM`` 
 collectors set), the mode otherwise. :func:`save_lifecycle_policy` /
 :func:`load_lifecycle_policy`: the policy file (``format`` :data:`CHECKPOINT_FORMAT`), read with
 ``torch.load(weights_only=True)``; ``trackenv track --policy FILE`` runs it
-(:func:`trackenv.actors.load_actor`, :func:`trackenv.actors.action_factory`).
+(:func:`trackenv.policy.actors.load_actor`, :func:`trackenv.policy.actors.action_factory`).
 """
 
 from __future__ import annotations
@@ -42,10 +42,10 @@ from tensordict import TensorDictBase
 from tensordict.nn import InteractionType, TensorDictModuleBase, interaction_type
 from torch import nn
 
-from trackenv.config import from_dict, to_dict
-from trackenv.existence import EXISTENCE_FEATURES
-from trackenv.lifecycle import TRACK_ACTION_DIM
-from trackenv.policy import ACTION_DIM, load_payload, load_weights
+from trackenv.config_io import from_dict, to_dict
+from trackenv.envs.track_actions import TRACK_ACTION_DIM
+from trackenv.policy.covariance_network import ACTION_DIM, load_payload, load_weights
+from trackenv.tracker.existence_model import EXISTENCE_FEATURES
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -63,7 +63,8 @@ CHECKPOINT_FORMAT = "trackenv.lifecycle_policy/1"
 OBS_KEYS = ("track_features", "track_score", "track_mask")
 _NUM_FEATURES = len(EXISTENCE_FEATURES)
 _SCORE_EPS = 1e-4  # logit(track_score) of a score clamped to [eps, 1 - eps]
-_LOC_MAX = 4.0  # pre-tanh mean clamp when sampling (as trackenv.policy.MaskedTanhNormal)
+# pre-tanh mean clamp when sampling (as trackenv.policy.covariance_network.MaskedTanhNormal)
+_LOC_MAX = 4.0
 _TANH_EPS = 1e-6
 _LOG2 = math.log(2.0)
 

@@ -19,7 +19,7 @@ Observation of a frame (batch ``[B]``; ``C`` CAVs, ``D`` padded detections per C
 | ``score`` | ``(B, C, D)`` | detection scores |
 | ``det_mask`` | ``(B, C, D)`` bool | real detections (the rest is padding) |
 | ``cav`` | ``(B, C, D)`` int64 | sending CAV of each entry (0 = receiver) |
-| ``pos`` | ``(B, C, D, 18)`` | positional feature, normalised (:mod:`trackenv.features`) |
+| ``pos`` | ``(B, C, D, 18)`` | positional feature, normalised (:mod:`trackenv.envs.features`) |
 | ``pos_valid`` | ``(B, C, D, 18)`` bool | which positional values are known |
 | ``bev`` | ``(B, C, D, ch, S, S)`` | BEV map per detection (only where the data has maps) |
 | ``age`` | ``(B, C, D)`` int64 | frames since capture (only with a V2V link, ``EnvConfig``) |
@@ -47,19 +47,19 @@ covariance ``d = (sqrt(diag(P0_def)) + s)^2`` (clamped at ``min_variance``), ``P
 track born from the detection and ``R = diag(d[:7])`` for an update with it. Zero actions give the
 constant-covariance ``dmstrack`` tracker.
 
-Life-cycle actions (``EnvConfig.track_actions``; :mod:`trackenv.lifecycle`): the ``track_*``
-keys are the live tracks of the tracker's bank as the previous frame left it (births and
+Life-cycle actions (``EnvConfig.track_actions``; :mod:`trackenv.envs.track_actions`): the
+``track_*`` keys are the live tracks of the tracker's bank as the previous frame left it (births and
 deaths done, before this frame's prediction), newest first (decreasing creation order), padded
-to ``M``: ``track_features`` are :func:`trackenv.existence.existence_features` (``F =
-len(EXISTENCE_FEATURES)``, in :data:`~trackenv.existence.EXISTENCE_FEATURES` order) and
-``track_score`` the output rule's score of that bank (:func:`trackenv.tracker.output_score`).
+to ``M``: ``track_features`` are :func:`trackenv.tracker.existence_model.existence_features` (``F =
+len(EXISTENCE_FEATURES)``, in :data:`~trackenv.tracker.existence_model.EXISTENCE_FEATURES` order)
+and ``track_score`` the output rule's score of that bank (:func:`trackenv.tracker.output_score`).
 The action is then a mapping (TorchRL: a ``Composite`` under ``"action"``) of ``residuals (B,
 C, D, 10)`` (as above) and ``track (B, M, 3)`` in ``[-1, 1]``, one ``[score, terminate,
 confirm]`` per observed track (padding ignored): the track's output score this frame moves by
 ``r = track_score_scale * clamp(a0, -1, 1)`` (with an existence model ``p = sigmoid(logit +
 r)``, else ``confidence + r``; then ``single_cav_factor``), ``a1 > 0`` ends the track before
 the frame's association (never associated nor output again), ``a2 > 0`` outputs a tentative
-track (``hits < min_hits``) this frame (:mod:`trackenv.tracker.lifecycle`). Tracks born in the
+track (``hits < min_hits``) this frame (:mod:`trackenv.tracker.track_decisions`). Tracks born in the
 frame follow the rule. ``track = 0`` (with zero residuals) is the default tracker exactly.
 
 Reward ``(B, 1)``: minus the mean DMSTrack regression error of this frame,
@@ -106,22 +106,23 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from trackenv import lifecycle, tracker
-from trackenv.batched import to_numpy, to_tensordict, where_reset
+from trackenv import tracker
 from trackenv.data.v2v4real import TrackTable
-from trackenv.env_config import (
+from trackenv.envs import track_actions as lifecycle
+from trackenv.envs.batching import to_numpy, to_tensordict, where_reset
+from trackenv.envs.data_sources import default_data, from_scenario, load_data, load_v2v4real
+from trackenv.envs.emitted_tracks import empty_tracks, output_tracks
+from trackenv.envs.env_config import (
     ACTION_DIM,
     MAX_ACTION_SCALE,
     TRACK_KEYS,
     EnvConfig,
     single_threaded,
 )
-from trackenv.episodes import sample_episodes, whole_sequences
-from trackenv.features import positional_feature
-from trackenv.output_tracks import empty_tracks, output_tracks
-from trackenv.padded import TrackData, with_link
-from trackenv.sequence import run_batch
-from trackenv.trackdata import default_data, from_scenario, load_data, load_v2v4real
+from trackenv.envs.episodes import sample_episodes, whole_sequences
+from trackenv.envs.features import positional_feature
+from trackenv.envs.rollout import run_batch
+from trackenv.envs.track_data import TrackData, with_link
 from trackenv.tracker.bank import NUMPY, TORCH, to_state
 
 __all__ = [
@@ -154,7 +155,7 @@ __all__ = [
 
 def env_data(data: TrackData, config: EnvConfig) -> TrackData:
     """The data as the envs use it: delivered over the config's V2V link
-    (:func:`trackenv.padded.with_link`), floats in the config's dtype, padded to
+    (:func:`trackenv.envs.track_data.with_link`), floats in the config's dtype, padded to
     ``config.max_detections`` (ValueError naming a frame with more), positional features
     precomputed (:meth:`TrackData.with_features`)."""
     if not config.link().perfect:
@@ -345,7 +346,7 @@ def transition(data: TrackData, state, action, *, config: EnvConfig):
     advanced state (``t + 1`` where not done) and the tracker's step output with ``emit``
     cleared where done (environments already done track nothing; their track actions are
     ignored); with ``track_actions`` also ``track_order``, ``track_terminated`` ``(B, M)``
-    (:func:`trackenv.lifecycle.track_action`). A TensorDict state steps through
+    (:func:`trackenv.envs.track_actions.track_action`). A TensorDict state steps through
     :func:`trackenv.tracker.step`, a numpy one (numpy ``action``) through
     :func:`trackenv.tracker.step_bank`."""
     xp = _backend(state)
@@ -427,7 +428,7 @@ Policy = Callable[[TensorDict], TensorDict]
 
 
 def policy_residual_fn(data: TrackData, policy: Policy, config: EnvConfig):
-    """A :func:`trackenv.sequence.run_batch` ``residual_fn`` acting as in :func:`step`: the
+    """A :func:`trackenv.envs.rollout.run_batch` ``residual_fn`` acting as in :func:`step`: the
     observation of each sequence's frame (:func:`observe`, without ``tracks``), then
     ``s = action_scale * clamp(policy(obs)["action"], -1, 1)``, 0 at padded detections."""
 
@@ -442,11 +443,11 @@ def policy_residual_fn(data: TrackData, policy: Policy, config: EnvConfig):
 
 
 def policy_action_fn(data: TrackData, policy: Policy, config: EnvConfig):
-    """A :func:`trackenv.sequence.run_batch` ``action_fn`` acting as :func:`step` does with
+    """A :func:`trackenv.envs.rollout.run_batch` ``action_fn`` acting as :func:`step` does with
     ``track_actions``: the env's observation of each sequence's frame (:func:`observe` with the
     runner's bank as the tracker state: the per-track keys included), then the policy's
     ``("action", "residuals")`` as residuals and ``("action", "track")`` as the tracker's
-    ``track_action`` (:func:`trackenv.lifecycle.track_action`)."""
+    ``track_action`` (:func:`trackenv.envs.track_actions.track_action`)."""
     slots = num_output_slots(data, config)
 
     def act(frame: TensorDict, bank: dict):
@@ -469,15 +470,15 @@ def rollout_tracks(data: TrackData, *, config: EnvConfig | None = None,
     """Track whole sequences with the env's tracker and actions; returns ``{name: TrackTable}``.
 
     ``policy`` maps an observation TensorDict (:func:`observe`) to one with ``"action" (B, C, D,
-    10)`` (e.g. :func:`trackenv.policy.covariance_module`), with ``config.track_actions`` with
-    ``("action", "residuals")`` and ``("action", "track") (B, M, 3)``
+    10)`` (e.g. :func:`trackenv.policy.covariance_network.covariance_module`), with
+    ``config.track_actions`` with ``("action", "residuals")`` and ``("action", "track") (B, M, 3)``
     (:func:`policy_action_fn`); None gives zero actions (constant covariance, the rule).
-    ``sequences`` (indices, default all) run ``batch_size`` at a time (default: all as one
-    batch) through the one sequence runner (:func:`trackenv.sequence.run_batch`); the results
-    do not depend on the batching. Ids run on across the sequences in the given order,
-    as AB3DMOT's global counter numbers them. Runs without gradients; the episode length is each
-    sequence's (``config.window`` unused). Data not yet delivered over the config's V2V link
-    is delivered first (:func:`trackenv.padded.with_link`). ``config`` None: ``EnvConfig()``.
+    ``sequences`` (indices, default all) run ``batch_size`` at a time (default: all as one batch)
+    through the one sequence runner (:func:`trackenv.envs.rollout.run_batch`); the results do not
+    depend on the batching. Ids run on across the sequences in the given order, as AB3DMOT's global
+    counter numbers them. Runs without gradients; the episode length is each sequence's
+    (``config.window`` unused). Data not yet delivered over the config's V2V link is delivered first
+    (:func:`trackenv.envs.track_data.with_link`). ``config`` None: ``EnvConfig()``.
     """
     config = EnvConfig() if config is None else config
     order = list(range(data.num_sequences)) if sequences is None else list(sequences)

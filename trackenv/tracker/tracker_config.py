@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import torch
 
 from trackenv import association, kalman
-from trackenv.existence import existence_param_count
+from trackenv.tracker.existence_model import existence_param_count
 
 __all__ = ["TrackerConfig", "SCORE_MODES"]
 

@@ -1,7 +1,7 @@
 """The envs' episodes: ``seq``, ``start``, ``length`` ``(B,)`` int64 as a TensorDict of batch
-``[B]`` (:func:`trackenv.core.reset` takes it, or its numpy form), drawn over the windows of a
-:class:`trackenv.padded.TrackData` or given as whole sequences. Re-exported by
-:mod:`trackenv.core`."""
+``[B]`` (:func:`trackenv.envs.functional.reset` takes it, or its numpy form), drawn over the windows
+of a :class:`trackenv.envs.track_data.TrackData` or given as whole sequences. Re-exported by
+:mod:`trackenv.envs.functional`."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from collections.abc import Sequence
 import torch
 from tensordict import TensorDict
 
-from trackenv.padded import TrackData
+from trackenv.envs.track_data import TrackData
 
 __all__ = ["sample_episodes", "whole_sequences"]
 

@@ -1,5 +1,5 @@
 """The envs' and learners' data loaders: V2V4Real files or a synthetic scenario as a
-:class:`trackenv.padded.TrackData` (the one padded container, re-exported here), labels and
+:class:`trackenv.envs.track_data.TrackData` (the one padded container, re-exported here), labels and
 poses included. :meth:`TrackData.padded` fixes ``D`` and :meth:`TrackData.with_features`
 precomputes the positional features, so that an env step only indexes them.
 """
@@ -20,8 +20,8 @@ from trackenv.data.v2v4real import (
     load_label_folder,
     read_seqmap,
 )
-from trackenv.ego_motion import relative_motion
-from trackenv.padded import TrackData, pad_detections
+from trackenv.envs.track_data import TrackData, pad_detections
+from trackenv.geometry.ego_motion import relative_motion
 
 __all__ = ["TrackData", "load_v2v4real", "from_scenario", "default_data", "load_data"]
 

@@ -24,9 +24,9 @@ from collections.abc import Mapping
 import numpy as np
 import torch
 
-from trackenv import existence
+from trackenv.tracker import existence_model as existence
 from trackenv.tracker.bank import make_room
-from trackenv.tracker.config import TrackerConfig
+from trackenv.tracker.tracker_config import TrackerConfig
 
 __all__ = ["TRACK_ACTION_KEYS", "as_numpy", "bank_action", "terminate", "room_for",
            "output_score", "existence_score"]
@@ -95,9 +95,9 @@ def room_for(bank: dict, need: np.ndarray, config: TrackerConfig, xp, action: di
 
 def existence_score(bank: dict, config: TrackerConfig, xp, residual=None, phi=None):
     """Existence probability ``(B, K)`` of the live tracks (``config.existence``; 0 elsewhere):
-    ``p = sigmoid(logit + residual)`` (``residual (B, K)`` numpy or None: 0). ``phi (B, K, F)``:
-    the bank's :func:`trackenv.existence.existence_features` where the caller has them (None:
-    computed here)."""
+    ``p = sigmoid(logit + residual)`` (``residual (B, K)`` numpy or None: 0). ``phi (B, K, F)``: the
+    bank's :func:`trackenv.tracker.existence_model.existence_features` where the caller has them
+    (None: computed here)."""
     alive = xp.numpy(bank["alive"])
     if phi is None:
         phi = existence.existence_features({k: xp.numpy(v) for k, v in bank.items()

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import torch
 
 from trackenv import tracker
-from trackenv.link import LinkConfig
+from trackenv.data.v2v_link import LinkConfig
 
 ACTION_DIM = 10
 DETECTION_REWARDS = (None, *tracker.TRACK_TERMS)
@@ -68,16 +68,16 @@ class EnvConfig:
     observation and action (None: the data's most); a frame with more is an error.
     ``max_tracks``: ``M``, the output slots of the observation (None: ``max_age * C * D``).
     ``latency_ms``, ``jitter_ms``, ``packet_loss``, ``loss_model``, ``burst_length``: the V2V
-    link of every CAV after the receiver (:class:`trackenv.link.LinkConfig`; the defaults are a
-    perfect link), drawn with ``link_seed``; with a link the observation has each detection's
+    link of every CAV after the receiver (:class:`trackenv.data.v2v_link.LinkConfig`; the defaults
+    are a perfect link), drawn with ``link_seed``; with a link the observation has each detection's
     ``age`` (frames since capture) and the tracker fuses delayed detections by their age.
     ``ego_motion``: where the data has the receiver's poses (synthetic), compensate its motion
-    in the tracker (:mod:`trackenv.ego_motion`: tracks moved into each new receiver frame after
-    the prediction); the observation has ``receiver_pose`` whenever the data has it.
+    in the tracker (:mod:`trackenv.geometry.ego_motion`: tracks moved into each new receiver frame
+    after the prediction); the observation has ``receiver_pose`` whenever the data has it.
     ``track_actions``: the action gains the per-track life-cycle part ``track (B, M, 3)``
     (score residual, terminate, confirm) and the observation the per-track keys and rewards
-    (:mod:`trackenv.core`, :mod:`trackenv.lifecycle`). ``track_score_scale``: the score
-    residual is ``track_score_scale * clamp(a0, -1, 1)``.
+    (:mod:`trackenv.envs.functional`, :mod:`trackenv.envs.track_actions`). ``track_score_scale``:
+    the score residual is ``track_score_scale * clamp(a0, -1, 1)``.
     """
 
     preset: str = "dmstrack"

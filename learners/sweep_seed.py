@@ -30,9 +30,9 @@ from typing import Any
 import torch
 
 from learners.common import atomic_write_text, set_item
-from trackenv.config import from_dict, read_mapping, to_dict
+from trackenv.config_io import from_dict, read_mapping, to_dict
 from trackenv.metrics import evaluate
-from trackenv.metrics.sweep import COUNT_KEYS, FRACTION_KEYS
+from trackenv.metrics.recall_sweep import COUNT_KEYS, FRACTION_KEYS
 
 __all__ = ["LEARNERS", "PROTOCOLS", "SWEEP_OWNED", "infer_learner", "seed_config", "train_seed",
            "sibling_test_folder", "evaluate_on_test"]
@@ -123,7 +123,7 @@ def _scalars(metrics: dict) -> dict[str, float]:
 
 def _pg_test(config) -> dict:
     from learners.pg_common import load_sets, track_policy
-    from trackenv.policy import load_policy
+    from trackenv.policy.covariance_network import load_policy
 
     path = Path(config.out_dir) / "best_policy.pt"
     payload = torch.load(path, map_location="cpu", weights_only=True)
@@ -152,9 +152,9 @@ def sibling_test_folder(folder) -> Path:
 
 def _existence_test(config) -> dict:
     from trackenv.data.v2v4real import load_label_folder, read_seqmap
-    from trackenv.existence import load_existence
-    from trackenv.sequence import track_sequences
+    from trackenv.envs.rollout import track_sequences
     from trackenv.tracker import TrackerConfig
+    from trackenv.tracker.existence_model import load_existence
 
     labels_dir = sibling_test_folder(config.labels)
     seqmap = read_seqmap(labels_dir / "seqmap.txt")

@@ -30,8 +30,9 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from trackenv import ego_motion, geometry
+from trackenv import geometry
 from trackenv.data.v2v4real import DetectionTable
+from trackenv.geometry import ego_motion
 
 __all__ = ["LOSS_MODELS", "LinkConfig", "deliver", "deliver_sequences", "link_rng",
            "message_delays", "message_lost"]
@@ -127,8 +128,8 @@ def _to_arrival_frame(box3d: np.ndarray, capture: np.ndarray, arrive: np.ndarray
                       motion: np.ndarray) -> np.ndarray:
     """File-order boxes ``(M, 7)`` seen in the receiver's frame at ``capture (M,)`` moved into
     its frame at ``arrive (M,)`` by the receiver's per-frame motions ``motion (T, 5)``
-    (:func:`trackenv.ego_motion.relative_motion`: row ``t`` maps frame ``t - 1`` into ``t``),
-    applied frame by frame as the tracker applies them to its tracks."""
+    (:func:`trackenv.geometry.ego_motion.relative_motion`: row ``t`` maps frame ``t - 1`` into
+    ``t``), applied frame by frame as the tracker applies them to its tracks."""
     state = np.zeros((len(box3d), 1, 10))
     state[:, 0, :7] = geometry.file_to_internal(box3d)
     for lag in range(1, int((arrive - capture).max(initial=0)) + 1):
@@ -177,9 +178,9 @@ def _deliver(table: DetectionTable, first: int, num_frames: int, link: LinkConfi
 def deliver_sequences(sequences, links, seed: int, *, motions=None, with_rows: bool = False):
     """``[(entry, [table_cav0, table_cav1, ...]), ...]`` as the receiver gets them over
     ``links`` (one :class:`LinkConfig` per CAV after the receiver; CAV 0 has no link); returns
-    ``(sequences, ages)`` for :func:`trackenv.padded.pad_detections`, and with ``with_rows``
-    also, per sequence, each delivered row's index ``(M,)`` into its original CAV tables
-    concatenated in CAV order. ``motions``: optional receiver motion ``(T, 5)`` per sequence
+    ``(sequences, ages)`` for :func:`trackenv.envs.track_data.pad_detections`, and with
+    ``with_rows`` also, per sequence, each delivered row's index ``(M,)`` into its original CAV
+    tables concatenated in CAV order. ``motions``: optional receiver motion ``(T, 5)`` per sequence
     (:func:`deliver`)."""
     out, ages, origin = [], [], []
     for i, (entry, tables) in enumerate(sequences):

@@ -1,9 +1,8 @@
 """The one padded-data container: :class:`TrackData` (``N`` sequences as padded tensors with
 masks: detections, labels, poses, ages), :func:`pad_detections` that builds it from detection
 tables, and :func:`with_link` (the data as the receiver gets it over a V2V link). The sequence
-runner (:mod:`trackenv.sequence`), the envs (:mod:`trackenv.core`) and the learners use it;
-:mod:`trackenv.trackdata` loads it from files or a synthetic scenario.
-"""
+runner (:mod:`trackenv.envs.rollout`), the envs (:mod:`trackenv.envs.functional`) and the learners
+use it; :mod:`trackenv.envs.data_sources` loads it from files or a synthetic scenario."""
 
 from __future__ import annotations
 
@@ -16,8 +15,8 @@ import torch
 
 from trackenv import geometry
 from trackenv.data.v2v4real import DetectionTable, SeqMapEntry, TrackTable
-from trackenv.features import positional_feature
-from trackenv.link import deliver_sequences
+from trackenv.data.v2v_link import deliver_sequences
+from trackenv.envs.features import positional_feature
 
 __all__ = ["TrackData", "pad_detections", "with_link"]
 
@@ -38,13 +37,15 @@ class TrackData:
     | ``pose`` | ``(N, T, C, 4)`` | CAV pose ``(tx, ty, tz, yaw)`` as the receiver knows it |
     | ``pose_valid`` | ``(N, T, C)`` bool | whether the pose is known |
     | ``bev`` | ``(N, T, C, D, ch, S, S)`` or None | BEV map per detection |
-    | ``age`` | ``(N, T, C, D)`` int64 or None | frames since capture (:mod:`trackenv.link`) |
+    | ``age`` | ``(N, T, C, D)`` int64 or None | frames since capture
+    (:mod:`trackenv.data.v2v_link`) |
     | ``pos``, ``pos_valid`` | ``(N, T, C, D, 18)`` or None | positional features
     (:meth:`with_features`) |
     | ``receiver_pose`` | ``(N, T, 4)`` or None | the receiver's world pose ``(x, y, z, yaw)``
     in the box files' axes, where the data has it (synthetic) |
     | ``receiver_motion`` | ``(N, T, 5)`` float64 or None | its motion into each frame from the
-    one before (:func:`trackenv.ego_motion.relative_motion`; 0 at frame 0 and after the end) |
+    one before (:func:`trackenv.geometry.ego_motion.relative_motion`; 0 at frame 0 and after the
+    end) |
     | ``gt_boxes`` | ``(N, T, G, 7)`` | ground truth, internal order (none: ``G = 1``, masked) |
     | ``gt_mask`` | ``(N, T, G)`` bool | real labels (DontCare rows left out) |
     | ``length`` | ``(N,)`` int64 | frames of each sequence |
@@ -99,7 +100,7 @@ class TrackData:
 
     def with_features(self) -> TrackData:
         """The same data with ``pos``, ``pos_valid`` ``(N, T, C, D, 18)`` computed once
-        (:func:`trackenv.features.positional_feature`, in the data's dtype): an env step then
+        (:func:`trackenv.envs.features.positional_feature`, in the data's dtype): an env step then
         only indexes them."""
         pos, valid = positional_feature(self.boxes, self.pose.unsqueeze(-2),
                                         self.pose_valid.unsqueeze(-1))
@@ -192,9 +193,9 @@ def pad_detections(sequences: Sequence[tuple[SeqMapEntry, Sequence[DetectionTabl
                    pose_valid=None, ages=None) -> TrackData:
     """Pad ``[(entry, [table_cav0, table_cav1, ...]), ...]`` (same number of CAVs each) and
     optionally their ``labels`` (one table per sequence) into a :class:`TrackData`. Every frame
-    ``first..last`` of the sequence map is a frame, with or without detections. Without
-    ``pose`` only the receiver's own pose (the identity) is known. ``ages``: per sequence and
-    CAV the age of each row (:func:`trackenv.link.deliver`); None: every detection is fresh."""
+    ``first..last`` of the sequence map is a frame, with or without detections. Without ``pose``
+    only the receiver's own pose (the identity) is known. ``ages``: per sequence and CAV the age of
+    each row (:func:`trackenv.data.v2v_link.deliver`); None: every detection is fresh."""
     if not sequences:
         raise ValueError("pad_detections needs at least one sequence")
     entries = tuple(entry for entry, _ in sequences)
@@ -223,11 +224,12 @@ def pad_detections(sequences: Sequence[tuple[SeqMapEntry, Sequence[DetectionTabl
 
 
 def with_link(data: TrackData, links, seed: int) -> TrackData:
-    """``data`` as the receiver gets it over ``links`` (one :class:`trackenv.link.LinkConfig`
-    per CAV after the receiver; :func:`trackenv.link.deliver_sequences`): each CAV's delivered rows
-    in the frames they arrive at, with their ``age``; labels, poses and BEV maps (per delivered
-    row) kept, floats in ``data``'s dtype. A delayed box stays in the receiver's frame at its
-    capture (the envs do not compensate ego motion)."""
+    """``data`` as the receiver gets it over ``links`` (one
+    :class:`trackenv.data.v2v_link.LinkConfig` per CAV after the receiver;
+    :func:`trackenv.data.v2v_link.deliver_sequences`): each CAV's delivered rows in the frames they
+    arrive at, with their ``age``; labels, poses and BEV maps (per delivered row) kept, floats in
+    ``data``'s dtype. A delayed box stays in the receiver's frame at its capture (the envs do not
+    compensate ego motion)."""
     if all(link.perfect for link in links):
         return data
     sequences, ages, origin = deliver_sequences(list(zip(data.entries, data.tables, strict=True)),

@@ -16,7 +16,7 @@ axes:
   ``R(ry) = [[c, 0, s], [0, 1, 0], [-s, 0, c]]``;
 - ``v2v4real`` (``h = +1``): the V2V4Real files and ``trackenv synth`` (LiDAR axes with ``y``
   and ``z`` swapped), heading ``(cos ry, sin ry)``; this is the pose convention of
-  :mod:`trackenv.data.synthetic` and :mod:`trackenv.core`.
+  :mod:`trackenv.data.synthetic` and :mod:`trackenv.envs.functional`.
 
 A relative motion ``(tx, ty, tz, rot, dyaw)`` (:func:`relative_motion`) maps a track state from
 the previous frame into the current one: ``(x, z) <- Rot(rot) (x, z) + (tx, tz)``,

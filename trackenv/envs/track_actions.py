@@ -5,8 +5,8 @@ The ``M`` observed tracks of a frame are the live tracks of the tracker's bank a
 frame left it (its births and deaths done; this frame's prediction not yet), in decreasing
 creation order (newest first), padded to ``M`` (:func:`observed_slots`). The per-track action
 ``track (B, M, 3)`` addresses the same slots; the per-track reward of the next observation
-credits the same tracks. :mod:`trackenv.core`'s docstring is the specification; the tracker's
-side is :mod:`trackenv.tracker.lifecycle`.
+credits the same tracks. :mod:`trackenv.envs.functional`'s docstring is the specification; the
+tracker's side is :mod:`trackenv.tracker.track_decisions`.
 """
 
 from __future__ import annotations
@@ -15,13 +15,14 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from trackenv import existence, geometry
-from trackenv.env_config import EnvConfig
+from trackenv import geometry
+from trackenv.envs.env_config import EnvConfig
 from trackenv.metrics import EvalParams
 from trackenv.metrics.matching import frame_true_positives
+from trackenv.tracker import existence_model as existence
 from trackenv.tracker import ordered_slots
 from trackenv.tracker.bank import NUMPY, SLOT_KEYS, from_state
-from trackenv.tracker.lifecycle import as_numpy, output_score
+from trackenv.tracker.track_decisions import as_numpy, output_score
 
 __all__ = ["TRACK_ACTION_DIM", "TRACK_OBS_KEYS", "TRACK_REWARD_KEYS", "IOU_THRESHOLD",
            "observed_slots", "observe_tracks", "empty_track_reward", "track_action",
@@ -79,10 +80,10 @@ def _observed_bank(bank: dict, index: np.ndarray) -> dict:
 
 def observe_tracks(tracker_state, config: EnvConfig, slots: int) -> dict:
     """The per-track observation (:data:`TRACK_OBS_KEYS`) of a tracker state: ``track_features
-    (B, M, F)`` (:func:`trackenv.existence.existence_features`), ``track_mask (B, M)``,
-    ``track_track_id (B, M)`` (-1 empty) and ``track_score (B, M)`` (the output rule's score of
-    the bank as it stands), zeros in empty slots. Tensors in the config's dtype for a
-    TensorDict state, numpy arrays for a bank (:mod:`trackenv.tracker.bank`)."""
+    (B, M, F)`` (:func:`trackenv.tracker.existence_model.existence_features`), ``track_mask (B,
+    M)``, ``track_track_id (B, M)`` (-1 empty) and ``track_score (B, M)`` (the output rule's score
+    of the bank as it stands), zeros in empty slots. Tensors in the config's dtype for a TensorDict
+    state, numpy arrays for a bank (:mod:`trackenv.tracker.bank`)."""
     bank = _bank(tracker_state)
     sub = _observed_bank(bank, observed_slots(bank["alive"], bank["order"], slots))
     valid = sub["alive"]
