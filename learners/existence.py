@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import functools
 import json
 import math
 import sys
@@ -209,7 +210,9 @@ def run(config: ExistenceConfig, *, log=print) -> dict:
     labels = load_label_folder(Path(config.labels), seqmap)
     batch = pad_detections([(e, loaded[e.name]) for e in seqmap])
     tracker_config = config.tracker_config()
-    results, _, features = run_batch(batch, tracker_config, collect=existence_rows)
+    results, _, features = run_batch(batch, tracker_config,
+                                     collect=functools.partial(existence_rows,
+                                                               config=tracker_config))
     names = [e.name for e in seqmap]
     tables, phis = dict(zip(names, results, strict=True)), dict(zip(names, features, strict=True))
     tp = {n: tp_labels(t.frame, t.box3d, labels[n].frame, labels[n].box3d,

@@ -28,8 +28,8 @@ def _line(**fields) -> str:
 @pytest.mark.parametrize("fields, problem", [
     ({"x": 2e4}, "|x|, |y| or |z|"), ({"y": -1e5}, "|x|, |y| or |z|"),
     ({"z": 1e30}, "|x|, |y| or |z|"), ({"l": 5e3}, "box size"), ({"h": 0.0}, "box size"),
-    ({"ry": 1e12}, "|ry|"), ({"score": 1e30}, "score outside [0, 1]"),
-    ({"score": -0.5}, "score outside [0, 1]"), ({"type": 9}, "type id"),
+    ({"ry": 1e12}, "|ry|"), ({"score": float("nan")}, "field 7 is not finite ('nan')"),
+    ({"score": float("-inf")}, "field 7 is not finite ('-inf')"), ({"type": 9}, "type id"),
 ])
 def test_implausible_detections_are_rejected_at_their_line(tmp_path, fields, problem):
     path = tmp_path / "0000.txt"
@@ -43,6 +43,14 @@ def test_plausible_edge_values_are_accepted(tmp_path):
     path = tmp_path / "0000.txt"
     path.write_text(_line(score=0.0) + "\n" + _line(score=1.0, x=-9999.0, l=999.0, type=1) + "\n")
     assert len(read_detections(path)) == 2
+
+
+def test_any_finite_score_is_accepted_as_written(tmp_path):
+    # issue 29: detectors write logits (AB3DMOT's KITTI PointRCNN files: -0.85 .. 16.3)
+    path = tmp_path / "0000.txt"
+    scores = [-0.85, 16.3, 1e30, -0.5]
+    path.write_text("".join(_line(score=v) + "\n" for v in scores))
+    assert read_detections(path).score.tolist() == scores
 
 
 LABEL = "{f} {i} Car 0 0 0 0 0 0 0 1.5 2.0 4.0 {x} -0.9 10.0 0.02"

@@ -185,6 +185,8 @@ def _draw_frame(ax, args, tables: _Tables, entry, frame: int) -> None:
         for k, (corners, score) in enumerate(zip(box_corners(table.box3d[rows]),
                                                  table.score[rows], strict=True)):
             ax.add_patch(Polygon(corners, closed=True, fill=False, edgecolor=colour,
+                                 # opacity from the score clamped to [0, 1] (logits
+                                 # above 1 draw opaque, below 0 faint)
                                  alpha=0.3 + 0.7 * float(np.clip(score, 0, 1)), lw=1.2,
                                  label=f"detections {cav}" if k == 0 else None))
     if tables.pose_file.is_file():

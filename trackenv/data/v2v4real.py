@@ -25,6 +25,8 @@ from pathlib import Path
 import numpy as np
 
 __all__ = [
+    "TYPE_NAMES",
+    "DETECTION_TYPES",
     "DataFormatError",
     "DetectionTable",
     "TrackTable",
@@ -45,7 +47,14 @@ MAX_FRAME = 1_000_000  # last frame a sequence map may name (refused past it, be
 MAX_ABS_POSITION = 1e4  # |x|, |y|, |z| of a detection (m)
 MAX_SIZE = 1e3  # h, w, l of a detection (m)
 MAX_ABS_YAW = 1e3  # |ry| of a detection (rad): far past any wrapping convention
-DETECTION_TYPES = {1: "Pedestrian", 2: "Car", 3: "Cyclist"}  # AB3DMOT / KITTI type ids
+# type id -> class name of each dataset convention: AB3DMOT's ``det_id2str``
+# (``AB3DMOT_libs/utils.py``, ``get_subfolder_seq``); the results are written with these names
+TYPE_NAMES = {
+    "kitti": {1: "Pedestrian", 2: "Car", 3: "Cyclist"},
+    "nuscenes": {1: "Pedestrian", 2: "Car", 3: "Bicycle", 4: "Motorcycle", 5: "Bus",
+                 6: "Trailer", 7: "Truck"},
+}
+DETECTION_TYPES = TYPE_NAMES["kitti"]  # the default class table (KITTI, V2V4Real)
 
 
 class DataFormatError(ValueError):
@@ -154,16 +163,19 @@ def _lines(path):
                 yield lineno, line
 
 
-def read_detections(path) -> DetectionTable:
+def read_detections(path, types=DETECTION_TYPES) -> DetectionTable:
     """Read one AB3DMOT detection file (comma separated, 15 fields a line).
 
-    Besides the format, each line must be physically plausible: type id in
-    :data:`DETECTION_TYPES`, score a probability in ``[0, 1]``, sizes in ``(0, MAX_SIZE]``,
-    ``|x|, |y|, |z| <= MAX_ABS_POSITION`` and ``|ry| <= MAX_ABS_YAW``.
+    Besides the format (every field finite), each line must be physically plausible: type id
+    in the class table ``types`` (``{id: name}``, :data:`TYPE_NAMES`; default KITTI's), sizes in
+    ``(0, MAX_SIZE]``, ``|x|, |y|, |z| <= MAX_ABS_POSITION`` and ``|ry| <= MAX_ABS_YAW``. The
+    score may be any finite number: detectors write probabilities or logits (AB3DMOT's KITTI
+    PointRCNN files: -0.85 .. 16.3); it is kept as it is.
     """
     fast = _fast_numeric(path, ",", N_DET_FIELDS, int_columns=(0, 1))
     values, linenos = fast if fast is not None else _slow_detections(path)
     _check_positive_dims(path, values[:, 7:10], linenos)
+    _check_types(path, values[:, 1], linenos, types)
     _check_plausible(path, values, linenos)
     return DetectionTable(
         frame=values[:, 0].astype(np.int64),
@@ -222,11 +234,16 @@ def _check_positive_dims(path, hwl: np.ndarray, linenos: list[int]) -> None:
         raise DataFormatError(path, linenos[i], f"box size h, w, l must be > 0 ({hwl[i].tolist()})")
 
 
+def _check_types(path, kind: np.ndarray, linenos: list[int], types) -> None:
+    bad = np.flatnonzero(~np.isin(kind, list(types)))
+    if bad.size:
+        i = int(bad[0])
+        table = ", ".join(f"{k} {v}" for k, v in types.items())
+        raise DataFormatError(path, linenos[i], f"type id not in the class table ({table};"
+                              f" trackenv track --dataset) ({kind[i]:g})")
+
+
 _PLAUSIBLE = (  # (what, columns, bad(values) -> bool per row)
-    ("type id not one of 1, 2, 3 (Pedestrian, Car, Cyclist)", [1],
-     lambda v: ~np.isin(v[:, 0], list(DETECTION_TYPES))),
-    ("score outside [0, 1] (a detection score is a probability)", [6],
-     lambda v: (v[:, 0] < 0) | (v[:, 0] > 1)),
     (f"box size h, w, l above {MAX_SIZE:g} m", [7, 8, 9], lambda v: (v > MAX_SIZE).any(axis=1)),
     (f"|x|, |y| or |z| above {MAX_ABS_POSITION:g} m", [10, 11, 12],
      lambda v: (np.abs(v) > MAX_ABS_POSITION).any(axis=1)),
@@ -389,8 +406,10 @@ def _sequence_file(folder, name: str) -> Path:
     return path
 
 
-def load_detection_folders(folders, seqmap: list[SeqMapEntry]) -> dict[str, list[DetectionTable]]:
-    """Detections of every sequence of ``seqmap`` for each CAV folder, in the given order.
+def load_detection_folders(folders, seqmap: list[SeqMapEntry], types=DETECTION_TYPES
+                           ) -> dict[str, list[DetectionTable]]:
+    """Detections of every sequence of ``seqmap`` for each CAV folder, in the given order
+    (``types``: the class table, :func:`read_detections`).
 
     Returns ``{seq_name: [table_cav0, table_cav1, ...]}``. A missing sequence file is an error.
     """
@@ -399,7 +418,7 @@ def load_detection_folders(folders, seqmap: list[SeqMapEntry]) -> dict[str, list
         tables = []
         for folder in folders:
             path = _sequence_file(folder, entry.name)
-            table = read_detections(path)
+            table = read_detections(path, types)
             check_frames_in_range(path, table.frame, entry)
             tables.append(table)
         out[entry.name] = tables

@@ -12,6 +12,7 @@ import torch
 
 from trackenv import tracker
 from trackenv.data.v2v_link import LinkConfig
+from trackenv.tracker.score_transform import ScoreTransform
 
 ACTION_DIM = 10
 DETECTION_REWARDS = (None, *tracker.TRACK_TERMS)
@@ -78,6 +79,15 @@ class EnvConfig:
     (score residual, terminate, confirm) and the observation the per-track keys and rewards
     (:mod:`trackenv.envs.functional`, :mod:`trackenv.envs.track_actions`). ``track_score_scale``:
     the score residual is ``track_score_scale * clamp(a0, -1, 1)``.
+    ``score_transform`` (``identity``, ``affine``, ``sigmoid``) with ``score_scale``,
+    ``score_shift``: the map of the data's detection scores onto the env's scores
+    (:mod:`trackenv.tracker.score_transform`; :func:`trackenv.envs.functional.env_data`). The
+    env reads a score as a probability (the ``score`` observation is bounded to ``[0, 1]``, the
+    life-cycle reward weighs a track by its score, the existence features and the policies take
+    it as one): its tracker, observations and rewards all see the mapped score, and data whose
+    mapped scores leave ``[0, 1]`` is refused (naming the range). The identity keeps
+    probabilities (V2V4Real, synthetic) as they are; logits (e.g. KITTI PointRCNN) need
+    ``sigmoid``, or ``affine`` onto ``[0, 1]``, which keeps every evaluation number.
     """
 
     preset: str = "dmstrack"
@@ -99,6 +109,9 @@ class EnvConfig:
     ego_motion: bool = False
     track_actions: bool = False
     track_score_scale: float = 4.0
+    score_transform: str = "identity"
+    score_scale: float = 1.0
+    score_shift: float = 0.0
 
     def __post_init__(self):
         tracker.TrackerConfig.preset(self.preset)
@@ -129,12 +142,17 @@ class EnvConfig:
             raise ValueError(f"track_score_scale must be finite and > 0, got "
                              f"{self.track_score_scale!r}")
         self.link()  # validated as a LinkConfig
+        self.score_map()  # validated as a ScoreTransform
 
     def link(self) -> LinkConfig:
         """The link of every CAV after the receiver."""
         return LinkConfig(latency_ms=self.latency_ms, jitter_ms=self.jitter_ms,
                           packet_loss=self.packet_loss, loss_model=self.loss_model,
                           burst_length=self.burst_length)
+
+    def score_map(self) -> ScoreTransform:
+        """The map of the data's detection scores onto the env's (``score_transform``)."""
+        return ScoreTransform(self.score_transform, self.score_scale, self.score_shift)
 
     def tracker_config(self) -> tracker.TrackerConfig:
         """The tracker's configuration (``tracker`` or the preset, with ``dtype`` when given)."""

@@ -16,7 +16,7 @@ Observation of a frame (batch ``[B]``; ``C`` CAVs, ``D`` padded detections per C
 | key | shape | meaning |
 |---|---|---|
 | ``boxes`` | ``(B, C, D, 7)`` | detections in the receiver's frame, ``(x, y, z, ry, l, w, h)`` |
-| ``score`` | ``(B, C, D)`` | detection scores |
+| ``score`` | ``(B, C, D)`` | detection scores in ``[0, 1]`` (``EnvConfig.score_transform``) |
 | ``det_mask`` | ``(B, C, D)`` bool | real detections (the rest is padding) |
 | ``cav`` | ``(B, C, D)`` int64 | sending CAV of each entry (0 = receiver) |
 | ``pos`` | ``(B, C, D, 18)`` | positional feature, normalised (:mod:`trackenv.envs.features`) |
@@ -122,7 +122,7 @@ from trackenv.envs.env_config import (
 from trackenv.envs.episodes import sample_episodes, whole_sequences
 from trackenv.envs.features import positional_feature
 from trackenv.envs.rollout import run_batch
-from trackenv.envs.track_data import TrackData, with_link
+from trackenv.envs.track_data import TrackData, with_link, with_scores
 from trackenv.tracker.bank import NUMPY, TORCH, to_state
 
 __all__ = [
@@ -154,13 +154,13 @@ __all__ = [
 ]
 
 def env_data(data: TrackData, config: EnvConfig) -> TrackData:
-    """The data as the envs use it: delivered over the config's V2V link
-    (:func:`trackenv.envs.track_data.with_link`), floats in the config's dtype, padded to
-    ``config.max_detections`` (ValueError naming a frame with more), positional features
-    precomputed (:meth:`TrackData.with_features`)."""
+    """The data as loaded, as the envs use it: delivered over the config's V2V link
+    (:func:`trackenv.envs.track_data.with_link`), scores mapped into ``[0, 1]`` (``with_scores``,
+    ``score_transform``), floats in the config's dtype, padded to ``config.max_detections``
+    (ValueError naming a frame with more), positional features precomputed."""
     if not config.link().perfect:
         data = with_link(data, (config.link(),) * (data.num_cavs - 1), config.link_seed)
-    data = data.to(config.torch_dtype)
+    data = with_scores(data, config.score_map()).to(config.torch_dtype)
     if config.max_detections is not None:
         data = data.padded(config.max_detections)
     return data.with_features()

@@ -86,7 +86,7 @@ def observation_space(data: core.TrackData, config: core.EnvConfig) -> spaces.Di
     c, d = data.num_cavs, data.max_detections
     obs = {
         "boxes": spaces.Box(-np.inf, np.inf, (c, d, 7), _FLOAT),
-        "score": spaces.Box(0.0, 1.0, (c, d), _FLOAT),
+        "score": spaces.Box(0.0, 1.0, (c, d), _FLOAT),  # score_transform maps into [0, 1]
         "det_mask": spaces.Box(0, 1, (c, d), np.bool_),
         "cav": spaces.Box(0, c - 1, (c, d), np.int64),
         "pos": spaces.Box(-np.pi, np.pi, (c, d, POS_DIM), _FLOAT),

@@ -26,6 +26,7 @@ import torch
 
 from trackenv import geometry, tracker
 from trackenv.data.v2v4real import (
+    DETECTION_TYPES,
     DetectionTable,
     SeqMapEntry,
     TrackTable,
@@ -49,7 +50,7 @@ __all__ = [
     "COVARIANCE_FLOATS",
 ]
 
-TYPE_NAMES = {1: "Pedestrian", 2: "Car", 3: "Cyclist"}
+TYPE_NAMES = DETECTION_TYPES  # the default class table (KITTI's; data.v2v4real.TYPE_NAMES)
 BYTES_PER_FLOAT = 4  # float32 on the wire
 BOX_FLOATS = 7  # a detection box (late fusion)
 COVARIANCE_FLOATS = 10  # DMSTrack also sends the 10 covariance values
@@ -101,7 +102,8 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
               residual_fn: ResidualFn | None = None, id_offset: int = 0,
               progress: Callable[[int], None] | None = None,
               collect: Callable[[dict, dict], np.ndarray] | None = None,
-              ego: np.ndarray | None = None, action_fn: ActionFn | None = None):
+              ego: np.ndarray | None = None, action_fn: ActionFn | None = None,
+              type_names=TYPE_NAMES):
     """Track ``sequences`` of ``data`` (indices, default all) as one batch of environments
     (inference, no gradients); returns ``(tables, ids_used)`` (one :class:`TrackTable` per
     sequence, in the given order), and with ``collect`` also one array ``(N, ...)`` per table:
@@ -120,7 +122,8 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
     after each frame with the number of sequence frames it processed. ``ego (N, T, 5)``
     (optional, aligned with ``data``): the receiver's motion per frame
     (:mod:`trackenv.geometry.ego_motion`). The step runs on numpy arrays
-    (:func:`trackenv.tracker.step_bank`).
+    (:func:`trackenv.tracker.step_bank`). ``type_names``: the class table the tables' ``type``
+    is written with (``{id: name}``; an id outside it is written as its number).
     """
     seqs = np.arange(data.num_sequences) if sequences is None else np.asarray(sequences)
     fdt = np.float32 if config.dtype == "float32" else np.float64
@@ -156,7 +159,7 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
     offsets = id_offset + np.concatenate([[0], np.cumsum(created)[:-1]])
     if config.sequence_ids:
         offsets = np.zeros_like(offsets)
-    tables, phis = _tables(data, seqs, chunks, offsets)
+    tables, phis = _tables(data, seqs, chunks, offsets, type_names)
     if collect is not None:
         return tables, int(created.sum()), phis
     return tables, int(created.sum())
@@ -181,10 +184,14 @@ def _frame_actions(data: TrackData, seqs, t: int, bank: dict, act: ActionFn | No
     return residuals, track_action
 
 
-def existence_rows(bank: dict, out: dict) -> np.ndarray:
+def existence_rows(bank: dict, out: dict, config: tracker.TrackerConfig | None = None
+                   ) -> np.ndarray:
     """``collect`` of :func:`run_batch`: :func:`trackenv.tracker.existence_features` ``(B, K,
-    F)`` of the tracks alive in the frame."""
-    return tracker.existence_features(bank, out["alive"])
+    F)`` of the tracks alive in the frame (the confidence through ``config``'s
+    ``existence_score_map``, e.g. ``functools.partial(existence_rows, config=cfg)``; None: as
+    it is)."""
+    score_map = None if config is None else config.existence_score_map()
+    return tracker.existence_features(bank, out["alive"], score_map)
 
 
 def covariance_rows(bank: dict, out: dict) -> np.ndarray:
@@ -194,7 +201,7 @@ def covariance_rows(bank: dict, out: dict) -> np.ndarray:
     return tracker.covariance(bank)[:, :, xz][:, :, :, xz]
 
 
-def _tables(data: TrackData, seqs, chunks, offsets):
+def _tables(data: TrackData, seqs, chunks, offsets, type_names):
     """One :class:`TrackTable` (and feature array) per environment from the emitted rows:
     frame by frame, reverse creation order within a frame, as AB3DMOT writes them."""
     if chunks:
@@ -208,15 +215,16 @@ def _tables(data: TrackData, seqs, chunks, offsets):
         sel = np.flatnonzero(env == b)
         sel = sel[np.lexsort((-order[sel], t[sel]))]
         tables.append(track_table(data, int(seq), t[sel], box[sel], tid[sel] + offsets[b],
-                                  score[sel], row[sel]))
+                                  score[sel], row[sel], type_names))
         phis.append(phi[sel])
     return tables, phis
 
 
-def track_table(data: TrackData, seq: int, t, box, track_id, score, row) -> TrackTable:
+def track_table(data: TrackData, seq: int, t, box, track_id, score, row,
+                type_names=TYPE_NAMES) -> TrackTable:
     """The result table of sequence ``seq``: rows at frame indices ``t (N,)`` with boxes ``box
     (N, 7)`` (internal order), ids, scores and the data row of each track's last matched
-    detection (its type, alpha and 2D box are written)."""
+    detection (its type, named by ``type_names``, alpha and 2D box are written)."""
     cat = data.tables[seq]
     types = np.concatenate([tab.type for tab in cat])
     alpha = np.concatenate([tab.alpha for tab in cat])
@@ -225,7 +233,7 @@ def track_table(data: TrackData, seq: int, t, box, track_id, score, row) -> Trac
     return TrackTable(
         frame=(data.entries[seq].first + t).astype(np.int64),
         track_id=np.asarray(track_id, dtype=np.int64),
-        type=np.array([TYPE_NAMES.get(int(v), str(int(v))) for v in types[row]], dtype=object),
+        type=np.array([type_names.get(int(v), str(int(v))) for v in types[row]], dtype=object),
         truncation=np.zeros(n),
         occlusion=np.zeros(n),
         alpha=alpha[row].astype(np.float64),
@@ -270,7 +278,8 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
                     types: Sequence[int] | None = None,
                     ego: dict[str, np.ndarray] | None = None, links=None,
                     link_seed: int = 0, make_residual_fn: Callable | None = None,
-                    make_action_fn: Callable | None = None) -> TrackingRun:
+                    make_action_fn: Callable | None = None,
+                    type_names=TYPE_NAMES) -> TrackingRun:
     """Track every sequence of ``seqmap`` from the detection ``folders`` (one per CAV, the
     receiver first): all sequences as one batch (``batch=True``), one at a time, or (``num_envs``
     given, overriding ``batch``) ``num_envs`` sequences at a time, each batch one call of
@@ -281,12 +290,14 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
     drawn with ``link_seed``; the communication cost counts what was delivered. ``make_residual_fn``
     / ``make_action_fn(data)``: :func:`run_batch`'s ``residual_fn`` / ``action_fn`` made from
     the padded (and delivered) data (:func:`trackenv.policy.actors.residual_factory`; a life-cycle
-    policy: ``lambda data: core.policy_action_fn(core.env_data(data, cfg), policy, cfg)``)."""
+    policy: ``lambda data: core.policy_action_fn(core.env_data(data, cfg), policy, cfg)``).
+    ``type_names``: the class table (``{id: name}``, :data:`trackenv.data.v2v4real.TYPE_NAMES`):
+    the type ids accepted and the names written."""
     if num_envs is not None and (isinstance(num_envs, bool) or not isinstance(num_envs, int)
                                  or num_envs < 1):
         raise ValueError(f"num_envs must be an integer >= 1 ({num_envs!r})")
     start = time.perf_counter()
-    loaded = load_detection_folders(list(folders), list(seqmap))
+    loaded = load_detection_folders(list(folders), list(seqmap), type_names)
     if types is not None:
         loaded = {k: [t.select(np.isin(t.type, types)) for t in v] for k, v in loaded.items()}
     sequences = [(entry, loaded[entry.name]) for entry in seqmap]
@@ -313,7 +324,7 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
         group = np.arange(lo, min(lo + size, len(sequences)))
         results, used = run_batch(data, config, sequences=group, residual_fn=residual_fn,
                                   id_offset=ids_used, progress=progress, ego=motion,
-                                  action_fn=action_fn)
+                                  action_fn=action_fn, type_names=type_names)
         ids_used += used
         tables.update({data.entries[i].name: tab for i, tab in zip(group, results,
                                                                      strict=True)})

@@ -115,6 +115,7 @@ class TrackEnv(EnvBase):
         longest = int(data.length.max())
         obs = {
             "boxes": Unbounded(shape=det + (7,), dtype=dtype),
+            # env_data maps the scores into [0, 1] (EnvConfig.score_transform) or refuses
             "score": Bounded(low=0.0, high=1.0, shape=det, dtype=dtype),
             "det_mask": Binary(shape=det, dtype=torch.bool),
             "cav": Bounded(low=0, high=c - 1, shape=det, dtype=torch.int64),

@@ -87,7 +87,7 @@ def observe_tracks(tracker_state, config: EnvConfig, slots: int) -> dict:
     bank = _bank(tracker_state)
     sub = _observed_bank(bank, observed_slots(bank["alive"], bank["order"], slots))
     valid = sub["alive"]
-    phi = existence.existence_features(sub, valid)
+    phi = existence.existence_features(sub, valid, config.tracker_config().existence_score_map())
     score = np.where(valid, output_score(sub, config.tracker_config(), NUMPY, phi=phi), 0.0)
     phi = np.where(valid[..., None], phi, 0.0)
     pad = slots - valid.shape[1]
@@ -146,7 +146,9 @@ def track_action(tracker_state, track, config: EnvConfig, slots: int, active=Non
 def _frame_credit(out, gt_boxes: np.ndarray, gt_mask: np.ndarray
                   ) -> tuple[np.ndarray, np.ndarray]:
     """``(credit, true)`` ``(B, K)`` of each emitted slot: ``+p`` if a true positive, ``-p`` if
-    not (``p`` its output score clamped to ``[0, 1]``), 0 where not emitted; whether it is a
+    not (``p`` its output score clamped to ``[0, 1]``: a probability, the env's scores being
+    mapped into ``[0, 1]`` by ``EnvConfig.score_transform``; the clamp acts only where a score
+    residual or ``single_cav_factor`` moved it out), 0 where not emitted; whether it is a
     true positive."""
     emit, order = as_numpy(out["emit"]), as_numpy(out["order"])
     box = geometry.internal_to_file(as_numpy(out["box"]).astype(np.float64))

@@ -18,7 +18,7 @@ from trackenv.data.v2v4real import DetectionTable, SeqMapEntry, TrackTable
 from trackenv.data.v2v_link import deliver_sequences
 from trackenv.envs.features import positional_feature
 
-__all__ = ["TrackData", "pad_detections", "with_link"]
+__all__ = ["TrackData", "pad_detections", "with_link", "with_scores"]
 
 _POSE_DIM = 4
 _DONTCARE = "dontcare"
@@ -254,3 +254,22 @@ def _bev_by_row(old: TrackData, new: TrackData, origin: list[np.ndarray]) -> tor
         keep = new.row[i] >= 0
         out[i][keep] = by_row[torch.from_numpy(orig)[new.row[i][keep]]]
     return out
+
+
+def with_scores(data: TrackData, transform) -> TrackData:
+    """``data`` with its detection scores mapped by ``transform`` (a
+    :class:`trackenv.tracker.score_transform.ScoreTransform`; the identity: ``data`` itself),
+    float64 before any dtype change. Raises ValueError when a real detection's mapped score lies
+    outside ``[0, 1]`` (the bounds of the envs' ``score`` observation), naming the range."""
+    score = data.score if transform.is_identity else torch.from_numpy(
+        transform(data.score.numpy()))
+    real = score[data.det_mask]
+    if real.numel() and not (0.0 <= float(real.min()) and float(real.max()) <= 1.0):
+        raw = data.score[data.det_mask]
+        raise ValueError(
+            f"the envs read a detection score as a probability in [0, 1], but the data's scores"
+            f" range {float(raw.min()):g}..{float(raw.max()):g}, mapped by score_transform"
+            f" {transform.describe()} to {float(real.min()):g}..{float(real.max()):g}: set"
+            f" EnvConfig.score_transform to sigmoid, or affine (score_scale, score_shift) onto"
+            f" [0, 1]")
+    return data if transform.is_identity else dataclasses.replace(data, score=score)

@@ -123,7 +123,8 @@ class LifecycleNet(nn.Module):
         self.feature_std.copy_(torch.where(std > 0, std, 1.0))
 
     def inputs(self, track_features: torch.Tensor, track_score: torch.Tensor) -> torch.Tensor:
-        """``(..., M, F + 1)``: ``(phi - mu) / sd`` and ``logit(clamp(score, eps, 1 - eps))``."""
+        """``(..., M, F + 1)``: ``(phi - mu) / sd`` and ``logit(clamp(score, eps, 1 - eps))``
+        (the score a probability: the env's, ``EnvConfig.score_transform``)."""
         phi = track_features.to(self.feature_mean.dtype)
         u = (phi - self.feature_mean) / self.feature_std
         s = track_score.to(u.dtype).clamp(_SCORE_EPS, 1.0 - _SCORE_EPS)

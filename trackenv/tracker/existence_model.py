@@ -38,11 +38,14 @@ def seen_by_two_cavs(cavs):
     return (cavs & (cavs - 1)) != 0
 
 
-def existence_features(bank: Mapping, alive: np.ndarray) -> np.ndarray:
+def existence_features(bank: Mapping, alive: np.ndarray, score_map=None) -> np.ndarray:
     """Per-slot features ``(B, K, F)`` of :data:`EXISTENCE_FEATURES` (numpy, no gradients) from
     a track bank's named arrays (``x (B, K, 10)``, ``score``, ``hits``, ``age``,
     ``since_update``, ``cavs``, ``order`` ``(B, K)``; :mod:`trackenv.tracker.bank`) and the
-    live slots ``alive (B, K)``: confidence, ``log(1 + hits)``, ``log(1 + age)``,
+    live slots ``alive (B, K)``: confidence (a probability for a model fitted on probabilities:
+    ``score_map(score)``, the config's
+    :meth:`~trackenv.tracker.TrackerConfig.existence_score_map`; None: the score as it is),
+    ``log(1 + hits)``, ``log(1 + age)``,
     ``hits / (age + 1)``, coasting (not updated this frame), matched by two CAVs, matched by the
     receiver, range / 100 m, closeness to an older live track ``max exp(-d^2 / 2)`` (``d`` the
     ground-plane centre distance in m: duplicates), the box's bottom ``y``, ``l``, ``w``, ``h``
@@ -56,7 +59,8 @@ def existence_features(bank: Mapping, alive: np.ndarray) -> np.ndarray:
     near[older] = np.exp(-d2[older] / (2.0 * _NEAR_SCALE ** 2))  # only pairs with a live track
     near = near.max(-1)
     phi = [
-        bank["score"], np.log1p(hits), np.log1p(age), hits / (age + 1.0),
+        bank["score"] if score_map is None else score_map(bank["score"]),
+        np.log1p(hits), np.log1p(age), hits / (age + 1.0),
         bank["since_update"] > 0, seen_by_two_cavs(cavs), (cavs & 1) != 0,
         np.hypot(xz[..., 0], xz[..., 1]) / _RANGE_SCALE, near,
         x[..., 1], x[..., 4], x[..., 5], x[..., 6], np.hypot(x[..., 7], x[..., 9]),

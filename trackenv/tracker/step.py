@@ -149,11 +149,12 @@ def _rank_within(counts: np.ndarray) -> np.ndarray:
 
 def _birth_candidates(bank, c, matching, boxes, score, config, xp):
     """``(env, det)`` of CAV ``c``'s unmatched detections that may create a track, in birth
-    order: score at least ``birth_score``, ``birth_gap`` away from every live track."""
+    order: score at least ``birth_score`` (0: no threshold; a negative one applies to signed
+    scores), ``birth_gap`` away from every live track."""
     n_new = matching.num_births
     env = np.repeat(np.arange(len(n_new)), n_new)
     det = matching.births[env, _rank_within(n_new)]
-    if config.birth_score > 0 or config.birth_gap > 0:
+    if config.birth_score != 0 or config.birth_gap > 0:
         keep = xp.numpy(score)[env, c, det] >= config.birth_score
         if config.birth_gap > 0:
             det_xz = xp.numpy(boxes)[env, c, det][:, [0, 2]]

@@ -101,7 +101,7 @@ def existence_score(bank: dict, config: TrackerConfig, xp, residual=None, phi=No
     alive = xp.numpy(bank["alive"])
     if phi is None:
         phi = existence.existence_features({k: xp.numpy(v) for k, v in bank.items()
-                                            if k != "extra"}, alive)
+                                            if k != "extra"}, alive, config.existence_score_map())
     logit = np.zeros(alive.shape)
     logit[alive] = existence.existence_logit(phi[alive], config.existence,
                                              config.existence_hidden)

@@ -10,6 +10,7 @@ import torch
 
 from trackenv import association, kalman
 from trackenv.tracker.existence_model import existence_param_count
+from trackenv.tracker.score_transform import ScoreTransform
 
 __all__ = ["TrackerConfig", "SCORE_MODES"]
 
@@ -56,6 +57,17 @@ class TrackerConfig:
     ``learners/existence.py``) with hidden layer widths ``existence_hidden`` (none: logistic
     regression): the output score becomes the probability that the track's box is a true
     positive given its :func:`existence_features`, before ``single_cav_factor``.
+    ``existence_score_transform`` (``identity``, ``affine``, ``sigmoid``) with
+    ``existence_score_scale``, ``existence_score_shift``: the map of the track's confidence
+    onto the existence model's ``confidence`` feature (:mod:`trackenv.tracker.score_transform`;
+    a model fitted on probabilities needs logit scores mapped; the output without an existence
+    model keeps the confidence as it is).
+
+    Scores: any finite detector score (probabilities, logits); the confidence, the written score
+    and ``birth_score`` are in the detector's units. ``birth_score`` 0 (the default) is no
+    threshold (every unmatched detection gives birth, as AB3DMOT); any other value, a negative
+    one too, is applied. ``single_cav_factor`` scales the score towards 0: it lowers a
+    non-negative score (a probability) only, so leave it at 1 for signed scores.
     """
 
     q_diag: tuple[float, ...] = (1.0,) * 7 + (0.01,) * 3
@@ -81,6 +93,9 @@ class TrackerConfig:
     birth_gap: float = 0.0
     existence: tuple[float, ...] = ()
     existence_hidden: tuple[int, ...] = ()
+    existence_score_transform: str = "identity"
+    existence_score_scale: float = 1.0
+    existence_score_shift: float = 0.0
 
     def __post_init__(self):
         object.__setattr__(self, "q_diag", _positive_tuple("q_diag", self.q_diag, kalman.DIM_X))
@@ -169,6 +184,7 @@ class TrackerConfig:
             raise ValueError(
                 f"TrackerConfig.emit_coasting must be a bool ({self.emit_coasting!r})"
             )
+        self.existence_score_map()  # validated
 
     @classmethod
     def preset(cls, name: str, **overrides) -> TrackerConfig:
@@ -193,6 +209,11 @@ class TrackerConfig:
         if unknown:
             raise ValueError(f"unknown TrackerConfig fields {unknown}")
         return cls(**values)
+
+    def existence_score_map(self) -> ScoreTransform:
+        """The map of the confidence onto the existence model's ``confidence`` feature."""
+        return ScoreTransform(self.existence_score_transform, self.existence_score_scale,
+                              self.existence_score_shift, field="TrackerConfig.existence_score")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
