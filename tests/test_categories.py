@@ -7,7 +7,12 @@ import numpy as np
 import pytest
 
 from trackenv import association, cli, geometry
-from trackenv.data.categories import CATEGORIES, DETECTION_TYPE, category_config, check_categories
+from trackenv.data.class_presets import (
+    CATEGORIES,
+    DETECTION_TYPE,
+    category_config,
+    check_categories,
+)
 from trackenv.data.v2v4real import (
     DetectionTable,
     SeqMapEntry,

@@ -17,12 +17,13 @@ and ``P0`` (:func:`trackenv.data.synthetic.oracle_residuals`) instead of the pre
 
 The sequence map's last column is a last frame (V2V4Real) or a frame count (KITTI):
 ``--seqmap-last`` (default ``auto``, :mod:`trackenv.data.seqmap`); only the frames a sequence
-has are tracked and written. ``--category car pedestrian cyclist`` tracks each class with
-AB3DMOT's KITTI settings (:mod:`trackenv.data.categories`), one after the other with ids continuing,
-into ``OUT/<category>/`` when there are several (``{category}`` in a ``--detections`` path
-becomes ``Car``, ``Pedestrian``, ``Cyclist``: AB3DMOT's per-class folders). ``--poses DIR``
-(one plain or oxts file per sequence, :mod:`trackenv.data.poses`) with ``--axes`` compensates
-the receiver's motion (:mod:`trackenv.geometry.ego_motion`).
+has are tracked and written. ``--dataset kitti|nuscenes`` (the class table), ``--category``
+(each class with AB3DMOT's settings for ``--detector``, ids continuing, into ``OUT/<category>/``
+when there are several) and the rule between ``--config`` and ``--category``:
+:mod:`trackenv.commands.track_classes`. Each run prints the folder it wrote and the ids it
+created. ``--poses DIR`` (one plain, oxts or 4x4 pose-matrix file per sequence,
+:mod:`trackenv.data.poses`) with ``--axes`` compensates the receiver's motion
+(:mod:`trackenv.geometry.ego_motion`).
 
 ``--ray-workers W`` spreads the sequences (in groups of ``--num-envs``, else one at a time)
 over ``W`` Ray tasks (:func:`trackenv.commands.ray_runs.track_on_ray`; a local Ray instance, or
@@ -44,11 +45,17 @@ from typing import Any
 from tqdm import tqdm
 
 from trackenv.commands.output_folders import atomic_folder, check_out, is_track_file
+from trackenv.commands.track_classes import (
+    add_class_arguments,
+    category_folders,
+    class_configs,
+    is_class_folder,
+)
 from trackenv.config_io import load_config
-from trackenv.data.categories import DETECTION_TYPE, KITTI_NAME, category_config, check_categories
+from trackenv.data.class_presets import class_type, describe_settings
 from trackenv.data.poses import AXES, load_pose_folder
 from trackenv.data.seqmap import SEQMAP_LAST, resolve_seqmap
-from trackenv.data.v2v4real import read_seqmap, write_tracking
+from trackenv.data.v2v4real import TYPE_NAMES, read_seqmap, write_tracking
 from trackenv.data.v2v_link import LOSS_MODELS, LinkConfig
 from trackenv.envs.rollout import TrackingRun, find_seqmap, track_sequences
 from trackenv.geometry.ego_motion import relative_motion
@@ -140,13 +147,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seqmap-last", choices=SEQMAP_LAST, default="auto",
                         help="the map's last column: inclusive (the last frame, V2V4Real),"
                              " count (the number of frames, KITTI), auto (from the files)")
-    parser.add_argument("--category", nargs="+", metavar="CLASS", default=None,
-                        help="car, pedestrian and/or cyclist: AB3DMOT's KITTI settings for each"
-                             " class, detections of that type only, ids continuing across"
-                             " classes; several go to OUT/<class>/")
+    add_class_arguments(parser)
     parser.add_argument("--poses", metavar="DIR", default=None,
-                        help="receiver poses, DIR/NNNN.txt per sequence (frame x y z yaw, or"
-                             " KITTI oxts): ego-motion compensation")
+                        help="receiver poses, DIR/NNNN.txt per sequence (frame x y z yaw, KITTI"
+                             " oxts, or a 4x4 pose matrix per line, 16 or 12 numbers;"
+                             " DIR/NNNN.json: AB3DMOT's nuScenes list of 4x4 matrices):"
+                             " ego-motion compensation")
     parser.add_argument("--axes", choices=AXES, default=None,
                         help="axes of the box files for --poses: kitti (camera) or v2v4real"
                              " (LiDAR with y, z swapped; trackenv synth, the default for --data)")
@@ -192,13 +198,6 @@ def tracker_config(preset: str | None, num_folders: int) -> TrackerConfig:
     return TrackerConfig.preset(preset or default_preset(num_folders))
 
 
-def category_folders(folders, category: str | None) -> list[str]:
-    """``folders`` with ``{category}`` replaced by AB3DMOT's class name (``Car``, ...)."""
-    if category is None:
-        return list(folders)
-    return [str(f).replace("{category}", KITTI_NAME[category]) for f in folders]
-
-
 def load_seqmap(seqmap, folders, last: str = "auto"):
     """``(entries, convention, path)`` of ``--seqmap`` (default: :func:`find_seqmap` of the
     first folder) in convention ``last`` (``auto``: from the files of ``folders``)."""
@@ -222,7 +221,7 @@ def ego_motions(poses, seqmap, axes: str | None):
 def owns_entry(entry: Path) -> bool:
     """Whether ``entry`` of an existing ``--out`` is something ``trackenv track`` writes: result
     and covariance files, or a ``--category`` run's class folders."""
-    return is_track_file(entry) or (entry.is_dir() and entry.name in DETECTION_TYPE)
+    return is_track_file(entry) or is_class_folder(entry)
 
 
 def load_policy_actor(args: argparse.Namespace, policy: str | None):
@@ -388,18 +387,18 @@ def cli_links(args: argparse.Namespace, num_cavs: int, links):
 def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     if args.out is None:
         raise ValueError("--out DIR is required")
-    preset, policy, links = args.preset, args.policy, None
+    preset, policy, links, overrides = args.preset, args.policy, None, None
     if args.config is not None:
         if preset is not None:
             raise ValueError("--config and --preset are exclusive (the config names its preset)")
         run_config = load_run_config(args.config)
         config, preset = run_config.tracker_config(), run_config.preset
         policy = policy if policy is not None else run_config.policy
-        links = run_config.links(len(args.detections))
+        links, overrides = run_config.links(len(args.detections)), run_config.overrides
     else:
         config = tracker_config(preset, len(args.detections))
-    categories = (None,) if args.category is None else check_categories(args.category)
-    every_folder = [f for c in categories for f in category_folders(args.detections, c)]
+    runs = class_configs(args, config, overrides)
+    every_folder = [f for c, _ in runs for f in category_folders(args.detections, c, args.dataset)]
     seqmap_path = args.seqmap if args.seqmap is not None else find_seqmap(every_folder[0])
     check_out(args.out, [*every_folder, args.data, args.poses], files=[seqmap_path],
               owns=owns_entry)
@@ -422,9 +421,10 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
         raise ValueError("--num-envs excludes --batch and --covariance oracle (one batch)")
     if args.ray_workers is not None:
         if (args.batch or oracle is not None or links is not None or ego is not None
-                or args.category is not None or args.save_covariance):
+                or args.category is not None or args.save_covariance
+                or args.dataset != "kitti"):
             raise ValueError("--ray-workers excludes --batch, --covariance oracle, the link,"
-                             " --poses, --category and --save-covariance")
+                             " --poses, --category, --save-covariance and --dataset nuscenes")
         if getattr(args, "policy_module", None) is not None:
             raise ValueError("--ray-workers takes a --policy file, not --policy-module (the"
                              " module would have to import on every worker)")
@@ -434,31 +434,44 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
                                  or ego is not None or args.category is not None):
         raise ValueError("--save-covariance needs the constant covariance and a plain run (no"
                          " --policy, --covariance oracle, link, --poses or --category)")
-    next_id = config.first_id
+    track_classes(args, runs, seqmap, oracle=oracle, ego=ego, links=links, runner=runner)
+    print(f"sequence map: {seqmap_path}, last column read as {convention}"
+          + (" (detected)" if args.seqmap_last == "auto" else ""))
+    return 0
+
+
+def track_classes(args: argparse.Namespace, runs, seqmap, *, oracle, ego, links, runner) -> None:
+    """Track each run of :func:`class_configs` in turn (ids continuing: AB3DMOT's one counter),
+    all into one fresh ``--out`` swapped in at the end; print where each wrote and the ids it
+    created."""
+    first_id = next_id = runs[0][1].first_id
+    several = len(runs) > 1
     with atomic_folder(args.out) as tmp:  # the whole run, every class, or nothing
-        for category in categories:
-            cfg = config if category is None else category_config(category, config)
-            out = tmp / category if len(categories) > 1 else tmp
+        for category, cfg in runs:
+            out, written = (tmp / category, Path(args.out) / category) if several else (
+                tmp, Path(args.out))
             # the oracle indexes the sequences of one batch
-            result = run_tracking(category_folders(args.detections, category),
+            result = run_tracking(category_folders(args.detections, category, args.dataset),
                                   cfg.replace(first_id=next_id), seqmap,
                                   batch=args.batch or oracle is not None,
                                   num_envs=args.num_envs, residual_fn=oracle, ego=ego,
                                   links=links, link_seed=args.seed, **runner,
-                                  types=None if category is None else [DETECTION_TYPE[category]])
+                                  types=None if category is None else [
+                                      class_type(category, args.dataset)],
+                                  type_names=TYPE_NAMES[args.dataset])
             write_results(out, seqmap, result)
             if args.save_covariance:
                 from trackenv.commands.covariance import write_covariances
 
-                write_covariances(out, args.detections, seqmap, config, result.tables)
-            if category is not None:
-                print(f"category {category}: {Path(args.out) / category}, ids from {next_id}"
-                      f" ({result.ids_used} created)")
+                write_covariances(out, args.detections, seqmap, cfg, result.tables)
+            where = f"{written}, ids from {next_id} ({result.ids_used} created)"
+            print(f"results: {where}" if category is None else
+                  f"category {category}: {where}; {describe_settings(cfg)}")
             next_id += result.ids_used
             print(summary(result))
-    print(f"sequence map: {seqmap_path}, last column read as {convention}"
-          + (" (detected)" if args.seqmap_last == "auto" else ""))
-    return 0
+    if several:
+        print(f"ids: {next_id - first_id} created over {len(runs)} classes, from {first_id}"
+              f" (one counter, in the order {' '.join(c for c, _ in runs)})")
 
 
 def track_to_folder_ray(args: argparse.Namespace, config: TrackerConfig, seqmap, policy):
