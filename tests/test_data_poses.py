@@ -1,7 +1,9 @@
-"""Receiver pose files: plain and KITTI oxts readers, their errors, the writers' round trip, and
-the poses ``trackenv synth`` writes."""
+"""Receiver pose files: plain, KITTI oxts and 4x4 pose-matrix readers (text, AB3DMOT's nuScenes
+JSON), their errors, the writers' round trip, and the poses ``trackenv synth`` writes."""
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 import pytest
@@ -10,8 +12,10 @@ from trackenv.data.poses import (
     load_pose_folder,
     read_oxts,
     read_pose_file,
+    read_pose_matrices,
     write_oxts,
     write_pose_file,
+    write_pose_matrices,
 )
 from trackenv.data.synthetic import SynthConfig, generate, write_scenario
 from trackenv.data.v2v4real import DataFormatError, SeqMapEntry
@@ -94,3 +98,79 @@ def test_synth_writes_the_receiver_pose_in_both_formats(tmp_path):
     assert np.all(moved < 4.0)  # under 40 m/s: a plausible world trajectory
     write_pose_file(tmp_path / "p.txt", [0], plain[:1])
     np.testing.assert_allclose(read_pose_file(tmp_path / "p.txt")[1], plain[:1], atol=1e-9)
+
+
+def _rz(yaw, t):
+    """A 4x4 pose: rotation about z by ``yaw``, translation ``t`` (east, north, up)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0, t[0]], [s, c, 0, t[1]], [0, 0, 1, t[2]], [0, 0, 0, 1.0]])
+
+
+@pytest.mark.parametrize("axes", ["kitti", "v2v4real"])
+@pytest.mark.parametrize("name, fields", [("0000.txt", 16), ("0000.txt", 12),
+                                          ("0000.json", 16)])
+def test_pose_matrices_round_trip_and_match_the_oxts_axes(tmp_path, axes, name, fields):
+    rng = np.random.default_rng(2)
+    poses = np.cumsum(rng.normal(0, 1, (12, 4)), 0)
+    poses[:, 3] = np.linspace(2.5, 4.5, 12) * (-1 if axes == "kitti" else 1)  # crosses +-pi
+    write_pose_matrices(tmp_path / name, poses, axes, fields=fields)
+    np.testing.assert_allclose(read_pose_matrices(tmp_path / name, axes), poses, atol=1e-9)
+    entry = SeqMapEntry("0000", 2, 9)
+    np.testing.assert_allclose(load_pose_folder(tmp_path, [entry], axes)["0000"], poses[2:10],
+                               atol=1e-9)
+    # the same motion as the oxts file of these poses (the nominal IMU axes of both readers)
+    write_oxts(tmp_path / "oxts.txt", poses, axes)
+    oxts = read_oxts(tmp_path / "oxts.txt", axes)
+    np.testing.assert_allclose(oxts[:, 3], poses[:, 3], atol=1e-9)
+
+
+def test_a_heading_east_then_north_in_camera_axes(tmp_path):
+    # the ego drives east (world x) facing east, then faces north: in KITTI camera axes it
+    # moves along +z first, and its yaw about the camera's y (down) turns by -pi/2
+    lines = [_rz(0.0, (0, 0, 0)), _rz(0.0, (2.0, 0, 0)), _rz(np.pi / 2, (2.0, 1.0, 0))]
+    (tmp_path / "0000.txt").write_text("".join(" ".join(f"{v:.12f}" for v in m.flat) + "\n"
+                                               for m in lines))
+    got = read_pose_matrices(tmp_path / "0000.txt", "kitti")
+    np.testing.assert_allclose(got, [[0, 0, 0, 0], [0, 0, 2, 0], [-1, 0, 2, -np.pi / 2]],
+                               atol=1e-12)
+
+
+def _matrix_lines(*matrices, fields=16):
+    return "".join(" ".join(repr(float(v)) for v in np.asarray(m).flat[:fields]) + "\n"
+                   for m in matrices)
+
+
+@pytest.mark.parametrize("text, where, what", [
+    (_matrix_lines(np.eye(4), np.eye(4) + np.diag([0.01, 0, 0, 0])), ":2:",
+     r"rotation not orthonormal \(max \|R\^T R - I\| = 0\.0201 > 0\.0001\) \(\[\[1\.01"),
+    (_matrix_lines(np.diag([1.0, 1.0, -1.0, 1.0])), ":1:", r"rotation is a reflection \(det -1\)"),
+    (_matrix_lines(_rz(0.3, (1, 2, 3)) + np.outer([0, 0, 0, 1], [0, 0, 1, 0])), ":1:",
+     r"bottom row must be 0 0 0 1 \(\[0\.0, 0\.0, 1\.0, 1\.0\]\)"),
+    (_matrix_lines(np.eye(4)) + _matrix_lines(np.eye(4), fields=12), ":2:",
+     "12 fields, but a pose matrix line has 16 or 12 \\(line 1: 16\\)"),
+    (_matrix_lines(np.eye(4)).replace("0.0", "nan", 1), ":1:", "field 2 is not finite"),
+    (_matrix_lines(np.eye(4)).replace("0.0", "east", 1), ":1:", "field 2 is not a number"),
+])
+def test_pose_matrix_errors_name_the_line_and_the_value(tmp_path, text, where, what):
+    path = tmp_path / "0000.txt"
+    path.write_text(text)
+    with pytest.raises(DataFormatError, match=rf"^{path}{where} {what}"):
+        read_pose_matrices(path, "kitti")
+    with pytest.raises(DataFormatError, match=rf"^{path}{where} {what}"):
+        load_pose_folder(tmp_path, [SeqMapEntry("0000", 0, 0)], "kitti")
+
+
+@pytest.mark.parametrize("payload, what", [
+    ({"poses": []}, "not a non-empty JSON list of 4x4 pose matrices"),
+    ([np.eye(4).tolist(), np.eye(3).tolist()], r"matrix 1 \(frame 1\) is not a finite 4x4"),
+    ([np.eye(4).tolist(), (2 * np.eye(4)).tolist()],
+     r"matrix 1 \(frame 1\): rotation not orthonormal"),
+])
+def test_pose_json_errors_name_the_matrix(tmp_path, payload, what):
+    path = tmp_path / "0000.json"
+    path.write_text(json.dumps(payload))
+    with pytest.raises(DataFormatError, match=rf"^{path}: {what}"):
+        load_pose_folder(tmp_path, [SeqMapEntry("0000", 0, 0)], "kitti")
+    path.write_text("[[[1, 0")
+    with pytest.raises(DataFormatError, match=rf"^{path}: not a JSON list of 4x4 pose matrices"):
+        read_pose_matrices(path, "kitti")
