@@ -1,5 +1,6 @@
 """Ego-motion compensation: relative motion from poses, the move of the track bank, identity
-motions, the numpy and torch steps bitwise equal, and the CLI with identity poses."""
+motions, the numpy and torch steps bitwise equal, the CLI with identity poses, and the ``-0``
+heading of a coasting track written as AB3DMOT writes it."""
 
 from __future__ import annotations
 
@@ -8,8 +9,14 @@ import pytest
 import torch
 
 from trackenv import cli, tracker
-from trackenv.data.poses import write_pose_file
-from trackenv.data.v2v4real import DetectionTable, SeqMapEntry, write_detections, write_seqmap
+from trackenv.data.poses import write_pose_file, write_pose_matrices
+from trackenv.data.v2v4real import (
+    DetectionTable,
+    SeqMapEntry,
+    read_tracking,
+    write_detections,
+    write_seqmap,
+)
 from trackenv.geometry import ego_motion
 from trackenv.tracker import TrackerConfig
 
@@ -157,3 +164,41 @@ def test_the_env_observes_the_receiver_pose_and_compensates_on_request():
     runner = core.rollout_tracks(data, config=core.EnvConfig(ego_motion=True), sequences=[0])
     plain = core.rollout_tracks(data, config=core.EnvConfig(), sequences=[0])
     assert not np.array_equal(runner["0000"].box3d, plain["0000"].box3d)
+
+
+@pytest.mark.parametrize("torch_path", [False, True])
+def test_a_motion_without_turn_keeps_the_sign_of_a_minus_zero_heading(torch_path):
+    x = np.zeros((2, 1, 10))
+    x[:, 0, 3] = -0.0
+    motion = np.array([[1.0, 0.0, 2.0, 0.0, 0.0], [1.0, 0.0, 2.0, 0.1, 0.1]])  # a turn in env 1
+    xs = torch.from_numpy(x) if torch_path else x
+    moved = ego_motion.move_states(xs, np.ones((2, 1), dtype=bool) if not torch_path
+                                   else torch.ones((2, 1), dtype=torch.bool), motion)
+    yaw = np.asarray(moved)[:, 0, 3]
+    assert np.signbit(yaw[0]) and yaw[1] == 0.1  # -0 kept where the yaw does not turn
+
+
+def test_coasting_track_born_with_minus_zero_heading_writes_minus_zero(tmp_path):
+    # AB3DMOT moves positions only and writes '%f' % -0.0 = -0.000000; a receiver driving
+    # straight (4x4 poses, same rotation every frame) must not turn -0 into 0.000000
+    rows = [[0, 1, 0, 0, 0, 0, 0.9, 1.7, 0.7, 0.8, 2.0, 1.6, 10.0, -0.0, 0.0],
+            [3, 1, 0, 0, 0, 0, 0.9, 1.7, 0.7, 0.8, 12.0, 1.6, 30.0, 0.4, 0.0]]
+    v = np.asarray(rows)
+    det = tmp_path / "det"
+    write_detections(det / "0000.txt", DetectionTable(v[:, 0].astype(np.int64),
+                                                      v[:, 1].astype(np.int64), v[:, 2:6],
+                                                      v[:, 6], v[:, 7:14], v[:, 14]))
+    assert "10.000000,-0.000000," in (det / "0000.txt").read_text()
+    write_seqmap(det / "seqmap.txt", [SeqMapEntry("0000", 0, 3)])
+    t = np.arange(4.0)
+    write_pose_matrices(tmp_path / "poses" / "0000.txt", np.stack([0 * t, 0 * t, 1.5 * t,
+                                                                   0 * t + 0.3], -1), "kitti")
+    out = tmp_path / "out"
+    assert cli.main(["track", "--detections", str(det), "--category", "pedestrian", "--poses",
+                     str(tmp_path / "poses"), "--axes", "kitti", "--out", str(out)]) == 0
+    lines = (out / "0000.txt").read_text().splitlines()
+    first = [ln.split(" ") for ln in lines if ln.split(" ")[1] == "1"]
+    assert [int(f[0]) for f in first] == [0, 1, 2, 3]  # born, then coasting (max_age 4)
+    assert [f[16] for f in first] == ["-0.000000"] * 4
+    table = read_tracking(out / "0000.txt")
+    assert np.signbit(table.box3d[table.track_id == 1, 6]).all()

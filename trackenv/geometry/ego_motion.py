@@ -27,7 +27,8 @@ world-straight track consistent under a turning receiver. The covariance is left
 (as AB3DMOT does): with the constant ``R``, ``Q`` and ``P0`` the ``x`` and ``z`` blocks are
 equal, so a rotation about ``y`` leaves it unchanged.
 
-A zero motion (frame 0, identical poses) leaves every track bit for bit as it is.
+A zero motion (frame 0, identical poses) leaves every track bit for bit as it is; a motion
+without a turn (``dyaw = 0``) leaves every yaw bit for bit as it is (the sign of ``-0`` too).
 """
 
 from __future__ import annotations
@@ -94,7 +95,10 @@ def move_states(x, alive, ego):
     px, pz, vx, vz = x[..., 0], x[..., 2], x[..., 7], x[..., 9]
     moved = stack([
         c * px - s * pz + tx, x[..., 1] + ty, s * px + c * pz + tz,  # p <- Rot p + t
-        geometry.wrap_angle(x[..., 3] + dyaw), x[..., 4], x[..., 5], x[..., 6],
+        # ry <- wrap(ry + dyaw) only where the yaw turns: -0 + 0 would drop the sign of a
+        # heading of -0, which AB3DMOT (turning no yaw) writes as -0.000000
+        where(dyaw == 0, x[..., 3], geometry.wrap_angle(x[..., 3] + dyaw)),
+        x[..., 4], x[..., 5], x[..., 6],
         c * vx - s * vz, x[..., 8], s * vx + c * vz,  # v <- Rot v
     ], -1)
     return where(keep, moved, x)
