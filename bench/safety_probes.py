@@ -80,7 +80,7 @@ def _probes(work: Path, det: Path) -> list[tuple[str, list[str]]]:
     bad_det = work / "bad_det"
     shutil.copytree(det, bad_det)
     with open(bad_det / "0000.txt", "a") as fh:
-        fh.write("19,2,0,0,0,0,1e30,1.6,1.9,4.3,5.0,-1.0,10.0,0.05,0.0\n")
+        fh.write("19,2,0,0,0,0,nan,1.6,1.9,4.3,5.0,-1.0,10.0,0.05,0.0\n")
     track = [*tk, "track", "--detections", str(det)]
     tiny = ("data={source: synthetic, synth_sequences: 1, synth_val_sequences: 1,"
             " synth_frames: 12}")
@@ -100,7 +100,7 @@ def _probes(work: Path, det: Path) -> list[tuple[str, list[str]]]:
         *[(f"--policy {k}.pt", [*track, "--preset", "dmstrack", "--policy",
                                  str(work / f"{k}.pt"), "--out", str(work / "o5")])
           for k in ("empty", "random", "pickle")],
-        ("detection score 1e30", [*tk, "track", "--detections", str(bad_det), "--out",
+        ("detection score nan", [*tk, "track", "--detections", str(bad_det), "--out",
                                   str(work / "o6")]),
         ("eval --json DIR", [*tk, "eval", "--tracks", str(work / "ok"), "--labels",
                              str(work / "labels"), "--json", str(work / "figures")]),

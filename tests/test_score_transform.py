@@ -13,10 +13,12 @@ import pytest
 import torch
 
 from trackenv import cli
+from trackenv.data.poses import write_oxts
 from trackenv.data.synthetic import SynthConfig, generate
 from trackenv.data.v2v4real import (
     DetectionTable,
     SeqMapEntry,
+    read_detections,
     read_tracking,
     write_detections,
     write_tracking,
@@ -96,18 +98,30 @@ def test_logit_scores_are_tracked_and_written_unchanged(kitti_logits, tmp_path):
 
 
 def test_kitti_example_runs_on_logit_scores(kitti_logits, tmp_path):
-    # docs/kitti.md / README: per-class folders, a frame-count map, --category car
-    folder = tmp_path / "pointrcnn_Car_val"
-    folder.mkdir()
-    for name in ("0000.txt", "0001.txt", "seqmap.txt"):
-        (folder / name).write_bytes((kitti_logits / "logits" / name).read_bytes())
-    out = tmp_path / "results"
-    assert cli.main(["track", "--detections", str(tmp_path / "pointrcnn_{category}_val"),
-                     "--seqmap", str(folder / "seqmap.txt"), "--category", "car",
-                     "--out", str(out)]) == 0
-    assert cli.main(["eval", "--tracks", str(out), "--labels", str(kitti_logits / "labels"),
-                     "--seqmap", str(folder / "seqmap.txt"), "--category", "car"]) == 0
-    assert read_tracking(out / "0000.txt").score.min() < 0
+    # the README's / docs/kitti.md's KITTI commands as written, on files with logit scores:
+    # AB3DMOT's per-class folders, KITTI's frame-count map, oxts poses, three classes
+    root = kitti_logits
+    scenario = generate(SynthConfig.default(sequences=2, frames=40), seed=5, split="test")
+    det = tmp_path / "AB3DMOT/data/KITTI/detection"
+    seqmap = tmp_path / "AB3DMOT/scripts/KITTI/evaluate_tracking.seqmap.val"
+    oxts = tmp_path / "KITTI/tracking/training/oxts"
+    seqmap.parent.mkdir(parents=True)
+    seqmap.write_bytes((root / "logits" / "seqmap.txt").read_bytes())
+    for seq in scenario.sequences:
+        table = read_detections(root / "logits" / f"{seq.name}.txt")
+        for name, kind in (("Car", 2), ("Pedestrian", 1), ("Cyclist", 3)):
+            write_detections(det / f"pointrcnn_{name}_val" / f"{seq.name}.txt",
+                             dataclasses.replace(table, type=np.full(len(table), kind)))
+        write_oxts(oxts / f"{seq.name}.txt", seq.receiver_pose, "v2v4real")
+    out = tmp_path / "results/pointrcnn_val"
+    assert cli.main(["track", "--detections", str(det / "pointrcnn_{category}_val"),
+                     "--seqmap", str(seqmap), "--category", "car", "pedestrian", "cyclist",
+                     "--poses", str(oxts), "--axes", "kitti", "--out", str(out)]) == 0
+    assert cli.main(["eval", "--tracks", str(out / "car"), "--labels", str(root / "labels"),
+                     "--seqmap", str(seqmap), "--category", "car"]) == 0
+    for category in ("car", "pedestrian", "cyclist"):
+        scores = read_tracking(out / category / "0000.txt").score
+        assert scores.min() < 0 and scores.max() > 1
 
 
 def test_non_finite_scores_are_refused_at_their_line(tmp_path, capsys):
