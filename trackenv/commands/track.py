@@ -465,10 +465,12 @@ def track_classes(args: argparse.Namespace, runs, seqmap, *, oracle, ego, links,
 
                 write_covariances(out, args.detections, seqmap, cfg, result.tables)
             where = f"{written}, ids from {next_id} ({result.ids_used} created)"
-            print(f"results: {where}" if category is None else
-                  f"category {category}: {where}; {describe_settings(cfg)}")
-            next_id += result.ids_used
+            if category is not None:
+                print(f"category {category}: {where}; {describe_settings(cfg)}")
             print(summary(result))
+            if category is None:
+                print(f"results: {where}")
+            next_id += result.ids_used
     if several:
         print(f"ids: {next_id - first_id} created over {len(runs)} classes, from {first_id}"
               f" (one counter, in the order {' '.join(c for c, _ in runs)})")

@@ -22,9 +22,9 @@ fields of its first line), or ``DIR/NNNN.json``:
   :data:`ORTHONORMAL_TOL`, ``det R > 0``), the bottom row ``0 0 0 1``. ``DIR/NNNN.json`` (when
   there is no ``NNNN.txt``): AB3DMOT's nuScenes ego poses, a JSON list of 4x4 matrices, item
   ``i`` frame ``i``. Position ``T[:3, 3]`` (east, north, up), heading ``atan2(R[1, 0], R[0,
-  0])`` (unwrapped along the sequence); roll and pitch are dropped; mapped onto the box axes as the oxts IMU (nominal axes,
-  no camera-to-ego calibration: nuScenes' front camera sits about 1.5 m ahead of the ego origin,
-  a 3 cm error under a 1 degree turn per frame).
+  0])`` (unwrapped along the sequence); roll and pitch are dropped; mapped onto the box axes as
+  the oxts IMU (nominal axes, no camera-to-ego calibration: nuScenes' front camera sits about
+  1.5 m ahead of the ego origin, a 3 cm error under a 1 degree turn per frame).
 
 Readers raise :class:`~trackenv.data.v2v4real.DataFormatError` naming the file, the line and
 the value. :func:`load_pose_folder` returns the poses of exactly the frames of each sequence.

@@ -181,9 +181,7 @@ class TrackerConfig:
         if not (math.isfinite(self.birth_gap) and self.birth_gap >= 0):
             raise ValueError(f"TrackerConfig.birth_gap must be finite and >= 0 ({self.birth_gap})")
         if not isinstance(self.emit_coasting, bool):
-            raise ValueError(
-                f"TrackerConfig.emit_coasting must be a bool ({self.emit_coasting!r})"
-            )
+            raise ValueError(f"TrackerConfig.emit_coasting must be a bool ({self.emit_coasting!r})")
         self.existence_score_map()  # validated
 
     @classmethod
