@@ -55,7 +55,8 @@ def test_eval_prints_table_and_writes_json(folders, tmp_path, capsys):
                                   "AssA", "LocA"]
     assert printed[1].split()[0] == "reference"
     result = json.loads(out.read_text())
-    assert set(result) == set(METRIC_KEYS) | {"protocol"}
+    assert set(result) == set(METRIC_KEYS) | {"protocol", "format"}
+    assert result["format"] == "trackenv.eval/1"  # eval's marker: the file may be replaced
     # 12 GT boxes, 10 found (car 2 of sequence 0001 is missed), one id switch
     assert (result["GT"], result["TP"], result["FN"], result["FP"], result["IDS"]) == (
         12, 10, 2, 0, 1)

@@ -5,13 +5,18 @@ and ``run(args) -> int``; only the module of the command being run is imported. 
 (:class:`~trackenv.data.v2v4real.DataFormatError` or a ``ValueError`` from validation), a file
 that cannot be read or written (``OSError``: permissions, a folder where a file is expected,
 ...) and, as a last resort, ``MemoryError`` / ``OverflowError`` / ``ZeroDivisionError`` print one
-line ``trackenv CMD: error: ...`` to stderr and exit with status 2, no traceback.
+line ``trackenv CMD: error: ...`` to stderr and exit with status 2, no traceback. SIGTERM (a
+scheduler, ``timeout``) is handled as Ctrl-C is
+(:func:`trackenv.commands.output_folders.sigterm_raises`: temporary output folders and files are
+removed, the previous output is left as it was) and ends with one line ``trackenv CMD:
+terminated by SIGTERM`` and exit status 143 (128 + 15).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 
 from trackenv import __version__
@@ -49,11 +54,17 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     command = next((a for a in argv if not a.startswith("-")), None)
     args = build_parser(command if command in COMMANDS else None).parse_args(argv)
+    from trackenv.commands.output_folders import Terminated, sigterm_raises
+
     try:
-        return int(args._run(args) or 0)
+        with sigterm_raises():
+            return int(args._run(args) or 0)
     except (ValueError, OSError, MemoryError, OverflowError, ZeroDivisionError) as exc:
         print(f"trackenv {args.command}: error: {error_line(exc)}", file=sys.stderr)
         return 2
+    except Terminated:
+        print(f"trackenv {args.command}: terminated by SIGTERM", file=sys.stderr)
+        return 128 + signal.SIGTERM
 
 
 def error_line(exc: BaseException) -> str:

@@ -7,6 +7,11 @@ from the label files (:mod:`trackenv.data.seqmap`). Only the frames a sequence h
 evaluated; a result line past them is an error. (KITTI's devkit counts one frame more per
 sequence on its own maps, which changes FAR and MODP only: ``--seqmap-last inclusive``
 reproduces its digits.)
+
+``--json FILE`` is written atomically (:func:`trackenv.metrics.write_json`) and starts with
+``"format": "trackenv.eval/1"``. Refused before the evaluation: a ``FILE`` that is an input
+(the seqmap) or lies inside the tracks or labels folder, and an existing ``FILE`` without that
+marker (eval replaces only a JSON it wrote).
 """
 
 from __future__ import annotations
@@ -17,13 +22,15 @@ import json
 import sys
 from pathlib import Path
 
+from trackenv.commands.output_folders import check_file_out
 from trackenv.data.seqmap import SEQMAP_LAST, resolve_seqmap
 from trackenv.metrics import (
     CATEGORIES,
+    JSON_FORMAT,
     PROTOCOLS,
+    eval_json,
     evaluate_folders,
     format_table,
-    to_json,
     write_json,
 )
 
@@ -49,21 +56,43 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              " to stdout (the table then goes to stderr)")
 
 
-def check_json_target(path) -> None:
-    """Raise the ``OSError`` that writing ``--json path`` would raise, before the evaluation."""
+_MAX_JSON_BYTES = 16 * 2**20  # eval's JSON is a few kB; a bigger file is not one
+
+
+def check_json_target(path, inputs=(), files=()) -> None:
+    """Raise, before the evaluation, the ``OSError`` that writing ``--json path`` would raise,
+    or ``ValueError`` for a ``path`` inside an input folder (``inputs``), an input file
+    (``files``) or an existing file that eval did not write (:func:`written_by_eval`)."""
     path = Path(path)
     if path.is_dir():
         raise IsADirectoryError(errno.EISDIR, "is a folder, --json needs a file", str(path))
     for parent in path.parents:
         if parent.exists() and not parent.is_dir():
             raise NotADirectoryError(errno.ENOTDIR, "is not a folder", str(parent))
+    check_file_out("--json", path, inputs, files)
+    if (path.exists() or path.is_symlink()) and not written_by_eval(path):
+        raise ValueError(f"--json {path} exists and is not a JSON trackenv eval wrote (no"
+                         f" \"format\": \"{JSON_FORMAT}\"): it is never overwritten; choose a"
+                         " new file")
+
+
+def written_by_eval(path) -> bool:
+    """Whether ``path`` is a regular file holding a JSON object with eval's ``format`` marker."""
+    path = Path(path)
+    try:
+        if not path.is_file() or path.stat().st_size > _MAX_JSON_BYTES:
+            return False
+        payload = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return False
+    return isinstance(payload, dict) and payload.get("format") == JSON_FORMAT
 
 
 def run(args: argparse.Namespace) -> int:
     to_stdout = args.json == "-"
-    if args.json is not None and not to_stdout:
-        check_json_target(args.json)
     path = args.seqmap if args.seqmap is not None else Path(args.labels) / "seqmap.txt"
+    if args.json is not None and not to_stdout:
+        check_json_target(args.json, [args.tracks, args.labels], [path])
     seqmap, convention = resolve_seqmap(path, args.seqmap_last, [args.labels])
     result = evaluate_folders(
         args.tracks, args.labels, seqmap=seqmap, protocol=args.protocol,
@@ -76,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"sequence map: {path}, last column read as {convention}"
           + (" (detected)" if args.seqmap_last == "auto" else ""), file=screen)
     if to_stdout:
-        print(json.dumps(to_json(result), indent=2))
+        print(json.dumps(eval_json(result), indent=2))
     elif args.json is not None:
         write_json(args.json, result)
     return 0

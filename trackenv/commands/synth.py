@@ -1,8 +1,11 @@
 """``trackenv synth``: write a seeded synthetic cooperative-driving data set (V2V4Real layout).
 
 The data set is written into a fresh folder swapped in at the end
-(:func:`trackenv.commands.output_folders.atomic_folder`): an interrupted run leaves the previous
-data set as it was; the splits an existing data set has and this run does not write are kept."""
+(:func:`trackenv.commands.output_folders.atomic_folder`, with the manifest ``trackenv-run.json``
+of every file): an interrupted run leaves the previous data set as it was; the splits an existing
+data set has and this run does not write are kept. ``--out`` must be new, empty or a data set
+``trackenv synth`` wrote (its manifest and nothing else): real ``labels/`` and ``detections/``
+are refused before any work."""
 
 from __future__ import annotations
 
@@ -11,10 +14,11 @@ import shutil
 import time
 from pathlib import Path
 
-from trackenv.commands.output_folders import SYNTH_FOLDERS, atomic_folder, check_out, is_synth_entry
+from trackenv.commands.output_folders import atomic_folder, check_out
 from trackenv.data.synthetic import SPLITS, SynthConfig, generate, write_scenario
 
 HELP = "generate a seeded synthetic cooperative-tracking data set in the V2V4Real layout"
+SYNTH_FOLDERS = ("labels", "detections", "poses", "oxts")  # what trackenv synth writes
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,9 +38,9 @@ def run(args: argparse.Namespace) -> int:
     splits = [s.strip() for s in args.splits.split(",") if s.strip()]
     if not splits:
         raise ValueError(f"--splits names no split ({args.splits!r})")
-    out = check_out(args.out, owns=is_synth_entry)
+    out = check_out(args.out, command="synth")
     config = SynthConfig.default(sequences=args.sequences, frames=args.frames, cavs=args.cavs)
-    with atomic_folder(out) as tmp:
+    with atomic_folder(out, command="synth") as tmp:
         _keep_other_splits(out, tmp, splits)
         for split in splits:
             start = time.perf_counter()

@@ -43,7 +43,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from trackenv.commands.output_folders import atomic_folder, check_out, is_track_file
+from trackenv.commands.output_folders import atomic_folder, check_out
 from trackenv.config_io import load_config
 from trackenv.data.categories import DETECTION_TYPE, KITTI_NAME, category_config, check_categories
 from trackenv.data.poses import AXES, load_pose_folder
@@ -219,12 +219,6 @@ def ego_motions(poses, seqmap, axes: str | None):
             for name, p in load_pose_folder(poses, seqmap, axes).items()}
 
 
-def owns_entry(entry: Path) -> bool:
-    """Whether ``entry`` of an existing ``--out`` is something ``trackenv track`` writes: result
-    and covariance files, or a ``--category`` run's class folders."""
-    return is_track_file(entry) or (entry.is_dir() and entry.name in DETECTION_TYPE)
-
-
 def load_policy_actor(args: argparse.Namespace, policy: str | None):
     """The outside policy of ``--policy FILE`` (or the run config's ``policy``) or
     ``--policy-module SPEC`` with ``--policy-weights`` (:func:`trackenv.policy.actors.load_actor`);
@@ -278,7 +272,7 @@ def track_to_folder(folders, out, config: TrackerConfig, seqmap, *, batch: bool 
     result = run_tracking(folders, config, seqmap, batch=batch, num_envs=num_envs,
                           residual_fn=residual_fn, progress=progress, types=types, ego=ego,
                           links=links, link_seed=link_seed, make_residual_fn=make_residual_fn)
-    with atomic_folder(out) as tmp:
+    with atomic_folder(out, command="track") as tmp:
         write_results(tmp, seqmap, result)
     return result
 
@@ -401,8 +395,8 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     categories = (None,) if args.category is None else check_categories(args.category)
     every_folder = [f for c in categories for f in category_folders(args.detections, c)]
     seqmap_path = args.seqmap if args.seqmap is not None else find_seqmap(every_folder[0])
-    check_out(args.out, [*every_folder, args.data, args.poses], files=[seqmap_path],
-              owns=owns_entry)
+    check_out(args.out, [*every_folder, args.data, args.poses], command="track",
+              files=[seqmap_path, args.config, policy, getattr(args, "policy_weights", None)])
     seqmap, convention, seqmap_path = load_seqmap(seqmap_path, every_folder, args.seqmap_last)
     ego = ego_motions(args.poses, seqmap, args.axes)
     links = cli_links(args, len(args.detections), links)
@@ -435,7 +429,7 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
         raise ValueError("--save-covariance needs the constant covariance and a plain run (no"
                          " --policy, --covariance oracle, link, --poses or --category)")
     next_id = config.first_id
-    with atomic_folder(args.out) as tmp:  # the whole run, every class, or nothing
+    with atomic_folder(args.out, command="track") as tmp:  # the whole run, or nothing
         for category in categories:
             cfg = config if category is None else category_config(category, config)
             out = tmp / category if len(categories) > 1 else tmp
@@ -467,6 +461,6 @@ def track_to_folder_ray(args: argparse.Namespace, config: TrackerConfig, seqmap,
 
     result = track_on_ray(args.detections, list(seqmap), config, workers=args.ray_workers,
                           num_envs=args.num_envs, policy=policy, address=args.ray_address)
-    with atomic_folder(args.out) as tmp:
+    with atomic_folder(args.out, command="track") as tmp:
         write_results(tmp, seqmap, result)
     return result

@@ -18,7 +18,7 @@ from trackenv.metrics.recall_sweep import (
     load_track_folder,
     recall_thresholds,
 )
-from trackenv.metrics.report import format_table, to_json, write_json
+from trackenv.metrics.report import JSON_FORMAT, eval_json, format_table, to_json, write_json
 
 __all__ = [
     "CATEGORIES",
@@ -33,6 +33,8 @@ __all__ = [
     "recall_thresholds",
     "format_table",
     "to_json",
+    "eval_json",
+    "JSON_FORMAT",
     "write_json",
     "iou_3d",
     "iou_3d_matrix",

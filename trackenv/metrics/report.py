@@ -1,4 +1,9 @@
-"""Presentation of evaluation results: the papers' table (percentages) and JSON (fractions)."""
+"""Presentation of evaluation results: the papers' table (percentages) and JSON (fractions).
+
+The JSON of ``trackenv eval --json`` (:func:`eval_json`) starts with ``"format":
+"trackenv.eval/1"`` (:data:`JSON_FORMAT`), by which eval recognises a file it wrote and may
+replace; :func:`write_json` writes it atomically (a temporary file in the same folder, fsync,
+``os.replace``): a failed write (a full disk) leaves the previous file as it was."""
 
 from __future__ import annotations
 
@@ -6,10 +11,14 @@ import json
 import math
 import numbers
 import os
+import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 
-__all__ = ["TABLE_COLUMNS", "format_table", "to_json", "write_json"]
+__all__ = ["TABLE_COLUMNS", "JSON_FORMAT", "format_table", "to_json", "eval_json", "write_json"]
+
+JSON_FORMAT = "trackenv.eval/1"
+"""the ``format`` field of :func:`eval_json`"""
 
 # (metric key, is a fraction shown as a percentage)
 TABLE_COLUMNS = (
@@ -66,8 +75,33 @@ def to_json(result: Mapping) -> dict:
     return _plain(result)
 
 
+def eval_json(result: Mapping) -> dict:
+    """``{"format": JSON_FORMAT, **to_json(result)}``: what ``trackenv eval --json`` writes."""
+    return {"format": JSON_FORMAT, **to_json(result)}
+
+
 def write_json(path: str | os.PathLike, result: Mapping) -> None:
-    """Write :func:`to_json` of ``result`` to ``path`` (indented, keys in result order)."""
+    """Write :func:`eval_json` of ``result`` to ``path`` (indented, keys in result order)
+    atomically: a temporary file beside it, fsync, ``os.replace`` (module docstring)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(to_json(result), indent=2) + "\n", encoding="utf-8")
+    data = (json.dumps(eval_json(result), indent=2) + "\n").encode("utf-8")
+    umask = os.umask(0)
+    os.umask(umask)
+    mode = path.stat().st_mode & 0o777 if path.is_file() else 0o666 & ~umask
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
+    try:
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view):]
+            os.fchmod(fd, mode)
+            os.fsync(fd)  # the bytes are on disk before the name points at them
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except BaseException as exc:
+        Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, OSError) and exc.filename is None:  # name the file (ENOSPC, EIO)
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
+        raise
