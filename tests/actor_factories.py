@@ -1,5 +1,6 @@
-"""Outside actors for the ``trackenv track --policy`` / ``--policy-module`` tests (test_actors):
-a TorchScript module of each calling convention and a TorchRL ``ProbabilisticActor`` factory."""
+"""Outside actors for the ``trackenv track --policy`` / ``--policy-module`` tests (test_actors,
+test_safety_code): a TorchScript module of each calling convention, one that writes a file while
+it loads, and a TorchRL ``ProbabilisticActor`` factory."""
 
 from __future__ import annotations
 
@@ -27,6 +28,31 @@ class NamedActor(nn.Module):
     def forward(self, score: torch.Tensor, det_mask: torch.Tensor) -> dict[str, torch.Tensor]:
         a = (score.unsqueeze(-1) - 0.5).expand(score.shape + (10,))
         return {"action": torch.where(det_mask.unsqueeze(-1), a, 0.0)}
+
+
+class FileWriter(nn.Module):
+    """Issue 28's probe: a TorchScript module whose ``__setstate__``, run by ``torch.jit.load``
+    before anything can check the archive, creates ``path`` and writes five bytes ``b"AAAAA"``
+    into it (``torch.from_file(path, shared=True)`` maps the file for writing)."""
+
+    def __init__(self, path: str):
+        super().__init__()
+        self.path = path
+        self.written = 0
+
+    @torch.jit.export
+    def __getstate__(self) -> tuple[str, bool]:
+        return (self.path, self.training)
+
+    @torch.jit.export
+    def __setstate__(self, state: tuple[str, bool]) -> None:
+        self.path = state[0]
+        self.training = state[1]
+        mapped = torch.from_file(self.path, shared=True, size=5, dtype=torch.uint8)
+        self.written = int(mapped.fill_(65).sum())  # used, so that TorchScript keeps it
+
+    def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        return 0.0 * obs["score"].unsqueeze(-1).expand(-1, -1, -1, 10)
 
 
 def save_script(module: nn.Module, path) -> None:

@@ -75,13 +75,13 @@ def _same_files(a: Path, b: Path) -> None:
 def test_torchscript_actor_matches_rollout_tracks(root, tmp_path, module):
     script = tmp_path / "actor.pt"
     actor_factories.save_script(module(), script)
-    assert _track(root, tmp_path / "cli", "--policy", script) == 0
-    _rollout_files(root, load_actor(script), tmp_path / "rollout")
+    assert _track(root, tmp_path / "cli", "--policy", script, "--trust-code") == 0
+    _rollout_files(root, load_actor(script, trust_code=True), tmp_path / "rollout")
     _same_files(tmp_path / "cli", tmp_path / "rollout")
     assert _track(root, tmp_path / "constant") == 0  # the actions do change the tracks
     assert any((tmp_path / "cli" / p.name).read_text() != p.read_text()
                for p in (tmp_path / "constant").glob("*.txt"))
-    metrics = evaluate_policy(load_actor(script), split=SPLIT, data_root=root,
+    metrics = evaluate_policy(load_actor(script, trust_code=True), split=SPLIT, data_root=root,
                               cavs=_cavs(root), detector="det")
     from_files = evaluate_folders(tmp_path / "cli", root / "labels" / SPLIT)
     assert metrics["AMOTA"] == pytest.approx(from_files["AMOTA"], abs=1e-12)
@@ -185,4 +185,5 @@ def test_wrong_action_shape_names_the_actor(root, tmp_path, capsys):
 
     script = tmp_path / "flat.pt"
     actor_factories.save_script(Flat(), script)
-    _one_line(capsys, _track(root, tmp_path / "o", "--policy", script), script, "(B, C, D, 10)")
+    _one_line(capsys, _track(root, tmp_path / "o", "--policy", script, "--trust-code"), script,
+              "(B, C, D, 10)")

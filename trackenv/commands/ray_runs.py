@@ -62,16 +62,18 @@ def ray_instance(address: str | None = None, *, packages=("trackenv",)) -> Itera
         ray.shutdown()
 
 
-def track_part(folders, entries, config, *, group: int, policy: str | None = None) -> dict:
+def track_part(folders, entries, config, *, group: int, policy: str | None = None,
+               trust_code: bool = False) -> dict:
     """Track ``entries`` (consecutive sequences) in groups of ``group``, ids from
-    ``config.first_id``: ``tables``, ``ids_used``, ``load_seconds``, ``seconds`` and the
+    ``config.first_id``, with the outside ``policy`` file (a TorchScript archive only with
+    ``trust_code``): ``tables``, ``ids_used``, ``load_seconds``, ``seconds`` and the
     boxes-only / with-covariance MB sent (``comm_mb`` times frames)."""
     runner = {}
     if policy is not None:  # an outside policy file (trackenv.policy.actors)
         from trackenv.commands.track import policy_runner
         from trackenv.policy.actors import load_actor
 
-        runner = policy_runner(load_actor(policy), config)
+        runner = policy_runner(load_actor(policy, factory=False, trust_code=trust_code), config)
     start = time.perf_counter()
     loaded = load_detection_folders([Path(f) for f in folders], list(entries))
     sequences = [(e, loaded[e.name]) for e in entries]
@@ -93,9 +95,10 @@ def track_part(folders, entries, config, *, group: int, policy: str | None = Non
 
 def track_on_ray(folders, seqmap: list[SeqMapEntry], config, *, workers: int,
                  num_envs: int | None = None, policy: str | None = None,
-                 address: str | None = None) -> TrackingRun:
+                 address: str | None = None, trust_code: bool = False) -> TrackingRun:
     """:func:`trackenv.envs.rollout.track_sequences` (groups of ``num_envs``, one sequence when
-    None) with the groups spread over ``workers`` Ray tasks (module docstring)."""
+    None) with the groups spread over ``workers`` Ray tasks (module docstring); every task
+    loads the ``policy`` file itself, a TorchScript archive only with ``trust_code``."""
     if workers < 1:
         raise ValueError(f"--ray-workers must be >= 1 ({workers})")
     group = num_envs or 1
@@ -107,8 +110,8 @@ def track_on_ray(folders, seqmap: list[SeqMapEntry], config, *, workers: int,
     with ray_instance(address) as ray:
         start = time.perf_counter()
         task = ray.remote(track_part).options(num_cpus=1, name="trackenv-track-part")
-        done = ray.get([task.remote(folders, part, config, group=group, policy=policy)
-                        for part in parts])
+        done = ray.get([task.remote(folders, part, config, group=group, policy=policy,
+                                    trust_code=trust_code) for part in parts])
         wall = time.perf_counter() - start
     tables, offset = {}, 0
     for out in done:  # part k's ids come after those of parts 0 .. k-1 (unless per sequence)

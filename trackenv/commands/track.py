@@ -65,7 +65,8 @@ PROGRESS_REFRESH_S = 0.5  # and refreshes at most this often (log files stay sho
 @dataclass(frozen=True)
 class TrackRunConfig:
     """A ``--config`` YAML file: tracker ``preset``, ``overrides`` of its
-    :class:`~trackenv.tracker.TrackerConfig` fields, optional ``policy`` checkpoint path and
+    :class:`~trackenv.tracker.TrackerConfig` fields, optional ``policy`` checkpoint path (with
+    ``trust_code: true``, the opt-in of ``--trust-code``, also a TorchScript archive) and
     optional ``existence`` checkpoint path (a learned existence score,
     :mod:`trackenv.tracker.existence_model`; relative paths are relative to the working directory)
     and the V2V ``link`` (:class:`~trackenv.data.v2v_link.LinkConfig` fields: one mapping for every
@@ -74,6 +75,7 @@ class TrackRunConfig:
     preset: str = "dmstrack"
     overrides: dict[str, Any] = field(default_factory=dict)
     policy: str | None = None
+    trust_code: bool = False
     existence: str | None = None
     link: dict[str, Any] | list[dict[str, Any]] | None = None
 
@@ -167,8 +169,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", metavar="FILE", default=None,
                         help="the actor giving each detection's covariance residuals (preset"
                              " dmstrack): a trackenv covariance or life-cycle policy checkpoint"
-                             " or a TorchScript archive (forward(obs: Dict[str, Tensor]) ->"
-                             " action; trackenv.policy.actors)")
+                             " or, with --trust-code, a TorchScript archive (forward(obs:"
+                             " Dict[str, Tensor]) -> action; trackenv.policy.actors)")
+    parser.add_argument("--trust-code", action="store_true",
+                        help="allow a --policy TorchScript archive: it is code, which runs when"
+                             " it loads and can read and write any file you can (pass it only"
+                             " for files you trust; the run config's trust_code: true)")
     parser.add_argument("--policy-module", metavar="PKG.MODULE:FACTORY", default=None,
                         help="instead of --policy: a Python callable returning a TensorDict ->"
                              " TensorDict actor (TensorDictModule, ProbabilisticActor)")
@@ -219,10 +225,10 @@ def ego_motions(poses, seqmap, axes: str | None):
             for name, p in load_pose_folder(poses, seqmap, axes).items()}
 
 
-def load_policy_actor(args: argparse.Namespace, policy: str | None):
-    """The outside policy of ``--policy FILE`` (or the run config's ``policy``) or
-    ``--policy-module SPEC`` with ``--policy-weights`` (:func:`trackenv.policy.actors.load_actor`);
-    None without one."""
+def load_policy_actor(args: argparse.Namespace, policy: str | None, *, trust_code: bool = False):
+    """The outside policy of ``--policy FILE`` (or the run config's ``policy``; a TorchScript
+    archive only with ``trust_code``) or ``--policy-module SPEC`` with ``--policy-weights``
+    (:func:`trackenv.policy.actors.load_actor`); None without one."""
     module = getattr(args, "policy_module", None)
     weights = getattr(args, "policy_weights", None)
     if module is not None and args.policy is not None:
@@ -235,7 +241,7 @@ def load_policy_actor(args: argparse.Namespace, policy: str | None):
 
     if module is not None:
         return load_actor(module, weights, factory=True)
-    return load_actor(policy, factory=False)
+    return load_actor(policy, factory=False, trust_code=trust_code)
 
 
 def policy_residuals(actor, config: TrackerConfig):
@@ -383,12 +389,14 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     if args.out is None:
         raise ValueError("--out DIR is required")
     preset, policy, links = args.preset, args.policy, None
+    trusted = bool(getattr(args, "trust_code", False))
     if args.config is not None:
         if preset is not None:
             raise ValueError("--config and --preset are exclusive (the config names its preset)")
         run_config = load_run_config(args.config)
         config, preset = run_config.tracker_config(), run_config.preset
         policy = policy if policy is not None else run_config.policy
+        trusted = trusted or run_config.trust_code
         links = run_config.links(len(args.detections))
     else:
         config = tracker_config(preset, len(args.detections))
@@ -400,7 +408,7 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     seqmap, convention, seqmap_path = load_seqmap(seqmap_path, every_folder, args.seqmap_last)
     ego = ego_motions(args.poses, seqmap, args.axes)
     links = cli_links(args, len(args.detections), links)
-    actor = load_policy_actor(args, policy)
+    actor = load_policy_actor(args, policy, trust_code=trusted)
     runner = {}
     if actor is not None:
         if oracle is not None:
@@ -422,7 +430,7 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
         if getattr(args, "policy_module", None) is not None:
             raise ValueError("--ray-workers takes a --policy file, not --policy-module (the"
                              " module would have to import on every worker)")
-        print(summary(track_to_folder_ray(args, config, seqmap, policy)))
+        print(summary(track_to_folder_ray(args, config, seqmap, policy, trust_code=trusted)))
         return 0
     if args.save_covariance and (actor is not None or oracle is not None or links is not None
                                  or ego is not None or args.category is not None):
@@ -455,12 +463,15 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     return 0
 
 
-def track_to_folder_ray(args: argparse.Namespace, config: TrackerConfig, seqmap, policy):
-    """:func:`track_to_folder` with the sequences spread over ``--ray-workers`` Ray tasks."""
+def track_to_folder_ray(args: argparse.Namespace, config: TrackerConfig, seqmap, policy, *,
+                        trust_code: bool = False):
+    """:func:`track_to_folder` with the sequences spread over ``--ray-workers`` Ray tasks (each
+    loads ``policy``, a TorchScript archive only with ``trust_code``)."""
     from trackenv.commands.ray_runs import track_on_ray
 
     result = track_on_ray(args.detections, list(seqmap), config, workers=args.ray_workers,
-                          num_envs=args.num_envs, policy=policy, address=args.ray_address)
+                          num_envs=args.num_envs, policy=policy, address=args.ray_address,
+                          trust_code=trust_code)
     with atomic_folder(args.out, command="track") as tmp:
         write_results(tmp, seqmap, result)
     return result

@@ -9,13 +9,18 @@ An actor maps the env's observation (a TensorDict of batch ``[B]``, the keys of
 - a **trackenv checkpoint** (``torch.load(weights_only=True)``): its ``format`` field picks
   the loader (:data:`CHECKPOINT_LOADERS`; the covariance network of
   :mod:`trackenv.policy.covariance_network`);
-- a **TorchScript archive** (``torch.jit.save``; ``torch.jit.load`` runs TorchScript code, no
-  Python unpickling) whose ``forward`` takes the observation as ``obs: Dict[str, Tensor]`` or
-  observation keys by name (``forward(self, score: Tensor, det_mask: Tensor)``), and returns the
-  action ``Tensor`` or a ``Dict[str, Tensor]`` holding ``"action"``;
-- ``pkg.module:factory``: ``factory()`` (imported) returns a TensorDict -> TensorDict actor
-  (``TensorDictModule``, ``ProbabilisticActor``, ...), with optional ``weights``: a
-  ``state_dict`` file (``torch.load(weights_only=True)``).
+- a **TorchScript archive** (``torch.jit.save``), only with ``trust_code=True`` (the CLI's
+  ``--trust-code``): it is code, not data: ``torch.jit.load`` runs the archive's TorchScript
+  (a scripted ``__setstate__`` runs while it loads and can read and write files, e.g. through
+  ``torch.from_file(path, shared=True)``). Without the opt-in it is recognised by its zip entries
+  (:func:`is_torchscript`, nothing in it read or run) and refused in one line. Its ``forward``
+  takes the observation as ``obs: Dict[str, Tensor]`` or observation keys by name
+  (``forward(self, score: Tensor, det_mask: Tensor)``), and returns the action ``Tensor`` or a
+  ``Dict[str, Tensor]`` holding ``"action"``;
+- ``pkg.module:factory`` (code as well, named by the caller: ``--policy-module``):
+  ``factory()`` (imported) returns a TensorDict -> TensorDict actor (``TensorDictModule``,
+  ``ProbabilisticActor``, ...), with optional ``weights``: a ``state_dict`` file
+  (``torch.load(weights_only=True)``).
 
 Every actor runs under ``InteractionType.DETERMINISTIC`` (a ``ProbabilisticActor`` gives its
 distribution's mode) without gradients. :func:`residual_factory` turns an actor into the
@@ -47,7 +52,8 @@ from trackenv.policy.covariance_network import covariance_module, describe_load_
 from trackenv.policy.lifecycle_network import CHECKPOINT_FORMAT as LIFECYCLE_FORMAT
 from trackenv.policy.lifecycle_network import load_lifecycle_policy
 
-__all__ = ["Actor", "CHECKPOINT_LOADERS", "load_actor", "residual_factory", "action_factory"]
+__all__ = ["Actor", "CHECKPOINT_LOADERS", "load_actor", "is_torchscript", "residual_factory",
+           "action_factory"]
 
 _FACTORY = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_][\w.]*$")
 
@@ -105,15 +111,18 @@ CHECKPOINT_LOADERS: dict[str, Callable[[Path, dict], Actor]] = {
 }
 
 
-def _is_torchscript(path: Path) -> bool:
-    """A TorchScript archive: a zip with ``code/`` and ``constants.pkl`` (``torch.save``'s has
-    neither)."""
-    if not zipfile.is_zipfile(path):
+def is_torchscript(path) -> bool:
+    """Whether ``path`` is a TorchScript archive, from its zip entry names alone (nothing
+    unpickled or run): a ``code/`` folder or a ``constants.pkl`` (``torch.save``'s zip has
+    neither; ``torch.load`` hands an archive with ``constants.pkl`` to ``torch.jit.load``, or
+    refuses it under ``weights_only=True``)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            names = archive.namelist()
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError):
         return False
-    with zipfile.ZipFile(path) as archive:
-        names = archive.namelist()
-    return (any("/code/" in n for n in names)
-            and any(n.endswith("/constants.pkl") for n in names))
+    return any("/code/" in n or n.startswith("code/") or n.endswith("constants.pkl")
+               for n in names)
 
 
 class _ScriptActor:
@@ -156,10 +165,14 @@ def _script_actor(path: Path) -> Actor:
     return Actor(_ScriptActor(module.eval(), path), str(path))
 
 
-def _file_actor(path: Path) -> Actor:
+def _file_actor(path: Path, trust_code: bool) -> Actor:
     if not path.is_file():
         raise ValueError(f"{path}: no such policy file")
-    if _is_torchscript(path):
+    if is_torchscript(path):
+        if not trust_code:
+            raise ValueError(f"{path} is a TorchScript archive, which runs code when loaded"
+                             " (it can read and write files); pass --trust-code if you trust"
+                             " it, or export a trackenv checkpoint")
         return _script_actor(path)
     what = f"{path}: not a trackenv policy checkpoint or TorchScript archive"
     try:
@@ -175,6 +188,9 @@ def _file_actor(path: Path) -> Actor:
 
 def _state_dict(weights: Path) -> Mapping:
     """A ``state_dict`` file (or a mapping holding one under ``"state_dict"``)."""
+    if is_torchscript(weights):
+        raise ValueError(f"{weights}: a TorchScript archive, not a state dict (torch.save of"
+                         " actor.state_dict())")
     try:
         payload = torch.load(weights, map_location="cpu", weights_only=True)
     except (FileNotFoundError, IsADirectoryError):
@@ -219,11 +235,13 @@ def _factory_actor(spec: str, weights: Path | None) -> Actor:
     return Actor(actor, spec)
 
 
-def load_actor(spec, weights=None, *, factory: bool | None = None) -> Actor:
-    """The actor of ``spec``: a policy file (trackenv checkpoint, TorchScript archive) or
-    ``pkg.module:factory`` with optional ``weights`` (a ``state_dict`` file; only with a
-    factory). ``factory``: whether ``spec`` is a factory (None: a ``pkg.module:factory`` that
-    is not a file is one). One-line ``ValueError`` naming the file or spec on bad input."""
+def load_actor(spec, weights=None, *, factory: bool | None = None,
+               trust_code: bool = False) -> Actor:
+    """The actor of ``spec``: a policy file (trackenv checkpoint; a TorchScript archive only with
+    ``trust_code``, refused before anything in it runs otherwise) or ``pkg.module:factory`` with
+    optional ``weights`` (a ``state_dict`` file; only with a factory). ``factory``: whether
+    ``spec`` is a factory (None: a ``pkg.module:factory`` that is not a file is one). One-line
+    ``ValueError`` naming the file or spec on bad input."""
     text = str(spec)
     if factory is None:
         factory = bool(_FACTORY.match(text)) and not Path(text).exists()
@@ -231,7 +249,7 @@ def load_actor(spec, weights=None, *, factory: bool | None = None) -> Actor:
         return _factory_actor(text, None if weights is None else Path(weights))
     if weights is not None:
         raise ValueError(f"{weights}: weights go with a pkg.module:factory, not a file ({text})")
-    return _file_actor(Path(text))
+    return _file_actor(Path(text), trust_code)
 
 
 def residual_factory(actor: Actor, config: EnvConfig):
