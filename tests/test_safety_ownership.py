@@ -97,12 +97,13 @@ def test_track_refuses_a_folder_of_data_as_out(data, tmp_path, capsys, victim):
     assert _md5s(data) == before
 
 
-@pytest.mark.parametrize("user_file", ["notes/chapter1.txt", "car/mine.txt", "0000.txt",
-                                       "results.npz", "pedestrian/"])
-def test_track_refuses_a_folder_of_user_files(tmp_path, capsys, user_file):
+@pytest.mark.parametrize("folder, user_file", [
+    ("notes", "chapter1.txt"), ("mine", "car/mine.txt"), ("mine", "0000.txt"),
+    ("mine", "results.npz"), ("mine", "pedestrian/"), ("mine", "notes/chapter1.txt")])
+def test_track_refuses_a_folder_of_user_files(tmp_path, capsys, folder, user_file):
     """The suffix rule took ``*.txt``, ``*.npz`` and class folders whatever they held."""
     det = _det(tmp_path)
-    out = tmp_path / "mine"
+    out = tmp_path / folder
     (out / user_file).parent.mkdir(parents=True, exist_ok=True)
     if user_file.endswith("/"):
         (out / user_file).mkdir()
@@ -112,8 +113,8 @@ def test_track_refuses_a_folder_of_user_files(tmp_path, capsys, user_file):
     for category in ([], ["--category", "car", "pedestrian"]):
         _one_line(capsys, ["track", "--detections", det, "--out", out, *category],
                   out, user_file.rstrip("/"))
-        assert _md5s(out) == before and sorted(p.name for p in tmp_path.iterdir()) == [
-            "det", "mine"]
+        assert _md5s(out) == before and (out / user_file).exists()
+        assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["det", folder])
 
 
 def test_track_replaces_its_own_folder_only_while_it_is_its_own(tmp_path, capsys):

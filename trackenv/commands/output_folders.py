@@ -171,15 +171,20 @@ def _is_stale_partial(folder: Path) -> bool:
 def _remove_stale(out: Path, command: str | None) -> None:
     """Remove the temporary folders of killed runs into ``out`` (and the previous runs of
     ``command`` they had moved aside; module docstring); call with the parent folder locked."""
-    for entry in out.parent.glob(f".{out.name}.tmp-*"):
-        if entry.is_dir() and not entry.is_symlink() and _is_stale_partial(entry):
+    beside = [p for p in out.parent.iterdir() if p.is_dir() and not p.is_symlink()]
+    for entry in beside:  # no glob: the name may hold glob characters
+        if entry.name.startswith(f".{out.name}.tmp-") and _is_stale_partial(entry):
             shutil.rmtree(entry, ignore_errors=True)
-    for entry in out.parent.glob(f".{out.name}.old-*") if command is not None else ():
-        if entry.is_symlink() or not entry.is_dir():
+    for entry in beside if command is not None else ():
+        if not entry.name.startswith(f".{out.name}.old-"):
             continue
-        inside = list(entry.iterdir())
+        try:
+            inside = list(entry.iterdir())
+        except FileNotFoundError:  # a live run removing its own, outside the lock
+            continue
         if not inside:
-            entry.rmdir()
+            with contextlib.suppress(OSError):
+                entry.rmdir()
         elif [p.name for p in inside] == [out.name] and foreign_entry(inside[0], command) is None:
             if not out.exists():  # killed inside the swap: the previous run goes back
                 os.replace(inside[0], out)
