@@ -44,13 +44,8 @@ from typing import Any
 
 from tqdm import tqdm
 
-from trackenv.commands.output_folders import atomic_folder, check_out, is_track_file
-from trackenv.commands.track_classes import (
-    add_class_arguments,
-    category_folders,
-    class_configs,
-    is_class_folder,
-)
+from trackenv.commands.output_folders import atomic_folder, check_out
+from trackenv.commands.track_classes import add_class_arguments, category_folders, class_configs
 from trackenv.config_io import load_config
 from trackenv.data.class_presets import class_type, describe_settings
 from trackenv.data.poses import AXES, load_pose_folder
@@ -72,7 +67,8 @@ PROGRESS_REFRESH_S = 0.5  # and refreshes at most this often (log files stay sho
 @dataclass(frozen=True)
 class TrackRunConfig:
     """A ``--config`` YAML file: tracker ``preset``, ``overrides`` of its
-    :class:`~trackenv.tracker.TrackerConfig` fields, optional ``policy`` checkpoint path and
+    :class:`~trackenv.tracker.TrackerConfig` fields, optional ``policy`` checkpoint path (with
+    ``trust_code: true``, the opt-in of ``--trust-code``, also a TorchScript archive) and
     optional ``existence`` checkpoint path (a learned existence score,
     :mod:`trackenv.tracker.existence_model`; relative paths are relative to the working directory)
     and the V2V ``link`` (:class:`~trackenv.data.v2v_link.LinkConfig` fields: one mapping for every
@@ -81,6 +77,7 @@ class TrackRunConfig:
     preset: str = "dmstrack"
     overrides: dict[str, Any] = field(default_factory=dict)
     policy: str | None = None
+    trust_code: bool = False
     existence: str | None = None
     link: dict[str, Any] | list[dict[str, Any]] | None = None
 
@@ -173,8 +170,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", metavar="FILE", default=None,
                         help="the actor giving each detection's covariance residuals (preset"
                              " dmstrack): a trackenv covariance or life-cycle policy checkpoint"
-                             " or a TorchScript archive (forward(obs: Dict[str, Tensor]) ->"
-                             " action; trackenv.policy.actors)")
+                             " or, with --trust-code, a TorchScript archive (forward(obs:"
+                             " Dict[str, Tensor]) -> action; trackenv.policy.actors)")
+    parser.add_argument("--trust-code", action="store_true",
+                        help="allow a --policy TorchScript archive: it is code, which runs when"
+                             " it loads and can read and write any file you can (pass it only"
+                             " for files you trust; the run config's trust_code: true)")
     parser.add_argument("--policy-module", metavar="PKG.MODULE:FACTORY", default=None,
                         help="instead of --policy: a Python callable returning a TensorDict ->"
                              " TensorDict actor (TensorDictModule, ProbabilisticActor)")
@@ -218,16 +219,10 @@ def ego_motions(poses, seqmap, axes: str | None):
             for name, p in load_pose_folder(poses, seqmap, axes).items()}
 
 
-def owns_entry(entry: Path) -> bool:
-    """Whether ``entry`` of an existing ``--out`` is something ``trackenv track`` writes: result
-    and covariance files, or a ``--category`` run's class folders."""
-    return is_track_file(entry) or is_class_folder(entry)
-
-
-def load_policy_actor(args: argparse.Namespace, policy: str | None):
-    """The outside policy of ``--policy FILE`` (or the run config's ``policy``) or
-    ``--policy-module SPEC`` with ``--policy-weights`` (:func:`trackenv.policy.actors.load_actor`);
-    None without one."""
+def load_policy_actor(args: argparse.Namespace, policy: str | None, *, trust_code: bool = False):
+    """The outside policy of ``--policy FILE`` (or the run config's ``policy``; a TorchScript
+    archive only with ``trust_code``) or ``--policy-module SPEC`` with ``--policy-weights``
+    (:func:`trackenv.policy.actors.load_actor`); None without one."""
     module = getattr(args, "policy_module", None)
     weights = getattr(args, "policy_weights", None)
     if module is not None and args.policy is not None:
@@ -240,7 +235,7 @@ def load_policy_actor(args: argparse.Namespace, policy: str | None):
 
     if module is not None:
         return load_actor(module, weights, factory=True)
-    return load_actor(policy, factory=False)
+    return load_actor(policy, factory=False, trust_code=trust_code)
 
 
 def policy_residuals(actor, config: TrackerConfig):
@@ -277,7 +272,7 @@ def track_to_folder(folders, out, config: TrackerConfig, seqmap, *, batch: bool 
     result = run_tracking(folders, config, seqmap, batch=batch, num_envs=num_envs,
                           residual_fn=residual_fn, progress=progress, types=types, ego=ego,
                           links=links, link_seed=link_seed, make_residual_fn=make_residual_fn)
-    with atomic_folder(out) as tmp:
+    with atomic_folder(out, command="track") as tmp:
         write_results(tmp, seqmap, result)
     return result
 
@@ -388,24 +383,26 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     if args.out is None:
         raise ValueError("--out DIR is required")
     preset, policy, links, overrides = args.preset, args.policy, None, None
+    trusted = bool(getattr(args, "trust_code", False))
     if args.config is not None:
         if preset is not None:
             raise ValueError("--config and --preset are exclusive (the config names its preset)")
         run_config = load_run_config(args.config)
         config, preset = run_config.tracker_config(), run_config.preset
         policy = policy if policy is not None else run_config.policy
+        trusted = trusted or run_config.trust_code
         links, overrides = run_config.links(len(args.detections)), run_config.overrides
     else:
         config = tracker_config(preset, len(args.detections))
     runs = class_configs(args, config, overrides)
     every_folder = [f for c, _ in runs for f in category_folders(args.detections, c, args.dataset)]
     seqmap_path = args.seqmap if args.seqmap is not None else find_seqmap(every_folder[0])
-    check_out(args.out, [*every_folder, args.data, args.poses], files=[seqmap_path],
-              owns=owns_entry)
+    check_out(args.out, [*every_folder, args.data, args.poses], command="track",
+              files=[seqmap_path, args.config, policy, getattr(args, "policy_weights", None)])
     seqmap, convention, seqmap_path = load_seqmap(seqmap_path, every_folder, args.seqmap_last)
     ego = ego_motions(args.poses, seqmap, args.axes)
     links = cli_links(args, len(args.detections), links)
-    actor = load_policy_actor(args, policy)
+    actor = load_policy_actor(args, policy, trust_code=trusted)
     runner = {}
     if actor is not None:
         if oracle is not None:
@@ -428,7 +425,7 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
         if getattr(args, "policy_module", None) is not None:
             raise ValueError("--ray-workers takes a --policy file, not --policy-module (the"
                              " module would have to import on every worker)")
-        print(summary(track_to_folder_ray(args, config, seqmap, policy)))
+        print(summary(track_to_folder_ray(args, config, seqmap, policy, trust_code=trusted)))
         return 0
     if args.save_covariance and (actor is not None or oracle is not None or links is not None
                                  or ego is not None or args.category is not None):
@@ -446,7 +443,7 @@ def track_classes(args: argparse.Namespace, runs, seqmap, *, oracle, ego, links,
     created."""
     first_id = next_id = runs[0][1].first_id
     several = len(runs) > 1
-    with atomic_folder(args.out) as tmp:  # the whole run, every class, or nothing
+    with atomic_folder(args.out, command="track") as tmp:  # the whole run, every class, or nothing
         for category, cfg in runs:
             out, written = (tmp / category, Path(args.out) / category) if several else (
                 tmp, Path(args.out))
@@ -476,12 +473,15 @@ def track_classes(args: argparse.Namespace, runs, seqmap, *, oracle, ego, links,
               f" (one counter, in the order {' '.join(c for c, _ in runs)})")
 
 
-def track_to_folder_ray(args: argparse.Namespace, config: TrackerConfig, seqmap, policy):
-    """:func:`track_to_folder` with the sequences spread over ``--ray-workers`` Ray tasks."""
+def track_to_folder_ray(args: argparse.Namespace, config: TrackerConfig, seqmap, policy, *,
+                        trust_code: bool = False):
+    """:func:`track_to_folder` with the sequences spread over ``--ray-workers`` Ray tasks (each
+    loads ``policy``, a TorchScript archive only with ``trust_code``)."""
     from trackenv.commands.ray_runs import track_on_ray
 
     result = track_on_ray(args.detections, list(seqmap), config, workers=args.ray_workers,
-                          num_envs=args.num_envs, policy=policy, address=args.ray_address)
-    with atomic_folder(args.out) as tmp:
+                          num_envs=args.num_envs, policy=policy, address=args.ray_address,
+                          trust_code=trust_code)
+    with atomic_folder(args.out, command="track") as tmp:
         write_results(tmp, seqmap, result)
     return result

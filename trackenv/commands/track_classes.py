@@ -15,10 +15,8 @@ config's other fields apply under ``--category``).
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from trackenv.data.class_presets import (
-    CLASS_ORDER,
     DATASETS,
     PRESET_FIELDS,
     category_config,
@@ -28,7 +26,7 @@ from trackenv.data.class_presets import (
 )
 from trackenv.tracker import TrackerConfig
 
-__all__ = ["add_class_arguments", "category_folders", "class_configs", "is_class_folder"]
+__all__ = ["add_class_arguments", "category_folders", "class_configs"]
 
 
 def add_class_arguments(parser: argparse.ArgumentParser) -> None:
@@ -79,7 +77,3 @@ def class_configs(args: argparse.Namespace, config: TrackerConfig, overrides
     return [(c, category_config(c, config, dataset=args.dataset, detector=detector))
             for c in categories]
 
-
-def is_class_folder(entry: Path) -> bool:
-    """Whether ``entry`` is the folder of a class (``OUT/car``, ...) that ``--category`` writes."""
-    return entry.is_dir() and entry.name in {c for order in CLASS_ORDER.values() for c in order}
