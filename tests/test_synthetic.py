@@ -79,6 +79,42 @@ def test_same_seed_same_bytes_other_seed_other_bytes(tmp_path):
     assert _digest(tmp_path / "a") != _digest(tmp_path / "c")
 
 
+def _feed(h, value) -> None:
+    """Hash every field of (nested) dataclasses, tuples and arrays (object arrays by their
+    strings: their bytes are pointers)."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        for f in dataclasses.fields(value):
+            h.update(f.name.encode())
+            _feed(h, getattr(value, f.name))
+    elif isinstance(value, (tuple, list)):
+        h.update(b"[%d" % len(value))
+        for v in value:
+            _feed(h, v)
+    elif isinstance(value, np.ndarray):
+        h.update(f"{value.dtype.str}{value.shape}".encode())
+        if value.dtype == object:
+            h.update("\x00".join(map(str, value.ravel().tolist())).encode())
+        else:
+            h.update(np.ascontiguousarray(value).tobytes())
+    else:
+        h.update(repr(value).encode())
+
+
+# sha256 of the generated data, computed on commit 7f5a9fa (before observe / simulate_world
+# were split into functions of one job): the generator's output must stay byte for byte the
+# same. (Computed with this repository's numpy on x86-64 Linux; another libm may move last bits.)
+SCENARIO_SHA256 = "725f18c5bac2e2a972c96b0470be99f9271e28ec1d04249bcbcfedc04b975700"
+
+
+def test_generated_scenario_is_byte_for_byte_the_pinned_one():
+    # 4 sequences, 3 CAVs: the layouts intersection, straight, curve, curve
+    scenario = generate(SynthConfig.default(sequences=4, frames=50, cavs=3), seed=3,
+                        split="train")
+    h = hashlib.sha256()
+    _feed(h, scenario.sequences)
+    assert h.hexdigest() == SCENARIO_SHA256
+
+
 def test_files_are_the_v2v4real_layout_and_load_back_equal(tmp_path):
     config = _small(cavs=3)
     scenario = generate(config, seed=2)
