@@ -91,14 +91,24 @@ def ground_height(grade: np.ndarray, xy: np.ndarray) -> np.ndarray:
     return xy[..., 0] * grade[0] + xy[..., 1] * grade[1]
 
 
-def simulate_world(rng: np.random.Generator, scene: SceneConfig, *, sensor_range: float) -> World:
-    """Simulate one sequence of ``scene.frames`` frames (after ``traffic.warmup`` seconds).
+@dataclass(frozen=True)
+class _Traffic:
+    """The moving vehicles at the start of the warm-up, ``M`` of them (CAVs among them)."""
 
-    ``sensor_range`` sizes the roads so that the CAVs never see a road's end.
-    """
+    route: np.ndarray  # (M,) route of each vehicle
+    s: np.ndarray  # (M,) arc length along its route (m)
+    cav: np.ndarray  # (C,) vehicle indices of the CAVs, the ego first
+    dims: np.ndarray  # (M, 3) (l, w, h)
+    v0: np.ndarray  # (M,) desired speed (m/s)
+    v: np.ndarray  # (M,) initial speed (m/s)
+    cycle: float  # traffic-light cycle (s)
+    phase: float  # traffic-light phase (s)
+
+
+def _moving_traffic(rng: np.random.Generator, scene: SceneConfig, lay) -> _Traffic:
+    """Place the traffic on the layout ``lay``, choose the CAVs among it, draw sizes, desired
+    and initial speeds, and the lights' cycle and phase."""
     traffic = scene.traffic
-    layout, lay = _make_layout(rng, scene, sensor_range)
-    routes = lay.routes
     density = rng.uniform(*traffic.density)
     route, s = _place_traffic(rng, scene, lay, density)
     route, s, cav = _choose_cavs(rng, scene, lay, route, s)
@@ -110,7 +120,14 @@ def simulate_world(rng: np.random.Generator, scene: SceneConfig, *, sensor_range
     v = v0 * rng.uniform(0.6, 1.0, m)
     cycle = rng.uniform(*traffic.light_cycle)
     phase = rng.uniform(0.0, cycle)
+    return _Traffic(route=route, s=s, cav=cav, dims=dims_moving, v0=v0, v=v, cycle=cycle,
+                    phase=phase)
 
+
+def _roadside(rng: np.random.Generator, scene: SceneConfig, lay) -> tuple[np.ndarray, ...]:
+    """Parked cars (some facing the other way) and static clutter along the road sides:
+    ``(parked_xy, parked_yaw, parked_dims, clutter_xy, clutter_yaw, clutter_dims)``."""
+    traffic = scene.traffic
     parked_xy, parked_yaw = _place_roadside(
         rng, lay, rng.uniform(*traffic.parked_density),
         lambda n: np.full(n, scene.road.parking_offset), 7.0)
@@ -122,10 +139,20 @@ def simulate_world(rng: np.random.Generator, scene: SceneConfig, *, sensor_range
         lambda n: rng.uniform(*scene.road.clutter_offset, n), 5.0)
     clutter_yaw = clutter_yaw + rng.normal(0.0, 0.3, len(clutter_yaw))
     clutter_dims = _draw_sizes(rng, traffic.sizes[:2], len(clutter_xy))
+    return parked_xy, parked_yaw, parked_dims, clutter_xy, clutter_yaw, clutter_dims
 
+
+def _drive(rng: np.random.Generator, scene: SceneConfig, lay, moving: _Traffic,
+           sensor_range: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Drive the traffic through the warm-up and the ``scene.frames`` recorded frames: lights,
+    the Intelligent Driver Model near the CAVs (free flow elsewhere), a lateral AR(1) wobble.
+    Returns ``xy (T, M, 2)``, ``yaw (T, M)`` and ``active (T, M)`` of the recorded frames."""
+    traffic, routes = scene.traffic, lay.routes
+    route, s, v, v0, cav = moving.route, moving.s, moving.v, moving.v0, moving.cav
+    m = len(route)
     warm = int(round(traffic.warmup / scene.dt))
     total = warm + scene.frames
-    length = dims_moving[:, 0]
+    length = moving.dims[:, 0]
     active = np.ones(m, dtype=bool)
     route_len = routes.length(route)
     stop_s = routes.stop_s[route]
@@ -144,7 +171,7 @@ def simulate_world(rng: np.random.Generator, scene: SceneConfig, *, sensor_range
             xy_out[k - warm] = xy
             yaw_out[k - warm] = heading
             active_out[k - warm] = active
-        red = _light_red(k * scene.dt, road, cycle, phase, traffic.all_red)
+        red = _light_red(k * scene.dt, road, moving.cycle, moving.phase, traffic.all_red)
         gap_stop = stop_s - s - 0.5 * length
         can_stop = v ** 2 <= 2.0 * traffic.max_brake * np.maximum(gap_stop, 1e-3)
         gap_stop = np.where(red & (gap_stop > 0) & can_stop, gap_stop, np.inf)
@@ -156,8 +183,20 @@ def simulate_world(rng: np.random.Generator, scene: SceneConfig, *, sensor_range
         s = s + v * scene.dt
         active &= s < route_len
         lateral = traffic.wobble_corr * lateral + innovation * rng.standard_normal(m)
+    return xy_out, yaw_out, active_out
 
-    n_parked = len(parked_xy)
+
+def simulate_world(rng: np.random.Generator, scene: SceneConfig, *, sensor_range: float) -> World:
+    """Simulate one sequence of ``scene.frames`` frames (after ``traffic.warmup`` seconds).
+
+    ``sensor_range`` sizes the roads so that the CAVs never see a road's end.
+    """
+    layout, lay = _make_layout(rng, scene, sensor_range)
+    moving = _moving_traffic(rng, scene, lay)
+    parked_xy, parked_yaw, parked_dims, clutter_xy, clutter_yaw, clutter_dims = _roadside(
+        rng, scene, lay)
+    xy_out, yaw_out, active_out = _drive(rng, scene, lay, moving, sensor_range)
+    m, n_parked = len(moving.route), len(parked_xy)
     xy_all = np.concatenate([xy_out, np.broadcast_to(parked_xy, (scene.frames, n_parked, 2))],
                             axis=1)
     yaw_all = np.concatenate([yaw_out, np.broadcast_to(parked_yaw, (scene.frames, n_parked))],
@@ -168,8 +207,8 @@ def simulate_world(rng: np.random.Generator, scene: SceneConfig, *, sensor_range
     grade = rng.uniform(0.0, scene.road.grade_max) * np.array([math.cos(angle), math.sin(angle)])
     return World(
         xy=xy_all, yaw=wrap_angle(yaw_all), active=active_all,
-        dims=np.concatenate([dims_moving, parked_dims]),
+        dims=np.concatenate([moving.dims, parked_dims]),
         parked=np.concatenate([np.zeros(m, dtype=bool), np.ones(n_parked, dtype=bool)]),
-        cav=cav, clutter_xy=clutter_xy, clutter_yaw=clutter_yaw, clutter_dims=clutter_dims,
-        grade=grade, layout=layout,
+        cav=moving.cav, clutter_xy=clutter_xy, clutter_yaw=clutter_yaw,
+        clutter_dims=clutter_dims, grade=grade, layout=layout,
     )
