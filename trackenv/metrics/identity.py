@@ -20,7 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from trackenv.metrics.clear import PreparedRun, Protocol, ignored_tracker_boxes
+from trackenv.metrics.clear import Protocol, ignored_tracker_boxes
+from trackenv.metrics.prepared_run import PreparedRun
 
 __all__ = [
     "IdData",

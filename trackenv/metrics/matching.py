@@ -7,15 +7,11 @@ directly, the rest by the Hungarian method on ``1 - IoU`` with blocked entries.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from trackenv.metrics.iou import iou_3d
-
-if TYPE_CHECKING:
-    from trackenv.metrics.clear import PreparedRun
+from trackenv.metrics.prepared_run import PreparedRun
 
 __all__ = ["CIRCLE_MARGIN", "same_frame_pairs", "overlapping_pairs", "match_run",
            "frame_true_positives"]

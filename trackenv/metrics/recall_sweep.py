@@ -31,7 +31,6 @@ from trackenv.metrics.clear import (
     NO_THRESHOLD,
     PROTOCOLS,
     EvalParams,
-    PreparedRun,
     Protocol,
     clear_metrics,
     evaluate_call,
@@ -48,6 +47,7 @@ from trackenv.metrics.identity import (
     identity_counts,
     identity_fields,
 )
+from trackenv.metrics.prepared_run import PreparedRun
 
 __all__ = [
     "PUBLISHED_KEYS",
