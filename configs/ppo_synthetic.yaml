@@ -1,5 +1,5 @@
 # PPO from the constant covariance (a fresh network: its output layer starts at zero) with
-# per-detection credit (learners/pg_common.py: each detection's action is credited with the
+# per-detection credit (learners/advantages.py: each detection's action is credited with the
 # error of the track it updated) on the synthetic scenarios (poses and BEV maps known).
 #   python -m learners.ppo --config configs/ppo_synthetic.yaml
 # Train: 4 sequences of seed 0; held-out (iteration choice): 4 sequences of seed 1;

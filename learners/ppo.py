@@ -2,7 +2,7 @@
 
 ``B = num_envs`` environments run side by side (``torchrl.collectors.Collector``); each batch of
 ``B x frames_per_env`` frames gets ``torchrl.objectives.value.GAE`` advantages from the value
-network (:class:`learners.pg_common.ValueNet`), then ``epochs`` passes of shuffled minibatches of
+network (:class:`learners.value_nets.ValueNet`), then ``epochs`` passes of shuffled minibatches of
 ``torchrl.objectives.ClipPPOLoss`` (log-probabilities under ``"action_log_prob"``, advantages
 normalised per minibatch, squared-error critic). With ``credit: detection`` the ratio, the
 advantage and the clipped surrogate are per detection (``reduction="none"``, then averaged over

@@ -144,7 +144,7 @@ def _flatten(batch: TensorDictBase) -> TensorDictBase:
 def make_collector(config, actor, data: core.TrackData, env_config: core.EnvConfig, *,
                    first: int, iterations: int):
     """The batches of iterations ``first .. first + iterations - 1`` of ``config`` (a
-    :class:`learners.pg_common.PGConfig`): ``(collector, env)``, an iterable of ``(B,
+    :class:`learners.pg_config.PGConfig`): ``(collector, env)``, an iterable of ``(B,
     frames_per_env)`` batches with ``shutdown()`` (module docstring) and, for the local single
     collector, its env (the learner reseeds it before each iteration; None for the workers,
     which are seeded per (re)start)."""

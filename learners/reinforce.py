@@ -6,7 +6,7 @@ the advantage is the Monte-Carlo return minus the baseline, ``A_t = G_t - V(s_t)
 normalised over the batch. One gradient step per batch:
 ``L = -mean(log pi(a_t | s_t) A_t) + critic_coef mean((V(s_t) - G_t)^2)``. With
 ``credit: detection`` both means run over the scored detections, ``a_t`` one detection's action
-and ``A_t`` its one-step advantage (:func:`learners.pg_common.detection_advantage`).
+and ``A_t`` its one-step advantage (:func:`learners.advantages.detection_advantage`).
 
 Usage::
 

@@ -24,7 +24,7 @@ __all__ = ["IterationRun"]
 
 
 class IterationRun:
-    """One run of ``config`` (a :class:`learners.pg_common.PPOFields`) writing under ``out``.
+    """One run of ``config`` (a :class:`learners.pg_config.PPOFields`) writing under ``out``.
 
     ``optimizer``: Adam, ``config.lr`` on ``net``, ``config.value_lr`` on ``value``.
     ``runlog``, ``best`` (``{"iteration", "amota"}``), ``first`` (the first iteration still to

@@ -2,7 +2,7 @@
 and its chosen policy's metrics on the test split (``reference`` and ``strict``).
 
 Which learner (:func:`infer_learner`): a config with ``algorithm: ppo | reinforce`` is a
-policy-gradient run (:class:`learners.pg_common.PGConfig`); otherwise the one of
+policy-gradient run (:class:`learners.pg_config.PGConfig`); otherwise the one of
 :class:`learners.supervised.SupervisedConfig` / :class:`learners.existence.ExistenceConfig`
 that the file loads into (the two schemas share no required key, so exactly one fits; a file
 both or neither load into is refused).
