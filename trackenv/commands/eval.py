@@ -1,7 +1,7 @@
 """``trackenv eval``: evaluate a folder of tracking results against a folder of labels.
 
 ``--category`` is the object class of the labels that is evaluated (its neighbouring classes
-and DontCare as the evaluation spec says). ``--seqmap-last`` reads the map's last column as
+and DontCare as ``docs/evaluation-spec.md`` says). ``--seqmap-last`` reads the map's last column as
 the last frame (``inclusive``, V2V4Real) or a frame count (``count``, KITTI); ``auto`` decides
 from the label files (:mod:`trackenv.data.seqmap`). Only the frames a sequence has are
 evaluated; a result line past them is an error. (KITTI's devkit counts one frame more per

@@ -8,7 +8,7 @@ error, scores correlated with box quality and a small BEV map per detection
 (:mod:`trackenv.data.synthetic_sensor`). Everything is a pure function of ``(config, seed,
 split)``; the same inputs give the same bytes.
 
-Conventions are those of the V2V4Real files (``../shared/data/v2v4real/README.md``): CAV 0 is
+Conventions are those of the V2V4Real files (``docs/tracker-spec.md``, Inputs): CAV 0 is
 the receiver (the ego) and every box is in its frame, file ``x`` forward, ``y`` the height of the
 box's geometric centre above the ego's LiDAR (up), ``z`` to the left, heading
 ``(cos ry, sin ry)`` in the ``(x, z)`` plane; the evaluator and tracker read them as KITTI boxes,

@@ -1,6 +1,6 @@
 """Readers and writers of the V2V4Real / AB3DMOT / KITTI-tracking text files.
 
-Three formats (see ``../shared/data/v2v4real/README.md`` and the evaluation spec):
+Three formats (``docs/tracker-spec.md`` and ``docs/evaluation-spec.md``, Inputs):
 
 | file | separator | fields |
 |---|---|---|

@@ -1,8 +1,8 @@
 """Box geometry of the AB3DMOT / KITTI camera-style convention, batched, numpy or torch.
 
-Boxes (see the evaluation spec): ``(x, y, z)`` is the bottom centre, ``y`` the vertical axis
-pointing down, ``(x, z)`` the ground plane, ``ry`` the yaw about ``y`` with rotation
-``R(ry) = [[c, 0, s], [0, 1, 0], [-s, 0, c]]``. Files store ``(h, w, l, x, y, z, ry)``; the
+Boxes (``docs/evaluation-spec.md``, box geometry): ``(x, y, z)`` is the bottom centre, ``y``
+the vertical axis pointing down, ``(x, z)`` the ground plane, ``ry`` the yaw about ``y`` with
+rotation ``R(ry) = [[c, 0, s], [0, 1, 0], [-s, 0, c]]``. Files store ``(h, w, l, x, y, z, ry)``; the
 tracker works in the internal order ``(x, y, z, ry, l, w, h)`` (:func:`file_to_internal`).
 
 Every function accepts numpy arrays or torch tensors and broadcasts over leading dimensions.
