@@ -19,7 +19,7 @@ config, which pick the epoch by recall), then tracks the test split once and eva
 On V2V4Real the positional feature of CAV 1 has its local and pose parts marked unknown, so
 even ``positional`` can tell the two CAVs apart; ``cav`` adds only the explicit one-hot.
 
-    .venv/bin/python bench/ablation_v2v4real.py [--epochs 6] [--only positional,pos+score]
+    .venv/bin/python -m bench.ablation_v2v4real [--epochs 6] [--only positional,pos+score]
         [--runs runs/ablation] [--out bench/ablation_v2v4real.md]
 
 Runs already in ``--runs`` are resumed (or reused when complete); ``--link NAME=DIR`` takes a

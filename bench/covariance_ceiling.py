@@ -19,7 +19,7 @@ thresholds: 37 levels give ~43.85, a 38th level needs recall >= 37/40 = 0.925.
 
 ::
 
-    .venv/bin/python bench/covariance_ceiling.py [--data ../shared/data/v2v4real] [--split test]
+    .venv/bin/python -m bench.covariance_ceiling [--data ../shared/data/v2v4real] [--split test]
 """
 
 from __future__ import annotations

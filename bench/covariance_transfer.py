@@ -14,9 +14,9 @@ Not a learner and not for choosing anything that ships.
 
 ::
 
-    .venv/bin/python bench/covariance_transfer.py --split train --residuals "*:*=0" \\
+    .venv/bin/python -m bench.covariance_transfer --split train --residuals "*:*=0" \\
         "*:0,1,2,3,4,5,6=-0.5"
-    .venv/bin/python bench/covariance_transfer.py --split test --offsets
+    .venv/bin/python -m bench.covariance_transfer --split test --offsets
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Diff tracking results box by box against the reference tracks.
 
-    .venv/bin/python bench/diff_reference.py OURS_DIR REFERENCE_DIR [--tol 1e-4] [--show 10]
+    .venv/bin/python -m bench.diff_reference OURS_DIR REFERENCE_DIR [--tol 1e-4] [--show 10]
 
 Per sequence, ids are mapped ours -> reference: both trackers write a frame's boxes in reverse
 creation order, so the i-th box of a frame is paired with the i-th box of the same frame when

@@ -1,7 +1,7 @@
 """AMOTA with and without ego-motion compensation on synthetic data with a turning, accelerating
 receiver.
 
-    OMP_NUM_THREADS=1 .venv/bin/python bench/ego_motion.py [--sequences 8] [--seed 0]
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.ego_motion [--sequences 8] [--seed 0]
 
 The synthetic detections and labels are in the receiver's frame at each frame (as V2V4Real's and
 KITTI's): a receiver that turns or changes speed makes every object's ego-frame motion

@@ -20,7 +20,7 @@ Each figure is the best of ``--repeats``, the figures of one ratio measured roun
 (interleaved: the machine is shared). ``--profile`` then profiles the gym env and prints where
 an env step's time goes.
 
-    PYTHONPATH=$PWD .venv/bin/python bench/env_speed.py --data-root ../shared/data/v2v4real
+    .venv/bin/python -m bench.env_speed --data-root ../shared/data/v2v4real
 """
 
 from __future__ import annotations

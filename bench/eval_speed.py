@@ -1,6 +1,6 @@
 """Time the evaluation of the three reference runs (V2V4Real test split), both protocols.
 
-Usage: ``.venv/bin/python bench/eval_speed.py [--repeat N] [--data DIR]``. Prints, per run, the
+Usage: ``.venv/bin/python -m bench.eval_speed [--repeat N] [--data DIR]``. Prints, per run, the
 time to read the result files, to prepare the run (3D IoUs of all same-frame pairs) and to sweep
 the thresholds under each protocol, best of ``N`` repeats (the machine is shared: timings are
 noisy). The published script takes about 11 minutes per run.

@@ -30,9 +30,9 @@ half). Variants (``--variants``):
 
 Only the train split is read::
 
-    OMP_NUM_THREADS=1 .venv/bin/python bench/existence_explore.py --variants base hist oracle
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.existence_explore --variants base hist oracle
     # the synthetic training sequences of configs/existence_synthetic.yaml (trackenv synth first)
-    OMP_NUM_THREADS=1 .venv/bin/python bench/existence_explore.py \
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.existence_explore \\
         --config configs/existence_synthetic.yaml --variants base oracle base@tailcut base@killfp1
 """
 

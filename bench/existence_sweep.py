@@ -6,7 +6,7 @@ the 2-fold held-out ``strict`` and ``reference`` AMOTA before (detection score a
 and after the existence score (``min_hits`` 1 outputs the same boxes as 0: a live track has at
 least one hit). Only the train split is read::
 
-    .venv/bin/python bench/existence_sweep.py [--config configs/existence_v2v4real.yaml]
+    .venv/bin/python -m bench.existence_sweep [--config configs/existence_v2v4real.yaml]
 """
 
 from __future__ import annotations

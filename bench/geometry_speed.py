@@ -1,6 +1,6 @@
 """Cost of one box pair in the overlap measures (not a test: timings are noisy on a shared machine).
 
-    .venv/bin/python bench/geometry_speed.py [--boxes 60] [--repeat 5]
+    .venv/bin/python -m bench.geometry_speed [--boxes 60] [--repeat 5]
 
 Random car-sized boxes (l 3-5 m, w 1.5-2 m, any yaw) in two layouts: spread over 80 m (almost
 every pair's bounding circles apart: no intersection, two-bridge hull) and over 6 m (most pairs

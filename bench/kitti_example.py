@@ -2,7 +2,7 @@
 on it end to end: per-class detection folders, KITTI's frame-count sequence map, oxts poses,
 camera-axis boxes.
 
-    OMP_NUM_THREADS=1 .venv/bin/python bench/kitti_example.py --out /tmp/kitti-example
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.kitti_example --out /tmp/kitti-example
 
 Written under ``--out`` (AB3DMOT's / KITTI's layout):
 
@@ -23,19 +23,16 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from bench.ego_motion import turning_config
 from trackenv import cli
 from trackenv.data.poses import write_oxts
 from trackenv.data.synthetic import generate
 from trackenv.data.v2v4real import DetectionTable, write_detections, write_tracking
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from ego_motion import turning_config  # noqa: E402  (the bench next to this one)
 
 
 def _to_camera(box3d: np.ndarray) -> np.ndarray:

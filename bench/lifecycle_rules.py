@@ -1,6 +1,6 @@
 """Hand-written terminate rules behind a life-cycle config's tracker, on its held-out part.
 
-    OMP_NUM_THREADS=1 .venv/bin/python bench/lifecycle_rules.py \
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.lifecycle_rules \\
         [--config configs/ppo_lifecycle_synthetic.yaml] [--taus 0.05 0.1 0.2] [--young 1 3]
 
 Each rule terminates, at every frame, the live tracks whose output score of the frame before

@@ -3,7 +3,7 @@ with and without them, on the same data and random actions (drawn beforehand), i
 best of ``--repeats``; and ``core.rollout_tracks`` of a pass-through policy against the plain
 runner (frames/s).
 
-    OMP_NUM_THREADS=1 PYTHONPATH=$PWD .venv/bin/python bench/lifecycle_speed.py \\
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.lifecycle_speed \\
         --data-root ../shared/data/v2v4real --split train
 """
 
@@ -14,10 +14,10 @@ import time
 
 import gymnasium as gym
 import torch
-from env_speed import gym_rate  # bench/ is the script's path
 from tensordict import TensorDict
 
 import trackenv.envs  # noqa: F401  (registers the ids)
+from bench.env_speed import gym_rate
 from trackenv.envs import functional as core
 
 

@@ -1,6 +1,6 @@
 """A covariance learned over the V2V link against the constant one (issue 18; not a test).
 
-    .venv/bin/python bench/link_learned.py --policy runs/ppo_link_synthetic/best_policy.pt
+    .venv/bin/python -m bench.link_learned --policy runs/ppo_link_synthetic/best_policy.pt
 
 On the synthetic test seed (``--synth-seed 1000``, 4 sequences: the PG learners' test set), or
 the V2V4Real ``--split`` under ``--data-root``,

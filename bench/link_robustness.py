@@ -1,7 +1,7 @@
 """Tracking over an imperfect V2V link: AMOTA for latency x packet loss (not a test).
 
-    .venv/bin/python bench/link_robustness.py --data ../shared/data/v2v4real --split train
-    .venv/bin/python bench/link_robustness.py --synthetic [--synth-seed 1000 --sequences 4]
+    .venv/bin/python -m bench.link_robustness --data ../shared/data/v2v4real --split train
+    .venv/bin/python -m bench.link_robustness --synthetic [--synth-seed 1000 --sequences 4]
 
 For every latency in ``--latency-ms`` (default 0 100 200 300) and loss in ``--loss`` (default
 0 0.1 0.3 0.5) on CAV 1's link (Bernoulli, ``--seed``), the multi-sensor KF (``dmstrack``,

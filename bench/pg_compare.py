@@ -11,7 +11,7 @@ a shared 2-core machine: noisy.
 
 Usage::
 
-    python bench/pg_compare.py --syn supervised=runs/syn ppo=runs/ppo_synthetic \\
+    .venv/bin/python -m bench.pg_compare --syn supervised=runs/syn ppo=runs/ppo_synthetic \\
         reinforce=runs/reinforce_synthetic --v2v supervised=runs/s3 ppo=runs/ppo_v2v4real
 """
 

@@ -1,7 +1,7 @@
 """The hostile / careless-user probes of issue 16, run against the CLI and the learners; prints a
 Markdown table ``probe | exit | first stderr line | inputs intact`` (``bench/safety_probes.md``).
 
-    OMP_NUM_THREADS=1 python bench/safety_probes.py [--work /tmp/safety-probes]
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.safety_probes [--work /tmp/safety-probes]
 
 Everything is written under ``--work`` (a fresh folder) and ``WORK/../x`` (the victim of the
 ``../../x/seqA`` probe); nothing else is touched.
@@ -20,15 +20,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from trackenv.data.v2v4real import (  # noqa: E402
+from trackenv.data.v2v4real import (
     DetectionTable,
     SeqMapEntry,
     write_detections,
     write_seqmap,
 )
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 class _Hostile:

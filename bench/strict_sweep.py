@@ -3,7 +3,7 @@
 Prints one row per setting: train ``strict`` AMOTA and train ``reference`` AMOTA. Only the train
 split is read (settings are chosen here, never on test)::
 
-    .venv/bin/python bench/strict_sweep.py [--data /work/shared/data/v2v4real]
+    .venv/bin/python -m bench.strict_sweep [--data ../shared/data/v2v4real]
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from trackenv.metrics import evaluate
 from trackenv.policy.actors import load_actor
 from trackenv.tracker import TrackerConfig
 
-DEFAULT_DATA = Path("/work/shared/data/v2v4real")
+DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "v2v4real"
 
 
 def load_split(data: Path, split: str):

@@ -1,6 +1,6 @@
 """Time one supervised epoch over the whole V2V4Real train split (7105 frames, 32 sequences).
 
-    OMP_NUM_THREADS=1 .venv/bin/python bench/supervised_epoch_time.py
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.supervised_epoch_time \\
         [--config configs/supervised_v2v4real.yaml] [--repeats 2]
 
 The epoch steps the env (:func:`trackenv.envs.functional.step`) with gradients through every window,

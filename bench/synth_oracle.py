@@ -1,6 +1,6 @@
 """Constant vs oracle covariance on the default synthetic scenario, several seeds.
 
-    .venv/bin/python bench/synth_oracle.py [--seeds 0 1 2 3] [--split test]
+    .venv/bin/python -m bench.synth_oracle [--seeds 0 1 2 3] [--split test]
 
 For each seed: the default scenario (4 sequences x 150 frames, 2 CAVs), the ``dmstrack`` tracker
 with constant covariance (residuals 0) and with the oracle (each detection's true noise std,

@@ -1,6 +1,6 @@
 """Generation speed of the synthetic scenarios (CPU; repeat, other processes share the cores).
 
-    .venv/bin/python bench/synth_speed.py [--repeats 3]
+    .venv/bin/python -m bench.synth_speed [--repeats 3]
 
 Times ``generate`` for one 1000-frame sequence, for 4 sequences x 250 frames and for the default
 4 x 150, and ``write_scenario`` of the default scenario; prints the best and median of the

@@ -1,6 +1,6 @@
 """Tracking speed on the V2V4Real test split (not a test: timings are noisy on a shared machine).
 
-    .venv/bin/python bench/track_speed.py [--data ../shared/data/v2v4real] [--repeat 3]
+    .venv/bin/python -m bench.track_speed [--data ../shared/data/v2v4real] [--repeat 3]
                                           [--presets dmstrack ab3dmot]
 
 For each preset (``dmstrack``: PointPillars ego + CAV 1; ``ab3dmot``: CoBEVT) it reports
