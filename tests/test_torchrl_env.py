@@ -26,7 +26,7 @@ import trackenv.envs  # noqa: F401  (registers the gymnasium ids)
 from trackenv.data import synthetic
 from trackenv.envs import functional as core
 from trackenv.envs.torchrl_env import TrackEnv, evaluate_policy
-from trackenv.metrics import evaluate
+from trackenv.metrics import evaluate, to_json
 from trackenv.policy.covariance_network import CovarianceNet, CovarianceNetConfig, gaussian_policy
 
 
@@ -221,6 +221,18 @@ def test_evaluate_policy_runs_a_transformed_env_actor():
     constant = evaluate(core.rollout_tracks(data), labels, list(data.entries))
     assert metrics["AMOTA"] == constant["AMOTA"] and metrics["MOTA"] == constant["MOTA"]
     assert 0 < metrics["AMOTA"] < 1
+
+
+def test_evaluate_policy_adds_the_nuscenes_metrics_on_request():
+    actor = TensorDictModule(lambda pos: torch.zeros(pos.shape[:-1] + (10,)), in_keys=["pos"],
+                             out_keys=["action"])
+    both = evaluate_policy(actor, split="test", metrics=("kitti", "nuscenes"))
+    data = core.env_data(core.load_data(split="test"), core.EnvConfig())
+    labels = synthetic.generate(synthetic.SynthConfig(), seed=0, split="test").labels
+    tables = core.rollout_tracks(data)
+    assert to_json(both) == to_json(evaluate(tables, labels, list(data.entries),
+                                             metrics="kitti,nuscenes"))
+    assert both["nuscenes"]["classes"]["car"]["GT"] > 0
 
 
 def test_steps_without_gradients_give_the_gradient_path_numbers():

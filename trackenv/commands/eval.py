@@ -6,7 +6,8 @@ the last frame (``inclusive``, V2V4Real) or a frame count (``count``, KITTI); ``
 from the label files (:mod:`trackenv.data.seqmap`). Only the frames a sequence has are
 evaluated; a result line past them is an error. (KITTI's devkit counts one frame more per
 sequence on its own maps, which changes FAR and MODP only: ``--seqmap-last inclusive``
-reproduces its digits.)
+reproduces its digits.) ``--metric nuscenes`` (or ``kitti,nuscenes``) gives nuscenes-devkit's
+tracking metrics per class of the files and their mean (``docs/metrics.md``).
 """
 
 from __future__ import annotations
@@ -20,8 +21,11 @@ from pathlib import Path
 from trackenv.data.seqmap import SEQMAP_LAST, resolve_seqmap
 from trackenv.metrics import (
     CATEGORIES,
+    DEVKIT_CLASS_RANGE,
     PROTOCOLS,
+    NuscParams,
     evaluate_folders,
+    format_nuscenes_table,
     format_table,
     to_json,
     write_json,
@@ -44,6 +48,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="object class of the labels that is evaluated (default car)")
     parser.add_argument("--iou-threshold", type=float, default=0.25,
                         help="3D IoU needed for a match (default 0.25)")
+    parser.add_argument("--metric", default="kitti",
+                        help="metric sets, comma separated: kitti (the AB3DMOT / KITTI set,"
+                             " default), nuscenes (nuscenes-devkit's, every class of the files)")
+    parser.add_argument("--nuscenes-range", action="store_true",
+                        help="nuscenes: drop boxes beyond the devkit's class ranges (BEV"
+                             " distance from the sensor origin)")
     parser.add_argument("--json", default=None,
                         help="also write the metrics here (fractions, integer counts); '-':"
                              " to stdout (the table then goes to stderr)")
@@ -69,10 +79,15 @@ def run(args: argparse.Namespace) -> int:
         args.tracks, args.labels, seqmap=seqmap, protocol=args.protocol,
         iou_threshold=args.iou_threshold, category=args.category,
         warn=lambda line: print(f"trackenv eval: warning: {line}", file=sys.stderr),
+        metrics=args.metric,
+        nuscenes=NuscParams(class_range=DEVKIT_CLASS_RANGE if args.nuscenes_range else None),
     )
     # with --json - the JSON alone goes to stdout (for pipes) and the table to stderr
     screen = sys.stderr if to_stdout else sys.stdout
-    print(format_table(result), file=screen)
+    if "AMOTA" in result:
+        print(format_table(result), file=screen)
+    if "nuscenes" in result:
+        print(format_nuscenes_table(result["nuscenes"]), file=screen)
     print(f"sequence map: {path}, last column read as {convention}"
           + (" (detected)" if args.seqmap_last == "auto" else ""), file=screen)
     if to_stdout:

@@ -36,7 +36,7 @@ from trackenv.data import synthetic
 from trackenv.data.v2v4real import load_label_folder
 from trackenv.envs import functional as core
 from trackenv.envs import track_actions as lifecycle
-from trackenv.metrics import evaluate
+from trackenv.metrics import NuscParams, evaluate
 from trackenv.tracker.existence_model import EXISTENCE_FEATURES
 
 __all__ = ["TrackEnv", "evaluate_policy"]
@@ -246,7 +246,8 @@ def evaluate_policy(actor: Callable[[TensorDictBase], TensorDictBase],
                     data_root=None, cavs: Sequence[str] = ("ego", "1"),
                     detector: str = "pointpillars", data_seed: int = 0,
                     config: core.EnvConfig | None = None, protocol: str = "reference",
-                    batch_size: int | None = None) -> dict:
+                    batch_size: int | None = None, metrics: str | Sequence[str] = ("kitti",),
+                    nuscenes: NuscParams | None = None) -> dict:
     """The tracking metrics (AMOTA, AMOTP, MOTA, ...; :func:`trackenv.metrics.evaluate`) of a
     policy trained with plain TorchRL, over every whole sequence of ``split``.
 
@@ -259,7 +260,9 @@ def evaluate_policy(actor: Callable[[TensorDictBase], TensorDictBase],
     through their inverse. Data: the V2V4Real files under ``data_root`` (labels from
     ``labels/<split>``), else the synthetic scenario of ``data_seed``. ``config`` as the env was
     trained with (``window`` unused: whole sequences); ``batch_size`` sequences run side by side
-    (default all). Runs without gradients.
+    (default all). ``metrics``, ``nuscenes``: as :func:`trackenv.metrics.evaluate`
+    (``("kitti", "nuscenes")`` adds the nuScenes tracking metrics under ``"nuscenes"``). Runs
+    without gradients.
     """
     config = core.EnvConfig() if config is None else config
     data = core.load_data(data_root=data_root, split=split, cavs=cavs, detector=detector,
@@ -279,4 +282,5 @@ def evaluate_policy(actor: Callable[[TensorDictBase], TensorDictBase],
 
     tables = core.rollout_tracks(core.env_data(data, config), config=config, policy=policy,
                                  batch_size=batch_size)
-    return evaluate(tables, labels, list(data.entries), protocol=protocol)
+    return evaluate(tables, labels, list(data.entries), protocol=protocol, metrics=metrics,
+                    nuscenes=nuscenes)

@@ -12,7 +12,7 @@ single threshold. Matches depend only on the threshold, so they are computed onc
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -48,11 +48,15 @@ from trackenv.metrics.identity import (
     identity_counts,
     identity_fields,
 )
+from trackenv.metrics.nuscenes import evaluate_nuscenes
+from trackenv.metrics.nuscenes_boxes import NuscParams
 
 __all__ = [
     "PUBLISHED_KEYS",
     "EXTRA_KEYS",
     "METRIC_KEYS",
+    "METRIC_SETS",
+    "metric_sets",
     "recall_thresholds",
     "sweep",
     "evaluate",
@@ -74,6 +78,19 @@ PUBLISHED_KEYS = FRACTION_KEYS + COUNT_KEYS + (
 )
 EXTRA_KEYS = IDENTITY_KEYS + HOTA_KEYS  # the fields the field also reports
 METRIC_KEYS = PUBLISHED_KEYS + EXTRA_KEYS
+# kitti: the fields above; nuscenes: nuscenes-devkit's tracking metrics, under "nuscenes"
+METRIC_SETS = ("kitti", "nuscenes")
+
+
+def metric_sets(metrics: str | Sequence[str]) -> tuple[str, ...]:
+    """The metric sets asked for (a sequence or a comma-separated string), checked."""
+    names = metrics.split(",") if isinstance(metrics, str) else list(metrics)
+    names = [str(n).strip().lower() for n in names]
+    bad = [n for n in names if n not in METRIC_SETS]
+    if bad or not names or len(set(names)) != len(names):
+        raise ValueError(f"metrics must be distinct names of {list(METRIC_SETS)}"
+                         f" ({metrics!r})")
+    return tuple(names)
 
 
 def recall_thresholds(
@@ -184,18 +201,28 @@ def evaluate(
     protocol: str = "reference",
     iou_threshold: float = 0.25,
     category: str = "car",
+    metrics: str | Sequence[str] = ("kitti",),
+    nuscenes: NuscParams | None = None,
 ) -> dict:
     """Evaluate tracking results against ground truth (``docs/evaluation-spec.md``).
 
     ``tracks``, ``labels``: ``{sequence name: table}`` for every sequence of ``seqmap``.
-    Returns fractions (not percentages) and integer counts under the keys of
-    ``reference/metrics.json`` (:data:`METRIC_KEYS`), plus ``"protocol"``.
+    With ``"kitti"`` in ``metrics`` (the default): fractions (not percentages) and integer
+    counts under the keys of ``reference/metrics.json`` (:data:`METRIC_KEYS`), plus
+    ``"protocol"``. With ``"nuscenes"``: the nuScenes tracking metrics under ``"nuscenes"``
+    (:func:`~trackenv.metrics.nuscenes.evaluate_nuscenes`, settings ``nuscenes``; every class
+    of the files, whatever ``category``, ``protocol`` and ``iou_threshold``).
     """
+    sets = metric_sets(metrics)
     proto = _protocol(protocol)
     params = EvalParams(iou_threshold=iou_threshold, category=category)
     if not seqmap:
         raise ValueError("the sequence map is empty")
-    return sweep(prepare_run(tracks, labels, seqmap, params), proto, params)
+    result = sweep(prepare_run(tracks, labels, seqmap, params), proto, params) if (
+        "kitti" in sets) else {}
+    if "nuscenes" in sets:
+        result["nuscenes"] = evaluate_nuscenes(tracks, labels, seqmap, nuscenes)
+    return result
 
 
 def _line_of_row(path: Path, row: int) -> int:
@@ -209,10 +236,12 @@ def _line_of_row(path: Path, row: int) -> int:
 
 
 def load_track_folder(
-    folder: str | os.PathLike, seqmap: list[SeqMapEntry], *, category: str = "car"
+    folder: str | os.PathLike, seqmap: list[SeqMapEntry], *, category: str = "car",
+    every_class: bool = False,
 ) -> dict[str, TrackTable]:
     """Tracking results of every sequence of ``seqmap``; a missing file, a frame outside the map
-    or a ``category`` box without a track id (-1) is a :class:`DataFormatError`."""
+    or a ``category`` box (with ``every_class``: any box but DontCare) without a track id (-1)
+    is a :class:`DataFormatError`."""
     if category not in CATEGORIES:
         raise ValueError(f"category must be one of {sorted(CATEGORIES)} ({category!r})")
     out: dict[str, TrackTable] = {}
@@ -224,8 +253,10 @@ def load_track_folder(
             )
         table = read_tracking(path)
         check_frames_in_range(path, table.frame, entry)
-        bad = np.flatnonzero(kept_types(lower_types(table.type), CATEGORIES[category])
-                             & (table.track_id < 0))
+        lower = lower_types(table.type)
+        tracked = (lower != "dontcare") if every_class else kept_types(lower,
+                                                                        CATEGORIES[category])
+        bad = np.flatnonzero(tracked & (table.track_id < 0))
         if bad.size:
             raise DataFormatError(path, _line_of_row(path, int(bad[0])),
                                   f"field 2: a tracked box needs a track id >= 0"
@@ -276,25 +307,30 @@ def evaluate_folders(
     iou_threshold: float = 0.25,
     category: str = "car",
     warn: Callable[[str], None] | None = None,
+    metrics: str | Sequence[str] = ("kitti",),
+    nuscenes: NuscParams | None = None,
 ) -> dict:
     """:func:`evaluate` on a folder of result files and a folder of label files.
 
     ``seqmap``: a sequence-map file or its entries; by default ``seqmap.txt`` in ``labels_dir``.
     ``warn``: called with :func:`score_ranking_problem`'s line when the scores rank nothing,
-    and with :func:`tied_levels_problem`'s when tied scores span recall levels.
+    and with :func:`tied_levels_problem`'s when tied scores span recall levels (KITTI's).
     """
     _protocol(protocol)
+    sets = metric_sets(metrics)
     if seqmap is None:
         seqmap = Path(labels_dir) / "seqmap.txt"
     entries = seqmap if isinstance(seqmap, list) else read_seqmap(seqmap)
     labels = load_label_folder(labels_dir, entries)
-    tracks = load_track_folder(tracks_dir, entries, category=category)
+    tracks = load_track_folder(tracks_dir, entries, category=category,
+                               every_class="nuscenes" in sets)
     problem = score_ranking_problem(tracks, tracks_dir)
     if problem is not None and warn is not None:
         warn(problem)
     result = evaluate(tracks, labels, entries, protocol=protocol, iou_threshold=iou_threshold,
-                      category=category)
-    tied = None if problem is not None else tied_levels_problem(result, tracks_dir)
+                      category=category, metrics=sets, nuscenes=nuscenes)
+    tied = (None if problem is not None or "kitti" not in sets
+            else tied_levels_problem(result, tracks_dir))
     if tied is not None and warn is not None:
         warn(tied)
     return result

@@ -9,7 +9,8 @@ import os
 from collections.abc import Mapping
 from pathlib import Path
 
-__all__ = ["TABLE_COLUMNS", "format_table", "to_json", "write_json"]
+__all__ = ["TABLE_COLUMNS", "NUSC_COLUMNS", "format_table", "format_nuscenes_table", "to_json",
+           "write_json"]
 
 # (metric key, is a fraction shown as a percentage)
 TABLE_COLUMNS = (
@@ -19,12 +20,30 @@ TABLE_COLUMNS = (
     ("LocA", True),
 )
 PERCENT = 100.0
+# the nuScenes table: (metric key, how it is shown: % of a fraction, metres, seconds, per 100
+# frames, a count)
+NUSC_COLUMNS = (
+    ("AMOTA", "%"), ("AMOTP", "m"), ("MOTAR", "%"), ("MOTA", "%"), ("MOTP", "m"), ("Recall", "%"),
+    ("MT", "n"), ("ML", "n"), ("FAF", "faf"), ("TP", "n"), ("FP", "n"), ("FN", "n"),
+    ("IDS", "n"), ("FRAG", "n"), ("TID", "s"), ("LGD", "s"), ("GT", "n"),
+)
 
 
 def _cell(value, percent: bool) -> str:
     if percent:
         return f"{PERCENT * value:.2f}" if math.isfinite(value) else "n/a"
     return f"{int(value)}"
+
+
+def _layout(header: list[str], body: list[list[str]]) -> str:
+    """Columns padded to their widest cell: the first left-aligned, the rest right-aligned."""
+    widths = [max(len(r[i]) for r in [header] + body) for i in range(len(header))]
+    lines = []
+    for r in [header] + body:
+        cells = [r[0].ljust(widths[0])] + [c.rjust(w) for c, w in zip(r[1:], widths[1:],
+                                                                     strict=True)]
+        lines.append("  ".join(cells).rstrip())
+    return "\n".join(lines)
 
 
 def format_table(result: Mapping) -> str:
@@ -38,13 +57,32 @@ def format_table(result: Mapping) -> str:
     header = [""] + [key for key, _ in TABLE_COLUMNS]
     body = [[label] + [_cell(rows[label][key], pct) for key, pct in TABLE_COLUMNS]
             for label in labels]
-    widths = [max(len(r[i]) for r in [header] + body) for i in range(len(header))]
-    lines = []
-    for r in [header] + body:
-        cells = [r[0].ljust(widths[0])] + [c.rjust(w) for c, w in zip(r[1:], widths[1:],
-                                                                     strict=True)]
-        lines.append("  ".join(cells).rstrip())
-    return "\n".join(lines)
+    return _layout(header, body)
+
+
+def _nusc_cell(value, unit: str) -> str:
+    value = float(value)
+    if not math.isfinite(value):
+        return "n/a"
+    if unit == "%":
+        return f"{PERCENT * value:.2f}"
+    if unit == "n":  # a count (the mean row's GT may be fractional: a mean over classes)
+        return f"{int(value)}" if value == int(value) else f"{value:.1f}"
+    return f"{value:.1f}" if unit == "faf" else f"{value:.3f}" if unit == "m" else f"{value:.2f}"
+
+
+def format_nuscenes_table(result: Mapping) -> str:
+    """The nuScenes metrics (``result["nuscenes"]`` of :func:`~trackenv.metrics.evaluate`): a row
+    per class and the mean over the classes, under a line giving the units."""
+    period = result["settings"]["sample_period"]
+    rows = {**result["classes"], "mean": result["mean"]}
+    header = ["class"] + [key for key, _ in NUSC_COLUMNS]
+    body = [[label] + [_nusc_cell(fields[key], unit) for key, unit in NUSC_COLUMNS]
+            for label, fields in rows.items()]
+    units = (f"nuScenes tracking metrics: AMOTA, MOTAR, MOTA, Recall in %; AMOTP, MOTP in m;"
+             f" TID, LGD in s ({period:g} s a frame); FAF per 100 frames; mean: MT, ML, TP, FP,"
+             f" FN, IDS, FRAG summed over the classes")
+    return units + "\n" + _layout(header, body)
 
 
 def _plain(value):
