@@ -26,7 +26,8 @@ import pytest
 
 from trackenv.data.v2v4real import SeqMapEntry, TrackTable
 
-pytest.importorskip("nuscenes.eval.tracking.algo", reason="nuscenes-devkit not installed")
+pytest.importorskip("nuscenes.eval.tracking.algo", reason="nuscenes-devkit not importable",
+                    exc_type=ImportError)
 
 from nuscenes.eval.common.config import config_factory  # noqa: E402
 from nuscenes.eval.common.data_classes import EvalBoxes  # noqa: E402

@@ -11,7 +11,8 @@ import math
 import numpy as np
 import pytest
 
-pytest.importorskip("nuscenes.eval.tracking.algo", reason="nuscenes-devkit not installed")
+pytest.importorskip("nuscenes.eval.tracking.algo", reason="nuscenes-devkit not importable",
+                    exc_type=ImportError)
 
 from nusc_devkit import KEYS, devkit_evaluate  # noqa: E402
 from nusc_scenes import random_nusc_run, table  # noqa: E402
