@@ -16,6 +16,7 @@ from nusc_scenes import random_nusc_run, table
 from trackenv import cli
 from trackenv.data.v2v4real import SeqMapEntry, TrackTable, write_seqmap, write_tracking
 from trackenv.metrics import (
+    DEVKIT_CLASS_RANGE,
     METRIC_KEYS,
     NUSC_KEYS,
     NuscParams,
@@ -154,6 +155,8 @@ def test_bad_inputs_are_one_line_errors():
         evaluate_nuscenes(trk, trk, SEQ, NuscParams(class_range={"truck": 50.0}))
     with pytest.raises(ValueError, match="dist_threshold must be > 0"):
         NuscParams(dist_threshold=0.0)
+    with pytest.raises(ValueError, match="classes cannot hold DontCare"):
+        NuscParams(classes=("Car", "DontCare"))
     with pytest.raises(ValueError, match="metrics must be distinct names"):
         evaluate(trk, trk, SEQ, metrics="kitti,motchallenge")
 
@@ -204,6 +207,22 @@ def test_eval_metric_nuscenes(run_folders, tmp_path, capsys):
     both = json.loads(capsys.readouterr().out)
     assert set(both) == set(METRIC_KEYS) | {"protocol", "nuscenes"}
     assert both["nuscenes"] == result["nuscenes"]
+
+
+def test_eval_nuscenes_range(run_folders, capsys):
+    """``--nuscenes-range``: the devkit's class ranges; a class it has no range for is an error."""
+    tracks, labels = run_folders
+    args = ["eval", "--tracks", str(tracks), "--labels", str(labels), "--metric", "nuscenes",
+            "--json", "-"]
+    assert cli.main(args + ["--nuscenes-range"]) == 0
+    settings = json.loads(capsys.readouterr().out)["nuscenes"]["settings"]
+    assert settings["class_range"] == dict(DEVKIT_CLASS_RANGE)
+    frame = (labels / "0000.txt").read_text().split()[0]
+    with open(labels / "0000.txt", "a", encoding="utf-8") as fh:
+        fh.write(f"{frame} 77 Cyclist 0 0 0 0 0 0 0 1.7 0.6 1.8 3.0 1.0 4.0 0.0\n")
+    assert cli.main(args + ["--nuscenes-range"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "no range for class 'cyclist'" in err and len(err.splitlines()) == 1
 
 
 def test_eval_metric_errors(run_folders, capsys):

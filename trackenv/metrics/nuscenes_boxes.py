@@ -70,7 +70,11 @@ class NuscParams:
             ranges = {str(k).lower(): float(v) for k, v in self.class_range.items()}
             object.__setattr__(self, "class_range", types.MappingProxyType(ranges))
         if self.classes is not None:
-            object.__setattr__(self, "classes", tuple(str(c).lower() for c in self.classes))
+            classes = tuple(str(c).lower() for c in self.classes)
+            if DONTCARE in classes:
+                raise ValueError(f"classes cannot hold DontCare (regions, not objects)"
+                                 f" ({classes!r})")
+            object.__setattr__(self, "classes", classes)
 
 
 @dataclass(frozen=True)
