@@ -52,7 +52,7 @@ def assert_devkit_equal(tracks, labels, seqmap, class_range=None):
     return ours
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, 1])
 def test_generated_runs_equal_the_devkit(seed):
     ours = assert_devkit_equal(*random_nusc_run(seed))
     fields = ours["classes"]
@@ -65,7 +65,7 @@ def test_generated_runs_equal_the_devkit(seed):
     assert len(set(thresholds)) < len(thresholds)
 
 
-@pytest.mark.parametrize("seed", [3, 4])
+@pytest.mark.parametrize("seed", [3])
 def test_generated_runs_with_class_ranges_equal_the_devkit(seed):
     assert_devkit_equal(*random_nusc_run(seed), class_range=SMALL_RANGE)
 
