@@ -199,7 +199,7 @@ def test_eval_metric_nuscenes(run_folders, tmp_path, capsys):
     assert [line.split()[0] for line in printed[2:8]] == [
         "bus", "car", "pedestrian", "trailer", "truck", "mean"]
     result = json.loads(out.read_text())
-    assert list(result) == ["nuscenes"]
+    assert list(result) == ["format", "nuscenes"]  # eval's marker, then the nuScenes set alone
     car = result["nuscenes"]["classes"]["car"]
     assert printed[3].split()[1] == f"{100 * car['AMOTA']:.2f}"
     assert result["nuscenes"]["classes"]["bus"]["AMOTA"] is None  # nan: no ground truth
