@@ -205,7 +205,7 @@ def test_eval_metric_nuscenes(run_folders, tmp_path, capsys):
     assert result["nuscenes"]["classes"]["bus"]["AMOTA"] is None  # nan: no ground truth
     assert cli.main(args + ["--metric", "kitti,nuscenes", "--json", "-"]) == 0
     both = json.loads(capsys.readouterr().out)
-    assert set(both) == set(METRIC_KEYS) | {"protocol", "nuscenes"}
+    assert set(both) == set(METRIC_KEYS) | {"format", "protocol", "nuscenes"}
     assert both["nuscenes"] == result["nuscenes"]
 
 
