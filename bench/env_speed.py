@@ -4,8 +4,9 @@ Random actions (drawn beforehand, ``_POOL``), no gradients, torch's default thre
 ``--threads``. Prints, on the
 V2V4Real files (``--data-root``, split ``--split``; default the test split, as issue 15 asks):
 
-- ``tracker``: ``trackenv track``'s tracker (:func:`trackenv.envs.rollout.track_sequences`, one
-  sequence at a time, the CLI's default) in frames/s, against ``gym``: the gymnasium env
+- ``tracker``: ``trackenv track``'s tracker
+  (:func:`trackenv.envs.tracking_runs.track_sequences`, one sequence at a time, the CLI's
+  default) in frames/s, against ``gym``: the gymnasium env
   (``gym.make("trackenv/V2V4Real-v0")``, ``reset`` after each truncation) in steps/s;
 - ``tracker API``: the tracker's public calls on TensorDicts (``tracker.step`` and
   ``tracker.tracking_loss``), one env, the better of default threads and 1 thread: what the
@@ -39,8 +40,8 @@ import trackenv.envs  # noqa: F401  (registers the ids)
 from trackenv import tracker
 from trackenv.data.v2v4real import read_seqmap
 from trackenv.envs import functional as core
-from trackenv.envs.rollout import track_sequences
 from trackenv.envs.torchrl_env import TrackEnv
+from trackenv.envs.tracking_runs import track_sequences
 
 # random actions are drawn before the timing (a pool cycled through): drawing B x C x D x 10
 # numbers on torch's thread pool each step is the policy's cost, and on a loaded machine it

@@ -55,13 +55,12 @@ from learners.existence import (
     flat_params,
     tp_labels,
 )
-from trackenv.commands.track import policy_residuals
 from trackenv.config_io import load_config
 from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
 from trackenv.envs.rollout import run_batch
-from trackenv.envs.track_data import pad_detections
+from trackenv.envs.track_data import env_data, pad_detections
 from trackenv.metrics import evaluate
-from trackenv.policy.actors import load_actor
+from trackenv.policy.actors import actor_config, load_actor
 from trackenv.tracker import covariance, existence_features, existence_probability
 
 HIST_NAMES = ("rows", "mean_conf", "max_conf", "mean_coast", "mean_near", "max_near")
@@ -151,10 +150,11 @@ def track_data(config: ExistenceConfig, policy: str | None = None, align: str = 
         loaded = {n: align_heights(t, align) for n, t in loaded.items()}
     labels = load_label_folder(Path(config.labels), seqmap)
     batch = pad_detections([(e, loaded[e.name]) for e in seqmap])
-    residual_fn = (None if policy is None else
-                   policy_residuals(load_actor(policy), config.tracker_config())(batch))
-    results, _, feats = run_batch(batch, config.tracker_config(), collect=collect,
-                                  residual_fn=residual_fn)
+    actor = None if policy is None else load_actor(policy)
+    env = None if actor is None else actor_config(actor, config.tracker_config())
+    results, _, feats = run_batch(batch if env is None else env_data(batch, env),
+                                  config.tracker_config() if env is None else env,
+                                  collect=collect, policy=actor)
     names = [e.name for e in seqmap]
     tables = dict(zip(names, results, strict=True))
     phis = {n: np.concatenate([f, history(tables[n], f)], -1)

@@ -14,12 +14,11 @@ import sys
 import time
 from pathlib import Path
 
-from trackenv.commands.track import policy_residuals
 from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
 from trackenv.envs.rollout import run_batch
-from trackenv.envs.track_data import pad_detections
+from trackenv.envs.track_data import env_data, pad_detections
 from trackenv.metrics import evaluate
-from trackenv.policy.actors import load_actor
+from trackenv.policy.actors import actor_config, load_actor
 from trackenv.tracker import TrackerConfig
 
 DEFAULT_DATA = Path("/work/shared/data/v2v4real")
@@ -36,9 +35,10 @@ def load_split(data: Path, split: str):
 
 def score_setting(seqmap, batch, labels, config: TrackerConfig, *,
                   policy: str | None = None) -> tuple[float, float]:
-    residual_fn = (None if policy is None
-                   else policy_residuals(load_actor(policy), config)(batch))
-    tables, _ = run_batch(batch, config, residual_fn=residual_fn)
+    actor = None if policy is None else load_actor(policy)
+    env = None if actor is None else actor_config(actor, config)
+    tables, _ = run_batch(batch if env is None else env_data(batch, env),
+                          config if env is None else env, policy=actor)
     tracks = {e.name: t for e, t in zip(seqmap, tables, strict=True)}
     strict = evaluate(tracks, labels, seqmap, protocol="strict")["AMOTA"]
     ref = evaluate(tracks, labels, seqmap, protocol="reference")["AMOTA"]

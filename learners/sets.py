@@ -4,11 +4,11 @@
   held-out TRAIN sequences; the test split is only reported, never used for a choice);
 - :class:`TrackerSpec`: the tracker configuration, named as a run config names it
   (``preset``, ``overrides``, optional ``existence`` checkpoint; ``trackenv track --config``);
-- :func:`load_sets` / :func:`load_eval_sets`: the :class:`trackenv.envs.functional.TrackData` of
-each part,
-  the evaluated parts as :class:`EvalSet` (data, labels, sequence map, oracle residuals);
+- :func:`load_sets` / :func:`load_eval_sets`: the :class:`trackenv.envs.track_data.TrackData` of
+  each part, the evaluated parts as :class:`EvalSet` (data, labels, sequence map, oracle
+  residuals);
 - :func:`track_policy` / :func:`evaluate_policy`: whole-sequence tracking through
-  :func:`trackenv.envs.functional.rollout_tracks` (the env's own step) with the network's
+  :func:`trackenv.envs.rollout.rollout_tracks` (the env's own step) with the network's
   deterministic action ``tanh(z)``, the constant covariance or the true residuals, and its metrics;
 - :func:`save_policy_file`: the policy file
   :func:`trackenv.policy.covariance_network.load_policy` reads.

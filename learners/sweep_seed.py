@@ -152,7 +152,7 @@ def sibling_test_folder(folder) -> Path:
 
 def _existence_test(config) -> dict:
     from trackenv.data.v2v4real import load_label_folder, read_seqmap
-    from trackenv.envs.rollout import track_sequences
+    from trackenv.envs.tracking_runs import track_sequences
     from trackenv.tracker import TrackerConfig
     from trackenv.tracker.existence_model import load_existence
 

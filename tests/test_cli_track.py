@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,10 +21,11 @@ from trackenv.data.v2v4real import (
     write_detections,
     write_seqmap,
 )
-from trackenv.envs import rollout as sequence
+from trackenv.envs import tracking_runs as sequence
 from trackenv.tracker import TrackerConfig
 
-PPO = Path(__file__).resolve().parents[1] / "checkpoints" / "v2v4real_ppo.pt"
+REPO = Path(__file__).resolve().parents[1]
+PPO = REPO / "checkpoints" / "v2v4real_ppo.pt"
 
 
 @pytest.fixture()
@@ -60,6 +64,22 @@ def test_track_writes_results_and_summary(layout, capsys):
     assert run.comm_mb == pytest.approx(sent * 7 * 4 / 32 / 1e6)
     assert run.comm_mb_covariance == pytest.approx(sent * 17 * 4 / 32 / 1e6)
 
+
+
+def test_a_run_without_policy_never_imports_tensordict(layout):
+    """The policy-free frame loop stays on numpy arrays: tensordict (it imports torch._dynamo,
+    seconds) is not imported by a plain ``trackenv track``, nor torch by ``import trackenv``."""
+    root, cavs, _ = layout
+    argv = ["track", "--detections", str(cavs["ego"]), str(cavs["1"]), "--out", str(root / "o")]
+    code = ("import sys, trackenv\n"
+            "print('torch' in sys.modules)\n"
+            "from trackenv import cli\n"
+            f"assert cli.main({argv!r}) == 0\n"
+            "print('tensordict' in sys.modules)")
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         check=True, timeout=600).stdout.split()
+    assert (out[0], out[-1]) == ("False", "False")
 
 def test_batch_option_gives_the_same_files(layout):
     root, cavs, _ = layout

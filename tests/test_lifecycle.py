@@ -28,8 +28,8 @@ from trackenv.data.v2v4real import (
 )
 from trackenv.envs import functional as core
 from trackenv.envs import track_actions as lifecycle
-from trackenv.envs.rollout import track_sequences
 from trackenv.envs.track_data import pad_detections
+from trackenv.envs.tracking_runs import track_sequences
 from trackenv.metrics.clear import EvalParams, match_run, prepare_run
 from trackenv.metrics.matching import frame_true_positives
 from trackenv.tracker.bank import NUMPY, from_state
@@ -372,9 +372,7 @@ def test_track_sequences_runs_a_life_cycle_policy_as_the_rollout(tmp_path):
     folders, seqmap_path = _synth_folders(tmp_path)
     seqmap = read_seqmap(seqmap_path)
     env_cfg = core.EnvConfig(track_actions=True, window=None)
-    run = track_sequences(folders, seqmap, env_cfg.tracker_config(), make_action_fn=lambda data:
-                          core.policy_action_fn(core.env_data(data, env_cfg), _lifecycle_policy,
-                                                env_cfg))
+    run = track_sequences(folders, seqmap, env_cfg, policy=_lifecycle_policy)
     dets = load_detection_folders(folders, seqmap)
     data = core.env_data(pad_detections([(e, dets[e.name]) for e in seqmap]), env_cfg)
     tables = core.rollout_tracks(data, config=env_cfg, policy=_lifecycle_policy)

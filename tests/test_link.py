@@ -13,8 +13,8 @@ from trackenv.data import v2v_link as link
 from trackenv.data.v2v4real import SeqMapEntry, write_detections, write_seqmap
 from trackenv.data.v2v_link import LinkConfig
 from trackenv.envs import functional as core
-from trackenv.envs import rollout as sequence
 from trackenv.envs import track_data as padded
+from trackenv.envs import tracking_runs as sequence
 from trackenv.geometry.ego_motion import relative_motion
 from trackenv.tracker import TrackerConfig
 

@@ -15,6 +15,7 @@ from trackenv import tracker
 from trackenv.data.v2v4real import DetectionTable, SeqMapEntry, read_seqmap, read_tracking
 from trackenv.envs import rollout as sequence
 from trackenv.envs import track_data as padded
+from trackenv.envs import tracking_runs
 from trackenv.tracker import TrackerConfig
 
 BOX = (4.0, 2.0, 1.5)  # l, w, h
@@ -325,8 +326,8 @@ def reference_runs(v2v4real, tmp_path_factory):
     seqmap = read_seqmap(v2v4real / "labels" / "test" / "seqmap.txt")
     out = {}
     for name, (preset, folders) in RUNS.items():
-        run = sequence.track_sequences([v2v4real / f for f in folders], seqmap,
-                                       TrackerConfig.preset(preset), batch=True)
+        run = tracking_runs.track_sequences([v2v4real / f for f in folders], seqmap,
+                                            TrackerConfig.preset(preset), batch=True)
         folder = tmp_path_factory.mktemp(name)
         for entry in seqmap:
             write_tracking(folder / f"{entry.name}.txt", run.tables[entry.name])

@@ -9,7 +9,8 @@ package (and ``learners`` for a sweep) to its workers (``runtime_env`` ``py_modu
 disconnected afterwards.
 
 :func:`track_on_ray`: the sequences of a sequence map in groups of ``num_envs`` (one
-:func:`trackenv.envs.rollout.run_batch` call each, as ``track_sequences`` groups them), the groups
+:func:`trackenv.envs.rollout.run_batch` call each, as ``track_sequences`` groups them; a policy
+file is loaded on each worker, :func:`trackenv.policy.actors.load_actor`), the groups
 cut into ``W`` contiguous parts, one Ray task per part. Part ``k`` numbers its tracks from
 ``first_id``; the driver adds the track ids used by parts ``0 .. k-1`` (a batch's sequence ``b``
 starts at the ids used by sequences ``0 .. b-1``, so shifting is exactly the local numbering):
@@ -29,8 +30,9 @@ from pathlib import Path
 import numpy as np
 
 from trackenv.data.v2v4real import SeqMapEntry, load_detection_folders
-from trackenv.envs.rollout import TrackingRun, communication_cost, run_batch
+from trackenv.envs.rollout import run_batch
 from trackenv.envs.track_data import pad_detections
+from trackenv.envs.tracking_runs import TrackingRun, communication_cost, runner_data
 
 __all__ = ["ray_instance", "track_part", "track_on_ray"]
 
@@ -66,21 +68,22 @@ def track_part(folders, entries, config, *, group: int, policy: str | None = Non
     """Track ``entries`` (consecutive sequences) in groups of ``group``, ids from
     ``config.first_id``: ``tables``, ``ids_used``, ``load_seconds``, ``seconds`` and the
     boxes-only / with-covariance MB sent (``comm_mb`` times frames)."""
-    runner = {}
-    if policy is not None:  # an outside policy file (trackenv.policy.actors)
-        from trackenv.commands.track import policy_runner
-        from trackenv.policy.actors import load_actor
+    actor = None
+    if policy is not None:  # an outside policy file
+        from trackenv.policy.actors import actor_config, load_actor  # torch, tensordict
 
-        runner = policy_runner(load_actor(policy), config)
+        actor = load_actor(policy)
+        config = actor_config(actor, config)
     start = time.perf_counter()
     loaded = load_detection_folders([Path(f) for f in folders], list(entries))
     sequences = [(e, loaded[e.name]) for e in entries]
-    padded = [pad_detections(sequences[i:i + group]) for i in range(0, len(sequences), group)]
+    padded = [runner_data(pad_detections(sequences[i:i + group]), config,
+                          observed=actor is not None)
+              for i in range(0, len(sequences), group)]
     load_seconds, start = time.perf_counter() - start, time.perf_counter()
     tables, used = {}, 0
     for batch in padded:
-        fns = {key[len("make_"):]: make(batch) for key, make in runner.items()}
-        results, n = run_batch(batch, config, id_offset=used, **fns)
+        results, n = run_batch(batch, config, id_offset=used, policy=actor)
         used += n
         tables.update({e.name: t for e, t in zip(batch.entries, results, strict=True)})
     frames = sum(e.num_frames for e in entries)
@@ -94,8 +97,9 @@ def track_part(folders, entries, config, *, group: int, policy: str | None = Non
 def track_on_ray(folders, seqmap: list[SeqMapEntry], config, *, workers: int,
                  num_envs: int | None = None, policy: str | None = None,
                  address: str | None = None) -> TrackingRun:
-    """:func:`trackenv.envs.rollout.track_sequences` (groups of ``num_envs``, one sequence when
-    None) with the groups spread over ``workers`` Ray tasks (module docstring)."""
+    """:func:`trackenv.envs.tracking_runs.track_sequences` (groups of ``num_envs``, one
+    sequence when None) with the groups spread over ``workers`` Ray tasks (module
+    docstring)."""
     if workers < 1:
         raise ValueError(f"--ray-workers must be >= 1 ({workers})")
     group = num_envs or 1

@@ -2,7 +2,7 @@
 
 One ``--detections`` folder is single-sensor AB3DMOT (default preset ``ab3dmot``); several are the
 multi-sensor KF, receiver first (default preset ``dmstrack``). The sequence map is ``--seqmap``,
-else :func:`trackenv.envs.rollout.find_seqmap` of the first folder (``FOLDER/seqmap.txt``, or
+else :func:`trackenv.envs.tracking_runs.find_seqmap` of the first folder (``FOLDER/seqmap.txt``, or
 ``ROOT/labels/SPLIT/seqmap.txt`` for ``ROOT/detections/DETECTOR/SPLIT[/CAV]``). Printed: frames,
 tracking frames/s (data loaded beforehand), total time, and the communication cost (mean MB per
 frame sent by the non-receiver CAVs: 7 float32 per box, 17 with covariance).
@@ -50,7 +50,7 @@ from trackenv.data.poses import AXES, load_pose_folder
 from trackenv.data.seqmap import SEQMAP_LAST, resolve_seqmap
 from trackenv.data.v2v4real import read_seqmap, write_tracking
 from trackenv.data.v2v_link import LOSS_MODELS, LinkConfig
-from trackenv.envs.rollout import TrackingRun, find_seqmap, track_sequences
+from trackenv.envs.tracking_runs import TrackingRun, find_seqmap, track_sequences
 from trackenv.geometry.ego_motion import relative_motion
 from trackenv.tracker import TrackerConfig
 from trackenv.tracker.existence_model import load_existence
@@ -237,47 +237,35 @@ def load_policy_actor(args: argparse.Namespace, policy: str | None):
         raise ValueError("--policy-weights needs --policy-module")
     if module is None and policy is None:
         return None
-    from trackenv.policy.actors import load_actor
+    from trackenv.policy.actors import load_actor  # torch and tensordict: with a policy only
 
     if module is not None:
         return load_actor(module, weights, factory=True)
     return load_actor(policy, factory=False)
 
 
-def policy_residuals(actor, config: TrackerConfig):
-    """``make_residual_fn`` of :func:`trackenv.envs.rollout.track_sequences` for a covariance
-    ``actor``: the env's observation of the padded detections
-    (:func:`trackenv.policy.actors.residual_factory`)."""
-    from trackenv.envs.functional import EnvConfig
-    from trackenv.policy.actors import residual_factory
+def config_for(config: TrackerConfig, actor):
+    """What a run tracks behind: ``config``, or with an ``actor`` the env configuration it runs
+    behind (:func:`trackenv.policy.actors.actor_config`)."""
+    if actor is None:
+        return config
+    from trackenv.policy.actors import actor_config
 
-    return residual_factory(actor, EnvConfig(tracker=config))
-
-
-def policy_runner(actor, config: TrackerConfig) -> dict:
-    """The :func:`trackenv.envs.rollout.track_sequences` option running ``actor``:
-    ``make_action_fn`` for a life-cycle actor (:func:`trackenv.policy.actors.action_factory`), else
-    ``make_residual_fn`` (:func:`policy_residuals`); ``run_batch``'s ``action_fn`` /
-    ``residual_fn`` are what they make of the padded data."""
-    if actor.track_score_scale is None:
-        return {"make_residual_fn": policy_residuals(actor, config)}
-    from trackenv.envs.functional import EnvConfig
-    from trackenv.policy.actors import action_factory
-
-    return {"make_action_fn": action_factory(actor, EnvConfig(tracker=config))}
+    return actor_config(actor, config)
 
 
-def track_to_folder(folders, out, config: TrackerConfig, seqmap, *, batch: bool = False,
+def track_to_folder(folders, out, config, seqmap, *, batch: bool = False,
                     num_envs: int | None = None, residual_fn=None,
                     progress: bool = True, types=None, ego=None, links=None,
-                    link_seed: int = 0, make_residual_fn=None) -> TrackingRun:
+                    link_seed: int = 0, policy=None) -> TrackingRun:
     """Track ``folders`` over ``seqmap`` (entries) and write ``out/NNNN.txt`` for every sequence
     into a fresh folder swapped in at the end
-    (:func:`trackenv.commands.output_folders.atomic_folder`; ``types``, ``ego``, ``links``: see
-    :func:`trackenv.envs.rollout.track_sequences`)."""
+    (:func:`trackenv.commands.output_folders.atomic_folder`; ``config`` (a tracker or env
+    configuration), ``policy``, ``types``, ``ego``, ``links``: see
+    :func:`trackenv.envs.tracking_runs.track_sequences`)."""
     result = run_tracking(folders, config, seqmap, batch=batch, num_envs=num_envs,
                           residual_fn=residual_fn, progress=progress, types=types, ego=ego,
-                          links=links, link_seed=link_seed, make_residual_fn=make_residual_fn)
+                          links=links, link_seed=link_seed, policy=policy)
     with atomic_folder(out) as tmp:
         write_results(tmp, seqmap, result)
     return result
@@ -290,9 +278,8 @@ def write_results(folder: Path, seqmap, result: TrackingRun) -> None:
         write_tracking(folder / f"{entry.name}.txt", result.tables[entry.name])
 
 
-def run_tracking(folders, config: TrackerConfig, seqmap, *, progress: bool = True,
-                 **options) -> TrackingRun:
-    """:func:`trackenv.envs.rollout.track_sequences` with a progress bar on stderr."""
+def run_tracking(folders, config, seqmap, *, progress: bool = True, **options) -> TrackingRun:
+    """:func:`trackenv.envs.tracking_runs.track_sequences` with a progress bar on stderr."""
     total = sum(entry.num_frames for entry in seqmap)
     with tqdm(total=total, unit="frame", file=sys.stderr, delay=PROGRESS_DELAY_S,
               mininterval=PROGRESS_REFRESH_S, disable=not progress) as bar:
@@ -407,13 +394,11 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     ego = ego_motions(args.poses, seqmap, args.axes)
     links = cli_links(args, len(args.detections), links)
     actor = load_policy_actor(args, policy)
-    runner = {}
     if actor is not None:
         if oracle is not None:
             raise ValueError("--covariance oracle and --policy are exclusive")
         if (preset or default_preset(len(args.detections))) != "dmstrack":
             raise ValueError("--policy needs the dmstrack preset")
-        runner = policy_runner(actor, config)
     if oracle is not None and (preset or default_preset(len(args.detections))) != "dmstrack":
         raise ValueError("--covariance oracle needs the dmstrack preset")
     if oracle is not None and args.category is not None:
@@ -438,13 +423,14 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     with atomic_folder(args.out) as tmp:  # the whole run, every class, or nothing
         for category in categories:
             cfg = config if category is None else category_config(category, config)
+            cfg = cfg.replace(first_id=next_id)
             out = tmp / category if len(categories) > 1 else tmp
             # the oracle indexes the sequences of one batch
             result = run_tracking(category_folders(args.detections, category),
-                                  cfg.replace(first_id=next_id), seqmap,
+                                  config_for(cfg, actor), seqmap,
                                   batch=args.batch or oracle is not None,
                                   num_envs=args.num_envs, residual_fn=oracle, ego=ego,
-                                  links=links, link_seed=args.seed, **runner,
+                                  links=links, link_seed=args.seed, policy=actor,
                                   types=None if category is None else [DETECTION_TYPE[category]])
             write_results(out, seqmap, result)
             if args.save_covariance:

@@ -10,6 +10,12 @@ bank through :func:`trackenv.tracker.step_bank`, no TensorDict, no torch but one
 the same numbers bit for bit (tests/test_core.py). :func:`to_tensordict` / :func:`to_numpy`
 convert a state or an observation between them (sharing memory).
 
+``step = transition + reward + observation + done``, each in its module:
+:func:`trackenv.envs.transition.transition` (the tracker on the frame; also the one frame step
+of the whole-sequence runner :func:`trackenv.envs.rollout.run_batch`, behind
+:func:`rollout_tracks` and ``trackenv track``), :func:`trackenv.envs.reward.reward`,
+:func:`trackenv.envs.observation.observe`. This docstring is their specification.
+
 Observation of a frame (batch ``[B]``; ``C`` CAVs, ``D`` padded detections per CAV,
 ``M`` output slots; the data's float dtype unless noted):
 
@@ -90,7 +96,7 @@ sequence when ``window`` is None); ``done = truncated``, nothing terminates. A f
 (``frame_count = 0``, no tracks) starts each episode, so a window is tracked as if its first
 frame began the sequence.
 
-Process note: importing this module registers ``os.register_at_fork(after_in_child=...)`` that
+Process note: importing this module (:mod:`trackenv.envs.env_config`) registers ``os.register_at_fork(after_in_child=...)`` that
 makes a forked child run torch single-threaded (as PyTorch's DataLoader workers do): libgomp's
 thread pool does not survive ``fork``, and a child's first multi-threaded op would hang
 (gymnasium ``AsyncVectorEnv`` and TorchRL ``ParallelEnv`` fork by default on Linux).
@@ -98,20 +104,8 @@ thread pool does not survive ``fork``, and a child's first multi-threaded op wou
 
 from __future__ import annotations
 
-import dataclasses
-import weakref
-from collections.abc import Callable, Sequence
-
-import numpy as np
-import torch
-from tensordict import TensorDict
-
-from trackenv import tracker
-from trackenv.data.v2v4real import TrackTable
-from trackenv.envs import track_actions as lifecycle
 from trackenv.envs.batching import to_numpy, to_tensordict, where_reset
 from trackenv.envs.data_sources import default_data, from_scenario, load_data, load_v2v4real
-from trackenv.envs.emitted_tracks import empty_tracks, output_tracks
 from trackenv.envs.env_config import (
     ACTION_DIM,
     MAX_ACTION_SCALE,
@@ -120,10 +114,16 @@ from trackenv.envs.env_config import (
     single_threaded,
 )
 from trackenv.envs.episodes import sample_episodes, whole_sequences
-from trackenv.envs.features import positional_feature
-from trackenv.envs.rollout import run_batch
-from trackenv.envs.track_data import TrackData, with_link
-from trackenv.tracker.bank import NUMPY, TORCH, to_state
+from trackenv.envs.observation import (
+    num_output_slots,
+    observe,
+    reset_observation,
+    step_observation,
+)
+from trackenv.envs.reward import reward
+from trackenv.envs.rollout import rollout_tracks
+from trackenv.envs.track_data import TrackData, env_data
+from trackenv.envs.transition import initial_state, transition
 
 __all__ = [
     "ACTION_DIM",
@@ -145,121 +145,11 @@ __all__ = [
     "partial_reset",
     "where_reset",
     "rollout_tracks",
-    "policy_residual_fn",
-    "policy_action_fn",
     "num_output_slots",
     "single_threaded",
     "to_tensordict",
     "to_numpy",
 ]
-
-def env_data(data: TrackData, config: EnvConfig) -> TrackData:
-    """The data as the envs use it: delivered over the config's V2V link
-    (:func:`trackenv.envs.track_data.with_link`), floats in the config's dtype, padded to
-    ``config.max_detections`` (ValueError naming a frame with more), positional features
-    precomputed (:meth:`TrackData.with_features`)."""
-    if not config.link().perfect:
-        data = with_link(data, (config.link(),) * (data.num_cavs - 1), config.link_seed)
-    data = data.to(config.torch_dtype)
-    if config.max_detections is not None:
-        data = data.padded(config.max_detections)
-    return data.with_features()
-
-
-def num_output_slots(data: TrackData, config: EnvConfig) -> int:
-    """``M``: ``config.max_tracks``, else ``max_age * C * D``, a bound on the tracks output in
-    one frame (each has been updated or born from a distinct detection in the last ``max_age``
-    frames)."""
-    if config.max_tracks is not None:
-        return config.max_tracks
-    return config.tracker_config().max_age * data.num_cavs * data.max_detections
-
-
-# ----------------------------------------------------------------------------- reset / step
-
-
-def _backend(state):
-    """The backend of a state (or episodes, or observation): numpy for dicts of numpy arrays
-    (the inference path), torch for TensorDicts (gradients)."""
-    return NUMPY if isinstance(state["seq"], np.ndarray) else TORCH
-
-
-_NUMPY_FIELDS: dict[int, dict[str, np.ndarray]] = {}
-
-
-def _numpy_fields(data: TrackData) -> dict[str, np.ndarray]:
-    """The data's per-frame fields as numpy views ``(N * T, ...)``, made once per data."""
-    key = id(data)
-    if key not in _NUMPY_FIELDS:
-        fields = {f.name: getattr(data, f.name) for f in dataclasses.fields(data)}
-        _NUMPY_FIELDS[key] = {k: v.flatten(0, 1).numpy() for k, v in fields.items()
-                              if isinstance(v, torch.Tensor) and v.dim() > 1}
-        weakref.finalize(data, _NUMPY_FIELDS.pop, key, None)
-    return _NUMPY_FIELDS[key]
-
-
-def _frame_index(data: TrackData, state):
-    """``(B,)`` index ``seq * T + frame`` of each environment's current frame (the last one once
-    done) into the data's ``(N * T, ...)`` views."""
-    xp = _backend(state)
-    t = xp.where(state["t"] < state["length"], state["t"], state["length"] - 1)
-    return state["seq"] * data.det_mask.shape[1] + state["start"] + t
-
-
-def _at(data: TrackData, name: str, index):
-    """``data.<name> (N, T, ...)`` at the flat frame indices ``index (B,)`` -> ``(B, ...)``: one
-    ``index_select`` of rows (torch; cheaper than advanced indexing of two dimensions), or
-    numpy indexing of the cached flat view (numpy ``index``)."""
-    if isinstance(index, np.ndarray):
-        return _numpy_fields(data)[name][index]
-    return getattr(data, name).flatten(0, 1).index_select(0, index)
-
-
-def _take(a, index):
-    """``a (B, K, ...)`` at the slots ``index (B, M)`` -> ``(B, M, ...)`` (a gather: keeps
-    gradients)."""
-    if isinstance(a, np.ndarray):
-        return np.take_along_axis(a, index, 1)
-    return a.gather(1, index)
-
-
-def _features(data: TrackData, frame):
-    """``pos, pos_valid (B, C, D, 18)`` of the frames: precomputed ones where the data has them
-    (:func:`env_data`), else computed."""
-    if data.pos is not None:
-        return _at(data, "pos", frame), _at(data, "pos_valid", frame)
-    boxes, pose, valid = (torch.as_tensor(_at(data, k, frame))
-                          for k in ("boxes", "pose", "pose_valid"))
-    pos, valid = positional_feature(boxes, pose.unsqueeze(-2), valid.unsqueeze(-1))
-    pos = pos.to(data.boxes.dtype)
-    return (pos.numpy(), valid.numpy()) if isinstance(frame, np.ndarray) else (pos, valid)
-
-
-def observe(data: TrackData, state, *, config: EnvConfig):
-    """The observation of each environment's current frame (without the step-made keys:
-    :data:`TRACK_KEYS`, the detection rewards), in the state's backend."""
-    xp = _backend(state)
-    frame = _frame_index(data, state)
-    mask = _at(data, "det_mask", frame) & (state["t"] < state["length"])[:, None, None]
-    pos, pos_valid = _features(data, frame)
-    batch, c, d = mask.shape
-    if xp.is_torch:
-        cav = torch.arange(c).view(1, c, 1).expand(batch, c, d)
-    else:
-        cav = np.empty((batch, c, d), dtype=np.int64)
-        cav[:] = np.arange(c)[:, None]
-    obs = {"boxes": _at(data, "boxes", frame), "score": _at(data, "score", frame),
-           "det_mask": mask, "cav": cav, "pos": pos, "pos_valid": pos_valid, "t": state["t"]}
-    if config.use_bev and data.bev is not None:
-        obs["bev"] = _at(data, "bev", frame)
-    if data.age is not None:
-        obs["age"] = _at(data, "age", frame)
-    if data.receiver_pose is not None:
-        obs["receiver_pose"] = _at(data, "receiver_pose", frame)
-    if config.track_actions:  # the live tracks the track action addresses
-        obs.update(lifecycle.observe_tracks(state["tracker"], config,
-                                            num_output_slots(data, config)))
-    return TensorDict(obs, batch_size=[batch]) if xp.is_torch else obs
 
 
 @single_threaded
@@ -267,32 +157,14 @@ def reset(data: TrackData, episodes, *, config: EnvConfig):
     """Start the episodes ``episodes`` (``seq``, ``start``, ``length`` ``(B,)``).
 
     Returns ``(state, obs)``: ``state`` holds the episodes, ``t = 0`` and a fresh tracker under
-    ``"tracker"``; ``obs`` is the first frame's observation (no tracks, zero detection rewards).
-    ``episodes`` a TensorDict (batch ``[B]``): TensorDicts (the torch path, gradients); a dict of
-    numpy arrays: dicts of numpy arrays, the tracker a bank (:mod:`trackenv.tracker.bank`; the
-    inference path, no torch); :func:`step` keeps the backend.
+    ``"tracker"`` (:func:`trackenv.envs.transition.initial_state`); ``obs`` is the first frame's
+    observation (no tracks, zero detection rewards). ``episodes`` a TensorDict (batch ``[B]``):
+    TensorDicts (the torch path, gradients); a dict of numpy arrays: dicts of numpy arrays, the
+    tracker a bank (:mod:`trackenv.tracker.bank`; the inference path, no torch); :func:`step`
+    keeps the backend.
     """
-    xp = _backend(episodes)
-    batch = len(episodes["seq"])
-    bank = tracker.init_bank(batch, config.tracker_config())
-    # the carried data row of each track's last matched detection, present from the start so
-    # that fresh and running states have the same keys (where_reset)
-    bank["extra"] = {"row": np.full(bank["alive"].shape, -1, dtype=np.int64)}
-    state = {"seq": episodes["seq"], "start": episodes["start"],
-             "length": episodes["length"], "t": xp.zeros((batch,), xp.int64),
-             "tracker": to_state(bank) if xp.is_torch else bank}
-    if xp.is_torch:
-        state = TensorDict(state, batch_size=[batch])
-    obs = observe(data, state, config=config)
-    fdt = obs["score"].dtype
-    obs.update(empty_tracks(xp, batch, num_output_slots(data, config), fdt))
-    if config.detection_reward is not None:
-        obs["detection_reward"] = xp.zeros(obs["score"].shape, fdt)
-        obs["detection_scored"] = xp.zeros(obs["score"].shape, xp.bool_)
-    if config.track_actions:
-        obs.update(lifecycle.empty_track_reward(batch, num_output_slots(data, config),
-                                                obs["score"]))
-    return state, obs
+    state = initial_state(data, episodes, config=config)
+    return state, reset_observation(data, state, config=config)
 
 
 @single_threaded
@@ -307,201 +179,19 @@ def partial_reset(data: TrackData, state, obs, mask, episodes, *, config: EnvCon
     return where_reset(mask, fresh, state), where_reset(mask, fresh_obs, obs)
 
 
-def _detection_reward(out, term, paired):
-    """``(reward (B, C, D), scored (B, C, D))``: each detection gets the term ``(B, K)`` of the
-    track it updated (an error counts negatively), where that track is ``paired`` with ground
-    truth; births and padding are not scored."""
-    k = out["det_track"]
-    safe = k.clip(0, None).reshape(k.shape[0], -1)
-    scored = (k >= 0) & ~out["det_born"] & _take(paired, safe).reshape(k.shape)
-    xp = NUMPY if isinstance(k, np.ndarray) else TORCH
-    return xp.where(scored, _take(term, safe).reshape(k.shape), 0.0), scored
-
-
-def _residuals(action, mask, config: EnvConfig):
-    """``s = action_scale * clamp(action, -1, 1)`` ``(B, C, D, 10)``, 0 at padded detections."""
-    s = config.action_scale * action.clip(-1.0, 1.0)
-    xp = NUMPY if isinstance(action, np.ndarray) else TORCH
-    return xp.where(mask[..., None], s, 0.0)
-
-
-def _check_action(action, mask) -> None:
-    expected = tuple(mask.shape) + (ACTION_DIM,)
-    if tuple(action.shape) != expected:
-        raise ValueError(f"action must have shape (B, C, D, {ACTION_DIM}) = {expected}, got "
-                         f"{tuple(action.shape)}")
-
-
-def _ego(data: TrackData, frame, config: EnvConfig):
-    """``(B, 5)`` receiver motion into each environment's frame (``config.ego_motion`` and
-    receiver poses), else None. A fresh tracker has no track to move at an episode's start."""
-    if not config.ego_motion or data.receiver_motion is None:
-        return None
-    return np.asarray(_at(data, "receiver_motion", frame))
-
-
-def transition(data: TrackData, state, action, *, config: EnvConfig):
-    """Track each environment's current frame with ``action (B, C, D, 10)`` (with
-    ``track_actions`` a mapping of ``residuals`` and ``track``); returns ``(state, out)``: the
-    advanced state (``t + 1`` where not done) and the tracker's step output with ``emit``
-    cleared where done (environments already done track nothing; their track actions are
-    ignored); with ``track_actions`` also ``track_order``, ``track_terminated`` ``(B, M)``
-    (:func:`trackenv.envs.track_actions.track_action`). A TensorDict state steps through
-    :func:`trackenv.tracker.step`, a numpy one (numpy ``action``) through
-    :func:`trackenv.tracker.step_bank`."""
-    xp = _backend(state)
-    frame = _frame_index(data, state)
-    active = state["t"] < state["length"]
-    mask = _at(data, "det_mask", frame) & active[:, None, None]
-    action, track = lifecycle.split_action(action, config)
-    _check_action(action, mask)
-    track_action = seen = None
-    if track is not None:
-        track_action, seen = lifecycle.track_action(state["tracker"], track, config,
-                                                    num_output_slots(data, config), active)
-    inputs = [_at(data, "boxes", frame), _at(data, "score", frame),
-              _residuals(action, mask, config)]
-    cfg = config.tracker_config()
-    if not xp.is_torch:  # step_bank takes the filter's dtype
-        inputs = [v.astype(xp.float_dtype(cfg), copy=False) for v in inputs]
-    boxes, score, s = inputs
-    trk, out = (tracker.step if xp.is_torch else tracker.step_bank)(
-        state["tracker"], boxes, score, mask, cfg, residuals=s,
-        extra={"row": _at(data, "row", frame)},
-        age=None if data.age is None else _at(data, "age", frame), ego=_ego(data, frame, config),
-        track_action=track_action)
-    out["emit"] = out["emit"] & active[:, None]
-    if seen is not None:
-        out.update(seen)
-    new_state = {"seq": state["seq"], "start": state["start"], "length": state["length"],
-                 "t": state["t"] + active, "tracker": trk}  # t += 1 where not done
-    if xp.is_torch:
-        new_state = TensorDict(new_state, batch_size=state.batch_size)
-    return new_state, out
-
-
-def _reward(data: TrackData, state, out, *, config: EnvConfig):
-    """``reward (B, 1)`` of the frame ``out`` tracked (``state``: the state before it), and the
-    per-detection rewards (``EnvConfig.detection_reward``) and per-track rewards
-    (``EnvConfig.track_actions``; empty without)."""
-    xp = _backend(state)
-    frame = _frame_index(data, state)
-    active = state["t"] < state["length"]
-    gt_mask = _at(data, "gt_mask", frame) & active[:, None]
-    gt_boxes = _at(data, "gt_boxes", frame)
-    per_detection = {}
-    if config.detection_reward is None:
-        total, pairs = tracker.tracking_loss(out, gt_boxes, gt_mask, gate=config.gate)
-    else:  # one pairing for both rewards
-        total, pairs, term, paired = tracker.track_terms(out, gt_boxes, gt_mask, gate=config.gate,
-                                                         measure=config.detection_reward)
-        term = term if config.detection_reward == "iou" else -term
-        reward, scored = _detection_reward(out, term, paired)
-        per_detection = {"detection_reward": reward, "detection_scored": scored}
-    if config.track_actions:
-        per_detection.update(lifecycle.track_reward(out, gt_boxes, gt_mask))
-    # r = -sum / max(pairs, 1), 0 once done
-    reward = xp.where(active, -total / xp.asarray(pairs.clip(1, None), total.dtype), 0.0)
-    return reward[:, None], per_detection
-
-
 @single_threaded
 def step(data: TrackData, state, action, *, config: EnvConfig):
     """Track the current frame with ``action (B, C, D, 10)`` (with ``track_actions``: a
-    mapping of ``residuals`` and ``track``); returns ``(state, obs, reward,
-    done)``: the advanced state, the next frame's observation (with this frame's output tracks
-    and detection rewards), ``reward (B, 1)`` and ``done (B, 1)`` bool (the episode's last
-    frame was tracked). Environments already done track nothing and get reward 0. Out of place
-    throughout: transition, reward, observation, done. A TensorDict state (torch ``action``)
-    gives TensorDicts and tensors (differentiable); a numpy state (:func:`reset`; numpy
-    ``action``) gives dicts of numpy arrays, the same numbers (the inference path)."""
+    mapping of ``residuals`` and ``track``); returns ``(state, obs, reward, done)``: the
+    advanced state, the next frame's observation (with this frame's output tracks and detection
+    rewards), ``reward (B, 1)`` and ``done (B, 1)`` bool (the episode's last frame was tracked).
+    Environments already done track nothing and get reward 0. Out of place throughout:
+    transition (:func:`trackenv.envs.transition.transition`), reward
+    (:func:`trackenv.envs.reward.reward`), observation, done. A TensorDict state (torch
+    ``action``) gives TensorDicts and tensors (differentiable); a numpy state (:func:`reset`;
+    numpy ``action``) gives dicts of numpy arrays, the same numbers (the inference path)."""
     new_state, out = transition(data, state, action, config=config)
-    reward, per_detection = _reward(data, state, out, config=config)
-    obs = observe(data, new_state, config=config)
-    obs.update(output_tracks(out, num_output_slots(data, config)))
-    obs.update(per_detection)
+    frame_reward, rewards = reward(data, state, out, config=config)
+    obs = step_observation(data, new_state, out, rewards, config=config)
     done = (new_state["t"] >= new_state["length"])[:, None]
-    return new_state, obs, reward, done
-
-
-Policy = Callable[[TensorDict], TensorDict]
-
-
-def policy_residual_fn(data: TrackData, policy: Policy, config: EnvConfig):
-    """A :func:`trackenv.envs.rollout.run_batch` ``residual_fn`` acting as in :func:`step`: the
-    observation of each sequence's frame (:func:`observe`, without ``tracks``), then
-    ``s = action_scale * clamp(policy(obs)["action"], -1, 1)``, 0 at padded detections."""
-
-    def residuals(frame: TensorDict) -> torch.Tensor:
-        seq = frame["seq"]
-        state = TensorDict(seq=seq, start=torch.zeros_like(seq), length=data.length[seq],
-                           t=frame["t"], batch_size=[len(seq)])
-        obs = observe(data, state, config=config)
-        return _residuals(policy(obs)["action"], obs["det_mask"], config)
-
-    return residuals
-
-
-def policy_action_fn(data: TrackData, policy: Policy, config: EnvConfig):
-    """A :func:`trackenv.envs.rollout.run_batch` ``action_fn`` acting as :func:`step` does with
-    ``track_actions``: the env's observation of each sequence's frame (:func:`observe` with the
-    runner's bank as the tracker state: the per-track keys included), then the policy's
-    ``("action", "residuals")`` as residuals and ``("action", "track")`` as the tracker's
-    ``track_action`` (:func:`trackenv.envs.track_actions.track_action`)."""
-    slots = num_output_slots(data, config)
-
-    def act(frame: TensorDict, bank: dict):
-        seq = frame["seq"]
-        state = TensorDict(seq=seq, start=torch.zeros_like(seq), length=data.length[seq],
-                           t=frame["t"], tracker=tracker.bank_state(bank),
-                           batch_size=[len(seq)])
-        obs = observe(data, state, config=config)
-        action, track = lifecycle.split_action(policy(obs)["action"], config)
-        track_action, _ = lifecycle.track_action(state["tracker"], track, config, slots)
-        return _residuals(action, obs["det_mask"], config), track_action
-
-    return act
-
-
-@single_threaded
-def rollout_tracks(data: TrackData, *, config: EnvConfig | None = None,
-                   policy: Policy | None = None, sequences: Sequence[int] | None = None,
-                   batch_size: int | None = None) -> dict[str, TrackTable]:
-    """Track whole sequences with the env's tracker and actions; returns ``{name: TrackTable}``.
-
-    ``policy`` maps an observation TensorDict (:func:`observe`) to one with ``"action" (B, C, D,
-    10)`` (e.g. :func:`trackenv.policy.covariance_network.covariance_module`), with
-    ``config.track_actions`` with ``("action", "residuals")`` and ``("action", "track") (B, M, 3)``
-    (:func:`policy_action_fn`); None gives zero actions (constant covariance, the rule).
-    ``sequences`` (indices, default all) run ``batch_size`` at a time (default: all as one batch)
-    through the one sequence runner (:func:`trackenv.envs.rollout.run_batch`); the results do not
-    depend on the batching. Ids run on across the sequences in the given order, as AB3DMOT's global
-    counter numbers them. Runs without gradients; the episode length is each sequence's
-    (``config.window`` unused). Data not yet delivered over the config's V2V link is delivered first
-    (:func:`trackenv.envs.track_data.with_link`). ``config`` None: ``EnvConfig()``.
-    """
-    config = EnvConfig() if config is None else config
-    order = list(range(data.num_sequences)) if sequences is None else list(sequences)
-    size = len(order) if batch_size is None else batch_size
-    if size < 1:
-        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-    if data.age is None and not config.link().perfect:  # the env's link, as env_data gives it
-        data = with_link(data, (config.link(),) * (data.num_cavs - 1), config.link_seed)
-    residual_fn = action_fn = None
-    if policy is not None and config.track_actions:
-        action_fn = policy_action_fn(data, policy, config)
-    elif policy is not None:
-        residual_fn = policy_residual_fn(data, policy, config)
-    tables: dict[str, TrackTable] = {}
-    ids_used = 0
-    for lo in range(0, len(order), size):
-        group = order[lo:lo + size]
-        results, used = run_batch(data, config.tracker_config(), sequences=group,
-                                  residual_fn=residual_fn, action_fn=action_fn,
-                                  id_offset=ids_used,
-                                  ego=data.receiver_motion.numpy()
-                                  if config.ego_motion and data.receiver_motion is not None
-                                  else None)
-        ids_used += used
-        tables.update({data.entries[i].name: tab for i, tab in zip(group, results, strict=True)})
-    return tables
+    return new_state, obs, frame_reward, done

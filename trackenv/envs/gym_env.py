@@ -71,7 +71,7 @@ def env_config(config: core.EnvConfig | dict | None = None, **fields) -> core.En
 def env_setup(config, fields: dict, data: core.TrackData | None, *, data_root, split, cavs,
               detector: str, data_seed: int) -> tuple[core.EnvConfig, core.TrackData, np.dtype]:
     """What both gymnasium shells build first: the env config (:func:`env_config`), the data as
-    the env uses it (loaded unless given; :func:`trackenv.envs.functional.env_data`) and the
+    the env uses it (loaded unless given; :func:`trackenv.envs.track_data.env_data`) and the
     filter's float dtype (the actions step in it)."""
     config = env_config(config, **fields)
     if data is None:

@@ -1,184 +1,137 @@
-"""Run the tracker over whole sequences: detection tables in, :class:`TrackTable` results out.
+"""Whole sequences through the env's frame step: the one frame loop of every tracking run
+(``trackenv track``, its Ray workers, :func:`rollout_tracks`, ``evaluate_policy``, the
+learners' held-out evaluation).
 
-Over the one padded-data container (:class:`trackenv.envs.track_data.TrackData`):
+:func:`run_batch` runs a batch of sequences as whole-sequence episodes of the env: a fresh
+numpy state (:func:`trackenv.envs.transition.initial_state`), then for every frame the env's own
+:func:`~trackenv.envs.transition.transition`, with
 
-- :func:`run_batch`, the one sequence runner (the CLI, the evaluation, the envs' rollouts, the
-  learners' validation): steps :func:`trackenv.tracker.step_bank` over the frames of a batch
-  of sequences and returns one :class:`TrackTable` per sequence (:func:`track_table`: emitted
-  tracks in reverse creation order per frame, as AB3DMOT writes them). A batch of ``B``
-  sequences gives exactly the results of ``B`` runs of one sequence: environments never
-  interact. Ids run on across the sequences of a run (sequence ``i`` starts after the ids the
-  earlier ones used, as AB3DMOT's global counter).
-- :func:`track_sequences` loads folders, runs one sequence at a time or all as one batch, and
-  measures frames, time and the communication cost (:func:`communication_cost`).
+- the action ``policy`` takes on the env's observation of that state
+  (:func:`trackenv.envs.observation.observe`, as a TensorDict; :func:`policy_action`),
+- or the residuals of a ``residual_fn`` (tracker units, e.g. a synthetic scenario's true ones),
+- or neither: the rule (no observation is made, no TensorDict, no torch op).
+
+No reward is computed (the runner has no labels). The rows each frame emits become one
+:class:`TrackTable` per sequence (:mod:`trackenv.envs.track_tables`). A batch of ``B``
+sequences gives exactly the results of ``B`` runs of one sequence (environments never interact);
+ids run on across the sequences of a run (sequence ``i`` starts after the ids the earlier ones
+used, as AB3DMOT's global counter). :func:`rollout_tracks` is the env's whole-sequence rollout
+(an :class:`EnvConfig` with its V2V link, batches of sequences) through it.
 """
 
 from __future__ import annotations
 
-import time
+import dataclasses
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
-from trackenv import geometry, tracker
-from trackenv.data.v2v4real import (
-    DetectionTable,
-    SeqMapEntry,
-    TrackTable,
-    load_detection_folders,
-)
-from trackenv.data.v2v_link import deliver_sequences
-from trackenv.envs.track_data import TrackData, pad_detections
-
-__all__ = [
-    "TYPE_NAMES",
-    "track_table",
-    "existence_rows",
-    "covariance_rows",
-    "TrackingRun",
-    "run_batch",
-    "track_sequences",
-    "communication_cost",
-    "find_seqmap",
-    "BYTES_PER_FLOAT",
-    "BOX_FLOATS",
-    "COVARIANCE_FLOATS",
-]
-
-TYPE_NAMES = {1: "Pedestrian", 2: "Car", 3: "Cyclist"}
-BYTES_PER_FLOAT = 4  # float32 on the wire
-BOX_FLOATS = 7  # a detection box (late fusion)
-COVARIANCE_FLOATS = 10  # DMSTrack also sends the 10 covariance values
-BYTES_PER_MB = 1e6
-
-
-def find_seqmap(folder) -> Path:
-    """The sequence map of a detection folder: ``FOLDER/seqmap.txt`` if present, else the labels'
-    map of the same split, ``ROOT/labels/SPLIT/seqmap.txt`` for a folder
-    ``ROOT/detections/DETECTOR/SPLIT[/CAV]`` (e.g. ``.../detections/pointpillars/test/ego`` ->
-    ``.../labels/test/seqmap.txt``). Raises ``FileNotFoundError`` naming the places looked at."""
-    folder = Path(folder)
-    tried = [folder / "seqmap.txt"]
-    parts = folder.resolve().parts
-    if "detections" in parts:
-        i = len(parts) - 1 - parts[::-1].index("detections")
-        if len(parts) > i + 2:
-            tried.append(Path(*parts[:i]) / "labels" / parts[i + 2] / "seqmap.txt")
-    for path in tried:
-        if path.is_file():
-            return path
-    raise FileNotFoundError(
-        "no sequence map given (--seqmap) and none found at " + " or ".join(map(str, tried))
-    )
-
+from trackenv import tracker
+from trackenv.data.v2v4real import TrackTable
+from trackenv.envs.env_config import EnvConfig, single_threaded
+from trackenv.envs.frame_data import at, frame_index
+from trackenv.envs.observation import observe
+from trackenv.envs.track_data import TrackData, with_link
+from trackenv.envs.track_tables import emitted_rows, sequence_tables
+from trackenv.envs.transition import initial_state, transition
 
 if TYPE_CHECKING:
-    from tensordict import TensorDict
+    from tensordict import TensorDictBase
 
-ResidualFn = Callable[["TensorDict"], torch.Tensor]
-ActionFn = Callable[["TensorDict", dict], tuple]
+__all__ = ["Policy", "run_batch", "rollout_tracks", "policy_action", "existence_rows",
+           "covariance_rows"]
 
-
-def _frame_inputs(data: TrackData, seqs: np.ndarray, t: int) -> TensorDict:
-    from tensordict import TensorDict  # only with a residual_fn: it imports torch._dynamo (~2 s)
-
-    seq = torch.from_numpy(seqs)
-    first = torch.as_tensor([data.entries[i].first for i in seqs], dtype=torch.int64)
-    return TensorDict(
-        {"boxes": data.boxes[seq, t], "score": data.score[seq, t], "mask": data.det_mask[seq, t],
-         "row": data.row[seq, t], "frame": first + t, "seq": seq,
-         "t": torch.full((len(seqs),), t, dtype=torch.int64),
-         **({} if data.age is None else {"age": data.age[seq, t]})},
-        batch_size=[len(seqs)],
-    )
+Policy = Callable[["TensorDictBase"], "TensorDictBase"]
+ResidualFn = Callable[[dict], "torch.Tensor | np.ndarray"]
 
 
-def run_batch(data: TrackData, config: tracker.TrackerConfig, *, sequences=None,
-              residual_fn: ResidualFn | None = None, id_offset: int = 0,
-              progress: Callable[[int], None] | None = None,
+def policy_action(policy: Policy, data: TrackData, state: dict, config: EnvConfig):
+    """The env action ``policy`` takes at each environment's current frame of the numpy
+    ``state``: it sees :func:`~trackenv.envs.observation.observe` of the state as a TensorDict
+    (sharing its memory); its ``"action"`` comes back as numpy (with ``track_actions`` a dict of
+    its ``residuals`` and ``track``), as :func:`~trackenv.envs.transition.transition` takes it."""
+    from tensordict import TensorDict  # here: it imports torch._dynamo, runs without a policy skip
+
+    obs = observe(data, state, config=config)
+    td = TensorDict({k: torch.from_numpy(v) for k, v in obs.items()},
+                    batch_size=[len(state["t"])])
+    action = policy(td)["action"]
+    if hasattr(action, "keys"):  # residuals and track
+        return {k: v.detach().numpy() for k, v in action.items()}
+    return action.detach().numpy()
+
+
+def _given_residuals(residual_fn: ResidualFn, data: TrackData, state: dict) -> np.ndarray:
+    """``residual_fn``'s residuals ``(B, C, D, 10)`` of the current frame as numpy; it sees the
+    frame's ``boxes``, ``score``, ``mask``, ``row`` ``(B, C, D, ...)`` (``row``: the data row of
+    each entry, -1 padding), ``seq`` and ``t`` ``(B,)`` as torch tensors."""
+    frame = frame_index(data, state)
+    mask = at(data, "det_mask", frame) & (state["t"] < state["length"])[:, None, None]
+    inputs = {"boxes": at(data, "boxes", frame), "score": at(data, "score", frame),
+              "mask": mask, "row": at(data, "row", frame), "seq": state["seq"], "t": state["t"]}
+    s = residual_fn({k: torch.from_numpy(v) for k, v in inputs.items()})
+    return s.detach().cpu().numpy() if isinstance(s, torch.Tensor) else np.asarray(s)
+
+
+def run_batch(data: TrackData, config: tracker.TrackerConfig | EnvConfig, *, sequences=None,
+              policy: Policy | None = None, residual_fn: ResidualFn | None = None,
+              id_offset: int = 0, progress: Callable[[int], None] | None = None,
               collect: Callable[[dict, dict], np.ndarray] | None = None,
-              ego: np.ndarray | None = None, action_fn: ActionFn | None = None):
-    """Track ``sequences`` of ``data`` (indices, default all) as one batch of environments
-    (inference, no gradients); returns ``(tables, ids_used)`` (one :class:`TrackTable` per
-    sequence, in the given order), and with ``collect`` also one array ``(N, ...)`` per table:
-    ``collect(bank, out) (B, K, ...)`` after each frame (the bank after the step and its output,
-    :func:`trackenv.tracker.step_bank`) at each output row's slot; e.g.
-    :func:`existence_rows` (what an existence model sees) or :func:`covariance_rows`.
+              ego: np.ndarray | None = None):
+    """Track ``sequences`` of ``data`` (indices, default all) as one batch of whole-sequence
+    episodes (inference, no gradients; module docstring); returns ``(tables, ids_used)`` (one
+    :class:`TrackTable` per sequence, in the given order), and with ``collect`` also one array
+    ``(N, ...)`` per table: ``collect(bank, out) (B, K, ...)`` after each frame (the bank after
+    the step and its output, :func:`trackenv.tracker.step_bank`) at each output row's slot; e.g.
+    :func:`existence_rows` or :func:`covariance_rows`.
 
-    ``residual_fn(frame)`` (optional) maps a TensorDict with ``boxes (B, C, D, 7)``, ``score``,
-    ``mask``, ``row``, ``frame (B,)`` (the sequence map's frame), ``seq (B,)`` (indices into
-    ``data``) and ``t (B,)`` to residuals ``(B, C, D, 10)``; ``action_fn(frame, bank)`` (or)
-    also sees the bank before the frame and returns ``(residuals or None, track_action or
-    None)`` (life-cycle decisions, :func:`trackenv.tracker.step_bank`; e.g.
-    :func:`trackenv.envs.functional.policy_action_fn`).
-    Sequence ``b``'s ids start at ``config.first_id + id_offset +`` the ids of sequences
-    ``0..b-1`` (at ``config.first_id`` with ``config.sequence_ids``). ``progress(n)`` is called
-    after each frame with the number of sequence frames it processed. ``ego (N, T, 5)``
-    (optional, aligned with ``data``): the receiver's motion per frame
-    (:mod:`trackenv.geometry.ego_motion`). The step runs on numpy arrays
-    (:func:`trackenv.tracker.step_bank`).
+    ``config``: an :class:`EnvConfig` (the env's tracker, actions and ego motion), or a
+    :class:`~trackenv.tracker.TrackerConfig` (``EnvConfig(tracker=config)``). ``policy``
+    (optional): an observation TensorDict -> TensorDict with ``"action"`` (the env's policy,
+    :func:`policy_action`; ``data`` then as the env observes it,
+    :func:`trackenv.envs.track_data.env_data`); ``residual_fn`` (or): residuals in tracker units
+    from the frame's data (:func:`_given_residuals`). Sequence ``b``'s ids start at
+    ``first_id + id_offset +`` the ids of sequences ``0..b-1`` (at ``first_id`` with
+    ``sequence_ids``). ``progress(n)`` is called after each frame with the number of sequence
+    frames it processed. ``ego (N, T, 5)`` (optional, aligned with ``data``): the receiver's
+    motion per frame (:mod:`trackenv.geometry.ego_motion`), used instead of the data's.
     """
-    seqs = np.arange(data.num_sequences) if sequences is None else np.asarray(sequences)
-    fdt = np.float32 if config.dtype == "float32" else np.float64
-
-    def frames(x, dtype=None):  # (T, B, ...) contiguous, in the tracker's dtype
-        return np.ascontiguousarray(np.swapaxes(x.numpy()[seqs], 0, 1), dtype=dtype)
-
-    boxes, score = frames(data.boxes, fdt), frames(data.score, fdt)
-    mask, row = frames(data.det_mask), frames(data.row)
-    age = None if data.age is None else frames(data.age)
-    motion = None if ego is None else np.swapaxes(np.asarray(ego)[seqs], 0, 1)  # (T, B, 5)
-    num_frames = data.length.numpy()[seqs]
-    bank = tracker.init_bank(len(seqs), config)
-    chunks, act = [], _action_fn(residual_fn, action_fn)
+    env = config if isinstance(config, EnvConfig) else EnvConfig(tracker=config)
+    if policy is not None and residual_fn is not None:
+        raise ValueError("run_batch takes a policy or a residual_fn, not both")
+    if ego is not None:
+        data = dataclasses.replace(data, receiver_motion=torch.as_tensor(np.asarray(ego)))
+        env = dataclasses.replace(env, ego_motion=True)
+    seqs = np.arange(data.num_sequences) if sequences is None else np.asarray(sequences,
+                                                                              dtype=np.int64)
+    lengths = data.length.numpy()[seqs]
+    state = initial_state(data, {"seq": seqs, "start": np.zeros_like(seqs), "length": lengths},
+                          config=env)
+    frames = int(lengths.max())
+    running = (np.arange(frames)[:, None] < lengths).sum(1)  # sequences in each frame
+    chunks = []
     with torch.no_grad():
-        for t in range(int(num_frames.max())):
-            residuals, track_action = _frame_actions(data, seqs, t, bank, act, fdt)
-            bank, out = tracker.step_bank(bank, boxes[t], score[t], mask[t], config,
-                                          residuals=residuals, extra={"row": row[t]},
-                                          ego=None if motion is None else motion[t],
-                                          age=None if age is None else age[t],
-                                          track_action=track_action)
-            env, slot = np.nonzero(out["emit"] & (t < num_frames)[:, None])
-            if len(env):
-                phi = (collect(bank, out)[env, slot] if collect is not None
-                       else np.zeros((len(env), 0)))
-                chunks.append((np.full(len(env), t), env, out["box"][env, slot],
-                               out["track_id"][env, slot], out["order"][env, slot],
-                               out["score"][env, slot], out["extra"]["row"][env, slot], phi))
+        for t in range(frames):
+            action = None if policy is None else policy_action(policy, data, state, env)
+            residuals = None if residual_fn is None else _given_residuals(residual_fn, data,
+                                                                          state)
+            state, out = transition(data, state, action, config=env, residuals=residuals)
+            rows = emitted_rows(t, out, state["tracker"], collect)
+            if rows is not None:
+                chunks.append(rows)
             if progress is not None:
-                progress(int((t < num_frames).sum()))
-    created = bank["next_id"] - config.first_id
+                progress(int(running[t]))
+    cfg = env.tracker_config()
+    created = state["tracker"]["next_id"] - cfg.first_id
     offsets = id_offset + np.concatenate([[0], np.cumsum(created)[:-1]])
-    if config.sequence_ids:
+    if cfg.sequence_ids:
         offsets = np.zeros_like(offsets)
-    tables, phis = _tables(data, seqs, chunks, offsets)
+    tables, phis = sequence_tables(data, seqs, chunks, offsets)
     if collect is not None:
         return tables, int(created.sum()), phis
     return tables, int(created.sum())
-
-
-def _action_fn(residual_fn: ResidualFn | None, action_fn: ActionFn | None) -> ActionFn | None:
-    """The one ``action_fn(frame, bank)`` of :func:`run_batch`'s two options (None: none)."""
-    if residual_fn is not None and action_fn is not None:
-        raise ValueError("run_batch takes residual_fn or action_fn, not both")
-    if residual_fn is not None:
-        return lambda frame, bank: (residual_fn(frame), None)
-    return action_fn
-
-
-def _frame_actions(data: TrackData, seqs, t: int, bank: dict, act: ActionFn | None, fdt):
-    """``(residuals (B, C, D, 10) or None, track_action or None)`` of frame ``t``."""
-    if act is None:
-        return None, None
-    residuals, track_action = act(_frame_inputs(data, seqs, t), bank)
-    if residuals is not None:
-        residuals = residuals.detach().cpu().numpy().astype(fdt)
-    return residuals, track_action
 
 
 def existence_rows(bank: dict, out: dict) -> np.ndarray:
@@ -194,135 +147,37 @@ def covariance_rows(bank: dict, out: dict) -> np.ndarray:
     return tracker.covariance(bank)[:, :, xz][:, :, :, xz]
 
 
-def _tables(data: TrackData, seqs, chunks, offsets):
-    """One :class:`TrackTable` (and feature array) per environment from the emitted rows:
-    frame by frame, reverse creation order within a frame, as AB3DMOT writes them."""
-    if chunks:
-        t, env, box, tid, order, score, row, phi = (np.concatenate(v)
-                                                    for v in zip(*chunks, strict=True))
-    else:
-        t = env = tid = order = row = np.zeros(0, dtype=np.int64)
-        box, score, phi = np.zeros((0, 7)), np.zeros(0), np.zeros(0)
-    tables, phis = [], []
-    for b, seq in enumerate(seqs):
-        sel = np.flatnonzero(env == b)
-        sel = sel[np.lexsort((-order[sel], t[sel]))]
-        tables.append(track_table(data, int(seq), t[sel], box[sel], tid[sel] + offsets[b],
-                                  score[sel], row[sel]))
-        phis.append(phi[sel])
-    return tables, phis
+@single_threaded
+def rollout_tracks(data: TrackData, *, config: EnvConfig | None = None,
+                   policy: Policy | None = None, sequences: Sequence[int] | None = None,
+                   batch_size: int | None = None) -> dict[str, TrackTable]:
+    """Track whole sequences with the env's tracker and actions; returns ``{name: TrackTable}``.
 
-
-def track_table(data: TrackData, seq: int, t, box, track_id, score, row) -> TrackTable:
-    """The result table of sequence ``seq``: rows at frame indices ``t (N,)`` with boxes ``box
-    (N, 7)`` (internal order), ids, scores and the data row of each track's last matched
-    detection (its type, alpha and 2D box are written)."""
-    cat = data.tables[seq]
-    types = np.concatenate([tab.type for tab in cat])
-    alpha = np.concatenate([tab.alpha for tab in cat])
-    box2d = np.concatenate([tab.box2d for tab in cat]).reshape(-1, 4)
-    n = len(t)
-    return TrackTable(
-        frame=(data.entries[seq].first + t).astype(np.int64),
-        track_id=np.asarray(track_id, dtype=np.int64),
-        type=np.array([TYPE_NAMES.get(int(v), str(int(v))) for v in types[row]], dtype=object),
-        truncation=np.zeros(n),
-        occlusion=np.zeros(n),
-        alpha=alpha[row].astype(np.float64),
-        box2d=box2d[row].astype(np.float64),
-        box3d=geometry.internal_to_file(np.asarray(box, dtype=np.float64).reshape(-1, 7)),
-        score=np.asarray(score, dtype=np.float64),
-    )
-
-
-def communication_cost(tables_by_seq: Sequence[Sequence[DetectionTable]], num_frames: int, *,
-                       with_covariance: bool = False) -> float:
-    """Mean MB (10^6 bytes) per frame sent by the CAVs other than the receiver (CAV 0):
-    7 float32 per detection, 17 with DMSTrack's covariance."""
-    floats = BOX_FLOATS + (COVARIANCE_FLOATS if with_covariance else 0)
-    sent = sum(len(tab) for tables in tables_by_seq for tab in tables[1:])
-    return sent * floats * BYTES_PER_FLOAT / max(num_frames, 1) / BYTES_PER_MB
-
-
-@dataclass(frozen=True)
-class TrackingRun:
-    """Result of :func:`track_sequences`: ``tables`` per sequence name, ``frames`` processed,
-    ``seconds`` of tracking (data loaded and padded beforehand), ``load_seconds``, and the
-    communication cost in MB per frame (boxes only / boxes with covariance)."""
-
-    tables: dict[str, TrackTable]
-    frames: int
-    seconds: float
-    load_seconds: float
-    comm_mb: float
-    comm_mb_covariance: float
-    ids_used: int = 0  # tracks created (ids consumed), shown or not
-
-    @property
-    def frames_per_second(self) -> float:
-        return self.frames / self.seconds if self.seconds > 0 else float("inf")
-
-
-def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
-                    config: tracker.TrackerConfig, *, batch: bool = True,
-                    num_envs: int | None = None, residual_fn: ResidualFn | None = None,
-                    progress: Callable[[int], None] | None = None,
-                    types: Sequence[int] | None = None,
-                    ego: dict[str, np.ndarray] | None = None, links=None,
-                    link_seed: int = 0, make_residual_fn: Callable | None = None,
-                    make_action_fn: Callable | None = None) -> TrackingRun:
-    """Track every sequence of ``seqmap`` from the detection ``folders`` (one per CAV, the
-    receiver first): all sequences as one batch (``batch=True``), one at a time, or (``num_envs``
-    given, overriding ``batch``) ``num_envs`` sequences at a time, each batch one call of
-    :func:`run_batch` with ``num_envs`` environments. The results do not depend on the grouping.
-    ``types``: keep only detections of these types; ``ego``: ``{name: (T, 5)}`` receiver motion
-    per frame of each sequence (:mod:`trackenv.geometry.ego_motion`); ``links``: one
-    :class:`trackenv.data.v2v_link.LinkConfig` per CAV after the receiver (None: perfect links),
-    drawn with ``link_seed``; the communication cost counts what was delivered. ``make_residual_fn``
-    / ``make_action_fn(data)``: :func:`run_batch`'s ``residual_fn`` / ``action_fn`` made from
-    the padded (and delivered) data (:func:`trackenv.policy.actors.residual_factory`; a life-cycle
-    policy: ``lambda data: core.policy_action_fn(core.env_data(data, cfg), policy, cfg)``)."""
-    if num_envs is not None and (isinstance(num_envs, bool) or not isinstance(num_envs, int)
-                                 or num_envs < 1):
-        raise ValueError(f"num_envs must be an integer >= 1 ({num_envs!r})")
-    start = time.perf_counter()
-    loaded = load_detection_folders(list(folders), list(seqmap))
-    if types is not None:
-        loaded = {k: [t.select(np.isin(t.type, types)) for t in v] for k, v in loaded.items()}
-    sequences = [(entry, loaded[entry.name]) for entry in seqmap]
-    ages = None
-    if links is not None and not all(link.perfect for link in links):
-        sequences, ages = deliver_sequences(
-            sequences, links, link_seed,
-            motions=None if ego is None else [ego[e.name] for e in seqmap])
-    data = pad_detections(sequences, ages=ages)
-    if make_residual_fn is not None:
-        residual_fn = make_residual_fn(data)
-    action_fn = make_action_fn(data) if make_action_fn else None
-    motion = None
-    if ego is not None:  # (N, T, 5), zero after a sequence's end
-        t_max = data.det_mask.shape[1]
-        motion = np.stack([np.pad(ego[e.name], ((0, t_max - e.num_frames), (0, 0)))
-                           for e in seqmap])
-    size = num_envs if num_envs is not None else (len(sequences) if batch else 1)
-    load_seconds = time.perf_counter() - start
-    start = time.perf_counter()
+    ``policy`` maps an observation TensorDict (:func:`trackenv.envs.observation.observe`) to one
+    with ``"action" (B, C, D, 10)`` (e.g.
+    :func:`trackenv.policy.covariance_network.covariance_module`), with ``config.track_actions``
+    with ``("action", "residuals")`` and ``("action", "track") (B, M, 3)``; None gives no
+    actions (constant covariance, the rule). ``sequences`` (indices, default all) run
+    ``batch_size`` at a time (default: all as one batch) through :func:`run_batch`; the results
+    do not depend on the batching. Ids run on across the sequences in the given order, as
+    AB3DMOT's global counter numbers them. Runs without gradients; the episode length is each
+    sequence's (``config.window`` unused). Data not yet delivered over the config's V2V link is
+    delivered first (:func:`trackenv.envs.track_data.with_link`). ``config`` None:
+    ``EnvConfig()``.
+    """
+    config = EnvConfig() if config is None else config
+    order = list(range(data.num_sequences)) if sequences is None else list(sequences)
+    size = len(order) if batch_size is None else batch_size
+    if size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    if data.age is None and not config.link().perfect:  # the env's link, as env_data gives it
+        data = with_link(data, (config.link(),) * (data.num_cavs - 1), config.link_seed)
     tables: dict[str, TrackTable] = {}
     ids_used = 0
-    for lo in range(0, len(sequences), size):
-        group = np.arange(lo, min(lo + size, len(sequences)))
-        results, used = run_batch(data, config, sequences=group, residual_fn=residual_fn,
-                                  id_offset=ids_used, progress=progress, ego=motion,
-                                  action_fn=action_fn)
+    for lo in range(0, len(order), size):
+        group = order[lo:lo + size]
+        results, used = run_batch(data, config, sequences=group, policy=policy,
+                                  id_offset=ids_used)
         ids_used += used
-        tables.update({data.entries[i].name: tab for i, tab in zip(group, results,
-                                                                     strict=True)})
-    seconds = time.perf_counter() - start
-    frames = sum(entry.num_frames for entry in seqmap)
-    per_seq = [tables_ for _, tables_ in sequences]
-    return TrackingRun(
-        tables=tables, frames=frames, seconds=seconds, load_seconds=load_seconds,
-        comm_mb=communication_cost(per_seq, frames),
-        comm_mb_covariance=communication_cost(per_seq, frames, with_covariance=True),
-        ids_used=ids_used,
-    )
+        tables.update({data.entries[i].name: tab for i, tab in zip(group, results, strict=True)})
+    return tables

@@ -254,7 +254,7 @@ def evaluate_policy(actor: Callable[[TensorDictBase], TensorDictBase],
     ``config.track_actions``: ``("action", "residuals")`` and ``("action", "track")``; a
     ``TensorDictModule``, ``ProbabilisticActor`` under the interaction type its caller sets,
     TorchScript wrapped in one), trained on ``TransformedEnv(TrackEnv(...), env_transforms)``: each
-    observation of :func:`trackenv.envs.functional.rollout_tracks` goes through ``env_transforms``
+    observation of :func:`trackenv.envs.rollout.rollout_tracks` goes through ``env_transforms``
     (their forward call, as the transformed env applies them) before the actor, and the action back
     through their inverse. Data: the V2V4Real files under ``data_root`` (labels from
     ``labels/<split>``), else the synthetic scenario of ``data_seed``. ``config`` as the env was

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from tensordict import TensorDict
 
 from trackenv import geometry
 from trackenv.envs.env_config import EnvConfig
@@ -49,9 +48,9 @@ def observed_slots(alive: np.ndarray, order: np.ndarray, slots: int) -> np.ndarr
 
 
 def _bank(tracker_state) -> dict:
-    """The numpy bank of a tracker state: a TensorDict (the torch path) or a bank already."""
-    return from_state(tracker_state, NUMPY) if isinstance(tracker_state, TensorDict) \
-        else tracker_state
+    """The numpy bank of a tracker state: a bank already (a dict of arrays, the numpy path) or
+    a TensorDict (the torch path)."""
+    return tracker_state if isinstance(tracker_state, dict) else from_state(tracker_state, NUMPY)
 
 
 def _as(arrays: dict[str, np.ndarray], torch_out: bool, fdt=None) -> dict:
@@ -95,7 +94,7 @@ def observe_tracks(tracker_state, config: EnvConfig, slots: int) -> dict:
     def padded(x, value):  # (B, n, ...) -> (B, M, ...)
         return np.pad(x, [(0, 0), (0, pad)] + [(0, 0)] * (x.ndim - 2), constant_values=value)
 
-    is_torch = isinstance(tracker_state, TensorDict)
+    is_torch = not isinstance(tracker_state, dict)  # a TensorDict state
     return _as({"track_features": padded(phi, 0.0), "track_mask": padded(valid, False),
                 "track_track_id": padded(np.where(valid, sub["track_id"], -1), -1),
                 "track_score": padded(score, 0.0)}, is_torch,

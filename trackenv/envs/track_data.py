@@ -1,8 +1,9 @@
 """The one padded-data container: :class:`TrackData` (``N`` sequences as padded tensors with
 masks: detections, labels, poses, ages), :func:`pad_detections` that builds it from detection
-tables, and :func:`with_link` (the data as the receiver gets it over a V2V link). The sequence
-runner (:mod:`trackenv.envs.rollout`), the envs (:mod:`trackenv.envs.functional`) and the learners
-use it; :mod:`trackenv.envs.data_sources` loads it from files or a synthetic scenario."""
+tables, :func:`with_link` (the data as the receiver gets it over a V2V link) and
+:func:`env_data` (the data as the env observes it). The sequence runner
+(:mod:`trackenv.envs.rollout`), the envs (:mod:`trackenv.envs.functional`) and the learners use
+it; :mod:`trackenv.envs.data_sources` loads it from files or a synthetic scenario."""
 
 from __future__ import annotations
 
@@ -16,9 +17,10 @@ import torch
 from trackenv import geometry
 from trackenv.data.v2v4real import DetectionTable, SeqMapEntry, TrackTable
 from trackenv.data.v2v_link import deliver_sequences
+from trackenv.envs.env_config import EnvConfig
 from trackenv.envs.features import positional_feature
 
-__all__ = ["TrackData", "pad_detections", "with_link"]
+__all__ = ["TrackData", "pad_detections", "with_link", "env_data"]
 
 _POSE_DIM = 4
 _DONTCARE = "dontcare"
@@ -254,3 +256,15 @@ def _bev_by_row(old: TrackData, new: TrackData, origin: list[np.ndarray]) -> tor
         keep = new.row[i] >= 0
         out[i][keep] = by_row[torch.from_numpy(orig)[new.row[i][keep]]]
     return out
+
+
+def env_data(data: TrackData, config: EnvConfig) -> TrackData:
+    """The data as the envs use it: delivered over the config's V2V link (:func:`with_link`),
+    floats in the config's dtype, padded to ``config.max_detections`` (ValueError naming a frame
+    with more), positional features precomputed (:meth:`TrackData.with_features`)."""
+    if not config.link().perfect:
+        data = with_link(data, (config.link(),) * (data.num_cavs - 1), config.link_seed)
+    data = data.to(config.torch_dtype)
+    if config.max_detections is not None:
+        data = data.padded(config.max_detections)
+    return data.with_features()

@@ -1,9 +1,9 @@
 """Outside policies for ``trackenv track``: an actor loaded from a file or a Python factory.
 
 An actor maps the env's observation (a TensorDict of batch ``[B]``, the keys of
-:func:`trackenv.envs.functional.observe`: ``boxes (B, C, D, 7)``, ``score``, ``det_mask``, ``cav``,
+:func:`trackenv.envs.observation.observe`: ``boxes (B, C, D, 7)``, ``score``, ``det_mask``, ``cav``,
 ``pos (B, C, D, 18)``, ``pos_valid``, ``t``, and ``age`` over a V2V link) to one holding
-``"action" (B, C, D, 10)`` in ``[-1, 1]``, as :func:`trackenv.envs.functional.rollout_tracks` and
+``"action" (B, C, D, 10)`` in ``[-1, 1]``, as :func:`trackenv.envs.rollout.rollout_tracks` and
 :func:`trackenv.envs.torchrl_env.evaluate_policy` call it. :func:`load_actor` reads:
 
 - a **trackenv checkpoint** (``torch.load(weights_only=True)``): its ``format`` field picks
@@ -18,11 +18,13 @@ An actor maps the env's observation (a TensorDict of batch ``[B]``, the keys of
   ``state_dict`` file (``torch.load(weights_only=True)``).
 
 Every actor runs under ``InteractionType.DETERMINISTIC`` (a ``ProbabilisticActor`` gives its
-distribution's mode) without gradients. :func:`residual_factory` turns an actor into the
-``make_residual_fn`` of :func:`trackenv.envs.rollout.track_sequences`: the observation of each frame
-built from the padded detections by :func:`trackenv.envs.functional.env_data` and
-:func:`trackenv.envs.functional.policy_residual_fn` (the one path of ``rollout_tracks``). Anything
-else (a pickled object, a foreign file, a bad spec) is a one-line ``ValueError`` naming it.
+distribution's mode) without gradients. :func:`actor_config` is the env configuration an actor
+runs behind (its stored action scale; a life-cycle actor's track actions and score scale):
+``trackenv track --policy`` and its Ray workers pass the actor and that configuration to
+:func:`trackenv.envs.tracking_runs.track_sequences` / :func:`trackenv.envs.rollout.run_batch`,
+whose frame loop gives it the env's observation of each frame (the one path of
+``rollout_tracks``). Anything else (a pickled object, a foreign file, a bad spec) is a
+one-line ``ValueError`` naming it.
 """
 
 from __future__ import annotations
@@ -40,14 +42,14 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import InteractionType, set_interaction_type
 
-from trackenv.envs import functional as core
 from trackenv.envs.env_config import ACTION_DIM, EnvConfig
 from trackenv.policy.covariance_network import CHECKPOINT_FORMAT as COVARIANCE_FORMAT
 from trackenv.policy.covariance_network import covariance_module, describe_load_error, load_policy
 from trackenv.policy.lifecycle_network import CHECKPOINT_FORMAT as LIFECYCLE_FORMAT
 from trackenv.policy.lifecycle_network import load_lifecycle_policy
+from trackenv.tracker import TrackerConfig
 
-__all__ = ["Actor", "CHECKPOINT_LOADERS", "load_actor", "residual_factory", "action_factory"]
+__all__ = ["Actor", "CHECKPOINT_LOADERS", "load_actor", "actor_config"]
 
 _FACTORY = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_][\w.]*$")
 
@@ -234,30 +236,14 @@ def load_actor(spec, weights=None, *, factory: bool | None = None) -> Actor:
     return _file_actor(Path(text))
 
 
-def residual_factory(actor: Actor, config: EnvConfig):
-    """``make_residual_fn(data)`` of :func:`trackenv.envs.rollout.track_sequences`: the residuals
-    ``s = action_scale * actor(obs)["action"]`` of each frame, ``obs`` as the env observes
-    ``data`` (:func:`trackenv.envs.functional.env_data`; ``config``'s tracker dtype and link, its
-    ``action_scale`` unless the actor stores one). A covariance actor only."""
+def actor_config(actor: Actor, config: TrackerConfig | EnvConfig) -> EnvConfig:
+    """The env configuration ``actor`` runs behind: ``config`` (a tracker configuration is
+    ``EnvConfig(tracker=config)``) with the actor's stored ``action_scale``; for a life-cycle
+    actor also ``track_actions`` with its ``track_score_scale``, over whole sequences."""
+    env = config if isinstance(config, EnvConfig) else EnvConfig(tracker=config)
     if actor.action_scale is not None:
-        config = dataclasses.replace(config, action_scale=actor.action_scale)
-
-    def make(data):
-        return core.policy_residual_fn(core.env_data(data, config), actor, config)
-
-    return make
-
-
-def action_factory(actor: Actor, config: EnvConfig):
-    """``make_action_fn(data)`` of :func:`trackenv.envs.rollout.track_sequences` for a life-cycle
-    actor: its residuals and track decisions of each frame
-    (:func:`trackenv.envs.functional.policy_action_fn`,
-    the path of ``rollout_tracks``), behind ``config``'s tracker with ``track_actions`` and the
-    actor's ``track_score_scale``."""
-    config = dataclasses.replace(config, window=None, track_actions=True,
-                                 track_score_scale=actor.track_score_scale)
-
-    def make(data):
-        return core.policy_action_fn(core.env_data(data, config), actor, config)
-
-    return make
+        env = dataclasses.replace(env, action_scale=actor.action_scale)
+    if actor.track_score_scale is not None:
+        env = dataclasses.replace(env, window=None, track_actions=True,
+                                  track_score_scale=actor.track_score_scale)
+    return env

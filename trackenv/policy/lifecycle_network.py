@@ -27,7 +27,7 @@ action's ``track_log_prob (..., M)``: a sample under ``InteractionType.RANDOM`` 
 collectors set), the mode otherwise. :func:`save_lifecycle_policy` /
 :func:`load_lifecycle_policy`: the policy file (``format`` :data:`CHECKPOINT_FORMAT`), read with
 ``torch.load(weights_only=True)``; ``trackenv track --policy FILE`` runs it
-(:func:`trackenv.policy.actors.load_actor`, :func:`trackenv.policy.actors.action_factory`).
+(:func:`trackenv.policy.actors.load_actor`, :func:`trackenv.policy.actors.actor_config`).
 """
 
 from __future__ import annotations
