@@ -96,10 +96,11 @@ sequence when ``window`` is None); ``done = truncated``, nothing terminates. A f
 (``frame_count = 0``, no tracks) starts each episode, so a window is tracked as if its first
 frame began the sequence.
 
-Process note: importing this module (:mod:`trackenv.envs.env_config`) registers ``os.register_at_fork(after_in_child=...)`` that
-makes a forked child run torch single-threaded (as PyTorch's DataLoader workers do): libgomp's
-thread pool does not survive ``fork``, and a child's first multi-threaded op would hang
-(gymnasium ``AsyncVectorEnv`` and TorchRL ``ParallelEnv`` fork by default on Linux).
+Process note: importing this module (:mod:`trackenv.envs.env_config`) registers
+``os.register_at_fork(after_in_child=...)`` that makes a forked child run torch single-threaded
+(as PyTorch's DataLoader workers do): libgomp's thread pool does not survive ``fork``, and a
+child's first multi-threaded op would hang (gymnasium ``AsyncVectorEnv`` and TorchRL
+``ParallelEnv`` fork by default on Linux).
 """
 
 from __future__ import annotations

@@ -32,19 +32,7 @@ from trackenv.envs import track_actions as lifecycle
 from trackenv.envs.features import POS_DIM
 from trackenv.tracker.existence_model import EXISTENCE_FEATURES
 
-__all__ = [
-    "CoopTrackEnv",
-    "V2V4RealEnv",
-    "env_config",
-    "env_setup",
-    "observation_space",
-    "action_space",
-    "array_action",
-    "numpy_obs",
-    "numpy_info",
-    "draw_episode",
-    "bev_frame",
-]
+__all__ = ["CoopTrackEnv", "V2V4RealEnv"]  # the rest serves the vector env
 
 _SEED_BOUND = 2**62
 _CONFIG_FIELDS = tuple(f.name for f in dataclasses.fields(core.EnvConfig))

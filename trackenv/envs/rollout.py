@@ -40,8 +40,7 @@ from trackenv.envs.transition import initial_state, transition
 if TYPE_CHECKING:
     from tensordict import TensorDictBase
 
-__all__ = ["Policy", "run_batch", "rollout_tracks", "policy_action", "existence_rows",
-           "covariance_rows"]
+__all__ = ["Policy", "run_batch", "rollout_tracks", "existence_rows", "covariance_rows"]
 
 Policy = Callable[["TensorDictBase"], "TensorDictBase"]
 ResidualFn = Callable[[dict], "torch.Tensor | np.ndarray"]
