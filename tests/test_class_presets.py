@@ -30,7 +30,7 @@ from trackenv.data.v2v4real import (
     write_seqmap,
     write_tracking,
 )
-from trackenv.envs.rollout import track_sequences
+from trackenv.envs.tracking_runs import track_sequences
 from trackenv.geometry.ego_motion import relative_motion
 from trackenv.tracker import TrackerConfig
 

@@ -32,19 +32,7 @@ from trackenv.envs import track_actions as lifecycle
 from trackenv.envs.features import POS_DIM
 from trackenv.tracker.existence_model import EXISTENCE_FEATURES
 
-__all__ = [
-    "CoopTrackEnv",
-    "V2V4RealEnv",
-    "env_config",
-    "env_setup",
-    "observation_space",
-    "action_space",
-    "array_action",
-    "numpy_obs",
-    "numpy_info",
-    "draw_episode",
-    "bev_frame",
-]
+__all__ = ["CoopTrackEnv", "V2V4RealEnv"]  # the rest serves the vector env
 
 _SEED_BOUND = 2**62
 _CONFIG_FIELDS = tuple(f.name for f in dataclasses.fields(core.EnvConfig))
@@ -71,7 +59,7 @@ def env_config(config: core.EnvConfig | dict | None = None, **fields) -> core.En
 def env_setup(config, fields: dict, data: core.TrackData | None, *, data_root, split, cavs,
               detector: str, data_seed: int) -> tuple[core.EnvConfig, core.TrackData, np.dtype]:
     """What both gymnasium shells build first: the env config (:func:`env_config`), the data as
-    the env uses it (loaded unless given; :func:`trackenv.envs.functional.env_data`) and the
+    the env uses it (loaded unless given; :func:`trackenv.envs.track_data.env_data`) and the
     filter's float dtype (the actions step in it)."""
     config = env_config(config, **fields)
     if data is None:
