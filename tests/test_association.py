@@ -70,49 +70,80 @@ def test_mahalanobis_matches_ab3dmot_formula():
         A.pairwise_affinity(det, trk, "mahalanobis")
 
 
+def _along_x(xs):
+    """Boxes ``(1, N, 7)`` at ground-plane positions ``(x, 0)``: their ``dist_bev`` is ``|x_i -
+    x_j|``, so an affinity matrix can be laid out as positions on a line."""
+    b = np.zeros((1, len(xs), 7))
+    b[0, :, 0] = xs
+    b[0, :, 4:] = 1.0
+    return b
+
+
+def _one_env(det, trk, metric, threshold, algorithm):
+    """:func:`A.associate` of one environment, every detection and track valid."""
+    return A.associate(det, np.ones(det.shape[:2], bool), trk, np.ones(trk.shape[:2], bool),
+                       metric=metric, threshold=threshold, algorithm=algorithm)
+
+
+def _pairs_of(result):
+    """``[(det, trk), ...]`` of the matched pairs of environment 0, sorted."""
+    trk = np.flatnonzero(result.trk_to_det[0] >= 0)
+    return sorted(zip(result.trk_to_det[0][trk].tolist(), trk.tolist(), strict=True))
+
+
+def _births_of(result):
+    return result.births[0, :result.num_births[0]].tolist()
+
+
 def test_hungarian_is_optimal_and_rejects_below_threshold():
     rng = np.random.default_rng(2)
     for shape in [(3, 5), (5, 3), (4, 4)]:
-        aff = rng.uniform(-1, 1, shape).astype(np.float32)
-        result = A.hungarian_match(aff, -0.2)
+        det, trk = _boxes(rng, shape[0])[None], _boxes(rng, shape[1])[None]
+        trk[0, :2, [0, 2]] = det[0, :2, [0, 2]] + 0.3  # two near copies: accepted matches
+        trk[0, :2, 3:] = det[0, :2, 3:]
+        aff = A.pairwise_affinity(det[0], trk[0], "giou_3d").astype(np.float32)
+        result = _one_env(det, trk, "giou_3d", -0.2, "hungarian")
         _, pairs = _best_assignment(aff.astype(np.float64))
         accepted = sorted((d, t) for d, t in pairs if aff[d, t] >= -0.2)
-        assert sorted(map(tuple, result.matches.tolist())) == accepted
+        assert _pairs_of(result) == accepted and accepted  # some accepted, some rejected
         rejected = [d for d, t in pairs if aff[d, t] < -0.2]
         never = sorted(set(range(shape[0])) - {d for d, _ in pairs})
-        assert result.unmatched_dets.tolist() == never + sorted(rejected)
+        assert _births_of(result) == never + sorted(rejected)
 
 
 def test_unmatched_order_never_assigned_then_rejected():
-    # three detections, one track: det 0 wins the assignment but is rejected
-    aff = np.array([[-0.5], [-0.9], [-0.95]], dtype=np.float32)
-    result = A.hungarian_match(aff, -0.2)
-    assert result.matches.shape == (0, 2)
-    assert result.unmatched_dets.tolist() == [1, 2, 0]
-    assert result.unmatched_trks.tolist() == [0]
+    # three detections, one track: det 0 wins the assignment but is rejected (0.5 m > 0.2 m)
+    result = _one_env(_along_x([0.5, 0.9, 0.95]), _along_x([0.0]), "dist_bev", 0.2, "hungarian")
+    assert _pairs_of(result) == []
+    assert _births_of(result) == [1, 2, 0]
+    assert result.trk_to_det.tolist() == [[-1]]
     # accepted matches leave the others in index order
-    aff = np.array([[0.1, -0.9], [0.5, 0.6], [-0.99, -0.3]], dtype=np.float32)
-    result = A.hungarian_match(aff, -0.2)
-    assert sorted(map(tuple, result.matches.tolist())) == [(0, 0), (1, 1)]
-    assert result.unmatched_dets.tolist() == [2]
-    empty = A.hungarian_match(np.zeros((2, 0), dtype=np.float32), -0.2)
-    assert empty.unmatched_dets.tolist() == [0, 1] and empty.matches.shape == (0, 2)
+    result = _one_env(_along_x([0.05, 10.05, 30.0]), _along_x([0.0, 10.0]), "dist_bev", 1.0,
+                      "hungarian")
+    assert _pairs_of(result) == [(0, 0), (1, 1)]
+    assert _births_of(result) == [2]
+    empty = A.associate(_along_x([0.0, 1.0]), np.ones((1, 2), bool), _along_x([0.0]),
+                        np.zeros((1, 1), bool), metric="dist_bev", threshold=1.0,
+                        algorithm="hungarian")
+    assert _births_of(empty) == [0, 1] and _pairs_of(empty) == []
 
 
 def test_greedy_first_come_first_served_in_stable_cost_order():
-    aff = np.array([[0.9, 0.8], [0.85, 0.1]], dtype=np.float32)
-    greedy = A.greedy_match(aff, -0.2)
-    assert greedy.matches.tolist() == [[0, 0], [1, 1]]  # greedy takes 0.9 first
-    hungarian = A.hungarian_match(aff, -0.2)
-    assert sorted(map(tuple, hungarian.matches.tolist())) == [(0, 1), (1, 0)]  # 1.65 > 1.0
-    tie = np.array([[0.5, 0.5], [0.5, 0.5]], dtype=np.float32)
-    assert A.greedy_match(tie, -0.2).matches.tolist() == [[0, 0], [1, 1]]  # stable
-    rejected = np.array([[-0.5], [0.4], [-0.3]], dtype=np.float32)
-    result = A.greedy_match(rejected, -0.2)
-    assert result.matches.tolist() == [[1, 0]]
-    assert result.unmatched_dets.tolist() == [0, 2]
+    # distances d00 = 1 < d01 = d10 = 1.5 < d11 = 3.5: greedy takes d00 first, Hungarian the
+    # smaller total d01 + d10 = 3 < 4.5 (tracks T0 = (0, 0), T1 = (1, 0) + 1.5 (cos 60, sin 60))
+    trk = np.zeros((1, 2, 7))
+    trk[0, :, 4:] = 1.0
+    trk[0, 1, [0, 2]] = 1.0 + 1.5 * 0.5, 1.5 * math.sqrt(3) / 2
+    det = _along_x([1.0, -1.5])
+    assert _pairs_of(_one_env(det, trk, "dist_bev", 5.0, "greedy")) == [(0, 0), (1, 1)]
+    assert _pairs_of(_one_env(det, trk, "dist_bev", 5.0, "hungarian")) == [(0, 1), (1, 0)]
+    tie = _one_env(_along_x([0.0, 0.0]), _along_x([0.0, 0.0]), "dist_bev", 1.0, "greedy")
+    assert tie.trk_to_det.tolist() == [[0, 1]]  # stable: ties in row-major order
+    rejected = _one_env(_along_x([1.5, 0.6, 1.3]), _along_x([0.0]), "dist_bev", 1.2, "greedy")
+    assert _pairs_of(rejected) == [(1, 0)]
+    assert _births_of(rejected) == [0, 2]
     with pytest.raises(ValueError, match="unknown matching algorithm"):
-        A.match(aff, -0.2, "auction")
+        _one_env(det, trk, "dist_bev", 5.0, "auction")
 
 
 def _greedy_reference(cost, valid):
@@ -152,14 +183,12 @@ def test_associate_batch_equals_per_environment_matching():
                             metric="giou_3d", threshold=-0.2, algorithm=algorithm)
         for b in range(2):
             d, t = np.flatnonzero(det_valid[b]), np.flatnonzero(trk_valid[b])
-            aff = A.pairwise_affinity(det[b, d], trk[b, t], "giou_3d").astype(np.float32)
-            ref = A.match(aff, -0.2, algorithm)
+            ref = _one_env(det[b:b + 1, d], trk[b:b + 1, t], "giou_3d", -0.2, algorithm)
             assert sorted(zip(batch.trk_to_det[b][batch.trk_to_det[b] >= 0].tolist(),
                               np.flatnonzero(batch.trk_to_det[b] >= 0).tolist(), strict=True)) \
-                == sorted(zip(d[ref.matches[:, 0]].tolist(), t[ref.matches[:, 1]].tolist(),
-                              strict=True))
+                == sorted((d[i], t[j]) for i, j in _pairs_of(ref))
             n = batch.num_births[b]
-            assert batch.births[b, :n].tolist() == d[ref.unmatched_dets].tolist()
+            assert batch.births[b, :n].tolist() == d[_births_of(ref)].tolist()
             assert (batch.births[b, n:] == -1).all()
             assert (batch.det_to_trk[b][~det_valid[b]] == -1).all()
     assert (batch.trk_to_det >= 0).sum() > 4  # the perturbed copies do match

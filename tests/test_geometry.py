@@ -12,7 +12,6 @@ from hypothesis import strategies as st
 from scipy.spatial import ConvexHull
 
 from trackenv import geometry as G
-from trackenv.geometry.boxes import _SPLIT_HULL_PAIRS
 
 
 def _boxes(rng, n, *, spread=4.0):
@@ -65,6 +64,66 @@ def _shoelace(poly):
     p = np.asarray(poly)
     q = np.roll(p, -1, 0)
     return abs(float((p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]).sum())) / 2
+
+
+def _corners(boxes):
+    """Ground-plane corners ``(N, 4, 2)`` in ``(x, z)``, counter-clockwise: the local corners
+    ``(-l, w), (-l, -w), (l, -w), (l, w) / 2`` through ``R(ry) = [[c, 0, s], [0, 1, 0], [-s, 0,
+    c]]`` (KITTI's rotation, written out here as the references' input)."""
+    out = []
+    for x, y, z, ry, length, w, _ in boxes:
+        cs, sn = math.cos(ry), math.sin(ry)
+        rot = np.array([[cs, 0, sn], [0, 1, 0], [-sn, 0, cs]])
+        hl = length / 2
+        local = np.array([[-hl, 0, w / 2], [-hl, 0, -w / 2], [hl, 0, -w / 2], [hl, 0, w / 2]])
+        out.append((local @ rot.T + [x, y, z])[:, [0, 2]])
+    return np.array(out)
+
+
+def _clip_closed(subject, clip):
+    """Sutherland-Hodgman clipping of CCW polygons with a closed inside test and the crossing
+    ``s + t (e - s)``, ``t = f_s / (f_s - f_e)`` (well defined where exactly one end is inside,
+    so also for collinear edges): a plain-Python reference for awkward pairs."""
+    out = list(subject)
+    for j in range(len(clip)):
+        c1, c2 = clip[j], clip[(j + 1) % len(clip)]
+
+        def side(p, c1=c1, c2=c2):
+            return (c2[0] - c1[0]) * (p[1] - c1[1]) - (c2[1] - c1[1]) * (p[0] - c1[0])
+
+        inp, out = out, []
+        if not inp:
+            return []
+        s = inp[-1]
+        for e in inp:
+            fs, fe = side(s), side(e)
+            if (fe >= 0) != (fs >= 0):
+                t = fs / (fs - fe)
+                out.append((s[0] + t * (e[0] - s[0]), s[1] + t * (e[1] - s[1])))
+            if fe >= 0:
+                out.append(e)
+            s = e
+    return out
+
+
+def _reference_measures(a, b):
+    """Every overlap measure of paired boxes ``a, b (P, 7)`` from the plain-Python clipping
+    (:func:`_clip_closed`) and scipy's convex hull: ``{name: (P,)}``."""
+    ca, cb = _corners(a), _corners(b)
+    inter = np.array([_shoelace(_clip_closed([tuple(p) for p in pa], [tuple(p) for p in pb]))
+                      for pa, pb in zip(ca, cb, strict=True)])
+    hull = np.array([ConvexHull(np.vstack([pa, pb])).volume for pa, pb in zip(ca, cb,
+                                                                                strict=True)])
+    union_bev = a[:, 4] * a[:, 5] + b[:, 4] * b[:, 5] - inter
+    top = np.maximum(a[:, 1] - a[:, 6], b[:, 1] - b[:, 6])  # y down: a box spans y - h .. y
+    overlap = np.maximum(np.minimum(a[:, 1], b[:, 1]) - top, 0.0)
+    extent = np.maximum(a[:, 1], b[:, 1]) - np.minimum(a[:, 1] - a[:, 6], b[:, 1] - b[:, 6])
+    inter_3d = inter * overlap
+    union_3d = a[:, 4] * a[:, 5] * a[:, 6] + b[:, 4] * b[:, 5] * b[:, 6] - inter_3d
+    return {"footprint_intersection": inter, "footprint_hull_area": hull,
+            "iou_bev": inter / union_bev, "giou_bev": inter / union_bev - (hull - union_bev) / hull,
+            "iou_3d": inter_3d / union_3d,
+            "giou_3d": inter_3d / union_3d - (hull * extent - union_3d) / (hull * extent)}
 
 
 def test_file_internal_round_trip():
@@ -125,19 +184,20 @@ def test_yaw_difference_correction():
     np.testing.assert_allclose(d, [0.3, 2.0 - math.pi, -2.0 + math.pi])
 
 
-def test_footprint_matches_kitti_rotation_and_is_ccw():
+def test_corners_of_the_compiled_loop_follow_the_kitti_rotation():
+    """A box's footprint is the KITTI-rotated rectangle: its IoU with the reference corners'
+    boxes is 1 for every yaw, and a quarter turn of a 4 x 2 box about its centre leaves a 2 x 2
+    overlap."""
     rng = np.random.default_rng(0)
     boxes = _boxes(rng, 20)
-    corners = G.footprint(boxes)
-    for box, c in zip(boxes, corners, strict=True):
-        x, y, z, ry, length, w, _ = box
-        cs, sn = math.cos(ry), math.sin(ry)
-        rot = np.array([[cs, 0, sn], [0, 1, 0], [-sn, 0, cs]])
-        hl = length / 2
-        local = np.array([[-hl, 0, w / 2], [-hl, 0, -w / 2], [hl, 0, -w / 2], [hl, 0, w / 2]])
-        world = local @ rot.T + [x, y, z]
-        np.testing.assert_allclose(c, world[:, [0, 2]], atol=1e-12)
-    np.testing.assert_allclose(G.polygon_area(corners), boxes[:, 4] * boxes[:, 5], rtol=1e-12)
+    corners = _corners(boxes)
+    np.testing.assert_allclose([_shoelace(c) for c in corners], boxes[:, 4] * boxes[:, 5],
+                               rtol=1e-12)
+    inter = G.footprint_intersection(boxes, boxes)
+    np.testing.assert_allclose(inter, boxes[:, 4] * boxes[:, 5], rtol=1e-12)
+    box = np.array([[1.0, 0.0, 2.0, 0.3, 4.0, 2.0, 1.0]])
+    turned = box + [0, 0, 0, math.pi / 2, 0, 0, 0]
+    assert float(G.footprint_intersection(box, turned)[0]) == pytest.approx(4.0, abs=1e-12)
 
 
 def test_intersection_and_hull_against_references():
@@ -145,7 +205,7 @@ def test_intersection_and_hull_against_references():
     a, b = _boxes(rng, 20), _boxes(rng, 25)
     inter = G.pairwise(G.footprint_intersection, a, b)
     hull = G.pairwise(G.footprint_hull_area, a, b)
-    ca, cb = G.footprint(a), G.footprint(b)
+    ca, cb = _corners(a), _corners(b)
     for i in range(len(a)):
         for j in range(len(b)):
             ref = _shoelace(_clip_reference([tuple(p) for p in ca[i]], [tuple(p) for p in cb[j]]))
@@ -156,22 +216,20 @@ def test_intersection_and_hull_against_references():
 
 
 def test_two_bridge_hull_of_separated_boxes():
-    """Pairs with disjoint bounding circles take the two-bridge hull: in the compiled numpy loop
-    always, on torch from ``_SPLIT_HULL_PAIRS`` pairs (smaller torch calls: the triangle test)."""
+    """Pairs with disjoint bounding circles take the two-bridge hull in the compiled loop: it
+    equals scipy's hull, parallel lane-aligned pairs (collinear edges) included."""
     rng = np.random.default_rng(4)
     a, b = _boxes(rng, 40, spread=30.0), _boxes(rng, 40, spread=30.0)
     b[:10, 3] = a[:10, 3]  # some parallel, lane-aligned pairs: collinear edges
     b[:10, 2], b[:10, 5] = a[:10, 2], a[:10, 5]
-    assert 40 * 40 >= _SPLIT_HULL_PAIRS
     hull = G.pairwise(G.footprint_hull_area, a, b)
-    split = G.pairwise(G.footprint_hull_area, torch.tensor(a), torch.tensor(b)).numpy()
-    small = G.pairwise(G.footprint_hull_area, torch.tensor(a[:20]), torch.tensor(b[:20])).numpy()
-    np.testing.assert_allclose(split[:20, :20], small, rtol=1e-12, atol=1e-9)
-    np.testing.assert_allclose(hull, split, rtol=1e-12, atol=1e-9)
-    ca, cb = G.footprint(a), G.footprint(b)
-    for i, j in [(i, i) for i in range(10)] + [tuple(p) for p in rng.integers(0, 40, (150, 2))]:
+    ca, cb = _corners(a), _corners(b)
+    pairs = [(i, i) for i in range(10)] + [tuple(p) for p in rng.integers(0, 40, (300, 2))]
+    for i, j in pairs:
         ref = ConvexHull(np.vstack([ca[i], cb[j]])).volume
         assert hull[i, j] == pytest.approx(ref, rel=1e-12, abs=1e-9)
+    apart = G.pairwise(G.footprint_intersection, a, b) == 0
+    assert apart[tuple(np.array(pairs).T)].sum() > 200  # most pairs are far apart
 
 
 def _awkward_pairs(rng, n):
@@ -200,20 +258,23 @@ def _awkward_pairs(rng, n):
     return a, b
 
 
-def test_compiled_numpy_loop_matches_the_torch_path():
-    """The numpy measures (compiled loop) equal the vectorized torch code in float64, elementwise
-    on awkward pairs and for all pairs of a crowded scene; ``gathered`` equals gather-then-call."""
+def test_compiled_loop_matches_the_references_on_awkward_pairs():
+    """Every overlap measure equals the plain-Python clipping and scipy's hull (float64) on
+    awkward pairs (identical, quarter-turned, nested, sharing an edge or a corner, far apart,
+    random), elementwise and for all pairs of a crowded scene; ``gathered`` equals
+    gather-then-call."""
     rng = np.random.default_rng(7)
-    a, b = _awkward_pairs(rng, 700)
-    crowd_a, crowd_b = _boxes(rng, 30, spread=6.0), _boxes(rng, 35, spread=6.0)
-    for name, fn in [*G.MEASURES.items(), ("intersection", G.footprint_intersection),
-                     ("hull", G.footprint_hull_area)]:
-        ref = fn(torch.tensor(a), torch.tensor(b)).numpy()
-        np.testing.assert_allclose(fn(a, b), ref, rtol=1e-12, atol=1e-12, err_msg=name)
-        ref = G.pairwise(fn, torch.tensor(crowd_a), torch.tensor(crowd_b)).numpy()
-        np.testing.assert_allclose(G.pairwise(fn, crowd_a, crowd_b), ref, rtol=1e-12,
-                                   atol=1e-12, err_msg=name)
-    ia, ib = rng.integers(0, 30, 500), rng.integers(0, 35, 500)
+    a, b = _awkward_pairs(rng, 350)
+    crowd_a, crowd_b = _boxes(rng, 12, spread=6.0), _boxes(rng, 14, spread=6.0)
+    ia, ib = np.meshgrid(np.arange(12), np.arange(14), indexing="ij")
+    want = _reference_measures(a, b)
+    want_crowd = _reference_measures(crowd_a[ia.ravel()], crowd_b[ib.ravel()])
+    for name in want:
+        fn = getattr(G, name)
+        np.testing.assert_allclose(fn(a, b), want[name], rtol=1e-12, atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(G.pairwise(fn, crowd_a, crowd_b).ravel(), want_crowd[name],
+                                   rtol=1e-12, atol=1e-12, err_msg=name)
+    ia, ib = rng.integers(0, 12, 500), rng.integers(0, 14, 500)
     np.testing.assert_allclose(G.gathered("giou_3d", crowd_a, crowd_b, ia, ib),
                                G.giou_3d(crowd_a[ia], crowd_b[ib]), rtol=0, atol=0)
     assert G.gathered("giou_3d", crowd_a, crowd_b, ia[:0], ib[:0]).shape == (0,)
@@ -226,14 +287,16 @@ def test_compiled_loop_keeps_the_float_dtype():
     assert G.pairwise("iou_bev", a.astype(np.float64), b).dtype == np.float64
 
 
-def test_hull_degenerate_point_sets():
-    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
-    duplicated = np.concatenate([square, square])  # identical boxes
-    assert float(G.convex_hull_area(duplicated)) == pytest.approx(1.0, abs=1e-12)
-    collinear = np.concatenate([square, [[0.5, 0.0], [1.0, 0.5], [0.0, 0.5], [0.5, 1.0]]])
-    assert float(G.convex_hull_area(collinear)) == pytest.approx(1.0, abs=1e-12)
-    inner = np.concatenate([square * 4, square + 1])
-    assert float(G.convex_hull_area(inner)) == pytest.approx(16.0, abs=1e-12)
+def test_hull_of_degenerate_corner_sets():
+    """Duplicate corners (identical boxes), collinear ones (boxes side by side) and corners
+    inside the other footprint (nested boxes) leave the hull as it is."""
+    unit = np.array([[0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0]])
+    assert float(G.footprint_hull_area(unit, unit)[0]) == pytest.approx(1.0, abs=1e-12)
+    beside = unit + [1.0, 0, 0, 0, 0, 0, 0]
+    assert float(G.footprint_hull_area(unit, beside)[0]) == pytest.approx(2.0, abs=1e-12)
+    big = unit * [1, 1, 1, 1, 4, 4, 1]
+    assert float(G.footprint_hull_area(big, unit + [0.5, 0, 0.5, 0, 0, 0, 0])[0]) \
+        == pytest.approx(16.0, abs=1e-12)
 
 
 def test_iou_known_values():
@@ -273,24 +336,21 @@ def test_iou_giou_properties(seed):
         G.pairwise("giou_3d", moved, b + [13.0, 0.7, -5.0, 0, 0, 0, 0]), giou, atol=1e-9)
 
 
-def test_numpy_and_torch_agree_and_torch_is_differentiable():
+def test_centre_distances_agree_on_numpy_and_torch():
     rng = np.random.default_rng(2)
     a, b = _boxes(rng, 8), _boxes(rng, 9)
-    ta = torch.tensor(a, requires_grad=True)
-    tb = torch.tensor(b)
-    for name in G.MEASURES:
-        np.testing.assert_allclose(G.pairwise(name, ta, tb).detach().numpy(),
-                                   G.pairwise(name, a, b), atol=1e-12)
-    G.pairwise("giou_3d", ta, tb).sum().backward()
-    assert torch.isfinite(ta.grad).all() and (ta.grad != 0).any()
+    for name in ("dist_3d", "dist_bev"):
+        got = G.pairwise(name, torch.tensor(a, requires_grad=True), torch.tensor(b))
+        np.testing.assert_array_equal(got.detach().numpy(), G.pairwise(name, a, b))
+        assert got.requires_grad
 
 
 def test_batched_pairwise_shapes():
     rng = np.random.default_rng(3)
-    a = torch.tensor(_boxes(rng, 2 * 3).reshape(2, 3, 7))
-    b = torch.tensor(_boxes(rng, 2 * 5).reshape(2, 5, 7))
+    a = _boxes(rng, 2 * 3).reshape(2, 3, 7)
+    b = _boxes(rng, 2 * 5).reshape(2, 5, 7)
     out = G.pairwise("giou_3d", a, b)
     assert out.shape == (2, 3, 5)
-    torch.testing.assert_close(out[1], G.pairwise("giou_3d", a[1], b[1]))
+    np.testing.assert_array_equal(out[1], G.pairwise("giou_3d", a[1], b[1]))
     with pytest.raises(ValueError, match="unknown box measure"):
         G.pairwise("nope", a, b)

@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from trackenv import geometry
 from trackenv.metrics.iou import clip_convex, footprint_xz, iou_3d, iou_3d_matrix, polygon_area
 
 H, W, L = 1.5, 2.0, 4.0  # a 4 x 2 footprint, 1.5 high: volume 12
@@ -139,3 +140,84 @@ def test_iou_invariant_to_common_translation(pair, tx, ty, tz):
     a, b = _partner(pair)
     shift = np.array([0, 0, 0, tx, ty, tz, 0])
     assert iou(a + shift, b + shift) == pytest.approx(iou(a, b), abs=1e-9)
+
+
+# ----------------------------------------------------------------------------- the tracker's IoU
+#
+# The evaluation's 3D IoU (this module, written as the reference evaluation computes it: strict
+# inside test) and the tracker's (trackenv.geometry.iou_3d: the compiled loop, closed inside
+# test, another clipping order) are two implementations of one number; both run in float64.
+# They agree to IOU_TOLERANCE: a clipped vertex is off by a few ulps of the coordinates
+# (|x|, |z| <= 250 m here: ulp 5.7e-14), so an intersection area is off by about the
+# footprint's perimeter (< 30 m) times that (~1e-11 m^2), over volumes of at least 0.2^3 m^3
+# and areas of at least 0.04 m^2: below 1e-9 with a margin. Where the two inside tests differ
+# (boxes that touch along an edge or at a corner) the area they disagree on is of that same
+# rounding size. The evaluation keeps its own so that its numbers stay those of the reference.
+
+IOU_TOLERANCE = 1e-9
+far_coord = st.floats(-200, 200, allow_nan=False)
+small_or_large = st.floats(0.2, 8.0, allow_nan=False)
+any_yaw = st.floats(-2 * math.pi, 2 * math.pi, allow_nan=False)
+anywhere = st.builds(lambda h, w, l_, x, y, z, r: box(x, y, z, r, h, w, l_), small_or_large,
+                     small_or_large, small_or_large, far_coord, st.floats(-3, 3), far_coord,
+                     any_yaw)
+
+
+def _degenerate(a, kind: int, shift: float):
+    """A partner of ``a`` (file order): 0 the same box, 1 a quarter turn, 2 a half turn, 3 the
+    next box along its length (sharing an edge), 4 stacked on it (sharing a face), 5 touching
+    at a corner, 6 moved by ``shift`` m (tiny or not)."""
+    h, w, length, x, y, z, ry = a
+    c, s = math.cos(ry), math.sin(ry)  # the length runs along (c, -s) in (x, z)
+    if kind == 1:
+        return box(x, y, z, ry + math.pi / 2, h, w, length)
+    if kind == 2:
+        return box(x, y, z, ry + math.pi, h, w, length)
+    if kind == 3:
+        return box(x + length * c, y, z - length * s, ry, h, w, length)
+    if kind == 4:
+        return box(x, y - h, z, ry, h, w, length)
+    if kind == 5:  # the corner (l/2, -w/2) of a on the corner (-l/2, w/2) of b
+        dx, dz = length * c - w * s, -length * s - w * c
+        return box(x + dx, y, z + dz, ry, h, w, length)
+    if kind == 6:
+        return box(x + shift, y, z - shift, ry, h, w, length)
+    return a.copy()
+
+
+def _tracker_iou(a, b) -> float:
+    return float(geometry.iou_3d(geometry.file_to_internal(a), geometry.file_to_internal(b)))
+
+
+@settings(max_examples=300, deadline=None)
+@given(anywhere, anywhere)
+def test_the_tracker_iou_agrees_with_the_evaluation_on_random_pairs(a, b):
+    assert abs(iou(a, b) - _tracker_iou(a, b)) <= IOU_TOLERANCE
+
+
+@settings(max_examples=300, deadline=None)
+@given(near_pairs)
+def test_the_tracker_iou_agrees_with_the_evaluation_on_overlapping_pairs(pair):
+    a, b = _partner(pair)
+    assert abs(iou(a, b) - _tracker_iou(a, b)) <= IOU_TOLERANCE
+
+
+@settings(max_examples=400, deadline=None)
+@given(anywhere, st.integers(0, 6), st.sampled_from([1e-9, 1e-3, 0.5, 3.0]))
+def test_the_tracker_iou_agrees_with_the_evaluation_on_degenerate_pairs(a, kind, shift):
+    b = _degenerate(a, kind, shift)
+    assert abs(iou(a, b) - _tracker_iou(a, b)) <= IOU_TOLERANCE
+
+
+def test_the_two_ious_agree_on_a_batch_elementwise():
+    rng = np.random.default_rng(11)
+    n = 20000
+    a = np.column_stack([rng.uniform(0.2, 3, n), rng.uniform(0.5, 3, n), rng.uniform(0.5, 6, n),
+                         rng.uniform(-4, 4, n), rng.uniform(-1, 1, n), rng.uniform(-4, 4, n),
+                         rng.uniform(-math.pi, math.pi, n)])
+    b = np.array([_degenerate(row, k % 8, 0.25) for k, row in enumerate(a[:2000])] + list(
+        a[2000:][::-1]))
+    got = geometry.iou_3d(geometry.file_to_internal(a), geometry.file_to_internal(b))
+    want = iou_3d(a, b)
+    assert (want > 0).sum() > 1500  # overlaps exercised
+    np.testing.assert_allclose(got, want, rtol=0, atol=IOU_TOLERANCE)

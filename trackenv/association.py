@@ -20,25 +20,21 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-import torch
 from scipy.optimize import linear_sum_assignment
 
 from trackenv import geometry
+from trackenv.backend import to_numpy
 
 __all__ = [
     "METRICS",
     "DISTANCE_METRICS",
     "ALGORITHMS",
-    "Matching",
     "BatchMatching",
     "affinity",
     "pairwise_affinity",
     "min_affinity",
     "gate",
-    "hungarian_match",
-    "greedy_match",
     "greedy_assign",
-    "match",
     "associate",
 ]
 
@@ -53,7 +49,7 @@ def affinity(det, trk, metric: str, *, innovation=None):
 
     ``mahalanobis`` needs ``innovation (..., 7)``, the diagonal of ``S = H P H^T + R``; its
     distance is ``sqrt(sum(d^2 / S))`` with ``d = det - trk`` and the yaw difference folded into
-    ``[-pi/2, pi/2]`` as AB3DMOT does. Numpy or torch.
+    ``[-pi/2, pi/2]`` as AB3DMOT does. Numpy (the centre distances also torch).
     """
     if metric in OVERLAP_METRICS or metric in ("dist_3d", "dist_bev"):
         value = geometry.MEASURES[metric](det, trk)
@@ -89,23 +85,6 @@ def min_affinity(metric: str, threshold: float) -> float:
 def gate(aff, min_aff: float):
     """Pairs allowed to match: ``aff >= min_aff`` (compared in float64, as numpy 1.x does)."""
     return np.asarray(aff, dtype=np.float64) >= min_aff
-
-
-@dataclass(frozen=True)
-class Matching:
-    """One association: ``matches (M, 2)`` rows ``(det, trk)`` in match order (int64),
-    ``unmatched_dets (U,)`` in birth order, ``num_trks`` tracks (``unmatched_trks``, ascending,
-    on demand)."""
-
-    matches: np.ndarray
-    unmatched_dets: np.ndarray
-    num_trks: int
-
-    @property
-    def unmatched_trks(self) -> np.ndarray:
-        free = np.ones(self.num_trks, dtype=bool)
-        free[self.matches[:, 1]] = False
-        return np.flatnonzero(free)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -150,20 +129,6 @@ def _matching_kernel(det_valid, n_trk, det_slot, trk_slot, ok, trk_to_det, det_t
             b = det_slot[m] // n_det
             births[b, num_births[b]] = det_slot[m] % n_det
             num_births[b] += 1
-
-
-def _finish(assignment, aff: np.ndarray, min_aff: float) -> Matching:
-    """AB3DMOT's bookkeeping after an assignment ``(rows, cols)`` ``(M,)`` in match order: the
-    rule of :func:`_matching_kernel` for one environment."""
-    rows, cols = (np.asarray(a, dtype=np.int64) for a in assignment)
-    n_det, n_trk = aff.shape
-    ok = gate(aff[rows, cols], min_aff)
-    births = np.full((1, n_det), -1, dtype=np.int64)
-    num_births = np.zeros(1, dtype=np.int64)
-    _matching_kernel(np.ones((1, n_det), dtype=bool), n_trk, rows, cols, ok,
-                     np.full(n_trk, -1, dtype=np.int64), np.full(n_det, -1, dtype=np.int64),
-                     births, num_births)
-    return Matching(np.stack([rows[ok], cols[ok]], 1), births[0, :num_births[0]], n_trk)
 
 
 def _hungarian_pairs(aff: np.ndarray):
@@ -229,25 +194,6 @@ def _assigner(algorithm: str):
     return _ASSIGN[algorithm]
 
 
-def hungarian_match(aff: np.ndarray, min_aff: float) -> Matching:
-    """Hungarian assignment maximising the total affinity (``linear_sum_assignment(-aff)``)."""
-    aff = np.asarray(aff)
-    return _finish(_hungarian_pairs(aff), aff, min_aff)
-
-
-def greedy_match(aff: np.ndarray, min_aff: float) -> Matching:
-    """Greedy assignment: pairs by increasing cost ``-aff`` (stable sort of the flattened
-    matrix), first come first served."""
-    aff = np.asarray(aff)
-    return _finish(_greedy_pairs(aff), aff, min_aff)
-
-
-def match(aff: np.ndarray, min_aff: float, algorithm: str) -> Matching:
-    """:func:`hungarian_match` or :func:`greedy_match` by name."""
-    aff = np.asarray(aff)
-    return _finish(_assigner(algorithm)(aff), aff, min_aff)
-
-
 @dataclass(frozen=True)
 class BatchMatching:
     """Association of ``B`` environments (index arrays, ``-1`` = none).
@@ -264,9 +210,7 @@ class BatchMatching:
 
 
 def _numpy(x, dtype=None):
-    if isinstance(x, torch.Tensor):
-        x = x.detach().cpu().numpy()
-    return np.asarray(x, dtype=dtype)
+    return np.asarray(to_numpy(x), dtype=dtype)
 
 
 def associate(

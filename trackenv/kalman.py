@@ -1,4 +1,4 @@
-"""Constant-velocity Kalman filter of AB3DMOT / DMSTrack: pure, batched, differentiable torch.
+"""Constant-velocity Kalman filter of AB3DMOT / DMSTrack: pure, batched; differentiable on torch.
 
 State ``x = (x, y, z, ry, l, w, h, vx, vy, vz)`` (10), observation ``z = (x, y, z, ry, l, w, h)``
 (7), ``dt = 1`` frame: ``F = I10`` with ``F[0,7] = F[1,8] = F[2,9] = 1``, ``H = [I7 | 0]``.
@@ -25,8 +25,9 @@ Two equivalent forms:
 from __future__ import annotations
 
 import numba
-import numpy as np
 import torch
+
+from trackenv.backend import backend_for
 
 __all__ = [
     "DIM_X",
@@ -44,7 +45,6 @@ __all__ = [
     "predict_cv_row",
     "update_cv",
     "update_cv_row",
-    "innovation_variance_cv",
 ]
 
 DIM_X = 10
@@ -106,12 +106,10 @@ def update(x, P, z, R, H, *, joseph: bool):
 
 def diagonal_from_residuals(s, p0_diag, *, min_variance: float):
     """``d = (sqrt(p0_diag) + s)^2`` clamped to ``>= min_variance``; ``s (..., n)`` -> ``(..., n)``
-    (numpy or torch)."""
-    if isinstance(s, torch.Tensor):
-        base = torch.sqrt(torch.as_tensor(p0_diag, dtype=s.dtype, device=s.device))
-        return torch.clamp((base + s) ** 2, min=min_variance)
-    base = np.sqrt(np.asarray(p0_diag, dtype=s.dtype))
-    return np.maximum((base + s) ** 2, np.asarray(min_variance, dtype=s.dtype))
+    (numpy or torch, in ``s``'s dtype)."""
+    xp = backend_for(s)
+    base = xp.sqrt(xp.asarray(p0_diag, s.dtype))
+    return xp.clamp_min((base + s) ** 2, min_variance)
 
 
 def covariance_from_residuals(s, P0_def, R_def, *, min_variance: float = 0.01):
@@ -133,30 +131,19 @@ def covariance_from_residuals(s, P0_def, R_def, *, min_variance: float = 0.01):
 
 def pack_covariance(P):
     """``P (..., 10, 10)`` -> ``(..., 16)``: diagonal, ``P[i, i+7]``, ``P[i+7, i]`` (``i < 3``)."""
-    flat = P.reshape(tuple(P.shape[:-2]) + (DIM_X * DIM_X,))
-    if isinstance(P, torch.Tensor):
-        return flat[..., torch.tensor(_FLAT, device=P.device)]
-    return flat[..., _FLAT]
+    return P.reshape(tuple(P.shape[:-2]) + (DIM_X * DIM_X,))[..., _FLAT]
 
 
 def unpack_covariance(packed):
     """Inverse of :func:`pack_covariance`: ``(..., 16)`` -> ``(..., 10, 10)`` (zeros elsewhere)."""
-    shape = tuple(packed.shape[:-1])
-    if isinstance(packed, torch.Tensor):
-        index = torch.tensor(_FLAT, device=packed.device).expand(shape + (N_PACKED,))
-        flat = packed.new_zeros(shape + (DIM_X * DIM_X,)).scatter(-1, index, packed)
-    else:
-        flat = np.zeros(shape + (DIM_X * DIM_X,), dtype=packed.dtype)
-        flat[..., _FLAT] = packed
-    return flat.reshape(shape + (DIM_X, DIM_X))
+    flat = backend_for(packed).scatter_columns(packed, _FLAT, DIM_X * DIM_X)
+    return flat.reshape(tuple(packed.shape[:-1]) + (DIM_X, DIM_X))
 
 
 def _cat(parts):
     """Concatenate on the last axis; numpy arrays or torch tensors (the compact form runs on
-    both: numpy is the tracker's fast path without gradients)."""
-    if isinstance(parts[0], torch.Tensor):
-        return torch.cat(parts, -1)
-    return np.concatenate(parts, -1)
+    both: numpy is the tracker's path without gradients)."""
+    return backend_for(parts[0]).cat(parts)
 
 
 def predict_cv(x, Pc, q):
@@ -263,7 +250,3 @@ def update_cv_row(x, pc, z, r, joseph, one):
         else:
             pc[j] = a * pc[j]
 
-
-def innovation_variance_cv(Pc, r):
-    """Diagonal of ``S = H P H^T + R`` ``(..., 7)`` from the compact covariance."""
-    return Pc[..., :DIM_Z] + r

@@ -1,30 +1,23 @@
-"""Box geometry of the AB3DMOT / KITTI camera-style convention, batched, numpy or torch.
+"""Box geometry of the AB3DMOT / KITTI camera-style convention, batched.
 
-Boxes (see the evaluation spec): ``(x, y, z)`` is the bottom centre, ``y`` the vertical axis
+Boxes (the convention of the box files): ``(x, y, z)`` is the bottom centre, ``y`` the vertical axis
 pointing down, ``(x, z)`` the ground plane, ``ry`` the yaw about ``y`` with rotation
 ``R(ry) = [[c, 0, s], [0, 1, 0], [-s, 0, c]]``. Files store ``(h, w, l, x, y, z, ry)``; the
 tracker works in the internal order ``(x, y, z, ry, l, w, h)`` (:func:`file_to_internal`).
 
-Every function accepts numpy arrays or torch tensors and broadcasts over leading dimensions.
-The measures (IoU, GIoU, distances) are elementwise over broadcastable boxes in internal order;
-:func:`pairwise` evaluates ``a (..., D, 7)`` against ``b (..., K, 7)`` -> ``(..., D, K)`` and
-:func:`gathered` the pairs ``(a[ia], b[ib])`` of index arrays.
+Modules: :mod:`~trackenv.geometry.boxes` (conventions, the yaw formulas on numpy or torch and
+their compiled copies for one value), :mod:`~trackenv.geometry.measures` (IoU, GIoU, centre
+distances; elementwise, :func:`pairwise` ``a (..., D, 7)`` against ``b (..., K, 7)`` ->
+``(..., D, K)``, :func:`gathered` the pairs ``(a[ia], b[ib])`` of index arrays),
+:mod:`~trackenv.geometry.box_kernels` (the compiled overlap loop),
+:mod:`~trackenv.geometry.ego_motion` (the tracks moved into the receiver's new frame).
 
-Modules: :mod:`~trackenv.geometry.boxes` (conventions, angles and their compiled copies),
-:mod:`~trackenv.geometry.polygons` (footprints, convex areas), :mod:`~trackenv.geometry.box_kernels`
-(the compiled overlap loop), :mod:`~trackenv.geometry.measures` (IoU, GIoU, distances).
-
-Two implementations of the overlap measures, tested against each other:
-
-- numpy (association, no gradients): one compiled loop over pairs (numba,
-  :func:`_overlap_kernel`), each box's corners computed once; pairs whose bounding circles meet
-  are clipped (Sutherland-Hodgman) and their hull found by Andrew's monotone chain, the others
-  (most) have no intersection and a two-bridge hull;
-- torch (differentiable), vectorized with no Python loop over pairs: footprint intersection as
-  the vertices of each polygon inside the other plus the proper edge crossings (fixed 24
-  candidates with a mask), sorted by angle about their centroid, shoelace area; hull of the 8
-  corners: a point strictly inside a triangle of the others is no hull vertex (one test over
-  280 triangles), the rest sorted by angle about their centroid.
+The overlap measures run on numpy in one compiled loop over pairs (numba), each box's corners
+computed once; pairs whose bounding circles meet are clipped (Sutherland-Hodgman) and their
+hull found by Andrew's monotone chain, the others (most) have no intersection and a two-bridge
+hull. They carry no gradient: association computes its indices without one. The evaluation's
+3D IoU (:func:`trackenv.metrics.iou_3d`, written as the reference evaluation computes it) is
+tested equal to :func:`iou_3d` within rounding (tests/test_metrics_iou.py).
 """
 
 from trackenv.geometry.boxes import (
@@ -54,14 +47,6 @@ from trackenv.geometry.measures import (
     iou_3d,
     iou_bev,
     pairwise,
-    vertical_extents,
-)
-from trackenv.geometry.polygons import (
-    convex_hull_area,
-    convex_intersection_area,
-    footprint,
-    footprint_complex,
-    polygon_area,
 )
 
 __all__ = [
@@ -78,14 +63,8 @@ __all__ = [
     "wrap_angle_scalar",
     "orientation_correction_scalar",
     "yaw_difference_correction",
-    "footprint",
-    "footprint_complex",
-    "polygon_area",
-    "convex_intersection_area",
-    "convex_hull_area",
     "footprint_intersection",
     "footprint_hull_area",
-    "vertical_extents",
     "iou_bev",
     "giou_bev",
     "iou_3d",

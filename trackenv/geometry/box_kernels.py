@@ -7,13 +7,13 @@ import math
 import numba
 import numpy as np
 
-from trackenv.geometry.boxes import _NEAR_FLOOR, _NEAR_SLACK, _shape
-
 # ----------------------------------------------------------------------------- compiled numpy path
 #
 # Scalar loops over pairs, compiled by numba (``error_model="numpy"``: x / 0 gives inf or nan as
 # numpy does). Corners are real ``(N, 4)`` arrays ``X``, ``Z``, counter-clockwise.
 
+_NEAR_SLACK = 1e-9  # bounding circles "meet" up to this relative ...
+_NEAR_FLOOR = 1e-12  # ... and absolute slack (squared distances): clipping never misses overlap
 _INTERSECTION, _HULL, _IOU_BEV, _GIOU_BEV, _IOU_3D, _GIOU_3D = range(6)
 _KERNEL = {"footprint_intersection": _INTERSECTION, "footprint_hull_area": _HULL,
            "iou_bev": _IOU_BEV, "giou_bev": _GIOU_BEV, "iou_3d": _IOU_3D, "giou_3d": _GIOU_3D}
@@ -25,7 +25,8 @@ _jit_inline = numba.njit(cache=True, nogil=True, error_model="numpy", inline="al
 @_jit
 def _corners_kernel(boxes, used, cx, cz):
     """Footprint corners of the ``used (N,)`` rows of ``boxes (N, 7)`` into ``cx, cz (N, 4)``
-    (as :func:`footprint`)."""
+    (the local corners ``(-l, w), (-l, -w), (l, -w), (l, w) / 2`` rotated by ``R(ry)``,
+    counter-clockwise)."""
     for n in range(boxes.shape[0]):
         if not used[n]:
             continue
@@ -121,11 +122,16 @@ def _argmax4(v, offset):
 @_jit_inline
 def _hull_area_apart(ax, az, bx, bz, ux, uz, slope, top, bottom):
     """Area of the convex hull of two CCW quadrilaterals that a line perpendicular to
-    ``u = (ux, uz)`` separates, ``u`` pointing from ``a`` to ``b``: the two bridges of
-    :func:`_hull_area_disjoint_t` (in the frame of ``u`` every ``w_ij = b_j - a_i`` points
-    right; the upper bridge has the slope ``min_i max_j s_ij`` of ``s_ij = w_z / w_x``, the
-    lower one ``max_i min_j s_ij``) and the chains between them. ``slope (16,)``,
-    ``top, bottom (4,)``: scratch."""
+    ``u = (ux, uz)`` separates, ``u`` pointing from ``a`` to ``b`` (e.g. the centre difference of
+    disjoint bounding circles). ``slope (16,)``, ``top, bottom (4,)``: scratch.
+
+    In the frame where ``u`` is the x axis, every ``w_ij = b_j - a_i`` points right and has slope
+    ``s_ij = w_z / w_x``. The upper bridge has slope ``min_i max_j s_ij`` (``a_up`` the
+    minimising ``i``, ``b_up`` its maximising ``j``: every ``a_i`` lies below it, so its tangent
+    to ``b`` is at least as steep), the lower bridge ``max_i min_j s_ij``. The hull is
+    ``a_lo -> b_lo``, ``b``'s chain to ``b_up``, ``b_up -> a_up``, ``a``'s chain back to
+    ``a_lo``. Ties mean collinear points: every choice then gives the same area.
+    """
     for i in range(4):
         for j in range(4):
             dx, dz = bx[j] - ax[i], bz[j] - az[i]
@@ -209,6 +215,11 @@ def _box_index(boxes, shape):
     """Indices ``(P,)`` of the boxes ``(..., 7)`` broadcast to ``shape`` (flattened)."""
     index = np.arange(math.prod(boxes.shape[:-1])).reshape(boxes.shape[:-1])
     return np.broadcast_to(index, shape).reshape(-1)
+
+
+def _shape(a, b):
+    """The broadcast shape of the boxes ``a (..., 7)`` and ``b (..., 7)`` without the last axis."""
+    return np.broadcast_shapes(tuple(a.shape[:-1]), tuple(b.shape[:-1]))
 
 
 def _run_kernel(kind: int, a, b, ia, ib):

@@ -1,12 +1,13 @@
-"""Box conventions (file and internal order), angles and the numpy / torch operation tables."""
+"""Box conventions (file and internal order) and the yaw formulas (array forms, numpy or
+torch, and their compiled copies for one value)."""
 
 from __future__ import annotations
 
 import math
 
 import numba
-import numpy as np
-import torch
+
+from trackenv.backend import backend_for
 
 FILE_TO_INTERNAL = (3, 4, 5, 6, 2, 1, 0)  # (h, w, l, x, y, z, ry) -> (x, y, z, ry, l, w, h)
 INTERNAL_TO_FILE = (6, 5, 4, 0, 1, 2, 3)  # (x, y, z, ry, l, w, h) -> (h, w, l, x, y, z, ry)
@@ -15,105 +16,6 @@ PI = math.pi
 TWO_PI = 2.0 * math.pi
 HALF_PI = math.pi / 2.0
 THREE_HALF_PI = math.pi * 3.0 / 2.0
-_SPLIT_HULL_PAIRS = 1024  # from this many pairs the two-bridge hull of far pairs pays off
-_SORT_LAST = 10.0  # an angle above pi: masked-out points sort after every real one
-_HULL_TOL = 1e-12  # relative cross-product tolerance of the hull's inside-a-triangle test
-_NEAR_SLACK = 1e-9  # bounding circles "meet" up to this relative ...
-_NEAR_FLOOR = 1e-12  # ... and absolute slack (squared distances): clipping never misses overlap
-
-
-class _TorchOps:
-    """The few numpy-named functions the geometry needs, on torch tensors."""
-
-    arctan2 = staticmethod(torch.atan2)
-    cos = staticmethod(torch.cos)
-    sin = staticmethod(torch.sin)
-    sqrt = staticmethod(torch.sqrt)
-    abs = staticmethod(torch.abs)
-    where = staticmethod(torch.where)
-    maximum = staticmethod(torch.maximum)
-    minimum = staticmethod(torch.minimum)
-    broadcast_to = staticmethod(torch.broadcast_to)
-
-    @staticmethod
-    def stack(arrays, axis):
-        return torch.stack(arrays, dim=axis)
-
-    @staticmethod
-    def concatenate(arrays, axis):
-        return torch.cat(arrays, dim=axis)
-
-    @staticmethod
-    def argsort(x, axis, stable=False):
-        return torch.argsort(x, dim=axis, stable=stable)
-
-    @staticmethod
-    def roll(x, shift, axis):
-        return torch.roll(x, shift, axis)
-
-    @staticmethod
-    def clamp_min(x, low):
-        return torch.clamp_min(x, low)
-
-    @staticmethod
-    def amax(x, axis):
-        return torch.amax(x, dim=axis)
-
-    @staticmethod
-    def amin(x, axis):
-        return torch.amin(x, dim=axis)
-
-    @staticmethod
-    def scatter_mask(like, mask, values):
-        """``zeros_like(like)`` with ``values`` at ``mask`` (out of place, differentiable)."""
-        return torch.zeros_like(like).masked_scatter(mask, values)
-
-    @staticmethod
-    def cumsum(x, axis):
-        return torch.cumsum(x, dim=axis)
-
-
-class _NumpyOps:
-    """Array methods rather than ``np.`` functions where these go through Python wrappers (the
-    public polygon functions on numpy; the box measures take the compiled loop instead)."""
-
-    arctan2 = staticmethod(np.arctan2)
-    cos = staticmethod(np.cos)
-    sin = staticmethod(np.sin)
-    sqrt = staticmethod(np.sqrt)
-    abs = staticmethod(np.abs)
-    where = staticmethod(np.where)
-    maximum = staticmethod(np.maximum)
-    minimum = staticmethod(np.minimum)
-    roll = staticmethod(np.roll)
-
-    @staticmethod
-    def broadcast_to(x, shape):
-        return x if x.shape == tuple(shape) else np.broadcast_to(x, shape)
-
-    @staticmethod
-    def stack(arrays, axis):
-        return np.stack(arrays, axis=axis)
-
-    @staticmethod
-    def concatenate(arrays, axis):
-        return np.concatenate(arrays, axis=axis)
-
-    @staticmethod
-    def argsort(x, axis, stable=False):
-        return x.argsort(axis=axis, kind="stable" if stable else None)
-
-    @staticmethod
-    def clamp_min(x, low):
-        return np.maximum(x, low)
-
-    @staticmethod
-    def amax(x, axis):
-        return x.max(axis=axis)
-
-
-def _ops(x):
-    return _TorchOps if isinstance(x, torch.Tensor) else _NumpyOps
 
 
 # ----------------------------------------------------------------------------- conventions
@@ -131,7 +33,7 @@ def internal_to_file(boxes):
 
 def wrap_angle(a):
     """One wrapping step each way: ``a >= pi -> a - 2pi``, ``a < -pi -> a + 2pi``."""
-    xp = _ops(a)
+    xp = backend_for(a)
     return xp.where(a >= PI, a - TWO_PI, xp.where(a < -PI, a + TWO_PI, a))
 
 
@@ -142,7 +44,7 @@ def orientation_correction(pre, obs):
     ``|obs - pre| >= 3pi/2``, ``pre += 2pi`` when ``obs > 0`` else ``pre -= 2pi``. (After the
     first wrap ``pre + pi`` lies in ``[0, 2pi)``, so only the upper branch of that wrap applies.)
     """
-    xp = _ops(pre)
+    xp = backend_for(pre)
     pre = wrap_angle(pre)
     obs = wrap_angle(obs)
     gap = xp.abs(obs - pre)
@@ -187,10 +89,7 @@ def orientation_correction_scalar(pre, obs, angles):
 def yaw_difference_correction(diff):
     """AB3DMOT's ``diff_orientation_correction``: ``diff > pi/2 -> diff - pi``,
     ``diff < -pi/2 -> diff + pi``."""
-    xp = _ops(diff)
+    xp = backend_for(diff)
     diff = xp.where(diff > HALF_PI, diff - PI, diff)
     return xp.where(diff < -HALF_PI, diff + PI, diff)
 
-
-def _shape(a, b):
-    return np.broadcast_shapes(tuple(a.shape[:-1]), tuple(b.shape[:-1]))

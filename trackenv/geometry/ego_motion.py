@@ -33,9 +33,9 @@ A zero motion (frame 0, identical poses) leaves every track bit for bit as it is
 from __future__ import annotations
 
 import numpy as np
-import torch
 
-from trackenv import geometry
+from trackenv.backend import backend_for, to_numpy
+from trackenv.geometry.boxes import wrap_angle
 
 __all__ = ["HEADING", "MOTION_DIM", "relative_motion", "move_states"]
 
@@ -78,23 +78,21 @@ def move_states(x, alive, ego):
     ``ego (B, 5)`` (see the module docstring); only live slots (``alive (B, K)``) of environments
     with a non-zero motion change. Numpy or torch (differentiable in ``x``); both do the same
     IEEE operations in ``x``'s dtype (``cos``, ``sin`` taken once in float64 numpy)."""
-    motion = (ego.detach().cpu().numpy() if isinstance(ego, torch.Tensor)
-              else np.asarray(ego)).astype(np.float64)
+    xp = backend_for(x)
+    motion = to_numpy(ego).astype(np.float64)
     if motion.shape != (x.shape[0], MOTION_DIM) or not np.isfinite(motion).all():
         raise ValueError(f"ego motion must be finite with shape ({x.shape[0]}, {MOTION_DIM}),"
                          f" got {motion.shape}")
     cols = np.stack([np.cos(motion[:, 3]), np.sin(motion[:, 3]), motion[:, 0], motion[:, 1],
                      motion[:, 2], motion[:, 4]], axis=-1)
     moving = (motion != 0).any(-1)[:, None]
-    is_torch = isinstance(x, torch.Tensor)
-    cols = torch.as_tensor(cols, dtype=x.dtype) if is_torch else cols.astype(x.dtype)
-    keep = (alive & (torch.as_tensor(moving) if is_torch else moving))[..., None]
-    stack, where = (torch.stack, torch.where) if is_torch else (np.stack, np.where)
+    cols = xp.asarray(cols, x.dtype)
+    keep = (alive & xp.asarray(moving))[..., None]
     c, s, tx, ty, tz, dyaw = (cols[:, i, None] for i in range(6))  # (B, 1) each
     px, pz, vx, vz = x[..., 0], x[..., 2], x[..., 7], x[..., 9]
-    moved = stack([
+    moved = xp.stack([
         c * px - s * pz + tx, x[..., 1] + ty, s * px + c * pz + tz,  # p <- Rot p + t
-        geometry.wrap_angle(x[..., 3] + dyaw), x[..., 4], x[..., 5], x[..., 6],
+        wrap_angle(x[..., 3] + dyaw), x[..., 4], x[..., 5], x[..., 6],
         c * vx - s * vz, x[..., 8], s * vx + c * vz,  # v <- Rot v
     ], -1)
-    return where(keep, moved, x)
+    return xp.where(keep, moved, x)

@@ -9,10 +9,12 @@ tracks born from an earlier CAV of this frame), update the matched tracks, creat
 unmatched detection; then the output rule; then deaths.
 
 - :mod:`~trackenv.tracker.tracker_config`: :class:`TrackerConfig`, its presets and validation;
-- :mod:`~trackenv.tracker.bank`: the named arrays of the bank (keys and shapes), grow /
-  compact, the TensorDict state (same memory); the dense covariance on demand;
+- :mod:`~trackenv.tracker.bank`: :class:`TrackBank`, the named arrays of the bank (fields and
+  shapes) and its operations (predict, update, birth, output, compact; the TensorDict form);
 - :mod:`~trackenv.tracker.bank_kernels`: the compiled loops of the inference path;
-- :mod:`~trackenv.tracker.step`: the step;
+- :mod:`~trackenv.tracker.step`: the frame, :func:`step_frame` (:class:`FrameInputs`);
+- :mod:`~trackenv.tracker.api`: :func:`step` (TensorDict state) and :func:`step_bank` (a bank
+  as a dict), the keyword calls;
 - :mod:`~trackenv.tracker.track_decisions`: the life cycle as actions (``step(track_action=)``:
   per-track score residual, terminate, confirm) and the output score.
 
@@ -27,7 +29,9 @@ The training loss and the existence model live beside it (:mod:`trackenv.tracker
 :mod:`trackenv.tracker.existence_model`) and are re-exported here.
 """
 
-from trackenv.tracker.bank import covariance, init_bank, to_state
+from trackenv import kalman
+from trackenv.tracker.api import bank_state, init_bank, init_state, step, step_bank
+from trackenv.tracker.bank import TrackBank
 from trackenv.tracker.bank_kernels import ordered_slots
 from trackenv.tracker.existence_model import (
     EXISTENCE_FEATURES,
@@ -35,26 +39,21 @@ from trackenv.tracker.existence_model import (
     existence_param_count,
     existence_probability,
 )
-from trackenv.tracker.step import step, step_bank
+from trackenv.tracker.step import FrameInputs, step_frame
 from trackenv.tracker.track_decisions import TRACK_ACTION_KEYS, output_score
 from trackenv.tracker.tracker_config import SCORE_MODES, TrackerConfig
 from trackenv.tracker.tracking_loss import TRACK_TERMS, live_boxes, track_terms, tracking_loss
 
 __all__ = [
-    "TrackerConfig", "SCORE_MODES", "init_state", "init_bank", "step", "step_bank",
-    "covariance", "tracking_loss", "track_terms", "TRACK_TERMS", "live_boxes",
-    "EXISTENCE_FEATURES", "existence_features", "existence_probability",
-    "existence_param_count", "TRACK_ACTION_KEYS", "output_score", "bank_state", "ordered_slots",
+    "TrackerConfig", "SCORE_MODES", "TrackBank", "FrameInputs", "step_frame", "step",
+    "init_state", "step_bank", "init_bank", "bank_state", "covariance", "tracking_loss",
+    "track_terms", "TRACK_TERMS", "live_boxes", "EXISTENCE_FEATURES", "existence_features",
+    "existence_probability", "existence_param_count", "TRACK_ACTION_KEYS", "output_score",
+    "ordered_slots",
 ]
 
 
-def init_state(batch_size: int, config: TrackerConfig, *, capacity: int | None = None):
-    """A fresh tracker state (TensorDict, batch ``[batch_size]``): no tracks,
-    ``frame_count = 0`` (:func:`trackenv.tracker.bank.init_bank`)."""
-    return to_state(init_bank(batch_size, config, capacity=capacity))
-
-
-def bank_state(bank: dict):
-    """A bank (:func:`step_bank`'s dict of arrays) as the TensorDict state of :func:`step`
-    (sharing its memory)."""
-    return to_state(bank)
+def covariance(state_or_bank):
+    """The dense covariance ``P (B, K, 10, 10)`` of a state's (or bank dict's) packed ``Pc``
+    (a :class:`TrackBank`: :meth:`TrackBank.covariance`)."""
+    return kalman.unpack_covariance(state_or_bank["Pc"])

@@ -1,9 +1,9 @@
 """The track bank: named, padded arrays over ``K`` slots per environment, numpy or torch.
 
-A bank is a dict of arrays (numpy on the inference path, torch on the gradient path) with
-these keys (``B`` environments, ``K`` slots):
+:class:`TrackBank` holds these arrays (``B`` environments, ``K`` slots), all of one backend
+(:mod:`trackenv.backend`: numpy on the inference path, torch on the gradient path):
 
-| key | shape | meaning |
+| field | shape | meaning |
 |---|---|---|
 | ``x`` | ``(B, K, 10)`` | state ``(x, y, z, ry, l, w, h, vx, vy, vz)`` |
 | ``Pc`` | ``(B, K, 16)`` | packed covariance (:func:`trackenv.kalman.pack_covariance`) |
@@ -18,127 +18,339 @@ these keys (``B`` environments, ``K`` slots):
 | ``slot_end`` | ``(B,)`` int64 | first never-used slot (births append here) |
 | ``extra`` | dict of ``(B, K, ...)`` | the last matched detection's ``step(extra=)`` values |
 
-The TensorDict state of :func:`trackenv.tracker.step` holds the same keys (``extra`` a nested
-TensorDict), so entering and leaving the tracker shares memory (no copy); the dense covariance
-is :func:`covariance` on demand.
+Its methods are the tracker's operations on the bank: :meth:`~TrackBank.predict`,
+:meth:`~TrackBank.update`, :meth:`~TrackBank.birth`, :meth:`~TrackBank.output`,
+:meth:`~TrackBank.compact`; :mod:`trackenv.tracker.step` strings them into a frame. Each hot
+operation has a compiled form (numpy, :mod:`trackenv.tracker.bank_kernels`) beside its array
+form (torch, differentiable), and the backend chooses (:meth:`trackenv.backend.Backend.form`);
+both give the same bits.
+
+Contract: a bank method never changes the arrays of the bank it is called on, nor the arrays it
+is given; it returns a new bank. The one exception is a *fresh* bank (``fresh=True``), which
+:meth:`~TrackBank.predict` returns: its slot arrays were allocated in this frame and no one else
+holds them, so on numpy :meth:`~TrackBank.update` and :meth:`~TrackBank.birth` of a fresh bank
+write their results into those arrays (the compiled loops, no copy per CAV) and hand them on to
+the bank they return. A fresh bank is therefore used once, as the step uses it (predict, then
+update and birth per CAV, then the output and the deaths, which return a bank that is not
+fresh). The torch path never writes in place.
 
 Live tracks sit in slots ordered by creation (births append at ``slot_end``; a full bank is
 compacted, order kept, and grows or raises): association sees tracks in creation order, as
-AB3DMOT's list.
+AB3DMOT's list. The TensorDict state of :func:`trackenv.tracker.step` holds the same keys
+(``extra`` a nested TensorDict) and shares the arrays' memory (:meth:`~TrackBank.to_tensordict`).
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+import dataclasses
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
-from trackenv import kalman
+from trackenv import geometry, kalman
+from trackenv.backend import NUMPY, TORCH, Backend, backend_for, to_torch  # noqa: F401 (envs/)
+from trackenv.geometry import ego_motion
+from trackenv.tracker import bank_kernels as kernels
+from trackenv.tracker import track_decisions as decisions
+from trackenv.tracker.step_inputs import CavDetections, FilterConstants
 
 if TYPE_CHECKING:
     from tensordict import TensorDict
 
     from trackenv.tracker.tracker_config import TrackerConfig
 
-__all__ = ["SLOT_KEYS", "INT_KEYS", "ENV_KEYS", "NUMPY", "TORCH", "init_bank", "make_room",
-           "to_state", "from_state", "covariance"]
+__all__ = ["TrackBank", "SLOT_KEYS", "to_state", "from_state"]
 
 INT_KEYS = ("track_id", "order", "hits", "age", "since_update", "cavs")
 SLOT_KEYS = ("x", "Pc", "score", "alive") + INT_KEYS  # every (B, K, ...) array but extra
 ENV_KEYS = ("frame_count", "next_id", "slot_end")
+_DICT_KEYS = frozenset(SLOT_KEYS + ENV_KEYS + ("extra",))
+_YAW = 3  # column of the yaw ry in a state and a box
+_UPDATED = ("x", "Pc", "score", "hits", "since_update", "cavs")  # what an update writes
+_BORN = SLOT_KEYS  # what a birth writes
 
 
-class _Numpy:
-    """Array operations of the inference path (numpy; out of place where the torch path is)."""
+def _rank_within(counts: np.ndarray) -> np.ndarray:
+    """``0 .. n - 1`` for each ``n`` of ``counts``, concatenated."""
+    return np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
 
-    is_torch = False
-    int64, bool_ = np.int64, np.bool_
-    where = staticmethod(np.where)
 
-    @staticmethod
-    def float_dtype(config):
-        return np.float32 if config.dtype == "float32" else np.float64
+@dataclass(frozen=True)
+class TrackBank:
+    """The tracks of ``B`` environments in ``K`` slots each (shapes: the module docstring)."""
 
-    @staticmethod
-    def cat(parts):
-        return np.concatenate(parts, -1)
+    x: Any
+    """``(B, K, 10)`` states"""
+    Pc: Any
+    """``(B, K, 16)`` packed covariances"""
+    score: Any
+    """``(B, K)`` confidences"""
+    alive: Any
+    """``(B, K)`` bool: the slot holds a track"""
+    track_id: Any
+    """``(B, K)`` int64 ids, -1 in empty slots"""
+    order: Any
+    """``(B, K)`` int64 creation indices, -1 in empty slots"""
+    hits: Any
+    """``(B, K)`` int64 matched detections"""
+    age: Any
+    """``(B, K)`` int64 frames since birth"""
+    since_update: Any
+    """``(B, K)`` int64 frames since the last match"""
+    cavs: Any
+    """``(B, K)`` int64 bit set of the CAVs that matched the track"""
+    frame_count: Any
+    """``(B,)`` int64 frames seen"""
+    next_id: Any
+    """``(B,)`` int64 id of the next new track"""
+    slot_end: Any
+    """``(B,)`` int64 first never-used slot"""
+    extra: dict = field(default_factory=dict)
+    """``(B, K, ...)`` the last matched detection's carried values, by name"""
+    fresh: bool = field(default=False, repr=False, compare=False)
+    """the slot arrays were allocated in this frame (see the module docstring's contract)"""
 
-    @staticmethod
-    def index_put(a, index, values):
-        out = a.copy()
-        out[index] = values
+    def __post_init__(self):
+        batch, slots = tuple(self.alive.shape)
+        arrays = [(k, getattr(self, k)) for k in SLOT_KEYS]
+        for name, array in arrays + [(f"extra[{k!r}]", v) for k, v in self.extra.items()]:
+            if tuple(array.shape[:2]) != (batch, slots):
+                raise ValueError(f"TrackBank.{name} must have the slots' shape (B, K) = "
+                                 f"{(batch, slots)} first, got {tuple(array.shape)}")
+        for key in ENV_KEYS:
+            if tuple(getattr(self, key).shape) != (batch,):
+                raise ValueError(f"TrackBank.{key} must have shape (B,) = ({batch},), got "
+                                 f"{tuple(getattr(self, key).shape)}")
+
+    # ------------------------------------------------------------------------- construction
+
+    @classmethod
+    def empty(cls, batch: int, config: TrackerConfig, *, capacity: int | None = None,
+              xp: Backend = NUMPY) -> TrackBank:
+        """A bank of ``batch`` environments with ``capacity`` (``config.capacity``) empty slots
+        and ``frame_count = 0``."""
+        if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+            raise ValueError(f"batch_size must be a positive integer ({batch!r})")
+        slots = config.capacity if capacity is None else capacity
+        if isinstance(slots, bool) or not isinstance(slots, int) or slots < 1:
+            raise ValueError(f"capacity must be a positive integer ({capacity!r})")
+        counters = np.zeros(batch, dtype=np.int64)
+        arrays = {**_empty_slots(config, batch, slots), "frame_count": counters,
+                  "next_id": counters + config.first_id, "slot_end": counters.copy()}
+        return cls(**{k: xp.asarray(v) for k, v in arrays.items()})
+
+    @classmethod
+    def from_dict(cls, arrays: dict) -> TrackBank:
+        """The bank of a dict of its fields (the arrays, not copied)."""
+        if arrays.keys() != _DICT_KEYS:
+            raise ValueError(f"a bank dict has the keys {sorted(_DICT_KEYS)}, got "
+                             f"{sorted(arrays)}")
+        bank = object.__new__(cls)
+        bank.__dict__.update(arrays, fresh=False)
+        return bank
+
+    def to_dict(self) -> dict:
+        """The fields as a dict (the arrays, not copied; ``fresh`` left out)."""
+        out = dict(self.__dict__)
+        del out["fresh"]
         return out
 
-    @staticmethod
-    def asarray(x, dtype=None):
-        return np.asarray(x, dtype=dtype)
+    @classmethod
+    def from_tensordict(cls, state: TensorDict, xp: Backend) -> TrackBank:
+        """The bank of a TensorDict state (:meth:`to_tensordict`): its tensors (``xp`` torch)
+        or numpy views of them."""
+        arrays = {k: xp.asarray(state.get(k)) for k in SLOT_KEYS + ENV_KEYS}
+        extra = state.get("extra", None)
+        arrays["extra"] = {} if extra is None else {k: xp.asarray(v) for k, v in extra.items()}
+        return cls.from_dict(arrays)
 
-    @staticmethod
-    def numpy(x):
-        return x
+    def to_tensordict(self) -> TensorDict:
+        """The bank as a TensorDict with batch ``[B]`` (sharing the arrays' memory)."""
+        from tensordict import TensorDict  # here: it imports torch._dynamo, ~2 s the CLI skips
 
-    @staticmethod
-    def zeros(shape, dtype):
-        return np.zeros(shape, dtype=dtype)
+        batch, slots = tuple(self.alive.shape)
+        source = {k: to_torch(getattr(self, k)) for k in SLOT_KEYS + ENV_KEYS}
+        if self.extra:
+            source["extra"] = TensorDict({k: to_torch(v) for k, v in self.extra.items()},
+                                         batch_size=[batch, slots])
+        return TensorDict(source, batch_size=[batch])
 
-    @staticmethod
-    def gather_slots(x, perm):
-        """``x (B, K, ...)`` reordered per environment by ``perm (B, K)``."""
-        return x[np.arange(x.shape[0])[:, None], perm]
+    def to_backend(self, xp: Backend) -> TrackBank:
+        """The bank on backend ``xp`` (numpy: detached views of tensors; torch: tensors sharing
+        the arrays' memory)."""
+        arrays = {k: xp.asarray(v) for k, v in self.to_dict().items() if k != "extra"}
+        return TrackBank.from_dict({**arrays, "extra": {k: xp.asarray(v)
+                                                        for k, v in self.extra.items()}})
 
-    @staticmethod
-    def cat_slots(a, b):
-        return np.concatenate([a, b], 1)
+    def replace(self, **changes) -> TrackBank:
+        """A new bank with some fields replaced (validated)."""
+        return dataclasses.replace(self, **changes)
 
+    def _replace(self, **changes) -> TrackBank:
+        """:meth:`replace` without validation: the step's own fast path (a bank per
+        operation)."""
+        bank = object.__new__(TrackBank)
+        bank.__dict__.update(self.__dict__, **changes)
+        return bank
 
-class _Torch:
-    """The same operations on torch tensors, differentiable and out of place."""
+    # ------------------------------------------------------------------------- views
 
-    is_torch = True
-    int64, bool_ = torch.int64, torch.bool
-    where = staticmethod(torch.where)
+    @property
+    def xp(self) -> Backend:
+        """The backend of the arrays."""
+        return backend_for(self.x)
 
-    @staticmethod
-    def float_dtype(config):
-        return config.torch_dtype
+    @property
+    def capacity(self) -> int:
+        """``K``, the slots per environment."""
+        return self.x.shape[1]
 
-    @staticmethod
-    def cat(parts):
-        return torch.cat(parts, -1)
+    def slot_arrays(self) -> dict:
+        """The ``(B, K, ...)`` arrays by name (:data:`SLOT_KEYS`), e.g. for
+        :func:`trackenv.tracker.existence_features`."""
+        return {k: getattr(self, k) for k in SLOT_KEYS}
 
-    @staticmethod
-    def index_put(a, index, values):
-        return a.index_put(tuple(torch.as_tensor(i) for i in index),
-                           torch.as_tensor(values, dtype=a.dtype))
+    def covariance(self):
+        """The dense covariance ``P (B, K, 10, 10)`` of the packed ``Pc``."""
+        return kalman.unpack_covariance(self.Pc)
 
-    @staticmethod
-    def asarray(x, dtype=None):
-        return torch.as_tensor(x, dtype=dtype)
+    # ------------------------------------------------------------------------- operations
 
-    @staticmethod
-    def numpy(x):
-        return x.detach().cpu().numpy()
+    def with_extra(self, extra: dict) -> TrackBank:
+        """Slots for every key of the per-detection values ``extra`` ``(B, C, D, ...)`` (zeros
+        until a detection carries a value)."""
+        missing = [k for k in extra if k not in self.extra]
+        if not missing:
+            return self
+        batch, slots = tuple(self.alive.shape)
+        carried = dict(self.extra)
+        for k in missing:
+            carried[k] = self.xp.zeros((batch, slots) + tuple(extra[k].shape[3:]),
+                                       extra[k].dtype)
+        return self._replace(extra=carried)
 
-    @staticmethod
-    def zeros(shape, dtype):
-        return torch.zeros(shape, dtype=dtype)
+    def terminated(self, kill: np.ndarray) -> TrackBank:
+        """The tracks of ``kill (B, K)`` (numpy bool) dead: ``alive &= ~kill``."""
+        return self._replace(alive=self.alive & self.xp.asarray(~kill))
 
-    @staticmethod
-    def gather_slots(x, perm):
-        return x[torch.arange(x.shape[0])[:, None], torch.as_tensor(perm)]
+    def compact(self, need: np.ndarray, config: TrackerConfig) -> TrackBank:
+        """Room for ``need (B,)`` births per environment: the live slots first (creation order
+        kept), then more slots (``on_full = "grow"``: at least double) or a RuntimeError."""
+        xp, slots = self.xp, self.capacity
+        alive = xp.numpy(self.alive)
+        perm = np.argsort(~alive, axis=1, kind="stable")  # live slots first, in slot order
+        moved = {k: xp.gather_slots(getattr(self, k), perm) for k in SLOT_KEYS}
+        n_alive = alive.sum(1)
+        bank = self._replace(**moved, extra={k: xp.gather_slots(v, perm)
+                                             for k, v in self.extra.items()},
+                             slot_end=xp.asarray(n_alive.astype(np.int64)), fresh=False)
+        required = int((n_alive + need).max())
+        if required <= slots:
+            return bank
+        if config.on_full == "raise":
+            raise RuntimeError(f"track capacity {slots} exceeded: an environment needs "
+                               f"{required} slots (TrackerConfig.on_full='raise')")
+        return bank._grown(max(2 * slots, required), config)
 
-    @staticmethod
-    def cat_slots(a, b):
-        return torch.cat([a, b], 1)
+    def _grown(self, slots: int, config: TrackerConfig) -> TrackBank:
+        """The bank with empty slots appended up to ``slots``."""
+        xp, batch, more = self.xp, self.x.shape[0], slots - self.capacity
+        empty = _empty_slots(config, batch, more)
+        grown = {k: xp.cat_slots(getattr(self, k), xp.asarray(empty[k])) for k in SLOT_KEYS}
+        extra = {k: xp.cat_slots(v, xp.zeros((batch, more) + tuple(v.shape[2:]), v.dtype))
+                 for k, v in self.extra.items()}
+        return self._replace(**grown, extra=extra)
 
+    def predict(self, consts: FilterConstants) -> TrackBank:
+        """New frame: ``frame_count += 1``; ``x = F x`` (yaw wrapped), ``P = F P F^T + Q``;
+        ``age += 1``, ``since_update += 1`` for live tracks. Returns a fresh bank (new slot
+        arrays throughout)."""
+        x, pc, copies = self.xp.form(_predict_compiled, _predict_arrays)(self, consts)
+        return self._replace(frame_count=self.frame_count + 1, x=x, Pc=pc, **copies,
+                             age=self.age + self.alive,
+                             since_update=self.since_update + self.alive, fresh=True)
 
-NUMPY, TORCH = _Numpy, _Torch
+    def moved(self, ego) -> TrackBank:
+        """The live tracks moved by the receiver's motion ``ego (B, 5)``
+        (:func:`trackenv.geometry.ego_motion.move_states`; a new ``x``)."""
+        return self._replace(x=ego_motion.move_states(self.x, self.alive, ego))
+
+    def update(self, t2d: np.ndarray, dets: CavDetections, consts: FilterConstants
+               ) -> TrackBank:
+        """The Kalman update of each slot ``(b, k)`` with ``d = t2d[b, k] >= 0`` (numpy ``(B,
+        K)``, -1: none) by the detection ``dets.boxes[b, d]`` (``R = diag(dets.r[b, d])``):
+        orientation correction, update, yaw wrap, confidence (``score_mode``), ``hits += 1``,
+        ``since_update = 0``, ``cavs |= 1 << dets.cav``, the carried ``extra``."""
+        env, slot = np.nonzero(t2d >= 0)
+        if not len(env):
+            return self
+        det = t2d[env, slot]
+        bank = self.xp.form(_update_compiled, _update_arrays)(self, t2d, (env, slot, det),
+                                                                dets, consts)
+        return bank._put_extra((env, slot), det, dets)
+
+    def birth(self, env: np.ndarray, det: np.ndarray, dets: CavDetections,
+              consts: FilterConstants) -> tuple[TrackBank, np.ndarray]:
+        """One new track per detection ``dets[env[m], det[m]]`` (``env`` ascending, birth order
+        within an environment), appended at ``slot_end`` with the next ids: ``x0 = (z, 0, 0,
+        0)``, ``P0 = diag(dets.p0)``, one hit. Returns ``(bank, slot (M,))``."""
+        xp = self.xp
+        n_new = np.bincount(env, minlength=self.x.shape[0])
+        rank = _rank_within(n_new)
+        slot = xp.numpy(self.slot_end)[env] + rank
+        new_id = xp.numpy(self.next_id)[env] + rank
+        bank = xp.form(_birth_compiled, _birth_arrays)(self, (env, det, slot, new_id), dets,
+                                                        consts)
+        bank = bank._put_extra((env, slot), det, dets)
+        added = xp.asarray(n_new.astype(np.int64))
+        return bank._replace(next_id=bank.next_id + added, slot_end=bank.slot_end + added), slot
+
+    def _put_extra(self, index, det: np.ndarray, dets: CavDetections) -> TrackBank:
+        """Slots ``index = (env, slot)`` take the carried values of the detections ``det``."""
+        if not dets.extra:
+            return self
+        xp = self.xp
+        env_x, det_x = xp.asarray(index[0]), xp.asarray(det)
+        return self._replace(extra={k: xp.index_put(v, index, dets.extra[k][env_x, det_x])
+                                    for k, v in self.extra.items()})
+
+    def output(self, config: TrackerConfig, action: dict | None = None) -> dict:
+        """The output rule: which tracks this frame emits and with what score (``action``: the
+        life-cycle decisions, :func:`trackenv.tracker.track_decisions.bank_action`; ``confirm``
+        counts as enough hits, ``score`` moves the score). Returns the step's ``out`` without
+        ``det_track`` / ``det_born`` (:func:`trackenv.tracker.step`)."""
+        since, alive = self.since_update, self.alive
+        young = (self.frame_count <= config.min_hits)[:, None]
+        recent = since < config.max_age
+        confirmed = self.hits >= config.min_hits
+        if action is not None:
+            confirmed = confirmed | self.xp.asarray(action["confirm"])
+        emit = alive & recent & (confirmed | young)
+        if not config.emit_coasting:
+            emit = emit & (since == 0)
+        score = decisions.output_score(self.slot_arrays(), config,
+                                       residual=None if action is None else action["score"])
+        return {"emit": emit, "box": self.x[..., :kalman.DIM_Z], "track_id": self.track_id,
+                "score": score, "order": self.order, "alive": alive, "extra": dict(self.extra)}
+
+    def deaths(self, config: TrackerConfig) -> TrackBank:
+        """The bank after this frame's deaths, ``alive &= since_update < max_age`` (not
+        fresh: the caller holds it)."""
+        return self._replace(alive=self.alive & (self.since_update < config.max_age),
+                             fresh=False)
+
+    def _writable(self, keys) -> TrackBank:
+        """This bank if fresh; else one with copies of the arrays ``keys`` (numpy: for a
+        compiled form to write into)."""
+        if self.fresh:
+            return self
+        return self._replace(**{k: getattr(self, k).copy() for k in keys})
 
 
 def _empty_slots(config: TrackerConfig, batch: int, slots: int) -> dict[str, np.ndarray]:
     """Numpy arrays of empty slots: ``x = 0``, ``P = P0``, score 0, ids and order -1."""
-    fdt = NUMPY.float_dtype(config)
+    fdt = np.dtype(config.dtype).type
     pc = np.zeros((batch, slots, kalman.N_PACKED), dtype=fdt)
     pc[..., :kalman.DIM_X] = config.p0_diag
     rows = {"x": np.zeros((batch, slots, kalman.DIM_X), dtype=fdt), "Pc": pc,
@@ -150,78 +362,119 @@ def _empty_slots(config: TrackerConfig, batch: int, slots: int) -> dict[str, np.
     return rows
 
 
-def _as(xp, arrays: dict) -> dict:
-    return {k: torch.from_numpy(v) for k, v in arrays.items()} if xp.is_torch else arrays
+# ----------------------------------------------------------------------------- the two forms
+#
+# Each operation below as a compiled form (numpy; writes into the bank's arrays where it is
+# fresh, :meth:`TrackBank._writable`) and an array form (torch; out of place, differentiable),
+# the same arguments and results; :meth:`trackenv.backend.Backend.form` picks one.
 
 
-def init_bank(batch: int, config: TrackerConfig, *, capacity: int | None = None,
-              xp=NUMPY) -> dict:
-    """An empty bank of ``batch`` environments with ``capacity`` slots (``config.capacity``)."""
-    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
-        raise ValueError(f"batch_size must be a positive integer ({batch!r})")
-    slots = config.capacity if capacity is None else capacity
-    if isinstance(slots, bool) or not isinstance(slots, int) or slots < 1:
-        raise ValueError(f"capacity must be a positive integer ({capacity!r})")
-    counters = np.zeros(batch, dtype=np.int64)
-    bank = _as(xp, {**_empty_slots(config, batch, slots), "frame_count": counters,
-                    "next_id": counters + config.first_id, "slot_end": counters.copy()})
-    bank["extra"] = {}
+def _with_yaw(xp, v, yaw):
+    """``v (..., n)`` with column 3 replaced by ``yaw (...)`` (out of place)."""
+    return xp.cat([v[..., :_YAW], yaw[..., None], v[..., _YAW + 1:]])
+
+
+def _predict_compiled(bank: TrackBank, consts: FilterConstants):
+    """``(x, Pc, copies)``: the predicted arrays (:func:`~trackenv.tracker.bank_kernels.
+    predict_kernel`) and copies of the other slot arrays that an update or birth writes."""
+    x, pc = kernels.predict_kernel(bank.x, bank.Pc, consts.q, consts.angles)
+    copies = {k: getattr(bank, k).copy()
+              for k in ("score", "alive", "hits", "track_id", "order", "cavs")}
+    return x, pc, copies
+
+
+def _predict_arrays(bank: TrackBank, consts: FilterConstants):
+    """:func:`_predict_compiled` with :func:`trackenv.kalman.predict_cv` (no copies needed)."""
+    x, pc = kalman.predict_cv(bank.x, bank.Pc, consts.q)
+    return _with_yaw(bank.xp, x, geometry.wrap_angle(x[..., _YAW])), pc, {}
+
+
+def _update_compiled(bank: TrackBank, t2d, matched, dets: CavDetections, consts):
+    """:meth:`TrackBank.update` in one compiled loop (:func:`~trackenv.tracker.bank_kernels.
+    update_kernel`)."""
+    bank = bank._writable(_UPDATED)
+    config = consts.config
+    kernels.update_kernel(bank.x, bank.Pc, bank.score, bank.hits, bank.since_update, bank.cavs,
+                          t2d, dets.boxes, dets.score, dets.r, config.joseph,
+                          kernels.SCORE_MODE_CODE[config.score_mode], 1 << dets.cav,
+                          consts.angles)
     return bank
 
 
-def make_room(bank: dict, need: np.ndarray, config: TrackerConfig, xp) -> dict:
-    """Room for ``need (B,)`` births per environment: compact (creation order kept), then grow
-    the slots (``on_full = "grow"``: at least double) or raise. Returns a new bank."""
-    slots = bank["x"].shape[1]
-    alive = xp.numpy(bank["alive"])
-    perm = np.argsort(~alive, axis=1, kind="stable")  # live slots first, in slot order
-    out = {k: xp.gather_slots(bank[k], perm) for k in SLOT_KEYS}
-    out.update({k: bank[k] for k in ("frame_count", "next_id")})
-    out["extra"] = {k: xp.gather_slots(v, perm) for k, v in bank["extra"].items()}
-    n_alive = alive.sum(1)
-    out["slot_end"] = xp.asarray(n_alive.astype(np.int64))
-    required = int((n_alive + need).max())
-    if required <= slots:
-        return out
-    if config.on_full == "raise":
-        raise RuntimeError(f"track capacity {slots} exceeded: an environment needs {required}"
-                           " slots (TrackerConfig.on_full='raise')")
-    batch, grown = alive.shape[0], max(2 * slots, required)
-    empty = _as(xp, _empty_slots(config, batch, grown - slots))
-    for k in SLOT_KEYS:
-        out[k] = xp.cat_slots(out[k], empty[k])
-    out["extra"] = {
-        k: xp.cat_slots(v, xp.zeros((batch, grown - slots) + tuple(v.shape[2:]), v.dtype))
-        for k, v in out["extra"].items()
+def _update_arrays(bank: TrackBank, t2d, matched, dets: CavDetections, consts):
+    """:meth:`TrackBank.update`: the matched rows gathered, updated and written back."""
+    xp, config = bank.xp, consts.config
+    env, slot, det = matched
+    env_x, slot_x, det_x = xp.asarray(env), xp.asarray(slot), xp.asarray(det)
+    x, pc = bank.x[env_x, slot_x], bank.Pc[env_x, slot_x]  # (M, 10), (M, 16)
+    z, r = dets.boxes[env_x, det_x], dets.r[env_x, det_x]  # (M, 7)
+    pre, obs = geometry.orientation_correction(x[:, _YAW], z[:, _YAW])
+    x, pc = kalman.update_cv(_with_yaw(xp, x, pre), pc, _with_yaw(xp, z, obs), r,
+                             joseph=config.joseph)
+    x = _with_yaw(xp, x, geometry.wrap_angle(x[:, _YAW]))
+    hits = bank.hits[env_x, slot_x]
+    conf = _confidence(bank.score[env_x, slot_x], dets.score[env_x, det_x], hits, config)
+    index = (env, slot)
+    return bank._replace(
+        x=xp.index_put(bank.x, index, x), Pc=xp.index_put(bank.Pc, index, pc),
+        score=xp.index_put(bank.score, index, conf),
+        hits=xp.index_put(bank.hits, index, hits + 1),  # hits += 1
+        since_update=xp.index_put(bank.since_update, index, 0),  # since_update = 0
+        cavs=xp.index_put(bank.cavs, index, bank.cavs[env_x, slot_x] | (1 << dets.cav)))
+
+
+def _confidence(old, det_score, hits, config: TrackerConfig):
+    """A matched track's new confidence ``(M,)`` from its old one, the detection's score and
+    its hits before this update (``score_mode``; the compiled form is in the update loop)."""
+    xp = backend_for(old)
+    if config.score_mode == "max":
+        return xp.where(det_score > old, det_score, old)
+    if config.score_mode == "mean":
+        n = xp.asarray(xp.numpy(hits) + 1, old.dtype)
+        return old + (det_score - old) / n  # running mean over the n matched detections
+    return det_score
+
+
+def _birth_compiled(bank: TrackBank, births, dets: CavDetections, consts):
+    """:meth:`TrackBank.birth` in one compiled loop (:func:`~trackenv.tracker.bank_kernels.
+    birth_kernel`); ``births = (env, det, slot, new_id)``."""
+    bank = bank._writable(_BORN)
+    ints = tuple(getattr(bank, k) for k in INT_KEYS)
+    kernels.birth_kernel(bank.x, bank.Pc, bank.score, ints, bank.alive, *births, dets.boxes,
+                         dets.score, dets.p0, consts.config.first_id, 1 << dets.cav)
+    return bank
+
+
+def _birth_arrays(bank: TrackBank, births, dets: CavDetections, consts):
+    """:meth:`TrackBank.birth` out of place: ``x0 = (z, 0)``, ``P0 = diag(p0)``, one hit."""
+    xp = bank.xp
+    env, det, slot, new_id = births
+    env_x, det_x = xp.asarray(env), xp.asarray(det)
+    m, fdt = len(env), bank.x.dtype
+    rows = {
+        "x": xp.cat([dets.boxes[env_x, det_x],
+                     xp.zeros((m, kalman.DIM_X - kalman.DIM_Z), fdt)]),
+        "Pc": xp.cat([dets.p0[env_x, det_x],
+                      xp.zeros((m, kalman.N_PACKED - kalman.DIM_X), fdt)]),  # diag(p0)
+        "score": dets.score[env_x, det_x], "track_id": new_id,
+        "order": new_id - consts.config.first_id, "hits": 1, "age": 0, "since_update": 0,
+        "cavs": 1 << dets.cav, "alive": True,
     }
-    return out
+    index = (env, slot)
+    return bank._replace(**{k: xp.index_put(getattr(bank, k), index, v)
+                            for k, v in rows.items()})
 
 
-def _tensor(x):
-    return x if isinstance(x, torch.Tensor) else torch.from_numpy(np.ascontiguousarray(x))
+# ----------------------------------------------------------------------------- dict adapters
+# (the env callers keep the bank as a dict and the TensorDict state; until they hold a
+# TrackBank: see trackenv.tracker.api)
 
 
 def to_state(bank: dict) -> TensorDict:
-    """The bank as a TensorDict with batch ``[B]`` (sharing the arrays' memory)."""
-    from tensordict import TensorDict  # here: it imports torch._dynamo, ~2 s the CLI skips
-
-    batch, slots = bank["alive"].shape
-    source = {k: _tensor(bank[k]) for k in SLOT_KEYS + ENV_KEYS}
-    if bank["extra"]:
-        source["extra"] = TensorDict({k: _tensor(v) for k, v in bank["extra"].items()},
-                                     batch_size=[batch, slots])
-    return TensorDict(source, batch_size=[batch])
+    """A bank dict (:meth:`TrackBank.to_dict`) as the TensorDict state (same memory)."""
+    return TrackBank.from_dict(bank).to_tensordict()
 
 
-def from_state(state: TensorDict, xp) -> dict:
-    """The bank of a TensorDict state: its tensors (torch) or numpy views of them."""
-    get = (lambda v: v) if xp.is_torch else (lambda v: v.detach().numpy())
-    bank = {k: get(state.get(k)) for k in SLOT_KEYS + ENV_KEYS}
-    extra = state.get("extra", None)
-    bank["extra"] = {} if extra is None else {k: get(v) for k, v in extra.items()}
-    return bank
-
-
-def covariance(state_or_bank) -> torch.Tensor | np.ndarray:
-    """The dense covariance ``P (B, K, 10, 10)`` of a state's (or bank's) packed ``Pc``."""
-    return kalman.unpack_covariance(state_or_bank["Pc"])
+def from_state(state: TensorDict, xp: Backend) -> dict:
+    """The bank dict of a TensorDict state: its tensors (torch) or numpy views of them."""
+    return TrackBank.from_tensordict(state, xp).to_dict()

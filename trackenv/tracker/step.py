@@ -1,220 +1,99 @@
 """The frame step of the track bank: predict, per CAV associate / update / birth, output, deaths.
 
-:func:`step_bank` runs on a bank of numpy arrays (inference: compiled loops, low per-operation
-overhead) or of torch tensors (gradients); both do the same IEEE operations in the same order,
-so they give identical numbers. :func:`step` is its TensorDict form (the same memory in and out).
+:func:`step_frame` is the tracker's one frame, as plain control flow over the bank's methods
+(:class:`~trackenv.tracker.bank.TrackBank`): on numpy arrays (inference: compiled loops, low
+per-operation overhead) or torch tensors (gradients); both do the same IEEE operations in the
+same order, so they give identical numbers. Its keyword forms for callers,
+:func:`trackenv.tracker.step` (TensorDict state) and :func:`trackenv.tracker.step_bank` (a bank
+dict), are in :mod:`trackenv.tracker.api`.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
 
 import numpy as np
-import torch
 
-from trackenv import association, geometry, kalman
-from trackenv.geometry import ego_motion
-from trackenv.tracker import bank_kernels as kernels
-from trackenv.tracker import track_decisions as lifecycle
-from trackenv.tracker.bank import NUMPY, TORCH, from_state, to_state
+from trackenv import association, kalman
+from trackenv.backend import backend_for
+from trackenv.tracker import track_decisions as decisions
+from trackenv.tracker.bank import TrackBank, _rank_within
+from trackenv.tracker.step_inputs import CavDetections, FilterConstants, FrameInputs
 from trackenv.tracker.tracker_config import TrackerConfig
 
-if TYPE_CHECKING:
-    from tensordict import TensorDict
+__all__ = ["FrameInputs", "step_frame"]
 
-__all__ = ["step", "step_bank"]
-
-_YAW = 3
-_CONSTANTS: dict = {}
+_CARRY = "_track_action_"  # prefix of the decisions carried through compaction in ``extra``
 
 
-def _constants(config: TrackerConfig, xp) -> dict:
-    """``q``, ``p0``, ``r`` in the filter's dtype and backend, and the compiled path's
-    ``angles = (pi, 2 pi, pi / 2, 3 pi / 2, 1)`` in that dtype (cached per configuration)."""
-    key = (config.dtype, config.q_diag, config.p0_diag, config.r_diag, xp.is_torch)
-    if key not in _CONSTANTS:
-        fdt = xp.float_dtype(config)
-        _CONSTANTS[key] = {
-            "q": xp.asarray(config.q_diag, fdt), "p0": xp.asarray(config.p0_diag, fdt),
-            "r": xp.asarray(config.r_diag, fdt),
-            "angles": np.array([geometry.PI, geometry.TWO_PI, geometry.HALF_PI,
-                                geometry.THREE_HALF_PI, 1.0], dtype=NUMPY.float_dtype(config)),
-        }
-    return _CONSTANTS[key]
+@dataclass(frozen=True)
+class _Record:
+    """What the step records per detection (written CAV by CAV)."""
+
+    det_track: np.ndarray
+    """``(B, C, D)`` the slot each detection updated or created, -1 none"""
+    det_born: np.ndarray
+    """``(B, C, D)`` whether it created a track"""
 
 
-def _with_yaw(xp, v, yaw):
-    """``v (..., n)`` with column 3 replaced by ``yaw (...)`` (out of place)."""
-    return xp.cat([v[..., :_YAW], yaw[..., None], v[..., _YAW + 1:]])
+def step_frame(bank: TrackBank, frame: FrameInputs, config: TrackerConfig,
+               track_action=None) -> tuple[TrackBank, dict]:
+    """One frame (:func:`trackenv.tracker.step` describes the rule and ``out``): the life-cycle
+    decisions ``track_action`` (None, or :mod:`trackenv.tracker.track_decisions`' mapping over
+    the bank's slots) first; ``frame_count += 1``, predict every track, move them by the ego
+    motion; for CAV ``0 .. C-1`` in order, one age at a time (the oldest first): associate,
+    update, birth; then the output rule and the deaths. Returns ``(bank, out)``."""
+    xp = bank.xp
+    consts = FilterConstants.of(config, xp)
+    bank = bank.with_extra(frame.extra)
+    action = decisions.bank_action(track_action, xp.numpy(bank.alive))
+    if action is not None and action["terminate"].any():  # before association: never matched
+        bank = bank.terminated(action["terminate"])
+    need = frame.mask.sum((1, 2))
+    if (xp.numpy(bank.slot_end) + need > bank.capacity).any():
+        bank, action = _room_for(bank, need, config, action)
+    covariances = _covariance_diagonals(frame, config)
+    bank = bank.predict(consts)
+    if frame.ego is not None:  # ego-motion compensation: the tracks into the receiver's frame
+        bank = bank.moved(frame.ego)
+    record = _Record(np.full(frame.mask.shape, -1, dtype=np.int64),
+                     np.zeros(frame.mask.shape, dtype=bool))
+    for c in range(frame.mask.shape[1]):
+        if not frame.mask[:, c].any():
+            continue
+        dets = _cav_detections(frame, covariances, c, consts)
+        ages = None if frame.age is None else frame.age[:, c]
+        for lag, mask_c in _lag_groups(frame.mask[:, c], ages):
+            bank = _cav_pass(bank, dets, lag, mask_c, consts, record)
+    out = bank.output(config, action)
+    out["det_track"], out["det_born"] = record.det_track, record.det_born
+    return bank.deaths(config), out
 
 
-def _cav_diagonal(const, per_det, c: int, shape):
-    """CAV ``c``'s covariance diagonals per detection ``(B, D, n)``: ``per_det[:, c]`` of the
-    per-detection values ``(B, C, D, n)``, or the config's ``const (n,)`` broadcast to ``shape
-    = (B, D)`` when there are none."""
-    if per_det is not None:
-        return per_det[:, c]
-    if isinstance(const, torch.Tensor):
-        return const.expand(tuple(shape) + tuple(const.shape))
-    return np.broadcast_to(const, tuple(shape) + const.shape)
+def _room_for(bank: TrackBank, need: np.ndarray, config: TrackerConfig, action: dict | None):
+    """:meth:`~trackenv.tracker.bank.TrackBank.compact` with the decisions ``action`` moved
+    along with their tracks (compacted and grown as the slots) and cleared at the dead slots,
+    where this frame's births go (a terminated track's decisions do not pass to the track born
+    in its slot); returns ``(bank, action)``."""
+    if action is None:
+        return bank.compact(need, config), None
+    xp = bank.xp
+    carried = {_CARRY + k: xp.asarray(v) for k, v in action.items()}
+    bank = bank.replace(extra={**bank.extra, **carried}).compact(need, config)
+    extra = dict(bank.extra)
+    alive = xp.numpy(bank.alive)  # the dead (the terminated too) sit behind: births go there
+    action = {k: np.where(alive, xp.numpy(extra.pop(_CARRY + k)), np.zeros((), v.dtype))
+              for k, v in action.items()}
+    return bank.replace(extra=extra), action
 
 
-def _confidence(old, det_score, hits, config: TrackerConfig, xp):
-    """A matched track's new confidence ``(M,)`` from its old one, the detection's score and
-    its hits before this update (``score_mode``)."""
-    if config.score_mode == "max":
-        return xp.where(det_score > old, det_score, old)
-    if config.score_mode == "mean":
-        n = xp.asarray(xp.numpy(hits) + 1, old.dtype)
-        return old + (det_score - old) / n  # running mean over the n matched detections
-    return det_score
-
-
-def _put_extra(bank, index, c, det, extra, xp):
-    """Slots ``index = (env, slot)`` take the ``extra`` values of CAV ``c``'s detections ``det``
-    (out of place)."""
-    if extra:
-        env_x, det_x = xp.asarray(index[0]), xp.asarray(det)
-        bank["extra"] = {k: xp.index_put(v, index, extra[k][env_x, c, det_x])
-                         for k, v in bank["extra"].items()}
-    return bank
-
-
-def _cav_update(bank, c, t2d, z_c, score, r_c, consts, extra, config, xp):
-    """Update the tracks matched to CAV ``c``'s detections ``z_c (B, D, 7)`` with ``R =
-    diag(r_c) (B, D, 7)`` (``t2d (B, K)``: detection of each slot, -1 none). The torch path
-    gathers the matched rows, updates them and writes them back out of place; the numpy path
-    runs one compiled loop in place."""
-    env, slot = np.nonzero(t2d >= 0)
-    if not len(env):
-        return bank
-    det = t2d[env, slot]
-    bank = dict(bank)
-    if not xp.is_torch:
-        kernels.update_kernel(bank["x"], bank["Pc"], bank["score"], bank["hits"],
-                              bank["since_update"], bank["cavs"], t2d, z_c, score[:, c], r_c,
-                              config.joseph, kernels.SCORE_MODE_CODE[config.score_mode],
-                              1 << c, consts["angles"])
-        return _put_extra(bank, (env, slot), c, det, extra, xp)
-    env_x, slot_x, det_x = xp.asarray(env), xp.asarray(slot), xp.asarray(det)
-    x, pc = bank["x"][env_x, slot_x], bank["Pc"][env_x, slot_x]  # (M, 10), (M, 16)
-    z, r = z_c[env_x, det_x], r_c[env_x, det_x]  # (M, 7)
-    pre, obs = geometry.orientation_correction(x[:, _YAW], z[:, _YAW])
-    x, pc = kalman.update_cv(_with_yaw(xp, x, pre), pc, _with_yaw(xp, z, obs), r,
-                             joseph=config.joseph)
-    x = _with_yaw(xp, x, geometry.wrap_angle(x[:, _YAW]))
-    hits = bank["hits"][env_x, slot_x]
-    conf = _confidence(bank["score"][env_x, slot_x], score[env_x, c, det_x], hits, config, xp)
-    index = (env, slot)
-    bank["x"] = xp.index_put(bank["x"], index, x)
-    bank["Pc"] = xp.index_put(bank["Pc"], index, pc)
-    bank["score"] = xp.index_put(bank["score"], index, conf)
-    bank["hits"] = xp.index_put(bank["hits"], index, hits + 1)  # hits += 1
-    bank["since_update"] = xp.index_put(bank["since_update"], index, 0)  # since_update = 0
-    bank["cavs"] = xp.index_put(bank["cavs"], index, bank["cavs"][env_x, slot_x] | (1 << c))
-    return _put_extra(bank, index, c, det, extra, xp)
-
-
-def _delayed(bank, d2t, z_c, r_c, lag: int, consts, xp):
-    """Detections ``z_c (B, D, 7)`` captured ``lag`` frames ago, predicted to this frame with
-    the velocity of the track each is matched to (``d2t (B, D)``, -1: none, left as they are):
-    ``z + lag v`` (positions), and their noise ``R + lag Q + lag^2 P_vv`` (positions; ``lag Q``
-    on all seven): the process noise of the ``lag`` frames and the error of the velocity."""
-    matched = xp.asarray((d2t >= 0)[..., None])
-    env = xp.asarray(np.arange(d2t.shape[0])[:, None])
-    trk = xp.asarray(np.maximum(d2t, 0))
-    vel = bank["x"][env, trk, kalman.DIM_Z:]  # (B, D, 3)
-    var_v = bank["Pc"][env, trk, kalman.DIM_Z:kalman.DIM_X]  # P_vv diagonal (B, D, 3)
-    pos = z_c[..., :kalman.N_VEL] + lag * vel  # z + lag v
-    z_new = xp.where(matched, xp.cat([pos, z_c[..., kalman.N_VEL:]]), z_c)
-    extra_var = xp.cat([(lag * lag) * var_v, xp.zeros(var_v.shape[:-1] + (kalman.DIM_Z
-                                                                          - kalman.N_VEL,),
-                                                        var_v.dtype)])
-    r_new = xp.where(matched, (r_c + lag * consts["q"][:kalman.DIM_Z]) + extra_var, r_c)
-    return z_new, r_new
-
-
-def _far_from_tracks(bank, env, det_xz, gap: float, xp) -> np.ndarray:
-    """``(M,)`` whether each candidate's ground-plane centre ``det_xz (M, 2)`` is at least
-    ``gap`` from every live track of its environment ``env (M,)``."""
-    x, alive = xp.numpy(bank["x"]), xp.numpy(bank["alive"])
-    d2 = ((x[env][..., [0, 2]] - det_xz[:, None]) ** 2).sum(-1)  # (M, K)
-    return ~(alive[env] & (d2 < gap * gap)).any(1)
-
-
-def _rank_within(counts: np.ndarray) -> np.ndarray:
-    """``0 .. n - 1`` for each ``n`` of ``counts``, concatenated."""
-    return np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
-
-
-def _birth_candidates(bank, c, matching, boxes, score, config, xp):
-    """``(env, det)`` of CAV ``c``'s unmatched detections that may create a track, in birth
-    order: score at least ``birth_score``, ``birth_gap`` away from every live track."""
-    n_new = matching.num_births
-    env = np.repeat(np.arange(len(n_new)), n_new)
-    det = matching.births[env, _rank_within(n_new)]
-    if config.birth_score > 0 or config.birth_gap > 0:
-        keep = xp.numpy(score)[env, c, det] >= config.birth_score
-        if config.birth_gap > 0:
-            det_xz = xp.numpy(boxes)[env, c, det][:, [0, 2]]
-            keep &= _far_from_tracks(bank, env, det_xz, config.birth_gap, xp)
-        env, det = env[keep], det[keep]
-    return env, det
-
-
-def _write_births(bank, c, env, det, slot, new_id, boxes, score, p0_det, consts, config, xp):
-    """The torch path's births: ``x0 = (z, 0)``, ``P0 = diag(p0)``, one hit, out of place."""
-    env_x, det_x = xp.asarray(env), xp.asarray(det)
-    m, fdt = len(env), bank["x"].dtype
-    p0 = consts["p0"].expand(m, kalman.DIM_X) if p0_det is None else p0_det[env_x, c, det_x]
-    index = (env, slot)
-    rows = {
-        "x": xp.cat([boxes[env_x, c, det_x], xp.zeros((m, kalman.DIM_X - kalman.DIM_Z), fdt)]),
-        "Pc": xp.cat([p0, xp.zeros((m, kalman.N_PACKED - kalman.DIM_X), fdt)]),  # diag(p0)
-        "score": score[env_x, c, det_x], "track_id": new_id, "order": new_id - config.first_id,
-        "hits": 1, "age": 0, "since_update": 0, "cavs": 1 << c, "alive": True,
-    }
-    for key, value in rows.items():
-        bank[key] = xp.index_put(bank[key], index, value)
-    return bank
-
-
-def _cav_births(bank, c, matching, boxes, score, p0_det, consts, extra, config, xp, det_track):
-    """One new track per birth candidate of CAV ``c``, appended at ``slot_end`` in birth order;
-    ``det_track[:, c]`` records each one's slot."""
-    if not matching.num_births.any():
-        return bank
-    env, det = _birth_candidates(bank, c, matching, boxes, score, config, xp)
-    n_new = np.bincount(env, minlength=len(matching.num_births))
-    if not n_new.any():
-        return bank
-    rank = _rank_within(n_new)
-    slot = xp.numpy(bank["slot_end"])[env] + rank
-    det_track[env, c, det] = slot
-    new_id = xp.numpy(bank["next_id"])[env] + rank
-    bank = dict(bank)
-    if xp.is_torch:
-        bank = _write_births(bank, c, env, det, slot, new_id, boxes, score, p0_det, consts,
-                             config, xp)
-    else:
-        p0_c = _cav_diagonal(consts["p0"], p0_det, c, matching.det_to_trk.shape)
-        ints = tuple(bank[k] for k in ("track_id", "order", "hits", "age", "since_update",
-                                       "cavs"))
-        kernels.birth_kernel(bank["x"], bank["Pc"], bank["score"], ints, bank["alive"], env,
-                             det, slot, new_id, boxes[:, c], score[:, c], p0_c,
-                             config.first_id, 1 << c)
-    bank = _put_extra(bank, (env, slot), c, det, extra, xp)
-    added = xp.asarray(n_new.astype(np.int64))
-    bank["next_id"] = bank["next_id"] + added
-    bank["slot_end"] = bank["slot_end"] + added
-    return bank
-
-
-def _covariance_diagonals(residuals, mask_np, config: TrackerConfig, xp):
+def _covariance_diagonals(frame: FrameInputs, config: TrackerConfig):
     """``(p0_det (B, C, D, 10), r_det (B, C, D, 7))`` from the residuals (None: constants)."""
+    residuals = frame.residuals
     if residuals is None:
         return None, None
-    bad = ~np.isfinite(xp.numpy(residuals)) & mask_np[..., None]
+    xp = backend_for(residuals)
+    bad = ~np.isfinite(xp.numpy(residuals)) & frame.mask[..., None]
     if bad.any():
         b, c, d, k = np.argwhere(bad)[0]
         raise ValueError(
@@ -228,45 +107,23 @@ def _covariance_diagonals(residuals, mask_np, config: TrackerConfig, xp):
     return p0_det, r_det
 
 
-def _predict(bank, consts, xp):
-    """New frame: ``frame_count += 1``; ``x = F x`` (yaw wrapped), ``P = F P F^T + Q``;
-    ``age += 1``, ``since_update += 1`` for live tracks. New arrays throughout (the compiled
-    updates and births write into them)."""
-    bank = dict(bank)
-    bank["frame_count"] = bank["frame_count"] + 1
-    if xp.is_torch:
-        x, pc = kalman.predict_cv(bank["x"], bank["Pc"], consts["q"])
-        bank["x"], bank["Pc"] = _with_yaw(xp, x, geometry.wrap_angle(x[..., _YAW])), pc
-    else:
-        bank["x"], bank["Pc"] = kernels.predict_kernel(bank["x"], bank["Pc"], consts["q"],
-                                                       consts["angles"])
-        for key in ("score", "alive", "hits", "track_id", "order", "cavs"):
-            bank[key] = bank[key].copy()
-    for key in ("age", "since_update"):
-        bank[key] = bank[key] + bank["alive"]
-    return bank
+def _cav_diagonal(const, per_det, c: int, shape):
+    """CAV ``c``'s covariance diagonals per detection ``(B, D, n)``: ``per_det[:, c]`` of the
+    per-detection values ``(B, C, D, n)``, or the config's ``const (n,)`` broadcast to ``shape
+    = (B, D)`` when there are none."""
+    if per_det is not None:
+        return per_det[:, c]
+    return backend_for(const).broadcast_to(const, tuple(shape) + tuple(const.shape))
 
 
-def _associate(bank, c, boxes, mask_c, lag: int, r_det, consts, config, xp):
-    """CAV ``c``'s detections ``mask_c (B, D)`` against the tracks as they stand, retrodicted
-    by ``lag`` frames (positions ``x - lag v``) for detections that old
-    (:func:`trackenv.association.associate`)."""
-    x_np = xp.numpy(bank["x"])
-    trk = x_np[..., :kalman.DIM_Z]
-    if lag:
-        trk = np.concatenate([trk[..., :kalman.N_VEL] - lag * x_np[..., kalman.DIM_Z:],
-                              trk[..., kalman.N_VEL:]], -1)
-    trk_var = det_var = None
-    if config.metric == "mahalanobis":
-        trk_var = xp.numpy(bank["Pc"])[..., :kalman.DIM_Z]
-        det_var = _cav_diagonal(xp.numpy(consts["r"]), None if r_det is None else
-                                xp.numpy(r_det), c, mask_c.shape)
-    return association.associate(
-        xp.numpy(boxes[:, c]), mask_c, trk, xp.numpy(bank["alive"]),
-        metric=config.metric, threshold=config.threshold, algorithm=config.algorithm,
-        det_var=det_var, trk_var=trk_var,
-        affinity_dtype=np.float32 if config.affinity_dtype == "float32" else np.float64,
-    )
+def _cav_detections(frame: FrameInputs, covariances, c: int, consts: FilterConstants):
+    """CAV ``c``'s detections of ``frame`` (``covariances``: :func:`_covariance_diagonals`)."""
+    shape = (frame.mask.shape[0], frame.mask.shape[2])
+    p0_det, r_det = covariances
+    return CavDetections(boxes=frame.boxes[:, c], score=frame.score[:, c],
+                         r=_cav_diagonal(consts.r, r_det, c, shape),
+                         p0=_cav_diagonal(consts.p0, p0_det, c, shape),
+                         extra={k: v[:, c] for k, v in frame.extra.items()}, cav=c)
 
 
 def _lag_groups(mask_c: np.ndarray, age_c):
@@ -278,167 +135,67 @@ def _lag_groups(mask_c: np.ndarray, age_c):
     return [(int(k), mask_c & (age_c == k)) for k in lags]
 
 
-def _cav_pass(bank, c, lag, mask_c, inputs, consts, config, xp, det_track, det_born):
-    """Associate, update and birth for CAV ``c``'s detections of one age ``lag``."""
-    boxes, score, p0_det, r_det, extra = inputs
-    matching = _associate(bank, c, boxes, mask_c, lag, r_det, consts, config, xp)
-    det_track[:, c] = np.where(mask_c, matching.det_to_trk, det_track[:, c])
-    z_c = boxes[:, c]
-    r_c = _cav_diagonal(consts["r"], r_det, c, mask_c.shape)
+def _cav_pass(bank: TrackBank, dets: CavDetections, lag: int, mask_c: np.ndarray,
+              consts: FilterConstants, record: _Record) -> TrackBank:
+    """Associate, update and birth for the detections ``mask_c (B, D)`` of one CAV and one age
+    ``lag`` (delayed detections: associated against the tracks retrodicted to their capture,
+    updating with :meth:`~trackenv.tracker.bank.CavDetections.delayed`, born where seen)."""
+    c = dets.cav
+    matching = _associate(bank, dets, lag, mask_c, consts)
+    record.det_track[:, c] = np.where(mask_c, matching.det_to_trk, record.det_track[:, c])
+    fused = dets.delayed(bank, matching.det_to_trk, lag, consts.q) if lag else dets
+    bank = bank.update(matching.trk_to_det, fused, consts)
+    env, det = _birth_candidates(bank, dets, matching, consts.config)
+    if len(env):
+        bank, slot = bank.birth(env, det, dets, consts)
+        record.det_track[env, c, det] = slot
+    record.det_born[:, c] |= mask_c & (record.det_track[:, c] >= 0) & (matching.det_to_trk < 0)
+    return bank
+
+
+def _associate(bank: TrackBank, dets: CavDetections, lag: int, mask_c: np.ndarray,
+               consts: FilterConstants) -> association.BatchMatching:
+    """The detections ``mask_c (B, D)`` against the tracks as they stand, retrodicted by ``lag``
+    frames (positions ``x - lag v``) for detections that old
+    (:func:`trackenv.association.associate`)."""
+    xp, config = bank.xp, consts.config
+    x_np = xp.numpy(bank.x)
+    trk = x_np[..., :kalman.DIM_Z]
     if lag:
-        z_c, r_c = _delayed(bank, matching.det_to_trk, z_c, r_c, lag, consts, xp)
-    bank = _cav_update(bank, c, matching.trk_to_det, z_c, score, r_c, consts, extra, config, xp)
-    bank = _cav_births(bank, c, matching, boxes, score, p0_det, consts, extra, config, xp,
-                       det_track)
-    det_born[:, c] |= mask_c & (det_track[:, c] >= 0) & (matching.det_to_trk < 0)
-    return bank
+        trk = np.concatenate([trk[..., :kalman.N_VEL] - lag * x_np[..., kalman.DIM_Z:],
+                              trk[..., kalman.N_VEL:]], -1)
+    trk_var = det_var = None
+    if config.metric == "mahalanobis":
+        trk_var, det_var = xp.numpy(bank.Pc)[..., :kalman.DIM_Z], xp.numpy(dets.r)
+    return association.associate(
+        xp.numpy(dets.boxes), mask_c, trk, xp.numpy(bank.alive),
+        metric=config.metric, threshold=config.threshold, algorithm=config.algorithm,
+        det_var=det_var, trk_var=trk_var,
+        affinity_dtype=np.float32 if config.affinity_dtype == "float32" else np.float64,
+    )
 
 
-def _output(bank, config: TrackerConfig, xp, action=None) -> dict:
-    """The output rule: which tracks this frame emits and with what score (``action``: the
-    life-cycle decisions, :mod:`trackenv.tracker.track_decisions`; ``confirm`` counts as enough
-    hits, ``score`` moves the score)."""
-    since, alive, hits = bank["since_update"], bank["alive"], bank["hits"]
-    young = (bank["frame_count"] <= config.min_hits)[:, None]
-    recent = since < config.max_age
-    confirmed = hits >= config.min_hits
-    if action is not None:
-        confirmed = confirmed | xp.asarray(action["confirm"])
-    emit = alive & recent & (confirmed | young)
-    if not config.emit_coasting:
-        emit = emit & (since == 0)
-    out_score = lifecycle.output_score(bank, config, xp,
-                                       None if action is None else action["score"])
-    return {"emit": emit, "box": bank["x"][..., :kalman.DIM_Z], "track_id": bank["track_id"],
-            "score": out_score, "order": bank["order"], "alive": alive,
-            "extra": dict(bank["extra"])}
+def _birth_candidates(bank: TrackBank, dets: CavDetections, matching, config: TrackerConfig):
+    """``(env, det)`` of the unmatched detections that may create a track, in birth order:
+    score at least ``birth_score``, ``birth_gap`` away from every live track."""
+    n_new = matching.num_births
+    if not n_new.any():
+        return n_new[:0], n_new[:0]
+    env = np.repeat(np.arange(len(n_new)), n_new)
+    det = matching.births[env, _rank_within(n_new)]
+    if config.birth_score > 0 or config.birth_gap > 0:
+        xp = bank.xp
+        keep = xp.numpy(dets.score)[env, det] >= config.birth_score
+        if config.birth_gap > 0:
+            det_xz = xp.numpy(dets.boxes)[env, det][:, [0, 2]]
+            keep &= _far_from_tracks(bank, env, det_xz, config.birth_gap)
+        env, det = env[keep], det[keep]
+    return env, det
 
 
-def _ensure_extra(bank: dict, extra, batch: int, xp) -> dict:
-    """Slots for every ``extra`` key (zeros until a detection carries a value)."""
-    missing = [k for k in extra if k not in bank["extra"]]
-    if not missing:
-        return bank
-    bank = dict(bank)
-    bank["extra"] = dict(bank["extra"])
-    slots = bank["x"].shape[1]
-    for k in missing:
-        bank["extra"][k] = xp.zeros((batch, slots) + tuple(extra[k].shape[3:]), extra[k].dtype)
-    return bank
-
-
-def step_bank(bank: dict, boxes, score, mask_np: np.ndarray, config: TrackerConfig, *,
-              residuals=None, extra=None, ego=None, age=None, track_action=None):
-    """One frame on a bank of numpy arrays or torch tensors (:mod:`trackenv.tracker.bank`; the
-    inputs in the same backend and the filter's dtype; ``mask_np`` numpy); returns
-    ``(bank, out)`` as :func:`step` describes, ``out`` a dict of the same backend's arrays.
-    ``age (B, C, D)`` numpy int or None: frames since each detection was captured.
-    ``track_action``: None, or the life-cycle decisions over the bank's slots ``(B, K)``
-    (``score``, ``terminate``, ``confirm``; :mod:`trackenv.tracker.track_decisions`)."""
-    xp = TORCH if isinstance(bank["x"], torch.Tensor) else NUMPY
-    batch, n_cav, n_det = mask_np.shape
-    consts = _constants(config, xp)
-    extra = extra or {}
-    bank = _ensure_extra(bank, extra, batch, xp)
-    action = lifecycle.bank_action(track_action, xp.numpy(bank["alive"]))
-    bank = lifecycle.terminate(bank, action, xp)  # before association: never matched again
-    need = mask_np.sum((1, 2))
-    if (xp.numpy(bank["slot_end"]) + need > bank["x"].shape[1]).any():
-        bank, action = lifecycle.room_for(bank, need, config, xp, action)
-    p0_det, r_det = _covariance_diagonals(residuals, mask_np, config, xp)
-    bank = _predict(bank, consts, xp)
-    if ego is not None:  # ego-motion compensation: the tracks into the receiver's new frame
-        bank["x"] = ego_motion.move_states(bank["x"], bank["alive"], ego)
-    det_track = np.full((batch, n_cav, n_det), -1, dtype=np.int64)
-    det_born = np.zeros((batch, n_cav, n_det), dtype=bool)
-    inputs = (boxes, score, p0_det, r_det, extra)
-    for c in range(n_cav):
-        if not mask_np[:, c].any():
-            continue
-        for lag, mask_c in _lag_groups(mask_np[:, c], None if age is None else age[:, c]):
-            bank = _cav_pass(bank, c, lag, mask_c, inputs, consts, config, xp, det_track,
-                             det_born)
-    out = _output(bank, config, xp, action)
-    out["det_track"], out["det_born"] = det_track, det_born
-    bank = dict(bank)
-    bank["alive"] = bank["alive"] & (bank["since_update"] < config.max_age)  # deaths
-    return bank, out
-
-
-def _out_tensordict(out: dict, batch: int) -> TensorDict:
-    from tensordict import TensorDict  # see bank.to_state
-
-    def tensor(v):
-        return v if isinstance(v, torch.Tensor) else torch.from_numpy(np.ascontiguousarray(v))
-
-    source = {k: tensor(v) for k, v in out.items() if k != "extra"}
-    if out["extra"]:
-        source["extra"] = TensorDict({k: tensor(v) for k, v in out["extra"].items()},
-                                     batch_size=[batch, out["emit"].shape[1]])
-    return TensorDict(source, batch_size=[batch])
-
-
-def _needs_torch(state: TensorDict, *tensors) -> bool:
-    """Gradients are wanted when grad mode is on and an input requires grad."""
-    if not torch.is_grad_enabled():
-        return False
-    candidates = [state["x"], state["Pc"], state["score"], *tensors]
-    if "extra" in state.keys():
-        candidates += list(state["extra"].values())
-    return any(isinstance(t, torch.Tensor) and t.requires_grad for t in candidates)
-
-
-def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residuals=None,
-         extra=None, ego=None, age=None, track_action=None):
-    """Process one frame; returns ``(new_state, out)``.
-
-    ``boxes (B, C, D, 7)`` internal order ``(x, y, z, ry, l, w, h)``, ``score (B, C, D)``,
-    ``mask (B, C, D)`` bool (valid detections; padding may be anywhere), CAV 0 the receiver.
-    ``residuals (B, C, D, 10)`` or None: DMSTrack's per-detection covariance residuals ``s``;
-    a track born from a detection starts with ``P0 = diag(d)``, a detection updates with
-    ``R = diag(d_R)`` (:func:`trackenv.kalman.diagonal_from_residuals`); None uses the config's
-    ``p0_diag`` / ``r_diag``. ``extra``: mapping of per-detection tensors ``(B, C, D, ...)``
-    carried into the state as the values of each track's last matched detection. ``ego (B, 5)``
-    or None: the receiver's motion since the last frame (:mod:`trackenv.geometry.ego_motion`),
-    applied to the tracks right after the prediction. ``age (B, C, D)`` int or None (all 0): frames
-    since each detection was captured (a delayed V2V message, :mod:`trackenv.data.v2v_link`); each
-    CAV's detections are fused one age at a time, the oldest first: associated against the tracks
-    retrodicted to their capture (``x - age v``), then predicted to this frame with the matched
-    track's velocity, ``z + age v``, with ``R + age Q + age^2 P_vv``; a delayed detection that
-    matches no track is born where it was seen. ``track_action``: None, or a mapping of ``(B,
-    K)`` tensors or arrays over the state's slots: the life-cycle decisions ``score`` (a
-    residual on the output score), ``terminate``, ``confirm``
-    (:mod:`trackenv.tracker.track_decisions`); None or zeros: the rule.
-
-    ``out`` (batch ``[B]``): ``emit (B, K)`` the output rule (write emitted tracks in decreasing
-    ``order``); ``box (B, K, 7)`` every slot's current box (posterior if updated this frame,
-    prior if coasting; differentiable); ``track_id``, ``score`` (the confidence, or the
-    existence probability, times ``single_cav_factor`` for tracks matched by one CAV only),
-    ``order (B, K)``; ``alive (B, K)`` the live tracks before this frame's deaths (what the
-    training loss sees); ``det_track (B, C, D)`` the slot each detection updated or created
-    (-1: padding, or a detection below ``birth_score`` that matched no track); ``det_born (B, C,
-    D)`` whether it created a track; ``extra`` the carried values.
-
-    Without gradients (grad mode off, or no input requiring grad) the step runs on numpy views
-    of the state and returns tensors sharing its arrays; with gradients it runs the same code in
-    torch.
-    """
-    extra = dict(extra) if extra else {}
-    xp = TORCH if _needs_torch(state, boxes, score, residuals, *extra.values()) else NUMPY
-    fdt = xp.float_dtype(config)
-    if xp.is_torch:
-        boxes, score = boxes.to(fdt), score.to(fdt)
-        residuals = None if residuals is None else residuals.to(fdt)
-    else:
-        boxes = boxes.detach().cpu().numpy().astype(fdt, copy=False)
-        score = score.detach().cpu().numpy().astype(fdt, copy=False)
-        if residuals is not None:
-            residuals = residuals.detach().cpu().numpy().astype(fdt, copy=False)
-        extra = {k: v.detach().cpu().numpy() for k, v in extra.items()}
-    mask_np = mask.detach().cpu().numpy().astype(bool)
-    if age is not None:
-        age = age.detach().cpu().numpy() if isinstance(age, torch.Tensor) else np.asarray(age)
-    bank, out = step_bank(from_state(state, xp), boxes, score, mask_np, config,
-                          residuals=residuals, extra=extra, ego=ego, age=age,
-                          track_action=track_action)
-    return to_state(bank), _out_tensordict(out, mask_np.shape[0])
+def _far_from_tracks(bank: TrackBank, env, det_xz, gap: float) -> np.ndarray:
+    """``(M,)`` whether each candidate's ground-plane centre ``det_xz (M, 2)`` is at least
+    ``gap`` from every live track of its environment ``env (M,)``."""
+    x, alive = bank.xp.numpy(bank.x), bank.xp.numpy(bank.alive)
+    d2 = ((x[env][..., [0, 2]] - det_xz[:, None]) ** 2).sum(-1)  # (M, K)
+    return ~(alive[env] & (d2 < gap * gap)).any(1)

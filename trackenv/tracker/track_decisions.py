@@ -22,24 +22,15 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
-import torch
 
+from trackenv.backend import backend_for, to_numpy
 from trackenv.tracker import existence_model as existence
-from trackenv.tracker.bank import make_room
 from trackenv.tracker.tracker_config import TrackerConfig
 
-__all__ = ["TRACK_ACTION_KEYS", "as_numpy", "bank_action", "terminate", "room_for",
-           "output_score", "existence_score"]
+__all__ = ["TRACK_ACTION_KEYS", "as_numpy", "bank_action", "output_score"]
 
 TRACK_ACTION_KEYS = ("score", "terminate", "confirm")
-_CARRY = "_track_action_"  # prefix of the decisions carried through make_room in ``extra``
-
-
-def as_numpy(value) -> np.ndarray:
-    """A tensor (detached) or an array-like as numpy."""
-    if isinstance(value, torch.Tensor):
-        return value.detach().cpu().numpy()
-    return np.asarray(value)
+as_numpy = to_numpy  # the envs' name of trackenv.backend.to_numpy (until they import that)
 
 
 def bank_action(track_action: Mapping | None, alive: np.ndarray) -> dict | None:
@@ -55,7 +46,7 @@ def bank_action(track_action: Mapping | None, alive: np.ndarray) -> dict | None:
     for key in TRACK_ACTION_KEYS:
         dtype = np.float64 if key == "score" else bool
         value = track_action.get(key)
-        value = np.zeros(alive.shape, dtype) if value is None else as_numpy(value).astype(dtype)
+        value = np.zeros(alive.shape, dtype) if value is None else to_numpy(value).astype(dtype)
         if value.shape != alive.shape:
             raise ValueError(f"track_action[{key!r}] must have the bank's shape (B, K) = "
                              f"{alive.shape}, got {value.shape}")
@@ -68,39 +59,16 @@ def bank_action(track_action: Mapping | None, alive: np.ndarray) -> dict | None:
     return out
 
 
-def terminate(bank: dict, action: dict | None, xp) -> dict:
-    """The bank with the tracks of ``action["terminate"]`` dead (a new bank)."""
-    if action is None or not action["terminate"].any():
-        return bank
-    bank = dict(bank)
-    bank["alive"] = bank["alive"] & xp.asarray(~action["terminate"])  # alive &= ~terminate
-    return bank
-
-
-def room_for(bank: dict, need: np.ndarray, config: TrackerConfig, xp, action: dict | None):
-    """:func:`trackenv.tracker.bank.make_room` with the decisions ``action`` moved along with
-    their tracks (compacted and grown as the slots) and cleared at the dead slots, where this
-    frame's births go (a terminated track's decisions do not pass to the track born in its
-    slot); returns ``(bank, action)``."""
-    if action is None:
-        return make_room(bank, need, config, xp), None
-    carried = {_CARRY + k: xp.asarray(v) for k, v in action.items()}
-    bank = make_room({**bank, "extra": {**bank["extra"], **carried}}, need, config, xp)
-    extra = dict(bank["extra"])
-    alive = xp.numpy(bank["alive"])  # the dead (the terminated too) sit behind: births go there
-    action = {k: np.where(alive, xp.numpy(extra.pop(_CARRY + k)), np.zeros((), v.dtype))
-              for k, v in action.items()}
-    return {**bank, "extra": extra}, action
-
-
-def existence_score(bank: dict, config: TrackerConfig, xp, residual=None, phi=None):
-    """Existence probability ``(B, K)`` of the live tracks (``config.existence``; 0 elsewhere):
-    ``p = sigmoid(logit + residual)`` (``residual (B, K)`` numpy or None: 0). ``phi (B, K, F)``: the
-    bank's :func:`trackenv.tracker.existence_model.existence_features` where the caller has them
-    (None: computed here)."""
-    alive = xp.numpy(bank["alive"])
+def existence_score(slots: Mapping, config: TrackerConfig, residual=None, phi=None):
+    """Existence probability ``(B, K)`` of the live tracks (``config.existence``; 0 elsewhere) of
+    a bank's slot arrays ``slots`` (:meth:`trackenv.tracker.bank.TrackBank.slot_arrays`):
+    ``p = sigmoid(logit + residual)`` (``residual (B, K)`` numpy or None: 0). ``phi (B, K, F)``:
+    the bank's :func:`trackenv.tracker.existence_model.existence_features` where the caller has
+    them (None: computed here)."""
+    xp = backend_for(slots["x"])
+    alive = xp.numpy(slots["alive"])
     if phi is None:
-        phi = existence.existence_features({k: xp.numpy(v) for k, v in bank.items()
+        phi = existence.existence_features({k: xp.numpy(v) for k, v in slots.items()
                                             if k != "extra"}, alive)
     logit = np.zeros(alive.shape)
     logit[alive] = existence.existence_logit(phi[alive], config.existence,
@@ -108,21 +76,24 @@ def existence_score(bank: dict, config: TrackerConfig, xp, residual=None, phi=No
     if residual is not None:
         logit = logit + residual  # logit + r
     p = np.where(alive, existence.sigmoid(logit), 0.0)
-    return xp.asarray(p.astype(xp.numpy(bank["x"]).dtype))
+    return xp.asarray(p.astype(xp.numpy(slots["x"]).dtype))
 
 
-def output_score(bank: dict, config: TrackerConfig, xp, residual=None, phi=None):
-    """The output score ``(B, K)`` of every slot: the confidence, or the existence probability
+def output_score(slots: Mapping, config: TrackerConfig, xp=None, residual=None, phi=None):
+    """The output score ``(B, K)`` of every slot of a bank's slot arrays ``slots`` (a mapping:
+    :meth:`~trackenv.tracker.bank.TrackBank.slot_arrays`, or the bank dict; ``xp``: their
+    backend, None: found from them): the confidence, or the existence probability
     (``config.existence``; ``phi``: the bank's existence features if already computed, as
     :func:`existence_score`), moved by the score residual ``residual (B, K)`` (numpy or None),
     times ``single_cav_factor`` for tracks matched by one CAV only."""
+    xp = backend_for(slots["score"]) if xp is None else xp
     if config.existence:
-        score = existence_score(bank, config, xp, residual, phi)
+        score = existence_score(slots, config, residual, phi)
     else:
-        score = bank["score"]
+        score = slots["score"]
         if residual is not None:
             score = score + xp.asarray(residual.astype(xp.numpy(score).dtype))  # confidence + r
     if config.single_cav_factor != 1.0:
-        supported = existence.seen_by_two_cavs(bank["cavs"])
+        supported = existence.seen_by_two_cavs(slots["cavs"])
         score = xp.where(supported, score, score * config.single_cav_factor)
     return score

@@ -83,9 +83,20 @@ class TrackerConfig:
     existence_hidden: tuple[int, ...] = ()
 
     def __post_init__(self):
+        self._check_covariances()
+        self._check_association()
+        self._check_counts()
+        self._check_options()
+        self._check_false_positive_controls()
+
+    def _check_covariances(self):
+        """The diagonals as tuples of finite positive floats of the right lengths."""
         object.__setattr__(self, "q_diag", _positive_tuple("q_diag", self.q_diag, kalman.DIM_X))
         object.__setattr__(self, "p0_diag", _positive_tuple("p0_diag", self.p0_diag, kalman.DIM_X))
         object.__setattr__(self, "r_diag", _positive_tuple("r_diag", self.r_diag, kalman.DIM_Z))
+
+    def _check_association(self):
+        """The dtypes, the metric, the algorithm and the metric's threshold."""
         if self.dtype not in _DTYPES:
             raise ValueError(
                 f"TrackerConfig.dtype must be one of {sorted(_DTYPES)} ({self.dtype!r})"
@@ -116,6 +127,9 @@ class TrackerConfig:
                 f"TrackerConfig.threshold of overlap metric {self.metric!r} must lie in"
                 f" [-1, 1] ({self.threshold})"
             )
+
+    def _check_counts(self):
+        """The life-cycle counts, the slots, the ids and the limits of issue 16."""
         for name, low in (("min_hits", 0), ("max_age", 1), ("capacity", 1)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
@@ -131,6 +145,9 @@ class TrackerConfig:
             if not all(1e-9 <= v <= 1e9 for v in getattr(self, name)):
                 raise ValueError(f"TrackerConfig.{name} must lie in [1e-9, 1e9] "
                                  f"({getattr(self, name)})")
+
+    def _check_options(self):
+        """``on_full``, ``min_variance``, the flags, ``score_mode`` and the score controls."""
         if self.on_full not in _ON_FULL:
             raise ValueError(f"TrackerConfig.on_full must be one of {_ON_FULL} ({self.on_full!r})")
         if not (math.isfinite(self.min_variance) and self.min_variance > 0):
@@ -150,6 +167,9 @@ class TrackerConfig:
                 f"TrackerConfig.single_cav_factor must be finite and >= 0"
                 f" ({self.single_cav_factor})"
             )
+
+    def _check_false_positive_controls(self):
+        """The existence model (as tuples), ``birth_gap`` and ``emit_coasting``."""
         existence = tuple(float(w) for w in self.existence)
         hidden = tuple(self.existence_hidden)
         object.__setattr__(self, "existence", existence)

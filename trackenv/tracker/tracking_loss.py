@@ -6,7 +6,9 @@ DMSTrack's regression loss (:func:`tracking_loss`) and each track's term (:func:
 
 Both run on torch (a TensorDict or dict of tensors: differentiable) or on numpy (a dict of
 arrays, :func:`trackenv.tracker.step_bank`'s output: the env's inference path), with the same
-formulas and the same bits (the norm of the numpy path runs torch's kernel on a view).
+formulas and the same bits in float64 (the pairing and the errors in a compiled form beside
+their array form, :meth:`trackenv.backend.Backend.form`; the norm through torch's kernel on
+both; in float32 see :func:`_candidates_arrays`).
 """
 
 from __future__ import annotations
@@ -16,9 +18,9 @@ from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
-import torch
 
 from trackenv import association, geometry, kalman
+from trackenv.backend import backend_for, to_numpy
 from trackenv.geometry import orientation_correction_scalar, wrap_angle_scalar
 
 if TYPE_CHECKING:
@@ -43,25 +45,37 @@ def live_boxes(state_or_out: TensorDict):
 
 def _pairs(state_or_out: TensorDict, gt_boxes, gt_mask, gate: float):
     """The pairs of :func:`tracking_loss`: ``(ground truth (P, 7), track box (P, 7), env (P,),
-    track slot (P,))``, in the backend of the tracks (torch or numpy)."""
+    track slot (P,))``, the boxes in the backend of the tracks (torch or numpy), the indices
+    numpy."""
     if not (math.isfinite(gate) and gate > 0):
         raise ValueError(f"gate must be a positive distance ({gate})")
     box, live = live_boxes(state_or_out)
-    if isinstance(box, np.ndarray):
-        gt_boxes = np.asarray(gt_boxes).astype(box.dtype, copy=False)
-        dist, valid, gt_index, trk_index = _gated_distances(
-            gt_boxes, np.asarray(gt_mask, dtype=bool), box, live, box.dtype.type(gate))
-        env, i, j = association.greedy_assign(dist, valid)  # the same pairs, in the same order
-        gi, ti = gt_index[env, i], trk_index[env, j]
-        return gt_boxes[env, gi], box[env, ti], env, ti
-    gt_boxes = gt_boxes.to(box.dtype)
-    with torch.no_grad():
-        dist = geometry.pairwise(geometry.center_distance_bev, gt_boxes.detach(),
-                                 box.detach()).numpy()
-    live_np, gt_np = live.numpy(), gt_mask.detach().numpy().astype(bool)
-    env, gi, ti = map(torch.from_numpy, association.greedy_assign(
-        dist, gt_np[:, :, None] & live_np[:, None, :] & (dist < gate)))
-    return gt_boxes[env, gi], box[env, ti], env, ti
+    xp = backend_for(box)
+    gt_boxes = xp.asarray(gt_boxes, box.dtype)
+    dist, valid, gt_index, trk_index = xp.form(_candidates_compiled, _candidates_arrays)(
+        gt_boxes, np.asarray(to_numpy(gt_mask), dtype=bool), box, xp.numpy(live), gate)
+    env, i, j = association.greedy_assign(dist, valid)
+    gi, ti = gt_index[env, i], trk_index[env, j]
+    env_x = xp.asarray(env)
+    return gt_boxes[env_x, xp.asarray(gi)], box[env_x, xp.asarray(ti)], env, ti
+
+
+def _candidates_compiled(gt, gt_mask, box, live, gate: float):
+    """The candidate pairs of :func:`_pairs` (compiled form, :func:`_gated_distances`)."""
+    return _gated_distances(gt, gt_mask, box, live, box.dtype.type(gate))
+
+
+def _candidates_arrays(gt, gt_mask, box, live, gate: float):
+    """The candidate pairs of :func:`_pairs` (array form, without gradients): ``dist, valid
+    (B, G, K)`` over all ground truth ``gt_index (B, G)`` and slots ``trk_index (B, K)``, the
+    distance :func:`trackenv.geometry.center_distance_bev` in the boxes' dtype. (The compiled
+    form rounds the float32 distances differently: at a tie of two float32 distances the two
+    forms may pair, or add the pairs, in another order.)"""
+    dist = to_numpy(geometry.pairwise(geometry.center_distance_bev, gt.detach(), box.detach()))
+    valid = gt_mask[:, :, None] & live[:, None, :] & (dist < gate)
+    batch, n_gt, n_trk = dist.shape
+    return (dist, valid, np.broadcast_to(np.arange(n_gt), (batch, n_gt)),
+            np.broadcast_to(np.arange(n_trk), (batch, n_trk)))
 
 
 @numba.njit(cache=True, nogil=True)
@@ -69,8 +83,8 @@ def _gated_distances(gt, gt_mask, box, live, gate):
     """The candidate pairs of :func:`_pairs` in a compact dense form: ``dist, valid (B, G', K')``
     over each environment's real ground truth ``gt_index (B, G')`` and live tracks
     ``trk_index (B, K')`` (in their order; ``G'``, ``K'`` the most of any environment): the
-    BEV centre distance (:func:`trackenv.geometry.center_distance_bev` compiled, in the boxes'
-    dtype) and whether it is below ``gate`` (in that dtype)."""
+    BEV centre distance (:func:`trackenv.geometry.center_distance_bev` compiled) and whether it
+    is below ``gate`` (in the boxes' dtype)."""
     batch = gt.shape[0]
     n_gt, n_trk = gt_mask.sum(1), live.sum(1)
     gt_index = np.zeros((batch, max(n_gt.max(), 1)), np.int64)
@@ -91,24 +105,25 @@ def _gated_distances(gt, gt_mask, box, live, gate):
     return dist, valid, gt_index, trk_index
 
 
-def _norm(diff):
-    """``|| diff ||_2`` over the last axis; a numpy array through torch's kernel on a view (no
-    copy), so that both paths give the same bits (numpy's float32 sum rounds otherwise)."""
-    if isinstance(diff, np.ndarray):
-        return torch.linalg.vector_norm(torch.from_numpy(diff), dim=-1).numpy()
-    return torch.linalg.vector_norm(diff, dim=-1)
-
-
 def _errors(gt, trk):
     """``|| gt - track ||_2 (P,)`` of paired boxes, the ground truth's yaw orientation-corrected
-    against the track's wrapped yaw (numpy: the compiled copy, :func:`_diff_kernel`)."""
-    if isinstance(trk, np.ndarray):
-        return _norm(_diff_kernel(gt, trk, _ANGLES[trk.dtype.type]))
+    against the track's wrapped yaw (the norm through torch's kernel on both backends)."""
+    xp = backend_for(trk)
+    return xp.vector_norm(xp.form(_diff_compiled, _diff_arrays)(gt, trk))
+
+
+def _diff_arrays(gt, trk):
+    """The differences ``(P, 7)`` of :func:`_errors` (array form)."""
+    xp = backend_for(trk)
     obs = geometry.wrap_angle(trk[..., _YAW])
     pre, _ = geometry.orientation_correction(gt[..., _YAW], obs)
-    diff = (torch.cat([gt[..., :_YAW], pre[..., None], gt[..., _YAW + 1:]], -1)
-            - torch.cat([trk[..., :_YAW], obs[..., None], trk[..., _YAW + 1:]], -1))
-    return _norm(diff)
+    return (xp.cat([gt[..., :_YAW], pre[..., None], gt[..., _YAW + 1:]])
+            - xp.cat([trk[..., :_YAW], obs[..., None], trk[..., _YAW + 1:]]))
+
+
+def _diff_compiled(gt, trk):
+    """The differences ``(P, 7)`` of :func:`_errors` (compiled form, :func:`_diff_kernel`)."""
+    return _diff_kernel(gt, trk, _ANGLES[trk.dtype.type])
 
 
 @numba.njit(cache=True, nogil=True)
@@ -125,16 +140,12 @@ def _diff_kernel(gt, trk, angles):
     return diff
 
 
-def _sums(env, per_pair, batch: int):
+def _sums(env: np.ndarray, per_pair, batch: int):
     """``(sum (B,), pairs (B,) int64)`` of per-pair values over each environment (added in
     pair order on both backends)."""
-    if isinstance(per_pair, np.ndarray):
-        total = np.zeros(batch, dtype=per_pair.dtype)
-        np.add.at(total, env, per_pair)
-        return total, np.bincount(env, minlength=batch).astype(np.int64)
-    total = per_pair.new_zeros(batch).index_add(0, env, per_pair)
-    count = torch.zeros(batch, dtype=torch.int64).index_add(0, env, torch.ones_like(env))
-    return total, count
+    xp = backend_for(per_pair)
+    count = xp.asarray(np.bincount(env, minlength=batch).astype(np.int64))
+    return xp.segment_sum(per_pair, env, batch), count
 
 
 def tracking_loss(state_or_out: TensorDict, gt_boxes, gt_mask, *, gate: float = 4.0):
@@ -165,19 +176,12 @@ def track_terms(state_or_out: TensorDict, gt_boxes, gt_mask, *, gate: float = 4.
     gt, trk, env, ti = _pairs(state_or_out, gt_boxes, gt_mask, gate)
     error = _errors(gt, trk)
     total, count = _sums(env, error, state_or_out["alive"].shape[0])
-    shape = state_or_out["alive"].shape
-    if isinstance(error, np.ndarray):
-        term = geometry.iou_3d(gt, trk).astype(trk.dtype) if measure == "iou" else error
-        per_track, paired = np.zeros(shape, dtype=term.dtype), np.zeros(shape, dtype=bool)
-        per_track[env, ti], paired[env, ti] = term, True
-        return total, count, per_track, paired
-    if measure == "iou":
-        with torch.no_grad():
-            term = torch.from_numpy(geometry.iou_3d(gt.detach().numpy(), trk.detach().numpy()))
-        term = term.to(trk.dtype)
+    xp, shape = backend_for(error), tuple(state_or_out["alive"].shape)
+    if measure == "iou":  # no gradient
+        trk_np = xp.numpy(trk)
+        term = xp.asarray(geometry.iou_3d(xp.numpy(gt), trk_np).astype(trk_np.dtype))
     else:
         term = error
-    per_track = term.new_zeros(shape).index_put((env, ti), term)
-    paired = torch.zeros(shape, dtype=torch.bool).index_put(
-        (env, ti), torch.ones_like(env, dtype=torch.bool))
+    per_track = xp.scatter(shape, term.dtype, (env, ti), term)
+    paired = xp.scatter(shape, xp.bool_, (env, ti), True)
     return total, count, per_track, paired

@@ -1,0 +1,122 @@
+"""The inputs of the tracker's frame step: the frame's detections (:class:`FrameInputs`), one
+CAV's as the bank's update and birth take them (:class:`CavDetections`), and a configuration's
+filter constants in one backend (:class:`FilterConstants`)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from trackenv import geometry, kalman
+from trackenv.backend import Backend
+
+if TYPE_CHECKING:
+    from trackenv.tracker.tracker_config import TrackerConfig
+
+__all__ = ["FrameInputs", "CavDetections", "FilterConstants"]
+
+
+@dataclass(frozen=True)
+class FrameInputs:
+    """One frame's detections and what comes with them (``B`` environments, ``C`` CAVs, CAV 0
+    the receiver, ``D`` detection slots; floats in the bank's backend and float dtype)."""
+
+    boxes: Any
+    """``(B, C, D, 7)`` boxes, internal order ``(x, y, z, ry, l, w, h)``"""
+    score: Any
+    """``(B, C, D)`` detection scores"""
+    mask: np.ndarray
+    """``(B, C, D)`` numpy bool: valid detections (padding may be anywhere)"""
+    residuals: Any = None
+    """``(B, C, D, 10)`` DMSTrack's covariance residuals, or None (the config's diagonals)"""
+    extra: dict = field(default_factory=dict)
+    """``(B, C, D, ...)`` per-detection values the tracks carry, by name"""
+    age: np.ndarray | None = None
+    """``(B, C, D)`` numpy int: frames since each detection was captured (None: all 0)"""
+    ego: Any = None
+    """``(B, 5)``: the receiver's motion since the last frame, or None"""
+
+    def __post_init__(self):
+        shape = tuple(self.mask.shape)
+        if len(shape) != 3:
+            raise ValueError(f"FrameInputs.mask must be (B, C, D), got shape {shape}")
+        for name in ("boxes", "score", "residuals", "age"):
+            value = getattr(self, name)
+            if value is not None and tuple(value.shape[:3]) != shape:
+                raise ValueError(f"FrameInputs.{name} must start with the mask's shape (B, C, D)"
+                                 f" = {shape}, got {tuple(value.shape)}")
+
+
+@dataclass(frozen=True)
+class FilterConstants:
+    """A configuration's filter constants in its float dtype and one backend (cached)."""
+
+    config: TrackerConfig
+    """the tracker configuration"""
+    q: Any
+    """``(10,)`` diagonal of ``Q``"""
+    p0: Any
+    """``(10,)`` default diagonal of ``P0``"""
+    r: Any
+    """``(7,)`` default diagonal of ``R``"""
+    angles: np.ndarray
+    """``(pi, 2 pi, pi / 2, 3 pi / 2, 1)`` in the float dtype, numpy: the compiled forms'"""
+
+    @classmethod
+    def of(cls, config: TrackerConfig, xp: Backend) -> FilterConstants:
+        """The constants of ``config`` on backend ``xp`` (the arrays made once per
+        configuration)."""
+        key = (config.dtype, config.q_diag, config.p0_diag, config.r_diag, xp.name)
+        if key not in _CONSTANTS:
+            fdt = xp.float_dtype(config)
+            _CONSTANTS[key] = (
+                xp.asarray(config.q_diag, fdt), xp.asarray(config.p0_diag, fdt),
+                xp.asarray(config.r_diag, fdt),
+                np.array([geometry.PI, geometry.TWO_PI, geometry.HALF_PI,
+                          geometry.THREE_HALF_PI, 1.0], dtype=config.dtype))
+        return cls(config, *_CONSTANTS[key])
+
+
+_CONSTANTS: dict = {}
+
+
+@dataclass(frozen=True)
+class CavDetections:
+    """One CAV's detections of a frame as the bank's update and birth take them (``B``
+    environments, ``D`` detections; the bank's backend and float dtype)."""
+
+    boxes: Any
+    """``(B, D, 7)`` boxes (internal order)"""
+    score: Any
+    """``(B, D)`` detection scores"""
+    r: Any
+    """``(B, D, 7)`` diagonal of each detection's ``R``"""
+    p0: Any
+    """``(B, D, 10)`` diagonal of ``P0`` of a track born from it"""
+    extra: dict
+    """``(B, D, ...)`` values each matched or born track carries (``step(extra=)``)"""
+    cav: int
+    """the CAV's index (bit ``1 << cav`` of the tracks' ``cavs``)"""
+
+    def delayed(self, bank, d2t: np.ndarray, lag: int, q) -> CavDetections:
+        """Detections captured ``lag`` frames ago, predicted to this frame with the velocity of
+        the track each is matched to (``d2t (B, D)``, -1: none, left as they are): ``z + lag v``
+        (positions), and their noise ``R + lag Q + lag^2 P_vv`` (positions; ``lag Q`` on all
+        seven, ``q (10,)``): the process noise of the ``lag`` frames and the velocity's error.
+        ``bank``: the :class:`~trackenv.tracker.bank.TrackBank` the detections were associated
+        with."""
+        xp = bank.xp
+        matched = xp.asarray((d2t >= 0)[..., None])
+        env = xp.asarray(np.arange(d2t.shape[0])[:, None])
+        trk = xp.asarray(np.maximum(d2t, 0))
+        vel = bank.x[env, trk, kalman.DIM_Z:]  # (B, D, 3)
+        var_v = bank.Pc[env, trk, kalman.DIM_Z:kalman.DIM_X]  # P_vv diagonal (B, D, 3)
+        pos = self.boxes[..., :kalman.N_VEL] + lag * vel  # z + lag v
+        boxes = xp.where(matched, xp.cat([pos, self.boxes[..., kalman.N_VEL:]]), self.boxes)
+        rest = xp.zeros(var_v.shape[:-1] + (kalman.DIM_Z - kalman.N_VEL,), var_v.dtype)
+        extra_var = xp.cat([(lag * lag) * var_v, rest])
+        r = xp.where(matched, (self.r + lag * q[:kalman.DIM_Z]) + extra_var, self.r)
+        return dataclasses.replace(self, boxes=boxes, r=r)
