@@ -5,8 +5,8 @@
 Random car-sized boxes (l 3-5 m, w 1.5-2 m, any yaw) in two layouts: spread over 80 m (almost
 every pair's bounding circles apart: no intersection, two-bridge hull) and over 6 m (most pairs
 may overlap: clipping and the monotone-chain hull). For every measure it prints nanoseconds per
-pair of the compiled NumPy loop (``geometry.gathered``, what association runs) and of the
-vectorized torch path (float64, no gradient), best of ``--repeat``.
+pair of the compiled NumPy loop (``geometry.gathered``, what association runs), best of
+``--repeat``. (The vectorized torch path it was once compared with is gone: nothing ran it.)
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ import time
 from functools import partial
 
 import numpy as np
-import torch
 
 from trackenv import geometry
 
@@ -53,22 +52,16 @@ def main(argv=None) -> int:
     parser.add_argument("--boxes", type=int, default=60, help="boxes per side (pairs: squared)")
     parser.add_argument("--repeat", type=int, default=5)
     args = parser.parse_args(argv)
-    torch.set_num_threads(1)
     rng = np.random.default_rng(0)
     n = args.boxes
     ia, ib = np.repeat(np.arange(n), n), np.tile(np.arange(n), n)
     print(f"{n * n} pairs per call; ns per pair, best of {args.repeat}")
     for layout, spread in LAYOUTS.items():
         a, b = _boxes(rng, n, spread), _boxes(rng, n, spread)
-        ta, tb = torch.tensor(a), torch.tensor(b)
         for name in MEASURES:
             compiled = _best_ns(partial(geometry.gathered, name, a, b, ia, ib),
                                 n * n, args.repeat, calls=200)
-            with torch.no_grad():
-                vectorized = _best_ns(partial(geometry.pairwise, name, ta, tb),
-                                      n * n, args.repeat, calls=5)
-            print(f"  {layout:<18} {name:<8} compiled numpy {compiled:8.1f}"
-                  f"   torch {vectorized:8.1f}")
+            print(f"  {layout:<18} {name:<8} compiled numpy {compiled:8.1f}")
     return 0
 
 

@@ -209,10 +209,6 @@ class BatchMatching:
     num_births: np.ndarray
 
 
-def _numpy(x, dtype=None):
-    return np.asarray(to_numpy(x), dtype=dtype)
-
-
 def associate(
     det, det_valid, trk, trk_valid, *, metric: str, threshold: float, algorithm: str,
     det_var=None, trk_var=None, affinity_dtype=np.float32,
@@ -226,8 +222,8 @@ def associate(
     ``mahalanobis`` needs ``det_var (B, D, 7)`` (diag R) and ``trk_var (B, K, 7)`` (diag of
     ``H P H^T``). Inputs may be numpy or torch; the result is numpy.
     """
-    det_valid = np.ascontiguousarray(_numpy(det_valid, bool))
-    trk_valid = np.ascontiguousarray(_numpy(trk_valid, bool))
+    det_valid = np.ascontiguousarray(to_numpy(det_valid, bool))
+    trk_valid = np.ascontiguousarray(to_numpy(trk_valid, bool))
     assign = _assigner(algorithm)
     n_env, n_det = det_valid.shape
     n_trk = trk_valid.shape[1]
@@ -238,8 +234,8 @@ def associate(
     starts = sizes.cumsum() - sizes
     det_slot, trk_slot = np.empty(int(sizes.sum()), np.int64), np.empty(int(sizes.sum()), np.int64)
     _pairs_kernel(det_valid, trk_valid, det_slot, trk_slot)
-    det_flat = _numpy(det, np.float64).reshape(-1, 7)
-    trk_flat = _numpy(trk, np.float64).reshape(-1, 7)
+    det_flat = to_numpy(det, np.float64).reshape(-1, 7)
+    trk_flat = to_numpy(trk, np.float64).reshape(-1, 7)
     if metric in OVERLAP_METRICS:  # one compiled loop, each box's footprint computed once
         values = geometry.gathered(metric, det_flat, trk_flat, det_slot, trk_slot)
     else:
@@ -247,8 +243,8 @@ def associate(
         if metric == "mahalanobis":
             if det_var is None or trk_var is None:
                 raise ValueError("metric 'mahalanobis' needs det_var and trk_var")
-            innovation = (_numpy(trk_var, np.float64).reshape(-1, 7)[trk_slot]
-                          + _numpy(det_var, np.float64).reshape(-1, 7)[det_slot])
+            innovation = (to_numpy(trk_var, np.float64).reshape(-1, 7)[trk_slot]
+                          + to_numpy(det_var, np.float64).reshape(-1, 7)[det_slot])
         with np.errstate(divide="ignore", invalid="ignore"):
             values = affinity(det_flat[det_slot], trk_flat[trk_slot], metric,
                               innovation=innovation)

@@ -233,7 +233,10 @@ TORCH: Backend = _TorchBackend()
 
 def backend_for(*arrays) -> Backend:
     """:data:`TORCH` if any of ``arrays`` is a torch tensor, else :data:`NUMPY`."""
-    return TORCH if any(isinstance(a, torch.Tensor) for a in arrays) else NUMPY
+    for a in arrays:  # a loop, not any(...): this runs many times a frame
+        if isinstance(a, torch.Tensor):
+            return TORCH
+    return NUMPY
 
 
 def backend_for_gradients(*tensors) -> Backend:
@@ -245,9 +248,10 @@ def backend_for_gradients(*tensors) -> Backend:
     return NUMPY
 
 
-def to_numpy(x) -> np.ndarray:
-    """A tensor (detached) or an array-like as a numpy array (a view where it can)."""
-    return NUMPY.asarray(x)
+def to_numpy(x, dtype=None) -> np.ndarray:
+    """A tensor (detached) or an array-like as a numpy array of ``dtype`` (a view where it
+    can)."""
+    return NUMPY.asarray(x, dtype)
 
 
 def to_torch(x) -> torch.Tensor:

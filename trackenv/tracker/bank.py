@@ -43,6 +43,7 @@ AB3DMOT's list. The TensorDict state of :func:`trackenv.tracker.step` holds the 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -152,8 +153,9 @@ class TrackBank:
 
     def to_dict(self) -> dict:
         """The fields as a dict (the arrays, not copied; ``fresh`` left out)."""
-        out = dict(self.__dict__)
+        out = self.__dict__.copy()
         del out["fresh"]
+        out.pop("xp", None)  # the cached backend
         return out
 
     @classmethod
@@ -196,9 +198,9 @@ class TrackBank:
 
     # ------------------------------------------------------------------------- views
 
-    @property
+    @functools.cached_property
     def xp(self) -> Backend:
-        """The backend of the arrays."""
+        """The backend of the arrays (found once per bank; :meth:`_replace` passes it on)."""
         return backend_for(self.x)
 
     @property

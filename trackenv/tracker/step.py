@@ -107,23 +107,16 @@ def _covariance_diagonals(frame: FrameInputs, config: TrackerConfig):
     return p0_det, r_det
 
 
-def _cav_diagonal(const, per_det, c: int, shape):
-    """CAV ``c``'s covariance diagonals per detection ``(B, D, n)``: ``per_det[:, c]`` of the
-    per-detection values ``(B, C, D, n)``, or the config's ``const (n,)`` broadcast to ``shape
-    = (B, D)`` when there are none."""
-    if per_det is not None:
-        return per_det[:, c]
-    return backend_for(const).broadcast_to(const, tuple(shape) + tuple(const.shape))
-
-
 def _cav_detections(frame: FrameInputs, covariances, c: int, consts: FilterConstants):
-    """CAV ``c``'s detections of ``frame`` (``covariances``: :func:`_covariance_diagonals`)."""
+    """CAV ``c``'s detections of ``frame`` (``covariances``: :func:`_covariance_diagonals`;
+    None: the config's diagonals, broadcast to ``(B, D, n)``)."""
     shape = (frame.mask.shape[0], frame.mask.shape[2])
     p0_det, r_det = covariances
-    return CavDetections(boxes=frame.boxes[:, c], score=frame.score[:, c],
-                         r=_cav_diagonal(consts.r, r_det, c, shape),
-                         p0=_cav_diagonal(consts.p0, p0_det, c, shape),
-                         extra={k: v[:, c] for k, v in frame.extra.items()}, cav=c)
+    return CavDetections(
+        boxes=frame.boxes[:, c], score=frame.score[:, c],
+        r=consts.broadcast("r", shape) if r_det is None else r_det[:, c],
+        p0=consts.broadcast("p0", shape) if p0_det is None else p0_det[:, c],
+        extra={k: v[:, c] for k, v in frame.extra.items()}, cav=c)
 
 
 def _lag_groups(mask_c: np.ndarray, age_c):

@@ -4,14 +4,13 @@ filter constants in one backend (:class:`FilterConstants`)."""
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from trackenv import geometry, kalman
-from trackenv.backend import Backend
+from trackenv.backend import Backend, backend_for
 
 if TYPE_CHECKING:
     from trackenv.tracker.tracker_config import TrackerConfig
@@ -43,16 +42,16 @@ class FrameInputs:
         shape = tuple(self.mask.shape)
         if len(shape) != 3:
             raise ValueError(f"FrameInputs.mask must be (B, C, D), got shape {shape}")
-        for name in ("boxes", "score", "residuals", "age"):
-            value = getattr(self, name)
-            if value is not None and tuple(value.shape[:3]) != shape:
-                raise ValueError(f"FrameInputs.{name} must start with the mask's shape (B, C, D)"
-                                 f" = {shape}, got {tuple(value.shape)}")
+        if tuple(self.boxes.shape[:3]) != shape or tuple(self.score.shape) != shape:
+            raise ValueError(f"FrameInputs.boxes (B, C, D, 7) and score (B, C, D) must match the"
+                             f" mask's shape {shape}, got {tuple(self.boxes.shape)} and "
+                             f"{tuple(self.score.shape)}")
 
 
 @dataclass(frozen=True)
 class FilterConstants:
-    """A configuration's filter constants in its float dtype and one backend (cached)."""
+    """A configuration's filter constants in its float dtype and one backend (cached: the
+    arrays are shared, never written)."""
 
     config: TrackerConfig
     """the tracker configuration"""
@@ -65,28 +64,45 @@ class FilterConstants:
     angles: np.ndarray
     """``(pi, 2 pi, pi / 2, 3 pi / 2, 1)`` in the float dtype, numpy: the compiled forms'"""
 
+    broadcasts: dict = field(default_factory=dict, repr=False, compare=False)
+    """``(name, shape)`` -> ``q``, ``p0`` or ``r`` broadcast to ``shape + (n,)`` (made once)"""
+
     @classmethod
     def of(cls, config: TrackerConfig, xp: Backend) -> FilterConstants:
-        """The constants of ``config`` on backend ``xp`` (the arrays made once per
-        configuration)."""
-        key = (config.dtype, config.q_diag, config.p0_diag, config.r_diag, xp.name)
-        if key not in _CONSTANTS:
+        """The constants of ``config`` on backend ``xp`` (made once per configuration object
+        and backend: the step asks every frame)."""
+        key = (id(config), xp.name)
+        cached = _CONSTANTS.get(key)
+        if cached is None or cached.config is not config:
+            if len(_CONSTANTS) >= _MAX_CACHED:
+                _CONSTANTS.clear()
             fdt = xp.float_dtype(config)
-            _CONSTANTS[key] = (
-                xp.asarray(config.q_diag, fdt), xp.asarray(config.p0_diag, fdt),
+            cached = _CONSTANTS[key] = cls(
+                config, xp.asarray(config.q_diag, fdt), xp.asarray(config.p0_diag, fdt),
                 xp.asarray(config.r_diag, fdt),
                 np.array([geometry.PI, geometry.TWO_PI, geometry.HALF_PI,
                           geometry.THREE_HALF_PI, 1.0], dtype=config.dtype))
-        return cls(config, *_CONSTANTS[key])
+        return cached
+
+    def broadcast(self, name: str, shape: tuple) -> Any:
+        """The constant ``name`` (``"q"``, ``"p0"``, ``"r"``) broadcast to ``shape + (n,)``
+        (a read-only view, made once per shape)."""
+        key = (name, shape)
+        if key not in self.broadcasts:
+            const = getattr(self, name)
+            self.broadcasts[key] = backend_for(const).broadcast_to(const, shape + tuple(
+                const.shape))
+        return self.broadcasts[key]
 
 
-_CONSTANTS: dict = {}
+_CONSTANTS: dict = {}  # (id(config), backend) -> FilterConstants (holding the config: no reuse)
+_MAX_CACHED = 64
 
 
-@dataclass(frozen=True)
-class CavDetections:
+class CavDetections(NamedTuple):
     """One CAV's detections of a frame as the bank's update and birth take them (``B``
-    environments, ``D`` detections; the bank's backend and float dtype)."""
+    environments, ``D`` detections; the bank's backend and float dtype). A named tuple, not a
+    dataclass: the step makes one per CAV and frame."""
 
     boxes: Any
     """``(B, D, 7)`` boxes (internal order)"""
@@ -119,4 +135,4 @@ class CavDetections:
         rest = xp.zeros(var_v.shape[:-1] + (kalman.DIM_Z - kalman.N_VEL,), var_v.dtype)
         extra_var = xp.cat([(lag * lag) * var_v, rest])
         r = xp.where(matched, (self.r + lag * q[:kalman.DIM_Z]) + extra_var, self.r)
-        return dataclasses.replace(self, boxes=boxes, r=r)
+        return self._replace(boxes=boxes, r=r)
