@@ -27,6 +27,7 @@ from trackenv.backend import to_numpy
 
 __all__ = [
     "METRICS",
+    "OVERLAP_METRICS",
     "DISTANCE_METRICS",
     "ALGORITHMS",
     "BatchMatching",

@@ -21,9 +21,7 @@ tested equal to :func:`iou_3d` within rounding (tests/test_metrics_iou.py).
 """
 
 from trackenv.geometry.boxes import (
-    FILE_TO_INTERNAL,
     HALF_PI,
-    INTERNAL_TO_FILE,
     PI,
     THREE_HALF_PI,
     TWO_PI,
@@ -50,8 +48,6 @@ from trackenv.geometry.measures import (
 )
 
 __all__ = [
-    "FILE_TO_INTERNAL",
-    "INTERNAL_TO_FILE",
     "PI",
     "TWO_PI",
     "HALF_PI",

@@ -42,12 +42,12 @@ from trackenv.tracker.existence_model import (
 from trackenv.tracker.step import FrameInputs, step_frame
 from trackenv.tracker.track_decisions import TRACK_ACTION_KEYS, output_score
 from trackenv.tracker.tracker_config import SCORE_MODES, TrackerConfig
-from trackenv.tracker.tracking_loss import TRACK_TERMS, live_boxes, track_terms, tracking_loss
+from trackenv.tracker.tracking_loss import TRACK_TERMS, track_terms, tracking_loss
 
 __all__ = [
     "TrackerConfig", "SCORE_MODES", "TrackBank", "FrameInputs", "step_frame", "step",
     "init_state", "step_bank", "init_bank", "bank_state", "covariance", "tracking_loss",
-    "track_terms", "TRACK_TERMS", "live_boxes", "EXISTENCE_FEATURES", "existence_features",
+    "track_terms", "TRACK_TERMS", "EXISTENCE_FEATURES", "existence_features",
     "existence_probability", "existence_param_count", "TRACK_ACTION_KEYS", "output_score",
     "ordered_slots",
 ]

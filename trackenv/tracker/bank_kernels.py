@@ -18,7 +18,7 @@ import numpy as np
 from trackenv import kalman
 from trackenv.geometry import orientation_correction_scalar, wrap_angle_scalar
 
-__all__ = ["predict_kernel", "update_kernel", "birth_kernel", "SCORE_MODE_CODE"]
+__all__ = ["ordered_slots"]  # the loops of predict, update and birth: for bank.py
 
 _jit = numba.njit(cache=True, nogil=True)
 _YAW = 3

@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 
 __all__ = [
-    "EXISTENCE_FEATURES", "existence_features", "existence_probability", "existence_logit",
-    "sigmoid", "existence_param_count", "seen_by_two_cavs", "FORMAT", "load_existence",
+    "EXISTENCE_FEATURES", "existence_features", "existence_probability", "existence_param_count",
+    "FORMAT", "load_existence",
 ]
 
 FORMAT = "trackenv-existence-1"

@@ -21,7 +21,7 @@ from trackenv.tracker.bank import TrackBank, _rank_within
 from trackenv.tracker.step_inputs import CavDetections, FilterConstants, FrameInputs
 from trackenv.tracker.tracker_config import TrackerConfig
 
-__all__ = ["FrameInputs", "step_frame"]
+__all__ = ["step_frame"]
 
 _CARRY = "_track_action_"  # prefix of the decisions carried through compaction in ``extra``
 

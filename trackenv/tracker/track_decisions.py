@@ -27,7 +27,7 @@ from trackenv.backend import backend_for, to_numpy
 from trackenv.tracker import existence_model as existence
 from trackenv.tracker.tracker_config import TrackerConfig
 
-__all__ = ["TRACK_ACTION_KEYS", "as_numpy", "bank_action", "output_score"]
+__all__ = ["TRACK_ACTION_KEYS", "output_score", "as_numpy"]
 
 TRACK_ACTION_KEYS = ("score", "terminate", "confirm")
 as_numpy = to_numpy  # the envs' name of trackenv.backend.to_numpy (until they import that)

@@ -26,7 +26,7 @@ from trackenv.geometry import orientation_correction_scalar, wrap_angle_scalar
 if TYPE_CHECKING:
     from tensordict import TensorDict
 
-__all__ = ["tracking_loss", "track_terms", "TRACK_TERMS", "live_boxes"]
+__all__ = ["tracking_loss", "track_terms", "TRACK_TERMS"]
 
 TRACK_TERMS = ("error", "iou")
 _YAW = 3
