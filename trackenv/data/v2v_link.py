@@ -3,7 +3,9 @@
 Every frame each CAV other than the receiver (CAV 0, which has no link) sends one message: its
 detections of that frame. A message is lost (Bernoulli per message, or the bursty
 Gilbert-Elliott channel: a good state that delivers and a bad state that loses, with mean burst
-length ``burst_length`` messages and stationary loss rate ``packet_loss``) or delivered after
+length ``burst_length`` messages and stationary loss rate ``packet_loss``, which this channel
+reaches only up to ``burst_length / (burst_length + 1)``: a higher rate is refused, as it needs
+longer bursts) or delivered after
 ``latency_ms`` plus, per message, an exponential extra delay of mean ``jitter_ms``. At the data's
 ``frame_rate_hz`` (10 Hz for V2V4Real) a message captured at frame ``t`` with delay ``d`` ms
 arrives for frame ``t + ceil(d / period)``; messages arriving after a sequence's last frame are
@@ -39,6 +41,21 @@ __all__ = ["LOSS_MODELS", "LinkConfig", "deliver", "deliver_sequences", "link_rn
 
 LOSS_MODELS = ("bernoulli", "gilbert_elliott")
 _MAX_LATENCY_MS = 60_000.0  # a minute: beyond it every message of a sequence is stale
+_MAX_FRAME_RATE_HZ = 1000.0  # delays in frames stay far inside int64 (a minute: 6e4 frames)
+_REACH_TOL = 1e-12  # rounding slack of the Gilbert-Elliott bound p <= b / (b + 1)
+
+
+def _check_reachable(p: float, b: float) -> None:
+    """Refuse a Gilbert-Elliott loss rate ``p`` the channel cannot reach with mean burst length
+    ``b``: a good state delivers at least one message, so the stationary loss
+    ``g / (g + 1 / b)`` (``g = P(good -> bad) <= 1``) is at most ``b / (b + 1)``. ``p = 1``
+    (every message lost, no good state) is allowed."""
+    if 0 < p < 1 and p / (b * (1.0 - p)) > 1.0 + _REACH_TOL:  # g = p / (b (1 - p)) <= 1
+        raise ValueError(
+            f"LinkConfig.packet_loss {p:g} is out of reach of the Gilbert-Elliott channel with"
+            f" burst_length {b:g}: its loss rate is at most b / (b + 1) = {b / (b + 1):.4g};"
+            f" use burst_length >= p / (1 - p) = {p / (1 - p):.4g} for this loss, or"
+            " loss_model 'bernoulli'")
 
 
 @dataclass(frozen=True)
@@ -59,20 +76,26 @@ class LinkConfig:
     """frames per second of the data (V2V4Real: 10 Hz)"""
 
     def __post_init__(self):
+        for name in ("latency_ms", "jitter_ms", "packet_loss", "burst_length", "frame_rate_hz"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"LinkConfig.{name} must be a number ({value!r})")
         for name, high in (("latency_ms", _MAX_LATENCY_MS), ("jitter_ms", _MAX_LATENCY_MS)):
             value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value)
-                    and 0 <= value <= high):
+            if not (math.isfinite(value) and 0 <= value <= high):
                 raise ValueError(f"LinkConfig.{name} must lie in [0, {high:g}] ms ({value!r})")
-        if not (isinstance(self.packet_loss, int | float) and 0 <= self.packet_loss <= 1):
+        if not 0 <= self.packet_loss <= 1:
             raise ValueError(f"LinkConfig.packet_loss must lie in [0, 1] ({self.packet_loss!r})")
         if self.loss_model not in LOSS_MODELS:
             raise ValueError(f"LinkConfig.loss_model must be one of {LOSS_MODELS}"
                              f" ({self.loss_model!r})")
         if not (math.isfinite(self.burst_length) and self.burst_length >= 1):
             raise ValueError(f"LinkConfig.burst_length must be >= 1 ({self.burst_length!r})")
-        if not (math.isfinite(self.frame_rate_hz) and self.frame_rate_hz > 0):
-            raise ValueError(f"LinkConfig.frame_rate_hz must be > 0 ({self.frame_rate_hz!r})")
+        if not (math.isfinite(self.frame_rate_hz) and 0 < self.frame_rate_hz <= _MAX_FRAME_RATE_HZ):
+            raise ValueError(f"LinkConfig.frame_rate_hz must lie in (0, {_MAX_FRAME_RATE_HZ:g}]"
+                             f" ({self.frame_rate_hz!r})")
+        if self.loss_model == "gilbert_elliott":
+            _check_reachable(self.packet_loss, self.burst_length)
 
     @classmethod
     def from_dict(cls, values: dict) -> LinkConfig:
@@ -98,7 +121,8 @@ def message_lost(link: LinkConfig, n: int, rng: np.random.Generator) -> np.ndarr
 
     Gilbert-Elliott: the bad state (every message lost) is left with probability ``1 /
     burst_length`` per message and entered with ``g = p / (burst_length (1 - p))``, so that the
-    stationary loss rate is ``p``; the first message starts in the stationary distribution."""
+    stationary loss rate is ``p``; the first message starts in the stationary distribution.
+    :class:`LinkConfig` refuses a ``p`` above ``b / (b + 1)``, where ``g`` would exceed 1."""
     p = float(link.packet_loss)
     if link.loss_model == "bernoulli" or p in (0.0, 1.0):
         return rng.random(n) < p
