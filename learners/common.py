@@ -279,7 +279,12 @@ def set_item(fields: dict, item: str) -> None:
         node = node[part]
     if parts[-1] not in node:
         raise ValueError(f"--set {item}: no config field {parts[-1]!r}")
-    node[parts[-1]] = yaml.safe_load(value) if value else ""
+    try:
+        node[parts[-1]] = yaml.safe_load(value) if value else ""
+    except yaml.YAMLError as exc:
+        problem = " ".join(str(getattr(exc, "problem", None) or exc).split())
+        raise ValueError(f"--set {item}: the value {value!r} is not valid YAML ({problem}); quote"
+                         " a string, write a list as [a, b]") from None
 
 
 def set_fields(config, items: Sequence[str]):

@@ -100,7 +100,7 @@ class LinkConfig:
     @classmethod
     def from_dict(cls, values: dict) -> LinkConfig:
         """From a mapping (a run config's ``link`` entry); unknown keys are an error."""
-        unknown = sorted(set(values) - {f.name for f in fields(cls)})
+        unknown = sorted(map(str, set(values) - {f.name for f in fields(cls)}))
         if unknown:
             raise ValueError(f"unknown LinkConfig fields {unknown}")
         return cls(**values)

@@ -27,9 +27,14 @@ else (a pickled object, a foreign file, a bad spec) is a one-line ``ValueError``
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import importlib
+import math
+import os
 import re
+import sys
+import threading
 import warnings
 import zipfile
 from collections.abc import Callable, Mapping
@@ -41,15 +46,17 @@ from tensordict import TensorDictBase
 from tensordict.nn import InteractionType, set_interaction_type
 
 from trackenv.envs import functional as core
-from trackenv.envs.env_config import ACTION_DIM, EnvConfig
+from trackenv.envs.env_config import ACTION_DIM, MAX_ACTION_SCALE, EnvConfig
 from trackenv.policy.covariance_network import CHECKPOINT_FORMAT as COVARIANCE_FORMAT
 from trackenv.policy.covariance_network import covariance_module, describe_load_error, load_policy
 from trackenv.policy.lifecycle_network import CHECKPOINT_FORMAT as LIFECYCLE_FORMAT
-from trackenv.policy.lifecycle_network import load_lifecycle_policy
+from trackenv.policy.lifecycle_network import MAX_TRACK_SCORE_SCALE, load_lifecycle_policy
 
 __all__ = ["Actor", "CHECKPOINT_LOADERS", "load_actor", "residual_factory", "action_factory"]
 
 _FACTORY = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_][\w.]*$")
+_WAIT_SLICE_S = 0.05  # how often a thread waiting for a policy call looks for Ctrl-C
+_INTERRUPTED_STATUS = 130  # 128 + SIGINT
 
 
 @dataclass(frozen=True)
@@ -68,18 +75,50 @@ class Actor:
     score scale it was trained with"""
 
     def __call__(self, obs: TensorDictBase) -> TensorDictBase:
+        seen = _observed(obs)
         with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
-            out = self.policy(obs)
+            try:
+                out = self.policy(obs)
+            except ValueError as exc:
+                if str(exc).startswith(f"{self.source}: "):  # already names the actor
+                    raise
+                raise ValueError(f"{self.source}: the actor raised {_first_line(exc)}") from None
+            except Exception as exc:  # noqa: BLE001 - the actor is outside code (MemoryError too)
+                raise ValueError(f"{self.source}: the actor raised {_first_line(exc)}") from None
+        changed = [k for k, (t, version) in seen.items() if _changed(obs, out, k, t, version)]
+        if changed:
+            raise ValueError(f"{self.source}: the actor changed the observation's {changed[0]!r}"
+                             " (an actor adds its action; the observation is the env's)")
         key = "action" if self.track_score_scale is None else ("action", "residuals")
         action = out.get(key, None) if isinstance(out, TensorDictBase) else None
-        if action is None:
+        if not isinstance(action, torch.Tensor):
             raise ValueError(f"{self.source}: the actor wrote no {key!r} (got"
                              f" {type(out).__name__})")
         expected = tuple(obs["det_mask"].shape) + (ACTION_DIM,)
         if tuple(action.shape) != expected:
             raise ValueError(f"{self.source}: action of shape {tuple(action.shape)}, expected"
                              f" (B, C, D, {ACTION_DIM}) = {expected}")
+        if not torch.isfinite(action).all():
+            raise ValueError(f"{self.source}: the actor's action is not finite"
+                             f" ({action[~torch.isfinite(action)][0].item()})")
         return out
+
+
+def _first_line(exc: BaseException) -> str:
+    """``Type: first line of the message`` of an exception an actor raised."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    return type(exc).__name__ + (f": {lines[0]}" if lines else "")
+
+
+def _observed(obs: TensorDictBase) -> dict:
+    """``{key: (tensor, version)}`` of the observation's entries before the actor runs."""
+    return {k: (t, t._version) for k, t in obs.items(include_nested=True, leaves_only=True)}
+
+
+def _changed(obs: TensorDictBase, out, key, tensor: torch.Tensor, version: int) -> bool:
+    """Whether the actor replaced (in ``obs`` or its output) or wrote into the entry ``key``."""
+    outs = [obs] + ([out] if isinstance(out, TensorDictBase) and out is not obs else [])
+    return tensor._version != version or any(o.get(key, tensor) is not tensor for o in outs)
 
 
 def _covariance_actor(path: Path, payload: dict) -> Actor:
@@ -89,13 +128,26 @@ def _covariance_actor(path: Path, payload: dict) -> Actor:
     if net.config.use_bev:
         raise ValueError(f"{path}: the network needs BEV maps, which detection files do not have")
     scale = payload.get("action_scale")
-    return Actor(covariance_module(net), str(path), None if scale is None else float(scale))
+    if scale is not None:
+        scale = _scale(path, "action_scale", scale, MAX_ACTION_SCALE)
+    return Actor(covariance_module(net), str(path), scale)
 
 
 def _lifecycle_actor(path: Path, payload: dict) -> Actor:
     """A life-cycle policy (:func:`trackenv.policy.lifecycle_network.save_lifecycle_policy`)."""
-    scale = payload.get("track_score_scale", EnvConfig().track_score_scale)
-    return Actor(load_lifecycle_policy(path), str(path), track_score_scale=float(scale))
+    scale = _scale(path, "track_score_scale",
+                   payload.get("track_score_scale", EnvConfig().track_score_scale),
+                   MAX_TRACK_SCORE_SCALE)
+    return Actor(load_lifecycle_policy(path), str(path), track_score_scale=scale)
+
+
+def _scale(path: Path, key: str, value, high: float) -> float:
+    """A policy file's scale ``value`` of ``key``: a number in ``(0, high]``, else a one-line
+    ``ValueError`` naming the file, the key and the value."""
+    if (isinstance(value, bool) or not isinstance(value, int | float)
+            or not (math.isfinite(value) and 0 < value <= high)):
+        raise ValueError(f"{path}: {key} must be a number in (0, {high:g}] ({value!r})")
+    return float(value)
 
 
 # checkpoint ``format`` -> loader(path, payload); other trackenv policy formats register here
@@ -127,15 +179,20 @@ class _ScriptActor:
 
     def __call__(self, obs: TensorDictBase) -> TensorDictBase:
         if self.by_dict:
-            out = self.module({k: obs[k] for k in obs.keys()})
+            inputs = ({k: obs[k] for k in obs.keys()},)
         else:
             missing = [n for n in self.names if n not in obs.keys()]
             if missing:
                 raise ValueError(f"{self.path}: forward takes {missing[0]!r}, not an observation"
                                  f" key ({', '.join(sorted(obs.keys()))})")
-            out = self.module(*(obs[n] for n in self.names))
+            inputs = tuple(obs[n] for n in self.names)
+        out = interruptible(self.module, *inputs)
         obs = obs.clone(False)
         if isinstance(out, torch.Tensor):
+            expected = tuple(obs["det_mask"].shape) + (ACTION_DIM,)
+            if tuple(out.shape) != expected:
+                raise ValueError(f"{self.path}: action of shape {tuple(out.shape)}, expected"
+                                 f" (B, C, D, {ACTION_DIM}) = {expected}")
             obs["action"] = out
         elif isinstance(out, dict):
             obs.update(out)
@@ -143,6 +200,48 @@ class _ScriptActor:
             raise ValueError(f"{self.path}: forward returned {type(out).__name__}, not a Tensor"
                              " or Dict[str, Tensor]")
         return obs
+
+
+def interruptible(fn, *args):
+    """``fn(*args)`` (without gradients) in a daemon thread that this one waits for.
+
+    A TorchScript ``forward`` runs in torch's C++ interpreter (the GIL released) and does not
+    return to Python until it ends, and Python runs its Ctrl-C handler (``KeyboardInterrupt``)
+    only between bytecodes of the main thread: a looping scripted policy called directly ignored
+    Ctrl-C. Here the main thread waits in short slices, so the ``KeyboardInterrupt`` is raised
+    at once and the command cleans up; a thread still running then is left to the process,
+    which ends with ``os._exit(130)`` after the cleanup (letting the C++ runtime tear down under
+    a running interpreter aborts instead)."""
+    result: dict = {}
+    done = threading.Event()  # not Thread.join: an interrupted join marks the thread stopped
+
+    def target():
+        try:
+            with torch.no_grad():
+                result["out"] = fn(*args)
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the waiting thread
+            result["exc"] = exc
+        finally:
+            done.set()
+
+    try:
+        threading.Thread(target=target, name="trackenv-policy", daemon=True).start()
+        while not done.wait(_WAIT_SLICE_S):
+            pass
+    except BaseException:
+        if not done.is_set():
+            atexit.register(_exit_now, _INTERRUPTED_STATUS)
+        raise
+    if "exc" in result:
+        raise result["exc"]
+    return result["out"]
+
+
+def _exit_now(status: int) -> None:
+    """End the process at once (a policy thread is still running: module docstring)."""
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    os._exit(status)
 
 
 def _script_actor(path: Path) -> Actor:

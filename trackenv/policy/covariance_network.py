@@ -64,6 +64,8 @@ __all__ = [
     "gaussian_policy",
     "save_policy",
     "load_policy",
+    "load_payload",
+    "build_network",
     "describe_load_error",
 ]
 
@@ -74,6 +76,7 @@ CHECKPOINT_FORMAT = "trackenv.covariance_net/1"
 _LOG2 = math.log(2.0)
 _SCALAR = torch.Size()
 _AGE_DIM, _AGE_SCALE = 2, 10.0  # age features (age / 10, age > 0)
+MAX_PARAMETERS = 50_000_000  # a policy file's network (200 MB float32; the shipped: < 1e6)
 
 
 @dataclass(frozen=True)
@@ -406,13 +409,14 @@ def load_policy(path, *, map_location: str | torch.device = "cpu") -> Covariance
     ``ValueError`` naming the file."""
     what = f"{path}: not a trackenv covariance-network checkpoint"
     payload = load_payload(path, CHECKPOINT_FORMAT, what, map_location=map_location)
-    net = CovarianceNet(from_dict(CovarianceNetConfig, payload["config"], where=str(path)))
-    return load_weights(net, payload, what)
+    config = from_dict(CovarianceNetConfig, payload["config"], where=f"{path}: config")
+    return build_network(CovarianceNet, config, payload, what)
 
 
 def load_payload(path, fmt: str, what: str, *, map_location="cpu") -> dict:
-    """The dict of a trackenv network file of format ``fmt`` (``torch.load(weights_only=True)``);
-    a broken, pickled or foreign file is the one-line ``ValueError`` ``what (why)``."""
+    """The dict of a trackenv network file of format ``fmt`` (``torch.load(weights_only=True)``)
+    with a ``config`` mapping and a ``state_dict`` of tensors; a broken, pickled or foreign file
+    is the one-line ``ValueError`` ``what (why)``."""
     try:
         payload = torch.load(Path(path), map_location=map_location, weights_only=True)
     except (FileNotFoundError, IsADirectoryError, PermissionError):
@@ -422,7 +426,36 @@ def load_payload(path, fmt: str, what: str, *, map_location="cpu") -> dict:
     if not isinstance(payload, dict) or payload.get("format") != fmt:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise ValueError(f"{what} (format {found!r}, expected {fmt!r})")
+    for key, kind in (("config", "a mapping of the network's fields"),
+                      ("state_dict", "a mapping of tensors")):
+        value = payload.get(key)
+        if not isinstance(value, dict) or (key == "state_dict" and not all(
+                isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in value.items())):
+            shown = "missing" if key not in payload else f"{type(value).__name__} {value!r}"
+            raise ValueError(f"{what} ({key}: expected {kind}, got {shown[:80]})")
     return payload
+
+
+def build_network(make, config, payload: dict, what: str) -> nn.Module:
+    """``make(config)`` with the payload's ``state_dict``, the shapes its config declares
+    checked first on the ``meta`` device (nothing allocated): against
+    :data:`MAX_PARAMETERS` and against the weights' shapes (a config declaring
+    ``hidden: [50000, 50000]`` beside small weights is refused before 10 GB are allocated)."""
+    with torch.device("meta"):
+        declared = {k: tuple(v.shape) for k, v in make(config).state_dict().items()}
+    count = sum(math.prod(shape) for shape in declared.values())
+    if count > MAX_PARAMETERS:
+        raise ValueError(f"{what} (its config declares {count} parameters, above the bound"
+                         f" {MAX_PARAMETERS})")
+    weights = {k: tuple(v.shape) for k, v in payload["state_dict"].items()}
+    if weights != declared:
+        missing, extra = sorted(set(declared) - set(weights)), sorted(set(weights) - set(declared))
+        wrong = [k for k in declared if k in weights and weights[k] != declared[k]]
+        why = (f"missing {missing[0]!r}" if missing else f"unexpected {extra[0]!r}" if extra
+               else f"{wrong[0]!r} of shape {list(weights[wrong[0]])}, the config declares"
+                    f" {list(declared[wrong[0]])}")
+        raise ValueError(f"{what} of this architecture (state_dict: {why})")
+    return load_weights(make(config), payload, what)
 
 
 def load_weights(net: nn.Module, payload: dict, what: str) -> nn.Module:

@@ -44,11 +44,12 @@ from torch import nn
 
 from trackenv.config_io import from_dict, to_dict
 from trackenv.envs.track_actions import TRACK_ACTION_DIM
-from trackenv.policy.covariance_network import ACTION_DIM, load_payload, load_weights
+from trackenv.policy.covariance_network import ACTION_DIM, build_network, load_payload
 from trackenv.tracker.existence_model import EXISTENCE_FEATURES
 
 __all__ = [
     "CHECKPOINT_FORMAT",
+    "MAX_TRACK_SCORE_SCALE",
     "TRACK_ACTION_DIM",
     "OBS_KEYS",
     "LifecycleNetConfig",
@@ -67,6 +68,9 @@ _SCORE_EPS = 1e-4  # logit(track_score) of a score clamped to [eps, 1 - eps]
 _LOC_MAX = 4.0
 _TANH_EPS = 1e-6
 _LOG2 = math.log(2.0)
+# a policy file's track_score_scale: |r| up to it moves any output score from one end to the
+# other (a confidence in [0, 1], a logit of +-10); 1e300 wrote -inf scores
+MAX_TRACK_SCORE_SCALE = 100.0
 
 
 @dataclass(frozen=True)
@@ -247,5 +251,5 @@ def load_lifecycle_policy(path, *, map_location: str | torch.device = "cpu") -> 
     naming the file."""
     what = f"{path}: not a trackenv life-cycle policy checkpoint"
     payload = load_payload(path, CHECKPOINT_FORMAT, what, map_location=map_location)
-    net = LifecycleNet(from_dict(LifecycleNetConfig, payload["config"], where=str(path)))
-    return LifecycleActor(load_weights(net, payload, what).eval())
+    config = from_dict(LifecycleNetConfig, payload["config"], where=f"{path}: config")
+    return LifecycleActor(build_network(LifecycleNet, config, payload, what).eval())

@@ -31,6 +31,7 @@ EXISTENCE_FEATURES = (
 )
 _RANGE_SCALE = 100.0  # m: range feature in units of the labelled area's size
 _NEAR_SCALE = 1.0  # m: near_older = max exp(-d^2 / (2 s^2)) over older live tracks
+MAX_HIDDEN = 4096  # widest hidden layer a checkpoint may declare (the fitted ones: 32)
 
 
 def seen_by_two_cavs(cavs):
@@ -112,11 +113,23 @@ def load_existence(path) -> tuple[tuple[float, ...], tuple[int, ...]]:
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise ValueError(f"{path}: not a {FORMAT} checkpoint (format"
                          f" {payload.get('format') if isinstance(payload, dict) else None!r})")
-    if tuple(payload.get("features", ())) != EXISTENCE_FEATURES:
-        raise ValueError(f"{path}: features {payload.get('features')} differ from this"
+    features = payload.get("features")
+    if not isinstance(features, list) or tuple(features) != EXISTENCE_FEATURES:
+        raise ValueError(f"{path}: features {features!r} differ from this"
                          f" trackenv's {list(EXISTENCE_FEATURES)}")
-    hidden = tuple(payload.get("hidden", ()))
-    params = tuple(payload.get("params", ()))
+    hidden = payload.get("hidden", [])
+    if not isinstance(hidden, list) or not all(
+            isinstance(h, int) and not isinstance(h, bool) and 1 <= h <= MAX_HIDDEN
+            for h in hidden):
+        raise ValueError(f"{path}: hidden must be a list of widths, integers in [1, {MAX_HIDDEN}]"
+                         f" ({hidden!r})"[:200])
+    params = payload.get("params")
+    if not isinstance(params, list):
+        raise ValueError(f"{path}: params must be a list of numbers ({params!r})"[:200])
+    bad = [i for i, v in enumerate(params) if isinstance(v, bool) or not isinstance(v, int | float)]
+    if bad:
+        raise ValueError(f"{path}: params[{bad[0]}] must be a number ({params[bad[0]]!r})"[:200])
+    hidden, params = tuple(hidden), tuple(float(v) for v in params)
     if len(params) != existence_param_count(hidden):
         raise ValueError(f"{path}: params has {len(params)} values, hidden {list(hidden)} needs"
                          f" {existence_param_count(hidden)}")

@@ -1,0 +1,88 @@
+"""Misbehaving outside actors for the safety probes (``trackenv track --policy-module
+safety_actors:NAME``): each breaks the actor contract of :mod:`trackenv.policy.actors` one way."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import torch
+from tensordict import TensorDictBase
+
+ACTION_DIM = 10
+
+
+def _action(obs: TensorDictBase, value: float) -> torch.Tensor:
+    return torch.full(obs["det_mask"].shape + (ACTION_DIM,), value, dtype=obs["score"].dtype)
+
+
+def nan_actor():
+    """Writes NaN actions: the filter's boxes and scores become NaN."""
+
+    def act(obs):
+        obs["action"] = _action(obs, float("nan"))
+        return obs
+
+    return act
+
+
+def raising_actor():
+    """Raises on its first call."""
+
+    def act(obs):
+        raise RuntimeError("the policy's own bug\nsecond line of its message")
+
+    return act
+
+
+def out_of_memory_actor():
+    """Asks for far more memory than any machine has (torch raises at once)."""
+
+    def act(obs):
+        torch.empty(2**62, dtype=torch.uint8)
+        return obs
+
+    return act
+
+
+def wrong_shape_actor():
+    """Writes an action of 3 values per detection instead of 10."""
+
+    def act(obs):
+        obs["action"] = _action(obs, 0.0)[..., :3]
+        return obs
+
+    return act
+
+
+def overwriting_actor():
+    """Writes a valid action but replaces the observation's ``det_mask``."""
+
+    def act(obs):
+        obs["action"] = _action(obs, 0.0)
+        obs["det_mask"] = torch.zeros_like(obs["det_mask"])
+        return obs
+
+    return act
+
+
+def in_place_actor():
+    """Writes a valid action but zeroes the observation's scores in place."""
+
+    def act(obs):
+        obs["action"] = _action(obs, 0.0)
+        obs["score"].zero_()
+        return obs
+
+    return act
+
+
+def sleeping_actor():
+    """Writes a marker file, then sleeps in Python (a stuck Python policy)."""
+
+    def act(obs):
+        open(os.environ["TRACKENV_TEST_MARKER"], "w").close()
+        time.sleep(600)
+        return obs
+
+    return act
