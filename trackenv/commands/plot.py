@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from trackenv.commands import exits_on_interrupt
 from trackenv.data.v2v4real import (
     DataFormatError,
     TrackTable,
@@ -99,6 +100,7 @@ def _track_covariances(tracks_dir: Path, name: str, frame: int):
         return z["track_id"][keep], cov
 
 
+@exits_on_interrupt("plot", "nothing written (a partial video is removed)")
 def run(args: argparse.Namespace) -> int:
     import matplotlib
 

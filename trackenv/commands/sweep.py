@@ -29,6 +29,8 @@ import time
 from datetime import UTC, datetime
 from pathlib import Path
 
+from trackenv.commands import exits_on_interrupt
+
 HELP = "train one run per seed on Ray, evaluate each on the test split, write mean and std"
 TABLE_METRICS = (("reference", "AMOTA"), ("reference", "sAMOTA"), ("reference", "MOTA"),
                  ("reference", "Recall"), ("strict", "AMOTA"), ("strict", "MOTA"))
@@ -144,6 +146,7 @@ def _write_json(path: Path, payload: dict) -> None:
     os.replace(tmp, path)
 
 
+@exits_on_interrupt("sweep", "no summary.json written; --out holds the unfinished seed folders")
 def run(args: argparse.Namespace) -> int:
     from learners.sweep_seed import seed_config
     from trackenv.commands.ray_runs import ray_instance
