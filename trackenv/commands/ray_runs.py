@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import socket
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -32,17 +33,43 @@ from trackenv.data.v2v4real import SeqMapEntry, load_detection_folders
 from trackenv.envs.rollout import TrackingRun, communication_cost, run_batch
 from trackenv.envs.track_data import pad_detections
 
-__all__ = ["ray_instance", "track_part", "track_on_ray"]
+__all__ = ["CONNECT_TIMEOUT_S", "check_ray_address", "ray_instance", "track_part",
+           "track_on_ray"]
+
+CONNECT_TIMEOUT_S = 10.0  # a cluster address must take a TCP connection within this
+
+
+def check_ray_address(address: str | None, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+    """Refuse a ``HOST:PORT`` / ``ray://HOST:PORT`` cluster address that does not accept a TCP
+    connection within ``timeout_s`` seconds: a one-line ``ValueError`` saying what to do (Ray
+    itself retries such an address for minutes). None and ``auto`` (Ray's own lookup, which
+    fails at once) pass."""
+    if address is None or address == "auto":
+        return
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"Ray address {address!r}: expected auto, HOST:PORT or ray://HOST:PORT")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        raise ValueError(f"Ray address {address}: no connection to {host}:{port} within"
+                         f" {timeout_s:g} s ({why}); start the cluster there (ray start --head)"
+                         " or leave the address out for a local instance") from None
 
 
 @contextmanager
-def ray_instance(address: str | None = None, *, packages=("trackenv",)) -> Iterator:
+def ray_instance(address: str | None = None, *, packages=("trackenv",),
+                 connect_timeout_s: float = CONNECT_TIMEOUT_S) -> Iterator:
     """The ``ray`` module with an initialised instance (module docstring); ``packages``: the
-    top-level packages (importable names) shipped to a joined cluster's workers."""
+    top-level packages (importable names) shipped to a joined cluster's workers; an address
+    that takes no connection within ``connect_timeout_s`` is refused first
+    (:func:`check_ray_address`)."""
     import importlib
 
     import ray
 
+    check_ray_address(address, connect_timeout_s)
     if ray.is_initialized():
         yield ray
         return
@@ -93,9 +120,11 @@ def track_part(folders, entries, config, *, group: int, policy: str | None = Non
 
 def track_on_ray(folders, seqmap: list[SeqMapEntry], config, *, workers: int,
                  num_envs: int | None = None, policy: str | None = None,
-                 address: str | None = None) -> TrackingRun:
+                 address: str | None = None,
+                 connect_timeout_s: float = CONNECT_TIMEOUT_S) -> TrackingRun:
     """:func:`trackenv.envs.rollout.track_sequences` (groups of ``num_envs``, one sequence when
-    None) with the groups spread over ``workers`` Ray tasks (module docstring)."""
+    None) with the groups spread over ``workers`` Ray tasks (module docstring); ``address``,
+    ``connect_timeout_s``: :func:`ray_instance`."""
     if workers < 1:
         raise ValueError(f"--ray-workers must be >= 1 ({workers})")
     group = num_envs or 1
@@ -104,7 +133,7 @@ def track_on_ray(folders, seqmap: list[SeqMapEntry], config, *, workers: int,
     parts = [seqmap[a:b] for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
     folders = [str(Path(f).resolve()) for f in folders]
     policy = None if policy is None else str(Path(policy).resolve())
-    with ray_instance(address) as ray:
+    with ray_instance(address, connect_timeout_s=connect_timeout_s) as ray:
         start = time.perf_counter()
         task = ray.remote(track_part).options(num_cpus=1, name="trackenv-track-part")
         done = ray.get([task.remote(folders, part, config, group=group, policy=policy)

@@ -149,7 +149,7 @@ def _write_json(path: Path, payload: dict) -> None:
 @exits_on_interrupt("sweep", "no summary.json written; --out holds the unfinished seed folders")
 def run(args: argparse.Namespace) -> int:
     from learners.sweep_seed import seed_config
-    from trackenv.commands.ray_runs import ray_instance
+    from trackenv.commands.ray_runs import check_ray_address, ray_instance
 
     if len(set(args.seeds)) != len(args.seeds) or min(args.seeds) < 0:
         raise ValueError(f"--seeds must be distinct and >= 0 ({args.seeds})")
@@ -157,6 +157,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"need --retries >= 0 and --cpus-per-run > 0 ({args.retries}, "
                          f"{args.cpus_per_run})")
     out = check_out(args.out)
+    check_ray_address(args.address)  # before anything is written
     folders = {s: out / f"seed-{s}" for s in args.seeds}
     configs = {s: seed_config(args.config, args.set, s, folders[s]) for s in args.seeds}
     learner = configs[args.seeds[0]][0]
