@@ -2,7 +2,12 @@
 
 The data set is written into a fresh folder swapped in at the end
 (:func:`trackenv.commands.output_folders.atomic_folder`): an interrupted run leaves the previous
-data set as it was; the splits an existing data set has and this run does not write are kept."""
+data set as it was; the splits an existing data set has and this run does not write are kept.
+
+A split is generated in memory before it is written; :func:`check_size` refuses up front a job
+whose estimated peak memory (:func:`estimated_mb`, measured on the default scenario) exceeds
+:data:`MAX_SPLIT_MB`, or more than :data:`MAX_CAVS` vehicles, with the largest ``--frames`` that
+fits: split such a job into several data sets (other ``--seed``, fewer frames)."""
 
 from __future__ import annotations
 
@@ -15,6 +20,35 @@ from trackenv.commands.output_folders import SYNTH_FOLDERS, atomic_folder, check
 from trackenv.data.synthetic import SPLITS, SynthConfig, generate, write_scenario
 
 HELP = "generate a seeded synthetic cooperative-tracking data set in the V2V4Real layout"
+MAX_SPLIT_MB = 16_384.0  # estimated peak memory of one split (16 GiB)
+MAX_CAVS = 64  # connected vehicles of a scene (the ego included)
+# peak MB ~ (a + b C) F (1 + c (S - 1)): a per frame, b per frame and CAV, c the share of a
+# sequence's peak each further finished sequence holds (measured: 1 sequence of 150 / 1200 / 2400
+# frames x 2 CAVs 34 / 500 / 1340 MB, 150 x 32 CAVs 202 MB, 4 x 600 x 2 CAVs 382 MB)
+_MB_PER_FRAME, _MB_PER_FRAME_CAV, _HELD_SHARE = 0.6, 0.035, 0.35
+
+
+def estimated_mb(sequences: int, frames: int, cavs: int) -> float:
+    """The estimated peak memory (MB) of generating one split (module docstring)."""
+    return (_MB_PER_FRAME + _MB_PER_FRAME_CAV * cavs) * frames * (1 + _HELD_SHARE * (sequences - 1))
+
+
+def check_size(config: SynthConfig) -> None:
+    """Refuse, before anything is generated, a split beyond :data:`MAX_CAVS` or
+    :data:`MAX_SPLIT_MB` (a one-line ``ValueError`` with the numbers and how to split the job)."""
+    s, f, c = config.sequences, config.scene.frames, config.scene.num_cavs
+    if c > MAX_CAVS:
+        raise ValueError(f"--cavs {c}: at most {MAX_CAVS} connected vehicles per scene")
+    mb = estimated_mb(s, f, c)
+    if mb > MAX_SPLIT_MB:
+        frames = int(MAX_SPLIT_MB / estimated_mb(s, 1, c))
+        sequences = int(1 + (MAX_SPLIT_MB / estimated_mb(1, f, c) - 1) / _HELD_SHARE)
+        fits = (f"--frames {frames} with --sequences {s}" if frames >= 1 else
+                f"--sequences {sequences} with --frames {f}")
+        raise ValueError(f"--sequences {s} --frames {f} --cavs {c}: an estimated"
+                         f" {mb / 1024:.1f} GiB per split, above trackenv synth's bound of"
+                         f" {MAX_SPLIT_MB / 1024:g} GiB; split the job: at most {fits}, in"
+                         " several data sets (other --seed, other --out)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--splits names no split ({args.splits!r})")
     out = check_out(args.out, owns=is_synth_entry)
     config = SynthConfig.default(sequences=args.sequences, frames=args.frames, cavs=args.cavs)
+    check_size(config)
     with atomic_folder(out) as tmp:
         _keep_other_splits(out, tmp, splits)
         for split in splits:
