@@ -242,6 +242,16 @@ def reseed_iteration(env, seed: int, iteration: int, *, rng: Mapping | None = No
         set_rng_state(rng)
 
 
+def log_warnings(metrics: Mapping, log, what: str) -> int:
+    """Log each line of an evaluation result's ``warnings``
+    (:mod:`trackenv.metrics.result_checks`: unranked or tied scores, another class, missing
+    output) as ``warning (WHAT): ...``; returns how many (a log record's ``val_warnings``)."""
+    lines = metrics.get("warnings", ())
+    for line in lines:
+        log(f"warning ({what}): {line}")
+    return len(lines)
+
+
 def add_learner_arguments(parser, config_class: str) -> None:
     """The options every learner takes: ``--config``, ``--set``, ``--resume``, ``--out-dir``,
     ``--no-progress``, ``--ship`` (see :func:`learner_overrides`, :func:`set_fields`)."""

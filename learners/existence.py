@@ -41,6 +41,7 @@ from learners.common import (
     atomic_write_text,
     check_logger,
     is_shipped,
+    log_warnings,
     make_logger,
     seed_everything,
     set_fields,
@@ -189,11 +190,14 @@ def _fit_progress(runlog: RunLog, fit: str, config: ExistenceConfig):
         bar.close()
 
 
-def _amota(names, tables, labels, seqmap) -> dict[str, float]:
+def _amota(names, tables, labels, seqmap, log, what: str) -> dict[str, float]:
+    """AMOTA of ``names`` under both protocols, the results' warnings logged as ``what``."""
     entries = [e for e in seqmap if e.name in names]
     chosen = {n: tables[n] for n in names}
-    return {p: float(evaluate(chosen, labels, entries, protocol=p)["AMOTA"])
-            for p in ("strict", "reference")}
+    results = {p: evaluate(chosen, labels, entries, protocol=p) for p in ("strict", "reference")}
+    for p, m in results.items():
+        log_warnings(m, log, f"{what}, {p}")
+    return {p: float(m["AMOTA"]) for p, m in results.items()}
 
 
 def _rescored(tables, phis, names, params, hidden):
@@ -227,8 +231,9 @@ def run(config: ExistenceConfig, *, log=print) -> dict:
             params = fit_existence(np.concatenate([phis[n] for n in fit_on]),
                                    np.concatenate([tp[n] for n in fit_on]), config,
                                    report=report)
-        before = _amota(held, tables, labels, seqmap)
-        after = _amota(held, _rescored(tables, phis, held, params, config.hidden), labels, seqmap)
+        before = _amota(held, tables, labels, seqmap, log, f"fold {k} before")
+        after = _amota(held, _rescored(tables, phis, held, params, config.hidden), labels, seqmap,
+                       log, f"fold {k} held-out")
         folds.append({"held_out": held, "before": before, "after": after})
         runlog.append({"fit": f"fold{k}", "step": config.steps,
                        **{f"held_out_{p}_amota_before": v for p, v in before.items()},
@@ -239,7 +244,8 @@ def run(config: ExistenceConfig, *, log=print) -> dict:
     with _fit_progress(runlog, "all", config) as report:
         params = fit_existence(np.concatenate([phis[n] for n in names]),
                                np.concatenate([tp[n] for n in names]), config, report=report)
-    fitted = _amota(names, _rescored(tables, phis, names, params, config.hidden), labels, seqmap)
+    fitted = _amota(names, _rescored(tables, phis, names, params, config.hidden), labels, seqmap,
+                    log, "in-sample")
     runlog.append({"fit": "all", "step": config.steps,
                    **{f"in_sample_{p}_amota": v for p, v in fitted.items()}})
     runlog.close()

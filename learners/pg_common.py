@@ -61,6 +61,7 @@ from learners.common import (
     add_learner_arguments,
     check_logger,
     learner_overrides,
+    log_warnings,
     progress,
     reseed_iteration,
     set_fields,
@@ -433,7 +434,8 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
     if state.first == 1 and not state.runlog.records and val is not None:
         m = evaluate_policy(val, net, config=env_cfg, protocol=config.protocol)
         state.runlog.append({"iteration": 0, "env_steps": 0, "val_amota": float(m["AMOTA"]),
-                             "val_recall": float(m["Recall"]), "seconds": 0.0})
+                             "val_recall": float(m["Recall"]), "seconds": 0.0,
+                             "val_warnings": log_warnings(m, log, "held-out, iteration 0")})
         state.best = {"iteration": 0, "amota": float(m["AMOTA"])}
         save_pg_policy(out / "best_policy.pt", net, action_scale=action_scale,
                        extra={"iteration": 0})
@@ -462,7 +464,8 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
                    "std": float(net.log_std.detach().exp().mean()), **stats}
             if val is not None and (i % config.eval_every == 0 or i == n_iter):
                 m = evaluate_policy(val, net, config=env_cfg, protocol=config.protocol)
-                rec.update(val_amota=float(m["AMOTA"]), val_recall=float(m["Recall"]))
+                rec.update(val_amota=float(m["AMOTA"]), val_recall=float(m["Recall"]),
+                           val_warnings=log_warnings(m, log, f"held-out, iteration {i}"))
                 if rec["val_amota"] > state.best["amota"]:
                     state.best = {"iteration": i, "amota": rec["val_amota"]}
                     save_pg_policy(out / "best_policy.pt", net, action_scale=action_scale,

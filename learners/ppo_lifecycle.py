@@ -72,6 +72,7 @@ from learners.common import (
     atomic_write_text,
     check_logger,
     learner_overrides,
+    log_warnings,
     progress,
     reseed_iteration,
     set_fields,
@@ -309,10 +310,12 @@ def ppo_update(batch: TensorDictBase, *, actor: LifecycleActor, value: TrackValu
 
 
 def evaluate_lifecycle(es: EvalSet, actor: LifecycleActor | None, *, config: LifecycleConfig,
-                       protocols=PROTOCOLS) -> dict[str, float]:
+                       protocols=PROTOCOLS, log=None, what: str = "held-out"
+                       ) -> dict[str, float]:
     """AMOTA (fractions) under each protocol of whole-sequence tracking of ``es`` with the
     actor's deterministic action, or (``actor`` None) of the tracker as configured, without
-    the life-cycle actions (the pass-through)."""
+    the life-cycle actions (the pass-through); with ``log`` the results' warnings are logged
+    (:func:`learners.common.log_warnings`, ``what`` naming the evaluation)."""
     env_cfg = dataclasses.replace(config.env_config(track_actions=actor is not None),
                                   window=None)
     if actor is not None:
@@ -320,8 +323,10 @@ def evaluate_lifecycle(es: EvalSet, actor: LifecycleActor | None, *, config: Lif
     with torch.no_grad():
         tables = core.rollout_tracks(es.data.to(env_cfg.torch_dtype), config=env_cfg,
                                      policy=actor)
-    return {p: float(evaluate(tables, es.labels, list(es.seqmap), protocol=p)["AMOTA"])
-            for p in protocols}
+    results = {p: evaluate(tables, es.labels, list(es.seqmap), protocol=p) for p in protocols}
+    for p, m in results.items() if log is not None else ():
+        log_warnings(m, log, f"{what}, {p}")
+    return {p: float(m["AMOTA"]) for p, m in results.items()}
 
 
 def _save_best(path, net: LifecycleNet, config: LifecycleConfig, iteration: int) -> None:
@@ -330,9 +335,11 @@ def _save_best(path, net: LifecycleNet, config: LifecycleConfig, iteration: int)
         "track_score_scale": float(config.track_score_scale)}), path)
 
 
-def _evaluate_into(rec: dict, val: EvalSet | None, actor, config: LifecycleConfig) -> None:
+def _evaluate_into(rec: dict, val: EvalSet | None, actor, config: LifecycleConfig,
+                   log) -> None:
     if val is not None:
-        m = evaluate_lifecycle(val, actor, config=config)
+        m = evaluate_lifecycle(val, actor, config=config, log=log,
+                               what=f"held-out, iteration {rec['iteration']}")
         rec.update({f"val_{p}": v for p, v in m.items()})
 
 
@@ -357,7 +364,7 @@ def run(config: LifecycleConfig, *, resume: bool = False, iterations: int | None
     key = f"val_{config.protocol}"
     if state.first == 1 and not state.runlog.records and val is not None:
         rec = {"iteration": 0, "env_steps": 0, "seconds": 0.0}
-        _evaluate_into(rec, val, actor, config)
+        _evaluate_into(rec, val, actor, config, log)
         state.runlog.append(rec)
         state.best = {"iteration": 0, "amota": rec[key]}
         _save_best(out / "best_policy.pt", net, config, 0)
@@ -385,7 +392,7 @@ def run(config: LifecycleConfig, *, resume: bool = False, iterations: int | None
                                                    batch["track_mask"])),
                    "std": float(net.log_std.detach().exp()), **stats}
             if i % config.eval_every == 0 or i == n_iter:
-                _evaluate_into(rec, val, actor, config)
+                _evaluate_into(rec, val, actor, config, log)
                 if key in rec and rec[key] > state.best["amota"]:
                     state.best = {"iteration": i, "amota": rec[key]}
                     _save_best(out / "best_policy.pt", net, config, i)
@@ -415,11 +422,13 @@ def report(config: LifecycleConfig, out_dir, *, log=print) -> dict:
     out = Path(out_dir)
     tst = load_eval_sets(config.data, test=True)[2]
     result = {"tracker": to_dict(config.tracker),
-              "pass_through": evaluate_lifecycle(tst, None, config=config)}
+              "pass_through": evaluate_lifecycle(tst, None, config=config, log=log,
+                                                 what="test, pass-through")}
     for name in ("best_policy", "last_policy"):
         if (out / f"{name}.pt").is_file():
             actor = load_lifecycle_policy(out / f"{name}.pt")
-            result[name] = evaluate_lifecycle(tst, actor, config=config)
+            result[name] = evaluate_lifecycle(tst, actor, config=config, log=log,
+                                              what=f"test, {name}")
     atomic_write_text(out / "report.json", json.dumps(result, indent=1) + "\n")
     for kind, m in result.items():
         if kind != "tracker":

@@ -53,6 +53,7 @@ from learners.common import (
     atomic_write_text,
     check_logger,
     learner_overrides,
+    log_warnings,
     make_logger,
     plot_learning_curve,
     progress,
@@ -330,7 +331,8 @@ def _first_record(val, env, config: SupervisedConfig, out: Path, net, log) -> tu
     """Epoch 0: the constant covariance on the validation set; ``(record, best)``."""
     metrics = (evaluate_policy(val, None, config=env, protocol=config.protocol)
                if val is not None else {})
-    rec = {"epoch": 0, "train_loss": float("nan"), **_val_record(metrics), "seconds": 0.0}
+    rec = {"epoch": 0, "train_loss": float("nan"), **_val_record(metrics), "seconds": 0.0,
+           "val_warnings": log_warnings(metrics, log, "held-out, epoch 0")}
     best = {"epoch": 0, "score": (-math.inf, -math.inf), "metrics": {}}
     if metrics:
         best = {"epoch": 0, "score": _score(metrics, config.select), "metrics": metrics}
@@ -363,13 +365,14 @@ def _resume(out: Path, net, optimizer, config: SupervisedConfig, log, logger
 
 
 def _validate(rec: dict, best: dict, val: EvalSet, env, net, config: SupervisedConfig,
-              out: Path) -> dict:
-    """Validation metrics of the epoch into ``rec``, its policy file, and the new ``best``
-    (its policy copied to ``best_policy.pt`` when it beats ``best``)."""
+              out: Path, log) -> dict:
+    """Validation metrics of the epoch into ``rec`` (its warnings logged), its policy file, and
+    the new ``best`` (its policy copied to ``best_policy.pt`` when it beats ``best``)."""
     epoch, t0 = rec["epoch"], time.perf_counter()
     metrics = evaluate_policy(val, net, config=env, protocol=config.protocol,
                               blank=config.blank_inputs)
-    rec.update(_val_record(metrics), val_seconds=time.perf_counter() - t0)
+    rec.update(_val_record(metrics), val_seconds=time.perf_counter() - t0,
+               val_warnings=log_warnings(metrics, log, f"held-out, epoch {epoch}"))
     _save_epoch_policy(out, f"policies/epoch{epoch:03d}.pt", net, config, epoch)
     score = _score(metrics, config.select)
     if score > tuple(best["score"]):
@@ -413,7 +416,7 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
         net.eval()
         rec = {"epoch": epoch, **stats}
         if val is not None:
-            best = _validate(rec, best, val, env, net, config, out)
+            best = _validate(rec, best, val, env, net, config, out, log)
         runlog.append(rec)
         save_checkpoint(out / "last.pt", epoch=epoch, modules={"net": net},
                         optimizers={"adam": optimizer}, history=runlog.records,
@@ -456,7 +459,7 @@ def report(config: SupervisedConfig, policy_path=None, *, data: EvalSet | None =
     for name, (net, scale, blank, oracle) in runs.items():
         tables = track_policy(test, net, config=config.env_config(scale), oracle=oracle,
                               blank=blank)
-        rows[name] = {p: {k: m[k] for k in REPORT_KEYS} for p, m in (
+        rows[name] = {p: {**{k: m[k] for k in REPORT_KEYS}, "warnings": m["warnings"]} for p, m in (
             (p, evaluate(tables, test.labels, list(test.seqmap), protocol=p))
             for p in ("reference", "strict"))}
     return rows

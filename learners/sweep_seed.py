@@ -33,6 +33,7 @@ from learners.common import atomic_write_text, set_item
 from trackenv.config_io import from_dict, read_mapping, to_dict
 from trackenv.metrics import evaluate
 from trackenv.metrics.recall_sweep import COUNT_KEYS, FRACTION_KEYS
+from trackenv.metrics.result_checks import CHECK_KEYS
 
 __all__ = ["LEARNERS", "PROTOCOLS", "SWEEP_OWNED", "infer_learner", "seed_config", "train_seed",
            "sibling_test_folder", "evaluate_on_test"]
@@ -117,8 +118,12 @@ def train_seed(learner: str, config, *, log=print) -> dict:
     return {"chosen": None}
 
 
-def _scalars(metrics: dict) -> dict[str, float]:
-    return {k: float(metrics[k]) for k in FRACTION_KEYS + COUNT_KEYS if k in metrics}
+def _scalars(metrics: dict) -> dict:
+    """The numbers of an evaluation result (fractions, counts, the counts of
+    :mod:`trackenv.metrics.result_checks`) and its ``warnings``."""
+    keys = FRACTION_KEYS + COUNT_KEYS + tuple(k for k in CHECK_KEYS if k != "warnings")
+    return {**{k: float(metrics[k]) for k in keys if k in metrics},
+            "warnings": list(metrics.get("warnings", ()))}
 
 
 def _pg_test(config) -> dict:
@@ -167,8 +172,9 @@ def _existence_test(config) -> dict:
     return {p: _scalars(evaluate(tables, labels, list(seqmap), protocol=p)) for p in PROTOCOLS}
 
 
-def evaluate_on_test(learner: str, config) -> dict[str, dict[str, float]]:
-    """``{protocol: {metric: value}}`` of the seed's chosen policy on the test split."""
+def evaluate_on_test(learner: str, config) -> dict[str, dict]:
+    """``{protocol: {metric: value, ..., "warnings": [line, ...]}}`` of the seed's chosen
+    policy on the test split."""
     if learner in ("ppo", "reinforce"):
         return _pg_test(config)
     if learner == "supervised":

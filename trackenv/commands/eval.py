@@ -7,6 +7,11 @@ from the label files (:mod:`trackenv.data.seqmap`). Only the frames a sequence h
 evaluated; a result line past them is an error. (KITTI's devkit counts one frame more per
 sequence on its own maps, which changes FAR and MODP only: ``--seqmap-last inclusive``
 reproduces its digits.)
+
+The result's ``warnings`` (:mod:`trackenv.metrics.result_checks`: tied or unranked scores,
+results of another class, sequences without output) go to stderr as ``trackenv eval: warning:``
+lines and into the JSON; under ``reference`` a line says how many output boxes the 2D-height
+rule ignored (``height_ignored_boxes``).
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from trackenv.metrics import (
     to_json,
     write_json,
 )
+from trackenv.metrics.result_checks import height_rule_note
 
 HELP = "evaluate tracking results (AMOTA, AMOTP, sAMOTA, MOTA, MT, ML, IDS, FRAG, ...)"
 
@@ -75,6 +81,9 @@ def run(args: argparse.Namespace) -> int:
     print(format_table(result), file=screen)
     print(f"sequence map: {path}, last column read as {convention}"
           + (" (detected)" if args.seqmap_last == "auto" else ""), file=screen)
+    note = height_rule_note(result)
+    if note is not None:
+        print(note, file=screen)
     if to_stdout:
         print(json.dumps(to_json(result), indent=2))
     elif args.json is not None:

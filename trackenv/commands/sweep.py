@@ -5,9 +5,11 @@
 trains into ``OUT/seed-N/`` exactly as the learner writes a run alone (``out_dir`` / ``out``
 moved there, ``checkpoint`` cleared: nothing is written outside ``--out``), then its chosen policy
 is evaluated on the test split under ``reference`` and ``strict``. ``OUT/summary.json`` holds
-every seed's test metrics (fractions and counts, as ``trackenv eval --json``), the mean and the
-sample standard deviation (``ddof = 1``; null with fewer than two finished seeds) of each metric
-over the finished seeds, and each failed seed with its error; a table (percent) is printed.
+every seed's test metrics (fractions and counts, as ``trackenv eval --json``, with each
+protocol's ``warnings``; all of them also listed under ``warnings`` and printed on stderr), the
+mean and the sample standard deviation (``ddof = 1``; null with fewer than two finished seeds)
+of each metric over the finished seeds, and each failed seed with its error; a table (percent)
+is printed.
 
 Ray: no ``--address`` starts a local instance sized to the machine and shuts it down;
 ``--address auto`` / ``ray://HOST:PORT`` joins a cluster
@@ -25,6 +27,7 @@ import argparse
 import json
 import math
 import os
+import sys
 import time
 from datetime import UTC, datetime
 from pathlib import Path
@@ -109,7 +112,8 @@ def aggregate(results: dict[int, dict]) -> tuple[dict, dict]:
     ok = [r["test"] for r in results.values() if r["status"] == "ok"]
     mean, std = {}, {}
     for proto in (ok[0] if ok else {}):
-        keys = [k for k in ok[0][proto] if all(k in t[proto] for t in ok)]
+        keys = [k for k in ok[0][proto] if all(isinstance(t[proto].get(k), int | float)
+                                               for t in ok)]
         values = {k: [t[proto][k] for t in ok] for k in keys}
         mean[proto] = {k: math.fsum(v) / len(v) for k, v in values.items()}
         std[proto] = {k: math.sqrt(math.fsum((x - mean[proto][k]) ** 2 for x in v) / (len(v) - 1))
@@ -171,11 +175,16 @@ def run(args: argparse.Namespace) -> int:
                 for s in args.seeds}
         results = _collect(ray, refs)
     mean, std = aggregate(results)
+    warnings = [f"seed {s} {p}: {line}" for s in args.seeds if results[s]["status"] == "ok"
+                for p, m in results[s]["test"].items() for line in m.get("warnings", ())]
+    for line in warnings:
+        print(f"trackenv sweep: warning: {line}", file=sys.stderr)
     summary = {"config": str(args.config), "learner": learner, "set": list(args.set),
                "seeds": list(args.seeds), "address": args.address,
                "finished": sum(r["status"] == "ok" for r in results.values()),
                "failed": [s for s in args.seeds if results[s]["status"] != "ok"],
-               "wall_seconds": time.perf_counter() - start, "mean": mean, "std": std,
+               "wall_seconds": time.perf_counter() - start, "warnings": warnings,
+               "mean": mean, "std": std,
                "runs": {str(s): results[s] for s in args.seeds}}
     _write_json(out / "summary.json", summary)
     print(format_summary(summary))

@@ -352,11 +352,17 @@ def write_default_scenario(out, *, seed: int) -> Path:
 
 
 def evaluate_and_print(out, labels) -> None:
+    """The metrics table of ``out`` against ``labels``; each protocol's result ``warnings`` as
+    ``trackenv track: warning:`` lines on stderr (once each)."""
     from trackenv.metrics import evaluate_folders, format_table
+    from trackenv.metrics.result_checks import height_rule_note
 
-    # one table: the rows share the column widths
-    print(format_table({p: evaluate_folders(out, labels, protocol=p)
-                        for p in ("reference", "strict")}))
+    results = {p: evaluate_folders(out, labels, protocol=p) for p in ("reference", "strict")}
+    for line in dict.fromkeys(w for r in results.values() for w in r["warnings"]):
+        print(f"trackenv track: warning: {line}", file=sys.stderr)
+    print(format_table(results))  # one table: the rows share the column widths
+    for note in filter(None, map(height_rule_note, results.values())):
+        print(note)
 
 
 def run(args: argparse.Namespace) -> int:

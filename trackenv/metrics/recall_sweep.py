@@ -12,7 +12,7 @@ single threshold. Matches depend only on the threshold, so they are computed onc
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +48,13 @@ from trackenv.metrics.identity import (
     identity_counts,
     identity_fields,
 )
+from trackenv.metrics.result_checks import (
+    CHECK_KEYS,
+    output_census,
+    result_warnings,
+    score_ranking_problem,
+    tied_score_levels,
+)
 
 __all__ = [
     "PUBLISHED_KEYS",
@@ -72,7 +79,8 @@ COUNT_KEYS = (
 PUBLISHED_KEYS = FRACTION_KEYS + COUNT_KEYS + (
     "best_threshold", "best_recall_level", "num_recall_points", "per_threshold",
 )
-EXTRA_KEYS = IDENTITY_KEYS + HOTA_KEYS  # the fields the field also reports
+# the fields the field also reports, and what the result says about its own trustworthiness
+EXTRA_KEYS = IDENTITY_KEYS + HOTA_KEYS + CHECK_KEYS
 METRIC_KEYS = PUBLISHED_KEYS + EXTRA_KEYS
 
 
@@ -169,6 +177,11 @@ def sweep(
         "num_recall_points": len(thresholds), "per_threshold": per_threshold,
         "protocol": protocol.name,
     })
+    n_tied, _ = tied_score_levels(per_threshold)
+    kept = ~(run.trk_score < best_threshold)
+    height = kept & ~valid & run.trk_small & ~run.trk_exempt  # the 2D-height rule's ignored
+    result.update(tied_score_levels=n_tied,
+                  height_ignored_boxes=int(height.sum()) if protocol.height_rule else 0)
     counted = counted_boxes(run, best_threshold, valid, protocol, cache[best_threshold])
     data = id_data(run, *counted)
     result.update(identity_fields(identity_counts(data, params.iou_threshold)))
@@ -184,18 +197,26 @@ def evaluate(
     protocol: str = "reference",
     iou_threshold: float = 0.25,
     category: str = "car",
+    where: str = "the results",
 ) -> dict:
     """Evaluate tracking results against ground truth (``docs/evaluation-spec.md``).
 
     ``tracks``, ``labels``: ``{sequence name: table}`` for every sequence of ``seqmap``.
     Returns fractions (not percentages) and integer counts under the keys of
-    ``reference/metrics.json`` (:data:`METRIC_KEYS`), plus ``"protocol"``.
+    ``reference/metrics.json`` (:data:`METRIC_KEYS`), plus ``"protocol"``, the checks of
+    :mod:`trackenv.metrics.result_checks` and their one-line ``warnings`` (``where`` names the
+    results in them).
     """
     proto = _protocol(protocol)
     params = EvalParams(iou_threshold=iou_threshold, category=category)
     if not seqmap:
         raise ValueError("the sequence map is empty")
-    return sweep(prepare_run(tracks, labels, seqmap, params), proto, params)
+    result = sweep(prepare_run(tracks, labels, seqmap, params), proto, params)
+    census = output_census(tracks, labels, seqmap, category)
+    result.update({k: census[k] for k in ("other_class_boxes", "sequences_without_output")})
+    result["warnings"] = result_warnings(result, census, score_ranking_problem(tracks, where),
+                                         category, where)
+    return result
 
 
 def _line_of_row(path: Path, row: int) -> int:
@@ -234,39 +255,6 @@ def load_track_folder(
     return out
 
 
-def score_ranking_problem(tracks: Mapping[str, TrackTable], where="the results") -> str | None:
-    """A one-line warning when the track scores of ``tracks`` rank nothing (no score column, or
-    every score equal): AMOTA's recall sweep then keeps all boxes at every threshold, which
-    inflates it. The arithmetic stays the reference's; only the warning is added."""
-    scores = np.concatenate([t.score for t in tracks.values()] or [np.zeros(0)])
-    if scores.size == 0:
-        return None
-    if (scores == -1.0).all():
-        why = "the result files have no score column (17 fields)"
-    elif (scores == scores[0]).all():
-        why = f"every track score is {scores[0]:g}"
-    else:
-        return None
-    return (f"AMOTA needs a ranking of track scores: {why} in {where}; AMOTA, AMOTP and sAMOTA"
-            " are computed as the reference does but overstate the tracker")
-
-
-def tied_levels_problem(result: Mapping, where="the results") -> str | None:
-    """A one-line warning when recall levels of an :func:`evaluate` result share their score
-    threshold with the level before: a group of tied scores spans more than one recall step, so
-    those levels are evaluated at the group's whole recall and AMOTA, AMOTP and sAMOTA depend on
-    how the ties are broken (they overstate a tracker whose scores saturate). The evaluation
-    scores each box with its track's mean score, so the ties that matter are between tracks (or
-    one track longer than a recall step). None without."""
-    thresholds = [row["threshold"] for row in result["per_threshold"]]
-    tied = [b for a, b in zip(thresholds[:-1], thresholds[1:], strict=True) if a == b]
-    if not tied:
-        return None
-    return (f"{len(tied)} of the {len(thresholds)} recall levels share their score threshold"
-            f" with the level before (tied scores, e.g. {tied[0]:g}) in {where}: AMOTA, AMOTP"
-            " and sAMOTA depend on how the ties are broken and overstate the tracker")
-
-
 def evaluate_folders(
     tracks_dir: str | os.PathLike,
     labels_dir: str | os.PathLike,
@@ -280,8 +268,7 @@ def evaluate_folders(
     """:func:`evaluate` on a folder of result files and a folder of label files.
 
     ``seqmap``: a sequence-map file or its entries; by default ``seqmap.txt`` in ``labels_dir``.
-    ``warn``: called with :func:`score_ranking_problem`'s line when the scores rank nothing,
-    and with :func:`tied_levels_problem`'s when tied scores span recall levels.
+    ``warn``: called with each line of the result's ``warnings``.
     """
     _protocol(protocol)
     if seqmap is None:
@@ -289,12 +276,8 @@ def evaluate_folders(
     entries = seqmap if isinstance(seqmap, list) else read_seqmap(seqmap)
     labels = load_label_folder(labels_dir, entries)
     tracks = load_track_folder(tracks_dir, entries, category=category)
-    problem = score_ranking_problem(tracks, tracks_dir)
-    if problem is not None and warn is not None:
-        warn(problem)
     result = evaluate(tracks, labels, entries, protocol=protocol, iou_threshold=iou_threshold,
-                      category=category)
-    tied = None if problem is not None else tied_levels_problem(result, tracks_dir)
-    if tied is not None and warn is not None:
-        warn(tied)
+                      category=category, where=str(tracks_dir))
+    for line in result["warnings"] if warn is not None else ():
+        warn(line)
     return result
