@@ -161,7 +161,8 @@ def test_tied_scores_are_flagged_in_the_json_itself(tmp_path, capsys):
     before = md5_tree(tmp_path / "tied")
     result, warned = _eval_json(capsys, tracks, labels, tmp_path / "t.json")
     thresholds = [row["threshold"] for row in result["per_threshold"]]
-    assert result["tied_score_levels"] == sum(a == b for a, b in zip(thresholds, thresholds[1:]))
+    shared = sum(a == b for a, b in zip(thresholds[:-1], thresholds[1:], strict=True))
+    assert result["tied_score_levels"] == shared
     assert result["tied_score_levels"] > 0 and result["warnings"] == warned
     assert len(warned) == 1 and "share their score threshold" in warned[0]
     assert md5_tree(tmp_path / "tied") == before
