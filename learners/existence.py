@@ -36,6 +36,7 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
+from learners.checks import check_numbers
 from learners.common import (
     RunLog,
     atomic_write_text,
@@ -87,6 +88,7 @@ class ExistenceConfig:
 
     def __post_init__(self):
         check_logger(self.logger, "ExistenceConfig.logger")
+        check_numbers(self)
         if not self.detections:
             raise ValueError("ExistenceConfig.detections needs at least one folder")
         for name in ("steps", "batch_size", "folds", "log_every"):

@@ -57,6 +57,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.objectives.value import GAE
 
+from learners.checks import check_count, check_optimisation
 from learners.common import (
     add_learner_arguments,
     check_logger,
@@ -67,7 +68,7 @@ from learners.common import (
     set_fields,
     ship_policy,
 )
-from learners.ray_collect import COLLECTORS, make_collector
+from learners.ray_collect import make_collector
 from learners.runs import IterationRun
 from learners.sets import DataConfig as PGDataConfig
 from learners.sets import (
@@ -119,32 +120,6 @@ _EPS = 1e-8
 
 
 _LINK_FIELDS = ("latency_ms", "jitter_ms", "packet_loss", "loss_model", "burst_length")
-
-
-def check_optimisation(config) -> None:
-    """The fields every PPO-style config shares (:class:`PGConfig`,
-    :class:`learners.ppo_lifecycle.LifecycleConfig`): the collector, learning rates, gradient
-    clip, epochs / minibatch / evaluation period, clip and loss weights, critic widths; a
-    ``ValueError`` naming the field and its value."""
-    name = type(config).__name__
-    if config.collector not in COLLECTORS or config.collector_workers < 1 \
-            or config.num_envs % config.collector_workers:
-        raise ValueError(f"{name}: need collector in {COLLECTORS} and collector_workers >= 1"
-                         f" dividing num_envs ({config.collector!r}, {config.collector_workers},"
-                         f" {config.num_envs})")
-    for field_name in ("lr", "value_lr", "grad_clip"):
-        value = getattr(config, field_name)
-        if not (math.isfinite(value) and value > 0):
-            raise ValueError(f"{name}.{field_name} must be > 0 ({value})")
-    if config.epochs < 1 or config.minibatch < 1 or config.eval_every < 1:
-        raise ValueError(f"{name}: need epochs, minibatch, eval_every >= 1 ({config.epochs},"
-                         f" {config.minibatch}, {config.eval_every})")
-    if not (0 < config.clip_epsilon < 1) or config.entropy_coef < 0 or config.critic_coef < 0:
-        raise ValueError(f"{name}: need 0 < clip_epsilon < 1, entropy_coef >= 0, critic_coef"
-                         f" >= 0 ({config.clip_epsilon}, {config.entropy_coef},"
-                         f" {config.critic_coef})")
-    if any(h < 1 for h in config.value_hidden):
-        raise ValueError(f"{name}.value_hidden widths must be >= 1 ({config.value_hidden})")
 
 
 @dataclass(frozen=True)
@@ -265,6 +240,7 @@ class PGConfig(PPOFields):
         if not (self.init_std > 0 and self.time_scale > 0):
             raise ValueError(f"need init_std > 0 and time_scale > 0 ({self.init_std}, "
                              f"{self.time_scale})")
+        self.env_config()  # the env's own bounds (action_scale, gate, the link) up front
 
     def env_config(self, action_scale: float | None = None) -> core.EnvConfig:
         return core.EnvConfig(preset=self.preset, window=self.window, gate=self.gate,
@@ -417,6 +393,7 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
     held-out policy to ``config.checkpoint`` if set and ``ship``. ``data``: ``(train_data,
     val_set)``.
     """
+    n_iter = config.iterations if iterations is None else check_count("iterations", iterations)
     torch.set_num_threads(config.threads)
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -426,7 +403,6 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
     env_cfg = config.env_config(action_scale)
     gae = GAE(gamma=config.gamma, lmbda=1.0 if config.algorithm == "reinforce" else config.lmbda,
               value_network=value, average_gae=False)
-    n_iter = config.iterations if iterations is None else iterations
     identity = {"learner": config.algorithm, "network": to_dict(net.config),
                 "credit": config.credit}
     state = IterationRun(config, out, net=net, value=value, identity=identity, resume=resume,

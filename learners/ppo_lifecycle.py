@@ -66,6 +66,7 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 
+from learners.checks import check_count, check_optimisation
 from learners.common import (
     add_learner_arguments,
     atomic_torch_save,
@@ -78,7 +79,7 @@ from learners.common import (
     set_fields,
     ship_policy,
 )
-from learners.pg_common import PPOFields, check_optimisation, masked_mean, masked_standardise
+from learners.pg_common import PPOFields, masked_mean, masked_standardise
 from learners.ray_collect import make_collector
 from learners.runs import IterationRun
 from learners.sets import DataConfig, EvalSet, TrackerSpec, load_eval_sets
@@ -86,6 +87,7 @@ from trackenv.config_io import load_config, to_dict
 from trackenv.envs import functional as core
 from trackenv.metrics import evaluate
 from trackenv.policy.lifecycle_network import (
+    MAX_TRACK_SCORE_SCALE,
     LifecycleActor,
     LifecycleNet,
     LifecycleNetConfig,
@@ -140,9 +142,10 @@ class LifecycleConfig(PPOFields):
     def __post_init__(self):
         check_logger(self.logger, "LifecycleConfig.logger")
         check_optimisation(self)
-        if not (math.isfinite(self.track_score_scale) and self.track_score_scale > 0):
-            raise ValueError(f"LifecycleConfig.track_score_scale must be > 0"
-                             f" ({self.track_score_scale})")
+        if not (math.isfinite(self.track_score_scale)
+                and 0 < self.track_score_scale <= MAX_TRACK_SCORE_SCALE):
+            raise ValueError(f"LifecycleConfig.track_score_scale must lie in (0,"
+                             f" {MAX_TRACK_SCORE_SCALE:g}] ({self.track_score_scale})")
         if self.num_envs < 1 or self.iterations < 0 or self.window < 1 \
                 or self.frames_per_env < 1 or self.frames_per_env % self.window:
             raise ValueError(f"need num_envs >= 1, iterations >= 0, window >= 1 dividing"
@@ -348,6 +351,7 @@ def run(config: LifecycleConfig, *, resume: bool = False, iterations: int | None
     """Train (module docstring); writes ``out_dir/{last.pt, best_policy.pt, last_policy.pt,
     log.json, log.csv, curve.png}``. ``data``: ``(train_data, val_set)`` (default:
     :func:`load_eval_sets`)."""
+    n_iter = config.iterations if iterations is None else check_count("iterations", iterations)
     torch.set_num_threads(config.threads)
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -357,7 +361,6 @@ def run(config: LifecycleConfig, *, resume: bool = False, iterations: int | None
     train_data, val = data
     torch.manual_seed(config.seed)
     net, actor, value = build_agent(config)
-    n_iter = config.iterations if iterations is None else iterations
     identity = {"learner": "ppo_lifecycle", "network": to_dict(net.config)}
     state = IterationRun(config, out, net=net, value=value, identity=identity, resume=resume,
                          log=log)

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 
+from learners.checks import check_numbers
 from learners.common import atomic_torch_save
 from trackenv.config_io import to_dict
 from trackenv.data.v2v4real import SeqMapEntry, TrackTable, load_label_folder
@@ -81,12 +82,15 @@ class DataConfig:
     synth_frames: int = 150
 
     def __post_init__(self):
+        check_numbers(self)
         if self.source not in ("synthetic", "v2v4real"):
             raise ValueError(f"source must be 'synthetic' or 'v2v4real', got {self.source!r}")
         if self.source == "v2v4real" and not self.root:
             raise ValueError("source 'v2v4real' needs root (the folder with detections/, labels/)")
-        if min(self.synth_sequences, self.synth_val_sequences, self.synth_frames) < 1:
-            raise ValueError("synthetic sequence counts and frames must be >= 1")
+        sizes = (self.synth_sequences, self.synth_val_sequences, self.synth_test_sequences,
+                 self.synth_frames)
+        if min(sizes) < 1:
+            raise ValueError(f"synthetic sequence counts and frames must be >= 1 ({sizes})")
 
 
 

@@ -47,6 +47,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from learners.checks import check_count, check_numbers
 from learners.common import (
     RunLog,
     add_learner_arguments,
@@ -144,6 +145,7 @@ class SupervisedConfig:
 
     def __post_init__(self):
         check_logger(self.logger, "logger")
+        check_numbers(self)
         if self.window < 1 or self.segment_frames < self.window or self.batch_segments < 1:
             raise ValueError(f"need window >= 1, segment_frames >= window, batch_segments >= 1 "
                              f"({self.window}, {self.segment_frames}, {self.batch_segments})")
@@ -162,6 +164,7 @@ class SupervisedConfig:
             raise ValueError(f"nll_batch must be >= 1, got {self.nll_batch}")
         if self.select not in SELECT:
             raise ValueError(f"select must be one of {SELECT}, got {self.select!r}")
+        core.EnvConfig(window=self.window, gate=self.gate, action_scale=self.action_scale)
 
     def env_config(self, action_scale: float | None = None) -> core.EnvConfig:
         """The env this run trains and evaluates in (its tracker, gate, action scale; BEV maps
@@ -387,6 +390,7 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
     log.csv, curve.png}``; copies the best policy to ``config.checkpoint`` if set and ``ship``.
     Returns a summary with the best epoch and its validation metrics. ``data``: ``(train, val,
     test)`` :class:`learners.sets.EvalSet` (val may be None) to skip loading."""
+    last = config.epochs if epochs is None else check_count("epochs", epochs)
     torch.set_num_threads(config.threads)
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -408,7 +412,7 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
         rec, best = _first_record(val, env, config, out, net, log)
         runlog.append(rec)
     pool = (detection_pool(train_set, env, gate=config.gate) if config.loss == "nll" else None)
-    for epoch in range(first, (config.epochs if epochs is None else epochs) + 1):
+    for epoch in range(first, last + 1):
         if pool is not None:
             stats = nll_epoch(net, optimizer, pool, config, epoch=epoch, env=env)
         else:

@@ -38,6 +38,7 @@ HELP = "train one run per seed on Ray, evaluate each on the test split, write me
 TABLE_METRICS = (("reference", "AMOTA"), ("reference", "sAMOTA"), ("reference", "MOTA"),
                  ("reference", "Recall"), ("strict", "AMOTA"), ("strict", "MOTA"))
 PERCENT = 100.0
+MAX_RETRIES, MAX_CPUS_PER_RUN = 100, 4096  # past these a value is a typo (Ray's own limits)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -157,9 +158,9 @@ def run(args: argparse.Namespace) -> int:
 
     if len(set(args.seeds)) != len(args.seeds) or min(args.seeds) < 0:
         raise ValueError(f"--seeds must be distinct and >= 0 ({args.seeds})")
-    if args.retries < 0 or not args.cpus_per_run > 0:
-        raise ValueError(f"need --retries >= 0 and --cpus-per-run > 0 ({args.retries}, "
-                         f"{args.cpus_per_run})")
+    if not (0 <= args.retries <= MAX_RETRIES and 0 < args.cpus_per_run <= MAX_CPUS_PER_RUN):
+        raise ValueError(f"need --retries in [0, {MAX_RETRIES}] and --cpus-per-run in (0,"
+                         f" {MAX_CPUS_PER_RUN}] ({args.retries}, {args.cpus_per_run})")
     out = check_out(args.out)
     check_ray_address(args.address)  # before anything is written
     folders = {s: out / f"seed-{s}" for s in args.seeds}

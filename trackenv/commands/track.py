@@ -41,7 +41,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from tqdm import tqdm
 
 from trackenv.commands.output_folders import atomic_folder, check_out, is_track_file
@@ -50,9 +49,10 @@ from trackenv.data.categories import DETECTION_TYPE, KITTI_NAME, category_config
 from trackenv.data.poses import AXES, load_pose_folder
 from trackenv.data.seqmap import SEQMAP_LAST, resolve_seqmap
 from trackenv.data.v2v4real import read_seqmap, write_tracking
-from trackenv.data.v2v_link import LOSS_MODELS, LinkConfig
+from trackenv.data.v2v_link import LOSS_MODELS, LinkConfig, links_from_config
 from trackenv.envs.rollout import TrackingRun, find_seqmap, track_sequences
 from trackenv.geometry.ego_motion import relative_motion
+from trackenv.metrics.result_checks import check_finite_table
 from trackenv.tracker import TrackerConfig
 from trackenv.tracker.existence_model import load_existence
 
@@ -83,26 +83,11 @@ class TrackRunConfig:
             raise ValueError(f"preset must be one of {PRESETS} ({self.preset!r})")
         if not isinstance(self.overrides, dict):
             raise ValueError(f"overrides must be a mapping ({self.overrides!r})")
-        per_cav = self.link if isinstance(self.link, list) else [self.link]
-        for i, values in enumerate(per_cav if self.link is not None else ()):
-            where = f"link[{i}]" if isinstance(self.link, list) else "link"
-            if not isinstance(values, dict):
-                raise ValueError(f"{where} must be a mapping of LinkConfig fields, or a list of"
-                                 f" one per CAV ({values!r})")
-            try:
-                LinkConfig.from_dict(values)
-            except ValueError as exc:
-                raise ValueError(f"{where}: {exc}") from None
+        links_from_config(self.link)
 
     def links(self, num_cavs: int) -> tuple[LinkConfig, ...] | None:
         """One link per CAV after the receiver (None: perfect links)."""
-        if self.link is None:
-            return None
-        per_cav = self.link if isinstance(self.link, list) else [self.link] * (num_cavs - 1)
-        if len(per_cav) != num_cavs - 1:
-            raise ValueError(f"link: {len(per_cav)} entries for {num_cavs - 1} CAVs after the"
-                             " receiver")
-        return tuple(LinkConfig.from_dict(dict(v)) for v in per_cav)
+        return links_from_config(self.link, num_cavs)
 
     def tracker_config(self) -> TrackerConfig:
         fields = {**TrackerConfig.preset(self.preset).to_dict(), **self.overrides}
@@ -298,22 +283,9 @@ def write_results(folder: Path, seqmap, result: TrackingRun) -> None:
     """``folder/NNNN.txt`` for every sequence of ``seqmap`` (the folder is made)."""
     folder.mkdir(parents=True, exist_ok=True)
     for entry in seqmap:
-        check_finite(entry.name, result.tables[entry.name])
+        check_finite_table(entry.name, result.tables[entry.name])
         write_tracking(folder / f"{entry.name}.txt", result.tables[entry.name])
 
-
-def check_finite(name: str, table) -> None:
-    """Refuse a result table with a non-finite number (``trackenv eval`` refuses such a file):
-    a one-line ``ValueError`` naming the sequence, frame, track and field."""
-    for field_name in ("score", "box3d", "alpha", "box2d"):
-        values = np.asarray(getattr(table, field_name), dtype=np.float64)
-        bad = ~np.isfinite(values.reshape(len(table), -1)).all(axis=1)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise ValueError(f"sequence {name}, frame {int(table.frame[i])}, track"
-                             f" {int(table.track_id[i])}: the tracker gave a non-finite"
-                             f" {field_name} ({values[i]}); no result file written (the policy"
-                             " or the configuration drove it out of float range)")
 
 
 def run_tracking(folders, config: TrackerConfig, seqmap, *, progress: bool = True,

@@ -37,7 +37,7 @@ from trackenv.data.v2v4real import DetectionTable
 from trackenv.geometry import ego_motion
 
 __all__ = ["LOSS_MODELS", "LinkConfig", "deliver", "deliver_sequences", "link_rng",
-           "message_delays", "message_lost"]
+           "links_from_config", "message_delays", "message_lost"]
 
 LOSS_MODELS = ("bernoulli", "gilbert_elliott")
 _MAX_LATENCY_MS = 60_000.0  # a minute: beyond it every message of a sequence is stale
@@ -109,6 +109,34 @@ class LinkConfig:
     def perfect(self) -> bool:
         """No delay and no loss: the link delivers every message in its own frame."""
         return self.latency_ms == 0 and self.jitter_ms == 0 and self.packet_loss == 0
+
+
+def links_from_config(value, num_cavs: int | None = None) -> tuple[LinkConfig, ...] | None:
+    """A run config's ``link`` entry (None: perfect links; one mapping of :class:`LinkConfig`
+    fields for every CAV after the receiver; or a list of one mapping per CAV) as one link per
+    CAV after the receiver of ``num_cavs`` (None: only validated); errors name ``link`` or
+    ``link[i]`` and the value."""
+    if value is None:
+        return None
+    per_cav = value if isinstance(value, list) else [value]
+    links = []
+    for i, fields_i in enumerate(per_cav):
+        where = f"link[{i}]" if isinstance(value, list) else "link"
+        if not isinstance(fields_i, dict):
+            raise ValueError(f"{where} must be a mapping of LinkConfig fields, or a list of one"
+                             f" per CAV ({fields_i!r})")
+        try:
+            links.append(LinkConfig.from_dict(fields_i))
+        except ValueError as exc:
+            raise ValueError(f"{where}: {exc}") from None
+    if num_cavs is None:
+        return tuple(links)
+    if not isinstance(value, list):
+        links = links * (num_cavs - 1)
+    if len(links) != num_cavs - 1:
+        raise ValueError(f"link: {len(links)} entries for {num_cavs - 1} CAVs after the"
+                         " receiver")
+    return tuple(links)
 
 
 def link_rng(seed: int, sequence: str, cav: int) -> np.random.Generator:

@@ -28,7 +28,7 @@ from trackenv.data.v2v4real import SeqMapEntry, TrackTable
 from trackenv.metrics.clear import CATEGORIES, DONTCARE, kept_types, lower_types
 
 __all__ = ["CHECK_KEYS", "FEW_OF_CLASS", "output_census", "tied_score_levels",
-           "score_ranking_problem", "result_warnings", "height_rule_note"]
+           "score_ranking_problem", "result_warnings", "height_rule_note", "check_finite_table"]
 
 CHECK_KEYS = ("tied_score_levels", "other_class_boxes", "sequences_without_output",
               "height_ignored_boxes", "warnings")
@@ -120,3 +120,17 @@ def height_rule_note(result: Mapping) -> str | None:
     return (f"{result['protocol']}: {ignored} of the {result['TR']} output boxes at the best"
             " threshold ignored by the 2D-height rule (never matched, 2D height <= 25 px: no"
             " false positive; strict counts them)")
+
+
+def check_finite_table(name: str, table: TrackTable) -> None:
+    """Refuse to write a result table with a non-finite number (``trackenv eval`` would refuse
+    the file): a one-line ``ValueError`` naming the sequence, frame, track and field."""
+    for field_name in ("score", "box3d", "alpha", "box2d"):
+        values = np.asarray(getattr(table, field_name), dtype=np.float64)
+        bad = ~np.isfinite(values.reshape(len(table), -1)).all(axis=1)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"sequence {name}, frame {int(table.frame[i])}, track"
+                             f" {int(table.track_id[i])}: the tracker gave a non-finite"
+                             f" {field_name} ({values[i]}); no result file written (the policy"
+                             " or the configuration drove it out of float range)")
