@@ -86,3 +86,13 @@ def sleeping_actor():
         return obs
 
     return act
+
+
+class Loop(torch.nn.Module):
+    """A TorchScript-able ``forward`` that never returns (a stuck scripted policy)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        s = x.sum()
+        while bool(s > -1.0):
+            s = s + 1.0
+        return x
