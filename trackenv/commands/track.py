@@ -287,7 +287,6 @@ def write_results(folder: Path, seqmap, result: TrackingRun) -> None:
         write_tracking(folder / f"{entry.name}.txt", result.tables[entry.name])
 
 
-
 def run_tracking(folders, config: TrackerConfig, seqmap, *, progress: bool = True,
                  **options) -> TrackingRun:
     """:func:`trackenv.envs.rollout.track_sequences` with a progress bar on stderr."""
