@@ -34,7 +34,7 @@ import numpy as np
 import torch
 import yaml
 
-from trackenv.policy.covariance_network import describe_load_error
+from trackenv.policy.policy_files import describe_load_error
 
 __all__ = [
     "atomic_write_bytes",

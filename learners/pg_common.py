@@ -87,6 +87,7 @@ from trackenv.policy.covariance_network import (
     CovarianceNetConfig,
     gaussian_policy,
     load_policy,
+    stored_action_scale,
 )
 
 __all__ = [
@@ -365,8 +366,7 @@ def build_agent(config: PGConfig):
     action_scale = config.action_scale
     if config.init_policy:
         net = load_policy(config.init_policy)
-        payload = torch.load(config.init_policy, map_location="cpu", weights_only=True)
-        action_scale = float(payload.get("action_scale", action_scale))
+        action_scale = stored_action_scale(config.init_policy, action_scale)
     else:
         net = CovarianceNet(config.net)
     with torch.no_grad():

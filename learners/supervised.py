@@ -77,7 +77,12 @@ from learners.supervised_nll import detection_pool, freeze_velocity, nll_epoch
 from trackenv.config_io import load_config, to_dict
 from trackenv.envs import functional as core
 from trackenv.metrics import evaluate
-from trackenv.policy.covariance_network import CovarianceNet, CovarianceNetConfig, load_policy
+from trackenv.policy.covariance_network import (
+    CovarianceNet,
+    CovarianceNetConfig,
+    load_policy,
+    stored_action_scale,
+)
 
 __all__ = [
     "SupervisedConfig",
@@ -457,7 +462,7 @@ def report(config: SupervisedConfig, policy_path=None, *, data: EvalSet | None =
         runs["oracle"] = (None, config.action_scale, (), True)
     if policy_path is not None:
         payload = torch.load(Path(policy_path), map_location="cpu", weights_only=True)
-        runs["learned"] = (load_policy(policy_path).eval(), float(payload["action_scale"]),
+        runs["learned"] = (load_policy(policy_path).eval(), stored_action_scale(policy_path),
                            tuple(payload.get("blank_inputs", ())), False)
     rows: dict[str, dict] = {}
     for name, (net, scale, blank, oracle) in runs.items():

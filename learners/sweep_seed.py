@@ -27,8 +27,6 @@ import json
 from pathlib import Path
 from typing import Any
 
-import torch
-
 from learners.common import atomic_write_text, set_item
 from trackenv.config_io import from_dict, read_mapping, to_dict
 from trackenv.metrics import evaluate
@@ -128,12 +126,11 @@ def _scalars(metrics: dict) -> dict:
 
 def _pg_test(config) -> dict:
     from learners.pg_common import load_sets, track_policy
-    from trackenv.policy.covariance_network import load_policy
+    from trackenv.policy.covariance_network import load_policy, stored_action_scale
 
     path = Path(config.out_dir) / "best_policy.pt"
-    payload = torch.load(path, map_location="cpu", weights_only=True)
     _, _, test = load_sets(config.data, test=True)
-    env_config = config.env_config(float(payload["action_scale"]))
+    env_config = config.env_config(stored_action_scale(path))
     tables = track_policy(test, load_policy(path), config=env_config)
     return {p: _scalars(evaluate(tables, test.labels, list(test.seqmap), protocol=p))
             for p in PROTOCOLS}

@@ -30,7 +30,6 @@ from __future__ import annotations
 import atexit
 import dataclasses
 import importlib
-import math
 import os
 import re
 import sys
@@ -48,9 +47,10 @@ from tensordict.nn import InteractionType, set_interaction_type
 from trackenv.envs import functional as core
 from trackenv.envs.env_config import ACTION_DIM, MAX_ACTION_SCALE, EnvConfig
 from trackenv.policy.covariance_network import CHECKPOINT_FORMAT as COVARIANCE_FORMAT
-from trackenv.policy.covariance_network import covariance_module, describe_load_error, load_policy
+from trackenv.policy.covariance_network import covariance_module, load_policy
 from trackenv.policy.lifecycle_network import CHECKPOINT_FORMAT as LIFECYCLE_FORMAT
 from trackenv.policy.lifecycle_network import MAX_TRACK_SCORE_SCALE, load_lifecycle_policy
+from trackenv.policy.policy_files import check_scale, describe_load_error
 
 __all__ = ["Actor", "CHECKPOINT_LOADERS", "load_actor", "residual_factory", "action_factory"]
 
@@ -129,25 +129,16 @@ def _covariance_actor(path: Path, payload: dict) -> Actor:
         raise ValueError(f"{path}: the network needs BEV maps, which detection files do not have")
     scale = payload.get("action_scale")
     if scale is not None:
-        scale = _scale(path, "action_scale", scale, MAX_ACTION_SCALE)
+        scale = check_scale(path, "action_scale", scale, MAX_ACTION_SCALE)
     return Actor(covariance_module(net), str(path), scale)
 
 
 def _lifecycle_actor(path: Path, payload: dict) -> Actor:
     """A life-cycle policy (:func:`trackenv.policy.lifecycle_network.save_lifecycle_policy`)."""
-    scale = _scale(path, "track_score_scale",
+    scale = check_scale(path, "track_score_scale",
                    payload.get("track_score_scale", EnvConfig().track_score_scale),
                    MAX_TRACK_SCORE_SCALE)
     return Actor(load_lifecycle_policy(path), str(path), track_score_scale=scale)
-
-
-def _scale(path: Path, key: str, value, high: float) -> float:
-    """A policy file's scale ``value`` of ``key``: a number in ``(0, high]``, else a one-line
-    ``ValueError`` naming the file, the key and the value."""
-    if (isinstance(value, bool) or not isinstance(value, int | float)
-            or not (math.isfinite(value) and 0 < value <= high)):
-        raise ValueError(f"{path}: {key} must be a number in (0, {high:g}] ({value!r})")
-    return float(value)
 
 
 # checkpoint ``format`` -> loader(path, payload); other trackenv policy formats register here

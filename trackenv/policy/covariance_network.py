@@ -44,6 +44,7 @@ from tensordict.nn import (
 from torch import nn
 
 from trackenv.config_io import from_dict, to_dict
+from trackenv.envs.env_config import MAX_ACTION_SCALE
 from trackenv.envs.features import (
     POS_DIM,
     POS_GLOBAL,
@@ -53,6 +54,7 @@ from trackenv.envs.features import (
     extra_features,
     sinusoidal_encoding,
 )
+from trackenv.policy.policy_files import build_network, check_scale, load_payload
 
 __all__ = [
     "ACTION_DIM",
@@ -64,9 +66,7 @@ __all__ = [
     "gaussian_policy",
     "save_policy",
     "load_policy",
-    "load_payload",
-    "build_network",
-    "describe_load_error",
+    "stored_action_scale",
 ]
 
 ACTION_DIM = 10
@@ -76,7 +76,6 @@ CHECKPOINT_FORMAT = "trackenv.covariance_net/1"
 _LOG2 = math.log(2.0)
 _SCALAR = torch.Size()
 _AGE_DIM, _AGE_SCALE = 2, 10.0  # age features (age / 10, age > 0)
-MAX_PARAMETERS = 50_000_000  # a policy file's network (200 MB float32; the shipped: < 1e6)
 
 
 @dataclass(frozen=True)
@@ -413,67 +412,12 @@ def load_policy(path, *, map_location: str | torch.device = "cpu") -> Covariance
     return build_network(CovarianceNet, config, payload, what)
 
 
-def load_payload(path, fmt: str, what: str, *, map_location="cpu") -> dict:
-    """The dict of a trackenv network file of format ``fmt`` (``torch.load(weights_only=True)``)
-    with a ``config`` mapping and a ``state_dict`` of tensors; a broken, pickled or foreign file
-    is the one-line ``ValueError`` ``what (why)``."""
-    try:
-        payload = torch.load(Path(path), map_location=map_location, weights_only=True)
-    except (FileNotFoundError, IsADirectoryError, PermissionError):
-        raise
-    except Exception as exc:  # torch.load raises many kinds on a broken file
-        raise ValueError(f"{what} ({describe_load_error(exc)})") from None
-    if not isinstance(payload, dict) or payload.get("format") != fmt:
-        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-        raise ValueError(f"{what} (format {found!r}, expected {fmt!r})")
-    for key, kind in (("config", "a mapping of the network's fields"),
-                      ("state_dict", "a mapping of tensors")):
-        value = payload.get(key)
-        if not isinstance(value, dict) or (key == "state_dict" and not all(
-                isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in value.items())):
-            shown = "missing" if key not in payload else f"{type(value).__name__} {value!r}"
-            raise ValueError(f"{what} ({key}: expected {kind}, got {shown[:80]})")
-    return payload
-
-
-def build_network(make, config, payload: dict, what: str) -> nn.Module:
-    """``make(config)`` with the payload's ``state_dict``, the shapes its config declares
-    checked first on the ``meta`` device (nothing allocated): against
-    :data:`MAX_PARAMETERS` and against the weights' shapes (a config declaring
-    ``hidden: [50000, 50000]`` beside small weights is refused before 10 GB are allocated)."""
-    with torch.device("meta"):
-        declared = {k: tuple(v.shape) for k, v in make(config).state_dict().items()}
-    count = sum(math.prod(shape) for shape in declared.values())
-    if count > MAX_PARAMETERS:
-        raise ValueError(f"{what} (its config declares {count} parameters, above the bound"
-                         f" {MAX_PARAMETERS})")
-    weights = {k: tuple(v.shape) for k, v in payload["state_dict"].items()}
-    if weights != declared:
-        missing, extra = sorted(set(declared) - set(weights)), sorted(set(weights) - set(declared))
-        wrong = [k for k in declared if k in weights and weights[k] != declared[k]]
-        why = (f"missing {missing[0]!r}" if missing else f"unexpected {extra[0]!r}" if extra
-               else f"{wrong[0]!r} of shape {list(weights[wrong[0]])}, the config declares"
-                    f" {list(declared[wrong[0]])}")
-        raise ValueError(f"{what} of this architecture (state_dict: {why})")
-    return load_weights(make(config), payload, what)
-
-
-def load_weights(net: nn.Module, payload: dict, what: str) -> nn.Module:
-    """``net`` with the payload's ``state_dict``; other weights: ``what of this architecture``."""
-    try:
-        net.load_state_dict(payload["state_dict"])
-    except (RuntimeError, KeyError, TypeError) as exc:
-        raise ValueError(f"{what} of this architecture ({describe_load_error(exc)})") from None
-    return net
-
-
-def describe_load_error(exc: BaseException) -> str:
-    """One line for a ``torch.load`` failure: the unpickler's own reason where
-    ``weights_only`` refused an object (``... unsupported GLOBAL posix.system ...``), else the
-    first line of the message (or the exception's name)."""
-    lines = [line.strip() for line in str(exc).strip().splitlines() if line.strip()]
-    if lines and lines[0].startswith("Weights only load failed"):
-        reasons = [line for line in lines[1:]
-                   if not line.startswith(("Please file", "Check the documentation"))]
-        return "refused by weights_only loading" + (f": {reasons[0]}" if reasons else "")
-    return lines[0] if lines else type(exc).__name__
+def stored_action_scale(path, default: float | None = None) -> float:
+    """The ``action_scale`` a covariance-network file stores (:func:`check_scale`, at most
+    :data:`trackenv.envs.env_config.MAX_ACTION_SCALE`), ``default`` when it stores none (None:
+    an error)."""
+    what = f"{path}: not a trackenv covariance-network checkpoint"
+    value = load_payload(path, CHECKPOINT_FORMAT, what).get("action_scale", default)
+    if value is None:
+        raise ValueError(f"{path}: the policy file stores no action_scale")
+    return check_scale(path, "action_scale", value, MAX_ACTION_SCALE)

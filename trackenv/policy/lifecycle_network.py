@@ -44,7 +44,8 @@ from torch import nn
 
 from trackenv.config_io import from_dict, to_dict
 from trackenv.envs.track_actions import TRACK_ACTION_DIM
-from trackenv.policy.covariance_network import ACTION_DIM, build_network, load_payload
+from trackenv.policy.covariance_network import ACTION_DIM
+from trackenv.policy.policy_files import build_network, load_payload
 from trackenv.tracker.existence_model import EXISTENCE_FEATURES
 
 __all__ = [
