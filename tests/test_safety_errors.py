@@ -412,3 +412,26 @@ def test_save_policy_of_a_small_net_still_loads(tmp_path):
     assert back.config == SMALL_NET and all(
         torch.equal(a, b) for a, b in zip(back.state_dict().values(), net.state_dict().values(),
                                           strict=True))
+
+
+def test_a_bad_action_scale_in_an_init_policy_is_one_line(tmp_path, capsys):
+    """``learners.ppo --init-policy FILE`` read the file's ``action_scale`` with ``float()``: a
+    list was a traceback; now the value is checked (and the run folder left as it was)."""
+    from learners import pg_common, ppo
+
+    payload = _covariance_payload()
+    payload["action_scale"] = [2.0]
+    init = tmp_path / "init.pt"
+    torch.save(payload, init)
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "best_policy.pt").write_bytes(b"the user's previous run")
+    before = md5_tree(out)
+    assert pg_common.main(["--config", str(CONFIGS / "ppo_synthetic.yaml"), "--init-policy",
+                           str(init), "--set", "data.synth_sequences=1", "data.synth_frames=20",
+                           "data.synth_val_sequences=1", "--out-dir", str(out)],
+                          ppo.PPOUpdate(), "ppo") == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert f"{init}: action_scale must be a number in (0, 1000] ([2.0])" in err
+    assert md5_tree(out) == before
