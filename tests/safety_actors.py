@@ -96,3 +96,34 @@ class Loop(torch.nn.Module):
         while bool(s > -1.0):
             s = s + 1.0
         return x
+
+
+class ScriptRaises(torch.nn.Module):
+    """A scripted policy that raises."""
+
+    def forward(self, score: torch.Tensor) -> torch.Tensor:
+        if bool(score.sum() >= 0):
+            raise RuntimeError("scripted bug")
+        return score
+
+
+class ScriptWrongShape(torch.nn.Module):
+    """A scripted policy returning 3 values per detection."""
+
+    def forward(self, score: torch.Tensor) -> torch.Tensor:
+        return score.unsqueeze(-1).expand(score.shape + (3,))
+
+
+class ScriptOverwrites(torch.nn.Module):
+    """A scripted policy returning an action and a replaced ``det_mask``."""
+
+    def forward(self, score: torch.Tensor, det_mask: torch.Tensor) -> dict[str, torch.Tensor]:
+        action = torch.zeros(score.shape + (10,))
+        return {"action": action, "det_mask": torch.zeros_like(det_mask)}
+
+
+class ScriptOutOfMemory(torch.nn.Module):
+    """A scripted policy asking for far more memory than any machine has."""
+
+    def forward(self, score: torch.Tensor) -> torch.Tensor:
+        return torch.empty([4611686018427387904], dtype=torch.uint8)  # 2^62 bytes

@@ -435,3 +435,33 @@ def test_a_bad_action_scale_in_an_init_policy_is_one_line(tmp_path, capsys):
     assert err.count("\n") == 1 and "Traceback" not in err, err
     assert f"{init}: action_scale must be a number in (0, 1000] ([2.0])" in err
     assert md5_tree(out) == before
+
+
+@pytest.mark.parametrize("name, needle", [
+    ("ScriptRaises", "the actor raised"),
+    ("ScriptWrongShape", "action of shape (1, 2, 3, 3), expected (B, C, D, 10)"),
+    ("ScriptOverwrites", "changed the observation's 'det_mask'"),
+    ("ScriptOutOfMemory", "the actor raised RuntimeError"),
+])
+def test_misbehaving_torchscript_policies_are_one_line_naming_the_file(tmp_path, name, needle):
+    """A scripted policy as ``--policy FILE`` runs it (built here without the file loader, which
+    the opt-in for code files guards): raising, a wrong shape, an overwritten observation key or
+    running out of memory is one line naming the file."""
+    import warnings
+
+    import safety_actors
+    from tensordict import TensorDict
+
+    from trackenv.policy.actors import Actor, _ScriptActor
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        module = torch.jit.script(getattr(safety_actors, name)())
+    path = tmp_path / f"{name}.pt"
+    actor = Actor(_ScriptActor(module, path), str(path))
+    obs = TensorDict(score=torch.rand(1, 2, 3), det_mask=torch.ones(1, 2, 3, dtype=torch.bool),
+                     batch_size=[1])
+    with pytest.raises(ValueError) as err:
+        actor(obs)
+    assert str(err.value).startswith(f"{path}: ") and needle in str(err.value)
+    assert "\n" not in str(err.value)
