@@ -8,11 +8,10 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
+from learners.checks import check_optimisation
 from learners.common import check_logger
-from learners.ray_collect import COLLECTORS
 from learners.sets import DataConfig as PGDataConfig
 from trackenv.envs import functional as core
 from trackenv.policy.covariance_network import CovarianceNetConfig
@@ -21,32 +20,6 @@ __all__ = ["CREDITS", "PGDataConfig", "PPOFields", "PGConfig", "check_optimisati
 
 CREDITS = ("frame", "detection")
 _LINK_FIELDS = ("latency_ms", "jitter_ms", "packet_loss", "loss_model", "burst_length")
-
-
-def check_optimisation(config) -> None:
-    """The fields every PPO-style config shares (:class:`PGConfig`,
-    :class:`learners.ppo_lifecycle.LifecycleConfig`): the collector, learning rates, gradient
-    clip, epochs / minibatch / evaluation period, clip and loss weights, critic widths; a
-    ``ValueError`` naming the field and its value."""
-    name = type(config).__name__
-    if config.collector not in COLLECTORS or config.collector_workers < 1 \
-            or config.num_envs % config.collector_workers:
-        raise ValueError(f"{name}: need collector in {COLLECTORS} and collector_workers >= 1"
-                         f" dividing num_envs ({config.collector!r}, {config.collector_workers},"
-                         f" {config.num_envs})")
-    for field_name in ("lr", "value_lr", "grad_clip"):
-        value = getattr(config, field_name)
-        if not (math.isfinite(value) and value > 0):
-            raise ValueError(f"{name}.{field_name} must be > 0 ({value})")
-    if config.epochs < 1 or config.minibatch < 1 or config.eval_every < 1:
-        raise ValueError(f"{name}: need epochs, minibatch, eval_every >= 1 ({config.epochs},"
-                         f" {config.minibatch}, {config.eval_every})")
-    if not (0 < config.clip_epsilon < 1) or config.entropy_coef < 0 or config.critic_coef < 0:
-        raise ValueError(f"{name}: need 0 < clip_epsilon < 1, entropy_coef >= 0, critic_coef"
-                         f" >= 0 ({config.clip_epsilon}, {config.entropy_coef},"
-                         f" {config.critic_coef})")
-    if any(h < 1 for h in config.value_hidden):
-        raise ValueError(f"{name}.value_hidden widths must be >= 1 ({config.value_hidden})")
 
 
 @dataclass(frozen=True)
@@ -167,6 +140,7 @@ class PGConfig(PPOFields):
         if not (self.init_std > 0 and self.time_scale > 0):
             raise ValueError(f"need init_std > 0 and time_scale > 0 ({self.init_std}, "
                              f"{self.time_scale})")
+        self.env_config()  # the env's own bounds (action_scale, gate, the link) up front
 
     def env_config(self, action_scale: float | None = None) -> core.EnvConfig:
         return core.EnvConfig(preset=self.preset, window=self.window, gate=self.gate,

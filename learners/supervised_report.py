@@ -10,7 +10,7 @@ import torch
 from learners.sets import EvalSet, track_policy
 from learners.supervised_config import SupervisedConfig, load_data
 from trackenv.metrics import evaluate
-from trackenv.policy.covariance_network import load_policy
+from trackenv.policy.covariance_network import load_policy, stored_action_scale
 
 __all__ = ["REPORT_KEYS", "report", "print_report"]
 
@@ -29,13 +29,13 @@ def report(config: SupervisedConfig, policy_path=None, *, data: EvalSet | None =
         runs["oracle"] = (None, config.action_scale, (), True)
     if policy_path is not None:
         payload = torch.load(Path(policy_path), map_location="cpu", weights_only=True)
-        runs["learned"] = (load_policy(policy_path).eval(), float(payload["action_scale"]),
+        runs["learned"] = (load_policy(policy_path).eval(), stored_action_scale(policy_path),
                            tuple(payload.get("blank_inputs", ())), False)
     rows: dict[str, dict] = {}
     for name, (net, scale, blank, oracle) in runs.items():
         tables = track_policy(test, net, config=config.env_config(scale), oracle=oracle,
                               blank=blank)
-        rows[name] = {p: {k: m[k] for k in REPORT_KEYS} for p, m in (
+        rows[name] = {p: {**{k: m[k] for k in REPORT_KEYS}, "warnings": m["warnings"]} for p, m in (
             (p, evaluate(tables, test.labels, list(test.seqmap), protocol=p))
             for p in ("reference", "strict"))}
     return rows

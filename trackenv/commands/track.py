@@ -51,9 +51,10 @@ from trackenv.data.class_presets import class_type, describe_settings
 from trackenv.data.poses import AXES, load_pose_folder
 from trackenv.data.seqmap import SEQMAP_LAST, resolve_seqmap
 from trackenv.data.v2v4real import TYPE_NAMES, read_seqmap, write_tracking
-from trackenv.data.v2v_link import LOSS_MODELS, LinkConfig
+from trackenv.data.v2v_link import LOSS_MODELS, LinkConfig, links_from_config
 from trackenv.envs.tracking_runs import TrackingRun, find_seqmap, track_sequences
 from trackenv.geometry.ego_motion import relative_motion
+from trackenv.metrics.result_checks import check_finite_table
 from trackenv.tracker import TrackerConfig
 from trackenv.tracker.existence_model import load_existence
 
@@ -86,16 +87,11 @@ class TrackRunConfig:
             raise ValueError(f"preset must be one of {PRESETS} ({self.preset!r})")
         if not isinstance(self.overrides, dict):
             raise ValueError(f"overrides must be a mapping ({self.overrides!r})")
+        links_from_config(self.link)
 
     def links(self, num_cavs: int) -> tuple[LinkConfig, ...] | None:
         """One link per CAV after the receiver (None: perfect links)."""
-        if self.link is None:
-            return None
-        per_cav = self.link if isinstance(self.link, list) else [self.link] * (num_cavs - 1)
-        if len(per_cav) != num_cavs - 1:
-            raise ValueError(f"link: {len(per_cav)} entries for {num_cavs - 1} CAVs after the"
-                             " receiver")
-        return tuple(LinkConfig.from_dict(dict(v)) for v in per_cav)
+        return links_from_config(self.link, num_cavs)
 
     def tracker_config(self) -> TrackerConfig:
         fields = {**TrackerConfig.preset(self.preset).to_dict(), **self.overrides}
@@ -269,6 +265,7 @@ def write_results(folder: Path, seqmap, result: TrackingRun) -> None:
     """``folder/NNNN.txt`` for every sequence of ``seqmap`` (the folder is made)."""
     folder.mkdir(parents=True, exist_ok=True)
     for entry in seqmap:
+        check_finite_table(entry.name, result.tables[entry.name])
         write_tracking(folder / f"{entry.name}.txt", result.tables[entry.name])
 
 
@@ -307,11 +304,17 @@ def write_default_scenario(out, *, seed: int) -> Path:
 
 
 def evaluate_and_print(out, labels) -> None:
+    """The metrics table of ``out`` against ``labels``; each protocol's result ``warnings`` as
+    ``trackenv track: warning:`` lines on stderr (once each)."""
     from trackenv.metrics import evaluate_folders, format_table
+    from trackenv.metrics.result_checks import height_rule_note
 
-    # one table: the rows share the column widths
-    print(format_table({p: evaluate_folders(out, labels, protocol=p)
-                        for p in ("reference", "strict")}))
+    results = {p: evaluate_folders(out, labels, protocol=p) for p in ("reference", "strict")}
+    for line in dict.fromkeys(w for r in results.values() for w in r["warnings"]):
+        print(f"trackenv track: warning: {line}", file=sys.stderr)
+    print(format_table(results))  # one table: the rows share the column widths
+    for note in filter(None, map(height_rule_note, results.values())):
+        print(note)
 
 
 def run(args: argparse.Namespace) -> int:
