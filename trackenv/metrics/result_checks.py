@@ -112,9 +112,9 @@ def result_warnings(result: Mapping, census: Mapping, ranking: str | None, categ
 
 def height_rule_note(result: Mapping) -> str | None:
     """The line saying how many output boxes the reference's 2D-height rule ignored (None when
-    none were): not a warning (it is the published protocol), but a duplicate box with a new id
-    costs nothing under it."""
-    ignored = result["height_ignored_boxes"]
+    none were, or for a result without the KITTI set): not a warning (it is the published
+    protocol), but a duplicate box with a new id costs nothing under it."""
+    ignored = result.get("height_ignored_boxes")
     if not ignored:
         return None
     return (f"{result['protocol']}: {ignored} of the {result['TR']} output boxes at the best"
