@@ -125,6 +125,8 @@ def height_rule_note(result: Mapping) -> str | None:
 def check_finite_table(name: str, table: TrackTable) -> None:
     """Refuse to write a result table with a non-finite number (``trackenv eval`` would refuse
     the file): a one-line ``ValueError`` naming the sequence, frame, track and field."""
+    if len(table) == 0:  # a class with no tracks in this sequence: nothing to check
+        return
     for field_name in ("score", "box3d", "alpha", "box2d"):
         values = np.asarray(getattr(table, field_name), dtype=np.float64)
         bad = ~np.isfinite(values.reshape(len(table), -1)).all(axis=1)
