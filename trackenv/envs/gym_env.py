@@ -69,11 +69,16 @@ def env_config(config: core.EnvConfig | dict | None = None, **fields) -> core.En
 
 
 def env_setup(config, fields: dict, data: core.TrackData | None, *, data_root, split, cavs,
-              detector: str, data_seed: int) -> tuple[core.EnvConfig, core.TrackData, np.dtype]:
-    """What both gymnasium shells build first: the env config (:func:`env_config`), the data as
-    the env uses it (loaded unless given; :func:`trackenv.envs.functional.env_data`) and the
-    filter's float dtype (the actions step in it)."""
+              detector: str, data_seed: int, space_defaults: dict | None = None
+              ) -> tuple[core.EnvConfig, core.TrackData, np.dtype]:
+    """What both gymnasium shells build first: the env config (:func:`env_config`; the fields of
+    ``space_defaults`` set where it leaves them None: a registered id's fixed spaces,
+    :data:`trackenv.envs.SPACE_DEFAULTS`), the data as the env uses it (loaded unless given;
+    :func:`trackenv.envs.functional.env_data`) and the filter's float dtype (the actions step
+    in it)."""
     config = env_config(config, **fields)
+    unset = {k: v for k, v in (space_defaults or {}).items() if getattr(config, k) is None}
+    config = env_config(config, **unset) if unset else config
     if data is None:
         data = core.load_data(data_root=data_root, split=split, cavs=cavs, detector=detector,
                               data_seed=data_seed)
@@ -269,8 +274,12 @@ class CoopTrackEnv(gym.Env):
 
     ## Observation Space
 
-    ``Dict`` of arrays, padded to ``D`` detections per CAV (``EnvConfig.max_detections``, else
-    the data's most); masks and CAV indices have the TorchRL env's dtypes:
+    ``Dict`` of arrays, padded to ``D`` detections per CAV (``EnvConfig.max_detections``; made
+    by id: the id's fixed ``D``, 96 for ``trackenv/CoopTrack-v0`` and 64 for
+    ``trackenv/V2V4Real-v0``, the same on every split, :data:`trackenv.envs.SPACE_DEFAULTS`; the
+    class alone: the data's most); a frame with more than ``D`` detections is a ``ValueError``
+    at construction naming its sequence, frame and CAV (nothing is dropped). Masks and CAV
+    indices have the TorchRL env's dtypes:
 
     | Key | Shape | dtype | Min | Max | Meaning |
     |---|---|---|---|---|---|
@@ -344,6 +353,8 @@ class CoopTrackEnv(gym.Env):
     | ``cavs`` | ``("ego", "1")`` | V2V4Real detection folders, receiver first |
     | ``detector`` | ``"pointpillars"`` | V2V4Real detector folder |
     | ``render_mode`` | None | None, ``"rgb_array"`` or ``"human"`` |
+    | ``space_defaults`` | None | ``EnvConfig`` fields set where the config leaves them None;
+    the registered ids pass ``{"max_detections": 96}`` (CoopTrack) / ``64`` (V2V4Real) |
 
     ```python
     >>> import gymnasium as gym, trackenv.envs
@@ -362,12 +373,13 @@ class CoopTrackEnv(gym.Env):
     def __init__(self, *, config: core.EnvConfig | dict | None = None,
                  data: core.TrackData | None = None, data_seed: int = 0, split: str | None = None,
                  data_root=None, cavs: Sequence[str] = ("ego", "1"),
-                 detector: str = "pointpillars", render_mode: str | None = None, **fields):
+                 detector: str = "pointpillars", render_mode: str | None = None,
+                 space_defaults: dict | None = None, **fields):
         self._renderer = _Renderer(render_mode)
         self.render_mode = render_mode
         self.config, self.data, self._float = env_setup(
             config, fields, data, data_root=data_root, split=split, cavs=cavs, detector=detector,
-            data_seed=data_seed)
+            data_seed=data_seed, space_defaults=space_defaults)
         self.observation_space = observation_space(self.data, self.config)
         self.action_space = action_space(self.data, self.config)
         # numpy (trackenv.envs.functional.reset): no torch in a step

@@ -115,7 +115,8 @@ class TrackData:
             entry = self.entries[i]
             raise ValueError(f"sequence {entry.name} frame {entry.first + t} CAV "
                              f"{self.cav_names[c]!r}: {int(count[i, t, c])} detections, more "
-                             f"than max_detections = {max_detections}")
+                             f"than max_detections = {max_detections} (pass a larger "
+                             f"max_detections)")
         extra = max_detections - self.max_detections
         if extra <= 0:
             return self

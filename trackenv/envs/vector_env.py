@@ -54,7 +54,8 @@ class CoopTrackVectorEnv(VectorEnv):
                  data: core.TrackData | None = None, data_seed: int = 0,
                  split: str | None = None, data_root=None, cavs: Sequence[str] = ("ego", "1"),
                  detector: str = "pointpillars", render_mode: str | None = None,
-                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP, **fields):
+                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+                 space_defaults: dict | None = None, **fields):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if render_mode not in (None, "rgb_array"):
@@ -65,7 +66,7 @@ class CoopTrackVectorEnv(VectorEnv):
         self.num_envs = num_envs
         self.config, self.data, self._float = env_setup(
             config, fields, data, data_root=data_root, split=split, cavs=cavs, detector=detector,
-            data_seed=data_seed)
+            data_seed=data_seed, space_defaults=space_defaults)
         self.single_observation_space = observation_space(self.data, self.config)
         self.single_action_space = action_space(self.data, self.config)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
