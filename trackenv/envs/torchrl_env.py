@@ -27,7 +27,9 @@ import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import numpy as np
 import torch
+from gymnasium.utils import seeding
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase, Transform
@@ -36,6 +38,7 @@ from trackenv.data import synthetic
 from trackenv.data.v2v4real import load_label_folder
 from trackenv.envs import functional as core
 from trackenv.envs import track_actions as lifecycle
+from trackenv.envs.gym_env import draw_episode
 from trackenv.metrics import evaluate
 from trackenv.tracker.existence_model import EXISTENCE_FEATURES
 
@@ -54,8 +57,13 @@ class TrackEnv(EnvBase):
         config: :class:`trackenv.envs.functional.EnvConfig` (tracker preset, window, action
             scale, gate, ``max_detections`` / ``max_tracks`` fixing the specs); default
             ``EnvConfig()``.
-        seed: seed of the episode draws (``set_seed`` changes it); None (default) draws one from
-            fresh entropy, so that sub-envs of a ``SerialEnv`` or collector workers differ.
+        seed: seed of the episode draws (``set_seed`` changes it), as gymnasium seeds them:
+            environment ``i`` draws from ``gymnasium.utils.seeding.np_random(seed + i)``, so
+            ``TrackEnv(batch_size=[B], seed=s)`` gives environment ``i`` the episodes of
+            ``gym.make(id).reset(seed=s + i)`` and of env ``i`` of the vector env's
+            ``reset(seed=s)`` (same data and config), reset after reset, partial resets
+            included; None (default) draws from fresh entropy, so that sub-envs of a
+            ``SerialEnv`` or collector workers differ.
         data_root, split, cavs, detector: V2V4Real files
         (:func:`trackenv.envs.functional.load_v2v4real`).
         data_seed: seed of the default synthetic scenario.
@@ -96,7 +104,7 @@ class TrackEnv(EnvBase):
         self.config = core.EnvConfig() if config is None else config
         self.data = core.env_data(data, self.config)
         self._num = batch_size[0] if len(batch_size) else 1  # environments inside
-        self._generator = torch.Generator()
+        self._rngs: list[np.random.Generator] = []  # one per environment (seed + i)
         # the state and last observation (batch [num]): numpy dicts
         # (trackenv.envs.functional.reset), or TensorDicts while gradients flow (core.step's torch
         # path)
@@ -160,33 +168,44 @@ class TrackEnv(EnvBase):
     step_and_maybe_reset = core.single_threaded(EnvBase.step_and_maybe_reset)
 
     def _set_seed(self, seed: int | None) -> None:
-        if seed is None:
-            self._generator.seed()  # fresh entropy
-        else:
-            self._generator.manual_seed(int(seed))
+        self._rngs = [seeding.np_random(None if seed is None else int(seed) + i)[0]
+                      for i in range(self._num)]  # None: fresh entropy
 
     def _outside(self, td: TensorDict) -> TensorDict:
         """A batch ``[num]`` TensorDict as the env's batch size (``[]``: the one env)."""
         return td if len(self.batch_size) else td[0]
 
+    def _episodes(self, mask: np.ndarray | None) -> dict[str, np.ndarray]:
+        """The next episodes ``(num,)`` numpy: a draw from environment ``i``'s generator where
+        ``mask`` (None: every environment; gymnasium's draw,
+        :func:`trackenv.envs.gym_env.draw_episode`), the current episode elsewhere (unused)."""
+        rows = []
+        for i, rng in enumerate(self._rngs):
+            if mask is None or mask[i]:
+                rows.append(draw_episode(self.data, self.config, None, i, rng))
+            else:
+                rows.append({k: np.asarray(self._state[k][i:i + 1]) for k in
+                             ("seq", "start", "length")})
+        return {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
+
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        episodes = core.sample_episodes(self.data, self._num, window=self.config.window,
-                                        generator=self._generator)
         mask = None
         if tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict["_reset"].reshape(self._num)
         partial = mask is not None and not bool(mask.all())
+        episodes = self._episodes(mask.numpy() if partial else None)
         if isinstance(self._state, TensorDictBase) and partial:  # kept envs keep their gradients
             self._state, self._obs = core.partial_reset(self.data, self._state, self._obs, mask,
-                                                        episodes, config=self.config)
+                                                        core.to_tensordict(episodes),
+                                                        config=self.config)
             obs = self._obs.clone(False)
         else:
             state, obs = self._state, self._obs
             if isinstance(state, TensorDictBase):
                 state, obs = core.to_numpy(state), core.to_numpy(obs)
             self._state, self._obs = core.partial_reset(
-                self.data, state, obs, mask.numpy() if partial else None,
-                core.to_numpy(episodes), config=self.config)
+                self.data, state, obs, mask.numpy() if partial else None, episodes,
+                config=self.config)
             obs = core.to_tensordict(self._obs)
         flag = torch.zeros(self._num, 1, dtype=torch.bool)
         obs.update({"done": flag, "terminated": flag.clone(), "truncated": flag.clone()})
