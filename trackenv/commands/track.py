@@ -5,7 +5,9 @@ multi-sensor KF, receiver first (default preset ``dmstrack``). The sequence map 
 else :func:`trackenv.envs.rollout.find_seqmap` of the first folder (``FOLDER/seqmap.txt``, or
 ``ROOT/labels/SPLIT/seqmap.txt`` for ``ROOT/detections/DETECTOR/SPLIT[/CAV]``). Printed: frames,
 tracking frames/s (data loaded beforehand), total time, and the communication cost (mean MB per
-frame sent by the non-receiver CAVs: 7 float32 per box, 17 with covariance).
+frame sent by the non-receiver CAVs: 7 float32 per box, 17 with covariance). The first run after
+an install or an update compiles the numba kernels first, and says so once on stderr
+(:mod:`trackenv.commands.numba_notice`; its frames/s include the compilation).
 
 With no ``--detections`` the command tracks a synthetic data set: ``--data DIR`` (written by
 ``trackenv synth``), or, with no data argument at all, the default synthetic scenario generated on
@@ -43,6 +45,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from trackenv.commands.numba_notice import announce_compilation
 from trackenv.commands.output_folders import atomic_folder, check_out, is_track_file
 from trackenv.config_io import load_config
 from trackenv.data.categories import DETECTION_TYPE, KITTI_NAME, category_config, check_categories
@@ -334,6 +337,11 @@ def evaluate_and_print(out, labels) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    with announce_compilation("trackenv track"):  # a cold numba cache: said once on stderr
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     if args.detections is None:
         with tempfile.TemporaryDirectory(prefix="trackenv-") as tmp:
             data = args.data
