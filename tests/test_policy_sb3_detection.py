@@ -119,6 +119,12 @@ def test_policy_log_prob_entropy_and_value_ignore_padding():
     torch.testing.assert_close(log_prob, lp_small)
     mask = obs["det_mask"].bool()
     assert (actions[~mask] == 0).all() and (actions[mask] != 0).any()
+    per = small.get_distribution(obs).log_prob_per_detection(actions.flatten(1))
+    torch.testing.assert_close(per.sum(-1), lp_small)  # per detection: the same, split up
+    assert (per.reshape(mask.shape)[~mask] == 0).all()
+    base, base_wide = small.detection_values(obs), big.detection_values(wide)
+    torch.testing.assert_close(base_wide.reshape(3, C, 11)[:, :, :6], base.reshape(mask.shape))
+    assert (base.reshape(mask.shape)[~mask] == 0).all()
     n_real = int(mask.sum(dim=(1, 2))[0])  # the entropy: 10 values per real detection
     per_value = (0.5 * np.log(2 * np.pi * np.e) + small.log_std).sum()
     torch.testing.assert_close(ent_small[0], per_value * n_real)
