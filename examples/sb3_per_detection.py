@@ -13,9 +13,10 @@ constant covariance on held-out seeds.
   detection's own reward (``detection_reward="error"``: minus the error of the track it updated,
   from ``info``) against the policy's per-detection baseline, ``A_d = r_d - V_d`` standardised
   over the scored detections, and the clipped surrogate on each detection's log-probability,
-  averaged over the scored detections. SB3's PPO as it is (one reward per frame, GAE) trains too
-  (``--credit frame``) but does not move in minutes: the gradient of each of the ``C x D x 10``
-  action values drowns in the noise of the others (``docs/ablations.md``);
+  averaged over the scored detections. SB3's PPO as it is (one reward per frame, GAE) runs too
+  (``--credit frame``), but its held-out AMOTA did not rise above the constant's in 4,000 steps
+  (as the frame-credit row of ``docs/ablations.md``, 60 iterations): the gradient of each of the
+  ``C x D x 10`` action values drowns in the noise of the others;
 - the iteration kept: the best AMOTA on a held-out *train-split* seed (``--val-seed``, checked
   every ``--eval-every`` timesteps; the constant covariance, timestep 0, is a candidate), never
   on the reported seeds;

@@ -17,9 +17,10 @@ against the constant covariance on held-out seeds.
   frame's masked pooling, reading ``boxes_norm`` too): ``A_d = r_d - V_d`` standardised over the
   scored detections, ``ClipPPOLoss(reduction="none")`` on the per-detection log-probabilities
   (``gaussian_policy(per_detection=True)``), averaged over the scored detections only
-  (:func:`trackenv.policy.detection_sets.masked_average`). One reward per frame (GAE) does not
-  learn in minutes: the gradient of each of the ``C x D x 10`` action values drowns in the noise
-  of the others (``docs/ablations.md``);
+  (:func:`trackenv.policy.detection_sets.masked_average`). With one reward per frame (GAE) the
+  held-out AMOTA never rose above the constant's in 60 iterations (the frame-credit row of
+  ``docs/ablations.md``): the gradient of each of the ``C x D x 10`` action values drowns in the
+  noise of the others;
 - ``Collector`` and ``ClipPPOLoss`` as in TorchRL's tutorials;
 - the iteration kept: the best AMOTA on a held-out *train-split* seed (``--val-seed``; iteration 0,
   the constant covariance, is a candidate), never on the reported seeds;

@@ -18,7 +18,10 @@ batches, hence the same trained policy, whether the workers run locally or on Ra
 (GAE, updates) stays in the calling process and sends the policy weights to the remote workers
 before every batch. ``ray`` joins the running Ray instance, else ``ray.init()`` (``RAY_ADDRESS``
 names a cluster; without it a local instance). ``local`` with one worker is the historical single
-collector, whose actions share the learner's generator.
+collector, whose actions share the learner's generator. Every ``TrackEnv`` here draws its
+episodes with ``seeding="batch"`` (one generator for the batch; the runs' logs and shipped
+checkpoints were made so; the learner reseeds it with consecutive seeds per iteration, which
+gymnasium's ``seed + i`` would make overlap).
 """
 
 from __future__ import annotations
@@ -69,7 +72,7 @@ class EnvMaker:
         torch.set_num_threads(self.threads)
         torch.manual_seed(self.seed)
         return TrackEnv(batch_size=[self.num_envs], data=self.data, config=self.config,
-                        seed=self.seed)
+                        seed=self.seed, seeding="batch")
 
 
 def _worker_kwargs(frames: int, worker: int) -> dict:
@@ -152,7 +155,8 @@ def make_collector(config, actor, data: core.TrackData, env_config: core.EnvConf
     if config.collector == "local" and w == 1:
         # every iteration starts fresh episodes, the env reseeded from (seed, iteration) by the
         # learner (learners.common.reseed_iteration): a resumed run draws the same numbers
-        env = TrackEnv(batch_size=[b], data=data, config=env_config, seed=config.seed)
+        env = TrackEnv(batch_size=[b], data=data, config=env_config, seed=config.seed,
+                       seeding="batch")
         fpb = b * config.frames_per_env
         return Collector(env, actor, frames_per_batch=fpb, total_frames=fpb * max(iterations, 1),
                          auto_register_policy_transforms=False, reset_at_each_iter=True), env

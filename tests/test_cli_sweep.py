@@ -119,17 +119,27 @@ def _worker_pids(title: str) -> list[int]:
     return pids
 
 
-def _kill_when(seed_dir: Path, title: str, *, not_pid: int | None = None,
-               timeout: float = 90.0) -> int:
-    """SIGKILL the worker running ``title`` (not ``not_pid``) once ``seed_dir/last.pt`` exists."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        pids = [p for p in _worker_pids(title) if p != not_pid]
-        if pids and (seed_dir / "last.pt").is_file():
-            os.kill(pids[0], signal.SIGKILL)
-            return pids[0]
+def _kill_workers(plan: dict[Path, tuple[str, int]], sweep: threading.Thread) -> None:
+    """SIGKILL, for each ``seed_dir: (title, times)`` of ``plan``, ``times`` workers running
+    ``title`` (a new one each time: the retry's), each once ``seed_dir/last.pt`` exists (written
+    atomically by the learner). No clock: each seed is watched at once (none waits for
+    another's kill) and each worker is stopped (SIGSTOP) while ``last.pt`` is looked at, so the
+    check and the kill see one state of it however loaded the machine is; fails only if the
+    sweep ends before the plan is done."""
+    killed: dict[Path, list[int]] = {seed_dir: [] for seed_dir in plan}
+    while any(len(killed[d]) < times for d, (_, times) in plan.items()):
+        if not sweep.is_alive():
+            raise AssertionError(f"the sweep ended before the planned kills ({killed})")
+        for seed_dir, (title, times) in plan.items():
+            pids = [p for p in _worker_pids(title) if p not in killed[seed_dir]]
+            if len(killed[seed_dir]) < times and pids:
+                os.kill(pids[0], signal.SIGSTOP)
+                if (seed_dir / "last.pt").is_file():
+                    os.kill(pids[0], signal.SIGKILL)
+                    killed[seed_dir].append(pids[0])
+                else:
+                    os.kill(pids[0], signal.SIGCONT)
         time.sleep(0.02)
-    raise AssertionError(f"no {title} worker with {seed_dir}/last.pt within {timeout} s")
 
 
 @pytest.mark.ray
@@ -139,12 +149,12 @@ def test_killed_worker_is_retried_and_a_seed_out_of_retries_is_failed(tmp_path, 
     argv = ["sweep", "--config", str(tiny), "--seeds", "0", "1", "--out", str(out), "--retries",
             "1", "--set", "iterations=8", "eval_every=100"]
     status = []
-    thread = threading.Thread(target=lambda: status.append(cli.main(argv)))
+    thread = threading.Thread(target=lambda: status.append(cli.main(argv)), daemon=True)
     thread.start()
-    _kill_when(out / "seed-1", "ray::trackenv-sweep-seed-1")  # retried once: resumes
-    first = _kill_when(out / "seed-0", "ray::trackenv-sweep-seed-0")
-    _kill_when(out / "seed-0", "ray::trackenv-sweep-seed-0", not_pid=first)  # out of retries
-    thread.join(timeout=240)
+    # seed 1 killed once (retried: resumes), seed 0 twice (out of retries)
+    _kill_workers({out / "seed-1": ("ray::trackenv-sweep-seed-1", 1),
+                   out / "seed-0": ("ray::trackenv-sweep-seed-0", 2)}, thread)
+    thread.join()  # no clock: the sweep ends by itself (Ray reports the lost workers)
     assert status == [1]  # a failed seed
     summary = json.loads((out / "summary.json").read_text())
     assert summary["failed"] == [0] and summary["finished"] == 1

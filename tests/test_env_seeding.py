@@ -1,14 +1,17 @@
 """The same seed gives the same episodes in the gymnasium and the TorchRL envs: environment ``i``
 of ``TrackEnv(batch_size=[B], seed=s)`` is ``gym.make(id).reset(seed=s + i)`` and env ``i`` of
-the vector env's ``reset(seed=s)``, reset after reset, partial resets included."""
+the vector env's ``reset(seed=s)``, reset after reset, partial resets included; ``seeding="batch"``
+keeps the learners' one-generator draws."""
 
 from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+import pytest
 import torch
 
 import trackenv.envs  # noqa: F401
+from trackenv.envs import functional as core
 from trackenv.envs.env_config import EnvConfig
 from trackenv.envs.torchrl_env import TrackEnv
 
@@ -71,3 +74,18 @@ def test_torchrl_rollout_over_episode_ends_matches_the_gym_vector_env():
         out, td = trl.step_and_maybe_reset(td)
         np.testing.assert_array_equal(reward, out["next", "reward"][:, 0].numpy()
                                       .astype(reward.dtype))
+
+
+def test_batch_seeding_draws_the_batch_from_one_torch_generator():
+    """``seeding="batch"`` (the learners'): every reset draws ``B`` episodes with one torch
+    generator seeded ``seed`` (:func:`trackenv.envs.functional.sample_episodes`)."""
+    config = EnvConfig(window=WINDOW)
+    env = TrackEnv(batch_size=[3], seed=4, config=config, seeding="batch")
+    gen = torch.Generator().manual_seed(4)
+    for _ in range(3):
+        env.reset()
+        expected = core.sample_episodes(env.data, 3, window=WINDOW, generator=gen)
+        for key in ("seq", "start", "length"):
+            np.testing.assert_array_equal(env._state[key], expected[key].numpy())
+    with pytest.raises(ValueError, match="seeding must be one of"):
+        TrackEnv(batch_size=[1], seeding="numpy")

@@ -11,9 +11,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import trackenv.envs
 from trackenv.envs import SPACE_DEFAULTS
 from trackenv.envs.env_config import EnvConfig
+from trackenv.envs.gym_env import CoopTrackEnv
+from trackenv.envs.vector_env import CoopTrackVectorEnv
 
 COOP, V2V = "trackenv/CoopTrack-v0", "trackenv/V2V4Real-v0"
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "v2v4real"
@@ -59,10 +60,12 @@ def test_a_given_max_detections_wins_over_the_ids_default():
     for env in (gym.make(COOP, max_detections=70), gym.make(COOP, config={"max_detections": 70}),
                 gym.make(COOP, config=EnvConfig(max_detections=70, window=4))):
         assert env.action_space.shape == (2, 70, 10)
-    # the class alone keeps the data's own D; space_defaults=None at make does too
-    most = int(trackenv.envs.gym_env.CoopTrackEnv().data.det_mask.sum(-1).max())
-    assert trackenv.envs.gym_env.CoopTrackEnv().action_space.shape == (2, most, 10)
+    # the class is the id (its default space_defaults); space_defaults=None: the data's own D
+    most = int(CoopTrackEnv().data.det_mask.sum(-1).max())
+    assert CoopTrackEnv().action_space == gym.make(COOP).action_space
+    assert CoopTrackEnv(space_defaults=None).action_space.shape == (2, most, 10)
     assert gym.make(COOP, space_defaults=None).action_space.shape == (2, most, 10)
+    assert CoopTrackVectorEnv(2).single_action_space == gym.make(COOP).action_space
 
 
 def test_a_frame_with_more_detections_than_the_space_is_an_error_naming_it():

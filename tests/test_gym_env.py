@@ -180,7 +180,7 @@ def test_max_detections_fixes_the_spaces_across_splits():
     assert train.action_space == test.action_space == gym.spaces.Box(-1, 1, (2, 80, 10))
     _, info = train.reset(seed=0)
     assert info["tracks_box"].shape == (100, 7)
-    most = CoopTrackEnv().data.max_detections
+    most = CoopTrackEnv(space_defaults=None).data.max_detections  # the data's own D
     with pytest.raises(ValueError, match=f"more than max_detections = {most - 1}"):
         CoopTrackEnv(max_detections=most - 1)
     small = CoopTrackEnv(max_tracks=1, window=None)

@@ -132,16 +132,18 @@ def test_policy_log_prob_entropy_and_value_ignore_padding():
 
 def test_a_fresh_policy_is_the_constant_covariance():
     space = _space(6)
-    policy = DetectionActorCriticPolicy(space, spaces.Box(-1, 1, (C, 6, 10), np.float32),
-                                        lambda _: 3e-4)
+    box = spaces.Box(-1, 1, (C, 6, 10), np.float32)
+    policy = DetectionActorCriticPolicy(space, box, lambda _: 3e-4)
     obs = _obs(np.random.default_rng(2), 6)
     assert (policy._predict(obs, deterministic=True) == 0).all()
     with pytest.raises(ValueError, match="one action per detection slot"):
         DetectionActorCriticPolicy(space, spaces.Box(-1, 1, (C, 5, 10), np.float32),
                                    lambda _: 3e-4)
+    with pytest.raises(ValueError, match="fixes ortho_init"):
+        DetectionActorCriticPolicy(space, box, lambda _: 3e-4, ortho_init=True)
 
 
-def _train_then_evaluate(train_env, test_env):
+def _train_then_evaluate(train_env, test_env, save_to=None):
     model = PPO(DetectionActorCriticPolicy, train_env, n_steps=8, batch_size=8, n_epochs=1,
                 seed=0, policy_kwargs={"net_arch": [16],
                                        "features_extractor_kwargs": {"hidden": (16,)}})
@@ -151,10 +153,16 @@ def _train_then_evaluate(train_env, test_env):
                                                          strict=True))
     mean, std = evaluate_policy(model, test_env, n_eval_episodes=1, warn=False)
     assert np.isfinite(mean) and mean <= 0  # the reward is minus an error
+    if save_to is not None:  # SB3's save / load rebuilds the policy
+        model.save(save_to)
+        obs, _ = test_env.reset(seed=0)
+        np.testing.assert_array_equal(PPO.load(save_to).predict(obs, deterministic=True)[0],
+                                      model.predict(obs, deterministic=True)[0])
 
 
-def test_ppo_trains_on_train_and_evaluates_on_test_unchanged():
-    _train_then_evaluate(gym.make(COOP, window=3), gym.make(COOP, window=3, split="test"))
+def test_ppo_trains_on_train_and_evaluates_on_test_unchanged(tmp_path):
+    _train_then_evaluate(gym.make(COOP, window=3), gym.make(COOP, window=3, split="test"),
+                         save_to=tmp_path / "ppo.zip")
 
 
 @pytest.mark.skipif(not (DATA / "labels").is_dir(), reason="V2V4Real files absent")

@@ -9,9 +9,11 @@ gymnasium's registry is imported here; torch loads when an env is made):
 | ``trackenv/CoopTrack-v0`` | ``CoopTrackEnv`` | ``CoopTrackVectorEnv`` | 96 |
 | ``trackenv/V2V4Real-v0`` | ``V2V4RealEnv`` (``data_root=``) | ``V2V4RealVectorEnv`` | 64 |
 
-(classes of ``trackenv.envs.gym_env``). Each id fixes its spaces (:data:`SPACE_DEFAULTS`, passed
-as the ``space_defaults`` keyword): the same on every split and data seed, so a policy trained on
-``split="train"`` runs unchanged on ``split="test"``. ``D`` holds every frame measured: V2V4Real
+(classes of ``trackenv.envs.gym_env``). Each id fixes its spaces (:data:`SPACE_DEFAULTS`, the
+default ``space_defaults`` keyword of its classes, applied where the config leaves
+``max_detections`` None): the same on every split (and data seed), so a policy trained on
+``split="train"`` runs unchanged on ``split="test"``; ``space_defaults=None`` sizes ``D`` by the
+data instead. ``D`` holds every frame measured: V2V4Real
 (PointPillars, ego + CAV 1) has at most 42 detections per CAV and frame on train, 44 on test; the
 synthetic generator (default ``SynthConfig``) at most 72 over data seeds 0..39, train and test (61
 on seed 0's train split, 60 on its test split). ``M`` (``max_tracks``) stays ``max_age * C * D``
@@ -43,8 +45,7 @@ def register_envs() -> None:
     for env_id, (single, vector) in _ENTRY_POINTS.items():
         if env_id not in registry:
             register(id=env_id, entry_point=f"{_MODULE}:{single}",
-                     vector_entry_point=f"{_VECTOR_MODULE}:{vector}",
-                     kwargs={"space_defaults": dict(SPACE_DEFAULTS[env_id])})
+                     vector_entry_point=f"{_VECTOR_MODULE}:{vector}")
 
 
 register_envs()

@@ -26,8 +26,8 @@ import torch
 from gymnasium import spaces
 
 from trackenv import geometry
+from trackenv.envs import SPACE_DEFAULTS, render
 from trackenv.envs import functional as core
-from trackenv.envs import render
 from trackenv.envs import track_actions as lifecycle
 from trackenv.envs.features import POS_DIM
 from trackenv.tracker.existence_model import EXISTENCE_FEATURES
@@ -47,6 +47,8 @@ __all__ = [
 ]
 
 _SEED_BOUND = 2**62
+COOP_SPACES, V2V_SPACES = SPACE_DEFAULTS["trackenv/CoopTrack-v0"], SPACE_DEFAULTS[
+    "trackenv/V2V4Real-v0"]  # the classes' default space_defaults
 _CONFIG_FIELDS = tuple(f.name for f in dataclasses.fields(core.EnvConfig))
 _RENDER_MODES = ["rgb_array", "human"]
 _FLOAT = np.float32
@@ -274,12 +276,12 @@ class CoopTrackEnv(gym.Env):
 
     ## Observation Space
 
-    ``Dict`` of arrays, padded to ``D`` detections per CAV (``EnvConfig.max_detections``; made
-    by id: the id's fixed ``D``, 96 for ``trackenv/CoopTrack-v0`` and 64 for
-    ``trackenv/V2V4Real-v0``, the same on every split, :data:`trackenv.envs.SPACE_DEFAULTS`; the
-    class alone: the data's most); a frame with more than ``D`` detections is a ``ValueError``
-    at construction naming its sequence, frame and CAV (nothing is dropped). Masks and CAV
-    indices have the TorchRL env's dtypes:
+    ``Dict`` of arrays, padded to ``D`` detections per CAV (``EnvConfig.max_detections``, else
+    the id's fixed ``D``: 96 for ``trackenv/CoopTrack-v0``, 64 for ``trackenv/V2V4Real-v0``, the
+    same on every split, :data:`trackenv.envs.SPACE_DEFAULTS`; with ``space_defaults=None`` the
+    data's most); a frame with more than ``D`` detections is a ``ValueError`` at construction
+    naming its sequence, frame and CAV (nothing is dropped). Masks and CAV indices have the
+    TorchRL env's dtypes:
 
     | Key | Shape | dtype | Min | Max | Meaning |
     |---|---|---|---|---|---|
@@ -353,8 +355,9 @@ class CoopTrackEnv(gym.Env):
     | ``cavs`` | ``("ego", "1")`` | V2V4Real detection folders, receiver first |
     | ``detector`` | ``"pointpillars"`` | V2V4Real detector folder |
     | ``render_mode`` | None | None, ``"rgb_array"`` or ``"human"`` |
-    | ``space_defaults`` | None | ``EnvConfig`` fields set where the config leaves them None;
-    the registered ids pass ``{"max_detections": 96}`` (CoopTrack) / ``64`` (V2V4Real) |
+    | ``space_defaults`` | ``{"max_detections": 96}`` | ``EnvConfig`` fields set where the
+    config leaves them None (the id's fixed spaces; ``V2V4RealEnv``: 64); None: ``D`` from the
+    data |
 
     ```python
     >>> import gymnasium as gym, trackenv.envs
@@ -374,7 +377,7 @@ class CoopTrackEnv(gym.Env):
                  data: core.TrackData | None = None, data_seed: int = 0, split: str | None = None,
                  data_root=None, cavs: Sequence[str] = ("ego", "1"),
                  detector: str = "pointpillars", render_mode: str | None = None,
-                 space_defaults: dict | None = None, **fields):
+                 space_defaults=COOP_SPACES, **fields):
         self._renderer = _Renderer(render_mode)
         self.render_mode = render_mode
         self.config, self.data, self._float = env_setup(
@@ -428,7 +431,9 @@ class V2V4RealEnv(CoopTrackEnv):
     ``"train"``), ``cavs`` (detection folders, receiver first; default ``("ego", "1")``),
     ``detector`` (default ``"pointpillars"``). Labels give the reward; no poses, no BEV maps."""
 
-    def __init__(self, *, data_root=None, split: str = "train", **kwargs):
+    def __init__(self, *, data_root=None, split: str = "train", space_defaults=V2V_SPACES,
+                 **kwargs):
         if data_root is None:
             raise ValueError("trackenv/V2V4Real-v0 needs data_root= (the V2V4Real folder)")
-        super().__init__(data_root=data_root, split=split, **kwargs)
+        super().__init__(data_root=data_root, split=split, space_defaults=space_defaults,
+                         **kwargs)

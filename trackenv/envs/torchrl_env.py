@@ -42,7 +42,9 @@ from trackenv.envs.gym_env import draw_episode
 from trackenv.metrics import evaluate
 from trackenv.tracker.existence_model import EXISTENCE_FEATURES
 
-__all__ = ["TrackEnv", "evaluate_policy"]
+__all__ = ["TrackEnv", "evaluate_policy", "SEEDINGS"]
+
+SEEDINGS = ("gymnasium", "batch")
 
 
 class TrackEnv(EnvBase):
@@ -57,13 +59,16 @@ class TrackEnv(EnvBase):
         config: :class:`trackenv.envs.functional.EnvConfig` (tracker preset, window, action
             scale, gate, ``max_detections`` / ``max_tracks`` fixing the specs); default
             ``EnvConfig()``.
-        seed: seed of the episode draws (``set_seed`` changes it), as gymnasium seeds them:
-            environment ``i`` draws from ``gymnasium.utils.seeding.np_random(seed + i)``, so
-            ``TrackEnv(batch_size=[B], seed=s)`` gives environment ``i`` the episodes of
-            ``gym.make(id).reset(seed=s + i)`` and of env ``i`` of the vector env's
-            ``reset(seed=s)`` (same data and config), reset after reset, partial resets
-            included; None (default) draws from fresh entropy, so that sub-envs of a
-            ``SerialEnv`` or collector workers differ.
+        seed: seed of the episode draws (``set_seed`` changes it); None (default) draws from
+            fresh entropy, so that sub-envs of a ``SerialEnv`` or collector workers differ.
+        seeding: ``"gymnasium"`` (default): as gymnasium seeds, environment ``i`` draws from
+            ``gymnasium.utils.seeding.np_random(seed + i)``, so ``TrackEnv(batch_size=[B],
+            seed=s)`` gives environment ``i`` the episodes of ``gym.make(id).reset(seed=s +
+            i)`` and of env ``i`` of the vector env's ``reset(seed=s)`` (same data and config),
+            reset after reset, partial resets included (consecutive seeds share streams, as
+            in gymnasium's vector envs: reseed ``B`` apart). ``"batch"``: one torch generator
+            seeded ``seed`` draws the ``B`` episodes together at every reset (the learners'
+            runs, whose logs and checkpoints it reproduces).
         data_root, split, cavs, detector: V2V4Real files
         (:func:`trackenv.envs.functional.load_v2v4real`).
         data_seed: seed of the default synthetic scenario.
@@ -91,12 +96,15 @@ class TrackEnv(EnvBase):
         detector: str = "pointpillars",
         data_seed: int = 0,
         device: str | torch.device = "cpu",
+        seeding: str = "gymnasium",
     ):
         batch_size = torch.Size(batch_size)
         if len(batch_size) > 1 or (len(batch_size) == 1 and batch_size[0] < 1):
             raise ValueError(f"batch_size must be [] or [B] with B >= 1, got {list(batch_size)}")
         if torch.device(device).type != "cpu":
             raise ValueError(f"device must be cpu, got {device}")
+        if seeding not in SEEDINGS:
+            raise ValueError(f"seeding must be one of {SEEDINGS}, got {seeding!r}")
         if data is None:
             data = core.load_data(data_root=data_root, split=split, cavs=cavs, detector=detector,
                                   data_seed=data_seed)
@@ -104,7 +112,9 @@ class TrackEnv(EnvBase):
         self.config = core.EnvConfig() if config is None else config
         self.data = core.env_data(data, self.config)
         self._num = batch_size[0] if len(batch_size) else 1  # environments inside
-        self._rngs: list[np.random.Generator] = []  # one per environment (seed + i)
+        self.seeding = seeding
+        self._rngs: list[np.random.Generator] = []  # "gymnasium": one per environment (seed + i)
+        self._generator = torch.Generator()  # "batch"
         # the state and last observation (batch [num]): numpy dicts
         # (trackenv.envs.functional.reset), or TensorDicts while gradients flow (core.step's torch
         # path)
@@ -168,6 +178,12 @@ class TrackEnv(EnvBase):
     step_and_maybe_reset = core.single_threaded(EnvBase.step_and_maybe_reset)
 
     def _set_seed(self, seed: int | None) -> None:
+        if self.seeding == "batch":
+            if seed is None:
+                self._generator.seed()  # fresh entropy
+            else:
+                self._generator.manual_seed(int(seed))
+            return
         self._rngs = [seeding.np_random(None if seed is None else int(seed) + i)[0]
                       for i in range(self._num)]  # None: fresh entropy
 
@@ -176,9 +192,14 @@ class TrackEnv(EnvBase):
         return td if len(self.batch_size) else td[0]
 
     def _episodes(self, mask: np.ndarray | None) -> dict[str, np.ndarray]:
-        """The next episodes ``(num,)`` numpy: a draw from environment ``i``'s generator where
-        ``mask`` (None: every environment; gymnasium's draw,
-        :func:`trackenv.envs.gym_env.draw_episode`), the current episode elsewhere (unused)."""
+        """The next episodes ``(num,)`` numpy: ``"gymnasium"`` seeding, a draw from environment
+        ``i``'s generator where ``mask`` (None: every environment; gymnasium's draw,
+        :func:`trackenv.envs.gym_env.draw_episode`), the current episode elsewhere (unused);
+        ``"batch"``, ``num`` episodes drawn together (the unmasked ones unused)."""
+        if self.seeding == "batch":
+            return core.to_numpy(core.sample_episodes(self.data, self._num,
+                                                      window=self.config.window,
+                                                      generator=self._generator))
         rows = []
         for i, rng in enumerate(self._rngs):
             if mask is None or mask[i]:

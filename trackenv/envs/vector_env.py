@@ -17,6 +17,8 @@ from gymnasium.vector.utils import batch_space
 from trackenv.envs import functional as core
 from trackenv.envs import render
 from trackenv.envs.gym_env import (
+    COOP_SPACES,
+    V2V_SPACES,
     action_space,
     array_action,
     bev_frame,
@@ -55,7 +57,7 @@ class CoopTrackVectorEnv(VectorEnv):
                  split: str | None = None, data_root=None, cavs: Sequence[str] = ("ego", "1"),
                  detector: str = "pointpillars", render_mode: str | None = None,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                 space_defaults: dict | None = None, **fields):
+                 space_defaults=COOP_SPACES, **fields):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if render_mode not in (None, "rgb_array"):
@@ -195,7 +197,9 @@ def _reset_mask(mask, n: int) -> np.ndarray:
 class V2V4RealVectorEnv(CoopTrackVectorEnv):
     """:class:`CoopTrackVectorEnv` on the V2V4Real files (arguments of :class:`V2V4RealEnv`)."""
 
-    def __init__(self, num_envs: int = 1, *, data_root=None, split: str = "train", **kwargs):
+    def __init__(self, num_envs: int = 1, *, data_root=None, split: str = "train",
+                 space_defaults=V2V_SPACES, **kwargs):
         if data_root is None:
             raise ValueError("trackenv/V2V4Real-v0 needs data_root= (the V2V4Real folder)")
-        super().__init__(num_envs, data_root=data_root, split=split, **kwargs)
+        super().__init__(num_envs, data_root=data_root, split=split,
+                         space_defaults=space_defaults, **kwargs)

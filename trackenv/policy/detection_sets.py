@@ -67,8 +67,9 @@ class DetectionSetConfig:
     def __post_init__(self):
         if self.num_cavs < 1:
             raise ValueError(f"num_cavs must be >= 1, got {self.num_cavs}")
-        if not self.hidden or any(h < 1 for h in self.hidden + self.value_hidden):
-            raise ValueError(f"hidden widths must be >= 1 (hidden non-empty), got "
+        if not (self.hidden and self.value_hidden) or any(h < 1 for h in
+                                                          self.hidden + self.value_hidden):
+            raise ValueError(f"hidden and value_hidden must be non-empty with widths >= 1, got "
                              f"{self.hidden}, {self.value_hidden}")
         for name in ("bev_dim", "extra_dim"):
             if getattr(self, name) < 0:

@@ -205,8 +205,11 @@ class DetectionActorCriticPolicy(ActorCriticPolicy):
                              f"(one action per detection slot), got {action_space}")
         if kwargs.get("use_sde"):
             raise ValueError("DetectionActorCriticPolicy does not support gSDE (use_sde=True)")
-        for fixed in ("features_extractor_class", "share_features_extractor", "ortho_init"):
-            kwargs.pop(fixed, None)
+        fixed = {"features_extractor_class": DetectionFeaturesExtractor,
+                 "share_features_extractor": True, "ortho_init": False}
+        for name, value in fixed.items():  # SB3's own save / load passes them back
+            if name in kwargs and kwargs.pop(name) != value:
+                raise ValueError(f"DetectionActorCriticPolicy fixes {name} = {value!r}")
         super().__init__(observation_space, action_space, lr_schedule, net_arch=net_arch,
                          log_std_init=log_std_init, ortho_init=False,
                          features_extractor_class=DetectionFeaturesExtractor,
