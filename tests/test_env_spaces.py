@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from trackenv.envs import SPACE_DEFAULTS
+from trackenv.envs.data_sources import default_data
 from trackenv.envs.env_config import EnvConfig
 from trackenv.envs.gym_env import CoopTrackEnv
 from trackenv.envs.vector_env import CoopTrackVectorEnv
@@ -81,3 +82,9 @@ def test_the_fixed_spaces_step_and_pad():
     assert not obs["det_mask"][:, -1].any()  # the last slots are padding
     obs, *_ = env.step(np.zeros(env.action_space.shape, np.float32))
     assert env.observation_space.contains(obs)
+
+
+def test_data_of_ones_own_keeps_its_own_size():
+    raw = default_data(seed=0)  # the synthetic train split as loaded: D = its most (61)
+    assert gym.make(COOP, data=raw).action_space.shape == (2, raw.max_detections, 10)
+    assert gym.make(COOP, data=raw, max_detections=80).action_space.shape == (2, 80, 10)

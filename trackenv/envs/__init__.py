@@ -11,16 +11,18 @@ gymnasium's registry is imported here; torch loads when an env is made):
 
 (classes of ``trackenv.envs.gym_env``). Each id fixes its spaces (:data:`SPACE_DEFAULTS`, the
 default ``space_defaults`` keyword of its classes, applied where the config leaves
-``max_detections`` None): the same on every split (and data seed), so a policy trained on
-``split="train"`` runs unchanged on ``split="test"``; ``space_defaults=None`` sizes ``D`` by the
-data instead. ``D`` holds every frame measured: V2V4Real
-(PointPillars, ego + CAV 1) has at most 42 detections per CAV and frame on train, 44 on test; the
-synthetic generator (default ``SynthConfig``) at most 72 over data seeds 0..39, train and test (61
-on seed 0's train split, 60 on its test split). ``M`` (``max_tracks``) stays ``max_age * C * D``
-(256 / 384 with the ``dmstrack`` preset), a bound no frame can exceed. A frame with more than
-``D`` detections (another detector, ``SynthConfig`` or seed) is a ``ValueError`` at ``gym.make``
-naming the sequence, frame, CAV and count: pass a larger ``max_detections``. Detections are never
-dropped (the env tracks what the files hold, as the published pipelines do).
+``max_detections`` None and the env loads the id's own data): the same on every split (and data
+seed), so a policy trained on ``split="train"`` runs unchanged on ``split="test"``;
+``space_defaults=None``, or a ``data=`` of the user's, sizes ``D`` by the data instead.
+
+``D`` holds every frame measured: V2V4Real (PointPillars, ego + CAV 1) has at most 42 detections
+per CAV and frame on train, 44 on test; the synthetic generator (default ``SynthConfig``) at most
+72 over data seeds 0..39, train and test (61 on seed 0's train split, 60 on its test split).
+``M`` (``max_tracks``) stays ``max_age * C * D`` (256 / 384 with the ``dmstrack`` preset), a bound
+no frame can exceed. A frame with more than ``D`` detections (another detector, ``SynthConfig``
+or seed) is a ``ValueError`` at ``gym.make`` naming the sequence, frame, CAV and count: pass a
+larger ``max_detections``. Detections are never dropped (the env tracks what the files hold, as
+the published pipelines do).
 """
 
 from __future__ import annotations

@@ -73,13 +73,14 @@ def env_config(config: core.EnvConfig | dict | None = None, **fields) -> core.En
 def env_setup(config, fields: dict, data: core.TrackData | None, *, data_root, split, cavs,
               detector: str, data_seed: int, space_defaults: dict | None = None
               ) -> tuple[core.EnvConfig, core.TrackData, np.dtype]:
-    """What both gymnasium shells build first: the env config (:func:`env_config`; the fields of
-    ``space_defaults`` set where it leaves them None: a registered id's fixed spaces,
-    :data:`trackenv.envs.SPACE_DEFAULTS`), the data as the env uses it (loaded unless given;
-    :func:`trackenv.envs.functional.env_data`) and the filter's float dtype (the actions step
-    in it)."""
+    """What both gymnasium shells build first: the env config (:func:`env_config`; when the env
+    loads the id's own data, ``data`` None, the fields of ``space_defaults`` set where it leaves
+    them None: a registered id's fixed spaces, :data:`trackenv.envs.SPACE_DEFAULTS`), the data
+    as the env uses it (loaded unless given; :func:`trackenv.envs.functional.env_data`) and the
+    filter's float dtype (the actions step in it)."""
     config = env_config(config, **fields)
-    unset = {k: v for k, v in (space_defaults or {}).items() if getattr(config, k) is None}
+    unset = {k: v for k, v in (space_defaults or {}).items()
+             if data is None and getattr(config, k) is None}
     config = env_config(config, **unset) if unset else config
     if data is None:
         data = core.load_data(data_root=data_root, split=split, cavs=cavs, detector=detector,
@@ -278,10 +279,10 @@ class CoopTrackEnv(gym.Env):
 
     ``Dict`` of arrays, padded to ``D`` detections per CAV (``EnvConfig.max_detections``, else
     the id's fixed ``D``: 96 for ``trackenv/CoopTrack-v0``, 64 for ``trackenv/V2V4Real-v0``, the
-    same on every split, :data:`trackenv.envs.SPACE_DEFAULTS`; with ``space_defaults=None`` the
-    data's most); a frame with more than ``D`` detections is a ``ValueError`` at construction
-    naming its sequence, frame and CAV (nothing is dropped). Masks and CAV indices have the
-    TorchRL env's dtypes:
+    same on every split, :data:`trackenv.envs.SPACE_DEFAULTS`; with ``space_defaults=None`` or a
+    ``data`` of the user's, the data's most); a frame with more than ``D`` detections is a
+    ``ValueError`` at construction naming its sequence, frame and CAV (nothing is dropped).
+    Masks and CAV indices have the TorchRL env's dtypes:
 
     | Key | Shape | dtype | Min | Max | Meaning |
     |---|---|---|---|---|---|
@@ -356,8 +357,8 @@ class CoopTrackEnv(gym.Env):
     | ``detector`` | ``"pointpillars"`` | V2V4Real detector folder |
     | ``render_mode`` | None | None, ``"rgb_array"`` or ``"human"`` |
     | ``space_defaults`` | ``{"max_detections": 96}`` | ``EnvConfig`` fields set where the
-    config leaves them None (the id's fixed spaces; ``V2V4RealEnv``: 64); None: ``D`` from the
-    data |
+    config leaves them None and the env loads its own data (no ``data``): the id's fixed spaces
+    (``V2V4RealEnv``: 64); None: ``D`` from the data |
 
     ```python
     >>> import gymnasium as gym, trackenv.envs
