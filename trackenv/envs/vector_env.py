@@ -17,6 +17,8 @@ from gymnasium.vector.utils import batch_space
 from trackenv.envs import functional as core
 from trackenv.envs import render
 from trackenv.envs.gym_env import (
+    COOP_SPACES,
+    V2V_SPACES,
     action_space,
     array_action,
     bev_frame,
@@ -54,7 +56,8 @@ class CoopTrackVectorEnv(VectorEnv):
                  data: core.TrackData | None = None, data_seed: int = 0,
                  split: str | None = None, data_root=None, cavs: Sequence[str] = ("ego", "1"),
                  detector: str = "pointpillars", render_mode: str | None = None,
-                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP, **fields):
+                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+                 space_defaults=COOP_SPACES, **fields):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if render_mode not in (None, "rgb_array"):
@@ -65,7 +68,7 @@ class CoopTrackVectorEnv(VectorEnv):
         self.num_envs = num_envs
         self.config, self.data, self._float = env_setup(
             config, fields, data, data_root=data_root, split=split, cavs=cavs, detector=detector,
-            data_seed=data_seed)
+            data_seed=data_seed, space_defaults=space_defaults)
         self.single_observation_space = observation_space(self.data, self.config)
         self.single_action_space = action_space(self.data, self.config)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
@@ -194,7 +197,9 @@ def _reset_mask(mask, n: int) -> np.ndarray:
 class V2V4RealVectorEnv(CoopTrackVectorEnv):
     """:class:`CoopTrackVectorEnv` on the V2V4Real files (arguments of :class:`V2V4RealEnv`)."""
 
-    def __init__(self, num_envs: int = 1, *, data_root=None, split: str = "train", **kwargs):
+    def __init__(self, num_envs: int = 1, *, data_root=None, split: str = "train",
+                 space_defaults=V2V_SPACES, **kwargs):
         if data_root is None:
             raise ValueError("trackenv/V2V4Real-v0 needs data_root= (the V2V4Real folder)")
-        super().__init__(num_envs, data_root=data_root, split=split, **kwargs)
+        super().__init__(num_envs, data_root=data_root, split=split,
+                         space_defaults=space_defaults, **kwargs)
