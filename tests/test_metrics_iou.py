@@ -209,6 +209,17 @@ def test_the_tracker_iou_agrees_with_the_evaluation_on_degenerate_pairs(a, kind,
     assert abs(iou(a, b) - _tracker_iou(a, b)) <= IOU_TOLERANCE
 
 
+def test_a_box_and_its_half_turn_is_one_where_rounding_keeps_extra_vertices():
+    """A car and its half turn (the same footprint, corners in another order): rounding on the
+    shared edges keeps more than one new vertex in a clip step, which overflowed the padded
+    polygon (IndexError) before the clip's width followed the vertex count."""
+    a = np.array([[1.5, 1.8, 4.2, 1.45, 0.0, -5.64, 0.59]])
+    b = a.copy()
+    b[0, 6] += math.pi
+    assert iou_3d(a, b)[0] == pytest.approx(1.0, abs=1e-9)
+    assert abs(iou_3d(a, b)[0] - _tracker_iou(a[0], b[0])) <= IOU_TOLERANCE
+
+
 def test_the_two_ious_agree_on_a_batch_elementwise():
     rng = np.random.default_rng(11)
     n = 20000

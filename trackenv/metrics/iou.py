@@ -77,9 +77,9 @@ def clip_convex(subject: np.ndarray, clip: np.ndarray) -> tuple[np.ndarray, np.n
     """Sutherland-Hodgman clipping of quadrilaterals by convex quadrilaterals, batched.
 
     ``subject (P, 4, 2)``, ``clip (P, 4, 2)``, both counter-clockwise. Returns the intersection
-    polygons ``(P, 8, 2)`` (vertices past the count are padding) and their vertex counts ``(P,)``.
-    For each clip edge, walking the subject's edges ``s -> e``: emit the crossing point when
-    exactly one of ``s, e`` is inside, then ``e`` when ``e`` is inside.
+    polygons ``(P, V, 2)``, ``V >= 8`` (vertices past the count are padding) and their vertex
+    counts ``(P,)``. For each clip edge, walking the subject's edges ``s -> e``: emit the
+    crossing point when exactly one of ``s, e`` is inside, then ``e`` when ``e`` is inside.
     """
     n_pairs = subject.shape[0]
     poly = np.asarray(subject, dtype=np.float64)
@@ -101,12 +101,14 @@ def clip_convex(subject: np.ndarray, clip: np.ndarray) -> tuple[np.ndarray, np.n
         cross = _crossing(s, poly, lhs_s - rhs_s, lhs_e - rhs_e)
         candidates = np.stack([cross, poly], axis=2).reshape(n_pairs, 2 * width, 2)
         keep = np.stack([emit_cross, in_e], axis=2).reshape(n_pairs, 2 * width)
-        # compact the kept candidates to the front; dropped ones go to a scratch slot
-        dest = np.where(keep, np.cumsum(keep, axis=1) - 1, width + 1)
-        out = np.zeros((n_pairs, width + 2, 2))
-        out[rows, dest] = candidates
-        poly = out[:, : width + 1]
+        # compact the kept candidates to the front; dropped ones go to a scratch slot. A clip
+        # adds at most one vertex in exact arithmetic; rounding on a shared edge can keep more
+        # (a box and its half turn), so the width follows the largest count
         count = keep.sum(axis=1)
+        dest = np.where(keep, np.cumsum(keep, axis=1) - 1, 2 * width)
+        out = np.zeros((n_pairs, 2 * width + 1, 2))
+        out[rows, dest] = candidates
+        poly = out[:, : max(width + 1, int(count.max(initial=0)))]
     return poly, count
 
 
