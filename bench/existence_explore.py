@@ -61,19 +61,19 @@ from trackenv.envs.rollout import run_batch
 from trackenv.envs.track_data import env_data, pad_detections
 from trackenv.metrics import evaluate
 from trackenv.policy.actors import actor_config, load_actor
-from trackenv.tracker import covariance, existence_features, existence_probability
+from trackenv.tracker import existence_features, existence_probability
 
 HIST_NAMES = ("rows", "mean_conf", "max_conf", "mean_coast", "mean_near", "max_near")
 
 
-def collect(bank: dict, out: dict) -> np.ndarray:
+def collect(bank, out: dict) -> np.ndarray:
     """Base features, ``log(P_xx + P_zz)``, then the heading-velocity alignment
     ``|cos(ry - atan2(vz, vx))|``-like ``|v . (cos ry, -sin ry)| / |v|`` and ``log(P_vx + P_vz)``
     of every slot ``(B, K, 17)``."""
-    phi = existence_features(bank, out["alive"])
-    p = covariance(bank)
+    phi = existence_features(bank.slot_arrays(), out["alive"])
+    p = bank.covariance()
     ptr = np.log(np.maximum(p[..., 0, 0] + p[..., 2, 2], 1e-9))
-    x = bank["x"]
+    x = bank.x
     speed = np.hypot(x[..., 7], x[..., 9])
     along = np.abs(x[..., 7] * np.cos(x[..., 3]) - x[..., 9] * np.sin(x[..., 3]))
     align = np.where(speed > 1e-6, along / np.maximum(speed, 1e-6), 1.0)

@@ -331,10 +331,13 @@ def test_step_rejects_a_wrong_action_shape():
 
 def _assert_same(numpy_tree: dict, torch_tree, path: str = "") -> None:
     """Every array of a numpy state / observation equals (bitwise) the torch one's tensor."""
-    reference = core.to_numpy(torch_tree) if not isinstance(torch_tree, dict) else torch_tree
+    reference = (torch_tree if isinstance(torch_tree, (dict, tracker.TrackBank))
+                 else core.to_numpy(torch_tree))
+    numpy_tree, reference = (t.to_dict() if isinstance(t, tracker.TrackBank) else t
+                             for t in (numpy_tree, reference))
     assert set(numpy_tree) == set(reference), path
     for key, value in numpy_tree.items():
-        if isinstance(value, dict):
+        if isinstance(value, (dict, tracker.TrackBank)):
             _assert_same(value, reference[key], f"{path}/{key}")
             continue
         other = reference[key]
@@ -397,7 +400,8 @@ def test_numpy_path_equals_the_torch_path(dtype, detection_reward, link, gate, t
         state_t, obs_t, reward_t, done_t = core.step(data, state_t, action_t, config=cfg)
         assert obs_t["tracks_box"].requires_grad  # the torch tracker ran
         state_n, obs_n, reward_n, done_n = core.step(data, state_n, action_n, config=cfg)
-        assert isinstance(reward_n, np.ndarray) and isinstance(state_n["tracker"], dict)
+        assert isinstance(reward_n, np.ndarray)
+        assert isinstance(state_n["tracker"], tracker.TrackBank)
         np.testing.assert_array_equal(reward_n, reward_t.detach().numpy())
         np.testing.assert_array_equal(done_n, done_t.numpy())
         _assert_same(state_n, state_t)
@@ -410,10 +414,11 @@ def test_tracking_loss_on_numpy_outputs_equals_torch():
     values (float64: bit for bit, every measure)."""
     cfg = tracker.TrackerConfig.preset("dmstrack", dtype="float64")
     data = _data(torch.float64)
-    bank = tracker.init_bank(2, cfg)
+    bank = tracker.TrackBank.empty(2, cfg)
     for t in range(5):
-        bank, out = tracker.step_bank(bank, data.boxes[:2, t].numpy(), data.score[:2, t].numpy(),
-                                      data.det_mask[:2, t].numpy(), cfg)
+        frame = tracker.FrameInputs(data.boxes[:2, t].numpy(), data.score[:2, t].numpy(),
+                                    data.det_mask[:2, t].numpy())
+        bank, out = tracker.step_frame(bank, frame, cfg)
     gt, gt_mask = data.gt_boxes[:2, 4], data.gt_mask[:2, 4]
     out_t = {k: torch.from_numpy(v) for k, v in out.items() if k in ("box", "alive")}
     for measure in tracker.TRACK_TERMS:

@@ -16,6 +16,7 @@ from tensordict import TensorDict
 
 import trackenv.envs  # noqa: F401  (registers the gymnasium ids)
 from trackenv import cli, geometry, tracker
+from trackenv.backend import NUMPY, TORCH
 from trackenv.commands.track import load_run_config
 from trackenv.data import synthetic
 from trackenv.data.v2v4real import (
@@ -32,7 +33,7 @@ from trackenv.envs.track_data import pad_detections
 from trackenv.envs.tracking_runs import track_sequences
 from trackenv.metrics.clear import EvalParams, match_run, prepare_run
 from trackenv.metrics.matching import frame_true_positives
-from trackenv.tracker.bank import NUMPY, from_state
+from trackenv.tracker import TrackBank
 
 REPO = Path(__file__).resolve().parents[1]
 CFG = core.EnvConfig(track_actions=True, window=6)
@@ -100,7 +101,7 @@ def test_observed_tracks_are_the_live_bank_newest_first():
     assert not obs["track_true"].any()
     for _ in range(5):
         state, obs, _, _ = core.step(data, state, _zero_action(obs), config=CFG)
-    bank = from_state(state["tracker"], NUMPY)
+    bank = TrackBank.from_tensordict(state["tracker"], NUMPY).slot_arrays()
     phi = tracker.existence_features(bank, bank["alive"])
     rule = tracker.output_score(bank, CFG.tracker_config(), NUMPY)
     for b in range(2):
@@ -394,9 +395,9 @@ def test_helpers_give_the_same_values_on_numpy_banks_and_outputs():
     state, obs = core.reset(data, core.whole_sequences(data, [0, 1]), config=CFG)
     for _ in range(4):
         state, obs, _, _ = core.step(data, state, _zero_action(obs), config=CFG)
-    bank = from_state(state["tracker"], NUMPY)
-    as_torch = lifecycle.observe_tracks(state["tracker"], CFG, m)
-    as_numpy = lifecycle.observe_tracks(bank, CFG, m)
+    bank = TrackBank.from_tensordict(state["tracker"], NUMPY)
+    as_torch = lifecycle.observe_tracks(state["tracker"], CFG, m, TORCH)
+    as_numpy = lifecycle.observe_tracks(bank, CFG, m, NUMPY)
     for key in lifecycle.TRACK_OBS_KEYS:
         assert isinstance(as_numpy[key], np.ndarray) and as_numpy[key].dtype == as_torch[
             key].numpy().dtype

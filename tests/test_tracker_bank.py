@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 import torch
 
-from trackenv import tracker
 from trackenv.backend import NUMPY, TORCH
 from trackenv.tracker import FrameInputs, TrackBank, TrackerConfig, step_frame
 from trackenv.tracker.step_inputs import CavDetections, FilterConstants
@@ -154,7 +153,7 @@ def test_dict_and_tensordict_forms_share_memory():
     config = TrackerConfig.preset("dmstrack")
     bank = _running_bank(config)
     as_dict = bank.to_dict()
-    assert set(as_dict) == set(tracker.init_bank(2, config)) and as_dict["x"] is bank.x
+    assert set(as_dict) == set(TrackBank.empty(2, config).to_dict()) and as_dict["x"] is bank.x
     again = TrackBank.from_dict(as_dict)
     assert again.x is bank.x and again.extra is bank.extra and not again.fresh
     state = bank.to_tensordict()
@@ -163,7 +162,7 @@ def test_dict_and_tensordict_forms_share_memory():
     back = TrackBank.from_tensordict(state, NUMPY)
     assert np.shares_memory(back.x, bank.x) and set(back.extra) == {"row"}
     assert isinstance(TrackBank.from_tensordict(state, TORCH).x, torch.Tensor)
-    assert tracker.bank_state(as_dict)["x"].shape == bank.x.shape
+    assert TrackBank.of(state).x.shape == bank.x.shape and TrackBank.of(bank) is bank
 
 
 def test_bad_shapes_are_errors_naming_the_field():

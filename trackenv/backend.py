@@ -33,12 +33,11 @@ class Backend:
     """The operations trackenv needs, on one kind of array (see the module docstring)."""
 
     name = ""
-    is_torch = False  # envs/ still reads this; trackenv's lower layers call form()
 
     def form(self, compiled, arrays):
-        """The form of one formula that runs on this backend's arrays: ``compiled`` (numpy: a
-        numba loop over rows) or ``arrays`` (torch: array operations, differentiable). The two
-        take and return the same values."""
+        """The form of one operation that runs on this backend's arrays: ``compiled`` (numpy: a
+        numba loop over rows, or numpy code) or ``arrays`` (torch: array operations,
+        differentiable). The two take and return the same values."""
         raise NotImplementedError
 
 
@@ -143,12 +142,30 @@ class _NumpyBackend(Backend):
         same bits as the torch backend (numpy's float32 sum rounds otherwise)."""
         return torch.linalg.vector_norm(torch.from_numpy(x), dim=-1).numpy()
 
+    @staticmethod
+    def take_rows(x, index):
+        """``x (N, ...)`` at the rows ``index (B,)`` -> ``(B, ...)`` (a copy)."""
+        return x[index]
+
+    @staticmethod
+    def tile_to(x, shape):
+        """``x`` broadcast to ``shape`` as a new (writable) array."""
+        return np.array(np.broadcast_to(x, shape))
+
+    @staticmethod
+    def arange(n: int):
+        return np.arange(n)
+
+    @staticmethod
+    def batched(tree: dict, batch: int):
+        """A dict of fields as this backend's batched container: the dict itself (numpy)."""
+        return tree
+
 
 class _TorchBackend(Backend):
     """Torch tensors: the gradient path (array forms, out of place)."""
 
     name = "torch"
-    is_torch = True
     int64, bool_ = torch.int64, torch.bool
     _FLOATS = {"float32": torch.float32, "float64": torch.float64}
     where = staticmethod(torch.where)
@@ -225,6 +242,29 @@ class _TorchBackend(Backend):
     @staticmethod
     def vector_norm(x):
         return torch.linalg.vector_norm(x, dim=-1)
+
+    @staticmethod
+    def take_rows(x, index):
+        """One ``index_select`` of rows (cheaper than advanced indexing)."""
+        return x.index_select(0, index)
+
+    @staticmethod
+    def tile_to(x, shape):
+        """An expanded view."""
+        return x.expand(shape)
+
+    @staticmethod
+    def arange(n: int):
+        return torch.arange(n)
+
+    @staticmethod
+    def batched(tree: dict, batch: int):
+        """A TensorDict of batch ``[batch]``; a value with a TensorDict form (a
+        :class:`~trackenv.tracker.TrackBank`) enters as that form."""
+        from tensordict import TensorDict  # here: it imports torch._dynamo, which numpy runs skip
+
+        return TensorDict({k: v.to_tensordict() if hasattr(v, "to_tensordict") else v
+                           for k, v in tree.items()}, batch_size=[batch])
 
 
 NUMPY: Backend = _NumpyBackend()

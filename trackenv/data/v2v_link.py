@@ -9,7 +9,7 @@ length ``burst_length`` messages and stationary loss rate ``packet_loss``) or de
 arrives for frame ``t + ceil(d / period)``; messages arriving after a sequence's last frame are
 not delivered. :func:`deliver` turns a CAV's detection table into the table the receiver gets,
 each row with the frame it arrives at and its **age** (frames since capture), which the tracker
-fuses (:func:`trackenv.tracker.step_bank` ``age=``) and the envs observe.
+fuses (:class:`trackenv.tracker.FrameInputs` ``age``) and the envs observe.
 
 Where the receiver's poses are known and the tracker compensates ego motion (synthetic data,
 ``--poses``) a delayed box is moved into the receiver's frame at its arrival, and the tracker's

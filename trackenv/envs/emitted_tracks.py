@@ -7,11 +7,10 @@ from __future__ import annotations
 
 import numba
 import numpy as np
-import torch
 
 from trackenv import tracker
+from trackenv.backend import backend_for, to_numpy
 from trackenv.envs.env_config import TRACK_KEYS
-from trackenv.tracker.bank import NUMPY, TORCH
 
 __all__ = ["empty_tracks", "output_tracks"]
 
@@ -53,6 +52,23 @@ def _placed_tracks(env, m, slot, box, track_id, score, row, slots: int):
     return out_box, out_id, out_score, valid, out_row
 
 
+def _placed_compiled(where, out, slots: int) -> dict:
+    """:func:`output_tracks` on the numpy path (:func:`_placed_tracks`)."""
+    return dict(zip(TRACK_KEYS, _placed_tracks(*where, out["box"], out["track_id"], out["score"],
+                                               out["extra"]["row"], slots), strict=True))
+
+
+def _placed_arrays(where, out, slots: int) -> dict:
+    """:func:`output_tracks` on torch (:func:`_placed`, keeps ``tracks_box``'s gradient)."""
+    return {
+        "tracks_box": _placed(out["box"], where, 0.0, slots),
+        "tracks_track_id": _placed(out["track_id"], where, -1, slots),
+        "tracks_score": _placed(out["score"], where, 0.0, slots),
+        "tracks_valid": _placed(out["emit"], where, False, slots),
+        "tracks_row": _placed(out["extra"]["row"], where, -1, slots),
+    }
+
+
 def output_tracks(out, slots: int) -> dict:
     """The emitted tracks of a tracker step in output order (decreasing creation index), padded
     to ``slots`` (:data:`TRACK_KEYS`; ``tracks_row``: the data row of the track's last matched
@@ -62,17 +78,6 @@ def output_tracks(out, slots: int) -> dict:
     if n_emit > slots:
         raise RuntimeError(f"{n_emit} tracks emitted in one frame, more than the {slots} output "
                            f"slots (EnvConfig.max_tracks)")
-    xp = TORCH if isinstance(emit, torch.Tensor) else NUMPY
-    where = tuple(map(xp.asarray, tracker.ordered_slots(np.asarray(emit),
-                                                        np.asarray(out["order"]))))
-    if not xp.is_torch:
-        return dict(zip(TRACK_KEYS, _placed_tracks(*where, out["box"], out["track_id"],
-                                                   out["score"], out["extra"]["row"], slots),
-                        strict=True))
-    return {  # torch
-        "tracks_box": _placed(out["box"], where, 0.0, slots),
-        "tracks_track_id": _placed(out["track_id"], where, -1, slots),
-        "tracks_score": _placed(out["score"], where, 0.0, slots),
-        "tracks_valid": _placed(emit, where, False, slots),
-        "tracks_row": _placed(out["extra"]["row"], where, -1, slots),
-    }
+    xp = backend_for(emit)
+    where = tuple(map(xp.asarray, tracker.ordered_slots(to_numpy(emit), to_numpy(out["order"]))))
+    return xp.form(_placed_compiled, _placed_arrays)(where, out, slots)

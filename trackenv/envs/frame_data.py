@@ -3,44 +3,53 @@ reward read of a :class:`~trackenv.envs.track_data.TrackData` goes through here.
 
 A state (:mod:`trackenv.envs.transition`) holds ``seq``, ``start``, ``length``, ``t`` ``(B,)``;
 its current frame is the flat index ``seq * T + start + t`` (the last frame once done) into the
-data's fields viewed as ``(N * T, ...)``. Two backends, chosen by the state: numpy arrays (the
-inference path; the flat views are made once per data) or torch tensors (one ``index_select``).
-:func:`batched` wraps a dict of fields as the backend's batched container (a dict, or a
-TensorDict of batch ``[B]``); tensordict is imported only on the torch path, so that the numpy
-path (``trackenv track``) never loads it.
+data's fields viewed as ``(N * T, ...)``. The backend is the state's
+(:func:`trackenv.backend.backend_for`): numpy arrays (the inference path; the flat views made
+once per data and field) or torch tensors (one ``index_select``). The backend's
+:meth:`~trackenv.backend.Backend.batched` wraps a dict of fields as its batched container (a
+dict, or a TensorDict of batch ``[B]``); tensordict is imported only on the torch path, so that
+the numpy path (``trackenv track``) never loads it.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import weakref
 
-import numpy as np
-import torch
-
+from trackenv.backend import Backend, backend_for
 from trackenv.envs.track_data import TrackData
-from trackenv.tracker.bank import NUMPY, TORCH
 
-__all__ = ["backend", "frame_index", "at", "batched"]
+__all__ = ["backend", "frame_index", "at"]
 
-_NUMPY_FIELDS: dict[int, dict[str, np.ndarray]] = {}
+_FLAT: dict[tuple[int, str], object] = {}
 
 
-def backend(state):
+def backend(state) -> Backend:
     """The backend of a state (or episodes, or observation): numpy for dicts of numpy arrays
     (the inference path), torch for TensorDicts (gradients)."""
-    return NUMPY if isinstance(state["seq"], np.ndarray) else TORCH
+    return backend_for(state["seq"])
 
 
-def _numpy_fields(data: TrackData) -> dict[str, np.ndarray]:
-    """The data's per-frame fields as numpy views ``(N * T, ...)``, made once per data."""
-    key = id(data)
-    if key not in _NUMPY_FIELDS:
-        fields = {f.name: getattr(data, f.name) for f in dataclasses.fields(data)}
-        _NUMPY_FIELDS[key] = {k: v.flatten(0, 1).numpy() for k, v in fields.items()
-                              if isinstance(v, torch.Tensor) and v.dim() > 1}
-        weakref.finalize(data, _NUMPY_FIELDS.pop, key, None)
-    return _NUMPY_FIELDS[key]
+def _numpy_view(data: TrackData, name: str):
+    """``data.<name> (N, T, ...)`` as a numpy view ``(N * T, ...)``, made once per data and
+    field."""
+    key = (id(data), name)
+    flat = _FLAT.get(key)
+    if flat is None:
+        if not any(k[0] == key[0] for k in _FLAT):
+            weakref.finalize(data, _forget, key[0])
+        flat = _FLAT[key] = getattr(data, name).flatten(0, 1).numpy()
+    return flat
+
+
+def _tensor_view(data: TrackData, name: str):
+    """``data.<name> (N, T, ...)`` viewed as ``(N * T, ...)`` (a view, made per call: it keeps
+    the data's autograd state)."""
+    return getattr(data, name).flatten(0, 1)
+
+
+def _forget(data_id: int) -> None:
+    for key in [k for k in _FLAT if k[0] == data_id]:
+        del _FLAT[key]
 
 
 def frame_index(data: TrackData, state):
@@ -52,19 +61,8 @@ def frame_index(data: TrackData, state):
 
 
 def at(data: TrackData, name: str, index):
-    """``data.<name> (N, T, ...)`` at the flat frame indices ``index (B,)`` -> ``(B, ...)``: one
-    ``index_select`` of rows (torch; cheaper than advanced indexing of two dimensions), or
-    numpy indexing of the cached flat view (numpy ``index``; a copy)."""
-    if isinstance(index, np.ndarray):
-        return _numpy_fields(data)[name][index]
-    return getattr(data, name).flatten(0, 1).index_select(0, index)
-
-
-def batched(tree: dict, batch: int, xp):
-    """``tree`` as the backend's batched container: itself (numpy) or a TensorDict of batch
-    ``[batch]`` (torch)."""
-    if not xp.is_torch:
-        return tree
-    from tensordict import TensorDict  # here: it imports torch._dynamo, which numpy runs skip
-
-    return TensorDict(tree, batch_size=[batch])
+    """``data.<name> (N, T, ...)`` at the flat frame indices ``index (B,)`` -> ``(B, ...)``, in
+    the backend of ``index`` (:meth:`~trackenv.backend.Backend.take_rows`: numpy indexing of the
+    cached flat view, a copy; one torch ``index_select``)."""
+    xp = backend_for(index)
+    return xp.take_rows(xp.form(_numpy_view, _tensor_view)(data, name), index)

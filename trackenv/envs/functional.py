@@ -6,7 +6,8 @@ frames), all through one tracker call. Two backends, one set of functions (the b
 state's): TensorDicts of tensors (:func:`trackenv.tracker.step`; differentiable, the
 supervised learner's and a TorchRL env's path with gradients), or dicts of numpy arrays (the
 inference path of the gymnasium env and of the TorchRL env without gradients: the tracker's
-bank through :func:`trackenv.tracker.step_bank`, no TensorDict, no torch but one norm), with
+:class:`~trackenv.tracker.TrackBank` through :func:`trackenv.tracker.step_frame`, no
+TensorDict, no torch but one norm), with
 the same numbers bit for bit (tests/test_core.py). :func:`to_tensordict` / :func:`to_numpy`
 convert a state or an observation between them (sharing memory).
 
@@ -161,7 +162,7 @@ def reset(data: TrackData, episodes, *, config: EnvConfig):
     ``"tracker"`` (:func:`trackenv.envs.transition.initial_state`); ``obs`` is the first frame's
     observation (no tracks, zero detection rewards). ``episodes`` a TensorDict (batch ``[B]``):
     TensorDicts (the torch path, gradients); a dict of numpy arrays: dicts of numpy arrays, the
-    tracker a bank (:mod:`trackenv.tracker.bank`; the inference path, no torch); :func:`step`
+    tracker a :class:`~trackenv.tracker.TrackBank` (the inference path, no torch); :func:`step`
     keeps the backend.
     """
     state = initial_state(data, episodes, config=config)

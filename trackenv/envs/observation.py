@@ -11,14 +11,14 @@
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
+from trackenv.backend import backend_for
 from trackenv.envs import track_actions as lifecycle
 from trackenv.envs.emitted_tracks import empty_tracks, output_tracks
 from trackenv.envs.env_config import EnvConfig
 from trackenv.envs.features import positional_feature
-from trackenv.envs.frame_data import at, backend, batched, frame_index
+from trackenv.envs.frame_data import at, backend, frame_index
 from trackenv.envs.track_data import TrackData
 
 __all__ = ["num_output_slots", "observe", "reset_observation", "step_observation"]
@@ -41,8 +41,8 @@ def _features(data: TrackData, frame):
     boxes, pose, valid = (torch.as_tensor(at(data, k, frame))
                           for k in ("boxes", "pose", "pose_valid"))
     pos, valid = positional_feature(boxes, pose.unsqueeze(-2), valid.unsqueeze(-1))
-    pos = pos.to(data.boxes.dtype)
-    return (pos.numpy(), valid.numpy()) if isinstance(frame, np.ndarray) else (pos, valid)
+    xp = backend_for(frame)
+    return xp.asarray(pos.to(data.boxes.dtype)), xp.asarray(valid)
 
 
 def observe(data: TrackData, state, *, config: EnvConfig):
@@ -54,11 +54,7 @@ def observe(data: TrackData, state, *, config: EnvConfig):
     mask = at(data, "det_mask", frame) & (state["t"] < state["length"])[:, None, None]
     pos, pos_valid = _features(data, frame)
     batch, c, d = mask.shape
-    if xp.is_torch:
-        cav = torch.arange(c).view(1, c, 1).expand(batch, c, d)
-    else:
-        cav = np.empty((batch, c, d), dtype=np.int64)
-        cav[:] = np.arange(c)[:, None]
+    cav = xp.tile_to(xp.arange(c)[:, None], (batch, c, d))
     obs = {"boxes": at(data, "boxes", frame), "score": at(data, "score", frame),
            "det_mask": mask, "cav": cav, "pos": pos, "pos_valid": pos_valid, "t": state["t"]}
     if config.use_bev and data.bev is not None:
@@ -69,8 +65,8 @@ def observe(data: TrackData, state, *, config: EnvConfig):
         obs["receiver_pose"] = at(data, "receiver_pose", frame)
     if config.track_actions:  # the live tracks the track action addresses
         obs.update(lifecycle.observe_tracks(state["tracker"], config,
-                                            num_output_slots(data, config)))
-    return batched(obs, batch, xp)
+                                            num_output_slots(data, config), xp))
+    return xp.batched(obs, batch)
 
 
 def reset_observation(data: TrackData, state, *, config: EnvConfig):

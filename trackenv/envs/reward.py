@@ -7,24 +7,14 @@ step computes them; the whole-sequence runner has no labels to score against.
 
 from __future__ import annotations
 
-import numpy as np
-
 from trackenv import tracker
+from trackenv.backend import backend_for
 from trackenv.envs import track_actions as lifecycle
 from trackenv.envs.env_config import EnvConfig
 from trackenv.envs.frame_data import at, backend, frame_index
 from trackenv.envs.track_data import TrackData
-from trackenv.tracker.bank import NUMPY, TORCH
 
 __all__ = ["reward"]
-
-
-def _take(a, index):
-    """``a (B, K, ...)`` at the slots ``index (B, M)`` -> ``(B, M, ...)`` (a gather: keeps
-    gradients)."""
-    if isinstance(a, np.ndarray):
-        return np.take_along_axis(a, index, 1)
-    return a.gather(1, index)
 
 
 def _detection_reward(out, term, paired):
@@ -32,10 +22,10 @@ def _detection_reward(out, term, paired):
     track it updated (an error counts negatively), where that track is ``paired`` with ground
     truth; births and padding are not scored."""
     k = out["det_track"]
-    safe = k.clip(0, None).reshape(k.shape[0], -1)
-    scored = (k >= 0) & ~out["det_born"] & _take(paired, safe).reshape(k.shape)
-    xp = NUMPY if isinstance(k, np.ndarray) else TORCH
-    return xp.where(scored, _take(term, safe).reshape(k.shape), 0.0), scored
+    xp = backend_for(k)
+    safe = k.clip(0, None).reshape(k.shape[0], -1)  # (B, C D): a gather keeps gradients
+    scored = (k >= 0) & ~out["det_born"] & xp.gather_slots(paired, safe).reshape(k.shape)
+    return xp.where(scored, xp.gather_slots(term, safe).reshape(k.shape), 0.0), scored
 
 
 def reward(data: TrackData, state, out, *, config: EnvConfig):

@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from trackenv import tracker
+from trackenv.backend import to_numpy, to_torch
 from trackenv.data.v2v4real import TrackTable
 from trackenv.envs.env_config import EnvConfig, single_threaded
 from trackenv.envs.frame_data import at, frame_index
@@ -54,12 +55,11 @@ def policy_action(policy: Policy, data: TrackData, state: dict, config: EnvConfi
     from tensordict import TensorDict  # here: it imports torch._dynamo, runs without a policy skip
 
     obs = observe(data, state, config=config)
-    td = TensorDict({k: torch.from_numpy(v) for k, v in obs.items()},
-                    batch_size=[len(state["t"])])
+    td = TensorDict({k: to_torch(v) for k, v in obs.items()}, batch_size=[len(state["t"])])
     action = policy(td)["action"]
     if hasattr(action, "keys"):  # residuals and track
-        return {k: v.detach().numpy() for k, v in action.items()}
-    return action.detach().numpy()
+        return {k: to_numpy(v) for k, v in action.items()}
+    return to_numpy(action)
 
 
 def _given_residuals(residual_fn: ResidualFn, data: TrackData, state: dict) -> np.ndarray:
@@ -70,21 +70,21 @@ def _given_residuals(residual_fn: ResidualFn, data: TrackData, state: dict) -> n
     mask = at(data, "det_mask", frame) & (state["t"] < state["length"])[:, None, None]
     inputs = {"boxes": at(data, "boxes", frame), "score": at(data, "score", frame),
               "mask": mask, "row": at(data, "row", frame), "seq": state["seq"], "t": state["t"]}
-    s = residual_fn({k: torch.from_numpy(v) for k, v in inputs.items()})
-    return s.detach().cpu().numpy() if isinstance(s, torch.Tensor) else np.asarray(s)
+    return to_numpy(residual_fn({k: to_torch(v) for k, v in inputs.items()}))
 
 
 def run_batch(data: TrackData, config: tracker.TrackerConfig | EnvConfig, *, sequences=None,
               policy: Policy | None = None, residual_fn: ResidualFn | None = None,
               id_offset: int = 0, progress: Callable[[int], None] | None = None,
-              collect: Callable[[dict, dict], np.ndarray] | None = None,
+              collect: Callable[[tracker.TrackBank, dict], np.ndarray] | None = None,
               ego: np.ndarray | None = None, type_names=TYPE_NAMES):
     """Track ``sequences`` of ``data`` (indices, default all) as one batch of whole-sequence
     episodes (inference, no gradients; module docstring); returns ``(tables, ids_used)`` (one
     :class:`TrackTable` per sequence, in the given order), and with ``collect`` also one array
-    ``(N, ...)`` per table: ``collect(bank, out) (B, K, ...)`` after each frame (the bank after
-    the step and its output, :func:`trackenv.tracker.step_bank`) at each output row's slot; e.g.
-    :func:`existence_rows` or :func:`covariance_rows`.
+    ``(N, ...)`` per table: ``collect(bank, out) (B, K, ...)`` after each frame (the
+    :class:`~trackenv.tracker.TrackBank` after the step and its output,
+    :func:`trackenv.tracker.step_frame`) at each output row's slot; e.g. :func:`existence_rows`
+    or :func:`covariance_rows`.
 
     ``config``: an :class:`EnvConfig` (the env's tracker, actions and ego motion), or a
     :class:`~trackenv.tracker.TrackerConfig` (``EnvConfig(tracker=config)``). ``policy``
@@ -125,7 +125,7 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig | EnvConfig, *, seq
             if progress is not None:
                 progress(int(running[t]))
     cfg = env.tracker_config()
-    created = state["tracker"]["next_id"] - cfg.first_id
+    created = state["tracker"].next_id - cfg.first_id
     offsets = id_offset + np.concatenate([[0], np.cumsum(created)[:-1]])
     if cfg.sequence_ids:
         offsets = np.zeros_like(offsets)
@@ -135,21 +135,21 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig | EnvConfig, *, seq
     return tables, int(created.sum())
 
 
-def existence_rows(bank: dict, out: dict, config: tracker.TrackerConfig | None = None
-                   ) -> np.ndarray:
+def existence_rows(bank: tracker.TrackBank, out: dict,
+                   config: tracker.TrackerConfig | None = None) -> np.ndarray:
     """``collect`` of :func:`run_batch`: :func:`trackenv.tracker.existence_features` ``(B, K,
     F)`` of the tracks alive in the frame (the confidence through ``config``'s
     ``existence_score_map``, e.g. ``functools.partial(existence_rows, config=cfg)``; None: as
     it is)."""
     score_map = None if config is None else config.existence_score_map()
-    return tracker.existence_features(bank, out["alive"], score_map)
+    return tracker.existence_features(bank.slot_arrays(), out["alive"], score_map)
 
 
-def covariance_rows(bank: dict, out: dict) -> np.ndarray:
+def covariance_rows(bank: tracker.TrackBank, out: dict) -> np.ndarray:
     """``collect`` of :func:`run_batch`: the ground-plane ``(x, z)`` block ``(B, K, 2, 2)`` of
     each track's covariance (posterior if updated in the frame, prior if coasting)."""
     xz = [0, 2]
-    return tracker.covariance(bank)[:, :, xz][:, :, :, xz]
+    return bank.covariance()[:, :, xz][:, :, :, xz]
 
 
 @single_threaded

@@ -12,16 +12,14 @@ tracker's side is :mod:`trackenv.tracker.track_decisions`.
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 from trackenv import geometry
+from trackenv.backend import Backend, backend_for, to_numpy
 from trackenv.envs.env_config import EnvConfig
 from trackenv.metrics import EvalParams
 from trackenv.metrics.matching import frame_true_positives
+from trackenv.tracker import TrackBank, ordered_slots, output_score
 from trackenv.tracker import existence_model as existence
-from trackenv.tracker import ordered_slots
-from trackenv.tracker.bank import NUMPY, SLOT_KEYS, from_state
-from trackenv.tracker.track_decisions import as_numpy, output_score
 
 __all__ = ["TRACK_ACTION_DIM", "TRACK_OBS_KEYS", "TRACK_REWARD_KEYS", "IOU_THRESHOLD",
            "observed_slots", "observe_tracks", "empty_track_reward", "track_action",
@@ -47,58 +45,47 @@ def observed_slots(alive: np.ndarray, order: np.ndarray, slots: int) -> np.ndarr
     return index
 
 
-def _bank(tracker_state) -> dict:
-    """The numpy bank of a tracker state: a bank already (a dict of arrays, the numpy path) or
-    a TensorDict (the torch path)."""
-    return tracker_state if isinstance(tracker_state, dict) else from_state(tracker_state, NUMPY)
-
-
-def _as(arrays: dict[str, np.ndarray], torch_out: bool, fdt=None) -> dict:
-    """``arrays`` as torch tensors (``torch_out``) or numpy; floats in ``fdt`` (a numpy or
-    torch dtype, None: as they are)."""
-    if torch_out:
-        out = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in arrays.items()}
-        return {k: v.to(fdt) if fdt is not None and v.is_floating_point() else v
-                for k, v in out.items()}
-    return {k: v.astype(fdt) if fdt is not None and v.dtype.kind == "f" else v
+def _as(arrays: dict[str, np.ndarray], xp: Backend, fdt=None) -> dict:
+    """``arrays`` on backend ``xp``; floats in ``fdt`` (a numpy or torch dtype, None: as they
+    are)."""
+    return {k: xp.asarray(v, fdt if fdt is not None and v.dtype.kind == "f" else None)
             for k, v in arrays.items()}
 
 
-def _observed_bank(bank: dict, index: np.ndarray) -> dict:
+def _observed_bank(bank: TrackBank, index: np.ndarray) -> dict:
     """The bank's slot arrays at the observed slots ``index (B, M)``, cut to the most live
     tracks of an environment (``alive`` False past them): the features and scores of the live
     tracks without the bank's dead slots (the existence features compare every pair)."""
     n = max(int((index >= 0).sum(1).max(initial=0)), 1)
     index = index[:, :n]
     safe = np.maximum(index, 0)
-    sub = {k: np.take_along_axis(bank[k], safe.reshape(safe.shape + (1,) * (bank[k].ndim - 2)),
-                                 1) for k in SLOT_KEYS}
+    sub = {k: np.take_along_axis(v, safe.reshape(safe.shape + (1,) * (v.ndim - 2)), 1)
+           for k, v in bank.slot_arrays().items()}
     sub["alive"] = index >= 0
     return sub
 
 
-def observe_tracks(tracker_state, config: EnvConfig, slots: int) -> dict:
-    """The per-track observation (:data:`TRACK_OBS_KEYS`) of a tracker state: ``track_features
-    (B, M, F)`` (:func:`trackenv.tracker.existence_model.existence_features`), ``track_mask (B,
-    M)``, ``track_track_id (B, M)`` (-1 empty) and ``track_score (B, M)`` (the output rule's score
-    of the bank as it stands), zeros in empty slots. Tensors in the config's dtype for a TensorDict
-    state, numpy arrays for a bank (:mod:`trackenv.tracker.bank`)."""
-    bank = _bank(tracker_state)
-    sub = _observed_bank(bank, observed_slots(bank["alive"], bank["order"], slots))
+def observe_tracks(tracker_state, config: EnvConfig, slots: int, xp: Backend) -> dict:
+    """The per-track observation (:data:`TRACK_OBS_KEYS`) of a tracker state (a
+    :class:`~trackenv.tracker.TrackBank` or its TensorDict form): ``track_features (B, M, F)``
+    (:func:`trackenv.tracker.existence_model.existence_features`), ``track_mask (B, M)``,
+    ``track_track_id (B, M)`` (-1 empty) and ``track_score (B, M)`` (the output rule's score
+    of the bank as it stands), zeros in empty slots; on backend ``xp``, floats in the config's
+    dtype."""
+    bank = TrackBank.of(tracker_state)
+    sub = _observed_bank(bank, observed_slots(bank.alive, bank.order, slots))
     valid = sub["alive"]
     phi = existence.existence_features(sub, valid, config.tracker_config().existence_score_map())
-    score = np.where(valid, output_score(sub, config.tracker_config(), NUMPY, phi=phi), 0.0)
+    score = np.where(valid, output_score(sub, config.tracker_config(), phi=phi), 0.0)
     phi = np.where(valid[..., None], phi, 0.0)
     pad = slots - valid.shape[1]
 
     def padded(x, value):  # (B, n, ...) -> (B, M, ...)
         return np.pad(x, [(0, 0), (0, pad)] + [(0, 0)] * (x.ndim - 2), constant_values=value)
 
-    is_torch = not isinstance(tracker_state, dict)  # a TensorDict state
     return _as({"track_features": padded(phi, 0.0), "track_mask": padded(valid, False),
                 "track_track_id": padded(np.where(valid, sub["track_id"], -1), -1),
-                "track_score": padded(score, 0.0)}, is_torch,
-               config.torch_dtype if is_torch else NUMPY.float_dtype(config.tracker_config()))
+                "track_score": padded(score, 0.0)}, xp, xp.float_dtype(config.tracker_config()))
 
 
 def empty_track_reward(batch: int, slots: int, like) -> dict:
@@ -107,7 +94,7 @@ def empty_track_reward(batch: int, slots: int, like) -> dict:
     zeros = {"track_reward": np.zeros((batch, slots)),
              "track_scored": np.zeros((batch, slots), dtype=bool),
              "track_true": np.zeros((batch, slots), dtype=bool)}
-    return _as(zeros, isinstance(like, torch.Tensor), like.dtype)
+    return _as(zeros, backend_for(like), like.dtype)
 
 
 def track_action(tracker_state, track, config: EnvConfig, slots: int, active=None
@@ -118,16 +105,16 @@ def track_action(tracker_state, track, config: EnvConfig, slots: int, active=Non
     ``active (B,)`` when given, ignored: the rule). Also returns what the
     per-track reward needs: ``track_order (B, M)`` (creation index of each observed track, -1
     empty) and ``track_terminated (B, M)``, in ``track``'s backend (a tensor or an array)."""
-    bank = _bank(tracker_state)
-    alive, order = bank["alive"], bank["order"]
+    bank = TrackBank.of(tracker_state)
+    alive, order = bank.alive, bank.order
     expected = (len(alive), slots, TRACK_ACTION_DIM)
     if tuple(track.shape) != expected:
         raise ValueError(f"action['track'] must have shape (B, M, {TRACK_ACTION_DIM}) = "
                          f"{expected}, got {tuple(track.shape)}")
     index = observed_slots(alive, order, slots)
-    a = np.clip(as_numpy(track).astype(np.float64), -1.0, 1.0)
+    a = np.clip(to_numpy(track).astype(np.float64), -1.0, 1.0)
     if active is not None:
-        a[~as_numpy(active)] = 0.0
+        a[~to_numpy(active)] = 0.0
     env, m = np.nonzero(index >= 0)
     k = index[env, m]
     action = {"score": np.zeros(alive.shape), "terminate": np.zeros(alive.shape, dtype=bool),
@@ -139,7 +126,7 @@ def track_action(tracker_state, track, config: EnvConfig, slots: int, active=Non
     terminated[env, m] = action["terminate"][env, k]
     seen_order = np.take_along_axis(order, np.maximum(index, 0), 1)
     seen = {"track_order": np.where(index >= 0, seen_order, -1), "track_terminated": terminated}
-    return action, _as(seen, isinstance(track, torch.Tensor))
+    return action, _as(seen, backend_for(track))
 
 
 def _frame_credit(out, gt_boxes: np.ndarray, gt_mask: np.ndarray
@@ -149,9 +136,9 @@ def _frame_credit(out, gt_boxes: np.ndarray, gt_mask: np.ndarray
     mapped into ``[0, 1]`` by ``EnvConfig.score_transform``; the clamp acts only where a score
     residual or ``single_cav_factor`` moved it out), 0 where not emitted; whether it is a
     true positive."""
-    emit, order = as_numpy(out["emit"]), as_numpy(out["order"])
-    box = geometry.internal_to_file(as_numpy(out["box"]).astype(np.float64))
-    p = np.clip(as_numpy(out["score"]).astype(np.float64), 0.0, 1.0)
+    emit, order = to_numpy(out["emit"]), to_numpy(out["order"])
+    box = geometry.internal_to_file(to_numpy(out["box"]).astype(np.float64))
+    p = np.clip(to_numpy(out["score"]).astype(np.float64), 0.0, 1.0)
     credit, true = np.zeros(emit.shape), np.zeros(emit.shape, dtype=bool)
     env, _, slot = ordered_slots(emit, order)  # output order
     for b in range(len(emit)):
@@ -172,14 +159,14 @@ def track_reward(out, gt_boxes, gt_mask) -> dict:
     0 (not scored); ``track_true``: output and a true positive (what the sign of ``+-p`` says,
     also where ``p = 0``). In the backend and float dtype of ``gt_boxes`` (tensors or
     arrays)."""
-    credit, true = _frame_credit(out, as_numpy(gt_boxes).astype(np.float64), as_numpy(gt_mask))
-    seen, terminated = as_numpy(out["track_order"]), as_numpy(out["track_terminated"])
-    same = (seen[:, :, None] == as_numpy(out["order"])[:, None, :]) & (seen >= 0)[..., None]
-    emitted = (same & as_numpy(out["emit"])[:, None, :]).any(-1)  # (B, M)
+    credit, true = _frame_credit(out, to_numpy(gt_boxes).astype(np.float64), to_numpy(gt_mask))
+    seen, terminated = to_numpy(out["track_order"]), to_numpy(out["track_terminated"])
+    same = (seen[:, :, None] == to_numpy(out["order"])[:, None, :]) & (seen >= 0)[..., None]
+    emitted = (same & to_numpy(out["emit"])[:, None, :]).any(-1)  # (B, M)
     reward = np.where(emitted, (same * credit[:, None, :]).sum(-1), 0.0)
     return _as({"track_reward": reward, "track_scored": emitted | terminated,
                 "track_true": (same & true[:, None, :]).any(-1)},
-               isinstance(gt_boxes, torch.Tensor), gt_boxes.dtype)
+               backend_for(gt_boxes), gt_boxes.dtype)
 
 
 def split_action(action, config: EnvConfig):

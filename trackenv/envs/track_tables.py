@@ -14,14 +14,16 @@ import numpy as np
 from trackenv import geometry
 from trackenv.data.v2v4real import DETECTION_TYPES, TrackTable
 from trackenv.envs.track_data import TrackData
+from trackenv.tracker import TrackBank
 
 __all__ = ["TYPE_NAMES", "emitted_rows", "sequence_tables", "track_table"]
 
 TYPE_NAMES = DETECTION_TYPES  # the default class table (KITTI's; data.v2v4real.TYPE_NAMES)
 
 
-def emitted_rows(t: int, out: dict, bank: dict,
-                 collect: Callable[[dict, dict], np.ndarray] | None = None) -> tuple | None:
+def emitted_rows(t: int, out: dict, bank: TrackBank,
+                 collect: Callable[[TrackBank, dict], np.ndarray] | None = None
+                 ) -> tuple | None:
     """The rows frame ``t`` emitted (``out["emit"] (B, K)``; None if none): frame, environment,
     box, id, creation order, score, data row and ``collect(bank, out) (B, K, ...)`` (the bank
     after the step) at each row's slot (an empty column without ``collect``)."""

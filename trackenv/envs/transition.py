@@ -4,8 +4,9 @@
 
 A state holds the episodes (``seq``, ``start``, ``length`` ``(B,)``), ``t (B,)`` (the frame of
 the episode tracked next) and the tracker under ``"tracker"``; its backend is the episodes':
-dicts of numpy arrays with a numpy bank (:mod:`trackenv.tracker.bank`; the inference path, no
-TensorDict), or TensorDicts (:func:`trackenv.tracker.step`; gradients). :func:`transition`
+a dict of numpy arrays with a numpy :class:`~trackenv.tracker.TrackBank` (stepped by
+:func:`trackenv.tracker.step_frame`; the inference path, no TensorDict), or a TensorDict with
+the bank's TensorDict form (stepped by :func:`trackenv.tracker.step`; gradients). :func:`transition`
 tracks each environment's current frame with an env action (the table of
 :mod:`trackenv.envs.functional`'s docstring), residuals given directly, or neither (the rule);
 it computes neither a reward nor an observation.
@@ -16,12 +17,12 @@ from __future__ import annotations
 import numpy as np
 
 from trackenv import tracker
+from trackenv.backend import backend_for, to_numpy
 from trackenv.envs import track_actions as lifecycle
 from trackenv.envs.env_config import ACTION_DIM, EnvConfig
-from trackenv.envs.frame_data import at, backend, batched, frame_index
+from trackenv.envs.frame_data import at, backend, frame_index
 from trackenv.envs.observation import num_output_slots
 from trackenv.envs.track_data import TrackData
-from trackenv.tracker.bank import NUMPY, TORCH, to_state
 
 __all__ = ["initial_state", "transition"]
 
@@ -29,24 +30,22 @@ __all__ = ["initial_state", "transition"]
 def initial_state(data: TrackData, episodes, *, config: EnvConfig):
     """A fresh state for ``episodes`` (``seq``, ``start``, ``length`` ``(B,)``; a TensorDict or
     a dict of numpy arrays, which picks the backend): ``t = 0`` and a fresh tracker
-    (``frame_count = 0``, no tracks; :func:`trackenv.tracker.init_bank`)."""
+    (``frame_count = 0``, no tracks; :meth:`trackenv.tracker.TrackBank.empty`)."""
     xp = backend(episodes)
     batch = len(episodes["seq"])
-    bank = tracker.init_bank(batch, config.tracker_config())
+    bank = tracker.TrackBank.empty(batch, config.tracker_config())
     # the carried data row of each track's last matched detection, present from the start so
     # that fresh and running states have the same keys (where_reset)
-    bank["extra"] = {"row": np.full(bank["alive"].shape, -1, dtype=np.int64)}
+    bank = bank.replace(extra={"row": np.full(bank.alive.shape, -1, dtype=np.int64)})
     state = {"seq": episodes["seq"], "start": episodes["start"],
-             "length": episodes["length"], "t": xp.zeros((batch,), xp.int64),
-             "tracker": to_state(bank) if xp.is_torch else bank}
-    return batched(state, batch, xp)
+             "length": episodes["length"], "t": xp.zeros((batch,), xp.int64), "tracker": bank}
+    return xp.batched(state, batch)
 
 
 def _residuals(action, mask, config: EnvConfig):
     """``s = action_scale * clamp(action, -1, 1)`` ``(B, C, D, 10)``, 0 at padded detections."""
     s = config.action_scale * action.clip(-1.0, 1.0)
-    xp = NUMPY if isinstance(action, np.ndarray) else TORCH
-    return xp.where(mask[..., None], s, 0.0)
+    return backend_for(action).where(mask[..., None], s, 0.0)
 
 
 def _check_action(action, mask) -> None:
@@ -61,7 +60,19 @@ def _ego(data: TrackData, frame, config: EnvConfig):
     receiver poses), else None. A fresh tracker has no track to move at an episode's start."""
     if not config.ego_motion or data.receiver_motion is None:
         return None
-    return np.asarray(at(data, "receiver_motion", frame))
+    return to_numpy(at(data, "receiver_motion", frame))
+
+
+def _step_bank(bank: tracker.TrackBank, boxes, score, mask, cfg: tracker.TrackerConfig, *,
+               residuals, extra, age, ego, track_action):
+    """:func:`trackenv.tracker.step_frame` on the numpy path's bank (the inputs in the filter's
+    dtype)."""
+    fdt = np.dtype(cfg.dtype)
+    frame = tracker.FrameInputs(
+        boxes.astype(fdt, copy=False), score.astype(fdt, copy=False), mask,
+        residuals=None if residuals is None else residuals.astype(fdt, copy=False),
+        extra=extra, age=age, ego=ego)
+    return tracker.step_frame(bank, frame, cfg, track_action)
 
 
 def transition(data: TrackData, state, action, *, config: EnvConfig, residuals=None):
@@ -76,7 +87,7 @@ def transition(data: TrackData, state, action, *, config: EnvConfig, residuals=N
     ``action`` None): the tracker's residuals ``s (B, C, D, 10)`` given directly (e.g. a
     synthetic scenario's true ones). A TensorDict state steps through
     :func:`trackenv.tracker.step`, a numpy one (numpy ``action``) through
-    :func:`trackenv.tracker.step_bank`."""
+    :func:`trackenv.tracker.step_frame` on its bank."""
     xp = backend(state)
     frame = frame_index(data, state)
     active = state["t"] < state["length"]
@@ -89,20 +100,14 @@ def transition(data: TrackData, state, action, *, config: EnvConfig, residuals=N
             track_action, seen = lifecycle.track_action(state["tracker"], track, config,
                                                         num_output_slots(data, config), active)
         residuals = _residuals(action, mask, config)
-    cfg = config.tracker_config()
-    boxes, score = at(data, "boxes", frame), at(data, "score", frame)
-    if not xp.is_torch:  # step_bank takes the filter's dtype
-        fdt = xp.float_dtype(cfg)
-        boxes, score = boxes.astype(fdt, copy=False), score.astype(fdt, copy=False)
-        residuals = None if residuals is None else residuals.astype(fdt, copy=False)
-    trk, out = (tracker.step if xp.is_torch else tracker.step_bank)(
-        state["tracker"], boxes, score, mask, cfg, residuals=residuals,
-        extra={"row": at(data, "row", frame)},
-        age=None if data.age is None else at(data, "age", frame), ego=_ego(data, frame, config),
-        track_action=track_action)
+    trk, out = xp.form(_step_bank, tracker.step)(
+        state["tracker"], at(data, "boxes", frame), at(data, "score", frame), to_numpy(mask),
+        config.tracker_config(), residuals=residuals, extra={"row": at(data, "row", frame)},
+        age=None if data.age is None else to_numpy(at(data, "age", frame)),
+        ego=_ego(data, frame, config), track_action=track_action)
     out["emit"] = out["emit"] & active[:, None]
     if seen is not None:
         out.update(seen)
     new_state = {"seq": state["seq"], "start": state["start"], "length": state["length"],
                  "t": state["t"] + active, "tracker": trk}  # t += 1 where not done
-    return batched(new_state, len(active), xp), out
+    return xp.batched(new_state, len(active)), out

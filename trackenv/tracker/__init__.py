@@ -1,20 +1,20 @@
 """The track bank of AB3DMOT / DMSTrack and its frame step: one tracker for every caller.
 
-One call of :func:`step` (TensorDict state) or :func:`step_bank` (the same step on a dict of
-numpy arrays or torch tensors) processes one frame of ``B`` independent environments
-(sequences) with ``C`` CAVs each (CAV 0 is the receiver; ``C = 1`` is single-sensor AB3DMOT)
-exactly as ``docs/tracker-spec.md`` describes: ``frame_count += 1``; predict every track; for
-CAV ``0 .. C-1`` in order: associate its detections with the tracks as they stand (including
-tracks born from an earlier CAV of this frame), update the matched tracks, create one track per
-unmatched detection; then the output rule; then deaths.
+One call of :func:`step` (TensorDict state) or :func:`step_frame` (the same step on a
+:class:`TrackBank` of numpy arrays or torch tensors) processes one frame of ``B`` independent
+environments (sequences) with ``C`` CAVs each (CAV 0 is the receiver; ``C = 1`` is
+single-sensor AB3DMOT) exactly as ``docs/tracker-spec.md`` describes: ``frame_count += 1``;
+predict every track; for CAV ``0 .. C-1`` in order: associate its detections with the tracks
+as they stand (including tracks born from an earlier CAV of this frame), update the matched
+tracks, create one track per unmatched detection; then the output rule; then deaths.
 
 - :mod:`~trackenv.tracker.tracker_config`: :class:`TrackerConfig`, its presets and validation;
 - :mod:`~trackenv.tracker.bank`: :class:`TrackBank`, the named arrays of the bank (fields and
   shapes) and its operations (predict, update, birth, output, compact; the TensorDict form);
 - :mod:`~trackenv.tracker.bank_kernels`: the compiled loops of the inference path;
 - :mod:`~trackenv.tracker.step`: the frame, :func:`step_frame` (:class:`FrameInputs`);
-- :mod:`~trackenv.tracker.api`: :func:`step` (TensorDict state) and :func:`step_bank` (a bank
-  as a dict), the keyword calls;
+- :mod:`~trackenv.tracker.api`: :func:`step` and :func:`init_state` (a TensorDict state), the
+  keyword calls;
 - :mod:`~trackenv.tracker.track_decisions`: the life cycle as actions (``step(track_action=)``:
   per-track score residual, terminate, confirm) and the output score.
 
@@ -30,7 +30,7 @@ The training loss and the existence model live beside it (:mod:`trackenv.tracker
 """
 
 from trackenv import kalman
-from trackenv.tracker.api import bank_state, init_bank, init_state, step, step_bank
+from trackenv.tracker.api import init_state, step
 from trackenv.tracker.bank import TrackBank
 from trackenv.tracker.bank_kernels import ordered_slots
 from trackenv.tracker.existence_model import (
@@ -46,14 +46,14 @@ from trackenv.tracker.tracking_loss import TRACK_TERMS, track_terms, tracking_lo
 
 __all__ = [
     "TrackerConfig", "SCORE_MODES", "TrackBank", "FrameInputs", "step_frame", "step",
-    "init_state", "step_bank", "init_bank", "bank_state", "covariance", "tracking_loss",
+    "init_state", "covariance", "tracking_loss",
     "track_terms", "TRACK_TERMS", "EXISTENCE_FEATURES", "existence_features",
     "existence_probability", "existence_param_count", "TRACK_ACTION_KEYS", "output_score",
     "ordered_slots",
 ]
 
 
-def covariance(state_or_bank):
-    """The dense covariance ``P (B, K, 10, 10)`` of a state's (or bank dict's) packed ``Pc``
-    (a :class:`TrackBank`: :meth:`TrackBank.covariance`)."""
-    return kalman.unpack_covariance(state_or_bank["Pc"])
+def covariance(state):
+    """The dense covariance ``P (B, K, 10, 10)`` of a TensorDict state's packed ``Pc`` (a
+    :class:`TrackBank`: :meth:`TrackBank.covariance`)."""
+    return kalman.unpack_covariance(state["Pc"])

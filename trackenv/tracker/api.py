@@ -1,17 +1,13 @@
-"""The tracker's calls with keyword inputs: :func:`step` on a TensorDict state (the
-differentiable path, and the TorchRL env's), and the bank as a dict (:func:`init_bank`,
-:func:`step_bank`, :func:`bank_state`) that the env callers hold until they keep a
-:class:`~trackenv.tracker.bank.TrackBank` (each a thin adapter over
-:func:`trackenv.tracker.step.step_frame`).
+"""The tracker's keyword calls on a TensorDict state: :func:`init_state` and :func:`step` (the
+differentiable public entry, a thin adapter over :func:`trackenv.tracker.step.step_frame`; the
+numpy callers hold a :class:`~trackenv.tracker.bank.TrackBank` and call ``step_frame``).
 """
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-import numpy as np
-
-from trackenv.backend import NUMPY, Backend, backend_for_gradients, to_numpy, to_torch
+from trackenv.backend import backend_for_gradients, to_numpy, to_torch
 from trackenv.tracker.bank import TrackBank
 from trackenv.tracker.step import FrameInputs, step_frame
 from trackenv.tracker.tracker_config import TrackerConfig
@@ -19,39 +15,13 @@ from trackenv.tracker.tracker_config import TrackerConfig
 if TYPE_CHECKING:
     from tensordict import TensorDict
 
-__all__ = ["step", "step_bank", "init_state", "init_bank", "bank_state"]
+__all__ = ["step", "init_state"]
 
 
 def init_state(batch_size: int, config: TrackerConfig, *, capacity: int | None = None):
     """A fresh tracker state (TensorDict, batch ``[batch_size]``): no tracks,
     ``frame_count = 0`` (:meth:`trackenv.tracker.bank.TrackBank.empty`)."""
     return TrackBank.empty(batch_size, config, capacity=capacity).to_tensordict()
-
-
-def init_bank(batch: int, config: TrackerConfig, *, capacity: int | None = None,
-              xp: Backend = NUMPY) -> dict:
-    """An empty bank of ``batch`` environments as a dict (:meth:`TrackBank.to_dict`)."""
-    return TrackBank.empty(batch, config, capacity=capacity, xp=xp).to_dict()
-
-
-def bank_state(bank: dict):
-    """A bank dict (:func:`step_bank`'s) as the TensorDict state of :func:`step` (sharing its
-    memory)."""
-    return TrackBank.from_dict(bank).to_tensordict()
-
-
-def step_bank(bank: dict, boxes, score, mask_np: np.ndarray, config: TrackerConfig, *,
-              residuals=None, extra=None, ego=None, age=None, track_action=None):
-    """One frame on a bank dict of numpy arrays or torch tensors (:meth:`TrackBank.to_dict`;
-    the inputs in the same backend and the filter's dtype; ``mask_np`` numpy); returns
-    ``(bank, out)`` as :func:`step` describes, ``out`` a dict of the same backend's arrays.
-    ``age (B, C, D)`` numpy int or None: frames since each detection was captured.
-    ``track_action``: None, or the life-cycle decisions over the bank's slots ``(B, K)``
-    (``score``, ``terminate``, ``confirm``; :mod:`trackenv.tracker.track_decisions`)."""
-    frame = FrameInputs(boxes, score, mask_np, residuals=residuals, extra=extra or {}, age=age,
-                        ego=ego)
-    new, out = step_frame(TrackBank.from_dict(bank), frame, config, track_action)
-    return new.to_dict(), out
 
 
 def _out_tensordict(out: dict, batch: int) -> TensorDict:

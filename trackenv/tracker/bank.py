@@ -50,7 +50,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from trackenv import geometry, kalman
-from trackenv.backend import NUMPY, TORCH, Backend, backend_for, to_torch  # noqa: F401 (envs/)
+from trackenv.backend import NUMPY, Backend, backend_for, to_torch
 from trackenv.geometry import ego_motion
 from trackenv.tracker import bank_kernels as kernels
 from trackenv.tracker import track_decisions as decisions
@@ -61,7 +61,7 @@ if TYPE_CHECKING:
 
     from trackenv.tracker.tracker_config import TrackerConfig
 
-__all__ = ["TrackBank", "SLOT_KEYS", "to_state", "from_state"]
+__all__ = ["TrackBank"]
 
 INT_KEYS = ("track_id", "order", "hits", "age", "since_update", "cavs")
 SLOT_KEYS = ("x", "Pc", "score", "alive") + INT_KEYS  # every (B, K, ...) array but extra
@@ -159,13 +159,21 @@ class TrackBank:
         return out
 
     @classmethod
-    def from_tensordict(cls, state: TensorDict, xp: Backend) -> TrackBank:
+    def from_tensordict(cls, state: TensorDict, xp: Backend = NUMPY) -> TrackBank:
         """The bank of a TensorDict state (:meth:`to_tensordict`): its tensors (``xp`` torch)
         or numpy views of them."""
         arrays = {k: xp.asarray(state.get(k)) for k in SLOT_KEYS + ENV_KEYS}
         extra = state.get("extra", None)
         arrays["extra"] = {} if extra is None else {k: xp.asarray(v) for k, v in extra.items()}
         return cls.from_dict(arrays)
+
+    @classmethod
+    def of(cls, state, xp: Backend = NUMPY) -> TrackBank:
+        """The bank ``state`` holds, on backend ``xp``: a :class:`TrackBank` (the env state's
+        ``"tracker"`` on the numpy path; itself where it is on ``xp``) or its TensorDict form
+        (the torch path, :meth:`to_tensordict`)."""
+        bank = state if isinstance(state, TrackBank) else cls.from_tensordict(state, xp)
+        return bank if bank.xp is xp else bank.to_backend(xp)
 
     def to_tensordict(self) -> TensorDict:
         """The bank as a TensorDict with batch ``[B]`` (sharing the arrays' memory)."""
@@ -465,18 +473,3 @@ def _birth_arrays(bank: TrackBank, births, dets: CavDetections, consts):
     index = (env, slot)
     return bank._replace(**{k: xp.index_put(getattr(bank, k), index, v)
                             for k, v in rows.items()})
-
-
-# ----------------------------------------------------------------------------- dict adapters
-# (the env callers keep the bank as a dict and the TensorDict state; until they hold a
-# TrackBank: see trackenv.tracker.api)
-
-
-def to_state(bank: dict) -> TensorDict:
-    """A bank dict (:meth:`TrackBank.to_dict`) as the TensorDict state (same memory)."""
-    return TrackBank.from_dict(bank).to_tensordict()
-
-
-def from_state(state: TensorDict, xp: Backend) -> dict:
-    """The bank dict of a TensorDict state: its tensors (torch) or numpy views of them."""
-    return TrackBank.from_tensordict(state, xp).to_dict()

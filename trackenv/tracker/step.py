@@ -3,9 +3,8 @@
 :func:`step_frame` is the tracker's one frame, as plain control flow over the bank's methods
 (:class:`~trackenv.tracker.bank.TrackBank`): on numpy arrays (inference: compiled loops, low
 per-operation overhead) or torch tensors (gradients); both do the same IEEE operations in the
-same order, so they give identical numbers. Its keyword forms for callers,
-:func:`trackenv.tracker.step` (TensorDict state) and :func:`trackenv.tracker.step_bank` (a bank
-dict), are in :mod:`trackenv.tracker.api`.
+same order, so they give identical numbers. Its keyword form on a TensorDict state,
+:func:`trackenv.tracker.step`, is in :mod:`trackenv.tracker.api`.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The track life cycle as actions: per-track decisions on one frame step of the bank.
 
-``track_action`` of :func:`trackenv.tracker.step_bank` is a mapping over the bank's slots
+``track_action`` of :func:`trackenv.tracker.step_frame` is a mapping over the bank's slots
 ``(B, K)`` (the bank as passed in) with any of
 
 | key | dtype | meaning (0 / False: the rule) |
@@ -27,10 +27,9 @@ from trackenv.backend import backend_for, to_numpy
 from trackenv.tracker import existence_model as existence
 from trackenv.tracker.tracker_config import TrackerConfig
 
-__all__ = ["TRACK_ACTION_KEYS", "output_score", "as_numpy"]
+__all__ = ["TRACK_ACTION_KEYS", "output_score"]
 
 TRACK_ACTION_KEYS = ("score", "terminate", "confirm")
-as_numpy = to_numpy  # the envs' name of trackenv.backend.to_numpy (until they import that)
 
 
 def bank_action(track_action: Mapping | None, alive: np.ndarray) -> dict | None:

@@ -5,7 +5,7 @@ centre distance, :func:`trackenv.association.greedy_assign`, within ``gate`` met
 DMSTrack's regression loss (:func:`tracking_loss`) and each track's term (:func:`track_terms`).
 
 Both run on torch (a TensorDict or dict of tensors: differentiable) or on numpy (a dict of
-arrays, :func:`trackenv.tracker.step_bank`'s output: the env's inference path), with the same
+arrays, :func:`trackenv.tracker.step_frame`'s output: the env's inference path), with the same
 formulas and the same bits in float64 (the pairing and the errors in a compiled form beside
 their array form, :meth:`trackenv.backend.Backend.form`; the norm through torch's kernel on
 both; in float32 see :func:`_candidates_arrays`).
