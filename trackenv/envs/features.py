@@ -194,10 +194,12 @@ def positional_feature(
 
 @functools.lru_cache(maxsize=16)
 def _bounds(config: PositionalConfig, dtype: torch.dtype, device: torch.device):
-    """``lo (18,)`` and ``hi - lo (18,)`` of the configured ranges."""
-    lo = torch.tensor([r[0] for r in config.ranges], dtype=dtype, device=device)
-    hi = torch.tensor([r[1] for r in config.ranges], dtype=dtype, device=device)
-    return lo, hi - lo
+    """``lo (18,)`` and ``hi - lo (18,)`` of the configured ranges (ordinary tensors even when
+    first asked for under inference mode, e.g. by the sequence runner: they are cached)."""
+    with torch.inference_mode(False):
+        lo = torch.tensor([r[0] for r in config.ranges], dtype=dtype, device=device)
+        hi = torch.tensor([r[1] for r in config.ranges], dtype=dtype, device=device)
+        return lo, hi - lo
 
 
 def sinusoidal_encoding(

@@ -11,6 +11,18 @@ numpy state (:func:`trackenv.envs.transition.initial_state`), then for every fra
 - or the residuals of a ``residual_fn`` (tracker units, e.g. a synthetic scenario's true ones),
 - or neither: the rule (no observation is made, no TensorDict, no torch op).
 
+Inference only, at tracker speed: the loop runs under :func:`torch.inference_mode` with one
+torch thread (:func:`~trackenv.envs.env_config.single_threaded`, restored after: a policy's
+tensors are tiny, and torch's thread pool slows them down, the more the busier the machine),
+and the tracker gets each frame padded to that frame's own detections (:func:`frame_widths`),
+so the cost of a frame follows its own size, not the largest frame's. A policy observes the
+env's observation at the data's width (the shapes of ``evaluate_policy``'s and the env's
+spaces), its action cut to the frame's width (the rest is padding, which the tracker ignores);
+a policy with a true ``any_width`` (trackenv's checkpoints,
+:attr:`trackenv.policy.actors.Actor.any_width`: each detection and track on its own) observes
+each frame at its own width too. The files depend on none of this
+(tests/test_rollout_speed.py).
+
 No reward is computed (the runner has no labels). The rows each frame emits become one
 :class:`TrackTable` per sequence (:mod:`trackenv.envs.track_tables`). A batch of ``B``
 sequences gives exactly the results of ``B`` runs of one sequence (environments never interact);
@@ -33,7 +45,7 @@ from trackenv.backend import to_numpy, to_torch
 from trackenv.data.v2v4real import TrackTable
 from trackenv.envs.env_config import EnvConfig, single_threaded
 from trackenv.envs.frame_data import at, frame_index
-from trackenv.envs.observation import observe
+from trackenv.envs.observation import num_output_slots, observe
 from trackenv.envs.track_data import TrackData, with_link
 from trackenv.envs.track_tables import TYPE_NAMES, emitted_rows, sequence_tables
 from trackenv.envs.transition import initial_state, transition
@@ -41,7 +53,8 @@ from trackenv.envs.transition import initial_state, transition
 if TYPE_CHECKING:
     from tensordict import TensorDictBase
 
-__all__ = ["Policy", "run_batch", "rollout_tracks", "existence_rows", "covariance_rows"]
+__all__ = ["Policy", "run_batch", "rollout_tracks", "existence_rows", "covariance_rows",
+           "frame_widths", "WIDTH_STEP"]
 
 Policy = Callable[["TensorDictBase"], "TensorDictBase"]
 ResidualFn = Callable[[dict], "torch.Tensor | np.ndarray"]
@@ -73,6 +86,32 @@ def _given_residuals(residual_fn: ResidualFn, data: TrackData, state: dict) -> n
     return to_numpy(residual_fn({k: to_torch(v) for k, v in inputs.items()}))
 
 
+WIDTH_STEP = 16  # the tracker's per-frame detection widths are multiples of this (few shapes)
+
+
+def frame_widths(data: TrackData, sequences: np.ndarray) -> np.ndarray:
+    """``(T,)`` the detection slots frame ``t`` of ``sequences`` needs: one past the last real
+    detection of any of them and any CAV, rounded up to a multiple of :data:`WIDTH_STEP` (at
+    least one step, at most the data's ``D``)."""
+    mask = data.det_mask[torch.as_tensor(sequences)]  # (B, T, C, D)
+    d = mask.shape[-1]
+    used = mask.any(2).any(0)  # (T, D)
+    last = torch.where(used.any(-1), d - used.flip(-1).to(torch.uint8).argmax(-1), 0).numpy()
+    step = min(WIDTH_STEP, d)
+    return np.minimum(np.maximum(-(-last // step) * step, step), d)
+
+
+def _cut(action, width: int):
+    """An env action (an array ``(B, C, D, 10)`` or a mapping with ``residuals``) with its
+    detections cut to the first ``width``."""
+    if action is None:
+        return None
+    if hasattr(action, "keys"):
+        return {**action, "residuals": action["residuals"][:, :, :width]}
+    return action[:, :, :width]
+
+
+@single_threaded
 def run_batch(data: TrackData, config: tracker.TrackerConfig | EnvConfig, *, sequences=None,
               policy: Policy | None = None, residual_fn: ResidualFn | None = None,
               id_offset: int = 0, progress: Callable[[int], None] | None = None,
@@ -112,13 +151,22 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig | EnvConfig, *, seq
                           config=env)
     frames = int(lengths.max())
     running = (np.arange(frames)[:, None] < lengths).sum(1)  # sequences in each frame
+    if env.max_tracks is None:  # the observed track slots of the data, whatever the frame width
+        env = dataclasses.replace(env, max_tracks=num_output_slots(data, env))
+    widths, cut_data = frame_widths(data, seqs), {}
+    any_width = bool(getattr(policy, "any_width", False))
     chunks = []
-    with torch.no_grad():
+    with torch.inference_mode():
         for t in range(frames):
-            action = None if policy is None else policy_action(policy, data, state, env)
+            w = int(widths[t])
+            if w not in cut_data:
+                cut_data[w] = data.narrowed(w)
+            action = None if policy is None else policy_action(
+                policy, cut_data[w] if any_width else data, state, env)
             residuals = None if residual_fn is None else _given_residuals(residual_fn, data,
                                                                           state)
-            state, out = transition(data, state, action, config=env, residuals=residuals)
+            state, out = transition(cut_data[w], state, _cut(action, w), config=env,
+                                    residuals=None if residuals is None else residuals[:, :, :w])
             rows = emitted_rows(t, out, state["tracker"], collect)
             if rows is not None:
                 chunks.append(rows)
@@ -152,7 +200,6 @@ def covariance_rows(bank: tracker.TrackBank, out: dict) -> np.ndarray:
     return bank.covariance()[:, :, xz][:, :, :, xz]
 
 
-@single_threaded
 def rollout_tracks(data: TrackData, *, config: EnvConfig | None = None,
                    policy: Policy | None = None, sequences: Sequence[int] | None = None,
                    batch_size: int | None = None) -> dict[str, TrackTable]:
@@ -165,7 +212,8 @@ def rollout_tracks(data: TrackData, *, config: EnvConfig | None = None,
     actions (constant covariance, the rule). ``sequences`` (indices, default all) run
     ``batch_size`` at a time (default: all as one batch) through :func:`run_batch`; the results
     do not depend on the batching. Ids run on across the sequences in the given order, as
-    AB3DMOT's global counter numbers them. Runs without gradients; the episode length is each
+    AB3DMOT's global counter numbers them. Runs without gradients, with one torch thread
+    (:func:`run_batch`); the episode length is each
     sequence's (``config.window`` unused). Data not yet delivered over the config's V2V link is
     delivered first (:func:`trackenv.envs.track_data.with_link`). ``config`` None:
     ``EnvConfig()``.

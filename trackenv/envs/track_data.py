@@ -121,11 +121,24 @@ class TrackData:
         extra = max_detections - self.max_detections
         if extra <= 0:
             return self
-        fields = {"row": -1, "det_mask": False, "score": 0.0, "boxes": 0.0, "bev": 0.0,
-                  "pos": 0.0, "pos_valid": False, "age": 0}
         return dataclasses.replace(self, **{f: _pad_dim3(getattr(self, f), extra, v)
-                                            for f, v in fields.items()
+                                            for f, v in _DETECTION_FIELDS.items()
                                             if getattr(self, f) is not None})
+
+    def narrowed(self, width: int) -> TrackData:
+        """The same data with only the first ``width`` detection slots ``D`` of every frame
+        (views, no copy): a frame whose real detections all lie there tracks the same with it
+        (the sequence runner's padding per frame, :func:`trackenv.envs.rollout.run_batch`)."""
+        if width >= self.max_detections:
+            return self
+        return dataclasses.replace(self, **{f: getattr(self, f)[:, :, :, :width]
+                                            for f in _DETECTION_FIELDS
+                                            if getattr(self, f) is not None})
+
+
+# the fields with a detection axis ``(N, T, C, D, ...)`` and their padding values
+_DETECTION_FIELDS = {"row": -1, "det_mask": False, "score": 0.0, "boxes": 0.0, "bev": 0.0,
+                     "pos": 0.0, "pos_valid": False, "age": 0}
 
 
 def _pad_dim3(x: torch.Tensor, extra: int, value) -> torch.Tensor:

@@ -73,6 +73,10 @@ class Actor:
     """None: a covariance actor (``"action" (B, C, D, 10)``); else a life-cycle actor
     (``("action", "residuals")``, ``("action", "track")``; ``EnvConfig.track_actions``) and the
     score scale it was trained with"""
+    any_width: bool = False
+    """whether it acts on each detection and track on its own, whatever the padding (trackenv's
+    checkpoints): the sequence runner then shows it each frame at that frame's own width
+    (:func:`trackenv.envs.rollout.run_batch`)"""
 
     def __call__(self, obs: TensorDictBase) -> TensorDictBase:
         with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
@@ -96,13 +100,15 @@ def _covariance_actor(path: Path, payload: dict) -> Actor:
     if net.config.use_bev:
         raise ValueError(f"{path}: the network needs BEV maps, which detection files do not have")
     scale = payload.get("action_scale")
-    return Actor(covariance_module(net), str(path), None if scale is None else float(scale))
+    return Actor(covariance_module(net), str(path), None if scale is None else float(scale),
+                 any_width=True)
 
 
 def _lifecycle_actor(path: Path, payload: dict) -> Actor:
     """A life-cycle policy (:func:`trackenv.policy.lifecycle_network.save_lifecycle_policy`)."""
     scale = payload.get("track_score_scale", EnvConfig().track_score_scale)
-    return Actor(load_lifecycle_policy(path), str(path), track_score_scale=float(scale))
+    return Actor(load_lifecycle_policy(path), str(path), track_score_scale=float(scale),
+                 any_width=True)
 
 
 # checkpoint ``format`` -> loader(path, payload); other trackenv policy formats register here

@@ -1,0 +1,131 @@
+"""The sequence runner at tracker speed (issue 30): one torch thread and inference mode around
+the loop (restored after), each frame padded to its own detections, and the files unchanged by
+either (shipped policies included)."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from trackenv.data import synthetic
+from trackenv.envs import functional as core
+from trackenv.envs import rollout
+from trackenv.policy.actors import actor_config, load_actor
+from trackenv.policy.covariance_network import covariance_module, load_policy
+
+WIDE = 150  # the synthetic frames hold far fewer detections: most of this is padding
+
+
+@functools.lru_cache(maxsize=1)
+def _data() -> core.TrackData:
+    scenario = synthetic.generate(synthetic.SynthConfig.default(sequences=3, frames=25), seed=3)
+    return core.from_scenario(scenario).to(torch.float32)
+
+
+def _tables_equal(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for name in a:
+        for f in ("frame", "track_id", "box3d", "score", "alpha", "box2d"):
+            np.testing.assert_array_equal(getattr(a[name], f), getattr(b[name], f),
+                                          err_msg=f"{name} {f}")
+
+
+def test_frame_widths_follow_the_last_real_detection_in_steps():
+    mask = torch.zeros(2, 4, 2, 40, dtype=torch.bool)  # (N, T, C, D)
+    mask[0, 0, 1, 16] = True     # slot 16: 17 slots -> 32
+    mask[1, 1, 0, :3] = True     # 3 slots -> 16
+    mask[0, 2, 0, 39] = True     # the last slot: D itself (40, not 48)
+    data = dataclasses.replace(_data(), det_mask=mask)
+    np.testing.assert_array_equal(rollout.frame_widths(data, np.array([0, 1])),
+                                  [32, 16, 40, 16])  # frame 3: nothing, one step
+    np.testing.assert_array_equal(rollout.frame_widths(data, np.array([1])), [16, 16, 16, 16])
+
+
+def test_narrowed_data_are_views_of_the_first_slots():
+    data = _data().padded(WIDE)
+    cut = data.narrowed(16)
+    assert cut.boxes.shape[3] == cut.det_mask.shape[3] == cut.row.shape[3] == 16
+    assert cut.boxes.data_ptr() == data.boxes.data_ptr()
+    assert data.narrowed(WIDE) is data and data.narrowed(WIDE + 1) is data
+
+
+def _full_width(monkeypatch):
+    """The runner as it was: every frame at the data's width."""
+    monkeypatch.setattr(rollout, "frame_widths",
+                        lambda data, seqs: np.full(data.det_mask.shape[1], data.max_detections))
+
+
+def _pass_through(obs: TensorDict) -> TensorDict:
+    action = TensorDict(residuals=torch.zeros(obs["boxes"].shape[:-1] + (core.ACTION_DIM,)),
+                        track=torch.full(obs["track_mask"].shape + (3,), 0.3),
+                        batch_size=obs.batch_size)
+    return TensorDict(action=action, batch_size=obs.batch_size)
+
+
+@pytest.mark.parametrize("case", ["rule", "synthetic_ppo.pt", "v2v4real_ppo.pt",
+                                  "v2v4real_link_ppo.pt", "v2v4real_lifecycle_ppo.pt",
+                                  "track actions"])
+def test_padding_per_frame_gives_the_files_of_the_full_width(case, monkeypatch):
+    """Tables of the runner with each frame at its own width equal (bitwise) those of every
+    frame at the data's (padded) width: the rule, shipped policies, life-cycle actions."""
+    policy, config = None, core.EnvConfig(window=None)
+    if case == "track actions":
+        policy, config = _pass_through, core.EnvConfig(window=None, track_actions=True)
+    elif case == "synthetic_ppo.pt":  # with BEV maps, which only the synthetic data have
+        policy = covariance_module(load_policy(f"checkpoints/{case}").eval())
+    elif case != "rule":  # as trackenv track --policy loads and runs them
+        policy = load_actor(f"checkpoints/{case}", factory=False)
+        config = actor_config(policy, config.tracker_config())
+    data = core.env_data(_data(), config).padded(WIDE)  # positional features padded too
+    per_frame = core.rollout_tracks(data, config=config, policy=policy)
+    _full_width(monkeypatch)
+    full = core.rollout_tracks(data, config=config, policy=policy)
+    _tables_equal(per_frame, full)
+    assert sum(len(t) for t in full.values()) > 0
+
+
+def test_the_loop_runs_on_one_thread_in_inference_mode_and_restores_the_threads():
+    seen = []
+
+    def policy(obs: TensorDict) -> TensorDict:
+        seen.append((torch.get_num_threads(), torch.is_inference_mode_enabled()))
+        return TensorDict(action=torch.zeros(obs["boxes"].shape[:-1] + (core.ACTION_DIM,)),
+                          batch_size=obs.batch_size)
+
+    data = core.env_data(_data(), core.EnvConfig())
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        rollout.run_batch(data, core.EnvConfig(), sequences=[0], policy=policy)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    assert seen and set(seen) == {(1, True)}
+    assert not torch.is_inference_mode_enabled()
+
+
+class _WidthRecorder:
+    """A policy that may see each frame at its own width, recording the widths it saw."""
+
+    any_width = True
+
+    def __init__(self):
+        self.widths = []
+
+    def __call__(self, obs: TensorDict) -> TensorDict:
+        self.widths.append(obs["boxes"].shape[2])
+        return TensorDict(action=torch.zeros(obs["boxes"].shape[:-1] + (core.ACTION_DIM,)),
+                          batch_size=obs.batch_size)
+
+
+def test_an_any_width_policy_sees_each_frame_at_its_own_width():
+    data = core.env_data(_data(), core.EnvConfig()).padded(WIDE)
+    policy = _WidthRecorder()
+    rollout.run_batch(data, core.EnvConfig(), sequences=[0, 1], policy=policy)
+    expected = rollout.frame_widths(data, np.array([0, 1]))
+    assert policy.widths == expected.tolist() and max(expected) < WIDE
