@@ -12,6 +12,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from trackenv import tracker
 from trackenv.data import synthetic
 from trackenv.envs import functional as core
 from trackenv.envs import rollout
@@ -129,3 +130,33 @@ def test_an_any_width_policy_sees_each_frame_at_its_own_width():
     rollout.run_batch(data, core.EnvConfig(), sequences=[0, 1], policy=policy)
     expected = rollout.frame_widths(data, np.array([0, 1]))
     assert policy.widths == expected.tolist() and max(expected) < WIDE
+
+
+def _crowded(frame: int = 8, crowd: int = 600) -> core.TrackData:
+    """The synthetic data with ``crowd`` extra far-apart boxes in sequence 0's ``frame`` (CAV
+    0): a crowd of tracks born at once, which then dies."""
+    data = _data().padded(WIDE + crowd)
+    n_real = int(data.det_mask[0, frame, 0].sum())
+    slots = slice(n_real, n_real + crowd)
+    boxes, score, mask, row = (x.clone() for x in (data.boxes, data.score, data.det_mask,
+                                                   data.row))
+    boxes[0, frame, 0, slots] = boxes[0, frame, 0, 0]
+    boxes[0, frame, 0, slots, 0] = 1000.0 + 20.0 * torch.arange(crowd)  # x: 20 m apart
+    score[0, frame, 0, slots], mask[0, frame, 0, slots] = 0.01, True
+    row[0, frame, 0, slots] = row[0, frame, 0, 0]
+    return dataclasses.replace(data, boxes=boxes, score=score, det_mask=mask, row=row)
+
+
+def test_the_bank_shrinks_after_a_crowd_and_the_files_stay(monkeypatch):
+    data, config = _crowded(), core.EnvConfig(window=None)
+    capacities = []
+
+    def collect(bank, out):
+        capacities.append(bank.capacity)
+        return np.zeros(bank.alive.shape + (0,))
+
+    tables, _, _ = rollout.run_batch(data, config, collect=collect)
+    assert max(capacities) >= 600 > capacities[-1]  # grown for the crowd, cut back after
+    monkeypatch.setattr(tracker.TrackBank, "shrunk", lambda bank, cfg: bank)
+    kept, _, _ = rollout.run_batch(data, config, collect=collect)
+    _tables_equal(dict(enumerate(tables)), dict(enumerate(kept)))

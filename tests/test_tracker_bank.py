@@ -180,3 +180,39 @@ def test_bad_shapes_are_errors_naming_the_field():
         FrameInputs(np.zeros((1, 2, 3, 7)), np.zeros((1, 2, 4)), np.zeros((1, 2, 3), bool))
     with pytest.raises(ValueError, match=r"FrameInputs.mask must be \(B, C, D\)"):
         FrameInputs(np.zeros((1, 3, 7)), np.zeros((1, 3)), np.zeros((1, 3), bool))
+
+
+def test_shrunk_keeps_the_live_tracks_and_steps_the_same():
+    """A bank grown for a crowd and mostly dead: ``shrunk`` holds the same live tracks in
+    creation order in fewer slots, leaves its input alone, and the next steps give the same
+    outputs bitwise; a dense bank is returned as it is."""
+    config = TrackerConfig.preset("dmstrack", dtype="float64", capacity=4)
+    empty = TrackBank.empty(2, config)
+    assert empty.shrunk(config) is empty  # at its configured capacity already
+    bank = _running_bank(config)._grown(64, config)
+    kill = np.zeros(bank.alive.shape, dtype=bool)
+    kill[:, 1:] = True  # one live track per environment at most
+    sparse = bank.terminated(kill)
+    before = _snapshot(sparse)
+    small = sparse.shrunk(config)
+    _assert_unchanged(sparse, before)
+    assert small.capacity == config.capacity < sparse.capacity
+    for b in range(2):
+        for key in ("x", "Pc", "score", "track_id", "order", "hits"):
+            old, new = getattr(sparse, key)[b], getattr(small, key)[b]
+            np.testing.assert_array_equal(new[small.alive[b]], old[sparse.alive[b]], err_msg=key)
+    emitted = 0
+    for frame in _frames(3, seed=5):
+        inputs = FrameInputs(*frame, extra={"row": np.zeros(frame[2].shape, dtype=np.int64)})
+        sparse, out_a = step_frame(sparse, inputs, config)
+        small, out_b = step_frame(small, inputs, config)
+        for b in range(2):
+            order_a = out_a["order"][b][out_a["emit"][b]]
+            order_b = out_b["order"][b][out_b["emit"][b]]
+            np.testing.assert_array_equal(np.sort(order_a), np.sort(order_b))
+            by_a, by_b = np.argsort(order_a), np.argsort(order_b)
+            for key in ("box", "score", "track_id"):
+                np.testing.assert_array_equal(out_a[key][b][out_a["emit"][b]][by_a],
+                                              out_b[key][b][out_b["emit"][b]][by_b])
+        emitted += int(out_a["emit"].sum())
+    assert emitted > 0

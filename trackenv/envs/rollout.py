@@ -15,7 +15,9 @@ Inference only, at tracker speed: the loop runs under :func:`torch.inference_mod
 torch thread (:func:`~trackenv.envs.env_config.single_threaded`, restored after: a policy's
 tensors are tiny, and torch's thread pool slows them down, the more the busier the machine),
 and the tracker gets each frame padded to that frame's own detections (:func:`frame_widths`),
-so the cost of a frame follows its own size, not the largest frame's. A policy observes the
+and the track bank cut back to fewer slots once a crowd of tracks has died
+(:meth:`~trackenv.tracker.TrackBank.shrunk`), so the cost of a frame follows its own size, not
+the largest frame's. A policy observes the
 env's observation at the data's width (the shapes of ``evaluate_policy``'s and the env's
 spaces), its action cut to the frame's width (the rest is padding, which the tracker ignores);
 a policy with a true ``any_width`` (trackenv's checkpoints,
@@ -170,6 +172,7 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig | EnvConfig, *, seq
             rows = emitted_rows(t, out, state["tracker"], collect)
             if rows is not None:
                 chunks.append(rows)
+            state["tracker"] = state["tracker"].shrunk(env.tracker_config())  # after a crowd
             if progress is not None:
                 progress(int(running[t]))
     cfg = env.tracker_config()

@@ -272,6 +272,20 @@ class TrackBank:
                  for k, v in self.extra.items()}
         return self._replace(**grown, extra=extra)
 
+    def shrunk(self, config: TrackerConfig) -> TrackBank:
+        """The bank in fewer slots once most of them are dead (a crowd of tracks has died):
+        with live tracks in under a quarter of every environment's slots, :meth:`compact`
+        (creation order kept) into ``max(2 * live, config.capacity)`` slots; else itself. A
+        later step grows it again where births need the room."""
+        alive = self.xp.numpy(self.alive)
+        live = int(alive.sum(1).max(initial=0))
+        slots = max(2 * live, config.capacity)
+        if 4 * live >= self.capacity or slots >= self.capacity:
+            return self
+        bank = self.compact(np.zeros(len(alive), dtype=np.int64), config)
+        return bank._replace(**{k: getattr(bank, k)[:, :slots] for k in SLOT_KEYS},
+                             extra={k: v[:, :slots] for k, v in bank.extra.items()})
+
     def predict(self, consts: FilterConstants) -> TrackBank:
         """New frame: ``frame_count += 1``; ``x = F x`` (yaw wrapped), ``P = F P F^T + Q``;
         ``age += 1``, ``since_update += 1`` for live tracks. Returns a fresh bank (new slot
