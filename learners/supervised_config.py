@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from learners.checks import check_numbers
 from learners.common import check_logger
 from learners.sets import INPUTS, DataConfig, EvalSet, TrackerSpec, load_eval_sets
 from trackenv.envs import functional as core
@@ -66,6 +67,7 @@ class SupervisedConfig:
 
     def __post_init__(self):
         check_logger(self.logger, "logger")
+        check_numbers(self)
         if self.window < 1 or self.segment_frames < self.window or self.batch_segments < 1:
             raise ValueError(f"need window >= 1, segment_frames >= window, batch_segments >= 1 "
                              f"({self.window}, {self.segment_frames}, {self.batch_segments})")
@@ -84,6 +86,7 @@ class SupervisedConfig:
             raise ValueError(f"nll_batch must be >= 1, got {self.nll_batch}")
         if self.select not in SELECT:
             raise ValueError(f"select must be one of {SELECT}, got {self.select!r}")
+        core.EnvConfig(window=self.window, gate=self.gate, action_scale=self.action_scale)
 
     def env_config(self, action_scale: float | None = None) -> core.EnvConfig:
         """The env this run trains and evaluates in (its tracker, gate, action scale; BEV maps

@@ -70,7 +70,8 @@ def policy_action(policy: Policy, data: TrackData, state: dict, config: EnvConfi
     from tensordict import TensorDict  # here: it imports torch._dynamo, runs without a policy skip
 
     obs = observe(data, state, config=config)
-    td = TensorDict({k: to_torch(v) for k, v in obs.items()}, batch_size=[len(state["t"])])
+    with torch.inference_mode(False):  # ordinary tensors: an actor's writes into them show
+        td = TensorDict({k: to_torch(v) for k, v in obs.items()}, batch_size=[len(state["t"])])
     action = policy(td)["action"]
     if hasattr(action, "keys"):  # residuals and track
         return {k: to_numpy(v) for k, v in action.items()}

@@ -44,6 +44,7 @@ from tensordict.nn import (
 from torch import nn
 
 from trackenv.config_io import from_dict, to_dict
+from trackenv.envs.env_config import MAX_ACTION_SCALE
 from trackenv.envs.features import (
     POS_DIM,
     POS_GLOBAL,
@@ -53,6 +54,7 @@ from trackenv.envs.features import (
     extra_features,
     sinusoidal_encoding,
 )
+from trackenv.policy.policy_files import build_network, check_scale, load_payload
 
 __all__ = [
     "ACTION_DIM",
@@ -64,7 +66,7 @@ __all__ = [
     "gaussian_policy",
     "save_policy",
     "load_policy",
-    "describe_load_error",
+    "stored_action_scale",
 ]
 
 ACTION_DIM = 10
@@ -406,41 +408,16 @@ def load_policy(path, *, map_location: str | torch.device = "cpu") -> Covariance
     ``ValueError`` naming the file."""
     what = f"{path}: not a trackenv covariance-network checkpoint"
     payload = load_payload(path, CHECKPOINT_FORMAT, what, map_location=map_location)
-    net = CovarianceNet(from_dict(CovarianceNetConfig, payload["config"], where=str(path)))
-    return load_weights(net, payload, what)
+    config = from_dict(CovarianceNetConfig, payload["config"], where=f"{path}: config")
+    return build_network(CovarianceNet, config, payload, what)
 
 
-def load_payload(path, fmt: str, what: str, *, map_location="cpu") -> dict:
-    """The dict of a trackenv network file of format ``fmt`` (``torch.load(weights_only=True)``);
-    a broken, pickled or foreign file is the one-line ``ValueError`` ``what (why)``."""
-    try:
-        payload = torch.load(Path(path), map_location=map_location, weights_only=True)
-    except (FileNotFoundError, IsADirectoryError, PermissionError):
-        raise
-    except Exception as exc:  # torch.load raises many kinds on a broken file
-        raise ValueError(f"{what} ({describe_load_error(exc)})") from None
-    if not isinstance(payload, dict) or payload.get("format") != fmt:
-        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-        raise ValueError(f"{what} (format {found!r}, expected {fmt!r})")
-    return payload
-
-
-def load_weights(net: nn.Module, payload: dict, what: str) -> nn.Module:
-    """``net`` with the payload's ``state_dict``; other weights: ``what of this architecture``."""
-    try:
-        net.load_state_dict(payload["state_dict"])
-    except (RuntimeError, KeyError, TypeError) as exc:
-        raise ValueError(f"{what} of this architecture ({describe_load_error(exc)})") from None
-    return net
-
-
-def describe_load_error(exc: BaseException) -> str:
-    """One line for a ``torch.load`` failure: the unpickler's own reason where
-    ``weights_only`` refused an object (``... unsupported GLOBAL posix.system ...``), else the
-    first line of the message (or the exception's name)."""
-    lines = [line.strip() for line in str(exc).strip().splitlines() if line.strip()]
-    if lines and lines[0].startswith("Weights only load failed"):
-        reasons = [line for line in lines[1:]
-                   if not line.startswith(("Please file", "Check the documentation"))]
-        return "refused by weights_only loading" + (f": {reasons[0]}" if reasons else "")
-    return lines[0] if lines else type(exc).__name__
+def stored_action_scale(path, default: float | None = None) -> float:
+    """The ``action_scale`` a covariance-network file stores (:func:`check_scale`, at most
+    :data:`trackenv.envs.env_config.MAX_ACTION_SCALE`), ``default`` when it stores none (None:
+    an error)."""
+    what = f"{path}: not a trackenv covariance-network checkpoint"
+    value = load_payload(path, CHECKPOINT_FORMAT, what).get("action_scale", default)
+    if value is None:
+        raise ValueError(f"{path}: the policy file stores no action_scale")
+    return check_scale(path, "action_scale", value, MAX_ACTION_SCALE)
