@@ -16,10 +16,11 @@ Rows, each beside ``trackenv track --preset dmstrack`` on the same detections (t
 - ``rollout_tracks`` with life-cycle actions (a pass-through policy) against without.
 
 The probe: one sequence tracked as it is and with ``--probe-boxes`` extra boxes (far apart,
-low score) in its middle frame, by the plain tracker and by the PPO policy; it prints the
-sequence time of both and the mean time per frame of the frames after the big frame's tracks
-are gone (``max_age`` frames later): with padding per frame they match. The probe's files go
-to a temporary folder, removed after; nothing else is written.
+low score) in its middle frame, by the plain tracker and by the PPO policy; it prints, for
+both, the time of reading the files and the first frame, of the other frames, of the big frame,
+and the mean time of the frames after the big frame's tracks are gone (``max_age`` frames
+later): with padding per frame and the bank shrunk after the crowd, the last matches. The
+probe's files go to a temporary folder, removed after; nothing else is written.
 
 Torch threads are the machine's default (``--threads N`` sets them for the whole run). The
 issue's table is on the V2V4Real ``test`` split: reading it is a test-split read (log it in
@@ -159,7 +160,8 @@ def _probe_files(root: Path, split: str, folder: Path, boxes: int) -> tuple[list
 
 
 def _frame_times(folders, seqmap, policy) -> np.ndarray:
-    """Seconds per frame of one run (``progress`` after each frame)."""
+    """Seconds per frame of one run (``progress`` after each frame; the first includes reading
+    and padding the files)."""
     stamps = [time.perf_counter()]
     config = config_for(TrackerConfig.preset("dmstrack"), policy)  # as trackenv track runs it
     track_sequences(folders, seqmap, config, batch=False, policy=policy,
@@ -174,15 +176,15 @@ def probe(root: Path, split: str, boxes: int) -> None:
     after = slice(big_t + TrackerConfig.preset("dmstrack").max_age + 2, None)
     policy = load_actor(REPO / "checkpoints" / "v2v4real_ppo.pt", factory=False)
     print(f"\nprobe: sequence {entry.name} ({entry.num_frames} frames), {boxes} extra boxes in"
-          f" frame {big_t}\n| run | sequence s | big frame s | per frame after it, ms |\n"
-          "|---|---|---|---|")
+          f" frame {big_t}\n| run | reading + first frame s | other frames s | big frame s |"
+          " per frame after it, ms |\n|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         probe_folders, seqmap = _probe_files(root, split, Path(tmp), boxes)
         for name, pol in (("plain", None), ("ppo", policy)):
             for label, dirs in (("as it is", folders), (f"+{boxes} boxes", probe_folders)):
                 times = _frame_times(dirs, seqmap, pol)
-                print(f"| {name}, {label} | {times.sum():.2f} | {times[big_t]:.3f} | "
-                      f"{1e3 * times[after].mean():.2f} |")
+                print(f"| {name}, {label} | {times[0]:.2f} | {times[1:].sum():.2f} | "
+                      f"{times[big_t]:.3f} | {1e3 * times[after].mean():.2f} |")
 
 
 def main(argv=None) -> int:
