@@ -160,3 +160,14 @@ def test_the_bank_shrinks_after_a_crowd_and_the_files_stay(monkeypatch):
     monkeypatch.setattr(tracker.TrackBank, "shrunk", lambda bank, cfg: bank)
     kept, _, _ = rollout.run_batch(data, config, collect=collect)
     _tables_equal(dict(enumerate(tables)), dict(enumerate(kept)))
+
+
+def test_an_action_of_another_width_than_observed_is_an_error():
+    data = core.env_data(_data(), core.EnvConfig()).padded(WIDE)
+
+    def policy(obs: TensorDict) -> TensorDict:  # one detection slot short
+        shape = obs["boxes"].shape[:2] + (WIDE - 1, core.ACTION_DIM)
+        return TensorDict(action=torch.zeros(shape), batch_size=obs.batch_size)
+
+    with pytest.raises(ValueError, match=f"D = {WIDE} .the observation's., got"):
+        rollout.run_batch(data, core.EnvConfig(), sequences=[0], policy=policy)

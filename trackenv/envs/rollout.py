@@ -45,7 +45,7 @@ import torch
 from trackenv import tracker
 from trackenv.backend import to_numpy, to_torch
 from trackenv.data.v2v4real import TrackTable
-from trackenv.envs.env_config import EnvConfig, single_threaded
+from trackenv.envs.env_config import ACTION_DIM, EnvConfig, single_threaded
 from trackenv.envs.frame_data import at, frame_index
 from trackenv.envs.observation import num_output_slots, observe
 from trackenv.envs.track_data import TrackData, with_link
@@ -104,14 +104,19 @@ def frame_widths(data: TrackData, sequences: np.ndarray) -> np.ndarray:
     return np.minimum(np.maximum(-(-last // step) * step, step), d)
 
 
-def _cut(action, width: int):
-    """An env action (an array ``(B, C, D, 10)`` or a mapping with ``residuals``) with its
-    detections cut to the first ``width``."""
+def _cut(action, observed: int, width: int):
+    """An env action (an array ``(B, C, D, 10)`` or a mapping with ``residuals``) for the
+    ``observed`` detection slots, cut to the first ``width`` (a ValueError names another
+    ``D``)."""
     if action is None:
         return None
+    residuals = action["residuals"] if hasattr(action, "keys") else action
+    if tuple(residuals.shape[2:]) != (observed, ACTION_DIM):
+        raise ValueError(f"action must have shape (B, C, D, {ACTION_DIM}) with D = {observed} "
+                         f"(the observation's), got {tuple(residuals.shape)}")
     if hasattr(action, "keys"):
-        return {**action, "residuals": action["residuals"][:, :, :width]}
-    return action[:, :, :width]
+        return {**action, "residuals": residuals[:, :, :width]}
+    return residuals[:, :, :width]
 
 
 @single_threaded
@@ -168,7 +173,8 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig | EnvConfig, *, seq
                 policy, cut_data[w] if any_width else data, state, env)
             residuals = None if residual_fn is None else _given_residuals(residual_fn, data,
                                                                           state)
-            state, out = transition(cut_data[w], state, _cut(action, w), config=env,
+            observed = w if any_width else data.max_detections
+            state, out = transition(cut_data[w], state, _cut(action, observed, w), config=env,
                                     residuals=None if residuals is None else residuals[:, :, :w])
             rows = emitted_rows(t, out, state["tracker"], collect)
             if rows is not None:
