@@ -26,8 +26,8 @@ import torch
 from gymnasium import spaces
 
 from trackenv import geometry
+from trackenv.envs import SPACE_DEFAULTS, render
 from trackenv.envs import functional as core
-from trackenv.envs import render
 from trackenv.envs import track_actions as lifecycle
 from trackenv.envs.features import POS_DIM
 from trackenv.tracker.existence_model import EXISTENCE_FEATURES
@@ -35,6 +35,8 @@ from trackenv.tracker.existence_model import EXISTENCE_FEATURES
 __all__ = ["CoopTrackEnv", "V2V4RealEnv"]  # the rest serves the vector env
 
 _SEED_BOUND = 2**62
+COOP_SPACES, V2V_SPACES = SPACE_DEFAULTS["trackenv/CoopTrack-v0"], SPACE_DEFAULTS[
+    "trackenv/V2V4Real-v0"]  # the classes' default space_defaults
 _CONFIG_FIELDS = tuple(f.name for f in dataclasses.fields(core.EnvConfig))
 _RENDER_MODES = ["rgb_array", "human"]
 _FLOAT = np.float32
@@ -57,11 +59,17 @@ def env_config(config: core.EnvConfig | dict | None = None, **fields) -> core.En
 
 
 def env_setup(config, fields: dict, data: core.TrackData | None, *, data_root, split, cavs,
-              detector: str, data_seed: int) -> tuple[core.EnvConfig, core.TrackData, np.dtype]:
-    """What both gymnasium shells build first: the env config (:func:`env_config`), the data as
-    the env uses it (loaded unless given; :func:`trackenv.envs.track_data.env_data`) and the
+              detector: str, data_seed: int, space_defaults: dict | None = None
+              ) -> tuple[core.EnvConfig, core.TrackData, np.dtype]:
+    """What both gymnasium shells build first: the env config (:func:`env_config`; when the env
+    loads the id's own data, ``data`` None, the fields of ``space_defaults`` set where it leaves
+    them None: a registered id's fixed spaces, :data:`trackenv.envs.SPACE_DEFAULTS`), the data
+    as the env uses it (loaded unless given; :func:`trackenv.envs.track_data.env_data`) and the
     filter's float dtype (the actions step in it)."""
     config = env_config(config, **fields)
+    unset = {k: v for k, v in (space_defaults or {}).items()
+             if data is None and getattr(config, k) is None}
+    config = env_config(config, **unset) if unset else config
     if data is None:
         data = core.load_data(data_root=data_root, split=split, cavs=cavs, detector=detector,
                               data_seed=data_seed)
@@ -258,7 +266,11 @@ class CoopTrackEnv(gym.Env):
     ## Observation Space
 
     ``Dict`` of arrays, padded to ``D`` detections per CAV (``EnvConfig.max_detections``, else
-    the data's most); masks and CAV indices have the TorchRL env's dtypes:
+    the id's fixed ``D``: 96 for ``trackenv/CoopTrack-v0``, 64 for ``trackenv/V2V4Real-v0``, the
+    same on every split, :data:`trackenv.envs.SPACE_DEFAULTS`; with ``space_defaults=None`` or a
+    ``data`` of the user's, the data's most); a frame with more than ``D`` detections is a
+    ``ValueError`` at construction naming its sequence, frame and CAV (nothing is dropped).
+    Masks and CAV indices have the TorchRL env's dtypes:
 
     | Key | Shape | dtype | Min | Max | Meaning |
     |---|---|---|---|---|---|
@@ -332,6 +344,9 @@ class CoopTrackEnv(gym.Env):
     | ``cavs`` | ``("ego", "1")`` | V2V4Real detection folders, receiver first |
     | ``detector`` | ``"pointpillars"`` | V2V4Real detector folder |
     | ``render_mode`` | None | None, ``"rgb_array"`` or ``"human"`` |
+    | ``space_defaults`` | ``{"max_detections": 96}`` | ``EnvConfig`` fields set where the
+    config leaves them None and the env loads its own data (no ``data``): the id's fixed spaces
+    (``V2V4RealEnv``: 64); None: ``D`` from the data |
 
     ```python
     >>> import gymnasium as gym, trackenv.envs
@@ -350,12 +365,13 @@ class CoopTrackEnv(gym.Env):
     def __init__(self, *, config: core.EnvConfig | dict | None = None,
                  data: core.TrackData | None = None, data_seed: int = 0, split: str | None = None,
                  data_root=None, cavs: Sequence[str] = ("ego", "1"),
-                 detector: str = "pointpillars", render_mode: str | None = None, **fields):
+                 detector: str = "pointpillars", render_mode: str | None = None,
+                 space_defaults=COOP_SPACES, **fields):
         self._renderer = _Renderer(render_mode)
         self.render_mode = render_mode
         self.config, self.data, self._float = env_setup(
             config, fields, data, data_root=data_root, split=split, cavs=cavs, detector=detector,
-            data_seed=data_seed)
+            data_seed=data_seed, space_defaults=space_defaults)
         self.observation_space = observation_space(self.data, self.config)
         self.action_space = action_space(self.data, self.config)
         # numpy (trackenv.envs.functional.reset): no torch in a step
@@ -404,7 +420,9 @@ class V2V4RealEnv(CoopTrackEnv):
     ``"train"``), ``cavs`` (detection folders, receiver first; default ``("ego", "1")``),
     ``detector`` (default ``"pointpillars"``). Labels give the reward; no poses, no BEV maps."""
 
-    def __init__(self, *, data_root=None, split: str = "train", **kwargs):
+    def __init__(self, *, data_root=None, split: str = "train", space_defaults=V2V_SPACES,
+                 **kwargs):
         if data_root is None:
             raise ValueError("trackenv/V2V4Real-v0 needs data_root= (the V2V4Real folder)")
-        super().__init__(data_root=data_root, split=split, **kwargs)
+        super().__init__(data_root=data_root, split=split, space_defaults=space_defaults,
+                         **kwargs)
