@@ -80,6 +80,10 @@ class Actor:
     """None: a covariance actor (``"action" (B, C, D, 10)``); else a life-cycle actor
     (``("action", "residuals")``, ``("action", "track")``; ``EnvConfig.track_actions``) and the
     score scale it was trained with"""
+    any_width: bool = False
+    """whether it acts on each detection and track on its own, whatever the padding (trackenv's
+    checkpoints): the sequence runner then shows it each frame at that frame's own width
+    (:func:`trackenv.envs.rollout.run_batch`)"""
 
     def __call__(self, obs: TensorDictBase) -> TensorDictBase:
         seen = _observed(obs)
@@ -137,15 +141,16 @@ def _covariance_actor(path: Path, payload: dict) -> Actor:
     scale = payload.get("action_scale")
     if scale is not None:
         scale = check_scale(path, "action_scale", scale, MAX_ACTION_SCALE)
-    return Actor(covariance_module(net), str(path), scale)
+    return Actor(covariance_module(net), str(path), scale, any_width=True)
 
 
 def _lifecycle_actor(path: Path, payload: dict) -> Actor:
     """A life-cycle policy (:func:`trackenv.policy.lifecycle_network.save_lifecycle_policy`)."""
     scale = check_scale(path, "track_score_scale",
-                   payload.get("track_score_scale", EnvConfig().track_score_scale),
-                   MAX_TRACK_SCORE_SCALE)
-    return Actor(load_lifecycle_policy(path), str(path), track_score_scale=scale)
+                        payload.get("track_score_scale", EnvConfig().track_score_scale),
+                        MAX_TRACK_SCORE_SCALE)
+    return Actor(load_lifecycle_policy(path), str(path), track_score_scale=scale,
+                 any_width=True)
 
 
 # checkpoint ``format`` -> loader(path, payload); other trackenv policy formats register here
