@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import sys
 import time
@@ -57,7 +58,12 @@ from learners.existence import (
 )
 from trackenv.commands.track import policy_residuals
 from trackenv.config_io import load_config
-from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
+from trackenv.data.v2v4real import (
+    TrackTable,
+    load_detection_folders,
+    load_label_folder,
+    read_seqmap,
+)
 from trackenv.envs.rollout import run_batch
 from trackenv.envs.track_data import pad_detections
 from trackenv.metrics import evaluate
@@ -161,6 +167,44 @@ def track_data(config: ExistenceConfig, policy: str | None = None, align: str = 
             for n, f in zip(names, feats, strict=True)}
     tp = {n: tp_labels(t.frame, t.box3d, labels[n].frame, labels[n].box3d,
                        iou_threshold=config.iou_threshold) for n, t in tables.items()}
+    return seqmap, labels, names, tables, phis, tp
+
+
+def _cache_file(cache: str, config: ExistenceConfig, policy, align) -> Path:
+    """``CACHE/<hash>.npz``: one file per tracked configuration (tracker, data, policy)."""
+    key = json.dumps({"tracker": config.tracker_config().to_dict(), "det": config.detections,
+                      "labels": config.labels, "policy": policy, "align": align,
+                      "iou": config.iou_threshold}, sort_keys=True, default=str)
+    return Path(cache) / f"{hashlib.sha256(key.encode()).hexdigest()[:20]}.npz"
+
+
+def cached_track_data(config: ExistenceConfig, policy=None, align="none", cache=None):
+    """:func:`track_data`, through a cache of plain arrays (no pickles) under ``cache``."""
+    if cache is None:
+        return track_data(config, policy, align)
+    path = _cache_file(cache, config, policy, align)
+    seqmap = read_seqmap(Path(config.labels) / "seqmap.txt")
+    labels = load_label_folder(Path(config.labels), seqmap)
+    fields = [f.name for f in dataclasses.fields(TrackTable)]
+    if path.exists():
+        z = np.load(path, allow_pickle=False)
+        names = [str(n) for n in z["names"]]
+        tables = {n: TrackTable(**{f: (z[f"{n}/{f}"].astype(object) if f == "type"
+                                       else z[f"{n}/{f}"]) for f in fields}) for n in names}
+        phis = {n: z[f"{n}/phi"] for n in names}
+        tp = {n: z[f"{n}/tp"] for n in names}
+        return seqmap, labels, names, tables, phis, tp
+    seqmap, labels, names, tables, phis, tp = track_data(config, policy, align)
+    arrays = {"names": np.array(names)}
+    for n in names:
+        for f in fields:
+            v = getattr(tables[n], f)
+            arrays[f"{n}/{f}"] = v.astype(str) if f == "type" else v
+        arrays[f"{n}/phi"], arrays[f"{n}/tp"] = phis[n], tp[n]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(path)
     return seqmap, labels, names, tables, phis, tp
 
 
@@ -388,13 +432,15 @@ def main(argv=None) -> int:
     parser.add_argument("--policy", default=None, help="covariance network checkpoint")
     parser.add_argument("--align", default="none", choices=("none", "mid", "ego"),
                         help="online vertical alignment of the CAVs' boxes (align_heights)")
+    parser.add_argument("--cache", default=None,
+                        help="folder of tracked rows (one .npz per configuration), e.g. /tmp/x")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     base = load_config(args.config, ExistenceConfig)
     config = dataclasses.replace(base, overrides={**base.overrides, **json.loads(args.overrides)},
                                  **json.loads(args.set))
     start = time.perf_counter()
-    data = track_data(config, args.policy, args.align)
+    data = cached_track_data(config, args.policy, args.align, args.cache)
     print(f"# overrides {config.overrides} policy {args.policy} align {args.align}"
           f" model {json.loads(args.set)}"
           f" ({time.perf_counter() - start:.0f} s tracking)", flush=True)

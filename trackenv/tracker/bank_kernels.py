@@ -17,12 +17,13 @@ import numpy as np
 
 from trackenv import kalman
 from trackenv.geometry import orientation_correction_scalar, wrap_angle_scalar
+from trackenv.tracker.confidence import refine_scalar
 
 __all__ = ["predict_kernel", "update_kernel", "birth_kernel", "SCORE_MODE_CODE"]
 
 _jit = numba.njit(cache=True, nogil=True)
 _YAW = 3
-SCORE_MODE_CODE = {"last": 0, "mean": 1, "max": 2}
+SCORE_MODE_CODE = {"last": 0, "mean": 1, "max": 2, "refine": 3}
 
 
 @_jit
@@ -42,7 +43,8 @@ def update_kernel(x, pc, score, hits, since, cavs, trk_to_det, z_c, score_c, r_c
                   score_mode, cav_bit, angles):
     """In place: each slot ``(b, k)`` with ``d = trk_to_det[b, k] >= 0`` takes the update with
     detection ``z_c[b, d]`` (``R = diag(r_c[b, d])``): orientation correction, Kalman update,
-    yaw wrap, confidence (``score_mode`` 0 last, 1 running mean, 2 max), counters (``hits += 1``,
+    yaw wrap, confidence (``score_mode`` 0 last, 1 running mean, 2 max, 3 refined:
+    :func:`trackenv.tracker.confidence.refine_scalar`), counters (``hits += 1``,
     ``since_update = 0``, ``cavs |= cav_bit``)."""
     one = angles[4]
     z = np.empty(kalman.DIM_Z, x.dtype)
@@ -64,6 +66,8 @@ def update_kernel(x, pc, score, hits, since, cavs, trk_to_det, z_c, score_c, r_c
             elif score_mode == 1:  # running mean over the matched detections
                 n_hits[0] = hits[b, k] + 1
                 score[b, k] = old + (det_score - old) / n_hits[0]
+            elif score_mode == 3:
+                score[b, k] = refine_scalar(old, det_score, one)
             else:
                 score[b, k] = det_score
             hits[b, k] += 1

@@ -15,6 +15,7 @@ import torch
 from trackenv import association, geometry, kalman
 from trackenv.geometry import ego_motion
 from trackenv.tracker import bank_kernels as kernels
+from trackenv.tracker import confidence, detection_nms, immortal, two_stage
 from trackenv.tracker import track_decisions as lifecycle
 from trackenv.tracker.bank import NUMPY, TORCH, from_state, to_state
 from trackenv.tracker.tracker_config import TrackerConfig
@@ -67,6 +68,8 @@ def _confidence(old, det_score, hits, config: TrackerConfig, xp):
     if config.score_mode == "mean":
         n = xp.asarray(xp.numpy(hits) + 1, old.dtype)
         return old + (det_score - old) / n  # running mean over the n matched detections
+    if config.score_mode == "refine":
+        return confidence.refine(old, det_score)
     return det_score
 
 
@@ -147,10 +150,11 @@ def _rank_within(counts: np.ndarray) -> np.ndarray:
     return np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
 
 
-def _birth_candidates(bank, c, matching, boxes, score, config, xp):
+def _birth_candidates(bank, c, matching, boxes, score, config, xp, may_birth):
     """``(env, det)`` of CAV ``c``'s unmatched detections that may create a track, in birth
     order: score at least ``birth_score`` (0: no threshold; a negative one applies to signed
-    scores), ``birth_gap`` away from every live track."""
+    scores), ``birth_gap`` away from every live track, not suppressed by the detection NMS
+    (``may_birth (B, C, D)``, None: all may)."""
     n_new = matching.num_births
     env = np.repeat(np.arange(len(n_new)), n_new)
     det = matching.births[env, _rank_within(n_new)]
@@ -159,6 +163,9 @@ def _birth_candidates(bank, c, matching, boxes, score, config, xp):
         if config.birth_gap > 0:
             det_xz = xp.numpy(boxes)[env, c, det][:, [0, 2]]
             keep &= _far_from_tracks(bank, env, det_xz, config.birth_gap, xp)
+        env, det = env[keep], det[keep]
+    if may_birth is not None:
+        keep = may_birth[env, c, det]
         env, det = env[keep], det[keep]
     return env, det
 
@@ -180,12 +187,13 @@ def _write_births(bank, c, env, det, slot, new_id, boxes, score, p0_det, consts,
     return bank
 
 
-def _cav_births(bank, c, matching, boxes, score, p0_det, consts, extra, config, xp, det_track):
+def _cav_births(bank, c, matching, inputs, consts, config, xp, det_track):
     """One new track per birth candidate of CAV ``c``, appended at ``slot_end`` in birth order;
     ``det_track[:, c]`` records each one's slot."""
     if not matching.num_births.any():
         return bank
-    env, det = _birth_candidates(bank, c, matching, boxes, score, config, xp)
+    boxes, score, p0_det, _, extra, may_birth = inputs
+    env, det = _birth_candidates(bank, c, matching, boxes, score, config, xp, may_birth)
     n_new = np.bincount(env, minlength=len(matching.num_births))
     if not n_new.any():
         return bank
@@ -248,10 +256,11 @@ def _predict(bank, consts, xp):
     return bank
 
 
-def _associate(bank, c, boxes, mask_c, lag: int, r_det, consts, config, xp):
-    """CAV ``c``'s detections ``mask_c (B, D)`` against the tracks as they stand, retrodicted
-    by ``lag`` frames (positions ``x - lag v``) for detections that old
-    (:func:`trackenv.association.associate`)."""
+def _associate(bank, c, boxes, stage, tracks, lag: int, r_det, consts, config, xp):
+    """CAV ``c``'s detections ``stage.mask (B, D)`` against the tracks ``tracks (B, K)`` as they
+    stand, retrodicted by ``lag`` frames (positions ``x - lag v``) for detections that old, at
+    the stage's threshold (:func:`trackenv.association.associate`)."""
+    mask_c = stage.mask
     x_np = xp.numpy(bank["x"])
     trk = x_np[..., :kalman.DIM_Z]
     if lag:
@@ -263,8 +272,8 @@ def _associate(bank, c, boxes, mask_c, lag: int, r_det, consts, config, xp):
         det_var = _cav_diagonal(xp.numpy(consts["r"]), None if r_det is None else
                                 xp.numpy(r_det), c, mask_c.shape)
     return association.associate(
-        xp.numpy(boxes[:, c]), mask_c, trk, xp.numpy(bank["alive"]),
-        metric=config.metric, threshold=config.threshold, algorithm=config.algorithm,
+        xp.numpy(boxes[:, c]), mask_c, trk, tracks,
+        metric=config.metric, threshold=stage.threshold, algorithm=config.algorithm,
         det_var=det_var, trk_var=trk_var,
         affinity_dtype=np.float32 if config.affinity_dtype == "float32" else np.float64,
     )
@@ -280,18 +289,26 @@ def _lag_groups(mask_c: np.ndarray, age_c):
 
 
 def _cav_pass(bank, c, lag, mask_c, inputs, consts, config, xp, det_track, det_born):
-    """Associate, update and birth for CAV ``c``'s detections of one age ``lag``."""
-    boxes, score, p0_det, r_det, extra = inputs
-    matching = _associate(bank, c, boxes, mask_c, lag, r_det, consts, config, xp)
-    det_track[:, c] = np.where(mask_c, matching.det_to_trk, det_track[:, c])
-    z_c = boxes[:, c]
-    r_c = _cav_diagonal(consts["r"], r_det, c, mask_c.shape)
-    if lag:
-        z_c, r_c = _delayed(bank, matching.det_to_trk, z_c, r_c, lag, consts, xp)
-    bank = _cav_update(bank, c, matching.trk_to_det, z_c, score, r_c, consts, extra, config, xp)
-    bank = _cav_births(bank, c, matching, boxes, score, p0_det, consts, extra, config, xp,
-                       det_track)
-    det_born[:, c] |= mask_c & (det_track[:, c] >= 0) & (matching.det_to_trk < 0)
+    """Associate and update for CAV ``c``'s detections of one age ``lag``, stage by stage
+    (:func:`trackenv.tracker.two_stage.stages`; one stage by default), then birth from the
+    birth stage's unmatched detections."""
+    boxes, score, _, r_det, extra, _ = inputs
+    tracks = xp.numpy(bank["alive"])
+    for stage in two_stage.stages(xp.numpy(score)[:, c], mask_c, config.two_stage_score,
+                                  config.threshold, config.two_stage_threshold):
+        matching = _associate(bank, c, boxes, stage, tracks, lag, r_det, consts, config, xp)
+        det_track[:, c] = np.where(stage.mask, matching.det_to_trk, det_track[:, c])
+        z_c = boxes[:, c]
+        r_c = _cav_diagonal(consts["r"], r_det, c, mask_c.shape)
+        if lag:
+            z_c, r_c = _delayed(bank, matching.det_to_trk, z_c, r_c, lag, consts, xp)
+        bank = _cav_update(bank, c, matching.trk_to_det, z_c, score, r_c, consts, extra, config,
+                           xp)
+        tracks = two_stage.unmatched_tracks(tracks, matching.trk_to_det)
+        if stage.births:
+            born_of, born_mask = matching, stage.mask
+    bank = _cav_births(bank, c, born_of, inputs, consts, config, xp, det_track)
+    det_born[:, c] |= born_mask & (det_track[:, c] >= 0) & (born_of.det_to_trk < 0)
     return bank
 
 
@@ -301,7 +318,8 @@ def _output(bank, config: TrackerConfig, xp, action=None) -> dict:
     hits, ``score`` moves the score)."""
     since, alive, hits = bank["since_update"], bank["alive"], bank["hits"]
     young = (bank["frame_count"] <= config.min_hits)[:, None]
-    recent = since < config.max_age
+    recent = immortal.recent(since, bank["score"], max_age=config.max_age,
+                             immortal=config.immortal, coast_min_score=config.coast_min_score)
     confirmed = hits >= config.min_hits
     if action is not None:
         confirmed = confirmed | xp.asarray(action["confirm"])
@@ -341,6 +359,10 @@ def step_bank(bank: dict, boxes, score, mask_np: np.ndarray, config: TrackerConf
     consts = _constants(config, xp)
     extra = extra or {}
     bank = _ensure_extra(bank, extra, batch, xp)
+    may_birth = None
+    if config.detection_nms > 0:  # NMS of the frame's detections, within / across CAVs
+        mask_np, may_birth = detection_nms.apply(xp.numpy(boxes), xp.numpy(score), mask_np,
+                                                 config)
     action = lifecycle.bank_action(track_action, xp.numpy(bank["alive"]))
     bank = lifecycle.terminate(bank, action, xp)  # before association: never matched again
     need = mask_np.sum((1, 2))
@@ -348,11 +370,14 @@ def step_bank(bank: dict, boxes, score, mask_np: np.ndarray, config: TrackerConf
         bank, action = lifecycle.room_for(bank, need, config, xp, action)
     p0_det, r_det = _covariance_diagonals(residuals, mask_np, config, xp)
     bank = _predict(bank, consts, xp)
+    if confidence.decays(config.score_decay, config.score_decay_step):  # c <- f c - d
+        bank["score"] = confidence.decay(bank["score"], config.score_decay,
+                                         config.score_decay_step)
     if ego is not None:  # ego-motion compensation: the tracks into the receiver's new frame
         bank["x"] = ego_motion.move_states(bank["x"], bank["alive"], ego)
     det_track = np.full((batch, n_cav, n_det), -1, dtype=np.int64)
     det_born = np.zeros((batch, n_cav, n_det), dtype=bool)
-    inputs = (boxes, score, p0_det, r_det, extra)
+    inputs = (boxes, score, p0_det, r_det, extra, may_birth)
     for c in range(n_cav):
         if not mask_np[:, c].any():
             continue
@@ -362,7 +387,9 @@ def step_bank(bank: dict, boxes, score, mask_np: np.ndarray, config: TrackerConf
     out = _output(bank, config, xp, action)
     out["det_track"], out["det_born"] = det_track, det_born
     bank = dict(bank)
-    bank["alive"] = bank["alive"] & (bank["since_update"] < config.max_age)  # deaths
+    bank["alive"] = bank["alive"] & immortal.survives(  # deaths
+        bank["since_update"], bank["score"], max_age=config.max_age, immortal=config.immortal,
+        death_score=config.death_score)
     return bank, out
 
 
@@ -417,8 +444,11 @@ def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residu
     existence probability, times ``single_cav_factor`` for tracks matched by one CAV only),
     ``order (B, K)``; ``alive (B, K)`` the live tracks before this frame's deaths (what the
     training loss sees); ``det_track (B, C, D)`` the slot each detection updated or created
-    (-1: padding, or a detection below ``birth_score`` that matched no track); ``det_born (B, C,
-    D)`` whether it created a track; ``extra`` the carried values.
+    (-1: padding, a detection that matched no track and may not start one: below
+    ``birth_score`` or ``two_stage_score``, suppressed by ``detection_nms``, or one it
+    dropped); ``det_born (B, C, D)`` whether it created a track; ``extra`` the carried values.
+    The options of issue 31 (NMS, two stages, confidence, life cycle by confidence) are
+    :class:`TrackerConfig` fields, off by default.
 
     Without gradients (grad mode off, or no input requiring grad) the step runs on numpy views
     of the state and returns tensors sharing its arrays; with gradients it runs the same code in

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import torch
 
 from trackenv import association, kalman
+from trackenv.tracker import confidence, detection_nms, immortal, two_stage
 from trackenv.tracker.existence_model import existence_param_count
 from trackenv.tracker.score_transform import ScoreTransform
 
@@ -16,7 +17,7 @@ __all__ = ["TrackerConfig", "SCORE_MODES"]
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 _ON_FULL = ("grow", "raise")
-SCORE_MODES = ("last", "mean", "max")
+SCORE_MODES = ("last", "mean", "max", "refine")
 
 
 def _positive_tuple(name: str, values, length: int) -> tuple[float, ...]:
@@ -63,6 +64,22 @@ class TrackerConfig:
     a model fitted on probabilities needs logit scores mapped; the output without an existence
     model keeps the confidence as it is).
 
+    Association, confidence and life-cycle options of the trackers after AB3DMOT (issue 31;
+    all off by default): ``detection_nms`` (IoU threshold, 0: off) with
+    ``detection_nms_scope`` (``within`` / ``across`` CAVs / ``both``), ``detection_nms_metric``
+    (``iou_bev``, ``iou_3d``) and ``detection_nms_suppressed`` (``drop``: removed from the
+    frame; ``update``: still updates, never starts a track): greedy NMS of each frame's
+    detections (:mod:`trackenv.tracker.detection_nms`). ``two_stage_score`` (None: one stage):
+    detections below it only extend tracks that the high-score ones left unmatched, with
+    association threshold ``two_stage_threshold`` (None: ``threshold``), and never start one
+    (:mod:`trackenv.tracker.two_stage`). ``score_mode = "refine"``, ``score_decay``,
+    ``score_decay_step``: the confidence refined by each match, ``1 - (1 - c)(1 - s)``, and
+    decayed at each prediction, ``c <- score_decay c - score_decay_step``
+    (:mod:`trackenv.tracker.confidence`). ``coast_min_score`` (a coasting track is output only
+    if its confidence reaches it), ``death_score`` (a track whose confidence falls below it
+    dies), ``immortal`` (no ``max_age``: tracks never die but by ``death_score``; coasting ones
+    are output only through ``coast_min_score``) (:mod:`trackenv.tracker.immortal`).
+
     Scores: any finite detector score (probabilities, logits); the confidence, the written score
     and ``birth_score`` are in the detector's units. ``birth_score`` 0 (the default) is no
     threshold (every unmatched detection gives birth, as AB3DMOT); any other value, a negative
@@ -96,6 +113,17 @@ class TrackerConfig:
     existence_score_transform: str = "identity"
     existence_score_scale: float = 1.0
     existence_score_shift: float = 0.0
+    detection_nms: float = 0.0
+    detection_nms_scope: str = "both"
+    detection_nms_metric: str = "iou_bev"
+    detection_nms_suppressed: str = "drop"
+    two_stage_score: float | None = None
+    two_stage_threshold: float | None = None
+    score_decay: float = 1.0
+    score_decay_step: float = 0.0
+    coast_min_score: float | None = None
+    death_score: float | None = None
+    immortal: bool = False
 
     def __post_init__(self):
         object.__setattr__(self, "q_diag", _positive_tuple("q_diag", self.q_diag, kalman.DIM_X))
@@ -182,7 +210,18 @@ class TrackerConfig:
             raise ValueError(f"TrackerConfig.birth_gap must be finite and >= 0 ({self.birth_gap})")
         if not isinstance(self.emit_coasting, bool):
             raise ValueError(f"TrackerConfig.emit_coasting must be a bool ({self.emit_coasting!r})")
+        self._check_options()
+
+    def _check_options(self) -> None:
+        """The existence score map, and the options of :mod:`~trackenv.tracker.detection_nms`,
+        :mod:`~trackenv.tracker.two_stage`, :mod:`~trackenv.tracker.confidence` and
+        :mod:`~trackenv.tracker.immortal`."""
         self.existence_score_map()  # validated
+        detection_nms.check_options(self.detection_nms, self.detection_nms_scope,
+                                    self.detection_nms_metric, self.detection_nms_suppressed)
+        two_stage.check_options(self.two_stage_score, self.two_stage_threshold, self.metric)
+        confidence.check_options(self.score_decay, self.score_decay_step)
+        immortal.check_options(self.immortal, self.coast_min_score, self.death_score)
 
     @classmethod
     def preset(cls, name: str, **overrides) -> TrackerConfig:
