@@ -1,4 +1,4 @@
-"""Small generated detection tables shared by the CLI and link tests."""
+"""Small generated detection tables and hand-made frames shared by the tests."""
 
 from __future__ import annotations
 
@@ -21,3 +21,45 @@ def moving_cars(rng: np.random.Generator, n_frames: int, *, offset: float = 0.0
     v = np.asarray(rows, dtype=np.float64).reshape(-1, 15)
     return DetectionTable(v[:, 0].astype(np.int64), v[:, 1].astype(np.int64), v[:, 2:6],
                           v[:, 6], v[:, 7:14], v[:, 14])
+
+
+CAR = (4.0, 2.0, 1.5)  # l, w, h
+
+
+def frame_inputs(dets_per_cav, n_det: int = 3, dtype=None):
+    """``[[(x, z, score) or (x, y, z, score), ...] per CAV]`` -> the step's ``boxes (1, C, D,
+    7)`` (yaw 0, size :data:`CAR`, ``y = -1`` unless given), ``score (1, C, D)``, ``mask``."""
+    import torch
+
+    dtype = dtype or torch.float64
+    n_cav = len(dets_per_cav)
+    boxes = torch.zeros(1, n_cav, n_det, 7, dtype=dtype)
+    boxes[..., 4:] = 1.0
+    score = torch.zeros(1, n_cav, n_det, dtype=dtype)
+    mask = torch.zeros(1, n_cav, n_det, dtype=torch.bool)
+    for c, dets in enumerate(dets_per_cav):
+        for d, det in enumerate(dets):
+            x, y, z, s = det if len(det) == 4 else (det[0], -1.0, det[1], det[2])
+            boxes[0, c, d] = torch.tensor([x, y, z, 0.0, *CAR], dtype=dtype)
+            score[0, c, d] = s
+            mask[0, c, d] = True
+    return boxes, score, mask
+
+
+def run_frames(config, frames, n_det: int = 3):
+    """Step ``frames`` (lists for :func:`frame_inputs`) from an empty state; returns the last
+    state and every frame's output."""
+    from trackenv import tracker
+
+    state, outs = tracker.init_state(1, config), []
+    for dets in frames:
+        state, out = tracker.step(state, *frame_inputs(dets, n_det), config)
+        outs.append(out)
+    return state, outs
+
+
+def emitted_scores(out) -> dict:
+    """``{track_id: output score}`` of a frame's emitted tracks."""
+    emit = out["emit"][0]
+    return dict(zip(out["track_id"][0][emit].tolist(), out["score"][0][emit].tolist(),
+                    strict=True))

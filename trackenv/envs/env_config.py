@@ -67,7 +67,8 @@ class EnvConfig:
     overrides its dtype).
     ``max_detections``: ``D``, the detections per CAV and frame of the
     observation and action (None: the data's most); a frame with more is an error.
-    ``max_tracks``: ``M``, the output slots of the observation (None: ``max_age * C * D``).
+    ``max_tracks``: ``M``, the output slots of the observation (None: ``max_age * C * D``;
+    needed with an immortal tracker that outputs coasting tracks, which has no such bound).
     ``latency_ms``, ``jitter_ms``, ``packet_loss``, ``loss_model``, ``burst_length``: the V2V
     link of every CAV after the receiver (:class:`trackenv.data.v2v_link.LinkConfig`; the defaults
     are a perfect link), drawn with ``link_seed``; with a link the observation has each detection's
@@ -143,6 +144,11 @@ class EnvConfig:
                              f"{self.track_score_scale!r}")
         self.link()  # validated as a LinkConfig
         self.score_map()  # validated as a ScoreTransform
+        gated = self.tracker is not None and self.tracker.immortal and \
+            self.tracker.coast_min_score is not None
+        if gated and self.max_tracks is None:  # its outputs per frame have no bound
+            raise ValueError("max_tracks is needed with an immortal tracker whose coasting"
+                             " tracks are output (coast_min_score)")
 
     def link(self) -> LinkConfig:
         """The link of every CAV after the receiver."""
