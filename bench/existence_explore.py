@@ -18,6 +18,8 @@ half). Variants (``--variants``):
   evaluation keeps or drops whole tracks, so every row should estimate the whole track's
   fraction, coasting rows included;
 - ``smooth``: the base model's logit averaged over the track's rows so far (online);
+- ``conf``: + the confidence states of CBMOT and Poly-MOT computed from the track's rows
+  (:func:`confidence_states`; issue 31);
 - ``oracle``: every box scored by its track's true-positive fraction, ties broken at random
   (perfect ranking of the same tracks: the bound of any existence score behind this life
   cycle; without the tie-break the 482 all-true tracks tie at 1.0, and tied top scores inflate
@@ -119,6 +121,27 @@ def history(table, phi) -> np.ndarray:
     h = np.stack(cols, -1)
     out = np.empty_like(h)
     out[order] = h
+    return out
+
+
+def confidence_states(table, phi, step: float = 0.1, factor: float = 0.7) -> np.ndarray:
+    """``(N, 2)`` causal confidence states of each row's track, from its rows' confidence
+    (``phi[:, 0]``, the last matched score) and coasting flag (``phi[:, 4]``): CBMOT's
+    ``c <- 1 - (1 - (c - step))(1 - s)`` on an update, ``c - step`` while coasting (clipped at
+    0), and Poly-MOT's ``s factor^k`` after ``k`` coasting rows
+    (:mod:`trackenv.tracker.confidence`; every frame of a track is a row under ``min_hits 0``)."""
+    order, first, _ = _track_groups(table)
+    s, coast = phi[order, 0], phi[order, 4] > 0
+    out_o = np.empty((len(order), 2))
+    for i in range(len(order)):
+        if i == first[i]:
+            cb = pm = s[i]
+        else:
+            cb = max(cb - step, 0.0)
+            cb, pm = (cb, pm * factor) if coast[i] else (1 - (1 - cb) * (1 - s[i]), s[i])
+        out_o[i] = cb, pm
+    out = np.empty_like(out_o)
+    out[order] = out_o
     return out
 
 
@@ -262,6 +285,7 @@ def _features(parts, table, phi):
     """The feature groups ``parts`` (``base``, ``hist``, ``pos``) of one sequence's rows."""
     hist = np.concatenate([phi[:, 14:15], phi[:, 17:]], -1)
     cols = {"base": [phi[:, :14]], "hist": [hist], "kin": [phi[:, 15:17]],
+            "conf": [confidence_states(table, phi)] if "conf" in parts else [],
             "pos": [np.stack([table.box3d[:, 3] / 100.0, table.box3d[:, 5] / 40.0,
                               np.abs(table.box3d[:, 5]) / 40.0], -1)]}
     return np.concatenate([c for p in parts for c in cols[p]], -1)
@@ -289,7 +313,7 @@ def scores(variant, data, config, held, fit_on):
             out[n] = (0.999 * frac + 0.001 * rng.random(len(frac)))[inv]
         return out
     words = variant.split("+")
-    parts = [w for w in words if w in ("base", "hist", "pos", "kin")]
+    parts = [w for w in words if w in ("base", "hist", "pos", "kin", "conf")]
     x = np.concatenate([_features(parts, tables[n], phis[n]) for n in fit_on])
     y = np.concatenate([tp[n] for n in fit_on])
     if "soft" in words:  # each row's label: its track's true-positive fraction (the whole track)
