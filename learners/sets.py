@@ -4,11 +4,11 @@
   held-out TRAIN sequences; the test split is only reported, never used for a choice);
 - :class:`TrackerSpec`: the tracker configuration, named as a run config names it
   (``preset``, ``overrides``, optional ``existence`` checkpoint; ``trackenv track --config``);
-- :func:`load_sets` / :func:`load_eval_sets`: the :class:`trackenv.envs.functional.TrackData` of
-each part,
-  the evaluated parts as :class:`EvalSet` (data, labels, sequence map, oracle residuals);
+- :func:`load_sets` / :func:`load_eval_sets`: the :class:`trackenv.envs.track_data.TrackData` of
+  each part, the evaluated parts as :class:`EvalSet` (data, labels, sequence map, oracle
+  residuals);
 - :func:`track_policy` / :func:`evaluate_policy`: whole-sequence tracking through
-  :func:`trackenv.envs.functional.rollout_tracks` (the env's own step) with the network's
+  :func:`trackenv.envs.rollout.rollout_tracks` (the env's own step) with the network's
   deterministic action ``tanh(z)``, the constant covariance or the true residuals, and its metrics;
 - :func:`save_policy_file`: the policy file
   :func:`trackenv.policy.covariance_network.load_policy` reads.
@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 
+from learners.checks import check_numbers
 from learners.common import atomic_torch_save
 from trackenv.config_io import to_dict
 from trackenv.data.v2v4real import SeqMapEntry, TrackTable, load_label_folder
@@ -81,12 +82,15 @@ class DataConfig:
     synth_frames: int = 150
 
     def __post_init__(self):
+        check_numbers(self)
         if self.source not in ("synthetic", "v2v4real"):
             raise ValueError(f"source must be 'synthetic' or 'v2v4real', got {self.source!r}")
         if self.source == "v2v4real" and not self.root:
             raise ValueError("source 'v2v4real' needs root (the folder with detections/, labels/)")
-        if min(self.synth_sequences, self.synth_val_sequences, self.synth_frames) < 1:
-            raise ValueError("synthetic sequence counts and frames must be >= 1")
+        sizes = (self.synth_sequences, self.synth_val_sequences, self.synth_test_sequences,
+                 self.synth_frames)
+        if min(sizes) < 1:
+            raise ValueError(f"synthetic sequence counts and frames must be >= 1 ({sizes})")
 
 
 

@@ -83,8 +83,8 @@ def test_env_needs_max_tracks_with_an_immortal_gated_tracker():
     data = pad_detections([(SeqMapEntry("0000", 0, 4), [moving_cars(np.random.default_rng(0),
                                                                     5)])])
     gated = TrackerConfig.preset("dmstrack", immortal=True, coast_min_score=0.3)
-    with pytest.raises(ValueError, match="max_tracks"):
-        EnvConfig(tracker=gated)
+    with pytest.raises(ValueError, match="max_tracks"):  # the observation's slots: no bound
+        num_output_slots(data, EnvConfig(tracker=gated))
     assert num_output_slots(data, EnvConfig(tracker=gated, max_tracks=7)) == 7
     fresh_only = TrackerConfig.preset("dmstrack", immortal=True)  # outputs updated tracks only
     assert num_output_slots(data, EnvConfig(tracker=fresh_only)) == 2 * 1 * data.max_detections

@@ -9,7 +9,8 @@ package (and ``learners`` for a sweep) to its workers (``runtime_env`` ``py_modu
 disconnected afterwards.
 
 :func:`track_on_ray`: the sequences of a sequence map in groups of ``num_envs`` (one
-:func:`trackenv.envs.rollout.run_batch` call each, as ``track_sequences`` groups them), the groups
+:func:`trackenv.envs.rollout.run_batch` call each, as ``track_sequences`` groups them; a policy
+file is loaded on each worker, :func:`trackenv.policy.actors.load_actor`), the groups
 cut into ``W`` contiguous parts, one Ray task per part. Part ``k`` numbers its tracks from
 ``first_id``; the driver adds the track ids used by parts ``0 .. k-1`` (a batch's sequence ``b``
 starts at the ids used by sequences ``0 .. b-1``, so shifting is exactly the local numbering):
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import socket
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -29,20 +31,47 @@ from pathlib import Path
 import numpy as np
 
 from trackenv.data.v2v4real import SeqMapEntry, load_detection_folders
-from trackenv.envs.rollout import TrackingRun, communication_cost, run_batch
+from trackenv.envs.rollout import run_batch
 from trackenv.envs.track_data import pad_detections
+from trackenv.envs.tracking_runs import TrackingRun, communication_cost, runner_data
 
-__all__ = ["ray_instance", "track_part", "track_on_ray"]
+__all__ = ["CONNECT_TIMEOUT_S", "check_ray_address", "ray_instance", "track_part",
+           "track_on_ray"]
+
+CONNECT_TIMEOUT_S = 10.0  # a cluster address must take a TCP connection within this
+
+
+def check_ray_address(address: str | None, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+    """Refuse a ``HOST:PORT`` / ``ray://HOST:PORT`` cluster address that does not accept a TCP
+    connection within ``timeout_s`` seconds: a one-line ``ValueError`` saying what to do (Ray
+    itself retries such an address for minutes). None and ``auto`` (Ray's own lookup, which
+    fails at once) pass."""
+    if address is None or address == "auto":
+        return
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"Ray address {address!r}: expected auto, HOST:PORT or ray://HOST:PORT")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        raise ValueError(f"Ray address {address}: no connection to {host}:{port} within"
+                         f" {timeout_s:g} s ({why}); start the cluster there (ray start --head)"
+                         " or leave the address out for a local instance") from None
 
 
 @contextmanager
-def ray_instance(address: str | None = None, *, packages=("trackenv",)) -> Iterator:
+def ray_instance(address: str | None = None, *, packages=("trackenv",),
+                 connect_timeout_s: float = CONNECT_TIMEOUT_S) -> Iterator:
     """The ``ray`` module with an initialised instance (module docstring); ``packages``: the
-    top-level packages (importable names) shipped to a joined cluster's workers."""
+    top-level packages (importable names) shipped to a joined cluster's workers; an address
+    that takes no connection within ``connect_timeout_s`` is refused first
+    (:func:`check_ray_address`)."""
     import importlib
 
     import ray
 
+    check_ray_address(address, connect_timeout_s)
     if ray.is_initialized():
         yield ray
         return
@@ -62,25 +91,28 @@ def ray_instance(address: str | None = None, *, packages=("trackenv",)) -> Itera
         ray.shutdown()
 
 
-def track_part(folders, entries, config, *, group: int, policy: str | None = None) -> dict:
+def track_part(folders, entries, config, *, group: int, policy: str | None = None,
+               trust_code: bool = False) -> dict:
     """Track ``entries`` (consecutive sequences) in groups of ``group``, ids from
-    ``config.first_id``: ``tables``, ``ids_used``, ``load_seconds``, ``seconds`` and the
+    ``config.first_id``, with the outside ``policy`` file (a TorchScript archive only with
+    ``trust_code``): ``tables``, ``ids_used``, ``load_seconds``, ``seconds`` and the
     boxes-only / with-covariance MB sent (``comm_mb`` times frames)."""
-    runner = {}
-    if policy is not None:  # an outside policy file (trackenv.policy.actors)
-        from trackenv.commands.track import policy_runner
-        from trackenv.policy.actors import load_actor
+    actor = None
+    if policy is not None:  # an outside policy file
+        from trackenv.policy.actors import actor_config, load_actor  # torch, tensordict
 
-        runner = policy_runner(load_actor(policy), config)
+        actor = load_actor(policy, factory=False, trust_code=trust_code)
+        config = actor_config(actor, config)
     start = time.perf_counter()
     loaded = load_detection_folders([Path(f) for f in folders], list(entries))
     sequences = [(e, loaded[e.name]) for e in entries]
-    padded = [pad_detections(sequences[i:i + group]) for i in range(0, len(sequences), group)]
+    padded = [runner_data(pad_detections(sequences[i:i + group]), config,
+                          observed=actor is not None)
+              for i in range(0, len(sequences), group)]
     load_seconds, start = time.perf_counter() - start, time.perf_counter()
     tables, used = {}, 0
     for batch in padded:
-        fns = {key[len("make_"):]: make(batch) for key, make in runner.items()}
-        results, n = run_batch(batch, config, id_offset=used, **fns)
+        results, n = run_batch(batch, config, id_offset=used, policy=actor)
         used += n
         tables.update({e.name: t for e, t in zip(batch.entries, results, strict=True)})
     frames = sum(e.num_frames for e in entries)
@@ -93,9 +125,12 @@ def track_part(folders, entries, config, *, group: int, policy: str | None = Non
 
 def track_on_ray(folders, seqmap: list[SeqMapEntry], config, *, workers: int,
                  num_envs: int | None = None, policy: str | None = None,
-                 address: str | None = None) -> TrackingRun:
-    """:func:`trackenv.envs.rollout.track_sequences` (groups of ``num_envs``, one sequence when
-    None) with the groups spread over ``workers`` Ray tasks (module docstring)."""
+                 address: str | None = None, trust_code: bool = False,
+                 connect_timeout_s: float = CONNECT_TIMEOUT_S) -> TrackingRun:
+    """:func:`trackenv.envs.tracking_runs.track_sequences` (groups of ``num_envs``, one
+    sequence when None) with the groups spread over ``workers`` Ray tasks (module docstring);
+    every task loads the ``policy`` file itself, a TorchScript archive only with
+    ``trust_code``; ``address``, ``connect_timeout_s``: :func:`ray_instance`."""
     if workers < 1:
         raise ValueError(f"--ray-workers must be >= 1 ({workers})")
     group = num_envs or 1
@@ -104,11 +139,11 @@ def track_on_ray(folders, seqmap: list[SeqMapEntry], config, *, workers: int,
     parts = [seqmap[a:b] for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
     folders = [str(Path(f).resolve()) for f in folders]
     policy = None if policy is None else str(Path(policy).resolve())
-    with ray_instance(address) as ray:
+    with ray_instance(address, connect_timeout_s=connect_timeout_s) as ray:
         start = time.perf_counter()
         task = ray.remote(track_part).options(num_cpus=1, name="trackenv-track-part")
-        done = ray.get([task.remote(folders, part, config, group=group, policy=policy)
-                        for part in parts])
+        done = ray.get([task.remote(folders, part, config, group=group, policy=policy,
+                                    trust_code=trust_code) for part in parts])
         wall = time.perf_counter() - start
     tables, offset = {}, 0
     for out in done:  # part k's ids come after those of parts 0 .. k-1 (unless per sequence)

@@ -2,7 +2,7 @@
 
 One ``--detections`` folder is single-sensor AB3DMOT (default preset ``ab3dmot``); several are the
 multi-sensor KF, receiver first (default preset ``dmstrack``). The sequence map is ``--seqmap``,
-else :func:`trackenv.envs.rollout.find_seqmap` of the first folder (``FOLDER/seqmap.txt``, or
+else :func:`trackenv.envs.tracking_runs.find_seqmap` of the first folder (``FOLDER/seqmap.txt``, or
 ``ROOT/labels/SPLIT/seqmap.txt`` for ``ROOT/detections/DETECTOR/SPLIT[/CAV]``). Printed: frames,
 tracking frames/s (data loaded beforehand), total time, and the communication cost (mean MB per
 frame sent by the non-receiver CAVs: 7 float32 per box, 17 with covariance).
@@ -44,21 +44,17 @@ from typing import Any
 
 from tqdm import tqdm
 
-from trackenv.commands.output_folders import atomic_folder, check_out, is_track_file
-from trackenv.commands.track_classes import (
-    add_class_arguments,
-    category_folders,
-    class_configs,
-    is_class_folder,
-)
+from trackenv.commands.output_folders import atomic_folder, check_out
+from trackenv.commands.track_classes import add_class_arguments, category_folders, class_configs
 from trackenv.config_io import load_config
 from trackenv.data.class_presets import class_type, describe_settings
 from trackenv.data.poses import AXES, load_pose_folder
 from trackenv.data.seqmap import SEQMAP_LAST, resolve_seqmap
 from trackenv.data.v2v4real import TYPE_NAMES, read_seqmap, write_tracking
-from trackenv.data.v2v_link import LOSS_MODELS, LinkConfig
-from trackenv.envs.rollout import TrackingRun, find_seqmap, track_sequences
+from trackenv.data.v2v_link import LOSS_MODELS, LinkConfig, links_from_config
+from trackenv.envs.tracking_runs import TrackingRun, find_seqmap, track_sequences
 from trackenv.geometry.ego_motion import relative_motion
+from trackenv.metrics.result_checks import check_finite_table
 from trackenv.tracker import TrackerConfig
 from trackenv.tracker.existence_model import load_existence
 
@@ -72,7 +68,8 @@ PROGRESS_REFRESH_S = 0.5  # and refreshes at most this often (log files stay sho
 @dataclass(frozen=True)
 class TrackRunConfig:
     """A ``--config`` YAML file: tracker ``preset``, ``overrides`` of its
-    :class:`~trackenv.tracker.TrackerConfig` fields, optional ``policy`` checkpoint path and
+    :class:`~trackenv.tracker.TrackerConfig` fields, optional ``policy`` checkpoint path (with
+    ``trust_code: true``, the opt-in of ``--trust-code``, also a TorchScript archive) and
     optional ``existence`` checkpoint path (a learned existence score,
     :mod:`trackenv.tracker.existence_model`; relative paths are relative to the working directory)
     and the V2V ``link`` (:class:`~trackenv.data.v2v_link.LinkConfig` fields: one mapping for every
@@ -81,6 +78,7 @@ class TrackRunConfig:
     preset: str = "dmstrack"
     overrides: dict[str, Any] = field(default_factory=dict)
     policy: str | None = None
+    trust_code: bool = False
     existence: str | None = None
     link: dict[str, Any] | list[dict[str, Any]] | None = None
 
@@ -89,16 +87,11 @@ class TrackRunConfig:
             raise ValueError(f"preset must be one of {PRESETS} ({self.preset!r})")
         if not isinstance(self.overrides, dict):
             raise ValueError(f"overrides must be a mapping ({self.overrides!r})")
+        links_from_config(self.link)
 
     def links(self, num_cavs: int) -> tuple[LinkConfig, ...] | None:
         """One link per CAV after the receiver (None: perfect links)."""
-        if self.link is None:
-            return None
-        per_cav = self.link if isinstance(self.link, list) else [self.link] * (num_cavs - 1)
-        if len(per_cav) != num_cavs - 1:
-            raise ValueError(f"link: {len(per_cav)} entries for {num_cavs - 1} CAVs after the"
-                             " receiver")
-        return tuple(LinkConfig.from_dict(dict(v)) for v in per_cav)
+        return links_from_config(self.link, num_cavs)
 
     def tracker_config(self) -> TrackerConfig:
         fields = {**TrackerConfig.preset(self.preset).to_dict(), **self.overrides}
@@ -173,8 +166,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", metavar="FILE", default=None,
                         help="the actor giving each detection's covariance residuals (preset"
                              " dmstrack): a trackenv covariance or life-cycle policy checkpoint"
-                             " or a TorchScript archive (forward(obs: Dict[str, Tensor]) ->"
-                             " action; trackenv.policy.actors)")
+                             " or, with --trust-code, a TorchScript archive (forward(obs:"
+                             " Dict[str, Tensor]) -> action; trackenv.policy.actors)")
+    parser.add_argument("--trust-code", action="store_true",
+                        help="allow a --policy TorchScript archive: it is code, which runs when"
+                             " it loads and can read and write any file you can (pass it only"
+                             " for files you trust; the run config's trust_code: true)")
     parser.add_argument("--policy-module", metavar="PKG.MODULE:FACTORY", default=None,
                         help="instead of --policy: a Python callable returning a TensorDict ->"
                              " TensorDict actor (TensorDictModule, ProbabilisticActor)")
@@ -218,16 +215,10 @@ def ego_motions(poses, seqmap, axes: str | None):
             for name, p in load_pose_folder(poses, seqmap, axes).items()}
 
 
-def owns_entry(entry: Path) -> bool:
-    """Whether ``entry`` of an existing ``--out`` is something ``trackenv track`` writes: result
-    and covariance files, or a ``--category`` run's class folders."""
-    return is_track_file(entry) or is_class_folder(entry)
-
-
-def load_policy_actor(args: argparse.Namespace, policy: str | None):
-    """The outside policy of ``--policy FILE`` (or the run config's ``policy``) or
-    ``--policy-module SPEC`` with ``--policy-weights`` (:func:`trackenv.policy.actors.load_actor`);
-    None without one."""
+def load_policy_actor(args: argparse.Namespace, policy: str | None, *, trust_code: bool = False):
+    """The outside policy of ``--policy FILE`` (or the run config's ``policy``; a TorchScript
+    archive only with ``trust_code``) or ``--policy-module SPEC`` with ``--policy-weights``
+    (:func:`trackenv.policy.actors.load_actor`); None without one."""
     module = getattr(args, "policy_module", None)
     weights = getattr(args, "policy_weights", None)
     if module is not None and args.policy is not None:
@@ -236,48 +227,36 @@ def load_policy_actor(args: argparse.Namespace, policy: str | None):
         raise ValueError("--policy-weights needs --policy-module")
     if module is None and policy is None:
         return None
-    from trackenv.policy.actors import load_actor
+    from trackenv.policy.actors import load_actor  # torch and tensordict: with a policy only
 
     if module is not None:
         return load_actor(module, weights, factory=True)
-    return load_actor(policy, factory=False)
+    return load_actor(policy, factory=False, trust_code=trust_code)
 
 
-def policy_residuals(actor, config: TrackerConfig):
-    """``make_residual_fn`` of :func:`trackenv.envs.rollout.track_sequences` for a covariance
-    ``actor``: the env's observation of the padded detections
-    (:func:`trackenv.policy.actors.residual_factory`)."""
-    from trackenv.envs.functional import EnvConfig
-    from trackenv.policy.actors import residual_factory
+def config_for(config: TrackerConfig, actor):
+    """What a run tracks behind: ``config``, or with an ``actor`` the env configuration it runs
+    behind (:func:`trackenv.policy.actors.actor_config`)."""
+    if actor is None:
+        return config
+    from trackenv.policy.actors import actor_config
 
-    return residual_factory(actor, EnvConfig(tracker=config))
-
-
-def policy_runner(actor, config: TrackerConfig) -> dict:
-    """The :func:`trackenv.envs.rollout.track_sequences` option running ``actor``:
-    ``make_action_fn`` for a life-cycle actor (:func:`trackenv.policy.actors.action_factory`), else
-    ``make_residual_fn`` (:func:`policy_residuals`); ``run_batch``'s ``action_fn`` /
-    ``residual_fn`` are what they make of the padded data."""
-    if actor.track_score_scale is None:
-        return {"make_residual_fn": policy_residuals(actor, config)}
-    from trackenv.envs.functional import EnvConfig
-    from trackenv.policy.actors import action_factory
-
-    return {"make_action_fn": action_factory(actor, EnvConfig(tracker=config))}
+    return actor_config(actor, config)
 
 
-def track_to_folder(folders, out, config: TrackerConfig, seqmap, *, batch: bool = False,
+def track_to_folder(folders, out, config, seqmap, *, batch: bool = False,
                     num_envs: int | None = None, residual_fn=None,
                     progress: bool = True, types=None, ego=None, links=None,
-                    link_seed: int = 0, make_residual_fn=None) -> TrackingRun:
+                    link_seed: int = 0, policy=None) -> TrackingRun:
     """Track ``folders`` over ``seqmap`` (entries) and write ``out/NNNN.txt`` for every sequence
     into a fresh folder swapped in at the end
-    (:func:`trackenv.commands.output_folders.atomic_folder`; ``types``, ``ego``, ``links``: see
-    :func:`trackenv.envs.rollout.track_sequences`)."""
+    (:func:`trackenv.commands.output_folders.atomic_folder`; ``config`` (a tracker or env
+    configuration), ``policy``, ``types``, ``ego``, ``links``: see
+    :func:`trackenv.envs.tracking_runs.track_sequences`)."""
     result = run_tracking(folders, config, seqmap, batch=batch, num_envs=num_envs,
                           residual_fn=residual_fn, progress=progress, types=types, ego=ego,
-                          links=links, link_seed=link_seed, make_residual_fn=make_residual_fn)
-    with atomic_folder(out) as tmp:
+                          links=links, link_seed=link_seed, policy=policy)
+    with atomic_folder(out, command="track") as tmp:
         write_results(tmp, seqmap, result)
     return result
 
@@ -286,12 +265,12 @@ def write_results(folder: Path, seqmap, result: TrackingRun) -> None:
     """``folder/NNNN.txt`` for every sequence of ``seqmap`` (the folder is made)."""
     folder.mkdir(parents=True, exist_ok=True)
     for entry in seqmap:
+        check_finite_table(entry.name, result.tables[entry.name])
         write_tracking(folder / f"{entry.name}.txt", result.tables[entry.name])
 
 
-def run_tracking(folders, config: TrackerConfig, seqmap, *, progress: bool = True,
-                 **options) -> TrackingRun:
-    """:func:`trackenv.envs.rollout.track_sequences` with a progress bar on stderr."""
+def run_tracking(folders, config, seqmap, *, progress: bool = True, **options) -> TrackingRun:
+    """:func:`trackenv.envs.tracking_runs.track_sequences` with a progress bar on stderr."""
     total = sum(entry.num_frames for entry in seqmap)
     with tqdm(total=total, unit="frame", file=sys.stderr, delay=PROGRESS_DELAY_S,
               mininterval=PROGRESS_REFRESH_S, disable=not progress) as bar:
@@ -325,11 +304,17 @@ def write_default_scenario(out, *, seed: int) -> Path:
 
 
 def evaluate_and_print(out, labels) -> None:
+    """The metrics table of ``out`` against ``labels``; each protocol's result ``warnings`` as
+    ``trackenv track: warning:`` lines on stderr (once each)."""
     from trackenv.metrics import evaluate_folders, format_table
+    from trackenv.metrics.result_checks import height_rule_note
 
-    # one table: the rows share the column widths
-    print(format_table({p: evaluate_folders(out, labels, protocol=p)
-                        for p in ("reference", "strict")}))
+    results = {p: evaluate_folders(out, labels, protocol=p) for p in ("reference", "strict")}
+    for line in dict.fromkeys(w for r in results.values() for w in r["warnings"]):
+        print(f"trackenv track: warning: {line}", file=sys.stderr)
+    print(format_table(results))  # one table: the rows share the column widths
+    for note in filter(None, map(height_rule_note, results.values())):
+        print(note)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -388,31 +373,31 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     if args.out is None:
         raise ValueError("--out DIR is required")
     preset, policy, links, overrides = args.preset, args.policy, None, None
+    trusted = bool(getattr(args, "trust_code", False))
     if args.config is not None:
         if preset is not None:
             raise ValueError("--config and --preset are exclusive (the config names its preset)")
         run_config = load_run_config(args.config)
         config, preset = run_config.tracker_config(), run_config.preset
         policy = policy if policy is not None else run_config.policy
+        trusted = trusted or run_config.trust_code
         links, overrides = run_config.links(len(args.detections)), run_config.overrides
     else:
         config = tracker_config(preset, len(args.detections))
     runs = class_configs(args, config, overrides)
     every_folder = [f for c, _ in runs for f in category_folders(args.detections, c, args.dataset)]
     seqmap_path = args.seqmap if args.seqmap is not None else find_seqmap(every_folder[0])
-    check_out(args.out, [*every_folder, args.data, args.poses], files=[seqmap_path],
-              owns=owns_entry)
+    check_out(args.out, [*every_folder, args.data, args.poses], command="track",
+              files=[seqmap_path, args.config, policy, getattr(args, "policy_weights", None)])
     seqmap, convention, seqmap_path = load_seqmap(seqmap_path, every_folder, args.seqmap_last)
     ego = ego_motions(args.poses, seqmap, args.axes)
     links = cli_links(args, len(args.detections), links)
-    actor = load_policy_actor(args, policy)
-    runner = {}
+    actor = load_policy_actor(args, policy, trust_code=trusted)
     if actor is not None:
         if oracle is not None:
             raise ValueError("--covariance oracle and --policy are exclusive")
         if (preset or default_preset(len(args.detections))) != "dmstrack":
             raise ValueError("--policy needs the dmstrack preset")
-        runner = policy_runner(actor, config)
     if oracle is not None and (preset or default_preset(len(args.detections))) != "dmstrack":
         raise ValueError("--covariance oracle needs the dmstrack preset")
     if oracle is not None and args.category is not None:
@@ -428,34 +413,34 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
         if getattr(args, "policy_module", None) is not None:
             raise ValueError("--ray-workers takes a --policy file, not --policy-module (the"
                              " module would have to import on every worker)")
-        print(summary(track_to_folder_ray(args, config, seqmap, policy)))
+        print(summary(track_to_folder_ray(args, config, seqmap, policy, trust_code=trusted)))
         return 0
     if args.save_covariance and (actor is not None or oracle is not None or links is not None
                                  or ego is not None or args.category is not None):
         raise ValueError("--save-covariance needs the constant covariance and a plain run (no"
                          " --policy, --covariance oracle, link, --poses or --category)")
-    track_classes(args, runs, seqmap, oracle=oracle, ego=ego, links=links, runner=runner)
+    track_classes(args, runs, seqmap, oracle=oracle, ego=ego, links=links, actor=actor)
     print(f"sequence map: {seqmap_path}, last column read as {convention}"
           + (" (detected)" if args.seqmap_last == "auto" else ""))
     return 0
 
 
-def track_classes(args: argparse.Namespace, runs, seqmap, *, oracle, ego, links, runner) -> None:
+def track_classes(args: argparse.Namespace, runs, seqmap, *, oracle, ego, links, actor) -> None:
     """Track each run of :func:`class_configs` in turn (ids continuing: AB3DMOT's one counter),
     all into one fresh ``--out`` swapped in at the end; print where each wrote and the ids it
     created."""
     first_id = next_id = runs[0][1].first_id
     several = len(runs) > 1
-    with atomic_folder(args.out) as tmp:  # the whole run, every class, or nothing
+    with atomic_folder(args.out, command="track") as tmp:  # the whole run, every class, or nothing
         for category, cfg in runs:
             out, written = (tmp / category, Path(args.out) / category) if several else (
                 tmp, Path(args.out))
             # the oracle indexes the sequences of one batch
             result = run_tracking(category_folders(args.detections, category, args.dataset),
-                                  cfg.replace(first_id=next_id), seqmap,
+                                  config_for(cfg.replace(first_id=next_id), actor), seqmap,
                                   batch=args.batch or oracle is not None,
                                   num_envs=args.num_envs, residual_fn=oracle, ego=ego,
-                                  links=links, link_seed=args.seed, **runner,
+                                  links=links, link_seed=args.seed, policy=actor,
                                   types=None if category is None else [
                                       class_type(category, args.dataset)],
                                   type_names=TYPE_NAMES[args.dataset])
@@ -476,12 +461,15 @@ def track_classes(args: argparse.Namespace, runs, seqmap, *, oracle, ego, links,
               f" (one counter, in the order {' '.join(c for c, _ in runs)})")
 
 
-def track_to_folder_ray(args: argparse.Namespace, config: TrackerConfig, seqmap, policy):
-    """:func:`track_to_folder` with the sequences spread over ``--ray-workers`` Ray tasks."""
+def track_to_folder_ray(args: argparse.Namespace, config: TrackerConfig, seqmap, policy, *,
+                        trust_code: bool = False):
+    """:func:`track_to_folder` with the sequences spread over ``--ray-workers`` Ray tasks (each
+    loads ``policy``, a TorchScript archive only with ``trust_code``)."""
     from trackenv.commands.ray_runs import track_on_ray
 
     result = track_on_ray(args.detections, list(seqmap), config, workers=args.ray_workers,
-                          num_envs=args.num_envs, policy=policy, address=args.ray_address)
-    with atomic_folder(args.out) as tmp:
+                          num_envs=args.num_envs, policy=policy, address=args.ray_address,
+                          trust_code=trust_code)
+    with atomic_folder(args.out, command="track") as tmp:
         write_results(tmp, seqmap, result)
     return result

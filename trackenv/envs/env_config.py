@@ -144,11 +144,6 @@ class EnvConfig:
                              f"{self.track_score_scale!r}")
         self.link()  # validated as a LinkConfig
         self.score_map()  # validated as a ScoreTransform
-        gated = self.tracker is not None and self.tracker.immortal and \
-            self.tracker.coast_min_score is not None
-        if gated and self.max_tracks is None:  # its outputs per frame have no bound
-            raise ValueError("max_tracks is needed with an immortal tracker whose coasting"
-                             " tracks are output (coast_min_score)")
 
     def link(self) -> LinkConfig:
         """The link of every CAV after the receiver."""

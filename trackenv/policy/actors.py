@@ -1,35 +1,46 @@
 """Outside policies for ``trackenv track``: an actor loaded from a file or a Python factory.
 
 An actor maps the env's observation (a TensorDict of batch ``[B]``, the keys of
-:func:`trackenv.envs.functional.observe`: ``boxes (B, C, D, 7)``, ``score``, ``det_mask``, ``cav``,
+:func:`trackenv.envs.observation.observe`: ``boxes (B, C, D, 7)``, ``score``, ``det_mask``, ``cav``,
 ``pos (B, C, D, 18)``, ``pos_valid``, ``t``, and ``age`` over a V2V link) to one holding
-``"action" (B, C, D, 10)`` in ``[-1, 1]``, as :func:`trackenv.envs.functional.rollout_tracks` and
+``"action" (B, C, D, 10)`` in ``[-1, 1]``, as :func:`trackenv.envs.rollout.rollout_tracks` and
 :func:`trackenv.envs.torchrl_env.evaluate_policy` call it. :func:`load_actor` reads:
 
 - a **trackenv checkpoint** (``torch.load(weights_only=True)``): its ``format`` field picks
   the loader (:data:`CHECKPOINT_LOADERS`; the covariance network of
   :mod:`trackenv.policy.covariance_network`);
-- a **TorchScript archive** (``torch.jit.save``; ``torch.jit.load`` runs TorchScript code, no
-  Python unpickling) whose ``forward`` takes the observation as ``obs: Dict[str, Tensor]`` or
-  observation keys by name (``forward(self, score: Tensor, det_mask: Tensor)``), and returns the
-  action ``Tensor`` or a ``Dict[str, Tensor]`` holding ``"action"``;
-- ``pkg.module:factory``: ``factory()`` (imported) returns a TensorDict -> TensorDict actor
-  (``TensorDictModule``, ``ProbabilisticActor``, ...), with optional ``weights``: a
-  ``state_dict`` file (``torch.load(weights_only=True)``).
+- a **TorchScript archive** (``torch.jit.save``), only with ``trust_code=True`` (the CLI's
+  ``--trust-code``): it is code, not data: ``torch.jit.load`` runs the archive's TorchScript
+  (a scripted ``__setstate__`` runs while it loads and can read and write files, e.g. through
+  ``torch.from_file(path, shared=True)``). Without the opt-in it is recognised by its zip entries
+  (:func:`is_torchscript`, nothing in it read or run) and refused in one line. Its ``forward``
+  takes the observation as ``obs: Dict[str, Tensor]`` or observation keys by name
+  (``forward(self, score: Tensor, det_mask: Tensor)``), and returns the action ``Tensor`` or a
+  ``Dict[str, Tensor]`` holding ``"action"``;
+- ``pkg.module:factory`` (code as well, named by the caller: ``--policy-module``):
+  ``factory()`` (imported) returns a TensorDict -> TensorDict actor (``TensorDictModule``,
+  ``ProbabilisticActor``, ...), with optional ``weights``: a ``state_dict`` file
+  (``torch.load(weights_only=True)``).
 
 Every actor runs under ``InteractionType.DETERMINISTIC`` (a ``ProbabilisticActor`` gives its
-distribution's mode) without gradients. :func:`residual_factory` turns an actor into the
-``make_residual_fn`` of :func:`trackenv.envs.rollout.track_sequences`: the observation of each frame
-built from the padded detections by :func:`trackenv.envs.functional.env_data` and
-:func:`trackenv.envs.functional.policy_residual_fn` (the one path of ``rollout_tracks``). Anything
-else (a pickled object, a foreign file, a bad spec) is a one-line ``ValueError`` naming it.
+distribution's mode) without gradients. :func:`actor_config` is the env configuration an actor
+runs behind (its stored action scale; a life-cycle actor's track actions and score scale):
+``trackenv track --policy`` and its Ray workers pass the actor and that configuration to
+:func:`trackenv.envs.tracking_runs.track_sequences` / :func:`trackenv.envs.rollout.run_batch`,
+whose frame loop gives it the env's observation of each frame (the one path of
+``rollout_tracks``). Anything else (a pickled object, a foreign file, a bad spec) is a
+one-line ``ValueError`` naming it.
 """
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import importlib
+import os
 import re
+import sys
+import threading
 import warnings
 import zipfile
 from collections.abc import Callable, Mapping
@@ -40,16 +51,19 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import InteractionType, set_interaction_type
 
-from trackenv.envs import functional as core
-from trackenv.envs.env_config import ACTION_DIM, EnvConfig
+from trackenv.envs.env_config import ACTION_DIM, MAX_ACTION_SCALE, EnvConfig
 from trackenv.policy.covariance_network import CHECKPOINT_FORMAT as COVARIANCE_FORMAT
-from trackenv.policy.covariance_network import covariance_module, describe_load_error, load_policy
+from trackenv.policy.covariance_network import covariance_module, load_policy
 from trackenv.policy.lifecycle_network import CHECKPOINT_FORMAT as LIFECYCLE_FORMAT
-from trackenv.policy.lifecycle_network import load_lifecycle_policy
+from trackenv.policy.lifecycle_network import MAX_TRACK_SCORE_SCALE, load_lifecycle_policy
+from trackenv.policy.policy_files import check_scale, describe_load_error
+from trackenv.tracker import TrackerConfig
 
-__all__ = ["Actor", "CHECKPOINT_LOADERS", "load_actor", "residual_factory", "action_factory"]
+__all__ = ["Actor", "CHECKPOINT_LOADERS", "load_actor", "is_torchscript", "actor_config"]
 
 _FACTORY = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_][\w.]*$")
+_WAIT_SLICE_S = 0.05  # how often a thread waiting for a policy call looks for Ctrl-C
+_INTERRUPTED_STATUS = 130  # 128 + SIGINT
 
 
 @dataclass(frozen=True)
@@ -68,18 +82,50 @@ class Actor:
     score scale it was trained with"""
 
     def __call__(self, obs: TensorDictBase) -> TensorDictBase:
+        seen = _observed(obs)
         with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
-            out = self.policy(obs)
+            try:
+                out = self.policy(obs)
+            except ValueError as exc:
+                if str(exc).startswith(f"{self.source}: "):  # already names the actor
+                    raise
+                raise ValueError(f"{self.source}: the actor raised {_first_line(exc)}") from None
+            except Exception as exc:  # noqa: BLE001 - the actor is outside code (MemoryError too)
+                raise ValueError(f"{self.source}: the actor raised {_first_line(exc)}") from None
+        changed = [k for k, (t, version) in seen.items() if _changed(obs, out, k, t, version)]
+        if changed:
+            raise ValueError(f"{self.source}: the actor changed the observation's {changed[0]!r}"
+                             " (an actor adds its action; the observation is the env's)")
         key = "action" if self.track_score_scale is None else ("action", "residuals")
         action = out.get(key, None) if isinstance(out, TensorDictBase) else None
-        if action is None:
+        if not isinstance(action, torch.Tensor):
             raise ValueError(f"{self.source}: the actor wrote no {key!r} (got"
                              f" {type(out).__name__})")
         expected = tuple(obs["det_mask"].shape) + (ACTION_DIM,)
         if tuple(action.shape) != expected:
             raise ValueError(f"{self.source}: action of shape {tuple(action.shape)}, expected"
                              f" (B, C, D, {ACTION_DIM}) = {expected}")
+        if not torch.isfinite(action).all():
+            raise ValueError(f"{self.source}: the actor's action is not finite"
+                             f" ({action[~torch.isfinite(action)][0].item()})")
         return out
+
+
+def _first_line(exc: BaseException) -> str:
+    """``Type: first line of the message`` of an exception an actor raised."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    return type(exc).__name__ + (f": {lines[0]}" if lines else "")
+
+
+def _observed(obs: TensorDictBase) -> dict:
+    """``{key: (tensor, version)}`` of the observation's entries before the actor runs."""
+    return {k: (t, t._version) for k, t in obs.items(include_nested=True, leaves_only=True)}
+
+
+def _changed(obs: TensorDictBase, out, key, tensor: torch.Tensor, version: int) -> bool:
+    """Whether the actor replaced (in ``obs`` or its output) or wrote into the entry ``key``."""
+    outs = [obs] + ([out] if isinstance(out, TensorDictBase) and out is not obs else [])
+    return tensor._version != version or any(o.get(key, tensor) is not tensor for o in outs)
 
 
 def _covariance_actor(path: Path, payload: dict) -> Actor:
@@ -89,13 +135,17 @@ def _covariance_actor(path: Path, payload: dict) -> Actor:
     if net.config.use_bev:
         raise ValueError(f"{path}: the network needs BEV maps, which detection files do not have")
     scale = payload.get("action_scale")
-    return Actor(covariance_module(net), str(path), None if scale is None else float(scale))
+    if scale is not None:
+        scale = check_scale(path, "action_scale", scale, MAX_ACTION_SCALE)
+    return Actor(covariance_module(net), str(path), scale)
 
 
 def _lifecycle_actor(path: Path, payload: dict) -> Actor:
     """A life-cycle policy (:func:`trackenv.policy.lifecycle_network.save_lifecycle_policy`)."""
-    scale = payload.get("track_score_scale", EnvConfig().track_score_scale)
-    return Actor(load_lifecycle_policy(path), str(path), track_score_scale=float(scale))
+    scale = check_scale(path, "track_score_scale",
+                   payload.get("track_score_scale", EnvConfig().track_score_scale),
+                   MAX_TRACK_SCORE_SCALE)
+    return Actor(load_lifecycle_policy(path), str(path), track_score_scale=scale)
 
 
 # checkpoint ``format`` -> loader(path, payload); other trackenv policy formats register here
@@ -105,15 +155,18 @@ CHECKPOINT_LOADERS: dict[str, Callable[[Path, dict], Actor]] = {
 }
 
 
-def _is_torchscript(path: Path) -> bool:
-    """A TorchScript archive: a zip with ``code/`` and ``constants.pkl`` (``torch.save``'s has
-    neither)."""
-    if not zipfile.is_zipfile(path):
+def is_torchscript(path) -> bool:
+    """Whether ``path`` is a TorchScript archive, from its zip entry names alone (nothing
+    unpickled or run): a ``code/`` folder or a ``constants.pkl`` (``torch.save``'s zip has
+    neither; ``torch.load`` hands an archive with ``constants.pkl`` to ``torch.jit.load``, or
+    refuses it under ``weights_only=True``)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            names = archive.namelist()
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError):
         return False
-    with zipfile.ZipFile(path) as archive:
-        names = archive.namelist()
-    return (any("/code/" in n for n in names)
-            and any(n.endswith("/constants.pkl") for n in names))
+    return any("/code/" in n or n.startswith("code/") or n.endswith("constants.pkl")
+               for n in names)
 
 
 class _ScriptActor:
@@ -127,15 +180,20 @@ class _ScriptActor:
 
     def __call__(self, obs: TensorDictBase) -> TensorDictBase:
         if self.by_dict:
-            out = self.module({k: obs[k] for k in obs.keys()})
+            inputs = ({k: obs[k] for k in obs.keys()},)
         else:
             missing = [n for n in self.names if n not in obs.keys()]
             if missing:
                 raise ValueError(f"{self.path}: forward takes {missing[0]!r}, not an observation"
                                  f" key ({', '.join(sorted(obs.keys()))})")
-            out = self.module(*(obs[n] for n in self.names))
+            inputs = tuple(obs[n] for n in self.names)
+        out = interruptible(self.module, *inputs)
         obs = obs.clone(False)
         if isinstance(out, torch.Tensor):
+            expected = tuple(obs["det_mask"].shape) + (ACTION_DIM,)
+            if tuple(out.shape) != expected:
+                raise ValueError(f"{self.path}: action of shape {tuple(out.shape)}, expected"
+                                 f" (B, C, D, {ACTION_DIM}) = {expected}")
             obs["action"] = out
         elif isinstance(out, dict):
             obs.update(out)
@@ -143,6 +201,48 @@ class _ScriptActor:
             raise ValueError(f"{self.path}: forward returned {type(out).__name__}, not a Tensor"
                              " or Dict[str, Tensor]")
         return obs
+
+
+def interruptible(fn, *args):
+    """``fn(*args)`` (without gradients) in a daemon thread that this one waits for.
+
+    A TorchScript ``forward`` runs in torch's C++ interpreter (the GIL released) and does not
+    return to Python until it ends, and Python runs its Ctrl-C handler (``KeyboardInterrupt``)
+    only between bytecodes of the main thread: a looping scripted policy called directly ignored
+    Ctrl-C. Here the main thread waits in short slices, so the ``KeyboardInterrupt`` is raised
+    at once and the command cleans up; a thread still running then is left to the process,
+    which ends with ``os._exit(130)`` after the cleanup (letting the C++ runtime tear down under
+    a running interpreter aborts instead)."""
+    result: dict = {}
+    done = threading.Event()  # not Thread.join: an interrupted join marks the thread stopped
+
+    def target():
+        try:
+            with torch.no_grad():
+                result["out"] = fn(*args)
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the waiting thread
+            result["exc"] = exc
+        finally:
+            done.set()
+
+    try:
+        threading.Thread(target=target, name="trackenv-policy", daemon=True).start()
+        while not done.wait(_WAIT_SLICE_S):
+            pass
+    except BaseException:
+        if not done.is_set():
+            atexit.register(_exit_now, _INTERRUPTED_STATUS)
+        raise
+    if "exc" in result:
+        raise result["exc"]
+    return result["out"]
+
+
+def _exit_now(status: int) -> None:
+    """End the process at once (a policy thread is still running: module docstring)."""
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    os._exit(status)
 
 
 def _script_actor(path: Path) -> Actor:
@@ -156,10 +256,14 @@ def _script_actor(path: Path) -> Actor:
     return Actor(_ScriptActor(module.eval(), path), str(path))
 
 
-def _file_actor(path: Path) -> Actor:
+def _file_actor(path: Path, trust_code: bool) -> Actor:
     if not path.is_file():
         raise ValueError(f"{path}: no such policy file")
-    if _is_torchscript(path):
+    if is_torchscript(path):
+        if not trust_code:
+            raise ValueError(f"{path} is a TorchScript archive, which runs code when loaded"
+                             " (it can read and write files); pass --trust-code if you trust"
+                             " it, or export a trackenv checkpoint")
         return _script_actor(path)
     what = f"{path}: not a trackenv policy checkpoint or TorchScript archive"
     try:
@@ -175,6 +279,9 @@ def _file_actor(path: Path) -> Actor:
 
 def _state_dict(weights: Path) -> Mapping:
     """A ``state_dict`` file (or a mapping holding one under ``"state_dict"``)."""
+    if is_torchscript(weights):
+        raise ValueError(f"{weights}: a TorchScript archive, not a state dict (torch.save of"
+                         " actor.state_dict())")
     try:
         payload = torch.load(weights, map_location="cpu", weights_only=True)
     except (FileNotFoundError, IsADirectoryError):
@@ -219,11 +326,13 @@ def _factory_actor(spec: str, weights: Path | None) -> Actor:
     return Actor(actor, spec)
 
 
-def load_actor(spec, weights=None, *, factory: bool | None = None) -> Actor:
-    """The actor of ``spec``: a policy file (trackenv checkpoint, TorchScript archive) or
-    ``pkg.module:factory`` with optional ``weights`` (a ``state_dict`` file; only with a
-    factory). ``factory``: whether ``spec`` is a factory (None: a ``pkg.module:factory`` that
-    is not a file is one). One-line ``ValueError`` naming the file or spec on bad input."""
+def load_actor(spec, weights=None, *, factory: bool | None = None,
+               trust_code: bool = False) -> Actor:
+    """The actor of ``spec``: a policy file (trackenv checkpoint; a TorchScript archive only with
+    ``trust_code``, refused before anything in it runs otherwise) or ``pkg.module:factory`` with
+    optional ``weights`` (a ``state_dict`` file; only with a factory). ``factory``: whether
+    ``spec`` is a factory (None: a ``pkg.module:factory`` that is not a file is one). One-line
+    ``ValueError`` naming the file or spec on bad input."""
     text = str(spec)
     if factory is None:
         factory = bool(_FACTORY.match(text)) and not Path(text).exists()
@@ -231,33 +340,17 @@ def load_actor(spec, weights=None, *, factory: bool | None = None) -> Actor:
         return _factory_actor(text, None if weights is None else Path(weights))
     if weights is not None:
         raise ValueError(f"{weights}: weights go with a pkg.module:factory, not a file ({text})")
-    return _file_actor(Path(text))
+    return _file_actor(Path(text), trust_code)
 
 
-def residual_factory(actor: Actor, config: EnvConfig):
-    """``make_residual_fn(data)`` of :func:`trackenv.envs.rollout.track_sequences`: the residuals
-    ``s = action_scale * actor(obs)["action"]`` of each frame, ``obs`` as the env observes
-    ``data`` (:func:`trackenv.envs.functional.env_data`; ``config``'s tracker dtype and link, its
-    ``action_scale`` unless the actor stores one). A covariance actor only."""
+def actor_config(actor: Actor, config: TrackerConfig | EnvConfig) -> EnvConfig:
+    """The env configuration ``actor`` runs behind: ``config`` (a tracker configuration is
+    ``EnvConfig(tracker=config)``) with the actor's stored ``action_scale``; for a life-cycle
+    actor also ``track_actions`` with its ``track_score_scale``, over whole sequences."""
+    env = config if isinstance(config, EnvConfig) else EnvConfig(tracker=config)
     if actor.action_scale is not None:
-        config = dataclasses.replace(config, action_scale=actor.action_scale)
-
-    def make(data):
-        return core.policy_residual_fn(core.env_data(data, config), actor, config)
-
-    return make
-
-
-def action_factory(actor: Actor, config: EnvConfig):
-    """``make_action_fn(data)`` of :func:`trackenv.envs.rollout.track_sequences` for a life-cycle
-    actor: its residuals and track decisions of each frame
-    (:func:`trackenv.envs.functional.policy_action_fn`,
-    the path of ``rollout_tracks``), behind ``config``'s tracker with ``track_actions`` and the
-    actor's ``track_score_scale``."""
-    config = dataclasses.replace(config, window=None, track_actions=True,
-                                 track_score_scale=actor.track_score_scale)
-
-    def make(data):
-        return core.policy_action_fn(core.env_data(data, config), actor, config)
-
-    return make
+        env = dataclasses.replace(env, action_scale=actor.action_scale)
+    if actor.track_score_scale is not None:
+        env = dataclasses.replace(env, window=None, track_actions=True,
+                                  track_score_scale=actor.track_score_scale)
+    return env

@@ -27,6 +27,8 @@ import math
 
 import numba
 
+from trackenv.backend import backend_for
+
 __all__ = ["refine", "refine_scalar", "decay", "decays", "check_options"]
 
 
@@ -48,8 +50,11 @@ def decays(factor: float, step: float) -> bool:
 
 def decay(c, factor: float, step: float):
     """``(...)`` decayed confidence ``factor c - step``, clipped at 0 when ``step > 0`` (numpy or
-    torch; the Python floats take the array's dtype)."""
-    return (c * factor - step).clip(min=0.0) if step else c * factor  # c <- f c - d
+    torch, through :func:`trackenv.backend.backend_for`; the Python floats take the array's
+    dtype)."""
+    if not step:
+        return c * factor  # c <- f c
+    return backend_for(c).clamp_min(c * factor - step, 0.0)  # c <- max(f c - d, 0)
 
 
 def check_options(factor: float, step: float) -> None:
