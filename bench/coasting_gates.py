@@ -11,11 +11,12 @@ the share of the false coasting rows a gate ``score >= tau`` removes when ``tau`
 - ``polymot 0.7``: Poly-MOT's decayed confidence ``s 0.7^k`` after ``k`` coasting frames;
 - ``cbmot 0.1``: CBMOT's refined confidence (:func:`existence_explore.confidence_states`);
 - ``existence``: the shipped recipe's probability, each fold's model fitted on the other fold
-  (as the ``base`` rows of :mod:`existence_explore`).
+  (as the ``base`` rows of :mod:`bench.existence_explore`).
 
-Only the train split is read; tracked rows are cached as :mod:`existence_explore` caches them::
+Only the train split is read; tracked rows are cached as :mod:`bench.existence_explore`
+caches them::
 
-    OMP_NUM_THREADS=1 PYTHONPATH=$PWD .venv/bin/python bench/coasting_gates.py \\
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.coasting_gates \\
         --cache /tmp/f1-cache --overrides '{"max_age": 3}'
 """
 
@@ -28,8 +29,8 @@ import sys
 
 import numpy as np
 import torch
-from existence_explore import cached_track_data, confidence_states, scores
 
+from bench.existence_explore import cached_track_data, confidence_states, scores
 from learners.existence import ExistenceConfig
 from trackenv.config_io import load_config
 
