@@ -18,6 +18,8 @@ half). Variants (``--variants``):
   evaluation keeps or drops whole tracks, so every row should estimate the whole track's
   fraction, coasting rows included;
 - ``smooth``: the base model's logit averaged over the track's rows so far (online);
+- ``conf``: + the confidence states of CBMOT and Poly-MOT computed from the track's rows
+  (:func:`confidence_states`; issue 31);
 - ``oracle``: every box scored by its track's true-positive fraction, ties broken at random
   (perfect ranking of the same tracks: the bound of any existence score behind this life
   cycle; without the tie-break the 482 all-true tracks tie at 1.0, and tied top scores inflate
@@ -40,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import sys
 import time
@@ -56,7 +59,12 @@ from learners.existence import (
     tp_labels,
 )
 from trackenv.config_io import load_config
-from trackenv.data.v2v4real import load_detection_folders, load_label_folder, read_seqmap
+from trackenv.data.v2v4real import (
+    TrackTable,
+    load_detection_folders,
+    load_label_folder,
+    read_seqmap,
+)
 from trackenv.envs.rollout import run_batch
 from trackenv.envs.track_data import env_data, pad_detections
 from trackenv.metrics import evaluate
@@ -115,6 +123,27 @@ def history(table, phi) -> np.ndarray:
     return out
 
 
+def confidence_states(table, phi, step: float = 0.1, factor: float = 0.7) -> np.ndarray:
+    """``(N, 2)`` causal confidence states of each row's track, from its rows' confidence
+    (``phi[:, 0]``, the last matched score) and coasting flag (``phi[:, 4]``): CBMOT's
+    ``c <- 1 - (1 - (c - step))(1 - s)`` on an update, ``c - step`` while coasting (clipped at
+    0), and Poly-MOT's ``s factor^k`` after ``k`` coasting rows
+    (:mod:`trackenv.tracker.confidence`; every frame of a track is a row under ``min_hits 0``)."""
+    order, first, _ = _track_groups(table)
+    s, coast = phi[order, 0], phi[order, 4] > 0
+    out_o = np.empty((len(order), 2))
+    for i in range(len(order)):
+        if i == first[i]:
+            cb = pm = s[i]
+        else:
+            cb = max(cb - step, 0.0)
+            cb, pm = (cb, pm * factor) if coast[i] else (1 - (1 - cb) * (1 - s[i]), s[i])
+        out_o[i] = cb, pm
+    out = np.empty_like(out_o)
+    out[order] = out_o
+    return out
+
+
 def align_heights(tables, how: str, gate: float = 2.0):
     """Online per-sequence vertical alignment of the two CAVs' boxes: each frame, mutually
     nearest ego / CAV-1 detections within ``gate`` m (ground plane) give ``dy = y_1 - y_0``;
@@ -161,6 +190,44 @@ def track_data(config: ExistenceConfig, policy: str | None = None, align: str = 
             for n, f in zip(names, feats, strict=True)}
     tp = {n: tp_labels(t.frame, t.box3d, labels[n].frame, labels[n].box3d,
                        iou_threshold=config.iou_threshold) for n, t in tables.items()}
+    return seqmap, labels, names, tables, phis, tp
+
+
+def _cache_file(cache: str, config: ExistenceConfig, policy, align) -> Path:
+    """``CACHE/<hash>.npz``: one file per tracked configuration (tracker, data, policy)."""
+    key = json.dumps({"tracker": config.tracker_config().to_dict(), "det": config.detections,
+                      "labels": config.labels, "policy": policy, "align": align,
+                      "iou": config.iou_threshold}, sort_keys=True, default=str)
+    return Path(cache) / f"{hashlib.sha256(key.encode()).hexdigest()[:20]}.npz"
+
+
+def cached_track_data(config: ExistenceConfig, policy=None, align="none", cache=None):
+    """:func:`track_data`, through a cache of plain arrays (no pickles) under ``cache``."""
+    if cache is None:
+        return track_data(config, policy, align)
+    path = _cache_file(cache, config, policy, align)
+    seqmap = read_seqmap(Path(config.labels) / "seqmap.txt")
+    labels = load_label_folder(Path(config.labels), seqmap)
+    fields = [f.name for f in dataclasses.fields(TrackTable)]
+    if path.exists():
+        z = np.load(path, allow_pickle=False)
+        names = [str(n) for n in z["names"]]
+        tables = {n: TrackTable(**{f: (z[f"{n}/{f}"].astype(object) if f == "type"
+                                       else z[f"{n}/{f}"]) for f in fields}) for n in names}
+        phis = {n: z[f"{n}/phi"] for n in names}
+        tp = {n: z[f"{n}/tp"] for n in names}
+        return seqmap, labels, names, tables, phis, tp
+    seqmap, labels, names, tables, phis, tp = track_data(config, policy, align)
+    arrays = {"names": np.array(names)}
+    for n in names:
+        for f in fields:
+            v = getattr(tables[n], f)
+            arrays[f"{n}/{f}"] = v.astype(str) if f == "type" else v
+        arrays[f"{n}/phi"], arrays[f"{n}/tp"] = phis[n], tp[n]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(path)
     return seqmap, labels, names, tables, phis, tp
 
 
@@ -218,6 +285,7 @@ def _features(parts, table, phi):
     """The feature groups ``parts`` (``base``, ``hist``, ``pos``) of one sequence's rows."""
     hist = np.concatenate([phi[:, 14:15], phi[:, 17:]], -1)
     cols = {"base": [phi[:, :14]], "hist": [hist], "kin": [phi[:, 15:17]],
+            "conf": [confidence_states(table, phi)] if "conf" in parts else [],
             "pos": [np.stack([table.box3d[:, 3] / 100.0, table.box3d[:, 5] / 40.0,
                               np.abs(table.box3d[:, 5]) / 40.0], -1)]}
     return np.concatenate([c for p in parts for c in cols[p]], -1)
@@ -245,7 +313,7 @@ def scores(variant, data, config, held, fit_on):
             out[n] = (0.999 * frac + 0.001 * rng.random(len(frac)))[inv]
         return out
     words = variant.split("+")
-    parts = [w for w in words if w in ("base", "hist", "pos", "kin")]
+    parts = [w for w in words if w in ("base", "hist", "pos", "kin", "conf")]
     x = np.concatenate([_features(parts, tables[n], phis[n]) for n in fit_on])
     y = np.concatenate([tp[n] for n in fit_on])
     if "soft" in words:  # each row's label: its track's true-positive fraction (the whole track)
@@ -388,13 +456,15 @@ def main(argv=None) -> int:
     parser.add_argument("--policy", default=None, help="covariance network checkpoint")
     parser.add_argument("--align", default="none", choices=("none", "mid", "ego"),
                         help="online vertical alignment of the CAVs' boxes (align_heights)")
+    parser.add_argument("--cache", default=None,
+                        help="folder of tracked rows (one .npz per configuration), e.g. /tmp/x")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     base = load_config(args.config, ExistenceConfig)
     config = dataclasses.replace(base, overrides={**base.overrides, **json.loads(args.overrides)},
                                  **json.loads(args.set))
     start = time.perf_counter()
-    data = track_data(config, args.policy, args.align)
+    data = cached_track_data(config, args.policy, args.align, args.cache)
     print(f"# overrides {config.overrides} policy {args.policy} align {args.align}"
           f" model {json.loads(args.set)}"
           f" ({time.perf_counter() - start:.0f} s tracking)", flush=True)

@@ -67,7 +67,8 @@ class EnvConfig:
     overrides its dtype).
     ``max_detections``: ``D``, the detections per CAV and frame of the
     observation and action (None: the data's most); a frame with more is an error.
-    ``max_tracks``: ``M``, the output slots of the observation (None: ``max_age * C * D``).
+    ``max_tracks``: ``M``, the output slots of the observation (None: ``max_age * C * D``;
+    needed with an immortal tracker that outputs coasting tracks, which has no such bound).
     ``latency_ms``, ``jitter_ms``, ``packet_loss``, ``loss_model``, ``burst_length``: the V2V
     link of every CAV after the receiver (:class:`trackenv.data.v2v_link.LinkConfig`; the defaults
     are a perfect link), drawn with ``link_seed``; with a link the observation has each detection's

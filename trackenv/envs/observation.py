@@ -27,9 +27,14 @@ __all__ = ["num_output_slots", "observe", "reset_observation", "step_observation
 def num_output_slots(data: TrackData, config: EnvConfig) -> int:
     """``M``: ``config.max_tracks``, else ``max_age * C * D``, a bound on the tracks output in
     one frame (each has been updated or born from a distinct detection in the last ``max_age``
-    frames)."""
+    frames; ValueError without ``max_tracks`` for an immortal tracker that outputs coasting
+    tracks, which has no such bound)."""
     if config.max_tracks is not None:
         return config.max_tracks
+    cfg = config.tracker_config()
+    if cfg.immortal and cfg.coast_min_score is not None:  # its outputs per frame: no bound
+        raise ValueError("EnvConfig.max_tracks is needed with an immortal tracker whose coasting"
+                         " tracks are output (coast_min_score)")
     return config.tracker_config().max_age * data.num_cavs * data.max_detections
 
 

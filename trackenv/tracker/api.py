@@ -62,8 +62,11 @@ def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residu
     existence probability, times ``single_cav_factor`` for tracks matched by one CAV only),
     ``order (B, K)``; ``alive (B, K)`` the live tracks before this frame's deaths (what the
     training loss sees); ``det_track (B, C, D)`` the slot each detection updated or created
-    (-1: padding, or a detection below ``birth_score`` that matched no track); ``det_born (B, C,
-    D)`` whether it created a track; ``extra`` the carried values.
+    (-1: padding, a detection that matched no track and may not start one: below
+    ``birth_score`` or ``two_stage_score``, suppressed by ``detection_nms``, or one it
+    dropped); ``det_born (B, C, D)`` whether it created a track; ``extra`` the carried values.
+    The options of issue 31 (NMS, two stages, confidence, life cycle by confidence) are
+    :class:`TrackerConfig` fields, off by default.
 
     Without gradients (grad mode off, or no input requiring grad) the step runs on numpy views
     of the state and returns tensors sharing its arrays; with gradients it runs the same code in

@@ -7,7 +7,7 @@
 |---|---|---|
 | ``x`` | ``(B, K, 10)`` | state ``(x, y, z, ry, l, w, h, vx, vy, vz)`` |
 | ``Pc`` | ``(B, K, 16)`` | packed covariance (:func:`trackenv.kalman.pack_covariance`) |
-| ``score`` | ``(B, K)`` | confidence: the last / mean / max matched detection score |
+| ``score`` | ``(B, K)`` | confidence: the last / mean / max / refined matched detection score |
 | ``alive`` | ``(B, K)`` bool | slot holds a track |
 | ``track_id`` | ``(B, K)`` int64 | id (``first_id`` + creation index); -1 in empty slots |
 | ``order`` | ``(B, K)`` int64 | creation index within the environment; -1 in empty slots |
@@ -53,6 +53,7 @@ from trackenv import geometry, kalman
 from trackenv.backend import NUMPY, Backend, backend_for, to_torch
 from trackenv.geometry import ego_motion
 from trackenv.tracker import bank_kernels as kernels
+from trackenv.tracker import confidence, immortal
 from trackenv.tracker import track_decisions as decisions
 from trackenv.tracker.step_inputs import CavDetections, FilterConstants
 
@@ -295,6 +296,11 @@ class TrackBank:
                              age=self.age + self.alive,
                              since_update=self.since_update + self.alive, fresh=True)
 
+    def decayed(self, factor: float, step: float) -> TrackBank:
+        """The confidences decayed, ``c <- factor c - step`` (clipped at 0 when ``step > 0``;
+        :func:`trackenv.tracker.confidence.decay`; a new ``score``, freshness kept)."""
+        return self._replace(score=confidence.decay(self.score, factor, step))
+
     def moved(self, ego) -> TrackBank:
         """The live tracks moved by the receiver's motion ``ego (B, 5)``
         (:func:`trackenv.geometry.ego_motion.move_states`; a new ``x``)."""
@@ -346,7 +352,8 @@ class TrackBank:
         ``det_track`` / ``det_born`` (:func:`trackenv.tracker.step`)."""
         since, alive = self.since_update, self.alive
         young = (self.frame_count <= config.min_hits)[:, None]
-        recent = since < config.max_age
+        recent = immortal.recent(since, self.score, max_age=config.max_age,
+                                 immortal=config.immortal, coast_min_score=config.coast_min_score)
         confirmed = self.hits >= config.min_hits
         if action is not None:
             confirmed = confirmed | self.xp.asarray(action["confirm"])
@@ -359,10 +366,12 @@ class TrackBank:
                 "score": score, "order": self.order, "alive": alive, "extra": dict(self.extra)}
 
     def deaths(self, config: TrackerConfig) -> TrackBank:
-        """The bank after this frame's deaths, ``alive &= since_update < max_age`` (not
-        fresh: the caller holds it)."""
-        return self._replace(alive=self.alive & (self.since_update < config.max_age),
-                             fresh=False)
+        """The bank after this frame's deaths, ``alive &= since_update < max_age`` (or by
+        confidence: :func:`trackenv.tracker.immortal.survives`; not fresh: the caller holds
+        it)."""
+        survives = immortal.survives(self.since_update, self.score, max_age=config.max_age,
+                                     immortal=config.immortal, death_score=config.death_score)
+        return self._replace(alive=self.alive & survives, fresh=False)
 
     def _writable(self, keys) -> TrackBank:
         """This bank if fresh; else one with copies of the arrays ``keys`` (numpy: for a
@@ -456,6 +465,8 @@ def _confidence(old, det_score, hits, config: TrackerConfig):
     if config.score_mode == "mean":
         n = xp.asarray(xp.numpy(hits) + 1, old.dtype)
         return old + (det_score - old) / n  # running mean over the n matched detections
+    if config.score_mode == "refine":
+        return confidence.refine(old, det_score)  # c <- 1 - (1 - c)(1 - s)
     return det_score
 
 

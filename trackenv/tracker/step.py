@@ -9,12 +9,14 @@ same order, so they give identical numbers. Its keyword form on a TensorDict sta
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from trackenv import association, kalman
 from trackenv.backend import backend_for
+from trackenv.tracker import confidence, detection_nms, two_stage
 from trackenv.tracker import track_decisions as decisions
 from trackenv.tracker.bank import TrackBank, _rank_within
 from trackenv.tracker.step_inputs import CavDetections, FilterConstants, FrameInputs
@@ -33,17 +35,27 @@ class _Record:
     """``(B, C, D)`` the slot each detection updated or created, -1 none"""
     det_born: np.ndarray
     """``(B, C, D)`` whether it created a track"""
+    may_birth: np.ndarray | None = None
+    """``(B, C, D)`` the detections the detection NMS lets start a track (None: all)"""
 
 
 def step_frame(bank: TrackBank, frame: FrameInputs, config: TrackerConfig,
                track_action=None) -> tuple[TrackBank, dict]:
     """One frame (:func:`trackenv.tracker.step` describes the rule and ``out``): the life-cycle
     decisions ``track_action`` (None, or :mod:`trackenv.tracker.track_decisions`' mapping over
-    the bank's slots) first; ``frame_count += 1``, predict every track, move them by the ego
-    motion; for CAV ``0 .. C-1`` in order, one age at a time (the oldest first): associate,
-    update, birth; then the output rule and the deaths. Returns ``(bank, out)``."""
+    the bank's slots) first; ``frame_count += 1``, predict every track (and decay their
+    confidence, :mod:`trackenv.tracker.confidence`), move them by the ego motion; for CAV
+    ``0 .. C-1`` in order, one age at a time (the oldest first), one association stage at a
+    time (:mod:`trackenv.tracker.two_stage`): associate, update; then birth; then the output
+    rule and the deaths (:mod:`trackenv.tracker.immortal`). The detection NMS
+    (:mod:`trackenv.tracker.detection_nms`) first thins the frame. Returns ``(bank, out)``."""
     xp = bank.xp
     consts = FilterConstants.of(config, xp)
+    may_birth = None
+    if config.detection_nms > 0:  # NMS of the frame's detections, within / across CAVs
+        mask, may_birth = detection_nms.apply(xp.numpy(frame.boxes), xp.numpy(frame.score),
+                                              frame.mask, config)
+        frame = dataclasses.replace(frame, mask=mask)
     bank = bank.with_extra(frame.extra)
     action = decisions.bank_action(track_action, xp.numpy(bank.alive))
     if action is not None and action["terminate"].any():  # before association: never matched
@@ -53,10 +65,12 @@ def step_frame(bank: TrackBank, frame: FrameInputs, config: TrackerConfig,
         bank, action = _room_for(bank, need, config, action)
     covariances = _covariance_diagonals(frame, config)
     bank = bank.predict(consts)
+    if confidence.decays(config.score_decay, config.score_decay_step):  # c <- f c - d
+        bank = bank.decayed(config.score_decay, config.score_decay_step)
     if frame.ego is not None:  # ego-motion compensation: the tracks into the receiver's frame
         bank = bank.moved(frame.ego)
     record = _Record(np.full(frame.mask.shape, -1, dtype=np.int64),
-                     np.zeros(frame.mask.shape, dtype=bool))
+                     np.zeros(frame.mask.shape, dtype=bool), may_birth)
     for c in range(frame.mask.shape[1]):
         if not frame.mask[:, c].any():
             continue
@@ -129,27 +143,38 @@ def _lag_groups(mask_c: np.ndarray, age_c):
 
 def _cav_pass(bank: TrackBank, dets: CavDetections, lag: int, mask_c: np.ndarray,
               consts: FilterConstants, record: _Record) -> TrackBank:
-    """Associate, update and birth for the detections ``mask_c (B, D)`` of one CAV and one age
-    ``lag`` (delayed detections: associated against the tracks retrodicted to their capture,
-    updating with :meth:`~trackenv.tracker.bank.CavDetections.delayed`, born where seen)."""
-    c = dets.cav
-    matching = _associate(bank, dets, lag, mask_c, consts)
-    record.det_track[:, c] = np.where(mask_c, matching.det_to_trk, record.det_track[:, c])
-    fused = dets.delayed(bank, matching.det_to_trk, lag, consts.q) if lag else dets
-    bank = bank.update(matching.trk_to_det, fused, consts)
-    env, det = _birth_candidates(bank, dets, matching, consts.config)
+    """Associate and update for the detections ``mask_c (B, D)`` of one CAV and one age
+    ``lag``, stage by stage (:func:`trackenv.tracker.two_stage.stages`; one stage by default),
+    then birth from the birth stage's unmatched detections (delayed detections: associated
+    against the tracks retrodicted to their capture, updating with
+    :meth:`~trackenv.tracker.bank.CavDetections.delayed`, born where seen)."""
+    c, config, xp = dets.cav, consts.config, bank.xp
+    tracks = xp.numpy(bank.alive)
+    for stage in two_stage.stages(xp.numpy(dets.score), mask_c, config.two_stage_score,
+                                  config.threshold, config.two_stage_threshold):
+        matching = _associate(bank, dets, lag, stage, tracks, consts)
+        record.det_track[:, c] = np.where(stage.mask, matching.det_to_trk,
+                                          record.det_track[:, c])
+        fused = dets.delayed(bank, matching.det_to_trk, lag, consts.q) if lag else dets
+        bank = bank.update(matching.trk_to_det, fused, consts)
+        tracks = two_stage.unmatched_tracks(tracks, matching.trk_to_det)
+        if stage.births:
+            born_of, born_mask = matching, stage.mask
+    may_birth = None if record.may_birth is None else record.may_birth[:, c]
+    env, det = _birth_candidates(bank, dets, born_of, config, may_birth)
     if len(env):
         bank, slot = bank.birth(env, det, dets, consts)
         record.det_track[env, c, det] = slot
-    record.det_born[:, c] |= mask_c & (record.det_track[:, c] >= 0) & (matching.det_to_trk < 0)
+    record.det_born[:, c] |= born_mask & (record.det_track[:, c] >= 0) & \
+        (born_of.det_to_trk < 0)
     return bank
 
 
-def _associate(bank: TrackBank, dets: CavDetections, lag: int, mask_c: np.ndarray,
-               consts: FilterConstants) -> association.BatchMatching:
-    """The detections ``mask_c (B, D)`` against the tracks as they stand, retrodicted by ``lag``
-    frames (positions ``x - lag v``) for detections that old
-    (:func:`trackenv.association.associate`)."""
+def _associate(bank: TrackBank, dets: CavDetections, lag: int, stage: two_stage.Stage,
+               tracks: np.ndarray, consts: FilterConstants) -> association.BatchMatching:
+    """The stage's detections ``stage.mask (B, D)`` against the tracks ``tracks (B, K)`` as they
+    stand, retrodicted by ``lag`` frames (positions ``x - lag v``) for detections that old, at
+    the stage's threshold (:func:`trackenv.association.associate`)."""
     xp, config = bank.xp, consts.config
     x_np = xp.numpy(bank.x)
     trk = x_np[..., :kalman.DIM_Z]
@@ -160,17 +185,19 @@ def _associate(bank: TrackBank, dets: CavDetections, lag: int, mask_c: np.ndarra
     if config.metric == "mahalanobis":
         trk_var, det_var = xp.numpy(bank.Pc)[..., :kalman.DIM_Z], xp.numpy(dets.r)
     return association.associate(
-        xp.numpy(dets.boxes), mask_c, trk, xp.numpy(bank.alive),
-        metric=config.metric, threshold=config.threshold, algorithm=config.algorithm,
+        xp.numpy(dets.boxes), stage.mask, trk, tracks,
+        metric=config.metric, threshold=stage.threshold, algorithm=config.algorithm,
         det_var=det_var, trk_var=trk_var,
         affinity_dtype=np.float32 if config.affinity_dtype == "float32" else np.float64,
     )
 
 
-def _birth_candidates(bank: TrackBank, dets: CavDetections, matching, config: TrackerConfig):
+def _birth_candidates(bank: TrackBank, dets: CavDetections, matching, config: TrackerConfig,
+                      may_birth: np.ndarray | None = None):
     """``(env, det)`` of the unmatched detections that may create a track, in birth order:
     score at least ``birth_score`` (0: no threshold; a negative one applies to signed scores),
-    ``birth_gap`` away from every live track."""
+    ``birth_gap`` away from every live track, not suppressed by the detection NMS
+    (``may_birth (B, D)``, None: all may)."""
     n_new = matching.num_births
     if not n_new.any():
         return n_new[:0], n_new[:0]
@@ -182,6 +209,9 @@ def _birth_candidates(bank: TrackBank, dets: CavDetections, matching, config: Tr
         if config.birth_gap > 0:
             det_xz = xp.numpy(dets.boxes)[env, det][:, [0, 2]]
             keep &= _far_from_tracks(bank, env, det_xz, config.birth_gap)
+        env, det = env[keep], det[keep]
+    if may_birth is not None:
+        keep = may_birth[env, det]
         env, det = env[keep], det[keep]
     return env, det
 
