@@ -23,7 +23,7 @@ from trackenv.data import synthetic
 from trackenv.data.v2v4real import load_label_folder
 from trackenv.envs import functional as core
 from trackenv.metrics import evaluate
-from trackenv.policy.covariance_network import covariance_module, load_policy
+from trackenv.policy.covariance_network import checkpoint_actions, covariance_module, load_policy
 
 
 def amota(data, labels, config, policy) -> tuple[float, float]:
@@ -55,7 +55,8 @@ def main(argv=None) -> int:
         data, labels = core.from_scenario(scen), dict(scen.labels)
         where = f"synthetic test seed {args.synth_seed}, {args.sequences} sequences"
     net = load_policy(args.policy).eval()
-    scale = float(torch.load(args.policy, weights_only=True).get("action_scale", 2.0))
+    actions = {"action_scale": 2.0, **checkpoint_actions(torch.load(args.policy,
+                                                                    weights_only=True))}
     policy = covariance_module(net)
     print(f"{where}; policy {args.policy}")
     print("| latency ms / loss | constant ref | strict | learned ref | strict | per link seed"
@@ -66,7 +67,7 @@ def main(argv=None) -> int:
         rows = []
         for seed in args.link_seeds:
             config = core.EnvConfig(latency_ms=latency, packet_loss=loss, link_seed=seed,
-                                    action_scale=scale)
+                                    **actions)
             d = data.to(config.torch_dtype)
             rows.append(amota(d, labels, config, None) + amota(d, labels, config, policy))
         mean = np.mean(rows, 0)

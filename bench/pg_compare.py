@@ -28,7 +28,7 @@ from learners.common import read_checkpoint
 from learners.pg_common import PGConfig, load_sets, track_policy
 from trackenv.config_io import load_config
 from trackenv.metrics import evaluate
-from trackenv.policy.covariance_network import load_policy
+from trackenv.policy.covariance_network import checkpoint_actions, load_policy
 
 PROTOCOLS = ("reference", "strict")
 
@@ -67,8 +67,8 @@ def compare(config_path: str, runs: dict[str, str]) -> list[dict]:
     for method, folder in runs.items():
         folder = Path(folder)
         policy = folder / "best_policy.pt"
-        scale = float(torch.load(policy, weights_only=True)["action_scale"])
-        tables = track_policy(test, load_policy(policy), config=config.env_config(scale))
+        actions = checkpoint_actions(torch.load(policy, weights_only=True), str(policy))
+        tables = track_policy(test, load_policy(policy), config=config.env_config(**actions))
         wall, steps = _cost(folder, frames)
         rows.append({"method": method, **_metrics(test, tables), "wall": wall,
                      "env_steps": steps})

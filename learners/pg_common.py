@@ -64,6 +64,7 @@ from learners.value_nets import (
 from trackenv.config_io import load_config, to_dict
 from trackenv.policy.covariance_network import (
     CovarianceNet,
+    checkpoint_actions,
     gaussian_policy,
     load_policy,
 )
@@ -84,6 +85,7 @@ __all__ = [
     "critic_loss",
     "masked_mean",
     "masked_standardise",
+    "policy_actions",
     "build_agent",
     "track_policy",
     "evaluate_policy",
@@ -95,15 +97,23 @@ __all__ = [
 UpdateFn = Callable[..., dict]
 
 
+def policy_actions(config: PGConfig) -> dict:
+    """``{"action_scale", "action_map"}`` the network goes with: ``init_policy``'s
+    (:func:`trackenv.policy.covariance_network.checkpoint_actions`), else the config's."""
+    actions = {"action_scale": config.action_scale, "action_map": config.action_map}
+    if config.init_policy:
+        payload = torch.load(config.init_policy, map_location="cpu", weights_only=True)
+        actions.update(checkpoint_actions(payload, config.init_policy))
+    return actions
+
+
 def build_agent(config: PGConfig):
     """``(net, actor, value, action_scale)``: the covariance network (from ``init_policy`` or
     fresh with ``config.net``; ``log_std = log(init_std)``), its Gaussian policy, the value
-    module, and the action scale the network goes with."""
-    action_scale = config.action_scale
+    module, and the action scale the network goes with (:func:`policy_actions`)."""
+    action_scale = policy_actions(config)["action_scale"]
     if config.init_policy:
         net = load_policy(config.init_policy)
-        payload = torch.load(config.init_policy, map_location="cpu", weights_only=True)
-        action_scale = float(payload.get("action_scale", action_scale))
     else:
         net = CovarianceNet(config.net)
     with torch.no_grad():
@@ -136,12 +146,13 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
     train_data, val = data if data is not None else load_sets(config.data)[:2]
     torch.manual_seed(config.seed)
     net, actor, value, action_scale = build_agent(config)
-    env_cfg = config.env_config(action_scale)
+    action_map = policy_actions(config)["action_map"]
+    env_cfg = config.env_config(action_scale, action_map)
     gae = GAE(gamma=config.gamma, lmbda=1.0 if config.algorithm == "reinforce" else config.lmbda,
               value_network=value, average_gae=False)
     n_iter = config.iterations if iterations is None else iterations
     identity = {"learner": config.algorithm, "network": to_dict(net.config),
-                "credit": config.credit}
+                "credit": config.credit, "action_map": action_map}
     state = IterationRun(config, out, net=net, value=value, identity=identity, resume=resume,
                          log=log)
     if state.first == 1 and not state.runlog.records and val is not None:
@@ -150,7 +161,7 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
                              "val_recall": float(m["Recall"]), "seconds": 0.0})
         state.best = {"iteration": 0, "amota": float(m["AMOTA"])}
         save_pg_policy(out / "best_policy.pt", net, action_scale=action_scale,
-                       extra={"iteration": 0})
+                       action_map=action_map, extra={"iteration": 0})
         log(f"iteration 0 (initial policy): val AMOTA {100 * m['AMOTA']:.2f} %")
     remaining = n_iter - state.first + 1
     if remaining > 0:
@@ -180,7 +191,7 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
                 if rec["val_amota"] > state.best["amota"]:
                     state.best = {"iteration": i, "amota": rec["val_amota"]}
                     save_pg_policy(out / "best_policy.pt", net, action_scale=action_scale,
-                                   extra={"iteration": i})
+                                   action_map=action_map, extra={"iteration": i})
             state.wall += time.perf_counter() - t0
             t0 = time.perf_counter()
             rec["seconds"] = state.wall

@@ -15,6 +15,7 @@ from learners.common import check_logger
 from learners.ray_collect import COLLECTORS
 from learners.sets import DataConfig as PGDataConfig
 from trackenv.envs import functional as core
+from trackenv.kalman import RESIDUAL_MAPS
 from trackenv.policy.covariance_network import CovarianceNetConfig
 
 __all__ = ["CREDITS", "PGDataConfig", "PPOFields", "PGConfig", "check_optimisation"]
@@ -101,23 +102,24 @@ class PPOFields:
 class PGConfig(PPOFields):
     """One REINFORCE or PPO run.
 
-    Env: ``num_envs`` (``B``) environments of ``window`` frames, ``action_scale``, reward gate
-    ``gate``. Collection: ``frames_per_env`` steps per environment per iteration (one batch of
-    ``B * frames_per_env`` frames), ``iterations`` batches. Policy: ``net`` (ignored when
-    ``init_policy`` names a policy file, whose network and ``action_scale`` are used),
-    ``init_std`` (initial ``exp(log_std)``), ``distribution``. Value: ``value_hidden``,
-    ``time_scale``. ``credit``: ``"frame"`` or ``"detection"`` (module docstring), the latter
-    with the env's ``detection_reward`` (``"error"`` or ``"iou"``). Returns
-    (``frame`` credit): ``gamma``, ``lmbda`` (REINFORCE uses ``lmbda = 1``: Monte-Carlo
-    returns minus the value baseline). Updates: ``lr`` (policy), ``value_lr``, ``epochs``
-    and ``minibatch`` (PPO passes over each batch), ``clip_epsilon``, ``entropy_coef``
-    (0: no entropy bonus), ``critic_coef``, ``grad_clip``. ``eval_every``: iterations between
-    held-out AMOTA evaluations (the best one is kept). ``collector``: ``"local"`` or
-    ``"ray"`` with ``collector_workers`` env workers (:mod:`learners.ray_collect`). ``link``:
-    the V2V link of the training env and of the held-out evaluation (``EnvConfig``'s
-    ``latency_ms``, ``jitter_ms``, ``packet_loss``, ``loss_model``, ``burst_length``; drawn with
-    ``seed``; empty: a perfect link). ``logger``: the TorchRL logger of the curve
-    (:func:`learners.common.make_logger`: ``csv`` or ``tensorboard``, into ``out_dir/metrics``).
+    Env: ``num_envs`` (``B``) environments of ``window`` frames, ``action_scale``, ``action_map``
+    (``EnvConfig.action_map``; ``"dmstrack"`` where a config names none, as the shipped configs were
+    trained), reward gate ``gate``. Collection: ``frames_per_env`` steps per environment per
+    iteration (one batch of ``B * frames_per_env`` frames), ``iterations`` batches. Policy: ``net``
+    (ignored when ``init_policy`` names a policy file, whose network, ``action_scale`` and action
+    map are used), ``init_std`` (initial ``exp(log_std)``), ``distribution``. Value:
+    ``value_hidden``, ``time_scale``. ``credit``: ``"frame"`` or ``"detection"`` (module docstring),
+    the latter with the env's ``detection_reward`` (``"error"`` or ``"iou"``). Returns (``frame``
+    credit): ``gamma``, ``lmbda`` (REINFORCE uses ``lmbda = 1``: Monte-Carlo returns minus the value
+    baseline). Updates: ``lr`` (policy), ``value_lr``, ``epochs`` and ``minibatch`` (PPO passes over
+    each batch), ``clip_epsilon``, ``entropy_coef`` (0: no entropy bonus), ``critic_coef``,
+    ``grad_clip``. ``eval_every``: iterations between held-out AMOTA evaluations (the best one is
+    kept). ``collector``: ``"local"`` or ``"ray"`` with ``collector_workers`` env workers
+    (:mod:`learners.ray_collect`). ``link``: the V2V link of the training env and of the held-out
+    evaluation (``EnvConfig``'s ``latency_ms``, ``jitter_ms``, ``packet_loss``, ``loss_model``,
+    ``burst_length``; drawn with ``seed``; empty: a perfect link). ``logger``: the TorchRL logger of
+    the curve (:func:`learners.common.make_logger`: ``csv`` or ``tensorboard``, into
+    ``out_dir/metrics``).
     """
 
     algorithm: str = "ppo"
@@ -126,6 +128,7 @@ class PGConfig(PPOFields):
     init_policy: str = ""
     preset: str = "dmstrack"
     action_scale: float = 2.0
+    action_map: str = "dmstrack"
     window: int = 10
     gate: float = 2.0
     init_std: float = 0.3
@@ -150,6 +153,9 @@ class PGConfig(PPOFields):
         if self.detection_reward not in ("error", "iou"):
             raise ValueError(f"detection_reward must be 'error' or 'iou', got "
                              f"{self.detection_reward!r}")
+        if self.action_map not in RESIDUAL_MAPS:
+            raise ValueError(f"action_map must be one of {RESIDUAL_MAPS}, got "
+                             f"{self.action_map!r}")
         if self.algorithm not in ("ppo", "reinforce"):
             raise ValueError(f"algorithm must be 'ppo' or 'reinforce', got {self.algorithm!r}")
         if self.num_envs < 1 or self.frames_per_env < 1 or self.iterations < 0:
@@ -168,10 +174,14 @@ class PGConfig(PPOFields):
             raise ValueError(f"need init_std > 0 and time_scale > 0 ({self.init_std}, "
                              f"{self.time_scale})")
 
-    def env_config(self, action_scale: float | None = None) -> core.EnvConfig:
+    def env_config(self, action_scale: float | None = None,
+                   action_map: str | None = None) -> core.EnvConfig:
+        """The training env (``action_scale``, ``action_map``: a policy file's, None: this
+        config's)."""
         return core.EnvConfig(preset=self.preset, window=self.window, gate=self.gate,
                               action_scale=self.action_scale if action_scale is None
                               else action_scale,
+                              action_map=self.action_map if action_map is None else action_map,
                               detection_reward=self.detection_reward
                               if self.credit == "detection" else None,
                               link_seed=self.seed, **self.link)

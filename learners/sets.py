@@ -26,6 +26,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from learners.common import atomic_torch_save
+from trackenv import kalman
 from trackenv.config_io import to_dict
 from trackenv.data.v2v4real import SeqMapEntry, TrackTable, load_label_folder
 from trackenv.envs import functional as core
@@ -211,14 +212,27 @@ def load_sets(d: DataConfig, *, test: bool = False):
 # ----------------------------------------------------------------------------------- tracking
 
 
-def _oracle_policy(es: EvalSet, action_scale: float):
-    """Actions ``s / action_scale`` of the true residuals; valid for rollouts of all of
-    ``es.data``'s sequences as one batch in order (environment ``b`` runs sequence ``b``)."""
+def _oracle_residuals(es: EvalSet, config: core.EnvConfig) -> torch.Tensor:
+    """The true residuals ``(N, T, C, D, 10)`` under ``config.action_map``: ``es.oracle`` as
+    they are (DMSTrack's map), or the residuals of the same variances through the one-to-one
+    map (:func:`trackenv.kalman.residuals_from_diagonal`)."""
+    if config.action_map == "dmstrack":
+        return es.oracle
+    p0 = config.tracker_config().p0_diag
+    d = kalman.diagonal_from_residuals(es.oracle, p0, min_variance=0.0, residual_map="dmstrack")
+    return kalman.residuals_from_diagonal(d, p0, residual_map=config.action_map)
+
+
+def _oracle_policy(es: EvalSet, config: core.EnvConfig):
+    """Actions ``s / action_scale`` of the true residuals (:func:`_oracle_residuals`); valid for
+    rollouts of all of ``es.data``'s sequences as one batch in order (environment ``b`` runs
+    sequence ``b``)."""
     seq = torch.arange(es.data.num_sequences)
+    oracle = _oracle_residuals(es, config)
 
     def policy(obs: TensorDictBase) -> TensorDictBase:
         t = torch.minimum(obs["t"], es.data.length - 1)
-        a = (es.oracle[seq, t] / action_scale).clamp(-1.0, 1.0).to(obs["boxes"].dtype)
+        a = (oracle[seq, t] / config.action_scale).clamp(-1.0, 1.0).to(obs["boxes"].dtype)
         return TensorDict(action=torch.where(obs["det_mask"].unsqueeze(-1), a, 0.0),
                           batch_size=obs.batch_size)
 
@@ -252,7 +266,7 @@ def track_policy(es: EvalSet, net: CovarianceNet | None, *, config: core.EnvConf
     if oracle:
         if es.oracle is None:
             raise ValueError("this data has no oracle residuals (synthetic only)")
-        policy = _oracle_policy(es, cfg.action_scale)
+        policy = _oracle_policy(es, cfg)
     else:
         policy = None if net is None else blanked(covariance_module(net.eval()), blank)
     return core.rollout_tracks(es.data.to(cfg.torch_dtype), config=cfg, policy=policy)
@@ -265,11 +279,15 @@ def evaluate_policy(es: EvalSet, net: CovarianceNet | None, *, config: core.EnvC
     return evaluate(tables, es.labels, list(es.seqmap), protocol=protocol)
 
 
-def save_policy_file(path, net: CovarianceNet, *, action_scale: float, extra=None) -> None:
+def save_policy_file(path, net: CovarianceNet, *, action_scale: float,
+                     action_map: str = "dmstrack", extra=None) -> None:
     """The policy file (:func:`trackenv.policy.covariance_network.load_policy` reads it) with
-    ``action_scale``."""
+    ``action_scale`` and ``action_map`` (the env's settings its actions go through,
+    :func:`trackenv.policy.covariance_network.checkpoint_actions`)."""
+    if action_map not in kalman.RESIDUAL_MAPS:
+        raise ValueError(f"action_map must be one of {kalman.RESIDUAL_MAPS}, got {action_map!r}")
     payload = {"format": CHECKPOINT_FORMAT, "config": to_dict(net.config),
                "state_dict": net.state_dict(), "action_scale": float(action_scale),
-               **(extra or {})}
+               "action_map": action_map, **(extra or {})}
     atomic_torch_save(payload, path)
 

@@ -3,8 +3,10 @@
 The network's action ``a = tanh(z)`` per detection goes, with gradients on, into
 :func:`trackenv.envs.functional.step` (the functional env that ``TrackEnv._step`` calls, and through
 it :func:`trackenv.tracker.step` with every :class:`~trackenv.tracker.TrackerConfig` option): the
-tracker gets DMSTrack's residual ``s = action_scale * a``, ``d = (sqrt(diag(P0_def)) + s)^2``
-(clamped), ``P0 = diag(d)``, ``R = diag(d[:7])``. The loss IS the env's reward, term for term.
+tracker gets the residual ``s = action_scale * a`` and, by the config's ``action_map`` (DMSTrack's
+``d = (sqrt(diag(P0_def)) + s)^2`` or the one-to-one ``symlog``,
+:func:`trackenv.kalman.diagonal_from_residuals`; clamped), ``P0 = diag(d)``, ``R = diag(d[:7])``.
+The loss IS the env's reward, term for term.
 
 Episodes: every training sequence is cut into segments of ``segment_frames`` frames at a random
 offset each epoch (each segment a fresh tracker, :func:`trackenv.envs.functional.reset`);
@@ -98,6 +100,7 @@ def _val_record(metrics: dict) -> dict:
 
 def _save_epoch_policy(out: Path, name: str, net, config: SupervisedConfig, epoch: int) -> None:
     save_policy_file(out / name, net, action_scale=config.action_scale,
+                     action_map=config.action_map,
                      extra={"epoch": epoch, "blank_inputs": list(config.blank_inputs)})
 
 
@@ -109,7 +112,8 @@ def _first_record(val, env, config: SupervisedConfig, out: Path, net, log) -> tu
     best = {"epoch": 0, "score": (-math.inf, -math.inf), "metrics": {}}
     if metrics:
         best = {"epoch": 0, "score": _score(metrics, config.select), "metrics": metrics}
-        save_policy_file(out / "best_policy.pt", net, action_scale=config.action_scale)
+        save_policy_file(out / "best_policy.pt", net, action_scale=config.action_scale,
+                         action_map=config.action_map)
     log(f"epoch 0 (constant covariance): val AMOTA {100 * rec['val_amota']:.2f} %, recall "
         f"{100 * rec['val_recall']:.2f} %")
     return rec, best
@@ -118,7 +122,8 @@ def _first_record(val, env, config: SupervisedConfig, out: Path, net, log) -> tu
 def _identity(config: SupervisedConfig) -> tuple[dict, dict]:
     """What a resumed ``last.pt`` must match (learner, network) and the settings it reports
     when they changed (:func:`learners.common.load_checkpoint`)."""
-    return ({"learner": "supervised", "network": to_dict(config.net)},
+    return ({"learner": "supervised", "network": to_dict(config.net),
+             "action_map": config.action_map},
             {"lr": config.lr, "seed": config.seed})
 
 

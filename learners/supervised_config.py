@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from learners.common import check_logger
 from learners.sets import INPUTS, DataConfig, EvalSet, TrackerSpec, load_eval_sets
 from trackenv.envs import functional as core
+from trackenv.kalman import RESIDUAL_MAPS
 from trackenv.policy.covariance_network import CovarianceNetConfig
 
 __all__ = ["SELECT", "LOSSES", "SupervisedConfig", "load_data"]
@@ -31,6 +32,8 @@ class SupervisedConfig:
     ``segment_frames``: episode length (sequences are cut into segments at a random offset each
     epoch, each segment a fresh tracker); ``batch_segments``: environments stepped together (one
     optimiser step per window). ``gate``: the reward's BEV matching distance (m).
+    ``action_scale``, ``action_map``: the env's (``EnvConfig``; ``"dmstrack"`` where a config
+    names none, as the shipped configs were trained).
     ``blank_inputs``: observation entries replaced by zeros (ablation: ``score``, ``cav``).
     ``select``: the validation metric that picks the epoch. ``loss``: :data:`LOSSES`;
     ``nll_batch``: detections per CAV per NLL step. ``learn_velocity``: False keeps the
@@ -43,6 +46,7 @@ class SupervisedConfig:
     net: CovarianceNetConfig = field(default_factory=CovarianceNetConfig)
     tracker: TrackerSpec = field(default_factory=TrackerSpec)
     action_scale: float = 1.0
+    action_map: str = "dmstrack"
     window: int = 10
     segment_frames: int = 100
     batch_segments: int = 8
@@ -78,6 +82,9 @@ class SupervisedConfig:
         bad = sorted(set(self.blank_inputs) - set(INPUTS))
         if bad:
             raise ValueError(f"blank_inputs may name {INPUTS}, got {bad[0]!r}")
+        if self.action_map not in RESIDUAL_MAPS:
+            raise ValueError(f"action_map must be one of {RESIDUAL_MAPS}, got "
+                             f"{self.action_map!r}")
         if self.loss not in LOSSES:
             raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
         if self.nll_batch < 1:
@@ -85,13 +92,15 @@ class SupervisedConfig:
         if self.select not in SELECT:
             raise ValueError(f"select must be one of {SELECT}, got {self.select!r}")
 
-    def env_config(self, action_scale: float | None = None) -> core.EnvConfig:
-        """The env this run trains and evaluates in (its tracker, gate, action scale; BEV maps
-        in the observation when the network reads them)."""
+    def env_config(self, action_scale: float | None = None,
+                   action_map: str | None = None) -> core.EnvConfig:
+        """The env this run trains and evaluates in (its tracker, gate, action scale and map,
+        None: this config's; BEV maps in the observation when the network reads them)."""
         return core.EnvConfig(tracker=self.tracker.tracker_config(), window=self.window,
                               gate=self.gate, use_bev=self.net.use_bev,
                               action_scale=self.action_scale if action_scale is None
-                              else action_scale)
+                              else action_scale,
+                              action_map=self.action_map if action_map is None else action_map)
 
 
 def load_data(config: SupervisedConfig, *, test: bool = False

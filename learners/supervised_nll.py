@@ -4,11 +4,12 @@ Each training detection paired with ground truth
 (:func:`trackenv.envs.supervision.detection_errors`: the package's one greedy matcher, BEV centre
 distance below ``gate``) has an error ``e (10,)``: its box minus the ground truth's (7, yaw
 orientation-corrected) and the object's true displacement to the next frame (the error of a new
-track's zero velocity). The network's diagonal ``d = (sqrt(diag(P0_def)) + s)^2`` (clamped;
-:func:`trackenv.envs.supervision. detection_variances` of the run's tracker), ``s = action_scale *
-tanh(z)``, is fitted by the Gaussian negative log-likelihood ``0.5 sum_i (log d_i + e_i^2 / d_i)``,
-minimised at ``d = E[e^2 | features]``. The features are the env's observation of the detection's
-frame (:func:`trackenv.envs.functional.observe`).
+track's zero velocity). The network's diagonal ``d`` of ``s = action_scale * tanh(z)`` by the run's
+action map (clamped; :func:`trackenv.envs.supervision.detection_variances` of the run's tracker,
+e.g. DMSTrack's ``d = (sqrt(diag(P0_def)) + s)^2``), is fitted by the Gaussian negative
+log-likelihood ``0.5 sum_i (log d_i + e_i^2 / d_i)``, minimised at ``d = E[e^2 | features]``. The
+features are the env's observation of the detection's frame
+(:func:`trackenv.envs.functional.observe`).
 """
 
 from __future__ import annotations
@@ -102,7 +103,8 @@ def nll_epoch(net: CovarianceNet, optimizer: torch.optim.Optimizer | None, pool:
         obs = _minibatch(pool, idx, config.blank_inputs)
         with torch.set_grad_enabled(optimizer is not None):
             z = net(*(obs[k] for k in net.config.in_keys))
-            d = detection_variances(config.action_scale * torch.tanh(z), tracker)
+            d = detection_variances(config.action_scale * torch.tanh(z), tracker,
+                                    action_map=env.action_map)
             e = obs["err"]
             loss = 0.5 * (torch.log(d) + e * e / d).sum(-1).mean()  # Gaussian NLL
             if optimizer is not None:

@@ -10,7 +10,7 @@ import torch
 from learners.sets import EvalSet, track_policy
 from learners.supervised_config import SupervisedConfig, load_data
 from trackenv.metrics import evaluate
-from trackenv.policy.covariance_network import load_policy
+from trackenv.policy.covariance_network import checkpoint_actions, load_policy
 
 __all__ = ["REPORT_KEYS", "report", "print_report"]
 
@@ -24,16 +24,17 @@ def report(config: SupervisedConfig, policy_path=None, *, data: EvalSet | None =
     (``learned`` when ``policy_path`` is given, ``oracle`` when the data carries the true
     noise). Reads the test split: log each read (docs/notes)."""
     test = data if data is not None else load_data(config, test=True)[2]
-    runs = {"constant": (None, config.action_scale, (), False)}
+    runs = {"constant": (None, {}, (), False)}
     if test.oracle is not None:
-        runs["oracle"] = (None, config.action_scale, (), True)
+        runs["oracle"] = (None, {}, (), True)
     if policy_path is not None:
         payload = torch.load(Path(policy_path), map_location="cpu", weights_only=True)
-        runs["learned"] = (load_policy(policy_path).eval(), float(payload["action_scale"]),
+        runs["learned"] = (load_policy(policy_path).eval(),
+                           checkpoint_actions(payload, str(policy_path)),
                            tuple(payload.get("blank_inputs", ())), False)
     rows: dict[str, dict] = {}
-    for name, (net, scale, blank, oracle) in runs.items():
-        tables = track_policy(test, net, config=config.env_config(scale), oracle=oracle,
+    for name, (net, actions, blank, oracle) in runs.items():
+        tables = track_policy(test, net, config=config.env_config(**actions), oracle=oracle,
                               blank=blank)
         rows[name] = {p: {k: m[k] for k in REPORT_KEYS} for p, m in (
             (p, evaluate(tables, test.labels, list(test.seqmap), protocol=p))

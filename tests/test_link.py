@@ -223,11 +223,17 @@ def test_the_shipped_age_aware_covariance_beats_the_constant_one_over_a_bad_link
     learned with the link on (configs/ppo_link_synthetic.yaml) beats the constant one."""
     from trackenv.data import synthetic
     from trackenv.metrics import evaluate
-    from trackenv.policy.covariance_network import covariance_module, load_policy
+    from trackenv.policy.covariance_network import (
+        checkpoint_actions,
+        covariance_module,
+        load_policy,
+    )
 
     scen = synthetic.generate(synthetic.SynthConfig.default(sequences=4), seed=1000,
                               split="test")
-    config = core.EnvConfig(latency_ms=200, packet_loss=0.3, link_seed=0)
+    actions = checkpoint_actions(torch.load("checkpoints/synthetic_link_ppo.pt",
+                                            weights_only=True))  # its map: DMSTrack's
+    config = core.EnvConfig(latency_ms=200, packet_loss=0.3, link_seed=0, **actions)
     data = core.from_scenario(scen).to(config.torch_dtype)
     policy = covariance_module(load_policy("checkpoints/synthetic_link_ppo.pt").eval())
     amota = {}

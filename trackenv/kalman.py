@@ -18,8 +18,10 @@ Two equivalent forms:
   numba: the tracker's path without gradients), the same IEEE operations in the same order
   (tested bitwise equal).
 
-:func:`covariance_from_residuals` builds DMSTrack's learned ``P0`` and ``R`` from a network's
-10-vector per detection.
+:func:`diagonal_from_residuals` maps a network's residuals ``s`` onto learned variances by one of
+:data:`RESIDUAL_MAPS` (DMSTrack's, or the one-to-one ``symlog`` map),
+:func:`residuals_from_diagonal` is its inverse; :func:`covariance_from_residuals` builds
+DMSTrack's learned ``P0`` and ``R`` from a network's 10-vector per detection.
 """
 
 from __future__ import annotations
@@ -39,6 +41,8 @@ __all__ = [
     "update",
     "covariance_from_residuals",
     "diagonal_from_residuals",
+    "residuals_from_diagonal",
+    "RESIDUAL_MAPS",
     "pack_covariance",
     "unpack_covariance",
     "predict_cv",
@@ -104,12 +108,55 @@ def update(x, P, z, R, H, *, joseph: bool):
     return x, P
 
 
-def diagonal_from_residuals(s, p0_diag, *, min_variance: float):
-    """``d = (sqrt(p0_diag) + s)^2`` clamped to ``>= min_variance``; ``s (..., n)`` -> ``(..., n)``
-    (numpy or torch, in ``s``'s dtype)."""
+# the maps of residuals s onto learned variances d (diagonal_from_residuals)
+RESIDUAL_MAPS = ("symlog", "dmstrack")
+
+
+def _std_factor(s):
+    """``f(s) = 1 + s`` (``s >= 0``), ``1 / (1 - s)`` (``s < 0``): ``log f(s) = sign(s) log(1 +
+    |s|)`` (symlog). Strictly increasing from ``(-inf, inf)`` onto ``(0, inf)``, ``f(0) = 1``,
+    ``f'(0) = 1`` from both sides, ``f(-s) = 1 / f(s)``. The branch not taken sees ``s``
+    clamped to 0, so that neither branch divides by zero (nor its gradient)."""
     xp = backend_for(s)
-    base = xp.sqrt(xp.asarray(p0_diag, s.dtype))
-    return xp.clamp_min((base + s) ** 2, min_variance)
+    return xp.where(s >= 0, 1.0 + s, 1.0 / (1.0 - xp.where(s < 0, s, 0.0)))
+
+
+def diagonal_from_residuals(s, p0_diag, *, min_variance: float, residual_map: str = "dmstrack"):
+    """Learned variances ``d (..., n)`` of residuals ``s (..., n)`` around the default diagonal
+    ``p0_diag (n,)``, clamped to ``>= min_variance`` (numpy or torch, in ``s``'s dtype).
+
+    ``residual_map`` (:data:`RESIDUAL_MAPS`): ``"dmstrack"``, DMSTrack's ``d = (sqrt(p0_diag) +
+    s)^2``, which is not one-to-one (``s`` and ``-2 sqrt(p0_diag) - s`` give the same ``d``);
+    ``"symlog"``, ``d = p0_diag f(s)^2`` (:func:`_std_factor`), i.e. ``log sqrt(d) = log
+    sqrt(p0_diag) + sign(s) log(1 + |s|)``: a log-std residual, one-to-one, relative (the same
+    ``s`` scales every component's std by the same factor), ``s = 0`` gives ``p0_diag`` exactly,
+    ``-s`` the inverse factor, and with ``p0_diag = 1`` (the ``dmstrack`` preset) ``s >= 0``
+    gives DMSTrack's numbers. It is built from ``+``, ``-``, ``*``, ``/`` only, which numpy and
+    torch round alike (the two backends must give the same bits); their ``exp`` (an exact
+    log-std map) differs in the last bit on ~40 % of float32 inputs, and torch's float32
+    ``sqrt`` on ~16 %."""
+    if residual_map not in RESIDUAL_MAPS:
+        raise ValueError(f"residual_map must be one of {RESIDUAL_MAPS}, got {residual_map!r}")
+    xp = backend_for(s)
+    if residual_map == "dmstrack":
+        base = xp.sqrt(xp.asarray(p0_diag, s.dtype))
+        return xp.clamp_min((base + s) ** 2, min_variance)  # d = (sqrt(p0) + s)^2
+    f = _std_factor(s)
+    return xp.clamp_min(xp.asarray(p0_diag, s.dtype) * (f * f), min_variance)  # d = p0 f(s)^2
+
+
+def residuals_from_diagonal(d, p0_diag, *, residual_map: str):
+    """The inverse of :func:`diagonal_from_residuals` on variances ``d (..., n) >= min_variance``
+    (numpy or torch): ``"dmstrack"``: ``s = sqrt(d) - sqrt(p0_diag)`` (the branch ``s >=
+    -sqrt(p0_diag)``); ``"symlog"``: ``s = g - 1`` (``g >= 1``), ``1 - 1 / g`` (``g < 1``) with
+    ``g = sqrt(d / p0_diag)`` (``f^-1``)."""
+    if residual_map not in RESIDUAL_MAPS:
+        raise ValueError(f"residual_map must be one of {RESIDUAL_MAPS}, got {residual_map!r}")
+    xp = backend_for(d)
+    if residual_map == "dmstrack":
+        return xp.sqrt(d) - xp.sqrt(xp.asarray(p0_diag, d.dtype))
+    g = xp.sqrt(d / xp.asarray(p0_diag, d.dtype))
+    return xp.where(g >= 1, g - 1.0, 1.0 - 1.0 / g)
 
 
 def covariance_from_residuals(s, P0_def, R_def, *, min_variance: float = 0.01):
@@ -120,9 +167,9 @@ def covariance_from_residuals(s, P0_def, R_def, *, min_variance: float = 0.01):
     ``(..., 7, 7)`` (with ``R_def = P0_def[:7, :7]``, as in DMSTrack, ``R = diag(d[:7])``).
     """
     d = diagonal_from_residuals(s, torch.diagonal(P0_def, dim1=-2, dim2=-1),
-                                min_variance=min_variance)
+                                min_variance=min_variance, residual_map="dmstrack")
     r = diagonal_from_residuals(s[..., :DIM_Z], torch.diagonal(R_def, dim1=-2, dim2=-1),
-                                min_variance=min_variance)
+                                min_variance=min_variance, residual_map="dmstrack")
     return torch.diag_embed(d), torch.diag_embed(r)
 
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import torch
 
-from trackenv import tracker
+from trackenv import kalman, tracker
 from trackenv.data.v2v_link import LinkConfig
 from trackenv.tracker.score_transform import ScoreTransform
 
@@ -56,7 +56,16 @@ class EnvConfig:
 
     ``preset``: tracker preset (:meth:`trackenv.tracker.TrackerConfig.preset`). ``window``:
     episode length in frames (None: whole sequences; sequences shorter than a window are not
-    used). ``action_scale``: ``s = action_scale * action``. ``gate``: reward gating distance (m).
+    used). ``action_scale``: ``s = action_scale * action``. ``action_map``: the map of ``s`` onto
+    the detection's variances ``d`` (:func:`trackenv.kalman.diagonal_from_residuals`;
+    ``P0 = diag(d)`` around the preset's ``p0_diag``, ``R = diag(d_R)`` around its ``r_diag``):
+    ``"symlog"`` (the default: one-to-one, ``sqrt(d) = sqrt(d_def) (1 + s)`` for ``s >= 0``,
+    ``sqrt(d_def) / (1 - s)`` below; distinct actions give distinct covariances while the
+    smallest, ``d_def / (1 + action_scale)^2``, stays above ``min_variance``: ``action_scale
+    <= 9`` for both presets) or ``"dmstrack"`` (DMSTrack's ``d = (sqrt(d_def) + s)^2``, which
+    folds ``s < -sqrt(d_def)`` back onto the positive side: with the default scale ``action =
+    -1`` gives the covariance of ``action = 0``; the shipped checkpoints' map). ``gate``: reward
+    gating distance (m).
     ``dtype``: float dtype of the tracker and the observations (None: the preset's).
     ``use_bev``: put the data's BEV maps into the observation (ignored when it has none).
     ``detection_reward``: None, or add each detection's reward to the observation
@@ -93,6 +102,7 @@ class EnvConfig:
     preset: str = "dmstrack"
     window: int | None = 10
     action_scale: float = 2.0
+    action_map: str = "symlog"
     gate: float = 4.0
     dtype: str | None = None
     use_bev: bool = True
@@ -120,6 +130,9 @@ class EnvConfig:
         if not (math.isfinite(self.action_scale) and 0 < self.action_scale <= MAX_ACTION_SCALE):
             raise ValueError(f"action_scale must lie in (0, {MAX_ACTION_SCALE:g}] (a std residual"
                              f" in m; past it the filter overflows), got {self.action_scale}")
+        if self.action_map not in kalman.RESIDUAL_MAPS:
+            raise ValueError(f"action_map must be one of {kalman.RESIDUAL_MAPS}, got "
+                             f"{self.action_map!r}")
         if not (math.isfinite(self.gate) and self.gate > 0):
             raise ValueError(f"gate must be > 0, got {self.gate}")
         if self.detection_reward not in DETECTION_REWARDS:

@@ -48,10 +48,12 @@ infos take them as they are. ``D`` and ``M`` can be fixed independently of the d
 
 Action: ``(B, C, D, 10)`` in ``[-1, 1]`` (clamped), one 10-vector per detection (another shape
 is a ValueError, never broadcast); masked entries are ignored. The tracker gets the residual
-``s = action_scale * action`` of DMSTrack's learned
-covariance ``d = (sqrt(diag(P0_def)) + s)^2`` (clamped at ``min_variance``), ``P0 = diag(d)`` for a
-track born from the detection and ``R = diag(d[:7])`` for an update with it. Zero actions give the
-constant-covariance ``dmstrack`` tracker.
+``s = action_scale * action`` and the learned variances ``d`` by ``EnvConfig.action_map``
+(:func:`trackenv.kalman.diagonal_from_residuals`: the one-to-one ``symlog``, ``sqrt(d) =
+sqrt(d_def) (1 + s)`` for ``s >= 0`` and ``sqrt(d_def) / (1 - s)`` below, or DMSTrack's ``d =
+(sqrt(diag(P0_def)) + s)^2``; clamped at ``min_variance``), ``P0 = diag(d)`` for a track born
+from the detection and ``R = diag(d_R)`` (around ``R_def``) for an update with it. Zero actions
+give the constant-covariance ``dmstrack`` tracker under either map.
 
 Life-cycle actions (``EnvConfig.track_actions``; :mod:`trackenv.envs.track_actions`): the
 ``track_*`` keys are the live tracks of the tracker's bank as the previous frame left it (births and

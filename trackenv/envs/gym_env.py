@@ -244,8 +244,11 @@ class CoopTrackEnv(gym.Env):
     | 4..6 | size ``l, w, h`` std | -1 | 1 |
     | 7..9 | initial velocity std (new tracks only) | -1 | 1 |
 
-    The tracker uses ``s = action_scale * action`` (default 2) and
-    ``d = (sqrt(diag(P0_def)) + s)^2`` clamped at 0.01, ``R = diag(d[:7])``, ``P0 = diag(d)``;
+    The tracker uses ``s = action_scale * action`` (default 2) and, by ``action_map``, the
+    one-to-one ``"symlog"`` (default) ``sqrt(d) = sqrt(d_def) (1 + s)`` for ``s >= 0``,
+    ``sqrt(d_def) / (1 - s)`` below, or DMSTrack's ``"dmstrack"`` ``d = (sqrt(d_def) + s)^2``
+    (``action = -1`` then gives the covariance of ``action = 0``); clamped at 0.01,
+    ``R = diag(d[:7])``, ``P0 = diag(d)``;
     ``P0_def = I`` (``dmstrack`` preset), so ``action = 0`` means unit standard deviations.
 
     With ``track_actions=True`` (the track life cycle as actions) the action space is

@@ -3,8 +3,9 @@
 What a learner needs besides the env to fit DMSTrack's per-detection covariance directly,
 without the tracker (``learners/supervised.py``'s ``nll`` loss):
 
-- :func:`detection_variances`: the learned diagonal ``d = (sqrt(diag(P0_def)) + s)^2``, clamped
-  at ``min_variance``, of a tracker configuration (what :func:`trackenv.tracker.step` builds
+- :func:`detection_variances`: the learned diagonal ``d`` of residuals ``s`` by an action map
+  (DMSTrack's ``d = (sqrt(diag(P0_def)) + s)^2`` or the one-to-one ``symlog``), clamped at
+  ``min_variance``, of a tracker configuration (what :func:`trackenv.tracker.step` builds
   ``P0 = diag(d)`` and ``R = diag(d[:7])`` from);
 - :func:`greedy_pairs`: detections paired with ground truth by the one greedy matcher of the
   package (:func:`trackenv.association.greedy_assign`, the one that pairs tracks with ground
@@ -31,10 +32,13 @@ STATE_DIM = kalman.DIM_X  # the box and the velocity (vx, vy, vz)
 _YAW = 3
 
 
-def detection_variances(s, config: TrackerConfig):
-    """``d (..., 10)`` of residuals ``s (..., 10)`` (numpy or torch):
-    ``d = (sqrt(config.p0_diag) + s)^2`` clamped to ``>= config.min_variance``."""
-    return kalman.diagonal_from_residuals(s, config.p0_diag, min_variance=config.min_variance)
+def detection_variances(s, config: TrackerConfig, *, action_map: str = "dmstrack"):
+    """``d (..., 10)`` of residuals ``s (..., 10)`` (numpy or torch) around
+    ``config.p0_diag`` by ``action_map`` (``EnvConfig.action_map``; ``"dmstrack"``: ``d =
+    (sqrt(config.p0_diag) + s)^2``), clamped to ``>= config.min_variance``: the variances the
+    env's step gives the tracker (:func:`trackenv.kalman.diagonal_from_residuals`)."""
+    return kalman.diagonal_from_residuals(s, config.p0_diag, min_variance=config.min_variance,
+                                          residual_map=action_map)
 
 
 def greedy_pairs(det_boxes: np.ndarray, det_mask: np.ndarray, gt_boxes: np.ndarray,

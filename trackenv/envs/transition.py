@@ -71,12 +71,13 @@ def transition(data: TrackData, state, action, *, config: EnvConfig, residuals=N
 
     ``action``: the env's action ``(B, C, D, 10)`` (with ``track_actions`` a mapping of
     ``residuals`` and ``track``; then ``out`` also has ``track_order``, ``track_terminated``
-    ``(B, M)``, :func:`trackenv.envs.track_actions.track_action`), or None: the rule (no
-    residuals: the preset's constant covariance; no track decisions). ``residuals`` (with
-    ``action`` None): the tracker's residuals ``s (B, C, D, 10)`` given directly (e.g. a
-    synthetic scenario's true ones). A TensorDict state steps through
-    :func:`trackenv.tracker.step`, a numpy one (numpy ``action``) through
-    :func:`trackenv.tracker.step_bank`."""
+    ``(B, M)``, :func:`trackenv.envs.track_actions.track_action`; its residuals
+    ``s = action_scale * clamp(action, -1, 1)`` go through ``config.action_map``), or None: the
+    rule (no residuals: the preset's constant covariance; no track decisions). ``residuals``
+    (with ``action`` None): the tracker's residuals ``s (B, C, D, 10)`` given directly (e.g. a
+    synthetic scenario's true ones), always through DMSTrack's map (``"dmstrack"``). A
+    TensorDict state steps through :func:`trackenv.tracker.step`, a numpy one (numpy
+    ``action``) through :func:`trackenv.tracker.step_bank`."""
     xp = backend(state)
     frame = frame_index(data, state)
     active = state["t"] < state["length"]
@@ -89,6 +90,8 @@ def transition(data: TrackData, state, action, *, config: EnvConfig, residuals=N
             track_action, seen = lifecycle.track_action(state["tracker"], track, config,
                                                         num_output_slots(data, config), active)
         residuals = _residuals(action, mask, config)
+    # an action's residuals go through the env's action map, given ones are DMSTrack's
+    residual_map = config.action_map if action is not None else "dmstrack"
     cfg = config.tracker_config()
     boxes, score = at(data, "boxes", frame), at(data, "score", frame)
     if not xp.is_torch:  # step_bank takes the filter's dtype
@@ -96,7 +99,7 @@ def transition(data: TrackData, state, action, *, config: EnvConfig, residuals=N
         boxes, score = boxes.astype(fdt, copy=False), score.astype(fdt, copy=False)
         residuals = None if residuals is None else residuals.astype(fdt, copy=False)
     trk, out = (tracker.step if xp.is_torch else tracker.step_bank)(
-        state["tracker"], boxes, score, mask, cfg, residuals=residuals,
+        state["tracker"], boxes, score, mask, cfg, residuals=residuals, residual_map=residual_map,
         extra={"row": at(data, "row", frame)},
         age=None if data.age is None else at(data, "age", frame), ego=_ego(data, frame, config),
         track_action=track_action)

@@ -49,7 +49,12 @@ from tensordict.nn import InteractionType, set_interaction_type
 
 from trackenv.envs.env_config import ACTION_DIM, EnvConfig
 from trackenv.policy.covariance_network import CHECKPOINT_FORMAT as COVARIANCE_FORMAT
-from trackenv.policy.covariance_network import covariance_module, describe_load_error, load_policy
+from trackenv.policy.covariance_network import (
+    checkpoint_actions,
+    covariance_module,
+    describe_load_error,
+    load_policy,
+)
 from trackenv.policy.lifecycle_network import CHECKPOINT_FORMAT as LIFECYCLE_FORMAT
 from trackenv.policy.lifecycle_network import load_lifecycle_policy
 from trackenv.tracker import TrackerConfig
@@ -69,6 +74,9 @@ class Actor:
     """the file or ``module:factory`` it came from (named in errors)"""
     action_scale: float | None = None
     """``s = action_scale * action`` stored with the policy (None: the env's default)"""
+    action_map: str | None = None
+    """the action map it acts through (``EnvConfig.action_map``; a trackenv checkpoint's
+    recorded one, DMSTrack's where it records none; None: the env's, for code policies)"""
     track_score_scale: float | None = None
     """None: a covariance actor (``"action" (B, C, D, 10)``); else a life-cycle actor
     (``("action", "residuals")``, ``("action", "track")``; ``EnvConfig.track_actions``) and the
@@ -95,8 +103,9 @@ def _covariance_actor(path: Path, payload: dict) -> Actor:
     net = load_policy(path).eval()
     if net.config.use_bev:
         raise ValueError(f"{path}: the network needs BEV maps, which detection files do not have")
-    scale = payload.get("action_scale")
-    return Actor(covariance_module(net), str(path), None if scale is None else float(scale))
+    actions = checkpoint_actions(payload, str(path))
+    return Actor(covariance_module(net), str(path), actions.get("action_scale"),
+                 actions["action_map"])
 
 
 def _lifecycle_actor(path: Path, payload: dict) -> Actor:
@@ -255,11 +264,14 @@ def load_actor(spec, weights=None, *, factory: bool | None = None,
 
 def actor_config(actor: Actor, config: TrackerConfig | EnvConfig) -> EnvConfig:
     """The env configuration ``actor`` runs behind: ``config`` (a tracker configuration is
-    ``EnvConfig(tracker=config)``) with the actor's stored ``action_scale``; for a life-cycle
-    actor also ``track_actions`` with its ``track_score_scale``, over whole sequences."""
+    ``EnvConfig(tracker=config)``) with the actor's stored ``action_scale`` and ``action_map``;
+    for a life-cycle actor also ``track_actions`` with its ``track_score_scale``, over whole
+    sequences."""
     env = config if isinstance(config, EnvConfig) else EnvConfig(tracker=config)
     if actor.action_scale is not None:
         env = dataclasses.replace(env, action_scale=actor.action_scale)
+    if actor.action_map is not None:
+        env = dataclasses.replace(env, action_map=actor.action_map)
     if actor.track_score_scale is not None:
         env = dataclasses.replace(env, window=None, track_actions=True,
                                   track_score_scale=actor.track_score_scale)

@@ -15,9 +15,11 @@ The network reads the env's observation entries (shapes with any leading batch `
 
 and writes ``"action" (..., C, D, 10)`` in ``[-1, 1]``: ``action = tanh(z)`` with ``z`` the
 network's head output, 0 at padded detections. The env turns it into the residual ``s = action_scale
-* action`` of ``d = (sqrt(diag(P0_def)) + s)^2`` (see ``trackenv.envs.functional``). The head's last
-layer starts at zero, so an untrained network gives ``action = 0``: the constant covariance of the
-``dmstrack`` preset.
+* action`` and the variances ``d`` by its ``action_map``
+(:class:`trackenv.envs.env_config.EnvConfig`, :func:`trackenv.kalman.diagonal_from_residuals`). The
+head's last layer starts at zero, so an untrained network gives ``action = 0``: the constant
+covariance of the ``dmstrack`` preset. A checkpoint records the action map its network acts through
+(:func:`checkpoint_actions`; one without it, as every shipped checkpoint, acts through DMSTrack's).
 
 For reinforcement learning :func:`gaussian_policy` wraps the same network into a
 :class:`tensordict.nn.ProbabilisticTensorDictSequential` (what ``torchrl``'s ``ProbabilisticActor``
@@ -43,7 +45,9 @@ from tensordict.nn import (
 )
 from torch import nn
 
+from trackenv import kalman
 from trackenv.config_io import from_dict, to_dict
+from trackenv.envs.env_config import EnvConfig
 from trackenv.envs.features import (
     POS_DIM,
     POS_GLOBAL,
@@ -64,6 +68,8 @@ __all__ = [
     "gaussian_policy",
     "save_policy",
     "load_policy",
+    "checkpoint_actions",
+    "LEGACY_ACTION_MAP",
     "describe_load_error",
 ]
 
@@ -71,6 +77,9 @@ ACTION_DIM = 10
 _GLOBAL_ONLY = torch.zeros(POS_DIM, dtype=torch.bool)
 _GLOBAL_ONLY[POS_GLOBAL] = True
 CHECKPOINT_FORMAT = "trackenv.covariance_net/1"
+# the action map of a checkpoint that records none: written before the map was recorded (the
+# shipped checkpoints), trained behind DMSTrack's map
+LEGACY_ACTION_MAP = "dmstrack"
 _LOG2 = math.log(2.0)
 _SCALAR = torch.Size()
 _AGE_DIM, _AGE_SCALE = 2, 10.0  # age features (age / 10, age > 0)
@@ -391,13 +400,31 @@ def gaussian_policy(
     return ProbabilisticTensorDictSequential(params, prob)
 
 
-def save_policy(path, net: CovarianceNet) -> None:
-    """Write ``net``'s config and ``state_dict`` to one file (``torch.save``)."""
+def save_policy(path, net: CovarianceNet, *, action_map: str = EnvConfig.action_map) -> None:
+    """Write ``net``'s config and ``state_dict`` to one file (``torch.save``) with the
+    ``action_map`` it acts through (default: the env's)."""
+    if action_map not in kalman.RESIDUAL_MAPS:
+        raise ValueError(f"action_map must be one of {kalman.RESIDUAL_MAPS}, got {action_map!r}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {"format": CHECKPOINT_FORMAT, "config": to_dict(net.config),
-               "state_dict": net.state_dict()}
+               "state_dict": net.state_dict(), "action_map": action_map}
     torch.save(payload, path)
+
+
+def checkpoint_actions(payload: dict, where: str = "checkpoint") -> dict:
+    """The env settings a network checkpoint's actions go through, as
+    :class:`~trackenv.envs.env_config.EnvConfig` fields: ``action_map`` (recorded; a payload
+    without it is :data:`LEGACY_ACTION_MAP`) and ``action_scale`` where it records one. A map
+    outside :data:`trackenv.kalman.RESIDUAL_MAPS` is a ``ValueError`` naming ``where``."""
+    action_map = payload.get("action_map", LEGACY_ACTION_MAP)
+    if action_map not in kalman.RESIDUAL_MAPS:
+        raise ValueError(f"{where}: action_map must be one of {kalman.RESIDUAL_MAPS}, got "
+                         f"{action_map!r}")
+    out = {"action_map": action_map}
+    if payload.get("action_scale") is not None:
+        out["action_scale"] = float(payload["action_scale"])
+    return out
 
 
 def load_policy(path, *, map_location: str | torch.device = "cpu") -> CovarianceNet:

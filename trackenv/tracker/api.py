@@ -41,15 +41,16 @@ def bank_state(bank: dict):
 
 
 def step_bank(bank: dict, boxes, score, mask_np: np.ndarray, config: TrackerConfig, *,
-              residuals=None, extra=None, ego=None, age=None, track_action=None):
+              residuals=None, residual_map: str = "dmstrack", extra=None, ego=None, age=None,
+              track_action=None):
     """One frame on a bank dict of numpy arrays or torch tensors (:meth:`TrackBank.to_dict`;
     the inputs in the same backend and the filter's dtype; ``mask_np`` numpy); returns
     ``(bank, out)`` as :func:`step` describes, ``out`` a dict of the same backend's arrays.
     ``age (B, C, D)`` numpy int or None: frames since each detection was captured.
     ``track_action``: None, or the life-cycle decisions over the bank's slots ``(B, K)``
     (``score``, ``terminate``, ``confirm``; :mod:`trackenv.tracker.track_decisions`)."""
-    frame = FrameInputs(boxes, score, mask_np, residuals=residuals, extra=extra or {}, age=age,
-                        ego=ego)
+    frame = FrameInputs(boxes, score, mask_np, residuals=residuals, residual_map=residual_map,
+                        extra=extra or {}, age=age, ego=ego)
     new, out = step_frame(TrackBank.from_dict(bank), frame, config, track_action)
     return new.to_dict(), out
 
@@ -65,16 +66,18 @@ def _out_tensordict(out: dict, batch: int) -> TensorDict:
 
 
 def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residuals=None,
-         extra=None, ego=None, age=None, track_action=None):
+         residual_map: str = "dmstrack", extra=None, ego=None, age=None, track_action=None):
     """Process one frame; returns ``(new_state, out)``.
 
     ``boxes (B, C, D, 7)`` internal order ``(x, y, z, ry, l, w, h)``, ``score (B, C, D)``,
     ``mask (B, C, D)`` bool (valid detections; padding may be anywhere), CAV 0 the receiver.
-    ``residuals (B, C, D, 10)`` or None: DMSTrack's per-detection covariance residuals ``s``;
-    a track born from a detection starts with ``P0 = diag(d)``, a detection updates with
-    ``R = diag(d_R)`` (:func:`trackenv.kalman.diagonal_from_residuals`); None uses the config's
-    ``p0_diag`` / ``r_diag``. ``extra``: mapping of per-detection tensors ``(B, C, D, ...)``
-    carried into the state as the values of each track's last matched detection. ``ego (B, 5)``
+    ``residuals (B, C, D, 10)`` or None: per-detection covariance residuals ``s``, mapped onto
+    variances by ``residual_map`` (:data:`trackenv.kalman.RESIDUAL_MAPS`; ``"dmstrack"``:
+    DMSTrack's); a track born from a detection starts with ``P0 = diag(d)``, a detection
+    updates with ``R = diag(d_R)`` (:func:`trackenv.kalman.diagonal_from_residuals` around
+    ``p0_diag`` and ``r_diag``); None uses the config's ``p0_diag`` / ``r_diag``. ``extra``:
+    mapping of per-detection tensors ``(B, C, D, ...)`` carried into the state as the values
+    of each track's last matched detection. ``ego (B, 5)``
     or None: the receiver's motion since the last frame (:mod:`trackenv.geometry.ego_motion`),
     applied to the tracks right after the prediction. ``age (B, C, D)`` int or None (all 0): frames
     since each detection was captured (a delayed V2V message, :mod:`trackenv.data.v2v_link`); each
@@ -107,6 +110,7 @@ def step(state: TensorDict, boxes, score, mask, config: TrackerConfig, *, residu
     frame = FrameInputs(
         xp.asarray(boxes, fdt), xp.asarray(score, fdt), to_numpy(mask).astype(bool),
         residuals=None if residuals is None else xp.asarray(residuals, fdt),
+        residual_map=residual_map,
         extra={k: xp.asarray(v) for k, v in extra.items()}, ego=ego,
         age=None if age is None else to_numpy(age))
     bank, out = step_frame(TrackBank.from_tensordict(state, xp), frame, config, track_action)

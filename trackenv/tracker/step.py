@@ -101,9 +101,11 @@ def _covariance_diagonals(frame: FrameInputs, config: TrackerConfig):
             f" component {k} is {xp.numpy(residuals)[b, c, d, k]}"
         )
     p0_det = kalman.diagonal_from_residuals(residuals, config.p0_diag,
-                                            min_variance=config.min_variance)
+                                            min_variance=config.min_variance,
+                                            residual_map=frame.residual_map)
     r_det = kalman.diagonal_from_residuals(residuals[..., :kalman.DIM_Z], config.r_diag,
-                                           min_variance=config.min_variance)
+                                           min_variance=config.min_variance,
+                                           residual_map=frame.residual_map)
     return p0_det, r_det
 
 

@@ -30,7 +30,9 @@ class FrameInputs:
     mask: np.ndarray
     """``(B, C, D)`` numpy bool: valid detections (padding may be anywhere)"""
     residuals: Any = None
-    """``(B, C, D, 10)`` DMSTrack's covariance residuals, or None (the config's diagonals)"""
+    """``(B, C, D, 10)`` covariance residuals, or None (the config's diagonals)"""
+    residual_map: str = "dmstrack"
+    """the map of ``residuals`` onto the variances (:data:`trackenv.kalman.RESIDUAL_MAPS`)"""
     extra: dict = field(default_factory=dict)
     """``(B, C, D, ...)`` per-detection values the tracks carry, by name"""
     age: np.ndarray | None = None
@@ -39,6 +41,9 @@ class FrameInputs:
     """``(B, 5)``: the receiver's motion since the last frame, or None"""
 
     def __post_init__(self):
+        if self.residual_map not in kalman.RESIDUAL_MAPS:
+            raise ValueError(f"residual_map must be one of {kalman.RESIDUAL_MAPS}, got "
+                             f"{self.residual_map!r}")
         shape = tuple(self.mask.shape)
         if len(shape) != 3:
             raise ValueError(f"FrameInputs.mask must be (B, C, D), got shape {shape}")
