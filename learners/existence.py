@@ -7,9 +7,12 @@ IoU >= ``iou_threshold``. A small tanh MLP (``hidden`` widths; none: logistic re
 fitted on the :func:`trackenv.tracker.existence_features` of the boxes by Adam on the binary
 cross-entropy. With ``folds`` > 1 it first reports the ``strict`` / ``reference`` AMOTA of
 sequence-wise held-out folds (sequence ``i`` in fold ``i % folds``), then fits on every sequence
-and writes the JSON checkpoint that ``trackenv track --config`` loads (``existence:`` key)::
+and writes the JSON checkpoint that ``trackenv track --config`` loads (``existence:`` key) into
+its run (``out``; default: ``out_dir`` / the shipped checkpoint's file name); ``--ship`` copies
+it over the config's shipped ``checkpoint`` (``checkpoints/*.json``), which nothing else
+writes::
 
-    python -m learners.existence --config configs/existence_v2v4real.yaml
+    python -m learners.existence --config configs/existence_v2v4real.yaml [--ship]
 
 On screen: a progress bar per fit (steps, loss) and each fold's held-out AMOTA (%) as it comes.
 Into ``out_dir``: ``log.json`` / ``log.csv`` (one record per ``log_every`` steps of each fit,
@@ -63,7 +66,10 @@ class ExistenceConfig:
     ``seqmap.txt`` lists the sequences); the tracker: ``preset`` and ``overrides``; the model:
     ``hidden`` widths, ``steps`` of Adam (``lr``, ``weight_decay``) on minibatches of
     ``batch_size`` boxes, ``seed``; ``folds`` for the held-out report (1: none); ``out``: the
-    checkpoint written. ``out_dir``: the run's log folder (module docstring), ``log_every``
+    checkpoint written (empty: ``out_dir`` / the file name of ``checkpoint``, else
+    ``existence.json``; a shipped one only with ``--ship``); ``checkpoint``: the shipped file
+    ``--ship`` copies it over (empty: none). ``out_dir``: the run's folder (module docstring),
+    ``log_every``
     steps between loss records, ``logger`` (``csv`` or ``tensorboard``), ``progress``: the
     progress bar."""
 
@@ -79,7 +85,8 @@ class ExistenceConfig:
     seed: int = 0
     folds: int = 2
     iou_threshold: float = 0.25
-    out: str = "checkpoints/v2v4real_existence.json"
+    out: str = ""
+    checkpoint: str = "checkpoints/v2v4real_existence.json"
     out_dir: str = "runs/existence"
     log_every: int = 20
     logger: str = "csv"
@@ -267,7 +274,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out-dir", default=None, help="log folder (overrides out_dir)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--ship", action="store_true",
-                        help="allow writing into the shipped checkpoints/ folder")
+                        help="copy the fit over the config's shipped checkpoint (checkpoints/)")
     args = parser.parse_args(argv)
     try:
         config = set_fields(load_config(args.config, ExistenceConfig), args.set)
@@ -277,14 +284,21 @@ def main(argv=None) -> int:
     changes = {"out": args.out, "out_dir": args.out_dir,
                "progress": False if args.no_progress else None}
     config = dataclasses.replace(config, **{k: v for k, v in changes.items() if v is not None})
-    if is_shipped(config.out) and not args.ship:
-        print(f"error: {config.out} is a shipped checkpoint: pass --ship to replace it, or"
+    out = Path(config.out or Path(config.out_dir) / Path(config.checkpoint or
+                                                          "existence.json").name)
+    if is_shipped(out) and not args.ship:
+        print(f"error: {out} is a shipped checkpoint: pass --ship to replace it, or"
               " --out FILE", file=sys.stderr)
         return 2
     checkpoint = run(config)
-    Path(config.out).parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(config.out, json.dumps(checkpoint) + "\n")
-    print(f"wrote {config.out}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out, json.dumps(checkpoint) + "\n")
+    print(f"wrote {out}")
+    if config.checkpoint and args.ship:
+        atomic_write_text(config.checkpoint, json.dumps(checkpoint) + "\n")
+        print(f"updated the shipped {config.checkpoint}")
+    elif config.checkpoint:
+        print(f"not updating the shipped {config.checkpoint} (pass --ship to)")
     return 0
 
 

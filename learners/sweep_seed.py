@@ -89,8 +89,9 @@ def seed_config(path, sets, seed: int, folder) -> tuple[str, Any]:
         _apply_set(fields, item)
     fields["seed"] = int(seed)
     if learner == "existence":
-        fields["out"] = str(Path(folder) / Path(fields["out"] or "existence.json").name)
-        fields.update(out_dir=str(folder), progress=False)
+        name = Path(fields["out"] or fields["checkpoint"] or "existence.json").name
+        fields["out"] = str(Path(folder) / name)
+        fields.update(out_dir=str(folder), checkpoint="", progress=False)
     else:
         fields.update(out_dir=str(folder), checkpoint="", progress=False)
     return learner, from_dict(cls, fields, where=f"{path} (with --set)")
@@ -123,12 +124,12 @@ def _scalars(metrics: dict) -> dict[str, float]:
 
 def _pg_test(config) -> dict:
     from learners.pg_common import load_sets, track_policy
-    from trackenv.policy.covariance_network import load_policy
+    from trackenv.policy.covariance_network import checkpoint_actions, load_policy
 
     path = Path(config.out_dir) / "best_policy.pt"
     payload = torch.load(path, map_location="cpu", weights_only=True)
     _, _, test = load_sets(config.data, test=True)
-    env_config = config.env_config(float(payload["action_scale"]))
+    env_config = config.env_config(**checkpoint_actions(payload, str(path)))
     tables = track_policy(test, load_policy(path), config=env_config)
     return {p: _scalars(evaluate(tables, test.labels, list(test.seqmap), protocol=p))
             for p in PROTOCOLS}

@@ -197,9 +197,39 @@ def test_existence_learner_refuses_the_shipped_file_without_ship(capsys):
 
     shipped = REPO / "checkpoints" / "v2v4real_existence.json"
     before = shipped.read_bytes()
-    code = existence.main(["--config", str(REPO / "configs" / "existence_v2v4real.yaml")])
+    code = existence.main(["--config", str(REPO / "configs" / "existence_v2v4real.yaml"),
+                           "--out", str(shipped)])
     assert code == 2 and "--ship" in capsys.readouterr().err
     assert shipped.read_bytes() == before
+
+
+def test_existence_learner_writes_only_into_its_run_and_ships_only_when_told(
+        tmp_path, monkeypatch, capsys):
+    """Run from another folder (issue 33: it once overwrote that folder's ``checkpoints/``
+    copy): the fit goes into the run folder; the config's ``checkpoint`` only with --ship."""
+    from learners import existence
+    from trackenv.data import synthetic
+
+    scenario = synthetic.generate(synthetic.SynthConfig.default(sequences=2, frames=20), seed=1,
+                                  split="train")
+    root = synthetic.write_scenario(scenario, tmp_path / "data")
+    dets = "".join(f"  - {root / 'detections' / 'train' / c}\n" for c in scenario.cav_names)
+    work = tmp_path / "elsewhere"
+    (work / "checkpoints").mkdir(parents=True)
+    shipped = work / "checkpoints" / "e.json"
+    shipped.write_text("shipped")
+    (work / "e.yaml").write_text(
+        f"detections:\n{dets}labels: {root / 'labels' / 'train'}\nhidden: [4]\nsteps: 5\n"
+        "batch_size: 256\nfolds: 1\nout_dir: runs/e\ncheckpoint: checkpoints/e.json\n")
+    monkeypatch.chdir(work)
+    before = {p for p in work.rglob("*")}
+    assert existence.main(["--config", "e.yaml", "--no-progress"]) == 0
+    assert "pass --ship" in capsys.readouterr().out and shipped.read_text() == "shipped"
+    written = {p for p in work.rglob("*")} - before
+    assert {p.relative_to(work).parts[:2] for p in written} == {("runs",), ("runs", "e")}
+    assert (work / "runs" / "e" / "e.json").is_file()  # named as the shipped checkpoint
+    assert existence.main(["--config", "e.yaml", "--no-progress", "--ship"]) == 0
+    assert shipped.read_text() == (work / "runs" / "e" / "e.json").read_text()
 
 
 def test_atomic_save_round_trips_through_bytes():
