@@ -35,9 +35,11 @@ import torch
 from torchrl.objectives.value import GAE
 
 from learners.advantages import detection_advantage, masked_mean, masked_standardise
+from learners.checks import check_count
 from learners.common import (
     add_learner_arguments,
     learner_overrides,
+    log_warnings,
     progress,
     reseed_iteration,
     set_fields,
@@ -64,9 +66,9 @@ from learners.value_nets import (
 from trackenv.config_io import load_config, to_dict
 from trackenv.policy.covariance_network import (
     CovarianceNet,
-    checkpoint_actions,
     gaussian_policy,
     load_policy,
+    stored_actions,
 )
 
 __all__ = [
@@ -99,11 +101,10 @@ UpdateFn = Callable[..., dict]
 
 def policy_actions(config: PGConfig) -> dict:
     """``{"action_scale", "action_map"}`` the network goes with: ``init_policy``'s
-    (:func:`trackenv.policy.covariance_network.checkpoint_actions`), else the config's."""
+    (:func:`trackenv.policy.covariance_network.stored_actions`), else the config's."""
     actions = {"action_scale": config.action_scale, "action_map": config.action_map}
     if config.init_policy:
-        payload = torch.load(config.init_policy, map_location="cpu", weights_only=True)
-        actions.update(checkpoint_actions(payload, config.init_policy))
+        actions.update(stored_actions(config.init_policy))
     return actions
 
 
@@ -140,28 +141,28 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
     held-out policy to ``config.checkpoint`` if set and ``ship``. ``data``: ``(train_data,
     val_set)``.
     """
+    n_iter = config.iterations if iterations is None else check_count("iterations", iterations)
     torch.set_num_threads(config.threads)
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     train_data, val = data if data is not None else load_sets(config.data)[:2]
     torch.manual_seed(config.seed)
-    net, actor, value, action_scale = build_agent(config)
-    action_map = policy_actions(config)["action_map"]
-    env_cfg = config.env_config(action_scale, action_map)
+    net, actor, value, _ = build_agent(config)
+    actions = policy_actions(config)  # {"action_scale", "action_map"} of the network
+    env_cfg = config.env_config(**actions)
     gae = GAE(gamma=config.gamma, lmbda=1.0 if config.algorithm == "reinforce" else config.lmbda,
               value_network=value, average_gae=False)
-    n_iter = config.iterations if iterations is None else iterations
     identity = {"learner": config.algorithm, "network": to_dict(net.config),
-                "credit": config.credit, "action_map": action_map}
+                "credit": config.credit, "action_map": actions["action_map"]}
     state = IterationRun(config, out, net=net, value=value, identity=identity, resume=resume,
                          log=log)
     if state.first == 1 and not state.runlog.records and val is not None:
         m = evaluate_policy(val, net, config=env_cfg, protocol=config.protocol)
         state.runlog.append({"iteration": 0, "env_steps": 0, "val_amota": float(m["AMOTA"]),
-                             "val_recall": float(m["Recall"]), "seconds": 0.0})
+                             "val_recall": float(m["Recall"]), "seconds": 0.0,
+                             "val_warnings": log_warnings(m, log, "held-out, iteration 0")})
         state.best = {"iteration": 0, "amota": float(m["AMOTA"])}
-        save_pg_policy(out / "best_policy.pt", net, action_scale=action_scale,
-                       action_map=action_map, extra={"iteration": 0})
+        save_pg_policy(out / "best_policy.pt", net, **actions, extra={"iteration": 0})
         log(f"iteration 0 (initial policy): val AMOTA {100 * m['AMOTA']:.2f} %")
     remaining = n_iter - state.first + 1
     if remaining > 0:
@@ -187,11 +188,11 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
                    "std": float(net.log_std.detach().exp().mean()), **stats}
             if val is not None and (i % config.eval_every == 0 or i == n_iter):
                 m = evaluate_policy(val, net, config=env_cfg, protocol=config.protocol)
-                rec.update(val_amota=float(m["AMOTA"]), val_recall=float(m["Recall"]))
+                rec.update(val_amota=float(m["AMOTA"]), val_recall=float(m["Recall"]),
+                           val_warnings=log_warnings(m, log, f"held-out, iteration {i}"))
                 if rec["val_amota"] > state.best["amota"]:
                     state.best = {"iteration": i, "amota": rec["val_amota"]}
-                    save_pg_policy(out / "best_policy.pt", net, action_scale=action_scale,
-                                   action_map=action_map, extra={"iteration": i})
+                    save_pg_policy(out / "best_policy.pt", net, **actions, extra={"iteration": i})
             state.wall += time.perf_counter() - t0
             t0 = time.perf_counter()
             rec["seconds"] = state.wall

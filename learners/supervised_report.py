@@ -10,7 +10,7 @@ import torch
 from learners.sets import EvalSet, track_policy
 from learners.supervised_config import SupervisedConfig, load_data
 from trackenv.metrics import evaluate
-from trackenv.policy.covariance_network import checkpoint_actions, load_policy
+from trackenv.policy.covariance_network import load_policy, stored_actions
 
 __all__ = ["REPORT_KEYS", "report", "print_report"]
 
@@ -29,14 +29,13 @@ def report(config: SupervisedConfig, policy_path=None, *, data: EvalSet | None =
         runs["oracle"] = (None, {}, (), True)
     if policy_path is not None:
         payload = torch.load(Path(policy_path), map_location="cpu", weights_only=True)
-        runs["learned"] = (load_policy(policy_path).eval(),
-                           checkpoint_actions(payload, str(policy_path)),
+        runs["learned"] = (load_policy(policy_path).eval(), stored_actions(policy_path),
                            tuple(payload.get("blank_inputs", ())), False)
     rows: dict[str, dict] = {}
     for name, (net, actions, blank, oracle) in runs.items():
         tables = track_policy(test, net, config=config.env_config(**actions), oracle=oracle,
                               blank=blank)
-        rows[name] = {p: {k: m[k] for k in REPORT_KEYS} for p, m in (
+        rows[name] = {p: {**{k: m[k] for k in REPORT_KEYS}, "warnings": m["warnings"]} for p, m in (
             (p, evaluate(tables, test.labels, list(test.seqmap), protocol=p))
             for p in ("reference", "strict"))}
     return rows

@@ -13,6 +13,11 @@ tracking metrics per class of the files and their mean (``docs/metrics.md``).
 ``"format": "trackenv.eval/1"``. Refused before the evaluation: a ``FILE`` that is an input
 (the seqmap) or lies inside the tracks or labels folder, and an existing ``FILE`` without that
 marker (eval replaces only a JSON it wrote).
+
+The result's ``warnings`` (:mod:`trackenv.metrics.result_checks`: tied or unranked scores,
+results of another class, sequences without output) go to stderr as ``trackenv eval: warning:``
+lines and into the JSON; under ``reference`` a line says how many output boxes the 2D-height
+rule ignored (``height_ignored_boxes``).
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ from trackenv.metrics import (
     format_table,
     write_json,
 )
+from trackenv.metrics.result_checks import height_rule_note
 
 HELP = "evaluate tracking results (AMOTA, AMOTP, sAMOTA, MOTA, MT, ML, IDS, FRAG, ...)"
 
@@ -119,6 +125,9 @@ def run(args: argparse.Namespace) -> int:
         print(format_nuscenes_table(result["nuscenes"]), file=screen)
     print(f"sequence map: {path}, last column read as {convention}"
           + (" (detected)" if args.seqmap_last == "auto" else ""), file=screen)
+    note = height_rule_note(result)
+    if note is not None:
+        print(note, file=screen)
     if to_stdout:
         print(json.dumps(eval_json(result), indent=2))
     elif args.json is not None:

@@ -5,9 +5,11 @@
 trains into ``OUT/seed-N/`` exactly as the learner writes a run alone (``out_dir`` / ``out``
 moved there, ``checkpoint`` cleared: nothing is written outside ``--out``), then its chosen policy
 is evaluated on the test split under ``reference`` and ``strict``. ``OUT/summary.json`` holds
-every seed's test metrics (fractions and counts, as ``trackenv eval --json``), the mean and the
-sample standard deviation (``ddof = 1``; null with fewer than two finished seeds) of each metric
-over the finished seeds, and each failed seed with its error; a table (percent) is printed.
+every seed's test metrics (fractions and counts, as ``trackenv eval --json``, with each
+protocol's ``warnings``; all of them also listed under ``warnings`` and printed on stderr), the
+mean and the sample standard deviation (``ddof = 1``; null with fewer than two finished seeds)
+of each metric over the finished seeds, and each failed seed with its error; a table (percent)
+is printed.
 
 Ray: no ``--address`` starts a local instance sized to the machine and shuts it down;
 ``--address auto`` / ``ray://HOST:PORT`` joins a cluster
@@ -25,14 +27,18 @@ import argparse
 import json
 import math
 import os
+import sys
 import time
 from datetime import UTC, datetime
 from pathlib import Path
+
+from trackenv.commands import exits_on_interrupt
 
 HELP = "train one run per seed on Ray, evaluate each on the test split, write mean and std"
 TABLE_METRICS = (("reference", "AMOTA"), ("reference", "sAMOTA"), ("reference", "MOTA"),
                  ("reference", "Recall"), ("strict", "AMOTA"), ("strict", "MOTA"))
 PERCENT = 100.0
+MAX_RETRIES, MAX_CPUS_PER_RUN = 100, 4096  # past these a value is a typo (Ray's own limits)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -107,7 +113,8 @@ def aggregate(results: dict[int, dict]) -> tuple[dict, dict]:
     ok = [r["test"] for r in results.values() if r["status"] == "ok"]
     mean, std = {}, {}
     for proto in (ok[0] if ok else {}):
-        keys = [k for k in ok[0][proto] if all(k in t[proto] for t in ok)]
+        keys = [k for k in ok[0][proto] if all(isinstance(t[proto].get(k), int | float)
+                                               for t in ok)]
         values = {k: [t[proto][k] for t in ok] for k in keys}
         mean[proto] = {k: math.fsum(v) / len(v) for k, v in values.items()}
         std[proto] = {k: math.sqrt(math.fsum((x - mean[proto][k]) ** 2 for x in v) / (len(v) - 1))
@@ -144,16 +151,18 @@ def _write_json(path: Path, payload: dict) -> None:
     os.replace(tmp, path)
 
 
+@exits_on_interrupt("sweep", "no summary.json written; --out holds the unfinished seed folders")
 def run(args: argparse.Namespace) -> int:
     from learners.sweep_seed import seed_config
-    from trackenv.commands.ray_runs import ray_instance
+    from trackenv.commands.ray_runs import check_ray_address, ray_instance
 
     if len(set(args.seeds)) != len(args.seeds) or min(args.seeds) < 0:
         raise ValueError(f"--seeds must be distinct and >= 0 ({args.seeds})")
-    if args.retries < 0 or not args.cpus_per_run > 0:
-        raise ValueError(f"need --retries >= 0 and --cpus-per-run > 0 ({args.retries}, "
-                         f"{args.cpus_per_run})")
+    if not (0 <= args.retries <= MAX_RETRIES and 0 < args.cpus_per_run <= MAX_CPUS_PER_RUN):
+        raise ValueError(f"need --retries in [0, {MAX_RETRIES}] and --cpus-per-run in (0,"
+                         f" {MAX_CPUS_PER_RUN}] ({args.retries}, {args.cpus_per_run})")
     out = check_out(args.out)
+    check_ray_address(args.address)  # before anything is written
     folders = {s: out / f"seed-{s}" for s in args.seeds}
     configs = {s: seed_config(args.config, args.set, s, folders[s]) for s in args.seeds}
     learner = configs[args.seeds[0]][0]
@@ -167,11 +176,16 @@ def run(args: argparse.Namespace) -> int:
                 for s in args.seeds}
         results = _collect(ray, refs)
     mean, std = aggregate(results)
+    warnings = [f"seed {s} {p}: {line}" for s in args.seeds if results[s]["status"] == "ok"
+                for p, m in results[s]["test"].items() for line in m.get("warnings", ())]
+    for line in warnings:
+        print(f"trackenv sweep: warning: {line}", file=sys.stderr)
     summary = {"config": str(args.config), "learner": learner, "set": list(args.set),
                "seeds": list(args.seeds), "address": args.address,
                "finished": sum(r["status"] == "ok" for r in results.values()),
                "failed": [s for s in args.seeds if results[s]["status"] != "ok"],
-               "wall_seconds": time.perf_counter() - start, "mean": mean, "std": std,
+               "wall_seconds": time.perf_counter() - start, "warnings": warnings,
+               "mean": mean, "std": std,
                "runs": {str(s): results[s] for s in args.seeds}}
     _write_json(out / "summary.json", summary)
     print(format_summary(summary))

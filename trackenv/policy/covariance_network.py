@@ -47,7 +47,7 @@ from torch import nn
 
 from trackenv import kalman
 from trackenv.config_io import from_dict, to_dict
-from trackenv.envs.env_config import EnvConfig
+from trackenv.envs.env_config import MAX_ACTION_SCALE, EnvConfig
 from trackenv.envs.features import (
     POS_DIM,
     POS_GLOBAL,
@@ -57,6 +57,7 @@ from trackenv.envs.features import (
     extra_features,
     sinusoidal_encoding,
 )
+from trackenv.policy.policy_files import build_network, check_scale, load_payload
 
 __all__ = [
     "ACTION_DIM",
@@ -70,7 +71,7 @@ __all__ = [
     "load_policy",
     "checkpoint_actions",
     "LEGACY_ACTION_MAP",
-    "describe_load_error",
+    "stored_actions",
 ]
 
 ACTION_DIM = 10
@@ -415,15 +416,17 @@ def save_policy(path, net: CovarianceNet, *, action_map: str = EnvConfig.action_
 def checkpoint_actions(payload: dict, where: str = "checkpoint") -> dict:
     """The env settings a network checkpoint's actions go through, as
     :class:`~trackenv.envs.env_config.EnvConfig` fields: ``action_map`` (recorded; a payload
-    without it is :data:`LEGACY_ACTION_MAP`) and ``action_scale`` where it records one. A map
-    outside :data:`trackenv.kalman.RESIDUAL_MAPS` is a ``ValueError`` naming ``where``."""
+    without it is :data:`LEGACY_ACTION_MAP`) and ``action_scale`` where it records one
+    (:func:`~trackenv.policy.policy_files.check_scale`). A map outside
+    :data:`trackenv.kalman.RESIDUAL_MAPS` or a bad scale is a ``ValueError`` naming ``where``."""
     action_map = payload.get("action_map", LEGACY_ACTION_MAP)
     if action_map not in kalman.RESIDUAL_MAPS:
         raise ValueError(f"{where}: action_map must be one of {kalman.RESIDUAL_MAPS}, got "
                          f"{action_map!r}")
     out = {"action_map": action_map}
     if payload.get("action_scale") is not None:
-        out["action_scale"] = float(payload["action_scale"])
+        out["action_scale"] = check_scale(where, "action_scale", payload["action_scale"],
+                                          MAX_ACTION_SCALE)
     return out
 
 
@@ -433,41 +436,12 @@ def load_policy(path, *, map_location: str | torch.device = "cpu") -> Covariance
     ``ValueError`` naming the file."""
     what = f"{path}: not a trackenv covariance-network checkpoint"
     payload = load_payload(path, CHECKPOINT_FORMAT, what, map_location=map_location)
-    net = CovarianceNet(from_dict(CovarianceNetConfig, payload["config"], where=str(path)))
-    return load_weights(net, payload, what)
+    config = from_dict(CovarianceNetConfig, payload["config"], where=f"{path}: config")
+    return build_network(CovarianceNet, config, payload, what)
 
 
-def load_payload(path, fmt: str, what: str, *, map_location="cpu") -> dict:
-    """The dict of a trackenv network file of format ``fmt`` (``torch.load(weights_only=True)``);
-    a broken, pickled or foreign file is the one-line ``ValueError`` ``what (why)``."""
-    try:
-        payload = torch.load(Path(path), map_location=map_location, weights_only=True)
-    except (FileNotFoundError, IsADirectoryError, PermissionError):
-        raise
-    except Exception as exc:  # torch.load raises many kinds on a broken file
-        raise ValueError(f"{what} ({describe_load_error(exc)})") from None
-    if not isinstance(payload, dict) or payload.get("format") != fmt:
-        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-        raise ValueError(f"{what} (format {found!r}, expected {fmt!r})")
-    return payload
-
-
-def load_weights(net: nn.Module, payload: dict, what: str) -> nn.Module:
-    """``net`` with the payload's ``state_dict``; other weights: ``what of this architecture``."""
-    try:
-        net.load_state_dict(payload["state_dict"])
-    except (RuntimeError, KeyError, TypeError) as exc:
-        raise ValueError(f"{what} of this architecture ({describe_load_error(exc)})") from None
-    return net
-
-
-def describe_load_error(exc: BaseException) -> str:
-    """One line for a ``torch.load`` failure: the unpickler's own reason where
-    ``weights_only`` refused an object (``... unsupported GLOBAL posix.system ...``), else the
-    first line of the message (or the exception's name)."""
-    lines = [line.strip() for line in str(exc).strip().splitlines() if line.strip()]
-    if lines and lines[0].startswith("Weights only load failed"):
-        reasons = [line for line in lines[1:]
-                   if not line.startswith(("Please file", "Check the documentation"))]
-        return "refused by weights_only loading" + (f": {reasons[0]}" if reasons else "")
-    return lines[0] if lines else type(exc).__name__
+def stored_actions(path) -> dict:
+    """:func:`checkpoint_actions` of the covariance-network file ``path`` (a broken or foreign
+    file: the one-line ``ValueError`` of :func:`load_policy`)."""
+    what = f"{path}: not a trackenv covariance-network checkpoint"
+    return checkpoint_actions(load_payload(path, CHECKPOINT_FORMAT, what), str(path))
