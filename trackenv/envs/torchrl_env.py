@@ -27,7 +27,9 @@ import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import numpy as np
 import torch
+from gymnasium.utils import seeding
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase, Transform
@@ -36,10 +38,13 @@ from trackenv.data import synthetic
 from trackenv.data.v2v4real import load_label_folder
 from trackenv.envs import functional as core
 from trackenv.envs import track_actions as lifecycle
+from trackenv.envs.gym_env import draw_episode
 from trackenv.metrics import NuscParams, evaluate
 from trackenv.tracker.existence_model import EXISTENCE_FEATURES
 
-__all__ = ["TrackEnv", "evaluate_policy"]
+__all__ = ["TrackEnv", "evaluate_policy", "SEEDINGS"]
+
+SEEDINGS = ("gymnasium", "batch")
 
 
 class TrackEnv(EnvBase):
@@ -54,8 +59,16 @@ class TrackEnv(EnvBase):
         config: :class:`trackenv.envs.functional.EnvConfig` (tracker preset, window, action
             scale, gate, ``max_detections`` / ``max_tracks`` fixing the specs); default
             ``EnvConfig()``.
-        seed: seed of the episode draws (``set_seed`` changes it); None (default) draws one from
+        seed: seed of the episode draws (``set_seed`` changes it); None (default) draws from
             fresh entropy, so that sub-envs of a ``SerialEnv`` or collector workers differ.
+        seeding: ``"gymnasium"`` (default): as gymnasium seeds, environment ``i`` draws from
+            ``gymnasium.utils.seeding.np_random(seed + i)``, so ``TrackEnv(batch_size=[B],
+            seed=s)`` gives environment ``i`` the episodes of ``gym.make(id).reset(seed=s +
+            i)`` and of env ``i`` of the vector env's ``reset(seed=s)`` (same data and config),
+            reset after reset, partial resets included (consecutive seeds share streams, as
+            in gymnasium's vector envs: reseed ``B`` apart). ``"batch"``: one torch generator
+            seeded ``seed`` draws the ``B`` episodes together at every reset (the learners'
+            runs, whose logs and checkpoints it reproduces).
         data_root, split, cavs, detector: V2V4Real files
         (:func:`trackenv.envs.functional.load_v2v4real`).
         data_seed: seed of the default synthetic scenario.
@@ -83,12 +96,15 @@ class TrackEnv(EnvBase):
         detector: str = "pointpillars",
         data_seed: int = 0,
         device: str | torch.device = "cpu",
+        seeding: str = "gymnasium",
     ):
         batch_size = torch.Size(batch_size)
         if len(batch_size) > 1 or (len(batch_size) == 1 and batch_size[0] < 1):
             raise ValueError(f"batch_size must be [] or [B] with B >= 1, got {list(batch_size)}")
         if torch.device(device).type != "cpu":
             raise ValueError(f"device must be cpu, got {device}")
+        if seeding not in SEEDINGS:
+            raise ValueError(f"seeding must be one of {SEEDINGS}, got {seeding!r}")
         if data is None:
             data = core.load_data(data_root=data_root, split=split, cavs=cavs, detector=detector,
                                   data_seed=data_seed)
@@ -96,7 +112,9 @@ class TrackEnv(EnvBase):
         self.config = core.EnvConfig() if config is None else config
         self.data = core.env_data(data, self.config)
         self._num = batch_size[0] if len(batch_size) else 1  # environments inside
-        self._generator = torch.Generator()
+        self.seeding = seeding
+        self._rngs: list[np.random.Generator] = []  # "gymnasium": one per environment (seed + i)
+        self._generator = torch.Generator()  # "batch"
         # the state and last observation (batch [num]): numpy dicts
         # (trackenv.envs.functional.reset), or TensorDicts while gradients flow (core.step's torch
         # path)
@@ -161,33 +179,55 @@ class TrackEnv(EnvBase):
     step_and_maybe_reset = core.single_threaded(EnvBase.step_and_maybe_reset)
 
     def _set_seed(self, seed: int | None) -> None:
-        if seed is None:
-            self._generator.seed()  # fresh entropy
-        else:
-            self._generator.manual_seed(int(seed))
+        if self.seeding == "batch":
+            if seed is None:
+                self._generator.seed()  # fresh entropy
+            else:
+                self._generator.manual_seed(int(seed))
+            return
+        self._rngs = [seeding.np_random(None if seed is None else int(seed) + i)[0]
+                      for i in range(self._num)]  # None: fresh entropy
 
     def _outside(self, td: TensorDict) -> TensorDict:
         """A batch ``[num]`` TensorDict as the env's batch size (``[]``: the one env)."""
         return td if len(self.batch_size) else td[0]
 
+    def _episodes(self, mask: np.ndarray | None) -> dict[str, np.ndarray]:
+        """The next episodes ``(num,)`` numpy: ``"gymnasium"`` seeding, a draw from environment
+        ``i``'s generator where ``mask`` (None: every environment; gymnasium's draw,
+        :func:`trackenv.envs.gym_env.draw_episode`), the current episode elsewhere (unused);
+        ``"batch"``, ``num`` episodes drawn together (the unmasked ones unused)."""
+        if self.seeding == "batch":
+            return core.to_numpy(core.sample_episodes(self.data, self._num,
+                                                      window=self.config.window,
+                                                      generator=self._generator))
+        rows = []
+        for i, rng in enumerate(self._rngs):
+            if mask is None or mask[i]:
+                rows.append(draw_episode(self.data, self.config, None, i, rng))
+            else:
+                rows.append({k: np.asarray(self._state[k][i:i + 1]) for k in
+                             ("seq", "start", "length")})
+        return {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
+
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        episodes = core.sample_episodes(self.data, self._num, window=self.config.window,
-                                        generator=self._generator)
         mask = None
         if tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict["_reset"].reshape(self._num)
         partial = mask is not None and not bool(mask.all())
+        episodes = self._episodes(mask.numpy() if partial else None)
         if isinstance(self._state, TensorDictBase) and partial:  # kept envs keep their gradients
             self._state, self._obs = core.partial_reset(self.data, self._state, self._obs, mask,
-                                                        episodes, config=self.config)
+                                                        core.to_tensordict(episodes),
+                                                        config=self.config)
             obs = self._obs.clone(False)
         else:
             state, obs = self._state, self._obs
             if isinstance(state, TensorDictBase):
                 state, obs = core.to_numpy(state), core.to_numpy(obs)
             self._state, self._obs = core.partial_reset(
-                self.data, state, obs, mask.numpy() if partial else None,
-                core.to_numpy(episodes), config=self.config)
+                self.data, state, obs, mask.numpy() if partial else None, episodes,
+                config=self.config)
             obs = core.to_tensordict(self._obs)
         flag = torch.zeros(self._num, 1, dtype=torch.bool)
         obs.update({"done": flag, "terminated": flag.clone(), "truncated": flag.clone()})
