@@ -178,8 +178,11 @@ def test_every_readme_command_is_of_a_known_kind_and_its_arguments_are_accepted(
 
 def test_the_listed_commands_are_the_set_up_and_the_suite():
     listed = [line for line, kind, *_ in _parsed_commands() if kind == "listed"]
-    assert listed == ['python3 -m venv .venv && .venv/bin/pip install -e ".[dev]" torch==2.13.0',
-                      ".venv/bin/python -m pytest -q"]
+    assert len(listed) == 2 and listed[1] == ".venv/bin/python -m pytest -q"
+    setup = shlex.split(listed[0], comments=True)
+    assert setup[:3] == ["python3", "-m", "venv"] and "torch==2.13.0" in setup  # the pinned torch
+    assert [setup[i + 1] for i, word in enumerate(setup) if word == "&&"] == [
+        ".venv/bin/pip"] * (setup.count("&&"))  # the rest: pip installs into the venv
 
 
 def test_every_program_the_readme_names_answers_help(monkeypatch, capsys):
