@@ -68,7 +68,7 @@ from trackenv.policy.covariance_network import (
     CovarianceNet,
     gaussian_policy,
     load_policy,
-    stored_action_scale,
+    stored_actions,
 )
 
 __all__ = [
@@ -87,6 +87,7 @@ __all__ = [
     "critic_loss",
     "masked_mean",
     "masked_standardise",
+    "policy_actions",
     "build_agent",
     "track_policy",
     "evaluate_policy",
@@ -98,14 +99,22 @@ __all__ = [
 UpdateFn = Callable[..., dict]
 
 
+def policy_actions(config: PGConfig) -> dict:
+    """``{"action_scale", "action_map"}`` the network goes with: ``init_policy``'s
+    (:func:`trackenv.policy.covariance_network.stored_actions`), else the config's."""
+    actions = {"action_scale": config.action_scale, "action_map": config.action_map}
+    if config.init_policy:
+        actions.update(stored_actions(config.init_policy))
+    return actions
+
+
 def build_agent(config: PGConfig):
     """``(net, actor, value, action_scale)``: the covariance network (from ``init_policy`` or
     fresh with ``config.net``; ``log_std = log(init_std)``), its Gaussian policy, the value
-    module, and the action scale the network goes with."""
-    action_scale = config.action_scale
+    module, and the action scale the network goes with (:func:`policy_actions`)."""
+    action_scale = policy_actions(config)["action_scale"]
     if config.init_policy:
         net = load_policy(config.init_policy)
-        action_scale = stored_action_scale(config.init_policy, action_scale)
     else:
         net = CovarianceNet(config.net)
     with torch.no_grad():
@@ -138,12 +147,13 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
     out.mkdir(parents=True, exist_ok=True)
     train_data, val = data if data is not None else load_sets(config.data)[:2]
     torch.manual_seed(config.seed)
-    net, actor, value, action_scale = build_agent(config)
-    env_cfg = config.env_config(action_scale)
+    net, actor, value, _ = build_agent(config)
+    actions = policy_actions(config)  # {"action_scale", "action_map"} of the network
+    env_cfg = config.env_config(**actions)
     gae = GAE(gamma=config.gamma, lmbda=1.0 if config.algorithm == "reinforce" else config.lmbda,
               value_network=value, average_gae=False)
     identity = {"learner": config.algorithm, "network": to_dict(net.config),
-                "credit": config.credit}
+                "credit": config.credit, "action_map": actions["action_map"]}
     state = IterationRun(config, out, net=net, value=value, identity=identity, resume=resume,
                          log=log)
     if state.first == 1 and not state.runlog.records and val is not None:
@@ -152,8 +162,7 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
                              "val_recall": float(m["Recall"]), "seconds": 0.0,
                              "val_warnings": log_warnings(m, log, "held-out, iteration 0")})
         state.best = {"iteration": 0, "amota": float(m["AMOTA"])}
-        save_pg_policy(out / "best_policy.pt", net, action_scale=action_scale,
-                       extra={"iteration": 0})
+        save_pg_policy(out / "best_policy.pt", net, **actions, extra={"iteration": 0})
         log(f"iteration 0 (initial policy): val AMOTA {100 * m['AMOTA']:.2f} %")
     remaining = n_iter - state.first + 1
     if remaining > 0:
@@ -183,8 +192,7 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
                            val_warnings=log_warnings(m, log, f"held-out, iteration {i}"))
                 if rec["val_amota"] > state.best["amota"]:
                     state.best = {"iteration": i, "amota": rec["val_amota"]}
-                    save_pg_policy(out / "best_policy.pt", net, action_scale=action_scale,
-                                   extra={"iteration": i})
+                    save_pg_policy(out / "best_policy.pt", net, **actions, extra={"iteration": i})
             state.wall += time.perf_counter() - t0
             t0 = time.perf_counter()
             rec["seconds"] = state.wall

@@ -64,14 +64,14 @@ def _ego(data: TrackData, frame, config: EnvConfig):
 
 
 def _step_bank(bank: tracker.TrackBank, boxes, score, mask, cfg: tracker.TrackerConfig, *,
-               residuals, extra, age, ego, track_action):
+               residuals, residual_map, extra, age, ego, track_action):
     """:func:`trackenv.tracker.step_frame` on the numpy path's bank (the inputs in the filter's
     dtype)."""
     fdt = np.dtype(cfg.dtype)
     frame = tracker.FrameInputs(
         boxes.astype(fdt, copy=False), score.astype(fdt, copy=False), mask,
         residuals=None if residuals is None else residuals.astype(fdt, copy=False),
-        extra=extra, age=age, ego=ego)
+        residual_map=residual_map, extra=extra, age=age, ego=ego)
     return tracker.step_frame(bank, frame, cfg, track_action)
 
 
@@ -82,12 +82,13 @@ def transition(data: TrackData, state, action, *, config: EnvConfig, residuals=N
 
     ``action``: the env's action ``(B, C, D, 10)`` (with ``track_actions`` a mapping of
     ``residuals`` and ``track``; then ``out`` also has ``track_order``, ``track_terminated``
-    ``(B, M)``, :func:`trackenv.envs.track_actions.track_action`), or None: the rule (no
-    residuals: the preset's constant covariance; no track decisions). ``residuals`` (with
-    ``action`` None): the tracker's residuals ``s (B, C, D, 10)`` given directly (e.g. a
-    synthetic scenario's true ones). A TensorDict state steps through
-    :func:`trackenv.tracker.step`, a numpy one (numpy ``action``) through
-    :func:`trackenv.tracker.step_frame` on its bank."""
+    ``(B, M)``, :func:`trackenv.envs.track_actions.track_action`; its residuals
+    ``s = action_scale * clamp(action, -1, 1)`` go through ``config.action_map``), or None: the
+    rule (no residuals: the preset's constant covariance; no track decisions). ``residuals``
+    (with ``action`` None): the tracker's residuals ``s (B, C, D, 10)`` given directly (e.g. a
+    synthetic scenario's true ones), always through DMSTrack's map (``"dmstrack"``). A
+    TensorDict state steps through :func:`trackenv.tracker.step`, a numpy one (numpy
+    ``action``) through :func:`trackenv.tracker.step_frame` on its bank."""
     xp = backend(state)
     frame = frame_index(data, state)
     active = state["t"] < state["length"]
@@ -100,9 +101,12 @@ def transition(data: TrackData, state, action, *, config: EnvConfig, residuals=N
             track_action, seen = lifecycle.track_action(state["tracker"], track, config,
                                                         num_output_slots(data, config), active)
         residuals = _residuals(action, mask, config)
+    # an action's residuals go through the env's action map, given ones are DMSTrack's
+    residual_map = config.action_map if action is not None else "dmstrack"
     trk, out = xp.form(_step_bank, tracker.step)(
         state["tracker"], at(data, "boxes", frame), at(data, "score", frame), to_numpy(mask),
-        config.tracker_config(), residuals=residuals, extra={"row": at(data, "row", frame)},
+        config.tracker_config(), residuals=residuals, residual_map=residual_map,
+        extra={"row": at(data, "row", frame)},
         age=None if data.age is None else to_numpy(at(data, "age", frame)),
         ego=_ego(data, frame, config), track_action=track_action)
     out["emit"] = out["emit"] & active[:, None]
