@@ -34,7 +34,7 @@ from trackenv.envs.env_config import EnvConfig, single_threaded
 from trackenv.envs.frame_data import at, frame_index
 from trackenv.envs.observation import observe
 from trackenv.envs.track_data import TrackData, with_link
-from trackenv.envs.track_tables import emitted_rows, sequence_tables
+from trackenv.envs.track_tables import emitted_rows, id_offsets, sequence_tables
 from trackenv.envs.transition import initial_state, transition
 
 if TYPE_CHECKING:
@@ -122,15 +122,11 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig | EnvConfig, *, seq
                 chunks.append(rows)
             if progress is not None:
                 progress(int(running[t]))
-    cfg = env.tracker_config()
-    created = state["tracker"]["next_id"] - cfg.first_id
-    offsets = id_offset + np.concatenate([[0], np.cumsum(created)[:-1]])
-    if cfg.sequence_ids:
-        offsets = np.zeros_like(offsets)
+    offsets, created = id_offsets(state["tracker"], env.tracker_config(), id_offset)
     tables, phis = sequence_tables(data, seqs, chunks, offsets)
     if collect is not None:
-        return tables, int(created.sum()), phis
-    return tables, int(created.sum())
+        return tables, created, phis
+    return tables, created
 
 
 def existence_rows(bank: dict, out: dict) -> np.ndarray:

@@ -20,7 +20,7 @@ from trackenv.data.v2v_link import deliver_sequences
 from trackenv.envs.env_config import EnvConfig
 from trackenv.envs.features import positional_feature
 
-__all__ = ["TrackData", "pad_detections", "with_link", "env_data"]
+__all__ = ["TrackData", "pad_detections", "with_link", "delivered", "env_data"]
 
 _POSE_DIM = 4
 _DONTCARE = "dontcare"
@@ -234,15 +234,25 @@ def with_link(data: TrackData, links, seed: int) -> TrackData:
     compensate ego motion)."""
     if all(link.perfect for link in links):
         return data
+    return delivered(data, links, seed)[0]
+
+
+def delivered(data: TrackData, links, seed: int, *, motions=None
+              ) -> tuple[TrackData, list[np.ndarray]]:
+    """:func:`with_link` (also over perfect links) and, per sequence, each delivered row's index
+    ``(M,)`` into ``data``'s CAV tables concatenated in CAV order (the ``row`` numbering of
+    :func:`pad_detections`). ``motions``: optional receiver motion ``(T, 5)`` per sequence, which
+    moves a delayed box into the receiver's frame at its arrival
+    (:func:`trackenv.data.v2v_link.deliver`; ``trackenv track --poses``)."""
     sequences, ages, origin = deliver_sequences(list(zip(data.entries, data.tables, strict=True)),
-                                                links, seed, with_rows=True)
+                                                links, seed, motions=motions, with_rows=True)
     new = pad_detections(sequences, cav_names=data.cav_names, pose=data.pose,
                          pose_valid=data.pose_valid, ages=ages)
     new = dataclasses.replace(new, gt_boxes=data.gt_boxes, gt_mask=data.gt_mask,
                               receiver_pose=data.receiver_pose,
                               receiver_motion=data.receiver_motion,
                               bev=None if data.bev is None else _bev_by_row(data, new, origin))
-    return new.to(data.boxes.dtype)
+    return new.to(data.boxes.dtype), origin
 
 
 def _bev_by_row(old: TrackData, new: TrackData, origin: list[np.ndarray]) -> torch.Tensor:

@@ -15,7 +15,7 @@ from trackenv import geometry
 from trackenv.data.v2v4real import TrackTable
 from trackenv.envs.track_data import TrackData
 
-__all__ = ["TYPE_NAMES", "emitted_rows", "sequence_tables", "track_table"]
+__all__ = ["TYPE_NAMES", "emitted_rows", "id_offsets", "sequence_tables", "track_table"]
 
 TYPE_NAMES = {1: "Pedestrian", 2: "Car", 3: "Cyclist"}
 
@@ -32,6 +32,17 @@ def emitted_rows(t: int, out: dict, bank: dict,
     return (np.full(len(env), t), env, out["box"][env, slot], out["track_id"][env, slot],
             out["order"][env, slot], out["score"][env, slot], out["extra"]["row"][env, slot],
             phi)
+
+
+def id_offsets(bank: dict, config, id_offset: int = 0) -> tuple[np.ndarray, int]:
+    """``(offsets (B,), created)``: the shift of each environment's ids after a run of whole
+    sequences (environment ``b``'s start after the ids ``0..b-1`` created, from ``id_offset``;
+    0 with ``config.sequence_ids``) and the ids the run created, from the final ``bank``."""
+    created = bank["next_id"] - config.first_id
+    offsets = id_offset + np.concatenate([[0], np.cumsum(created)[:-1]])
+    if config.sequence_ids:
+        offsets = np.zeros_like(offsets)
+    return offsets, int(created.sum())
 
 
 def sequence_tables(data: TrackData, seqs, chunks: list[tuple], offsets

@@ -64,7 +64,8 @@ def _ego(data: TrackData, frame, config: EnvConfig):
     return np.asarray(at(data, "receiver_motion", frame))
 
 
-def transition(data: TrackData, state, action, *, config: EnvConfig, residuals=None):
+def transition(data: TrackData, state, action, *, config: EnvConfig, residuals=None,
+               keep=None):
     """Track each environment's current frame; returns ``(state, out)``: the advanced state
     (``t + 1`` where not done) and the tracker's step output with ``emit`` cleared where done
     (environments already done track nothing; their track actions are ignored).
@@ -76,11 +77,15 @@ def transition(data: TrackData, state, action, *, config: EnvConfig, residuals=N
     ``action`` None): the tracker's residuals ``s (B, C, D, 10)`` given directly (e.g. a
     synthetic scenario's true ones). A TensorDict state steps through
     :func:`trackenv.tracker.step`, a numpy one (numpy ``action``) through
-    :func:`trackenv.tracker.step_bank`."""
+    :func:`trackenv.tracker.step_bank`. ``keep (B, C, D)`` bool (optional): only these of the
+    frame's detections reach the tracker, the others are as absent (what the CAVs chose to
+    send, :mod:`trackenv.envs.send_env`)."""
     xp = backend(state)
     frame = frame_index(data, state)
     active = state["t"] < state["length"]
     mask = at(data, "det_mask", frame) & active[:, None, None]
+    if keep is not None:
+        mask = mask & keep
     track_action = seen = None
     if action is not None:
         action, track = lifecycle.split_action(action, config)
