@@ -13,7 +13,7 @@ env = parallel_env(data_root="../shared/data/v2v4real")  # V2V4Real train
 
 from trackenv.envs.multiagent_pz import SendParallelEnv, parallel_env
 
-__all__ = ["parallel_env", "SendParallelEnv", "SendEnv"]
+__all__ = ["parallel_env", "SendParallelEnv", "SendEnv"]  # noqa: F822 (SendEnv: __getattr__)
 
 
 def __getattr__(name: str):

@@ -18,10 +18,12 @@ Agents ``cav_1 .. cav_{C-1}`` (every CAV but the receiver); per agent the observ
 the action ``MultiBinary(D)`` (1: send the detection; padding ignored), the reward the shared
 team reward; the info holds the agent's ``bytes``, ``requested``, ``sent``, ``dropped``,
 ``agent_reward`` and the environment's ``tracking_reward``, ``team_reward`` (0 after a reset),
-``sequence``, ``frame`` (of the observation returned). Episodes (``window`` frames, or whole sequences with ``window=None``) end by
-truncation: every agent leaves together and ``agents`` becomes empty. ``reset(seed=s)`` draws
-the episode from ``s`` (the same seed, the same episodes, observations and rewards);
-``options={"sequence": i}`` runs sequence ``i`` from its first frame.
+``sequence``, ``frame`` (of the observation returned). Episodes (``window`` frames, or whole
+sequences with ``window=None``) end by truncation: every agent leaves together and ``agents``
+becomes empty. ``reset(seed=s)`` draws the episode from ``s`` (the same seed, the same
+episodes, observations and rewards); ``options={"sequence": i}`` runs sequence ``i`` from its
+first frame. Messages captured before an episode's first frame are not delivered in it (no
+agent decided them).
 """
 
 from __future__ import annotations
@@ -86,12 +88,12 @@ class SendParallelEnv(ParallelEnv):
         self._state: dict | None = None
         self._obs: dict | None = None
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019 (the same space object every call)
+    @functools.cache  # noqa: B019 (the same space object every call)
     def observation_space(self, agent: str) -> spaces.Dict:
         self._index(agent)
         return spaces.Dict({k: _box(*v) for k, v in self._fields.items()})
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019
+    @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> spaces.MultiBinary:
         self._index(agent)
         return spaces.MultiBinary(self.data.captured.max_detections)

@@ -4,14 +4,15 @@ layout (one group ``"agents"``, as VMAS and ``PettingZooWrapper(...,
 group_map=MarlGroupMapType.ALL_IN_ONE_GROUP)`` give it), batch ``[B]`` like
 :class:`trackenv.envs.torchrl_env.TrackEnv`:
 
-| key | shape | meaning |
-|---|---|---|
-| ``("agents", "observation", k)`` | ``(B, A, ...)`` | :data:`~trackenv.envs.send_env.AGENT_KEYS` (floats float32) |
-| ``("agents", "info", k)`` | ``(B, A)`` float32 | ``bytes``, ``requested``, ``sent``, ``dropped``, ``agent_reward``, ``tracking_reward``, ``team_reward`` |
-| ``("agents", "action")`` | ``(B, A, D)`` float32 | 1: send the detection (``> 0.5``; padding ignored) |
-| ``("agents", "reward")`` | ``(B, A, 1)`` | the shared team reward |
-| ``("agents", "done" / "terminated" / "truncated")`` | ``(B, A, 1)`` bool | per agent (all together) |
-| ``"done"``, ``"terminated"``, ``"truncated"`` | ``(B, 1)`` bool | per environment |
+- ``("agents", "observation", k)`` ``(B, A, ...)``: the keys of
+  :data:`~trackenv.envs.send_env.AGENT_KEYS` (floats float32);
+- ``("agents", "info", k)`` ``(B, A)`` float32: ``bytes``, ``requested``, ``sent``,
+  ``dropped``, ``agent_reward``, ``tracking_reward``, ``team_reward`` (0 after a reset);
+- ``("agents", "action")`` ``(B, A, D)`` float32: 1 sends the detection (``> 0.5``; padding
+  ignored);
+- ``("agents", "reward")`` ``(B, A, 1)``: the shared team reward;
+- ``("agents", "done" | "terminated" | "truncated")`` ``(B, A, 1)`` bool, and ``"done"``,
+  ``"terminated"``, ``"truncated"`` ``(B, 1)`` bool per environment (all agents together).
 
 The ``B`` environments share the episode length (``window``); a partial reset (``"_reset"``
 ``(B, 1)``) restarts only the flagged ones (:func:`trackenv.envs.batching.where_reset`). The

@@ -23,14 +23,16 @@ Observation of the agents (batch ``[B]``, the data's float dtype unless noted):
 
 | key | shape | meaning |
 |---|---|---|
-| ``boxes`` | ``(B, A, D, 7)`` | the agent's detections at capture, receiver's frame, internal order |
+| ``boxes`` | ``(B, A, D, 7)`` | the agent's detections at capture (receiver's frame) |
 | ``score`` | ``(B, A, D)`` | their scores |
 | ``det_mask`` | ``(B, A, D)`` bool | real detections |
-| ``receiver_gap`` | ``(B, A, D)`` | BEV distance (m) to the nearest fed-back receiver detection, capped at ``gap_cap`` |
-| ``track_gap`` | ``(B, A, D)`` | BEV distance (m) to the nearest fed-back output track, capped |
+| ``receiver_gap`` | ``(B, A, D)`` | BEV distance (m) to the nearest fed-back receiver detection |
+| ``track_gap`` | ``(B, A, D)`` | BEV distance (m) to the nearest fed-back output track |
 | ``tracks_box`` | ``(B, A, M, 7)`` | the fed-back output tracks (output order) |
 | ``tracks_valid`` | ``(B, A, M)`` bool | their slots |
 | ``t`` | ``(B, A)`` int64 | the frame of the episode |
+
+The gaps are capped at ``SendConfig.gap_cap`` (also their value where nothing was fed back).
 
 Reward ``(B,)``, the same for every agent (shared): the receiver's tracking reward of the frame
 (``SendConfig.reward``: the env's ``error`` reward, :func:`trackenv.envs.reward.reward`, or
@@ -51,7 +53,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trackenv import geometry
-from trackenv.data.v2v_link import LinkConfig, message_delays
+from trackenv.data.v2v_link import message_delays
 from trackenv.envs.emitted_tracks import empty_tracks, output_tracks
 from trackenv.envs.env_config import EnvConfig
 from trackenv.envs.frame_data import at, frame_index
