@@ -44,6 +44,7 @@ from typing import Any
 from tqdm import tqdm
 
 from trackenv.commands.output_folders import atomic_folder, check_out, is_track_file
+from trackenv.commands.send_track import add_send_arguments, send_folders, send_summary
 from trackenv.config_io import load_config
 from trackenv.data.categories import DETECTION_TYPE, KITTI_NAME, category_config, check_categories
 from trackenv.data.poses import AXES, load_pose_folder
@@ -182,6 +183,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also write NNNN.npz beside each result file: frame, track_id and"
                              " P_xz (N, 2, 2), each box's ground-plane position covariance"
                              " (drawn by trackenv plot; constant covariance only)")
+    add_send_arguments(parser)
 
 
 def default_preset(num_folders: int) -> str:
@@ -393,6 +395,10 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     seqmap, convention, seqmap_path = load_seqmap(seqmap_path, every_folder, args.seqmap_last)
     ego = ego_motions(args.poses, seqmap, args.axes)
     links = cli_links(args, len(args.detections), links)
+    if getattr(args, "send", None) is not None:  # the CAVs choose what to send (send_track)
+        print(send_summary(args, send_folders(args, config, seqmap, links=links, ego=ego,
+                                              oracle=oracle)))
+        return 0
     actor = load_policy_actor(args, policy)
     if actor is not None:
         if oracle is not None:
