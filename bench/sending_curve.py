@@ -53,7 +53,7 @@ def main(argv=None) -> int:
     es = {"train": train, "val": val, "test": tst}[args.part]
     env_cfg = dataclasses.replace(config.env_config(), window=None)
     sd = send_data(es.data, env_cfg)
-    nets = [numpy_policy(load_send_policy(f)) for f in args.learned]
+    nets = [load_send_policy(f) for f in args.learned]
     rows = []
     for budget in args.budgets:
         boxes = None if budget == "none" else int(budget)
@@ -62,8 +62,8 @@ def main(argv=None) -> int:
         runs = [(spec, [send_policy(spec)]) for spec in args.policies if spec != "topk"]
         if boxes is not None and "topk" in args.policies:  # top-k at the budget's k
             runs.append((f"topk:{boxes}", [send_policy(f"topk:{boxes}")]))
-        if nets:
-            runs.append(("learned", nets))
+        if nets:  # under a budget the agent sends its highest-logit boxes that fit
+            runs.append(("learned", [numpy_policy(n, boxes) for n in nets]))
         for name, policies in runs:
             t0 = time.perf_counter()
             results = [evaluate_sending(es, p, config=env_cfg, send_config=send_cfg, sd=sd)

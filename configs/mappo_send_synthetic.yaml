@@ -15,7 +15,7 @@ data:
   synth_frames: 150
 num_cavs: 4
 send:
-  byte_price: 0.001
+  byte_price: 0.0001
   byte_budget: null
   reward: count
   gap_cap: 50.0
@@ -25,19 +25,19 @@ net:
 window: 30
 frames_per_env: 30
 num_envs: 8
-iterations: 30
-gamma: 0.95
-lmbda: 0.9
+iterations: 40
+gamma: 0.9
+lmbda: 0.8
 value_hidden: [64, 64]
-lr: 0.001
-value_lr: 0.001
+lr: 0.003
+value_lr: 0.003
 epochs: 4
 minibatch: 40
 clip_epsilon: 0.2
 entropy_coef: 0.0
 critic_coef: 1.0
 grad_clip: 1.0
-eval_every: 2
+eval_every: 4
 max_byte_fraction: 0.5
 protocol: reference
 seed: 0

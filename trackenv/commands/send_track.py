@@ -8,7 +8,8 @@ receiver alone), ``topk:K`` (each CAV's ``K`` highest-scored detections per fram
 feedback; :func:`trackenv.envs.sending.send_policy`), or a sending-policy file
 (:func:`trackenv.policy.send_network.load_send_policy`, e.g. ``checkpoints/*_send_mappo.pt``).
 ``--byte-budget BYTES``: at most that many bytes per CAV and frame (28 per box); past it the
-highest-scored of the detections asked for are sent and the rest counted as dropped (printed).
+highest-scored of the detections asked for are sent and the rest counted as dropped (printed);
+a learned policy fills the budget with its own highest-logit detections.
 The decision is made at capture; the V2V link flags (or a ``--config``'s ``link``) apply to what
 was sent, ``--poses`` compensates the receiver's motion as in a plain run.
 """
@@ -44,13 +45,15 @@ def add_send_arguments(parser: argparse.ArgumentParser) -> None:
                             " box; the highest-scored asked-for boxes are sent)")
 
 
-def sending_policy(spec: str):
+def sending_policy(spec: str, byte_budget: int | None = None):
     """The policy of ``--send``: a rule (:func:`trackenv.envs.sending.send_policy`) or, for an
-    existing file, the deterministic learned policy it holds."""
+    existing file, the deterministic learned policy it holds (under ``byte_budget``: its
+    highest-logit boxes that fit, :func:`trackenv.policy.send_network.numpy_policy`)."""
     if Path(spec).is_file():
         from trackenv.policy.send_network import load_send_policy, numpy_policy
 
-        return numpy_policy(load_send_policy(spec))
+        boxes = None if byte_budget is None else byte_budget // BOX_BYTES
+        return numpy_policy(load_send_policy(spec), boxes)
     return send_policy(spec)
 
 
@@ -75,7 +78,7 @@ def send_folders(args: argparse.Namespace, config: TrackerConfig, seqmap, *, lin
     _check(args, oracle)
     if args.byte_budget is not None and args.byte_budget < 0:
         raise ValueError(f"--byte-budget must be >= 0 ({args.byte_budget})")
-    policy = sending_policy(args.send)
+    policy = sending_policy(args.send, args.byte_budget)
     loaded = load_detection_folders(list(args.detections), list(seqmap))
     data = pad_detections([(entry, loaded[entry.name]) for entry in seqmap])
     env, motions = EnvConfig(tracker=config), None

@@ -37,12 +37,12 @@ The gaps are capped at ``SendConfig.gap_cap`` (also their value where nothing wa
 Reward ``(B,)``, the same for every agent (shared): the receiver's tracking reward of the frame
 (``SendConfig.reward``: the env's ``error`` reward, :func:`trackenv.envs.reward.reward`, or
 ``count``, its output boxes matched to ground truth minus the unmatched ones under the strict
-protocol's matching) minus ``byte_price`` times the bytes all agents sent. The info has per agent
-(``(B, A)``): ``bytes`` sent, ``requested``, ``sent``, ``dropped`` (by the budget) boxes,
-``agent_reward`` (the tracking reward minus the price of its own bytes), and per environment
-``tracking_reward``, ``team_reward`` ``(B,)``. Episodes end by truncation as in the
-single-agent env (:mod:`trackenv.envs.functional`). "Send all" at zero price tracks exactly what
-``trackenv track`` tracks; "send none", the receiver alone.
+protocol's matching, over the frame's ground-truth boxes) minus ``byte_price`` times the bytes
+all agents sent. The info has per agent (``(B, A)``): ``bytes`` sent, ``requested``, ``sent``,
+``dropped`` (by the budget) boxes, ``agent_reward`` (the tracking reward minus the price of its
+own bytes), and per environment ``tracking_reward``, ``team_reward`` ``(B,)``. Episodes end by
+truncation as in the single-agent env (:mod:`trackenv.envs.functional`). "Send all" at zero
+price tracks exactly what ``trackenv track`` tracks; "send none", the receiver alone.
 """
 
 from __future__ import annotations
@@ -239,11 +239,14 @@ def push_feedback(sd: SendData, state: dict, out: dict, config: EnvConfig) -> di
 
 
 def _count_reward(sd: SendData, env: dict, out: dict) -> np.ndarray:
-    """``(B,)``: output boxes of the frame matched to ground truth minus unmatched ones."""
+    """``(B,)``: ``(matched - unmatched) / max(G, 1)`` of the frame's output boxes against its
+    ``G`` ground-truth boxes (a frame's MOTA without identity switches)."""
     frame = frame_index(sd.delivered, env)
     gt_boxes = at(sd.delivered, "gt_boxes", frame).astype(np.float64)
-    _, true = _frame_credit(out, gt_boxes, at(sd.delivered, "gt_mask", frame))
+    gt_mask = at(sd.delivered, "gt_mask", frame)
+    _, true = _frame_credit(out, gt_boxes, gt_mask)
     count = np.where(out["emit"], np.where(true, 1.0, -1.0), 0.0).sum(-1)
+    count = count / np.maximum(gt_mask.sum(-1), 1)
     return np.where(env["t"] < env["length"], count, 0.0)
 
 

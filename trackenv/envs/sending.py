@@ -41,7 +41,7 @@ class SendConfig:
     reward: str = "error"
     """the receiver's tracking reward: ``error`` (the env's: minus the mean regression error of
     the frame, :func:`trackenv.envs.reward.reward`) or ``count`` (its output boxes that match
-    ground truth minus those that do not, strict matching)"""
+    ground truth minus those that do not, strict matching, over the frame's ground-truth boxes)"""
     gap_cap: float = 50.0
     """the observed distance to the receiver's nearest detection / track is capped here (m;
     also its value when the receiver fed back nothing)"""

@@ -10,7 +10,8 @@ Per detection the inputs are :data:`SEND_FEATURES`:
 agent's action is ``a_d ~ Bernoulli(sigmoid(logit_d))`` per detection,
 ``log pi(a) = sum_d log Bern(a_d)`` (:class:`IndependentBernoulli`; padded detections get the
 logit :data:`PAD_LOGIT`, so they are never sent and add nothing to a ratio). The deterministic
-policy sends where ``logit > 0`` (:func:`numpy_policy`, ``trackenv track --send FILE``).
+policy sends where ``logit > 0``, or under a budget of ``K`` boxes its ``K`` highest logits
+(:func:`numpy_policy`, ``trackenv track --send FILE [--byte-budget B]``).
 :func:`save_send_policy` / :func:`load_send_policy`: the policy file (``format``
 :data:`CHECKPOINT_FORMAT`), read with ``torch.load(weights_only=True)``.
 """
@@ -28,6 +29,7 @@ from torch import nn
 from torchrl.modules import ProbabilisticActor
 
 from trackenv.config_io import from_dict, to_dict
+from trackenv.envs.sending import enforce_budget
 from trackenv.policy.covariance_network import load_payload, load_weights
 
 __all__ = ["CHECKPOINT_FORMAT", "SEND_FEATURES", "OBS_KEYS", "SendNetConfig", "SendNet",
@@ -113,13 +115,17 @@ def send_actor(net: SendNet, *, group: str = "agents") -> ProbabilisticActor:
                               log_prob_key=(group, "action_log_prob"))
 
 
-def numpy_policy(net: SendNet):
+def numpy_policy(net: SendNet, max_boxes: int | None = None):
     """The deterministic sending policy of ``net`` on the agents' numpy observation
-    (:func:`trackenv.envs.send_env.observe_agents`): send where ``logit > 0``."""
+    (:func:`trackenv.envs.send_env.observe_agents`): send where ``logit > 0``; with a budget of
+    ``max_boxes`` per agent and frame, the ``max_boxes`` detections of highest logit (the
+    agent fills the budget in its own order, not the env's score order)."""
     def policy(obs: dict) -> np.ndarray:
         with torch.no_grad():
-            logit = net(*(torch.as_tensor(obs[k]) for k in OBS_KEYS))
-        return logit.numpy() > 0
+            logit = net(*(torch.as_tensor(obs[k]) for k in OBS_KEYS)).numpy()
+        if max_boxes is None:
+            return logit > 0
+        return enforce_budget(obs["det_mask"], logit, max_boxes)
     return policy
 
 
