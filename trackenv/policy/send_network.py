@@ -4,7 +4,8 @@ recipe, applied per detection) giving the logit of sending it.
 
 Per detection the inputs are :data:`SEND_FEATURES`:
 
-    u = [score, receiver_gap / GAP_SCALE, track_gap / GAP_SCALE, range / RANGE_SCALE]
+    u = [score, g(receiver_gap), g(track_gap), range / RANGE_SCALE]
+    g(x) = log(1 + x) / log(1 + GAP_SCALE)    (metres near 0 resolved)
 
 (``range``: the detection's BEV distance from the receiver), ``logit = MLP(u)``, and the
 agent's action is ``a_d ~ Bernoulli(sigmoid(logit_d))`` per detection,
@@ -18,6 +19,7 @@ policy sends where ``logit > 0``, or under a budget of ``K`` boxes its ``K`` hig
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -78,8 +80,9 @@ class SendNet(nn.Module):
     def features(score, receiver_gap, track_gap, boxes) -> torch.Tensor:
         """:data:`SEND_FEATURES` ``(..., D, 4)`` float32."""
         rng = torch.sqrt(boxes[..., 0] ** 2 + boxes[..., 2] ** 2)  # BEV (x, z) from the receiver
-        return torch.stack([score, receiver_gap / GAP_SCALE, track_gap / GAP_SCALE,
-                            rng / RANGE_SCALE], -1).float()
+        scale = math.log1p(GAP_SCALE)  # g(x) = log(1 + x) / log(1 + GAP_SCALE): metres near 0
+        return torch.stack([score, torch.log1p(receiver_gap) / scale,
+                            torch.log1p(track_gap) / scale, rng / RANGE_SCALE], -1).float()
 
     def forward(self, score, receiver_gap, track_gap, boxes, det_mask) -> torch.Tensor:
         logit = self.mlp(self.features(score, receiver_gap, track_gap, boxes))[..., 0]
