@@ -45,10 +45,14 @@ def main(argv=None) -> int:
     parser.add_argument("--policies", nargs="*", default=["all", "none"])
     parser.add_argument("--learned", nargs="*", default=[], help="policy files (training seeds)")
     parser.add_argument("--budgets", nargs="*", default=["none"])
+    parser.add_argument("--num-cavs", type=int, default=None,
+                        help="synthetic: CAVs per scenario instead of the config's")
     parser.add_argument("--json", default=None, help="write the rows here")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     config = load_config(args.config, SendPPOConfig)
+    if args.num_cavs is not None:
+        config = dataclasses.replace(config, num_cavs=args.num_cavs)
     train, val, tst = send_sets(config, test=args.part == "test")
     es = {"train": train, "val": val, "test": tst}[args.part]
     env_cfg = dataclasses.replace(config.env_config(), window=None)

@@ -25,7 +25,7 @@ net:
 window: 30
 frames_per_env: 30
 num_envs: 8
-iterations: 40
+iterations: 16  # 40-iteration runs kept iteration 8 (held-out); cut to 16 for time
 gamma: 0.9
 lmbda: 0.8
 value_hidden: [64, 64]
