@@ -1,7 +1,7 @@
 """The hostile / careless-user probes of issue 16, run against the CLI and the learners; prints a
 Markdown table ``probe | exit | first stderr line | inputs intact`` (``bench/safety_probes.md``).
 
-    OMP_NUM_THREADS=1 python bench/safety_probes.py [--work /tmp/safety-probes]
+    OMP_NUM_THREADS=1 .venv/bin/python -m bench.safety_probes [--work /tmp/safety-probes]
 
 Everything is written under ``--work`` (a fresh folder) and ``WORK/../x`` (the victim of the
 ``../../x/seqA`` probe); nothing else is touched.
@@ -20,15 +20,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from trackenv.data.v2v4real import (  # noqa: E402
+from trackenv.data.v2v4real import (
     DetectionTable,
     SeqMapEntry,
     write_detections,
     write_seqmap,
 )
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 class _Hostile:
@@ -80,7 +79,7 @@ def _probes(work: Path, det: Path) -> list[tuple[str, list[str]]]:
     bad_det = work / "bad_det"
     shutil.copytree(det, bad_det)
     with open(bad_det / "0000.txt", "a") as fh:
-        fh.write("19,2,0,0,0,0,1e30,1.6,1.9,4.3,5.0,-1.0,10.0,0.05,0.0\n")
+        fh.write("19,2,0,0,0,0,nan,1.6,1.9,4.3,5.0,-1.0,10.0,0.05,0.0\n")
     track = [*tk, "track", "--detections", str(det)]
     tiny = ("data={source: synthetic, synth_sequences: 1, synth_val_sequences: 1,"
             " synth_frames: 12}")
@@ -100,7 +99,7 @@ def _probes(work: Path, det: Path) -> list[tuple[str, list[str]]]:
         *[(f"--policy {k}.pt", [*track, "--preset", "dmstrack", "--policy",
                                  str(work / f"{k}.pt"), "--out", str(work / "o5")])
           for k in ("empty", "random", "pickle")],
-        ("detection score 1e30", [*tk, "track", "--detections", str(bad_det), "--out",
+        ("detection score nan", [*tk, "track", "--detections", str(bad_det), "--out",
                                   str(work / "o6")]),
         ("eval --json DIR", [*tk, "eval", "--tracks", str(work / "ok"), "--labels",
                              str(work / "labels"), "--json", str(work / "figures")]),

@@ -1,6 +1,6 @@
 """AMOTA against bytes per frame of sending policies (issue 32; not a test).
 
-    OMP_NUM_THREADS=1 .venv/bin/python bench/sending_curve.py \
+    .venv/bin/python -m bench.sending_curve \
         --config configs/mappo_send_synthetic.yaml --part val \
         --policies all none unseen:2 --learned runs/mappo_send_s0/best_policy.pt ... \
         --budgets 1 2 4 8 16 none --json out.json

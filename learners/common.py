@@ -34,7 +34,7 @@ import numpy as np
 import torch
 import yaml
 
-from trackenv.policy.covariance_network import describe_load_error
+from trackenv.policy.policy_files import describe_load_error
 
 __all__ = [
     "atomic_write_bytes",
@@ -242,6 +242,16 @@ def reseed_iteration(env, seed: int, iteration: int, *, rng: Mapping | None = No
         set_rng_state(rng)
 
 
+def log_warnings(metrics: Mapping, log, what: str) -> int:
+    """Log each line of an evaluation result's ``warnings``
+    (:mod:`trackenv.metrics.result_checks`: unranked or tied scores, another class, missing
+    output) as ``warning (WHAT): ...``; returns how many (a log record's ``val_warnings``)."""
+    lines = metrics.get("warnings", ())
+    for line in lines:
+        log(f"warning ({what}): {line}")
+    return len(lines)
+
+
 def add_learner_arguments(parser, config_class: str) -> None:
     """The options every learner takes: ``--config``, ``--set``, ``--resume``, ``--out-dir``,
     ``--no-progress``, ``--ship`` (see :func:`learner_overrides`, :func:`set_fields`)."""
@@ -279,7 +289,12 @@ def set_item(fields: dict, item: str) -> None:
         node = node[part]
     if parts[-1] not in node:
         raise ValueError(f"--set {item}: no config field {parts[-1]!r}")
-    node[parts[-1]] = yaml.safe_load(value) if value else ""
+    try:
+        node[parts[-1]] = yaml.safe_load(value) if value else ""
+    except yaml.YAMLError as exc:
+        problem = " ".join(str(getattr(exc, "problem", None) or exc).split())
+        raise ValueError(f"--set {item}: the value {value!r} is not valid YAML ({problem}); quote"
+                         " a string, write a list as [a, b]") from None
 
 
 def set_fields(config, items: Sequence[str]):

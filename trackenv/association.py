@@ -20,25 +20,22 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-import torch
 from scipy.optimize import linear_sum_assignment
 
 from trackenv import geometry
+from trackenv.backend import to_numpy
 
 __all__ = [
     "METRICS",
+    "OVERLAP_METRICS",
     "DISTANCE_METRICS",
     "ALGORITHMS",
-    "Matching",
     "BatchMatching",
     "affinity",
     "pairwise_affinity",
     "min_affinity",
     "gate",
-    "hungarian_match",
-    "greedy_match",
     "greedy_assign",
-    "match",
     "associate",
 ]
 
@@ -53,7 +50,7 @@ def affinity(det, trk, metric: str, *, innovation=None):
 
     ``mahalanobis`` needs ``innovation (..., 7)``, the diagonal of ``S = H P H^T + R``; its
     distance is ``sqrt(sum(d^2 / S))`` with ``d = det - trk`` and the yaw difference folded into
-    ``[-pi/2, pi/2]`` as AB3DMOT does. Numpy or torch.
+    ``[-pi/2, pi/2]`` as AB3DMOT does. Numpy (the centre distances also torch).
     """
     if metric in OVERLAP_METRICS or metric in ("dist_3d", "dist_bev"):
         value = geometry.MEASURES[metric](det, trk)
@@ -89,23 +86,6 @@ def min_affinity(metric: str, threshold: float) -> float:
 def gate(aff, min_aff: float):
     """Pairs allowed to match: ``aff >= min_aff`` (compared in float64, as numpy 1.x does)."""
     return np.asarray(aff, dtype=np.float64) >= min_aff
-
-
-@dataclass(frozen=True)
-class Matching:
-    """One association: ``matches (M, 2)`` rows ``(det, trk)`` in match order (int64),
-    ``unmatched_dets (U,)`` in birth order, ``num_trks`` tracks (``unmatched_trks``, ascending,
-    on demand)."""
-
-    matches: np.ndarray
-    unmatched_dets: np.ndarray
-    num_trks: int
-
-    @property
-    def unmatched_trks(self) -> np.ndarray:
-        free = np.ones(self.num_trks, dtype=bool)
-        free[self.matches[:, 1]] = False
-        return np.flatnonzero(free)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -150,20 +130,6 @@ def _matching_kernel(det_valid, n_trk, det_slot, trk_slot, ok, trk_to_det, det_t
             b = det_slot[m] // n_det
             births[b, num_births[b]] = det_slot[m] % n_det
             num_births[b] += 1
-
-
-def _finish(assignment, aff: np.ndarray, min_aff: float) -> Matching:
-    """AB3DMOT's bookkeeping after an assignment ``(rows, cols)`` ``(M,)`` in match order: the
-    rule of :func:`_matching_kernel` for one environment."""
-    rows, cols = (np.asarray(a, dtype=np.int64) for a in assignment)
-    n_det, n_trk = aff.shape
-    ok = gate(aff[rows, cols], min_aff)
-    births = np.full((1, n_det), -1, dtype=np.int64)
-    num_births = np.zeros(1, dtype=np.int64)
-    _matching_kernel(np.ones((1, n_det), dtype=bool), n_trk, rows, cols, ok,
-                     np.full(n_trk, -1, dtype=np.int64), np.full(n_det, -1, dtype=np.int64),
-                     births, num_births)
-    return Matching(np.stack([rows[ok], cols[ok]], 1), births[0, :num_births[0]], n_trk)
 
 
 def _hungarian_pairs(aff: np.ndarray):
@@ -229,25 +195,6 @@ def _assigner(algorithm: str):
     return _ASSIGN[algorithm]
 
 
-def hungarian_match(aff: np.ndarray, min_aff: float) -> Matching:
-    """Hungarian assignment maximising the total affinity (``linear_sum_assignment(-aff)``)."""
-    aff = np.asarray(aff)
-    return _finish(_hungarian_pairs(aff), aff, min_aff)
-
-
-def greedy_match(aff: np.ndarray, min_aff: float) -> Matching:
-    """Greedy assignment: pairs by increasing cost ``-aff`` (stable sort of the flattened
-    matrix), first come first served."""
-    aff = np.asarray(aff)
-    return _finish(_greedy_pairs(aff), aff, min_aff)
-
-
-def match(aff: np.ndarray, min_aff: float, algorithm: str) -> Matching:
-    """:func:`hungarian_match` or :func:`greedy_match` by name."""
-    aff = np.asarray(aff)
-    return _finish(_assigner(algorithm)(aff), aff, min_aff)
-
-
 @dataclass(frozen=True)
 class BatchMatching:
     """Association of ``B`` environments (index arrays, ``-1`` = none).
@@ -263,12 +210,6 @@ class BatchMatching:
     num_births: np.ndarray
 
 
-def _numpy(x, dtype=None):
-    if isinstance(x, torch.Tensor):
-        x = x.detach().cpu().numpy()
-    return np.asarray(x, dtype=dtype)
-
-
 def associate(
     det, det_valid, trk, trk_valid, *, metric: str, threshold: float, algorithm: str,
     det_var=None, trk_var=None, affinity_dtype=np.float32,
@@ -282,8 +223,8 @@ def associate(
     ``mahalanobis`` needs ``det_var (B, D, 7)`` (diag R) and ``trk_var (B, K, 7)`` (diag of
     ``H P H^T``). Inputs may be numpy or torch; the result is numpy.
     """
-    det_valid = np.ascontiguousarray(_numpy(det_valid, bool))
-    trk_valid = np.ascontiguousarray(_numpy(trk_valid, bool))
+    det_valid = np.ascontiguousarray(to_numpy(det_valid, bool))
+    trk_valid = np.ascontiguousarray(to_numpy(trk_valid, bool))
     assign = _assigner(algorithm)
     n_env, n_det = det_valid.shape
     n_trk = trk_valid.shape[1]
@@ -294,8 +235,8 @@ def associate(
     starts = sizes.cumsum() - sizes
     det_slot, trk_slot = np.empty(int(sizes.sum()), np.int64), np.empty(int(sizes.sum()), np.int64)
     _pairs_kernel(det_valid, trk_valid, det_slot, trk_slot)
-    det_flat = _numpy(det, np.float64).reshape(-1, 7)
-    trk_flat = _numpy(trk, np.float64).reshape(-1, 7)
+    det_flat = to_numpy(det, np.float64).reshape(-1, 7)
+    trk_flat = to_numpy(trk, np.float64).reshape(-1, 7)
     if metric in OVERLAP_METRICS:  # one compiled loop, each box's footprint computed once
         values = geometry.gathered(metric, det_flat, trk_flat, det_slot, trk_slot)
     else:
@@ -303,8 +244,8 @@ def associate(
         if metric == "mahalanobis":
             if det_var is None or trk_var is None:
                 raise ValueError("metric 'mahalanobis' needs det_var and trk_var")
-            innovation = (_numpy(trk_var, np.float64).reshape(-1, 7)[trk_slot]
-                          + _numpy(det_var, np.float64).reshape(-1, 7)[det_slot])
+            innovation = (to_numpy(trk_var, np.float64).reshape(-1, 7)[trk_slot]
+                          + to_numpy(det_var, np.float64).reshape(-1, 7)[det_slot])
         with np.errstate(divide="ignore", invalid="ignore"):
             values = affinity(det_flat[det_slot], trk_flat[trk_slot], metric,
                               innovation=innovation)

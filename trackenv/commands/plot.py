@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from trackenv.commands import exits_on_interrupt
 from trackenv.data.v2v4real import (
     DataFormatError,
     TrackTable,
@@ -99,6 +100,7 @@ def _track_covariances(tracks_dir: Path, name: str, frame: int):
         return z["track_id"][keep], cov
 
 
+@exits_on_interrupt("plot", "nothing written (a partial video is removed)")
 def run(args: argparse.Namespace) -> int:
     import matplotlib
 
@@ -185,6 +187,8 @@ def _draw_frame(ax, args, tables: _Tables, entry, frame: int) -> None:
         for k, (corners, score) in enumerate(zip(box_corners(table.box3d[rows]),
                                                  table.score[rows], strict=True)):
             ax.add_patch(Polygon(corners, closed=True, fill=False, edgecolor=colour,
+                                 # opacity from the score clamped to [0, 1] (logits
+                                 # above 1 draw opaque, below 0 faint)
                                  alpha=0.3 + 0.7 * float(np.clip(score, 0, 1)), lw=1.2,
                                  label=f"detections {cav}" if k == 0 else None))
     if tables.pose_file.is_file():

@@ -64,7 +64,8 @@ def _check(args: argparse.Namespace, oracle) -> None:
         ("--policy", args.policy is not None or getattr(args, "policy_module", None)),
         ("--covariance oracle", oracle is not None), ("--category", args.category is not None),
         ("--ray-workers", args.ray_workers is not None),
-        ("--save-covariance", args.save_covariance)) if on]
+        ("--save-covariance", args.save_covariance),
+        ("--dataset nuscenes", args.dataset != "kitti")) if on]
     if clash:
         raise ValueError(f"--send excludes {', '.join(clash)}")
 
@@ -92,7 +93,7 @@ def send_folders(args: argparse.Namespace, config: TrackerConfig, seqmap, *, lin
     size = args.num_envs if args.num_envs is not None else (len(seqmap) if args.batch else 1)
     result = run_sending(sd, policy, config=env, batch_size=size,
                          send_config=SendConfig(byte_budget=args.byte_budget))
-    with atomic_folder(args.out) as tmp:
+    with atomic_folder(args.out, command="track") as tmp:
         tmp.mkdir(parents=True, exist_ok=True)
         for entry in seqmap:
             write_tracking(tmp / f"{entry.name}.txt", result.tables[entry.name])

@@ -17,12 +17,13 @@ and ``P0`` (:func:`trackenv.data.synthetic.oracle_residuals`) instead of the pre
 
 The sequence map's last column is a last frame (V2V4Real) or a frame count (KITTI):
 ``--seqmap-last`` (default ``auto``, :mod:`trackenv.data.seqmap`); only the frames a sequence
-has are tracked and written. ``--category car pedestrian cyclist`` tracks each class with
-AB3DMOT's KITTI settings (:mod:`trackenv.data.categories`), one after the other with ids continuing,
-into ``OUT/<category>/`` when there are several (``{category}`` in a ``--detections`` path
-becomes ``Car``, ``Pedestrian``, ``Cyclist``: AB3DMOT's per-class folders). ``--poses DIR``
-(one plain or oxts file per sequence, :mod:`trackenv.data.poses`) with ``--axes`` compensates
-the receiver's motion (:mod:`trackenv.geometry.ego_motion`).
+has are tracked and written. ``--dataset kitti|nuscenes`` (the class table), ``--category``
+(each class with AB3DMOT's settings for ``--detector``, ids continuing, into ``OUT/<category>/``
+when there are several) and the rule between ``--config`` and ``--category``:
+:mod:`trackenv.commands.track_classes`. Each run prints the folder it wrote and the ids it
+created. ``--poses DIR`` (one plain, oxts or 4x4 pose-matrix file per sequence,
+:mod:`trackenv.data.poses`) with ``--axes`` compensates the receiver's motion
+(:mod:`trackenv.geometry.ego_motion`).
 
 ``--ray-workers W`` spreads the sequences (in groups of ``--num-envs``, else one at a time)
 over ``W`` Ray tasks (:func:`trackenv.commands.ray_runs.track_on_ray`; a local Ray instance, or
@@ -43,16 +44,18 @@ from typing import Any
 
 from tqdm import tqdm
 
-from trackenv.commands.output_folders import atomic_folder, check_out, is_track_file
+from trackenv.commands.output_folders import atomic_folder, check_out
 from trackenv.commands.send_track import add_send_arguments, send_folders, send_summary
+from trackenv.commands.track_classes import add_class_arguments, category_folders, class_configs
 from trackenv.config_io import load_config
-from trackenv.data.categories import DETECTION_TYPE, KITTI_NAME, category_config, check_categories
+from trackenv.data.class_presets import class_type, describe_settings
 from trackenv.data.poses import AXES, load_pose_folder
 from trackenv.data.seqmap import SEQMAP_LAST, resolve_seqmap
-from trackenv.data.v2v4real import read_seqmap, write_tracking
-from trackenv.data.v2v_link import LOSS_MODELS, LinkConfig
+from trackenv.data.v2v4real import TYPE_NAMES, read_seqmap, write_tracking
+from trackenv.data.v2v_link import LOSS_MODELS, LinkConfig, links_from_config
 from trackenv.envs.tracking_runs import TrackingRun, find_seqmap, track_sequences
 from trackenv.geometry.ego_motion import relative_motion
+from trackenv.metrics.result_checks import check_finite_table
 from trackenv.tracker import TrackerConfig
 from trackenv.tracker.existence_model import load_existence
 
@@ -66,7 +69,8 @@ PROGRESS_REFRESH_S = 0.5  # and refreshes at most this often (log files stay sho
 @dataclass(frozen=True)
 class TrackRunConfig:
     """A ``--config`` YAML file: tracker ``preset``, ``overrides`` of its
-    :class:`~trackenv.tracker.TrackerConfig` fields, optional ``policy`` checkpoint path and
+    :class:`~trackenv.tracker.TrackerConfig` fields, optional ``policy`` checkpoint path (with
+    ``trust_code: true``, the opt-in of ``--trust-code``, also a TorchScript archive) and
     optional ``existence`` checkpoint path (a learned existence score,
     :mod:`trackenv.tracker.existence_model`; relative paths are relative to the working directory)
     and the V2V ``link`` (:class:`~trackenv.data.v2v_link.LinkConfig` fields: one mapping for every
@@ -75,6 +79,7 @@ class TrackRunConfig:
     preset: str = "dmstrack"
     overrides: dict[str, Any] = field(default_factory=dict)
     policy: str | None = None
+    trust_code: bool = False
     existence: str | None = None
     link: dict[str, Any] | list[dict[str, Any]] | None = None
 
@@ -83,16 +88,11 @@ class TrackRunConfig:
             raise ValueError(f"preset must be one of {PRESETS} ({self.preset!r})")
         if not isinstance(self.overrides, dict):
             raise ValueError(f"overrides must be a mapping ({self.overrides!r})")
+        links_from_config(self.link)
 
     def links(self, num_cavs: int) -> tuple[LinkConfig, ...] | None:
         """One link per CAV after the receiver (None: perfect links)."""
-        if self.link is None:
-            return None
-        per_cav = self.link if isinstance(self.link, list) else [self.link] * (num_cavs - 1)
-        if len(per_cav) != num_cavs - 1:
-            raise ValueError(f"link: {len(per_cav)} entries for {num_cavs - 1} CAVs after the"
-                             " receiver")
-        return tuple(LinkConfig.from_dict(dict(v)) for v in per_cav)
+        return links_from_config(self.link, num_cavs)
 
     def tracker_config(self) -> TrackerConfig:
         fields = {**TrackerConfig.preset(self.preset).to_dict(), **self.overrides}
@@ -141,13 +141,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seqmap-last", choices=SEQMAP_LAST, default="auto",
                         help="the map's last column: inclusive (the last frame, V2V4Real),"
                              " count (the number of frames, KITTI), auto (from the files)")
-    parser.add_argument("--category", nargs="+", metavar="CLASS", default=None,
-                        help="car, pedestrian and/or cyclist: AB3DMOT's KITTI settings for each"
-                             " class, detections of that type only, ids continuing across"
-                             " classes; several go to OUT/<class>/")
+    add_class_arguments(parser)
     parser.add_argument("--poses", metavar="DIR", default=None,
-                        help="receiver poses, DIR/NNNN.txt per sequence (frame x y z yaw, or"
-                             " KITTI oxts): ego-motion compensation")
+                        help="receiver poses, DIR/NNNN.txt per sequence (frame x y z yaw, KITTI"
+                             " oxts, or a 4x4 pose matrix per line, 16 or 12 numbers;"
+                             " DIR/NNNN.json: AB3DMOT's nuScenes list of 4x4 matrices):"
+                             " ego-motion compensation")
     parser.add_argument("--axes", choices=AXES, default=None,
                         help="axes of the box files for --poses: kitti (camera) or v2v4real"
                              " (LiDAR with y, z swapped; trackenv synth, the default for --data)")
@@ -168,8 +167,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", metavar="FILE", default=None,
                         help="the actor giving each detection's covariance residuals (preset"
                              " dmstrack): a trackenv covariance or life-cycle policy checkpoint"
-                             " or a TorchScript archive (forward(obs: Dict[str, Tensor]) ->"
-                             " action; trackenv.policy.actors)")
+                             " or, with --trust-code, a TorchScript archive (forward(obs:"
+                             " Dict[str, Tensor]) -> action; trackenv.policy.actors)")
+    parser.add_argument("--trust-code", action="store_true",
+                        help="allow a --policy TorchScript archive: it is code, which runs when"
+                             " it loads and can read and write any file you can (pass it only"
+                             " for files you trust; the run config's trust_code: true)")
     parser.add_argument("--policy-module", metavar="PKG.MODULE:FACTORY", default=None,
                         help="instead of --policy: a Python callable returning a TensorDict ->"
                              " TensorDict actor (TensorDictModule, ProbabilisticActor)")
@@ -194,13 +197,6 @@ def tracker_config(preset: str | None, num_folders: int) -> TrackerConfig:
     return TrackerConfig.preset(preset or default_preset(num_folders))
 
 
-def category_folders(folders, category: str | None) -> list[str]:
-    """``folders`` with ``{category}`` replaced by AB3DMOT's class name (``Car``, ...)."""
-    if category is None:
-        return list(folders)
-    return [str(f).replace("{category}", KITTI_NAME[category]) for f in folders]
-
-
 def load_seqmap(seqmap, folders, last: str = "auto"):
     """``(entries, convention, path)`` of ``--seqmap`` (default: :func:`find_seqmap` of the
     first folder) in convention ``last`` (``auto``: from the files of ``folders``)."""
@@ -221,16 +217,10 @@ def ego_motions(poses, seqmap, axes: str | None):
             for name, p in load_pose_folder(poses, seqmap, axes).items()}
 
 
-def owns_entry(entry: Path) -> bool:
-    """Whether ``entry`` of an existing ``--out`` is something ``trackenv track`` writes: result
-    and covariance files, or a ``--category`` run's class folders."""
-    return is_track_file(entry) or (entry.is_dir() and entry.name in DETECTION_TYPE)
-
-
-def load_policy_actor(args: argparse.Namespace, policy: str | None):
-    """The outside policy of ``--policy FILE`` (or the run config's ``policy``) or
-    ``--policy-module SPEC`` with ``--policy-weights`` (:func:`trackenv.policy.actors.load_actor`);
-    None without one."""
+def load_policy_actor(args: argparse.Namespace, policy: str | None, *, trust_code: bool = False):
+    """The outside policy of ``--policy FILE`` (or the run config's ``policy``; a TorchScript
+    archive only with ``trust_code``) or ``--policy-module SPEC`` with ``--policy-weights``
+    (:func:`trackenv.policy.actors.load_actor`); None without one."""
     module = getattr(args, "policy_module", None)
     weights = getattr(args, "policy_weights", None)
     if module is not None and args.policy is not None:
@@ -243,7 +233,7 @@ def load_policy_actor(args: argparse.Namespace, policy: str | None):
 
     if module is not None:
         return load_actor(module, weights, factory=True)
-    return load_actor(policy, factory=False)
+    return load_actor(policy, factory=False, trust_code=trust_code)
 
 
 def config_for(config: TrackerConfig, actor):
@@ -268,7 +258,7 @@ def track_to_folder(folders, out, config, seqmap, *, batch: bool = False,
     result = run_tracking(folders, config, seqmap, batch=batch, num_envs=num_envs,
                           residual_fn=residual_fn, progress=progress, types=types, ego=ego,
                           links=links, link_seed=link_seed, policy=policy)
-    with atomic_folder(out) as tmp:
+    with atomic_folder(out, command="track") as tmp:
         write_results(tmp, seqmap, result)
     return result
 
@@ -277,6 +267,7 @@ def write_results(folder: Path, seqmap, result: TrackingRun) -> None:
     """``folder/NNNN.txt`` for every sequence of ``seqmap`` (the folder is made)."""
     folder.mkdir(parents=True, exist_ok=True)
     for entry in seqmap:
+        check_finite_table(entry.name, result.tables[entry.name])
         write_tracking(folder / f"{entry.name}.txt", result.tables[entry.name])
 
 
@@ -315,11 +306,17 @@ def write_default_scenario(out, *, seed: int) -> Path:
 
 
 def evaluate_and_print(out, labels) -> None:
+    """The metrics table of ``out`` against ``labels``; each protocol's result ``warnings`` as
+    ``trackenv track: warning:`` lines on stderr (once each)."""
     from trackenv.metrics import evaluate_folders, format_table
+    from trackenv.metrics.result_checks import height_rule_note
 
-    # one table: the rows share the column widths
-    print(format_table({p: evaluate_folders(out, labels, protocol=p)
-                        for p in ("reference", "strict")}))
+    results = {p: evaluate_folders(out, labels, protocol=p) for p in ("reference", "strict")}
+    for line in dict.fromkeys(w for r in results.values() for w in r["warnings"]):
+        print(f"trackenv track: warning: {line}", file=sys.stderr)
+    print(format_table(results))  # one table: the rows share the column widths
+    for note in filter(None, map(height_rule_note, results.values())):
+        print(note)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -377,21 +374,23 @@ def cli_links(args: argparse.Namespace, num_cavs: int, links):
 def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     if args.out is None:
         raise ValueError("--out DIR is required")
-    preset, policy, links = args.preset, args.policy, None
+    preset, policy, links, overrides = args.preset, args.policy, None, None
+    trusted = bool(getattr(args, "trust_code", False))
     if args.config is not None:
         if preset is not None:
             raise ValueError("--config and --preset are exclusive (the config names its preset)")
         run_config = load_run_config(args.config)
         config, preset = run_config.tracker_config(), run_config.preset
         policy = policy if policy is not None else run_config.policy
-        links = run_config.links(len(args.detections))
+        trusted = trusted or run_config.trust_code
+        links, overrides = run_config.links(len(args.detections)), run_config.overrides
     else:
         config = tracker_config(preset, len(args.detections))
-    categories = (None,) if args.category is None else check_categories(args.category)
-    every_folder = [f for c in categories for f in category_folders(args.detections, c)]
+    runs = class_configs(args, config, overrides)
+    every_folder = [f for c, _ in runs for f in category_folders(args.detections, c, args.dataset)]
     seqmap_path = args.seqmap if args.seqmap is not None else find_seqmap(every_folder[0])
-    check_out(args.out, [*every_folder, args.data, args.poses], files=[seqmap_path],
-              owns=owns_entry)
+    check_out(args.out, [*every_folder, args.data, args.poses], command="track",
+              files=[seqmap_path, args.config, policy, getattr(args, "policy_weights", None)])
     seqmap, convention, seqmap_path = load_seqmap(seqmap_path, every_folder, args.seqmap_last)
     ego = ego_motions(args.poses, seqmap, args.axes)
     links = cli_links(args, len(args.detections), links)
@@ -399,7 +398,7 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
         print(send_summary(args, send_folders(args, config, seqmap, links=links, ego=ego,
                                               oracle=oracle)))
         return 0
-    actor = load_policy_actor(args, policy)
+    actor = load_policy_actor(args, policy, trust_code=trusted)
     if actor is not None:
         if oracle is not None:
             raise ValueError("--covariance oracle and --policy are exclusive")
@@ -413,52 +412,70 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
         raise ValueError("--num-envs excludes --batch and --covariance oracle (one batch)")
     if args.ray_workers is not None:
         if (args.batch or oracle is not None or links is not None or ego is not None
-                or args.category is not None or args.save_covariance):
+                or args.category is not None or args.save_covariance
+                or args.dataset != "kitti"):
             raise ValueError("--ray-workers excludes --batch, --covariance oracle, the link,"
-                             " --poses, --category and --save-covariance")
+                             " --poses, --category, --save-covariance and --dataset nuscenes")
         if getattr(args, "policy_module", None) is not None:
             raise ValueError("--ray-workers takes a --policy file, not --policy-module (the"
                              " module would have to import on every worker)")
-        print(summary(track_to_folder_ray(args, config, seqmap, policy)))
+        print(summary(track_to_folder_ray(args, config, seqmap, policy, trust_code=trusted)))
         return 0
     if args.save_covariance and (actor is not None or oracle is not None or links is not None
                                  or ego is not None or args.category is not None):
         raise ValueError("--save-covariance needs the constant covariance and a plain run (no"
                          " --policy, --covariance oracle, link, --poses or --category)")
-    next_id = config.first_id
-    with atomic_folder(args.out) as tmp:  # the whole run, every class, or nothing
-        for category in categories:
-            cfg = config if category is None else category_config(category, config)
-            cfg = cfg.replace(first_id=next_id)
-            out = tmp / category if len(categories) > 1 else tmp
-            # the oracle indexes the sequences of one batch
-            result = run_tracking(category_folders(args.detections, category),
-                                  config_for(cfg, actor), seqmap,
-                                  batch=args.batch or oracle is not None,
-                                  num_envs=args.num_envs, residual_fn=oracle, ego=ego,
-                                  links=links, link_seed=args.seed, policy=actor,
-                                  types=None if category is None else [DETECTION_TYPE[category]])
-            write_results(out, seqmap, result)
-            if args.save_covariance:
-                from trackenv.commands.covariance import write_covariances
-
-                write_covariances(out, args.detections, seqmap, config, result.tables)
-            if category is not None:
-                print(f"category {category}: {Path(args.out) / category}, ids from {next_id}"
-                      f" ({result.ids_used} created)")
-            next_id += result.ids_used
-            print(summary(result))
+    track_classes(args, runs, seqmap, oracle=oracle, ego=ego, links=links, actor=actor)
     print(f"sequence map: {seqmap_path}, last column read as {convention}"
           + (" (detected)" if args.seqmap_last == "auto" else ""))
     return 0
 
 
-def track_to_folder_ray(args: argparse.Namespace, config: TrackerConfig, seqmap, policy):
-    """:func:`track_to_folder` with the sequences spread over ``--ray-workers`` Ray tasks."""
+def track_classes(args: argparse.Namespace, runs, seqmap, *, oracle, ego, links, actor) -> None:
+    """Track each run of :func:`class_configs` in turn (ids continuing: AB3DMOT's one counter),
+    all into one fresh ``--out`` swapped in at the end; print where each wrote and the ids it
+    created."""
+    first_id = next_id = runs[0][1].first_id
+    several = len(runs) > 1
+    with atomic_folder(args.out, command="track") as tmp:  # the whole run, every class, or nothing
+        for category, cfg in runs:
+            out, written = (tmp / category, Path(args.out) / category) if several else (
+                tmp, Path(args.out))
+            # the oracle indexes the sequences of one batch
+            result = run_tracking(category_folders(args.detections, category, args.dataset),
+                                  config_for(cfg.replace(first_id=next_id), actor), seqmap,
+                                  batch=args.batch or oracle is not None,
+                                  num_envs=args.num_envs, residual_fn=oracle, ego=ego,
+                                  links=links, link_seed=args.seed, policy=actor,
+                                  types=None if category is None else [
+                                      class_type(category, args.dataset)],
+                                  type_names=TYPE_NAMES[args.dataset])
+            write_results(out, seqmap, result)
+            if args.save_covariance:
+                from trackenv.commands.covariance import write_covariances
+
+                write_covariances(out, args.detections, seqmap, cfg, result.tables)
+            where = f"{written}, ids from {next_id} ({result.ids_used} created)"
+            if category is not None:
+                print(f"category {category}: {where}; {describe_settings(cfg)}")
+            print(summary(result))
+            if category is None:
+                print(f"results: {where}")
+            next_id += result.ids_used
+    if several:
+        print(f"ids: {next_id - first_id} created over {len(runs)} classes, from {first_id}"
+              f" (one counter, in the order {' '.join(c for c, _ in runs)})")
+
+
+def track_to_folder_ray(args: argparse.Namespace, config: TrackerConfig, seqmap, policy, *,
+                        trust_code: bool = False):
+    """:func:`track_to_folder` with the sequences spread over ``--ray-workers`` Ray tasks (each
+    loads ``policy``, a TorchScript archive only with ``trust_code``)."""
     from trackenv.commands.ray_runs import track_on_ray
 
     result = track_on_ray(args.detections, list(seqmap), config, workers=args.ray_workers,
-                          num_envs=args.num_envs, policy=policy, address=args.ray_address)
-    with atomic_folder(args.out) as tmp:
+                          num_envs=args.num_envs, policy=policy, address=args.ray_address,
+                          trust_code=trust_code)
+    with atomic_folder(args.out, command="track") as tmp:
         write_results(tmp, seqmap, result)
     return result

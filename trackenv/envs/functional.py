@@ -22,7 +22,7 @@ Observation of a frame (batch ``[B]``; ``C`` CAVs, ``D`` padded detections per C
 | key | shape | meaning |
 |---|---|---|
 | ``boxes`` | ``(B, C, D, 7)`` | detections in the receiver's frame, ``(x, y, z, ry, l, w, h)`` |
-| ``score`` | ``(B, C, D)`` | detection scores |
+| ``score`` | ``(B, C, D)`` | detection scores in ``[0, 1]`` (``EnvConfig.score_transform``) |
 | ``det_mask`` | ``(B, C, D)`` bool | real detections (the rest is padding) |
 | ``cav`` | ``(B, C, D)`` int64 | sending CAV of each entry (0 = receiver) |
 | ``pos`` | ``(B, C, D, 18)`` | positional feature, normalised (:mod:`trackenv.envs.features`) |

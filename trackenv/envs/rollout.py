@@ -34,7 +34,7 @@ from trackenv.envs.env_config import EnvConfig, single_threaded
 from trackenv.envs.frame_data import at, frame_index
 from trackenv.envs.observation import observe
 from trackenv.envs.track_data import TrackData, with_link
-from trackenv.envs.track_tables import emitted_rows, id_offsets, sequence_tables
+from trackenv.envs.track_tables import TYPE_NAMES, emitted_rows, id_offsets, sequence_tables
 from trackenv.envs.transition import initial_state, transition
 
 if TYPE_CHECKING:
@@ -78,7 +78,7 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig | EnvConfig, *, seq
               policy: Policy | None = None, residual_fn: ResidualFn | None = None,
               id_offset: int = 0, progress: Callable[[int], None] | None = None,
               collect: Callable[[dict, dict], np.ndarray] | None = None,
-              ego: np.ndarray | None = None):
+              ego: np.ndarray | None = None, type_names=TYPE_NAMES):
     """Track ``sequences`` of ``data`` (indices, default all) as one batch of whole-sequence
     episodes (inference, no gradients; module docstring); returns ``(tables, ids_used)`` (one
     :class:`TrackTable` per sequence, in the given order), and with ``collect`` also one array
@@ -96,6 +96,8 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig | EnvConfig, *, seq
     ``sequence_ids``). ``progress(n)`` is called after each frame with the number of sequence
     frames it processed. ``ego (N, T, 5)`` (optional, aligned with ``data``): the receiver's
     motion per frame (:mod:`trackenv.geometry.ego_motion`), used instead of the data's.
+    ``type_names``: the class table the tables' ``type`` is written with (``{id: name}``; an id
+    outside it is written as its number).
     """
     env = config if isinstance(config, EnvConfig) else EnvConfig(tracker=config)
     if policy is not None and residual_fn is not None:
@@ -123,16 +125,20 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig | EnvConfig, *, seq
             if progress is not None:
                 progress(int(running[t]))
     offsets, created = id_offsets(state["tracker"], env.tracker_config(), id_offset)
-    tables, phis = sequence_tables(data, seqs, chunks, offsets)
+    tables, phis = sequence_tables(data, seqs, chunks, offsets, type_names)
     if collect is not None:
         return tables, created, phis
     return tables, created
 
 
-def existence_rows(bank: dict, out: dict) -> np.ndarray:
+def existence_rows(bank: dict, out: dict, config: tracker.TrackerConfig | None = None
+                   ) -> np.ndarray:
     """``collect`` of :func:`run_batch`: :func:`trackenv.tracker.existence_features` ``(B, K,
-    F)`` of the tracks alive in the frame."""
-    return tracker.existence_features(bank, out["alive"])
+    F)`` of the tracks alive in the frame (the confidence through ``config``'s
+    ``existence_score_map``, e.g. ``functools.partial(existence_rows, config=cfg)``; None: as
+    it is)."""
+    score_map = None if config is None else config.existence_score_map()
+    return tracker.existence_features(bank, out["alive"], score_map)
 
 
 def covariance_rows(bank: dict, out: dict) -> np.ndarray:

@@ -20,7 +20,7 @@ from trackenv.data.v2v_link import deliver_sequences
 from trackenv.envs.env_config import EnvConfig
 from trackenv.envs.features import positional_feature
 
-__all__ = ["TrackData", "pad_detections", "with_link", "delivered", "env_data"]
+__all__ = ["TrackData", "pad_detections", "with_link", "delivered", "with_scores", "env_data"]
 
 _POSE_DIM = 4
 _DONTCARE = "dontcare"
@@ -268,13 +268,33 @@ def _bev_by_row(old: TrackData, new: TrackData, origin: list[np.ndarray]) -> tor
     return out
 
 
+def with_scores(data: TrackData, transform) -> TrackData:
+    """``data`` with its detection scores mapped by ``transform`` (a
+    :class:`trackenv.tracker.score_transform.ScoreTransform`; the identity: ``data`` itself),
+    float64 before any dtype change. Raises ValueError when a real detection's mapped score lies
+    outside ``[0, 1]`` (the bounds of the envs' ``score`` observation), naming the range."""
+    score = data.score if transform.is_identity else torch.from_numpy(
+        transform(data.score.numpy()))
+    real = score[data.det_mask]
+    if real.numel() and not (0.0 <= float(real.min()) and float(real.max()) <= 1.0):
+        raw = data.score[data.det_mask]
+        raise ValueError(
+            f"the envs read a detection score as a probability in [0, 1], but the data's scores"
+            f" range {float(raw.min()):g}..{float(raw.max()):g}, mapped by score_transform"
+            f" {transform.describe()} to {float(real.min()):g}..{float(real.max()):g}: set"
+            f" EnvConfig.score_transform to sigmoid, or affine (score_scale, score_shift) onto"
+            f" [0, 1]")
+    return data if transform.is_identity else dataclasses.replace(data, score=score)
+
+
 def env_data(data: TrackData, config: EnvConfig) -> TrackData:
     """The data as the envs use it: delivered over the config's V2V link (:func:`with_link`),
-    floats in the config's dtype, padded to ``config.max_detections`` (ValueError naming a frame
-    with more), positional features precomputed (:meth:`TrackData.with_features`)."""
+    scores mapped into ``[0, 1]`` (:func:`with_scores`, ``score_transform``), floats in the
+    config's dtype, padded to ``config.max_detections`` (ValueError naming a frame with more),
+    positional features precomputed (:meth:`TrackData.with_features`)."""
     if not config.link().perfect:
         data = with_link(data, (config.link(),) * (data.num_cavs - 1), config.link_seed)
-    data = data.to(config.torch_dtype)
+    data = with_scores(data, config.score_map()).to(config.torch_dtype)
     if config.max_detections is not None:
         data = data.padded(config.max_detections)
     return data.with_features()

@@ -12,12 +12,12 @@ from collections.abc import Callable
 import numpy as np
 
 from trackenv import geometry
-from trackenv.data.v2v4real import TrackTable
+from trackenv.data.v2v4real import DETECTION_TYPES, TrackTable
 from trackenv.envs.track_data import TrackData
 
 __all__ = ["TYPE_NAMES", "emitted_rows", "id_offsets", "sequence_tables", "track_table"]
 
-TYPE_NAMES = {1: "Pedestrian", 2: "Car", 3: "Cyclist"}
+TYPE_NAMES = DETECTION_TYPES  # the default class table (KITTI's; data.v2v4real.TYPE_NAMES)
 
 
 def emitted_rows(t: int, out: dict, bank: dict,
@@ -45,11 +45,11 @@ def id_offsets(bank: dict, config, id_offset: int = 0) -> tuple[np.ndarray, int]
     return offsets, int(created.sum())
 
 
-def sequence_tables(data: TrackData, seqs, chunks: list[tuple], offsets
+def sequence_tables(data: TrackData, seqs, chunks: list[tuple], offsets, type_names=TYPE_NAMES
                     ) -> tuple[list[TrackTable], list[np.ndarray]]:
     """One :class:`TrackTable` and one collected array per environment ``b`` (sequence
     ``seqs[b]``) from the ``chunks`` of :func:`emitted_rows`, ids shifted by ``offsets[b]``:
-    frame by frame, reverse creation order within a frame."""
+    frame by frame, reverse creation order within a frame; types named by ``type_names``."""
     if chunks:
         t, env, box, tid, order, score, row, phi = (np.concatenate(v)
                                                     for v in zip(*chunks, strict=True))
@@ -61,15 +61,17 @@ def sequence_tables(data: TrackData, seqs, chunks: list[tuple], offsets
         sel = np.flatnonzero(env == b)
         sel = sel[np.lexsort((-order[sel], t[sel]))]
         tables.append(track_table(data, int(seq), t[sel], box[sel], tid[sel] + offsets[b],
-                                  score[sel], row[sel]))
+                                  score[sel], row[sel], type_names))
         phis.append(phi[sel])
     return tables, phis
 
 
-def track_table(data: TrackData, seq: int, t, box, track_id, score, row) -> TrackTable:
+def track_table(data: TrackData, seq: int, t, box, track_id, score, row,
+                type_names=TYPE_NAMES) -> TrackTable:
     """The result table of sequence ``seq``: rows at frame indices ``t (N,)`` with boxes ``box
     (N, 7)`` (internal order), ids, scores and the data row of each track's last matched
-    detection (its type, alpha and 2D box are written)."""
+    detection (its type, named by ``type_names`` (``{id: name}``; an id outside it is written as
+    its number), alpha and 2D box are written)."""
     cat = data.tables[seq]
     types = np.concatenate([tab.type for tab in cat])
     alpha = np.concatenate([tab.alpha for tab in cat])
@@ -78,7 +80,7 @@ def track_table(data: TrackData, seq: int, t, box, track_id, score, row) -> Trac
     return TrackTable(
         frame=(data.entries[seq].first + t).astype(np.int64),
         track_id=np.asarray(track_id, dtype=np.int64),
-        type=np.array([TYPE_NAMES.get(int(v), str(int(v))) for v in types[row]], dtype=object),
+        type=np.array([type_names.get(int(v), str(int(v))) for v in types[row]], dtype=object),
         truncation=np.zeros(n),
         occlusion=np.zeros(n),
         alpha=alpha[row].astype(np.float64),

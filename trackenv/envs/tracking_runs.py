@@ -26,6 +26,7 @@ from trackenv.data.v2v_link import deliver_sequences
 from trackenv.envs.env_config import EnvConfig
 from trackenv.envs.rollout import Policy, ResidualFn, run_batch
 from trackenv.envs.track_data import TrackData, env_data, pad_detections
+from trackenv.envs.track_tables import TYPE_NAMES
 
 __all__ = ["TrackingRun", "track_sequences", "runner_data", "communication_cost",
            "find_seqmap"]
@@ -105,7 +106,7 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
                     progress: Callable[[int], None] | None = None,
                     types: Sequence[int] | None = None,
                     ego: dict[str, np.ndarray] | None = None, links=None,
-                    link_seed: int = 0) -> TrackingRun:
+                    link_seed: int = 0, type_names=TYPE_NAMES) -> TrackingRun:
     """Track every sequence of ``seqmap`` from the detection ``folders`` (one per CAV, the
     receiver first): all sequences as one batch (``batch=True``), one at a time, or (``num_envs``
     given, overriding ``batch``) ``num_envs`` sequences at a time, each batch one call of
@@ -116,11 +117,13 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
     of these types; ``ego``: ``{name: (T, 5)}`` receiver motion per frame of each sequence
     (:mod:`trackenv.geometry.ego_motion`); ``links``: one
     :class:`trackenv.data.v2v_link.LinkConfig` per CAV after the receiver (None: perfect links),
-    drawn with ``link_seed``; the communication cost counts what was delivered."""
+    drawn with ``link_seed``; the communication cost counts what was delivered.
+    ``type_names``: the class table (``{id: name}``, :data:`trackenv.data.v2v4real.TYPE_NAMES`):
+    the type ids accepted and the names written."""
     _check_num_envs(num_envs)
     env = config if isinstance(config, EnvConfig) else EnvConfig(tracker=config)
     start = time.perf_counter()
-    loaded = load_detection_folders(list(folders), list(seqmap))
+    loaded = load_detection_folders(list(folders), list(seqmap), type_names)
     if types is not None:
         loaded = {k: [t.select(np.isin(t.type, types)) for t in v] for k, v in loaded.items()}
     sequences = [(entry, loaded[entry.name]) for entry in seqmap]
@@ -145,7 +148,8 @@ def track_sequences(folders: Sequence, seqmap: Sequence[SeqMapEntry],
     for lo in range(0, len(sequences), size):
         group = np.arange(lo, min(lo + size, len(sequences)))
         results, used = run_batch(data, env, sequences=group, policy=policy,
-                                  residual_fn=residual_fn, id_offset=ids_used, progress=progress)
+                                  residual_fn=residual_fn, id_offset=ids_used, progress=progress,
+                                  type_names=type_names)
         ids_used += used
         tables.update({data.entries[i].name: tab for i, tab in zip(group, results,
                                                                      strict=True)})

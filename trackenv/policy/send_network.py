@@ -32,7 +32,7 @@ from torchrl.modules import ProbabilisticActor
 
 from trackenv.config_io import from_dict, to_dict
 from trackenv.envs.sending import enforce_budget
-from trackenv.policy.covariance_network import load_payload, load_weights
+from trackenv.policy.policy_files import build_network, load_payload
 
 __all__ = ["CHECKPOINT_FORMAT", "SEND_FEATURES", "OBS_KEYS", "SendNetConfig", "SendNet",
            "IndependentBernoulli", "send_actor", "numpy_policy", "save_send_policy",
@@ -148,5 +148,5 @@ def load_send_policy(path) -> SendNet:
     ``ValueError`` naming the file."""
     what = f"{path}: not a trackenv sending-policy checkpoint"
     payload = load_payload(path, CHECKPOINT_FORMAT, what)
-    net = SendNet(from_dict(SendNetConfig, payload["config"], where=str(path)))
-    return load_weights(net, payload, what).eval()
+    config = from_dict(SendNetConfig, payload["config"], where=str(path))
+    return build_network(SendNet, config, payload, what).eval()

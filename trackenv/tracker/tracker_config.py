@@ -10,6 +10,7 @@ import torch
 
 from trackenv import association, kalman
 from trackenv.tracker.existence_model import existence_param_count
+from trackenv.tracker.score_transform import ScoreTransform
 
 __all__ = ["TrackerConfig", "SCORE_MODES"]
 
@@ -56,6 +57,17 @@ class TrackerConfig:
     ``learners/existence.py``) with hidden layer widths ``existence_hidden`` (none: logistic
     regression): the output score becomes the probability that the track's box is a true
     positive given its :func:`existence_features`, before ``single_cav_factor``.
+    ``existence_score_transform`` (``identity``, ``affine``, ``sigmoid``) with
+    ``existence_score_scale``, ``existence_score_shift``: the map of the track's confidence
+    onto the existence model's ``confidence`` feature (:mod:`trackenv.tracker.score_transform`;
+    a model fitted on probabilities needs logit scores mapped; the output without an existence
+    model keeps the confidence as it is).
+
+    Scores: any finite detector score (probabilities, logits); the confidence, the written score
+    and ``birth_score`` are in the detector's units. ``birth_score`` 0 (the default) is no
+    threshold (every unmatched detection gives birth, as AB3DMOT); any other value, a negative
+    one too, is applied. ``single_cav_factor`` scales the score towards 0: it lowers a
+    non-negative score (a probability) only, so leave it at 1 for signed scores.
     """
 
     q_diag: tuple[float, ...] = (1.0,) * 7 + (0.01,) * 3
@@ -81,11 +93,25 @@ class TrackerConfig:
     birth_gap: float = 0.0
     existence: tuple[float, ...] = ()
     existence_hidden: tuple[int, ...] = ()
+    existence_score_transform: str = "identity"
+    existence_score_scale: float = 1.0
+    existence_score_shift: float = 0.0
 
     def __post_init__(self):
+        self._check_covariances()
+        self._check_association()
+        self._check_counts()
+        self._check_options()
+        self._check_false_positive_controls()
+
+    def _check_covariances(self):
+        """The diagonals as tuples of finite positive floats of the right lengths."""
         object.__setattr__(self, "q_diag", _positive_tuple("q_diag", self.q_diag, kalman.DIM_X))
         object.__setattr__(self, "p0_diag", _positive_tuple("p0_diag", self.p0_diag, kalman.DIM_X))
         object.__setattr__(self, "r_diag", _positive_tuple("r_diag", self.r_diag, kalman.DIM_Z))
+
+    def _check_association(self):
+        """The dtypes, the metric, the algorithm and the metric's threshold."""
         if self.dtype not in _DTYPES:
             raise ValueError(
                 f"TrackerConfig.dtype must be one of {sorted(_DTYPES)} ({self.dtype!r})"
@@ -116,6 +142,9 @@ class TrackerConfig:
                 f"TrackerConfig.threshold of overlap metric {self.metric!r} must lie in"
                 f" [-1, 1] ({self.threshold})"
             )
+
+    def _check_counts(self):
+        """The life-cycle counts, the slots, the ids and the limits of issue 16."""
         for name, low in (("min_hits", 0), ("max_age", 1), ("capacity", 1)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
@@ -131,6 +160,9 @@ class TrackerConfig:
             if not all(1e-9 <= v <= 1e9 for v in getattr(self, name)):
                 raise ValueError(f"TrackerConfig.{name} must lie in [1e-9, 1e9] "
                                  f"({getattr(self, name)})")
+
+    def _check_options(self):
+        """``on_full``, ``min_variance``, the flags, ``score_mode`` and the score controls."""
         if self.on_full not in _ON_FULL:
             raise ValueError(f"TrackerConfig.on_full must be one of {_ON_FULL} ({self.on_full!r})")
         if not (math.isfinite(self.min_variance) and self.min_variance > 0):
@@ -150,6 +182,9 @@ class TrackerConfig:
                 f"TrackerConfig.single_cav_factor must be finite and >= 0"
                 f" ({self.single_cav_factor})"
             )
+
+    def _check_false_positive_controls(self):
+        """The existence model (as tuples), ``birth_gap`` and ``emit_coasting``."""
         existence = tuple(float(w) for w in self.existence)
         hidden = tuple(self.existence_hidden)
         object.__setattr__(self, "existence", existence)
@@ -166,9 +201,8 @@ class TrackerConfig:
         if not (math.isfinite(self.birth_gap) and self.birth_gap >= 0):
             raise ValueError(f"TrackerConfig.birth_gap must be finite and >= 0 ({self.birth_gap})")
         if not isinstance(self.emit_coasting, bool):
-            raise ValueError(
-                f"TrackerConfig.emit_coasting must be a bool ({self.emit_coasting!r})"
-            )
+            raise ValueError(f"TrackerConfig.emit_coasting must be a bool ({self.emit_coasting!r})")
+        self.existence_score_map()  # validated
 
     @classmethod
     def preset(cls, name: str, **overrides) -> TrackerConfig:
@@ -193,6 +227,11 @@ class TrackerConfig:
         if unknown:
             raise ValueError(f"unknown TrackerConfig fields {unknown}")
         return cls(**values)
+
+    def existence_score_map(self) -> ScoreTransform:
+        """The map of the confidence onto the existence model's ``confidence`` feature."""
+        return ScoreTransform(self.existence_score_transform, self.existence_score_scale,
+                              self.existence_score_shift, field="TrackerConfig.existence_score")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
