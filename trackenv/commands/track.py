@@ -48,6 +48,7 @@ from tqdm import tqdm
 
 from trackenv.commands.numba_notice import announce_compilation
 from trackenv.commands.output_folders import atomic_folder, check_out
+from trackenv.commands.send_track import add_send_arguments, send_folders, send_summary
 from trackenv.commands.track_classes import add_class_arguments, category_folders, class_configs
 from trackenv.config_io import load_config
 from trackenv.data.class_presets import class_type, describe_settings
@@ -188,6 +189,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also write NNNN.npz beside each result file: frame, track_id and"
                              " P_xz (N, 2, 2), each box's ground-plane position covariance"
                              " (drawn by trackenv plot; constant covariance only)")
+    add_send_arguments(parser)
 
 
 def default_preset(num_folders: int) -> str:
@@ -400,6 +402,10 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     seqmap, convention, seqmap_path = load_seqmap(seqmap_path, every_folder, args.seqmap_last)
     ego = ego_motions(args.poses, seqmap, args.axes)
     links = cli_links(args, len(args.detections), links)
+    if getattr(args, "send", None) is not None:  # the CAVs choose what to send (send_track)
+        print(send_summary(args, send_folders(args, config, seqmap, links=links, ego=ego,
+                                              oracle=oracle)))
+        return 0
     actor = load_policy_actor(args, policy, trust_code=trusted)
     if actor is not None:
         if oracle is not None:

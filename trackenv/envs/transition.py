@@ -75,7 +75,8 @@ def _step_bank(bank: tracker.TrackBank, boxes, score, mask, cfg: tracker.Tracker
     return tracker.step_frame(bank, frame, cfg, track_action)
 
 
-def transition(data: TrackData, state, action, *, config: EnvConfig, residuals=None):
+def transition(data: TrackData, state, action, *, config: EnvConfig, residuals=None,
+               keep=None):
     """Track each environment's current frame; returns ``(state, out)``: the advanced state
     (``t + 1`` where not done) and the tracker's step output with ``emit`` cleared where done
     (environments already done track nothing; their track actions are ignored).
@@ -88,11 +89,15 @@ def transition(data: TrackData, state, action, *, config: EnvConfig, residuals=N
     (with ``action`` None): the tracker's residuals ``s (B, C, D, 10)`` given directly (e.g. a
     synthetic scenario's true ones), always through DMSTrack's map (``"dmstrack"``). A
     TensorDict state steps through :func:`trackenv.tracker.step`, a numpy one (numpy
-    ``action``) through :func:`trackenv.tracker.step_frame` on its bank."""
+    ``action``) through :func:`trackenv.tracker.step_frame` on its bank. ``keep (B, C, D)`` bool
+    (optional): only these of the frame's detections reach the tracker, the others are as
+    absent (what the CAVs chose to send, :mod:`trackenv.envs.send_env`)."""
     xp = backend(state)
     frame = frame_index(data, state)
     active = state["t"] < state["length"]
     mask = at(data, "det_mask", frame) & active[:, None, None]
+    if keep is not None:
+        mask = mask & keep
     track_action = seen = None
     if action is not None:
         action, track = lifecycle.split_action(action, config)
