@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from trackenv.commands.output_folders import atomic_folder, check_out
-from trackenv.data.synthetic import SPLITS, SynthConfig, generate, write_scenario
+from trackenv.data.synthetic import SCENARIOS, SPLITS, SynthConfig, generate, write_scenario
 
 HELP = "generate a seeded synthetic cooperative-tracking data set in the V2V4Real layout"
 SYNTH_FOLDERS = ("labels", "detections", "poses", "oxts")  # what trackenv synth writes
@@ -30,6 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="frames per sequence at 10 Hz (default 150)")
     parser.add_argument("--cavs", type=int, default=None,
                         help="connected vehicles, the ego included (default 2)")
+    parser.add_argument("--scenario", choices=SCENARIOS, default="default",
+                        help="default, or manoeuvres: more turns and bends, traffic slowing for"
+                             " them and braking hard (trackenv.data.synthetic.SCENARIOS)")
     parser.add_argument("--splits", default=",".join(SPLITS),
                         help=f"comma-separated splits to write (default {','.join(SPLITS)})")
 
@@ -39,7 +42,8 @@ def run(args: argparse.Namespace) -> int:
     if not splits:
         raise ValueError(f"--splits names no split ({args.splits!r})")
     out = check_out(args.out, command="synth")
-    config = SynthConfig.default(sequences=args.sequences, frames=args.frames, cavs=args.cavs)
+    config = SynthConfig.default(sequences=args.sequences, frames=args.frames, cavs=args.cavs,
+                                 scenario=args.scenario)
     with atomic_folder(out, command="synth") as tmp:
         _keep_other_splits(out, tmp, splits)
         for split in splits:

@@ -72,7 +72,9 @@ class TrackRunConfig:
     optional ``existence`` checkpoint path (a learned existence score,
     :mod:`trackenv.tracker.existence_model`; relative paths are relative to the working directory)
     and the V2V ``link`` (:class:`~trackenv.data.v2v_link.LinkConfig` fields: one mapping for every
-    CAV after the receiver, or a list of one mapping per CAV)."""
+    CAV after the receiver, or a list of one mapping per CAV). ``classes``: per-class overrides
+    under ``--category`` (``{car: {motion_model: ctra}, ...}``), applied on top of the class's
+    AB3DMOT settings."""
 
     preset: str = "dmstrack"
     overrides: dict[str, Any] = field(default_factory=dict)
@@ -80,12 +82,16 @@ class TrackRunConfig:
     trust_code: bool = False
     existence: str | None = None
     link: dict[str, Any] | list[dict[str, Any]] | None = None
+    classes: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def __post_init__(self):
         if self.preset not in PRESETS:
             raise ValueError(f"preset must be one of {PRESETS} ({self.preset!r})")
         if not isinstance(self.overrides, dict):
             raise ValueError(f"overrides must be a mapping ({self.overrides!r})")
+        if not isinstance(self.classes, dict) or not all(
+                isinstance(v, dict) for v in self.classes.values()):
+            raise ValueError(f"classes must map class names to overrides ({self.classes!r})")
 
     def links(self, num_cavs: int) -> tuple[LinkConfig, ...] | None:
         """One link per CAV after the receiver (None: perfect links)."""
@@ -108,9 +114,14 @@ def load_run_config(path) -> TrackRunConfig:
     """Read a ``--config`` file; errors name the file and the key."""
     run_config = load_config(path, TrackRunConfig)
     try:
-        run_config.tracker_config()
+        config = run_config.tracker_config()
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{path}: overrides: {exc}") from None
+    for name, values in run_config.classes.items():
+        try:
+            TrackerConfig.from_dict({**config.to_dict(), **values})
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{path}: classes: {name}: {exc}") from None
     return run_config
 
 
@@ -369,7 +380,7 @@ def cli_links(args: argparse.Namespace, num_cavs: int, links):
 def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     if args.out is None:
         raise ValueError("--out DIR is required")
-    preset, policy, links, overrides = args.preset, args.policy, None, None
+    preset, policy, links, overrides, classes = args.preset, args.policy, None, None, None
     trusted = bool(getattr(args, "trust_code", False))
     if args.config is not None:
         if preset is not None:
@@ -379,9 +390,10 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
         policy = policy if policy is not None else run_config.policy
         trusted = trusted or run_config.trust_code
         links, overrides = run_config.links(len(args.detections)), run_config.overrides
+        classes = run_config.classes
     else:
         config = tracker_config(preset, len(args.detections))
-    runs = class_configs(args, config, overrides)
+    runs = class_configs(args, config, overrides, classes)
     every_folder = [f for c, _ in runs for f in category_folders(args.detections, c, args.dataset)]
     seqmap_path = args.seqmap if args.seqmap is not None else find_seqmap(every_folder[0])
     check_out(args.out, [*every_folder, args.data, args.poses], command="track",

@@ -55,16 +55,21 @@ def category_folders(folders, category: str | None, dataset: str = "kitti") -> l
     return [str(f).replace("{category}", class_name(category, dataset)) for f in folders]
 
 
-def class_configs(args: argparse.Namespace, config: TrackerConfig, overrides
+def class_configs(args: argparse.Namespace, config: TrackerConfig, overrides, classes=None
                   ) -> list[tuple[str | None, TrackerConfig]]:
     """``(category, tracker config)`` of each run: ``[(None, config)]`` without ``--category``,
     else each class of ``--dataset`` with AB3DMOT's settings for ``--detector`` on top of
-    ``config`` (:func:`trackenv.data.class_presets.category_config`). The one precedence rule:
+    ``config`` (:func:`trackenv.data.class_presets.category_config`), then the ``--config``'s
+    ``classes`` overrides of that class (e.g. its motion model). The one precedence rule:
     those settings replace :data:`~trackenv.data.class_presets.PRESET_FIELDS`, so a ``--config``
-    whose ``overrides`` set one of them is refused (never silently replaced)."""
+    whose ``overrides`` set one of them is refused (never silently replaced); a class's own
+    ``classes`` entry may set them."""
+    classes = classes or {}
     if args.category is None:
         if args.detector is not None:
             raise ValueError("--detector selects the per-class settings of --category")
+        if classes:
+            raise ValueError(f"{args.config}: classes: per-class overrides need --category")
         return [(None, config)]
     categories = check_categories(args.category, args.dataset)
     detector = check_detector(args.detector, args.dataset)
@@ -74,6 +79,10 @@ def class_configs(args: argparse.Namespace, config: TrackerConfig, overrides
                          f" replaces by AB3DMOT's {args.dataset} {detector} setting of each"
                          " class: drop them from the config or drop --category (the config's"
                          " other fields apply under --category)")
-    return [(c, category_config(c, config, dataset=args.dataset, detector=detector))
-            for c in categories]
+    unknown = sorted(set(classes) - set(check_categories(["all"], args.dataset)))
+    if unknown:
+        raise ValueError(f"{args.config}: classes: {unknown[0]!r} is not a class of dataset"
+                         f" {args.dataset}")
+    return [(c, category_config(c, config, dataset=args.dataset, detector=detector).replace(
+        **classes.get(c, {}))) for c in categories]
 

@@ -38,6 +38,12 @@ dataset:
 (3D centre distance: :func:`trackenv.geometry.center_distance_3d`, between the boxes' geometric
 centres ``(x, y - h/2, z)``, as AB3DMOT's ``dist_3d`` between the means of the 8 corners.)
 
+Motion model: every class keeps AB3DMOT's constant velocity (``motion_model: cv``), so every
+preset reproduces AB3DMOT's numbers; another model per class
+(:mod:`trackenv.tracker.motion_models`: ``ca``, ``ctrv``, ``ctra``, ``bicycle``) is a
+``classes:`` entry of a ``trackenv track --config`` file (``classes: {car: {motion_model:
+ctra}}``, on top of these settings; ``docs/motion_models.md``).
+
 Ids: AB3DMOT (``main.py``) keeps one id counter for the whole run, from 1, across sequences
 **and across classes**: the classes are tracked one after the other in ``cat_list`` order, and
 each sequence's tracker starts at the id after the last one created before (created, not
@@ -142,9 +148,11 @@ def category_config(category: str, base: TrackerConfig | None = None, *,
 
 
 def describe_settings(config: TrackerConfig) -> str:
-    """``greedy, giou_3d >= -0.4, min_hits 1, max_age 2`` (distances: ``dist_3d <= 6 m``)."""
+    """``greedy, giou_3d >= -0.4, min_hits 1, max_age 2`` (distances: ``dist_3d <= 6 m``; a
+    motion model other than ``cv`` added: ``, motion ctra``)."""
     unit = " m" if config.metric.startswith("dist") else ""
     bound = (f"<= {config.threshold:g}{unit}" if config.metric in association.DISTANCE_METRICS
              else f">= {config.threshold:g}")
+    motion = "" if config.motion_model == "cv" else f", motion {config.motion_model}"
     return (f"{config.algorithm}, {config.metric} {bound}, min_hits {config.min_hits},"
-            f" max_age {config.max_age}")
+            f" max_age {config.max_age}{motion}")

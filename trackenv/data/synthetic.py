@@ -1,7 +1,9 @@
 """Seeded synthetic cooperative-driving scenarios: trackenv's embedded default data.
 
 A fresh machine has no V2V4Real files, so trackenv brings its own: scenes at 10 Hz on straight
-roads, curves and signalled intersections (:mod:`trackenv.data.synthetic_world`), two or more
+roads, curves and signalled intersections (:mod:`trackenv.data.synthetic_world`; the
+``manoeuvres`` scenario adds traffic that slows for bends and turns and brakes hard,
+:data:`SCENARIOS`), two or more
 CAVs among the traffic, and per CAV a LiDAR-like detector with range limit, occlusion, misses,
 false positives, yaw flips, range / occlusion / viewing-angle dependent box noise, localisation
 error, scores correlated with box quality and a small BEV map per detection
@@ -92,6 +94,7 @@ __all__ = [
     "SequenceData",
     "Scenario",
     "SPLITS",
+    "SCENARIOS",
     "cav_folder_names",
     "generate",
     "generate_sequence",
@@ -104,6 +107,7 @@ __all__ = [
 ]
 
 SPLITS = ("train", "test")
+SCENARIOS = ("default", "manoeuvres")  # SynthConfig.default(scenario=...)
 CAR_TYPE = 2  # AB3DMOT detection type of a car
 _FILE_FROM_INTERNAL = [6, 5, 4, 0, 1, 2, 3]  # (x y z ry l w h) -> (h w l x y z ry)
 _INTERNAL_FROM_FILE = [3, 4, 5, 6, 2, 1, 0]  # (h w l x y z ry) -> (x y z ry l w h)
@@ -132,13 +136,27 @@ class SynthConfig:
 
     @staticmethod
     def default(*, sequences: int | None = None, frames: int | None = None,
-                cavs: int | None = None) -> SynthConfig:
-        """The default scenario (4 sequences x 150 frames, 2 CAVs) with optional overrides."""
+                cavs: int | None = None, scenario: str = "default") -> SynthConfig:
+        """A named scenario (:data:`SCENARIOS`; ``default``: 4 sequences x 150 frames, 2 CAVs)
+        with optional overrides. ``manoeuvres``: the default's sensors and traffic with more
+        intersections and tighter bends (layouts 20 / 30 / 50 %, curve radius 40-150 m), more
+        turning traffic (``turn_fraction`` 0.6) that slows for bends and turns
+        (``turn_lateral_accel`` 3 m/s^2) and a quarter of the traffic braking hard once
+        (``hard_brake_fraction`` 0.25, 4-7 m/s^2 for 1-3 s)."""
+        if scenario not in SCENARIOS:
+            raise ValueError(f"scenario must be one of {SCENARIOS} ({scenario!r})")
         base = SynthConfig()
+        road, traffic = base.scene.road, base.scene.traffic
+        if scenario == "manoeuvres":
+            road = dataclasses.replace(road, layout_weights=(0.2, 0.3, 0.5),
+                                       curve_radius=(40.0, 150.0))
+            traffic = dataclasses.replace(traffic, turn_fraction=0.6, turn_lateral_accel=3.0,
+                                          hard_brake_fraction=0.25)
         scene = dataclasses.replace(
             base.scene,
             frames=base.scene.frames if frames is None else frames,
             num_cavs=base.scene.num_cavs if cavs is None else cavs,
+            road=road, traffic=traffic,
         )
         return dataclasses.replace(
             base, scene=scene, sequences=base.sequences if sequences is None else sequences)

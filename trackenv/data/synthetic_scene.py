@@ -105,7 +105,13 @@ class RoadConfig:
 
 @dataclass(frozen=True)
 class TrafficConfig:
-    """Traffic: densities, speeds, the IDM car-following model, lights and vehicle sizes."""
+    """Traffic: densities, speeds, the IDM car-following model, lights and vehicle sizes; and
+    two manoeuvre options, both off by default: ``turn_lateral_accel`` (drivers slow down for
+    bends and turns, keeping ``v^2 curvature <= turn_lateral_accel``, braking at
+    ``comfort_decel`` ahead of them and accelerating out by the IDM) and
+    ``hard_brake_fraction`` (that share of the moving traffic brakes hard once, at a time drawn
+    within the recorded frames, ``hard_brake_decel`` for ``hard_brake_duration``, then drives
+    on by the IDM; followers near the CAVs react by the IDM)."""
 
     density: tuple[float, ...] = (10.0, 30.0)  # moving vehicles per km per lane
     parked_density: tuple[float, ...] = (0.0, 50.0)  # parked vehicles per km per road side
@@ -128,6 +134,11 @@ class TrafficConfig:
     parked_flip_prob: float = 0.2  # parked against the direction of its side
     warmup: float = 4.0  # seconds simulated before the first frame
     sizes: tuple[SizeClass, ...] = tuple(SizeClass(*s) for s in _DEFAULT_SIZES)
+    # manoeuvres (off by default: the default scenario draws exactly what it always drew)
+    turn_lateral_accel: float = 0.0  # m/s^2: slow for bends to v <= sqrt(a / curvature); 0 off
+    hard_brake_fraction: float = 0.0  # share of the moving vehicles (not CAVs) that brake hard
+    hard_brake_decel: tuple[float, ...] = (4.0, 7.0)  # m/s^2, drawn per braking vehicle
+    hard_brake_duration: tuple[float, ...] = (1.0, 3.0)  # s, drawn per braking vehicle
 
     def __post_init__(self):
         _check_range("density", self.density, strict=True)
@@ -152,6 +163,11 @@ class TrafficConfig:
             raise ValueError(f"warmup must be >= 0, got {self.warmup}")
         if not self.sizes or not sum(s.weight for s in self.sizes) > 0:
             raise ValueError("sizes must hold at least one SizeClass with a positive weight")
+        if not (math.isfinite(self.turn_lateral_accel) and self.turn_lateral_accel >= 0):
+            raise ValueError(f"turn_lateral_accel must be >= 0, got {self.turn_lateral_accel}")
+        _check_unit("hard_brake_fraction", self.hard_brake_fraction)
+        _check_range("hard_brake_decel", self.hard_brake_decel, strict=True)
+        _check_range("hard_brake_duration", self.hard_brake_duration, strict=True)
 
 
 @dataclass(frozen=True)

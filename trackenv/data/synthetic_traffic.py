@@ -170,3 +170,32 @@ def _idm_step(traffic: TrafficConfig, xy, heading, v, v0, length, near, gap_stop
     interaction = np.where(np.isfinite(gap_lead), (s_star / np.maximum(gap_lead, 0.1)) ** 2, 0.0)
     # a = a_max (1 - (v / v0)^4 - (s* / gap)^2)
     return traffic.max_accel * (1.0 - (v / v0) ** 4 - interaction)
+
+
+def _bend_speeds(routes, lateral_accel: float, decel: float) -> np.ndarray:
+    """``(P,)`` the speed allowed at each route sample when drivers keep the lateral
+    acceleration ``v^2 k <= lateral_accel`` (``k = |d heading / ds|``) and brake at ``decel``
+    ahead of a bend: ``v(s)^2 = min over s' >= s of (lateral_accel / k(s') + 2 decel (s' - s))``
+    along each route."""
+    out = np.empty(len(routes.heading))
+    for start, count in zip(routes.start, routes.count, strict=True):
+        heading = routes.heading[start:start + count]
+        k = np.abs(np.gradient(heading, routes.step)) if count > 1 else np.zeros(count)
+        v2 = lateral_accel / np.maximum(k, 1e-9)
+        s = np.arange(count) * routes.step
+        reach = np.minimum.accumulate((v2 + 2.0 * decel * s)[::-1])[::-1] - 2.0 * decel * s
+        out[start:start + count] = np.sqrt(np.maximum(reach, 0.0))
+    return out
+
+
+def _hard_brakes(rng: np.random.Generator, traffic: TrafficConfig, m: int, cav: np.ndarray,
+                 steps: tuple[int, int], dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Hard-braking events of the ``m`` moving vehicles (CAVs never): ``(first, last, decel)``
+    ``(m,)`` simulation steps and deceleration (m/s^2); ``first = -1`` where a vehicle does not
+    brake. ``steps = (warm, total)``: events start within the recorded steps."""
+    brakes = rng.random(m) < traffic.hard_brake_fraction
+    brakes[cav] = False
+    start = rng.integers(steps[0], steps[1], m)
+    length = np.ceil(rng.uniform(*traffic.hard_brake_duration, m) / dt).astype(np.int64)
+    decel = rng.uniform(*traffic.hard_brake_decel, m)
+    return np.where(brakes, start, -1), start + length, decel

@@ -28,8 +28,10 @@ from trackenv.data.synthetic_scene import (
     TrafficConfig,
 )
 from trackenv.data.synthetic_traffic import (
+    _bend_speeds,
     _choose_cavs,
     _draw_sizes,
+    _hard_brakes,
     _idm_step,
     _light_red,
     _place_roadside,
@@ -160,6 +162,7 @@ def _drive(rng: np.random.Generator, scene: SceneConfig, lay, moving: _Traffic,
     lateral = traffic.wobble_std * rng.standard_normal(m)
     innovation = traffic.wobble_std * math.sqrt(1.0 - traffic.wobble_corr ** 2)
     interaction_radius = sensor_range + traffic.interaction_margin
+    manoeuvres = _manoeuvres(rng, scene, lay, moving, (warm, total))
     xy_out = np.zeros((scene.frames, m, 2))
     yaw_out = np.zeros((scene.frames, m))
     active_out = np.zeros((scene.frames, m), dtype=bool)
@@ -179,11 +182,45 @@ def _drive(rng: np.random.Generator, scene: SceneConfig, lay, moving: _Traffic,
         near = active & (np.hypot(*(xy[:, None, :] - xy[None, cav, :]).transpose(2, 0, 1))
                          .min(axis=1) < interaction_radius)
         acc = _idm_step(traffic, xy, heading, v, v0, length, near, gap_stop)
+        if manoeuvres is not None:
+            acc = _manoeuvre_accel(manoeuvres, acc, route, s, v, k)
         v = np.maximum(v + acc * scene.dt, 0.0)
         s = s + v * scene.dt
         active &= s < route_len
         lateral = traffic.wobble_corr * lateral + innovation * rng.standard_normal(m)
     return xy_out, yaw_out, active_out
+
+
+def _manoeuvres(rng: np.random.Generator, scene: SceneConfig, lay, moving: _Traffic,
+                steps: tuple[int, int]) -> dict | None:
+    """The manoeuvre options' data (None when both are off: nothing is drawn): the allowed
+    speed per route sample (bends) and the hard-braking events."""
+    traffic = scene.traffic
+    if traffic.turn_lateral_accel <= 0 and traffic.hard_brake_fraction <= 0:
+        return None
+    out = {"routes": lay.routes, "bend": None, "brake": None}
+    if traffic.turn_lateral_accel > 0:
+        out["bend"] = _bend_speeds(lay.routes, traffic.turn_lateral_accel, traffic.comfort_decel)
+    if traffic.hard_brake_fraction > 0:
+        out["brake"] = _hard_brakes(rng, traffic, len(moving.route), moving.cav, steps, scene.dt)
+    out["max_brake"] = traffic.max_brake
+    return out
+
+
+def _manoeuvre_accel(manoeuvres: dict, acc: np.ndarray, route: np.ndarray, s: np.ndarray,
+                     v: np.ndarray, step: int) -> np.ndarray:
+    """The IDM accelerations ``acc (M,)`` limited by the bends ahead (``(v_allowed - v) /
+    0.5 s``, at most ``max_brake``) and replaced by the hard brakes under way at ``step``."""
+    routes = manoeuvres["routes"]
+    if manoeuvres["bend"] is not None:
+        i = np.clip(np.floor(s / routes.step).astype(np.int64), 0, routes.count[route] - 1)
+        allowed = manoeuvres["bend"][routes.start[route] + i]
+        acc = np.minimum(acc, np.maximum((allowed - v) / 0.5, -manoeuvres["max_brake"]))
+    if manoeuvres["brake"] is not None:
+        first, last, decel = manoeuvres["brake"]
+        braking = (first >= 0) & (step >= first) & (step < last)
+        acc = np.where(braking, np.minimum(acc, -decel), acc)
+    return acc
 
 
 def simulate_world(rng: np.random.Generator, scene: SceneConfig, *, sensor_range: float) -> World:

@@ -141,8 +141,10 @@ def existence_rows(bank: dict, out: dict, config: tracker.TrackerConfig | None =
     F)`` of the tracks alive in the frame (the confidence through ``config``'s
     ``existence_score_map``, e.g. ``functools.partial(existence_rows, config=cfg)``; None: as
     it is)."""
-    score_map = None if config is None else config.existence_score_map()
-    return tracker.existence_features(bank, out["alive"], score_map)
+    if config is None:
+        return tracker.existence_features(bank, out["alive"])
+    return tracker.existence_features(bank, out["alive"], config.existence_score_map(),
+                                      config.motion_model)
 
 
 def covariance_rows(bank: dict, out: dict) -> np.ndarray:

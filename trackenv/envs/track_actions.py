@@ -86,7 +86,9 @@ def observe_tracks(tracker_state, config: EnvConfig, slots: int) -> dict:
     bank = _bank(tracker_state)
     sub = _observed_bank(bank, observed_slots(bank["alive"], bank["order"], slots))
     valid = sub["alive"]
-    phi = existence.existence_features(sub, valid, config.tracker_config().existence_score_map())
+    tracker_config = config.tracker_config()
+    phi = existence.existence_features(sub, valid, tracker_config.existence_score_map(),
+                                       tracker_config.motion_model)
     score = np.where(valid, output_score(sub, config.tracker_config(), NUMPY, phi=phi), 0.0)
     phi = np.where(valid[..., None], phi, 0.0)
     pad = slots - valid.shape[1]

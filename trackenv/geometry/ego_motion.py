@@ -74,11 +74,14 @@ def relative_motion(poses: np.ndarray, axes: str) -> np.ndarray:
     return out
 
 
-def move_states(x, alive, ego):
-    """Track states ``x (B, K, 10)`` ``(x, y, z, ry, l, w, h, vx, vy, vz)`` moved by the motions
-    ``ego (B, 5)`` (see the module docstring); only live slots (``alive (B, K)``) of environments
-    with a non-zero motion change. Numpy or torch (differentiable in ``x``); both do the same
-    IEEE operations in ``x``'s dtype (``cos``, ``sin`` taken once in float64 numpy)."""
+def move_states(x, alive, ego, pairs=((7, 9),)):
+    """Track states ``x (B, K, n)`` ``(x, y, z, ry, l, w, h, ...)`` moved by the motions ``ego
+    (B, 5)`` (see the module docstring); only live slots (``alive (B, K)``) of environments with
+    a non-zero motion change. ``pairs``: the columns ``(x-like, z-like)`` that turn with the
+    ground plane (default: constant velocity's ``(vx, vz)``; a motion model with acceleration
+    adds ``(ax, az)``, one moving along its yaw has none). Numpy or torch (differentiable in
+    ``x``); both do the same IEEE operations in ``x``'s dtype (``cos``, ``sin`` taken once in
+    float64 numpy)."""
     xp = backend_for(x)
     motion = to_numpy(ego).astype(np.float64)
     if motion.shape != (x.shape[0], MOTION_DIM) or not np.isfinite(motion).all():
@@ -90,13 +93,13 @@ def move_states(x, alive, ego):
     cols = xp.asarray(cols, x.dtype)
     keep = (alive & xp.asarray(moving))[..., None]
     c, s, tx, ty, tz, dyaw = (cols[:, i, None] for i in range(6))  # (B, 1) each
-    px, pz, vx, vz = x[..., 0], x[..., 2], x[..., 7], x[..., 9]
-    moved = xp.stack([
-        c * px - s * pz + tx, x[..., 1] + ty, s * px + c * pz + tz,  # p <- Rot p + t
-        # ry <- wrap(ry + dyaw) only where the yaw turns: -0 + 0 would drop the sign of a
-        # heading of -0, which AB3DMOT (turning no yaw) writes as -0.000000
-        xp.where(dyaw == 0, x[..., 3], wrap_angle(x[..., 3] + dyaw)),
-        x[..., 4], x[..., 5], x[..., 6],
-        c * vx - s * vz, x[..., 8], s * vx + c * vz,  # v <- Rot v
-    ], -1)
-    return xp.where(keep, moved, x)
+    out = [x[..., i] for i in range(x.shape[-1])]
+    px, pz = out[0], out[2]
+    out[0], out[1], out[2] = c * px - s * pz + tx, out[1] + ty, s * px + c * pz + tz  # Rot p + t
+    # ry <- wrap(ry + dyaw) only where the yaw turns: -0 + 0 would drop the sign of a heading of
+    # -0, which AB3DMOT (turning no yaw) writes as -0.000000
+    out[3] = xp.where(dyaw == 0, x[..., 3], wrap_angle(x[..., 3] + dyaw))
+    for i, j in pairs:  # v <- Rot v
+        vx, vz = out[i], out[j]
+        out[i], out[j] = c * vx - s * vz, s * vx + c * vz
+    return xp.where(keep, xp.stack(out, -1), x)

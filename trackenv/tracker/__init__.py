@@ -19,7 +19,9 @@ unmatched detection; then the output rule; then deaths.
   per-track score residual, terminate, confirm) and the output score.
 
 The covariance keeps the constant-velocity structure (diagonal ``Q``, ``R``, ``P0``), so the
-filter runs on its 16 non-zero entries (``Pc``, :func:`trackenv.kalman.update_cv`).
+filter runs on its 16 non-zero entries (``Pc``, :func:`trackenv.kalman.update_cv`); the other
+motion models (``TrackerConfig.motion_model``: :mod:`~trackenv.tracker.motion_models`) run an
+extended Kalman filter on a dense covariance (:mod:`~trackenv.tracker.dense_kalman`).
 Differentiable with respect to ``residuals`` (DMSTrack's learned covariances) and the boxes:
 association indices are computed without gradients, every tensor in the graph is written out
 of place (``torch.where``, ``index_put``, gathers). Without gradients the step runs on numpy
@@ -54,6 +56,8 @@ __all__ = [
 
 
 def covariance(state_or_bank):
-    """The dense covariance ``P (B, K, 10, 10)`` of a state's (or bank dict's) packed ``Pc``
-    (a :class:`TrackBank`: :meth:`TrackBank.covariance`)."""
-    return kalman.unpack_covariance(state_or_bank["Pc"])
+    """The dense covariance ``P (B, K, n, n)`` of a state's (or bank dict's) ``Pc``: unpacked
+    (constant velocity's 16 entries) or as it is (the other motion models; a
+    :class:`TrackBank`: :meth:`TrackBank.covariance`)."""
+    pc = state_or_bank["Pc"]
+    return kalman.unpack_covariance(pc) if pc.ndim == 3 else pc

@@ -5,8 +5,8 @@
 
 | field | shape | meaning |
 |---|---|---|
-| ``x`` | ``(B, K, 10)`` | state ``(x, y, z, ry, l, w, h, vx, vy, vz)`` |
-| ``Pc`` | ``(B, K, 16)`` | packed covariance (:func:`trackenv.kalman.pack_covariance`) |
+| ``x`` | ``(B, K, n)`` | state: the box ``(x, y, z, ry, l, w, h)``, then the motion's (1) |
+| ``Pc`` | ``(B, K, 16)`` / ``(B, K, n, n)`` | covariance: packed (``cv``, (2)) or dense (others) |
 | ``score`` | ``(B, K)`` | confidence: the last / mean / max matched detection score |
 | ``alive`` | ``(B, K)`` bool | slot holds a track |
 | ``track_id`` | ``(B, K)`` int64 | id (``first_id`` + creation index); -1 in empty slots |
@@ -18,12 +18,15 @@
 | ``slot_end`` | ``(B,)`` int64 | first never-used slot (births append here) |
 | ``extra`` | dict of ``(B, K, ...)`` | the last matched detection's ``step(extra=)`` values |
 
+(1) ``vx, vy, vz`` for constant velocity (``n = 10``), other entries for the other motion models
+(:mod:`trackenv.tracker.motion_models`); (2) :func:`trackenv.kalman.pack_covariance`.
+
 Its methods are the tracker's operations on the bank: :meth:`~TrackBank.predict`,
 :meth:`~TrackBank.update`, :meth:`~TrackBank.birth`, :meth:`~TrackBank.output`,
 :meth:`~TrackBank.compact`; :mod:`trackenv.tracker.step` strings them into a frame. Each hot
 operation has a compiled form (numpy, :mod:`trackenv.tracker.bank_kernels`) beside its array
-form (torch, differentiable), and the backend chooses (:meth:`trackenv.backend.Backend.form`);
-both give the same bits.
+form (torch, differentiable), both in :mod:`trackenv.tracker.bank_forms`, and the backend
+chooses (:meth:`trackenv.backend.Backend.form`); both give the same bits.
 
 Contract: a bank method never changes the arrays of the bank it is called on, nor the arrays it
 is given; it returns a new bank. The one exception is a *fresh* bank (``fresh=True``), which
@@ -49,11 +52,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from trackenv import geometry, kalman
+from trackenv import kalman
 from trackenv.backend import NUMPY, TORCH, Backend, backend_for, to_torch  # noqa: F401 (envs/)
 from trackenv.geometry import ego_motion
-from trackenv.tracker import bank_kernels as kernels
+from trackenv.tracker import dense_kalman
 from trackenv.tracker import track_decisions as decisions
+from trackenv.tracker.bank_forms import FORMS, SLOT_KEYS, empty_slots
 from trackenv.tracker.step_inputs import CavDetections, FilterConstants
 
 if TYPE_CHECKING:
@@ -63,13 +67,8 @@ if TYPE_CHECKING:
 
 __all__ = ["TrackBank", "SLOT_KEYS", "to_state", "from_state"]
 
-INT_KEYS = ("track_id", "order", "hits", "age", "since_update", "cavs")
-SLOT_KEYS = ("x", "Pc", "score", "alive") + INT_KEYS  # every (B, K, ...) array but extra
 ENV_KEYS = ("frame_count", "next_id", "slot_end")
 _DICT_KEYS = frozenset(SLOT_KEYS + ENV_KEYS + ("extra",))
-_YAW = 3  # column of the yaw ry in a state and a box
-_UPDATED = ("x", "Pc", "score", "hits", "since_update", "cavs")  # what an update writes
-_BORN = SLOT_KEYS  # what a birth writes
 
 
 def _rank_within(counts: np.ndarray) -> np.ndarray:
@@ -82,9 +81,9 @@ class TrackBank:
     """The tracks of ``B`` environments in ``K`` slots each (shapes: the module docstring)."""
 
     x: Any
-    """``(B, K, 10)`` states"""
+    """``(B, K, n)`` states (``n = 10`` for constant velocity)"""
     Pc: Any
-    """``(B, K, 16)`` packed covariances"""
+    """``(B, K, 16)`` packed covariances (constant velocity) or ``(B, K, n, n)`` dense ones"""
     score: Any
     """``(B, K)`` confidences"""
     alive: Any
@@ -137,7 +136,7 @@ class TrackBank:
         if isinstance(slots, bool) or not isinstance(slots, int) or slots < 1:
             raise ValueError(f"capacity must be a positive integer ({capacity!r})")
         counters = np.zeros(batch, dtype=np.int64)
-        arrays = {**_empty_slots(config, batch, slots), "frame_count": counters,
+        arrays = {**empty_slots(config, batch, slots), "frame_count": counters,
                   "next_id": counters + config.first_id, "slot_end": counters.copy()}
         return cls(**{k: xp.asarray(v) for k, v in arrays.items()})
 
@@ -214,8 +213,8 @@ class TrackBank:
         return {k: getattr(self, k) for k in SLOT_KEYS}
 
     def covariance(self):
-        """The dense covariance ``P (B, K, 10, 10)`` of the packed ``Pc``."""
-        return kalman.unpack_covariance(self.Pc)
+        """The dense covariance ``P (B, K, n, n)``: ``Pc`` unpacked (``cv``) or as it is."""
+        return kalman.unpack_covariance(self.Pc) if self.Pc.ndim == 3 else self.Pc
 
     # ------------------------------------------------------------------------- operations
 
@@ -258,7 +257,7 @@ class TrackBank:
     def _grown(self, slots: int, config: TrackerConfig) -> TrackBank:
         """The bank with empty slots appended up to ``slots``."""
         xp, batch, more = self.xp, self.x.shape[0], slots - self.capacity
-        empty = _empty_slots(config, batch, more)
+        empty = empty_slots(config, batch, more)
         grown = {k: xp.cat_slots(getattr(self, k), xp.asarray(empty[k])) for k in SLOT_KEYS}
         extra = {k: xp.cat_slots(v, xp.zeros((batch, more) + tuple(v.shape[2:]), v.dtype))
                  for k, v in self.extra.items()}
@@ -268,15 +267,23 @@ class TrackBank:
         """New frame: ``frame_count += 1``; ``x = F x`` (yaw wrapped), ``P = F P F^T + Q``;
         ``age += 1``, ``since_update += 1`` for live tracks. Returns a fresh bank (new slot
         arrays throughout)."""
-        x, pc, copies = self.xp.form(_predict_compiled, _predict_arrays)(self, consts)
+        forms = FORMS[consts.model.dense]["predict"]
+        x, pc, copies = self.xp.form(*forms)(self, consts)
         return self._replace(frame_count=self.frame_count + 1, x=x, Pc=pc, **copies,
                              age=self.age + self.alive,
                              since_update=self.since_update + self.alive, fresh=True)
 
-    def moved(self, ego) -> TrackBank:
+    def moved(self, ego, consts: FilterConstants | None = None) -> TrackBank:
         """The live tracks moved by the receiver's motion ``ego (B, 5)``
-        (:func:`trackenv.geometry.ego_motion.move_states`; a new ``x``)."""
-        return self._replace(x=ego_motion.move_states(self.x, self.alive, ego))
+        (:func:`trackenv.geometry.ego_motion.move_states`; a new ``x``; ``consts``' motion
+        model, None: constant velocity). A dense covariance turns with the ground plane
+        (:func:`trackenv.tracker.dense_kalman.rotated_covariance`); the packed one is kept."""
+        model = None if consts is None else consts.model
+        if model is None or not model.dense:
+            return self._replace(x=ego_motion.move_states(self.x, self.alive, ego))
+        return self._replace(
+            x=ego_motion.move_states(self.x, self.alive, ego, pairs=model.ground_pairs),
+            Pc=dense_kalman.rotated_covariance(self.Pc, self.alive, ego, model.ground_pairs))
 
     def update(self, t2d: np.ndarray, dets: CavDetections, consts: FilterConstants
                ) -> TrackBank:
@@ -288,8 +295,8 @@ class TrackBank:
         if not len(env):
             return self
         det = t2d[env, slot]
-        bank = self.xp.form(_update_compiled, _update_arrays)(self, t2d, (env, slot, det),
-                                                                dets, consts)
+        forms = FORMS[consts.model.dense]["update"]
+        bank = self.xp.form(*forms)(self, t2d, (env, slot, det), dets, consts)
         return bank._put_extra((env, slot), det, dets)
 
     def birth(self, env: np.ndarray, det: np.ndarray, dets: CavDetections,
@@ -302,8 +309,8 @@ class TrackBank:
         rank = _rank_within(n_new)
         slot = xp.numpy(self.slot_end)[env] + rank
         new_id = xp.numpy(self.next_id)[env] + rank
-        bank = xp.form(_birth_compiled, _birth_arrays)(self, (env, det, slot, new_id), dets,
-                                                        consts)
+        forms = FORMS[consts.model.dense]["birth"]
+        bank = xp.form(*forms)(self, (env, det, slot, new_id), dets, consts)
         bank = bank._put_extra((env, slot), det, dets)
         added = xp.asarray(n_new.astype(np.int64))
         return bank._replace(next_id=bank.next_id + added, slot_end=bank.slot_end + added), slot
@@ -348,123 +355,6 @@ class TrackBank:
         if self.fresh:
             return self
         return self._replace(**{k: getattr(self, k).copy() for k in keys})
-
-
-def _empty_slots(config: TrackerConfig, batch: int, slots: int) -> dict[str, np.ndarray]:
-    """Numpy arrays of empty slots: ``x = 0``, ``P = P0``, score 0, ids and order -1."""
-    fdt = np.dtype(config.dtype).type
-    pc = np.zeros((batch, slots, kalman.N_PACKED), dtype=fdt)
-    pc[..., :kalman.DIM_X] = config.p0_diag
-    rows = {"x": np.zeros((batch, slots, kalman.DIM_X), dtype=fdt), "Pc": pc,
-            "score": np.zeros((batch, slots), dtype=fdt),
-            "alive": np.zeros((batch, slots), dtype=bool)}
-    for key in INT_KEYS:
-        rows[key] = np.full((batch, slots), -1 if key in ("track_id", "order") else 0,
-                            dtype=np.int64)
-    return rows
-
-
-# ----------------------------------------------------------------------------- the two forms
-#
-# Each operation below as a compiled form (numpy; writes into the bank's arrays where it is
-# fresh, :meth:`TrackBank._writable`) and an array form (torch; out of place, differentiable),
-# the same arguments and results; :meth:`trackenv.backend.Backend.form` picks one.
-
-
-def _with_yaw(xp, v, yaw):
-    """``v (..., n)`` with column 3 replaced by ``yaw (...)`` (out of place)."""
-    return xp.cat([v[..., :_YAW], yaw[..., None], v[..., _YAW + 1:]])
-
-
-def _predict_compiled(bank: TrackBank, consts: FilterConstants):
-    """``(x, Pc, copies)``: the predicted arrays (:func:`~trackenv.tracker.bank_kernels.
-    predict_kernel`) and copies of the other slot arrays that an update or birth writes."""
-    x, pc = kernels.predict_kernel(bank.x, bank.Pc, consts.q, consts.angles)
-    copies = {k: getattr(bank, k).copy()
-              for k in ("score", "alive", "hits", "track_id", "order", "cavs")}
-    return x, pc, copies
-
-
-def _predict_arrays(bank: TrackBank, consts: FilterConstants):
-    """:func:`_predict_compiled` with :func:`trackenv.kalman.predict_cv` (no copies needed)."""
-    x, pc = kalman.predict_cv(bank.x, bank.Pc, consts.q)
-    return _with_yaw(bank.xp, x, geometry.wrap_angle(x[..., _YAW])), pc, {}
-
-
-def _update_compiled(bank: TrackBank, t2d, matched, dets: CavDetections, consts):
-    """:meth:`TrackBank.update` in one compiled loop (:func:`~trackenv.tracker.bank_kernels.
-    update_kernel`)."""
-    bank = bank._writable(_UPDATED)
-    config = consts.config
-    kernels.update_kernel(bank.x, bank.Pc, bank.score, bank.hits, bank.since_update, bank.cavs,
-                          t2d, dets.boxes, dets.score, dets.r, config.joseph,
-                          kernels.SCORE_MODE_CODE[config.score_mode], 1 << dets.cav,
-                          consts.angles)
-    return bank
-
-
-def _update_arrays(bank: TrackBank, t2d, matched, dets: CavDetections, consts):
-    """:meth:`TrackBank.update`: the matched rows gathered, updated and written back."""
-    xp, config = bank.xp, consts.config
-    env, slot, det = matched
-    env_x, slot_x, det_x = xp.asarray(env), xp.asarray(slot), xp.asarray(det)
-    x, pc = bank.x[env_x, slot_x], bank.Pc[env_x, slot_x]  # (M, 10), (M, 16)
-    z, r = dets.boxes[env_x, det_x], dets.r[env_x, det_x]  # (M, 7)
-    pre, obs = geometry.orientation_correction(x[:, _YAW], z[:, _YAW])
-    x, pc = kalman.update_cv(_with_yaw(xp, x, pre), pc, _with_yaw(xp, z, obs), r,
-                             joseph=config.joseph)
-    x = _with_yaw(xp, x, geometry.wrap_angle(x[:, _YAW]))
-    hits = bank.hits[env_x, slot_x]
-    conf = _confidence(bank.score[env_x, slot_x], dets.score[env_x, det_x], hits, config)
-    index = (env, slot)
-    return bank._replace(
-        x=xp.index_put(bank.x, index, x), Pc=xp.index_put(bank.Pc, index, pc),
-        score=xp.index_put(bank.score, index, conf),
-        hits=xp.index_put(bank.hits, index, hits + 1),  # hits += 1
-        since_update=xp.index_put(bank.since_update, index, 0),  # since_update = 0
-        cavs=xp.index_put(bank.cavs, index, bank.cavs[env_x, slot_x] | (1 << dets.cav)))
-
-
-def _confidence(old, det_score, hits, config: TrackerConfig):
-    """A matched track's new confidence ``(M,)`` from its old one, the detection's score and
-    its hits before this update (``score_mode``; the compiled form is in the update loop)."""
-    xp = backend_for(old)
-    if config.score_mode == "max":
-        return xp.where(det_score > old, det_score, old)
-    if config.score_mode == "mean":
-        n = xp.asarray(xp.numpy(hits) + 1, old.dtype)
-        return old + (det_score - old) / n  # running mean over the n matched detections
-    return det_score
-
-
-def _birth_compiled(bank: TrackBank, births, dets: CavDetections, consts):
-    """:meth:`TrackBank.birth` in one compiled loop (:func:`~trackenv.tracker.bank_kernels.
-    birth_kernel`); ``births = (env, det, slot, new_id)``."""
-    bank = bank._writable(_BORN)
-    ints = tuple(getattr(bank, k) for k in INT_KEYS)
-    kernels.birth_kernel(bank.x, bank.Pc, bank.score, ints, bank.alive, *births, dets.boxes,
-                         dets.score, dets.p0, consts.config.first_id, 1 << dets.cav)
-    return bank
-
-
-def _birth_arrays(bank: TrackBank, births, dets: CavDetections, consts):
-    """:meth:`TrackBank.birth` out of place: ``x0 = (z, 0)``, ``P0 = diag(p0)``, one hit."""
-    xp = bank.xp
-    env, det, slot, new_id = births
-    env_x, det_x = xp.asarray(env), xp.asarray(det)
-    m, fdt = len(env), bank.x.dtype
-    rows = {
-        "x": xp.cat([dets.boxes[env_x, det_x],
-                     xp.zeros((m, kalman.DIM_X - kalman.DIM_Z), fdt)]),
-        "Pc": xp.cat([dets.p0[env_x, det_x],
-                      xp.zeros((m, kalman.N_PACKED - kalman.DIM_X), fdt)]),  # diag(p0)
-        "score": dets.score[env_x, det_x], "track_id": new_id,
-        "order": new_id - consts.config.first_id, "hits": 1, "age": 0, "since_update": 0,
-        "cavs": 1 << dets.cav, "alive": True,
-    }
-    index = (env, slot)
-    return bank._replace(**{k: xp.index_put(getattr(bank, k), index, v)
-                            for k, v in rows.items()})
 
 
 # ----------------------------------------------------------------------------- dict adapters

@@ -2,7 +2,9 @@
 
 Each loop applies, per slot, the compiled copies of the formulas that the gradient path calls
 (:func:`trackenv.kalman.predict_cv_row` / :func:`~trackenv.kalman.update_cv_row` beside
-:func:`~trackenv.kalman.predict_cv` / :func:`~trackenv.kalman.update_cv`;
+:func:`~trackenv.kalman.predict_cv` / :func:`~trackenv.kalman.update_cv`; for the dense motion
+models :func:`trackenv.tracker.dense_kalman.predict_dense_row` / ``update_dense_row`` beside
+``predict_dense`` / ``update_dense``;
 :func:`trackenv.geometry.orientation_correction_scalar` and
 :func:`~trackenv.geometry.wrap_angle_scalar` beside their array forms), in the filter's dtype
 (every constant comes in that dtype: a Python float would promote float32 to float64), so both
@@ -17,10 +19,12 @@ import numpy as np
 
 from trackenv import kalman
 from trackenv.geometry import orientation_correction_scalar, wrap_angle_scalar
+from trackenv.tracker import dense_kalman
 
 __all__ = ["ordered_slots"]  # the loops of predict, update and birth: for bank.py
 
 _jit = numba.njit(cache=True, nogil=True)
+_inline = numba.njit(cache=True, nogil=True, inline="always")
 _YAW = 3
 SCORE_MODE_CODE = {"last": 0, "mean": 1, "max": 2}
 
@@ -35,6 +39,23 @@ def predict_kernel(x, pc, q, angles):
             kalman.predict_cv_row(x[b, k], pc[b, k], q, x_out[b, k], pc_out[b, k])
             x_out[b, k, _YAW] = wrap_angle_scalar(x_out[b, k, _YAW], angles[0], angles[1])
     return x_out, pc_out
+
+
+@_inline
+def _matched(score, hits, since, cavs, bk, det_score, score_mode, cav_bit, n_hits):
+    """A matched slot ``bk = (b, k)``: its confidence (``score_mode`` 0 last, 1 running mean, 2
+    max) and counters (``hits += 1``, ``since_update = 0``, ``cavs |= cav_bit``)."""
+    old = score[bk]
+    if score_mode == 2:
+        score[bk] = det_score if det_score > old else old
+    elif score_mode == 1:  # running mean over the matched detections
+        n_hits[0] = hits[bk] + 1
+        score[bk] = old + (det_score - old) / n_hits[0]
+    else:
+        score[bk] = det_score
+    hits[bk] += 1
+    since[bk] = 0
+    cavs[bk] |= cav_bit
 
 
 @_jit
@@ -58,17 +79,7 @@ def update_kernel(x, pc, score, hits, since, cavs, trk_to_det, z_c, score_c, r_c
             xr[_YAW], z[_YAW] = orientation_correction_scalar(xr[_YAW], z[_YAW], angles)
             kalman.update_cv_row(xr, pc[b, k], z, r_c[b, d], joseph, one)
             xr[_YAW] = wrap_angle_scalar(xr[_YAW], angles[0], angles[1])
-            old, det_score = score[b, k], score_c[b, d]
-            if score_mode == 2:
-                score[b, k] = det_score if det_score > old else old
-            elif score_mode == 1:  # running mean over the matched detections
-                n_hits[0] = hits[b, k] + 1
-                score[b, k] = old + (det_score - old) / n_hits[0]
-            else:
-                score[b, k] = det_score
-            hits[b, k] += 1
-            since[b, k] = 0
-            cavs[b, k] |= cav_bit
+            _matched(score, hits, since, cavs, (b, k), score_c[b, d], score_mode, cav_bit, n_hits)
 
 
 @_jit
@@ -86,6 +97,77 @@ def birth_kernel(bank_x, bank_pc, score, ints, alive, env, det, slot, new_id, z_
             bank_x[b, k, j] = z_c[b, d, j]
         for j in range(kalman.DIM_X):
             bank_pc[b, k, j] = p0_c[b, d, j]
+        score[b, k] = score_c[b, d]
+        track_id[b, k] = new_id[m]
+        order[b, k] = new_id[m] - first_id
+        hits[b, k] = 1
+        age[b, k] = 0
+        since[b, k] = 0
+        cavs[b, k] = cav_bit
+        alive[b, k] = True
+
+
+@_jit
+def predict_dense_kernel(x, P, q, code, mc, angles):
+    """The dense models' :func:`predict_kernel`: ``x (B, K, n)``, ``P (B, K, n, n)`` -> new
+    arrays ``f(x)`` (yaw wrapped) and ``F P F^T + diag(q)``
+    (:func:`trackenv.tracker.dense_kalman.predict_dense_row`)."""
+    x_out, P_out = np.empty_like(x), np.empty_like(P)
+    scratch = dense_kalman.dense_scratch(x.shape[2], x)
+    for b in range(x.shape[0]):
+        for k in range(x.shape[1]):
+            dense_kalman.predict_dense_row(x[b, k], P[b, k], q, code, mc, scratch, x_out[b, k],
+                                           P_out[b, k])
+            x_out[b, k, _YAW] = wrap_angle_scalar(x_out[b, k, _YAW], angles[0], angles[1])
+    return x_out, P_out
+
+
+@_jit
+def update_dense_kernel(x, P, score, hits, since, cavs, trk_to_det, z_c, score_c, r_c, joseph,
+                        score_mode, cav_bit, angles, mc, yaw_follows):
+    """The dense models' :func:`update_kernel`, in place: the innovation ``y = z - x[:7]`` with
+    the orientation-corrected yaw ``obs - pre`` (the state's yaw set to ``pre`` where
+    ``yaw_follows``), the update
+    (:func:`trackenv.tracker.dense_kalman.update_dense_row`), yaw wrap, confidence, counters."""
+    y = np.empty(kalman.DIM_Z, x.dtype)
+    n_hits = np.empty(1, x.dtype)
+    scratch = dense_kalman.dense_scratch(x.shape[2], x)
+    for b in range(trk_to_det.shape[0]):
+        for k in range(trk_to_det.shape[1]):
+            d = trk_to_det[b, k]
+            if d < 0:
+                continue
+            xr = x[b, k]
+            pre, obs = orientation_correction_scalar(xr[_YAW], z_c[b, d, _YAW], angles)
+            if yaw_follows:
+                xr[_YAW] = pre
+            for j in range(kalman.DIM_Z):
+                y[j] = z_c[b, d, j] - xr[j]  # z - H x
+            y[_YAW] = obs - pre
+            dense_kalman.update_dense_row(xr, P[b, k], y, r_c[b, d], joseph, mc, scratch)
+            xr[_YAW] = wrap_angle_scalar(xr[_YAW], angles[0], angles[1])
+            _matched(score, hits, since, cavs, (b, k), score_c[b, d], score_mode, cav_bit, n_hits)
+
+
+@_jit
+def birth_dense_kernel(bank_x, bank_P, score, ints, alive, births, z_c, score_c, p0_c, p0_extra,
+                       first_id, cav_bit):
+    """The dense models' :func:`birth_kernel`, in place: ``births = (env, det, slot, new_id)``;
+    ``x0 = (z, 0, ...)``, ``P0 = diag(p0_c[env, det, :7 + s], p0_extra)`` (``s`` the model's
+    shared entries)."""
+    env, det, slot, new_id = births
+    track_id, order, hits, age, since, cavs = ints
+    n, e = bank_x.shape[2], p0_extra.shape[0]
+    for m in range(env.shape[0]):
+        b, d, k = env[m], det[m], slot[m]
+        bank_x[b, k, :] = 0
+        bank_P[b, k, :, :] = 0
+        for j in range(kalman.DIM_Z):
+            bank_x[b, k, j] = z_c[b, d, j]
+        for j in range(n - e):
+            bank_P[b, k, j, j] = p0_c[b, d, j]
+        for j in range(e):
+            bank_P[b, k, n - e + j, n - e + j] = p0_extra[j]
         score[b, k] = score_c[b, d]
         track_id[b, k] = new_id[m]
         order[b, k] = new_id[m] - first_id

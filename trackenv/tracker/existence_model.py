@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from trackenv.tracker.motion_models import ground_speed
+
 __all__ = [
     "EXISTENCE_FEATURES", "existence_features", "existence_probability", "existence_param_count",
     "FORMAT", "load_existence",
@@ -38,7 +40,8 @@ def seen_by_two_cavs(cavs):
     return (cavs & (cavs - 1)) != 0
 
 
-def existence_features(bank: Mapping, alive: np.ndarray, score_map=None) -> np.ndarray:
+def existence_features(bank: Mapping, alive: np.ndarray, score_map=None,
+                       motion_model: str = "cv") -> np.ndarray:
     """Per-slot features ``(B, K, F)`` of :data:`EXISTENCE_FEATURES` (numpy, no gradients) from
     a track bank's named arrays (``x (B, K, 10)``, ``score``, ``hits``, ``age``,
     ``since_update``, ``cavs``, ``order`` ``(B, K)``; :mod:`trackenv.tracker.bank`) and the
@@ -49,7 +52,8 @@ def existence_features(bank: Mapping, alive: np.ndarray, score_map=None) -> np.n
     ``hits / (age + 1)``, coasting (not updated this frame), matched by two CAVs, matched by the
     receiver, range / 100 m, closeness to an older live track ``max exp(-d^2 / 2)`` (``d`` the
     ground-plane centre distance in m: duplicates), the box's bottom ``y``, ``l``, ``w``, ``h``
-    and the ground-plane speed (m per frame)."""
+    and the ground-plane speed (m per frame) of the states of ``motion_model``
+    (:func:`trackenv.tracker.motion_models.ground_speed`)."""
     x, hits, age, cavs = bank["x"], bank["hits"], bank["age"], bank["cavs"]
     xz = x[..., [0, 2]].astype(np.float64)
     d2 = ((xz[:, :, None] - xz[:, None]) ** 2).sum(-1)  # (B, K, K)
@@ -63,7 +67,7 @@ def existence_features(bank: Mapping, alive: np.ndarray, score_map=None) -> np.n
         np.log1p(hits), np.log1p(age), hits / (age + 1.0),
         bank["since_update"] > 0, seen_by_two_cavs(cavs), (cavs & 1) != 0,
         np.hypot(xz[..., 0], xz[..., 1]) / _RANGE_SCALE, near,
-        x[..., 1], x[..., 4], x[..., 5], x[..., 6], np.hypot(x[..., 7], x[..., 9]),
+        x[..., 1], x[..., 4], x[..., 5], x[..., 6], ground_speed(x, motion_model),
     ]
     return np.stack([np.asarray(f, dtype=np.float64) for f in phi], -1)
 

@@ -18,6 +18,7 @@ from trackenv import association, kalman
 from trackenv.backend import backend_for
 from trackenv.tracker import track_decisions as decisions
 from trackenv.tracker.bank import TrackBank, _rank_within
+from trackenv.tracker.motion_models import ground_velocity
 from trackenv.tracker.step_inputs import CavDetections, FilterConstants, FrameInputs
 from trackenv.tracker.tracker_config import TrackerConfig
 
@@ -55,7 +56,7 @@ def step_frame(bank: TrackBank, frame: FrameInputs, config: TrackerConfig,
     covariances = _covariance_diagonals(frame, config)
     bank = bank.predict(consts)
     if frame.ego is not None:  # ego-motion compensation: the tracks into the receiver's frame
-        bank = bank.moved(frame.ego)
+        bank = bank.moved(frame.ego, consts)
     record = _Record(np.full(frame.mask.shape, -1, dtype=np.int64),
                      np.zeros(frame.mask.shape, dtype=bool))
     for c in range(frame.mask.shape[1]):
@@ -136,7 +137,7 @@ def _cav_pass(bank: TrackBank, dets: CavDetections, lag: int, mask_c: np.ndarray
     c = dets.cav
     matching = _associate(bank, dets, lag, mask_c, consts)
     record.det_track[:, c] = np.where(mask_c, matching.det_to_trk, record.det_track[:, c])
-    fused = dets.delayed(bank, matching.det_to_trk, lag, consts.q) if lag else dets
+    fused = dets.delayed(bank, matching.det_to_trk, lag, consts) if lag else dets
     bank = bank.update(matching.trk_to_det, fused, consts)
     env, det = _birth_candidates(bank, dets, matching, consts.config)
     if len(env):
@@ -152,14 +153,16 @@ def _associate(bank: TrackBank, dets: CavDetections, lag: int, mask_c: np.ndarra
     frames (positions ``x - lag v``) for detections that old
     (:func:`trackenv.association.associate`)."""
     xp, config = bank.xp, consts.config
-    x_np = xp.numpy(bank.x)
+    x_np, pc_np = xp.numpy(bank.x), xp.numpy(bank.Pc)
     trk = x_np[..., :kalman.DIM_Z]
     if lag:
-        trk = np.concatenate([trk[..., :kalman.N_VEL] - lag * x_np[..., kalman.DIM_Z:],
-                              trk[..., kalman.N_VEL:]], -1)
+        vel = ground_velocity(x_np, pc_np, consts.model, consts.mc)[0]  # (B, K, 3)
+        trk = np.concatenate([trk[..., :kalman.N_VEL] - lag * vel, trk[..., kalman.N_VEL:]], -1)
     trk_var = det_var = None
-    if config.metric == "mahalanobis":
-        trk_var, det_var = xp.numpy(bank.Pc)[..., :kalman.DIM_Z], xp.numpy(dets.r)
+    if config.metric == "mahalanobis":  # the box's variances: P's diagonal
+        trk_var = (pc_np[..., :kalman.DIM_Z] if pc_np.ndim == 3 else
+                   np.diagonal(pc_np, axis1=-2, axis2=-1)[..., :kalman.DIM_Z])
+        det_var = xp.numpy(dets.r)
     return association.associate(
         xp.numpy(dets.boxes), mask_c, trk, xp.numpy(bank.alive),
         metric=config.metric, threshold=config.threshold, algorithm=config.algorithm,

@@ -11,6 +11,8 @@ import numpy as np
 
 from trackenv import geometry, kalman
 from trackenv.backend import Backend, backend_for
+from trackenv.geometry.ego_motion import HEADING
+from trackenv.tracker.motion_models import MotionModel, ground_velocity, model_constants
 
 if TYPE_CHECKING:
     from trackenv.tracker.tracker_config import TrackerConfig
@@ -56,13 +58,20 @@ class FilterConstants:
     config: TrackerConfig
     """the tracker configuration"""
     q: Any
-    """``(10,)`` diagonal of ``Q``"""
+    """``(n,)`` diagonal of ``Q`` over the motion model's state (``(10,)`` for ``cv``)"""
     p0: Any
-    """``(10,)`` default diagonal of ``P0``"""
+    """``(10,)`` default diagonal of ``P0``'s box and velocity entries (a detection's)"""
     r: Any
     """``(7,)`` default diagonal of ``R``"""
     angles: np.ndarray
     """``(pi, 2 pi, pi / 2, 3 pi / 2, 1)`` in the float dtype, numpy: the compiled forms'"""
+    model: MotionModel
+    """the motion model (:mod:`trackenv.tracker.motion_models`)"""
+    mc: np.ndarray
+    """the motion model's constants in the float dtype, numpy
+    (:func:`~trackenv.tracker.motion_models.model_constants`)"""
+    p0_extra: Any
+    """``(e,)`` ``P0`` of the state entries beyond the shared ones (dense models; ``cv``: none)"""
 
     broadcasts: dict = field(default_factory=dict, repr=False, compare=False)
     """``(name, shape)`` -> ``q``, ``p0`` or ``r`` broadcast to ``shape + (n,)`` (made once)"""
@@ -77,11 +86,14 @@ class FilterConstants:
             if len(_CONSTANTS) >= _MAX_CACHED:
                 _CONSTANTS.clear()
             fdt = xp.float_dtype(config)
+            model = config.motion()
             cached = _CONSTANTS[key] = cls(
-                config, xp.asarray(config.q_diag, fdt), xp.asarray(config.p0_diag, fdt),
+                config, xp.asarray(config.state_q(), fdt), xp.asarray(config.p0_diag, fdt),
                 xp.asarray(config.r_diag, fdt),
                 np.array([geometry.PI, geometry.TWO_PI, geometry.HALF_PI,
-                          geometry.THREE_HALF_PI, 1.0], dtype=config.dtype))
+                          geometry.THREE_HALF_PI, 1.0], dtype=config.dtype),
+                model, model_constants(config.dtype, HEADING[config.motion_axes]),
+                xp.asarray(np.asarray(config.motion_p0_diag(), config.dtype)))
         return cached
 
     def broadcast(self, name: str, shape: tuple) -> Any:
@@ -117,19 +129,21 @@ class CavDetections(NamedTuple):
     cav: int
     """the CAV's index (bit ``1 << cav`` of the tracks' ``cavs``)"""
 
-    def delayed(self, bank, d2t: np.ndarray, lag: int, q) -> CavDetections:
-        """Detections captured ``lag`` frames ago, predicted to this frame with the velocity of
-        the track each is matched to (``d2t (B, D)``, -1: none, left as they are): ``z + lag v``
-        (positions), and their noise ``R + lag Q + lag^2 P_vv`` (positions; ``lag Q`` on all
-        seven, ``q (10,)``): the process noise of the ``lag`` frames and the velocity's error.
-        ``bank``: the :class:`~trackenv.tracker.bank.TrackBank` the detections were associated
-        with."""
-        xp = bank.xp
+    def delayed(self, bank, d2t: np.ndarray, lag: int, consts: FilterConstants
+                ) -> CavDetections:
+        """Detections captured ``lag`` frames ago, predicted to this frame with the ground
+        velocity ``v`` of the track each is matched to (``d2t (B, D)``, -1: none, left as they
+        are): ``z + lag v`` (positions), and their noise ``R + lag Q + lag^2 P_vv`` (positions;
+        ``lag Q`` on all seven; ``P_vv`` the variance of ``v``,
+        :func:`~trackenv.tracker.motion_models.ground_velocity`): the process noise of the
+        ``lag`` frames and the velocity's error. ``bank``: the
+        :class:`~trackenv.tracker.bank.TrackBank` the detections were associated with."""
+        xp, q = bank.xp, consts.q
         matched = xp.asarray((d2t >= 0)[..., None])
         env = xp.asarray(np.arange(d2t.shape[0])[:, None])
         trk = xp.asarray(np.maximum(d2t, 0))
-        vel = bank.x[env, trk, kalman.DIM_Z:]  # (B, D, 3)
-        var_v = bank.Pc[env, trk, kalman.DIM_Z:kalman.DIM_X]  # P_vv diagonal (B, D, 3)
+        vel, var_v = ground_velocity(bank.x[env, trk], bank.Pc[env, trk], consts.model,
+                                     consts.mc)  # (B, D, 3) each
         pos = self.boxes[..., :kalman.N_VEL] + lag * vel  # z + lag v
         boxes = xp.where(matched, xp.cat([pos, self.boxes[..., kalman.N_VEL:]]), self.boxes)
         rest = xp.zeros(var_v.shape[:-1] + (kalman.DIM_Z - kalman.N_VEL,), var_v.dtype)

@@ -69,7 +69,8 @@ def existence_score(slots: Mapping, config: TrackerConfig, residual=None, phi=No
     alive = xp.numpy(slots["alive"])
     if phi is None:
         phi = existence.existence_features({k: xp.numpy(v) for k, v in slots.items()
-                                            if k != "extra"}, alive, config.existence_score_map())
+                                            if k != "extra"}, alive, config.existence_score_map(),
+                                           config.motion_model)
     logit = np.zeros(alive.shape)
     logit[alive] = existence.existence_logit(phi[alive], config.existence,
                                              config.existence_hidden)

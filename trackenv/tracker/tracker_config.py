@@ -9,7 +9,9 @@ from dataclasses import dataclass
 import torch
 
 from trackenv import association, kalman
+from trackenv.geometry.ego_motion import HEADING
 from trackenv.tracker.existence_model import existence_param_count
+from trackenv.tracker.motion_models import MOTION_MODELS, MotionModel, motion_model
 from trackenv.tracker.score_transform import ScoreTransform
 
 __all__ = ["TrackerConfig", "SCORE_MODES"]
@@ -63,6 +65,15 @@ class TrackerConfig:
     a model fitted on probabilities needs logit scores mapped; the output without an existence
     model keeps the confidence as it is).
 
+    Motion (``docs/motion_models.md``): ``motion_model`` ``cv`` (the published trackers), ``ca``,
+    ``ctrv``, ``ctra`` or ``bicycle`` (:mod:`trackenv.tracker.motion_models`: the state after
+    the box, the transition, the EKF on a dense covariance). ``q_diag`` / ``p0_diag`` (and a
+    detection's residuals) give the box's entries and the model's shared ones (``ca``: ``vx, vy,
+    vz``; the turning models: speed ``v`` from ``vx``'s, ``vy`` from ``vy``'s); ``motion_q`` /
+    ``motion_p0`` the diagonals of the other entries (empty: the model's defaults).
+    ``motion_axes``: the boxes' heading convention (``v2v4real``: heading ``(cos ry, sin ry)`` in
+    ``(x, z)``; ``kitti``: ``(cos ry, -sin ry)``), which the turning models move along.
+
     Scores: any finite detector score (probabilities, logits); the confidence, the written score
     and ``birth_score`` are in the detector's units. ``birth_score`` 0 (the default) is no
     threshold (every unmatched detection gives birth, as AB3DMOT); any other value, a negative
@@ -96,6 +107,10 @@ class TrackerConfig:
     existence_score_transform: str = "identity"
     existence_score_scale: float = 1.0
     existence_score_shift: float = 0.0
+    motion_model: str = "cv"
+    motion_q: tuple[float, ...] = ()
+    motion_p0: tuple[float, ...] = ()
+    motion_axes: str = "v2v4real"
 
     def __post_init__(self):
         self._check_covariances()
@@ -103,6 +118,45 @@ class TrackerConfig:
         self._check_counts()
         self._check_options()
         self._check_false_positive_controls()
+        self._check_motion()
+
+    def _check_motion(self):
+        """The motion model, its extra diagonals (as tuples) and the heading convention."""
+        if self.motion_model not in MOTION_MODELS:
+            raise ValueError(f"TrackerConfig.motion_model must be one of {MOTION_MODELS}"
+                             f" ({self.motion_model!r})")
+        if self.motion_axes not in HEADING:
+            raise ValueError(f"TrackerConfig.motion_axes must be one of {sorted(HEADING)}"
+                             f" ({self.motion_axes!r})")
+        extra = self.motion().extra
+        for name in ("motion_q", "motion_p0"):
+            values = tuple(float(v) for v in getattr(self, name))
+            object.__setattr__(self, name, values)
+            if values and len(values) != extra:
+                raise ValueError(f"TrackerConfig.{name} needs {extra} values for motion_model"
+                                 f" {self.motion_model!r} (or none: its defaults), got {values}")
+            if not all(1e-9 <= v <= 1e9 for v in values):
+                raise ValueError(f"TrackerConfig.{name} must lie in [1e-9, 1e9] ({values})")
+
+    def motion(self) -> MotionModel:
+        """The motion model (:mod:`trackenv.tracker.motion_models`)."""
+        return motion_model(self.motion_model)
+
+    def state_q(self) -> tuple[float, ...]:
+        """The diagonal of ``Q`` over the model's state: ``q_diag``'s box and shared entries,
+        then ``motion_q`` (empty: the model's defaults)."""
+        model = self.motion()
+        return self.q_diag[:7 + model.shared] + (self.motion_q or model.default_q)
+
+    def motion_p0_diag(self) -> tuple[float, ...]:
+        """``P0``'s diagonal over the model's entries beyond the shared ones (``motion_p0``, or
+        the model's defaults): constants, never from the residuals."""
+        return self.motion_p0 or self.motion().default_p0
+
+    def state_p0(self) -> tuple[float, ...]:
+        """The default ``P0`` diagonal over the model's state (``p0_diag``'s box and shared
+        entries, then :meth:`motion_p0_diag`)."""
+        return self.p0_diag[:7 + self.motion().shared] + self.motion_p0_diag()
 
     def _check_covariances(self):
         """The diagonals as tuples of finite positive floats of the right lengths."""
