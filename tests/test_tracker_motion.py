@@ -97,7 +97,7 @@ def test_numpy_and_torch_steps_are_bitwise_identical(name, preset, metric, lagge
     torch.autograd.grad(out["box"][out["alive"]].sum(), residuals)  # the graph reaches them
 
 
-@pytest.mark.parametrize("name", ["ctra", "bicycle"])
+@pytest.mark.parametrize("name", ["ca", "ctrv", "ctra", "bicycle"])
 def test_gradcheck_of_a_tracked_sequence_wrt_the_residuals(name):
     cfg = TrackerConfig.preset("ab3dmot", motion_model=name, min_hits=1)
     frames = _frames(n_frames=3, n_env=1, n_cav=1, n_det=2, seed=1)

@@ -42,7 +42,7 @@ Motion model: every class keeps AB3DMOT's constant velocity (``motion_model: cv`
 preset reproduces AB3DMOT's numbers; another model per class
 (:mod:`trackenv.tracker.motion_models`: ``ca``, ``ctrv``, ``ctra``, ``bicycle``) is a
 ``classes:`` entry of a ``trackenv track --config`` file (``classes: {car: {motion_model:
-ctra}}``, on top of these settings; ``docs/motion_models.md``).
+ctra}}``, on top of these settings; ``docs/motion-models.md``).
 
 Ids: AB3DMOT (``main.py``) keeps one id counter for the whole run, from 1, across sequences
 **and across classes**: the classes are tracked one after the other in ``cat_list`` order, and

@@ -65,7 +65,7 @@ class TrackerConfig:
     a model fitted on probabilities needs logit scores mapped; the output without an existence
     model keeps the confidence as it is).
 
-    Motion (``docs/motion_models.md``): ``motion_model`` ``cv`` (the published trackers), ``ca``,
+    Motion (``docs/motion-models.md``): ``motion_model`` ``cv`` (the published trackers), ``ca``,
     ``ctrv``, ``ctra`` or ``bicycle`` (:mod:`trackenv.tracker.motion_models`: the state after
     the box, the transition, the EKF on a dense covariance). ``q_diag`` / ``p0_diag`` (and a
     detection's residuals) give the box's entries and the model's shared ones (``ca``: ``vx, vy,
