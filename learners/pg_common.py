@@ -35,9 +35,11 @@ import torch
 from torchrl.objectives.value import GAE
 
 from learners.advantages import detection_advantage, masked_mean, masked_standardise
+from learners.checks import check_count
 from learners.common import (
     add_learner_arguments,
     learner_overrides,
+    log_warnings,
     progress,
     reseed_iteration,
     set_fields,
@@ -66,6 +68,7 @@ from trackenv.policy.covariance_network import (
     CovarianceNet,
     gaussian_policy,
     load_policy,
+    stored_action_scale,
 )
 
 __all__ = [
@@ -102,8 +105,7 @@ def build_agent(config: PGConfig):
     action_scale = config.action_scale
     if config.init_policy:
         net = load_policy(config.init_policy)
-        payload = torch.load(config.init_policy, map_location="cpu", weights_only=True)
-        action_scale = float(payload.get("action_scale", action_scale))
+        action_scale = stored_action_scale(config.init_policy, action_scale)
     else:
         net = CovarianceNet(config.net)
     with torch.no_grad():
@@ -130,6 +132,7 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
     held-out policy to ``config.checkpoint`` if set and ``ship``. ``data``: ``(train_data,
     val_set)``.
     """
+    n_iter = config.iterations if iterations is None else check_count("iterations", iterations)
     torch.set_num_threads(config.threads)
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -139,7 +142,6 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
     env_cfg = config.env_config(action_scale)
     gae = GAE(gamma=config.gamma, lmbda=1.0 if config.algorithm == "reinforce" else config.lmbda,
               value_network=value, average_gae=False)
-    n_iter = config.iterations if iterations is None else iterations
     identity = {"learner": config.algorithm, "network": to_dict(net.config),
                 "credit": config.credit}
     state = IterationRun(config, out, net=net, value=value, identity=identity, resume=resume,
@@ -147,7 +149,8 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
     if state.first == 1 and not state.runlog.records and val is not None:
         m = evaluate_policy(val, net, config=env_cfg, protocol=config.protocol)
         state.runlog.append({"iteration": 0, "env_steps": 0, "val_amota": float(m["AMOTA"]),
-                             "val_recall": float(m["Recall"]), "seconds": 0.0})
+                             "val_recall": float(m["Recall"]), "seconds": 0.0,
+                             "val_warnings": log_warnings(m, log, "held-out, iteration 0")})
         state.best = {"iteration": 0, "amota": float(m["AMOTA"])}
         save_pg_policy(out / "best_policy.pt", net, action_scale=action_scale,
                        extra={"iteration": 0})
@@ -176,7 +179,8 @@ def run(config: PGConfig, update: UpdateFn, *, resume: bool = False, iterations:
                    "std": float(net.log_std.detach().exp().mean()), **stats}
             if val is not None and (i % config.eval_every == 0 or i == n_iter):
                 m = evaluate_policy(val, net, config=env_cfg, protocol=config.protocol)
-                rec.update(val_amota=float(m["AMOTA"]), val_recall=float(m["Recall"]))
+                rec.update(val_amota=float(m["AMOTA"]), val_recall=float(m["Recall"]),
+                           val_warnings=log_warnings(m, log, f"held-out, iteration {i}"))
                 if rec["val_amota"] > state.best["amota"]:
                     state.best = {"iteration": i, "amota": rec["val_amota"]}
                     save_pg_policy(out / "best_policy.pt", net, action_scale=action_scale,

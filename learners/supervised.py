@@ -49,11 +49,13 @@ from pathlib import Path
 
 import torch
 
+from learners.checks import check_count
 from learners.common import (
     RunLog,
     add_learner_arguments,
     atomic_write_text,
     learner_overrides,
+    log_warnings,
     make_logger,
     plot_learning_curve,
     resume_checkpoint,
@@ -105,7 +107,8 @@ def _first_record(val, env, config: SupervisedConfig, out: Path, net, log) -> tu
     """Epoch 0: the constant covariance on the validation set; ``(record, best)``."""
     metrics = (evaluate_policy(val, None, config=env, protocol=config.protocol)
                if val is not None else {})
-    rec = {"epoch": 0, "train_loss": float("nan"), **_val_record(metrics), "seconds": 0.0}
+    rec = {"epoch": 0, "train_loss": float("nan"), **_val_record(metrics), "seconds": 0.0,
+           "val_warnings": log_warnings(metrics, log, "held-out, epoch 0")}
     best = {"epoch": 0, "score": (-math.inf, -math.inf), "metrics": {}}
     if metrics:
         best = {"epoch": 0, "score": _score(metrics, config.select), "metrics": metrics}
@@ -138,13 +141,14 @@ def _resume(out: Path, net, optimizer, config: SupervisedConfig, log, logger
 
 
 def _validate(rec: dict, best: dict, val: EvalSet, env, net, config: SupervisedConfig,
-              out: Path) -> dict:
-    """Validation metrics of the epoch into ``rec``, its policy file, and the new ``best``
-    (its policy copied to ``best_policy.pt`` when it beats ``best``)."""
+              out: Path, log) -> dict:
+    """Validation metrics of the epoch into ``rec`` (its warnings logged), its policy file, and
+    the new ``best`` (its policy copied to ``best_policy.pt`` when it beats ``best``)."""
     epoch, t0 = rec["epoch"], time.perf_counter()
     metrics = evaluate_policy(val, net, config=env, protocol=config.protocol,
                               blank=config.blank_inputs)
-    rec.update(_val_record(metrics), val_seconds=time.perf_counter() - t0)
+    rec.update(_val_record(metrics), val_seconds=time.perf_counter() - t0,
+               val_warnings=log_warnings(metrics, log, f"held-out, epoch {epoch}"))
     _save_epoch_policy(out, f"policies/epoch{epoch:03d}.pt", net, config, epoch)
     score = _score(metrics, config.select)
     if score > tuple(best["score"]):
@@ -159,6 +163,7 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
     log.csv, curve.png}``; copies the best policy to ``config.checkpoint`` if set and ``ship``.
     Returns a summary with the best epoch and its validation metrics. ``data``: ``(train, val,
     test)`` :class:`learners.sets.EvalSet` (val may be None) to skip loading."""
+    last = config.epochs if epochs is None else check_count("epochs", epochs)
     torch.set_num_threads(config.threads)
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -180,7 +185,7 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
         rec, best = _first_record(val, env, config, out, net, log)
         runlog.append(rec)
     pool = (detection_pool(train_set, env, gate=config.gate) if config.loss == "nll" else None)
-    for epoch in range(first, (config.epochs if epochs is None else epochs) + 1):
+    for epoch in range(first, last + 1):
         if pool is not None:
             stats = nll_epoch(net, optimizer, pool, config, epoch=epoch, env=env)
         else:
@@ -188,7 +193,7 @@ def train(config: SupervisedConfig, *, resume: bool = False, epochs: int | None 
         net.eval()
         rec = {"epoch": epoch, **stats}
         if val is not None:
-            best = _validate(rec, best, val, env, net, config, out)
+            best = _validate(rec, best, val, env, net, config, out, log)
         runlog.append(rec)
         save_checkpoint(out / "last.pt", epoch=epoch, modules={"net": net},
                         optimizers={"adam": optimizer}, history=runlog.records,

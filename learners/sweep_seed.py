@@ -27,12 +27,11 @@ import json
 from pathlib import Path
 from typing import Any
 
-import torch
-
 from learners.common import atomic_write_text, set_item
 from trackenv.config_io import from_dict, read_mapping, to_dict
 from trackenv.metrics import evaluate
 from trackenv.metrics.recall_sweep import COUNT_KEYS, FRACTION_KEYS
+from trackenv.metrics.result_checks import CHECK_KEYS
 
 __all__ = ["LEARNERS", "PROTOCOLS", "SWEEP_OWNED", "infer_learner", "seed_config", "train_seed",
            "sibling_test_folder", "evaluate_on_test"]
@@ -117,18 +116,21 @@ def train_seed(learner: str, config, *, log=print) -> dict:
     return {"chosen": None}
 
 
-def _scalars(metrics: dict) -> dict[str, float]:
-    return {k: float(metrics[k]) for k in FRACTION_KEYS + COUNT_KEYS if k in metrics}
+def _scalars(metrics: dict) -> dict:
+    """The numbers of an evaluation result (fractions, counts, the counts of
+    :mod:`trackenv.metrics.result_checks`) and its ``warnings``."""
+    keys = FRACTION_KEYS + COUNT_KEYS + tuple(k for k in CHECK_KEYS if k != "warnings")
+    return {**{k: float(metrics[k]) for k in keys if k in metrics},
+            "warnings": list(metrics.get("warnings", ()))}
 
 
 def _pg_test(config) -> dict:
     from learners.pg_common import load_sets, track_policy
-    from trackenv.policy.covariance_network import load_policy
+    from trackenv.policy.covariance_network import load_policy, stored_action_scale
 
     path = Path(config.out_dir) / "best_policy.pt"
-    payload = torch.load(path, map_location="cpu", weights_only=True)
     _, _, test = load_sets(config.data, test=True)
-    env_config = config.env_config(float(payload["action_scale"]))
+    env_config = config.env_config(stored_action_scale(path))
     tables = track_policy(test, load_policy(path), config=env_config)
     return {p: _scalars(evaluate(tables, test.labels, list(test.seqmap), protocol=p))
             for p in PROTOCOLS}
@@ -167,8 +169,9 @@ def _existence_test(config) -> dict:
     return {p: _scalars(evaluate(tables, labels, list(seqmap), protocol=p)) for p in PROTOCOLS}
 
 
-def evaluate_on_test(learner: str, config) -> dict[str, dict[str, float]]:
-    """``{protocol: {metric: value}}`` of the seed's chosen policy on the test split."""
+def evaluate_on_test(learner: str, config) -> dict[str, dict]:
+    """``{protocol: {metric: value, ..., "warnings": [line, ...]}}`` of the seed's chosen
+    policy on the test split."""
     if learner in ("ppo", "reinforce"):
         return _pg_test(config)
     if learner == "supervised":
