@@ -40,78 +40,29 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from tqdm import tqdm
 
 from trackenv.commands.numba_notice import announce_compilation
 from trackenv.commands.output_folders import atomic_folder, check_out
+from trackenv.commands.run_config import PRESETS, load_run_config
 from trackenv.commands.send_track import add_send_arguments, send_folders, send_summary
 from trackenv.commands.track_classes import add_class_arguments, category_folders, class_configs
-from trackenv.config_io import load_config
 from trackenv.data.class_presets import class_type, describe_settings
 from trackenv.data.poses import AXES, load_pose_folder
 from trackenv.data.seqmap import SEQMAP_LAST, resolve_seqmap
 from trackenv.data.v2v4real import TYPE_NAMES, read_seqmap, write_tracking
-from trackenv.data.v2v_link import LOSS_MODELS, LinkConfig, links_from_config
+from trackenv.data.v2v_link import LOSS_MODELS, LinkConfig
 from trackenv.envs.tracking_runs import TrackingRun, find_seqmap, track_sequences
 from trackenv.geometry.ego_motion import relative_motion
 from trackenv.metrics.result_checks import check_finite_table
 from trackenv.tracker import TrackerConfig
-from trackenv.tracker.existence_model import load_existence
 
 HELP = "track detections and write one result file per sequence (evaluation format)"
-PRESETS = ("ab3dmot", "dmstrack")
 COVARIANCES = ("constant", "oracle")
 PROGRESS_DELAY_S = 1.0  # the progress bar appears only on runs longer than this
 PROGRESS_REFRESH_S = 0.5  # and refreshes at most this often (log files stay short)
-
-
-@dataclass(frozen=True)
-class TrackRunConfig:
-    """A ``--config`` YAML file: tracker ``preset``, ``overrides`` of its
-    :class:`~trackenv.tracker.TrackerConfig` fields, optional ``policy`` checkpoint path (with
-    ``trust_code: true``, the opt-in of ``--trust-code``, also a TorchScript archive) and
-    optional ``existence`` checkpoint path (a learned existence score,
-    :mod:`trackenv.tracker.existence_model`; relative paths are relative to the working directory)
-    and the V2V ``link`` (:class:`~trackenv.data.v2v_link.LinkConfig` fields: one mapping for every
-    CAV after the receiver, or a list of one mapping per CAV)."""
-
-    preset: str = "dmstrack"
-    overrides: dict[str, Any] = field(default_factory=dict)
-    policy: str | None = None
-    trust_code: bool = False
-    existence: str | None = None
-    link: dict[str, Any] | list[dict[str, Any]] | None = None
-
-    def __post_init__(self):
-        if self.preset not in PRESETS:
-            raise ValueError(f"preset must be one of {PRESETS} ({self.preset!r})")
-        if not isinstance(self.overrides, dict):
-            raise ValueError(f"overrides must be a mapping ({self.overrides!r})")
-        links_from_config(self.link)
-
-    def links(self, num_cavs: int) -> tuple[LinkConfig, ...] | None:
-        """One link per CAV after the receiver (None: perfect links)."""
-        return links_from_config(self.link, num_cavs)
-
-    def tracker_config(self) -> TrackerConfig:
-        fields = {**TrackerConfig.preset(self.preset).to_dict(), **self.overrides}
-        if self.existence is not None:
-            fields["existence"], fields["existence_hidden"] = load_existence(self.existence)
-        return TrackerConfig.from_dict(fields)
-
-
-def load_run_config(path) -> TrackRunConfig:
-    """Read a ``--config`` file; errors name the file and the key."""
-    run_config = load_config(path, TrackRunConfig)
-    try:
-        run_config.tracker_config()
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{path}: overrides: {exc}") from None
-    return run_config
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -382,7 +333,7 @@ def cli_links(args: argparse.Namespace, num_cavs: int, links):
 def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
     if args.out is None:
         raise ValueError("--out DIR is required")
-    preset, policy, links, overrides = args.preset, args.policy, None, None
+    preset, policy, links, overrides, classes = args.preset, args.policy, None, None, None
     trusted = bool(getattr(args, "trust_code", False))
     if args.config is not None:
         if preset is not None:
@@ -392,9 +343,10 @@ def track_folders(args: argparse.Namespace, *, oracle=None) -> int:
         policy = policy if policy is not None else run_config.policy
         trusted = trusted or run_config.trust_code
         links, overrides = run_config.links(len(args.detections)), run_config.overrides
+        classes = run_config.classes
     else:
         config = tracker_config(preset, len(args.detections))
-    runs = class_configs(args, config, overrides)
+    runs = class_configs(args, config, overrides, classes)
     every_folder = [f for c, _ in runs for f in category_folders(args.detections, c, args.dataset)]
     seqmap_path = args.seqmap if args.seqmap is not None else find_seqmap(every_folder[0])
     check_out(args.out, [*every_folder, args.data, args.poses], command="track",

@@ -159,8 +159,8 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig | EnvConfig, *, seq
                           config=env)
     frames = int(lengths.max())
     running = (np.arange(frames)[:, None] < lengths).sum(1)  # sequences in each frame
-    if env.max_tracks is None:  # the observed track slots of the data, whatever the frame width
-        env = dataclasses.replace(env, max_tracks=num_output_slots(data, env))
+    if env.max_tracks is None and policy is not None:  # the observed track slots of the data,
+        env = dataclasses.replace(env, max_tracks=num_output_slots(data, env))  # any frame width
     widths, cut_data = frame_widths(data, seqs), {}
     any_width = bool(getattr(policy, "any_width", False))
     chunks = []
@@ -195,8 +195,10 @@ def existence_rows(bank: tracker.TrackBank, out: dict,
     F)`` of the tracks alive in the frame (the confidence through ``config``'s
     ``existence_score_map``, e.g. ``functools.partial(existence_rows, config=cfg)``; None: as
     it is)."""
-    score_map = None if config is None else config.existence_score_map()
-    return tracker.existence_features(bank.slot_arrays(), out["alive"], score_map)
+    if config is None:
+        return tracker.existence_features(bank.slot_arrays(), out["alive"])
+    return tracker.existence_features(bank.slot_arrays(), out["alive"],
+                                      config.existence_score_map(), config.motion_model)
 
 
 def covariance_rows(bank: tracker.TrackBank, out: dict) -> np.ndarray:
