@@ -21,6 +21,7 @@ import pytest
 
 from trackenv import cli
 from trackenv.commands import output_folders
+from trackenv.commands.numba_notice import NOTICE
 from trackenv.data.v2v4real import DetectionTable, SeqMapEntry, write_detections, write_seqmap
 
 REPO = Path(__file__).resolve().parents[1]
@@ -97,7 +98,9 @@ def test_sigterm_leaves_the_previous_run_and_no_temporary(tmp_path, det, command
     proc.send_signal(signal.SIGTERM)
     stdout, stderr = proc.communicate(timeout=300)
     assert proc.returncode == 128 + signal.SIGTERM, stderr
-    assert stderr.splitlines() == [f"trackenv {command}: terminated by SIGTERM"]
+    lines = [line for line in stderr.splitlines()  # a cold numba cache is announced first
+             if line != NOTICE.format(prog=f"trackenv {command}")]
+    assert lines == [f"trackenv {command}: terminated by SIGTERM"]
     assert _temporaries(out) == [] and _md5s(out) == before
 
 
