@@ -125,7 +125,7 @@ def test_env_step_goes_through_its_action_map():
             for _ in range(3):
                 act = np.full(obs["det_mask"].shape + (core.ACTION_DIM,), a, np.float32)
                 state, obs, _, _ = core.step(data, state, act, config=config)
-            banks[action_map, a] = state["tracker"]["Pc"]
+            banks[action_map, a] = state["tracker"].Pc
     np.testing.assert_array_equal(banks["dmstrack", -1.0], banks["dmstrack", 0.0])
     assert not np.array_equal(banks["symlog", -1.0], banks["symlog", 0.0])
     tracker = TrackerConfig.preset("dmstrack")
