@@ -196,7 +196,7 @@ def test_env_observations_and_actions_keep_their_shapes_and_both_paths_agree(nam
                 data, state_n, {"residuals": action.detach().numpy(), "track": track.numpy()},
                 config=cfg)
             np.testing.assert_array_equal(reward_n, reward_t.detach().numpy())
-            np.testing.assert_array_equal(state_n["tracker"]["Pc"],
+            np.testing.assert_array_equal(state_n["tracker"].Pc,
                                           state_t["tracker"]["Pc"].detach().numpy())
         shapes[model] = {k: tuple(v.shape) for k, v in obs_n.items()}
     assert shapes["cv"] == shapes[name]
