@@ -159,8 +159,8 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig | EnvConfig, *, seq
                           config=env)
     frames = int(lengths.max())
     running = (np.arange(frames)[:, None] < lengths).sum(1)  # sequences in each frame
-    if env.max_tracks is None:  # the observed track slots of the data, whatever the frame width
-        env = dataclasses.replace(env, max_tracks=num_output_slots(data, env))
+    if env.max_tracks is None and policy is not None:  # the observed track slots of the data,
+        env = dataclasses.replace(env, max_tracks=num_output_slots(data, env))  # any frame width
     widths, cut_data = frame_widths(data, seqs), {}
     any_width = bool(getattr(policy, "any_width", False))
     chunks = []
