@@ -187,6 +187,16 @@ def test_layers_point_down():
     assert wrong == []
 
 
+def test_the_metrics_judge_any_tracker():
+    """``metrics`` reads files or arrays: it imports nothing of the filter, the tracker or the
+    envs (only ``backend``, ``config_io``, ``geometry`` and ``data``)."""
+    judged = ("trackenv.kalman", "trackenv.association", "trackenv.tracker", "trackenv.envs")
+    wrong = [f"{imp.where}: {imp.module} imports {target}" for imp in repository().imports
+             if imp.module.startswith("trackenv.metrics") for target in _edges(imp)
+             if target.startswith(judged)]
+    assert wrong == []
+
+
 def test_no_private_names_across_packages():
     repo = repository()
     wrong = []
