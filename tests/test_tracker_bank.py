@@ -189,6 +189,8 @@ def test_shrunk_keeps_the_live_tracks_and_steps_the_same():
     config = TrackerConfig.preset("dmstrack", dtype="float64", capacity=4)
     empty = TrackBank.empty(2, config)
     assert empty.shrunk(config) is empty  # at its configured capacity already
+    doubled = empty._grown(2 * config.capacity, config)
+    assert doubled.shrunk(config) is doubled  # grown once, not for a crowd: left alone
     bank = _running_bank(config)._grown(64, config)
     kill = np.zeros(bank.alive.shape, dtype=bool)
     kill[:, 1:] = True  # one live track per environment at most

@@ -63,6 +63,8 @@ class _NumpyBackend(Backend):
     def asarray(x, dtype=None):
         """``x`` (an array-like or a tensor, detached) as an array of ``dtype`` (no copy where
         it already is one)."""
+        if type(x) is np.ndarray and (dtype is None or x.dtype == dtype):
+            return x  # the common case, without torch's slower isinstance check
         if isinstance(x, torch.Tensor):
             x = x.detach().cpu().numpy()
         return np.asarray(x, dtype=dtype)
@@ -274,7 +276,7 @@ TORCH: Backend = _TorchBackend()
 def backend_for(*arrays) -> Backend:
     """:data:`TORCH` if any of ``arrays`` is a torch tensor, else :data:`NUMPY`."""
     for a in arrays:  # a loop, not any(...): this runs many times a frame
-        if isinstance(a, torch.Tensor):
+        if type(a) is not np.ndarray and isinstance(a, torch.Tensor):
             return TORCH
     return NUMPY
 

@@ -69,6 +69,7 @@ __all__ = ["TrackBank"]
 
 ENV_KEYS = ("frame_count", "next_id", "slot_end")
 _DICT_KEYS = frozenset(SLOT_KEYS + ENV_KEYS + ("extra",))
+SHRINK_FROM = 4  # shrunk: only a bank grown to this many times its configured capacity
 
 
 def _rank_within(counts: np.ndarray) -> np.ndarray:
@@ -273,9 +274,13 @@ class TrackBank:
 
     def shrunk(self, config: TrackerConfig) -> TrackBank:
         """The bank in fewer slots once most of them are dead (a crowd of tracks has died):
+        grown to at least ``SHRINK_FROM`` times ``config.capacity`` (an ordinary bank, grown
+        once or twice, is left alone: it would shrink and grow again frame after frame) and
         with live tracks in under a quarter of every environment's slots, :meth:`compact`
         (creation order kept) into ``max(2 * live, config.capacity)`` slots; else itself. A
         later step grows it again where births need the room."""
+        if self.capacity < SHRINK_FROM * config.capacity:
+            return self
         alive = self.xp.numpy(self.alive)
         live = int(alive.sum(1).max(initial=0))
         slots = max(2 * live, config.capacity)
