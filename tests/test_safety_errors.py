@@ -199,16 +199,23 @@ def test_misbehaving_outside_policies_are_one_line_naming_them(two_cavs, tmp_pat
 
 
 def _interrupted_subprocess(code: str, marker: str, env=None) -> subprocess.CompletedProcess:
-    """Run ``python -c code``, wait for ``marker`` on its stdout, send SIGINT, collect it."""
+    """Run ``python -c code``, wait for ``marker`` on its stdout, send SIGINT, collect it.
+    The child starts with SIGINT's default action (a shell's background job inherits it
+    ignored, and Python then installs no Ctrl-C handler); one that outlives the wait is
+    killed."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "tests")]),
            **(env or {})}
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)
-    for line in proc.stdout:
-        if line.startswith(marker):
-            break
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=300)
+                            stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        for line in proc.stdout:
+            if line.startswith(marker):
+                break
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
