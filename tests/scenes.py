@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
-from trackenv.data.v2v4real import DetectionTable
+from trackenv.data.v2v4real import DetectionTable, SeqMapEntry, write_detections, write_seqmap
 
 
 def moving_cars(rng: np.random.Generator, n_frames: int, *, offset: float = 0.0
@@ -21,6 +23,34 @@ def moving_cars(rng: np.random.Generator, n_frames: int, *, offset: float = 0.0
     v = np.asarray(rows, dtype=np.float64).reshape(-1, 15)
     return DetectionTable(v[:, 0].astype(np.int64), v[:, 1].astype(np.int64), v[:, 2:6],
                           v[:, 6], v[:, 7:14], v[:, 14])
+
+
+def one_car_folder(folder: Path, scores) -> Path:
+    """A detection folder of one sequence ``0000`` with its ``seqmap.txt``: one car driving
+    +0.5 m per frame along ``x`` (``z = 10``), one frame per score of ``scores``."""
+    rows = [[f, 2, 0, 0, 0, 0, s, 1.6, 1.9, 4.3, 5.0 + 0.5 * f, -1.0, 10.0, 0.05, 0.0]
+            for f, s in enumerate(scores)]
+    v = np.asarray(rows, dtype=np.float64)
+    write_detections(folder / "0000.txt", DetectionTable(
+        v[:, 0].astype(np.int64), v[:, 1].astype(np.int64), v[:, 2:6], v[:, 6], v[:, 7:14],
+        v[:, 14]))
+    write_seqmap(folder / "seqmap.txt", [SeqMapEntry("0000", 0, len(rows) - 1)])
+    return folder
+
+
+def two_cav_folders(root: Path, lengths) -> list[Path]:
+    """Detection folders ``root/ego`` and ``root/1`` (a receiver and one CAV) of one sequence
+    per frame count of ``lengths`` (``0000``, ``0001``, ...), :func:`moving_cars` with seed 0."""
+    rng = np.random.default_rng(0)
+    entries = [SeqMapEntry(f"{k:04d}", 0, n - 1) for k, n in enumerate(lengths)]
+    folders = []
+    for cav in ("ego", "1"):
+        folder = root / cav
+        for e in entries:
+            write_detections(folder / f"{e.name}.txt", moving_cars(rng, e.num_frames))
+        write_seqmap(folder / "seqmap.txt", entries)
+        folders.append(folder)
+    return folders
 
 
 CAR = (4.0, 2.0, 1.5)  # l, w, h

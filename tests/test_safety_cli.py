@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from scenes import one_car_folder
 
 from trackenv import cli
 from trackenv.commands import eval as eval_command
-from trackenv.data.v2v4real import DetectionTable, SeqMapEntry, write_detections, write_seqmap
 from trackenv.envs.features import PositionalConfig
 from trackenv.policy.covariance_network import CovarianceNet, CovarianceNetConfig, save_policy
 
@@ -25,15 +25,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture()
 def det(tmp_path):
-    rows = [[f, 2, 0, 0, 0, 0, 0.5 + 0.05 * f, 1.6, 1.9, 4.3, 5.0 + 0.5 * f, -1.0, 10.0, 0.05, 0.0]
-            for f in range(6)]
-    v = np.asarray(rows, dtype=np.float64)
-    folder = tmp_path / "det"
-    write_detections(folder / "0000.txt", DetectionTable(
-        v[:, 0].astype(np.int64), v[:, 1].astype(np.int64), v[:, 2:6], v[:, 6], v[:, 7:14],
-        v[:, 14]))
-    write_seqmap(folder / "seqmap.txt", [SeqMapEntry("0000", 0, 5)])
-    return folder
+    return one_car_folder(tmp_path / "det", [0.5 + 0.05 * f for f in range(6)])
 
 
 def _one_line_error(capsys, argv, *needles) -> str:

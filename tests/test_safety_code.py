@@ -9,13 +9,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import actor_factories
-import numpy as np
 import pytest
 import torch
+from scenes import one_car_folder
 
 from trackenv import cli
 from trackenv.commands import ray_runs
-from trackenv.data.v2v4real import DetectionTable, SeqMapEntry, write_detections, write_seqmap
+from trackenv.data.v2v4real import SeqMapEntry
 from trackenv.policy.actors import is_torchscript, load_actor
 from trackenv.tracker import TrackerConfig
 
@@ -23,15 +23,7 @@ from trackenv.tracker import TrackerConfig
 @pytest.fixture()
 def det(tmp_path):
     """A detection folder of one sequence (8 frames) with its ``seqmap.txt``."""
-    rows = [[f, 2, 0, 0, 0, 0, 0.6, 1.6, 1.9, 4.3, 5.0 + 0.5 * f, -1.0, 10.0, 0.05, 0.0]
-            for f in range(8)]
-    v = np.asarray(rows, dtype=np.float64)
-    folder = tmp_path / "det"
-    write_detections(folder / "0000.txt", DetectionTable(
-        v[:, 0].astype(np.int64), v[:, 1].astype(np.int64), v[:, 2:6], v[:, 6], v[:, 7:14],
-        v[:, 14]))
-    write_seqmap(folder / "seqmap.txt", [SeqMapEntry("0000", 0, 7)])
-    return folder
+    return one_car_folder(tmp_path / "det", [0.6] * 8)
 
 
 @pytest.fixture()

@@ -14,14 +14,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 from probes import md5_tree, one_line_error, run_cli
-from scenes import moving_cars
+from scenes import two_cav_folders
 
 from trackenv.config_io import to_dict
-from trackenv.data.v2v4real import SeqMapEntry, write_detections, write_seqmap
 from trackenv.envs.features import PositionalConfig
 from trackenv.policy.covariance_network import CovarianceNet, CovarianceNetConfig, save_policy
 from trackenv.policy.lifecycle_network import LifecycleNet, save_lifecycle_policy
@@ -34,16 +32,7 @@ SMALL_NET = CovarianceNetConfig(hidden=(8,), positional=PositionalConfig(num_fre
 @pytest.fixture()
 def two_cavs(tmp_path):
     """Detection folders of a receiver and one CAV (two sequences of 12 and 8 frames)."""
-    rng = np.random.default_rng(0)
-    entries = [SeqMapEntry("0000", 0, 11), SeqMapEntry("0001", 0, 7)]
-    folders = []
-    for cav in ("ego", "1"):
-        folder = tmp_path / "det" / cav
-        for e in entries:
-            write_detections(folder / f"{e.name}.txt", moving_cars(rng, e.num_frames))
-        write_seqmap(folder / "seqmap.txt", entries)
-        folders.append(folder)
-    return folders
+    return two_cav_folders(tmp_path / "det", (12, 8))
 
 
 def _track_refused(capsys, tmp_path, folders, *args, needles=()) -> str:

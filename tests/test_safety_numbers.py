@@ -11,11 +11,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from probes import md5_tree, one_line_error, run_cli
-from scenes import moving_cars
+from scenes import two_cav_folders
 
 import trackenv.envs  # noqa: F401 - registers the gymnasium ids
 from trackenv.data import v2v_link as link
-from trackenv.data.v2v4real import SeqMapEntry, write_detections, write_seqmap
 from trackenv.data.v2v_link import LinkConfig
 from trackenv.envs.env_config import EnvConfig
 
@@ -23,16 +22,7 @@ from trackenv.envs.env_config import EnvConfig
 @pytest.fixture()
 def two_cavs(tmp_path):
     """Detection folders of a receiver and one CAV (two sequences of 30 and 20 frames)."""
-    rng = np.random.default_rng(0)
-    entries = [SeqMapEntry("0000", 0, 29), SeqMapEntry("0001", 0, 19)]
-    folders = []
-    for cav in ("ego", "1"):
-        folder = tmp_path / "det" / cav
-        for e in entries:
-            write_detections(folder / f"{e.name}.txt", moving_cars(rng, e.num_frames))
-        write_seqmap(folder / "seqmap.txt", entries)
-        folders.append(folder)
-    return folders
+    return two_cav_folders(tmp_path / "det", (30, 20))
 
 
 # ------------------------------------------------------------------- Gilbert-Elliott reach

@@ -13,13 +13,12 @@ import os
 import shutil
 from pathlib import Path
 
-import numpy as np
 import pytest
+from scenes import one_car_folder
 
 from trackenv import cli
 from trackenv.commands.run_manifest import MANIFEST, foreign_entry
 from trackenv.data import synthetic
-from trackenv.data.v2v4real import DetectionTable, SeqMapEntry, write_detections, write_seqmap
 
 
 def _md5s(folder: Path) -> dict[str, str]:
@@ -56,15 +55,7 @@ def _ego(data: Path) -> Path:
 
 def _det(tmp_path) -> Path:
     """A detection folder of one sequence (8 frames) with its ``seqmap.txt``."""
-    rows = [[f, 2, 0, 0, 0, 0, 0.6, 1.6, 1.9, 4.3, 5.0 + 0.5 * f, -1.0, 10.0, 0.05, 0.0]
-            for f in range(8)]
-    v = np.asarray(rows, dtype=np.float64)
-    folder = tmp_path / "det"
-    write_detections(folder / "0000.txt", DetectionTable(
-        v[:, 0].astype(np.int64), v[:, 1].astype(np.int64), v[:, 2:6], v[:, 6], v[:, 7:14],
-        v[:, 14]))
-    write_seqmap(folder / "seqmap.txt", [SeqMapEntry("0000", 0, 7)])
-    return folder
+    return one_car_folder(tmp_path / "det", [0.6] * 8)
 
 
 def test_track_refuses_v2v4real_labels_as_out(v2v4real, tmp_path, capsys):

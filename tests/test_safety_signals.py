@@ -16,13 +16,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
+from scenes import one_car_folder
 
 from trackenv import cli
 from trackenv.commands import output_folders
 from trackenv.commands.numba_notice import NOTICE
-from trackenv.data.v2v4real import DetectionTable, SeqMapEntry, write_detections, write_seqmap
 
 REPO = Path(__file__).resolve().parents[1]
 DRIVER = '''
@@ -51,15 +50,7 @@ def _md5s(folder: Path) -> dict[str, str]:
 
 @pytest.fixture()
 def det(tmp_path) -> Path:
-    rows = [[f, 2, 0, 0, 0, 0, 0.6, 1.6, 1.9, 4.3, 5.0 + 0.5 * f, -1.0, 10.0, 0.05, 0.0]
-            for f in range(8)]
-    v = np.asarray(rows, dtype=np.float64)
-    folder = tmp_path / "det"
-    write_detections(folder / "0000.txt", DetectionTable(
-        v[:, 0].astype(np.int64), v[:, 1].astype(np.int64), v[:, 2:6], v[:, 6], v[:, 7:14],
-        v[:, 14]))
-    write_seqmap(folder / "seqmap.txt", [SeqMapEntry("0000", 0, 7)])
-    return folder
+    return one_car_folder(tmp_path / "det", [0.6] * 8)
 
 
 def _argv(command: str, det: Path, out: Path, seed: int) -> list[str]:
