@@ -88,13 +88,28 @@ def update_kernel(x, pc, score, hits, since, cavs, trk_to_det, z_c, score_c, r_c
                      one)
 
 
+@_inline
+def _born(score, ints, alive, at, det_score, new_id, first_id, cav_bit):
+    """The new track at slot ``at = (b, k)`` (both birth kernels): its confidence
+    ``det_score``, id ``new_id`` and creation order ``new_id - first_id``, one hit, age 0,
+    CAV ``cav_bit``, alive. ``ints = (track_id, order, hits, age, since_update, cavs)``."""
+    track_id, order, hits, age, since, cavs = ints
+    score[at] = det_score
+    track_id[at] = new_id
+    order[at] = new_id - first_id
+    hits[at] = 1
+    age[at] = 0
+    since[at] = 0
+    cavs[at] = cav_bit
+    alive[at] = True
+
+
 @_jit
 def birth_kernel(bank_x, bank_pc, score, ints, alive, env, det, slot, new_id, z_c, score_c,
                  p0_c, first_id, cav_bit):
     """In place: slot ``slot[m]`` of environment ``env[m]`` becomes a new track from detection
     ``det[m]``: ``x0 = (z, 0, 0, 0)``, ``P0 = diag(p0_c[env, det])``, one hit. ``ints`` holds
     ``(track_id, order, hits, age, since_update, cavs)`` arrays ``(B, K)``."""
-    track_id, order, hits, age, since, cavs = ints
     for m in range(env.shape[0]):
         b, d, k = env[m], det[m], slot[m]
         bank_x[b, k, :] = 0
@@ -103,14 +118,7 @@ def birth_kernel(bank_x, bank_pc, score, ints, alive, env, det, slot, new_id, z_
             bank_x[b, k, j] = z_c[b, d, j]
         for j in range(kalman.DIM_X):
             bank_pc[b, k, j] = p0_c[b, d, j]
-        score[b, k] = score_c[b, d]
-        track_id[b, k] = new_id[m]
-        order[b, k] = new_id[m] - first_id
-        hits[b, k] = 1
-        age[b, k] = 0
-        since[b, k] = 0
-        cavs[b, k] = cav_bit
-        alive[b, k] = True
+        _born(score, ints, alive, (b, k), score_c[b, d], new_id[m], first_id, cav_bit)
 
 
 @_jit
@@ -163,7 +171,6 @@ def birth_dense_kernel(bank_x, bank_P, score, ints, alive, births, z_c, score_c,
     ``x0 = (z, 0, ...)``, ``P0 = diag(p0_c[env, det, :7 + s], p0_extra)`` (``s`` the model's
     shared entries)."""
     env, det, slot, new_id = births
-    track_id, order, hits, age, since, cavs = ints
     n, e = bank_x.shape[2], p0_extra.shape[0]
     for m in range(env.shape[0]):
         b, d, k = env[m], det[m], slot[m]
@@ -175,14 +182,7 @@ def birth_dense_kernel(bank_x, bank_P, score, ints, alive, births, z_c, score_c,
             bank_P[b, k, j, j] = p0_c[b, d, j]
         for j in range(e):
             bank_P[b, k, n - e + j, n - e + j] = p0_extra[j]
-        score[b, k] = score_c[b, d]
-        track_id[b, k] = new_id[m]
-        order[b, k] = new_id[m] - first_id
-        hits[b, k] = 1
-        age[b, k] = 0
-        since[b, k] = 0
-        cavs[b, k] = cav_bit
-        alive[b, k] = True
+        _born(score, ints, alive, (b, k), score_c[b, d], new_id[m], first_id, cav_bit)
 
 
 @_jit
