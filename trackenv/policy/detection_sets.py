@@ -177,41 +177,41 @@ class DetectionEncoder(nn.Module):
         return torch.where(det_mask.bool().unsqueeze(-1), h, 0.0)
 
 
-class PooledCritic(nn.Module):
-    """``V = MLP(masked_pool(DetectionEncoder(obs))) (..., 1)``: a value that padding cannot
-    change (same ``forward`` arguments as :class:`DetectionEncoder`)."""
+class _EncodedCritic(nn.Module):
+    """A :class:`DetectionEncoder` and a value head on ``width`` of its embeddings side by side
+    (``in_keys``: the encoder's)."""
 
-    def __init__(self, config: DetectionSetConfig = DetectionSetConfig()):
+    def __init__(self, config: DetectionSetConfig, width: int):
         super().__init__()
         self.encoder = DetectionEncoder(config)
         hidden = config.value_hidden
-        self.head = nn.Sequential(_mlp(2 * self.encoder.out_dim, hidden, last_activation=True),
-                                  nn.Linear(hidden[-1], 1))
+        self.head = nn.Sequential(_mlp(width * self.encoder.out_dim, hidden,
+                                       last_activation=True), nn.Linear(hidden[-1], 1))
 
     @property
     def in_keys(self) -> list[str]:
         return self.encoder.in_keys
+
+
+class PooledCritic(_EncodedCritic):
+    """``V = MLP(masked_pool(DetectionEncoder(obs))) (..., 1)``: a value that padding cannot
+    change (same ``forward`` arguments as :class:`DetectionEncoder`)."""
+
+    def __init__(self, config: DetectionSetConfig = DetectionSetConfig()):
+        super().__init__(config, 2)  # masked_pool: mean and max
 
     def forward(self, *inputs) -> torch.Tensor:
         mask = inputs[4].bool()  # det_mask
         return self.head(masked_pool(self.encoder(*inputs), mask))
 
 
-class DetectionCritic(nn.Module):
+class DetectionCritic(_EncodedCritic):
     """``V_d = MLP([h_d, masked_pool(h)]) (..., C, D, 1)``: one baseline per detection from its
     own embedding and the frame's pooled context, 0 at padding (same ``forward`` arguments as
     :class:`DetectionEncoder`; TorchRL: ``out_keys=["detection_value"]``)."""
 
     def __init__(self, config: DetectionSetConfig = DetectionSetConfig()):
-        super().__init__()
-        self.encoder = DetectionEncoder(config)
-        hidden = config.value_hidden
-        self.head = nn.Sequential(_mlp(3 * self.encoder.out_dim, hidden, last_activation=True),
-                                  nn.Linear(hidden[-1], 1))
-
-    @property
-    def in_keys(self) -> list[str]:
-        return self.encoder.in_keys
+        super().__init__(config, 3)  # h_d and the pooled context
 
     def forward(self, *inputs) -> torch.Tensor:
         mask = inputs[4].bool()  # det_mask
