@@ -58,7 +58,25 @@ def masked_stats(x: torch.Tensor, mask: torch.Tensor, batch_dims: int, eps: floa
     return mean, var.sqrt().clamp_min(eps)
 
 
-class MaskedObservationNorm(Transform):
+class _ObservationTransform(Transform):
+    """A transform of the observation alone: :meth:`_transformed` on every step's and reset's
+    observation, and as a module's forward."""
+
+    def _transformed(self, td: TensorDictBase) -> TensorDictBase:
+        raise NotImplementedError
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._transformed(next_tensordict)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return self._transformed(tensordict)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+               ) -> TensorDictBase:
+        return self._transformed(tensordict_reset)
+
+
+class MaskedObservationNorm(_ObservationTransform):
     """``y = (x - loc) / scale`` where ``mask_key`` holds, 0 elsewhere, for each of ``in_keys``
     (written to ``out_keys``, default in place; one ``loc`` / ``scale`` of the key's feature shape
     per key: ``(7,)`` for ``boxes``, ``()`` for ``score``). ``loc`` / ``scale``: dicts by key, or
@@ -87,7 +105,7 @@ class MaskedObservationNorm(Transform):
             self.loc[key], self.scale[key] = masked_stats(td[key], td[self.mask_key],
                                                           batch_dims, self.eps)
 
-    def _normalise(self, td: TensorDictBase) -> TensorDictBase:
+    def _transformed(self, td: TensorDictBase) -> TensorDictBase:
         for key, out in zip(self.in_keys, self.out_keys, strict=True):
             if key not in self.loc:
                 raise RuntimeError(f"MaskedObservationNorm has no statistics of {key!r}: pass "
@@ -98,16 +116,6 @@ class MaskedObservationNorm(Transform):
             td.set(out, torch.where(m, (x - loc) / scale, 0.0))
         return td
 
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        return self._normalise(next_tensordict)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        return self._normalise(tensordict)
-
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
-               ) -> TensorDictBase:
-        return self._normalise(tensordict_reset)
-
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         for key, out in zip(self.in_keys, self.out_keys, strict=True):
             spec = observation_spec[key]
@@ -116,7 +124,7 @@ class MaskedObservationNorm(Transform):
         return observation_spec
 
 
-class CompactDetectionsTransform(Transform):
+class CompactDetectionsTransform(_ObservationTransform):
     """The compact observation and action (module docstring; :mod:`trackenv.envs.compact`):
     ``out_key`` ``(..., K * 11)`` float32 and ``index_key`` ``(..., K)`` int64 in the
     observation, ``"action"`` ``(..., K * 10)`` for the policy."""
@@ -132,7 +140,7 @@ class CompactDetectionsTransform(Transform):
         self.k, self.out_key, self.index_key = max_detections, out_key, index_key
         self._slots: tuple[int, int] | None = None  # (C, D), from the action spec
 
-    def _compact(self, td: TensorDictBase) -> TensorDictBase:
+    def _transformed(self, td: TensorDictBase) -> TensorDictBase:
         obs = {k: td[k].detach().cpu().numpy() for k in ("boxes", "score", "det_mask", "cav")}
         if "age" in td.keys():
             obs["age"] = td["age"].cpu().numpy()
@@ -140,16 +148,6 @@ class CompactDetectionsTransform(Transform):
         td.set(self.out_key, torch.from_numpy(compact_observation(obs, index)))
         td.set(self.index_key, torch.from_numpy(index))
         return td
-
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        return self._compact(next_tensordict)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        return self._compact(tensordict)
-
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
-               ) -> TensorDictBase:
-        return self._compact(tensordict_reset)
 
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self._slots is None:
