@@ -53,6 +53,23 @@ def two_cav_folders(root: Path, lengths) -> list[Path]:
     return folders
 
 
+def random_frames(n_frames: int, n_env: int = 2, n_cav: int = 2, n_det: int = 4, seed: int = 0,
+                  drift=(0.4, 0, 0, 0, 0, 0, 0)) -> list[tuple]:
+    """Random frames ``(boxes (B, C, D, 7), score (B, C, D), mask (B, C, D))`` (numpy float64)
+    of cars placed at random, each frame moved by ``t * drift`` (per box component) plus 0.05 m
+    noise; score uniform in [0.2, 1), 80 % of the detections present."""
+    rng = np.random.default_rng(seed)
+    base = np.zeros((n_env, n_cav, n_det, 7))
+    base[..., [0, 2]] = rng.uniform(-15, 15, (n_env, 1, n_det, 2))
+    base[..., 1], base[..., 4:] = -1.0, (4.0, 2.0, 1.5)
+    out = []
+    for t in range(n_frames):
+        boxes = base + np.multiply(t, drift) + rng.normal(0, 0.05, base.shape)
+        out.append((boxes, rng.uniform(0.2, 1, base.shape[:-1]),
+                    rng.random(base.shape[:-1]) > 0.2))
+    return out
+
+
 CAR = (4.0, 2.0, 1.5)  # l, w, h
 
 

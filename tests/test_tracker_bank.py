@@ -7,24 +7,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from scenes import random_frames
 
 from trackenv.backend import NUMPY, TORCH
 from trackenv.tracker import FrameInputs, TrackBank, TrackerConfig, step_frame
 from trackenv.tracker.step_inputs import CavDetections, FilterConstants
 
 
-def _frames(n_frames=6, n_env=2, n_cav=2, n_det=4, seed=0):
+def _frames(n_frames=6, seed=0):
     """Random frames ``(boxes, score, mask)`` (numpy float64) of objects moving along x."""
-    rng = np.random.default_rng(seed)
-    base = np.zeros((n_env, n_cav, n_det, 7))
-    base[..., [0, 2]] = rng.uniform(-15, 15, (n_env, 1, n_det, 2))
-    base[..., 1], base[..., 4:] = -1.0, (4.0, 2.0, 1.5)
-    out = []
-    for t in range(n_frames):
-        boxes = base + [0.4 * t, 0, 0, 0, 0, 0, 0] + rng.normal(0, 0.05, base.shape)
-        out.append((boxes, rng.uniform(0.2, 1, base.shape[:-1]),
-                    rng.random(base.shape[:-1]) > 0.2))
-    return out
+    return random_frames(n_frames, seed=seed)
 
 
 def _running_bank(config, n_frames=4):

@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from scenes import random_frames
 
 from trackenv import tracker
 from trackenv.data import synthetic
@@ -21,18 +22,11 @@ from trackenv.tracker.step_inputs import FilterConstants
 MODELS = mm.MOTION_MODELS
 
 
-def _frames(n_frames=8, n_env=2, n_cav=2, n_det=4, seed=0):
-    """Random frames ``(boxes, score, mask)`` (float64) of objects moving and turning."""
-    rng = np.random.default_rng(seed)
-    base = np.zeros((n_env, n_cav, n_det, 7))
-    base[..., [0, 2]] = rng.uniform(-15, 15, (n_env, 1, n_det, 2))
-    base[..., 1], base[..., 4:] = -1.0, (4.0, 2.0, 1.5)
-    out = []
-    for t in range(n_frames):
-        boxes = base + [0.4 * t, 0, 0.1 * t, 0.05 * t, 0, 0, 0] + rng.normal(0, 0.05, base.shape)
-        out.append((torch.tensor(boxes), torch.tensor(rng.uniform(0.2, 1, base.shape[:-1])),
-                    torch.tensor(rng.random(base.shape[:-1]) > 0.2)))
-    return out
+def _frames(n_frames=8, **kwargs):
+    """Random frames ``(boxes, score, mask)`` (float64 tensors) of objects moving and turning
+    (``kwargs``: :func:`scenes.random_frames`' sizes and seed)."""
+    return [tuple(map(torch.tensor, f)) for f in
+            random_frames(n_frames, drift=(0.4, 0, 0.1, 0.05, 0, 0, 0), **kwargs)]
 
 
 def test_defaults_are_constant_velocity_with_the_packed_covariance():
