@@ -102,6 +102,25 @@ def test_numpy_and_torch_give_the_same_bits(dtype, residual_map):
     np.testing.assert_array_equal(a, b.numpy())
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("residual_map", kalman.RESIDUAL_MAPS)
+@pytest.mark.parametrize("to", [np.asarray, torch.from_numpy])
+def test_both_diagonals_at_once_are_the_two_maps_bit_for_bit(dtype, residual_map, to):
+    rng = np.random.default_rng(1)  # the numpy form is compiled, the torch one array ops
+    s = rng.uniform(-6, 6, (3, 2, 50, 10)) * rng.choice([0.0, -0.0, 1.0, 20.0], (3, 2, 50, 10))
+    s = to(s.astype(dtype))  # zeros of both signs, and factors small enough to clamp
+    p0, r = (10.0,) * 7 + (10000.0,) * 3, tuple(np.linspace(0.5, 4.0, 7))
+    got_p0, got_r = kalman.diagonals_from_residuals(s, p0, r, min_variance=0.01,
+                                                    residual_map=residual_map)
+    want_p0 = kalman.diagonal_from_residuals(s, p0, min_variance=0.01, residual_map=residual_map)
+    want_r = kalman.diagonal_from_residuals(s[..., :7], r, min_variance=0.01,
+                                            residual_map=residual_map)
+    assert tuple(got_p0.shape) == (3, 2, 50, 10) and tuple(got_r.shape) == (3, 2, 50, 7)
+    assert got_p0.dtype == want_p0.dtype and got_r.dtype == want_r.dtype
+    assert (np.asarray(got_p0) == np.asarray(want_p0)).all()
+    assert (np.asarray(got_r) == np.asarray(want_r)).all()
+
+
 def test_symlog_map_gradient_is_continuous_at_zero():
     s = torch.tensor([-0.7, -1e-8, 0.0, 1e-8, 0.9], dtype=torch.float64, requires_grad=True)
     torch.autograd.gradcheck(lambda x: kalman.diagonal_from_residuals(

@@ -89,11 +89,22 @@ def gate(aff, min_aff: float):
 
 
 @numba.njit(cache=True, nogil=True)
-def _pairs_kernel(det_valid, trk_valid, det_slot, trk_slot):
-    """All valid pairs of every environment, detection-major, as flat slot indices into
-    ``(B * D)`` and ``(B * K)`` (written to ``det_slot, trk_slot``)."""
+def _pairs_kernel(det_valid, trk_valid):
+    """All valid pairs of every environment: ``(det_slot, trk_slot, n_d, n_k)``, the pairs
+    environment-major and detection-major within an environment, as flat slot indices into
+    ``(B * D)`` and ``(B * K)``, and each environment's valid detections and tracks ``(B,)``."""
     n_env, n_det = det_valid.shape
     n_trk = trk_valid.shape[1]
+    n_d, n_k = np.zeros(n_env, np.int64), np.zeros(n_env, np.int64)
+    for b in range(n_env):
+        for d in range(n_det):
+            n_d[b] += det_valid[b, d]
+        for k in range(n_trk):
+            n_k[b] += trk_valid[b, k]
+    total = 0
+    for b in range(n_env):
+        total += n_d[b] * n_k[b]
+    det_slot, trk_slot = np.empty(total, np.int64), np.empty(total, np.int64)
     q = 0
     for b in range(n_env):
         for d in range(n_det):
@@ -102,19 +113,26 @@ def _pairs_kernel(det_valid, trk_valid, det_slot, trk_slot):
                     if trk_valid[b, k]:
                         det_slot[q], trk_slot[q] = b * n_det + d, b * n_trk + k
                         q += 1
+    return det_slot, trk_slot, n_d, n_k
 
 
 @numba.njit(cache=True, nogil=True)
-def _matching_kernel(det_valid, n_trk, det_slot, trk_slot, ok, trk_to_det, det_to_trk, births,
-                     num_births):
+def _matching_kernel(det_valid, n_trk, det_slot, trk_slot, values, min_aff):
     """AB3DMOT's bookkeeping of all environments: the assigned pairs ``det_slot, trk_slot``
-    (flat slots, environment by environment in match order) that pass the gate (``ok``) are
-    matches; the births of each environment are its never-assigned valid detections in index
-    order, then its rejected ones in match order."""
+    (flat slots, environment by environment in match order) whose affinity ``values`` passes
+    the gate (:func:`gate`: ``min_aff`` or more, compared in float64) are matches; the births
+    of each environment are its never-assigned valid detections in index order, then its
+    rejected ones in match order. Returns ``(trk_to_det (B, K), det_to_trk (B, D), births (B,
+    D), num_births (B,))``."""
     n_env, n_det = det_valid.shape
+    trk_to_det = np.full(n_env * n_trk, -1, np.int64)
+    det_to_trk = np.full(n_env * n_det, -1, np.int64)
+    births, num_births = np.full((n_env, n_det), -1, np.int64), np.zeros(n_env, np.int64)
     assigned = np.zeros(n_env * n_det, np.bool_)
+    ok = np.empty(len(det_slot), np.bool_)
     for m in range(len(det_slot)):
         assigned[det_slot[m]] = True
+        ok[m] = np.float64(values[m]) >= min_aff
         if ok[m]:
             trk_to_det[trk_slot[m]] = det_slot[m] % n_det
             det_to_trk[det_slot[m]] = trk_slot[m] % n_trk
@@ -130,6 +148,8 @@ def _matching_kernel(det_valid, n_trk, det_slot, trk_slot, ok, trk_to_det, det_t
             b = det_slot[m] // n_det
             births[b, num_births[b]] = det_slot[m] % n_det
             num_births[b] += 1
+    return trk_to_det.reshape(n_env, n_trk), det_to_trk.reshape(n_env, n_det), births, \
+        num_births
 
 
 def _hungarian_pairs(aff: np.ndarray):
@@ -209,6 +229,23 @@ class BatchMatching:
     births: np.ndarray
     num_births: np.ndarray
 
+    def birth_order(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(env, det)`` ``(M,)``: every environment's births, environment by environment in
+        birth order."""
+        return _flat_births(self.births, self.num_births)
+
+
+@numba.njit(cache=True, nogil=True)
+def _flat_births(births, num_births):
+    """:meth:`BatchMatching.birth_order` of ``births (B, D)``, ``num_births (B,)``."""
+    env, det = np.empty(num_births.sum(), np.int64), np.empty(num_births.sum(), np.int64)
+    m = 0
+    for b in range(len(num_births)):
+        for i in range(num_births[b]):
+            env[m], det[m] = b, births[b, i]
+            m += 1
+    return env, det
+
 
 def associate(
     det, det_valid, trk, trk_valid, *, metric: str, threshold: float, algorithm: str,
@@ -226,15 +263,9 @@ def associate(
     det_valid = np.ascontiguousarray(to_numpy(det_valid, bool))
     trk_valid = np.ascontiguousarray(to_numpy(trk_valid, bool))
     assign = _assigner(algorithm)
-    n_env, n_det = det_valid.shape
-    n_trk = trk_valid.shape[1]
     min_aff = min_affinity(metric, threshold)
     # every valid pair, block by block (environment-major, detection-major within a block)
-    n_d, n_k = det_valid.sum(1), trk_valid.sum(1)
-    sizes = n_d * n_k
-    starts = sizes.cumsum() - sizes
-    det_slot, trk_slot = np.empty(int(sizes.sum()), np.int64), np.empty(int(sizes.sum()), np.int64)
-    _pairs_kernel(det_valid, trk_valid, det_slot, trk_slot)
+    det_slot, trk_slot, n_d, n_k = _pairs_kernel(det_valid, trk_valid)
     det_flat = to_numpy(det, np.float64).reshape(-1, 7)
     trk_flat = to_numpy(trk, np.float64).reshape(-1, 7)
     if metric in OVERLAP_METRICS:  # one compiled loop, each box's footprint computed once
@@ -250,7 +281,22 @@ def associate(
             values = affinity(det_flat[det_slot], trk_flat[trk_slot], metric,
                               innovation=innovation)
     values = values.astype(affinity_dtype)
+    q = _assigned_pairs(values, n_d, n_k, assign)
+    trk_to_det, det_to_trk, births, num_births = _matching_kernel(
+        det_valid, trk_valid.shape[1], det_slot[q], trk_slot[q], values[q], min_aff)
+    return BatchMatching(trk_to_det, det_to_trk, births, num_births)
+
+
+def _assigned_pairs(values: np.ndarray, n_d: np.ndarray, n_k: np.ndarray, assign) -> np.ndarray:
+    """``(M,)`` the indices into the pairs' affinities ``values`` (block by block, ``n_d[b] x
+    n_k[b]`` for environment ``b``) of the pairs ``assign`` picks in each block, block by
+    block in match order."""
+    sizes = n_d * n_k
     blocks = np.flatnonzero(sizes)
+    if len(blocks) == 1:  # one environment with pairs (one env, or the rest empty): no gathers
+        rows, cols = assign(values.reshape(int(n_d[blocks[0]]), int(n_k[blocks[0]])))
+        return rows * int(n_k[blocks[0]]) + cols
+    starts = sizes.cumsum() - sizes
     found = [assign(values[s:s + z].reshape(d, k)) for s, z, d, k in zip(
         starts[blocks].tolist(), sizes[blocks].tolist(), n_d[blocks].tolist(),
         n_k[blocks].tolist(), strict=True)]
@@ -258,11 +304,4 @@ def associate(
     rows = np.concatenate([empty, *(r for r, _ in found)])  # block-local
     cols = np.concatenate([empty, *(c for _, c in found)])
     block_of = np.repeat(blocks, [len(r) for r, _ in found])
-    q = starts[block_of] + rows * n_k[block_of] + cols  # pair index
-    trk_to_det = np.full((n_env, n_trk), -1, dtype=np.int64)
-    det_to_trk = np.full((n_env, n_det), -1, dtype=np.int64)
-    births = np.full((n_env, n_det), -1, dtype=np.int64)
-    num_births = np.zeros(n_env, dtype=np.int64)
-    _matching_kernel(det_valid, n_trk, det_slot[q], trk_slot[q], gate(values[q], min_aff),
-                     trk_to_det.reshape(-1), det_to_trk.reshape(-1), births, num_births)
-    return BatchMatching(trk_to_det, det_to_trk, births, num_births)
+    return starts[block_of] + rows * n_k[block_of] + cols  # pair index

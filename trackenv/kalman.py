@@ -27,6 +27,7 @@ DMSTrack's learned ``P0`` and ``R`` from a network's 10-vector per detection.
 from __future__ import annotations
 
 import numba
+import numpy as np
 import torch
 
 from trackenv.backend import backend_for
@@ -41,6 +42,7 @@ __all__ = [
     "update",
     "covariance_from_residuals",
     "diagonal_from_residuals",
+    "diagonals_from_residuals",
     "residuals_from_diagonal",
     "RESIDUAL_MAPS",
     "pack_covariance",
@@ -137,12 +139,71 @@ def diagonal_from_residuals(s, p0_diag, *, min_variance: float, residual_map: st
     ``sqrt`` on ~16 %."""
     if residual_map not in RESIDUAL_MAPS:
         raise ValueError(f"residual_map must be one of {RESIDUAL_MAPS}, got {residual_map!r}")
-    xp = backend_for(s)
     if residual_map == "dmstrack":
+        xp = backend_for(s)
         base = xp.sqrt(xp.asarray(p0_diag, s.dtype))
         return xp.clamp_min((base + s) ** 2, min_variance)  # d = (sqrt(p0) + s)^2
     f = _std_factor(s)
-    return xp.clamp_min(xp.asarray(p0_diag, s.dtype) * (f * f), min_variance)  # d = p0 f(s)^2
+    return _scaled_variance(p0_diag, f * f, min_variance)
+
+
+def _scaled_variance(p0_diag, f2, min_variance: float):
+    """``d = p0_diag f(s)^2`` clamped to ``>= min_variance`` (the ``symlog`` map), from the
+    squared factors ``f2 (..., n)``."""
+    xp = backend_for(f2)
+    return xp.clamp_min(xp.asarray(p0_diag, f2.dtype) * f2, min_variance)  # d = p0 f(s)^2
+
+
+def diagonals_from_residuals(s, p0_diag, r_diag, *, min_variance: float,
+                             residual_map: str = "dmstrack"):
+    """``(p0 (..., 10), r (..., 7))``: :func:`diagonal_from_residuals` of ``s (..., 10)``
+    around ``p0_diag`` and of ``s[..., :7]`` around ``r_diag`` (a detection's ``P0`` and ``R``
+    diagonals), the same numbers, the ``symlog`` factor computed once for both."""
+    if residual_map != "symlog":
+        return (diagonal_from_residuals(s, p0_diag, min_variance=min_variance,
+                                        residual_map=residual_map),
+                diagonal_from_residuals(s[..., :DIM_Z], r_diag, min_variance=min_variance,
+                                        residual_map=residual_map))
+    xp = backend_for(s)
+    return xp.form(_symlog_compiled, _symlog_arrays)(s, p0_diag, r_diag, min_variance)
+
+
+def _symlog_arrays(s, p0_diag, r_diag, min_variance: float):
+    """The ``symlog`` branch of :func:`diagonals_from_residuals` in array operations."""
+    f = _std_factor(s)
+    f2 = f * f
+    return (_scaled_variance(p0_diag, f2, min_variance),
+            _scaled_variance(r_diag, f2[..., :DIM_Z], min_variance))
+
+
+def _symlog_compiled(s, p0_diag, r_diag, min_variance: float):
+    """:func:`_symlog_arrays` in one compiled loop (numpy; :func:`_symlog_kernel`)."""
+    dt = s.dtype
+    flat = np.ascontiguousarray(s).reshape(-1, s.shape[-1])
+    p0, r = _symlog_kernel(flat, np.asarray(p0_diag, dt), np.asarray(r_diag, dt),
+                           np.array([1.0, min_variance], dt))
+    return p0.reshape(s.shape), r.reshape(s.shape[:-1] + (DIM_Z,))
+
+
+@numba.njit(cache=True, nogil=True)
+def _symlog_kernel(s, p0_diag, r_diag, consts):
+    """``(p0 (M, n), r (M, 7))`` of ``s (M, n)``, entry by entry the IEEE operations of
+    :func:`_symlog_arrays` in ``s``'s dtype (``consts = (1, min_variance)`` in it): ``f = 1 +
+    s`` (``s >= 0``) or ``1 / (1 - s)``, ``d = p0 (f f)``, ``max(d, min_variance)`` (nan
+    kept, as ``np.maximum``)."""
+    one, low = consts[0], consts[1]
+    p0, r = np.empty_like(s), np.empty((s.shape[0], DIM_Z), s.dtype)
+    for i in range(s.shape[0]):
+        for j in range(s.shape[1]):
+            v = s[i, j]
+            f = one + v if v >= 0 else one / (one - v)
+            f2 = f * f
+            d = p0_diag[j] * f2
+            p0[i, j] = low if d < low else d
+            if j < DIM_Z:
+                d = r_diag[j] * f2
+                r[i, j] = low if d < low else d
+    return p0, r
 
 
 def residuals_from_diagonal(d, p0_diag, *, residual_map: str):

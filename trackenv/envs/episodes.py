@@ -12,7 +12,7 @@ from tensordict import TensorDict
 
 from trackenv.envs.track_data import TrackData
 
-__all__ = ["sample_episodes", "whole_sequences"]
+__all__ = ["sample_episodes", "draw_windows", "whole_sequences"]
 
 
 def sample_episodes(data: TrackData, batch_size: int, *, window: int | None,
@@ -22,11 +22,17 @@ def sample_episodes(data: TrackData, batch_size: int, *, window: int | None,
     With a ``window`` every window of every sequence at least that long is equally likely; without
     one each sequence is equally likely and runs from its first frame to its last.
     """
-    lengths = data.length
+    seq, start, length = draw_windows(data.length, batch_size, window, generator)
+    return TensorDict(seq=seq, start=start, length=length, batch_size=[batch_size])
+
+
+def draw_windows(lengths: torch.Tensor, batch_size: int, window: int | None,
+                 generator: torch.Generator) -> tuple[torch.Tensor, ...]:
+    """:func:`sample_episodes`' draw as tensors ``(seq, start, length)`` ``(B,)`` over sequences
+    of ``lengths (N,)`` (no TensorDict: an env's reset draws one at a time)."""
     if window is None:
         seq = torch.randint(len(lengths), (batch_size,), generator=generator)
-        return TensorDict(seq=seq, start=torch.zeros_like(seq), length=lengths[seq],
-                          batch_size=[batch_size])
+        return seq, torch.zeros_like(seq), lengths[seq]
     count = (lengths - window + 1).clamp_min(0)  # windows per sequence
     total = int(count.sum())
     if total == 0:
@@ -35,9 +41,7 @@ def sample_episodes(data: TrackData, batch_size: int, *, window: int | None,
     k = torch.randint(total, (batch_size,), generator=generator)
     ends = torch.cumsum(count, 0)
     seq = torch.searchsorted(ends, k, right=True)
-    start = k - (ends[seq] - count[seq])
-    return TensorDict(seq=seq, start=start, length=torch.full_like(seq, window),
-                      batch_size=[batch_size])
+    return seq, k - (ends[seq] - count[seq]), torch.full_like(seq, window)
 
 
 def whole_sequences(data: TrackData, sequences: Sequence[int]) -> TensorDict:

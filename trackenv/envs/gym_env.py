@@ -29,6 +29,7 @@ from trackenv import geometry
 from trackenv.envs import SPACE_DEFAULTS, render
 from trackenv.envs import functional as core
 from trackenv.envs import track_actions as lifecycle
+from trackenv.envs.episodes import draw_windows
 from trackenv.envs.features import POS_DIM
 from trackenv.tracker.existence_model import EXISTENCE_FEATURES
 
@@ -171,9 +172,8 @@ def draw_episode(data: core.TrackData, config: core.EnvConfig, options: dict | N
     ``options["sequence"]`` (an int, or one per environment; ``"start"`` likewise, default 0),
     else one drawn from ``np_random``."""
     if not options or "sequence" not in options:
-        drawn = core.sample_episodes(data, 1, window=config.window,
-                                     generator=_generator(np_random))
-        return {k: drawn[k].numpy() for k in ("seq", "start", "length")}
+        drawn = draw_windows(data.length, 1, config.window, _generator(np_random))
+        return {k: v.numpy() for k, v in zip(("seq", "start", "length"), drawn, strict=True)}
     pick = lambda v: int(np.asarray(v).reshape(-1)[index] if np.ndim(v) else v)  # noqa: E731
     seq, start = pick(options["sequence"]), pick(options.get("start", 0))
     if not 0 <= seq < data.num_sequences:

@@ -30,8 +30,8 @@ chooses (:meth:`trackenv.backend.Backend.form`); both give the same bits.
 
 Contract: a bank method never changes the arrays of the bank it is called on, nor the arrays it
 is given; it returns a new bank. The one exception is a *fresh* bank (``fresh=True``), which
-:meth:`~TrackBank.predict` returns: its slot arrays were allocated in this frame and no one else
-holds them, so on numpy :meth:`~TrackBank.update` and :meth:`~TrackBank.birth` of a fresh bank
+:meth:`~TrackBank.predict` returns: its slot arrays (and ``extra``'s) were allocated in this
+frame and no one else holds them, so on numpy :meth:`~TrackBank.update` and :meth:`~TrackBank.birth` of a fresh bank
 write their results into those arrays (the compiled loops, no copy per CAV) and hand them on to
 the bank they return. A fresh bank is therefore used once, as the step uses it (predict, then
 update and birth per CAV, then the output and the deaths, which return a bank that is not
@@ -55,6 +55,7 @@ import numpy as np
 from trackenv import kalman
 from trackenv.backend import NUMPY, Backend, backend_for, to_torch
 from trackenv.geometry import ego_motion
+from trackenv.tracker import bank_kernels as kernels
 from trackenv.tracker import confidence, dense_kalman, immortal
 from trackenv.tracker import track_decisions as decisions
 from trackenv.tracker.bank_forms import FORMS, SLOT_KEYS, empty_slots
@@ -70,11 +71,6 @@ __all__ = ["TrackBank"]
 ENV_KEYS = ("frame_count", "next_id", "slot_end")
 _DICT_KEYS = frozenset(SLOT_KEYS + ENV_KEYS + ("extra",))
 SHRINK_FROM = 4  # shrunk: only a bank grown to this many times its configured capacity
-
-
-def _rank_within(counts: np.ndarray) -> np.ndarray:
-    """``0 .. n - 1`` for each ``n`` of ``counts``, concatenated."""
-    return np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
 
 
 @dataclass(frozen=True)
@@ -337,24 +333,19 @@ class TrackBank:
         within an environment), appended at ``slot_end`` with the next ids: ``x0 = (z, 0, 0,
         0)``, ``P0 = diag(dets.p0)``, one hit. Returns ``(bank, slot (M,))``."""
         xp = self.xp
-        n_new = np.bincount(env, minlength=self.x.shape[0])
-        rank = _rank_within(n_new)
-        slot = xp.numpy(self.slot_end)[env] + rank
-        new_id = xp.numpy(self.next_id)[env] + rank
+        slot, new_id, added = kernels.appended(env, xp.numpy(self.slot_end),
+                                               xp.numpy(self.next_id))
         forms = FORMS[consts.model.dense]["birth"]
         bank = xp.form(*forms)(self, (env, det, slot, new_id), dets, consts)
         bank = bank._put_extra((env, slot), det, dets)
-        added = xp.asarray(n_new.astype(np.int64))
+        added = xp.asarray(added)
         return bank._replace(next_id=bank.next_id + added, slot_end=bank.slot_end + added), slot
 
     def _put_extra(self, index, det: np.ndarray, dets: CavDetections) -> TrackBank:
         """Slots ``index = (env, slot)`` take the carried values of the detections ``det``."""
         if not dets.extra:
             return self
-        xp = self.xp
-        env_x, det_x = xp.asarray(index[0]), xp.asarray(det)
-        return self._replace(extra={k: xp.index_put(v, index, dets.extra[k][env_x, det_x])
-                                    for k, v in self.extra.items()})
+        return self.xp.form(*FORMS["put_extra"])(self, index, det, dets)
 
     def output(self, config: TrackerConfig, action: dict | None = None) -> dict:
         """The output rule: which tracks this frame emits and with what score (``action``: the

@@ -72,9 +72,15 @@ def _predict_compiled(bank, consts):
     """``(x, Pc, copies)``: the predicted arrays (:func:`~trackenv.tracker.bank_kernels.
     predict_kernel`) and copies of the other slot arrays that an update or birth writes."""
     x, pc = kernels.predict_kernel(bank.x, bank.Pc, consts.q, consts.angles)
+    return x, pc, _written_copies(bank)
+
+
+def _written_copies(bank) -> dict:
+    """Copies of the slot arrays other than ``x`` and ``Pc`` that an update or birth of the
+    fresh bank writes in place (the carried ``extra`` too)."""
     copies = {k: getattr(bank, k).copy()
               for k in ("score", "alive", "hits", "track_id", "order", "cavs")}
-    return x, pc, copies
+    return {**copies, "extra": {k: v.copy() for k, v in bank.extra.items()}}
 
 
 def _predict_arrays(bank, consts):
@@ -183,9 +189,7 @@ def _predict_dense_compiled(bank, consts):
     predict_dense_kernel`)."""
     x, pc = kernels.predict_dense_kernel(bank.x, bank.Pc, consts.q, consts.model.code,
                                          consts.mc, consts.angles)
-    copies = {k: getattr(bank, k).copy()
-              for k in ("score", "alive", "hits", "track_id", "order", "cavs")}
-    return x, pc, copies
+    return x, pc, _written_copies(bank)
 
 
 def _predict_dense_arrays(bank, consts):
@@ -248,6 +252,24 @@ def _birth_dense_arrays(bank, births, dets: CavDetections, consts):
     return _born_rows(bank, births, dets, consts, rows)
 
 
+def _put_extra_compiled(bank, index, det, dets: CavDetections):
+    """The slots ``index = (env, slot)`` take the carried values of the detections ``det``:
+    written into the bank's ``extra`` arrays where it is fresh (predict copied them), else into
+    copies."""
+    extra = bank.extra if bank.fresh else {k: v.copy() for k, v in bank.extra.items()}
+    for k, v in extra.items():
+        v[index] = dets.extra[k][index[0], det]
+    return bank if bank.fresh else bank._replace(extra=extra)
+
+
+def _put_extra_arrays(bank, index, det, dets: CavDetections):
+    """:func:`_put_extra_compiled` out of place."""
+    xp = bank.xp
+    env_x, det_x = xp.asarray(index[0]), xp.asarray(det)
+    return bank._replace(extra={k: xp.index_put(v, index, dets.extra[k][env_x, det_x])
+                                for k, v in bank.extra.items()})
+
+
 FORMS = {  # dense covariance? -> {operation: (compiled form, array form)}
     False: {"predict": (_predict_compiled, _predict_arrays),
             "update": (_update_compiled, _update_arrays),
@@ -255,4 +277,5 @@ FORMS = {  # dense covariance? -> {operation: (compiled form, array form)}
     True: {"predict": (_predict_dense_compiled, _predict_dense_arrays),
            "update": (_update_dense_compiled, _update_dense_arrays),
            "birth": (_birth_dense_compiled, _birth_dense_arrays)},
+    "put_extra": (_put_extra_compiled, _put_extra_arrays),  # either covariance
 }

@@ -22,7 +22,7 @@ from trackenv.geometry import orientation_correction_scalar, wrap_angle_scalar
 from trackenv.tracker import dense_kalman
 from trackenv.tracker.confidence import refine_scalar
 
-__all__ = ["ordered_slots"]  # the loops of predict, update and birth: for bank.py
+__all__ = ["appended", "ordered_slots"]  # the loops of predict, update and birth: for bank.py
 
 _jit = numba.njit(cache=True, nogil=True)
 _inline = numba.njit(cache=True, nogil=True, inline="always")
@@ -183,6 +183,20 @@ def birth_dense_kernel(bank_x, bank_P, score, ints, alive, births, z_c, score_c,
         for j in range(e):
             bank_P[b, k, n - e + j, n - e + j] = p0_extra[j]
         _born(score, ints, alive, (b, k), score_c[b, d], new_id[m], first_id, cav_bit)
+
+
+@_jit
+def appended(env, slot_end, next_id):
+    """``(slot, new_id (M,), added (B,))`` of new tracks in the environments ``env (M,)``
+    (ascending): the ``i``-th new track of environment ``b`` takes slot ``slot_end[b] + i`` and
+    id ``next_id[b] + i``; ``added[b]`` of them."""
+    slot, new_id = np.empty(len(env), np.int64), np.empty(len(env), np.int64)
+    added = np.zeros(len(slot_end), np.int64)
+    for m in range(len(env)):
+        b = env[m]
+        slot[m], new_id[m] = slot_end[b] + added[b], next_id[b] + added[b]
+        added[b] += 1
+    return slot, new_id, added
 
 
 @_jit

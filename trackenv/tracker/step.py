@@ -18,7 +18,7 @@ from trackenv import association, kalman
 from trackenv.backend import backend_for
 from trackenv.tracker import confidence, detection_nms, two_stage
 from trackenv.tracker import track_decisions as decisions
-from trackenv.tracker.bank import TrackBank, _rank_within
+from trackenv.tracker.bank import TrackBank
 from trackenv.tracker.motion_models import ground_velocity
 from trackenv.tracker.step_inputs import CavDetections, FilterConstants, FrameInputs
 from trackenv.tracker.tracker_config import TrackerConfig
@@ -114,13 +114,9 @@ def _covariance_diagonals(frame: FrameInputs, config: TrackerConfig):
             f"covariance residuals must be finite: environment {b}, CAV {c}, detection {d},"
             f" component {k} is {xp.numpy(residuals)[b, c, d, k]}"
         )
-    p0_det = kalman.diagonal_from_residuals(residuals, config.p0_diag,
-                                            min_variance=config.min_variance,
-                                            residual_map=frame.residual_map)
-    r_det = kalman.diagonal_from_residuals(residuals[..., :kalman.DIM_Z], config.r_diag,
+    return kalman.diagonals_from_residuals(residuals, config.p0_diag, config.r_diag,
                                            min_variance=config.min_variance,
                                            residual_map=frame.residual_map)
-    return p0_det, r_det
 
 
 def _cav_detections(frame: FrameInputs, covariances, c: int, consts: FilterConstants):
@@ -153,14 +149,16 @@ def _cav_pass(bank: TrackBank, dets: CavDetections, lag: int, mask_c: np.ndarray
     :meth:`~trackenv.tracker.bank.CavDetections.delayed`, born where seen)."""
     c, config, xp = dets.cav, consts.config, bank.xp
     tracks = xp.numpy(bank.alive)
-    for stage in two_stage.stages(xp.numpy(dets.score), mask_c, config.two_stage_score,
-                                  config.threshold, config.two_stage_threshold):
+    stages = two_stage.stages(xp.numpy(dets.score), mask_c, config.two_stage_score,
+                              config.threshold, config.two_stage_threshold)
+    for i, stage in enumerate(stages):
         matching = _associate(bank, dets, lag, stage, tracks, consts)
         record.det_track[:, c] = np.where(stage.mask, matching.det_to_trk,
                                           record.det_track[:, c])
         fused = dets.delayed(bank, matching.det_to_trk, lag, consts) if lag else dets
         bank = bank.update(matching.trk_to_det, fused, consts)
-        tracks = two_stage.unmatched_tracks(tracks, matching.trk_to_det)
+        if i + 1 < len(stages):  # the next stage: the tracks this one left unmatched
+            tracks = two_stage.unmatched_tracks(tracks, matching.trk_to_det)
         if stage.births:
             born_of, born_mask = matching, stage.mask
     may_birth = None if record.may_birth is None else record.may_birth[:, c]
@@ -203,11 +201,9 @@ def _birth_candidates(bank: TrackBank, dets: CavDetections, matching, config: Tr
     score at least ``birth_score`` (0: no threshold; a negative one applies to signed scores),
     ``birth_gap`` away from every live track, not suppressed by the detection NMS
     (``may_birth (B, D)``, None: all may)."""
-    n_new = matching.num_births
-    if not n_new.any():
-        return n_new[:0], n_new[:0]
-    env = np.repeat(np.arange(len(n_new)), n_new)
-    det = matching.births[env, _rank_within(n_new)]
+    env, det = matching.birth_order()
+    if not len(env):
+        return env, det
     if config.birth_score != 0 or config.birth_gap > 0:
         xp = bank.xp
         keep = xp.numpy(dets.score)[env, det] >= config.birth_score
