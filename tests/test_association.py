@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from scipy.optimize import linear_sum_assignment
 
 from trackenv import association as A
 from trackenv import geometry as G
@@ -199,3 +200,58 @@ def test_associate_batch_equals_per_environment_matching():
                             algorithm="hungarian")
         for field in ("trk_to_det", "det_to_trk", "births", "num_births"):
             np.testing.assert_array_equal(getattr(alone, field)[0], getattr(batch, field)[b])
+
+
+def _scipy_pairs(aff):
+    return linear_sum_assignment(-aff)  # the published tracker's call (AB3DMOT)
+
+
+def _random_affinities(rng):
+    """A float32 block as the tracker assigns them: GIoU-like values, often tied (a few
+    levels, constant blocks), wide, tall and square, one row or column."""
+    shape = tuple(rng.integers(1, 13, 2))
+    kind = rng.integers(4)
+    if kind == 0:
+        aff = rng.uniform(-1, 1, shape)
+    elif kind == 1:  # few levels: ties everywhere
+        aff = rng.integers(-3, 3, shape) / 4.0
+    elif kind == 2:  # constant
+        aff = np.full(shape, rng.uniform(-1, 1))
+    else:  # far pairs near -1 and a few near ones
+        aff = -1.0 + rng.uniform(0, 1e-3, shape) + (rng.random(shape) < 0.2) * rng.uniform(0, 2)
+    return aff.astype(np.float32)
+
+
+def test_compiled_hungarian_picks_scipys_pairs_ties_included():
+    rng = np.random.default_rng(7)
+    for _ in range(3000):
+        aff = _random_affinities(rng)
+        rows, cols = A._hungarian_block(aff)
+        want_rows, want_cols = _scipy_pairs(aff)
+        assert rows.tolist() == want_rows.tolist(), aff
+        assert cols.tolist() == want_cols.tolist(), aff
+
+
+def test_compiled_hungarian_refuses_what_scipy_refuses():
+    for bad in (np.nan, np.inf):
+        aff = np.array([[0.5, bad], [0.1, 0.2]], np.float32)
+        with pytest.raises(ValueError):
+            _scipy_pairs(aff)
+        with pytest.raises(ValueError, match="must not be nan"):
+            A._hungarian_block(aff)
+
+
+def test_blocks_of_a_batch_are_assigned_as_each_alone():
+    rng = np.random.default_rng(8)
+    blocks = [_random_affinities(rng) for _ in range(6)] + [np.zeros((0, 3), np.float32)]
+    values = np.concatenate([b.ravel() for b in blocks])
+    n_d = np.array([b.shape[0] for b in blocks])
+    n_k = np.array([b.shape[1] for b in blocks])
+    for code, one in ((0, _scipy_pairs), (1, lambda a: A.greedy_assign(-a[None], True)[1:])):
+        want, start = [], 0
+        for b in blocks:
+            if b.size:
+                rows, cols = one(b)
+                want += (start + rows * b.shape[1] + cols).tolist()
+            start += b.size
+        assert A._assigned_pairs(values, n_d, n_k, code).tolist() == want

@@ -20,7 +20,6 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from trackenv import geometry
 from trackenv.backend import to_numpy
@@ -152,12 +151,85 @@ def _matching_kernel(det_valid, n_trk, det_slot, trk_slot, values, min_aff):
         num_births
 
 
-def _hungarian_pairs(aff: np.ndarray):
-    """Hungarian assignment ``(rows, cols)`` ``(M,)`` maximising the total affinity
-    (``linear_sum_assignment(-aff)``), in row order."""
-    if aff.size == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    return linear_sum_assignment(-aff)
+@numba.njit(cache=True, nogil=True)
+def _augment(cost, cur, duals, path, row4col, spc, seen, remaining):
+    """One shortest augmenting path from row ``cur`` of ``cost (R, C)`` (``R <= C``) under
+    the duals ``duals = (u (R,), v (C,))``; ``spc (C,)`` gets the path costs, ``seen = (SR
+    (R,), SC (C,))`` the rows and columns scanned (``remaining (C,)``: scratch). Returns
+    ``(sink, min_val)`` (sink -1: no path)."""
+    u, v = duals
+    n_col = cost.shape[1]
+    for it in range(n_col):  # reversed: a constant matrix gives the identity
+        remaining[it] = n_col - 1 - it
+    seen[0][:] = False
+    seen[1][:] = False
+    spc[:] = np.inf
+    min_val, i, n_left, sink = 0.0, cur, n_col, -1
+    while sink == -1:
+        index, lowest = -1, np.inf
+        seen[0][i] = True
+        for it in range(n_left):
+            j = remaining[it]
+            r = min_val + cost[i, j] - u[i] - v[j]
+            if r < spc[j]:
+                path[j], spc[j] = i, r
+            if spc[j] < lowest or (spc[j] == lowest and row4col[j] == -1):  # a free column
+                lowest, index = spc[j], it
+        min_val = lowest
+        if min_val == np.inf:
+            return -1, min_val
+        j = remaining[index]
+        if row4col[j] == -1:
+            sink = j
+        else:
+            i = row4col[j]
+        seen[1][j] = True
+        n_left -= 1
+        remaining[index] = remaining[n_left]
+    return sink, min_val
+
+
+@numba.njit(cache=True, nogil=True)
+def _hungarian_block(aff):
+    """Hungarian assignment ``(rows, cols)`` ``(M,)`` of the affinities ``aff (R, C)``
+    maximising their total, in row order: the shortest augmenting path algorithm (Crouse,
+    IEEE TAES 52(4), 2016), operation for operation as ``scipy.optimize.linear_sum_assignment
+    (-aff)`` runs it (a tall matrix transposed, the costs shifted to be non-negative), so the
+    same pairs, ties included (tests/test_association.py against scipy)."""
+    n_row, n_col = aff.shape
+    transpose = n_col < n_row
+    cost = -(aff.T if transpose else aff).astype(np.float64)
+    for c in cost.ravel():
+        if np.isnan(c) or c == -np.inf:
+            raise ValueError("association affinities must not be nan or +inf")
+    cost = cost - cost.min()
+    nr, nc = cost.shape
+    u, v = np.zeros(nr), np.zeros(nc)
+    spc, path = np.empty(nc), np.full(nc, -1)
+    col4row, row4col = np.full(nr, -1), np.full(nc, -1)
+    seen, remaining = (np.zeros(nr, np.bool_), np.zeros(nc, np.bool_)), np.empty(nc, np.int64)
+    for cur in range(nr):
+        sink, min_val = _augment(cost, cur, (u, v), path, row4col, spc, seen, remaining)
+        if sink < 0:
+            raise ValueError("association affinities allow no complete assignment (-inf)")
+        u[cur] += min_val  # the duals
+        for i in range(nr):
+            if seen[0][i] and i != cur:
+                u[i] += min_val - spc[col4row[i]]
+        for j in range(nc):
+            if seen[1][j]:
+                v[j] -= min_val - spc[j]
+        j = sink  # augment the previous solution along the path
+        while True:
+            i = path[j]
+            row4col[j] = i
+            col4row[i], j = j, col4row[i]
+            if i == cur:
+                break
+    if not transpose:
+        return np.arange(nr), col4row
+    order = np.argsort(col4row)  # distinct columns: any sort gives this order
+    return col4row[order], order
 
 
 @numba.njit(cache=True, nogil=True)
@@ -199,20 +271,39 @@ def greedy_assign(cost, valid):
     return env[:n], row[:n], col[:n]
 
 
-def _greedy_pairs(aff: np.ndarray):
-    """Greedy assignment ``(rows, cols)`` ``(M,)``: pairs by increasing cost ``-aff`` (stable
-    sort of the flattened matrix), first come first served, in match order."""
-    _, rows, cols = greedy_assign(-aff[None], True)
-    return rows, cols
+@numba.njit(cache=True, nogil=True)
+def _greedy_block(aff):
+    """Greedy assignment ``(rows, cols)`` ``(M,)`` of the affinities ``aff (R, C)``: pairs by
+    increasing cost ``-aff`` (stable sort of the flattened matrix), first come first served,
+    in match order (:func:`greedy_assign` of one environment)."""
+    n_row, n_col = aff.shape
+    cost = -aff.astype(np.float64).reshape(1, n_row, n_col)
+    size = min(n_row, n_col)
+    env, row, col = np.empty(size, np.int64), np.empty(size, np.int64), np.empty(size, np.int64)
+    n = _greedy_kernel(cost, np.ones(cost.shape, np.bool_), env, row, col)
+    return row[:n], col[:n]
 
 
-_ASSIGN = {"hungarian": _hungarian_pairs, "greedy": _greedy_pairs}
+ALGORITHM_CODES = {"hungarian": 0, "greedy": 1}
 
 
-def _assigner(algorithm: str):
-    if algorithm not in _ASSIGN:
-        raise ValueError(f"unknown matching algorithm {algorithm!r}; expected one of {ALGORITHMS}")
-    return _ASSIGN[algorithm]
+@numba.njit(cache=True, nogil=True)
+def _assigned_pairs(values, n_d, n_k, code):
+    """``(M,)`` the indices into the pairs' affinities ``values`` (block by block, ``n_d[b] x
+    n_k[b]`` for environment ``b``) of the pairs each block's assignment picks (``code``: 0
+    Hungarian, 1 greedy), block by block in match order."""
+    q, m, start = np.empty(int(np.minimum(n_d, n_k).sum()), np.int64), 0, 0
+    for b in range(len(n_d)):
+        d, k = n_d[b], n_k[b]
+        if d * k == 0:
+            continue
+        block = values[start:start + d * k].reshape(d, k)
+        rows, cols = _hungarian_block(block) if code == 0 else _greedy_block(block)
+        for i in range(len(rows)):
+            q[m] = start + rows[i] * k + cols[i]  # pair index
+            m += 1
+        start += d * k
+    return q[:m]
 
 
 @dataclass(frozen=True)
@@ -262,7 +353,8 @@ def associate(
     """
     det_valid = np.ascontiguousarray(to_numpy(det_valid, bool))
     trk_valid = np.ascontiguousarray(to_numpy(trk_valid, bool))
-    assign = _assigner(algorithm)
+    if algorithm not in ALGORITHM_CODES:
+        raise ValueError(f"unknown matching algorithm {algorithm!r}; expected one of {ALGORITHMS}")
     min_aff = min_affinity(metric, threshold)
     # every valid pair, block by block (environment-major, detection-major within a block)
     det_slot, trk_slot, n_d, n_k = _pairs_kernel(det_valid, trk_valid)
@@ -281,27 +373,7 @@ def associate(
             values = affinity(det_flat[det_slot], trk_flat[trk_slot], metric,
                               innovation=innovation)
     values = values.astype(affinity_dtype)
-    q = _assigned_pairs(values, n_d, n_k, assign)
+    q = _assigned_pairs(values, n_d, n_k, ALGORITHM_CODES[algorithm])
     trk_to_det, det_to_trk, births, num_births = _matching_kernel(
         det_valid, trk_valid.shape[1], det_slot[q], trk_slot[q], values[q], min_aff)
     return BatchMatching(trk_to_det, det_to_trk, births, num_births)
-
-
-def _assigned_pairs(values: np.ndarray, n_d: np.ndarray, n_k: np.ndarray, assign) -> np.ndarray:
-    """``(M,)`` the indices into the pairs' affinities ``values`` (block by block, ``n_d[b] x
-    n_k[b]`` for environment ``b``) of the pairs ``assign`` picks in each block, block by
-    block in match order."""
-    sizes = n_d * n_k
-    blocks = np.flatnonzero(sizes)
-    if len(blocks) == 1:  # one environment with pairs (one env, or the rest empty): no gathers
-        rows, cols = assign(values.reshape(int(n_d[blocks[0]]), int(n_k[blocks[0]])))
-        return rows * int(n_k[blocks[0]]) + cols
-    starts = sizes.cumsum() - sizes
-    found = [assign(values[s:s + z].reshape(d, k)) for s, z, d, k in zip(
-        starts[blocks].tolist(), sizes[blocks].tolist(), n_d[blocks].tolist(),
-        n_k[blocks].tolist(), strict=True)]
-    empty = np.zeros(0, dtype=np.int64)
-    rows = np.concatenate([empty, *(r for r, _ in found)])  # block-local
-    cols = np.concatenate([empty, *(c for _, c in found)])
-    block_of = np.repeat(blocks, [len(r) for r, _ in found])
-    return starts[block_of] + rows * n_k[block_of] + cols  # pair index

@@ -79,10 +79,12 @@ def track_table(data: TrackData, seq: int, t, box, track_id, score, row,
     alpha = np.concatenate([tab.alpha for tab in cat])
     box2d = np.concatenate([tab.box2d for tab in cat]).reshape(-1, 4)
     n = len(t)
+    codes, at_row = np.unique(types[row], return_inverse=True)  # each class named once
+    names = np.array([type_names.get(int(v), str(int(v))) for v in codes], dtype=object)
     return TrackTable(
         frame=(data.entries[seq].first + t).astype(np.int64),
         track_id=np.asarray(track_id, dtype=np.int64),
-        type=np.array([type_names.get(int(v), str(int(v))) for v in types[row]], dtype=object),
+        type=names[at_row.reshape(-1)],
         truncation=np.zeros(n),
         occlusion=np.zeros(n),
         alpha=alpha[row].astype(np.float64),

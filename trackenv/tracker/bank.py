@@ -31,11 +31,11 @@ chooses (:meth:`trackenv.backend.Backend.form`); both give the same bits.
 Contract: a bank method never changes the arrays of the bank it is called on, nor the arrays it
 is given; it returns a new bank. The one exception is a *fresh* bank (``fresh=True``), which
 :meth:`~TrackBank.predict` returns: its slot arrays (and ``extra``'s) were allocated in this
-frame and no one else holds them, so on numpy :meth:`~TrackBank.update` and :meth:`~TrackBank.birth` of a fresh bank
-write their results into those arrays (the compiled loops, no copy per CAV) and hand them on to
-the bank they return. A fresh bank is therefore used once, as the step uses it (predict, then
-update and birth per CAV, then the output and the deaths, which return a bank that is not
-fresh). The torch path never writes in place.
+frame and no one else holds them, so on numpy :meth:`~TrackBank.update` and
+:meth:`~TrackBank.birth` of a fresh bank write their results into those arrays (the compiled
+loops, no copy per CAV) and hand them on to the bank they return. A fresh bank is therefore
+used once, as the step uses it (predict, then update and birth per CAV, then the output and the
+deaths, which return a bank that is not fresh). The torch path never writes in place.
 
 Live tracks sit in slots ordered by creation (births append at ``slot_end``; a full bank is
 compacted, order kept, and grows or raises): association sees tracks in creation order, as
