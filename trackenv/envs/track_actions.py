@@ -58,9 +58,8 @@ def _observed_bank(bank: TrackBank, index: np.ndarray) -> dict:
     tracks without the bank's dead slots (the existence features compare every pair)."""
     n = max(int((index >= 0).sum(1).max(initial=0)), 1)
     index = index[:, :n]
-    safe = np.maximum(index, 0)
-    sub = {k: np.take_along_axis(v, safe.reshape(safe.shape + (1,) * (v.ndim - 2)), 1)
-           for k, v in bank.slot_arrays().items()}
+    env, safe = np.arange(len(index))[:, None], np.maximum(index, 0)
+    sub = {k: v[env, safe] for k, v in bank.slot_arrays().items()}  # (B, n, ...)
     sub["alive"] = index >= 0
     return sub
 
@@ -83,7 +82,9 @@ def observe_tracks(tracker_state, config: EnvConfig, slots: int, xp: Backend) ->
     pad = slots - valid.shape[1]
 
     def padded(x, value):  # (B, n, ...) -> (B, M, ...)
-        return np.pad(x, [(0, 0), (0, pad)] + [(0, 0)] * (x.ndim - 2), constant_values=value)
+        out = np.full((x.shape[0], x.shape[1] + pad) + x.shape[2:], value, dtype=x.dtype)
+        out[:, :x.shape[1]] = x
+        return out
 
     return _as({"track_features": padded(phi, 0.0), "track_mask": padded(valid, False),
                 "track_track_id": padded(np.where(valid, sub["track_id"], -1), -1),
