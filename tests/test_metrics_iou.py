@@ -10,7 +10,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from trackenv import geometry
-from trackenv.metrics.iou import clip_convex, footprint_xz, iou_3d, iou_3d_matrix, polygon_area
+from trackenv.metrics.iou import (
+    _clipped_areas,
+    clip_convex,
+    footprint_xz,
+    iou_3d,
+    iou_3d_matrix,
+    polygon_area,
+)
 
 H, W, L = 1.5, 2.0, 4.0  # a 4 x 2 footprint, 1.5 high: volume 12
 
@@ -232,3 +239,30 @@ def test_the_two_ious_agree_on_a_batch_elementwise():
     want = iou_3d(a, b)
     assert (want > 0).sum() > 1500  # overlaps exercised
     np.testing.assert_allclose(got, want, rtol=0, atol=IOU_TOLERANCE)
+
+
+def _areas_both_ways(a, b):
+    fa, fb = footprint_xz(a), footprint_xz(b)
+    poly, count = clip_convex(fa, fb)
+    return polygon_area(poly, count), _clipped_areas(fa, fb), count
+
+
+def test_the_compiled_clip_gives_the_array_forms_bits():
+    """The evaluation runs the compiled copy (``iou_3d``); the array form stays beside it."""
+    rng = np.random.default_rng(12)
+    n = 6000
+    a = np.column_stack([rng.uniform(0.2, 3, n), rng.uniform(0.5, 3, n), rng.uniform(0.5, 6, n),
+                         rng.uniform(-40, 40, n), rng.uniform(-1, 1, n), rng.uniform(-40, 40, n),
+                         rng.uniform(-math.pi, math.pi, n)])
+    near = a[rng.permutation(n)].copy()
+    near[:, [3, 5]] = a[:, [3, 5]] + rng.normal(0, 1.5, (n, 2))
+    kinds = [_degenerate(row, k % 7, 10.0 ** -(k % 10)) for k, row in enumerate(a[:2000])]
+    for b in (near, np.array(kinds + list(near[2000:]))):
+        for size in (1, 7, 100, n):  # the padded width depends on each chunk's pairs
+            for lo in range(0, n, max(size, n // 5)):
+                want, got, count = _areas_both_ways(a[lo:lo + size], b[lo:lo + size])
+                assert (want == got).all()
+    half = a.copy()
+    half[:, 6] += math.pi  # rounding on the shared edges keeps more than 8 vertices
+    want, got, count = _areas_both_ways(a, half)
+    assert (count > 8).any() and (want == got).all()

@@ -13,6 +13,7 @@ half-planes has at most ``4 + 4 = 8`` vertices, so every polygon lives in a padd
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 __all__ = [
@@ -125,9 +126,113 @@ def polygon_area(poly: np.ndarray, count: np.ndarray) -> np.ndarray:
     return np.where(count >= 3, np.abs(terms.sum(axis=1)) * 0.5, 0.0)
 
 
+_jit = numba.njit(cache=True, nogil=True)
+
+
+@_jit
+def _clip_edge(poly, count, cp1, cp2, out):
+    """One step of :func:`clip_convex` for one pair: the polygon ``poly[:count]`` clipped by
+    the line ``cp1 -> cp2`` into ``out``; returns the new count. The same IEEE operations as the
+    array form, vertex by vertex in its order (the crossing, then ``e``)."""
+    n = 0
+    for i in range(count):
+        e, s = poly[i], poly[(i - 1) % count]
+        lhs_e = (cp2[0] - cp1[0]) * (e[1] - cp1[1])  # _cross(cp1, cp2, e)
+        rhs_e = (cp2[1] - cp1[1]) * (e[0] - cp1[0])
+        lhs_s = (cp2[0] - cp1[0]) * (s[1] - cp1[1])
+        rhs_s = (cp2[1] - cp1[1]) * (s[0] - cp1[0])
+        in_e, in_s = lhs_e > rhs_e, lhs_s > rhs_s
+        if in_e != in_s:  # _crossing
+            cross_s, cross_e = lhs_s - rhs_s, lhs_e - rhs_e
+            den = cross_s - cross_e
+            t = cross_s / (1.0 if den == 0.0 else den)
+            out[n, 0] = s[0] + t * (e[0] - s[0])
+            out[n, 1] = s[1] + t * (e[1] - s[1])
+            n += 1
+        if in_e:
+            out[n, 0], out[n, 1] = e[0], e[1]
+            n += 1
+    return n
+
+
+@_jit
+def _row_sum(terms, width):
+    """``terms[:width].sum()`` as numpy adds a row of a ``(P, width)`` array (pairwise: eight
+    running sums from ``width >= 8``, combined as a tree, then the rest; one sum below)."""
+    if width < 8:
+        res = 0.0
+        for i in range(width):
+            res += terms[i]
+        return res
+    r = terms[:8].copy()
+    i = 8
+    while i < width - width % 8:
+        for j in range(8):
+            r[j] += terms[i + j]
+        i += 8
+    res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    while i < width:
+        res += terms[i]
+        i += 1
+    return res
+
+
+@_jit
+def _clipped(subject, clip, bufs):
+    """The intersection polygon of one pair (:func:`clip_convex`): ``(polygon, count,
+    most)``, ``most[k]`` the vertex count after clip edge ``k``; ``bufs (2, V, 2)``
+    scratch."""
+    poly, out, count = bufs[0], bufs[1], 4
+    poly[:4] = subject
+    most = np.empty(4, np.int64)
+    for k in range(4):  # the reference starts with cp1 = clip[-1]
+        count = _clip_edge(poly, count, clip[k - 1], clip[k], out)
+        poly, out = out, poly
+        most[k] = count
+    return poly, count, most
+
+
+@_jit
+def _area(poly, count, width, terms):
+    """The array form's shoelace area of ``poly[:count]`` summed over its padded ``width``."""
+    if count < 3:
+        return 0.0
+    for i in range(width):
+        terms[i] = 0.0
+        if i < count:
+            q = poly[(i + 1) % count]
+            terms[i] = poly[i, 0] * q[1] - poly[i, 1] * q[0]
+    return abs(_row_sum(terms, width)) * 0.5
+
+
+@_jit
+def _clipped_areas(subject, clip):
+    """``polygon_area(*clip_convex(subject, clip))`` of one chunk in one compiled loop: the
+    same clipped polygons, and the shoelace sum over the array form's padded width (at least 8;
+    past 8 it depends on the chunk's largest vertex counts, so the few pairs with more than 8
+    vertices are summed once that width is known): the same bits (tests/test_metrics_iou.py)."""
+    n_pairs = subject.shape[0]
+    bufs, terms = np.empty((2, 4 * 2 ** 4, 2)), np.empty(4 * 2 ** 4 + 1)
+    area, many = np.zeros(n_pairs), np.zeros(n_pairs, np.bool_)
+    most = np.zeros(4, np.int64)
+    for p in range(n_pairs):
+        poly, count, step_counts = _clipped(subject[p], clip[p], bufs)
+        most = np.maximum(most, step_counts)
+        many[p] = count > 8
+        if not many[p]:  # a padded width >= 8 sums these 8 the same way
+            area[p] = _area(poly, count, 8, terms)
+    width = 4
+    for k in range(4):
+        width = max(width + 1, most[k])  # the array form's padded width after clip edge k
+    terms = np.empty(width)
+    for p in np.flatnonzero(many):
+        poly, count, _ = _clipped(subject[p], clip[p], bufs)
+        area[p] = _area(poly, count, width, terms)
+    return area
+
+
 def _iou_3d_chunk(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    poly, count = clip_convex(footprint_xz(a), footprint_xz(b))
-    area = polygon_area(poly, count)
+    area = _clipped_areas(footprint_xz(a), footprint_xz(b))
     # height overlap: max(0, min(ya, yb) - max(ya - ha, yb - hb))  (y down, y is the bottom)
     top = np.maximum(a[:, 4] - a[:, 0], b[:, 4] - b[:, 0])
     height = np.maximum(0.0, np.minimum(a[:, 4], b[:, 4]) - top)
