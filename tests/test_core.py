@@ -93,6 +93,19 @@ def test_sample_episodes_cover_windows_and_are_seeded():
         core.whole_sequences(data, [3])
 
 
+def test_window_draws_are_uniform_over_windows_from_one_randint():
+    """Each draw is window ``k`` of the ``total`` windows, ``k`` from one ``torch.randint``: the
+    windows counted in creation order (sequence by sequence, start by start)."""
+    data = _data()
+    windows = [(s, t) for s in range(data.num_sequences)
+               for t in range(int(data.length[s]) - 10 + 1)]
+    drawn = core.sample_episodes(data, 300, window=10, generator=torch.Generator().manual_seed(4))
+    k = torch.randint(len(windows), (300,), generator=torch.Generator().manual_seed(4))
+    assert [(s, t) for s, t in zip(drawn["seq"].tolist(), drawn["start"].tolist(),
+                                   strict=True)] == [windows[i] for i in k.tolist()]
+    assert drawn["seq"].dtype == drawn["start"].dtype == drawn["length"].dtype == torch.int64
+
+
 def test_reset_step_shapes_truncation_and_reward():
     data, cfg = _data(), core.EnvConfig(window=4)
     episodes = core.sample_episodes(data, 3, window=4, generator=torch.Generator().manual_seed(2))

@@ -173,7 +173,7 @@ def draw_episode(data: core.TrackData, config: core.EnvConfig, options: dict | N
     else one drawn from ``np_random``."""
     if not options or "sequence" not in options:
         drawn = draw_windows(data.length, 1, config.window, _generator(np_random))
-        return {k: v.numpy() for k, v in zip(("seq", "start", "length"), drawn, strict=True)}
+        return dict(zip(("seq", "start", "length"), drawn, strict=True))
     pick = lambda v: int(np.asarray(v).reshape(-1)[index] if np.ndim(v) else v)  # noqa: E731
     seq, start = pick(options["sequence"]), pick(options.get("start", 0))
     if not 0 <= seq < data.num_sequences:
