@@ -15,7 +15,10 @@ V2V4Real files (``--data-root``, split ``--split``; default the test split, as i
   env's (its windows, a fresh tracker each; frames/s, the better of default threads and 1
   thread), against ``torchrl B=n``: ``TrackEnv(batch_size=[n])`` through
   ``step_and_maybe_reset``;
-- ``--threads-check``: each env again, default threads and 1 thread interleaved.
+- ``--threads-check``: each env again, default threads and 1 thread interleaved;
+- ``--seeding batch``: the TorchRL env draws its episodes in one batch draw, as commits
+  before issue 33 did (its default draws per environment, as gymnasium seeds): the same
+  episodes as such a commit's, for a like-for-like comparison with it.
 
 Each figure is the best of ``--repeats``, the figures of one ratio measured round by round
 (interleaved: the machine is shared). ``--profile`` then profiles the gym env and prints where
@@ -163,6 +166,10 @@ def main(argv=None) -> int:
     parser.add_argument("--threads-check", action="store_true",
                         help="also each env with 1 thread, interleaved with default threads")
     parser.add_argument("--profile", action="store_true", help="profile the gym env's steps")
+    parser.add_argument("--seeding", choices=("gymnasium", "batch"), default="gymnasium",
+                        help="the TorchRL env's episode draws (TrackEnv(seeding=)): its default, "
+                             "or 'batch', the draws of commits before issue 33 (the same "
+                             "episodes as theirs, for a like-for-like comparison)")
     args = parser.parse_args(argv)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
@@ -181,7 +188,8 @@ def main(argv=None) -> int:
           f"time)\ngym         : {gym_sps:8.1f} steps/s  ratio {gym_sps / tracker_fps:.2f}\n"
           f"tracker API : {api_fps:8.1f} frames/s (tracker.step + tracking_loss on TensorDicts, "
           f"B=1; ratio {api_fps / tracker_fps:.2f}: the torch path's calls)", flush=True)
-    envs = {b: TrackEnv(batch_size=[b], data=data, seed=0) for b in args.batch}
+    envs = {b: TrackEnv(batch_size=[b], data=data, seed=0, seeding=args.seeding)
+            for b in args.batch}
     for b, env in envs.items():
         run = lambda b=b, w=env.config.window: _batched_tracker_rate(  # noqa: E731
             data, b, args.batched_steps, w)
