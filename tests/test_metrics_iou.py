@@ -227,12 +227,17 @@ def test_a_box_and_its_half_turn_is_one_where_rounding_keeps_extra_vertices():
     assert abs(iou_3d(a, b)[0] - _tracker_iou(a[0], b[0])) <= IOU_TOLERANCE
 
 
+def _random_boxes(rng, n: int, reach: float) -> np.ndarray:
+    """``(n, 7)`` boxes (file order) of car-like sizes, centres within ``reach`` m, any yaw."""
+    return np.column_stack([rng.uniform(0.2, 3, n), rng.uniform(0.5, 3, n),
+                            rng.uniform(0.5, 6, n), rng.uniform(-reach, reach, n),
+                            rng.uniform(-1, 1, n), rng.uniform(-reach, reach, n),
+                            rng.uniform(-math.pi, math.pi, n)])
+
+
 def test_the_two_ious_agree_on_a_batch_elementwise():
-    rng = np.random.default_rng(11)
     n = 20000
-    a = np.column_stack([rng.uniform(0.2, 3, n), rng.uniform(0.5, 3, n), rng.uniform(0.5, 6, n),
-                         rng.uniform(-4, 4, n), rng.uniform(-1, 1, n), rng.uniform(-4, 4, n),
-                         rng.uniform(-math.pi, math.pi, n)])
+    a = _random_boxes(np.random.default_rng(11), n, reach=4)
     b = np.array([_degenerate(row, k % 8, 0.25) for k, row in enumerate(a[:2000])] + list(
         a[2000:][::-1]))
     got = geometry.iou_3d(geometry.file_to_internal(a), geometry.file_to_internal(b))
@@ -249,11 +254,8 @@ def _areas_both_ways(a, b):
 
 def test_the_compiled_clip_gives_the_array_forms_bits():
     """The evaluation runs the compiled copy (``iou_3d``); the array form stays beside it."""
-    rng = np.random.default_rng(12)
-    n = 6000
-    a = np.column_stack([rng.uniform(0.2, 3, n), rng.uniform(0.5, 3, n), rng.uniform(0.5, 6, n),
-                         rng.uniform(-40, 40, n), rng.uniform(-1, 1, n), rng.uniform(-40, 40, n),
-                         rng.uniform(-math.pi, math.pi, n)])
+    rng, n = np.random.default_rng(12), 6000
+    a = _random_boxes(rng, n, reach=40)
     near = a[rng.permutation(n)].copy()
     near[:, [3, 5]] = a[:, [3, 5]] + rng.normal(0, 1.5, (n, 2))
     kinds = [_degenerate(row, k % 7, 10.0 ** -(k % 10)) for k, row in enumerate(a[:2000])]

@@ -33,7 +33,6 @@ __all__ = [
     "affinity",
     "pairwise_affinity",
     "min_affinity",
-    "gate",
     "greedy_assign",
     "associate",
 ]
@@ -82,11 +81,6 @@ def min_affinity(metric: str, threshold: float) -> float:
     return -float(threshold) if metric in DISTANCE_METRICS else float(threshold)
 
 
-def gate(aff, min_aff: float):
-    """Pairs allowed to match: ``aff >= min_aff`` (compared in float64, as numpy 1.x does)."""
-    return np.asarray(aff, dtype=np.float64) >= min_aff
-
-
 @numba.njit(cache=True, nogil=True)
 def _pairs_kernel(det_valid, trk_valid):
     """All valid pairs of every environment: ``(det_slot, trk_slot, n_d, n_k)``, the pairs
@@ -119,7 +113,7 @@ def _pairs_kernel(det_valid, trk_valid):
 def _matching_kernel(det_valid, n_trk, det_slot, trk_slot, values, min_aff):
     """AB3DMOT's bookkeeping of all environments: the assigned pairs ``det_slot, trk_slot``
     (flat slots, environment by environment in match order) whose affinity ``values`` passes
-    the gate (:func:`gate`: ``min_aff`` or more, compared in float64) are matches; the births
+    the gate (``min_aff`` or more, compared in float64, as numpy 1.x does) are matches; the births
     of each environment are its never-assigned valid detections in index order, then its
     rejected ones in match order. Returns ``(trk_to_det (B, K), det_to_trk (B, D), births (B,
     D), num_births (B,))``."""
@@ -284,7 +278,7 @@ def _greedy_block(aff):
     return row[:n], col[:n]
 
 
-ALGORITHM_CODES = {"hungarian": 0, "greedy": 1}
+ALGORITHM_CODES = {name: code for code, name in enumerate(ALGORITHMS)}  # for the compiled loop
 
 
 @numba.njit(cache=True, nogil=True)

@@ -40,7 +40,7 @@ def draw_windows(lengths: torch.Tensor, batch_size: int, window: int | None,
         seq = torch.randint(len(lengths), (batch_size,), generator=generator).numpy()
         return seq, np.zeros_like(seq), lengths[seq]
     count, ends = _windows(lengths.astype(np.int64).tobytes(), window)
-    if ends[-1] == 0:
+    if not len(ends) or ends[-1] == 0:
         raise ValueError(f"no sequence has {window} frames (window); longest has "
                          f"{int(lengths.max())}")
     k = torch.randint(int(ends[-1]), (batch_size,), generator=generator).numpy()
