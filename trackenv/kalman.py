@@ -159,13 +159,47 @@ def diagonals_from_residuals(s, p0_diag, r_diag, *, min_variance: float,
     """``(p0 (..., 10), r (..., 7))``: :func:`diagonal_from_residuals` of ``s (..., 10)``
     around ``p0_diag`` and of ``s[..., :7]`` around ``r_diag`` (a detection's ``P0`` and ``R``
     diagonals), the same numbers, the ``symlog`` factor computed once for both."""
-    if residual_map != "symlog":
-        return (diagonal_from_residuals(s, p0_diag, min_variance=min_variance,
-                                        residual_map=residual_map),
-                diagonal_from_residuals(s[..., :DIM_Z], r_diag, min_variance=min_variance,
-                                        residual_map=residual_map))
+    if residual_map not in RESIDUAL_MAPS:
+        raise ValueError(f"residual_map must be one of {RESIDUAL_MAPS}, got {residual_map!r}")
     xp = backend_for(s)
+    if residual_map == "dmstrack":
+        return xp.form(_dmstrack_compiled, _dmstrack_arrays)(s, p0_diag, r_diag, min_variance)
     return xp.form(_symlog_compiled, _symlog_arrays)(s, p0_diag, r_diag, min_variance)
+
+
+def _dmstrack_arrays(s, p0_diag, r_diag, min_variance: float):
+    """The ``dmstrack`` branch of :func:`diagonals_from_residuals` in array operations."""
+    return (diagonal_from_residuals(s, p0_diag, min_variance=min_variance),
+            diagonal_from_residuals(s[..., :DIM_Z], r_diag, min_variance=min_variance))
+
+
+def _dmstrack_compiled(s, p0_diag, r_diag, min_variance: float):
+    """:func:`_dmstrack_arrays` in one compiled loop (numpy; :func:`_dmstrack_kernel`)."""
+    dt = s.dtype
+    flat = np.ascontiguousarray(s).reshape(-1, s.shape[-1])
+    p0, r = _dmstrack_kernel(flat, np.sqrt(np.asarray(p0_diag, dt)),
+                             np.sqrt(np.asarray(r_diag, dt)), np.array([min_variance], dt))
+    return p0.reshape(s.shape), r.reshape(s.shape[:-1] + (DIM_Z,))
+
+
+@numba.njit(cache=True, nogil=True)
+def _dmstrack_kernel(s, p0_std, r_std, consts):
+    """``(p0 (M, n), r (M, 7))`` of ``s (M, n)``, entry by entry the IEEE operations of
+    :func:`_dmstrack_arrays` in ``s``'s dtype (``p0_std``, ``r_std``: the square roots of the
+    default diagonals; ``consts = (min_variance,)`` in it): ``v = std + s``, ``d = v v``,
+    ``max(d, min_variance)`` (nan kept, as ``np.maximum``)."""
+    low = consts[0]
+    p0, r = np.empty_like(s), np.empty((s.shape[0], DIM_Z), s.dtype)
+    for i in range(s.shape[0]):
+        for j in range(s.shape[1]):
+            v = p0_std[j] + s[i, j]
+            d = v * v
+            p0[i, j] = low if d < low else d
+            if j < DIM_Z:
+                v = r_std[j] + s[i, j]
+                d = v * v
+                r[i, j] = low if d < low else d
+    return p0, r
 
 
 def _symlog_arrays(s, p0_diag, r_diag, min_variance: float):

@@ -7,7 +7,11 @@ numpy state (:func:`trackenv.envs.transition.initial_state`), then for every fra
 :func:`~trackenv.envs.transition.transition`, with
 
 - the action ``policy`` takes on the env's observation of that state
-  (:func:`trackenv.envs.observation.observe`, as a TensorDict; :func:`policy_action`),
+  (:func:`trackenv.envs.observation.observe`, as a TensorDict; :func:`policy_action`), or, for
+  a policy whose action at a detection depends on that detection's observation only (its
+  ``frame_actions``: trackenv's covariance networks), the same actions of every frame computed
+  at once before the loop (:mod:`trackenv.policy.frame_batches`: no per-frame TensorDict, large
+  matrix products),
 - or the residuals of a ``residual_fn`` (tracker units, e.g. a synthetic scenario's true ones),
 - or neither: the rule (no observation is made, no TensorDict, no torch op).
 
@@ -104,6 +108,17 @@ def frame_widths(data: TrackData, sequences: np.ndarray) -> np.ndarray:
     return np.minimum(np.maximum(-(-last // step) * step, step), d)
 
 
+def _planned(policy, data: TrackData, sequences: np.ndarray, widths: np.ndarray):
+    """The actions of every frame of ``sequences`` at its width ``widths[t]``, computed at once
+    where ``policy`` can give them before the frame loop (its ``frame_actions``: trackenv's
+    covariance networks, :mod:`trackenv.policy.frame_batches`) and ``data`` carries its
+    positional features (None where it cannot: frame by frame)."""
+    plan = getattr(policy, "frame_actions", None)
+    if plan is None or data.pos is None:
+        return None
+    return plan(data, sequences, widths)
+
+
 def _cut(action, observed: int, width: int):
     """An env action (an array ``(B, C, D, 10)`` or a mapping with ``residuals``) for the
     ``observed`` detection slots, cut to the first ``width`` (a ValueError names another
@@ -163,17 +178,21 @@ def run_batch(data: TrackData, config: tracker.TrackerConfig | EnvConfig, *, seq
         env = dataclasses.replace(env, max_tracks=num_output_slots(data, env))  # any frame width
     widths, cut_data = frame_widths(data, seqs), {}
     any_width = bool(getattr(policy, "any_width", False))
+    planned = _planned(policy, data, seqs, widths[:frames])
     chunks = []
     with torch.inference_mode():
         for t in range(frames):
             w = int(widths[t])
             if w not in cut_data:
                 cut_data[w] = data.narrowed(w)
-            action = None if policy is None else policy_action(
-                policy, cut_data[w] if any_width else data, state, env)
+            if planned is not None:  # computed before the loop, each frame at its width
+                action = planned.frame(t)
+            else:
+                action = None if policy is None else policy_action(
+                    policy, cut_data[w] if any_width else data, state, env)
             residuals = None if residual_fn is None else _given_residuals(residual_fn, data,
                                                                           state)
-            observed = w if any_width else data.max_detections
+            observed = w if any_width or planned is not None else data.max_detections
             state, out = transition(cut_data[w], state, _cut(action, observed, w), config=env,
                                     residuals=None if residuals is None else residuals[:, :, :w])
             rows = emitted_rows(t, out, state["tracker"], collect)

@@ -87,6 +87,12 @@ class Actor:
     """whether it acts on each detection and track on its own, whatever the padding (trackenv's
     checkpoints): the sequence runner then shows it each frame at that frame's own width
     (:func:`trackenv.envs.rollout.run_batch`)"""
+    frame_actions: Callable | None = None
+    """``(data, sequences, widths) ->`` the actions of every frame at once (``.frame(t)``, ``(B,
+    C, widths[t], 10)``), for an actor whose action at a detection depends on that detection's
+    observation only (trackenv's covariance checkpoints:
+    :func:`trackenv.policy.frame_batches.covariance_actions`): the sequence runner computes them
+    before its frame loop (None: ``policy``, frame by frame)"""
 
     def __call__(self, obs: TensorDictBase) -> TensorDictBase:
         seen = _observed(obs)
@@ -142,8 +148,9 @@ def _covariance_actor(path: Path, payload: dict) -> Actor:
     if net.config.use_bev:
         raise ValueError(f"{path}: the network needs BEV maps, which detection files do not have")
     actions = checkpoint_actions(payload, str(path))  # the scale checked (check_scale)
-    return Actor(covariance_module(net), str(path), actions.get("action_scale"),
-                 actions["action_map"], any_width=True)
+    module = covariance_module(net)
+    return Actor(module, str(path), actions.get("action_scale"), actions["action_map"],
+                 any_width=True, frame_actions=module.frame_actions)
 
 
 def _lifecycle_actor(path: Path, payload: dict) -> Actor:

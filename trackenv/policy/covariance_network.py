@@ -57,6 +57,7 @@ from trackenv.envs.features import (
     extra_features,
     sinusoidal_encoding,
 )
+from trackenv.policy.frame_batches import covariance_actions
 from trackenv.policy.policy_files import build_network, check_scale, load_payload
 
 __all__ = [
@@ -189,7 +190,9 @@ class CovarianceNet(nn.Module):
         self.heads = nn.ModuleList(_Head(config) for _ in range(n_heads))
         self.log_std = nn.Parameter(torch.full((ACTION_DIM,), math.log(config.init_std)))
 
-    def _vector(self, pos, pos_valid, score, cav, age=None) -> torch.Tensor:
+    def detection_features(self, pos, pos_valid, score, cav, age=None) -> torch.Tensor:
+        """The head's input ``(..., F)`` of each detection, from its own entries only
+        (``pos``, ``pos_valid`` ``(..., 18)``, ``score``, ``cav``, ``age`` ``(...)``)."""
         cfg = self.config
         parts = []
         if cfg.use_age:  # (age / 10, age > 0)
@@ -222,7 +225,7 @@ class CovarianceNet(nn.Module):
             raise ValueError(f"observation has {c} CAVs, the per-CAV network {cfg.num_cavs}")
         if cfg.use_bev and bev is None:
             raise ValueError("use_bev is True but no 'bev' observation was given")
-        vec = self._vector(pos, pos_valid, score, cav, age)
+        vec = self.detection_features(pos, pos_valid, score, cav, age)
         lead = det_mask.shape[:-2]
         if cfg.shared:
             flat_bev = bev.reshape((-1,) + bev.shape[-3:]) if cfg.use_bev else None
@@ -260,9 +263,21 @@ class _LocScale(nn.Module):
         return loc, torch.exp(self.net.log_std).expand_as(loc)
 
 
-def covariance_module(net: CovarianceNet, *, out_key: str = "action") -> TensorDictModule:
+class CovarianceModule(TensorDictModule):
+    """:func:`covariance_module`'s policy; the sequence runner
+    (:func:`trackenv.envs.rollout.run_batch`) asks it for every frame's action at once."""
+
+    def frame_actions(self, data, sequences, widths):
+        """:func:`trackenv.policy.frame_batches.covariance_actions` of its network; None for a
+        network that reads BEV maps (frame by frame, from each frame's observation)."""
+        if self.module.net.config.use_bev:
+            return None
+        return covariance_actions(self.module.net, data, sequences, widths)
+
+
+def covariance_module(net: CovarianceNet, *, out_key: str = "action") -> CovarianceModule:
     """The deterministic policy: observation keys -> ``out_key`` ``(..., C, D, 10)`` in [-1, 1]."""
-    return TensorDictModule(_Action(net), in_keys=net.config.in_keys, out_keys=[out_key])
+    return CovarianceModule(_Action(net), in_keys=net.config.in_keys, out_keys=[out_key])
 
 
 class _MaskedBase(D.Distribution):
