@@ -25,16 +25,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from trackenv.envs.env_config import ACTION_DIM
 from trackenv.envs.track_data import TrackData
-
-if TYPE_CHECKING:
-    from trackenv.policy.covariance_network import CovarianceNet
 
 __all__ = ["CHUNK_ROWS", "ROW_STEP", "FrameActions", "covariance_actions"]
 
@@ -99,7 +95,7 @@ def _rows(x: torch.Tensor, c, take: torch.Tensor, lead: int) -> torch.Tensor:
     return x.reshape((-1,) + x.shape[lead:])[take]
 
 
-def _tiled(net: CovarianceNet, inputs: tuple) -> torch.Tensor:
+def _tiled(net: torch.nn.Module, inputs: tuple) -> torch.Tensor:
     """``tanh(net(*inputs)) (G * B, C, w, 10)`` (``w`` a multiple of :data:`ROW_STEP`) from the
     16-row tiles of each head's matrix that hold a valid detection (the others are 0)."""
     pos, pos_valid, score, cav, mask = inputs[:5]
@@ -123,12 +119,13 @@ def _tiled(net: CovarianceNet, inputs: tuple) -> torch.Tensor:
     return out
 
 
-def covariance_actions(net: CovarianceNet, data: TrackData, sequences: Sequence[int],
+def covariance_actions(net: torch.nn.Module, data: TrackData, sequences: Sequence[int],
                        widths: np.ndarray) -> FrameActions:
-    """``tanh(net(obs))`` of every frame ``t`` of ``sequences`` (indices into ``data``, which
-    carries its positional features, :meth:`TrackData.with_features`) at width ``widths[t]``
-    (module docstring); a network that needs BEV maps is a ValueError (the runner's data have
-    none)."""
+    """``tanh(net(obs))`` of the covariance network ``net``
+    (:class:`~trackenv.policy.covariance_network.CovarianceNet`) at every frame ``t`` of
+    ``sequences`` (indices into ``data``, which carries its positional features,
+    :meth:`TrackData.with_features`) at width ``widths[t]`` (module docstring); a network that
+    needs BEV maps is a ValueError (the runner's data have none)."""
     if net.config.use_bev or data.pos is None:
         raise ValueError("covariance_actions needs data with positional features and a "
                          "network without BEV maps")
