@@ -16,8 +16,9 @@ from trackenv import tracker
 from trackenv.data import synthetic
 from trackenv.envs import functional as core
 from trackenv.envs import rollout
-from trackenv.policy.actors import actor_config, load_actor
+from trackenv.policy.actors import Actor, actor_config, load_actor
 from trackenv.policy.covariance_network import covariance_module, load_policy
+from trackenv.policy.lifecycle_network import LifecycleActor, LifecycleNet, LifecycleNetConfig
 
 WIDE = 150  # the synthetic frames hold far fewer detections: most of this is padding
 
@@ -171,3 +172,65 @@ def test_an_action_of_another_width_than_observed_is_an_error():
 
     with pytest.raises(ValueError, match=f"D = {WIDE} .the observation's., got"):
         rollout.run_batch(data, core.EnvConfig(), sequences=[0], policy=policy)
+
+
+def test_the_observed_track_width_keeps_each_row_in_its_place_modulo_16():
+    for slots in (1, 5, 16, 17, 176, 301):
+        for live in range(0, slots + 1):
+            width = rollout.track_width(live, slots)
+            assert width == slots or (width >= live + rollout.WIDTH_STEP
+                                      and (slots - width) % rollout.WIDTH_STEP == 0)
+            assert live <= width <= slots
+    assert rollout.track_width(25, 176) == 48
+
+
+def _small_lifecycle_actor() -> Actor:
+    """A life-cycle actor of small layers (whose matrix products round by row alignment)."""
+    torch.manual_seed(4)
+    net = LifecycleNet(LifecycleNetConfig(hidden=(8,)))
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.7 * torch.randn_like(p))
+    module = LifecycleActor(net.eval())
+    return Actor(module, "small", track_score_scale=2.0, any_width=True,
+                 frame_action=module.frame_action)
+
+
+@pytest.mark.parametrize("batch_size", [1, 3])
+@pytest.mark.parametrize("name", ["v2v4real_lifecycle_ppo.pt", "small layers"])
+def test_a_lifecycle_actor_on_its_live_tracks_gives_the_files_of_all_slots(name, batch_size,
+                                                                          monkeypatch):
+    """A life-cycle policy observing each frame's live tracks only (its numpy
+    ``frame_action``) gives the tables of it observing every one of the ``M`` slots through
+    its TensorDict module."""
+    actor = (_small_lifecycle_actor() if name == "small layers" else
+             load_actor(f"checkpoints/{name}", factory=False))
+    config = actor_config(actor, core.EnvConfig(window=None).tracker_config())
+    data = core.env_data(_data(), config).padded(WIDE)
+    widths = []
+    cut = rollout.track_width
+    monkeypatch.setattr(rollout, "track_width",
+                        lambda live, slots: widths.append((cut(live, slots), slots)) or
+                        cut(live, slots))
+    live = core.rollout_tracks(data, config=config, policy=actor, batch_size=batch_size)
+    assert any(w < slots for w, slots in widths)
+    monkeypatch.setattr(rollout, "track_width", lambda live, slots: slots)
+    every = core.rollout_tracks(data, config=config, batch_size=batch_size,
+                                policy=dataclasses.replace(actor, frame_action=None))
+    _tables_equal(live, every)
+
+
+def test_a_track_action_of_another_width_than_observed_is_an_error():
+    data = core.env_data(_data(), core.EnvConfig()).padded(WIDE)
+
+    class _Short:  # one track slot short of what it observes
+        any_width = True
+
+        def frame_action(self, obs):
+            return {"residuals": np.zeros(obs["det_mask"].shape + (core.ACTION_DIM,)),
+                    "track": np.zeros((len(obs["t"]), obs["track_mask"].shape[1] - 1, 3))}
+
+    with pytest.raises(ValueError, match=r"action\['track'\] must have shape \(B, M, 3\) "
+                                         r"with M = \d+ \(the observation's\), got"):
+        rollout.run_batch(data, core.EnvConfig(track_actions=True), sequences=[0],
+                          policy=_Short())

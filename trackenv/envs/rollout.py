@@ -52,6 +52,7 @@ from trackenv.data.v2v4real import TrackTable
 from trackenv.envs.env_config import ACTION_DIM, EnvConfig, single_threaded
 from trackenv.envs.frame_data import at, frame_index
 from trackenv.envs.observation import num_output_slots, observe
+from trackenv.envs.track_actions import TRACK_ACTION_DIM, TRACK_OBS_KEYS
 from trackenv.envs.track_data import TrackData, with_link
 from trackenv.envs.track_tables import TYPE_NAMES, emitted_rows, id_offsets, sequence_tables
 from trackenv.envs.transition import initial_state, transition
@@ -70,16 +71,53 @@ def policy_action(policy: Policy, data: TrackData, state: dict, config: EnvConfi
     """The env action ``policy`` takes at each environment's current frame of the numpy
     ``state``: it sees :func:`~trackenv.envs.observation.observe` of the state as a TensorDict
     (sharing its memory); its ``"action"`` comes back as numpy (with ``track_actions`` a dict of
-    its ``residuals`` and ``track``), as :func:`~trackenv.envs.transition.transition` takes it."""
+    its ``residuals`` and ``track``), as :func:`~trackenv.envs.transition.transition` takes it.
+    With ``track_actions``, a policy that acts on each track on its own (``any_width``) observes
+    the frame's live tracks only (:func:`track_width` slots), its ``track`` padded back to the
+    observation's ``M``."""
+    obs = observe(data, state, config=config)
+    if not (config.track_actions and getattr(policy, "any_width", False)):
+        return _act(policy, obs, len(state["t"]))
+    slots = obs["track_mask"].shape[1]  # each track on its own: the live ones observed
+    width = track_width(int(obs["track_mask"].sum(1).max(initial=0)), slots)
+    obs = {k: np.ascontiguousarray(v[:, :width]) if k in TRACK_OBS_KEYS else v
+           for k, v in obs.items()}
+    action = _act(policy, obs, len(state["t"]))
+    track = action.get("track") if hasattr(action, "keys") else None
+    if track is None or width == slots:
+        return action  # (transition names what is missing)
+    if track.shape[1:] != (width, TRACK_ACTION_DIM):
+        raise ValueError(f"action['track'] must have shape (B, M, {TRACK_ACTION_DIM}) with M = "
+                         f"{width} (the observation's), got {tuple(track.shape)}")
+    full = np.zeros((len(track), slots, TRACK_ACTION_DIM), track.dtype)
+    full[:, :width] = track  # the slots past the observed: padding
+    return {**action, "track": full}
+
+
+def _act(policy: Policy, obs: dict, batch: int):
+    """``policy``'s action on the numpy observation ``obs`` as numpy (its ``frame_action``
+    where it has one, else through a TensorDict sharing the arrays' memory)."""
     from tensordict import TensorDict  # here: it imports torch._dynamo, runs without a policy skip
 
-    obs = observe(data, state, config=config)
+    frame_action = getattr(policy, "frame_action", None)
+    if frame_action is not None:
+        return frame_action(obs)
     with torch.inference_mode(False):  # ordinary tensors: an actor's writes into them show
-        td = TensorDict({k: to_torch(v) for k, v in obs.items()}, batch_size=[len(state["t"])])
+        td = TensorDict({k: to_torch(v) for k, v in obs.items()}, batch_size=[batch])
     action = policy(td)["action"]
     if hasattr(action, "keys"):  # residuals and track
         return {k: to_numpy(v) for k, v in action.items()}
     return to_numpy(action)
+
+
+def track_width(live: int, slots: int) -> int:
+    """The observed track slots of a frame whose environments hold at most ``live`` tracks, of
+    ``slots`` (``M``): at least ``live + WIDTH_STEP``, ``slots`` modulo :data:`WIDTH_STEP` (at
+    most ``slots``): each track's row keeps its place modulo 16 in every matrix product of a
+    per-track network (the same bits as at ``M``: :mod:`trackenv.policy.frame_batches`), and
+    the last elements of each array, where an elementwise op's SIMD loop ends, stay padding."""
+    width = live + WIDTH_STEP
+    return min(width + (slots - width) % WIDTH_STEP, slots)
 
 
 def _given_residuals(residual_fn: ResidualFn, data: TrackData, state: dict) -> np.ndarray:

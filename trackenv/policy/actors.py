@@ -87,6 +87,10 @@ class Actor:
     """whether it acts on each detection and track on its own, whatever the padding (trackenv's
     checkpoints): the sequence runner then shows it each frame at that frame's own width
     (:func:`trackenv.envs.rollout.run_batch`)"""
+    frame_action: Callable | None = None
+    """one frame's action from its numpy observation, without a TensorDict (trackenv's
+    life-cycle checkpoints: :meth:`~trackenv.policy.lifecycle_network.LifecycleActor.
+    frame_action`); the sequence runner calls it instead of ``policy`` (None: ``policy``)"""
     frame_actions: Callable | None = None
     """``(data, sequences, widths) ->`` the actions of every frame at once (``.frame(t)``, ``(B,
     C, widths[t], 10)``), for an actor whose action at a detection depends on that detection's
@@ -158,8 +162,9 @@ def _lifecycle_actor(path: Path, payload: dict) -> Actor:
     scale = check_scale(path, "track_score_scale",
                         payload.get("track_score_scale", EnvConfig().track_score_scale),
                         MAX_TRACK_SCORE_SCALE)
-    return Actor(load_lifecycle_policy(path), str(path), track_score_scale=scale,
-                 any_width=True)
+    actor = load_lifecycle_policy(path)
+    return Actor(actor, str(path), track_score_scale=scale, any_width=True,
+                 frame_action=actor.frame_action)
 
 
 # checkpoint ``format`` -> loader(path, payload); other trackenv policy formats register here

@@ -33,9 +33,11 @@ collectors set), the mode otherwise. :func:`save_lifecycle_policy` /
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDictBase
@@ -145,6 +147,14 @@ class LifecycleNet(nn.Module):
         return loc, torch.exp(self.log_std).expand_as(loc), logits
 
 
+def track_mode(loc: torch.Tensor, logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """The deterministic track action ``(..., M, 3)``: ``[tanh(loc), l_term > 0, l_conf > 0]``
+    of the network's ``loc (..., M)`` and ``logits (..., M, 2)``, 0 where not ``mask``."""
+    b = (logits > 0).to(loc.dtype)
+    return torch.where(mask.unsqueeze(-1), torch.cat([torch.tanh(loc).unsqueeze(-1), b], -1),
+                       0.0)
+
+
 class TrackActionDistribution:
     """The factorised law of ``("action", "track") (..., M, 3)`` (module docstring); padded
     slots (``mask`` False) draw 0 and contribute 0 to :meth:`log_prob` and :meth:`entropy`.
@@ -169,8 +179,7 @@ class TrackActionDistribution:
     @property
     def mode(self) -> torch.Tensor:
         """``(..., M, 3)``: ``[tanh(loc), l_term > 0, l_conf > 0]``, 0 at padded slots."""
-        b = (self.logits > 0).to(self.loc.dtype)
-        return self._masked(torch.cat([torch.tanh(self.loc).unsqueeze(-1), b], -1))
+        return track_mode(self.loc, self.logits, self.mask)
 
     def log_prob_parts(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(now, terminate)`` ``(..., M)``: the log-probability of what acts on this frame's
@@ -223,6 +232,19 @@ class LifecycleActor(TensorDictModuleBase):
         loc, scale, logits = self.net(td["track_features"], td["track_score"], mask)
         return TrackActionDistribution(loc, scale, logits, mask,
                                        decisions=not self.net.config.score_only)
+
+    def frame_action(self, obs: Mapping) -> dict[str, np.ndarray]:
+        """The deterministic action of one frame's numpy observation ``obs`` (:data:`OBS_KEYS`,
+        ``det_mask``), without a TensorDict or a log-probability: ``residuals`` (zeros) and
+        ``track`` (:func:`track_mode`), as :meth:`forward` gives them under
+        ``InteractionType.DETERMINISTIC`` (the sequence runner's inference path)."""
+        score = torch.from_numpy(obs["track_score"])
+        mask = torch.from_numpy(obs["track_mask"])
+        with torch.inference_mode():
+            loc, _, logits = self.net(torch.from_numpy(obs["track_features"]), score, mask)
+            track = track_mode(loc, logits, mask).to(score.dtype).numpy()
+        return {"residuals": np.zeros(obs["det_mask"].shape + (ACTION_DIM,), track.dtype),
+                "track": track}
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         kind = interaction_type() or self.default_interaction_type
