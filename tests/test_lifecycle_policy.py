@@ -219,14 +219,14 @@ def test_trackenv_track_runs_a_lifecycle_policy_file(tmp_path):
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_frame_action_is_the_deterministic_forward_without_a_tensordict(dtype):
+def test_deterministic_action_is_the_deterministic_forward_without_a_tensordict(dtype):
     obs = _obs(b=4, m=40, seed=3)
     obs["track_features"] = obs["track_features"].to(dtype)
     obs["track_score"] = obs["track_score"].to(dtype)
     actor = LifecycleActor(_perturb(LifecycleNet()))
     with set_interaction_type(InteractionType.DETERMINISTIC):
         want = actor(obs.clone())["action"]
-    got = actor.frame_action({k: v.numpy() for k, v in obs.items()})
+    got = actor.deterministic_action({k: v.numpy() for k, v in obs.items()})
     assert set(got) == {"residuals", "track"}
     for key in got:
         assert got[key].dtype == want[key].numpy().dtype

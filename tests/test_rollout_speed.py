@@ -193,7 +193,7 @@ def _small_lifecycle_actor() -> Actor:
             p.add_(0.7 * torch.randn_like(p))
     module = LifecycleActor(net.eval())
     return Actor(module, "small", track_score_scale=2.0, any_width=True,
-                 frame_action=module.frame_action)
+                 frame_action=module.deterministic_action)
 
 
 @pytest.mark.parametrize("batch_size", [1, 3])

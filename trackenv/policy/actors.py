@@ -89,8 +89,9 @@ class Actor:
     (:func:`trackenv.envs.rollout.run_batch`)"""
     frame_action: Callable | None = None
     """one frame's action from its numpy observation, without a TensorDict (trackenv's
-    life-cycle checkpoints: :meth:`~trackenv.policy.lifecycle_network.LifecycleActor.
-    frame_action`); the sequence runner calls it instead of ``policy`` (None: ``policy``)"""
+    life-cycle checkpoints, which run deterministically:
+    :meth:`~trackenv.policy.lifecycle_network.LifecycleActor.deterministic_action`); the
+    sequence runner calls it instead of ``policy`` (None: ``policy``)"""
     frame_actions: Callable | None = None
     """``(data, sequences, widths) ->`` the actions of every frame at once (``.frame(t)``, ``(B,
     C, widths[t], 10)``), for an actor whose action at a detection depends on that detection's
@@ -164,7 +165,7 @@ def _lifecycle_actor(path: Path, payload: dict) -> Actor:
                         MAX_TRACK_SCORE_SCALE)
     actor = load_lifecycle_policy(path)
     return Actor(actor, str(path), track_score_scale=scale, any_width=True,
-                 frame_action=actor.frame_action)
+                 frame_action=actor.deterministic_action)
 
 
 # checkpoint ``format`` -> loader(path, payload); other trackenv policy formats register here

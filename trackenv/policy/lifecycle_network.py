@@ -233,11 +233,12 @@ class LifecycleActor(TensorDictModuleBase):
         return TrackActionDistribution(loc, scale, logits, mask,
                                        decisions=not self.net.config.score_only)
 
-    def frame_action(self, obs: Mapping) -> dict[str, np.ndarray]:
+    def deterministic_action(self, obs: Mapping) -> dict[str, np.ndarray]:
         """The deterministic action of one frame's numpy observation ``obs`` (:data:`OBS_KEYS`,
         ``det_mask``), without a TensorDict or a log-probability: ``residuals`` (zeros) and
         ``track`` (:func:`track_mode`), as :meth:`forward` gives them under
-        ``InteractionType.DETERMINISTIC`` (the sequence runner's inference path)."""
+        ``InteractionType.DETERMINISTIC`` (a loaded checkpoint's ``Actor.frame_action``: the
+        sequence runner's inference path)."""
         score = torch.from_numpy(obs["track_score"])
         mask = torch.from_numpy(obs["track_mask"])
         with torch.inference_mode():
