@@ -56,7 +56,7 @@ NETS = {
 
 class _FrameByFrame:
     """The network's TensorDict module on each frame's observation at the frame's width (the
-    runner's path without ``frame_actions``), recording the actions."""
+    runner's path without ``planned_actions``), recording the actions."""
 
     any_width = True
 
@@ -110,14 +110,14 @@ def test_the_runners_files_are_those_of_the_frame_by_frame_path(name, batch_size
 
 def test_a_checkpoints_actor_plans_its_frames_and_a_bev_network_does_not():
     actor = load_actor("checkpoints/v2v4real_ppo.pt", factory=False)
-    assert actor.frame_actions is not None
+    assert actor.planned_actions is not None
     data, seqs = _data(False), np.array([0])
     widths = rollout.frame_widths(data, seqs)
     assert isinstance(rollout._planned(actor, data, seqs, widths), frame_batches.FrameActions)
     no_features = dataclasses.replace(data, pos=None, pos_valid=None)
     assert rollout._planned(actor, no_features, seqs, widths) is None  # observed frame by frame
     bev = covariance_module(load_policy("checkpoints/synthetic_ppo.pt").eval())
-    assert bev.frame_actions(data, seqs, widths) is None
+    assert bev.planned_actions(data, seqs, widths) is None
     with pytest.raises(ValueError, match="without BEV maps"):
         frame_batches.covariance_actions(bev.module.net, data, seqs, widths)
 

@@ -114,6 +114,12 @@ def update(x, P, z, R, H, *, joseph: bool):
 RESIDUAL_MAPS = ("symlog", "dmstrack")
 
 
+def _check_map(residual_map: str) -> None:
+    """A ValueError naming ``residual_map`` unless it is one of :data:`RESIDUAL_MAPS`."""
+    if residual_map not in RESIDUAL_MAPS:
+        raise ValueError(f"residual_map must be one of {RESIDUAL_MAPS}, got {residual_map!r}")
+
+
 def _std_factor(s):
     """``f(s) = 1 + s`` (``s >= 0``), ``1 / (1 - s)`` (``s < 0``): ``log f(s) = sign(s) log(1 +
     |s|)`` (symlog). Strictly increasing from ``(-inf, inf)`` onto ``(0, inf)``, ``f(0) = 1``,
@@ -137,8 +143,7 @@ def diagonal_from_residuals(s, p0_diag, *, min_variance: float, residual_map: st
     torch round alike (the two backends must give the same bits); their ``exp`` (an exact
     log-std map) differs in the last bit on ~40 % of float32 inputs, and torch's float32
     ``sqrt`` on ~16 %."""
-    if residual_map not in RESIDUAL_MAPS:
-        raise ValueError(f"residual_map must be one of {RESIDUAL_MAPS}, got {residual_map!r}")
+    _check_map(residual_map)
     if residual_map == "dmstrack":
         xp = backend_for(s)
         base = xp.sqrt(xp.asarray(p0_diag, s.dtype))
@@ -159,8 +164,7 @@ def diagonals_from_residuals(s, p0_diag, r_diag, *, min_variance: float,
     """``(p0 (..., 10), r (..., 7))``: :func:`diagonal_from_residuals` of ``s (..., 10)``
     around ``p0_diag`` and of ``s[..., :7]`` around ``r_diag`` (a detection's ``P0`` and ``R``
     diagonals), the same numbers, the ``symlog`` factor computed once for both."""
-    if residual_map not in RESIDUAL_MAPS:
-        raise ValueError(f"residual_map must be one of {RESIDUAL_MAPS}, got {residual_map!r}")
+    _check_map(residual_map)
     xp = backend_for(s)
     if residual_map == "dmstrack":
         return xp.form(_dmstrack_compiled, _dmstrack_arrays)(s, p0_diag, r_diag, min_variance)
@@ -245,8 +249,7 @@ def residuals_from_diagonal(d, p0_diag, *, residual_map: str):
     (numpy or torch): ``"dmstrack"``: ``s = sqrt(d) - sqrt(p0_diag)`` (the branch ``s >=
     -sqrt(p0_diag)``); ``"symlog"``: ``s = g - 1`` (``g >= 1``), ``1 - 1 / g`` (``g < 1``) with
     ``g = sqrt(d / p0_diag)`` (``f^-1``)."""
-    if residual_map not in RESIDUAL_MAPS:
-        raise ValueError(f"residual_map must be one of {RESIDUAL_MAPS}, got {residual_map!r}")
+    _check_map(residual_map)
     xp = backend_for(d)
     if residual_map == "dmstrack":
         return xp.sqrt(d) - xp.sqrt(xp.asarray(p0_diag, d.dtype))

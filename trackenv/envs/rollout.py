@@ -9,7 +9,7 @@ numpy state (:func:`trackenv.envs.transition.initial_state`), then for every fra
 - the action ``policy`` takes on the env's observation of that state
   (:func:`trackenv.envs.observation.observe`, as a TensorDict; :func:`policy_action`), or, for
   a policy whose action at a detection depends on that detection's observation only (its
-  ``frame_actions``: trackenv's covariance networks), the same actions of every frame computed
+  ``planned_actions``: trackenv's covariance networks), the same actions of every frame computed
   at once before the loop (:mod:`trackenv.policy.frame_batches`: no per-frame TensorDict, large
   matrix products),
 - or the residuals of a ``residual_fn`` (tracker units, e.g. a synthetic scenario's true ones),
@@ -148,10 +148,10 @@ def frame_widths(data: TrackData, sequences: np.ndarray) -> np.ndarray:
 
 def _planned(policy, data: TrackData, sequences: np.ndarray, widths: np.ndarray):
     """The actions of every frame of ``sequences`` at its width ``widths[t]``, computed at once
-    where ``policy`` can give them before the frame loop (its ``frame_actions``: trackenv's
+    where ``policy`` can give them before the frame loop (its ``planned_actions``: trackenv's
     covariance networks, :mod:`trackenv.policy.frame_batches`) and ``data`` carries its
     positional features (None where it cannot: frame by frame)."""
-    plan = getattr(policy, "frame_actions", None)
+    plan = getattr(policy, "planned_actions", None)
     if plan is None or data.pos is None:
         return None
     return plan(data, sequences, widths)

@@ -92,7 +92,7 @@ class Actor:
     life-cycle checkpoints, which run deterministically:
     :meth:`~trackenv.policy.lifecycle_network.LifecycleActor.deterministic_action`); the
     sequence runner calls it instead of ``policy`` (None: ``policy``)"""
-    frame_actions: Callable | None = None
+    planned_actions: Callable | None = None
     """``(data, sequences, widths) ->`` the actions of every frame at once (``.frame(t)``, ``(B,
     C, widths[t], 10)``), for an actor whose action at a detection depends on that detection's
     observation only (trackenv's covariance checkpoints:
@@ -155,7 +155,7 @@ def _covariance_actor(path: Path, payload: dict) -> Actor:
     actions = checkpoint_actions(payload, str(path))  # the scale checked (check_scale)
     module = covariance_module(net)
     return Actor(module, str(path), actions.get("action_scale"), actions["action_map"],
-                 any_width=True, frame_actions=module.frame_actions)
+                 any_width=True, planned_actions=module.planned_actions)
 
 
 def _lifecycle_actor(path: Path, payload: dict) -> Actor:

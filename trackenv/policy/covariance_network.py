@@ -192,11 +192,12 @@ class CovarianceNet(nn.Module):
 
     def detection_features(self, pos, pos_valid, score, cav, age=None) -> torch.Tensor:
         """The head's input ``(..., F)`` of each detection, from its own entries only
-        (``pos``, ``pos_valid`` ``(..., 18)``, ``score``, ``cav``, ``age`` ``(...)``)."""
+        (``pos``, ``pos_valid`` ``(..., 18)``, ``score``, ``cav``, ``age`` ``(...)``; ``age``
+        None: 0, data without a link)."""
         cfg = self.config
         parts = []
-        if cfg.use_age:  # (age / 10, age > 0)
-            a = age.to(pos.dtype)
+        if cfg.use_age:  # (age / 10, age > 0); no age (no link): every detection fresh
+            a = pos.new_zeros(pos.shape[:-1]) if age is None else age.to(pos.dtype)
             parts.append(torch.stack([a / _AGE_SCALE, (a > 0).to(pos.dtype)], -1))
         if cfg.use_positional:
             if cfg.cav_blind:  # f_local and f_l2g read as unknown, for every CAV
@@ -218,8 +219,6 @@ class CovarianceNet(nn.Module):
         cfg = self.config
         bev = rest[0] if cfg.use_bev and rest else None
         age = rest[int(cfg.use_bev)] if cfg.use_age and len(rest) > int(cfg.use_bev) else None
-        if cfg.use_age and age is None:  # no link (no age observation): every detection fresh
-            age = torch.zeros(det_mask.shape, dtype=torch.int64, device=det_mask.device)
         c, d = det_mask.shape[-2:]
         if c != cfg.num_cavs and not cfg.shared:
             raise ValueError(f"observation has {c} CAVs, the per-CAV network {cfg.num_cavs}")
@@ -267,7 +266,7 @@ class CovarianceModule(TensorDictModule):
     """:func:`covariance_module`'s policy; the sequence runner
     (:func:`trackenv.envs.rollout.run_batch`) asks it for every frame's action at once."""
 
-    def frame_actions(self, data, sequences, widths):
+    def planned_actions(self, data, sequences, widths):
         """:func:`trackenv.policy.frame_batches.covariance_actions` of its network; None for a
         network that reads BEV maps (frame by frame, from each frame's observation)."""
         if self.module.net.config.use_bev:

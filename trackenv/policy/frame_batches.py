@@ -99,9 +99,7 @@ def _tiled(net: torch.nn.Module, inputs: tuple) -> torch.Tensor:
     """``tanh(net(*inputs)) (G * B, C, w, 10)`` (``w`` a multiple of :data:`ROW_STEP`) from the
     16-row tiles of each head's matrix that hold a valid detection (the others are 0)."""
     pos, pos_valid, score, cav, mask = inputs[:5]
-    age = inputs[5] if len(inputs) > 5 else None
-    if net.config.use_age and age is None:  # no link: every detection fresh, as net() has it
-        age = torch.zeros(mask.shape, dtype=torch.int64)
+    age = inputs[5] if len(inputs) > 5 else None  # None: no link, every detection fresh
     out = torch.zeros(mask.shape + (ACTION_DIM,), dtype=next(net.parameters()).dtype)
     heads = [(0, slice(None))] if net.config.shared else list(enumerate(range(mask.shape[1])))
     for head, c in heads:  # head k's matrix: the rows of CAV k (all CAVs for a shared head)
