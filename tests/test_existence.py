@@ -75,6 +75,55 @@ def test_near_older_marks_the_younger_of_two_close_tracks():
     assert near[2] == pytest.approx(np.exp(-0.5))  # 1 m from the older track 1
 
 
+def _pairwise_features(bank, alive):
+    """The features by their definition over every pair of slots, ``(B, K, K)``: the
+    reference for the pair list of live slots that trackenv computes."""
+    x = bank["x"]
+    xz = x[..., [0, 2]].astype(np.float64)
+    d2 = ((xz[:, :, None] - xz[:, None]) ** 2).sum(-1)
+    older = alive[:, None, :] & (bank["order"][:, None, :] < bank["order"][:, :, None])
+    near = np.zeros(d2.shape)
+    near[older] = np.exp(-d2[older] / 2.0)
+    hits, age, cavs = bank["hits"], bank["age"], bank["cavs"]
+    phi = [bank["score"], np.log1p(hits), np.log1p(age), hits / (age + 1.0),
+           bank["since_update"] > 0, (cavs & (cavs - 1)) != 0, (cavs & 1) != 0,
+           np.hypot(xz[..., 0], xz[..., 1]) / 100.0, near.max(-1), x[..., 1], x[..., 4],
+           x[..., 5], x[..., 6], np.hypot(x[..., 7], x[..., 9])]
+    return np.stack([np.asarray(f, dtype=np.float64) for f in phi], -1)
+
+
+def _random_bank(seed, batch, slots):
+    rng = np.random.default_rng(seed)
+    order = np.stack([rng.permutation(slots) for _ in range(batch)])
+    return {"x": (rng.normal(size=(batch, slots, 10)) * 3).astype(np.float32),
+            "score": rng.uniform(size=(batch, slots)).astype(np.float32),
+            "hits": rng.integers(0, 9, (batch, slots)), "age": rng.integers(0, 9, (batch, slots)),
+            "since_update": rng.integers(0, 3, (batch, slots)),
+            "cavs": rng.integers(0, 4, (batch, slots)), "order": order}
+
+
+@pytest.mark.parametrize("seed, batch, slots, live", [(0, 1, 1, 1.0), (1, 1, 7, 0.5),
+                                                      (2, 3, 16, 0.3), (3, 4, 33, 0.0),
+                                                      (4, 2, 40, 1.0)])
+def test_existence_rows_are_the_pairwise_features_bit_for_bit(seed, batch, slots, live):
+    from trackenv.tracker.existence_model import existence_rows
+
+    bank = _random_bank(seed, batch, slots)
+    alive = np.random.default_rng(seed + 100).uniform(size=(batch, slots)) < live
+    reference = _pairwise_features(bank, alive)
+    full = existence_features(bank, alive)
+    assert full.shape == (batch, slots, F) and full.tobytes() == reference.tobytes()
+    for rows in (np.nonzero(alive), np.nonzero(~alive), (np.zeros(0, int), np.zeros(0, int))):
+        got = existence_rows(bank, alive, rows)
+        assert got.shape == (len(rows[0]), F) and got.tobytes() == reference[rows].tobytes()
+    if alive.any() and not alive.all():  # the dead slots take no part in near_older
+        moved = {**bank, "x": np.where(alive[..., None], bank["x"], np.float32(1e3))}
+        live_rows = np.nonzero(alive)
+        near = EXISTENCE_FEATURES.index("near_older")
+        assert np.array_equal(existence_rows(moved, alive, live_rows)[:, near],
+                              reference[live_rows][:, near])
+
+
 def _random_params(hidden, seed=0):
     rng = np.random.default_rng(seed)
     params = rng.normal(size=existence_param_count(hidden))

@@ -75,10 +75,12 @@ def observe_tracks(tracker_state, config: EnvConfig, slots: int, xp: Backend) ->
     sub = _observed_bank(bank, observed_slots(bank.alive, bank.order, slots))
     valid = sub["alive"]
     tracker_config = config.tracker_config()
-    phi = existence.existence_features(sub, valid, tracker_config.existence_score_map(),
-                                       tracker_config.motion_model)
-    score = np.where(valid, output_score(sub, tracker_config, phi=phi), 0.0)
-    phi = np.where(valid[..., None], phi, 0.0)
+    live = np.nonzero(valid)
+    rows = existence.existence_rows(sub, valid, live, tracker_config.existence_score_map(),
+                                    tracker_config.motion_model)  # (n, F): the live slots
+    score = np.where(valid, output_score(sub, tracker_config, phi=rows), 0.0)
+    phi = np.zeros(valid.shape + rows.shape[1:])
+    phi[live] = rows
     pad = slots - valid.shape[1]
 
     def padded(x, value):  # (B, n, ...) -> (B, M, ...)

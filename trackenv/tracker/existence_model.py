@@ -17,12 +17,14 @@ import json
 from collections.abc import Mapping
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from trackenv.tracker.motion_models import ground_speed
 
 __all__ = [
-    "EXISTENCE_FEATURES", "existence_features", "existence_probability", "existence_param_count",
+    "EXISTENCE_FEATURES", "existence_features", "existence_rows", "existence_probability",
+    "existence_param_count",
     "FORMAT", "load_existence",
 ]
 
@@ -54,23 +56,79 @@ def existence_features(bank: Mapping, alive: np.ndarray, score_map=None,
     receiver, range / 100 m, closeness to an older live track ``max exp(-d^2 / 2)`` (``d`` the
     ground-plane centre distance in m: duplicates), the box's bottom ``y``, ``l``, ``w``, ``h``
     and the ground-plane speed (m per frame) of the states of ``motion_model``
-    (:func:`trackenv.tracker.motion_models.ground_speed`)."""
-    x, hits, age, cavs = bank["x"], bank["hits"], bank["age"], bank["cavs"]
-    xz = x[..., [0, 2]].astype(np.float64)
-    d2 = ((xz[:, :, None] - xz[:, None]) ** 2).sum(-1)  # (B, K, K)
-    order = bank["order"]
-    older = alive[:, None, :] & (order[:, None, :] < order[:, :, None])
-    near = np.zeros(d2.shape)
-    near[older] = np.exp(-d2[older] / (2.0 * _NEAR_SCALE ** 2))  # only pairs with a live track
-    near = near.max(-1)
-    phi = [
-        bank["score"] if score_map is None else score_map(bank["score"]),
+    (:func:`trackenv.tracker.motion_models.ground_speed`). :func:`existence_rows` gives the
+    same values for chosen slots only."""
+    b, k = np.indices(alive.shape).reshape(2, -1)
+    phi = existence_rows(bank, alive, (b, k), score_map, motion_model)
+    return phi.reshape(*alive.shape, len(EXISTENCE_FEATURES))
+
+
+def existence_rows(bank: Mapping, alive: np.ndarray, rows, score_map=None,
+                   motion_model: str = "cv") -> np.ndarray:
+    """The :func:`existence_features` ``(n, F)`` of the slots ``rows = (env (n,), slot (n,))``
+    only, bit for bit the same values (every feature is elementwise but ``near_older``, which
+    looks at the live slots of the row's own environment)."""
+    env, slot = rows
+    x = bank["x"][env, slot]  # (n, 10)
+    hits, age, cavs = bank["hits"][env, slot], bank["age"][env, slot], bank["cavs"][env, slot]
+    score = bank["score"][env, slot]
+    xz = x[:, [0, 2]].astype(np.float64)
+    phi = np.empty((len(env), len(EXISTENCE_FEATURES)))  # each column cast to float64
+    for column, value in enumerate((
+        score if score_map is None else score_map(score),
         np.log1p(hits), np.log1p(age), hits / (age + 1.0),
-        bank["since_update"] > 0, seen_by_two_cavs(cavs), (cavs & 1) != 0,
-        np.hypot(xz[..., 0], xz[..., 1]) / _RANGE_SCALE, near,
-        x[..., 1], x[..., 4], x[..., 5], x[..., 6], ground_speed(x, motion_model),
-    ]
-    return np.stack([np.asarray(f, dtype=np.float64) for f in phi], -1)
+        bank["since_update"][env, slot] > 0, seen_by_two_cavs(cavs), (cavs & 1) != 0,
+        np.hypot(xz[:, 0], xz[:, 1]) / _RANGE_SCALE,
+        _near_older(bank, alive, env, bank["order"][env, slot], xz),
+        x[:, 1], x[:, 4], x[:, 5], x[:, 6], ground_speed(x, motion_model),
+    )):
+        phi[:, column] = value
+    return phi
+
+
+def _near_older(bank: Mapping, alive: np.ndarray, env: np.ndarray, order: np.ndarray,
+                xz: np.ndarray) -> np.ndarray:
+    """``near_older (n,)`` of rows in environments ``env (n,)`` with creation indices ``order
+    (n,)`` and centres ``xz (n, 2)``: ``max exp(-d^2 / (2 s^2))`` over the live tracks of the
+    same environment created before it (0 if none), over the pairs (row, live slot) only."""
+    live = np.nonzero(alive)  # sorted by environment
+    live_xz = bank["x"][live][:, [0, 2]].astype(np.float64)
+    u, row = _older_pairs(xz, env, order, live_xz, live[0], bank["order"][live], len(alive),
+                          2.0 * _NEAR_SCALE ** 2)
+    return _row_max(np.exp(u), row, len(env))  # exp(-d^2 / (2 s^2)) in numpy: its bits
+
+
+@numba.njit(cache=True, nogil=True)
+def _older_pairs(xz, env, order, live_xz, live_env, live_order, batch, two_s2):
+    """``(u (P,), row (P,))`` over the pairs of a row and an older live slot of its environment
+    (``live_env`` sorted), in row order: ``u = -d^2 / (2 s^2)`` (``two_s2 = 2 s^2``)."""
+    start, stop = np.zeros(batch, np.int64), np.zeros(batch, np.int64)
+    for j in range(len(live_env) - 1, -1, -1):
+        start[live_env[j]] = j
+    for j in range(len(live_env)):
+        stop[live_env[j]] = j + 1
+    total = 0
+    for i in range(len(env)):
+        total += stop[env[i]] - start[env[i]]
+    u, row, p = np.empty(total), np.empty(total, np.int64), 0
+    for i in range(len(env)):
+        for j in range(start[env[i]], stop[env[i]]):
+            if live_order[j] < order[i]:
+                dx, dz = xz[i, 0] - live_xz[j, 0], xz[i, 1] - live_xz[j, 1]
+                u[p] = -(dx * dx + dz * dz) / two_s2  # -d^2 / (2 s^2)
+                row[p] = i
+                p += 1
+    return u[:p], row[:p]
+
+
+@numba.njit(cache=True, nogil=True)
+def _row_max(value, row, n):
+    """``(n,)`` the largest ``value`` of each row (0 for a row without one; values >= 0)."""
+    out = np.zeros(n)
+    for p in range(len(value)):
+        if value[p] > out[row[p]]:
+            out[row[p]] = value[p]
+    return out
 
 
 def _layers(hidden: tuple[int, ...]) -> list[tuple[int, int]]:

@@ -61,17 +61,17 @@ def bank_action(track_action: Mapping | None, alive: np.ndarray) -> dict | None:
 def existence_score(slots: Mapping, config: TrackerConfig, residual=None, phi=None):
     """Existence probability ``(B, K)`` of the live tracks (``config.existence``; 0 elsewhere) of
     a bank's slot arrays ``slots`` (:meth:`trackenv.tracker.bank.TrackBank.slot_arrays`):
-    ``p = sigmoid(logit + residual)`` (``residual (B, K)`` numpy or None: 0). ``phi (B, K, F)``:
-    the bank's :func:`trackenv.tracker.existence_model.existence_features` where the caller has
-    them (None: computed here)."""
+    ``p = sigmoid(logit + residual)`` (``residual (B, K)`` numpy or None: 0). ``phi (n, F)``:
+    the :func:`trackenv.tracker.existence_model.existence_rows` of the live slots (in
+    ``np.nonzero(alive)`` order) where the caller has them (None: computed here)."""
     xp = backend_for(slots["x"])
     alive = xp.numpy(slots["alive"])
     if phi is None:
-        phi = existence.existence_features({k: xp.numpy(v) for k, v in slots.items()
-                                            if k != "extra"}, alive, config.existence_score_map(),
-                                           config.motion_model)
+        phi = existence.existence_rows({k: xp.numpy(v) for k, v in slots.items()
+                                        if k != "extra"}, alive, np.nonzero(alive),
+                                       config.existence_score_map(), config.motion_model)
     logit = np.zeros(alive.shape)
-    logit[alive] = existence.existence_logit(phi[alive], config.existence,
+    logit[alive] = existence.existence_logit(phi, config.existence_params,
                                              config.existence_hidden)
     if residual is not None:
         logit = logit + residual  # logit + r
@@ -83,8 +83,8 @@ def output_score(slots: Mapping, config: TrackerConfig, xp=None, residual=None, 
     """The output score ``(B, K)`` of every slot of a bank's slot arrays ``slots`` (a mapping:
     :meth:`~trackenv.tracker.bank.TrackBank.slot_arrays`, or the bank dict; ``xp``: their
     backend, None: found from them): the confidence, or the existence probability
-    (``config.existence``; ``phi``: the bank's existence features if already computed, as
-    :func:`existence_score`), moved by the score residual ``residual (B, K)`` (numpy or None),
+    (``config.existence``; ``phi``: the live slots' existence features if already computed,
+    as :func:`existence_score`), moved by the score residual ``residual (B, K)`` (numpy or None),
     times ``single_cav_factor`` for tracks matched by one CAV only."""
     xp = backend_for(slots["score"]) if xp is None else xp
     if config.existence:

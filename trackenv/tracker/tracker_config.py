@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from trackenv import association, kalman
@@ -325,6 +327,13 @@ class TrackerConfig:
         """The map of the confidence onto the existence model's ``confidence`` feature."""
         return ScoreTransform(self.existence_score_transform, self.existence_score_scale,
                               self.existence_score_shift, field="TrackerConfig.existence_score")
+
+    @functools.cached_property
+    def existence_params(self) -> np.ndarray:
+        """``existence`` as one read-only float64 array (made once, not every frame)."""
+        params = np.asarray(self.existence, dtype=np.float64)
+        params.setflags(write=False)
+        return params
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
