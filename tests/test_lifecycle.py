@@ -205,6 +205,47 @@ def test_track_reward_of_a_hand_made_frame():
     assert got["track_true"][0].tolist() == [False, False, False, False, True, False, False]
 
 
+def _reward_by_definition(out, credit, true):
+    """The per-track reward over every (observed track, bank slot) pair: ``sum_k [same track]
+    credit_k`` where output (``+ 0``: a zero sum reads +0, whatever the order of numpy's sum),
+    ``any_k [same track] true_k``."""
+    seen, order, emit = (out[k].numpy() for k in ("track_order", "order", "emit"))
+    same = (seen[:, :, None] == order[:, None, :]) & (seen >= 0)[..., None]
+    emitted = (same & emit[:, None, :]).any(-1)
+    return {"track_reward": np.where(emitted, (same * credit[:, None, :]).sum(-1) + 0.0, 0.0),
+            "track_scored": emitted | out["track_terminated"].numpy(),
+            "track_true": (same & true[:, None, :]).any(-1)}
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_track_reward_is_the_pairwise_definition_bit_for_bit(seed, monkeypatch):
+    # random banks: stale orders in dead slots, zero credits of both signs (p = 0), a frame
+    # whose every slot is a false positive, an environment without output
+    rng = np.random.default_rng(seed)
+    batch, slots, seen_slots = 3, 12, 9
+    order = np.stack([rng.permutation(30)[:slots] for _ in range(batch)])
+    emit = rng.uniform(size=(batch, slots)) < [[0.5], [1.0], [0.0]]
+    order[~emit] = np.where(rng.uniform(size=(~emit).sum()) < 0.3, -1, order[~emit])
+    p = np.where(rng.uniform(size=(batch, slots)) < 0.4, 0.0, rng.uniform(size=(batch, slots)))
+    true = emit & (rng.uniform(size=(batch, slots)) < [[0.5], [0.0], [0.5]])
+    credit = np.where(emit, np.where(true, p, -p), 0.0)
+    seen = np.full((batch, seen_slots), -1)
+    for b in range(batch):
+        pool = np.concatenate([order[b][order[b] >= 0], [40, 41]])
+        n = rng.integers(0, min(len(pool), seen_slots) + 1)
+        seen[b, :n] = rng.choice(pool, n, replace=False)
+    out = TensorDict(emit=torch.tensor(emit), order=torch.tensor(order),
+                     track_order=torch.tensor(seen),
+                     track_terminated=torch.tensor(rng.uniform(size=seen.shape) < 0.2),
+                     batch_size=[batch])
+    monkeypatch.setattr(lifecycle, "_frame_credit", lambda *_: (credit, true))
+    got = lifecycle.track_reward(out, torch.zeros(batch, 1, 7, dtype=torch.float64),
+                                 torch.zeros(batch, 1, dtype=torch.bool))
+    for key, value in _reward_by_definition(out, credit, true).items():
+        assert got[key].numpy().tobytes() == value.astype(got[key].numpy().dtype).tobytes(), key
+    assert not np.signbit(got["track_reward"].numpy()[got["track_reward"].numpy() == 0]).any()
+
+
 def test_true_positives_are_the_evaluations_matching_on_random_frames():
     rng = np.random.default_rng(5)
     shared = 0

@@ -166,12 +166,31 @@ def track_reward(out, gt_boxes, gt_mask) -> dict:
     arrays)."""
     credit, true = _frame_credit(out, to_numpy(gt_boxes).astype(np.float64), to_numpy(gt_mask))
     seen, terminated = to_numpy(out["track_order"]), to_numpy(out["track_terminated"])
-    same = (seen[:, :, None] == to_numpy(out["order"])[:, None, :]) & (seen >= 0)[..., None]
-    emitted = (same & to_numpy(out["emit"])[:, None, :]).any(-1)  # (B, M)
-    reward = np.where(emitted, (same * credit[:, None, :]).sum(-1), 0.0)
-    return _as({"track_reward": reward, "track_scored": emitted | terminated,
-                "track_true": (same & true[:, None, :]).any(-1)},
+    env, slot = _emitted_slot(seen, to_numpy(out["order"]), to_numpy(out["emit"]))
+    emitted = slot >= 0  # (B, M): the observed track was output this frame
+    got = credit[env, np.maximum(slot, 0)] + 0.0  # a zero credit (p = 0) reads +0
+    return _as({"track_reward": np.where(emitted, got, 0.0),
+                "track_scored": emitted | terminated,
+                "track_true": emitted & true[env, np.maximum(slot, 0)]},
                backend_for(gt_boxes), gt_boxes.dtype)
+
+
+def _emitted_slot(seen: np.ndarray, order: np.ndarray, emit: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """``(env, slot)`` ``(B, M)``: for each observed track (creation index ``seen (B, M)``, -1
+    empty) the bank slot that output it this frame (``emit (B, K)``, creation indices ``order
+    (B, K)``: unique among live slots), -1 where none."""
+    env = np.broadcast_to(np.arange(len(seen))[:, None], seen.shape)
+    out_env, out_slot = np.nonzero(emit)
+    if not len(out_env):
+        return env, np.full(seen.shape, -1)
+    stride = int(max(order.max(), seen.max())) + 2
+    key = out_env * stride + order[out_env, out_slot]  # (E,) by environment, then order
+    by_key = np.argsort(key, kind="stable")
+    key, out_slot = key[by_key], out_slot[by_key]
+    want = env * stride + seen
+    at = np.minimum(np.searchsorted(key, want), len(key) - 1)
+    return env, np.where((seen >= 0) & (key[at] == want), out_slot[at], -1)
 
 
 def split_action(action, config: EnvConfig):

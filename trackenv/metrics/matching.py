@@ -36,7 +36,12 @@ def overlapping_pairs(gt_frame, gt_box, trk_frame, trk_box, n_frames):
 
     Pairs whose circumscribed ground circles do not meet (IoU exactly 0) skip the clipping.
     """
-    ig, it = same_frame_pairs(gt_frame, trk_frame, n_frames)
+    return _overlapping(*same_frame_pairs(gt_frame, trk_frame, n_frames), gt_box, trk_box)
+
+
+def _overlapping(ig: np.ndarray, it: np.ndarray, gt_box: np.ndarray, trk_box: np.ndarray):
+    """The candidate pairs ``(ig, it)`` with IoU > 0, as :func:`overlapping_pairs` returns
+    them."""
     # circumscribed radius r = sqrt(l^2 + w^2) / 2 ; centres (x, z)
     radius_g = 0.5 * np.hypot(gt_box[:, 1], gt_box[:, 2])
     radius_t = 0.5 * np.hypot(trk_box[:, 1], trk_box[:, 2])
@@ -120,8 +125,8 @@ def frame_true_positives(trk_box: np.ndarray, gt_box: np.ndarray,
     tp = np.zeros(len(trk), dtype=bool)
     if not len(trk) or not len(gt):
         return tp
-    ig, it, iou = overlapping_pairs(np.zeros(len(gt), dtype=np.int64), gt,
-                                     np.zeros(len(trk), dtype=np.int64), trk, 1)
+    every = np.arange(len(gt) * len(trk))  # one frame: every pair, in the order of gt
+    ig, it, iou = _overlapping(every // len(trk), every % len(trk), gt, trk)
     cost = 1.0 - iou
     gate = cost <= 1.0 - iou_threshold
     pair_gt, pair_trk = ig[gate], it[gate]
