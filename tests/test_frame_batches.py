@@ -135,3 +135,45 @@ def test_frames_are_grouped_by_width_within_the_chunk_and_odd_widths_run_alone(m
     assert [g.tolist() for g in groups] == [[0, 2, 4, 5], [1, 6], [3], [7]]
     assert [g.tolist() for g in frame_batches._groups(np.array([96, 96]), slots=2)] == [[0],
                                                                                         [1]]
+
+
+@pytest.mark.parametrize("name", list(NETS))
+def test_the_planned_actions_are_the_same_bits_on_one_and_on_plan_threads(name):
+    net, data = NETS[name](), _data(True)
+    seqs = np.array([0, 1, 2])
+    widths = rollout.frame_widths(data, seqs)
+    before, actions = torch.get_num_threads(), {}
+    try:
+        for threads in (1, rollout.PLAN_THREADS):
+            torch.set_num_threads(threads)
+            planned = frame_batches.covariance_actions(net, data, seqs, widths)
+            actions[threads] = [planned.frame(t).tobytes() for t in range(len(widths))]
+    finally:
+        torch.set_num_threads(before)
+    assert actions[1] == actions[rollout.PLAN_THREADS]
+
+
+class _ThreadsSeen:
+    """A checkpoint's actor whose planned actions record the torch threads they ran on."""
+
+    any_width = True
+
+    def __init__(self):
+        self.actor, self.threads = load_actor("checkpoints/v2v4real_ppo.pt", factory=False), []
+
+    def planned_actions(self, data, sequences, widths):
+        self.threads.append(torch.get_num_threads())
+        return self.actor.planned_actions(data, sequences, widths)
+
+
+@pytest.mark.parametrize("caller, expected", [(1, 1), (3, rollout.PLAN_THREADS)])
+def test_the_runner_plans_on_at_most_plan_threads_of_its_callers(caller, expected):
+    policy, before = _ThreadsSeen(), torch.get_num_threads()
+    try:
+        torch.set_num_threads(caller)
+        rollout.run_batch(_data(False), core.EnvConfig(window=None), sequences=[0],
+                          policy=policy)
+        assert torch.get_num_threads() == caller  # restored
+    finally:
+        torch.set_num_threads(before)
+    assert policy.threads == [expected]
