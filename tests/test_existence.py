@@ -113,7 +113,9 @@ def test_existence_rows_are_the_pairwise_features_bit_for_bit(seed, batch, slots
     reference = _pairwise_features(bank, alive)
     full = existence_features(bank, alive)
     assert full.shape == (batch, slots, F) and full.tobytes() == reference.tobytes()
-    for rows in (np.nonzero(alive), np.nonzero(~alive), (np.zeros(0, int), np.zeros(0, int))):
+    shuffled = np.random.default_rng(seed).permutation(batch * slots)  # any row order
+    for rows in (np.nonzero(alive), np.nonzero(~alive), (np.zeros(0, int), np.zeros(0, int)),
+                 np.unravel_index(shuffled, alive.shape)):
         got = existence_rows(bank, alive, rows)
         assert got.shape == (len(rows[0]), F) and got.tobytes() == reference[rows].tobytes()
     if alive.any() and not alive.all():  # the dead slots take no part in near_older

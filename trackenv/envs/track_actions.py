@@ -52,14 +52,13 @@ def _as(arrays: dict[str, np.ndarray], xp: Backend, fdt=None) -> dict:
             for k, v in arrays.items()}
 
 
-def _observed_bank(bank: TrackBank, index: np.ndarray) -> dict:
-    """The bank's slot arrays at the observed slots ``index (B, M)``, cut to the most live
-    tracks of an environment (``alive`` False past them): the features and scores of the live
-    tracks without the bank's dead slots (the existence features compare every pair)."""
+def _observed_bank(bank: TrackBank, index: np.ndarray, keys) -> dict:
+    """The bank's slot arrays ``keys`` at the observed slots ``index (B, M)``, cut to the most
+    live tracks of an environment, and ``alive (B, n)`` (False past them)."""
     n = max(int((index >= 0).sum(1).max(initial=0)), 1)
     index = index[:, :n]
     env, safe = np.arange(len(index))[:, None], np.maximum(index, 0)
-    sub = {k: v[env, safe] for k, v in bank.slot_arrays().items()}  # (B, n, ...)
+    sub = {k: getattr(bank, k)[env, safe] for k in keys}  # (B, n, ...)
     sub["alive"] = index >= 0
     return sub
 
@@ -72,25 +71,25 @@ def observe_tracks(tracker_state, config: EnvConfig, slots: int, xp: Backend) ->
     of the bank as it stands), zeros in empty slots; on backend ``xp``, floats in the config's
     dtype."""
     bank = TrackBank.of(tracker_state)
-    sub = _observed_bank(bank, observed_slots(bank.alive, bank.order, slots))
-    valid = sub["alive"]
+    index = observed_slots(bank.alive, bank.order, slots)
+    env, m = np.nonzero(index >= 0)  # the observed tracks, newest first
+    slot = index[env, m]
     tracker_config = config.tracker_config()
-    live = np.nonzero(valid)
-    rows = existence.existence_rows(sub, valid, live, tracker_config.existence_score_map(),
-                                    tracker_config.motion_model)  # (n, F): the live slots
-    score = np.where(valid, output_score(sub, tracker_config, phi=rows), 0.0)
-    phi = np.zeros(valid.shape + rows.shape[1:])
-    phi[live] = rows
-    pad = slots - valid.shape[1]
-
-    def padded(x, value):  # (B, n, ...) -> (B, M, ...)
-        out = np.full((x.shape[0], x.shape[1] + pad) + x.shape[2:], value, dtype=x.dtype)
-        out[:, :x.shape[1]] = x
-        return out
-
-    return _as({"track_features": padded(phi, 0.0), "track_mask": padded(valid, False),
-                "track_track_id": padded(np.where(valid, sub["track_id"], -1), -1),
-                "track_score": padded(score, 0.0)}, xp, xp.float_dtype(config.tracker_config()))
+    rows = existence.existence_rows(bank.slot_arrays(), bank.alive, (env, slot),
+                                    tracker_config.existence_score_map(),
+                                    tracker_config.motion_model)  # (n, F)
+    sub = _observed_bank(bank, index, ("x", "score", "cavs"))  # the output rule's inputs
+    score = np.where(sub["alive"], output_score(sub, tracker_config, phi=rows), 0.0)
+    batch = len(index)
+    obs = {"track_features": np.zeros((batch, slots, rows.shape[1])),
+           "track_mask": np.zeros((batch, slots), dtype=bool),
+           "track_track_id": np.full((batch, slots), -1, dtype=bank.track_id.dtype),
+           "track_score": np.zeros((batch, slots), dtype=score.dtype)}
+    obs["track_features"][env, m] = rows
+    obs["track_mask"][env, m] = True
+    obs["track_track_id"][env, m] = bank.track_id[env, slot]
+    obs["track_score"][:, :score.shape[1]] = score
+    return _as(obs, xp, xp.float_dtype(config.tracker_config()))
 
 
 def empty_track_reward(batch: int, slots: int, like) -> dict:

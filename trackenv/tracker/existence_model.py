@@ -67,58 +67,65 @@ def existence_rows(bank: Mapping, alive: np.ndarray, rows, score_map=None,
                    motion_model: str = "cv") -> np.ndarray:
     """The :func:`existence_features` ``(n, F)`` of the slots ``rows = (env (n,), slot (n,))``
     only, bit for bit the same values (every feature is elementwise but ``near_older``, which
-    looks at the live slots of the row's own environment)."""
-    env, slot = rows
+    looks at the live slots of the row's own environment). The gathers, the arithmetic and the
+    pairs in one compiled loop (:func:`_row_features`); ``log1p``, ``hypot``, ``exp`` and the
+    score map in numpy (their bits are numpy's)."""
+    env, slot = (np.asarray(r, dtype=np.int64) for r in rows)
+    phi, u, pair_row = _row_features(
+        bank["x"], bank["score"], bank["hits"], bank["age"], bank["since_update"], bank["cavs"],
+        bank["order"], np.asarray(alive, dtype=np.bool_), env, slot, 2.0 * _NEAR_SCALE ** 2)
     x = bank["x"][env, slot]  # (n, 10)
-    hits, age, cavs = bank["hits"][env, slot], bank["age"][env, slot], bank["cavs"][env, slot]
-    score = bank["score"][env, slot]
-    xz = x[:, [0, 2]].astype(np.float64)
-    phi = np.empty((len(env), len(EXISTENCE_FEATURES)))  # each column cast to float64
-    for column, value in enumerate((
-        score if score_map is None else score_map(score),
-        np.log1p(hits), np.log1p(age), hits / (age + 1.0),
-        bank["since_update"][env, slot] > 0, seen_by_two_cavs(cavs), (cavs & 1) != 0,
-        np.hypot(xz[:, 0], xz[:, 1]) / _RANGE_SCALE,
-        _near_older(bank, alive, env, bank["order"][env, slot], xz),
-        x[:, 1], x[:, 4], x[:, 5], x[:, 6], ground_speed(x, motion_model),
-    )):
-        phi[:, column] = value
+    if score_map is not None:
+        phi[:, 0] = score_map(phi[:, 0])
+    phi[:, 1] = np.log1p(phi[:, 1])  # log(1 + hits)
+    phi[:, 2] = np.log1p(phi[:, 2])  # log(1 + age)
+    phi[:, 7] = np.hypot(x[:, 0].astype(np.float64), x[:, 2].astype(np.float64)) / _RANGE_SCALE
+    phi[:, 8] = _row_max(np.exp(u), pair_row, len(env))  # max exp(-d^2 / (2 s^2))
+    phi[:, 13] = ground_speed(x, motion_model)
     return phi
 
 
-def _near_older(bank: Mapping, alive: np.ndarray, env: np.ndarray, order: np.ndarray,
-                xz: np.ndarray) -> np.ndarray:
-    """``near_older (n,)`` of rows in environments ``env (n,)`` with creation indices ``order
-    (n,)`` and centres ``xz (n, 2)``: ``max exp(-d^2 / (2 s^2))`` over the live tracks of the
-    same environment created before it (0 if none), over the pairs (row, live slot) only."""
-    live = np.nonzero(alive)  # sorted by environment
-    live_xz = bank["x"][live][:, [0, 2]].astype(np.float64)
-    u, row = _older_pairs(xz, env, order, live_xz, live[0], bank["order"][live], len(alive),
-                          2.0 * _NEAR_SCALE ** 2)
-    return _row_max(np.exp(u), row, len(env))  # exp(-d^2 / (2 s^2)) in numpy: its bits
-
-
 @numba.njit(cache=True, nogil=True)
-def _older_pairs(xz, env, order, live_xz, live_env, live_order, batch, two_s2):
-    """``(u (P,), row (P,))`` over the pairs of a row and an older live slot of its environment
-    (``live_env`` sorted), in row order: ``u = -d^2 / (2 s^2)`` (``two_s2 = 2 s^2``)."""
-    start, stop = np.zeros(batch, np.int64), np.zeros(batch, np.int64)
-    for j in range(len(live_env) - 1, -1, -1):
-        start[live_env[j]] = j
-    for j in range(len(live_env)):
-        stop[live_env[j]] = j + 1
+def _row_features(x, score, hits, age, since, cavs, order, alive, env, slot, two_s2):
+    """``(phi (n, F), u (P,), row (P,))``: the features of the rows ``(env, slot)`` that need no
+    transcendental function (confidence, hits and age still raw, ``hits / (age + 1)``, the
+    flags, ``y l w h``; the other columns filled by :func:`existence_rows`), and over the pairs
+    of a row and an older live slot of its environment ``u = -d^2 / (2 s^2)`` (``two_s2 = 2
+    s^2``) with each pair's row, in row order."""
+    n, batch = len(env), alive.shape[0]
+    start, count = np.zeros(batch, np.int64), np.zeros(batch, np.int64)
+    live = np.empty(alive.size, np.int64)  # the live slots, environment by environment
     total = 0
-    for i in range(len(env)):
-        total += stop[env[i]] - start[env[i]]
-    u, row, p = np.empty(total), np.empty(total, np.int64), 0
-    for i in range(len(env)):
-        for j in range(start[env[i]], stop[env[i]]):
-            if live_order[j] < order[i]:
-                dx, dz = xz[i, 0] - live_xz[j, 0], xz[i, 1] - live_xz[j, 1]
+    for b in range(batch):
+        start[b] = total
+        for k in range(alive.shape[1]):
+            if alive[b, k]:
+                live[total] = k
+                total += 1
+        count[b] = total - start[b]
+    phi = np.zeros((n, 14))
+    pairs = 0
+    for i in range(n):
+        pairs += count[env[i]]
+    u, row, p = np.empty(pairs), np.empty(pairs, np.int64), 0
+    for i in range(n):
+        b, k = env[i], slot[i]
+        h, a, c = hits[b, k], age[b, k], cavs[b, k]
+        phi[i, 0], phi[i, 1], phi[i, 2] = score[b, k], h, a
+        phi[i, 3] = h / (a + 1.0)  # hits / (age + 1)
+        phi[i, 4] = since[b, k] > 0
+        phi[i, 5] = (c & (c - 1)) != 0  # two CAVs (seen_by_two_cavs)
+        phi[i, 6] = (c & 1) != 0
+        for column, state in ((9, 1), (10, 4), (11, 5), (12, 6)):  # bottom y, l, w, h
+            phi[i, column] = x[b, k, state]
+        xi, zi = np.float64(x[b, k, 0]), np.float64(x[b, k, 2])
+        for j in live[start[b]:start[b] + count[b]]:
+            if order[b, j] < order[b, k]:
+                dx, dz = xi - np.float64(x[b, j, 0]), zi - np.float64(x[b, j, 2])
                 u[p] = -(dx * dx + dz * dz) / two_s2  # -d^2 / (2 s^2)
                 row[p] = i
                 p += 1
-    return u[:p], row[:p]
+    return phi, u[:p], row[:p]
 
 
 @numba.njit(cache=True, nogil=True)
