@@ -116,20 +116,20 @@ def track_action(tracker_state, track, config: EnvConfig, slots: int, active=Non
         raise ValueError(f"action['track'] must have shape (B, M, {TRACK_ACTION_DIM}) = "
                          f"{expected}, got {tuple(track.shape)}")
     index = observed_slots(alive, order, slots)
-    a = np.clip(to_numpy(track).astype(np.float64), -1.0, 1.0)
-    if active is not None:
-        a[~to_numpy(active)] = 0.0
-    env, m = np.nonzero(index >= 0)
+    env, m = np.nonzero(index >= 0)  # the observed tracks
     k = index[env, m]
+    a = np.clip(to_numpy(track)[env, m].astype(np.float64), -1.0, 1.0)  # (n, 3)
+    if active is not None:
+        a[~to_numpy(active)[env]] = 0.0
     action = {"score": np.zeros(alive.shape), "terminate": np.zeros(alive.shape, dtype=bool),
               "confirm": np.zeros(alive.shape, dtype=bool)}
-    action["score"][env, k] = config.track_score_scale * a[env, m, 0]  # r = scale * a0
-    action["terminate"][env, k] = a[env, m, 1] > 0
-    action["confirm"][env, k] = a[env, m, 2] > 0
-    terminated = np.zeros(index.shape, dtype=bool)
-    terminated[env, m] = action["terminate"][env, k]
-    seen_order = np.take_along_axis(order, np.maximum(index, 0), 1)
-    seen = {"track_order": np.where(index >= 0, seen_order, -1), "track_terminated": terminated}
+    action["score"][env, k] = config.track_score_scale * a[:, 0]  # r = scale * a0
+    action["terminate"][env, k] = a[:, 1] > 0
+    action["confirm"][env, k] = a[:, 2] > 0
+    seen = {"track_order": np.full(index.shape, -1, dtype=order.dtype),
+            "track_terminated": np.zeros(index.shape, dtype=bool)}
+    seen["track_order"][env, m] = order[env, k]
+    seen["track_terminated"][env, m] = a[:, 1] > 0
     return action, _as(seen, backend_for(track))
 
 
@@ -141,17 +141,18 @@ def _frame_credit(out, gt_boxes: np.ndarray, gt_mask: np.ndarray
     residual or ``single_cav_factor`` moved it out), 0 where not emitted; whether it is a
     true positive."""
     emit, order = to_numpy(out["emit"]), to_numpy(out["order"])
-    box = geometry.internal_to_file(to_numpy(out["box"]).astype(np.float64))
-    p = np.clip(to_numpy(out["score"]).astype(np.float64), 0.0, 1.0)
-    credit, true = np.zeros(emit.shape), np.zeros(emit.shape, dtype=bool)
     env, _, slot = ordered_slots(emit, order)  # output order
-    for b in range(len(emit)):
-        slots = slot[env == b]
-        tp = frame_true_positives(box[b, slots],
-                                  geometry.internal_to_file(gt_boxes[b][gt_mask[b]]),
-                                  IOU_THRESHOLD)
-        credit[b, slots] = np.where(tp, p[b, slots], -p[b, slots])  # +p TP, -p FP
-        true[b, slots] = tp
+    box = geometry.internal_to_file(to_numpy(out["box"])[env, slot].astype(np.float64))
+    p = np.clip(to_numpy(out["score"])[env, slot].astype(np.float64), 0.0, 1.0)
+    tp = np.zeros(len(env), dtype=bool)
+    for b in np.unique(env):
+        rows = env == b
+        tp[rows] = frame_true_positives(box[rows],
+                                        geometry.internal_to_file(gt_boxes[b][gt_mask[b]]),
+                                        IOU_THRESHOLD)
+    credit, true = np.zeros(emit.shape), np.zeros(emit.shape, dtype=bool)
+    credit[env, slot] = np.where(tp, p, -p)  # +p TP, -p FP
+    true[env, slot] = tp
     return credit, true
 
 
