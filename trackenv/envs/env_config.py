@@ -3,7 +3,6 @@ shells' steps (:func:`single_threaded`)."""
 
 from __future__ import annotations
 
-import contextvars
 import functools
 import math
 import os
@@ -24,15 +23,10 @@ os.register_at_fork(after_in_child=functools.partial(torch.set_num_threads, 1))
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
 
-_CALLER_THREADS: contextvars.ContextVar[int | None] = contextvars.ContextVar("caller_threads",
-                                                                            default=None)
-
-
 def single_threaded(fn):
     """``fn`` run with one torch thread (restored after): an env step is many small ops, which
     torch's thread pool slows down (5-10x on a loaded machine) instead of speeding up. The
-    shells wrap their whole step and reset with it (conversions included). Inside, the
-    caller's thread count is :func:`caller_threads`."""
+    shells wrap their whole step and reset with it (conversions included)."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
@@ -40,21 +34,12 @@ def single_threaded(fn):
         if threads == 1:
             return fn(*args, **kwargs)
         torch.set_num_threads(1)
-        token = _CALLER_THREADS.set(threads)
         try:
             return fn(*args, **kwargs)
         finally:
-            _CALLER_THREADS.reset(token)
             torch.set_num_threads(threads)
 
     return wrapper
-
-
-def caller_threads() -> int:
-    """The torch threads of the caller of the outermost :func:`single_threaded` function this
-    runs in (the current count outside one)."""
-    threads = _CALLER_THREADS.get()
-    return torch.get_num_threads() if threads is None else threads
 
 
 @functools.cache

@@ -11,8 +11,7 @@ numpy state (:func:`trackenv.envs.transition.initial_state`), then for every fra
   a policy whose action at a detection depends on that detection's observation only (its
   ``planned_actions``: trackenv's covariance networks), the same actions of every frame computed
   at once before the loop (:mod:`trackenv.policy.frame_batches`: no per-frame TensorDict, large
-  matrix products, on up to :data:`PLAN_THREADS` of the caller's torch threads: the same bits
-  as on one, tests/test_frame_batches.py),
+  matrix products),
 - or the residuals of a ``residual_fn`` (tracker units, e.g. a synthetic scenario's true ones),
 - or neither: the rule (no observation is made, no TensorDict, no torch op).
 
@@ -50,7 +49,7 @@ import torch
 from trackenv import tracker
 from trackenv.backend import to_numpy, to_torch
 from trackenv.data.v2v4real import TrackTable
-from trackenv.envs.env_config import ACTION_DIM, EnvConfig, caller_threads, single_threaded
+from trackenv.envs.env_config import ACTION_DIM, EnvConfig, single_threaded
 from trackenv.envs.frame_data import at, frame_index
 from trackenv.envs.observation import num_output_slots, observe
 from trackenv.envs.track_actions import TRACK_ACTION_DIM, TRACK_OBS_KEYS
@@ -132,7 +131,6 @@ def _given_residuals(residual_fn: ResidualFn, data: TrackData, state: dict) -> n
     return to_numpy(residual_fn({k: to_torch(v) for k, v in inputs.items()}))
 
 
-PLAN_THREADS = 2  # at most, for the planned actions' products (bits as one: tests)
 WIDTH_STEP = 16  # the tracker's per-frame detection widths are multiples of this (few shapes)
 
 
@@ -156,12 +154,7 @@ def _planned(policy, data: TrackData, sequences: np.ndarray, widths: np.ndarray)
     plan = getattr(policy, "planned_actions", None)
     if plan is None or data.pos is None:
         return None
-    before = torch.get_num_threads()  # run_batch's frame loop: one
-    torch.set_num_threads(min(PLAN_THREADS, caller_threads()))  # large products: threads help
-    try:
-        return plan(data, sequences, widths)
-    finally:
-        torch.set_num_threads(before)
+    return plan(data, sequences, widths)
 
 
 def _cut(action, observed: int, width: int):
