@@ -36,6 +36,8 @@ EXISTENCE_FEATURES = (
 _RANGE_SCALE = 100.0  # m: range feature in units of the labelled area's size
 _NEAR_SCALE = 1.0  # m: near_older = max exp(-d^2 / (2 s^2)) over older live tracks
 MAX_HIDDEN = 4096  # widest hidden layer a checkpoint may declare (the fitted ones: 32)
+(_CONF, _LOG_HITS, _LOG_AGE, _MATCH_RATE, _COASTING, _MULTI_CAV, _RECEIVER, _RANGE, _NEAR,
+ _BOTTOM_Y, _LENGTH, _WIDTH, _HEIGHT, _SPEED) = range(len(EXISTENCE_FEATURES))  # the columns
 
 
 def seen_by_two_cavs(cavs):
@@ -76,12 +78,13 @@ def existence_rows(bank: Mapping, alive: np.ndarray, rows, score_map=None,
         bank["order"], np.asarray(alive, dtype=np.bool_), env, slot, 2.0 * _NEAR_SCALE ** 2)
     x = bank["x"][env, slot]  # (n, 10)
     if score_map is not None:
-        phi[:, 0] = score_map(phi[:, 0])
-    phi[:, 1] = np.log1p(phi[:, 1])  # log(1 + hits)
-    phi[:, 2] = np.log1p(phi[:, 2])  # log(1 + age)
-    phi[:, 7] = np.hypot(x[:, 0].astype(np.float64), x[:, 2].astype(np.float64)) / _RANGE_SCALE
-    phi[:, 8] = _row_max(np.exp(u), pair_row, len(env))  # max exp(-d^2 / (2 s^2))
-    phi[:, 13] = ground_speed(x, motion_model)
+        phi[:, _CONF] = score_map(phi[:, _CONF])
+    phi[:, _LOG_HITS] = np.log1p(phi[:, _LOG_HITS])  # the kernel wrote hits
+    phi[:, _LOG_AGE] = np.log1p(phi[:, _LOG_AGE])  # and age
+    phi[:, _RANGE] = np.hypot(x[:, 0].astype(np.float64),
+                              x[:, 2].astype(np.float64)) / _RANGE_SCALE
+    phi[:, _NEAR] = _row_max(np.exp(u), pair_row, len(env))  # max exp(-d^2 / (2 s^2))
+    phi[:, _SPEED] = ground_speed(x, motion_model)
     return phi
 
 
@@ -103,7 +106,7 @@ def _row_features(x, score, hits, age, since, cavs, order, alive, env, slot, two
                 live[total] = k
                 total += 1
         count[b] = total - start[b]
-    phi = np.zeros((n, 14))
+    phi = np.zeros((n, _SPEED + 1))
     pairs = 0
     for i in range(n):
         pairs += count[env[i]]
@@ -111,13 +114,13 @@ def _row_features(x, score, hits, age, since, cavs, order, alive, env, slot, two
     for i in range(n):
         b, k = env[i], slot[i]
         h, a, c = hits[b, k], age[b, k], cavs[b, k]
-        phi[i, 0], phi[i, 1], phi[i, 2] = score[b, k], h, a
-        phi[i, 3] = h / (a + 1.0)  # hits / (age + 1)
-        phi[i, 4] = since[b, k] > 0
-        phi[i, 5] = (c & (c - 1)) != 0  # two CAVs (seen_by_two_cavs)
-        phi[i, 6] = (c & 1) != 0
-        for column, state in ((9, 1), (10, 4), (11, 5), (12, 6)):  # bottom y, l, w, h
-            phi[i, column] = x[b, k, state]
+        phi[i, _CONF], phi[i, _LOG_HITS], phi[i, _LOG_AGE] = score[b, k], h, a
+        phi[i, _MATCH_RATE] = h / (a + 1.0)  # hits / (age + 1)
+        phi[i, _COASTING] = since[b, k] > 0
+        phi[i, _MULTI_CAV] = (c & (c - 1)) != 0  # seen_by_two_cavs
+        phi[i, _RECEIVER] = (c & 1) != 0
+        for column, state in ((_BOTTOM_Y, 1), (_LENGTH, 4), (_WIDTH, 5), (_HEIGHT, 6)):
+            phi[i, column] = x[b, k, state]  # y, l, w, h
         xi, zi = np.float64(x[b, k, 0]), np.float64(x[b, k, 2])
         for j in live[start[b]:start[b] + count[b]]:
             if order[b, j] < order[b, k]:
