@@ -45,6 +45,9 @@ def seen_by_two_cavs(cavs):
     return (cavs & (cavs - 1)) != 0
 
 
+_seen_by_two_cavs_scalar = numba.njit(cache=True, nogil=True, inline="always")(seen_by_two_cavs)
+
+
 def existence_features(bank: Mapping, alive: np.ndarray, score_map=None,
                        motion_model: str = "cv") -> np.ndarray:
     """Per-slot features ``(B, K, F)`` of :data:`EXISTENCE_FEATURES` (numpy, no gradients) from
@@ -117,7 +120,7 @@ def _row_features(x, score, hits, age, since, cavs, order, alive, env, slot, two
         phi[i, _CONF], phi[i, _LOG_HITS], phi[i, _LOG_AGE] = score[b, k], h, a
         phi[i, _MATCH_RATE] = h / (a + 1.0)  # hits / (age + 1)
         phi[i, _COASTING] = since[b, k] > 0
-        phi[i, _MULTI_CAV] = (c & (c - 1)) != 0  # seen_by_two_cavs
+        phi[i, _MULTI_CAV] = _seen_by_two_cavs_scalar(c)
         phi[i, _RECEIVER] = (c & 1) != 0
         for column, state in ((_BOTTOM_Y, 1), (_LENGTH, 4), (_WIDTH, 5), (_HEIGHT, 6)):
             phi[i, column] = x[b, k, state]  # y, l, w, h
